@@ -1,0 +1,49 @@
+from glob import glob
+import os
+
+from setuptools import find_packages, setup
+
+package_name = 'tissue_force_ros'
+
+setup(
+    name=package_name,
+    version='0.1.0',
+    packages=find_packages(exclude=['tests', 'tests.*', 'bench']),
+    data_files=[
+        ('share/ament_index/resource_index/packages', ['resource/' + package_name]),
+        ('share/' + package_name, ['package.xml']),
+        (os.path.join('share', package_name, 'config'), glob(os.path.join('config', '*.yaml'))),
+    ],
+    package_data={package_name: ['interfaces/*.yaml', 'presets/*.yaml']},
+    include_package_data=True,
+    python_requires='>=3.10',
+    install_requires=[
+        'numpy>=1.24',
+        'scipy>=1.10',
+        'numba>=0.58',
+        'pyyaml>=6',
+        'mcap>=1.1',
+        'zstandard>=0.21',
+        'lz4>=4',
+        'matplotlib>=3.7',
+    ],
+    extras_require={
+        'test': [
+            'pytest>=7',
+            'hypothesis>=6',
+            'jsonschema>=4',
+            'rosbags>=0.9',
+            'mcap-ros2-support>=0.5',
+        ],
+    },
+    zip_safe=True,
+    maintainer='tissue_force_ros maintainers',
+    maintainer_email='maintainers@tissue-force-ros.org',
+    description='Tool-tissue insertion force models, identification and diagnosis for ROS 2.',
+    license='Apache-2.0',
+    entry_points={
+        'console_scripts': [
+            'tissue-force = tissue_force_ros.cli.main:main',
+        ],
+    },
+)
