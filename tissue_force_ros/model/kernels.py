@@ -1,0 +1,322 @@
+# Copyright 2026 tissue_force_ros maintainers
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
+"""
+The one implementation of every model equation, as scalar step kernels.
+
+A step kernel advances one insertion site by one sample: ``step(state, hist, params, on, ep,
+t, x, v, dt) -> measured force``. The streaming steppers call it once per timer tick; the batch
+simulators call it in a compiled loop over a whole trajectory, so both agree to rounding by
+construction. Kernels are compiled with numba when it is importable (``NUMBA_DISABLE_JIT=1``
+runs them as plain Python, e.g. to debug); numba is the field's standard for compiling
+numerical Python loops and is the only way to reach millions of samples per second for a
+model with history (phase switches, Maxwell branches, delay lines) without writing C.
+
+Layout: ``state`` is a float64 vector (indices ``S_*``), ``hist`` a (2, HIST_LEN) ring buffer of
+(time, force) for the sensor delay, ``params`` the model vector (``P_*`` for three-phase),
+``on``/``ep`` the effect flags and parameters (``effects.Effects.arrays``). Units are SI.
+"""
+
+import math
+
+import numpy as np
+
+try:  # pragma: no cover - exercised implicitly
+    from numba import njit
+except ImportError:  # pragma: no cover
+    def njit(*args, **kwargs):
+        """Run kernels as plain Python when numba is not installed."""
+        if args and callable(args[0]):
+            return args[0]
+        return lambda f: f
+
+from . import phases as ph
+
+# --- state vector -----------------------------------------------------------------------
+S_PHASE = 0      # phase code (phases.py)
+S_FD = 1         # Maxwell-branch force F_D, N
+S_FRACT = 2      # 1 once fractured
+S_XF = 3         # x_f*, m
+S_VF = 4         # v_f*, m/s
+S_FF = 5         # F_f*, N
+S_XC = 6         # crack front x_c, m
+S_FC = 7         # front force F_c, N
+S_XPREV = 8      # model depth at the previous step, m
+S_INIT = 9       # 1 after the first step
+S_EVENTS = 10    # event bit mask of the last step
+S_F2 = 11        # slow-relaxation branch force, N
+S_FT_PREV = 12   # tissue force of the previous step, N (tool compliance)
+S_V_PREV = 13    # measured speed of the previous step, m/s (tool inertia)
+S_FT = 14        # tissue force of the last step, N
+S_FM = 15        # measured force of the last step, N
+S_HHEAD = 16     # ring-buffer head
+S_HCOUNT = 17    # ring-buffer fill
+S_LAYER = 18     # layered model: index of the layer at the tip (-1 outside)
+S_T = 19         # time of the last step, s
+S_XM = 20        # model depth of the last step, m
+S_VM = 21        # model speed of the last step, m/s
+S_EV_LAYER = 22  # layered model: interface index of a puncture event this step (-1 none)
+S_DMG = 32       # layered model: max cohesive opening of interface j at S_DMG + j, m
+MAX_INTERFACES = 16
+N_STATE = S_DMG + MAX_INTERFACES
+HIST_LEN = 8192
+
+# --- three-phase parameter vector -----------------------------------------------------------
+P_FS = 0         # a1, a2, a3 at 0..2
+P_K1 = 3
+P_TAU = 4
+P_XF = 5         # h0, h1, h2 at 5..7
+P_FF = 8         # g0, g1, g2 at 8..10
+P_CUT = 11       # c0..c4 at 11..15
+P_FLOOR = 16
+P_BACK = 17
+N_TP = 18
+
+# --- effect slots (order of effects.EFFECT_NAMES) -----------------------------------------
+E_FRICTION, E_RELAX, E_SECONDARY, E_BIAS, E_DELAY, E_INERTIA, E_OFFSET, E_MOTION, \
+    E_COMPLIANCE = range(9)
+# parameter offsets in ep (effects.PARAM_OFFSET)
+EP_CF, EP_BF, EP_VS = 0, 1, 2
+EP_K2, EP_TAU2 = 3, 4
+EP_DF, EP_W, EP_X2 = 5, 6, 7
+EP_B0, EP_B1 = 8, 9
+EP_DELAY = 10
+EP_M = 11
+EP_X0 = 12
+EP_A, EP_FREQ, EP_PHI = 13, 14, 15
+EP_KT = 16
+
+
+def new_state():
+    """Return a fresh (intact, out of contact) state vector and delay buffer."""
+    st = np.zeros(N_STATE)
+    st[S_LAYER] = -1.0
+    return st, np.zeros((2, HIST_LEN))
+
+
+# --- equations shared by both models ----------------------------------------------------------
+@njit(cache=True)
+def poly(c, k0, n, v):
+    """Return ``sum_k c[k0+k] v^k`` for k < n (Horner)."""
+    acc = 0.0
+    for k in range(n - 1, -1, -1):
+        acc = acc * v + c[k0 + k]
+    return acc
+
+
+@njit(cache=True)
+def maxwell_update(f, k, tau, v, dt):
+    """Exact Maxwell-branch update for constant ``v`` over ``dt``: ``dF/dt = k v - F/tau``."""
+    if dt <= 0.0:
+        return f
+    a = math.exp(-dt / tau)
+    return f * a + k * tau * v * (1.0 - a)
+
+
+@njit(cache=True)
+def contact_dt(x_prev, x, v, dt):
+    """Part of the step spent in contact (``x > 0``) when entering contact at speed ``v``."""
+    if x_prev <= 0.0 and x > 0.0 and v > 0.0:
+        return min(dt, x / v)
+    return dt
+
+
+@njit(cache=True)
+def model_kinematics(st, on, ep, t, x, v):
+    """Return the depth and speed the tissue model sees (contact offset, motion, compliance)."""
+    xm = x
+    vm = v
+    if on[E_OFFSET] != 0.0:
+        xm -= ep[EP_X0]
+    if on[E_MOTION] != 0.0:
+        w = 2.0 * math.pi * ep[EP_FREQ]
+        arg = w * t + ep[EP_PHI]
+        xm -= ep[EP_A] * math.sin(arg)
+        vm -= ep[EP_A] * w * math.cos(arg)
+    if on[E_COMPLIANCE] != 0.0:
+        xm -= st[S_FT_PREV] / ep[EP_KT]
+    return xm, vm
+
+
+@njit(cache=True)
+def slow_branch(st, on, ep, xm, vm, dt_c):
+    """Advance the slow-relaxation branch; it acts only in contact and resets out of it."""
+    if on[E_RELAX] == 0.0:
+        return 0.0
+    if xm <= 0.0:
+        st[S_F2] = 0.0
+    else:
+        st[S_F2] = maxwell_update(st[S_F2], ep[EP_K2], ep[EP_TAU2], vm, dt_c)
+    return st[S_F2]
+
+
+@njit(cache=True)
+def shaft_friction(st, on, ep, xm, vm):
+    """Friction along the shaft past the fracture point, N (+ resisting insertion)."""
+    if on[E_FRICTION] == 0.0 or st[S_FRACT] == 0.0:
+        return 0.0
+    ell = xm - st[S_XF]
+    if ell <= 0.0:
+        return 0.0
+    return math.tanh(vm / ep[EP_VS]) * (ep[EP_CF] + ep[EP_BF] * abs(vm)) * ell
+
+
+@njit(cache=True)
+def secondary_peak(on, ep, xc):
+    """Extra front force rising over ``w`` before ``x2``, gone once the front passes ``x2``."""
+    if on[E_SECONDARY] == 0.0 or xc > ep[EP_X2]:
+        return 0.0
+    r = (xc - ep[EP_X2] + ep[EP_W]) / ep[EP_W]
+    if r <= 0.0:
+        return 0.0
+    return ep[EP_DF] * min(r, 1.0)
+
+
+@njit(cache=True)
+def unload(f_front, xc, xm, delta_back):
+    """Elastic unloading of the front force when the tip is ``xc - xm`` behind the front."""
+    r = 1.0 - (xc - xm) / delta_back
+    if r <= 0.0:
+        return 0.0
+    return f_front * r
+
+
+@njit(cache=True)
+def delayed(st, hist, t, f, delay):
+    """Push ``(t, f)`` into the ring buffer and return ``f`` at ``t - delay`` (linear interp)."""
+    n = hist.shape[1]
+    head = int(st[S_HHEAD])
+    hist[0, head] = t
+    hist[1, head] = f
+    count = min(int(st[S_HCOUNT]) + 1, n)
+    st[S_HCOUNT] = count
+    st[S_HHEAD] = (head + 1) % n
+    tq = t - delay
+    if delay <= 0.0:
+        return f
+    newer = head
+    for k in range(1, count):
+        i = (head - k) % n
+        if hist[0, i] <= tq:
+            t0 = hist[0, i]
+            t1 = hist[0, newer]
+            if t1 <= t0:
+                return hist[1, newer]
+            a = (tq - t0) / (t1 - t0)
+            return hist[1, i] + a * (hist[1, newer] - hist[1, i])
+        newer = i
+    return hist[1, newer]   # older than the buffer: the oldest value held
+
+
+@njit(cache=True)
+def measure(st, hist, on, ep, t, v, dt, ft):
+    """Measurement chain: tissue force -> + m a -> delay -> + b0 + b1 t."""
+    fs = ft
+    if on[E_INERTIA] != 0.0:
+        if dt > 0.0 and st[S_INIT] != 0.0:
+            fs += ep[EP_M] * (v - st[S_V_PREV]) / dt
+    st[S_V_PREV] = v
+    if on[E_DELAY] != 0.0:
+        fs = delayed(st, hist, t, fs, ep[EP_DELAY])
+    if on[E_BIAS] != 0.0:
+        fs += ep[EP_B0] + ep[EP_B1] * t
+    return fs
+
+
+# --- three-phase model (SPEC section 2) -------------------------------------------------------
+@njit(cache=True)
+def fs_static(p, x):
+    """Static force ``F_S = a1 x + a2 x^2 + a3 x^3`` (eq. 12), N."""
+    return x * (p[P_FS] + x * (p[P_FS + 1] + x * p[P_FS + 2]))
+
+
+@njit(cache=True)
+def tp_core(st, p, on, ep, xm, vm, dt):
+    """Advance the three-phase site by one step; return the tissue force, N."""
+    events = 0
+    x_prev = st[S_XPREV]
+    st[S_XPREV] = xm
+    dt_c = contact_dt(x_prev, xm, vm, dt)
+    f2 = slow_branch(st, on, ep, xm, vm, dt_c)
+    if st[S_FRACT] == 0.0:
+        if xm <= 0.0:
+            st[S_PHASE] = ph.FREE
+            st[S_FD] = 0.0
+            return 0.0
+        if st[S_PHASE] == ph.FREE:
+            events |= 1 << ph.EV_CONTACT
+        st[S_FD] = maxwell_update(st[S_FD], p[P_K1], p[P_TAU], vm, dt_c)
+        if vm > 0.0 and xm >= poly(p, P_XF, 3, vm):
+            st[S_FRACT] = 1.0
+            st[S_XF] = xm
+            st[S_VF] = vm
+            st[S_FF] = poly(p, P_FF, 3, vm)
+            st[S_XC] = xm
+            st[S_FC] = st[S_FF]
+            st[S_PHASE] = ph.CUTTING
+            st[S_EVENTS] = events | (1 << ph.EV_FRACTURE)
+            return st[S_FC] + secondary_peak(on, ep, xm) + f2 + shaft_friction(st, on, ep, xm, vm)
+        st[S_PHASE] = ph.DEFORMATION
+        st[S_EVENTS] = events
+        f = fs_static(p, xm) + st[S_FD] + f2
+        return f if f > 0.0 else 0.0
+    # after fracture
+    if xm <= 0.0:
+        if st[S_PHASE] != ph.EXITED:
+            events |= 1 << ph.EV_EXIT
+        st[S_PHASE] = ph.EXITED
+        st[S_EVENTS] = events
+        return 0.0
+    if xm >= st[S_XC]:
+        dx = xm - st[S_XC]
+        if dx > 0.0 and vm > 0.0:
+            fc = st[S_FC] + poly(p, P_CUT, 5, vm) * dx
+            st[S_FC] = fc if fc > p[P_FLOOR] else p[P_FLOOR]
+        st[S_XC] = xm
+        st[S_PHASE] = ph.CUTTING
+        front = st[S_FC] + secondary_peak(on, ep, xm)
+    else:
+        st[S_PHASE] = ph.BEHIND_FRONT
+        front = unload(st[S_FC] + secondary_peak(on, ep, st[S_XC]), st[S_XC], xm, p[P_BACK])
+    st[S_EVENTS] = events
+    return front + f2 + shaft_friction(st, on, ep, xm, vm)
+
+
+@njit(cache=True)
+def tp_step(st, hist, p, on, ep, t, x, v, dt):
+    """One sample of the three-phase model with effects; return the measured force, N."""
+    st[S_EVENTS] = 0.0
+    xm, vm = model_kinematics(st, on, ep, t, x, v)
+    ft = tp_core(st, p, on, ep, xm, vm, dt)
+    st[S_FT_PREV] = ft
+    st[S_FT] = ft
+    st[S_XM] = xm
+    st[S_VM] = vm
+    fm = measure(st, hist, on, ep, t, v, dt, ft)
+    st[S_INIT] = 1.0
+    st[S_T] = t
+    st[S_FM] = fm
+    return fm
+
+
+@njit(cache=True)
+def tp_batch(st, hist, p, on, ep, t, x, v, dt0, f_out, ft_out, phase_out, ev_out):
+    """Run ``tp_step`` over a trajectory (``dt`` from consecutive ``t``; ``dt0`` for the first)."""
+    n = t.shape[0]
+    for i in range(n):
+        dt = dt0 if i == 0 else t[i] - t[i - 1]
+        f_out[i] = tp_step(st, hist, p, on, ep, t[i], x[i], v[i], dt)
+        ft_out[i] = st[S_FT]
+        phase_out[i] = st[S_PHASE]
+        ev_out[i] = st[S_EVENTS]
