@@ -1,0 +1,48 @@
+# Copyright 2026 tissue_force_ros maintainers
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
+"""
+Shared pytest fixtures.
+
+ROS domain isolation: several ROS graphs may run on one machine at once (a test run, a benchmark,
+an outside check). Each pytest session therefore gets its own random ``ROS_DOMAIN_ID`` in 0-101
+and discovery limited to this host (``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``; the older
+``ROS_LOCALHOST_ONLY`` is deprecated in Jazzy and warns). The variables are set for the whole
+session, before any test runs, so every ``rclpy.init()`` and every subprocess a test starts
+share the session's domain. Tests must not call ``rclpy.init()`` at import time.
+"""
+
+import os
+import random
+
+import pytest
+
+#: The session's ROS domain, drawn once per pytest process (each xdist worker has its own).
+ROS_DOMAIN_ID = random.SystemRandom().randint(0, 101)
+
+
+def pytest_report_header(config):
+    """Show the ROS domain of this session in pytest's header."""
+    return f'ROS_DOMAIN_ID={ROS_DOMAIN_ID}, ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST'
+
+
+@pytest.fixture(scope='session', autouse=True)
+def ros_domain():
+    """Give the session its own ROS domain on localhost; restore the environment afterwards."""
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setenv('ROS_DOMAIN_ID', str(ROS_DOMAIN_ID))
+        mp.setenv('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+        mp.delenv('ROS_LOCALHOST_ONLY', raising=False)
+        mp.delenv('ROS_STATIC_PEERS', raising=False)
+        yield ROS_DOMAIN_ID
