@@ -73,13 +73,15 @@ def si_factor(unit):
     return factor
 
 
-def poly_to_si(coeffs, y_unit, x_unit):
+def poly_to_si(coeffs, y_unit, x_unit, first_power=0):
     """
-    Convert coefficients ``c_k`` of ``y = sum_k c_k x^k`` (``coeffs[k]`` multiplies ``x^k``).
+    Convert the coefficients of a published polynomial ``y = sum_k c_k x^(k + first_power)``.
 
-    ``y`` is published in ``y_unit`` and ``x`` in ``x_unit``; the SI coefficients are
-    ``c_k * f_y / f_x^k``. Example: eq. 27 of paper 000, ``X_f`` in mm with ``v`` in mm/min.
+    ``coeffs[k]`` multiplies ``x^(k + first_power)``; ``y`` is published in ``y_unit`` and ``x``
+    in ``x_unit``; the SI coefficient of ``x^n`` is ``c * f_y / f_x^n``. Example: eq. 27 of
+    paper 000, ``X_f`` in mm with ``v`` in mm/min (``first_power=0``), or ``f_s(x)`` in N with
+    ``x`` in mm starting at ``x^1`` (``first_power=1``).
     """
     fy = si_factor(y_unit)
     fx = si_factor(x_unit)
-    return [float(c) * fy / fx ** k for k, c in enumerate(coeffs)]
+    return [float(c) * fy / fx ** (k + first_power) for k, c in enumerate(coeffs)]

@@ -1,0 +1,143 @@
+# Copyright 2026 tissue_force_ros maintainers
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
+"""
+Consistency facts of a parameter set, in words (SPEC sections 2 and 3; ``check-params``).
+
+``check(model_name, params, effects, speed_range)`` returns a :class:`ConsistencyReport` with
+``facts`` (sentences a researcher should know, e.g. that the published set of paper 000 is not
+self-consistent) and ``violations`` (unphysical values: each names the rule broken and the
+value). A set with violations must not be used by the force node.
+"""
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .presets import TABLE3_PEAK_FORCES, TABLE3_SPEED_RANGE_MM_MIN
+from .units import si_factor
+
+MM_MIN = si_factor('mm/min')
+
+
+@dataclass
+class ConsistencyReport:
+    """Facts (sentences) and violations (broken rules with values) of a parameter set."""
+
+    facts: list = field(default_factory=list)
+    violations: list = field(default_factory=list)
+
+    @property
+    def ok(self):
+        """True when no rule is broken."""
+        return not self.violations
+
+    def text(self):
+        """Return the report as plain text."""
+        lines = ['Consistency facts:'] + [f'  - {f}' for f in self.facts]
+        if self.violations:
+            lines += ['REJECTED, unphysical parameters:'] + [f'  - {v}' for v in self.violations]
+        else:
+            lines += ['No physical rule is broken.']
+        return '\n'.join(lines)
+
+
+def default_speed_range():
+    """Return the speed range of paper 000's experiments (10-500 mm/min) in m/s."""
+    lo, hi = TABLE3_SPEED_RANGE_MM_MIN
+    return lo * MM_MIN, hi * MM_MIN
+
+
+def three_phase_facts(p, speed_range=None, compare_table3=True):
+    """Return the :class:`ConsistencyReport` of three-phase parameters ``p``."""
+    rep = ConsistencyReport(violations=list(p.validate()))
+    lo, hi = speed_range or default_speed_range()
+    grid = np.linspace(lo, hi, 491)
+    xf = p.x_fracture(grid)
+    g = p.f_fracture(grid)
+    if np.any(xf <= 0):
+        bad = grid[np.argmin(xf)]
+        rep.violations.append(
+            f'X_f(v) <= 0 inside the speed range: X_f({bad / MM_MIN:.4g} mm/min) = '
+            f'{p.x_fracture(bad) * 1e3:.4g} mm; fracture would happen at or before contact')
+    if np.any(g <= 0):
+        bad = grid[np.argmin(g)]
+        rep.violations.append(f'G(v) <= 0 inside the speed range: G({bad / MM_MIN:.4g} mm/min) = '
+                              f'{p.f_fracture(bad):.4g} N')
+    h0, h1, h2 = p.xf_coeffs
+    if h2 > 0 and -h1 / (2 * h2) > 0:
+        vmin = -h1 / (2 * h2)
+        rep.facts.append(f'X_f(v) has its minimum {p.x_fracture(vmin) * 1e3:.4g} mm at '
+                         f'v = {vmin / MM_MIN:.4g} mm/min ({vmin * 1e3:.4g} mm/s); faster or '
+                         'slower insertions fracture deeper.')
+    else:
+        rep.facts.append(f'X_f(v) goes from {xf[0] * 1e3:.4g} mm at {lo / MM_MIN:.4g} mm/min to '
+                         f'{xf[-1] * 1e3:.4g} mm at {hi / MM_MIN:.4g} mm/min.')
+    # continuity of the force at fracture: F_S(X_f) (+ F_D) against G
+    for v in sorted({lo, 10 * MM_MIN, 100 * MM_MIN, 250 * MM_MIN, hi}):
+        if not lo <= v <= hi:
+            continue
+        x = p.x_fracture(v)
+        if x <= 0:
+            continue
+        fs = p.f_static(x)
+        fd = p.f_deformation_constant_speed(x, v) - fs
+        gv = p.f_fracture(v)
+        rel = (fs - gv) / gv if gv else float('inf')
+        rep.facts.append(
+            f'At {v / MM_MIN:.4g} mm/min: F_S(X_f) = {fs:.4g} N vs G(v) = {gv:.4g} N '
+            f'({rel * 100:+.0f} %); with the viscous part K1 v tau_s (1 - e^(-x/(v tau_s))) = '
+            f'{fd:.3g} N the force jumps by {gv - fs - fd:+.4g} N at fracture.')
+    rels = (p.f_static(xf) - g) / g
+    if np.max(np.abs(rels)) > 0.05:
+        rep.facts.append(
+            'The set is not self-consistent: the deformation force at X_f(v) and the fracture '
+            f'force G(v) differ by {rels.min() * 100:+.0f} % to {rels.max() * 100:+.0f} % over '
+            f'{lo / MM_MIN:.4g}-{hi / MM_MIN:.4g} mm/min, so the force jumps at fracture.')
+    a = p.cut_slope(grid)
+    if np.all(a < 0):
+        length = (g - p.f_floor) / -a
+        rep.facts.append(f'The cutting slope a(v) is negative over the whole range '
+                         f'({a.min() / 1e3:.4g} to {a.max() / 1e3:.4g} N/mm): the front force '
+                         f'falls to the floor {p.f_floor:.3g} N within '
+                         f'{length.min() * 1e3:.3g}-{length.max() * 1e3:.3g} mm of cutting.')
+    else:
+        rep.facts.append(f'The cutting slope a(v) spans {a.min() / 1e3:.4g} to '
+                         f'{a.max() / 1e3:.4g} N/mm over the range.')
+    visc = p.K1 * hi * p.tau_s
+    rep.facts.append(f'The Maxwell branch saturates at K1 v tau_s = {visc:.3g} N at '
+                     f'{hi / MM_MIN:.4g} mm/min (relaxation time {p.tau_s * 1e3:.3g} ms).')
+    back = 0.5 * g.max() * p.delta_back
+    rep.facts.append(f'Unloading behind the front returns at most F_c delta_back / 2 = '
+                     f'{back:.3g} J (delta_back = {p.delta_back * 1e3:.3g} mm).')
+    if compare_table3:
+        worst = 0.0
+        for vmm, (_, mean, sd) in TABLE3_PEAK_FORCES.items():
+            worst = max(worst, abs(p.f_fracture(vmm * MM_MIN) - mean) / sd)
+        rep.facts.append(f'G(v) lies within {worst:.2f} standard deviations of every Table 3 '
+                         'mean peak force of paper 000 (10-500 mm/min).')
+    return rep
+
+
+def check(model_name, params, effects=None, speed_range=None):
+    """Return the :class:`ConsistencyReport` of any model's parameters (and effects)."""
+    if model_name == 'three_phase':
+        rep = three_phase_facts(params, speed_range)
+    else:
+        rep = ConsistencyReport(violations=list(params.validate()))
+        rep.facts.extend(params.consistency_facts())
+    if effects is not None and len(effects):
+        rep.violations.extend(effects.validate(getattr(params, 'tau_s', None)))
+        rep.facts.append('Effects in use: ' + ', '.join(effects) + '.')
+    return rep
