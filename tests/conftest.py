@@ -23,7 +23,6 @@ session, before any test runs, so every ``rclpy.init()`` and every subprocess a 
 share the session's domain. Tests must not call ``rclpy.init()`` at import time.
 """
 
-import os
 import random
 
 import pytest

@@ -29,9 +29,8 @@ import time
 import uuid
 
 import pytest
-import yaml
-
 from tissue_force_ros import interfaces
+import yaml
 
 REPO = pathlib.Path(__file__).resolve().parent.parent
 TIMEOUT_S = 15.0
@@ -84,7 +83,7 @@ EXPECTED_ENTRIES = [
 ]
 
 
-# --- tissue_force_msgs ----------------------------------------------------------------------------
+# --- tissue_force_msgs ---------------------------------------------------------------------------
 
 def test_msgs_import_with_c_typesupport():
     from rclpy.type_support import check_for_type_support
@@ -124,7 +123,7 @@ def test_set_preset_fields():
         'success': 'boolean', 'message': 'string'}
 
 
-# --- live graph -----------------------------------------------------------------------------------
+# --- live graph ----------------------------------------------------------------------------------
 
 @pytest.fixture
 def context():
@@ -282,7 +281,7 @@ def test_set_preset_service_round_trip(context):
         client_node.destroy_node()
 
 
-# --- topics.yaml and its loader -------------------------------------------------------------------
+# --- topics.yaml and its loader ------------------------------------------------------------------
 
 def test_topics_file_parses_and_is_shipped():
     shipped = importlib.resources.files('tissue_force_ros.interfaces') / 'topics.yaml'
@@ -388,14 +387,41 @@ def test_invalid_file_is_rejected(tmp_path, path, value, message):
         interfaces.load_topics(broken)
 
 
-# --- colcon ---------------------------------------------------------------------------------------
+# --- colcon --------------------------------------------------------------------------------------
 
-@pytest.mark.skipif(shutil.which('colcon', path=os.path.dirname(sys.executable)) is None,
-                    reason='colcon not installed in this venv (make venv installs it)')
+COLCON = shutil.which('colcon', path=os.path.dirname(sys.executable))
+needs_colcon = pytest.mark.skipif(
+    COLCON is None, reason='colcon not installed in this venv (make venv installs it)')
+
+
+@needs_colcon
 def test_colcon_lists_both_packages():
-    colcon = shutil.which('colcon', path=os.path.dirname(sys.executable))
-    out = subprocess.run([colcon, 'list', '--base-paths', '.', 'msg_specs'], cwd=REPO,
+    """Colcon finds the ament_python package at the root and, when named, msg_specs/."""
+    out = subprocess.run([COLCON, 'list', '--base-paths', '.', 'msg_specs'], cwd=REPO,
                          capture_output=True, text=True, timeout=120, check=True).stdout
     listed = {line.split('\t')[0]: line.split('\t')[2] for line in out.splitlines() if line}
     assert listed == {'tissue_force_ros': '(ros.ament_python)',
                       'tissue_force_msgs': '(ros.ament_cmake)'}
+
+
+@needs_colcon
+def test_colcon_workspace_build(tmp_path):
+    """The workspace command of docs/build.md builds both packages (about 20 s here)."""
+    src = tmp_path / 'src' / 'tissue_force_ros'
+    shutil.copytree(REPO, src, ignore=shutil.ignore_patterns(
+        '.venv', '.git', 'build', 'install', 'log', '*.egg-info', '__pycache__', '.*_cache',
+        '.hypothesis', 'demo_out', 'out', 'bags'))
+    env = dict(os.environ, AMENT_PREFIX_PATH=sys.prefix, CMAKE_PREFIX_PATH=sys.prefix)
+    subprocess.run(
+        [COLCON, 'build', '--base-paths', 'src', 'src/tissue_force_ros/msg_specs',
+         '--cmake-args', f'-DPython3_EXECUTABLE={sys.executable}', '-DBUILD_TESTING=OFF'],
+        cwd=tmp_path, env=env, capture_output=True, text=True, timeout=600, check=True)
+    check = ('. install/setup.sh && "$0" -c "import tissue_force_msgs.msg as m, '
+             'tissue_force_ros.interfaces as i; print(m.__file__); print(i.TOPICS_FILE); '
+             'from rclpy.type_support import check_for_type_support; '
+             'check_for_type_support(m.Phase)"')
+    out = subprocess.run(['sh', '-c', check, sys.executable], cwd=tmp_path, env=env,
+                         capture_output=True, text=True, timeout=120, check=True).stdout
+    msgs_file, topics_file = out.split()
+    assert msgs_file.startswith(str(tmp_path / 'install' / 'tissue_force_msgs'))
+    assert topics_file.startswith(str(tmp_path / 'install' / 'tissue_force_ros'))

@@ -190,7 +190,8 @@ def _load(path):
     for pname, prof in profiles.items():
         for policy, allowed in _POLICIES.items():
             if prof.get(policy) not in allowed:
-                raise ValueError(f'{where}: qos_profiles.{pname}.{policy} must be one of {allowed}')
+                raise ValueError(
+                    f'{where}: qos_profiles.{pname}.{policy} must be one of {allowed}')
         depth = prof.get('depth')
         if prof['history'] == 'keep_last' and (not isinstance(depth, int) or depth < 1):
             raise ValueError(f'{where}: qos_profiles.{pname}.depth must be an int >= 1')
