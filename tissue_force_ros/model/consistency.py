@@ -92,7 +92,7 @@ def three_phase_facts(p, speed_range=None, compare_table3=True):
         if x <= 0:
             continue
         fs = p.f_static(x)
-        fd = p.f_deformation_constant_speed(x, v) - fs
+        fd = p.f_deformation_constant_speed(x, v) - fs if p.tau_s > 0 else 0.0
         gv = p.f_fracture(v)
         rel = (fs - gv) / gv if gv else float('inf')
         rep.facts.append(
@@ -115,7 +115,7 @@ def three_phase_facts(p, speed_range=None, compare_table3=True):
     else:
         rep.facts.append(f'The cutting slope a(v) spans {a.min() / 1e3:.4g} to '
                          f'{a.max() / 1e3:.4g} N/mm over the range.')
-    visc = p.K1 * hi * p.tau_s
+    visc = p.K1 * hi * max(p.tau_s, 0.0)
     rep.facts.append(f'The Maxwell branch saturates at K1 v tau_s = {visc:.3g} N at '
                      f'{hi / MM_MIN:.4g} mm/min (relaxation time {p.tau_s * 1e3:.3g} ms).')
     back = 0.5 * g.max() * p.delta_back

@@ -1,0 +1,106 @@
+# Copyright 2026 tissue_force_ros maintainers
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
+"""
+``make demo``: the main job end to end on a bundled example, as far as it is built.
+
+Stages: (1) simulate the ``sheep_cof_2019`` preset at the speeds of paper 000 and print the
+phase/peak table with a force-depth plot; further stages (bag, identify, diagnose) run when
+their modules are present. Everything is written under ``--out``.
+"""
+
+import argparse
+import os
+import sys
+
+import numpy as np
+
+from .model import phases as ph
+from .model import ThreePhaseModel
+from .model.motion import build_motion
+from .model.presets import sheep_cof_2019, TABLE3_PEAK_FORCES
+
+SPEEDS_MM_MIN = (10, 70, 100, 150, 250, 500)
+
+
+def stage_core(out):
+    """Simulate the preset at six speeds; print phases and peaks; save a plot."""
+    params = sheep_cof_2019()
+    model = ThreePhaseModel(params)
+    print('== 1. three-phase model, preset sheep_cof_2019 (paper 000), insert 22 mm, hold 1 s')
+    print(f'{"speed":>10s} {"X_f":>8s} {"peak F":>8s} {"Table 3":>14s} {"F at 22 mm":>10s}  '
+          'phases')
+    print(f'{"mm/min":>10s} {"mm":>8s} {"N":>8s} {"mean +/- SD N":>14s} {"N":>10s}')
+    curves = []
+    for vmm in SPEEDS_MM_MIN:
+        motion = build_motion({'rate_hz': 1000, 'accel': 0.05, 'approach': 0.001,
+                               'insertions': [{'speed': f'{vmm} mm/min', 'depth': '22 mm',
+                                               'hold': 1.0, 'pause': 0.2}]})
+        sim = model.simulate(motion.t, motion.x, motion.v)
+        i_f = sim.event_indices(ph.EV_FRACTURE)
+        xf = sim.x[i_f[0]] * 1e3 if i_f.size else float('nan')
+        seen = []
+        for code in sim.phase:
+            name = ph.PHASE_NAMES[int(code)]
+            if not seen or seen[-1] != name:
+                seen.append(name)
+        _, mean, sd = TABLE3_PEAK_FORCES[vmm]
+        at_depth = sim.force[np.argmax(sim.x)]
+        print(f'{vmm:10d} {xf:8.2f} {sim.force.max():8.1f} {mean:8.1f} +/- {sd:4.1f} '
+              f'{at_depth:10.1f}  {" > ".join(seen)}')
+        curves.append((vmm, sim))
+    path = os.path.join(out, 'three_phase_speeds.png')
+    _plot_speeds(curves, path)
+    print(f'plot: {path}')
+
+
+def _plot_speeds(curves, path):
+    import matplotlib
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+    fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(11, 4.2))
+    for vmm, sim in curves:
+        ins = sim.v > 0
+        ax1.plot(sim.x[ins] * 1e3, sim.force[ins], label=f'{vmm} mm/min')
+        if vmm == 100:
+            ax2.plot(sim.t, sim.force, color='C2')
+            for code, color in ((ph.DEFORMATION, 'C0'), (ph.CUTTING, 'C1'),
+                                (ph.BEHIND_FRONT, 'C3')):
+                m = sim.phase == code
+                if m.any():
+                    ax2.axvspan(sim.t[m][0], sim.t[m][-1], color=color, alpha=0.12,
+                                label=ph.PHASE_NAMES[code])
+    ax1.set(xlabel='depth x (mm)', ylabel='axial force F (N)',
+            title='sheep_cof_2019: force over depth while inserting')
+    ax2.set(xlabel='time (s)', ylabel='F (N)', title='100 mm/min: insert, hold 1 s, retract')
+    ax2.legend(fontsize=8)
+    ax1.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def main(argv=None):
+    """Run every stage that is built; return 0 on success."""
+    parser = argparse.ArgumentParser(description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument('--out', default='demo_out', help='output folder')
+    args = parser.parse_args(argv)
+    os.makedirs(args.out, exist_ok=True)
+    stage_core(args.out)
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())
