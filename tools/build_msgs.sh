@@ -30,6 +30,15 @@ command -v cmake >/dev/null || { echo "build_msgs: cmake not found (apt-get inst
 command -v c++ >/dev/null || { echo "build_msgs: no C++ compiler (apt-get install build-essential)" >&2; exit 1; }
 
 start=$(date +%s)
+# A build dir configured for another venv or source path (repo moved or copied) is started afresh.
+cache="$BUILD_DIR/CMakeCache.txt"
+if [ -f "$cache" ]; then
+  if ! grep -qxF "CMAKE_INSTALL_PREFIX:PATH=$VENV" "$cache" \
+     || ! grep -qxF "CMAKE_HOME_DIRECTORY:INTERNAL=$ROOT/msg_specs" "$cache"; then
+    echo "build_msgs: $BUILD_DIR was configured for another venv or checkout; starting afresh"
+    rm -rf "$BUILD_DIR"
+  fi
+fi
 mkdir -p "$BUILD_DIR"
 
 # 1. The prebuilt <venv>/share/*/cmake/*__rosidl_generator_pyExport.cmake files carry the wheel
