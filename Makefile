@@ -69,7 +69,7 @@ venv: $(MSGS_STAMP)
 sysdeps:
 	@missing=(); \
 	$(PYTHON) -c 'import sys; sys.exit(sys.version_info < (3, 10))' \
-	  || { echo "make: $(PYTHON) is older than 3.10 (set PYTHON=python3.X)" >&2; exit 1; }; \
+	  || { echo "make: $(PYTHON) not found or older than 3.10 (set PYTHON=python3.X)" >&2; exit 1; }; \
 	$(PYTHON) -c 'import ensurepip, venv' 2>/dev/null || missing+=(python3-venv); \
 	$(PYTHON) -c "$$CHECK_PYTHON_H" || missing+=(python3-dev); \
 	command -v c++ >/dev/null && command -v cc >/dev/null || missing+=(g++); \
