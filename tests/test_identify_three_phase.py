@@ -1,0 +1,94 @@
+# Copyright 2026 tissue_force_ros maintainers
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
+"""Three-phase identification: known parameters recovered from simulated insertions."""
+
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+from tissue_force_ros.identify.fracture import find_fracture
+from tissue_force_ros.identify.three_phase_fit import fit_three_phase
+from tissue_force_ros.model import ThreePhaseModel
+from tissue_force_ros.model.presets import sheep_cof_2019
+from tissue_force_ros.recording import synthesize
+
+MM_MIN = 1e-3 / 60.0
+SPEEDS = (70, 100, 150, 250, 500)
+
+
+def trials_of(rec):
+    """Split a synthesised recording into trial records (the fitter's data contract)."""
+    out = []
+    for k in range(int(rec.insertion.max()) + 1):
+        m = rec.insertion == k
+        out.append(SimpleNamespace(bag='sim', index=k, t=rec.t[m], x=rec.depth[m],
+                                   v=rec.speed[m], f=rec.axial_force[m]))
+    return out
+
+
+@pytest.fixture(scope='module')
+def truth():
+    return sheep_cof_2019()
+
+
+@pytest.fixture(scope='module')
+def fit(truth):
+    motion = {'rate_hz': 500, 'accel': 0.05, 'approach': 0.002, 'insertions': [
+        {'speed': f'{v} mm/min', 'depth': '20 mm', 'hold': 1.0, 'pause': 0.5} for v in SPEEDS]}
+    rec = synthesize(ThreePhaseModel(truth), motion, noise_n=0.5, seed=11)
+    return fit_three_phase(trials_of(rec))
+
+
+def test_fracture_points_are_found_at_x_f(truth, fit):
+    for tf in fit.trials:
+        assert tf.fracture is not None
+        assert tf.fracture.x == pytest.approx(truth.x_fracture(tf.fracture.v), abs=5e-5)
+
+
+def test_fit_succeeds_and_reproduces_the_recording(fit):
+    assert fit.success
+    assert fit.nrmsd < 0.005          # noise 0.5 N on a ~600 N span
+    assert fit.noise_n == pytest.approx(0.5, rel=0.1)
+    assert not fit.held               # five speeds identify every coefficient
+
+
+def test_identified_curves_within_two_percent(truth, fit):
+    p = fit.params
+    x = np.linspace(2e-3, 0.95 * truth.x_fracture(100 * MM_MIN), 20)
+    np.testing.assert_allclose(p.f_static(x), truth.f_static(x), rtol=0.02)
+    v = np.array(SPEEDS) * MM_MIN
+    np.testing.assert_allclose(p.x_fracture(v), truth.x_fracture(v), rtol=0.005)
+    np.testing.assert_allclose(p.f_fracture(v), truth.f_fracture(v), rtol=0.01)
+    np.testing.assert_allclose(p.cut_slope(v), truth.cut_slope(v), rtol=0.05)
+    assert p.tau_s == pytest.approx(truth.tau_s, rel=0.05)
+    assert p.K1 == pytest.approx(truth.K1, rel=0.05)
+
+
+def test_one_speed_holds_the_speed_dependence_at_the_prior(truth):
+    motion = {'rate_hz': 500, 'insertions': [{'speed': '100 mm/min', 'depth': '18 mm'}] * 2}
+    rec = synthesize(ThreePhaseModel(truth), motion, noise_n=0.5, seed=2)
+    res = fit_three_phase(trials_of(rec))
+    assert 'xf_coeffs[1]' in res.held and 'distinct insertion speed' in res.held['xf_coeffs[1]']
+    v = 100 * MM_MIN
+    assert res.params.x_fracture(v) == pytest.approx(truth.x_fracture(v), rel=0.01)
+
+
+def test_no_fracture_is_a_clear_error(truth):
+    motion = {'rate_hz': 500, 'insertions': [{'speed': '100 mm/min', 'depth': '5 mm'}]}
+    rec = synthesize(ThreePhaseModel(truth), motion, noise_n=0.5, seed=3)
+    assert find_fracture(trials_of(rec)[0]) is None
+    with pytest.raises(ValueError, match='no fracture found'):
+        fit_three_phase(trials_of(rec))

@@ -1,0 +1,109 @@
+# Copyright 2026 tissue_force_ros maintainers
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
+"""
+Locate the fracture point of one insertion from its force over depth (paper 000, sec. 4.2).
+
+The inserting part of a trial is split at the sample that best separates a rising
+deformation curve (cubic in depth, through the origin) from a straight cutting line: the
+split minimises the total squared error of the two fits. This finds the fracture whether the
+force drops at fracture (G below the deformation force), jumps up (G above it) or only kinks.
+"""
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass
+class FracturePoint:
+    """Fracture of one trial: index into the trial arrays, depth (m), speed (m/s), force (N)."""
+
+    index: int
+    x: float
+    v: float
+    force: float       # cutting line at x_f: estimate of G(v) (times the trial's scale)
+    slope: float       # N/m, cutting slope a(v) (times the trial's scale)
+    n_cut: int         # samples in the cutting fit
+
+
+def inserting_samples(trial):
+    """Return the indices of the first insertion stroke in contact: x > 0, v > 0, until a hold."""
+    x, v = trial.x, trial.v
+    idx = np.flatnonzero(x > 0)
+    if idx.size == 0:
+        return idx
+    start = idx[0]
+    stop = start
+    n = x.size
+    vmax = np.max(v[idx]) if idx.size else 0.0
+    while stop < n and v[stop] > 0.05 * vmax and x[stop] > 0:
+        stop += 1
+    return np.arange(start, stop)
+
+
+def _cubic_sse(x, f):
+    a = np.column_stack([x, x * x, x ** 3])
+    coef, *_ = np.linalg.lstsq(a, f, rcond=None)
+    r = f - a @ coef
+    return float(r @ r)
+
+
+def _line(x, f):
+    a = np.column_stack([np.ones_like(x), x])
+    coef, *_ = np.linalg.lstsq(a, f, rcond=None)
+    r = f - a @ coef
+    return coef, float(r @ r)
+
+
+def find_fracture(trial, min_samples=8):
+    """
+    Return the :class:`FracturePoint` of ``trial`` or None when no fracture is seen.
+
+    A fracture is reported only when the two-piece fit explains the inserting force clearly
+    better than one smooth cubic (a 20 % lower error), so a trial that never fractures
+    (too shallow) gives None.
+    """
+    idx = inserting_samples(trial)
+    if idx.size < 3 * min_samples:
+        return None
+    x = trial.x[idx]
+    f = trial.f[idx]
+    n = idx.size
+    best = (np.inf, None)
+    cand = np.unique(np.linspace(min_samples, n - min_samples, min(n - 2 * min_samples, 120))
+                     .astype(int))
+    for rounds in range(2):
+        for j in cand:
+            right = slice(j, n)
+            keep = f[right] > 0.05 * max(f[j], 1e-12)
+            if keep.sum() < min_samples // 2:
+                keep = np.ones(n - j, dtype=bool)
+            _, sse_r = _line(x[right][keep], f[right][keep])
+            sse = _cubic_sse(x[:j], f[:j]) + sse_r
+            if sse < best[0]:
+                best = (sse, j)
+        j0 = best[1]
+        step = max(1, int(np.ceil((n - 2 * min_samples) / 120)))
+        cand = np.arange(max(min_samples, j0 - step), min(n - min_samples, j0 + step + 1))
+    j = best[1]
+    if best[0] > 0.8 * _cubic_sse(x, f):
+        return None
+    right = slice(j, n)
+    keep = f[right] > 0.05 * max(f[j], 1e-12)
+    xs, fs = x[right][keep], f[right][keep]
+    (c0, c1), _ = _line(xs, fs)
+    i = int(idx[j])
+    return FracturePoint(i, float(trial.x[i]), float(trial.v[i]), float(c0 + c1 * trial.x[i]),
+                         float(c1), int(keep.sum()))

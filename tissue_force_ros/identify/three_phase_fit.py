@@ -1,0 +1,388 @@
+# Copyright 2026 tissue_force_ros maintainers
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
+"""
+Fit the three-phase model to recorded insertions: staged like paper 000, then jointly.
+
+Stages: (1) fracture point per trial (:mod:`.fracture`); (2) deformation ``a1..a3, K1,
+tau_s`` from the pre-fracture parts of all trials (linear least squares for each ``tau_s``,
+then a 1-D search); (3) ``X_f(v)`` and ``G(v)`` regressions across speeds, (4) the cutting
+slope ``a(v)`` per trial and across speeds, with polynomial degrees limited by the number of
+distinct speeds (coefficients the data cannot pin down are held at their prior and flagged);
+(5) a joint ``scipy.optimize.least_squares`` refinement (bounds, robust soft-L1 loss, sparse
+finite-difference Jacobian) of the free model parameters and per-trial specimen scales
+(force scale ``s_k`` and fracture-depth scale ``r_k``, geometric means fixed to 1), so specimen
+variability is neither averaged into bias nor mistaken for missing physics.
+"""
+
+from dataclasses import dataclass, field
+import math
+
+import numpy as np
+from scipy.optimize import least_squares, minimize_scalar
+from scipy.sparse import lil_matrix
+
+from .fracture import find_fracture
+from ..model import phases as ph
+from ..model.effects import Effects
+from ..model.three_phase import ThreePhaseModel, ThreePhaseParams
+
+# free-parameter names in vector order: name, kernel-params accessor
+COEFF_GROUPS = (('fs_coeffs', 3), ('K1', 1), ('tau_s', 1), ('xf_coeffs', 3), ('ff_coeffs', 3),
+                ('cut_slope_coeffs', 5))
+
+
+def param_names():
+    """Return the flat parameter names, e.g. ``fs_coeffs[0]``, ``K1``."""
+    out = []
+    for name, n in COEFF_GROUPS:
+        out.extend([name] if n == 1 else [f'{name}[{i}]' for i in range(n)])
+    return out
+
+
+def _flat(p):
+    return np.array(p.fs_coeffs + [p.K1, p.tau_s] + p.xf_coeffs + p.ff_coeffs
+                    + p.cut_slope_coeffs)
+
+
+def _unflat(vec, template):
+    v = list(map(float, vec))
+    return ThreePhaseParams(v[0:3], v[3], v[4], v[5:8], v[8:11], v[11:16],
+                            template.f_floor, template.delta_back)
+
+
+@dataclass
+class TrialFit:
+    """Per-trial outcome: fracture found, specimen scales, NRMSD by phase (SPEC section 6)."""
+
+    bag: str
+    index: int
+    speed: float                # m/s, insertion speed at fracture (or max)
+    fracture: object            # FracturePoint or None
+    stiffness_scale: float = 1.0
+    fracture_scale: float = 1.0
+    nrmsd: dict = field(default_factory=dict)   # 'deformation', 'cutting', 'overall'
+    n_samples: int = 0
+
+
+@dataclass
+class ThreePhaseFit:
+    """
+    Result of :func:`fit_three_phase`.
+
+    Attributes
+    ----------
+    params : fitted ThreePhaseParams (SI)
+    free : names of the parameters estimated from the data
+    held : {name: reason} parameters held at their prior, in words
+    stderr : {name: standard error} from the Jacobian, ``covar = pinv(J^T J) * redchi``
+    correl : {(name_i, name_j): correlation} for |C| >= 0.1
+    trials : list of TrialFit
+    nrmsd : overall NRMSD over all samples
+    noise_n : estimated force noise, N (from free space)
+    success, message, nfev, cost
+
+    """
+
+    params: ThreePhaseParams
+    effects: Effects
+    free: list
+    held: dict
+    stderr: dict
+    correl: dict
+    trials: list
+    nrmsd: float
+    noise_n: float
+    success: bool
+    message: str
+    nfev: int
+    cost: float
+    ndata: int
+    bic: float = float('nan')
+
+    def predict(self, trials):
+        """Return the model force of each trial (per-trial scales applied when known)."""
+        scales = {(tf.bag, tf.index): (tf.stiffness_scale, tf.fracture_scale)
+                  for tf in self.trials}
+        out = []
+        for tr in trials:
+            s, r = scales.get((tr.bag, tr.index), (1.0, 1.0))
+            out.append(_simulate(self.params.scaled(s, r), self.effects, tr))
+        return out
+
+
+def _simulate(params, effects, trial):
+    sim = ThreePhaseModel(params, effects, check=False).simulate(trial.t, trial.x, trial.v)
+    return sim
+
+
+def noise_level(trials):
+    """Estimate the force noise (N) from the free-space samples (x < 0) of all trials."""
+    parts = []
+    for tr in trials:
+        m = tr.x < -1e-4
+        if m.sum() > 10:
+            f = tr.f[m]
+            parts.append(np.diff(f) / math.sqrt(2.0))   # differences remove slow bias
+    if not parts:
+        return float('nan')
+    d = np.concatenate(parts)
+    return float(1.4826 * np.median(np.abs(d - np.median(d))))
+
+
+def nrmsd(measured, model):
+    """RMSD / (max - min of the measured force) over the samples given (SPEC section 6)."""
+    measured = np.asarray(measured)
+    if measured.size == 0:
+        return float('nan')
+    span = float(np.ptp(measured))
+    rmsd = float(np.sqrt(np.mean((measured - model) ** 2)))
+    return rmsd / span if span > 0 else float('inf')
+
+
+def _polyfit(v, y, degree, prior):
+    """Fit y(v) with a polynomial of ``degree`` (coeffs low to high); pad with the prior."""
+    out = list(prior)
+    v = np.asarray(v, dtype=float)
+    y = np.asarray(y, dtype=float)
+    if degree < 0 or v.size == 0:
+        return out
+    rest = sum(prior[k] * v ** k for k in range(degree + 1, len(prior)))
+    vref = float(np.max(np.abs(v))) or 1.0       # fit in v/vref: SI powers of v span 1e-12
+    a = np.column_stack([(v / vref) ** k for k in range(degree + 1)])
+    coef, *_ = np.linalg.lstsq(a, y - rest, rcond=None)
+    out[:degree + 1] = [float(c) / vref ** k for k, c in enumerate(coef)]
+    return out
+
+
+def _deformation_stage(trials, fracs, prior):
+    """Fit a1..a3, K1, tau_s on pre-fracture samples; return (params, scales)."""
+    rows = []
+    for tr, fp in zip(trials, fracs):
+        stop = fp.index if fp else tr.x.size
+        m = np.zeros(tr.x.size, dtype=bool)
+        m[:stop] = tr.x[:stop] > 0
+        if fp:   # keep clear of the fracture sample, which is located to a few samples
+            m &= tr.x < 0.97 * fp.x
+        rows.append(m)
+
+    def design(tau):
+        cols, ys = [], []
+        unit = ThreePhaseParams([0.0, 0.0, 0.0], 1.0, tau, [1e9, 0, 0], [0, 0, 0],
+                                [0] * 5, 0.0, 1e-3)
+        for tr, m in zip(trials, rows):
+            if not m.any():
+                continue
+            fd = ThreePhaseModel(unit, check=False).simulate(tr.t, tr.x, tr.v).tissue_force
+            x = tr.x[m]
+            cols.append(np.column_stack([x, x * x, x ** 3, fd[m]]))
+            ys.append(tr.f[m])
+        return np.vstack(cols), np.concatenate(ys)
+
+    def sse(log_tau):
+        a, y = design(math.exp(log_tau))
+        coef, *_ = np.linalg.lstsq(a, y, rcond=None)
+        r = y - a @ coef
+        return float(r @ r)
+
+    grid = np.linspace(math.log(1e-3), math.log(5.0), 15)
+    vals = [sse(g) for g in grid]
+    i = int(np.argmin(vals))
+    lo, hi = grid[max(0, i - 1)], grid[min(len(grid) - 1, i + 1)]
+    res = minimize_scalar(sse, bounds=(lo, hi), method='bounded', options={'xatol': 1e-3})
+    tau = math.exp(res.x)
+    a, y = design(tau)
+    coef, *_ = np.linalg.lstsq(a, y, rcond=None)
+    p = ThreePhaseParams(list(coef[:3]), max(coef[3], 0.0), tau, prior.xf_coeffs,
+                         prior.ff_coeffs, prior.cut_slope_coeffs, prior.f_floor,
+                         prior.delta_back)
+    return p, rows
+
+
+def fit_three_phase(trials, prior=None, effects=None, fit_effects=(), progress=None,
+                    max_nfev=60):
+    """
+    Fit the three-phase model (and optionally effect parameters) to ``trials``.
+
+    :param trials: objects with ``t, x, v, f`` arrays (SI) and ``bag``, ``index``
+    :param prior: ThreePhaseParams used for starting values and for coefficients the data
+        cannot identify (default: speed-independent X_f, G and a(v))
+    :param effects: Effects held in the model (their parameters fitted if in ``fit_effects``)
+    :param fit_effects: names of effects whose parameters are fitted jointly
+    :param progress: callable(stage: str) for progress reporting
+    :raises ValueError: with the reason when the data cannot be fitted
+    """
+    say = progress or (lambda msg: None)
+    trials = list(trials)
+    if not trials:
+        raise ValueError('no trials to fit: no insertion found in the bags')
+    effects = effects.copy() if effects is not None else Effects()
+    prior = prior or ThreePhaseParams([0, 0, 0], 0.0, 0.02, [0.01, 0, 0], [1.0, 0, 0],
+                                      [0] * 5, 0.0, 1e-3)
+    for tr in trials:
+        if not np.any(tr.x > 0):
+            raise ValueError(f'{tr.bag} insertion {tr.index}: no contact found (depth never > 0)')
+    say('fracture points')
+    fracs = [find_fracture(tr) for tr in trials]
+    found = [fp for fp in fracs if fp is not None]
+    held = {}
+    speeds = np.array([fp.v for fp in found])
+    n_speeds = len(np.unique(np.round(speeds / max(speeds.max(), 1e-12), 2))) if found else 0
+    say('deformation stage')
+    p, _ = _deformation_stage(trials, fracs, prior)
+    if not found:
+        raise ValueError('no fracture found in any trial: insert deeper than the fracture '
+                         'depth, or fit only the deformation phase')
+    deg2 = min(2, n_speeds - 1)
+    deg4 = min(4, n_speeds - 1)
+    xf = _polyfit(speeds, [fp.x for fp in found], deg2, prior.xf_coeffs)
+    ff = _polyfit(speeds, [fp.force for fp in found], deg2, prior.ff_coeffs)
+    cut = _polyfit(speeds, [fp.slope for fp in found], deg4, prior.cut_slope_coeffs)
+    if deg2 < 2:
+        why = (f'only {n_speeds} distinct insertion speed(s): record at three or more speeds to '
+               'identify the speed dependence')
+        for name in ('xf_coeffs', 'ff_coeffs'):
+            for k in range(deg2 + 1, 3):
+                held[f'{name}[{k}]'] = why
+    for k in range(deg4 + 1, 5):
+        held[f'cut_slope_coeffs[{k}]'] = (f'{n_speeds} distinct speed(s) support a degree-'
+                                          f'{deg4} a(v)')
+    p = ThreePhaseParams(p.fs_coeffs, p.K1, p.tau_s, xf, ff, cut, prior.f_floor,
+                         prior.delta_back)
+    # --- joint refinement --------------------------------------------------------------
+    say('joint refinement')
+    names = param_names()
+    base = _flat(p)
+    free_idx = [i for i, n in enumerate(names) if n not in held]
+    n_tr = len(trials)
+    eff_keys = []
+    for name in fit_effects:
+        for spec in Effects().add(name)[name]:
+            eff_keys.append((name, spec))
+    eff0 = np.array([effects[n][k] for n, k in eff_keys]) if eff_keys else np.zeros(0)
+    from ..model.effects import SPECS
+    eff_bounds = [(next(q for q in SPECS[n].params if q.name == k).lower,
+                   next(q for q in SPECS[n].params if q.name == k).upper) for n, k in eff_keys]
+    scale_sd = 1.0
+
+    def unpack(theta):
+        vec = base.copy()
+        vec[free_idx] = theta[:len(free_idx)]
+        q = _unflat(vec, p)
+        q.tau_s = abs(q.tau_s) + 1e-6
+        off = len(free_idx)
+        z = theta[off:off + n_tr]
+        w = theta[off + n_tr:off + 2 * n_tr]
+        e = theta[off + 2 * n_tr:]
+        eff = effects.copy()
+        for (n, k), val in zip(eff_keys, e):
+            eff.add(n, **{k: val})
+        return q, np.exp(z), np.exp(w), eff
+
+    lens = [tr.t.size for tr in trials]
+    starts = np.concatenate([[0], np.cumsum(lens)])
+    sigma = noise_level(trials)
+    if not math.isfinite(sigma) or sigma <= 0:
+        sigma = 1e-3 * max(float(np.ptp(np.concatenate([tr.f for tr in trials]))), 1e-9)
+
+    n_data = int(starts[-1])
+    anchor = 10.0 * math.sqrt(n_data)   # weight pinning the geometric means of the scales
+
+    def residuals(theta):
+        q, s, r, eff = unpack(theta)
+        out = np.empty(n_data + 2)
+        for k, tr in enumerate(trials):
+            sim = _simulate(q.scaled(s[k], r[k]), eff, tr)
+            out[starts[k]:starts[k + 1]] = (sim.force - tr.f) / sigma
+        off = len(free_idx)
+        out[n_data] = anchor * theta[off:off + n_tr].mean()
+        out[n_data + 1] = anchor * theta[off + n_tr:off + 2 * n_tr].mean()
+        return out
+
+    theta0 = np.concatenate([base[free_idx], np.zeros(2 * n_tr), eff0])
+    lower = np.full(theta0.size, -np.inf)
+    upper = np.full(theta0.size, np.inf)
+    for j, i in enumerate(free_idx):
+        if names[i] in ('K1',):
+            lower[j] = 0.0
+        if names[i] == 'tau_s':
+            lower[j], upper[j] = 1e-4, 100.0
+    lower[len(free_idx):len(free_idx) + 2 * n_tr] = -3 * scale_sd
+    upper[len(free_idx):len(free_idx) + 2 * n_tr] = 3 * scale_sd
+    for j, (lo, hi) in enumerate(eff_bounds):
+        lower[len(free_idx) + 2 * n_tr + j] = lo
+        upper[len(free_idx) + 2 * n_tr + j] = hi
+    theta0 = np.clip(theta0, lower, upper)
+    sparsity = lil_matrix((n_data + 2, theta0.size), dtype=int)
+    sparsity[n_data, len(free_idx):len(free_idx) + n_tr] = 1
+    sparsity[n_data + 1, len(free_idx) + n_tr:len(free_idx) + 2 * n_tr] = 1
+    sparsity[:, :len(free_idx)] = 1
+    for k in range(n_tr):
+        rows = slice(starts[k], starts[k + 1])
+        sparsity[rows, len(free_idx) + k] = 1
+        sparsity[rows, len(free_idx) + n_tr + k] = 1
+    sparsity[:, len(free_idx) + 2 * n_tr:] = 1
+    xs = np.abs(theta0) + 1e-3
+    res = least_squares(residuals, theta0, bounds=(lower, upper), loss='soft_l1', f_scale=3.0,
+                        jac_sparsity=sparsity, x_scale=xs, diff_step=1e-4, max_nfev=max_nfev,
+                        method='trf')
+    q, s, r, eff = unpack(res.x)
+    # --- statistics -------------------------------------------------------------------
+    say('uncertainty')
+    jac = res.jac.toarray() if hasattr(res.jac, 'toarray') else np.asarray(res.jac)
+    resid = residuals(res.x)[:n_data] * sigma
+    jac = jac[:n_data]
+    ndata = resid.size
+    nvary = theta0.size - 2   # two scale means are fixed
+    redchi = float(resid @ resid) / max(ndata - nvary, 1)
+    stderr, correl = {}, {}
+    try:
+        d = np.linalg.norm(jac, axis=0)
+        d[d == 0] = 1.0                       # columns scaled to unit norm before inverting
+        jn = jac / d
+        cov = np.linalg.pinv(jn.T @ jn, rcond=1e-12) / np.outer(d, d) * redchi / sigma ** 2
+        sd = np.sqrt(np.maximum(np.diag(cov), 0.0))
+        labels = [names[i] for i in free_idx]
+        labels += [f'stiffness_scale[{k}]' for k in range(n_tr)]
+        labels += [f'fracture_scale[{k}]' for k in range(n_tr)]
+        labels += [f'{n}.{k}' for n, k in eff_keys]
+        for j, lab in enumerate(labels):
+            if j < len(free_idx) or j >= len(free_idx) + 2 * n_tr:
+                stderr[lab] = float(sd[j])
+        for i in range(len(labels)):
+            for j in range(i + 1, len(labels)):
+                if sd[i] > 0 and sd[j] > 0:
+                    c = cov[i, j] / (sd[i] * sd[j])
+                    if abs(c) >= 0.1 and (i < len(free_idx) and j < len(free_idx)):
+                        correl[(labels[i], labels[j])] = float(c)
+    except np.linalg.LinAlgError:  # pragma: no cover
+        pass
+    all_f = np.concatenate([tr.f for tr in trials])
+    model_f = resid + all_f
+    tfits = []
+    for k, tr in enumerate(trials):
+        fk = model_f[starts[k]:starts[k + 1]]
+        sim_phase = _simulate(q.scaled(s[k], r[k]), eff, tr).phase
+        pre = sim_phase == ph.DEFORMATION
+        post = np.isin(sim_phase, (ph.CUTTING, ph.BEHIND_FRONT))
+        fp = fracs[k]
+        tfits.append(TrialFit(tr.bag, tr.index, fp.v if fp else float(np.max(tr.v)), fp,
+                              float(s[k]), float(r[k]),
+                              {'deformation': nrmsd(tr.f[pre], fk[pre]),
+                               'cutting': nrmsd(tr.f[post], fk[post]),
+                               'overall': nrmsd(tr.f, fk)}, tr.t.size))
+    bic = ndata * math.log(max(float(resid @ resid) / ndata, 1e-300)) + nvary * math.log(ndata)
+    return ThreePhaseFit(q, eff, [names[i] for i in free_idx], held, stderr, correl, tfits,
+                         nrmsd(all_f, model_f), sigma, bool(res.success), str(res.message),
+                         int(res.nfev), float(res.cost), ndata, bic)
