@@ -44,6 +44,7 @@ setup(
     entry_points={
         'console_scripts': [
             'tissue-force = tissue_force_ros.cli.main:main',
+            'force_node = tissue_force_ros.nodes.force_node:main',
         ],
     },
 )

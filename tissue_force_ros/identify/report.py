@@ -1,0 +1,126 @@
+# Copyright 2026 tissue_force_ros maintainers
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
+"""
+Reports of a fit: text tables like paper 000 Tables 2 and 4, plots, an HTML page.
+
+``fit_report(fit)`` returns a string (lmfit style: statistics, variables with standard errors,
+held parameters in words, correlations, per-trial NRMSD); ``write_report(dir, fit, trials)``
+writes PNG plots of measured vs fitted force over depth and time per trial and an index.html.
+"""
+
+import html
+import os
+
+import numpy as np
+
+from ..model import phases as ph
+from .three_phase_fit import param_names
+
+
+def fit_report(fit):
+    """Return the text report of a :class:`ThreePhaseFit`."""
+    lines = ['[[Fit Statistics]]',
+             f'    method     = staged + least_squares (trf, soft_l1), nfev = {fit.nfev}',
+             f'    ndata      = {fit.ndata}, noise = {fit.noise_n:.4g} N (free space)',
+             f'    NRMSD      = {fit.nrmsd:.4%} over all samples, BIC = {fit.bic:.6g}',
+             f'    success    = {fit.success} ({fit.message})',
+             '[[Variables]] (SI)']
+    vals = dict(zip(param_names(), _flat_values(fit.params)))
+    for name in param_names():
+        v = vals[name]
+        if name in fit.held:
+            lines.append(f'    {name:22s} = {v: .6g} (held at prior)')
+            continue
+        se = fit.stderr.get(name)
+        pct = f' ({abs(se / v):.2%})' if se is not None and v else ''
+        se_txt = f' +/- {se:.3g}{pct}' if se is not None else ''
+        lines.append(f'    {name:22s} = {v: .6g}{se_txt}')
+    if fit.held:
+        lines.append('[[Held at prior]]')
+        for name, why in fit.held.items():
+            lines.append(f'    {name}: {why}')
+    if fit.correl:
+        lines.append('[[Correlations]] (unreported correlations are < 0.100)')
+        for (a, b), c in sorted(fit.correl.items(), key=lambda kv: -abs(kv[1]))[:12]:
+            lines.append(f'    C({a}, {b}) = {c:+.3f}')
+    lines.append('[[Trials]] NRMSD per phase (cf. paper 000 Tables 2 and 4)')
+    lines.append(f'    {"bag":30s} {"#":>3s} {"v mm/s":>7s} {"x_f mm":>7s} {"s_k":>6s} '
+                 f'{"r_k":>6s} {"deform":>8s} {"cutting":>8s} {"overall":>8s}')
+    for tf in fit.trials:
+        xf = tf.fracture.x * 1e3 if tf.fracture else float('nan')
+        n = tf.nrmsd
+        lines.append(f'    {os.path.basename(str(tf.bag))[:30]:30s} {tf.index:3d} '
+                     f'{tf.speed * 1e3:7.3f} {xf:7.3f} {tf.stiffness_scale:6.3f} '
+                     f'{tf.fracture_scale:6.3f} {n["deformation"]:8.2%} {n["cutting"]:8.2%} '
+                     f'{n["overall"]:8.2%}')
+    return '\n'.join(lines)
+
+
+def _flat_values(p):
+    return p.fs_coeffs + [p.K1, p.tau_s] + p.xf_coeffs + p.ff_coeffs + p.cut_slope_coeffs
+
+
+def write_report(folder, fit, trials, title='three-phase identification'):
+    """Write plots per trial and index.html into ``folder``; return the HTML path."""
+    import matplotlib
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+    os.makedirs(folder, exist_ok=True)
+    sims = fit.predict(trials)
+    images = []
+    for k, (tr, sim) in enumerate(zip(trials, sims)):
+        fig, (a1, a2) = plt.subplots(1, 2, figsize=(11, 3.8))
+        a1.plot(tr.x * 1e3, tr.f, '.', ms=1.5, color='0.5', label='measured')
+        a1.plot(tr.x * 1e3, sim.force, color='C3', lw=1.2, label='fitted')
+        a1.set(xlabel='depth (mm)', ylabel='axial force (N)')
+        a2.plot(tr.t, tr.f, '.', ms=1.5, color='0.5')
+        a2.plot(tr.t, sim.force, color='C3', lw=1.2)
+        for code, color in ((ph.DEFORMATION, 'C0'), (ph.CUTTING, 'C1'), (ph.BEHIND_FRONT, 'C2')):
+            m = sim.phase == code
+            if m.any():
+                a2.axvspan(tr.t[m][0], tr.t[m][-1], color=color, alpha=0.12,
+                           label=ph.PHASE_NAMES[code])
+        a2.set(xlabel='time since bag start (s)', ylabel='axial force (N)')
+        a1.legend(fontsize=8)
+        a2.legend(fontsize=8)
+        fig.suptitle(f'{os.path.basename(str(tr.bag))} insertion {tr.index}: NRMSD '
+                     f'{fit.trials[k].nrmsd["overall"]:.2%}')
+        fig.tight_layout()
+        name = f'trial_{k:02d}.png'
+        fig.savefig(os.path.join(folder, name), dpi=100)
+        plt.close(fig)
+        images.append(name)
+    text = fit_report(fit)
+    page = ['<!doctype html><meta charset="utf-8"><title>' + html.escape(title) + '</title>',
+            f'<h1>{html.escape(title)}</h1><pre>{html.escape(text)}</pre>']
+    page += [f'<p><img src="{im}" style="max-width:100%"></p>' for im in images]
+    path = os.path.join(folder, 'index.html')
+    with open(path, 'w') as fh:
+        fh.write('\n'.join(page))
+    with open(os.path.join(folder, 'report.txt'), 'w') as fh:
+        fh.write(text + '\n')
+    return path
+
+
+def fit_extra(fit):
+    """Return the extra keys of the parameter file: fit statistics and uncertainties."""
+    return {
+        'fit': {'nrmsd': float(fit.nrmsd), 'noise_n': float(fit.noise_n),
+                'ndata': int(fit.ndata), 'bic': float(fit.bic),
+                'trial_nrmsd': [float(t.nrmsd['overall']) for t in fit.trials],
+                'held': sorted(fit.held) or ['none']},
+        'stderr': {name.replace('[', '_').replace(']', ''): float(v)
+                   for name, v in fit.stderr.items() if np.isfinite(v)},
+    }
