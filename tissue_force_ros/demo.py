@@ -91,6 +91,43 @@ def _plot_speeds(curves, path):
     plt.close(fig)
 
 
+DEMO_MOTION = """\
+# five speeds of paper 000, 20 mm deep, 1 s hold, at 500 Hz
+rate_hz: 500
+accel: 0.05
+approach: 0.002
+insertions:
+  - {speed: '70 mm/min', depth: '20 mm', hold: 1.0, pause: 0.5}
+  - {speed: '100 mm/min', depth: '20 mm', hold: 1.0, pause: 0.5}
+  - {speed: '150 mm/min', depth: '20 mm', hold: 1.0, pause: 0.5}
+  - {speed: '250 mm/min', depth: '20 mm', hold: 1.0, pause: 0.5}
+  - {speed: '500 mm/min', depth: '20 mm', hold: 1.0, pause: 0.5}
+"""
+
+
+def stage_bag_identify(out):
+    """Simulate a noisy recording into a bag, then identify the model from the bag."""
+    from .cli.main import main as cli
+    print('\n== 2. simulate -> bag: sheep_cof_2019 with 1 N noise and 3 % specimen variability')
+    motion = os.path.join(out, 'motion.yaml')
+    with open(motion, 'w') as fh:
+        fh.write(DEMO_MOTION)
+    bag = os.path.join(out, 'recording.mcap')
+    rc = cli(['simulate', '--params', 'sheep_cof_2019', '--motion', motion, '--out', bag,
+              '--noise', '1.0', '--stiffness-cv', '0.03', '--seed', '1'])
+    if rc:
+        return rc
+    try:
+        import tissue_force_ros.bag.trials  # noqa: F401
+    except ImportError:
+        print('   (identify from bags needs tissue_force_ros.bag.trials: not built yet)')
+        return 0
+    print('\n== 3. identify from the bag (three-phase, staged + joint fit)')
+    return cli(['identify', bag, '--model', 'three_phase',
+                '--out', os.path.join(out, 'fitted_params.yaml'),
+                '--report', os.path.join(out, 'identify_report')])
+
+
 def main(argv=None):
     """Run every stage that is built; return 0 on success."""
     parser = argparse.ArgumentParser(description=__doc__,
@@ -99,7 +136,7 @@ def main(argv=None):
     args = parser.parse_args(argv)
     os.makedirs(args.out, exist_ok=True)
     stage_core(args.out)
-    return 0
+    return stage_bag_identify(args.out)
 
 
 if __name__ == '__main__':
