@@ -1,0 +1,601 @@
+# Copyright 2026 tissue_force_ros maintainers
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
+"""
+From bags to insertion trials: the data contract between the bag layer and the fitters.
+
+For each bag, :func:`load_trials` picks the pose, twist and wrench topics, checks their time
+bases, interpolates the pose to the wrench stamps (the measurement time base), brings the force
+into the pose frame, finds the setup (entry point and insertion axis: given as options, from the
+``tissue_force_setup`` metadata record, or estimated), computes depth ``x``, velocity ``v`` and
+axial force ``f`` (SPEC section 1) and splits the recording into insertions.
+
+Conventions (SPEC section 1): ``x = (p - entry_point) . u``, ``v = dx/dt``, and the axial force
+``f = -(F_wrench . u)``: a WrenchStamped carries the force of the tissue on the tool, which is
+``-f u`` when the tissue resists insertion.
+"""
+
+from dataclasses import dataclass, field
+import os
+
+import numpy as np
+
+from .errors import BagError
+from .msgdefs import POSE_STAMPED, TWIST_STAMPED, WRENCH_STAMPED
+from .reader import read_bag
+
+#: SPEC section 5 default input topics
+DEFAULT_TOPICS = {'pose': '/tool/pose', 'twist': '/tool/twist', 'wrench': '/tool/wrench'}
+
+#: topics the package itself writes, never taken as inputs by type
+OUTPUT_TOPICS = frozenset({'/tissue_force/wrench'})
+
+_TYPES = {'pose': POSE_STAMPED, 'twist': TWIST_STAMPED, 'wrench': WRENCH_STAMPED}
+
+#: positions whose range exceeds this are taken for millimetres (m)
+MM_RANGE_M = 2.0
+#: 95th-percentile tip speeds above this are taken for millimetres (m/s)
+MM_SPEED_M_S = 2.0
+
+
+@dataclass
+class Trial:
+    """
+    One insertion: free space before contact, insert, hold, retract, free space after.
+
+    :ivar bag: path of the source bag
+    :ivar index: insertion index within the bag (0-based)
+    :ivar t: s, header stamps, measured from the first sample of the bag (not of the trial)
+    :ivar x: m, depth along the axis (SPEC section 1), at the force stamps
+    :ivar v: m/s, dx/dt (from the twist topic when present, else from the pose)
+    :ivar f: N, measured axial force (+ resisting insertion), at the force stamps
+    :ivar segments: ``[(label, i_start, i_stop)]``, labels ``'approach'``, ``'insert'``,
+        ``'hold'``, ``'retract'``; indices into this trial's arrays, ``i_stop`` exclusive
+    :ivar setup: ``{'source': 'metadata' | 'estimated' | 'options', 'frame', 'entry_point',
+        'axis', ...}`` plus ``estimated`` (fields that were estimated), ``topics``, ``t0_ns``
+        (epoch of ``t = 0``), ``force_threshold_n``, ``warnings``
+    """
+
+    bag: str
+    index: int
+    t: np.ndarray
+    x: np.ndarray
+    v: np.ndarray
+    f: np.ndarray
+    segments: list = field(default_factory=list)
+    setup: dict = field(default_factory=dict)
+
+    def summary(self):
+        """
+        Return the insertion's key figures (the ``insertions`` items of ``info --json``).
+
+        ``t_start``/``t_end`` bound the in-tissue part (``x > 0``), in s from the bag's first
+        sample; ``max_depth_m`` and ``peak_force_n`` are the maxima of ``x`` and ``f``.
+        """
+        inside = np.flatnonzero(self.x > 0)
+        if len(inside):
+            t_start, t_end = float(self.t[inside[0]]), float(self.t[inside[-1]])
+        else:
+            t_start, t_end = float(self.t[0]), float(self.t[-1])
+        return {'t_start': t_start, 't_end': t_end,
+                'max_depth_m': float(np.max(self.x)) if len(self.x) else 0.0,
+                'peak_force_n': float(np.max(self.f)) if len(self.f) else 0.0}
+
+
+# ---------------------------------------------------------------------------------------------
+# geometry helpers
+
+
+def quat_rotate(q, v):
+    """Rotate vectors ``v`` (n, 3) by unit quaternions ``q`` (n, 4, xyzw)."""
+    qv = q[:, :3]
+    w = q[:, 3:4]
+    t = 2.0 * np.cross(qv, v)
+    return v + w * t + np.cross(qv, t)
+
+
+def interp_quat(t, tq, q):
+    """Interpolate quaternions (normalised linear interpolation, shortest arc)."""
+    if len(tq) == 1:
+        return np.repeat(q[:1], len(t), axis=0)
+    i = np.clip(np.searchsorted(tq, t, side='right') - 1, 0, len(tq) - 2)
+    dt = tq[i + 1] - tq[i]
+    w = np.clip(np.divide(t - tq[i], dt, out=np.zeros_like(t), where=dt > 0), 0.0, 1.0)
+    q0, q1 = q[i], q[i + 1]
+    q1 = np.where((np.sum(q0 * q1, axis=1) < 0)[:, None], -q1, q1)
+    out = (1.0 - w)[:, None] * q0 + w[:, None] * q1
+    norm = np.linalg.norm(out, axis=1, keepdims=True)
+    return np.divide(out, norm, out=np.tile([0.0, 0.0, 0.0, 1.0], (len(t), 1)),
+                     where=norm > 0)
+
+
+def interp_rows(t, tp, values):
+    """Interpolate each column of ``values`` (m, k) from ``tp`` to ``t``."""
+    return np.column_stack([np.interp(t, tp, values[:, k]) for k in range(values.shape[1])])
+
+
+def parse_vector(text, what):
+    """Parse ``"x y z"`` (spaces or commas) into a float array of 3."""
+    if isinstance(text, str):
+        parts = text.replace(',', ' ').split()
+    else:
+        parts = list(text)
+    try:
+        vec = np.asarray([float(p) for p in parts], dtype=np.float64)
+    except (TypeError, ValueError):
+        raise ValueError(f'{what} must be three numbers, not {text!r}') from None
+    if vec.shape != (3,) or not np.all(np.isfinite(vec)):
+        raise ValueError(f'{what} must be three finite numbers, not {text!r}')
+    return vec
+
+
+def _unit(u, what):
+    n = float(np.linalg.norm(u))
+    if n == 0.0:
+        raise ValueError(f'{what} must not be the zero vector')
+    return u / n
+
+
+# ---------------------------------------------------------------------------------------------
+# force onset
+
+
+def noise_level(f, window=20):
+    """
+    Estimate the sensor noise (N, norm over components) from the quietest stretches of ``f``.
+
+    ``f`` (n, k) is cut into windows of ``window`` samples; each window's linear trend is
+    removed and the residual standard deviation taken; the noise is the 20th percentile over
+    windows, so slow ramps and contact events do not inflate it.
+    """
+    f = np.asarray(f, dtype=np.float64).reshape(len(f), -1)
+    n = (len(f) // window) * window
+    if n < window:
+        return float(np.linalg.norm(np.std(f, axis=0))) if len(f) > 1 else 0.0
+    seg = f[:n].reshape(-1, window, f.shape[1])
+    s = np.arange(window) - (window - 1) / 2.0
+    centred = seg - seg.mean(axis=1, keepdims=True)
+    slope = np.tensordot(s, centred, axes=(0, 1)) / np.sum(s * s)
+    resid = centred - s[None, :, None] * slope[:, None, :]
+    std = np.sqrt(np.sum(resid ** 2, axis=(1, 2)) / (window - 2))
+    return float(np.percentile(std, 20))
+
+
+def force_onset(t, f, sustain_s=0.05, min_samples=5):
+    """
+    Find the first sustained rise of the force magnitude above its noise.
+
+    The bias is the median force over the free-space start (refined once the onset is known),
+    the threshold ``max(6 noise, 1 % of the peak excursion)``; the rise must stay above the
+    threshold for ``sustain_s`` (at least ``min_samples`` samples); the onset is then walked
+    back to where the excursion last was below two noise levels.
+
+    :param t: (n,) s
+    :param f: (n, 3) force vectors
+    :return: (onset index or None, bias vector, threshold N, noise N)
+    """
+    n = len(f)
+    sigma = noise_level(f)
+    head = max(5, min(n // 10, 200))
+    bias = np.median(f[:head], axis=0)
+    onset = None
+    thr = 0.0
+    for _ in range(2):
+        mag = np.linalg.norm(f - bias, axis=1)
+        thr = max(6.0 * sigma, 0.01 * float(mag.max()), 1e-9)
+        above = mag > thr
+        dt = np.median(np.diff(t)) if n > 1 else 0.0
+        need = max(min_samples, int(np.ceil(sustain_s / dt)) if dt > 0 else min_samples)
+        onset = _first_run(above, need)
+        if onset is None:
+            return None, bias, thr, sigma
+        low = np.flatnonzero(mag[:onset + 1] < 2.0 * sigma)
+        onset = int(low[-1]) if len(low) else onset
+        if onset >= 5:
+            bias = np.median(f[:onset], axis=0)
+        else:
+            break
+    return onset, bias, thr, sigma
+
+
+def _first_run(mask, length):
+    """Return the first index of a run of ``length`` True values, or None."""
+    if len(mask) < length:
+        return None
+    c = np.concatenate([[0], np.cumsum(mask.astype(np.int64))])
+    full = np.flatnonzero(c[length:] - c[:-length] == length)
+    return int(full[0]) if len(full) else None
+
+
+# ---------------------------------------------------------------------------------------------
+# segmentation
+
+
+def _runs(labels):
+    """Return [(label, start, stop)] of consecutive equal labels."""
+    if len(labels) == 0:
+        return []
+    cut = np.flatnonzero(labels[1:] != labels[:-1]) + 1
+    starts = np.concatenate([[0], cut])
+    stops = np.concatenate([cut, [len(labels)]])
+    return [(str(labels[a]), int(a), int(b)) for a, b in zip(starts, stops)]
+
+
+def insertion_intervals(x, hi, lo):
+    """Return [(enter, exit)] index intervals where ``x`` rises above ``hi`` until below ``lo``."""
+    out = []
+    inside = False
+    above = np.flatnonzero(x > hi)
+    below = np.flatnonzero(x < lo)
+    pos = 0
+    n = len(x)
+    while pos < n:
+        if not inside:
+            k = np.searchsorted(above, pos)
+            if k >= len(above):
+                break
+            start = int(above[k])
+            inside = True
+            pos = start
+        else:
+            k = np.searchsorted(below, pos)
+            stop = int(below[k]) if k < len(below) else n
+            out.append((start, stop))
+            inside = False
+            pos = stop
+    return out
+
+
+def label_segments(t, x, v, min_s=0.1):
+    """
+    Label the samples of one trial and return ``[(label, i_start, i_stop)]``.
+
+    Before first contact (``x <= 0``): ``approach``; in contact: ``insert`` (``v`` above 5 % of
+    the trial's peak speed), ``retract`` (below minus that) or ``hold``; after the tool left
+    the tissue: ``retract``. Runs shorter than ``min_s`` join the run before them.
+    """
+    n = len(x)
+    if n == 0:
+        return []
+    labels = np.empty(n, dtype=object)
+    inside = np.flatnonzero(x > 0)
+    first = int(inside[0]) if len(inside) else n
+    last = int(inside[-1]) + 1 if len(inside) else n
+    vmax = float(np.max(np.abs(v[first:last]))) if last > first else 0.0
+    vthr = 0.05 * vmax
+    labels[:first] = 'approach'
+    mid = slice(first, last)
+    labels[mid] = np.where(v[mid] > vthr, 'insert', np.where(v[mid] < -vthr, 'retract', 'hold'))
+    labels[last:] = 'retract'
+    out = []
+    for lab, a, b in _runs(labels):
+        short = t[b - 1] - t[a] < min_s
+        if out and (out[-1][0] == lab or (short and out[-1][0] != 'approach')):
+            out[-1] = (out[-1][0], out[-1][1], b)
+        else:
+            out.append((lab, a, b))
+    # absorbing short runs can leave equal neighbours: join them
+    joined = []
+    for seg in out:
+        if joined and joined[-1][0] == seg[0]:
+            joined[-1] = (seg[0], joined[-1][1], seg[2])
+        else:
+            joined.append(seg)
+    return joined
+
+
+# ---------------------------------------------------------------------------------------------
+# topics
+
+
+def choose_topics(bag, topics=None):
+    """
+    Return ``{'pose': name, 'twist': name or None, 'wrench': name}`` for a bag.
+
+    Explicit names (``topics`` dict) win; else the SPEC defaults when present; else the only
+    topic of the type (the package's own output topics excepted). ``twist`` may be absent;
+    ``topics={'twist': None}`` ignores it.
+    """
+    topics = dict(topics or {})
+    out = {}
+    for role, type_name in _TYPES.items():
+        if role in topics:
+            name = topics[role]
+            if name is None:
+                if role != 'twist':
+                    raise BagError(f'the {role} topic is required', bag.path)
+                out[role] = None
+                continue
+            info = bag.topics.get(name)
+            if info is None:
+                raise BagError(f'{role} topic {name} not in the bag; it has: '
+                               f'{", ".join(sorted(bag.topics)) or "no topics"}', bag.path, name)
+            if info.type != type_name:
+                raise BagError(f'{role} topic {name} is {info.type}, expected {type_name}',
+                               bag.path, name)
+            out[role] = name
+            continue
+        default = DEFAULT_TOPICS[role]
+        if default in bag.topics and bag.topics[default].type == type_name:
+            out[role] = default
+            continue
+        cands = [n for n in bag.topics_of_type(type_name) if n not in OUTPUT_TOPICS]
+        if len(cands) == 1:
+            out[role] = cands[0]
+        elif not cands:
+            if role == 'twist':
+                out[role] = None
+            else:
+                raise BagError(f'no {type_name} topic for the {role} (default {default}); the '
+                               f'bag has: {", ".join(sorted(bag.topics)) or "no topics"}',
+                               bag.path)
+        else:
+            raise BagError(f'several {type_name} topics ({", ".join(cands)}): name the {role} '
+                           'topic', bag.path)
+    return out
+
+
+def _check_stamps(bag, topic):
+    d = bag[topic]
+    if len(d) == 0:
+        raise BagError('topic holds no messages', bag.path, topic)
+    st = d.stamp_ns
+    if len(st) > 1:
+        back = np.flatnonzero(np.diff(st) < 0)
+        if len(back):
+            i = int(back[0]) + 1
+            raise BagError(f'header stamps go backwards at message {i} '
+                           f'({st[i - 1] * 1e-9:.9f} s then {st[i] * 1e-9:.9f} s; '
+                           f'{len(back)} such steps): stamps must be non-decreasing',
+                           bag.path, topic, int(d.offset[i]))
+        if st[-1] == st[0]:
+            raise BagError(f'all {len(st)} messages have the same header stamp: header.stamp '
+                           'is not set', bag.path, topic, int(d.offset[0]))
+    return d
+
+
+def _check_overlap(bag, a, b):
+    ra = (bag[a].stamp_ns[0], bag[a].stamp_ns[-1])
+    rb = (bag[b].stamp_ns[0], bag[b].stamp_ns[-1])
+    if ra[1] < rb[0] or rb[1] < ra[0]:
+        raise BagError(
+            f'header stamps of {a} ({ra[0] * 1e-9:.3f} to {ra[1] * 1e-9:.3f} s) and {b} '
+            f'({rb[0] * 1e-9:.3f} to {rb[1] * 1e-9:.3f} s) do not overlap: mixed time bases '
+            '(e.g. one topic stamped from 0, the other in epoch time)', bag.path, f'{a}, {b}')
+
+
+# ---------------------------------------------------------------------------------------------
+# setup
+
+
+def _setup_values(bag, options):
+    """Merge options and the metadata record; return (values, source of each)."""
+    values, origin = {}, {}
+    meta = bag.setup or {}
+    for key in ('frame', 'entry_point', 'axis'):
+        if options and options.get(key) is not None:
+            values[key], origin[key] = options[key], 'options'
+        elif key in meta and str(meta[key]).strip():
+            values[key], origin[key] = meta[key], 'metadata'
+    for key in ('entry_point', 'axis'):
+        if key in values:
+            what = f'{key} ({origin[key]})'
+            try:
+                values[key] = parse_vector(values[key], what)
+                if key == 'axis':
+                    values[key] = _unit(values[key], what)
+            except ValueError as exc:
+                raise BagError(str(exc), bag.path) from None
+    return values, origin
+
+
+def _check_units(bag, topic, t, p, position_unit):
+    if position_unit == 'mm':
+        return p * 1e-3, ['positions of {} scaled from mm to m as asked'.format(topic)]
+    if position_unit not in (None, 'm'):
+        raise ValueError(f'position_unit must be m or mm, not {position_unit!r}')
+    span = float(np.max(np.ptp(p, axis=0))) if len(p) else 0.0
+    speed = 0.0
+    if len(p) > 2:
+        dt = np.diff(t)
+        ok = dt > 0
+        if ok.any():
+            speed = float(np.percentile(np.linalg.norm(np.diff(p, axis=0)[ok], axis=1)
+                                        / dt[ok], 95))
+    if position_unit is None and (span > MM_RANGE_M or speed > MM_SPEED_M_S):
+        raise BagError(
+            f'pose positions look like millimetres, not metres (range {span:.4g}, 95th '
+            f'percentile tip speed {speed:.4g} per s; more than {MM_RANGE_M} m or '
+            f'{MM_SPEED_M_S} m/s is implausible for an insertion): re-import with '
+            '--position-unit mm, or pass position_unit="mm"', bag.path, topic)
+    return p, []
+
+
+def _estimate_axis(p_w, f_w, onset, bias, thr, bag, topic):
+    centred = p_w - p_w.mean(axis=0)
+    if not np.any(np.ptp(p_w, axis=0) > 1e-9):
+        raise BagError('the tool does not move: the insertion axis cannot be estimated; give '
+                       'the axis (--axis) or write a tissue_force_setup record', bag.path, topic)
+    _, _, vt = np.linalg.svd(centred, full_matrices=False)
+    u = vt[0]
+    mag = np.linalg.norm(f_w - bias, axis=1)
+    if onset is not None:
+        w = np.clip(mag - thr, 0.0, None)
+        w[:onset] = 0.0
+        score = float(np.sum(w * ((p_w - p_w[onset]) @ u)))
+    else:
+        score = 0.0
+    if score == 0.0:
+        # no contact found: insertion goes in the direction of the first large move
+        d = p_w[np.argmax(np.abs(centred @ u))] - p_w[0]
+        score = float(d @ u)
+    return u if score >= 0 else -u
+
+
+# ---------------------------------------------------------------------------------------------
+# loading
+
+
+def _load_one(path, setup, topics, recover, position_unit):
+    head = read_bag(path, topics=[], recover=recover)
+    if head.message_count == 0:
+        raise BagError('the bag holds no messages', path)
+    names = choose_topics(head, topics)
+    wanted = [n for n in (names['pose'], names['twist'], names['wrench']) if n]
+    bag = read_bag(path, topics=wanted, recover=recover)
+    pose = _check_stamps(bag, names['pose'])
+    wrench = _check_stamps(bag, names['wrench'])
+    twist = _check_stamps(bag, names['twist']) if names['twist'] else None
+    _check_overlap(bag, names['pose'], names['wrench'])
+    if twist is not None:
+        _check_overlap(bag, names['twist'], names['wrench'])
+    used = [d for d in (pose, wrench, twist) if d is not None]
+    t0_ns = int(min(int(d.stamp_ns[0]) for d in used))
+    warnings = []
+
+    def rel(d):
+        return (d.stamp_ns - t0_ns).astype(np.float64) * 1e-9
+
+    tp, tw = rel(pose), rel(wrench)
+    keep = (tw >= tp[0]) & (tw <= tp[-1])
+    if keep.sum() < 2:
+        raise BagError('fewer than 2 wrench samples lie within the pose time range',
+                       path, names['wrench'])
+    if not keep.all():
+        warnings.append(f'{int((~keep).sum())} wrench samples outside the pose time range '
+                        'were left out')
+    tw = tw[keep]
+    fvec = wrench.force[keep]
+    pos, notes = _check_units(bag, names['pose'], tp, pose.position, position_unit)
+    warnings += notes
+    p_w = interp_rows(tw, tp, pos)
+    pose_frame = str(pose.frame_id[0]) if len(pose.frame_id) else ''
+    if len(set(pose.frame_id.tolist())) > 1:
+        raise BagError('pose frame_id changes within the topic', path, names['pose'])
+    wframes = wrench.frame_id[keep]
+    rotate = (wframes != pose_frame) & (wframes != '')
+    if rotate.any():
+        q = interp_quat(tw[rotate], tp, pose.orientation)
+        fvec = fvec.copy()
+        fvec[rotate] = quat_rotate(q, fvec[rotate])
+        warnings.append(f'wrench frame {str(wframes[rotate][0])!r} differs from the pose frame '
+                        f'{pose_frame!r}: forces rotated by the pose orientation')
+    values, origin = _setup_values(bag, setup)
+    frame = values.get('frame', pose_frame)
+    if frame and pose_frame and frame != pose_frame:
+        raise BagError(f'the setup is in frame {frame!r} but the pose in {pose_frame!r}',
+                       path, names['pose'])
+    onset, bias, thr, sigma = force_onset(tw, fvec)
+    estimated = []
+    if 'axis' in values:
+        u = values['axis']
+    else:
+        u = _estimate_axis(p_w, fvec, onset, bias, thr, bag, names['pose'])
+        estimated.append('axis')
+    if 'entry_point' in values:
+        entry = values['entry_point']
+    else:
+        if onset is None:
+            raise BagError('no force onset found (force never rises above its noise): the '
+                           'entry point cannot be estimated; give it (--entry) or write a '
+                           'tissue_force_setup record', path, names['wrench'])
+        entry = p_w[onset]
+        estimated.append('entry_point')
+    if 'options' in origin.values():
+        source = 'options'
+    elif 'metadata' in origin.values():
+        source = 'metadata'
+    else:
+        source = 'estimated'
+    x = (p_w - entry) @ u
+    f = -(fvec @ u)
+    if twist is not None:
+        tt = rel(twist)
+        lin = twist.linear
+        tframes = twist.frame_id
+        trot = (tframes != pose_frame) & (tframes != '')
+        if trot.any():
+            lin = lin.copy()
+            lin[trot] = quat_rotate(interp_quat(tt[trot], tp, pose.orientation), lin[trot])
+        if position_unit == 'mm':
+            lin = lin * 1e-3
+        v = interp_rows(tw, tt, lin) @ u
+    else:
+        xp = (pos - entry) @ u
+        if len(tp) > 1:
+            good = np.concatenate([[True], np.diff(tp) > 0])
+            vp = np.gradient(xp[good], tp[good]) if good.sum() > 1 else np.zeros(good.sum())
+            v = np.interp(tw, tp[good], vp)
+        else:
+            v = np.zeros_like(tw)
+    span = float(np.max(x) - np.min(x)) if len(x) else 0.0
+    hi = max(0.02 * max(float(np.max(x)), 0.0), 1e-4)
+    intervals = insertion_intervals(x, hi, hi / 2.0)
+    intervals = [(a, b) for a, b in intervals if float(np.max(x[a:b])) > 2.0 * hi or span == 0]
+    pushing = (x > hi) & (v > 0)
+    if pushing.any():
+        if np.median(f[pushing]) < -thr:
+            warnings.append('the axial force is negative while inserting: the wrench may carry '
+                            'the force of the tool on the tissue (SPEC section 1 wants the '
+                            'force of the tissue on the tool); re-import with --force-sign')
+    info = {'source': source, 'frame': frame, 'entry_point': [float(c) for c in entry],
+            'axis': [float(c) for c in u], 'estimated': estimated,
+            'topics': names, 't0_ns': t0_ns, 'force_threshold_n': float(thr),
+            'noise_n': float(sigma), 'position_unit': position_unit or 'm',
+            'warnings': warnings}
+    trials = []
+    n = len(tw)
+    cuts = [0]
+    for (a0, b0), (a1, b1) in zip(intervals[:-1], intervals[1:]):
+        cuts.append((b0 + a1) // 2)
+    cuts.append(n)
+    for k, (a, b) in enumerate(zip(cuts[:-1], cuts[1:])):
+        if not intervals:
+            break
+        sl = slice(a, b)
+        trials.append(Trial(bag=str(path), index=k, t=tw[sl].copy(), x=x[sl].copy(),
+                            v=v[sl].copy(), f=f[sl].copy(),
+                            segments=label_segments(tw[sl], x[sl], v[sl]),
+                            setup=dict(info)))
+    return trials, info
+
+
+def load_trials(paths, setup=None, topics=None, recover=False, position_unit=None):
+    """
+    Load the insertions of one or many bags.
+
+    :param paths: a bag (``.mcap`` file or rosbag2 folder) or a list of them
+    :param setup: ``{'entry_point': [x, y, z], 'axis': [ux, uy, uz], 'frame': ...}`` (m, any
+        subset) overriding the metadata record (``source`` becomes ``'options'``)
+    :param topics: ``{'pose': ..., 'twist': ..., 'wrench': ...}`` topic names (see
+        :func:`choose_topics`)
+    :param recover: read damaged bags in recover mode
+    :param position_unit: ``None`` (metres expected; millimetres are detected and refused),
+        ``'m'`` or ``'mm'`` (scale positions and twist by 1e-3)
+    :return: list of :class:`Trial`, in bag order then insertion order (empty when a bag shows
+        no insertion)
+    :raises BagError: unreadable bag, missing topics, bad stamps, mixed time bases, mm poses
+    """
+    if isinstance(paths, (str, bytes, os.PathLike)):
+        paths = [paths]
+    out = []
+    for p in paths:
+        trials, _ = _load_one(os.fspath(p), setup, topics, recover, position_unit)
+        out.extend(trials)
+    return out
+
+
+def analyse_bag(path, setup=None, topics=None, recover=False, position_unit=None):
+    """Return (trials, setup info) of one bag; the setup info is there even without trials."""
+    return _load_one(os.fspath(path), setup, topics, recover, position_unit)
