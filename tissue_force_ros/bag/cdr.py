@@ -33,6 +33,8 @@ Messages are therefore grouped by (encapsulation, frame_id length) and each grou
 decoded in one go through a numpy structured dtype.
 """
 
+from functools import lru_cache
+
 import numpy as np
 
 from .msgdefs import POSE_STAMPED, TWIST_STAMPED, WRENCH_STAMPED
@@ -66,6 +68,7 @@ def payload_size(type_name, frame_len, alignment=8):
     return 4 + _align(12 + frame_len + 1, alignment) + 8 * k
 
 
+@lru_cache(maxsize=512)
 def message_dtype(type_name, frame_len, order='<', alignment=8, record=False):
     """
     Return the structured dtype of one payload (``record=False``) or one MCAP message record.

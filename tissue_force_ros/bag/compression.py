@@ -59,6 +59,9 @@ class Decompressor:
             if self._zstd is None:
                 self._zstd = zstandard.ZstdDecompressor()
             try:
+                declared = zstandard.frame_content_size(data)
+                if declared >= 0 and declared != size:
+                    raise ValueError(f'frame holds {declared} bytes, the chunk says {size}')
                 out = self._zstd.decompress(data, max_output_size=size)
             except Exception as exc:  # noqa: B902 - any codec failure means a damaged chunk
                 raise ValueError(f'zstd: {exc}') from None

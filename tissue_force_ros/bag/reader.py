@@ -47,6 +47,9 @@ from .writer import SETUP_RECORD
 #: types decoded vectorised
 GEOMETRY_TYPES = frozenset(cdr.LAYOUTS)
 
+#: pieces with fewer messages are decoded together (numpy's per-call overhead dominates)
+_BATCH_MESSAGES = 2048
+
 _SUMMARY_OPS = frozenset((fmt.SCHEMA, fmt.CHANNEL, fmt.STATISTICS, fmt.CHUNK_INDEX,
                           fmt.ATTACHMENT_INDEX, fmt.METADATA_INDEX, fmt.SUMMARY_OFFSET))
 
@@ -279,7 +282,12 @@ class _File:
         self.stats = None
         self.profile = None
         self.library = None
-        self.pieces = {}     # channel id -> [(buf, offsets, location)]
+        self.parts = {}      # topic -> decoded parts
+        self.stash = {}      # channel id -> [(buf, offsets, location)] of not yet known channels
+        self.select = None
+        self.factory = None
+        self._selected = {}
+        self._batch = {}
         self.t_range = None
         self.chunked = False
         self._decompress = Decompressor()
@@ -295,7 +303,7 @@ class _File:
 
     def close(self):
         self.arr = None
-        self.pieces = {}
+        self.stash = {}
         self.mv.release()
         try:
             self.mm.close()
@@ -463,8 +471,90 @@ class _File:
         return {c: np.asarray(v, dtype=np.int64) for c, v in offs.items()}
 
     def _keep(self, cid, buf, offs, location):
+        """Count messages; decode them now when their channel is known and chosen."""
         self.counts[cid] = self.counts.get(cid, 0) + len(offs)
-        self.pieces.setdefault(cid, []).append((buf, offs, location))
+        if cid not in self.channels:
+            self.stash.setdefault(cid, []).append((buf, offs, location))
+            return
+        chosen = self._selected.get(cid)
+        if chosen is None:
+            chosen = self._selected[cid] = bool(self.select(self.channels[cid], self.schemas))
+        if not chosen:
+            return
+        loc = offs if location is None else np.full(len(offs), location, np.int64)
+        if len(offs) >= _BATCH_MESSAGES and cid not in self._batch:
+            self._decode_piece(cid, buf, offs, loc)
+            return
+        # small pieces (small chunks): decode many at once, the per-call overhead dominates
+        batch = self._batch.setdefault(cid, [])
+        batch.append((buf, offs, loc))
+        if sum(len(b[1]) for b in batch) >= _BATCH_MESSAGES:
+            self._flush_batch(cid)
+
+    def _flush_batch(self, cid):
+        batch = self._batch.pop(cid, None)
+        if not batch:
+            return
+        if len(batch) == 1:
+            self._decode_piece(cid, *batch[0])
+            return
+        bufs, offs, base = [], [], 0
+        for buf, o, _ in batch:
+            lo = int(o[0])
+            hi = int(o[-1]) + 9 + int(_gather(buf, o[-1:] + 1, 8, '<u8')[0])
+            bufs.append(buf[lo:hi])
+            offs.append(o - lo + base)
+            base += hi - lo
+        self._decode_piece(cid, np.concatenate(bufs), np.concatenate(offs),
+                           np.concatenate([b[2] for b in batch]))
+
+    def finish(self):
+        """Decode messages whose channel record came after them; drop orphans."""
+        for cid in list(self._batch):
+            self._flush_batch(cid)
+        stash, self.stash = self.stash, {}
+        for cid, pieces in stash.items():
+            if cid not in self.channels:
+                n = self.counts.pop(cid)
+                self._fail(f'{n} messages of channel {cid} whose channel record was lost', None)
+                continue
+            self.counts[cid] -= sum(len(p[1]) for p in pieces)
+            for piece in pieces:
+                self._keep(cid, *piece)
+            self._flush_batch(cid)
+
+    def _decode_piece(self, cid, buf, offs, loc):
+        if len(offs) == 0:
+            return
+        ch = self.channels[cid]
+        schema = self.schemas.get(ch.schema_id)
+        type_name = normalize_type(schema.name) if schema else ''
+        parts = self.parts.setdefault(ch.topic, [])
+        if type_name in GEOMETRY_TYPES and ch.message_encoding == 'cdr':
+            out, frames, bad = _decode_geometry(type_name, buf, offs)
+            if bad.any():
+                i = int(np.flatnonzero(bad)[0])
+                where = int(loc[i])
+                reason = (f'{int(bad.sum())} {type_name} messages do not have the layout of '
+                          f'their type (first at record byte {int(offs[i])} of the chunk)')
+                if not self.recover:
+                    raise BagError(reason, self.path, ch.topic, where)
+                self.damage.append((self.path, where, f'{reason} (topic {ch.topic})'))
+                keep = ~bad
+                out = {k: v[keep] for k, v in out.items()}
+                loc = loc[keep]
+            fnames = np.asarray(frames, dtype=object) if frames else np.zeros(0, object)
+            parts.append(('geometry', type_name, out, fnames, loc))
+        else:
+            if self.factory is None:
+                from mcap_ros2.decoder import DecoderFactory
+                self.factory = DecoderFactory()
+            try:
+                out, msgs = _decode_generic(ch, schema, buf, offs, self.factory)
+            except _Damage as exc:
+                raise BagError(exc.reason, self.path, ch.topic,
+                               exc.offset if exc.offset is not None else int(loc[0])) from None
+            parts.append(('generic', type_name, out, msgs, loc))
 
     # -- strict, indexed -----------------------------------------------------------------------
 
@@ -505,6 +595,7 @@ class _File:
 
     def read_indexed(self, select):
         """Strict read through the summary; return False when a linear scan is needed."""
+        self.select = select
         try:
             end8 = self._header()
         except (fmt.Malformed, _Damage) as exc:
@@ -613,7 +704,11 @@ class _File:
 
     def scan(self, select):
         """Read every record in order; in recover mode resynchronise after damage."""
-        self.pieces = {}
+        self.select = select
+        self._selected = {}
+        self._batch = {}
+        self.parts = {}
+        self.stash = {}
         self.counts = {}
         self.metadata = {}
         self.t_range = None
@@ -680,14 +775,6 @@ class _File:
                 pos = self._resync(pos + 1, end)
         for cid, lst in loose.items():
             self._keep(cid, self.arr, np.asarray(lst, dtype=np.int64), None)
-        for cid in list(self.pieces):
-            if cid not in self.channels:
-                n = self.counts.pop(cid)
-                del self.pieces[cid]
-                self._fail(f'{n} messages of channel {cid} whose channel record was lost', None)
-        for cid in self.channels:
-            if not select(self.channels[cid], self.schemas):
-                self.pieces.pop(cid, None)
 
     def _record(self, op, a, b, pos):
         mm = self.mm
@@ -875,42 +962,6 @@ def _decode_generic(channel, schema, buf, offs, factory):
     return {'log_time': log, 'publish_time': pub, 'stamp_ns': stamp, 'frame_id': frames}, msgs
 
 
-def _decode_file(f, topics_out, factory):
-    """Decode the kept pieces of one file; return {topic: [parts]}."""
-    for cid, pieces in f.pieces.items():
-        ch = f.channels[cid]
-        schema = f.schemas.get(ch.schema_id)
-        type_name = normalize_type(schema.name) if schema else ''
-        parts = topics_out.setdefault(ch.topic, [])
-        for buf, offs, location in pieces:
-            if len(offs) == 0:
-                continue
-            loc = offs if location is None else np.full(len(offs), location, np.int64)
-            if type_name in GEOMETRY_TYPES and ch.message_encoding == 'cdr':
-                out, frames, bad = _decode_geometry(type_name, buf, offs)
-                if bad.any():
-                    i = int(np.flatnonzero(bad)[0])
-                    where = int(loc[i])
-                    reason = (f'{int(bad.sum())} {type_name} messages do not have the '
-                              'layout of their type (first at record byte '
-                              f'{int(offs[i])} of the chunk)')
-                    if not f.recover:
-                        raise BagError(reason, f.path, ch.topic, where)
-                    f.damage.append((f.path, where, f'{reason} (topic {ch.topic})'))
-                    keep = ~bad
-                    out = {k: v[keep] for k, v in out.items()}
-                    loc = loc[keep]
-                fnames = np.asarray(frames, dtype=object) if frames else np.zeros(0, object)
-                parts.append(('geometry', type_name, out, fnames, loc))
-            else:
-                try:
-                    out, msgs = _decode_generic(ch, schema, buf, offs, factory)
-                except _Damage as exc:
-                    raise BagError(exc.reason, f.path, ch.topic,
-                                   exc.offset if exc.offset is not None else location) from None
-                parts.append(('generic', type_name, out, msgs, loc))
-
-
 def _assemble(topic, parts):
     type_name = parts[0][1]
     if parts[0][0] == 'geometry':
@@ -970,7 +1021,6 @@ def read_bag(path, topics=None, recover=False):
                     and channel.message_encoding == 'cdr')
         return channel.topic in want
 
-    from mcap_ros2.decoder import DecoderFactory
     result = BagData(path)
     parts = {}
     starts, ends = [], []
@@ -979,8 +1029,9 @@ def read_bag(path, topics=None, recover=False):
         try:
             if recover or not f.read_indexed(select):
                 f.scan(select)
-            factory = DecoderFactory()
-            _decode_file(f, parts, factory)
+            f.finish()
+            for topic, p in f.parts.items():
+                parts.setdefault(topic, []).extend(p)
             result.files.append(str(file))
             if result.profile is None:
                 result.profile, result.library = f.profile, f.library
