@@ -257,42 +257,63 @@ def insertion_intervals(x, hi, lo):
     return out
 
 
-def label_segments(t, x, v, min_s=0.1):
+def contact_span(x, enter, leave):
     """
-    Label the samples of one trial and return ``[(label, i_start, i_stop)]``.
+    Widen a hysteresis interval ``[enter, leave)`` to the samples in contact.
 
-    Before first contact (``x <= 0``): ``approach``; in contact: ``insert`` (``v`` above 5 % of
-    the trial's peak speed), ``retract`` (below minus that) or ``hold``; after the tool left
-    the tissue: ``retract``. Runs shorter than ``min_s`` join the run before them.
+    Contact starts after the last sample with ``x <= 0`` before ``enter`` and ends at the first
+    sample with ``x <= 0`` after the deepest point (or at ``leave`` when the depth never comes
+    back to 0, e.g. a tool retracted exactly to the entry point).
     """
-    n = len(x)
+    before = np.flatnonzero(x[:enter + 1] <= 0)
+    start = int(before[-1]) + 1 if len(before) else 0
+    deepest = enter + int(np.argmax(x[enter:leave])) if leave > enter else enter
+    after = np.flatnonzero(x[deepest:] <= 0)
+    stop = deepest + int(after[0]) if len(after) else leave
+    return start, max(stop, start)
+
+
+def label_segments(t, v, start, stop, min_s=0.1):
+    """
+    Label one trial's samples and return ``[(label, i_start, i_stop)]`` (``i_stop`` exclusive).
+
+    Before contact (``[0, start)``): ``approach``; in contact: ``insert`` (``v`` above 5 % of
+    the peak contact speed), ``retract`` (below minus that) or ``hold``; after contact
+    (``[stop, n)``): ``retract`` (the tool leaving, then free space). Runs shorter than
+    ``min_s`` (s) take the label of the run before them (of the run after them when that is
+    the approach), so that speed noise does not cut a phase into pieces.
+    """
+    n = len(t)
     if n == 0:
         return []
     labels = np.empty(n, dtype=object)
-    inside = np.flatnonzero(x > 0)
-    first = int(inside[0]) if len(inside) else n
-    last = int(inside[-1]) + 1 if len(inside) else n
-    vmax = float(np.max(np.abs(v[first:last]))) if last > first else 0.0
+    labels[:start] = 'approach'
+    mid = slice(start, stop)
+    vmax = float(np.max(np.abs(v[mid]))) if stop > start else 0.0
     vthr = 0.05 * vmax
-    labels[:first] = 'approach'
-    mid = slice(first, last)
     labels[mid] = np.where(v[mid] > vthr, 'insert', np.where(v[mid] < -vthr, 'retract', 'hold'))
-    labels[last:] = 'retract'
-    out = []
-    for lab, a, b in _runs(labels):
-        short = t[b - 1] - t[a] < min_s
-        if out and (out[-1][0] == lab or (short and out[-1][0] != 'approach')):
-            out[-1] = (out[-1][0], out[-1][1], b)
-        else:
-            out.append((lab, a, b))
-    # absorbing short runs can leave equal neighbours: join them
-    joined = []
-    for seg in out:
-        if joined and joined[-1][0] == seg[0]:
-            joined[-1] = (seg[0], joined[-1][1], seg[2])
-        else:
-            joined.append(seg)
-    return joined
+    labels[stop:] = 'retract'
+    runs = [list(r) for r in _runs(labels)]
+    changed = True
+    while changed and len(runs) > 1:
+        changed = False
+        for k, (lab, a, b) in enumerate(runs):
+            if lab == 'approach' or t[b - 1] - t[a] >= min_s:
+                continue
+            prev = runs[k - 1][0] if k > 0 else 'approach'
+            new = prev if prev != 'approach' else (runs[k + 1][0] if k + 1 < len(runs)
+                                                   else lab)
+            if new != lab:
+                runs[k][0] = new
+                changed = True
+        joined = []
+        for r in runs:
+            if joined and joined[-1][0] == r[0]:
+                joined[-1][2] = r[2]
+            else:
+                joined.append(r)
+        runs = joined
+    return [(lab, int(a), int(b)) for lab, a, b in runs]
 
 
 # ---------------------------------------------------------------------------------------------
@@ -564,9 +585,11 @@ def _load_one(path, setup, topics, recover, position_unit):
         if not intervals:
             break
         sl = slice(a, b)
+        enter, leave = intervals[k][0] - a, intervals[k][1] - a
+        start, stop = contact_span(x[sl], enter, leave)
         trials.append(Trial(bag=str(path), index=k, t=tw[sl].copy(), x=x[sl].copy(),
                             v=v[sl].copy(), f=f[sl].copy(),
-                            segments=label_segments(tw[sl], x[sl], v[sl]),
+                            segments=label_segments(tw[sl], v[sl], start, stop),
                             setup=dict(info)))
     return trials, info
 

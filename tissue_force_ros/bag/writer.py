@@ -326,22 +326,26 @@ class BagWriter:
         self._metadata_indexes.append((self._pos, len(rec), name))
         self._write(rec)
 
-    def write_setup(self, frame, entry_point, axis):
+    def write_setup(self, frame, entry_point=None, axis=None):
         """
         Write the ``tissue_force_setup`` record: frame, entry point (m) and insertion axis.
 
-        The axis is stored normalised to unit length.
+        The axis is stored normalised to unit length. A field given as ``None`` is left out
+        (readers then estimate it).
         """
-        entry = np.asarray(entry_point, dtype=np.float64).reshape(-1)
-        u = np.asarray(axis, dtype=np.float64).reshape(-1)
-        if entry.shape != (3,) or u.shape != (3,):
-            raise ValueError('entry_point and axis need three components each')
-        norm = float(np.linalg.norm(u))
-        if not np.all(np.isfinite(entry)) or not np.isfinite(norm) or norm == 0.0:
-            raise ValueError('entry_point must be finite and axis a finite non-zero vector')
-        self.write_metadata(SETUP_RECORD, {'frame': str(frame),
-                                           'entry_point': format_vector(entry),
-                                           'axis': format_vector(u / norm)})
+        record = {'frame': str(frame)}
+        if entry_point is not None:
+            entry = np.asarray(entry_point, dtype=np.float64).reshape(-1)
+            if entry.shape != (3,) or not np.all(np.isfinite(entry)):
+                raise ValueError('entry_point must be three finite numbers')
+            record['entry_point'] = format_vector(entry)
+        if axis is not None:
+            u = np.asarray(axis, dtype=np.float64).reshape(-1)
+            norm = float(np.linalg.norm(u)) if u.shape == (3,) else 0.0
+            if not np.isfinite(norm) or norm == 0.0:
+                raise ValueError('axis must be a finite non-zero vector of three numbers')
+            record['axis'] = format_vector(u / norm)
+        self.write_metadata(SETUP_RECORD, record)
 
     # -- chunks --------------------------------------------------------------------------------
 
