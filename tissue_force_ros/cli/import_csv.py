@@ -1,0 +1,136 @@
+# Copyright 2026 tissue_force_ros maintainers
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
+"""``tissue-force import-csv``: lab rigs' CSV logs to MCAP bags (SPEC section 6)."""
+
+DESCRIPTION = """\
+Convert CSV logs of a force/torque sensor (and a stage or tracker) into MCAP bags
+(/tool/wrench WrenchStamped, /tool/pose PoseStamped at the force stamps), SI units.
+
+Defaults read the header names time,fx,fy,fz,tx,ty,tz,px,py,pz; ROS 1 `rostopic echo -p`
+headers (%time,field.Fx,...) match the same names. Positions logged in a separate CSV at
+another rate (--position-csv) are interpolated to the force stamps. A WrenchStamped carries
+the force of the tissue on the tool: use --force-sign tool-on-tissue when the sensor reads
+positive while pushing into the tissue. --axis and --entry (metres) become the
+tissue_force_setup record; without them `info` and the fitters estimate both.
+
+Several CSVs make one bag per CSV when --out is a folder (OUT/<csv stem>.mcap).
+
+Presets (explicit options still win):
+  stokes-needle     needle insertion rig (time us, N, N.mm, stage mm, fz + while inserting,
+                    pz = depth from 0: entry 0 0 0, axis 0 0 1)
+  riojas-electrode  cochlear-implant electrode rig (rostopic echo -p, ns, N, N.mm; the stage
+                    log <name>_smaract.csv beside <name>_force.csv, field0 = axis position mm)
+"""
+
+_OPTION_DEFAULTS = {
+    'time_col': 'time', 'time_unit': 's', 'force_cols': 'fx,fy,fz', 'force_unit': 'N',
+    'torque_cols': 'tx,ty,tz', 'torque_unit': 'N.m', 'position_cols': 'px,py,pz',
+    'position_unit': 'm',
+}
+
+
+def add_arguments(parser):
+    """Add the import-csv options to ``parser``."""
+    parser.add_argument('csv', nargs='+', metavar='CSV', help='force CSV file(s)')
+    parser.add_argument('--out', required=True,
+                        help='output .mcap file, or a folder (one bag per CSV)')
+    parser.add_argument('--preset', choices=['stokes-needle', 'riojas-electrode'],
+                        help='column names, units and sign of a known rig')
+    parser.add_argument('--time-col', help='time column (default: time)')
+    parser.add_argument('--time-unit', choices=['s', 'ms', 'us', 'ns'],
+                        help='unit of the time column (default: s)')
+    parser.add_argument('--force-cols', help='force columns FX,FY,FZ (default: fx,fy,fz)')
+    parser.add_argument('--force-unit', choices=['N', 'mN'], help='force unit (default: N)')
+    parser.add_argument('--torque-cols',
+                        help='torque columns TX,TY,TZ (default: tx,ty,tz; zeros if absent)')
+    parser.add_argument('--torque-unit', choices=['N.m', 'N.mm'],
+                        help='torque unit (default: N.m)')
+    parser.add_argument('--position-cols',
+                        help='position columns PX,PY,PZ, or one column of a 1-D stage '
+                             '(default: px,py,pz; no pose if absent)')
+    parser.add_argument('--position-unit', choices=['m', 'mm'],
+                        help='position unit (default: m)')
+    parser.add_argument('--position-axis', metavar='"UX UY UZ"',
+                        help='direction of a 1-D stage position in the pose frame '
+                             '(default: "0 0 1")')
+    parser.add_argument('--position-csv', action='append', metavar='FILE',
+                        help='positions logged in their own CSV (once per force CSV, in order)')
+    parser.add_argument('--position-time-col',
+                        help='time column of the position CSV (default: --time-col)')
+    parser.add_argument('--position-time-unit', choices=['s', 'ms', 'us', 'ns'],
+                        help='time unit of the position CSV (default: --time-unit)')
+    parser.add_argument('--force-sign', choices=['tissue-on-tool', 'tool-on-tissue'],
+                        help='what the CSV force is: the force of the tissue on the tool '
+                             '(written as is, default) or of the tool on the tissue (negated)')
+    parser.add_argument('--axis', metavar='"UX UY UZ"',
+                        help='insertion axis for the tissue_force_setup record')
+    parser.add_argument('--entry', metavar='"X Y Z"',
+                        help='entry point (m) for the tissue_force_setup record')
+    parser.add_argument('--no-setup', action='store_true',
+                        help='write no setup record, even when a preset has one')
+    parser.add_argument('--frame', default='tissue', help='frame_id of pose and wrench')
+    parser.add_argument('--compression', default='zstd', choices=['zstd', 'lz4', 'none'],
+                        help='MCAP chunk compression')
+    parser.add_argument('--delimiter', default=',', help='CSV field separator')
+
+
+def _options(args):
+    from tissue_force_ros.bag.csv_import import apply_preset, CsvOptions
+    given = {}
+    for name in ('time_col', 'time_unit', 'force_unit', 'torque_unit', 'position_unit',
+                 'position_time_col', 'position_time_unit', 'force_sign', 'axis', 'entry'):
+        value = getattr(args, name)
+        if value is not None:
+            given[name] = value
+    for name in ('force_cols', 'torque_cols', 'position_cols'):
+        value = getattr(args, name)
+        if value is not None:
+            given[name] = tuple(c.strip() for c in value.split(',') if c.strip())
+    if args.position_axis is not None:
+        given['position_axis'] = args.position_axis
+    options = CsvOptions(frame=args.frame, compression=args.compression,
+                         delimiter=args.delimiter, explicit=frozenset(given), **given)
+    options = apply_preset(options, args.preset)
+    if args.no_setup:
+        from dataclasses import replace
+        options = replace(options, axis=None, entry=None)
+    return options
+
+
+def run(args) -> int:
+    """Convert every CSV; print one line per bag written."""
+    from dataclasses import replace
+    from pathlib import Path
+
+    from tissue_force_ros.bag.csv_import import import_csv, output_paths
+
+    options = _options(args)
+    outs = output_paths(args.csv, args.out)
+    if args.position_csv and len(args.position_csv) != len(args.csv):
+        raise ValueError(f'--position-csv given {len(args.position_csv)} times for '
+                         f'{len(args.csv)} CSV files: give one per CSV, in order')
+    if len(outs) > 1 or outs[0].parent != Path(''):
+        outs[0].parent.mkdir(parents=True, exist_ok=True)
+    for k, (csv_path, out) in enumerate(zip(args.csv, outs)):
+        opts = options
+        if args.position_csv:
+            opts = replace(options, position_csv=args.position_csv[k])
+        info = import_csv(csv_path, out, opts)
+        topics = ', '.join(f'{t} ({v["count"]})' for t, v in info['topics'].items())
+        extra = f', {info["dropped_rows"]} rows with missing values left out' \
+            if info['dropped_rows'] else ''
+        print(f'{csv_path} -> {out}: {info["rows"]} rows, {info["duration_s"]:.3f} s, '
+              f'{topics}{extra}')
+    return 0
