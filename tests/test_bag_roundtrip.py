@@ -23,6 +23,7 @@ field must be exactly equal; the fast reader must also read what those libraries
 import io
 from pathlib import Path
 
+from hypothesis import given, HealthCheck, settings, strategies as st
 from mcap.reader import make_reader
 from mcap.stream_reader import StreamReader
 from mcap.writer import IndexType, Writer as McapWriter
@@ -398,3 +399,30 @@ def test_in_memory_round_trip_via_mcap_reader(tmp_path):
     path = _write(tmp_path / 'b.mcap', d)
     reader = make_reader(io.BytesIO(path.read_bytes()), decoder_factories=[DecoderFactory()])
     assert sum(1 for _ in reader.iter_decoded_messages(topics=['/tool/wrench'])) == 50
+
+
+FRAME_CHARS = st.characters(blacklist_characters='\x00', blacklist_categories=('Cs',))
+
+
+@settings(max_examples=40, deadline=None,
+          suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(frames=st.lists(st.text(alphabet=FRAME_CHARS, max_size=12), min_size=1, max_size=30),
+       values=st.lists(st.floats(allow_nan=True, allow_infinity=True, width=64),
+                       min_size=6, max_size=6),
+       sec=st.integers(0, 2**31 - 1), nanosec=st.integers(0, 999_999_999))
+def test_any_frame_ids_and_floats_survive(tmp_path, frames, values, sec, nanosec):
+    """Random frame_ids (any length, unicode) and floats (NaN, inf, -0.0) read back bit-exact."""
+    n = len(frames)
+    force = np.tile(np.array(values[:3]), (n, 1))
+    torque = np.tile(np.array(values[3:]), (n, 1))
+    t = sec * 10**9 + nanosec + np.arange(n, dtype=np.int64)
+    path = tmp_path / f'h{abs(hash((tuple(frames), sec))) % 10**9}.mcap'
+    with BagWriter(path, chunk_size=256) as bag:
+        bag.write_wrench('/w', t, force, torque, frames)
+    got = read_bag(path)['/w']
+    assert got.frame_id.tolist() == frames
+    assert np.array_equal(got.stamp_ns, t)
+    assert got.force.tobytes() == force.tobytes() and got.torque.tobytes() == torque.tobytes()
+    with AnyReader([path]) as reader:
+        msgs = [reader.deserialize(raw, c.msgtype) for c, _, raw in reader.messages()]
+    assert [m.header.frame_id for m in msgs] == frames
