@@ -53,6 +53,11 @@ def inserting_samples(trial):
     return np.arange(start, stop)
 
 
+def _cutting_samples(f, v, f0, v0):
+    """Select the cutting samples of one speed: above the floor, at >= 95 % of v at fracture."""
+    return (f > 0.05 * max(f0, 1e-12)) & (v >= 0.95 * v0)
+
+
 def _cubic_sse(x, f):
     a = np.column_stack([x, x * x, x ** 3])
     coef, *_ = np.linalg.lstsq(a, f, rcond=None)
@@ -80,6 +85,7 @@ def find_fracture(trial, min_samples=8):
         return None
     x = trial.x[idx]
     f = trial.f[idx]
+    v = trial.v[idx]
     n = idx.size
     best = (np.inf, None)
     cand = np.unique(np.linspace(min_samples, n - min_samples, min(n - 2 * min_samples, 120))
@@ -87,7 +93,7 @@ def find_fracture(trial, min_samples=8):
     for rounds in range(2):
         for j in cand:
             right = slice(j, n)
-            keep = f[right] > 0.05 * max(f[j], 1e-12)
+            keep = _cutting_samples(f[right], v[right], f[j], v[j])
             if keep.sum() < min_samples // 2:
                 keep = np.ones(n - j, dtype=bool)
             _, sse_r = _line(x[right][keep], f[right][keep])
@@ -101,7 +107,7 @@ def find_fracture(trial, min_samples=8):
     if best[0] > 0.8 * _cubic_sse(x, f):
         return None
     right = slice(j, n)
-    keep = f[right] > 0.05 * max(f[j], 1e-12)
+    keep = _cutting_samples(f[right], v[right], f[j], v[j])
     xs, fs = x[right][keep], f[right][keep]
     (c0, c1), _ = _line(xs, fs)
     i = int(idx[j])

@@ -31,7 +31,7 @@ import math
 
 import numpy as np
 from scipy.optimize import least_squares, minimize_scalar
-from scipy.sparse import lil_matrix
+from scipy.sparse import csr_matrix
 
 from .fracture import find_fracture
 from ..model import phases as ph
@@ -276,9 +276,13 @@ def fit_three_phase(trials, prior=None, effects=None, fit_effects=(), progress=N
                    next(q for q in SPECS[n].params if q.name == k).upper) for n, k in eff_keys]
     scale_sd = 1.0
 
+    # optimise dimensionless multipliers of the starting values: the SI coefficients span
+    # 1e-2 to 1e15, which would make the step-size tests of least_squares meaningless
+    unit = np.where(np.abs(base) > 0, np.abs(base), 1.0)[free_idx]
+
     def unpack(theta):
         vec = base.copy()
-        vec[free_idx] = theta[:len(free_idx)]
+        vec[free_idx] = theta[:len(free_idx)] * unit
         q = _unflat(vec, p)
         q.tau_s = abs(q.tau_s) + 1e-6
         off = len(free_idx)
@@ -299,44 +303,83 @@ def fit_three_phase(trials, prior=None, effects=None, fit_effects=(), progress=N
     n_data = int(starts[-1])
     anchor = 10.0 * math.sqrt(n_data)   # weight pinning the geometric means of the scales
 
+    def trial_residual(k, q, s_k, r_k, eff):
+        tr = trials[k]
+        return (_simulate(q.scaled(s_k, r_k), eff, tr).force - tr.f) / sigma
+
     def residuals(theta):
         q, s, r, eff = unpack(theta)
         out = np.empty(n_data + 2)
-        for k, tr in enumerate(trials):
-            sim = _simulate(q.scaled(s[k], r[k]), eff, tr)
-            out[starts[k]:starts[k + 1]] = (sim.force - tr.f) / sigma
+        for k in range(n_tr):
+            out[starts[k]:starts[k + 1]] = trial_residual(k, q, s[k], r[k], eff)
         off = len(free_idx)
         out[n_data] = anchor * theta[off:off + n_tr].mean()
         out[n_data + 1] = anchor * theta[off + n_tr:off + 2 * n_tr].mean()
         return out
 
-    theta0 = np.concatenate([base[free_idx], np.zeros(2 * n_tr), eff0])
+    def jacobian(theta):
+        """Forward differences that re-simulate only the trials a parameter touches."""
+        base_r = residuals(theta)
+        off = len(free_idx)
+        n_glob = theta.size - 2 * n_tr
+        glob_idx = list(range(off)) + list(range(off + 2 * n_tr, theta.size))
+        dense = np.empty((n_data + 2, len(glob_idx)))
+        for c, j in enumerate(glob_idx):
+            h = steps[j] * max(1.0, abs(theta[j]))
+            if theta[j] + h > upper[j]:
+                h = -h
+            th = theta.copy()
+            th[j] += h
+            dense[:, c] = (residuals(th) - base_r) / h
+        q, s, r, eff = unpack(theta)
+        rows, cols, vals = [], [], []
+        for k in range(n_tr):
+            for j, (sk, rk) in ((off + k, (s[k] * math.exp(steps[off + k]), r[k])),
+                                (off + n_tr + k, (s[k], r[k] * math.exp(steps[off + n_tr + k])))):
+                h = steps[j]
+                d = (trial_residual(k, q, sk, rk, eff) - base_r[starts[k]:starts[k + 1]]) / h
+                rows.append(np.arange(starts[k], starts[k + 1]))
+                cols.append(np.full(d.size, j))
+                vals.append(d)
+            for j, row in ((off + k, n_data), (off + n_tr + k, n_data + 1)):
+                rows.append(np.array([row]))
+                cols.append(np.array([j]))
+                vals.append(np.array([anchor / n_tr]))
+        for c, j in enumerate(glob_idx):
+            rows.append(np.arange(n_data + 2))
+            cols.append(np.full(n_data + 2, j))
+            vals.append(dense[:, c])
+        del n_glob
+        return csr_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
+                          shape=(n_data + 2, theta.size))
+
+    theta0 = np.concatenate([base[free_idx] / unit, np.zeros(2 * n_tr), eff0])
     lower = np.full(theta0.size, -np.inf)
     upper = np.full(theta0.size, np.inf)
     for j, i in enumerate(free_idx):
         if names[i] in ('K1',):
             lower[j] = 0.0
         if names[i] == 'tau_s':
-            lower[j], upper[j] = 1e-4, 100.0
+            lower[j], upper[j] = 1e-4 / unit[j], 100.0 / unit[j]
     lower[len(free_idx):len(free_idx) + 2 * n_tr] = -3 * scale_sd
     upper[len(free_idx):len(free_idx) + 2 * n_tr] = 3 * scale_sd
     for j, (lo, hi) in enumerate(eff_bounds):
         lower[len(free_idx) + 2 * n_tr + j] = lo
         upper[len(free_idx) + 2 * n_tr + j] = hi
     theta0 = np.clip(theta0, lower, upper)
-    sparsity = lil_matrix((n_data + 2, theta0.size), dtype=int)
-    sparsity[n_data, len(free_idx):len(free_idx) + n_tr] = 1
-    sparsity[n_data + 1, len(free_idx) + n_tr:len(free_idx) + 2 * n_tr] = 1
-    sparsity[:, :len(free_idx)] = 1
-    for k in range(n_tr):
-        rows = slice(starts[k], starts[k + 1])
-        sparsity[rows, len(free_idx) + k] = 1
-        sparsity[rows, len(free_idx) + n_tr + k] = 1
-    sparsity[:, len(free_idx) + 2 * n_tr:] = 1
-    xs = np.abs(theta0) + 1e-3
-    res = least_squares(residuals, theta0, bounds=(lower, upper), loss='soft_l1', f_scale=3.0,
-                        jac_sparsity=sparsity, x_scale=xs, diff_step=1e-4, max_nfev=max_nfev,
-                        method='trf')
+    # The fracture depth moves the fracture sample: its effect on the residual is a step
+    # function of sample size, so its finite-difference step must span several samples.
+    steps = np.full(theta0.size, 1e-4)
+    for j, i in enumerate(free_idx):
+        if names[i].startswith('xf_coeffs'):
+            steps[j] = 1e-2
+    steps[len(free_idx) + n_tr:len(free_idx) + 2 * n_tr] = 1e-2
+    xs = np.ones(theta0.size)
+    xs[len(free_idx):len(free_idx) + 2 * n_tr] = 0.05   # typical specimen variability
+    xs[len(free_idx) + 2 * n_tr:] = np.abs(eff0) + 1e-3
+    res = least_squares(residuals, theta0, jac=jacobian, bounds=(lower, upper),
+                        loss='soft_l1', f_scale=10.0, x_scale=xs, max_nfev=max_nfev,
+                        method='trf', tr_solver='lsmr')
     q, s, r, eff = unpack(res.x)
     # --- statistics -------------------------------------------------------------------
     say('uncertainty')
@@ -357,9 +400,11 @@ def fit_three_phase(trials, prior=None, effects=None, fit_effects=(), progress=N
         labels += [f'stiffness_scale[{k}]' for k in range(n_tr)]
         labels += [f'fracture_scale[{k}]' for k in range(n_tr)]
         labels += [f'{n}.{k}' for n, k in eff_keys]
+        sd_si = sd.copy()
+        sd_si[:len(free_idx)] *= unit
         for j, lab in enumerate(labels):
             if j < len(free_idx) or j >= len(free_idx) + 2 * n_tr:
-                stderr[lab] = float(sd[j])
+                stderr[lab] = float(sd_si[j])
         for i in range(len(labels)):
             for j in range(i + 1, len(labels)):
                 if sd[i] > 0 and sd[j] > 0:

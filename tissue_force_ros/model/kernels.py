@@ -67,6 +67,7 @@ S_T = 19         # time of the last step, s
 S_XM = 20        # model depth of the last step, m
 S_VM = 21        # model speed of the last step, m/s
 S_EV_LAYER = 22  # layered model: interface index of a puncture event this step (-1 none)
+# 23..29 reserved for the layered model's force terms (S_L_* in layered_kernels.py)
 S_DMG = 32       # layered model: max cohesive opening of interface j at S_DMG + j, m
 MAX_INTERFACES = 16
 N_STATE = S_DMG + MAX_INTERFACES
