@@ -94,8 +94,8 @@ def _fields(type_name, msg):
     return {'force': (a.x, a.y, a.z), 'torque': (b.x, b.y, b.z)}
 
 
-@pytest.mark.parametrize('frame_id', ['', 'a', 'ab', 'abc', 'tool', 'tissue', 'sensor_1',
-                                      'force_torque_sensor', 'ü-frame'])
+@pytest.mark.parametrize('frame_id', ['', 'a', 'ab', 'abc', 'tool', 'abcde', 'tissue', 'abcdefg',
+                                      'sensor_1', 'force_torque_sensor', 'ü-frame'])
 @pytest.mark.parametrize('type_name', [POSE_STAMPED, TWIST_STAMPED, WRENCH_STAMPED])
 def test_cdr_bytes_equal_rosbags_serializer(typestore, type_name, frame_id):
     """The vectorised encoder writes exactly the bytes of rosbags' CDR serializer."""
@@ -311,6 +311,25 @@ def test_big_endian_and_layouts_without_index(tmp_path, typestore, chunked, summ
     assert np.array_equal(got.stamp_ns, np.arange(60) * 10**9 + 7)
     assert got.frame_id.tolist() == ['tool' if i % 2 else 'x' for i in range(60)]
     assert np.array_equal(got.log_time, 1000 + np.arange(60))
+
+
+def test_xcdr2_payloads(tmp_path):
+    """XCDR2 (encapsulation 0x0007) aligns float64 to 4: packed by hand, decoded right."""
+    import struct
+    payloads = []
+    for i in range(10):
+        frame = b'tool' if i % 2 else b'ab'
+        body = struct.pack('<iII', i, 5, len(frame) + 1) + frame + b'\0'
+        body += b'\0' * (-len(body) % 4)
+        body += struct.pack('<6d', *(float(i + k) for k in range(6)))
+        payloads.append(b'\x00\x07\x00\x00' + body)
+    path = tmp_path / 'xcdr2.mcap'
+    _raw_mcap(path, payloads, '/w', WRENCH_STAMPED, DEFINITIONS[WRENCH_STAMPED])
+    got = read_bag(path)['/w']
+    assert np.array_equal(got.force, [[i, i + 1, i + 2] for i in range(10)])
+    assert np.array_equal(got.torque, [[i + 3, i + 4, i + 5] for i in range(10)])
+    assert got.frame_id.tolist() == ['tool' if i % 2 else 'ab' for i in range(10)]
+    assert np.array_equal(got.stamp_ns, np.arange(10) * 10**9 + 5)
 
 
 def test_split_bag_folder(tmp_path):
