@@ -26,6 +26,7 @@ finite-difference Jacobian) of the free model parameters and per-trial specimen 
 variability is neither averaged into bias nor mistaken for missing physics.
 """
 
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 import math
 
@@ -110,15 +111,28 @@ class ThreePhaseFit:
     cost: float
     ndata: int
     bic: float = float('nan')
+    per_bag: dict = field(default_factory=dict)   # 'effect.param' -> value per recording
+    bags: list = field(default_factory=list)      # recording names, order of per_bag values
+
+    def trial_effects(self, bag):
+        """Return the effects of recording ``bag`` (per-recording values applied)."""
+        if not self.per_bag or str(bag) not in self.bags:
+            return self.effects
+        eff = self.effects.copy()
+        b = self.bags.index(str(bag))
+        for key, vals in self.per_bag.items():
+            name, param = key.split('.')
+            eff.add(name, **{param: vals[b]})
+        return eff
 
     def predict(self, trials):
-        """Return the model force of each trial (per-trial scales applied when known)."""
+        """Return the Simulation of each trial (per-trial scales applied when known)."""
         scales = {(tf.bag, tf.index): (tf.stiffness_scale, tf.fracture_scale)
                   for tf in self.trials}
         out = []
         for tr in trials:
             s, r = scales.get((tr.bag, tr.index), (1.0, 1.0))
-            out.append(_simulate(self.params.scaled(s, r), self.effects, tr))
+            out.append(_simulate(self.params.scaled(s, r), self.trial_effects(tr.bag), tr))
         return out
 
 
@@ -260,135 +274,221 @@ def fit_three_phase(trials, prior=None, effects=None, fit_effects=(), progress=N
                                           f'{deg4} a(v)')
     p = ThreePhaseParams(p.fs_coeffs, p.K1, p.tau_s, xf, ff, cut, prior.f_floor,
                          prior.delta_back)
-    # --- joint refinement --------------------------------------------------------------
+    return refine(trials, p, held, effects, fit_effects=fit_effects, fracs=fracs,
+                  progress=say, max_nfev=max_nfev)
+
+
+def _effect_keys(fit_effects, per_bag):
+    """Return the (effect, parameter) pairs fitted globally and per recording."""
+    from ..model.effects import SPECS
+    glob, bag = [], []
+    for name in fit_effects:
+        for q in SPECS[name].params:
+            key = (name, q.name)
+            (bag if (q.per_recording and key in per_bag) or key in per_bag else glob).append(key)
+    return glob, bag
+
+
+def _bounds_of(key):
+    from ..model.effects import SPECS
+    q = next(q for q in SPECS[key[0]].params if q.name == key[1])
+    return q.lower, q.upper
+
+
+def refine(trials, params, held=None, effects=None, fit_effects=(), per_bag=(), start=None,
+           fracs=None, progress=None, max_nfev=60, sigma=None, fit_model=True, threads=2):
+    """
+    Jointly refine three-phase parameters, per-trial specimen scales and effect parameters.
+
+    :param params: starting ThreePhaseParams
+    :param held: {flat name: reason} of model coefficients kept fixed
+    :param effects: Effects in the model (values used as starting values)
+    :param fit_effects: names of effects whose parameters are estimated
+    :param per_bag: (effect, parameter) pairs with one value per recording (bag), e.g.
+        ``('tissue_motion', 'phi')``; starting values from ``effects``
+    :param start: a previous ThreePhaseFit to warm-start the scales (and per-bag values)
+    :param fit_model: False keeps the model coefficients at ``params`` (fit only the rest)
+    :param threads: trials simulated in parallel (numba kernels release the GIL)
+    :return: ThreePhaseFit
+    """
+    say = progress or (lambda msg: None)
+    held = dict(held or {})
+    effects = effects.copy() if effects is not None else Effects()
+    fracs = fracs if fracs is not None else [None] * len(trials)
     say('joint refinement')
+    p = params
     names = param_names()
     base = _flat(p)
-    free_idx = [i for i, n in enumerate(names) if n not in held]
+    free_idx = [i for i, n in enumerate(names) if n not in held] if fit_model else []
     n_tr = len(trials)
-    eff_keys = []
-    for name in fit_effects:
-        for spec in Effects().add(name)[name]:
-            eff_keys.append((name, spec))
+    bags = sorted({str(tr.bag) for tr in trials})
+    bag_of = np.array([bags.index(str(tr.bag)) for tr in trials])
+    n_bag = len(bags)
+    eff_keys, bag_keys = _effect_keys(fit_effects, set(per_bag))
     eff0 = np.array([effects[n][k] for n, k in eff_keys]) if eff_keys else np.zeros(0)
-    from ..model.effects import SPECS
-    eff_bounds = [(next(q for q in SPECS[n].params if q.name == k).lower,
-                   next(q for q in SPECS[n].params if q.name == k).upper) for n, k in eff_keys]
-    scale_sd = 1.0
-
+    bag0 = []
+    for n, k in bag_keys:
+        prev = (start.per_bag or {}).get(f'{n}.{k}') if start is not None else None
+        bag0.extend(prev if prev is not None and len(prev) == n_bag
+                    else [effects[n][k]] * n_bag)
+    bag0 = np.array(bag0)
     # optimise dimensionless multipliers of the starting values: the SI coefficients span
     # 1e-2 to 1e15, which would make the step-size tests of least_squares meaningless
     unit = np.where(np.abs(base) > 0, np.abs(base), 1.0)[free_idx]
+    nf, ne, nb = len(free_idx), len(eff_keys), len(bag_keys) * n_bag
+    o_z, o_w, o_e, o_b = nf, nf + n_tr, nf + 2 * n_tr, nf + 2 * n_tr + ne
 
     def unpack(theta):
         vec = base.copy()
-        vec[free_idx] = theta[:len(free_idx)] * unit
+        vec[free_idx] = theta[:nf] * unit
         q = _unflat(vec, p)
         q.tau_s = abs(q.tau_s) + 1e-6
-        off = len(free_idx)
-        z = theta[off:off + n_tr]
-        w = theta[off + n_tr:off + 2 * n_tr]
-        e = theta[off + 2 * n_tr:]
         eff = effects.copy()
-        for (n, k), val in zip(eff_keys, e):
+        for (n, k), val in zip(eff_keys, theta[o_e:o_b]):
             eff.add(n, **{k: val})
-        return q, np.exp(z), np.exp(w), eff
+        return q, np.exp(theta[o_z:o_w]), np.exp(theta[o_w:o_e]), eff
+
+    def trial_effects(eff, theta, k):
+        if not bag_keys:
+            return eff
+        eff = eff.copy()
+        for j, (n, key) in enumerate(bag_keys):
+            eff.add(n, **{key: theta[o_b + j * n_bag + bag_of[k]]})
+        return eff
 
     lens = [tr.t.size for tr in trials]
-    starts = np.concatenate([[0], np.cumsum(lens)])
-    sigma = noise_level(trials)
+    starts = np.concatenate([[0], np.cumsum(lens)]).astype(int)
+    if sigma is None:
+        sigma = noise_level(trials)
     if not math.isfinite(sigma) or sigma <= 0:
         sigma = 1e-3 * max(float(np.ptp(np.concatenate([tr.f for tr in trials]))), 1e-9)
-
     n_data = int(starts[-1])
     anchor = 10.0 * math.sqrt(n_data)   # weight pinning the geometric means of the scales
+    pool = ThreadPoolExecutor(max(1, threads)) if threads > 1 and n_tr > 1 else None
 
     def trial_residual(k, q, s_k, r_k, eff):
         tr = trials[k]
         return (_simulate(q.scaled(s_k, r_k), eff, tr).force - tr.f) / sigma
 
-    def residuals(theta):
+    def data_residuals(theta, only=None):
         q, s, r, eff = unpack(theta)
+        ks = range(n_tr) if only is None else only
+
+        def one(k):
+            return k, trial_residual(k, q, s[k], r[k], trial_effects(eff, theta, k))
+        results = pool.map(one, ks) if pool is not None else map(one, ks)
+        return dict(results)
+
+    def residuals(theta):
         out = np.empty(n_data + 2)
-        for k in range(n_tr):
-            out[starts[k]:starts[k + 1]] = trial_residual(k, q, s[k], r[k], eff)
-        off = len(free_idx)
-        out[n_data] = anchor * theta[off:off + n_tr].mean()
-        out[n_data + 1] = anchor * theta[off + n_tr:off + 2 * n_tr].mean()
+        for k, rk in data_residuals(theta).items():
+            out[starts[k]:starts[k + 1]] = rk
+        out[n_data] = anchor * theta[o_z:o_w].mean()
+        out[n_data + 1] = anchor * theta[o_w:o_e].mean()
         return out
+
+    # The fracture depth moves the fracture sample: its effect on the residual is a step
+    # function of sample size, so its finite-difference step must span several samples.
+    z0 = np.zeros(n_tr)
+    w0 = np.zeros(n_tr)
+    if start is not None and len(start.trials) == n_tr:
+        z0 = np.log([tf.stiffness_scale for tf in start.trials])
+        w0 = np.log([tf.fracture_scale for tf in start.trials])
+    theta0 = np.concatenate([base[free_idx] / unit, z0, w0, eff0, bag0])
+    lower = np.full(theta0.size, -np.inf)
+    upper = np.full(theta0.size, np.inf)
+    for j, i in enumerate(free_idx):
+        if names[i] == 'K1':
+            lower[j] = 0.0
+        if names[i] == 'tau_s':
+            lower[j], upper[j] = 1e-4 / unit[j], 100.0 / unit[j]
+    lower[o_z:o_e] = -3.0
+    upper[o_z:o_e] = 3.0
+    for j, key in enumerate(eff_keys):
+        lower[o_e + j], upper[o_e + j] = _bounds_of(key)
+    for j, key in enumerate(bag_keys):
+        lo, hi = _bounds_of(key)
+        lower[o_b + j * n_bag:o_b + (j + 1) * n_bag] = lo
+        upper[o_b + j * n_bag:o_b + (j + 1) * n_bag] = hi
+    theta0 = np.clip(theta0, lower, upper)
+    steps = np.full(theta0.size, 1e-4)
+    for j, i in enumerate(free_idx):
+        if names[i].startswith('xf_coeffs'):
+            steps[j] = 1e-2
+    steps[o_w:o_e] = 1e-2
+    for j, key in enumerate(eff_keys):
+        lo, hi = _bounds_of(key)
+        span = hi - lo
+        steps[o_e + j] = 1e-3 * span / max(1.0, abs(theta0[o_e + j]))
+    for j, key in enumerate(bag_keys):
+        lo, hi = _bounds_of(key)
+        steps[o_b + j * n_bag:o_b + (j + 1) * n_bag] = 1e-3 * (hi - lo)
+    glob_idx = list(range(nf)) + list(range(o_e, o_b))
 
     def jacobian(theta):
         """Forward differences that re-simulate only the trials a parameter touches."""
         base_r = residuals(theta)
-        off = len(free_idx)
-        n_glob = theta.size - 2 * n_tr
-        glob_idx = list(range(off)) + list(range(off + 2 * n_tr, theta.size))
-        dense = np.empty((n_data + 2, len(glob_idx)))
-        for c, j in enumerate(glob_idx):
+        rows, cols, vals = [], [], []
+        for j in glob_idx:
             h = steps[j] * max(1.0, abs(theta[j]))
             if theta[j] + h > upper[j]:
                 h = -h
             th = theta.copy()
             th[j] += h
-            dense[:, c] = (residuals(th) - base_r) / h
-        q, s, r, eff = unpack(theta)
-        rows, cols, vals = [], [], []
-        for k in range(n_tr):
-            for j, (sk, rk) in ((off + k, (s[k] * math.exp(steps[off + k]), r[k])),
-                                (off + n_tr + k, (s[k], r[k] * math.exp(steps[off + n_tr + k])))):
-                h = steps[j]
-                d = (trial_residual(k, q, sk, rk, eff) - base_r[starts[k]:starts[k + 1]]) / h
-                rows.append(np.arange(starts[k], starts[k + 1]))
-                cols.append(np.full(d.size, j))
-                vals.append(d)
-            for j, row in ((off + k, n_data), (off + n_tr + k, n_data + 1)):
-                rows.append(np.array([row]))
-                cols.append(np.array([j]))
-                vals.append(np.array([anchor / n_tr]))
-        for c, j in enumerate(glob_idx):
             rows.append(np.arange(n_data + 2))
             cols.append(np.full(n_data + 2, j))
-            vals.append(dense[:, c])
-        del n_glob
+            vals.append((residuals(th) - base_r) / h)
+        local = []   # (column, trials touched, anchor row or -1)
+        for k in range(n_tr):
+            local.append((o_z + k, [k], n_data))
+            local.append((o_w + k, [k], n_data + 1))
+        for j in range(len(bag_keys)):
+            for b in range(n_bag):
+                local.append((o_b + j * n_bag + b, list(np.flatnonzero(bag_of == b)), -1))
+        for j, ks, arow in local:
+            h = steps[j] * max(1.0, abs(theta[j]))
+            if theta[j] + h > upper[j]:
+                h = -h
+            th = theta.copy()
+            th[j] += h
+            for k, rk in data_residuals(th, only=ks).items():
+                rows.append(np.arange(starts[k], starts[k + 1]))
+                cols.append(np.full(rk.size, j))
+                vals.append((rk - base_r[starts[k]:starts[k + 1]]) / h)
+            if arow >= 0:
+                rows.append(np.array([arow]))
+                cols.append(np.array([j]))
+                vals.append(np.array([anchor / n_tr]))
         return csr_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
                           shape=(n_data + 2, theta.size))
 
-    theta0 = np.concatenate([base[free_idx] / unit, np.zeros(2 * n_tr), eff0])
-    lower = np.full(theta0.size, -np.inf)
-    upper = np.full(theta0.size, np.inf)
-    for j, i in enumerate(free_idx):
-        if names[i] in ('K1',):
-            lower[j] = 0.0
-        if names[i] == 'tau_s':
-            lower[j], upper[j] = 1e-4 / unit[j], 100.0 / unit[j]
-    lower[len(free_idx):len(free_idx) + 2 * n_tr] = -3 * scale_sd
-    upper[len(free_idx):len(free_idx) + 2 * n_tr] = 3 * scale_sd
-    for j, (lo, hi) in enumerate(eff_bounds):
-        lower[len(free_idx) + 2 * n_tr + j] = lo
-        upper[len(free_idx) + 2 * n_tr + j] = hi
-    theta0 = np.clip(theta0, lower, upper)
-    # The fracture depth moves the fracture sample: its effect on the residual is a step
-    # function of sample size, so its finite-difference step must span several samples.
-    steps = np.full(theta0.size, 1e-4)
-    for j, i in enumerate(free_idx):
-        if names[i].startswith('xf_coeffs'):
-            steps[j] = 1e-2
-    steps[len(free_idx) + n_tr:len(free_idx) + 2 * n_tr] = 1e-2
     xs = np.ones(theta0.size)
-    xs[len(free_idx):len(free_idx) + 2 * n_tr] = 0.05   # typical specimen variability
-    xs[len(free_idx) + 2 * n_tr:] = np.abs(eff0) + 1e-3
-    res = least_squares(residuals, theta0, jac=jacobian, bounds=(lower, upper),
-                        loss='soft_l1', f_scale=10.0, x_scale=xs, max_nfev=max_nfev,
-                        method='trf', tr_solver='lsmr')
+    xs[o_z:o_e] = 0.05   # typical specimen variability
+    for j, key in enumerate(eff_keys + [k for k in bag_keys for _ in range(n_bag)]):
+        lo, hi = _bounds_of(key)
+        xs[o_e + j] = max(abs(theta0[o_e + j]), 1e-3 * (hi - lo))
+    try:
+        res = least_squares(residuals, theta0, jac=jacobian, bounds=(lower, upper),
+                            loss='soft_l1', f_scale=10.0, x_scale=xs, max_nfev=max_nfev,
+                            method='trf', tr_solver='lsmr')
+    finally:
+        if pool is not None:
+            pool.shutdown()
     q, s, r, eff = unpack(res.x)
     # --- statistics -------------------------------------------------------------------
     say('uncertainty')
     jac = res.jac.toarray() if hasattr(res.jac, 'toarray') else np.asarray(res.jac)
-    resid = residuals(res.x)[:n_data] * sigma
     jac = jac[:n_data]
+    pool = None
+    resid = residuals(res.x)[:n_data] * sigma
     ndata = resid.size
     nvary = theta0.size - 2   # two scale means are fixed
     redchi = float(resid @ resid) / max(ndata - nvary, 1)
+    labels = [names[i] for i in free_idx]
+    labels += [f'stiffness_scale[{k}]' for k in range(n_tr)]
+    labels += [f'fracture_scale[{k}]' for k in range(n_tr)]
+    labels += [f'{n}.{k}' for n, k in eff_keys]
+    labels += [f'{n}.{k}[{b}]' for n, k in bag_keys for b in range(n_bag)]
     stderr, correl = {}, {}
     try:
         d = np.linalg.norm(jac, axis=0)
@@ -396,32 +496,31 @@ def fit_three_phase(trials, prior=None, effects=None, fit_effects=(), progress=N
         jn = jac / d
         cov = np.linalg.pinv(jn.T @ jn, rcond=1e-12) / np.outer(d, d) * redchi / sigma ** 2
         sd = np.sqrt(np.maximum(np.diag(cov), 0.0))
-        labels = [names[i] for i in free_idx]
-        labels += [f'stiffness_scale[{k}]' for k in range(n_tr)]
-        labels += [f'fracture_scale[{k}]' for k in range(n_tr)]
-        labels += [f'{n}.{k}' for n, k in eff_keys]
         sd_si = sd.copy()
-        sd_si[:len(free_idx)] *= unit
+        sd_si[:nf] *= unit
         for j, lab in enumerate(labels):
-            if j < len(free_idx) or j >= len(free_idx) + 2 * n_tr:
+            if j < o_z or j >= o_e:
                 stderr[lab] = float(sd_si[j])
         for i in range(len(labels)):
             for j in range(i + 1, len(labels)):
-                if sd[i] > 0 and sd[j] > 0:
+                if sd[i] > 0 and sd[j] > 0 and (i < o_z or i >= o_e) and (j < o_z or j >= o_e):
                     c = cov[i, j] / (sd[i] * sd[j])
-                    if abs(c) >= 0.1 and (i < len(free_idx) and j < len(free_idx)):
+                    if abs(c) >= 0.1:
                         correl[(labels[i], labels[j])] = float(c)
     except np.linalg.LinAlgError:  # pragma: no cover
         pass
+    per_bag_values = {f'{n}.{k}': [float(v) for v in res.x[o_b + j * n_bag:
+                                                            o_b + (j + 1) * n_bag]]
+                      for j, (n, k) in enumerate(bag_keys)}
     all_f = np.concatenate([tr.f for tr in trials])
     model_f = resid + all_f
     tfits = []
     for k, tr in enumerate(trials):
         fk = model_f[starts[k]:starts[k + 1]]
-        sim_phase = _simulate(q.scaled(s[k], r[k]), eff, tr).phase
+        sim_phase = _simulate(q.scaled(s[k], r[k]), trial_effects(eff, res.x, k), tr).phase
         pre = sim_phase == ph.DEFORMATION
         post = np.isin(sim_phase, (ph.CUTTING, ph.BEHIND_FRONT))
-        fp = fracs[k]
+        fp = fracs[k] if k < len(fracs) else None
         tfits.append(TrialFit(tr.bag, tr.index, fp.v if fp else float(np.max(tr.v)), fp,
                               float(s[k]), float(r[k]),
                               {'deformation': nrmsd(tr.f[pre], fk[pre]),
@@ -430,4 +529,5 @@ def fit_three_phase(trials, prior=None, effects=None, fit_effects=(), progress=N
     bic = ndata * math.log(max(float(resid @ resid) / ndata, 1e-300)) + nvary * math.log(ndata)
     return ThreePhaseFit(q, eff, [names[i] for i in free_idx], held, stderr, correl, tfits,
                          nrmsd(all_f, model_f), sigma, bool(res.success), str(res.message),
-                         int(res.nfev), float(res.cost), ndata, bic)
+                         int(res.nfev), float(res.cost), ndata, bic, per_bag_values,
+                         bags)

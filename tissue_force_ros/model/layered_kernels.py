@@ -366,7 +366,7 @@ def ly_step(st, hist, p, on, ep, t, x, v, dt):
     return fm
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def ly_batch(st, hist, p, on, ep, t, x, v, dt0, f_out, ft_out, phase_out, ev_out):
     """Run ``ly_step`` over a trajectory (``dt`` from consecutive ``t``; ``dt0`` for the first)."""
     n = t.shape[0]
