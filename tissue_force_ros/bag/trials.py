@@ -320,13 +320,14 @@ def label_segments(t, v, start, stop, min_s=0.1):
 # topics
 
 
-def choose_topics(bag, topics=None):
+def choose_topics(bag, topics=None, notes=None):
     """
     Return ``{'pose': name, 'twist': name or None, 'wrench': name}`` for a bag.
 
     Explicit names (``topics`` dict) win; else the SPEC defaults when present; else the only
-    topic of the type (the package's own output topics excepted). ``twist`` may be absent;
-    ``topics={'twist': None}`` ignores it.
+    topic of the type (the package's own output topics excepted). The twist is optional: an
+    absent twist topic, even a named one, means "derive the speed from the pose" (a note is
+    appended to ``notes``); ``topics={'twist': None}`` ignores a present one.
     """
     topics = dict(topics or {})
     out = {}
@@ -339,6 +340,11 @@ def choose_topics(bag, topics=None):
                 out[role] = None
                 continue
             info = bag.topics.get(name)
+            if info is None and role == 'twist':
+                if notes is not None:
+                    notes.append(f'no twist topic {name}: speed derived from the pose')
+                out[role] = None
+                continue
             if info is None:
                 raise BagError(f'{role} topic {name} not in the bag; it has: '
                                f'{", ".join(sorted(bag.topics)) or "no topics"}', bag.path, name)
@@ -444,13 +450,30 @@ def _check_units(bag, topic, t, p, position_unit):
 
 
 def _estimate_axis(p_w, f_w, onset, bias, thr, bag, topic):
-    centred = p_w - p_w.mean(axis=0)
+    """
+    Return the principal direction of tip motion, oriented so that depth grows with force.
+
+    The direction is the first right singular vector of the tip's steps between consecutive
+    samples in contact (force above the threshold after the onset), so that moves between
+    insertion sites in free space do not tilt it; without enough contact motion, that of the
+    centred positions of every sample.
+    """
     if not np.any(np.ptp(p_w, axis=0) > 1e-9):
         raise BagError('the tool does not move: the insertion axis cannot be estimated; give '
                        'the axis (--axis) or write a tissue_force_setup record', bag.path, topic)
-    _, _, vt = np.linalg.svd(centred, full_matrices=False)
-    u = vt[0]
     mag = np.linalg.norm(f_w - bias, axis=1)
+    centred = p_w - p_w.mean(axis=0)
+    rows = centred
+    if onset is not None:
+        contact = mag > thr
+        contact[:onset] = False
+        pairs = contact[:-1] & contact[1:]
+        steps = np.diff(p_w, axis=0)[pairs]
+        steps = steps[np.linalg.norm(steps, axis=1) > 0]
+        if len(steps) >= 10 and np.sum(np.linalg.norm(steps, axis=1)) > 1e-6:
+            rows = steps
+    _, _, vt = np.linalg.svd(rows, full_matrices=False)
+    u = vt[0]
     if onset is not None:
         w = np.clip(mag - thr, 0.0, None)
         w[:onset] = 0.0
@@ -472,7 +495,8 @@ def _load_one(path, setup, topics, recover, position_unit):
     head = read_bag(path, topics=[], recover=recover)
     if head.message_count == 0:
         raise BagError('the bag holds no messages', path)
-    names = choose_topics(head, topics)
+    notes = []
+    names = choose_topics(head, topics, notes)
     wanted = [n for n in (names['pose'], names['twist'], names['wrench']) if n]
     bag = read_bag(path, topics=wanted, recover=recover)
     pose = _check_stamps(bag, names['pose'])
@@ -483,7 +507,7 @@ def _load_one(path, setup, topics, recover, position_unit):
         _check_overlap(bag, names['twist'], names['wrench'])
     used = [d for d in (pose, wrench, twist) if d is not None]
     t0_ns = int(min(int(d.stamp_ns[0]) for d in used))
-    warnings = []
+    warnings = notes
 
     def rel(d):
         return (d.stamp_ns - t0_ns).astype(np.float64) * 1e-9
