@@ -67,6 +67,18 @@ def test_estimated_setup_and_segments(three):
         assert t.x[0] < 0 and t.f[0] < 0.05
 
 
+def test_sites_spaced_apart(tmp_path):
+    """Moves between insertion sites (in free space) do not tilt the estimated axis."""
+    prof = insertion_profile(n_insertions=3, axis=(0, 0, -1), site_step=(0.005, 0.002, 0),
+                             seed=14)
+    trials = load_trials(write_insertion_bag(tmp_path / 'sites.mcap', prof))
+    assert len(trials) == 3
+    assert _angle(trials[0].setup['axis'], (0, 0, -1)) < 0.1
+    for t in trials:
+        assert abs(t.x.max() - 0.02) < 5e-4
+        assert [s[0] for s in t.segments] == ['approach', 'insert', 'hold', 'retract']
+
+
 def test_metadata_and_options_setup(tmp_path):
     prof = insertion_profile(axis=AXIS, seed=2)
     path = write_insertion_bag(tmp_path / 'meta.mcap', prof, setup=True)
@@ -173,6 +185,10 @@ def test_topic_choice(tmp_path):
                                topics=('/arm/tip', '/arm/tip_twist', '/ati/ft'))
     (t,) = load_trials(path)                      # the only topic of each type is taken
     assert t.setup['topics'] == {'pose': '/arm/tip', 'twist': None, 'wrench': '/ati/ft'}
+    # a named twist topic that is absent: the speed comes from the pose, with a warning
+    (w,) = load_trials(path, topics={'twist': '/tool/twist'})
+    assert w.setup['topics']['twist'] is None and np.array_equal(w.v, t.v)
+    assert any('no twist topic /tool/twist' in m for m in w.setup['warnings'])
     with pytest.raises(BagError, match='/nope'):
         load_trials(path, topics={'wrench': '/nope'})
     with pytest.raises(BagError, match='expected geometry_msgs/msg/WrenchStamped'):

@@ -29,14 +29,15 @@ def insertion_profile(n_insertions=1, depth=0.02, speed=0.002, hold_s=2.0, gap_s
                       approach=0.004, rate_hz=200.0, axis=(0.0, 0.0, 1.0),
                       entry=(0.01, -0.02, 0.003), k1=100.0, k2=5000.0, friction=0.3,
                       relax=0.4, tau=1.0, noise=0.003, bias=(0.0, 0.0, 0.0), seed=0,
-                      t0_ns=1_700_000_000_000_000_000):
+                      t0_ns=1_700_000_000_000_000_000, site_step=(0.0, 0.0, 0.0)):
     """
     Return the truth and the samples of ``n_insertions`` insertions along one axis.
 
     Each insertion: from depth ``-approach`` in at ``speed`` to ``depth``, hold ``hold_s``,
     back out to ``-approach``, wait ``gap_s``. Force while inserting ``k1 x + k2 x^2``; while
     holding it relaxes by the fraction ``relax`` with time constant ``tau``; while retracting
-    in contact ``-friction`` N (the tissue pulls). All SI.
+    in contact ``-friction`` N (the tissue pulls). Insertion k happens at a site moved by
+    ``k * site_step`` (the move is made in free space, during the gap before it). All SI.
 
     :return: dict with ``t_ns`` (n,), ``x``, ``v``, ``F`` (n,), ``position`` (n, 3),
         ``wrench`` (n, 3; the force of the tissue on the tool in the pose frame, ``-F u``
@@ -81,7 +82,10 @@ def insertion_profile(n_insertions=1, depth=0.02, speed=0.002, hold_s=2.0, gap_s
             x[m] = -approach
         phase[m] = name
         t_leg += dur
-    position = e + x[:, None] * u
+    site = np.zeros(len(t))
+    for k, start in enumerate(starts):
+        site[start:] = k
+    position = e + x[:, None] * u + site[:, None] * np.asarray(site_step, dtype=np.float64)
     wrench = -F[:, None] * u + np.asarray(bias) + noise * rng.standard_normal((len(t), 3))
     return {'t_ns': t0_ns + np.rint(t * 1e9).astype(np.int64), 't': t, 'x': x, 'v': v, 'F': F,
             'position': position, 'wrench': wrench, 'axis': u, 'entry': e, 'phase': phase,
