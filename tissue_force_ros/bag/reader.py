@@ -291,7 +291,6 @@ class _File:
         self.t_range = None
         self.chunked = False
         self._decompress = Decompressor()
-        self._chunk_topics_cache = {}
         size = os.path.getsize(self.path)
         self.size = size
         if size == 0:
@@ -633,7 +632,7 @@ class _File:
         selected = {c for c in channels if select(self.channels[c], self.schemas)}
         self.chunked = bool(chunks)
         for ci in sorted(chunks, key=lambda c: c.offset):
-            self._note_time(ci.start_time, ci.end_time, ci.message_index_offsets)
+            self._note_time(ci.start_time, ci.end_time)
             wanted = sorted(selected & set(ci.message_index_offsets))
             topics = self._topics_of(ci.message_index_offsets)
             if not wanted:
@@ -694,7 +693,7 @@ class _File:
                                self.path, offset=8)
         return True
 
-    def _note_time(self, t0, t1, cids=None):
+    def _note_time(self, t0, t1):
         if self.t_range is None:
             self.t_range = (t0, t1)
         else:
@@ -1012,6 +1011,8 @@ def read_bag(path, topics=None, recover=False):
     :raises BagError: on damage (strict mode), on missing topics, or when nothing is readable
     """
     files = bag_files(path)
+    if isinstance(topics, str):
+        topics = [topics]
     want = None if topics is None else list(topics)
 
     def select(channel, schemas):

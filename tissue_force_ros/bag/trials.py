@@ -26,6 +26,7 @@ Conventions (SPEC section 1): ``x = (p - entry_point) . u``, ``v = dx/dt``, and 
 ``-f u`` when the tissue resists insertion.
 """
 
+import copy
 from dataclasses import dataclass, field
 import os
 
@@ -614,7 +615,7 @@ def _load_one(path, setup, topics, recover, position_unit):
         trials.append(Trial(bag=str(path), index=k, t=tw[sl].copy(), x=x[sl].copy(),
                             v=v[sl].copy(), f=f[sl].copy(),
                             segments=label_segments(tw[sl], v[sl], start, stop),
-                            setup=dict(info)))
+                            setup=copy.deepcopy(info)))
     return trials, info
 
 
