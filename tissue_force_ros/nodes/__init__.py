@@ -1,0 +1,22 @@
+# Copyright 2026 tissue_force_ros maintainers
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
+"""
+ROS 2 nodes of the package.
+
+- :mod:`.force_node` the real-time force model (``force_node``): tool pose in, wrench, phase,
+  events and diagnostics out (``docs/force_node.md``).
+- :mod:`.safety` its input validation, stale ramp, velocity filter and output guards, pure
+  Python so that they are testable without ROS.
+"""
