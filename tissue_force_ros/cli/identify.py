@@ -54,10 +54,9 @@ def run(args):
     from ..identify.three_phase_fit import fit_three_phase
     from ..model.paramfile import load_params, write_params
 
-    if args.model != 'three_phase':
-        print('identify: the layered fit is not available yet (issue 5 item 3); use '
-              '--model three_phase', file=sys.stderr)
-        return 1
+    if args.model == 'layered':
+        from ..identify.layered_report import identify_cli
+        return identify_cli(args)
     topics = {'pose': args.pose_topic, 'twist': args.twist_topic, 'wrench': args.wrench_topic}
     trials = load_trials(args.bags, topics=topics)
     print(f'{len(trials)} insertion(s) in {len(args.bags)} bag(s)', file=sys.stderr)
