@@ -59,12 +59,12 @@ def test_unit_axis_rejects(axis):
 
 
 @pytest.mark.parametrize('offer, reason', [
-    (dict(pos=(math.nan, 0.0, 0.0)), safety.NON_FINITE),
-    (dict(pos=(0.0, math.inf, 0.0)), safety.NON_FINITE),
-    (dict(q=(0.0, 0.0, math.nan, 1.0)), safety.NON_FINITE),
-    (dict(frame='world'), safety.WRONG_FRAME),
-    (dict(pos=(0.0, 0.0, 5.0)), safety.OUT_OF_WORKSPACE),
-    (dict(pos=(0.0, 0.0, 1e300)), safety.OUT_OF_WORKSPACE),
+    ({'pos': (math.nan, 0.0, 0.0)}, safety.NON_FINITE),
+    ({'pos': (0.0, math.inf, 0.0)}, safety.NON_FINITE),
+    ({'q': (0.0, 0.0, math.nan, 1.0)}, safety.NON_FINITE),
+    ({'frame': 'world'}, safety.WRONG_FRAME),
+    ({'pos': (0.0, 0.0, 5.0)}, safety.OUT_OF_WORKSPACE),
+    ({'pos': (0.0, 0.0, 1e300)}, safety.OUT_OF_WORKSPACE),
 ], ids=['nan', 'inf', 'quaternion', 'frame', 'workspace', 'huge'])
 def test_first_pose_rejections(offer, reason):
     gate = safety.InputGate('tissue', max_speed=1.0, workspace_radius=2.0)

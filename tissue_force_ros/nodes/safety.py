@@ -115,8 +115,8 @@ class RejectionCounter:
 
     def __init__(self):
         self.rejected = {(s, r): 0 for s in STREAMS for r in STREAM_REASONS[s]}
-        self.received = {s: 0 for s in STREAMS}
-        self.accepted = {s: 0 for s in STREAMS}
+        self.received = dict.fromkeys(STREAMS, 0)
+        self.accepted = dict.fromkeys(STREAMS, 0)
 
     def add(self, stream, reason):
         """Count one rejected sample of ``stream`` for ``reason``."""
@@ -167,14 +167,14 @@ class InputGate:
         self.workspace_radius = float(workspace_radius)
         self.future_tolerance_ns = int(round(float(future_tolerance) * NS))
         self.counter = RejectionCounter()
-        self.last_ns = {s: None for s in STREAMS}
+        self.last_ns = dict.fromkeys(STREAMS)
         self.position = None
         self.velocity = None
         self.locked_frame = frame_id or None
 
     def reset(self):
         """Forget the accepted history (stamps, position, locked frame); keep the counts."""
-        self.last_ns = {s: None for s in STREAMS}
+        self.last_ns = dict.fromkeys(STREAMS)
         self.position = None
         self.velocity = None
         self.locked_frame = self.frame_id or None

@@ -1,0 +1,480 @@
+# Copyright 2026 tissue_force_ros maintainers
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
+"""
+Force node on a live ROS graph (no mocks): streams, batch agreement, stale, fuzz.
+
+The node runs in this process with its own rclpy Context, spun by the executor its ``main()``
+uses, in a thread of its own; a driver node (another thread, same context) publishes the tool
+pose and twist at 1 kHz from the wall clock and records every output. The session's
+ROS_DOMAIN_ID and localhost discovery come from ``conftest.py``.
+"""
+
+import math
+import threading
+import time
+import uuid
+
+import numpy as np
+import pytest
+
+NS = 1_000_000_000
+
+
+def wait_for(predicate, timeout, step=0.01):
+    """Poll ``predicate`` until it is true or ``timeout`` s passed; return its last value."""
+    end = time.monotonic() + timeout
+    while True:
+        value = predicate()
+        if value or time.monotonic() > end:
+            return value
+        time.sleep(step)
+
+
+class Graph:
+    """A force node and a driver node in one context, each spun in its own thread."""
+
+    def __init__(self, overrides=None, cli_args=None, trace=0):
+        import rclpy
+        from rclpy.context import Context
+        from rclpy.executors import SingleThreadedExecutor
+        from rclpy.parameter import Parameter
+
+        from tissue_force_ros import interfaces
+        from tissue_force_ros.nodes import force_node as fn
+
+        self.ctx = Context()
+        rclpy.init(context=self.ctx)
+        params = [Parameter(k, value=v) for k, v in (overrides or {}).items()]
+        self.node = fn.ForceNode(context=self.ctx, parameter_overrides=params,
+                                 cli_args=cli_args, trace_length=trace)
+        self.drv = rclpy.create_node('driver_' + uuid.uuid4().hex[:8], context=self.ctx)
+
+        def entry(key):
+            return interfaces.topic('force_node', key)
+
+        def pub(key):
+            e = entry(key)
+            return self.drv.create_publisher(interfaces.msg_type(e), e['name'],
+                                             interfaces.qos_profile(e))
+
+        self.pose_pub, self.twist_pub = pub('pose'), pub('twist')
+        self.pose_type = interfaces.msg_type(entry('pose'))
+        self.twist_type = interfaces.msg_type(entry('twist'))
+        self.wrenches, self.phases, self.events, self.diags = [], [], [], []
+
+        def on_wrench(m):
+            f = m.wrench.force
+            self.wrenches.append((m.header.stamp.sec * NS + m.header.stamp.nanosec,
+                                  f.x, f.y, f.z, time.time_ns()))
+
+        for key, store in (('phase', self.phases), ('events', self.events),
+                           ('diagnostics', self.diags)):
+            e = entry(key)
+            self.drv.create_subscription(interfaces.msg_type(e), e['name'], store.append,
+                                         interfaces.qos_profile(e))
+        e = entry('wrench')
+        self.drv.create_subscription(interfaces.msg_type(e), e['name'], on_wrench,
+                                     interfaces.qos_profile(e))
+        self._stop = False
+        self._executors = [fn.make_executor(fn.DEFAULT_EXECUTOR, context=self.ctx),
+                           SingleThreadedExecutor(context=self.ctx)]
+        self._executors[0].add_node(self.node)
+        self._executors[1].add_node(self.drv)
+        self._threads = [threading.Thread(target=self._spin, args=(ex,), daemon=True)
+                         for ex in self._executors]
+        for th in self._threads:
+            th.start()
+
+    def _spin(self, executor):
+        while not self._stop and self.ctx.ok():
+            executor.spin_once(timeout_sec=0.05)
+
+    def close(self):
+        """Stop the threads, destroy the nodes and shut the context down."""
+        import rclpy
+
+        self._stop = True
+        for th in self._threads:
+            th.join(timeout=5.0)
+        for ex in self._executors:
+            ex.shutdown()
+        self.node.destroy_node()
+        self.drv.destroy_node()
+        rclpy.try_shutdown(context=self.ctx)
+
+    # --- driving ------------------------------------------------------------------------------
+    def pose_msg(self, stamp_ns, z, frame='tissue', x=0.0, y=0.0, q=(0.0, 0.0, 0.0, 1.0),
+                 nanosec=None):
+        """Return a PoseStamped at ``stamp_ns`` with the tip at ``(x, y, z)``."""
+        m = self.pose_type()
+        m.header.stamp.sec = stamp_ns // NS
+        m.header.stamp.nanosec = stamp_ns % NS if nanosec is None else nanosec
+        m.header.frame_id = frame
+        m.pose.position.x, m.pose.position.y, m.pose.position.z = float(x), float(y), float(z)
+        (m.pose.orientation.x, m.pose.orientation.y, m.pose.orientation.z,
+         m.pose.orientation.w) = (float(c) for c in q)
+        return m
+
+    def twist_msg(self, stamp_ns, vz, frame='tissue', vx=0.0):
+        """Return a TwistStamped at ``stamp_ns`` with linear velocity ``(vx, 0, vz)``."""
+        m = self.twist_type()
+        m.header.stamp.sec = stamp_ns // NS
+        m.header.stamp.nanosec = stamp_ns % NS
+        m.header.frame_id = frame
+        m.twist.linear.x, m.twist.linear.z = float(vx), float(vz)
+        return m
+
+    def stream(self, duration, x_of_t, v_of_t=None, rate=1000.0):
+        """
+        Publish poses (and twists when ``v_of_t`` is given) at ``rate`` for ``duration`` s.
+
+        Each sample is stamped with the wall clock at publication and placed at
+        ``x_of_t(stamp - start)``, so pose and stamp agree exactly whatever the jitter.
+
+        :return: ``(start ns, stamps ns, x m, v m/s)`` arrays of what was published.
+        """
+        start = time.time_ns()
+        period = int(NS / rate)
+        stamps, xs, vs = [], [], []
+        k = 0
+        while True:
+            wait = start + k * period - time.time_ns()
+            if wait > 0:
+                time.sleep(wait / NS)
+            stamp = time.time_ns()
+            t = (stamp - start) / NS
+            if t > duration:
+                break
+            x = float(x_of_t(t))
+            self.pose_pub.publish(self.pose_msg(stamp, x))
+            v = 0.0
+            if v_of_t is not None:
+                v = float(v_of_t(t))
+                self.twist_pub.publish(self.twist_msg(stamp, v))
+            stamps.append(stamp)
+            xs.append(x)
+            vs.append(v)
+            k += 1
+        return start, np.array(stamps, dtype=np.int64), np.array(xs), np.array(vs)
+
+    def axial(self, since_ns=0, until_ns=None):
+        """Return ``(stamps ns, F N)`` of the wrenches, ``F = -f . u`` with ``u = +z``."""
+        rows = [w for w in list(self.wrenches)
+                if w[0] >= since_ns and (until_ns is None or w[0] <= until_ns)]
+        return (np.array([w[0] for w in rows], dtype=np.int64),
+                np.array([-w[3] for w in rows]))
+
+    def call(self, srv_type, name, request, timeout=5.0):
+        """Call a service of the force node from the driver; return the response."""
+        client = self.drv.create_client(srv_type, name)
+        try:
+            assert client.wait_for_service(timeout_sec=timeout), f'no service {name}'
+            future = client.call_async(request)
+            assert wait_for(future.done, timeout), f'{name} did not answer'
+            return future.result()
+        finally:
+            self.drv.destroy_client(client)
+
+
+def diag_values(msg):
+    """Return ``{key: value}`` of the force node status of a DiagnosticArray."""
+    for status in msg.status:
+        if 'force_node' in status.name:
+            return {kv.key: kv.value for kv in status.values}
+    return {}
+
+
+def motion_spec():
+    """
+    Insert at 250 mm/min to 13 mm (fracture near 11.1 mm), hold, retract at 500 mm/min.
+
+    The stage accelerates at 2 m/s^2 (speed changes within 2-4 ms, 4-17 um of travel), so the
+    path dependence of the front force on the speed during a stop stays below 0.5 N.
+    """
+    return {'rate_hz': 20000, 'accel': 2.0, 'approach': 0.001,
+            'insertions': [{'speed': '250 mm/min', 'depth': '13 mm', 'hold': 0.3,
+                            'retract_speed': '500 mm/min', 'pause': 0.15}]}
+
+
+@pytest.fixture(scope='module')
+def insertion_run():
+    """Run one insert -> hold -> retract on a live node; yield the recording."""
+    from tissue_force_ros.model.motion import build_motion
+
+    motion = build_motion(motion_spec())
+    # Scheduling stalls of tens of ms happen on a shared test host: a long stale timeout keeps
+    # the insertion whole (staleness has its own test) and a long extrapolation horizon keeps
+    # the node's depth on the constant-speed trajectory through a stall.
+    graph = Graph({'stale_timeout': 0.25, 'max_extrapolation': 0.1}, trace=20000)
+    try:
+        assert wait_for(lambda: graph.phases, 3.0), 'no latched phase from the node'
+        time.sleep(0.3)   # discovery of the pose/twist publishers
+
+        def x_of_t(t):
+            return np.interp(t, motion.t, motion.x)
+
+        def v_of_t(t):
+            return np.interp(t, motion.t, motion.v)
+
+        start, stamps, xs, vs = graph.stream(motion.t[-1], x_of_t, v_of_t)
+        # let the node go stale after the last pose
+        wait_for(lambda: any(m.kind_name == 'STALE' for m in graph.events), 3.0)
+        time.sleep(0.05)
+    finally:
+        graph.close()      # before the other tests: one force node on the graph at a time
+    yield {'graph': graph, 'motion': motion, 'start': start, 'stamps': stamps, 'x': xs,
+           'v': vs, 'wrenches': list(graph.wrenches), 'phases': list(graph.phases),
+           'events': list(graph.events), 'trace': list(graph.node.trace)}
+
+
+def batch_prediction(run, tick_ns):
+    """Return ``model.simulate`` of the published poses and twists at the tick times."""
+    from tissue_force_ros.model import Effects, ThreePhaseModel
+    from tissue_force_ros.model.presets import sheep_cof_2019
+
+    t = (tick_ns - tick_ns[0]) / NS
+    ts = (run['stamps'] - tick_ns[0]) / NS
+    x = np.interp(t, ts, run['x'])
+    v = np.interp(t, ts, run['v'])
+    return ThreePhaseModel(sheep_cof_2019(), Effects()).simulate(t, x, v)
+
+
+def test_wrench_matches_batch_prediction(insertion_run):
+    """
+    1 kHz poses + twists -> wrenches equal to the batch core on the same poses and ticks.
+
+    The batch runs ``model.simulate`` at the wrench stamps (the tick times) with the depth and
+    speed interpolated between the published samples. Tolerance: the same value to 1e-6 N on
+    at least half of the ticks (measured: about 90 %: on the constant-speed parts the node's
+    first-order extrapolation gives the same depth); |dF| <= 0.5 N + 1 % of |F| on 99 % of the
+    ticks; and <= 5 N + 2 % on every tick but the five around the fracture (one tick of
+    timing there is the jump from F_S(X_f) to G(v)). The differences come from the
+    deceleration while cutting: the node holds the newest twist (causal), the batch
+    interpolates, and the front force integrates a(v) dx with the slope a(v) at each step's
+    speed (measured: up to 1.5 N that persists through the hold).
+    """
+    run = insertion_run
+    first, last = run['stamps'][0] + 2_000_000, run['stamps'][-1]
+    ticks, f_node = run['graph'].axial(first, last)
+    assert ticks.size > 1000, f'the node ran only {ticks.size} ticks'
+    sim = batch_prediction(run, ticks)
+    err = np.abs(f_node - sim.force)
+    summary = f'error p50/p99/max {np.percentile(err, 50):.3g}/{np.percentile(err, 99):.3g}/' \
+              f'{err.max():.3g} N over {err.size} ticks'
+    assert np.mean(err < 1e-6) >= 0.5, summary
+    assert np.mean(err <= 0.5 + 0.01 * np.abs(sim.force)) >= 0.99, summary
+    frac = sim.event_indices(0)
+    assert frac.size == 1, 'the batch core must fracture once'
+    mask = np.ones(err.size, dtype=bool)
+    mask[max(0, frac[0] - 2):frac[0] + 3] = False
+    assert np.all(err[mask] <= 5.0 + 0.02 * np.abs(sim.force[mask])), summary
+    assert np.all(np.isfinite(f_node))
+    assert sim.force.max() > 200.0     # the test does reach the interesting range
+
+
+def test_trace_steps_are_the_batch_core(insertion_run):
+    """The node's own (x, v, dt) per tick through model.simulate give its forces exactly."""
+    from tissue_force_ros.model import Effects, ThreePhaseModel
+    from tissue_force_ros.model.presets import sheep_cof_2019
+
+    trace = insertion_run['trace']
+    rows = [r for r in trace if r[6] != 6]     # stepped ticks with fresh input
+    first = trace.index(rows[0])
+    rows = trace[first:]
+    tick = np.array([r[0] for r in rows], dtype=np.int64)
+    x = np.array([r[1] for r in rows])
+    v = np.array([r[2] for r in rows])
+    f_model = np.array([r[4] for r in rows])
+    sim = ThreePhaseModel(sheep_cof_2019(), Effects()).simulate((tick - tick[0]) / NS, x, v,
+                                                                dt0=rows[0][3])
+    np.testing.assert_allclose(f_model, sim.force, rtol=1e-12, atol=1e-9)
+    # discrete energy of the published force along the node's depth: >= 0 (passive)
+    f_pub = np.array([r[5] for r in rows])
+    assert np.sum(f_pub[1:] * np.diff(x)) >= 0.0
+
+
+def test_phase_and_event_sequence_insert_hold_retract(insertion_run):
+    run = insertion_run
+    names = [m.phase_name for m in run['phases']]
+    # the latched first phase is STALE (no input yet), then the insertion, then STALE again
+    assert names == ['STALE', 'FREE', 'DEFORMATION', 'CUTTING', 'BEHIND_FRONT', 'EXITED',
+                     'STALE'], names
+    kinds = [m.kind_name for m in run['events']]
+    assert kinds == ['CONTACT', 'FRACTURE', 'EXIT', 'STALE'], kinds
+    fracture = run['events'][1]
+    assert 10.5e-3 < fracture.depth < 11.6e-3          # X_f(250 mm/min) = 11.09 mm
+    assert fracture.velocity == pytest.approx(250e-3 / 60, rel=0.01)
+    assert 400.0 < fracture.force < 700.0               # G(250 mm/min) = 465.6 N
+    cutting = run['phases'][3]
+    assert cutting.depth == pytest.approx(fracture.depth) and cutting.model == 'three_phase'
+    for m in run['phases'] + run['events']:
+        assert all(math.isfinite(val) for val in (m.depth, m.velocity, m.force))
+        assert m.header.frame_id == 'tissue'
+
+
+def test_stale_input_ramps_to_zero_then_recovers():
+    """Hold still at 5 mm, stop publishing 0.3 s, publish again: ramp, STALE, RECOVERED."""
+    from tissue_force_ros.model.presets import sheep_cof_2019
+
+    timeout, ramp = 0.02, 0.05
+    graph = Graph({'stale_timeout': timeout, 'stale_ramp_time': ramp})
+    try:
+        assert wait_for(lambda: graph.phases, 3.0)
+        time.sleep(0.3)
+        depth = 0.005
+        _, stamps1, _, _ = graph.stream(0.6, lambda t: depth)
+        time.sleep(0.3)
+        _, stamps2, _, _ = graph.stream(0.3, lambda t: depth)
+        time.sleep(0.1)
+    finally:
+        graph.close()
+    f_static = sheep_cof_2019().f_static(depth)
+    last = stamps1[-1]
+    ticks, force = graph.axial(last - 100_000_000, stamps2[-1])
+    age = (ticks - last) / NS
+    before = age <= timeout
+    np.testing.assert_allclose(force[before & (age > -0.05)], f_static, rtol=1e-6)
+    during = (age > timeout) & (ticks < stamps2[0])
+    expected = f_static * np.clip(1.0 - (age[during] - timeout) / ramp, 0.0, 1.0)
+    np.testing.assert_allclose(force[during], expected, rtol=1e-6, atol=1e-9)
+    assert np.all(force[during & (age > timeout + ramp)] == 0.0)
+    after = ticks > stamps2[0] + 2_000_000
+    np.testing.assert_allclose(force[after], f_static, rtol=1e-6)
+    kinds = [m.kind_name for m in graph.events]
+    assert kinds[:4] == ['CONTACT', 'STALE', 'RECOVERED', 'STALE'], kinds
+    stale_event = graph.events[1]
+    assert (stale_event.header.stamp.sec * NS + stale_event.header.stamp.nanosec - last) / NS \
+        == pytest.approx(timeout, abs=3e-3)
+    names = [m.phase_name for m in graph.phases]
+    assert names == ['STALE', 'DEFORMATION', 'STALE', 'DEFORMATION', 'STALE'], names
+
+
+def test_velocity_from_poses_without_twist():
+    """Pose-only input: the filtered speed converges to the true speed after 3 tau."""
+    speed = 0.004
+    graph = Graph({'velocity_cutoff_hz': 20.0}, trace=5000)
+    try:
+        assert wait_for(lambda: graph.phases, 3.0)
+        time.sleep(0.3)
+        graph.stream(0.6, lambda t: -0.004 + speed * t)
+        time.sleep(0.2)
+        trace = list(graph.node.trace)
+        diag = graph.node.diagnostics_values()[2]
+    finally:
+        graph.close()
+    fresh = [r for r in trace if r[6] != 6]
+    t0 = fresh[0][0]
+    late = [r[2] for r in fresh if (r[0] - t0) / NS > 0.1]    # > 3 tau = 24 ms, and margin
+    assert len(late) > 100
+    assert np.median(late) == pytest.approx(speed, rel=0.01)
+    assert dict(diag)['velocity_source'] == 'none'    # stale again at the end
+
+
+def test_fuzzed_input_never_reaches_the_output():
+    """10 000 fuzzed pose/twist messages: node alive, no NaN out, every message counted."""
+    from std_srvs.srv import Trigger
+
+    rng = np.random.default_rng(20260613)
+    graph = Graph()
+    sent = {'valid_pose': 0, 'valid_twist': 0}
+    kinds = ['nan_pos', 'inf_pos', 'nan_quat', 'huge', 'jump', 'reversed', 'duplicate',
+             'frame', 'future', 'bad_nanosec', 'twist_nan', 'twist_fast', 'twist_frame',
+             'valid_pose', 'valid_twist']
+    expected_reason = {
+        'nan_pos': 'rejected_pose_non_finite_count', 'inf_pos': 'rejected_pose_non_finite_count',
+        'nan_quat': 'rejected_pose_non_finite_count',
+        'huge': 'rejected_pose_out_of_workspace_count', 'jump': 'rejected_pose_jump_count',
+        'reversed': 'rejected_pose_out_of_order_count',
+        'duplicate': 'rejected_pose_duplicate_count', 'frame': 'rejected_pose_wrong_frame_count',
+        'future': 'rejected_pose_future_stamp_count',
+        'bad_nanosec': 'rejected_pose_bad_stamp_count',
+        'twist_nan': 'rejected_twist_non_finite_count',
+        'twist_fast': 'rejected_twist_overspeed_count',
+        'twist_frame': 'rejected_twist_wrong_frame_count',
+    }
+    try:
+        assert wait_for(lambda: graph.phases, 3.0)
+        time.sleep(0.3)
+        counter = graph.node._gate.counter
+        last_ns = time.time_ns()
+        graph.pose_pub.publish(graph.pose_msg(last_ns, 0.002))
+        sent['valid_pose'] += 1
+        n = 10_000
+        for i in range(n - 1):
+            kind = kinds[rng.integers(len(kinds))]
+            now = time.time_ns()
+            z = 0.002 + 0.001 * math.sin(i * 1e-3)
+            pub, msg = graph.pose_pub, None
+            if kind == 'nan_pos':
+                msg = graph.pose_msg(now, math.nan)
+            elif kind == 'inf_pos':
+                msg = graph.pose_msg(now, z, x=-math.inf)
+            elif kind == 'nan_quat':
+                msg = graph.pose_msg(now, z, q=(0.0, math.nan, 0.0, 1.0))
+            elif kind == 'huge':
+                msg = graph.pose_msg(now, float(rng.choice([1e12, -1e300, 3.0])))
+            elif kind == 'jump':
+                msg = graph.pose_msg(now, z + 0.5)
+            elif kind == 'reversed':
+                msg = graph.pose_msg(last_ns - int(rng.integers(1, 10**9)), z)
+            elif kind == 'duplicate':
+                msg = graph.pose_msg(last_ns, z)
+            elif kind == 'frame':
+                msg = graph.pose_msg(now, z, frame=str(rng.choice(['world', '', 'tool'])))
+            elif kind == 'future':
+                msg = graph.pose_msg(now + 5 * NS, z)
+            elif kind == 'bad_nanosec':
+                msg = graph.pose_msg(now, z, nanosec=int(rng.integers(NS, 2**32)))
+            elif kind == 'twist_nan':
+                pub, msg = graph.twist_pub, graph.twist_msg(now, math.nan)
+            elif kind == 'twist_fast':
+                pub, msg = graph.twist_pub, graph.twist_msg(now, 0.0, vx=50.0)
+            elif kind == 'twist_frame':
+                pub, msg = graph.twist_pub, graph.twist_msg(now, 0.0, frame='map')
+            elif kind == 'valid_twist':
+                pub, msg = graph.twist_pub, graph.twist_msg(now, 1e-3 * math.cos(i * 1e-3))
+            else:
+                msg = graph.pose_msg(now, z)
+                last_ns = now
+            pub.publish(msg)
+            sent[kind] = sent.get(kind, 0) + 1
+            # flow control: the input QoS is best effort with a queue of 10, so keep at most
+            # 4 messages in flight (the node counts what it received)
+            wait_for(lambda: i + 2 - sum(counter.received.values()) <= 4, 1.0, step=2e-4)
+        t_end = time.time_ns()
+        assert wait_for(lambda: any(d.header.stamp.sec * NS + d.header.stamp.nanosec > t_end
+                                    + 200_000_000 for d in graph.diags), 3.0)
+        diag = diag_values(graph.diags[-1])
+        reset = graph.call(Trigger, '/force_node/reset', Trigger.Request())
+    finally:
+        graph.close()
+    assert reset.success
+    received = int(diag['received_pose_count']) + int(diag['received_twist_count'])
+    accepted = int(diag['accepted_pose_count']) + int(diag['accepted_twist_count'])
+    assert accepted + int(diag['rejected_total_count']) == received
+    lost = n - received
+    assert lost <= 5, f'only {received} of {n} messages reached the node'
+    for key in set(expected_reason.values()):
+        total = sum(sent.get(kind, 0) for kind, k2 in expected_reason.items() if k2 == key)
+        assert total - lost <= int(diag[key]) <= total, (key, diag[key], total)
+    assert sent['valid_pose'] - lost <= int(diag['accepted_pose_count']) <= sent['valid_pose']
+    assert sent['valid_twist'] - lost <= int(diag['accepted_twist_count']) \
+        <= sent['valid_twist']
+    forces = np.array([w[1:4] for w in graph.wrenches])
+    assert forces.size and np.all(np.isfinite(forces))
+    assert np.abs(forces).max() <= 1000.0
+    for m in graph.phases + graph.events:
+        assert all(math.isfinite(val) for val in (m.depth, m.velocity, m.force))
+    assert any(m.kind_name == 'FAULT' and 'rejected input' in m.detail for m in graph.events)

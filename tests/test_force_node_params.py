@@ -1,0 +1,290 @@
+# Copyright 2026 tissue_force_ros maintainers
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
+"""
+Force node parameters, services and live graph (no mocks).
+
+The parameter file test runs the real executable (``python -m
+tissue_force_ros.nodes.force_node --ros-args --params-file P.yaml``) as a subprocess and checks
+the graph it creates against ``interfaces/topics.yaml``; the others run the node in-process
+(see ``test_force_node.Graph``).
+"""
+
+import os
+import signal
+import subprocess
+import sys
+import time
+import uuid
+
+import pytest
+
+from test_force_node import diag_values, Graph, wait_for   # noqa: I100 - sibling test module
+
+PYTHON = sys.executable
+
+
+def _param_client(node, timeout=5.0):
+    from rclpy.parameter_client import AsyncParameterClient
+
+    client = AsyncParameterClient(node, 'force_node')
+    assert client.wait_for_services(timeout_sec=timeout), 'force_node parameter services'
+    return client
+
+
+def _result(future, timeout=5.0):
+    assert wait_for(future.done, timeout), 'parameter service did not answer'
+    return future.result()
+
+
+def _values(client, names):
+    from rclpy.parameter import parameter_value_to_python
+
+    response = _result(client.get_parameters(names))
+    return {n: parameter_value_to_python(v) for n, v in zip(names, response.values)}
+
+
+def test_params_file_in_spec_form_loads_and_graph_matches_topics_yaml(tmp_path):
+    """A file written by paramfile.write_params loads unchanged; topics/QoS as topics.yaml."""
+    import rclpy
+    from rclpy.context import Context
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.qos import DurabilityPolicy, ReliabilityPolicy
+
+    from tissue_force_ros import interfaces
+    from tissue_force_ros.model import Effects
+    from tissue_force_ros.model.paramfile import write_params
+    from tissue_force_ros.model.presets import sheep_cof_2019
+
+    params = sheep_cof_2019().scaled(1.1, 0.95)
+    effects = Effects({'shaft_friction': {'c_f': 1500.0, 'b_f': 0.0, 'v_s': 5e-4}})
+    path = tmp_path / 'fitted.yaml'
+    write_params(str(path), 'three_phase', params, effects,
+                 extra={'fit': {'nrmsd': 0.031, 'heldout_nrmsd': 0.044, 'n_insertions': 3,
+                                'bags': ['a.mcap', 'b.mcap']},
+                        'uncertainties': {'three_phase': {'K1': 1.5}},
+                        'rate_hz': 500},
+                 header='identify output (test)')
+    text = path.read_text()
+    assert 'force_node:' in text and 'ros__parameters:' in text and 'rate_hz: 500' in text
+
+    proc = subprocess.Popen(
+        [PYTHON, '-m', 'tissue_force_ros.nodes.force_node', '--ros-args', '--params-file',
+         str(path)], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, env=dict(os.environ))
+    ctx = Context()
+    rclpy.init(context=ctx)
+    node = rclpy.create_node('graph_check_' + uuid.uuid4().hex[:8], context=ctx)
+    executor = SingleThreadedExecutor(context=ctx)
+    executor.add_node(node)
+    try:
+        def spin_until(predicate, timeout):
+            end = time.monotonic() + timeout
+            while time.monotonic() < end:
+                if predicate():
+                    return True
+                executor.spin_once(timeout_sec=0.05)
+            return predicate()
+
+        assert spin_until(lambda: 'force_node' in node.get_node_names(), 20.0), \
+            'force_node did not come up'
+        client = _param_client(node)
+        names = ['model', 'three_phase.K1', 'three_phase.fs_coeffs', 'three_phase.tau_s',
+                 'effects.shaft_friction.enabled', 'effects.shaft_friction.c_f',
+                 'effects.tool_inertia.enabled', 'fit.nrmsd', 'fit.bags', 'rate_hz',
+                 'uncertainties.three_phase.K1']
+        future = client.get_parameters(names)
+        assert spin_until(future.done, 5.0)
+        from rclpy.parameter import parameter_value_to_python
+        got = {n: parameter_value_to_python(v) for n, v in zip(names, future.result().values)}
+        assert got['model'] == 'three_phase'
+        assert got['three_phase.K1'] == pytest.approx(params.K1)
+        assert list(got['three_phase.fs_coeffs']) == pytest.approx(params.fs_coeffs)
+        assert got['three_phase.tau_s'] == pytest.approx(params.tau_s)
+        assert got['effects.shaft_friction.enabled'] is True
+        assert got['effects.shaft_friction.c_f'] == 1500.0
+        assert got['effects.tool_inertia.enabled'] is False
+        assert got['fit.nrmsd'] == 0.031 and list(got['fit.bags']) == ['a.mcap', 'b.mcap']
+        assert got['rate_hz'] == 500.0          # an integer in the file, a double parameter
+        assert got['uncertainties.three_phase.K1'] == 1.5
+
+        # the live graph against topics.yaml: names, types, direction, QoS
+        def endpoints(entry):
+            getter = node.get_publishers_info_by_topic if entry['direction'] == 'out' \
+                else node.get_subscriptions_info_by_topic
+            return [i for i in getter(entry['name']) if i.node_name == 'force_node']
+
+        entries = interfaces.load_topics()['force_node']
+        topics = [e for e in entries.values() if e['kind'] == 'topic']
+        assert spin_until(lambda: all(endpoints(e) for e in topics), 10.0), \
+            [e['name'] for e in topics if not endpoints(e)]
+        for entry in topics:
+            info = endpoints(entry)
+            assert len(info) == 1, entry['name']
+            info = info[0]
+            assert info.topic_type == entry['type'], entry['name']
+            assert info.qos_profile.reliability == \
+                ReliabilityPolicy[entry['reliability'].upper()], entry['name']
+            assert info.qos_profile.durability == \
+                DurabilityPolicy[entry['durability'].upper()], entry['name']
+        services = dict(node.get_service_names_and_types_by_node('force_node', '/'))
+        for entry in entries.values():
+            if entry['kind'] == 'service':
+                name = interfaces.full_name(entry)
+                assert services.get(name) == [entry['type']], (name, services.get(name))
+    finally:
+        proc.send_signal(signal.SIGINT)
+        try:
+            out, _ = proc.communicate(timeout=10.0)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            out, _ = proc.communicate()
+            pytest.fail('force_node did not exit on SIGINT:\n' + out.decode(errors='replace'))
+        executor.shutdown()
+        node.destroy_node()
+        rclpy.try_shutdown(context=ctx)
+    log = out.decode(errors='replace')
+    assert proc.returncode == 0, log
+    assert 'shaft_friction' in log and '500 Hz' in log, log
+
+
+def test_unphysical_params_file_is_refused(tmp_path):
+    """A negative stiffness in the file: the executable exits 1 with the rule it breaks."""
+    path = tmp_path / 'bad.yaml'
+    path.write_text('force_node:\n  ros__parameters:\n    model: three_phase\n'
+                    '    three_phase:\n      fs_coeffs: [-100.0, 0.0, 0.0]\n')
+    proc = subprocess.run(
+        [PYTHON, '-m', 'tissue_force_ros.nodes.force_node', '--ros-args', '--params-file',
+         str(path)], capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 1
+    assert 'negative stiffness' in proc.stdout + proc.stderr
+
+
+def test_layered_params_file_and_puncture_events(tmp_path):
+    """model: layered from a params file; punctures of layers N as events; phases name it."""
+    from tissue_force_ros.model.layered import layered_preset
+    from tissue_force_ros.model.paramfile import write_params
+
+    path = tmp_path / 'layered.yaml'
+    write_params(str(path), 'layered', layered_preset('L1-L2-L'))
+    graph = Graph({'stale_timeout': 0.25, 'max_extrapolation': 0.1},
+                  cli_args=['--ros-args', '--params-file', str(path)])
+    try:
+        assert graph.node._model_name == 'layered'
+        assert wait_for(lambda: graph.phases, 3.0)
+        time.sleep(0.3)
+        speed = 0.02
+        graph.stream(1.35, lambda t: -0.001 + speed * t, lambda t: speed)
+        wait_for(lambda: any(m.kind_name == 'STALE' for m in graph.events), 3.0)
+    finally:
+        graph.close()
+    punctures = [m for m in graph.events if m.kind_name == 'PUNCTURE']
+    assert [m.layer for m in punctures] == [0, 1]
+    assert [round(m.depth * 1e3) for m in punctures] == [16, 22]
+    assert all(m.model == 'layered' for m in graph.phases)
+    names = [m.phase_name for m in graph.phases]
+    assert 'PUNCTURING' in names and 'CUTTING' in names
+    layers = {m.layer for m in graph.phases if m.phase_name == 'DEFORMATION'}
+    assert 0 in layers
+
+
+@pytest.fixture()
+def graph():
+    """An in-process force node with a driver; closed afterwards."""
+    g = Graph()
+    assert wait_for(lambda: g.phases, 3.0), 'no latched phase'
+    yield g
+    g.close()
+
+
+@pytest.mark.parametrize('name, value, words', [
+    ('three_phase.K1', -1.0, 'three_phase.K1'),                  # range of the descriptor
+    ('three_phase.fs_coeffs', [-100.0, 0.0, 0.0], 'negative stiffness'),   # params.validate()
+    ('three_phase.xf_coeffs', [0.01, float('nan'), 0.0], 'non-finite'),
+    ('three_phase.cut_slope_coeffs', [1.0, 2.0], 'needs 5 coefficients'),
+    ('axis', [0.0, 0.0, 0.0], 'zero vector'),
+    ('velocity_source', 'imu', 'velocity_source'),
+    ('model', 'fem', 'model must be one of'),
+    ('preset', 'no_such_preset', 'unknown preset'),
+    ('rate_hz', 500.0, 'read-only'),
+    ('stale_timeout', -0.1, 'stale_timeout'),
+])
+def test_runtime_parameter_changes_are_validated(graph, name, value, words):
+    from rclpy.parameter import Parameter
+
+    client = _param_client(graph.drv)
+    before = graph.node._model
+    results = _result(client.set_parameters([Parameter(name, value=value)])).results
+    assert not results[0].successful
+    assert words in results[0].reason, results[0].reason
+    time.sleep(0.05)
+    assert graph.node._model is before
+
+
+def test_effect_tau2_rule_and_sensor_effects_are_excluded(graph):
+    from rclpy.parameter import Parameter
+
+    client = _param_client(graph.drv)
+    bad = [Parameter('effects.slow_relaxation.enabled', value=True),
+           Parameter('effects.slow_relaxation.tau2', value=0.05)]
+    result = _result(client.set_parameters_atomically(bad)).result
+    assert not result.successful and '10 tau_s' in result.reason
+    good = [Parameter('effects.slow_relaxation.enabled', value=True),
+            Parameter('effects.slow_relaxation.tau2', value=1.0),
+            Parameter('effects.sensor_bias_drift.enabled', value=True),
+            Parameter('effects.sensor_bias_drift.b0', value=2.0),
+            Parameter('three_phase.K1', value=70000.0)]
+    assert _result(client.set_parameters_atomically(good)).result.successful
+    assert wait_for(lambda: graph.node._model.params.K1 == 70000.0, 2.0)
+    model = graph.node._model
+    assert list(model.effects) == ['slow_relaxation']       # sensor effect not in the output
+    assert 'sensor_bias_drift' in graph.node._effects
+    diag = dict(graph.node.diagnostics_values()[2])
+    assert diag['effects_excluded_sensor'] == 'sensor_bias_drift'
+    assert _result(client.set_parameters(
+        [Parameter('apply_sensor_effects', value=True)])).results[0].successful
+    assert wait_for(lambda: 'sensor_bias_drift' in graph.node._model.effects, 2.0)
+
+
+def test_reset_and_set_preset_services(graph):
+    from rclpy.parameter import Parameter
+    from std_srvs.srv import Trigger
+
+    from tissue_force_msgs.srv import SetPreset
+
+    bad = graph.call(SetPreset, '/force_node/set_preset', SetPreset.Request(preset='nope'))
+    assert not bad.success and 'unknown preset' in bad.message
+    ok = graph.call(SetPreset, '/force_node/set_preset', SetPreset.Request(preset='L1-L2-L'))
+    assert ok.success, ok.message
+    assert wait_for(lambda: any(m.kind_name == 'RESET' and 'L1-L2-L' in m.detail
+                                for m in graph.events), 3.0)
+    assert wait_for(lambda: graph.phases[-1].model == 'layered', 2.0)
+    client = _param_client(graph.drv)
+    assert _values(client, ['model', 'preset']) == {'model': 'layered', 'preset': 'L1-L2-L'}
+    # the preset parameter itself loads a preset too (at the next tick)
+    assert _result(client.set_parameters(
+        [Parameter('preset', value='sheep_cof_2019')])).results[0].successful
+    assert wait_for(lambda: any('sheep_cof_2019' in m.detail for m in graph.events), 3.0)
+    assert wait_for(lambda: graph.node._model_name == 'three_phase', 2.0)
+    # reset in deformation: RESET event, and the site is intact again
+    graph.stream(0.2, lambda t: 0.004)
+    reset = graph.call(Trigger, '/force_node/reset', Trigger.Request())
+    assert reset.success and 'deformation' in reset.message
+    assert wait_for(lambda: [m.kind_name for m in graph.events].count('RESET') == 3, 2.0)
+    graph.stream(0.1, lambda t: 0.004)
+    kinds = [m.kind_name for m in graph.events]
+    last_reset = len(kinds) - 1 - kinds[::-1].index('RESET')
+    # the intact site sees the tip again: a new contact after the reset
+    assert 'CONTACT' in kinds[last_reset + 1:], kinds
+    assert wait_for(lambda: graph.diags, 2.0)
+    assert diag_values(graph.diags[-1])['model'] == 'three_phase'

@@ -1,0 +1,1064 @@
+# Copyright 2026 tissue_force_ros maintainers
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
+"""
+The force node: tool pose (and twist) in; predicted wrench, phase, events and diagnostics out.
+
+One timer tick at ``rate_hz`` runs one model step: the newest accepted pose is extrapolated to
+the tick time (first-order hold with the current speed, at most ``max_extrapolation`` s; 0 is a
+zero-order hold), the depth ``x = (p - e) . u`` and speed ``v`` go into ``stepper.step(x, v,
+dt)`` with ``dt`` from consecutive tick times, and the axial force ``F`` is published as the
+force of the tissue on the tool, ``-F u``, in the pose frame, stamped with the tick time.
+Topic and service names, types and QoS come from ``interfaces/topics.yaml`` only.
+
+Safety (``safety.py``): invalid input is rejected and counted by reason; input older than
+``stale_timeout`` ramps the output linearly to zero over ``stale_ramp_time`` (phase STALE, event
+STALE) until fresh input returns (event RECOVERED); the output is clamped to ``max_force_n``;
+a non-finite result is replaced by zero (event FAULT) and the model state restored.
+
+Parameters, behaviour, passivity and measured rates: ``docs/force_node.md``. Run::
+
+    ros2 run tissue_force_ros force_node --ros-args --params-file P.yaml
+    python -m tissue_force_ros.nodes.force_node [--executor events] --ros-args -p rate_hz:=1000
+"""
+
+import argparse
+from dataclasses import fields
+import math
+import sys
+
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from geometry_msgs.msg import WrenchStamped
+import numpy as np
+from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor, SetParametersResult
+import rclpy
+from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor, \
+    SingleThreadedExecutor
+from rclpy.logging import get_logger
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.utilities import remove_ros_args
+
+from tissue_force_ros import interfaces
+from tissue_force_ros.model import kernels
+from tissue_force_ros.model import phases as ph
+from tissue_force_ros.model.effects import EFFECT_NAMES, Effects, SPECS
+from tissue_force_ros.model.paramfile import model_class
+from tissue_force_ros.model.presets import load_preset, preset_names
+from tissue_force_ros.nodes import safety
+
+NODE_NAME = 'force_node'
+
+# --- parameter names -------------------------------------------------------------------------
+P_MODEL = 'model'
+P_PRESET = 'preset'
+P_RATE = 'rate_hz'
+P_ENTRY = 'entry_point'
+P_AXIS = 'axis'
+P_ENTRY_FROM_FIRST = 'entry_from_first_contact'
+P_FRAME = 'frame_id'
+P_VEL_SOURCE = 'velocity_source'
+P_VEL_CUTOFF = 'velocity_cutoff_hz'
+P_MAX_EXTRAP = 'max_extrapolation'
+P_STALE_TIMEOUT = 'stale_timeout'
+P_STALE_RAMP = 'stale_ramp_time'
+P_MAX_FORCE = 'max_force_n'
+P_MAX_SPEED = 'max_speed'
+P_WORKSPACE = 'workspace_radius'
+P_FUTURE = 'future_tolerance'
+P_APPLY_SENSOR = 'apply_sensor_effects'
+P_PHASE_HYST = 'phase_hysteresis'
+P_DIAG_PERIOD = 'diagnostics_period'
+#: Namespace of the effect parameters: ``effects.<name>.enabled`` and ``effects.<name>.<param>``.
+EFFECTS_NS = 'effects'
+ENABLED = 'enabled'
+
+MODEL_NAMES = ('three_phase', 'layered')
+VELOCITY_SOURCES = ('auto', 'twist', 'pose')
+DEFAULT_PRESET = 'sheep_cof_2019'
+
+#: The node's own settings: name -> (default, description with units, (lower, upper) or None,
+#: read_only).
+NODE_PARAMETERS = {
+    P_RATE: (1000.0, 'Timer rate, Hz: one model step and one wrench per tick', (1.0, 20000.0),
+             True),
+    P_ENTRY: ([0.0, 0.0, 0.0], 'Entry point e [x, y, z], m, in the pose frame; depth '
+              'x = (p - e) . u', None, False),
+    P_AXIS: ([0.0, 0.0, 1.0], 'Insertion axis u [ux, uy, uz] in the pose frame, unitless '
+             '(normalised; the zero vector is rejected)', None, False),
+    P_ENTRY_FROM_FIRST: (False, 'true: the entry point is the tip position of the first '
+                         'accepted pose after start or ~/reset (touch-off: the tip rests on '
+                         'the surface then); entry_point is ignored', None, False),
+    P_FRAME: ('tissue', 'Expected header.frame_id of /tool/pose and /tool/twist; other frames '
+              "are rejected ('' = lock onto the first accepted pose's frame)", None, False),
+    P_VEL_SOURCE: ('auto', "Speed source: 'auto' (/tool/twist while it is fresh, else the pose "
+                   "filter), 'twist' (required: stale without it) or 'pose'", None, False),
+    P_VEL_CUTOFF: (20.0, 'Cutoff of the first-order low-pass on the backward-difference speed '
+                   'from poses, Hz (0 = no low-pass; the lag is 1/(2 pi f_c))', (0.0, 10000.0),
+                   False),
+    P_MAX_EXTRAP: (0.002, 'Longest first-order extrapolation of the newest pose to the tick '
+                   'time, s (0 = zero-order hold); older input is held', (0.0, 0.1), False),
+    P_STALE_TIMEOUT: (0.02, 'Input older than this (tick time - newest accepted stamp) is '
+                      'stale, s', (1e-4, 10.0), False),
+    P_STALE_RAMP: (0.05, 'Time over which a stale output ramps linearly to zero, s '
+                   '(0 = at once)', (0.0, 10.0), False),
+    P_MAX_FORCE: (1000.0, 'Clamp of the published axial force |F|, N', (0.0, 1.0e6), False),
+    P_MAX_SPEED: (1.0, 'Fastest plausible tip speed, m/s: faster pose jumps and twists are '
+                  'rejected', (1e-6, 1.0e3), False),
+    P_WORKSPACE: (2.0, 'Farthest plausible tip distance from the entry point, m',
+                  (1e-6, 1.0e6), False),
+    P_FUTURE: (0.02, 'Largest lead of an input stamp over the node clock (clock skew), s',
+               (0.0, 10.0), False),
+    P_APPLY_SENSOR: (False, 'true: include the sensor-side effects (sensor_bias_drift, '
+                     'sensor_delay, tool_inertia) in the published force; false: publish the '
+                     'tissue force only', None, False),
+    P_PHASE_HYST: (2e-5, 'The phase topic reports BEHIND_FRONT only once the tip is more '
+                   'than this behind the crack front (the force unloads from the first um), m',
+                   (0.0, 0.01), False),
+    P_DIAG_PERIOD: (1.0, 'Period of /diagnostics, s', (0.01, 60.0), True),
+}
+
+#: Model parameter documentation: field -> (description, unit, (lower, upper) or None).
+THREE_PHASE_DOC = {
+    'fs_coeffs': ('[a1, a2, a3] of F_S(x) = a1 x + a2 x^2 + a3 x^3 (eq. 12)',
+                  'N/m, N/m^2, N/m^3', None),
+    'K1': ('stiffness of the Maxwell branch', 'N/m', (0.0, 1.0e9)),
+    'tau_s': ('relaxation time of the Maxwell branch', 's', (1e-9, 1.0e3)),
+    'xf_coeffs': ('[h0, h1, h2] of the fracture depth X_f(v) = h0 + h1 v + h2 v^2 (eq. 27)',
+                  'm, s, s^2/m', None),
+    'ff_coeffs': ('[g0, g1, g2] of the fracture force G(v) = g0 + g1 v + g2 v^2 (eq. 28)',
+                  'N, N s/m, N s^2/m^2', None),
+    'cut_slope_coeffs': ('[c0..c4] of the cutting slope a(v) = sum c_k v^k (eq. 30)',
+                         'N/m, N s/m^2, N s^2/m^3, N s^3/m^4, N s^4/m^5', None),
+    'f_floor': ('lowest front force while cutting', 'N', (0.0, 1.0e6)),
+    'delta_back': ('unloading distance behind the crack front', 'm', (1e-9, 1.0)),
+}
+LAYERED_DOC = {
+    'layer_names': ('muscle names, top to bottom', '-', None),
+    'layer_tops': ('depth of each layer top (the first is 0: the surface)', 'm', None),
+    'layer_thicknesses': ('thickness of each layer', 'm', None),
+    'layer_mu': ('neo-Hookean shear modulus of each layer', 'Pa', None),
+    'interface_depths': ('top depth of each fascia interface', 'm', None),
+    'interface_thickness': ('fascia thickness of each interface', 'm', None),
+    'interface_K': ('cohesive opening stiffness of each interface', 'Pa/m', None),
+    'interface_sigma_mn': ('maximum nominal stress of each interface', 'Pa', None),
+    'interface_G_c': ('fracture toughness of each interface', 'J/m^2', None),
+    'interface_delta0': ('published crack initiation displacement', 'm', None),
+    'interface_delta_f': ('published critical failure displacement', 'm', None),
+    'cutting_G_c': ('toughness of the muscle along the crack path', 'J/m^2', (0.0, 1.0e8)),
+    'tool_tip_radius': ('radius of the rounded tool nose', 'm', (0.0, 1.0)),
+    'tool_minor_diameter': ('diameter where the taper starts', 'm', (0.0, 1.0)),
+    'tool_major_diameter': ('shaft diameter', 'm', (0.0, 1.0)),
+    'tool_taper_length': ('taper length from the minor to the major diameter', 'm', (0.0, 1.0)),
+    'friction_coefficient': ('Coulomb friction coefficient tool/tissue', '1', (0.0, 10.0)),
+    'v_eps': ('smoothing speed of the friction sign tanh(v/v_eps)', 'm/s', (1e-9, 1.0)),
+    'delta_back': ('unloading distance behind the front', 'm', (1e-9, 1.0)),
+}
+MODEL_DOCS = {'three_phase': THREE_PHASE_DOC, 'layered': LAYERED_DOC}
+
+#: Overrides that rclpy itself declares or handles; never reported as extra keys.
+_ROS_OWNED = ('use_sim_time', 'start_type_description_service')
+
+#: Phase and event names as the message constants spell them.
+PHASE_CONST = {code: name.upper() for code, name in ph.PHASE_NAMES.items()}
+PHASE_CONST[ph.EXITED] = 'EXITED'
+EVENT_CONST = {code: name.upper() for code, name in ph.EVENT_NAMES.items()}
+_MODEL_EVENTS = (ph.EV_FRACTURE, ph.EV_PUNCTURE, ph.EV_EXIT, ph.EV_CONTACT)
+
+EXECUTORS = ('events', 'single', 'multi')
+#: Executor of main(): see docs/force_node.md (bench/node_rate.py figures).
+DEFAULT_EXECUTOR = 'events'
+
+
+# --- pure helpers (no node state) -------------------------------------------------------------
+def model_available(model_name):
+    """Return True when the model class of ``model_name`` can be imported."""
+    try:
+        model_class(model_name)
+    except (ImportError, ValueError):
+        return False
+    return True
+
+
+def model_fields(model_name):
+    """Return the parameter names of a model's parameter class, in declaration order."""
+    return [f.name for f in fields(model_class(model_name).params_class)]
+
+
+def default_model_values(model_name, preset):
+    """
+    Return the default values of a model namespace: the preset's when it is of that model.
+
+    Otherwise the first preset of the model (three_phase: ``sheep_cof_2019``; layered: the first
+    puncture case), so that every declared parameter has a usable value.
+    """
+    try:
+        name, params = load_preset(preset)
+    except ValueError:
+        name, params = None, None
+    if name != model_name:
+        first = [p for p in preset_names() if load_preset(p)[0] == model_name]
+        params = load_preset(first[0])[1] if first else model_class(model_name).params_class()
+    return params.to_dict()
+
+
+def ros_value(value):
+    """Return ``value`` as a ROS parameter value: floats, homogeneous lists, str, bool, int."""
+    if isinstance(value, (bool, str, int, float)):
+        return value
+    if isinstance(value, (list, tuple)) or hasattr(value, 'tolist'):
+        vals = list(value.tolist() if hasattr(value, 'tolist') else value)
+        if vals and all(isinstance(v, str) for v in vals):
+            return vals
+        return [float(v) for v in vals]
+    return float(value)
+
+
+def coerce_like(value, like):
+    """
+    Return an override ``value`` converted to the kind of the default ``like`` where lossless.
+
+    A parameter file may write ``K1: 63`` (an integer) or ``fs_coeffs: [1, 2, 3]`` for a double
+    parameter; ROS types those as integers, so they are converted to floats here.
+    """
+    if isinstance(like, float) and isinstance(value, int) and not isinstance(value, bool):
+        return float(value)
+    if isinstance(like, list) and (isinstance(value, (list, tuple)) or hasattr(value, 'tolist')):
+        vals = list(value.tolist() if hasattr(value, 'tolist') else value)
+        if all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in vals) and \
+                (not like or isinstance(like[0], float)):
+            return [float(v) for v in vals]
+        return vals
+    if isinstance(like, list) and isinstance(value, int) and not isinstance(value, bool):
+        return float(value)
+    return value
+
+
+def plain(value):
+    """Return a parameter value read back from rclpy as plain Python (lists for arrays)."""
+    if isinstance(value, (list, tuple)) or hasattr(value, 'tolist'):
+        return list(value.tolist() if hasattr(value, 'tolist') else value)
+    return value
+
+
+def build_model(model_name, model_values, effect_values, apply_sensor_effects):
+    """
+    Build a model from namespace values; return ``(model, effects, problems)``.
+
+    :param model_name: ``'three_phase'`` or ``'layered'``.
+    :param model_values: ``{field: value}`` of the model namespace.
+    :param effect_values: ``{effect: {param: value}}`` of the enabled effects.
+    :param apply_sensor_effects: False drops the measurement effects from the model.
+    :return: the model (None when there are problems), the full :class:`Effects` set and the
+        list of broken rules (``params.validate()`` and ``Effects.validate()``).
+    """
+    try:
+        cls = model_class(model_name)
+    except (ImportError, ValueError) as exc:
+        return None, None, [f'model {model_name!r} is not available: {exc}']
+    try:
+        params = cls.params_class.from_dict(dict(model_values))
+        effects = Effects(effect_values)
+    except (TypeError, ValueError) as exc:
+        return None, None, [str(exc)]
+    problems = list(params.validate()) + effects.validate(getattr(params, 'tau_s', None))
+    if problems:
+        return None, effects, problems
+    used = Effects({name: effects[name] for name in effects
+                    if apply_sensor_effects or not SPECS[name].measurement})
+    return cls(params, used, check=False), effects, []
+
+
+def _descriptor(description, bounds=None, read_only=False, dynamic=False):
+    desc = ParameterDescriptor(description=description, read_only=read_only,
+                               dynamic_typing=dynamic)
+    if bounds is not None:
+        desc.floating_point_range = [FloatingPointRange(
+            from_value=float(bounds[0]), to_value=float(bounds[1]), step=0.0)]
+    return desc
+
+
+class ForceNode(Node):
+    """
+    Real-time tissue force model node (``force_node``); see the module docstring.
+
+    :param trace_length: keep the last ``trace_length`` ticks in :attr:`trace` as tuples
+        ``(tick ns, x m, v m/s, dt s, model force N, published force N, reported phase,
+        event mask)`` (0: off; tests use it).
+    :param kwargs: passed to :class:`rclpy.node.Node` (``context``, ``parameter_overrides``,
+        ``cli_args``, ...).
+    """
+
+    def __init__(self, trace_length=0, **kwargs):
+        super().__init__(NODE_NAME, **kwargs)
+        self._log = self.get_logger()
+        self._clock = self.get_clock()
+        self._applying_preset = False
+        self._pending_model = None
+        self._pending_preset = None
+        self._reset_reason = None
+        self._declare_all_parameters()
+
+        self._settings_from_parameters()
+        model, effects, problems = build_model(*self._model_inputs({}))
+        if problems:
+            raise ValueError('force_node: unphysical or unusable model parameters: '
+                             + '; '.join(problems))
+        self._model = model
+        self._effects = effects
+        self._model_name = model.name
+        self._stepper = model.stepper()
+        self._stepper.step(0.0, 0.0, 0.0)   # compile / load the kernel before the first tick
+        self._stepper.reset()
+        self._checkpoint = self._stepper.snapshot()
+
+        self._gate = safety.InputGate(self._frame_id, self._max_speed, self._workspace,
+                                      self._future)
+        self._stale = safety.StaleRamp(self._stale_timeout, self._stale_ramp)
+        self._vfilter = safety.VelocityFilter(self._cutoff)
+        self._init_runtime_state(trace_length)
+
+        def entry(key):
+            return interfaces.topic(NODE_NAME, key)
+
+        def publisher(key):
+            e = entry(key)
+            return self.create_publisher(interfaces.msg_type(e), e['name'],
+                                         interfaces.qos_profile(e))
+
+        self._wrench_pub = publisher('wrench')
+        self._phase_pub = publisher('phase')
+        self._event_pub = publisher('events')
+        self._diag_pub = publisher('diagnostics')
+        self._phase_type = interfaces.msg_type(entry('phase'))
+        self._event_type = interfaces.msg_type(entry('events'))
+        for key, callback in (('pose', self.pose_callback), ('twist', self.twist_callback)):
+            e = entry(key)
+            self.create_subscription(interfaces.msg_type(e), e['name'], callback,
+                                     interfaces.qos_profile(e))
+        for key, callback in (('reset', self.reset_callback),
+                              ('set_preset', self.set_preset_callback)):
+            e = entry(key)
+            self.create_service(interfaces.msg_type(e), e['name'], callback,
+                                qos_profile=interfaces.qos_profile(e))
+
+        self.add_on_set_parameters_callback(self.on_set_parameters_callback)
+        self.add_post_set_parameters_callback(self.post_set_parameters_callback)
+        self._timer = self.create_timer(1.0 / self._rate, self.timer_callback)
+        self._diag_timer = self.create_timer(self._diag_period, self.diagnostics_callback)
+        self._log.info(
+            f'{self._model_name} model at {self._rate:g} Hz; effects: '
+            f'{", ".join(self._effects) or "none"}'
+            f'{"" if self._apply_sensor else " (sensor effects excluded)"}; '
+            f'waiting for {entry("pose")["name"]}')
+
+    # --- parameters ---------------------------------------------------------------------------
+    def _overrides(self):
+        """Return ``{name: value}`` of the parameter overrides (params files, constructor)."""
+        # rclpy keeps the overrides of --params-file / -p / parameter_overrides in this
+        # attribute (all releases since Foxy) and has no public accessor for undeclared ones.
+        return {name: p.value for name, p in getattr(self, '_parameter_overrides', {}).items()}
+
+    def _declare(self, name, value, description, bounds=None, read_only=False, overrides=None):
+        """Declare one parameter: the override (coerced to the default's kind) or ``value``."""
+        if overrides is not None and name in overrides:
+            value = coerce_like(overrides[name], value)
+        try:
+            self.declare_parameter(name, value, _descriptor(description, bounds, read_only),
+                                   ignore_override=True)
+        except Exception as exc:  # noqa: B902 - rclpy raises several types; report one
+            raise ValueError(f'force_node: parameter {name} = {value!r}: {exc}') from None
+
+    def _declare_all_parameters(self):
+        """Declare the node, model and effect parameters, then any extra keys of the file."""
+        ov = self._overrides()
+        preset = ov.get(P_PRESET, DEFAULT_PRESET)
+        if preset not in preset_names():
+            raise ValueError(f'force_node: unknown preset {preset!r}; known: '
+                             f'{", ".join(preset_names())}')
+        given = [m for m in MODEL_NAMES if any(n.startswith(m + '.') for n in ov)]
+        model_name = ov.get(P_MODEL) or (given[0] if given else load_preset(preset)[0])
+        if model_name not in MODEL_NAMES:
+            raise ValueError(f'force_node: model must be one of {MODEL_NAMES}, got '
+                             f'{model_name!r}')
+        if not model_available(model_name):
+            raise ValueError(f'force_node: the {model_name} model is not installed')
+        self.declare_parameter(P_MODEL, model_name, _descriptor(
+            "Model: 'three_phase' (paper 000) or 'layered' (paper 001); a change resets the "
+            'site'), ignore_override=True)
+        self.declare_parameter(P_PRESET, preset, _descriptor(
+            'Preset used when the parameter file has no model namespace (and as defaults of a '
+            'partial one): ' + ', '.join(preset_names()) + '; a runtime change loads it like '
+            '~/set_preset'), ignore_override=True)
+        for name, (default, description, bounds, read_only) in NODE_PARAMETERS.items():
+            self._declare(name, default, description, bounds, read_only, ov)
+
+        for model in MODEL_NAMES:
+            if not model_available(model):
+                continue
+            defaults = default_model_values(model, preset)
+            doc = MODEL_DOCS[model]
+            for fname in model_fields(model):
+                default = defaults.get(fname)
+                if default is None or default == []:
+                    continue    # no ROS value for it: the parameter class default applies
+                text, unit, bounds = doc.get(fname, (fname, 'SI, see docs', None))
+                bounds = bounds if isinstance(default, float) else None
+                self._declare(f'{model}.{fname}', ros_value(default),
+                              f'{model} model: {text}, {unit}', bounds, False, ov)
+
+        enabled_in_file = self._effect_overrides(ov)
+        for name in EFFECT_NAMES:
+            spec = SPECS[name]
+            self._declare(f'{EFFECTS_NS}.{name}.{ENABLED}', bool(name in enabled_in_file),
+                          f'Enable the {name} effect (default: true when the file gives any '
+                          f'of its parameters); a measurement effect: {spec.measurement}',
+                          None, False, ov)
+            for p in spec.params:
+                value = coerce_like(enabled_in_file.get(name, {}).get(p.name, p.default), 0.0)
+                self._declare(f'{EFFECTS_NS}.{name}.{p.name}', value,
+                              f'{name}: {p.description}, {p.unit}', (p.lower, p.upper))
+
+        for name, value in ov.items():
+            if self.has_parameter(name) or name in _ROS_OWNED or name.startswith('qos_overrides.'):
+                continue
+            if name.startswith(EFFECTS_NS + '.'):
+                continue    # aliases (used above) and unknown effect keys (warned above)
+            if any(name.startswith(m + '.') for m in MODEL_NAMES):
+                self._log.warning(f'parameter {name} is not a model parameter: ignored')
+            self.declare_parameter(name, value, _descriptor(
+                'Extra key of the parameter file (e.g. fit statistics), not used by the node',
+                read_only=True, dynamic=True), ignore_override=True)
+
+    def _effect_overrides(self, ov):
+        """Return ``{effect: {canonical param: value}}`` given in the overrides; warn on rest."""
+        found = {}
+        for key, value in ov.items():
+            parts = key.split('.')
+            if parts[0] != EFFECTS_NS:
+                continue
+            if len(parts) != 3 or parts[1] not in SPECS:
+                self._log.error(f'parameter {key}: unknown effect or malformed key (effects: '
+                                f'{", ".join(EFFECT_NAMES)}): ignored')
+                continue
+            name, pname = parts[1], parts[2]
+            if pname == ENABLED:
+                continue
+            try:
+                canonical = self._canonical(name, pname)
+            except ValueError as exc:
+                self._log.error(f'parameter {key}: {exc}: ignored')
+                continue
+            found.setdefault(name, {})
+            if canonical not in found[name] or canonical == pname:
+                found[name][canonical] = value   # the canonical name wins over an alias
+        return found
+
+    @staticmethod
+    def _canonical(effect, key):
+        from tissue_force_ros.model.effects import canonical_param
+        return canonical_param(effect, key)
+
+    def _value(self, name, changes):
+        """Return the value of ``name`` with pending ``changes`` applied."""
+        if name in changes:
+            return plain(changes[name])
+        return plain(self.get_parameter(name).value)
+
+    def _model_inputs(self, changes):
+        """Return the :func:`build_model` arguments from parameters plus ``changes``."""
+        model_name = self._value(P_MODEL, changes)
+        values = {}
+        if model_name in MODEL_NAMES and model_available(model_name):
+            for fname in model_fields(model_name):
+                pname = f'{model_name}.{fname}'
+                if self.has_parameter(pname):
+                    values[fname] = self._value(pname, changes)
+        effects = {}
+        for name in EFFECT_NAMES:
+            if self._value(f'{EFFECTS_NS}.{name}.{ENABLED}', changes):
+                effects[name] = {p.name: self._value(f'{EFFECTS_NS}.{name}.{p.name}', changes)
+                                 for p in SPECS[name].params}
+        return model_name, values, effects, bool(self._value(P_APPLY_SENSOR, changes))
+
+    def _settings_from_parameters(self):
+        """Cache the node settings read in the callbacks (numbers, tuples)."""
+        g = self.get_parameter
+        self._rate = float(g(P_RATE).value)
+        self._diag_period = float(g(P_DIAG_PERIOD).value)
+        self._entry = tuple(float(v) for v in g(P_ENTRY).value)
+        self._axis = safety.unit_axis(g(P_AXIS).value)
+        self._entry_from_first = bool(g(P_ENTRY_FROM_FIRST).value)
+        self._frame_id = str(g(P_FRAME).value)
+        self._velocity_source = str(g(P_VEL_SOURCE).value)
+        self._cutoff = float(g(P_VEL_CUTOFF).value)
+        self._max_extrap = float(g(P_MAX_EXTRAP).value)
+        self._stale_timeout = float(g(P_STALE_TIMEOUT).value)
+        self._stale_ramp = float(g(P_STALE_RAMP).value)
+        self._max_force = float(g(P_MAX_FORCE).value)
+        self._max_speed = float(g(P_MAX_SPEED).value)
+        self._workspace = float(g(P_WORKSPACE).value)
+        self._future = float(g(P_FUTURE).value)
+        self._apply_sensor = bool(g(P_APPLY_SENSOR).value)
+        self._phase_hyst = float(g(P_PHASE_HYST).value)
+        problems = self._check_settings({})
+        if problems:
+            raise ValueError('force_node: ' + '; '.join(problems))
+
+    def _check_settings(self, changes):
+        """Return the problems of the node settings with ``changes`` applied."""
+        problems = []
+        entry = self._value(P_ENTRY, changes)
+        if len(entry) != 3 or not safety.all_finite(float(v) for v in entry):
+            problems.append(f'{P_ENTRY} must be three finite numbers (m), got {entry}')
+        try:
+            safety.unit_axis(self._value(P_AXIS, changes))
+        except (TypeError, ValueError) as exc:
+            problems.append(f'{P_AXIS}: {exc}')
+        source = self._value(P_VEL_SOURCE, changes)
+        if source not in VELOCITY_SOURCES:
+            problems.append(f'{P_VEL_SOURCE} must be one of {VELOCITY_SOURCES}, got {source!r}')
+        model_name = self._value(P_MODEL, changes)
+        if model_name not in MODEL_NAMES:
+            problems.append(f'{P_MODEL} must be one of {MODEL_NAMES}, got {model_name!r}')
+        elif not model_available(model_name):
+            problems.append(f'the {model_name} model is not installed')
+        preset = self._value(P_PRESET, changes)
+        if preset not in preset_names():
+            problems.append(f'unknown preset {preset!r}; known: {", ".join(preset_names())}')
+        return problems
+
+    def on_set_parameters_callback(self, params):
+        """Validate a runtime parameter change; reject it with the broken rules as reason."""
+        changes = {p.name: p.value for p in params}
+        try:
+            problems = self._check_settings(changes)
+            if not problems and any(self._affects_model(n) for n in changes):
+                problems = build_model(*self._model_inputs(changes))[2]
+        except Exception as exc:   # noqa: B902 - never let a bad request kill the node
+            problems = [f'{type(exc).__name__}: {exc}']
+        if problems:
+            return SetParametersResult(successful=False, reason='; '.join(problems))
+        return SetParametersResult(successful=True)
+
+    @staticmethod
+    def _affects_model(name):
+        return name in (P_MODEL, P_APPLY_SENSOR) or name.split('.')[0] in \
+            MODEL_NAMES + (EFFECTS_NS,)
+
+    def post_set_parameters_callback(self, params):
+        """Apply an accepted change: settings at once, the model at the next tick."""
+        names = {p.name for p in params}
+        self._settings_from_parameters()
+        gate = self._gate
+        if P_FRAME in names:
+            gate.frame_id = self._frame_id
+            gate.locked_frame = self._frame_id or None
+        gate.max_speed = self._max_speed
+        gate.workspace_radius = self._workspace
+        gate.future_tolerance_ns = int(round(self._future * safety.NS))
+        self._stale.configure(self._stale_timeout, self._stale_ramp)
+        self._vfilter.cutoff_hz = self._cutoff
+        if any(self._affects_model(n) for n in names):
+            model, effects, problems = build_model(*self._model_inputs({}))
+            if not problems:
+                reason = f'preset {self.get_parameter(P_PRESET).value}' \
+                    if self._applying_preset else None
+                self._pending_model = (model, effects, reason)
+        if P_PRESET in names and not self._applying_preset:
+            self._pending_preset = self.get_parameter(P_PRESET).value
+        if P_ENTRY_FROM_FIRST in names or P_ENTRY in names:
+            self._entry_latched = None
+
+    def apply_preset(self, name):
+        """
+        Load preset ``name`` into the model parameters and reset the site at the next tick.
+
+        :return: ``(success, message)``.
+        """
+        try:
+            model_name, params = load_preset(name)
+        except ValueError as exc:
+            return False, str(exc)
+        if not model_available(model_name):
+            return False, f'preset {name} needs the {model_name} model, which is not installed'
+        plist = [Parameter(P_MODEL, value=model_name), Parameter(P_PRESET, value=name)]
+        for fname, value in params.to_dict().items():
+            pname = f'{model_name}.{fname}'
+            if value is not None and value != [] and self.has_parameter(pname):
+                plist.append(Parameter(pname, value=ros_value(value)))
+        self._applying_preset = True
+        try:
+            result = self.set_parameters_atomically(plist)
+        finally:
+            self._applying_preset = False
+        if not result.successful:
+            return False, f'preset {name} rejected: {result.reason}'
+        return True, f'loaded preset {name} ({model_name} model); the site is reset'
+
+    # --- runtime state --------------------------------------------------------------------------
+    def _init_runtime_state(self, trace_length):
+        cap = max(16, int(self._rate * self._diag_period * 2) + 16)
+        self._periods = np.zeros(cap, dtype=np.int64)
+        self._period_i = 0
+        self._period_n = 0          # periods recorded since the last diagnostics
+        self._ticks = 0
+        self._late = 0
+        self._last_tick_ns = None
+        self._t0_ns = None
+        self._diag_last_ns = None
+        self._diag_last_ticks = 0
+        self._x_hold = 0.0
+        self._pose_x = 0.0
+        self._pose_ns = None
+        self._frame = self._frame_id
+        self._entry_latched = None
+        self._last_x = 0.0
+        self._last_v = 0.0
+        self._last_force = 0.0
+        self._last_scale = 0.0
+        self._reported_phase = None
+        self._clamped = 0
+        self._faults = 0
+        self._fault_reported = {}
+        self._fault_event_ns = None
+        self._rejected_window = 0
+        self._faults_window = 0
+        self._clamped_window = 0
+        self._velocity_used = 'none'
+        self.trace = None
+        if trace_length:
+            from collections import deque
+            self.trace = deque(maxlen=int(trace_length))
+        msg = WrenchStamped()
+        msg.header.frame_id = self._frame_id
+        self._wrench_msg = msg
+
+    # --- input callbacks ----------------------------------------------------------------------
+    def pose_callback(self, msg):
+        """Validate a tool pose; an accepted one becomes the newest input."""
+        try:
+            now_ns = self._clock.now().nanoseconds
+            header = msg.header
+            p = msg.pose.position
+            q = msg.pose.orientation
+            pos = (p.x, p.y, p.z)
+            entry = self._entry
+            if self._entry_from_first:
+                entry = self._entry_latched or pos
+            reason = self._gate.check_pose(header.stamp.sec, header.stamp.nanosec,
+                                           header.frame_id, pos, (q.x, q.y, q.z, q.w), entry,
+                                           now_ns)
+            if reason is not None:
+                self._rejected('pose', reason, now_ns)
+                return
+            if self._entry_from_first and self._entry_latched is None:
+                self._entry_latched = self._gate.position
+                self._log.info(f'entry point latched at the first pose: {self._entry_latched}')
+            self._pose_ns = self._gate.last_ns['pose']
+            self._frame = header.frame_id
+            self._pose_x = safety.depth_along(pos, entry, self._axis)
+            self._vfilter.update(self._pose_ns, self._pose_x)
+        except Exception as exc:  # noqa: B902 - never let one message kill the node
+            self._internal_fault('pose callback', exc)
+
+    def twist_callback(self, msg):
+        """Validate a tool twist; an accepted one gives the speed while it is fresh."""
+        try:
+            now_ns = self._clock.now().nanoseconds
+            header = msg.header
+            lin = msg.twist.linear
+            reason = self._gate.check_twist(header.stamp.sec, header.stamp.nanosec,
+                                            header.frame_id, (lin.x, lin.y, lin.z), now_ns)
+            if reason is not None:
+                self._rejected('twist', reason, now_ns)
+        except Exception as exc:  # noqa: B902
+            self._internal_fault('twist callback', exc)
+
+    def _rejected(self, stream, reason, now_ns):
+        """Count, log (throttled) and report (FAULT event, at most 1/s) a rejected sample."""
+        self._rejected_window += 1
+        key = (stream, reason)
+        self._fault_reported[key] = self._fault_reported.get(key, 0) + 1
+        self._log.warning(f'rejected {stream} samples: {self._summary(self._fault_reported)} '
+                          f'(total {self._gate.counter.total_rejected})',
+                          throttle_duration_sec=1.0)
+        if self._fault_event_ns is None or now_ns - self._fault_event_ns >= safety.NS:
+            self._fault_event_ns = now_ns
+            self._publish_event(ph.EV_FAULT, now_ns, self._last_x, self._last_v,
+                                self._last_force,
+                                'rejected input: ' + self._summary(self._fault_reported))
+            self._fault_reported = {}
+
+    @staticmethod
+    def _summary(counts):
+        return ', '.join(f'{s} {r} x{n}' for (s, r), n in sorted(counts.items()))
+
+    def _internal_fault(self, where, exc):
+        self._faults += 1
+        self._faults_window += 1
+        self._log.error(f'{where}: {type(exc).__name__}: {exc}', throttle_duration_sec=1.0)
+
+    # --- services -------------------------------------------------------------------------------
+    def reset_callback(self, request, response):
+        """Return the insertion site to intact (phase FREE) and forget the fracture."""
+        self._reset_reason = 'service ~/reset'
+        depth = self._last_x
+        response.success = True
+        response.message = 'site reset to intact (phase FREE) at the next tick'
+        if depth > 0.0:
+            response.message += (f'; the tip is {depth * 1e3:.3g} mm deep, so the intact model '
+                                 'sees it in deformation')
+        return response
+
+    def set_preset_callback(self, request, response):
+        """Load a named preset into the model parameters and reset the site."""
+        response.success, response.message = self.apply_preset(request.preset)
+        if not response.success:
+            self._log.warning(f'~/set_preset: {response.message}')
+        return response
+
+    # --- the tick -------------------------------------------------------------------------------
+    def timer_callback(self):
+        """Run one model step and publish the wrench (plus phase/events when they change)."""
+        now_ns = self._clock.now().nanoseconds
+        try:
+            self._tick(now_ns)
+        except Exception as exc:  # noqa: B902 - a tick must never take the node down
+            self._internal_fault('tick', exc)
+            self._publish_wrench(now_ns, 0.0)
+
+    def _tick(self, now_ns):
+        if self._pending_preset is not None:
+            name, self._pending_preset = self._pending_preset, None
+            ok, message = self.apply_preset(name)
+            (self._log.info if ok else self._log.warning)(message)
+        if self._pending_model is not None or self._reset_reason is not None:
+            self._swap_model(now_ns)
+        last = self._last_tick_ns
+        self._last_tick_ns = now_ns
+        if last is None:
+            dt = 0.0
+        else:
+            period = now_ns - last
+            dt = period * 1e-9
+            i = self._period_i
+            self._periods[i] = period
+            self._period_i = i + 1 if i + 1 < self._periods.shape[0] else 0
+            self._period_n += 1
+            if dt > 1.5 / self._rate:
+                self._late += 1
+        self._ticks += 1
+
+        gate = self._gate
+        source = self._velocity_source
+        twist_ns = gate.last_ns['twist']
+        twist_fresh = twist_ns is not None and now_ns - twist_ns <= self._stale.timeout_ns
+        input_ns = self._pose_ns
+        if source == 'twist':
+            input_ns = None if twist_ns is None or input_ns is None else min(input_ns, twist_ns)
+        scale, transition = self._stale.update(now_ns, input_ns)
+        state = self._stale.state
+        if state == safety.WAITING:
+            self._publish_wrench(now_ns, 0.0)
+            self._report_phase(ph.STALE, now_ns, 0.0, 0.0, 0.0)
+            return
+        if state == safety.FRESH:
+            if source != 'pose' and twist_fresh:
+                vel = gate.velocity
+                ax = self._axis
+                v = vel[0] * ax[0] + vel[1] * ax[1] + vel[2] * ax[2]
+                self._velocity_used = 'twist'
+            else:
+                v = self._vfilter.v
+                self._velocity_used = 'pose'
+            x = safety.extrapolate(self._pose_x, v, self._pose_ns, now_ns, self._max_extrap)
+            self._x_hold = x
+        else:
+            x = self._x_hold
+            v = 0.0
+            self._velocity_used = 'none'
+
+        if self._t0_ns is None:
+            self._t0_ns = now_ns
+            dt = 0.0
+        stepper = self._stepper
+        f_model, phase, events = stepper.step(x, v, dt, (now_ns - self._t0_ns) * 1e-9)
+        if not math.isfinite(f_model):
+            self._faults += 1
+            self._faults_window += 1
+            stepper.restore(self._checkpoint)
+            self._publish_event(ph.EV_FAULT, now_ns, x, v, 0.0,
+                                'non-finite model force: state restored to the last checkpoint')
+            f_model, phase, events = 0.0, stepper.phase, 0
+        elif self._ticks % 64 == 0:
+            self._checkpoint = stepper.snapshot()
+
+        force, clamped = safety.clamp_force(f_model * scale, self._max_force)
+        force, bad = safety.finite_or_zero(force)
+        if clamped:
+            self._clamped += 1
+            self._clamped_window += 1
+        self._last_x, self._last_v, self._last_force, self._last_scale = x, v, force, scale
+        self._publish_wrench(now_ns, force)
+
+        if transition == 'stale':
+            self._publish_event(ph.EV_STALE, now_ns, x, v, force,
+                                f'no input for {self._stale_timeout * 1e3:g} ms: output ramps '
+                                f'to zero over {self._stale_ramp * 1e3:g} ms')
+            self._log.warning('input stale: ramping the force to zero')
+        elif transition == 'recovered':
+            self._publish_event(ph.EV_RECOVERED, now_ns, x, v, force, 'input fresh again')
+            self._log.info('input recovered')
+        if events:
+            for code in _MODEL_EVENTS:
+                if events >> code & 1:
+                    layer = int(stepper.state[kernels.S_EV_LAYER]) if code == ph.EV_PUNCTURE \
+                        else -1
+                    self._publish_event(code, now_ns, x, v, force, '', layer)
+        if state == safety.STALE:
+            phase = ph.STALE
+        elif phase == ph.BEHIND_FRONT and self._reported_phase == ph.CUTTING:
+            st = stepper.state
+            if st[kernels.S_XC] - st[kernels.S_XM] <= self._phase_hyst:
+                phase = ph.CUTTING     # a retreat within the hysteresis (noise, a hold)
+        self._report_phase(phase, now_ns, x, v, force)
+        if self.trace is not None:
+            self.trace.append((now_ns, x, v, dt, f_model, force,
+                               self._reported_phase, events))
+
+    def _swap_model(self, now_ns):
+        """Install a pending model (keeping the site state when the model kind is unchanged)."""
+        reason = self._reset_reason
+        self._reset_reason = None
+        if self._pending_model is not None:
+            model, effects, why = self._pending_model
+            self._pending_model = None
+            reason = why or reason
+            stepper = model.stepper()
+            if model.name == self._model_name and reason is None:
+                stepper.restore(self._stepper.snapshot())
+            elif reason is None:
+                reason = f'model changed to {model.name}'
+            self._model, self._effects, self._model_name = model, effects, model.name
+            self._stepper = stepper
+            self._reported_phase = None     # republish the latched phase with the new model
+            self._log.info(f'model rebuilt: {model.name}, effects: '
+                           f'{", ".join(effects) or "none"}')
+        if reason is not None:
+            self._stepper.reset()
+            self._t0_ns = None
+            self._checkpoint = self._stepper.snapshot()
+            if self._entry_from_first:
+                self._entry_latched = None
+            self._publish_event(ph.EV_RESET, now_ns, self._last_x, self._last_v, 0.0, reason)
+            self._log.info(f'site reset ({reason})')
+        else:
+            self._checkpoint = self._stepper.snapshot()
+
+    # --- publishing -----------------------------------------------------------------------------
+    def _publish_wrench(self, now_ns, force):
+        msg = self._wrench_msg
+        stamp = msg.header.stamp
+        stamp.sec = now_ns // 1_000_000_000
+        stamp.nanosec = now_ns % 1_000_000_000
+        if msg.header.frame_id != self._frame:
+            msg.header.frame_id = self._frame
+        ax = self._axis
+        f = msg.wrench.force
+        f.x = 0.0 - force * ax[0]   # 0.0 - ...: never a negative zero
+        f.y = 0.0 - force * ax[1]
+        f.z = 0.0 - force * ax[2]
+        self._wrench_pub.publish(msg)
+
+    def _header(self, msg, now_ns):
+        msg.header.stamp.sec = now_ns // 1_000_000_000
+        msg.header.stamp.nanosec = now_ns % 1_000_000_000
+        msg.header.frame_id = self._frame
+
+    def _report_phase(self, phase, now_ns, x, v, force):
+        if phase == self._reported_phase:
+            return
+        self._reported_phase = phase
+        msg = self._phase_type()
+        self._header(msg, now_ns)
+        msg.phase = int(phase)
+        msg.phase_name = PHASE_CONST.get(phase, str(phase))
+        msg.model = self._model_name
+        layer = int(self._stepper.state[kernels.S_LAYER])
+        msg.layer = layer if self._model_name == 'layered' else -1
+        msg.depth, msg.velocity, msg.force = (float(x), float(v), float(force))
+        self._phase_pub.publish(msg)
+
+    def _publish_event(self, code, now_ns, x, v, force, detail='', layer=-1):
+        msg = self._event_type()
+        self._header(msg, now_ns)
+        msg.kind = int(code)
+        msg.kind_name = EVENT_CONST[code]
+        msg.layer = int(layer)
+        values = [float(x), float(v), float(force)]
+        msg.depth, msg.velocity, msg.force = [val if math.isfinite(val) else 0.0
+                                              for val in values]
+        msg.detail = detail
+        self._event_pub.publish(msg)
+
+    # --- diagnostics ------------------------------------------------------------------------
+    def diagnostics_values(self):
+        """Return the diagnostics as ``(level, message, [(key, value str)])``."""
+        now_ns = self._clock.now().nanoseconds
+        n = min(self._period_n, self._periods.shape[0])
+        i = self._period_i
+        recent = np.roll(self._periods, -i)[-n:] if n else np.zeros(0, dtype=np.int64)
+        self._period_n = 0
+        ticks = self._ticks - self._diag_last_ticks
+        window = (now_ns - self._diag_last_ns) * 1e-9 if self._diag_last_ns else 0.0
+        self._diag_last_ns, self._diag_last_ticks = now_ns, self._ticks
+        rate = ticks / window if window > 0 else 0.0
+        if recent.size:
+            p50, p99 = np.percentile(recent, [50, 99]) * 1e-9
+            pmax = recent.max() * 1e-9
+            jitter = float(np.std(recent)) * 1e-9
+        else:
+            p50 = p99 = pmax = jitter = 0.0
+        counter = self._gate.counter
+        pose_age = (now_ns - self._pose_ns) * 1e-9 if self._pose_ns else float('inf')
+        twist_ns = self._gate.last_ns['twist']
+        twist_age = (now_ns - twist_ns) * 1e-9 if twist_ns else float('inf')
+        state = self._stale.state
+        level, message = DiagnosticStatus.OK, 'ok'
+        if self._clamped_window or self._rejected_window:
+            level = DiagnosticStatus.WARN
+            message = (f'{self._rejected_window} input samples rejected, '
+                       f'{self._clamped_window} outputs clamped in the last {window:.3g} s')
+        if state != safety.FRESH:
+            level = DiagnosticStatus.WARN
+            message = 'waiting for input' if state == safety.WAITING else \
+                'input stale: output ramped to zero'
+        if self._faults_window:
+            level = DiagnosticStatus.ERROR
+            message = f'{self._faults_window} faults in the last {window:.3g} s'
+        self._rejected_window = self._clamped_window = self._faults_window = 0
+        phase = self._reported_phase
+        excluded = [n for n in self._effects if n not in self._model.effects]
+        values = [
+            ('model', self._model_name),
+            ('preset', str(self.get_parameter(P_PRESET).value)),
+            ('effects_active', ','.join(self._model.effects) or 'none'),
+            ('effects_excluded_sensor', ','.join(excluded) or 'none'),
+            ('phase', PHASE_CONST.get(phase, 'NONE') if phase is not None else 'NONE'),
+            ('input_state', state),
+            ('rate_target_hz', f'{self._rate:.6g}'),
+            ('rate_achieved_hz', f'{rate:.6g}'),
+            ('period_p50_s', f'{p50:.6g}'),
+            ('period_p99_s', f'{p99:.6g}'),
+            ('period_max_s', f'{pmax:.6g}'),
+            ('period_jitter_std_s', f'{jitter:.6g}'),
+            ('late_ticks_count', str(self._late)),
+            ('ticks_count', str(self._ticks)),
+            ('input_age_s', f'{pose_age:.6g}'),
+            ('twist_age_s', f'{twist_age:.6g}'),
+            ('velocity_source', self._velocity_used),
+            ('depth_m', f'{self._last_x:.6g}'),
+            ('velocity_mps', f'{self._last_v:.6g}'),
+            ('force_n', f'{self._last_force:.6g}'),
+            ('output_scale', f'{self._last_scale:.6g}'),
+            ('clamped_count', str(self._clamped)),
+            ('stale_episodes_count', str(self._stale.episodes)),
+            ('fault_count', str(self._faults)),
+            ('received_pose_count', str(counter.received['pose'])),
+            ('received_twist_count', str(counter.received['twist'])),
+            ('accepted_pose_count', str(counter.accepted['pose'])),
+            ('accepted_twist_count', str(counter.accepted['twist'])),
+            ('rejected_total_count', str(counter.total_rejected)),
+        ]
+        for (stream, reason), count in sorted(counter.rejected.items()):
+            values.append((f'rejected_{stream}_{reason}_count', str(count)))
+        return level, message, values
+
+    def diagnostics_callback(self):
+        """Publish the node's health on /diagnostics."""
+        try:
+            level, message, values = self.diagnostics_values()
+        except Exception as exc:  # noqa: B902
+            self._internal_fault('diagnostics', exc)
+            return
+        status = DiagnosticStatus(level=level, name=f'{self.get_name()}: tissue force model',
+                                  message=message, hardware_id='')
+        status.values = [KeyValue(key=k, value=v) for k, v in values]
+        msg = DiagnosticArray(status=[status])
+        msg.header.stamp = self._clock.now().to_msg()
+        self._diag_pub.publish(msg)
+
+
+# --- executable ---------------------------------------------------------------------------------
+def make_executor(name, context=None):
+    """Return an executor by name: ``'events'``, ``'single'`` or ``'multi'``."""
+    if name == 'events':
+        from rclpy.experimental import EventsExecutor
+        return EventsExecutor(context=context)
+    if name == 'single':
+        return SingleThreadedExecutor(context=context)
+    if name == 'multi':
+        return MultiThreadedExecutor(context=context)
+    raise ValueError(f'unknown executor {name!r}; use one of {EXECUTORS}')
+
+
+def spin(executor, context=None):
+    """
+    Spin ``executor`` until its context shuts down (Ctrl-C, ``rclpy.shutdown()``).
+
+    The EventsExecutor of rclpy 7.1 does not return from ``spin()`` on shutdown (measured: a
+    SIGINT is ignored), so it is driven by ``spin_once`` with a 0.1 s timeout, which returns
+    as soon as a callback ran and checks the context between calls.
+    """
+    context = context or executor.context
+    while context.ok():
+        executor.spin_once(timeout_sec=0.1)
+
+
+def parse_arguments(argv=None):
+    """Parse the non-ROS arguments of the executable."""
+    parser = argparse.ArgumentParser(
+        prog='force_node', description='Real-time tissue force model node.',
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    parser.add_argument('--executor', choices=EXECUTORS, default=DEFAULT_EXECUTOR,
+                        help='rclpy executor that spins the node (docs/force_node.md)')
+    return parser.parse_args(argv)
+
+
+def main(args=None):
+    """Run the force node until Ctrl-C; return 1 when the parameters are unusable."""
+    argv = list(sys.argv if args is None else args)
+    options = parse_arguments(remove_ros_args(args=argv)[1:])
+    rclpy.init(args=argv)
+    node = None
+    try:
+        node = ForceNode()
+        executor = make_executor(options.executor)
+        executor.add_node(node)
+        spin(executor)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except ValueError as exc:
+        get_logger(NODE_NAME).fatal(str(exc))
+        return 1
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())
