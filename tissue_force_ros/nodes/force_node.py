@@ -1006,6 +1006,16 @@ def make_executor(name, context=None):
     """Return an executor by name: ``'events'``, ``'single'`` or ``'multi'``."""
     if name == 'events':
         from rclpy.experimental import EventsExecutor
+        try:
+            sys.stderr.fileno()
+        except (AttributeError, ValueError, OSError):
+            # EventsExecutor() enables faulthandler on sys.stderr, which needs a real file
+            # (not so under pytest's capsys or in some embedding hosts): use the process's.
+            saved, sys.stderr = sys.stderr, sys.__stderr__
+            try:
+                return EventsExecutor(context=context)
+            finally:
+                sys.stderr = saved
         return EventsExecutor(context=context)
     if name == 'single':
         return SingleThreadedExecutor(context=context)
