@@ -42,6 +42,7 @@ writes the parameter file.
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 import math
+from types import SimpleNamespace
 
 import numpy as np
 from scipy.optimize import least_squares, lsq_linear, minimize_scalar
@@ -365,6 +366,131 @@ def _linear_stage(trials, design, masks):
     return float(coef[0]), [float(c) for c in coef[1:]], mu_f, sse
 
 
+def _moduli_and_laws(trials, groups, geo, soft):
+    """
+    Stages 3 and 4 on the geometry of ``geo``.
+
+    :return: ``(f_cut, mu, mu_f, sigma_mn, G_c, K_rise)``
+    """
+    depths, thickness = geo.interface_depths, geo.interface_thickness
+    n_j = len(depths)
+    x_end = geo.layer_bottoms[-1]
+    names = geo.layer_names
+    k_prior = geo.interface_K
+    masks = []
+    trough = [float(np.median([d.x_trough for d in g.values()])) for g in groups]
+    for k, tr in enumerate(trials):
+        x = np.asarray(tr.x)
+        m = np.ones(x.size, dtype=bool)
+        run_max = np.maximum.accumulate(x)
+        for j, g in enumerate(groups):
+            d = g.get(k)
+            z0 = d.x_onset if d else depths[j]
+            z1 = (d.x_trough if d else trough[j]) + 0.3e-3
+            m &= ~((x >= z0 - 0.05e-3) & (x <= z1) & (x >= run_max - 1e-12))
+        m &= x > 0
+        masks.append(m)
+    design = _design(trials, geo)
+    f_cut, mu, mu_f, _ = _linear_stage(trials, design, masks)
+    nc = _params(geo, depths, thickness, mu, k_prior, [1.0] * n_j, [1.0] * n_j,
+                 f_cut / geo.tool_minor_diameter, mu_f, x_end, names)
+    nc_d = nc.to_dict()
+    for key in list(nc_d):
+        if key.startswith('interface_'):
+            nc_d[key] = []
+    nc = LayeredParams(**nc_d)
+    peaks = [[] for _ in range(n_j)]
+    works = [[] for _ in range(n_j)]
+    slopes = [[] for _ in range(n_j)]
+    area = [math.pi * geo.tool_minor_diameter * h for h in thickness]
+    for k, tr in enumerate(trials):
+        idx = inserting_stroke(tr)
+        x = np.asarray(tr.x)[idx]
+        r = np.asarray(tr.f)[idx] - _simulate(nc, Effects(), tr).tissue_force[idx]
+        dx = float(np.median(np.diff(x)))
+        rs = _smooth(r, int(round(SMOOTH_LEN / dx)))
+        for j, g in enumerate(groups):
+            d = g.get(k)
+            if d is None:
+                continue
+            z = d.x_onset
+            end = min(z + soft, depths[j + 1] if j + 1 < n_j else np.inf, x[-1])
+            w = (x >= z - 0.05e-3) & (x <= end)
+            near = w & (x <= d.x_peak + 0.2e-3)
+            if near.sum() < 3 or w.sum() < 3:
+                continue
+            peaks[j].append(float(rs[near].max()))
+            works[j].append(float(np.trapezoid(r[w], x[w])) if hasattr(np, 'trapezoid')
+                            else float(np.trapz(r[w], x[w])))
+            slopes[j].append(d.rise_slope)
+    sigma0, gc0, k_rise = [], [], []
+    for j in range(n_j):
+        pk = float(np.mean(peaks[j])) if peaks[j] else groups[j][next(iter(groups[j]))].rise
+        wk = float(np.mean(works[j])) if works[j] else 0.5 * pk * 2e-3
+        sigma0.append(max(pk, 1e-6) / area[j])
+        gc0.append(max(wk, 1e-9) / area[j])
+        k_rise.append(float(np.median(slopes[j])) / area[j] if slopes[j] else float('nan'))
+    return f_cut, mu, mu_f, sigma0, gc0, k_rise
+
+
+def _profile_fascia(trials, staged, x_end, soft, free, h_min=0.2e-3, h_max=2.5e-3):
+    """
+    Return the fascia thickness of each interface by a profile over the next layer's top.
+
+    For each interface with ``free[j]`` alone, ``h_f`` runs over a grid (0.1 mm, then 0.01 mm
+    around the best) with the cohesive force kept (``K``, ``sigma_mn``, ``G_c`` times
+    ``h_f0 / h_f``), and the one with the least squared residual of the inserting strokes
+    from the interface to the softening length below it is kept. Only the samples up to the
+    end of that window are simulated.
+    """
+    depths = list(staged.interface_depths)
+    out = list(staged.interface_thickness)
+    n_j = len(depths)
+    strokes = [inserting_stroke(tr) for tr in trials]
+    for j in range(n_j):
+        if not free[j]:
+            continue
+        z = depths[j]
+        gap = (depths[j + 1] - z - 0.2e-3) if j + 1 < n_j else h_max
+        top = min(h_max, gap)
+        parts = []
+        for tr, idx in zip(trials, strokes):
+            w = idx[(np.asarray(tr.x)[idx] >= z) & (np.asarray(tr.x)[idx] <= z + soft)]
+            if w.size:
+                end = int(w[-1]) + 1
+                head = SimpleNamespace(t=np.asarray(tr.t)[:end], x=np.asarray(tr.x)[:end],
+                                       v=np.asarray(tr.v)[:end])
+                parts.append((head, w, np.asarray(tr.f)[w]))
+
+        def sse(h):
+            th = list(out)
+            th[j] = h
+            scale = out[j] / h
+            sig = list(staged.interface_sigma_mn)
+            gc = list(staged.interface_G_c)
+            kk = list(staged.interface_K)
+            sig[j] *= scale
+            gc[j] *= scale
+            kk[j] *= scale
+            p = _params(staged, depths, th, staged.layer_mu, kk, sig, gc, staged.cutting_G_c,
+                        staged.friction_coefficient, x_end, staged.layer_names)
+            total = 0.0
+            for head, w, f in parts:
+                r = _simulate(p, Effects(), head).tissue_force[w] - f
+                total += float(r @ r)
+            return total
+
+        coarse = np.arange(h_min, top + 1e-12, 0.1e-3)
+        if coarse.size == 0 or not parts:
+            continue
+        vals = [sse(h) for h in coarse]
+        best = float(coarse[int(np.argmin(vals))])
+        fine = np.arange(max(h_min, best - 0.1e-3), min(top, best + 0.1e-3) + 1e-12, 0.01e-3)
+        vals = [sse(h) for h in fine]
+        out[j] = float(fine[int(np.argmin(vals))])
+    return out
+
+
 # --- prior ------------------------------------------------------------------------------------
 def resolve_prior(prior):
     """Return ``(name, LayeredParams)`` of ``prior``: None/'auto', a preset name or params."""
@@ -398,8 +524,8 @@ def nearest_preset(mu, sigma, gc, floor=500.0):
 
 
 # --- the fit ------------------------------------------------------------------------------
-def fit_layered(trials, prior=None, effects=None, fit_k=False, progress=None, max_nfev=40,
-                threads=2):
+def fit_layered(trials, prior=None, effects=None, fit_k=False, fit_fascia='auto', progress=None,
+                max_nfev=40, threads=2):
     """
     Fit the layered model to ``trials`` (staged, then jointly; see the module docstring).
 
@@ -410,6 +536,12 @@ def fit_layered(trials, prior=None, effects=None, fit_k=False, progress=None, ma
     :param effects: Effects held in the model during the refinement (not fitted)
     :param fit_k: also estimate ``K`` per interface from the rise of the drops (off by default:
         paper 001 could not identify ``K`` either and fixed it)
+    :param fit_fascia: estimate the fascia thickness ``h_f`` of an interface (``True``), hold it
+        at the prior (``False``), or ``'auto'``: estimate it where it is identifiable, i.e.
+        where the step at which the next layer's indentation restarts, ``h_f`` below the
+        interface and inside the cohesive softening, is at least ``DROP_SD`` noise SDs (the
+        held indentation of the layer above, ``8 mu_i I(h_i)``). ``h_f`` sets the crack area
+        ``A_c = pi d_minor h_f``, so ``sigma_mn`` and ``G_c`` move with it
     :param progress: callable(stage: str) for progress reporting
     :param max_nfev: evaluation budget of the joint refinement
     :param threads: trials simulated in parallel (the numba kernels release the GIL)
@@ -472,85 +604,48 @@ def fit_layered(trials, prior=None, effects=None, fit_k=False, progress=None, ma
              else [f'layer {i}' for i in range(n_l)])
     k_prior = [template.interface_K[j] if j < template.n_interfaces
                else template.interface_K[-1] for j in range(n_j)]
-    geo = _params(template, depths, thickness, [0.0] * n_l, k_prior, [1.0] * n_j,
-                  [1.0] * n_j, 0.0, 0.0, x_end, names)
-    # --- 3. moduli, cutting, friction
-    say('moduli, cutting and friction (linear least squares)')
-    masks = []
-    trough = [float(np.median([d.x_trough for d in g.values()])) for g in groups]
-    for k, tr in enumerate(trials):
-        x = np.asarray(tr.x)
-        m = np.ones(x.size, dtype=bool)
-        run_max = np.maximum.accumulate(x)
-        for j, g in enumerate(groups):
-            d = g.get(k)
-            z0 = d.x_onset if d else depths[j]
-            z1 = (d.x_trough if d else trough[j]) + 0.3e-3
-            m &= ~((x >= z0 - 0.05e-3) & (x <= z1) & (x >= run_max - 1e-12))
-        m &= x > 0
-        masks.append(m)
     has_retraction = any(np.any((np.asarray(tr.v) < 0) & (np.asarray(tr.x) > 1e-3))
                          for tr in trials)
     if not has_retraction:
         notes.append('no retraction in the data: the friction coefficient rests on the '
                      'post-puncture slopes alone (wedge and friction of the cavity pressure '
                      'are told apart only by their depth profiles)')
-    design = _design(trials, geo)
-    f_cut, mu, mu_f, _ = _linear_stage(trials, design, masks)
-    # --- 4. cohesive laws from the drops
-    say('cohesive laws from the drops')
-    nc = _params(geo, depths, thickness, mu, k_prior, [1.0] * n_j, [1.0] * n_j,
-                 f_cut / geo.tool_minor_diameter, mu_f, x_end, names)
-    nc_d = nc.to_dict()
-    for key in list(nc_d):
-        if key.startswith('interface_'):
-            nc_d[key] = []
-    nc = LayeredParams(**nc_d)
-    peaks = [[] for _ in range(n_j)]
-    works = [[] for _ in range(n_j)]
-    slopes = [[] for _ in range(n_j)]
-    area = [math.pi * geo.tool_minor_diameter * h for h in thickness]
-    for k, tr in enumerate(trials):
-        idx = inserting_stroke(tr)
-        x = np.asarray(tr.x)[idx]
-        r = np.asarray(tr.f)[idx] - _simulate(nc, Effects(), tr).tissue_force[idx]
-        dx = float(np.median(np.diff(x)))
-        rs = _smooth(r, int(round(SMOOTH_LEN / dx)))
-        for j, g in enumerate(groups):
-            d = g.get(k)
-            if d is None:
-                continue
-            z = d.x_onset
-            end = min(z + soft, depths[j + 1] if j + 1 < n_j else np.inf, x[-1])
-            w = (x >= z - 0.05e-3) & (x <= end)
-            near = w & (x <= d.x_peak + 0.2e-3)
-            if near.sum() < 3 or w.sum() < 3:
-                continue
-            peaks[j].append(float(rs[near].max()))
-            works[j].append(float(np.trapezoid(r[w], x[w])) if hasattr(np, 'trapezoid')
-                            else float(np.trapz(r[w], x[w])))
-            slopes[j].append(d.rise_slope)
-    sigma0, gc0, k_rise = [], [], []
-    for j in range(n_j):
-        pk = float(np.mean(peaks[j])) if peaks[j] else groups[j][next(iter(groups[j]))].rise
-        wk = float(np.mean(works[j])) if works[j] else 0.5 * pk * 2e-3
-        sigma0.append(max(pk, 1e-6) / area[j])
-        gc0.append(max(wk, 1e-9) / area[j])
-        k_rise.append(float(np.median(slopes[j])) / area[j] if slopes[j] else float('nan'))
+    # --- 3. and 4.
+    say('moduli, cutting and friction (linear least squares); cohesive laws from the drops')
+    geo = _params(template, depths, thickness, [0.0] * n_l, k_prior, [1.0] * n_j,
+                  [1.0] * n_j, 0.0, 0.0, x_end, names)
+    f_cut, mu, mu_f, sigma0, gc0, k_rise = _moduli_and_laws(trials, groups, geo, soft)
+    first = _params(geo, depths, thickness, mu, k_prior, sigma0, gc0,
+                    f_cut / geo.tool_minor_diameter, mu_f, x_end, names)
+    steps = [first.stiffness_force(j, first.layer_thicknesses[j]) for j in range(n_j)]
+    noise_ok = sigma_n if math.isfinite(sigma_n) and sigma_n > 0 else 0.0
+    if fit_fascia == 'auto':
+        fascia_free = [st >= DROP_SD * noise_ok and st > 0 for st in steps]
+    else:
+        fascia_free = [bool(fit_fascia)] * n_j
+    if any(fascia_free):
+        say('fascia thickness (profile over the step where the next layer restarts)')
+        thickness = _profile_fascia(trials, first, x_end, soft, fascia_free)
+        geo = _params(template, depths, thickness, [0.0] * n_l, k_prior, [1.0] * n_j,
+                      [1.0] * n_j, 0.0, 0.0, x_end, names)
+        f_cut, mu, mu_f, sigma0, gc0, k_rise = _moduli_and_laws(trials, groups, geo, soft)
     if prior_name == 'auto':
         prior_name = nearest_preset(mu, sigma0, gc0)
         template = layered_preset(prior_name)
         k_prior = [template.interface_K[min(j, template.n_interfaces - 1)] for j in range(n_j)]
-        thickness = [template.interface_thickness[min(j, template.n_interfaces - 1)]
+        thickness = [thickness[j] if fascia_free[j]
+                     else template.interface_thickness[min(j, template.n_interfaces - 1)]
                      for j in range(n_j)]
     k0 = [kr if fit_k and math.isfinite(kr) and kr > 0 else kp
           for kr, kp in zip(k_rise, k_prior)]
     staged = _params(template, depths, thickness, mu, k0, sigma0, gc0,
                      f_cut / template.tool_minor_diameter, mu_f, x_end, names)
     # --- 5. joint refinement
-    held = _held_reasons(prior_name, fit_k, k_rise, k0, thickness)
+    held = _held_reasons(prior_name, fit_k, fascia_free, steps, noise_ok, k_rise, k0,
+                         thickness)
     say('joint refinement')
-    ref = _refine(trials, staged, effects, fit_k, sigma_n, x_end, max_nfev, threads)
+    ref = _refine(trials, staged, effects, fit_k, fascia_free, sigma_n, x_end, max_nfev,
+                  threads)
     (params, free, stderr, correl, s, r, res, resid, sigma_used, bic) = ref
     all_f = np.concatenate([np.asarray(tr.f) for tr in trials])
     model_f = resid + all_f
@@ -583,7 +678,7 @@ def _trial_fit(tr, fk, params, effects, s_k, r_k):
                     out, f.size)
 
 
-def _held_reasons(prior_name, fit_k, k_rise, k_held, thickness):
+def _held_reasons(prior_name, fit_k, fascia_free, steps, noise, k_rise, k_held, thickness):
     held = {}
     n_j = len(thickness)
     if not fit_k:
@@ -599,12 +694,16 @@ def _held_reasons(prior_name, fit_k, k_rise, k_held, thickness):
             'estimates K in the joint fit)')
         for j in range(1, n_j):
             held[f'interface_K[{j}]'] = 'held at the prior, as interface_K[0]'
-    held['interface_thickness[0]'] = (
-        f'held at {thickness[0] * 1e3:.3g} mm (paper 001: 1 mm fascia): it sets the crack area '
-        'A_c = pi d_minor h_f, so the drops give A_c sigma_mn and A_c G_c, and sigma_mn, G_c '
-        'scale as 1/h_f')
-    for j in range(1, n_j):
-        held[f'interface_thickness[{j}]'] = 'held at the prior, as interface_thickness[0]'
+    for j in range(n_j):
+        if fascia_free[j]:
+            continue
+        why = (f'the step where the next layer restarts is {steps[j]:.3g} N, below '
+               f'{DROP_SD:g} noise SDs ({DROP_SD * noise:.3g} N)'
+               if steps[j] < DROP_SD * noise else 'held on request (fit_fascia=False)')
+        held[f'interface_thickness[{j}]'] = (
+            f'held at {thickness[j] * 1e3:.3g} mm (paper 001: 1 mm fascia): {why}. It sets the '
+            'crack area A_c = pi d_minor h_f: the drops give A_c sigma_mn and A_c G_c, so '
+            'sigma_mn and G_c scale as 1/h_f')
     for key in TOOL_KEYS:
         held[key] = 'tool geometry, known from the tool drawing (paper 001 Methodology)'
     held['v_eps'] = 'model choice (friction sign smoothing), not identifiable at one speed'
@@ -614,7 +713,8 @@ def _held_reasons(prior_name, fit_k, k_rise, k_held, thickness):
     return held
 
 
-def _refine(trials, staged, effects, fit_k, sigma, x_end, max_nfev, threads, ftol=1e-5):
+def _refine(trials, staged, effects, fit_k, fascia_free, sigma, x_end, max_nfev, threads,
+            ftol=1e-5):
     """Joint least-squares refinement; see :func:`fit_layered`."""
     n_tr = len(trials)
     n_l, n_j = staged.n_layers, staged.n_interfaces
@@ -627,6 +727,9 @@ def _refine(trials, staged, effects, fit_k, sigma, x_end, max_nfev, threads, fto
                      max(staged.layer_mu[i], 1e-2 * mu_ref)))
     for j in range(n_j):
         spec.append((f'interface_depths[{j}]', 'offset', staged.interface_depths[j], 1e-3))
+        if fascia_free[j]:
+            spec.append((f'interface_thickness[{j}]', 'offset', staged.interface_thickness[j],
+                         1e-3))
     for j in range(n_j):
         spec.append((f'interface_sigma_mn[{j}]', 'mult', staged.interface_sigma_mn[j],
                      staged.interface_sigma_mn[j]))
@@ -649,7 +752,7 @@ def _refine(trials, staged, effects, fit_k, sigma, x_end, max_nfev, threads, fto
             vals[name] = start + th * unit if kind == 'offset' else th * unit
         arr = {key: list(getattr(staged, key)) for key in
                ('layer_mu', 'interface_depths', 'interface_sigma_mn', 'interface_G_c',
-                'interface_K')}
+                'interface_K', 'interface_thickness')}
         scal = {'cutting_G_c': staged.cutting_G_c,
                 'friction_coefficient': staged.friction_coefficient}
         for name, val in vals.items():
@@ -658,7 +761,7 @@ def _refine(trials, staged, effects, fit_k, sigma, x_end, max_nfev, threads, fto
                 arr[key][int(i)] = val
             else:
                 scal[name] = val
-        p = _params(staged, arr['interface_depths'], staged.interface_thickness,
+        p = _params(staged, arr['interface_depths'], arr['interface_thickness'],
                     arr['layer_mu'], arr['interface_K'], arr['interface_sigma_mn'],
                     arr['interface_G_c'], scal['cutting_G_c'], scal['friction_coefficient'],
                     x_end, staged.layer_names)
@@ -704,7 +807,9 @@ def _refine(trials, staged, effects, fit_k, sigma, x_end, max_nfev, threads, fto
     for j, (name, kind, start, unit) in enumerate(spec):
         if kind == 'offset':
             theta0[j] = 0.0
-            lower[j], upper[j] = -1.0, 1.0          # +-1 mm around the staged depth
+            lower[j], upper[j] = -1.0, 1.0          # +-1 mm around the staged value
+            if name.startswith('interface_thickness'):
+                lower[j] = (0.1e-3 - start) / unit    # at least 0.1 mm of fascia
             steps[j] = max(DEPTH_STEP_SAMPLES * dx, 5e-6) / unit
         else:
             theta0[j] = start / unit
@@ -773,6 +878,9 @@ def _refine(trials, staged, effects, fit_k, sigma, x_end, max_nfev, threads, fto
         sd = np.sqrt(np.maximum(np.diag(cov), 0.0))
         for j, name in enumerate(names):
             stderr[name] = float(sd[j] * units[j])
+            if name.startswith('interface_thickness'):
+                # the next layer's top is a step in the force: resolved to a sample at best
+                stderr[name] = max(stderr[name], dx / math.sqrt(12.0))
         for a in range(nf):
             for b in range(a + 1, nf):
                 if sd[a] > 0 and sd[b] > 0:

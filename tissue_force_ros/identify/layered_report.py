@@ -33,6 +33,7 @@ import numpy as np
 _UNITS = {
     'layer_mu': ('mu', 'kPa', 1e-3),
     'interface_depths': ('z', 'mm', 1e3),
+    'interface_thickness': ('h_f', 'mm', 1e3),
     'interface_sigma_mn': ('sigma_mn', 'MPa', 1e-6),
     'interface_G_c': ('G_c', 'kJ/m^2', 1e-3),
     'interface_K': ('K', 'MPa/mm', 1e-9),
@@ -60,14 +61,14 @@ def _row(fit, name, label):
     v = _value(fit.params, name) * fac
     v0 = _value(fit.staged, name) * fac
     if name in fit.held:
-        return f'    {label:34s} = {v:10.5g} {unit:7s} (held at prior)'
+        return f'    {label:34s} = {v:10.6g} {unit:7s} (held at prior)'
     se = fit.stderr.get(name)
     if se is None or not math.isfinite(se):
         se_txt = ' ' * 24
     else:
         pct = f'({abs(se * fac / v):.2%})' if v else ''
         se_txt = f' +/- {se * fac:<9.3g}{pct:>10s}'
-    return f'    {label:34s} = {v:10.5g} {unit:7s}{se_txt} (init = {v0:.5g})'
+    return f'    {label:34s} = {v:10.6g} {unit:7s}{se_txt} (init = {v0:.6g})'
 
 
 def fit_report(fit):
@@ -88,10 +89,11 @@ def fit_report(fit):
                      + (' (continues below)' if i == p.n_layers - 1 else ''))
         lines.append(_row(fit, f'layer_mu[{i}]', f'  mu[{i}]'))
     for j in range(p.n_interfaces):
-        lines.append(f'    interface {j} (fascia {p.interface_thickness[j] * 1e3:.3g} mm, '
-                     f'A_c = {p.crack_area(j) * 1e6:.4g} mm^2):')
-        for key, lab in (('interface_depths', 'z'), ('interface_sigma_mn', 'sigma_mn'),
-                         ('interface_G_c', 'G_c'), ('interface_K', 'K')):
+        lines.append(f'    interface {j} (crack area A_c = pi d_minor h_f = '
+                     f'{p.crack_area(j) * 1e6:.4g} mm^2):')
+        for key, lab in (('interface_depths', 'z'), ('interface_thickness', 'h_f'),
+                         ('interface_sigma_mn', 'sigma_mn'), ('interface_G_c', 'G_c'),
+                         ('interface_K', 'K')):
             lines.append(_row(fit, f'{key}[{j}]', f'  {lab}[{j}]'))
         lines.append(f'      delta0 = sigma_mn/K = {p.interface_delta0[j] * 1e3:.4g} mm, delta_f '
                      f'= 2 G_c/sigma_mn = {p.interface_delta_f[j] * 1e3:.4g} mm, peak A_c '
