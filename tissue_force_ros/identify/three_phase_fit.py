@@ -27,7 +27,7 @@ variability is neither averaged into bias nor mistaken for missing physics.
 """
 
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 import math
 
 import numpy as np
@@ -113,6 +113,12 @@ class ThreePhaseFit:
     bic: float = float('nan')
     per_bag: dict = field(default_factory=dict)   # 'effect.param' -> value per recording
     bags: list = field(default_factory=list)      # recording names, order of per_bag values
+
+    def without(self, name):
+        """Return a copy of this fit with effect ``name`` switched off (nothing refitted)."""
+        return replace(self, effects=self.effects.copy().remove(name),
+                       per_bag={k: v for k, v in self.per_bag.items()
+                                if not k.startswith(name + '.')})
 
     def trial_effects(self, bag):
         """Return the effects of recording ``bag`` (per-recording values applied)."""
@@ -296,7 +302,8 @@ def _bounds_of(key):
 
 
 def refine(trials, params, held=None, effects=None, fit_effects=(), per_bag=(), start=None,
-           fracs=None, progress=None, max_nfev=60, sigma=None, fit_model=True, threads=2):
+           fracs=None, progress=None, max_nfev=60, sigma=None, fit_model=True, threads=2,
+           anchor_scales=True):
     """
     Jointly refine three-phase parameters, per-trial specimen scales and effect parameters.
 
@@ -309,6 +316,8 @@ def refine(trials, params, held=None, effects=None, fit_effects=(), per_bag=(), 
     :param start: a previous ThreePhaseFit to warm-start the scales (and per-bag values)
     :param fit_model: False keeps the model coefficients at ``params`` (fit only the rest)
     :param threads: trials simulated in parallel (numba kernels release the GIL)
+    :param anchor_scales: pin the geometric means of the specimen scales to 1 (False to fit
+        the scales of held-out trials against fixed model coefficients)
     :return: ThreePhaseFit
     """
     say = progress or (lambda msg: None)
@@ -363,7 +372,8 @@ def refine(trials, params, held=None, effects=None, fit_effects=(), per_bag=(), 
     if not math.isfinite(sigma) or sigma <= 0:
         sigma = 1e-3 * max(float(np.ptp(np.concatenate([tr.f for tr in trials]))), 1e-9)
     n_data = int(starts[-1])
-    anchor = 10.0 * math.sqrt(n_data)   # weight pinning the geometric means of the scales
+    # weight pinning the geometric means of the scales
+    anchor = 10.0 * math.sqrt(n_data) if anchor_scales else 0.0
     pool = ThreadPoolExecutor(max(1, threads)) if threads > 1 and n_tr > 1 else None
 
     def trial_residual(k, q, s_k, r_k, eff):

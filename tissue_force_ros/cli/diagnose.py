@@ -1,0 +1,77 @@
+# Copyright 2026 tissue_force_ros maintainers
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
+"""``tissue-force diagnose``: locate model/recording mismatch and name the missing physics."""
+
+DESCRIPTION = """\
+Fit the model to the insertions in the bags, locate where the residual is significant and
+structured (by phase, depth, time and motion state, against the noise measured in free space),
+try every effect of the library (SPEC section 4) fitted jointly with the model parameters, and
+report the effects that improve the leave-one-insertion-out held-out NRMSD and the BIC and
+explain their own region. The verdict is missing_physics, no_significant_mismatch or
+unexplained_mismatch (structured residual that no known effect explains). Specimen variability
+between insertions is modelled by per-insertion scales and is never reported as an effect.
+
+examples:
+  tissue-force diagnose run.mcap --model three_phase --json diagnosis.json --report diag/
+  tissue-force diagnose bags/*.mcap --json out.json --candidates shaft_friction,sensor_delay
+"""
+
+
+def add_arguments(parser):
+    """Add the options of ``diagnose``."""
+    parser.add_argument('bags', nargs='+', metavar='BAG', help='MCAP bags (ros2 profile)')
+    parser.add_argument('--model', choices=('three_phase', 'layered'), default='three_phase',
+                        help='model the recordings are compared with')
+    parser.add_argument('--json', required=True, metavar='OUT.json',
+                        help='write the diagnosis (schema tissue_force.diagnosis/1)')
+    parser.add_argument('--report', metavar='DIR', help='write plots and index.html here')
+    parser.add_argument('--candidates', metavar='A,B,...',
+                        help='effects to try (default: the whole library)')
+    parser.add_argument('--max-effects', type=int, default=3,
+                        help='largest number of effects added by forward selection')
+    parser.add_argument('--calibration-sets', type=int, default=3,
+                        help='resampled clean sets per finding used to calibrate confidence')
+    parser.add_argument('--no-heldout', action='store_true',
+                        help='skip the leave-one-insertion-out proof (faster, less sure)')
+    parser.add_argument('--quiet', action='store_true', help='no progress lines')
+
+
+def run(args):
+    """Diagnose and write the JSON; return 0."""
+    import json
+    import sys
+    import time
+
+    from ..diagnose import run_diagnosis
+    from ..diagnose.summary import summary_text
+
+    t0 = time.time()
+
+    def progress(msg):
+        if not args.quiet:
+            print(f'[{time.time() - t0:6.1f} s] {msg}', file=sys.stderr, flush=True)
+
+    names = [n.strip() for n in args.candidates.split(',')] if args.candidates else None
+    doc = run_diagnosis(args.bags, model=args.model, progress=progress, candidates=names,
+                        max_effects=args.max_effects, loo=not args.no_heldout,
+                        calibration_sets=args.calibration_sets)
+    with open(args.json, 'w') as fh:
+        json.dump(doc, fh, indent=2)
+    print(summary_text(doc))
+    print(f'wrote {args.json}')
+    if args.report:
+        from ..diagnose.report import write_report
+        print(f'report: {write_report(args.report, args.bags, doc)}')
+    return 0

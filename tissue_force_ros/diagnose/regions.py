@@ -1,0 +1,187 @@
+# Copyright 2026 tissue_force_ros maintainers
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
+"""
+Locate a mismatch: residuals by motion state and phase, against the noise of the data itself.
+
+Every sample gets a region label from the fitted model's phase and the motion: ``free`` (out
+of the tissue), ``contact`` (first millimetre after contact), ``deformation``, ``fracture``
+(around the model's fracture sample), ``cutting``, ``hold`` and ``retract``. For each region the
+residual is compared with the noise level: a bias test with an effective sample size that
+accounts for the residual's autocorrelation, an excess-RMS test, and descriptors of its
+structure (correlation with speed, acceleration, depth past fracture, time, force rate, and
+periodicity in time and in depth).
+"""
+
+from dataclasses import dataclass, field
+import math
+
+import numpy as np
+
+from ..model import phases as ph
+
+REGIONS = ('free', 'contact', 'deformation', 'fracture', 'cutting', 'hold', 'retract')
+
+
+def label_samples(trial, sim, fracture_window_s=0.15, contact_depth=1e-3):
+    """Return an array of region names for every sample of ``trial`` (model ``sim``)."""
+    lab = np.full(trial.t.size, 'free', dtype=object)
+    x, v = trial.x, trial.v
+    vmax = max(float(np.max(np.abs(v))), 1e-12)
+    inside = sim.phase != ph.FREE
+    inside &= sim.phase != ph.EXITED
+    moving_in = v > 0.02 * vmax
+    moving_out = v < -0.02 * vmax
+    still = ~moving_in & ~moving_out
+    lab[inside & moving_in & (sim.phase == ph.DEFORMATION)] = 'deformation'
+    lab[inside & moving_in & np.isin(sim.phase, (ph.CUTTING, ph.PUNCTURING))] = 'cutting'
+    lab[inside & still] = 'hold'
+    lab[inside & moving_out] = 'retract'
+    first = np.flatnonzero(inside)
+    if first.size:
+        x0 = x[first[0]]
+        lab[inside & moving_in & (x - x0 < contact_depth) & (sim.phase == ph.DEFORMATION)] = \
+            'contact'
+    for i in sim.event_indices(ph.EV_FRACTURE):
+        m = np.abs(trial.t - trial.t[i]) <= fracture_window_s
+        lab[m & inside] = 'fracture'
+    return lab
+
+
+@dataclass
+class RegionStat:
+    """Residual statistics of one region over all trials (forces in N, noise-normalised)."""
+
+    region: str
+    n: int
+    bias_z: float            # mean / (sigma / sqrt(n_eff))
+    rms_ratio: float         # RMS residual / noise
+    significant: bool
+    depth_m: list = field(default_factory=list)
+    time_s: list = field(default_factory=list)
+    descriptors: dict = field(default_factory=dict)
+
+    def describe(self):
+        """Return one sentence of what the residual looks like here."""
+        parts = [f'residual RMS {self.rms_ratio:.1f}x the noise, bias z = {self.bias_z:+.1f}']
+        d = self.descriptors
+        for key, text in (('corr_v', 'speed'), ('corr_a', 'acceleration'),
+                          ('corr_ell', 'depth past fracture'), ('corr_t', 'time'),
+                          ('corr_dfdt', 'force rate')):
+            if abs(d.get(key, 0.0)) > 0.5:
+                parts.append(f'correlated with {text} ({d[key]:+.2f})')
+        if d.get('period_time_s'):
+            parts.append(f'periodic in time (period {d["period_time_s"]:.3g} s)')
+        if d.get('period_depth_m'):
+            parts.append(f'periodic in depth (period {d["period_depth_m"] * 1e3:.3g} mm)')
+        return '; '.join(parts)
+
+
+def _corr(a, b):
+    if a.size < 3 or np.std(a) == 0 or np.std(b) == 0:
+        return 0.0
+    return float(np.corrcoef(a, b)[0, 1])
+
+
+def _n_eff(r):
+    if r.size < 3:
+        return max(r.size, 1)
+    rho = _corr(r[:-1], r[1:])
+    rho = min(max(rho, 0.0), 0.99)
+    return max(1.0, r.size * (1 - rho) / (1 + rho))
+
+
+def _trim(parts, frac=0.02, per_part=2):
+    """Return a mask over the concatenated parts without each part's largest residuals."""
+    masks = []
+    for p in parts:
+        m = np.ones(p.size, dtype=bool)
+        k = min(p.size - 1, max(per_part, int(frac * p.size)))
+        if k > 0:
+            m[np.argpartition(np.abs(p), -k)[-k:]] = False
+        masks.append(m)
+    return np.concatenate(masks)
+
+
+def _periodicity(y, coord, min_cycles=3.0):
+    """Return the dominant period of y(coord) when one spectral line stands out, else None."""
+    if y.size < 64:
+        return None
+    order = np.argsort(coord)
+    c = coord[order]
+    span = c[-1] - c[0]
+    if span <= 0:
+        return None
+    grid = np.linspace(c[0], c[-1], min(4096, y.size))
+    yy = np.interp(grid, c, y[order])
+    yy = yy - np.polyval(np.polyfit(grid, yy, 2), grid)
+    spec = np.abs(np.fft.rfft(yy * np.hanning(yy.size))) ** 2
+    freq = np.fft.rfftfreq(yy.size, grid[1] - grid[0])
+    ok = freq * span >= min_cycles
+    if not ok.any():
+        return None
+    k = np.argmax(np.where(ok, spec, 0))
+    if spec[k] < 12 * np.median(spec[ok]) or spec[k] < 0.3 * spec[ok].sum():
+        return None
+    return float(1.0 / freq[k])
+
+
+def locate(trials, sims, labels, sigma, z_thresh=6.0, rms_thresh=1.5, min_n=20):
+    """Return the list of :class:`RegionStat`, one per region present."""
+    out = []
+    for region in REGIONS:
+        parts = {k: [] for k in ('r', 'x', 't', 'v', 'a', 'ell', 'dfdt')}
+        for tr, sim, lab in zip(trials, sims, labels):
+            m = lab == region
+            if not m.any():
+                continue
+            r = tr.f - sim.force
+            a = np.gradient(tr.v, tr.t) if tr.t.size > 2 else np.zeros_like(tr.v)
+            dfdt = np.gradient(sim.force, tr.t) if tr.t.size > 2 else np.zeros_like(tr.v)
+            i_f = sim.event_indices(ph.EV_FRACTURE)
+            xf = tr.x[i_f[0]] if i_f.size else np.inf
+            parts['r'].append(r[m])
+            parts['x'].append(tr.x[m])
+            parts['t'].append(tr.t[m])
+            parts['v'].append(tr.v[m])
+            parts['a'].append(a[m])
+            parts['ell'].append(np.maximum(tr.x[m] - xf, 0.0))
+            parts['dfdt'].append(dfdt[m])
+        if not parts['r']:
+            continue
+        cat = {k: np.concatenate(v) for k, v in parts.items()}
+        r = cat['r']
+        if r.size < min_n:
+            continue
+        # trimmed statistics: a fracture mis-timed by one sample leaves one huge residual per
+        # trial, which says nothing about missing physics; systematic residual survives trimming
+        keep = _trim(parts['r'])
+        rt = r[keep]
+        n_eff = sum(_n_eff(p) for p in parts['r']) * rt.size / r.size
+        bias_z = float(rt.mean() / (sigma / math.sqrt(max(n_eff, 1.0))))
+        rms_ratio = float(np.sqrt(np.mean(rt ** 2)) / sigma)
+        desc = {'corr_v': _corr(r, cat['v']), 'corr_a': _corr(r, cat['a']),
+                'corr_ell': _corr(r, cat['ell']), 'corr_t': _corr(r, cat['t']),
+                'corr_dfdt': _corr(r, cat['dfdt'])}
+        if rms_ratio > rms_thresh:
+            desc['period_time_s'] = _periodicity(r, cat['t'])
+            desc['period_depth_m'] = _periodicity(r, cat['x'])
+        sig = (abs(bias_z) > z_thresh and abs(r.mean()) > 0.2 * sigma) or rms_ratio > rms_thresh
+        big = np.abs(r) > 2 * sigma
+        xs = cat['x'][big] if big.any() else cat['x']
+        ts = cat['t'][big] if big.any() else cat['t']
+        out.append(RegionStat(region, int(r.size), bias_z, rms_ratio, bool(sig),
+                              [float(xs.min()), float(xs.max())],
+                              [float(ts.min()), float(ts.max())], desc))
+    return out
