@@ -288,3 +288,68 @@ def test_reset_and_set_preset_services(graph):
     assert 'CONTACT' in kinds[last_reset + 1:], kinds
     assert wait_for(lambda: graph.diags, 2.0)
     assert diag_values(graph.diags[-1])['model'] == 'three_phase'
+
+
+def test_effect_aliases_unknown_keys_and_integers_in_a_params_file(tmp_path):
+    """Aliases map to canonical names, unknown effects are ignored, integers become doubles."""
+    path = tmp_path / 'hand.yaml'
+    path.write_text(
+        'force_node:\n  ros__parameters:\n    model: three_phase\n'
+        '    three_phase: {K1: 63620, tau_s: 0.021}\n'
+        '    effects:\n'
+        '      slow_relaxation: {K2: 10000, tau_2: 0.8}\n'
+        '      sensor_delay: {delay: 0.01, enabled: false}\n'
+        '      magnetic_pull: {strength: 3.0}\n'
+        '    stale_timeout: 0.05\n')
+    graph = Graph(cli_args=['--ros-args', '--params-file', str(path)])
+    try:
+        node = graph.node
+        value = node.get_parameter
+        assert value('three_phase.K1').value == 63620.0
+        assert value('three_phase.fs_coeffs').value[0] > 0        # the rest from the preset
+        assert value('effects.slow_relaxation.enabled').value is True
+        assert value('effects.slow_relaxation.tau2').value == 0.8
+        assert value('effects.slow_relaxation.K2').value == 10000.0
+        assert value('effects.sensor_delay.enabled').value is False
+        assert not node.has_parameter('effects.magnetic_pull.strength')
+        assert list(node._model.effects) == ['slow_relaxation']
+        assert value('stale_timeout').value == 0.05
+    finally:
+        graph.close()
+
+
+def test_entry_from_first_contact_latches_the_first_pose():
+    graph = Graph({'entry_from_first_contact': True, 'entry_point': [9.0, 9.0, 9.0],
+                   'workspace_radius': 1.0}, trace=3000)
+    try:
+        assert wait_for(lambda: graph.phases, 3.0)
+        time.sleep(0.2)
+        graph.stream(0.5, lambda t: 0.5 + 0.004 * t)
+        trace = list(graph.node.trace)
+        latched = graph.node._entry_latched
+    finally:
+        graph.close()
+    assert latched is not None and abs(latched[2] - 0.5) < 1e-3
+    fresh = [r for r in trace if r[6] != 6]
+    assert fresh[0][1] == pytest.approx(0.0, abs=1e-5)
+    assert max(r[1] for r in fresh) == pytest.approx(0.002, abs=2e-4)
+    assert any(m.kind_name == 'CONTACT' for m in graph.events)
+
+
+def test_shipped_config_matches_the_declared_parameters():
+    """config/force_node.yaml loads and names exactly the node's own settings."""
+    import yaml
+
+    from tissue_force_ros.nodes import force_node as fn
+
+    path = os.path.join(os.path.dirname(__file__), '..', 'config', 'force_node.yaml')
+    with open(path) as fh:
+        body = yaml.safe_load(fh)['force_node']['ros__parameters']
+    assert set(body) == set(fn.NODE_PARAMETERS) | {fn.P_PRESET}
+    for name, (default, _, _, _) in fn.NODE_PARAMETERS.items():
+        assert body[name] == default, name
+    graph = Graph(cli_args=['--ros-args', '--params-file', path])
+    try:
+        assert graph.node._model_name == 'three_phase'
+    finally:
+        graph.close()

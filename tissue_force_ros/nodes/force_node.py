@@ -304,6 +304,8 @@ class ForceNode(Node):
         super().__init__(NODE_NAME, **kwargs)
         self._log = self.get_logger()
         self._clock = self.get_clock()
+        # the rcl clock's own reader: 1 us instead of 4 us for Clock.now() (and sim time aware)
+        self._get_now = self._clock.handle.get_now
         self._applying_preset = False
         self._pending_model = None
         self._pending_preset = None
@@ -570,6 +572,9 @@ class ForceNode(Node):
         gate.future_tolerance_ns = int(round(self._future * safety.NS))
         self._stale.configure(self._stale_timeout, self._stale_ramp)
         self._vfilter.cutoff_hz = self._cutoff
+        if P_AXIS in names:
+            f = self._wrench_force
+            f.x = f.y = f.z = 0.0
         if any(self._affects_model(n) for n in names):
             model, effects, problems = build_model(*self._model_inputs({}))
             if not problems:
@@ -633,6 +638,7 @@ class ForceNode(Node):
         self._faults = 0
         self._fault_reported = {}
         self._fault_event_ns = None
+        self._fault_log_ns = None
         self._rejected_window = 0
         self._faults_window = 0
         self._clamped_window = 0
@@ -644,12 +650,13 @@ class ForceNode(Node):
         msg = WrenchStamped()
         msg.header.frame_id = self._frame_id
         self._wrench_msg = msg
+        self._wrench_force = msg.wrench.force   # components along a zero axis stay 0
 
     # --- input callbacks ----------------------------------------------------------------------
     def pose_callback(self, msg):
         """Validate a tool pose; an accepted one becomes the newest input."""
         try:
-            now_ns = self._clock.now().nanoseconds
+            now_ns = self._get_now().nanoseconds
             header = msg.header
             p = msg.pose.position
             q = msg.pose.orientation
@@ -676,7 +683,7 @@ class ForceNode(Node):
     def twist_callback(self, msg):
         """Validate a tool twist; an accepted one gives the speed while it is fresh."""
         try:
-            now_ns = self._clock.now().nanoseconds
+            now_ns = self._get_now().nanoseconds
             header = msg.header
             lin = msg.twist.linear
             reason = self._gate.check_twist(header.stamp.sec, header.stamp.nanosec,
@@ -687,18 +694,20 @@ class ForceNode(Node):
             self._internal_fault('twist callback', exc)
 
     def _rejected(self, stream, reason, now_ns):
-        """Count, log (throttled) and report (FAULT event, at most 1/s) a rejected sample."""
+        """Count a rejected sample; at most once a second log it and send a FAULT event."""
         self._rejected_window += 1
         key = (stream, reason)
-        self._fault_reported[key] = self._fault_reported.get(key, 0) + 1
-        self._log.warning(f'rejected {stream} samples: {self._summary(self._fault_reported)} '
-                          f'(total {self._gate.counter.total_rejected})',
-                          throttle_duration_sec=1.0)
+        counts = self._fault_reported
+        counts[key] = counts.get(key, 0) + 1
+        # rclpy's own throttled logging inspects the caller's frame (~300 us a call): keep a
+        # flood of bad input cheap by deciding here, once a second
         if self._fault_event_ns is None or now_ns - self._fault_event_ns >= safety.NS:
             self._fault_event_ns = now_ns
+            summary = self._summary(counts)
+            self._log.warning(f'rejected input: {summary} (total '
+                              f'{self._gate.counter.total_rejected})')
             self._publish_event(ph.EV_FAULT, now_ns, self._last_x, self._last_v,
-                                self._last_force,
-                                'rejected input: ' + self._summary(self._fault_reported))
+                                self._last_force, 'rejected input: ' + summary)
             self._fault_reported = {}
 
     @staticmethod
@@ -708,7 +717,10 @@ class ForceNode(Node):
     def _internal_fault(self, where, exc):
         self._faults += 1
         self._faults_window += 1
-        self._log.error(f'{where}: {type(exc).__name__}: {exc}', throttle_duration_sec=1.0)
+        now = self._get_now().nanoseconds
+        if self._fault_log_ns is None or now - self._fault_log_ns >= safety.NS:
+            self._fault_log_ns = now
+            self._log.error(f'{where}: {type(exc).__name__}: {exc}')
 
     # --- services -------------------------------------------------------------------------------
     def reset_callback(self, request, response):
@@ -732,7 +744,7 @@ class ForceNode(Node):
     # --- the tick -------------------------------------------------------------------------------
     def timer_callback(self):
         """Run one model step and publish the wrench (plus phase/events when they change)."""
-        now_ns = self._clock.now().nanoseconds
+        now_ns = self._get_now().nanoseconds
         try:
             self._tick(now_ns)
         except Exception as exc:  # noqa: B902 - a tick must never take the node down
@@ -762,20 +774,17 @@ class ForceNode(Node):
         self._ticks += 1
 
         gate = self._gate
+        ramp = self._stale
         source = self._velocity_source
         twist_ns = gate.last_ns['twist']
-        twist_fresh = twist_ns is not None and now_ns - twist_ns <= self._stale.timeout_ns
         input_ns = self._pose_ns
         if source == 'twist':
             input_ns = None if twist_ns is None or input_ns is None else min(input_ns, twist_ns)
-        scale, transition = self._stale.update(now_ns, input_ns)
-        state = self._stale.state
-        if state == safety.WAITING:
-            self._publish_wrench(now_ns, 0.0)
-            self._report_phase(ph.STALE, now_ns, 0.0, 0.0, 0.0)
-            return
-        if state == safety.FRESH:
-            if source != 'pose' and twist_fresh:
+        scale, transition = ramp.update(now_ns, input_ns)
+        state = ramp.state
+        if state is safety.FRESH:
+            if source != 'pose' and twist_ns is not None and \
+                    now_ns - twist_ns <= ramp.timeout_ns:
                 vel = gate.velocity
                 ax = self._axis
                 v = vel[0] * ax[0] + vel[1] * ax[1] + vel[2] * ax[2]
@@ -783,8 +792,17 @@ class ForceNode(Node):
             else:
                 v = self._vfilter.v
                 self._velocity_used = 'pose'
-            x = safety.extrapolate(self._pose_x, v, self._pose_ns, now_ns, self._max_extrap)
+            # first-order hold of the newest pose to the tick time, at most max_extrapolation
+            h = (now_ns - self._pose_ns) * 1e-9
+            if h > self._max_extrap:
+                h = self._max_extrap
+            x = self._pose_x + v * h if h > 0.0 else self._pose_x
             self._x_hold = x
+        elif state is safety.WAITING:
+            self._publish_wrench(now_ns, 0.0)
+            if self._reported_phase != ph.STALE:
+                self._report_phase(ph.STALE, now_ns, 0.0, 0.0, 0.0)
+            return
         else:
             x = self._x_hold
             v = 0.0
@@ -795,21 +813,24 @@ class ForceNode(Node):
             dt = 0.0
         stepper = self._stepper
         f_model, phase, events = stepper.step(x, v, dt, (now_ns - self._t0_ns) * 1e-9)
-        if not math.isfinite(f_model):
+        if f_model - f_model != 0.0:       # NaN or inf (cheaper than math.isfinite)
             self._faults += 1
             self._faults_window += 1
             stepper.restore(self._checkpoint)
             self._publish_event(ph.EV_FAULT, now_ns, x, v, 0.0,
                                 'non-finite model force: state restored to the last checkpoint')
             f_model, phase, events = 0.0, stepper.phase, 0
-        elif self._ticks % 64 == 0:
+        elif self._ticks & 63 == 0:
             self._checkpoint = stepper.snapshot()
 
-        force, clamped = safety.clamp_force(f_model * scale, self._max_force)
-        force, bad = safety.finite_or_zero(force)
-        if clamped:
+        force = f_model * scale
+        limit = self._max_force
+        if force > limit or force < -limit:
+            force = limit if force > 0.0 else -limit
             self._clamped += 1
             self._clamped_window += 1
+        if force - force != 0.0:           # final guard: never publish a non-finite force
+            force = 0.0
         self._last_x, self._last_v, self._last_force, self._last_scale = x, v, force, scale
         self._publish_wrench(now_ns, force)
 
@@ -827,13 +848,14 @@ class ForceNode(Node):
                     layer = int(stepper.state[kernels.S_EV_LAYER]) if code == ph.EV_PUNCTURE \
                         else -1
                     self._publish_event(code, now_ns, x, v, force, '', layer)
-        if state == safety.STALE:
+        if state is safety.STALE:
             phase = ph.STALE
         elif phase == ph.BEHIND_FRONT and self._reported_phase == ph.CUTTING:
             st = stepper.state
             if st[kernels.S_XC] - st[kernels.S_XM] <= self._phase_hyst:
                 phase = ph.CUTTING     # a retreat within the hysteresis (noise, a hold)
-        self._report_phase(phase, now_ns, x, v, force)
+        if phase != self._reported_phase:
+            self._report_phase(phase, now_ns, x, v, force)
         if self.trace is not None:
             self.trace.append((now_ns, x, v, dt, f_model, force,
                                self._reported_phase, events))
@@ -870,16 +892,20 @@ class ForceNode(Node):
     # --- publishing -----------------------------------------------------------------------------
     def _publish_wrench(self, now_ns, force):
         msg = self._wrench_msg
-        stamp = msg.header.stamp
+        header = msg.header
+        stamp = header.stamp
         stamp.sec = now_ns // 1_000_000_000
         stamp.nanosec = now_ns % 1_000_000_000
-        if msg.header.frame_id != self._frame:
-            msg.header.frame_id = self._frame
+        if header.frame_id != self._frame:
+            header.frame_id = self._frame
         ax = self._axis
-        f = msg.wrench.force
-        f.x = 0.0 - force * ax[0]   # 0.0 - ...: never a negative zero
-        f.y = 0.0 - force * ax[1]
-        f.z = 0.0 - force * ax[2]
+        f = self._wrench_force
+        if ax[0]:
+            f.x = 0.0 - force * ax[0]   # 0.0 - ...: never a negative zero
+        if ax[1]:
+            f.y = 0.0 - force * ax[1]
+        if ax[2]:
+            f.z = 0.0 - force * ax[2]
         self._wrench_pub.publish(msg)
 
     def _header(self, msg, now_ns):
@@ -916,7 +942,7 @@ class ForceNode(Node):
     # --- diagnostics ------------------------------------------------------------------------
     def diagnostics_values(self):
         """Return the diagnostics as ``(level, message, [(key, value str)])``."""
-        now_ns = self._clock.now().nanoseconds
+        now_ns = self._get_now().nanoseconds
         n = min(self._period_n, self._periods.shape[0])
         i = self._period_i
         recent = np.roll(self._periods, -i)[-n:] if n else np.zeros(0, dtype=np.int64)
