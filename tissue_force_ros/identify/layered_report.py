@@ -60,15 +60,17 @@ def _row(fit, name, label):
     _, unit, fac = _UNITS[key]
     v = _value(fit.params, name) * fac
     v0 = _value(fit.staged, name) * fac
+    fmt = '10.4f' if unit == 'mm' else '10.6g'   # depths: fixed micrometre resolution
     if name in fit.held:
-        return f'    {label:34s} = {v:10.6g} {unit:7s} (held at prior)'
+        return f'    {label:34s} = {v:{fmt}} {unit:7s} (held at prior)'
     se = fit.stderr.get(name)
     if se is None or not math.isfinite(se):
         se_txt = ' ' * 24
     else:
         pct = f'({abs(se * fac / v):.2%})' if v else ''
         se_txt = f' +/- {se * fac:<9.3g}{pct:>10s}'
-    return f'    {label:34s} = {v:10.6g} {unit:7s}{se_txt} (init = {v0:.6g})'
+    init = f'{v0:.4f}' if unit == 'mm' else f'{v0:.6g}'
+    return f'    {label:34s} = {v:{fmt}} {unit:7s}{se_txt} (init = {init})'
 
 
 def fit_report(fit):
