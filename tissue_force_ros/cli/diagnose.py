@@ -64,14 +64,15 @@ def run(args):
             print(f'[{time.time() - t0:6.1f} s] {msg}', file=sys.stderr, flush=True)
 
     names = [n.strip() for n in args.candidates.split(',')] if args.candidates else None
+    fits = {}
     doc = run_diagnosis(args.bags, model=args.model, progress=progress, candidates=names,
                         max_effects=args.max_effects, loo=not args.no_heldout,
-                        calibration_sets=args.calibration_sets)
+                        calibration_sets=args.calibration_sets, fits=fits)
     with open(args.json, 'w') as fh:
         json.dump(doc, fh, indent=2)
     print(summary_text(doc))
     print(f'wrote {args.json}')
     if args.report:
         from ..diagnose.report import write_report
-        print(f'report: {write_report(args.report, args.bags, doc)}')
+        print(f'report: {write_report(args.report, doc, fits)}')
     return 0

@@ -53,6 +53,13 @@ def _stack(trials, sims, fn):
     return np.concatenate(ys), np.concatenate(xs)
 
 
+def _dfdx(tr, sim):
+    """Slope of the model force over depth, N/m (0 where the tool does not move)."""
+    dfdt = np.gradient(sim.force, tr.t) if tr.t.size > 2 else np.zeros_like(tr.t)
+    moving = np.abs(tr.v) > 1e-9
+    return np.where(moving, dfdt / np.where(moving, tr.v, 1.0), 0.0)
+
+
 def _clip(name, key, value):
     q = next(q for q in SPECS[name].params if q.name == key)
     return float(min(max(value, q.lower), q.upper))
@@ -86,7 +93,7 @@ def starts(name, trials, sims, sigma):
     if name == 'contact_offset':
         def fn(tr, sim):
             m = sim.phase == ph.DEFORMATION
-            g = np.gradient(sim.force, tr.x) if tr.x.size > 2 else np.zeros_like(tr.x)
+            g = _dfdx(tr, sim)
             return resid(tr, sim)[m], -g[m]
         y, g = _stack(trials, sims, fn)
         x0 = _ls(y, g)
@@ -94,7 +101,7 @@ def starts(name, trials, sims, sigma):
     if name == 'tool_compliance':
         def fn(tr, sim):
             m = sim.phase == ph.DEFORMATION
-            g = np.gradient(sim.force, tr.x) if tr.x.size > 2 else np.zeros_like(tr.x)
+            g = _dfdx(tr, sim)
             return resid(tr, sim)[m], -(sim.force * g)[m]
         y, g = _stack(trials, sims, fn)
         inv = _ls(y, g)
@@ -149,7 +156,7 @@ def starts(name, trials, sims, sigma):
         top = np.argsort(np.where(ok, spec, 0))[::-1][:2]
         slope = []
         for tr, sim in zip(trials, sims):
-            g = np.gradient(sim.force, tr.x) if tr.x.size > 2 else np.zeros_like(tr.x)
+            g = _dfdx(tr, sim)
             slope.append(np.abs(g[sim.phase == ph.DEFORMATION]))
         g = float(np.median(np.concatenate(slope))) if slope else 1e4
         amp = float(np.std(y)) * math.sqrt(2) / max(g, 1.0)

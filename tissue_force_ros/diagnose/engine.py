@@ -106,20 +106,26 @@ def _sse(trials, sims, masks):
                zip(trials, sims, masks))
 
 
-def _fit_candidate(trials, current, chosen, name, sigma, max_nfev):
+def _fit_candidate(trials, current, chosen, name, sigma, max_nfev, screen_nfev=6):
+    """Fit effect ``name`` jointly: each start briefly, then the best one to convergence."""
     sims = current.predict(trials)
+    per_bag = [k for k in cand.PER_RECORDING if k[0] in chosen + [name]]
     best = None
-    for start in cand.starts(name, trials, sims, sigma):
+    starts = cand.starts(name, trials, sims, sigma)
+    for start in starts:
         effects = current.effects.copy().add(name, **start)
-        per_bag = [k for k in cand.PER_RECORDING if k[0] in chosen + [name]]
         try:
             fit = refine(trials, current.params, current.held, effects,
                          fit_effects=chosen + [name], per_bag=per_bag, start=current,
-                         max_nfev=max_nfev, sigma=sigma)
+                         max_nfev=screen_nfev if len(starts) > 1 else max_nfev, sigma=sigma)
         except (ValueError, FloatingPointError):
             continue
         if best is None or fit.cost < best.cost:
             best = fit
+    if best is not None and len(starts) > 1:
+        best = refine(trials, best.params, best.held, best.effects,
+                      fit_effects=chosen + [name], per_bag=per_bag, start=best,
+                      max_nfev=max_nfev, sigma=sigma)
     return best
 
 
@@ -212,12 +218,13 @@ def _confidence(gain, null):
 
 
 def diagnose_trials(trials, model='three_phase', progress=None, max_effects=3, loo=True,
-                    calibration_sets=3, seed=0, max_nfev=20, candidates=None):
+                    calibration_sets=3, seed=0, max_nfev=20, candidates=None, fits=None):
     """
     Diagnose ``trials`` against ``model``; return the SPEC section 6 document (a dict).
 
     :param candidates: effect names to try (default: the whole library)
     :param calibration_sets: resampled clean sets per finding for the confidence
+    :param fits: a dict that receives the 'baseline' and 'final' fits (for the report)
     """
     if model != 'three_phase':
         raise ValueError('diagnose supports --model three_phase for now (the layered '
@@ -283,6 +290,8 @@ def diagnose_trials(trials, model='three_phase', progress=None, max_effects=3, l
                 [s.force for s in c.fit.predict(trials)]
             c.heldout_before = _nrmsd_masked(trials, current_preds, c.where)
             c.heldout_after = _nrmsd_masked(trials, preds, c.where)
+            _say(progress, f'  held-out NRMSD over its region: {c.heldout_before:.4%} -> '
+                           f'{c.heldout_after:.4%}')
             if c.heldout_after < 0.98 * c.heldout_before:
                 accepted = (c, preds)
                 break
@@ -299,6 +308,24 @@ def diagnose_trials(trials, model='three_phase', progress=None, max_effects=3, l
         findings.append(c)
         chosen.append(c.name)
         current, current_preds = c.fit, preds
+        # re-check: an earlier effect that the new one makes redundant is dropped
+        for old in [f for f in findings[:-1]]:
+            _say(progress, f're-check {old.name} given {c.name}')
+            rest = [n for n in chosen if n != old.name]
+            fit_wo = refine(trials, current.params, current.held,
+                            current.effects.copy().remove(old.name), fit_effects=rest,
+                            per_bag=[k for k in cand.PER_RECORDING if k[0] in rest],
+                            start=current, max_nfev=max_nfev, sigma=sigma)
+            if fit_wo.bic - current.bic < 10.0:
+                _say(progress, f'  {old.name} is redundant (dBIC of removal '
+                               f'{fit_wo.bic - current.bic:.1f}): dropped')
+                findings.remove(old)
+                chosen.remove(old.name)
+                current = fit_wo
+                current_preds = heldout(trials, current, chosen, sigma) if loo else \
+                    [s.force for s in current.predict(trials)]
+    if fits is not None:
+        fits.update(baseline=base, final=current, trials=trials)
     # final residual: what is left unexplained
     sims = current.predict(trials)
     labels = [label_samples(tr, sim) for tr, sim in zip(trials, sims)]

@@ -125,7 +125,8 @@ def _periodicity(y, coord, min_cycles=3.0):
         return None
     grid = np.linspace(c[0], c[-1], min(4096, y.size))
     yy = np.interp(grid, c, y[order])
-    yy = yy - np.polyval(np.polyfit(grid, yy, 2), grid)
+    u = (grid - grid[0]) / span
+    yy = yy - np.polyval(np.polyfit(u, yy, 2), u)
     spec = np.abs(np.fft.rfft(yy * np.hanning(yy.size))) ** 2
     freq = np.fft.rfftfreq(yy.size, grid[1] - grid[0])
     ok = freq * span >= min_cycles

@@ -1,0 +1,53 @@
+# Copyright 2026 tissue_force_ros maintainers
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
+"""Diagnosis output contract: the CLI writes JSON that validates against the shared schema."""
+
+import json
+from pathlib import Path
+
+import jsonschema
+import pytest
+
+from tissue_force_ros.cli.main import main
+
+SHARED = Path(__file__).resolve().parents[2] / 'shared'
+SCHEMA = SHARED / 'schemas' / 'diagnosis-1.schema.json'
+
+
+def _validate(doc):
+    if not SCHEMA.exists():
+        pytest.skip(f'{SCHEMA} is absent (the shared contract folder is not checked out)')
+    jsonschema.validate(doc, json.loads(SCHEMA.read_text()))
+
+
+def test_cli_writes_schema_valid_json(tmp_path):
+    motion = tmp_path / 'm.yaml'
+    motion.write_text('rate_hz: 200\ninsertions:\n'
+                      "  - {speed: '150 mm/min', depth: '18 mm', hold: 1.0}\n"
+                      "  - {speed: '500 mm/min', depth: '18 mm', hold: 1.0}\n")
+    bag = tmp_path / 'b.mcap'
+    assert main(['simulate', '--params', 'sheep_cof_2019', '--motion', str(motion),
+                 '--out', str(bag), '--noise', '1.0', '--seed', '2']) == 0
+    out = tmp_path / 'd.json'
+    assert main(['diagnose', str(bag), '--model', 'three_phase', '--json', str(out),
+                 '--no-heldout', '--calibration-sets', '0', '--candidates',
+                 'sensor_bias_drift,tool_inertia', '--quiet']) == 0
+    doc = json.loads(out.read_text())
+    _validate(doc)
+    assert doc['schema'] == 'tissue_force.diagnosis/1' and doc['model'] == 'three_phase'
+    # the simulated recording is the model itself: the base fit must come close to it
+    assert doc['baseline']['nrmsd'] < 0.05
+    assert doc['verdict'] in ('no_significant_mismatch', 'unexplained_mismatch')
+    assert all(f['effect'] in ('sensor_bias_drift', 'tool_inertia') for f in doc['findings'])

@@ -1,0 +1,83 @@
+# Copyright 2026 tissue_force_ros maintainers
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
+"""
+The diagnosis report: measured vs baseline vs corrected model, residuals, findings table.
+
+``write_report(folder, doc, fits)`` writes one PNG per insertion (force over depth and over
+time; residual before and after with the located regions of the findings shaded) and an
+index.html with the summary and the table of held-out NRMSD before/after and delta BIC.
+"""
+
+import html
+import os
+
+import numpy as np
+
+from .summary import summary_text
+
+
+def write_report(folder, doc, fits):
+    """Write the plots and index.html into ``folder``; return the HTML path."""
+    import matplotlib
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+    os.makedirs(folder, exist_ok=True)
+    trials = fits['trials']
+    base = fits['baseline'].predict(trials)
+    final = fits['final'].predict(trials)
+    images = []
+    for k, (tr, b, c) in enumerate(zip(trials, base, final)):
+        fig, ax = plt.subplots(2, 2, figsize=(12, 6.5), sharex='col')
+        ax[0, 0].plot(tr.x * 1e3, tr.f, '.', ms=1.2, color='0.55', label='measured')
+        ax[0, 0].plot(tr.x * 1e3, b.force, color='C0', lw=1, label='baseline model')
+        ax[0, 0].plot(tr.x * 1e3, c.force, color='C3', lw=1, label='corrected model')
+        ax[0, 0].set(ylabel='axial force (N)')
+        ax[0, 0].legend(fontsize=7)
+        ax[1, 0].plot(tr.x * 1e3, tr.f - b.force, color='C0', lw=0.6, label='before')
+        ax[1, 0].plot(tr.x * 1e3, tr.f - c.force, color='C3', lw=0.6, label='after')
+        ax[1, 0].set(xlabel='depth (mm)', ylabel='residual (N)')
+        ax[1, 0].legend(fontsize=7)
+        ax[0, 1].plot(tr.t, tr.f, '.', ms=1.2, color='0.55')
+        ax[0, 1].plot(tr.t, b.force, color='C0', lw=1)
+        ax[0, 1].plot(tr.t, c.force, color='C3', lw=1)
+        ax[1, 1].plot(tr.t, tr.f - b.force, color='C0', lw=0.6)
+        ax[1, 1].plot(tr.t, tr.f - c.force, color='C3', lw=0.6)
+        ax[1, 1].set(xlabel='time since bag start (s)')
+        for f in doc['findings']:
+            lo, hi = f['where'].get('depth_m', [np.nan, np.nan])
+            ax[1, 0].axvspan(lo * 1e3, hi * 1e3, color='C1', alpha=0.12)
+        fig.suptitle(f'{os.path.basename(str(tr.bag))} insertion {tr.index}')
+        fig.tight_layout()
+        name = f'trial_{k:02d}.png'
+        fig.savefig(os.path.join(folder, name), dpi=90)
+        plt.close(fig)
+        images.append(name)
+    rows = ''.join(
+        f'<tr><td>{html.escape(f["effect"])}</td><td>{f["confidence"]:.2f}</td>'
+        f'<td>{html.escape("/".join(f["where"]["phases"]))}</td>'
+        f'<td>{f["heldout_nrmsd_before"]:.3%}</td><td>{f["heldout_nrmsd_after"]:.3%}</td>'
+        f'<td>{f["delta_bic"]:.0f}</td><td>{html.escape(f["explanation"])}</td></tr>'
+        for f in doc['findings'])
+    page = ['<!doctype html><meta charset="utf-8"><title>diagnosis</title>',
+            '<h1>tissue-force diagnose</h1>',
+            f'<pre>{html.escape(summary_text(doc))}</pre>',
+            '<table border=1 cellpadding=4><tr><th>effect</th><th>confidence</th>'
+            '<th>where</th><th>held-out NRMSD before</th><th>after</th><th>&Delta;BIC</th>'
+            f'<th>explanation</th></tr>{rows}</table>']
+    page += [f'<p><img src="{im}" style="max-width:100%"></p>' for im in images]
+    path = os.path.join(folder, 'index.html')
+    with open(path, 'w') as fh:
+        fh.write('\n'.join(page))
+    return path
