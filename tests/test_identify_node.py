@@ -18,8 +18,10 @@ result), busy answers during a fit, ``~/diagnose`` with and without the diagnosi
 failures, ``fit_on_start``, parameter validation, and the executable under SIGINT.
 """
 
+import importlib.util
 import json
 import os
+from pathlib import Path
 import signal
 import subprocess
 import sys
@@ -255,6 +257,23 @@ def test_diagnose_calls_run_diagnosis(bag, tmp_path, graph_factory, monkeypatch)
     (doc,) = g.wait_results(1)
     assert doc['verdict'] == 'no_significant_mismatch'
     assert doc['baseline'] == {'nrmsd': 0.01, 'heldout_nrmsd': None}    # strict JSON
+
+
+HAVE_DIAGNOSE = importlib.util.find_spec(DIAGNOSE_MODULE) is not None
+SCHEMA = Path('/work/shared/schemas/diagnosis-1.schema.json')
+
+
+@pytest.mark.skipif(not HAVE_DIAGNOSE, reason=f'{DIAGNOSE_MODULE} is not in this checkout')
+def test_diagnose_with_the_real_module(bag, tmp_path, graph_factory):
+    g = graph_factory(bags=[str(bag)], out=str(tmp_path / 'p.yaml'))
+    response, seconds = g.call('diagnose', timeout=600.0)
+    assert response.success, response.message
+    (doc,) = g.wait_results(1)
+    assert doc['schema'] == 'tissue_force.diagnosis/1'
+    assert doc['verdict'] in response.message
+    if SCHEMA.is_file():
+        import jsonschema
+        jsonschema.validate(doc, json.loads(SCHEMA.read_text()))
 
 
 @pytest.mark.parametrize('params, expect', [

@@ -90,8 +90,8 @@ def _finite(value):
         return {str(k): _finite(v) for k, v in value.items()}
     if isinstance(value, (list, tuple)):
         return [_finite(v) for v in value]
-    if hasattr(value, 'item') and callable(value.item):     # numpy scalars
-        return _finite(value.item())
+    if callable(getattr(value, 'tolist', None)):            # numpy arrays and scalars
+        return _finite(value.tolist())
     return value
 
 
