@@ -39,8 +39,7 @@ import numpy as np
 from . import candidates as cand
 from .regions import label_samples, locate
 from ..identify.three_phase_fit import fit_three_phase, nrmsd, refine
-from ..model import phases as ph
-from ..model.effects import EFFECT_NAMES, Effects, SPECS
+from ..model.effects import EFFECT_NAMES, SPECS
 
 SCHEMA = 'tissue_force.diagnosis/1'
 

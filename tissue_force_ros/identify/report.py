@@ -25,8 +25,8 @@ import os
 
 import numpy as np
 
-from ..model import phases as ph
 from .three_phase_fit import param_names
+from ..model import phases as ph
 
 
 def fit_report(fit):

@@ -344,7 +344,7 @@ def refine(trials, params, held=None, effects=None, fit_effects=(), per_bag=(), 
     # optimise dimensionless multipliers of the starting values: the SI coefficients span
     # 1e-2 to 1e15, which would make the step-size tests of least_squares meaningless
     unit = np.where(np.abs(base) > 0, np.abs(base), 1.0)[free_idx]
-    nf, ne, nb = len(free_idx), len(eff_keys), len(bag_keys) * n_bag
+    nf, ne = len(free_idx), len(eff_keys)
     o_z, o_w, o_e, o_b = nf, nf + n_tr, nf + 2 * n_tr, nf + 2 * n_tr + ne
 
     def unpack(theta):
@@ -519,9 +519,10 @@ def refine(trials, params, held=None, effects=None, fit_effects=(), per_bag=(), 
                         correl[(labels[i], labels[j])] = float(c)
     except np.linalg.LinAlgError:  # pragma: no cover
         pass
-    per_bag_values = {f'{n}.{k}': [float(v) for v in res.x[o_b + j * n_bag:
-                                                            o_b + (j + 1) * n_bag]]
-                      for j, (n, k) in enumerate(bag_keys)}
+    per_bag_values = {}
+    for j, (n, k) in enumerate(bag_keys):
+        vals = res.x[o_b + j * n_bag:o_b + (j + 1) * n_bag]
+        per_bag_values[f'{n}.{k}'] = [float(v) for v in vals]
     all_f = np.concatenate([tr.f for tr in trials])
     model_f = resid + all_f
     tfits = []

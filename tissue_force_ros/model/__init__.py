@@ -21,8 +21,8 @@ The physics core: pure Python/numpy (numba-compiled kernels), no ROS import, SI 
 - :mod:`.presets` published parameter sets, converted by :mod:`.units`
 """
 
+from .base import Simulation, Stepper
 from .effects import EFFECT_NAMES, Effects
-from .site import Simulation, Stepper
 from .three_phase import ThreePhaseModel, ThreePhaseParams
 
 __all__ = ['EFFECT_NAMES', 'Effects', 'Simulation', 'Stepper', 'ThreePhaseModel',

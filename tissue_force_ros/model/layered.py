@@ -17,7 +17,7 @@ Layered cohesive-derived insertion profile (paper 001; SPEC section 3), a 1-D re
 
 ``LayeredParams`` holds the SI parameters as flat arrays (ROS 2 parameter compatible);
 ``LayeredModel(params, effects)`` gives the streaming
-:class:`~tissue_force_ros.model.site.Stepper` and the batch :meth:`~LayeredModel.simulate`, both
+:class:`~tissue_force_ros.model.base.Stepper` and the batch :meth:`~LayeredModel.simulate`, both
 running ``layered_kernels.ly_step``. Force = stiffness + cutting + friction (paper eq. 1):
 
 - indentation stiffness of the layer at the front ``8 mu_i int_0^d r(s) ds`` (held across the
@@ -39,7 +39,7 @@ import numpy as np
 from . import kernels as k
 from . import layered_kernels as lk
 from . import presets_layered as pl
-from .site import derive_velocity, Model, Simulation
+from .base import derive_velocity, Model, Simulation
 
 LAYER_KEYS = ('layer_tops', 'layer_thicknesses', 'layer_mu')
 INTERFACE_KEYS = ('interface_depths', 'interface_thickness', 'interface_K', 'interface_sigma_mn',

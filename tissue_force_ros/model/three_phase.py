@@ -16,13 +16,14 @@
 Three-phase tissue force model (paper 000; SPEC section 2): deformation, fracture, cutting.
 
 ``ThreePhaseParams`` holds the SI parameters. ``ThreePhaseModel(params, effects)`` gives a
-streaming :class:`~tissue_force_ros.model.site.Stepper` (one ``step(x, v, dt)`` per tick) and a
+streaming :class:`~tissue_force_ros.model.base.Stepper` (one ``step(x, v, dt)`` per tick) and a
 batch :meth:`simulate` over whole trajectories; both run the same kernel
 (``kernels.tp_step``), so they agree to rounding.
 
 Deformation: ``F = max(0, F_S(x) + F_D)``, ``F_S = a1 x + a2 x^2 + a3 x^3`` (eq. 12),
 ``dF_D/dt = K1 v - F_D/tau_s`` integrated exactly for piecewise-constant ``v``. Fracture at the
-first ``v > 0, x >= X_f(v) = h0 + h1 v + h2 v^2`` (eq. 27) with ``F_f* = G(v) = g0 + g1 v + g2 v^2``
+first ``v > 0, x >= X_f(v) = h0 + h1 v + h2 v^2`` (eq. 27) with
+``F_f* = G(v) = g0 + g1 v + g2 v^2``
 (eq. 28). Cutting: each advance ``dx`` of the front at ``v > 0`` adds ``a(v) dx`` to the front
 force, ``a(v) = sum_k c_k v^k`` (eq. 30), floored at ``f_floor``; behind the front the force
 unloads linearly over ``delta_back``; ``x <= 0`` after fracture is the exit.
@@ -34,7 +35,7 @@ import math
 import numpy as np
 
 from . import kernels as k
-from .site import Model
+from .base import Model
 
 
 @dataclass
