@@ -50,6 +50,7 @@ import argparse
 import json
 import os
 import platform
+import struct
 import subprocess
 import sys
 import tempfile
@@ -190,8 +191,10 @@ class Harness:
         self.rows = []
         self.diags = []
         self.recording = False
+        # raw (serialized) wrenches, parsed with struct: a 20 kHz stream costs this process
+        # little, so that it does not starve the subject of CPU
         self.node.create_subscription(interfaces.msg_type(w), w['name'], self._on_wrench,
-                                      interfaces.qos_profile(w))
+                                      interfaces.qos_profile(w), raw=True)
         self.node.create_subscription(interfaces.msg_type(d), d['name'], self._on_diag,
                                       interfaces.qos_profile(d))
         self.executor = EventsExecutor(context=self.ctx)
@@ -203,10 +206,9 @@ class Harness:
         for th in self._threads:
             th.start()
 
-    def _on_wrench(self, msg):
+    def _on_wrench(self, data):
         if self.recording:
-            self.rows.append((msg.header.stamp.sec * NS + msg.header.stamp.nanosec,
-                              time.time_ns(), -msg.wrench.force.z))
+            self.rows.append((time.time_ns(), data))
 
     def _on_diag(self, msg):
         if self.recording:
@@ -274,8 +276,20 @@ class Harness:
         return summarize(rows, diags, cpu)
 
 
-def summarize(rows, diags, cpu):
+def parse_wrench(data):
+    """Return ``(stamp ns, force.z)`` of a CDR-serialized WrenchStamped (little endian)."""
+    sec, nsec, n = struct.unpack_from('<iII', data, 4)
+    off = 16 + n                       # encapsulation 4, stamp 8, string length 4, chars n
+    off += (-(off - 4)) % 8            # float64 alignment, relative to the CDR body
+    return sec * NS + nsec, struct.unpack_from('<d', data, off + 16)[0]
+
+
+def summarize(raw_rows, diags, cpu):
     """Return the figures of one measurement."""
+    rows = []
+    for receipt, data in raw_rows:
+        stamp, fz = parse_wrench(data)
+        rows.append((stamp, receipt, -fz))
     stamps = np.array([r[0] for r in rows], dtype=np.int64)
     out = {'cpu_percent': 100.0 * cpu, 'received': len(rows)}
     if stamps.size > 2:
@@ -295,10 +309,21 @@ def summarize(rows, diags, cpu):
         out['period_p99_ms'] = float(np.median(col('period_p99_s')) * 1e3)
         out['period_max_ms'] = float(np.max(col('period_max_s')) * 1e3)
         out['windows'] = len(windows)
+        out['cpu_us_per_tick'] = 1e6 * cpu / out['rate_hz'] if out['rate_hz'] > 0 else None
     return out
 
 
 HARNESS_T0 = [0]
+
+
+def median_figures(figs):
+    """Return the median of every numeric figure over repeated runs."""
+    out = {}
+    for key in figs[0]:
+        vals = [f[key] for f in figs if isinstance(f.get(key), (int, float))]
+        if vals:
+            out[key] = float(np.median(vals))
+    return out
 
 
 def main(argv=None):
@@ -312,6 +337,8 @@ def main(argv=None):
     parser.add_argument('--executors', default=','.join(EXECUTORS),
                         help='executors to compare, comma separated')
     parser.add_argument('--window', type=float, default=5.0, help='measurement window, s')
+    parser.add_argument('--repeat', type=int, default=2,
+                        help='runs of each subject and setting, interleaved; medians reported')
     parser.add_argument('--warmup', type=float, default=1.5, help='warm-up after the first '
                         'wrench, s (the first diagnostics window is dropped too)')
     parser.add_argument('--out', default=os.path.join(HERE, 'results', 'node_rate.json'),
@@ -331,17 +358,23 @@ def main(argv=None):
     try:
         for executor in args.executors.split(','):
             for rate in RATES:
-                for subject in ('bare', 'force_node'):
-                    if subject == 'bare':
-                        cmd = [sys.executable, os.path.abspath(__file__), '--role', 'bare',
-                               '--executor', executor, '--rate', str(rate)]
-                    else:
-                        path = os.path.join(tmp, f'params_{int(rate)}.yaml')
-                        write_node_params(path, rate)
-                        cmd = [sys.executable, '-m', 'tissue_force_ros.nodes.force_node',
-                               '--executor', executor, '--ros-args', '--params-file', path]
-                    fig = harness.measure(cmd, args.warmup, args.window)
-                    fig.update({'subject': subject, 'executor': executor, 'rate_asked_hz': rate})
+                runs = {'bare': [], 'force_node': []}
+                for _ in range(max(1, args.repeat)):
+                    for subject in ('bare', 'force_node'):
+                        if subject == 'bare':
+                            cmd = [sys.executable, os.path.abspath(__file__), '--role', 'bare',
+                                   '--executor', executor, '--rate', str(rate)]
+                        else:
+                            path = os.path.join(tmp, f'params_{int(rate)}.yaml')
+                            write_node_params(path, rate)
+                            cmd = [sys.executable, '-m', 'tissue_force_ros.nodes.force_node',
+                                   '--executor', executor, '--ros-args', '--params-file',
+                                   path]
+                        runs[subject].append(harness.measure(cmd, args.warmup, args.window))
+                for subject, figs in runs.items():
+                    fig = median_figures(figs)
+                    fig.update({'subject': subject, 'executor': executor,
+                                'rate_asked_hz': rate, 'runs': figs})
                     results.append(fig)
                     print(row_text(fig), flush=True)
     finally:
@@ -370,7 +403,7 @@ def main(argv=None):
 
 HEADER = (f'{"subject":11s} {"executor":8s} {"asked":>7s} {"rate Hz":>9s} {"rx Hz":>9s} '
           f'{"p50 ms":>7s} {"p99 ms":>7s} {"max ms":>7s} {"lat50 ms":>8s} {"lat99 ms":>8s} '
-          f'{"CPU %":>6s}')
+          f'{"CPU %":>6s} {"us/tick":>7s}')
 
 
 def row_text(fig):
@@ -381,7 +414,8 @@ def row_text(fig):
            f'{num("rate_hz", "9.1f"):>9s} {num("rx_rate_hz", "9.1f"):>9s} '
            f'{num("period_p50_ms", "7.3f"):>7s} {num("period_p99_ms", "7.3f"):>7s} '
            f'{num("period_max_ms", "7.2f"):>7s} {num("latency_p50_ms", "8.3f"):>8s} '
-           f'{num("latency_p99_ms", "8.3f"):>8s} {num("cpu_percent", "6.1f"):>6s}')
+           f'{num("latency_p99_ms", "8.3f"):>8s} {num("cpu_percent", "6.1f"):>6s} '
+           f'{num("cpu_us_per_tick", "7.1f"):>7s}')
     if not getattr(row_text, 'printed', False):
         row_text.printed = True
         return HEADER + '\n' + row
