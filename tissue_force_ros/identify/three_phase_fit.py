@@ -29,6 +29,7 @@ variability is neither averaged into bias nor mistaken for missing physics.
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field, replace
 import math
+from types import SimpleNamespace
 
 import numpy as np
 from scipy.optimize import least_squares, minimize_scalar
@@ -275,13 +276,148 @@ def fit_three_phase(trials, prior=None, effects=None, fit_effects=(), progress=N
         for name in ('xf_coeffs', 'ff_coeffs'):
             for k in range(deg2 + 1, 3):
                 held[f'{name}[{k}]'] = why
-    for k in range(deg4 + 1, 5):
-        held[f'cut_slope_coeffs[{k}]'] = (f'{n_speeds} distinct speed(s) support a degree-'
-                                          f'{deg4} a(v)')
+    # a(v) is not held: the front also advances while the stage accelerates and brakes,
+    # which samples a(v) between the recorded speeds; weakly identified terms show in the
+    # standard errors instead
     p = ThreePhaseParams(p.fs_coeffs, p.K1, p.tau_s, xf, ff, cut, prior.f_floor,
                          prior.delta_back)
+    # each trial's own fracture point starts where it was detected (specimen variability)
+    r0 = []
+    for tr, fp in zip(trials, fracs):
+        ok = fp is not None and p.x_fracture(tr.v[fp.index]) > 0
+        r0.append(fracture_scale_at(p, tr, fp.index) if ok else 1.0)
+    r0 = np.asarray(r0)
+    s0 = _force_scales(trials, fracs, p)
+    say('cutting stage')
+    ff, cut = _cutting_stage(trials, fracs, s0, p, deg2)
+    p = ThreePhaseParams(p.fs_coeffs, p.K1, p.tau_s, xf, ff, cut, prior.f_floor,
+                         prior.delta_back)
+    start = SimpleNamespace(trials=[SimpleNamespace(stiffness_scale=sk, fracture_scale=r)
+                                    for sk, r in zip(s0, r0)], per_bag={})
     return refine(trials, p, held, effects, fit_effects=fit_effects, fracs=fracs,
-                  progress=say, max_nfev=max_nfev)
+                  progress=say, max_nfev=max_nfev, start=start)
+
+
+def _force_scales(trials, fracs, p):
+    """Per-trial force scales from the pre-fracture samples (geometric mean 1)."""
+    out = []
+    for tr, fp in zip(trials, fracs):
+        stop = fp.index if fp else tr.x.size
+        sim = _simulate(ThreePhaseParams(p.fs_coeffs, p.K1, p.tau_s, [1e9, 0, 0], [0, 0, 0],
+                                         [0] * 5, 0.0, 1e-3), Effects(), tr)
+        m = np.zeros(tr.x.size, dtype=bool)
+        m[:stop] = tr.x[:stop] > 0
+        if fp:
+            m &= tr.x < 0.97 * fp.x
+        fm = sim.force[m]
+        out.append(float(fm @ tr.f[m] / (fm @ fm)) if m.sum() > 3 and fm @ fm > 0 else 1.0)
+    out = np.clip(np.asarray(out), 0.05, 20.0)
+    return out / np.exp(np.mean(np.log(out)))
+
+
+def _cutting_stage(trials, fracs, scales, p, deg_g):
+    """
+    Fit ``G(v)`` and ``a(v)`` by linear least squares over every front-advancing sample.
+
+    While the front advances from the fracture, ``F_c = s_k (G(v_f) + sum_n a(v_n) dx_n)``
+    (eqs. 28-30 with the trial's force scale ``s_k``), which is linear in the coefficients of
+    ``G`` and ``a``; accelerations and braking sample ``a(v)`` between the recorded speeds.
+    """
+    rows, ys = [], []
+    v_ref = max(max(float(np.max(np.abs(tr.v))) for tr in trials), 1e-9)
+    for tr, fp, sk in zip(trials, fracs, scales):
+        if fp is None:
+            continue
+        i0 = fp.index
+        x, v, f = tr.x[i0:], tr.v[i0:], tr.f[i0:]
+        front = np.maximum.accumulate(x)
+        dx = np.diff(front, prepend=front[0])
+        adv = (v > 0) & (dx >= 0)
+        stop = np.flatnonzero(~adv)
+        n = stop[0] if stop.size else x.size
+        x, v, f, dx = x[:n], v[:n], f[:n], dx[:n]
+        keep = f > 0.05 * max(float(f[0]) if f.size else 0.0, 1e-9)
+        if keep.sum() < 3:
+            continue
+        u = v / v_ref
+        cum = np.column_stack([np.cumsum(u ** k * dx) for k in range(5)])
+        uf = fp.v / v_ref
+        g_cols = np.tile([uf ** k for k in range(deg_g + 1)], (n, 1))
+        rows.append(sk * np.column_stack([g_cols, cum])[keep])
+        ys.append(f[keep])
+    if not rows:
+        return p.ff_coeffs, p.cut_slope_coeffs
+    a = np.vstack(rows)
+    y = np.concatenate(ys)
+    norm = np.linalg.norm(a, axis=0)
+    norm[norm == 0] = 1.0
+    coef, *_ = np.linalg.lstsq(a / norm, y, rcond=1e-10)
+    coef = coef / norm
+    ff = list(p.ff_coeffs)
+    for k in range(deg_g + 1):
+        ff[k] = float(coef[k]) / v_ref ** k
+    cut = [float(coef[deg_g + 1 + k]) / v_ref ** k for k in range(5)]
+    return ff, cut
+
+
+def fracture_scale_at(params, trial, j):
+    """Return the fracture scale that makes the model fracture exactly at sample ``j``."""
+    return trial.x[j] / params.x_fracture(trial.v[j]) * (1.0 - 1e-12)
+
+
+def polish_fracture_scales(trials, params, s, r, effects_of, sigma, reach=8, fracs=None):
+    """
+    Move each trial's fracture to the neighbouring sample that fits best.
+
+    The fracture sample is a step function of the fracture scale, so gradients cannot place
+    it; this discrete search over the samples around the model's fracture does, with the
+    model (not a detector) deciding. Returns the new scales.
+    """
+    r = np.array(r, dtype=float)
+    for k, tr in enumerate(trials):
+        eff = effects_of(k)
+        sim = _simulate(params.scaled(s[k], r[k]), eff, tr)
+        idx = sim.event_indices(ph.EV_FRACTURE)
+        if idx.size == 0:
+            continue
+        j0 = int(idx[0])
+        best = (float(np.sum(np.abs((sim.force - tr.f) / sigma))), r[k])
+        centres = {j0}
+        if fracs is not None and k < len(fracs) and fracs[k] is not None:
+            centres.add(int(fracs[k].index))   # also look where the data break is
+        cands = sorted({j for c in centres
+                        for j in range(max(1, c - reach), min(tr.x.size, c + reach + 1))})
+        for j in cands:
+            if j == j0 or tr.v[j] <= 0 or tr.x[j] <= 0:
+                continue
+            xf = params.x_fracture(tr.v[j]) * 1.0
+            if xf <= 0:
+                continue
+            rk = fracture_scale_at(params, tr, j) / 1.0
+            cand = _simulate(params.scaled(s[k], rk), eff, tr)
+            cost = float(np.sum(np.abs((cand.force - tr.f) / sigma)))
+            if cost < best[0]:
+                best = (cost, rk)
+        r[k] = best[1]
+    return r
+
+
+def natural_units(trials):
+    """
+    Return the natural scale of every flat coefficient, from the data's force, depth and speed.
+
+    The joint fit optimises coefficients divided by these scales, so each is O(1) whether its
+    starting value is 8.8e3 N/m or 0 (an a(v) term the staged fit could not see).
+    """
+    f_ref = max(max(float(np.max(np.abs(tr.f))) for tr in trials), 1e-9)
+    x_ref = max(max(float(np.max(tr.x)) for tr in trials), 1e-6)
+    v_ref = max(max(float(np.max(np.abs(tr.v))) for tr in trials), 1e-9)
+    units = [f_ref / x_ref ** (k + 1) for k in range(3)]          # fs_coeffs
+    units += [f_ref / x_ref, 0.1]                                  # K1, tau_s
+    units += [x_ref / v_ref ** k for k in range(3)]                # xf_coeffs
+    units += [f_ref / v_ref ** k for k in range(3)]                # ff_coeffs
+    units += [f_ref / x_ref / v_ref ** k for k in range(5)]        # cut_slope_coeffs
+    return np.array(units)
 
 
 def _effect_keys(fit_effects, per_bag):
@@ -328,7 +464,11 @@ def refine(trials, params, held=None, effects=None, fit_effects=(), per_bag=(), 
     p = params
     names = param_names()
     base = _flat(p)
-    free_idx = [i for i, n in enumerate(names) if n not in held] if fit_model else []
+    # X_f(v) and the fracture scales set which sample fractures: a step function that
+    # gradients cannot move. They come from the fracture regression and the discrete search
+    # (polish_fracture_scales), and stay fixed inside least_squares.
+    free_idx = [i for i, n in enumerate(names)
+                if n not in held and not n.startswith('xf_coeffs')] if fit_model else []
     n_tr = len(trials)
     bags = sorted({str(tr.bag) for tr in trials})
     bag_of = np.array([bags.index(str(tr.bag)) for tr in trials])
@@ -343,7 +483,7 @@ def refine(trials, params, held=None, effects=None, fit_effects=(), per_bag=(), 
     bag0 = np.array(bag0)
     # optimise dimensionless multipliers of the starting values: the SI coefficients span
     # 1e-2 to 1e15, which would make the step-size tests of least_squares meaningless
-    unit = np.where(np.abs(base) > 0, np.abs(base), 1.0)[free_idx]
+    unit = natural_units(trials)[free_idx]
     nf, ne = len(free_idx), len(eff_keys)
     o_z, o_w, o_e, o_b = nf, nf + n_tr, nf + 2 * n_tr, nf + 2 * n_tr + ne
 
@@ -394,7 +534,7 @@ def refine(trials, params, held=None, effects=None, fit_effects=(), per_bag=(), 
         for k, rk in data_residuals(theta).items():
             out[starts[k]:starts[k + 1]] = rk
         out[n_data] = anchor * theta[o_z:o_w].mean()
-        out[n_data + 1] = anchor * theta[o_w:o_e].mean()
+        out[n_data + 1] = 0.0   # fracture scales are placed by the discrete search
         return out
 
     # The fracture depth moves the fracture sample: its effect on the residual is a step
@@ -412,14 +552,16 @@ def refine(trials, params, held=None, effects=None, fit_effects=(), per_bag=(), 
             lower[j] = 0.0
         if names[i] == 'tau_s':
             lower[j], upper[j] = 1e-4 / unit[j], 100.0 / unit[j]
-    lower[o_z:o_e] = -3.0
-    upper[o_z:o_e] = 3.0
+    lower[o_z:o_w] = -3.0
+    upper[o_z:o_w] = 3.0
     for j, key in enumerate(eff_keys):
         lower[o_e + j], upper[o_e + j] = _bounds_of(key)
     for j, key in enumerate(bag_keys):
         lo, hi = _bounds_of(key)
         lower[o_b + j * n_bag:o_b + (j + 1) * n_bag] = lo
         upper[o_b + j * n_bag:o_b + (j + 1) * n_bag] = hi
+    lower[o_w:o_e] = theta0[o_w:o_e] - 1e-12
+    upper[o_w:o_e] = theta0[o_w:o_e] + 1e-12
     theta0 = np.clip(theta0, lower, upper)
     steps = np.full(theta0.size, 1e-4)
     for j, i in enumerate(free_idx):
@@ -451,7 +593,6 @@ def refine(trials, params, held=None, effects=None, fit_effects=(), per_bag=(), 
         local = []   # (column, trials touched, anchor row or -1)
         for k in range(n_tr):
             local.append((o_z + k, [k], n_data))
-            local.append((o_w + k, [k], n_data + 1))
         for j in range(len(bag_keys)):
             for b in range(n_bag):
                 local.append((o_b + j * n_bag + b, list(np.flatnonzero(bag_of == b)), -1))
@@ -484,6 +625,29 @@ def refine(trials, params, held=None, effects=None, fit_effects=(), per_bag=(), 
     finally:
         if pool is not None:
             pool.shutdown()
+    # place each trial's fracture sample by a discrete search, then let the rest follow
+    q, s, r, eff = unpack(res.x)
+    r_new = polish_fracture_scales(trials, q, s, r, lambda k: trial_effects(eff, res.x, k),
+                                   sigma, fracs=fracs)
+    if np.any(r_new != r):
+        theta1 = res.x.copy()
+        theta1[o_w:o_e] = np.log(r_new)
+        # the fracture samples stay where the search put them while the rest follows
+        lo2, hi2 = lower.copy(), upper.copy()
+        lo2[o_w:o_e] = theta1[o_w:o_e] - 1e-12
+        hi2[o_w:o_e] = theta1[o_w:o_e] + 1e-12
+        pool = ThreadPoolExecutor(max(1, threads)) if threads > 1 and n_tr > 1 else None
+        try:
+            res2 = least_squares(residuals, theta1, jac=jacobian, bounds=(lo2, hi2),
+                                 loss='soft_l1', f_scale=10.0, x_scale=xs,
+                                 max_nfev=max(5, max_nfev // 3), method='trf',
+                                 tr_solver='lsmr')
+        finally:
+            if pool is not None:
+                pool.shutdown()
+        if res2.cost < res.cost:
+            res2.nfev += res.nfev
+            res = res2
     q, s, r, eff = unpack(res.x)
     # --- statistics -------------------------------------------------------------------
     say('uncertainty')
