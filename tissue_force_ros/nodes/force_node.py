@@ -53,7 +53,7 @@ from rclpy.utilities import remove_ros_args
 from tissue_force_ros import interfaces
 from tissue_force_ros.model import kernels
 from tissue_force_ros.model import phases as ph
-from tissue_force_ros.model.effects import EFFECT_NAMES, Effects, SPECS
+from tissue_force_ros.model.effects import canonical_param, EFFECT_NAMES, Effects, SPECS
 from tissue_force_ros.model.paramfile import model_class
 from tissue_force_ros.model.presets import load_preset, preset_names
 from tissue_force_ros.nodes import safety
@@ -458,7 +458,7 @@ class ForceNode(Node):
             if pname == ENABLED:
                 continue
             try:
-                canonical = self._canonical(name, pname)
+                canonical = canonical_param(name, pname)
             except ValueError as exc:
                 self._log.error(f'parameter {key}: {exc}: ignored')
                 continue
@@ -466,11 +466,6 @@ class ForceNode(Node):
             if canonical not in found[name] or canonical == pname:
                 found[name][canonical] = value   # the canonical name wins over an alias
         return found
-
-    @staticmethod
-    def _canonical(effect, key):
-        from tissue_force_ros.model.effects import canonical_param
-        return canonical_param(effect, key)
 
     def _value(self, name, changes):
         """Return the value of ``name`` with pending ``changes`` applied."""
@@ -1054,9 +1049,9 @@ def spin(executor, context=None):
     """
     Spin ``executor`` until its context shuts down (Ctrl-C, ``rclpy.shutdown()``).
 
-    The EventsExecutor of rclpy 7.1 does not return from ``spin()`` on shutdown (measured: a
-    SIGINT is ignored), so it is driven by ``spin_once`` with a 0.1 s timeout, which returns
-    as soon as a callback ran and checks the context between calls.
+    The EventsExecutor of the rclpy 7.1 wheels does not return from ``spin()`` on shutdown or
+    SIGINT (measured), so every executor is driven by ``spin_once`` with a 0.1 s timeout, which
+    returns as soon as a callback ran, and the context is checked between calls.
     """
     context = context or executor.context
     while context.ok():
