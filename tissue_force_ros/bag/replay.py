@@ -138,6 +138,33 @@ class ReplayPlan:
         """Return ``{topic: messages in the plan}``."""
         return {t.name: t.count for t in self.topics}
 
+    def without(self, dropped):
+        """
+        Return the plan without some topics (their messages and their stamps leave the line).
+
+        :param dropped: ``{topic name: reason}``; the reasons go into :attr:`skipped`
+        :return: a new :class:`ReplayPlan` (topics keep their order)
+        """
+        if not dropped:
+            return self
+        keep = [k for k, t in enumerate(self.topics) if t.name not in dropped]
+        remap = np.full(len(self.topics), -1, np.int32)
+        remap[keep] = np.arange(len(keep), dtype=np.int32)
+        mask = np.isin(self.topic_index, keep)
+        time_ns = self.time_ns[mask]
+        group_start = _group_starts(time_ns)
+        skipped = list(self.skipped) + [(t.name, t.type_name, dropped[t.name])
+                                        for t in self.topics if t.name in dropped]
+        return ReplayPlan(self.path, [self.topics[k] for k in keep], skipped, time_ns,
+                          remap[self.topic_index[mask]], self.message_index[mask],
+                          group_start, self.bag_start_ns, self.log_offset_ns)
+
+
+def _group_starts(time_ns):
+    """Return the indices where each run of equal times starts, followed by the length."""
+    cuts = np.flatnonzero(np.diff(time_ns)) + 1
+    return np.concatenate(([0], cuts, [time_ns.size])).astype(np.int64)
+
 
 def _first_field_is_header(schema_text):
     for line in schema_text.splitlines():
@@ -339,13 +366,8 @@ def _build(path, plan_topics, skipped, start_s):
             message_index[first:]
     for k, t in enumerate(plan_topics):
         t.count = int(np.count_nonzero(topic_index == k))
-    if time_ns.size:
-        cuts = np.flatnonzero(np.diff(time_ns)) + 1
-        group_start = np.concatenate(([0], cuts, [time_ns.size])).astype(np.int64)
-    else:
-        group_start = np.zeros(1, np.int64)
     return ReplayPlan(str(path), plan_topics, skipped, time_ns, topic_index, message_index,
-                      group_start, bag_start, log_offset)
+                      _group_starts(time_ns), bag_start, log_offset)
 
 
 @dataclass

@@ -86,6 +86,9 @@ _GEOMETRY_FIELDS = {
 #: Rows converted from numpy to Python values at a time (bounded memory for long bags).
 _BLOCK = 4096
 
+#: Longest wait for the subscribers' acknowledgements after the last message, s.
+FLUSH_TIMEOUT_S = 2.0
+
 
 class GeometryBuilder:
     """
@@ -152,10 +155,11 @@ def _qos_for(interfaces, replay_entries, topic):
 
 def make_replay_node(plan, clock=True, context=None):
     """
-    Return ``(node, publish, publish_clock, notes)`` for a plan.
+    Return ``(node, plan, publish, publish_clock)`` for a plan.
 
     Topics whose message class cannot be imported, or whose first recorded message does not
-    deserialise into it, are dropped from the plan's publishers with a note.
+    deserialise into it, get no publisher: they leave the returned plan (``plan.skipped``
+    says why), so their stamps do not tick ``/clock`` and the counts are of what is sent.
 
     :param plan: :class:`~tissue_force_ros.bag.replay.ReplayPlan`
     :param clock: create the ``/clock`` publisher
@@ -170,15 +174,15 @@ def make_replay_node(plan, clock=True, context=None):
 
         def __init__(self):
             super().__init__('replay', context=context)
-            self.notes = []
-            self.publishers_by_index = {}
-            self.builders = {}
+            self.dropped = {}
+            self.publishers_by_name = {}
+            self.builders_by_name = {}
             entries = interfaces.load_topics()['replay']
-            for k, topic in enumerate(plan.topics):
+            for topic in plan.topics:
                 try:
                     cls = interfaces.msg_type(topic.type_name)
                 except (ImportError, ValueError) as exc:
-                    self.notes.append(f'{topic.name}: skipped, {exc}')
+                    self.dropped[topic.name] = f'message class not available: {exc}'
                     continue
                 if topic.kind == 'geometry':
                     builder = GeometryBuilder(cls, topic.data)
@@ -187,25 +191,30 @@ def make_replay_node(plan, clock=True, context=None):
                     try:
                         builder(0)
                     except Exception as exc:  # noqa: B902 - rclpy raises several types
-                        self.notes.append(f'{topic.name}: skipped, the recorded CDR does not '
-                                          f'deserialise as {topic.type_name}: {exc}')
+                        self.dropped[topic.name] = (f'the recorded CDR does not deserialise as '
+                                                    f'{topic.type_name}: {exc}')
                         continue
-                qos, qos_name = _qos_for(interfaces, entries, topic)
-                self.publishers_by_index[k] = self.create_publisher(cls, topic.name, qos)
-                self.builders[k] = builder
-                topic.qos_name = qos_name
+                qos, topic.qos_name = _qos_for(interfaces, entries, topic)
+                self.publishers_by_name[topic.name] = self.create_publisher(cls, topic.name,
+                                                                            qos)
+                self.builders_by_name[topic.name] = builder
             self.clock_publisher = None
             if clock:
                 entry = entries['clock']
-                self.clock_publisher = self.create_publisher(
-                    interfaces.msg_type(entry), entry['name'], interfaces.qos_profile(entry))
                 self._clock_class = interfaces.msg_type(entry)
+                self.clock_publisher = self.create_publisher(
+                    self._clock_class, entry['name'], interfaces.qos_profile(entry))
+            self.bind(plan.without(self.dropped))
+
+        def bind(self, bound):
+            """Index the publishers by the topic indices of ``bound`` (the plan played)."""
+            self.plan = bound
+            self._publishers = [self.publishers_by_name[t.name] for t in bound.topics]
+            self._builders = [self.builders_by_name[t.name] for t in bound.topics]
 
         def publish_callback(self, k, i):
-            """Publish message ``i`` of plan topic ``k`` (skipped topics are ignored)."""
-            pub = self.publishers_by_index.get(k)
-            if pub is not None:
-                pub.publish(self.builders[k](i))
+            """Publish message ``i`` of topic ``k`` of the bound plan."""
+            self._publishers[k].publish(self._builders[k](i))
 
         def clock_callback(self, time_ns):
             """Publish ``/clock`` at ``time_ns`` (ns of the stamp time base)."""
@@ -216,14 +225,14 @@ def make_replay_node(plan, clock=True, context=None):
 
         def all_publishers(self):
             """Return every publisher (bag topics and ``/clock``)."""
-            pubs = list(self.publishers_by_index.values())
+            pubs = list(self.publishers_by_name.values())
             return pubs + ([self.clock_publisher] if self.clock_publisher else [])
 
     node = ReplayNode()
-    return node, node.publish_callback, (node.clock_callback if clock else None), node.notes
+    return node, node.plan, node.publish_callback, (node.clock_callback if clock else None)
 
 
-def _wait_for_subscribers(node, context, count, topics, timeout, say):
+def _wait_for_subscribers(node, context, count, topics, timeout, say, stop):
     import time
 
     deadline = time.monotonic() + timeout
@@ -233,7 +242,7 @@ def _wait_for_subscribers(node, context, count, topics, timeout, say):
         if unknown:
             raise ValueError(f'--wait-topics: {", ".join(unknown)} not replayed')
         pubs = [p for p in pubs if p.topic_name in topics]
-    while context.ok():
+    while context.ok() and not stop.is_set():
         missing = [p.topic_name for p in pubs if p.get_subscription_count() < count]
         if not missing:
             return True
@@ -245,7 +254,21 @@ def _wait_for_subscribers(node, context, count, topics, timeout, say):
     return False
 
 
-def _describe(plan, args, notes):
+def _flush(node, timeout_s):
+    """Wait up to ``timeout_s`` for the subscribers to acknowledge what was published."""
+    import time
+
+    from rclpy.duration import Duration
+
+    deadline = time.monotonic() + timeout_s
+    ok = True
+    for pub in node.all_publishers():
+        left = max(0.0, deadline - time.monotonic())
+        ok = pub.wait_for_all_acked(Duration(nanoseconds=int(left * 1e9))) and ok
+    return ok
+
+
+def _describe(plan, args):
     lines = [f'{plan.path}: {plan.n_messages} messages, {plan.duration_s:.3f} s, '
              f'{plan.n_groups} distinct stamps']
     for t in plan.topics:
@@ -253,8 +276,6 @@ def _describe(plan, args, notes):
                      f'qos: {t.qos_name or "-"})')
     for name, type_name, reason in plan.skipped:
         lines.append(f'  {name}  {type_name}  not replayed: {reason}')
-    for note in notes:
-        lines.append(f'  note: {note}')
     if plan.log_offset_ns:
         lines.append(f'  log times shifted by {-plan.log_offset_ns * 1e-9:+.6f} s onto the '
                      'header-stamp time base')
@@ -274,7 +295,6 @@ def run(args):
     import signal
     import sys
     import threading
-    import time
 
     import rclpy
     from rclpy.executors import ExternalShutdownException
@@ -303,19 +323,26 @@ def run(args):
     node = None
     stats = None
     try:
-        node, publish, publish_clock, notes = make_replay_node(
+        node, plan, publish, publish_clock = make_replay_node(
             plan, clock=not args.no_clock, context=context)
-        say(_describe(plan, args, notes))
+        say(_describe(plan, args))
+        if not plan.n_messages:
+            print(f'replay: {args.bag}: no topic can be published', file=sys.stderr)
+            return 1
         if args.wait_for_subscribers > 0:
             _wait_for_subscribers(node, context, args.wait_for_subscribers, args.wait_topics,
-                                  args.wait_timeout, say)
+                                  args.wait_timeout, say, stop)
         if args.delay > 0:
-            time.sleep(args.delay)
+            stop.wait(args.delay)
         player = Player(plan, publish, publish_clock, rate=args.rate,
                         clock_rate_hz=args.clock_rate, loop=args.loop,
                         should_stop=lambda: stop.is_set() or not context.ok(),
                         max_loops=args.max_loops)
         stats = player.run()
+        # reliable delivery of the last messages: destroying a publisher drops what its
+        # subscribers have not acknowledged yet
+        if context.ok() and not _flush(node, FLUSH_TIMEOUT_S):
+            say(f'replay: not every message was acknowledged within {FLUSH_TIMEOUT_S:g} s')
     except (KeyboardInterrupt, ExternalShutdownException):
         say('replay: interrupted')
     finally:
