@@ -280,7 +280,7 @@ class Listener:
     TYPES = {'/tool/pose': PoseStamped, '/tool/twist': TwistStamped,
              '/tool/wrench': WrenchStamped, '/clock': Clock, '/notes': String,
              '/tip_point': PointStamped, '/latched_note': String,
-             '/tissue_force/wrench': WrenchStamped}
+             '/tissue_force/wrench': WrenchStamped, '/rig/pose': PoseStamped}
     made = 0
 
     def __init__(self, topics, latched=()):
@@ -428,6 +428,18 @@ def test_live_loop_clock_jumps_back_and_stops_cleanly(sim_bag, listener, sig):
     back = np.flatnonzero(np.diff(values) < 0)
     assert back.size >= 1
     assert values[back[0]] == values.max() and values[back[0] + 1] == values.min()
+
+
+def test_live_ros_executable_with_remap(sim_bag, listener):
+    lis = listener(['/rig/pose', '/tool/pose'])
+    proc = subprocess.run(
+        [sys.executable, '-m', 'tissue_force_ros.cli.replay', str(sim_bag), '--rate', '4',
+         '--wait-for-subscribers', '1', '--wait-topics', '/rig/pose', '--ros-args',
+         '-r', '/tool/pose:=/rig/pose', '-r', '__node:=replay_rig'],
+        capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    assert lis.wait('/rig/pose', 751, 10.0) == 751
+    assert lis.got['/tool/pose'] == []
 
 
 def test_live_errors(tmp_path):

@@ -315,7 +315,7 @@ def run(args):
         print(f'replay: {args.bag}: nothing to replay', file=sys.stderr)
         return 1
     context = rclpy.Context()
-    rclpy.init(context=context)
+    rclpy.init(args=getattr(args, 'ros_argv', None), context=context)
     stop = threading.Event()
     previous_term = None
     if threading.current_thread() is threading.main_thread():
@@ -358,3 +358,34 @@ def run(args):
             f'max lag {stats.max_lag_s * 1e3:.2f} ms, {stats.late_groups} stamp(s) > 1 ms late'
             + (', stopped' if stats.stopped else ''))
     return 0
+
+
+def main(argv=None) -> int:
+    """
+    Run replay as a ROS executable (``ros2 run tissue_force_ros replay BAG ...``).
+
+    Takes the same options as ``tissue-force replay``, plus ROS arguments after
+    ``--ros-args`` (e.g. ``-r /tool/pose:=/rig/pose``, ``-r __ns:=/rig1``), which rclpy applies
+    to the replay node.
+    """
+    import argparse
+    import sys
+
+    from rclpy.utilities import remove_ros_args
+
+    parser = argparse.ArgumentParser(prog='replay', description=DESCRIPTION,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    add_arguments(parser)
+    argv = list(sys.argv[1:] if argv is None else argv)
+    args = parser.parse_args(remove_ros_args(args=['replay'] + argv)[1:])
+    args.ros_argv = ['replay'] + argv            # remaps, node name, namespace for rclpy
+    try:
+        return int(run(args) or 0)
+    except (ValueError, OSError) as exc:
+        print(f'replay: error: {exc}', file=sys.stderr)
+        return 1
+
+
+if __name__ == '__main__':
+    import sys
+    sys.exit(main())
