@@ -92,3 +92,26 @@ def test_no_fracture_is_a_clear_error(truth):
     assert find_fracture(trials_of(rec)[0]) is None
     with pytest.raises(ValueError, match='no fracture found'):
         fit_three_phase(trials_of(rec))
+
+
+def test_clean_recording_with_specimen_variability_fits_to_the_noise(truth):
+    """Four speeds twice, 3 % force and 1 % fracture-depth spread: every phase at noise."""
+    from tissue_force_ros.diagnose.regions import label_samples, locate
+    motion = {'rate_hz': 250, 'accel': 0.05, 'approach': 0.003, 'repeats': 2, 'insertions': [
+        {'speed': f'{v} mm/min', 'depth': '20 mm', 'hold': 2.0, 'pause': 0.5}
+        for v in (70, 150, 250, 500)]}
+    rec = synthesize(ThreePhaseModel(truth), motion, noise_n=1.0, stiffness_cv=0.03,
+                     fracture_cv=0.01, seed=9)
+    trials = trials_of(rec)
+    res = fit_three_phase(trials)
+    sims = res.predict(trials)
+    labels = [label_samples(tr, s) for tr, s in zip(trials, sims)]
+    for region in locate(trials, sims, labels, 1.0):
+        assert region.rms_ratio < 1.2, region      # the true parameters give 0.9-1.0
+        assert not region.significant, region
+    # specimen scales recovered relative to each other (their common factor is not
+    # identifiable: it trades with the model coefficients)
+    s_fit = np.array([t.stiffness_scale for t in res.trials])
+    s_true = np.array(rec.truth['stiffness_scale'])
+    ratio = s_fit / s_true
+    assert np.ptp(ratio) < 0.01

@@ -128,6 +128,22 @@ def stage_bag_identify(out):
                 '--report', os.path.join(out, 'identify_report')])
 
 
+def stage_diagnose(out):
+    """Hide shaft friction in a 'real' recording and let diagnose find it."""
+    from .cli.main import main as cli
+    print('\n== 4. diagnose: a recording with shaft friction the model does not have')
+    motion = os.path.join(out, 'motion.yaml')
+    bag = os.path.join(out, 'recording_friction.mcap')
+    rc = cli(['simulate', '--params', 'sheep_cof_2019', '--motion', motion, '--out', bag,
+              '--noise', '1.0', '--stiffness-cv', '0.03', '--seed', '7', '--rate', '200',
+              '--effect', 'shaft_friction=c_f=2500'])
+    if rc:
+        return rc
+    return cli(['diagnose', bag, '--model', 'three_phase',
+                '--json', os.path.join(out, 'diagnosis.json'),
+                '--report', os.path.join(out, 'diagnosis_report'), '--calibration-sets', '2'])
+
+
 def main(argv=None):
     """Run every stage that is built; return 0 on success."""
     parser = argparse.ArgumentParser(description=__doc__,
@@ -136,7 +152,7 @@ def main(argv=None):
     args = parser.parse_args(argv)
     os.makedirs(args.out, exist_ok=True)
     stage_core(args.out)
-    return stage_bag_identify(args.out)
+    return stage_bag_identify(args.out) or stage_diagnose(args.out)
 
 
 if __name__ == '__main__':

@@ -38,6 +38,7 @@ import numpy as np
 
 from . import candidates as cand
 from .regions import label_samples, locate
+from ..identify.fracture import find_fracture
 from ..identify.three_phase_fit import fit_three_phase, nrmsd, refine
 from ..model.effects import EFFECT_NAMES, SPECS
 
@@ -143,7 +144,7 @@ def heldout(trials, fit, chosen, sigma, max_nfev=5):
         # estimated on it with every model and effect coefficient fixed
         own = refine([trials[k]], fold.params, fold.held, fold.effects, fit_effects=(),
                      per_bag=per_bag, fit_model=False, max_nfev=8, sigma=sigma,
-                     anchor_scales=False, threads=1)
+                     anchor_scales=False, threads=1, fracs=[find_fracture(trials[k])])
         preds.append(own.predict([trials[k]])[0].force)
     return preds
 
@@ -232,7 +233,7 @@ def diagnose_trials(trials, model='three_phase', progress=None, max_effects=3, l
     _say(progress, 'baseline fit')
     base = fit_three_phase(trials)
     sigma = base.noise_n
-    for _ in range(4):   # polish: the fracture sample makes the cost landscape rough
+    for _ in range(1):   # one more pass from the staged+joint solution
         again = refine(trials, base.params, base.held, base.effects, start=base,
                        max_nfev=max_nfev, sigma=sigma)
         done = again.cost > base.cost * (1 - 1e-3)
@@ -269,12 +270,19 @@ def diagnose_trials(trials, model='three_phase', progress=None, max_effects=3, l
             fit = _fit_candidate(trials, current, chosen, name, sigma, max_nfev)
             if fit is None:
                 continue
+            # the fair null: the same model without the effect, refitted from the
+            # candidate's own solution, so both end in the same basin
+            rest = [k for k in cand.PER_RECORDING if k[0] in chosen]
+            null_c = refine(trials, fit.params, fit.held, fit.effects.copy().remove(name),
+                            fit_effects=chosen, per_bag=rest, start=fit,
+                            max_nfev=max(4, max_nfev // 2), sigma=sigma)
+            ref = null_c if null_c.bic < current.bic else current
             masks = _effect_mask(fit, name, trials, sigma)
-            before = _sse(trials, current.predict(trials), masks)
+            before = _sse(trials, ref.predict(trials), masks)
             after = _sse(trials, fit.predict(trials), masks)
             gain = 1.0 - after / before if before > 0 else 0.0
             z = _strength(fit, name)
-            trials_c.append(Candidate(name, fit, fit.bic - current.bic, masks, gain, z > 2.0, z,
+            trials_c.append(Candidate(name, fit, fit.bic - ref.bic, masks, gain, z > 2.0, z,
                                       dict(fit.effects[name])))
             c = trials_c[-1]
             _say(progress, f'  {name}: dBIC {c.delta_bic:.1f}, region gain {c.region_gain:.3f}, '

@@ -232,7 +232,7 @@ def _deformation_stage(trials, fracs, prior):
 
 
 def fit_three_phase(trials, prior=None, effects=None, fit_effects=(), progress=None,
-                    max_nfev=60):
+                    max_nfev=30):
     """
     Fit the three-phase model (and optionally effect parameters) to ``trials``.
 
@@ -315,7 +315,7 @@ def _force_scales(trials, fracs, p):
     return out / np.exp(np.mean(np.log(out)))
 
 
-def _cutting_stage(trials, fracs, scales, p, deg_g):
+def _cutting_stage(trials, fracs, scales, p, deg_g, deg_a=4):
     """
     Fit ``G(v)`` and ``a(v)`` by linear least squares over every front-advancing sample.
 
@@ -340,7 +340,7 @@ def _cutting_stage(trials, fracs, scales, p, deg_g):
         if keep.sum() < 3:
             continue
         u = v / v_ref
-        cum = np.column_stack([np.cumsum(u ** k * dx) for k in range(5)])
+        cum = np.column_stack([np.cumsum(u ** k * dx) for k in range(deg_a + 1)])
         uf = fp.v / v_ref
         g_cols = np.tile([uf ** k for k in range(deg_g + 1)], (n, 1))
         rows.append(sk * np.column_stack([g_cols, cum])[keep])
@@ -356,7 +356,7 @@ def _cutting_stage(trials, fracs, scales, p, deg_g):
     ff = list(p.ff_coeffs)
     for k in range(deg_g + 1):
         ff[k] = float(coef[k]) / v_ref ** k
-    cut = [float(coef[deg_g + 1 + k]) / v_ref ** k for k in range(5)]
+    cut = [float(coef[deg_g + 1 + k]) / v_ref ** k if k <= deg_a else 0.0 for k in range(5)]
     return ff, cut
 
 
@@ -541,6 +541,9 @@ def refine(trials, params, held=None, effects=None, fit_effects=(), per_bag=(), 
     # function of sample size, so its finite-difference step must span several samples.
     z0 = np.zeros(n_tr)
     w0 = np.zeros(n_tr)
+    for k, fp in enumerate(fracs):   # without a warm start, fracture where it was detected
+        if fp is not None and p.x_fracture(trials[k].v[fp.index]) > 0:
+            w0[k] = math.log(fracture_scale_at(p, trials[k], fp.index))
     if start is not None and len(start.trials) == n_tr:
         z0 = np.log([tf.stiffness_scale for tf in start.trials])
         w0 = np.log([tf.fracture_scale for tf in start.trials])
@@ -568,10 +571,11 @@ def refine(trials, params, held=None, effects=None, fit_effects=(), per_bag=(), 
         if names[i].startswith('xf_coeffs'):
             steps[j] = 1e-2
     steps[o_w:o_e] = 1e-2
+    # effect parameters: a step of 0.1 % of the value (or of 1e-4 of the allowed span near 0)
     for j, key in enumerate(eff_keys):
         lo, hi = _bounds_of(key)
-        span = hi - lo
-        steps[o_e + j] = 1e-3 * span / max(1.0, abs(theta0[o_e + j]))
+        val = abs(theta0[o_e + j])
+        steps[o_e + j] = 1e-3 * max(val, 1e-4 * (hi - lo)) / max(1.0, val)
     for j, key in enumerate(bag_keys):
         lo, hi = _bounds_of(key)
         steps[o_b + j * n_bag:o_b + (j + 1) * n_bag] = 1e-3 * (hi - lo)
