@@ -35,10 +35,10 @@ from test_force_node import diag_values, Graph, wait_for   # noqa: I100 - siblin
 PYTHON = sys.executable
 
 
-def _param_client(node, timeout=5.0):
+def _param_client(node, target, timeout=5.0):
     from rclpy.parameter_client import AsyncParameterClient
 
-    client = AsyncParameterClient(node, 'force_node')
+    client = AsyncParameterClient(node, target)
     assert client.wait_for_services(timeout_sec=timeout), 'force_node parameter services'
     return client
 
@@ -79,6 +79,8 @@ def test_params_file_in_spec_form_loads_and_graph_matches_topics_yaml(tmp_path):
     text = path.read_text()
     assert 'force_node:' in text and 'ros__parameters:' in text and 'rate_hz: 500' in text
 
+    # the root namespace: the file's `force_node:` key names the node /force_node
+    ns = '/'
     proc = subprocess.Popen(
         [PYTHON, '-m', 'tissue_force_ros.nodes.force_node', '--ros-args', '--params-file',
          str(path)], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, env=dict(os.environ))
@@ -96,9 +98,10 @@ def test_params_file_in_spec_form_loads_and_graph_matches_topics_yaml(tmp_path):
                 executor.spin_once(timeout_sec=0.05)
             return predicate()
 
-        assert spin_until(lambda: 'force_node' in node.get_node_names(), 20.0), \
+        assert spin_until(lambda: ('force_node', ns) in
+                          node.get_node_names_and_namespaces(), 20.0), \
             'force_node did not come up'
-        client = _param_client(node)
+        client = _param_client(node, '/force_node')
         names = ['model', 'three_phase.K1', 'three_phase.fs_coeffs', 'three_phase.tau_s',
                  'effects.shaft_friction.enabled', 'effects.shaft_friction.c_f',
                  'effects.tool_inertia.enabled', 'fit.nrmsd', 'fit.bags', 'rate_hz',
@@ -122,7 +125,8 @@ def test_params_file_in_spec_form_loads_and_graph_matches_topics_yaml(tmp_path):
         def endpoints(entry):
             getter = node.get_publishers_info_by_topic if entry['direction'] == 'out' \
                 else node.get_subscriptions_info_by_topic
-            return [i for i in getter(entry['name']) if i.node_name == 'force_node']
+            return [i for i in getter(entry['name'])
+                    if i.node_name == 'force_node' and i.node_namespace == ns]
 
         entries = interfaces.load_topics()['force_node']
         topics = [e for e in entries.values() if e['kind'] == 'topic']
@@ -137,10 +141,10 @@ def test_params_file_in_spec_form_loads_and_graph_matches_topics_yaml(tmp_path):
                 ReliabilityPolicy[entry['reliability'].upper()], entry['name']
             assert info.qos_profile.durability == \
                 DurabilityPolicy[entry['durability'].upper()], entry['name']
-        services = dict(node.get_service_names_and_types_by_node('force_node', '/'))
+        services = dict(node.get_service_names_and_types_by_node('force_node', ns))
         for entry in entries.values():
             if entry['kind'] == 'service':
-                name = interfaces.full_name(entry)
+                name = interfaces.full_name(entry, ns)
                 assert services.get(name) == [entry['type']], (name, services.get(name))
     finally:
         proc.send_signal(signal.SIGINT)
@@ -222,7 +226,7 @@ def graph():
 def test_runtime_parameter_changes_are_validated(graph, name, value, words):
     from rclpy.parameter import Parameter
 
-    client = _param_client(graph.drv)
+    client = _param_client(graph.drv, graph.fqn)
     before = graph.node._model
     results = _result(client.set_parameters([Parameter(name, value=value)])).results
     assert not results[0].successful
@@ -234,7 +238,7 @@ def test_runtime_parameter_changes_are_validated(graph, name, value, words):
 def test_effect_tau2_rule_and_sensor_effects_are_excluded(graph):
     from rclpy.parameter import Parameter
 
-    client = _param_client(graph.drv)
+    client = _param_client(graph.drv, graph.fqn)
     bad = [Parameter('effects.slow_relaxation.enabled', value=True),
            Parameter('effects.slow_relaxation.tau2', value=0.05)]
     result = _result(client.set_parameters_atomically(bad)).result
@@ -262,14 +266,14 @@ def test_reset_and_set_preset_services(graph):
 
     from tissue_force_msgs.srv import SetPreset
 
-    bad = graph.call(SetPreset, '/force_node/set_preset', SetPreset.Request(preset='nope'))
+    bad = graph.call(SetPreset, 'set_preset', SetPreset.Request(preset='nope'))
     assert not bad.success and 'unknown preset' in bad.message
-    ok = graph.call(SetPreset, '/force_node/set_preset', SetPreset.Request(preset='L1-L2-L'))
+    ok = graph.call(SetPreset, 'set_preset', SetPreset.Request(preset='L1-L2-L'))
     assert ok.success, ok.message
     assert wait_for(lambda: any(m.kind_name == 'RESET' and 'L1-L2-L' in m.detail
                                 for m in graph.events), 3.0)
     assert wait_for(lambda: graph.phases[-1].model == 'layered', 2.0)
-    client = _param_client(graph.drv)
+    client = _param_client(graph.drv, graph.fqn)
     assert _values(client, ['model', 'preset']) == {'model': 'layered', 'preset': 'L1-L2-L'}
     # the preset parameter itself loads a preset too (at the next tick)
     assert _result(client.set_parameters(
@@ -278,7 +282,7 @@ def test_reset_and_set_preset_services(graph):
     assert wait_for(lambda: graph.node._model_name == 'three_phase', 2.0)
     # reset in deformation: RESET event, and the site is intact again
     graph.stream(0.2, lambda t: 0.004)
-    reset = graph.call(Trigger, '/force_node/reset', Trigger.Request())
+    reset = graph.call(Trigger, 'reset', Trigger.Request())
     assert reset.success and 'deformation' in reset.message
     assert wait_for(lambda: [m.kind_name for m in graph.events].count('RESET') == 3, 2.0)
     graph.stream(0.1, lambda t: 0.004)

@@ -16,6 +16,7 @@
 
 import threading
 import time
+import uuid
 
 import pytest
 
@@ -56,8 +57,11 @@ def test_once_snapshot_of_a_live_force_node(capsys):
         time.sleep(0.2)
         feeder = threading.Thread(target=graph.stream, args=(3.0, lambda t: 0.004))
         feeder.start()
+        remaps = [f'--remap={name}:={graph.ns}{name}' for name in
+                  ('/tissue_force/wrench', '/tissue_force/phase', '/tissue_force/events',
+                   '/diagnostics')]
         try:
-            rc = main(['monitor', '--once', '--timeout', '8'])
+            rc = main(['monitor', '--once', '--timeout', '8'] + remaps)
         finally:
             feeder.join()
     finally:
@@ -91,11 +95,14 @@ def test_duration_and_plot(tmp_path, capsys):
 
     ctx = Context()
     rclpy.init(context=ctx)
+    ns = '/m' + uuid.uuid4().hex[:10]       # apart from other sessions in the same domain
     node = rclpy.create_node('fake_force_source', context=ctx)
     w = interfaces.topic('force_node', 'wrench')
     e = interfaces.topic('force_node', 'events')
-    wpub = node.create_publisher(interfaces.msg_type(w), w['name'], interfaces.qos_profile(w))
-    epub = node.create_publisher(interfaces.msg_type(e), e['name'], interfaces.qos_profile(e))
+    wpub = node.create_publisher(interfaces.msg_type(w), ns + w['name'],
+                                 interfaces.qos_profile(w))
+    epub = node.create_publisher(interfaces.msg_type(e), ns + e['name'],
+                                 interfaces.qos_profile(e))
     count = [0]
 
     def tick():
@@ -124,7 +131,8 @@ def test_duration_and_plot(tmp_path, capsys):
     try:
         start = time.monotonic()
         rc = main(['monitor', '--duration', '2', '--plot', str(png), '--plain',
-                   '--refresh', '4'])
+                   '--refresh', '4', '--remap', f'{w["name"]}:={ns}{w["name"]}',
+                   '--remap', f'{e["name"]}:={ns}{e["name"]}'])
         elapsed = time.monotonic() - start
     finally:
         stop.set()
@@ -146,5 +154,5 @@ def test_help_lists_options(flag, capsys):
     with pytest.raises(SystemExit):
         main(['monitor', flag])
     out = capsys.readouterr().out
-    for option in ('--duration', '--plot', '--once', '--timeout'):
+    for option in ('--duration', '--plot', '--once', '--timeout', '--remap'):
         assert option in out

@@ -28,6 +28,7 @@ interfaces/topics.yaml. Uses `rich` when it is installed, plain ANSI otherwise.
   tissue-force monitor                       # until Ctrl-C
   tissue-force monitor --duration 10 --plot force.png
   tissue-force monitor --once                # one text snapshot (exit 1 if no wrench arrived)
+  tissue-force monitor --remap /tissue_force/wrench:=/robot1/tissue_force/wrench
 """
 
 #: Diagnostics keys shown, in order, with their labels.
@@ -58,6 +59,9 @@ def add_arguments(parser):
                         help='number of recent events shown')
     parser.add_argument('--plain', action='store_true',
                         help='plain ANSI view even when rich is installed')
+    parser.add_argument('--remap', action='append', default=[], metavar='FROM:=TO',
+                        help='ROS remapping of a monitored name (repeatable), e.g. '
+                             '/tissue_force/wrench:=/robot1/tissue_force/wrench')
 
 
 class MonitorState:
@@ -278,8 +282,11 @@ def run(args) -> int:
     state = MonitorState(args.events, keep_history=bool(args.plot))
     context = Context()
     rclpy.init(context=context)
+    cli_args = None
+    if args.remap:
+        cli_args = ['--ros-args'] + [a for rule in args.remap for a in ('-r', rule)]
     node = rclpy.create_node(f'tissue_force_monitor_{int(time.time() * 1e3) % 100000}',
-                             context=context)
+                             context=context, cli_args=cli_args)
     executor = SingleThreadedExecutor(context=context)
     executor.add_node(node)
     _subscribe(node, state)
