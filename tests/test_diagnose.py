@@ -51,3 +51,16 @@ def test_cli_writes_schema_valid_json(tmp_path):
     assert doc['baseline']['nrmsd'] < 0.05
     assert doc['verdict'] in ('no_significant_mismatch', 'unexplained_mismatch')
     assert all(f['effect'] in ('sensor_bias_drift', 'tool_inertia') for f in doc['findings'])
+
+
+def test_clean_example_bag_is_left_alone(tmp_path):
+    """The committed clean five-speed bag (noise, 3 % specimen spread): nothing is missing."""
+    bag = Path(__file__).resolve().parents[1] / 'bags' / 'sheep_clean_5speeds.mcap'
+    out = tmp_path / 'clean.json'
+    assert main(['diagnose', str(bag), '--model', 'three_phase', '--json', str(out),
+                 '--calibration-sets', '2', '--quiet']) == 0
+    doc = json.loads(out.read_text())
+    _validate(doc)
+    assert doc['verdict'] == 'no_significant_mismatch'
+    assert not doc['findings'] and not doc['unexplained']
+    assert doc['baseline']['nrmsd'] < 0.005
