@@ -64,3 +64,21 @@ def test_clean_example_bag_is_left_alone(tmp_path):
     assert doc['verdict'] == 'no_significant_mismatch'
     assert not doc['findings'] and not doc['unexplained']
     assert doc['baseline']['nrmsd'] < 0.005
+
+
+def test_friction_example_bag_names_shaft_friction(tmp_path):
+    """bags/sheep_friction.mcap hides shaft friction (c_f = 2000 N/m): found, fitted, proved."""
+    bag = Path(__file__).resolve().parents[1] / 'bags' / 'sheep_friction.mcap'
+    out = tmp_path / 'friction.json'
+    assert main(['diagnose', str(bag), '--model', 'three_phase', '--json', str(out),
+                 '--calibration-sets', '2', '--quiet']) == 0
+    doc = json.loads(out.read_text())
+    _validate(doc)
+    assert doc['verdict'] == 'missing_physics'
+    first = doc['findings'][0]
+    assert first['effect'] == 'shaft_friction' and first['confidence'] > 0.5
+    assert first['parameters']['c_f'] == pytest.approx(2000.0, rel=0.10)
+    assert first['heldout_nrmsd_after'] * 3 < first['heldout_nrmsd_before']
+    assert first['delta_bic'] < 0
+    assert 'retract' in first['where']['phases']
+    assert all(f['confidence'] <= 0.5 for f in doc['findings'][1:])

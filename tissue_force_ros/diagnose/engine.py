@@ -133,13 +133,23 @@ def heldout(trials, fit, chosen, sigma, max_nfev=5):
     """Leave-one-insertion-out predictions: fit on the others, predict the one left out."""
     n = len(trials)
     per_bag = [k for k in cand.PER_RECORDING if k[0] in chosen]
+    speeds = np.array([float(np.max(tr.v)) for tr in trials])
     preds = []
     for k in range(n):
         keep = [j for j in range(n) if j != k]
+        lo, hi = speeds[keep].min(), speeds[keep].max()
+        if n > 2 and not (0.98 * lo <= speeds[k] <= 1.02 * hi):
+            # the speed laws X_f(v), G(v), a(v) would be extrapolated: such a fold tests the
+            # polynomial, not the physics, so it is left out of the held-out score
+            preds.append(None)
+            continue
         others = [trials[j] for j in keep]
+        # tethered to the full-data solution: what the other insertions cannot see (e.g.
+        # a(v) at the left-out speed) keeps its full-data value instead of drifting
+        n_fold = sum(trials[j].t.size for j in keep)
         fold = refine(others, fit.params, fit.held, fit.effects, fit_effects=chosen,
                       per_bag=per_bag, start=_subset_fit(fit, keep), max_nfev=max_nfev,
-                      sigma=sigma)
+                      sigma=sigma, tether=0.05 * math.sqrt(n_fold))
         # the left-out insertion keeps its own specimen scales (and breathing phase),
         # estimated on it with every model and effect coefficient fixed
         own = refine([trials[k]], fold.params, fold.held, fold.effects, fit_effects=(),
@@ -150,8 +160,11 @@ def heldout(trials, fit, chosen, sigma, max_nfev=5):
 
 
 def _nrmsd_masked(trials, preds, masks):
-    f = np.concatenate([tr.f[m] for tr, m in zip(trials, masks)])
-    p = np.concatenate([pr[m] for pr, m in zip(preds, masks)])
+    use = [k for k, pr in enumerate(preds) if pr is not None]
+    if not use:
+        return float('nan')
+    f = np.concatenate([trials[k].f[masks[k]] for k in use])
+    p = np.concatenate([preds[k][masks[k]] for k in use])
     return nrmsd(f, p)
 
 

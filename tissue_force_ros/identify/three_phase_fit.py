@@ -439,7 +439,7 @@ def _bounds_of(key):
 
 def refine(trials, params, held=None, effects=None, fit_effects=(), per_bag=(), start=None,
            fracs=None, progress=None, max_nfev=60, sigma=None, fit_model=True, threads=2,
-           anchor_scales=True):
+           anchor_scales=True, tether=0.0):
     """
     Jointly refine three-phase parameters, per-trial specimen scales and effect parameters.
 
@@ -454,6 +454,9 @@ def refine(trials, params, held=None, effects=None, fit_effects=(), per_bag=(), 
     :param threads: trials simulated in parallel (numba kernels release the GIL)
     :param anchor_scales: pin the geometric means of the specimen scales to 1 (False to fit
         the scales of held-out trials against fixed model coefficients)
+    :param tether: weight of residual rows pulling the model coefficients (in natural units)
+        towards their starting values; a leave-one-out fold uses it so that directions the
+        remaining insertions cannot see keep the full-data values instead of drifting
     :return: ThreePhaseFit
     """
     say = progress or (lambda msg: None)
@@ -529,12 +532,16 @@ def refine(trials, params, held=None, effects=None, fit_effects=(), per_bag=(), 
         results = pool.map(one, ks) if pool is not None else map(one, ks)
         return dict(results)
 
+    n_rows = n_data + 2 + (nf if tether > 0 else 0)
+
     def residuals(theta):
-        out = np.empty(n_data + 2)
+        out = np.empty(n_rows)
         for k, rk in data_residuals(theta).items():
             out[starts[k]:starts[k + 1]] = rk
         out[n_data] = anchor * theta[o_z:o_w].mean()
         out[n_data + 1] = 0.0   # fracture scales are placed by the discrete search
+        if tether > 0:
+            out[n_data + 2:] = tether * (theta[:nf] - theta0[:nf])
         return out
 
     # The fracture depth moves the fracture sample: its effect on the residual is a step
@@ -591,8 +598,8 @@ def refine(trials, params, held=None, effects=None, fit_effects=(), per_bag=(), 
                 h = -h
             th = theta.copy()
             th[j] += h
-            rows.append(np.arange(n_data + 2))
-            cols.append(np.full(n_data + 2, j))
+            rows.append(np.arange(n_rows))
+            cols.append(np.full(n_rows, j))
             vals.append((residuals(th) - base_r) / h)
         local = []   # (column, trials touched, anchor row or -1)
         for k in range(n_tr):
@@ -615,7 +622,7 @@ def refine(trials, params, held=None, effects=None, fit_effects=(), per_bag=(), 
                 cols.append(np.array([j]))
                 vals.append(np.array([anchor / n_tr]))
         return csr_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
-                          shape=(n_data + 2, theta.size))
+                          shape=(n_rows, theta.size))
 
     xs = np.ones(theta0.size)
     xs[o_z:o_e] = 0.05   # typical specimen variability

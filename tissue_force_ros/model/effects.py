@@ -95,7 +95,7 @@ EFFECT_SPECS = (
     EffectSpec('secondary_fracture', (
         _p('dF', 50.0, 0.0, 1.0e4, 'N', 'height of the extra peak before x2',
            aliases=('delta_F', 'DeltaF', 'dF_2')),
-        _p('w', 1.0e-3, 1.0e-5, 0.05, 'm', 'width over which the extra force rises',
+        _p('w', 1.0e-3, 1.0e-5, 5.0e-3, 'm', 'width over which the extra force rises',
            aliases=('width',)),
         _p('x2', 0.02, 0.0, 0.5, 'm', 'depth of the second fracture (> x_f*)',
            aliases=('x_2',)),
@@ -115,7 +115,8 @@ EFFECT_SPECS = (
         'The force signal lags the motion by {delay:.3g} s, visible at contact and fracture.',
         {'delay': 0.0}),
     EffectSpec('tool_inertia', (
-        _p('m', 0.2, 0.0, 100.0, 'kg', 'mass between the sensor and the tip', aliases=('mass',)),
+        _p('m', 0.2, 0.0, 5.0, 'kg', 'mass between the sensor and the tip (a hand-held or '
+           'robot-held tool: < 5 kg)', aliases=('mass',)),
     ), ('free', 'deformation', 'cutting', 'hold', 'retract'), True,
         'The sensor also carries a tool mass of {m:.3g} kg, adding m*a during accelerations.',
         {'m': 0.0}),
