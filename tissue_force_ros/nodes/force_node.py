@@ -43,7 +43,7 @@ from geometry_msgs.msg import WrenchStamped
 import numpy as np
 from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor, SetParametersResult
 import rclpy
-from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor, \
+from rclpy.executors import Executor, ExternalShutdownException, MultiThreadedExecutor, \
     SingleThreadedExecutor
 from rclpy.logging import get_logger
 from rclpy.node import Node
@@ -743,8 +743,13 @@ class ForceNode(Node):
         try:
             self._tick(now_ns)
         except Exception as exc:  # noqa: B902 - a tick must never take the node down
+            if not self.context.ok():
+                return          # shutting down: publishers are gone
             self._internal_fault('tick', exc)
-            self._publish_wrench(now_ns, 0.0)
+            try:
+                self._publish_wrench(now_ns, 0.0)
+            except Exception:  # noqa: B902
+                pass
 
     def _tick(self, now_ns):
         if self._pending_preset is not None:
@@ -1049,13 +1054,26 @@ def spin(executor, context=None):
     """
     Spin ``executor`` until its context shuts down (Ctrl-C, ``rclpy.shutdown()``).
 
-    The EventsExecutor of the rclpy 7.1 wheels does not return from ``spin()`` on shutdown or
-    SIGINT (measured), so every executor is driven by ``spin_once`` with a 0.1 s timeout, which
-    returns as soon as a callback ran, and the context is checked between calls.
+    The rclpy executors use their own ``spin()``. The EventsExecutor of the rclpy 7.1 wheels
+    does not return from ``spin()`` on shutdown or SIGINT (measured), so it is driven by
+    ``spin_once`` with a 0.1 s timeout, which returns as soon as a callback ran, and the
+    context is checked between calls.
     """
     context = context or executor.context
+    if isinstance(executor, Executor):
+        try:
+            executor.spin()
+        except Exception:  # noqa: B902
+            # the MultiThreadedExecutor may raise RCLError (invalid context) at shutdown
+            if context.ok():
+                raise
+        return
     while context.ok():
-        executor.spin_once(timeout_sec=0.1)
+        try:
+            executor.spin_once(timeout_sec=0.1)
+        except Exception:  # noqa: B902 - a callback racing the shutdown
+            if context.ok():
+                raise
 
 
 def parse_arguments(argv=None):
