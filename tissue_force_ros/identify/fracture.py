@@ -53,9 +53,28 @@ def inserting_samples(trial):
     return np.arange(start, stop)
 
 
+def before_floor(f, width=7):
+    """
+    Mask the samples before a falling front force reaches its floor.
+
+    After the floor the force can rise again (friction along the shaft grows with depth), which
+    no straight cutting line follows; the floor is where the smoothed force is lowest.
+    """
+    if f.size <= 2 * width + 1:
+        return np.ones(f.size, dtype=bool)
+    smooth = np.convolve(f, np.ones(width) / width, mode='same')[width:-width]
+    m = np.ones(f.size, dtype=bool)
+    i_max = int(np.argmax(smooth))
+    i_min = i_max + int(np.argmin(smooth[i_max:]))
+    falls = smooth[i_min] < smooth[i_max] - 0.05 * abs(smooth[i_max])
+    if falls and i_min < smooth.size - 2:    # a minimum after the peak, before the end
+        m[i_min + width + 1:] = False
+    return m
+
+
 def _cutting_samples(f, v, f0, v0):
     """Select the cutting samples of one speed: above the floor, at >= 95 % of v at fracture."""
-    return (f > 0.05 * max(f0, 1e-12)) & (v >= 0.95 * v0)
+    return (f > 0.05 * max(f0, 1e-12)) & (v >= 0.95 * v0) & before_floor(f)
 
 
 def _cubic_sse(x, f):

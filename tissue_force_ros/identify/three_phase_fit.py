@@ -35,7 +35,7 @@ import numpy as np
 from scipy.optimize import least_squares, minimize_scalar
 from scipy.sparse import csr_matrix
 
-from .fracture import find_fracture
+from .fracture import before_floor, find_fracture
 from ..model import phases as ph
 from ..model.effects import Effects
 from ..model.three_phase import ThreePhaseModel, ThreePhaseParams
@@ -336,7 +336,7 @@ def _cutting_stage(trials, fracs, scales, p, deg_g, deg_a=4):
         stop = np.flatnonzero(~adv)
         n = stop[0] if stop.size else x.size
         x, v, f, dx = x[:n], v[:n], f[:n], dx[:n]
-        keep = f > 0.05 * max(float(f[0]) if f.size else 0.0, 1e-9)
+        keep = (f > 0.05 * max(float(f[0]) if f.size else 0.0, 1e-9)) & before_floor(f)
         if keep.sum() < 3:
             continue
         u = v / v_ref
