@@ -363,7 +363,8 @@ def test_stale_input_ramps_to_zero_then_recovers():
         _, stamps1, _, _ = graph.stream(0.6, lambda t: depth)
         time.sleep(0.4)
         _, stamps2, _, _ = graph.stream(0.3, lambda t: depth)
-        time.sleep(0.1)
+        wait_for(lambda: [m.kind_name for m in graph.events].count('STALE') >= 2, 3.0)
+        time.sleep(0.05)
     finally:
         graph.close()
     f_static = sheep_cof_2019().f_static(depth)
@@ -376,10 +377,12 @@ def test_stale_input_ramps_to_zero_then_recovers():
     expected = f_static * np.clip(1.0 - (age[during] - timeout) / ramp, 0.0, 1.0)
     np.testing.assert_allclose(force[during], expected, rtol=1e-6, atol=1e-9)
     assert np.all(force[during & (age > timeout + ramp)] == 0.0)
-    after = ticks > stamps2[0] + 2_000_000
-    np.testing.assert_allclose(force[after], f_static, rtol=1e-6)
     kinds = [m.kind_name for m in graph.events]
     assert kinds[:4] == ['CONTACT', 'STALE', 'RECOVERED', 'STALE'], kinds
+    recovered = graph.events[2].header.stamp
+    after = ticks >= recovered.sec * NS + recovered.nanosec    # from the first fresh tick on
+    assert np.count_nonzero(after) > 50
+    np.testing.assert_allclose(force[after], f_static, rtol=1e-6)
     stale_event = graph.events[1]
     delay = (stale_event.header.stamp.sec * NS + stale_event.header.stamp.nanosec - last) / NS
     assert timeout < delay < timeout + ramp      # at the first tick past the timeout
