@@ -16,8 +16,10 @@
 ``make demo``: the main job end to end on a bundled example, as far as it is built.
 
 Stages: (1) simulate the ``sheep_cof_2019`` preset at the speeds of paper 000 and print the
-phase/peak table with a force-depth plot; further stages (bag, identify, diagnose) run when
-their modules are present. Everything is written under ``--out``.
+phase/peak table with a force-depth plot; (2) simulate a noisy recording into an MCAP bag;
+(3) identify the model from the bag; (4) start the force node with the fitted parameter file,
+drive it by replaying a simulated insertion and watch it with the monitor; (5) diagnose a
+recording with concealed shaft friction. Everything is written under ``--out``.
 """
 
 import argparse
@@ -131,7 +133,7 @@ def stage_bag_identify(out):
 def stage_diagnose(out):
     """Hide shaft friction in a 'real' recording and let diagnose find it."""
     from .cli.main import main as cli
-    print('\n== 4. diagnose: a recording with shaft friction the model does not have')
+    print('\n== 5. diagnose: a recording with shaft friction the model does not have')
     motion = os.path.join(out, 'motion.yaml')
     bag = os.path.join(out, 'recording_friction.mcap')
     rc = cli(['simulate', '--params', 'sheep_cof_2019', '--motion', motion, '--out', bag,
@@ -144,6 +146,67 @@ def stage_diagnose(out):
                 '--report', os.path.join(out, 'diagnosis_report'), '--calibration-sets', '2'])
 
 
+NODE_MOTION = """\
+# one insertion at 250 mm/min, 18 mm, 0.5 s hold, at 1 kHz (the node's rate)
+rate_hz: 1000
+accel: 0.05
+approach: 0.002
+insertions:
+  - {speed: '250 mm/min', depth: '18 mm', hold: 0.5, pause: 0.3}
+"""
+
+
+def stage_node(out):
+    """Start the force node with the fitted parameters, drive it by replay, watch the monitor."""
+    import random
+    import subprocess
+    from .cli.main import main as cli
+    print('\n== 4. force node: fitted parameters, driven by a replayed insertion, monitor')
+    motion = os.path.join(out, 'node_motion.yaml')
+    with open(motion, 'w') as fh:
+        fh.write(NODE_MOTION)
+    bag = os.path.join(out, 'node_drive.mcap')
+    if cli(['simulate', '--params', 'sheep_cof_2019', '--motion', motion, '--out', bag,
+            '--noise', '0.5', '--seed', '3']):
+        return 1
+    env = dict(os.environ, ROS_DOMAIN_ID=str(random.randint(1, 100)),
+               ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST')
+    py = sys.executable
+    params = os.path.join(out, 'fitted_params.yaml')
+    node_args = [py, '-m', 'tissue_force_ros.nodes.force_node', '--ros-args',
+                 '-p', 'use_sim_time:=true', '-p', 'entry_point:=[0.0, 0.0, 0.0]',
+                 '-p', 'axis:=[0.0, 0.0, -1.0]']
+    if os.path.exists(params):
+        node_args += ['--params-file', params]
+    node = subprocess.Popen(node_args, env=env, stdout=subprocess.DEVNULL,
+                            stderr=subprocess.DEVNULL)
+    view = open(os.path.join(out, 'node_monitor.txt'), 'w')
+    monitor = subprocess.Popen([py, '-m', 'tissue_force_ros.cli.main', 'monitor', '--plain',
+                                '--duration', '16', '--plot',
+                                os.path.join(out, 'node_monitor.png')], env=env, stdout=view)
+    try:
+        # the node listens on /tool/pose and the monitor on /tool/wrench: wait for both
+        subprocess.run([py, '-m', 'tissue_force_ros.cli.main', 'replay', bag, '--rate', '1',
+                        '--wait-for-subscribers', '1', '--wait-topics', '/tool/pose',
+                        '/tool/wrench', '--wait-timeout', '20', '--delay', '1.0', '--quiet'],
+                       env=env, timeout=60, check=False)
+        monitor.wait(timeout=60)
+    finally:
+        for proc in (monitor, node):
+            if proc.poll() is None:
+                proc.terminate()
+                try:
+                    proc.wait(timeout=10)
+                except subprocess.TimeoutExpired:
+                    proc.kill()
+        view.close()
+    with open(os.path.join(out, 'node_monitor.txt')) as fh:
+        screens = fh.read().rstrip().split('\n\n')
+    print('\n\n'.join(screens[-2:]))      # the monitor's last screen
+    print(f'plot: {os.path.join(out, "node_monitor.png")}')
+    return 0
+
+
 def main(argv=None):
     """Run every stage that is built; return 0 on success."""
     parser = argparse.ArgumentParser(description=__doc__,
@@ -152,7 +215,8 @@ def main(argv=None):
     args = parser.parse_args(argv)
     os.makedirs(args.out, exist_ok=True)
     stage_core(args.out)
-    return stage_bag_identify(args.out) or stage_diagnose(args.out)
+    return (stage_bag_identify(args.out) or stage_node(args.out)
+            or stage_diagnose(args.out))
 
 
 if __name__ == '__main__':
