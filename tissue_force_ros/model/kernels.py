@@ -295,11 +295,8 @@ def tp_core(st, p, on, ep, xm, vm, dt):
 
 
 @njit(cache=True)
-def tp_step(st, hist, p, on, ep, t, x, v, dt):
-    """One sample of the three-phase model with effects; return the measured force, N."""
-    st[S_EVENTS] = 0.0
-    xm, vm = model_kinematics(st, on, ep, t, x, v)
-    ft = tp_core(st, p, on, ep, xm, vm, dt)
+def finish_step(st, hist, on, ep, t, v, dt, ft, xm, vm):
+    """Record a step's tissue force and kinematics, run the measurement chain, return it."""
     st[S_FT_PREV] = ft
     st[S_FT] = ft
     st[S_XM] = xm
@@ -309,6 +306,15 @@ def tp_step(st, hist, p, on, ep, t, x, v, dt):
     st[S_T] = t
     st[S_FM] = fm
     return fm
+
+
+@njit(cache=True)
+def tp_step(st, hist, p, on, ep, t, x, v, dt):
+    """One sample of the three-phase model with effects; return the measured force, N."""
+    st[S_EVENTS] = 0.0
+    xm, vm = model_kinematics(st, on, ep, t, x, v)
+    ft = tp_core(st, p, on, ep, xm, vm, dt)
+    return finish_step(st, hist, on, ep, t, v, dt, ft, xm, vm)
 
 
 @njit(cache=True, nogil=True)

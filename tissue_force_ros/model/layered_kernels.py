@@ -43,9 +43,9 @@ import math
 
 from . import phases as ph
 from .kernels import (
-    contact_dt, measure, model_kinematics, njit, S_DMG, S_EV_LAYER, S_EVENTS, S_FC, S_FM,
-    S_FRACT, S_FT, S_FT_PREV, S_INIT, S_LAYER, S_PHASE, S_T, S_VM, S_XC, S_XF, S_XM, S_XPREV,
-    secondary_peak, shaft_friction, slow_branch, unload)
+    contact_dt, finish_step, model_kinematics, njit, S_DMG, S_EV_LAYER, S_EVENTS, S_FC,
+    S_FRACT, S_FT, S_LAYER, S_PHASE, S_XC, S_XF, S_XPREV, secondary_peak, shaft_friction,
+    slow_branch, unload)
 
 # --- state slots the shared layout leaves free (23..31), used by the layered model only ------
 S_L_FASCIA = 23   # interface band at the tip (z_j <= x < z_j + h_j), -1 none
@@ -355,15 +355,7 @@ def ly_step(st, hist, p, on, ep, t, x, v, dt):
     st[S_EVENTS] = 0.0
     xm, vm = model_kinematics(st, on, ep, t, x, v)
     ft = ly_core(st, p, on, ep, xm, vm, dt)
-    st[S_FT_PREV] = ft
-    st[S_FT] = ft
-    st[S_XM] = xm
-    st[S_VM] = vm
-    fm = measure(st, hist, on, ep, t, v, dt, ft)
-    st[S_INIT] = 1.0
-    st[S_T] = t
-    st[S_FM] = fm
-    return fm
+    return finish_step(st, hist, on, ep, t, v, dt, ft, xm, vm)
 
 
 @njit(cache=True, nogil=True)
