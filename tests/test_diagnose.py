@@ -53,14 +53,19 @@ def test_cli_writes_schema_valid_json(tmp_path):
     assert all(f['effect'] in ('sensor_bias_drift', 'tool_inertia') for f in doc['findings'])
 
 
-def test_clean_example_bag_is_left_alone(tmp_path):
-    """The committed clean five-speed bag (noise, 3 % specimen spread): nothing is missing."""
-    bag = Path(__file__).resolve().parents[1] / 'bags' / 'sheep_clean_5speeds.mcap'
-    out = tmp_path / 'clean.json'
+def _diagnose_example(name, tmp_path):
+    bag = Path(__file__).resolve().parents[1] / 'bags' / f'{name}.mcap'
+    out = tmp_path / f'{name}.json'
     assert main(['diagnose', str(bag), '--model', 'three_phase', '--json', str(out),
                  '--calibration-sets', '2', '--quiet']) == 0
     doc = json.loads(out.read_text())
     _validate(doc)
+    return doc
+
+
+def test_clean_example_bag_is_left_alone(tmp_path):
+    """The committed clean five-speed bag (noise, 3 % specimen spread): nothing is missing."""
+    doc = _diagnose_example('sheep_clean_5speeds', tmp_path)
     assert doc['verdict'] == 'no_significant_mismatch'
     assert not doc['findings'] and not doc['unexplained']
     assert doc['baseline']['nrmsd'] < 0.005
@@ -68,12 +73,7 @@ def test_clean_example_bag_is_left_alone(tmp_path):
 
 def test_friction_example_bag_names_shaft_friction(tmp_path):
     """bags/sheep_friction.mcap hides shaft friction (c_f = 2000 N/m): found, fitted, proved."""
-    bag = Path(__file__).resolve().parents[1] / 'bags' / 'sheep_friction.mcap'
-    out = tmp_path / 'friction.json'
-    assert main(['diagnose', str(bag), '--model', 'three_phase', '--json', str(out),
-                 '--calibration-sets', '2', '--quiet']) == 0
-    doc = json.loads(out.read_text())
-    _validate(doc)
+    doc = _diagnose_example('sheep_friction', tmp_path)
     assert doc['verdict'] == 'missing_physics'
     first = doc['findings'][0]
     assert first['effect'] == 'shaft_friction' and first['confidence'] > 0.5
