@@ -373,8 +373,8 @@ def diagnose_trials(trials, model='three_phase', progress=None, max_effects=3, l
                                  if k.startswith(c.name + '.')},
             'region_gain': float(c.region_gain),
         })
-    if out_findings:
-        verdict = 'missing_physics'
+    if any(f['confidence'] > 0.5 for f in out_findings):
+        verdict = 'missing_physics'   # low-confidence findings alone do not make a verdict
     elif unexplained:
         verdict = 'unexplained_mismatch'
     else:
