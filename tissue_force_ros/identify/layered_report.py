@@ -23,11 +23,12 @@ statistics and standard errors for ``write_params``; ``write_report`` writes plo
 index.html; ``identify_cli(args)`` is ``tissue-force identify --model layered``.
 """
 
-import html
 import math
 import os
 
 import numpy as np
+
+from .report import write_index
 
 # flat name -> (label, unit label, factor from SI)
 _UNITS = {
@@ -191,16 +192,7 @@ def write_report(folder, fit, trials, title='layered identification'):
         fig.savefig(os.path.join(folder, name), dpi=100)
         plt.close(fig)
         images.append(name)
-    text = fit_report(fit)
-    page = ['<!doctype html><meta charset="utf-8"><title>' + html.escape(title) + '</title>',
-            f'<h1>{html.escape(title)}</h1><pre>{html.escape(text)}</pre>']
-    page += [f'<p><img src="{im}" style="max-width:100%"></p>' for im in images]
-    path = os.path.join(folder, 'index.html')
-    with open(path, 'w') as fh:
-        fh.write('\n'.join(page))
-    with open(os.path.join(folder, 'report.txt'), 'w') as fh:
-        fh.write(text + '\n')
-    return path
+    return write_index(folder, title, fit_report(fit), images)
 
 
 def identify_cli(args):

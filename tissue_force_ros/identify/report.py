@@ -102,7 +102,11 @@ def write_report(folder, fit, trials, title='three-phase identification'):
         fig.savefig(os.path.join(folder, name), dpi=100)
         plt.close(fig)
         images.append(name)
-    text = fit_report(fit)
+    return write_index(folder, title, fit_report(fit), images)
+
+
+def write_index(folder, title, text, images):
+    """Write ``report.txt`` and an ``index.html`` joining ``text`` and the PNG ``images``."""
     page = ['<!doctype html><meta charset="utf-8"><title>' + html.escape(title) + '</title>',
             f'<h1>{html.escape(title)}</h1><pre>{html.escape(text)}</pre>']
     page += [f'<p><img src="{im}" style="max-width:100%"></p>' for im in images]
