@@ -25,6 +25,7 @@ test session that drew the same domain (1 in 102 for two sessions) cannot mix it
 """
 
 import math
+import re
 import threading
 import time
 import uuid
@@ -59,7 +60,7 @@ def isolation_args(ns, namespace=True):
 class Graph:
     """A force node and a driver node in one context, each spun in its own thread."""
 
-    def __init__(self, overrides=None, cli_args=None, trace=0):
+    def __init__(self, overrides=None, cli_args=None, trace=0, sim_time=False):
         import rclpy
         from rclpy.context import Context
         from rclpy.executors import SingleThreadedExecutor
@@ -74,7 +75,11 @@ class Graph:
         namespaced = '--params-file' not in (cli_args or [])
         self.fqn = f'{self.ns}/force_node' if namespaced else '/force_node'
         args = list(cli_args or ['--ros-args']) + isolation_args(self.ns, namespaced)[1:]
-        params = [Parameter(k, value=v) for k, v in (overrides or {}).items()]
+        overrides = dict(overrides or {})
+        if sim_time:      # the node's time from this graph's own /clock
+            overrides['use_sim_time'] = True
+            args += ['-r', f'/clock:={self.ns}/clock']
+        params = [Parameter(k, value=v) for k, v in overrides.items()]
         self.node = fn.ForceNode(context=self.ctx, parameter_overrides=params,
                                  cli_args=args, trace_length=trace)
         self.drv = rclpy.create_node('driver', namespace=self.ns, context=self.ctx)
@@ -90,6 +95,11 @@ class Graph:
                                              interfaces.qos_profile(e))
 
         self.pose_pub, self.twist_pub = pub('pose'), pub('twist')
+        self.clock_pub = None
+        if sim_time:
+            from rosgraph_msgs.msg import Clock
+            self.clock_pub = self.drv.create_publisher(Clock, f'{self.ns}/clock', 10)
+            self.clock_type = Clock
         self.pose_type = interfaces.msg_type(entry('pose'))
         self.twist_type = interfaces.msg_type(entry('twist'))
         self.wrenches, self.phases, self.events, self.diags = [], [], [], []
@@ -188,6 +198,30 @@ class Graph:
             vs.append(v)
             k += 1
         return start, np.array(stamps, dtype=np.int64), np.array(xs), np.array(vs)
+
+    def sim_stream(self, t0_ns, duration, x_of_t, rate=1000.0):
+        """
+        Drive the node in sim time: per step, /clock = ``t0_ns + k / rate``, then a pose there.
+
+        Steps are paced by the wall clock at ``rate``; the pose at sim time ``t`` (s after
+        ``t0_ns``) is at depth ``x_of_t(t)``. Returns the stamps (ns) and depths published.
+        """
+        period = int(NS / rate)
+        start = time.monotonic_ns()
+        clock = self.clock_type()
+        stamps, xs = [], []
+        for k in range(int(duration * rate) + 1):
+            wait = start + k * period - time.monotonic_ns()
+            if wait > 0:
+                time.sleep(wait / NS)
+            stamp = t0_ns + k * period
+            clock.clock.sec, clock.clock.nanosec = stamp // NS, stamp % NS
+            self.clock_pub.publish(clock)
+            x = float(x_of_t(k / rate))
+            self.pose_pub.publish(self.pose_msg(stamp, x))
+            stamps.append(stamp)
+            xs.append(x)
+        return np.array(stamps, dtype=np.int64), np.array(xs)
 
     def axial(self, since_ns=0, until_ns=None):
         """Return ``(stamps ns, F N)`` of the wrenches, ``F = -f . u`` with ``u = +z``."""
@@ -510,3 +544,122 @@ def test_fuzzed_input_never_reaches_the_output():
     for m in graph.phases + graph.events:
         assert all(math.isfinite(val) for val in (m.depth, m.velocity, m.force))
     assert any(m.kind_name == 'FAULT' and 'rejected input' in m.detail for m in graph.events)
+
+
+def test_backward_time_jump_resets_the_site_and_accepts_the_new_stamps():
+    """
+    Sim time: an insertion to fracture, /clock jumps back, the same insertion again.
+
+    As a looped replay does: the second pass repeats the first one's stamps. The node must
+    reset the site (RESET event, phase FREE), forget the last input stamps (else the whole
+    second pass is rejected as out of order) and track the second pass as it did the first.
+    The model fractures at 2 mm (X_f, G and a(v) constant) so that a pass takes 0.5 s.
+    """
+    t0 = 1000 * NS
+    graph = Graph({'three_phase.xf_coeffs': [0.002, 0.0, 0.0],
+                   'three_phase.ff_coeffs': [30.0, 0.0, 0.0],
+                   'three_phase.cut_slope_coeffs': [0.0] * 5,
+                   'stale_timeout': 0.25, 'diagnostics_period': 0.05}, sim_time=True)
+    try:
+        assert wait_for(lambda: graph.clock_pub.get_subscription_count() > 0
+                        and graph.pose_pub.get_subscription_count() > 0, 5.0)
+        time.sleep(0.2)
+
+        def x_of_t(t):
+            return -0.001 + 0.01 * t        # 10 mm/s from 1 mm outside: contact at 0.1 s
+
+        stamps1, _ = graph.sim_stream(t0, 0.5, x_of_t)
+        wait_for(lambda: 'FRACTURE' in [m.kind_name for m in graph.events], 2.0)
+        n1 = len(graph.wrenches)
+        stamps2, _ = graph.sim_stream(t0, 0.5, x_of_t)      # /clock back by 0.5 s
+        wait_for(lambda: [m.kind_name for m in graph.events].count('FRACTURE') >= 2, 2.0)
+        time.sleep(0.1)
+        tail = t0 + 600_000_000    # more sim time, so that /diagnostics reports the second pass
+        graph.sim_stream(tail, 0.15, lambda t: x_of_t(0.5))
+        wait_for(lambda: any(diag_values(d).get('time_jump_resets_count') == '1'
+                             and d.header.stamp.sec * NS + d.header.stamp.nanosec > tail
+                             for d in graph.diags), 2.0)
+        wrenches = list(graph.wrenches)
+        events, phases, diags = list(graph.events), list(graph.phases), list(graph.diags)
+    finally:
+        graph.close()
+    kinds = [m.kind_name for m in events if m.kind_name != 'FAULT']
+    assert kinds == ['CONTACT', 'FRACTURE', 'RESET', 'CONTACT', 'FRACTURE'], kinds
+    reset = [m for m in events if m.kind_name == 'RESET'][0]
+    # by 0.5 s less the /clock steps the node did not see (its /clock queue holds one)
+    jump = float(re.fullmatch(r'ROS time jumped back by (\S+) s', reset.detail).group(1))
+    assert 0.4 < jump <= 0.5, reset.detail
+    stamp = reset.header.stamp.sec * NS + reset.header.stamp.nanosec
+    assert t0 <= stamp < t0 + 50_000_000           # stamped in the new time line
+    names = [m.phase_name for m in phases]
+    i = names.index('CUTTING')
+    after = [n for n in names[i + 1:] if n != 'STALE']   # STALE: waiting for the first pose
+    assert after[:3] == ['FREE', 'DEFORMATION', 'CUTTING'], names
+    # the same poses at the same stamps give the same force in both passes (the ticks are
+    # where the node saw the /clock; on a loaded host it misses some, so pass 2 is compared
+    # with pass 1 interpolated at its tick times)
+    rows1 = sorted((w[0], -w[3]) for w in wrenches[:n1] if stamps1[0] <= w[0] <= stamps1[-1])
+    rows2 = sorted((w[0], -w[3]) for w in wrenches[n1:] if stamps2[0] <= w[0] <= stamps2[-1])
+    t1, f1 = np.array(rows1).T
+    t2, f2 = np.array(rows2).T
+    assert t1.size > 100 and t2.size > 100, (t1.size, t2.size)
+    assert f2.max() > 30.0                         # deformation up to ~40 N, cutting at 30 N
+    err = np.abs(f2 - np.interp(t2, t1, f1))
+    print(f'ticks {t1.size} / {t2.size}, |dF| p50/p90/max {np.percentile(err, 50):.3g} / '
+          f'{np.percentile(err, 90):.3g} / {err.max():.3g} N')
+    assert np.median(err) < 0.2 and np.mean(err < 2.0) > 0.9, np.percentile(err, [50, 90])
+    d = diag_values([m for m in diags if diag_values(m).get('time_jump_resets_count') == '1'][-1])
+    assert int(d['accepted_pose_count']) >= 0.9 * (stamps1.size + stamps2.size)
+    # a second-pass pose that arrives before the /clock jump is out of order: a few at most
+    assert int(d['rejected_pose_out_of_order_count']) <= 3, d
+
+
+def test_time_jump_seen_by_the_timer_and_sim_time_switch_reset_the_site():
+    """
+    The two other routes to a reset: a tick earlier than the last one, and use_sim_time set.
+
+    The system clock has no jump callbacks (a clock stepped back is seen by the timer only);
+    switching to sim time at run time changes the time line, reported by rclpy as
+    ROS_TIME_ACTIVATED. The node is not spun: its callbacks are called with chosen times.
+    """
+    import rclpy
+    from geometry_msgs.msg import PoseStamped
+    from rclpy.context import Context
+    from rclpy.parameter import Parameter
+
+    from tissue_force_ros.nodes import force_node as fn
+
+    def pose(stamp_ns, z):
+        m = PoseStamped()
+        m.header.stamp.sec, m.header.stamp.nanosec = stamp_ns // NS, stamp_ns % NS
+        m.header.frame_id = 'tissue'
+        m.pose.position.z, m.pose.orientation.w = z, 1.0
+        return m
+
+    ctx = Context()
+    rclpy.init(context=ctx)
+    ns = '/g' + uuid.uuid4().hex[:10]
+    node = fn.ForceNode(context=ctx, cli_args=isolation_args(ns), trace_length=100)
+    try:
+        now = node.get_clock().now().nanoseconds - NS
+        for k in range(3):
+            node.pose_callback(pose(now + k * 1_000_000, 0.001))
+            node._tick(now + k * 1_000_000)
+        assert node._gate.last_ns['pose'] == now + 2_000_000 and node._time_jumps == 0
+        assert node.trace[-1][5] > 0.0
+        steps = len(node.trace)
+        node._tick(now - NS)                              # the clock stepped back by 1 s
+        assert node._time_jumps == 1 and node._gate.last_ns['pose'] is None
+        assert node._reported_phase == 6 and len(node.trace) == steps   # waiting: STALE
+        node.pose_callback(pose(now - NS + 1_000_000, 0.001))
+        node._tick(now - NS + 1_000_000)                  # the earlier stamp is accepted
+        assert node._gate.counter.nonzero() == {}
+        assert node.trace[-1][5] > 0.0 and node.trace[-1][3] == 0.0   # dt 0 after the reset
+        node.set_parameters([Parameter('use_sim_time', value=True)])
+        assert node._time_jumps == 2
+        assert node._reset_reason == 'sim time activated (use_sim_time)'
+        values = dict(node.diagnostics_values()[2])
+        assert values['time_jump_resets_count'] == '2'
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown(context=ctx)

@@ -27,6 +27,11 @@ Safety (``safety.py``): invalid input is rejected and counted by reason; input o
 STALE) until fresh input returns (event RECOVERED); the output is clamped to ``max_force_n``;
 a non-finite result is replaced by zero (event FAULT) and the model state restored.
 
+A backward jump of ROS time (a looped replay's /clock going back; a system clock stepped back)
+or a change of time source resets the site to intact, forgets the input history (the safety
+layer's last stamps included, so that the new, earlier stamps are accepted) and sends a RESET
+event; it is logged once and counted in /diagnostics (``time_jump_resets_count``).
+
 Parameters, behaviour, passivity and measured rates: ``docs/force_node.md``. Run::
 
     ros2 run tissue_force_ros force_node --ros-args --params-file P.yaml
@@ -43,6 +48,8 @@ from geometry_msgs.msg import WrenchStamped
 import numpy as np
 from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor, SetParametersResult
 import rclpy
+from rclpy.clock import ClockChange, JumpThreshold
+from rclpy.duration import Duration
 from rclpy.executors import Executor, ExternalShutdownException, MultiThreadedExecutor, \
     SingleThreadedExecutor
 from rclpy.logging import get_logger
@@ -359,6 +366,12 @@ class ForceNode(Node):
         self.add_post_set_parameters_callback(self.post_set_parameters_callback)
         self._timer = self.create_timer(1.0 / self._rate, self.timer_callback)
         self._diag_timer = self.create_timer(self._diag_period, self.diagnostics_callback)
+        # any backward jump of ROS time (>= 1 ns) and any switch between system and sim time;
+        # rclpy calls it from the /clock subscription, in the node's default callback group
+        self._jump_handle = self._clock.create_jump_callback(
+            JumpThreshold(min_forward=None, min_backward=Duration(nanoseconds=-1),
+                          on_clock_change=True),
+            post_callback=self.time_jump_callback)
         self._log.info(
             f'{self._model_name} model at {self._rate:g} Hz; effects: '
             f'{", ".join(self._effects) or "none"}'
@@ -637,6 +650,8 @@ class ForceNode(Node):
         self._rejected_window = 0
         self._faults_window = 0
         self._clamped_window = 0
+        self._time_jumps = 0
+        self._time_jumps_window = 0
         self._velocity_used = 'none'
         self.trace = None
         if trace_length:
@@ -736,6 +751,52 @@ class ForceNode(Node):
             self._log.warning(f'~/set_preset: {response.message}')
         return response
 
+    # --- time jumps -----------------------------------------------------------------------------
+    def time_jump_callback(self, jump):
+        """
+        React to a jump of the node clock (rclpy jump callback, ``rclpy.clock.TimeJump``).
+
+        Called for a backward jump of ROS time and for a switch between system and sim time
+        (``use_sim_time`` changed at run time); forward jumps are not registered (the input
+        then goes stale in the ordinary way).
+        """
+        try:
+            change = int(jump.clock_change)
+            delta = jump.delta.nanoseconds
+            if change == int(ClockChange.ROS_TIME_ACTIVATED):
+                reason = 'sim time activated (use_sim_time)'
+            elif change == int(ClockChange.ROS_TIME_DEACTIVATED):
+                reason = 'sim time deactivated (use_sim_time)'
+            elif delta < 0:
+                reason = f'ROS time jumped back by {-delta * 1e-9:.6g} s'
+            else:
+                return
+            self._time_jumped(reason)
+        except Exception as exc:  # noqa: B902 - an exception here would skip rclpy's others
+            self._internal_fault('time jump callback', exc)
+
+    def _time_jumped(self, reason):
+        """
+        Forget the input history and ask the next tick to reset the site (RESET event, log).
+
+        The input stamps of the new time line are earlier than the remembered ones, so the gate's
+        last stamps (else every new sample is ``out_of_order``), the pose, the speed filter and
+        the stale state go; the throttle and diagnostics times are in the old time line too.
+        """
+        self._gate.reset()
+        self._vfilter.reset()
+        self._stale.restart()
+        self._pose_ns = None
+        self._pose_x = 0.0
+        self._x_hold = 0.0
+        self._last_tick_ns = None
+        self._diag_last_ns = None
+        self._fault_event_ns = None
+        self._fault_log_ns = None
+        self._time_jumps += 1
+        self._time_jumps_window += 1
+        self._reset_reason = reason
+
     # --- the tick -------------------------------------------------------------------------------
     def timer_callback(self):
         """Run one model step and publish the wrench (plus phase/events when they change)."""
@@ -756,9 +817,14 @@ class ForceNode(Node):
             name, self._pending_preset = self._pending_preset, None
             ok, message = self.apply_preset(name)
             (self._log.info if ok else self._log.warning)(message)
+        last = self._last_tick_ns
+        if last is not None and now_ns < last:
+            # a clock without jump callbacks (system time stepped back) or a missed callback
+            self._time_jumped(f'ROS time jumped back by {(last - now_ns) * 1e-9:.6g} s '
+                              '(seen by the timer)')
+            last = None
         if self._pending_model is not None or self._reset_reason is not None:
             self._swap_model(now_ns)
-        last = self._last_tick_ns
         self._last_tick_ns = now_ns
         if last is None:
             dt = 0.0
@@ -971,10 +1037,15 @@ class ForceNode(Node):
             level = DiagnosticStatus.WARN
             message = 'waiting for input' if state == safety.WAITING else \
                 'input stale: output ramped to zero'
+        if self._time_jumps_window:
+            level = max(level, DiagnosticStatus.WARN)
+            message = (f'{self._time_jumps_window} backward time jumps (site and input reset) '
+                       f'in the last {window:.3g} s')
         if self._faults_window:
             level = DiagnosticStatus.ERROR
             message = f'{self._faults_window} faults in the last {window:.3g} s'
         self._rejected_window = self._clamped_window = self._faults_window = 0
+        self._time_jumps_window = 0
         phase = self._reported_phase
         excluded = [n for n in self._effects if n not in self._model.effects]
         values = [
@@ -1001,6 +1072,7 @@ class ForceNode(Node):
             ('output_scale', f'{self._last_scale:.6g}'),
             ('clamped_count', str(self._clamped)),
             ('stale_episodes_count', str(self._stale.episodes)),
+            ('time_jump_resets_count', str(self._time_jumps)),
             ('fault_count', str(self._faults)),
             ('received_pose_count', str(counter.received['pose'])),
             ('received_twist_count', str(counter.received['twist'])),
@@ -1025,6 +1097,14 @@ class ForceNode(Node):
         msg = DiagnosticArray(status=[status])
         msg.header.stamp = self._clock.now().to_msg()
         self._diag_pub.publish(msg)
+
+
+    def destroy_node(self):
+        """Unregister the clock jump callback, then destroy the node."""
+        handle, self._jump_handle = getattr(self, '_jump_handle', None), None
+        if handle is not None:
+            handle.unregister()
+        return super().destroy_node()
 
 
 # --- executable ---------------------------------------------------------------------------------
