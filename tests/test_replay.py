@@ -19,7 +19,7 @@ Pure part (:mod:`tissue_force_ros.bag.replay`): stamps vs log times, ordering, `
 ``--topics``, clock modes, rate, loop, stop. Live part: a bag made by ``tissue-force simulate``
 replayed by the CLI in a subprocess, every pose/twist/wrench received with its values and
 ``/clock`` equal to the stamps; other message types through rclpy's deserialisation; loop and
-SIGINT; the force node with ``use_sim_time`` driven by the replay.
+SIGINT; the force node with ``use_sim_time`` driven by the replay, once and in a loop.
 """
 
 import importlib.util
@@ -281,6 +281,9 @@ class Listener:
              '/tool/wrench': WrenchStamped, '/clock': Clock, '/notes': String,
              '/tip_point': PointStamped, '/latched_note': String,
              '/tissue_force/wrench': WrenchStamped, '/rig/pose': PoseStamped}
+    if importlib.util.find_spec('tissue_force_msgs') is not None:
+        from tissue_force_msgs.msg import Event
+        TYPES['/tissue_force/events'] = Event
     made = 0
 
     def __init__(self, topics, latched=()):
@@ -520,3 +523,55 @@ def test_live_force_node_on_sim_time_from_replay(sim_bag, listener, executor):
           f'peak {predicted.max():.1f} N vs {measured.max():.1f} N')
     assert nrmsd < 0.3, nrmsd                 # a few % when idle; late poses under CPU load
     assert predicted.max() == pytest.approx(measured.max(), rel=0.15)
+
+
+@pytest.mark.skipif(not FORCE_NODE, reason='tissue_force_ros/nodes/force_node.py is not in '
+                                           'this checkout yet')
+def test_live_force_node_follows_a_looped_replay(sim_bag, listener):
+    """
+    ``replay --loop --max-loops 2`` against the force node (use_sim_time): two whole passes.
+
+    At the second pass /clock and the header stamps go back to the bag's start; the node
+    resets on the backward time jump (one RESET event) and predicts the second insertion as
+    the first (before the reset, every stamp of pass 2 was rejected as out of order and the
+    force stayed 0 N). Replayed at twice the bag's pace to keep the test short; the peaks are
+    compared loosely because ticks merge under CPU load.
+    """
+    lis = listener(['/tissue_force/wrench', '/tissue_force/events'])
+    node = subprocess.Popen(
+        [sys.executable, '-m', 'tissue_force_ros.nodes.force_node',
+         '--ros-args', '-p', 'use_sim_time:=true', '-p', 'rate_hz:=200.0',
+         '-p', 'axis:=[0.0, 0.0, -1.0]', '-p', 'entry_point:=[0.0, 0.0, 0.0]'],
+        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        _wait_spinning(lis, '/force_node/reset')
+        out = _replay(sim_bag, '--loop', '--max-loops', '2', '--rate', '2',
+                      '--wait-for-subscribers', '1', '--wait-topics', '/tool/pose', '/clock')
+        assert 'replay: 4506 messages' in out and '2 pass(es)' in out, out
+        time.sleep(0.5)
+        got = [m for _, m in lis.got['/tissue_force/wrench']]
+        events = [m for _, m in lis.got['/tissue_force/events']]
+    finally:
+        node.send_signal(signal.SIGINT)
+        try:
+            node_out, _ = node.communicate(timeout=15.0)
+        except subprocess.TimeoutExpired:
+            node.kill()
+            node_out, _ = node.communicate()
+    assert node.returncode == 0, node_out
+    measured = read_bag(sim_bag)['/tool/wrench'].force[:, 2]
+    ticks = np.array([_ns(m.header.stamp) for m in got])
+    back = np.flatnonzero(np.diff(ticks) < 0)
+    assert back.size == 1, (back, node_out)                 # one jump back: two passes
+    force = np.array([m.wrench.force.z for m in got])
+    peaks = [force[:back[0] + 1].max(), force[back[0] + 1:].max()]
+    print(f'ticks per pass {back[0] + 1} / {ticks.size - back[0] - 1} of {measured.size}, '
+          f'peaks {peaks[0]:.1f} / {peaks[1]:.1f} N vs {measured.max():.1f} N recorded')
+    assert peaks == pytest.approx([measured.max()] * 2, rel=0.2), peaks
+    events = [m for m in events if m.detail != 'service ~/reset']     # _wait_spinning's
+    resets = [m for m in events if m.kind_name == 'RESET']
+    assert len(resets) == 1 and 'ROS time jumped back by' in resets[0].detail, \
+        [(m.kind_name, m.detail) for m in events]
+    kinds = [m.kind_name for m in events if m.kind_name not in ('FAULT', 'STALE', 'RECOVERED')]
+    assert kinds == ['CONTACT', 'FRACTURE', 'EXIT', 'RESET', 'CONTACT', 'FRACTURE', 'EXIT'], kinds
+    assert node_out.count('site reset (ROS time jumped back') == 1, node_out
