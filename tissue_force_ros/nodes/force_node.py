@@ -41,6 +41,7 @@ Parameters, behaviour, passivity and measured rates: ``docs/force_node.md``. Run
 import argparse
 from dataclasses import fields
 import math
+import struct
 import sys
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
@@ -55,6 +56,7 @@ from rclpy.executors import Executor, ExternalShutdownException, MultiThreadedEx
 from rclpy.logging import get_logger
 from rclpy.node import Node
 from rclpy.parameter import Parameter
+from rclpy.serialization import deserialize_message, serialize_message
 from rclpy.utilities import remove_ros_args
 
 from tissue_force_ros import interfaces
@@ -287,6 +289,87 @@ def build_model(model_name, model_values, effect_values, apply_sensor_effects):
     return cls(params, used, check=False), effects, []
 
 
+# --- plain CDR of the stamped geometry messages (the hot path) ----------------------------------
+# rclpy turns a received PoseStamped into six Python objects (measured: 30 us a take against
+# 2.4 us for the serialized bytes) and a WrenchStamped to publish back into C (9.5 us against
+# 2.5 us). The node therefore subscribes to its inputs raw and publishes its wrench from a
+# pre-serialized buffer, reading and writing the few fields at their fixed offsets. Layout
+# (XCDR1, what rmw_fastrtps and rmw_cyclonedds write for these types): 4 bytes of encapsulation
+# (0x00 0x01 little endian, 0x00 0x00 big endian), header.stamp (int32 sec, uint32 nanosec),
+# header.frame_id (uint32 length with the NUL, the bytes, NUL), padding to 8 bytes relative to
+# the body (offset 4), then the float64 fields.
+_HEADER = (struct.Struct('>iII'), struct.Struct('<iII'))     # by the encapsulation byte 1
+_POSE_BODY = (struct.Struct('>7d'), struct.Struct('<7d'))     # position xyz, orientation xyzw
+_TWIST_BODY = (struct.Struct('>3d'), struct.Struct('<3d'))    # linear xyz (angular not read)
+_STAMP_LE = struct.Struct('<iI')
+_VEC3_LE = struct.Struct('<3d')
+
+
+def cdr_body_offset(frame_bytes_with_nul):
+    """Return the offset of the first float64 after a header whose frame_id has this length."""
+    end = 16 + frame_bytes_with_nul
+    return end + (-(end - 4)) % 8
+
+
+def read_stamped_cdr(data, body, cache):
+    """
+    Read a serialized stamped message: ``(sec, nanosec, frame_id, floats)``, or None.
+
+    :param data: the CDR bytes of a message that starts with a std_msgs/Header.
+    :param body: ``(big endian, little endian)`` :class:`struct.Struct` of the float64 fields
+        read after the header (:data:`_POSE_BODY`, :data:`_TWIST_BODY`).
+    :param cache: a two-item list ``[frame bytes, frame str]`` of the last frame read (filled
+        here), so that the usual, unchanged frame is compared, not decoded.
+    :return: None when the data is not plain CDR (another encapsulation, e.g. XCDR2) or too
+        short: the caller deserializes it the slow way.
+    """
+    size = len(data)
+    if size < 16 or data[0] != 0 or data[1] > 1:
+        return None
+    little = data[1]
+    sec, nanosec, n = _HEADER[little].unpack_from(data, 4)
+    end = 16 + n
+    if n == 0:
+        frame = ''
+    elif end > size or data[end - 1] != 0:
+        return None
+    elif cache[0] is not None and len(cache[0]) == n + 4 and data.startswith(cache[0], 12):
+        frame = cache[1]
+    else:
+        frame = data[16:end - 1].decode('utf-8', errors='replace')
+        cache[0], cache[1] = data[12:end], frame
+    off = end + (-(end - 4)) % 8
+    fmt = body[little]
+    if off + fmt.size > size:
+        return None
+    return sec, nanosec, frame, fmt.unpack_from(data, off)
+
+
+def wrench_template(frame):
+    """
+    Return ``(bytearray, force offset)`` of a serialized WrenchStamped in ``frame``, or None.
+
+    The buffer is what ``serialize_message`` writes for a zero wrench (stamp 0); the stamp sits
+    at offset 4 (int32, uint32) and the force at the returned offset (3 float64), little
+    endian. The offsets are checked against a serialized message with known values; None
+    (publish messages instead) when the middleware writes another layout.
+    """
+    msg = WrenchStamped()
+    msg.header.frame_id = frame
+    msg.header.stamp.sec, msg.header.stamp.nanosec = 0x12345678, 0x0ABCDEF0
+    msg.wrench.force.x, msg.wrench.force.y, msg.wrench.force.z = 1.25, -2.5, 3.75
+    ref = bytes(serialize_message(msg))
+    off = cdr_body_offset(len(frame.encode('utf-8')) + 1)
+    if len(ref) < off + 48 or ref[:2] != b'\x00\x01' or \
+            _STAMP_LE.unpack_from(ref, 4) != (0x12345678, 0x0ABCDEF0) or \
+            _VEC3_LE.unpack_from(ref, off) != (1.25, -2.5, 3.75):
+        return None
+    buf = bytearray(ref)
+    _STAMP_LE.pack_into(buf, 4, 0, 0)
+    _VEC3_LE.pack_into(buf, off, 0.0, 0.0, 0.0)
+    return buf, off
+
+
 def _descriptor(description, bounds=None, read_only=False, dynamic=False):
     desc = ParameterDescriptor(description=description, read_only=read_only,
                                dynamic_typing=dynamic)
@@ -352,10 +435,13 @@ class ForceNode(Node):
         self._diag_pub = publisher('diagnostics')
         self._phase_type = interfaces.msg_type(entry('phase'))
         self._event_type = interfaces.msg_type(entry('events'))
+        self._input_types = {}
         for key, callback in (('pose', self.pose_callback), ('twist', self.twist_callback)):
             e = entry(key)
-            self.create_subscription(interfaces.msg_type(e), e['name'], callback,
-                                     interfaces.qos_profile(e))
+            self._input_types[key] = interfaces.msg_type(e)
+            # raw: the callbacks read the serialized bytes (read_stamped_cdr)
+            self.create_subscription(self._input_types[key], e['name'], callback,
+                                     interfaces.qos_profile(e), raw=True)
         for key, callback in (('reset', self.reset_callback),
                               ('set_preset', self.set_preset_callback)):
             e = entry(key)
@@ -657,26 +743,41 @@ class ForceNode(Node):
         if trace_length:
             from collections import deque
             self.trace = deque(maxlen=int(trace_length))
+        self._late_ns = int(1.5e9 / self._rate)     # a tick period above it is late
         msg = WrenchStamped()
         msg.header.frame_id = self._frame_id
-        self._wrench_msg = msg
+        self._wrench_msg = msg                  # the fallback when no template can be made
         self._wrench_force = msg.wrench.force   # components along a zero axis stay 0
+        self._wrench_frame = None               # frame of the serialized template
+        self._wrench_buf = None
+        self._wrench_off = 0
+        self._pose_cache = [None, None]         # last frame read from the raw input
+        self._twist_cache = [None, None]
 
     # --- input callbacks ----------------------------------------------------------------------
     def pose_callback(self, msg):
-        """Validate a tool pose; an accepted one becomes the newest input."""
+        """
+        Validate a tool pose; an accepted one becomes the newest input.
+
+        :param msg: the serialized PoseStamped (the node's raw subscription) or a message.
+        """
         try:
             now_ns = self._get_now().nanoseconds
-            header = msg.header
-            p = msg.pose.position
-            q = msg.pose.orientation
-            pos = (p.x, p.y, p.z)
+            rec = None
+            if type(msg) is bytes:
+                rec = read_stamped_cdr(msg, _POSE_BODY, self._pose_cache)
+                if rec is None:     # not plain CDR: the middleware's own deserialization
+                    msg = deserialize_message(msg, self._input_types['pose'])
+            if rec is None:
+                header, p, q = msg.header, msg.pose.position, msg.pose.orientation
+                rec = (header.stamp.sec, header.stamp.nanosec, header.frame_id,
+                       (p.x, p.y, p.z, q.x, q.y, q.z, q.w))
+            sec, nanosec, frame, vals = rec
+            pos = vals[:3]
             entry = self._entry
             if self._entry_from_first:
                 entry = self._entry_latched or pos
-            reason = self._gate.check_pose(header.stamp.sec, header.stamp.nanosec,
-                                           header.frame_id, pos, (q.x, q.y, q.z, q.w), entry,
-                                           now_ns)
+            reason = self._gate.check_pose(sec, nanosec, frame, pos, vals[3:], entry, now_ns)
             if reason is not None:
                 self._rejected('pose', reason, now_ns)
                 return
@@ -684,20 +785,30 @@ class ForceNode(Node):
                 self._entry_latched = self._gate.position
                 self._log.info(f'entry point latched at the first pose: {self._entry_latched}')
             self._pose_ns = self._gate.last_ns['pose']
-            self._frame = header.frame_id
+            self._frame = frame
             self._pose_x = safety.depth_along(pos, entry, self._axis)
             self._vfilter.update(self._pose_ns, self._pose_x)
         except Exception as exc:  # noqa: B902 - never let one message kill the node
             self._internal_fault('pose callback', exc)
 
     def twist_callback(self, msg):
-        """Validate a tool twist; an accepted one gives the speed while it is fresh."""
+        """
+        Validate a tool twist; an accepted one gives the speed while it is fresh.
+
+        :param msg: the serialized TwistStamped (the node's raw subscription) or a message.
+        """
         try:
             now_ns = self._get_now().nanoseconds
-            header = msg.header
-            lin = msg.twist.linear
-            reason = self._gate.check_twist(header.stamp.sec, header.stamp.nanosec,
-                                            header.frame_id, (lin.x, lin.y, lin.z), now_ns)
+            rec = None
+            if type(msg) is bytes:
+                rec = read_stamped_cdr(msg, _TWIST_BODY, self._twist_cache)
+                if rec is None:
+                    msg = deserialize_message(msg, self._input_types['twist'])
+            if rec is None:
+                header, lin = msg.header, msg.twist.linear
+                rec = (header.stamp.sec, header.stamp.nanosec, header.frame_id,
+                       (lin.x, lin.y, lin.z))
+            reason = self._gate.check_twist(rec[0], rec[1], rec[2], rec[3], now_ns)
             if reason is not None:
                 self._rejected('twist', reason, now_ns)
         except Exception as exc:  # noqa: B902
@@ -835,7 +946,7 @@ class ForceNode(Node):
             self._periods[i] = period
             self._period_i = i + 1 if i + 1 < self._periods.shape[0] else 0
             self._period_n += 1
-            if dt > 1.5 / self._rate:
+            if period > self._late_ns:
                 self._late += 1
         self._ticks += 1
 
@@ -957,6 +1068,20 @@ class ForceNode(Node):
 
     # --- publishing -----------------------------------------------------------------------------
     def _publish_wrench(self, now_ns, force):
+        """Publish ``-force u`` stamped ``now_ns`` in the pose frame (serialized buffer)."""
+        if self._frame != self._wrench_frame:
+            self._wrench_frame = self._frame
+            made = wrench_template(self._frame)
+            self._wrench_buf, self._wrench_off = made if made else (None, 0)
+        buf = self._wrench_buf
+        ax = self._axis
+        if buf is not None:
+            _STAMP_LE.pack_into(buf, 4, now_ns // 1_000_000_000, now_ns % 1_000_000_000)
+            # 0.0 - ...: never a negative zero
+            _VEC3_LE.pack_into(buf, self._wrench_off, 0.0 - force * ax[0],
+                               0.0 - force * ax[1], 0.0 - force * ax[2])
+            self._wrench_pub.publish(bytes(buf))   # rclpy publishes bytes as serialized
+            return
         msg = self._wrench_msg
         header = msg.header
         stamp = header.stamp
@@ -964,10 +1089,9 @@ class ForceNode(Node):
         stamp.nanosec = now_ns % 1_000_000_000
         if header.frame_id != self._frame:
             header.frame_id = self._frame
-        ax = self._axis
         f = self._wrench_force
         if ax[0]:
-            f.x = 0.0 - force * ax[0]   # 0.0 - ...: never a negative zero
+            f.x = 0.0 - force * ax[0]
         if ax[1]:
             f.y = 0.0 - force * ax[1]
         if ax[2]:
@@ -1097,7 +1221,6 @@ class ForceNode(Node):
         msg = DiagnosticArray(status=[status])
         msg.header.stamp = self._clock.now().to_msg()
         self._diag_pub.publish(msg)
-
 
     def destroy_node(self):
         """Unregister the clock jump callback, then destroy the node."""
