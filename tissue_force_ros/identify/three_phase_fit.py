@@ -29,11 +29,12 @@ variability is neither averaged into bias nor mistaken for missing physics.
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field, replace
 import math
+import threading
 from types import SimpleNamespace
 
 import numpy as np
 from scipy.optimize import least_squares, minimize_scalar
-from scipy.sparse import csr_matrix
+from scipy.sparse import csr_matrix, diags
 
 from .fracture import before_floor, find_fracture
 from ..model import phases as ph
@@ -187,7 +188,38 @@ def _polyfit(v, y, degree, prior):
     return out
 
 
-def _deformation_stage(trials, fracs, prior):
+def _pool(threads, n_items):
+    """Return a thread pool for ``n_items`` independent trials, or None when serial."""
+    return ThreadPoolExecutor(threads) if threads > 1 and n_items > 1 else None
+
+
+def _pmap(pool, fn, items, tick=None):
+    """
+    ``[fn(i) for i in items]``, run on ``pool`` when given (results in order).
+
+    ``tick(done, total)`` is called as items finish (from the worker threads).
+    """
+    items = list(items)
+    if tick is not None:
+        lock = threading.Lock()
+        done = [0]
+        inner = fn
+
+        def fn(item):
+            out = inner(item)
+            with lock:
+                done[0] += 1
+                tick(done[0], len(items))
+            return out
+    return list(pool.map(fn, items)) if pool is not None else [fn(i) for i in items]
+
+
+def _ticker(tick, stage):
+    """Return ``tick`` bound to ``stage`` as a callable(done, total), or None."""
+    return None if tick is None else (lambda done, total: tick(stage, done, total))
+
+
+def _deformation_stage(trials, fracs, prior, pool=None):
     """Fit a1..a3, K1, tau_s on pre-fracture samples; return (params, scales)."""
     rows = []
     for tr, fp in zip(trials, fracs):
@@ -198,14 +230,15 @@ def _deformation_stage(trials, fracs, prior):
             m &= tr.x < 0.97 * fp.x
         rows.append(m)
 
+    used = [(tr, m) for tr, m in zip(trials, rows) if m.any()]
+
     def design(tau):
         cols, ys = [], []
         unit = ThreePhaseParams([0.0, 0.0, 0.0], 1.0, tau, [1e9, 0, 0], [0, 0, 0],
                                 [0] * 5, 0.0, 1e-3)
-        for tr, m in zip(trials, rows):
-            if not m.any():
-                continue
-            fd = ThreePhaseModel(unit, check=False).simulate(tr.t, tr.x, tr.v).tissue_force
+        fds = _pmap(pool, lambda tm: ThreePhaseModel(unit, check=False).simulate(
+            tm[0].t, tm[0].x, tm[0].v).tissue_force, used)
+        for (tr, m), fd in zip(used, fds):
             x = tr.x[m]
             cols.append(np.column_stack([x, x * x, x ** 3, fd[m]]))
             ys.append(tr.f[m])
@@ -232,7 +265,7 @@ def _deformation_stage(trials, fracs, prior):
 
 
 def fit_three_phase(trials, prior=None, effects=None, fit_effects=(), progress=None,
-                    max_nfev=30):
+                    max_nfev=30, threads=2, tick=None):
     """
     Fit the three-phase model (and optionally effect parameters) to ``trials``.
 
@@ -242,6 +275,10 @@ def fit_three_phase(trials, prior=None, effects=None, fit_effects=(), progress=N
     :param effects: Effects held in the model (their parameters fitted if in ``fit_effects``)
     :param fit_effects: names of effects whose parameters are fitted jointly
     :param progress: callable(stage: str) for progress reporting
+    :param tick: callable(stage, done, total) told the trials (or, in the joint
+        refinement, the model evaluations) done within a stage; may be called from worker
+        threads
+    :param threads: trials processed in parallel in every stage (results do not depend on it)
     :raises ValueError: with the reason when the data cannot be fitted
     """
     say = progress or (lambda msg: None)
@@ -254,14 +291,24 @@ def fit_three_phase(trials, prior=None, effects=None, fit_effects=(), progress=N
     for tr in trials:
         if not np.any(tr.x > 0):
             raise ValueError(f'{tr.bag} insertion {tr.index}: no contact found (depth never > 0)')
+    pool = _pool(threads, len(trials))
+    try:
+        return _fit_staged(trials, prior, effects, fit_effects, say, max_nfev, threads, pool,
+                           tick)
+    finally:
+        if pool is not None:
+            pool.shutdown()
+
+
+def _fit_staged(trials, prior, effects, fit_effects, say, max_nfev, threads, pool, tick):
     say('fracture points')
-    fracs = [find_fracture(tr) for tr in trials]
+    fracs = _pmap(pool, find_fracture, trials, _ticker(tick, 'fracture points'))
     found = [fp for fp in fracs if fp is not None]
     held = {}
     speeds = np.array([fp.v for fp in found])
     n_speeds = len(np.unique(np.round(speeds / max(speeds.max(), 1e-12), 2))) if found else 0
     say('deformation stage')
-    p, _ = _deformation_stage(trials, fracs, prior)
+    p, _ = _deformation_stage(trials, fracs, prior, pool)
     if not found:
         raise ValueError('no fracture found in any trial: insert deeper than the fracture '
                          'depth, or fit only the deformation phase')
@@ -287,7 +334,7 @@ def fit_three_phase(trials, prior=None, effects=None, fit_effects=(), progress=N
         ok = fp is not None and p.x_fracture(tr.v[fp.index]) > 0
         r0.append(fracture_scale_at(p, tr, fp.index) if ok else 1.0)
     r0 = np.asarray(r0)
-    s0 = _force_scales(trials, fracs, p)
+    s0 = _force_scales(trials, fracs, p, pool)
     say('cutting stage')
     ff, cut = _cutting_stage(trials, fracs, s0, p, deg2)
     p = ThreePhaseParams(p.fs_coeffs, p.K1, p.tau_s, xf, ff, cut, prior.f_floor,
@@ -295,16 +342,16 @@ def fit_three_phase(trials, prior=None, effects=None, fit_effects=(), progress=N
     start = SimpleNamespace(trials=[SimpleNamespace(stiffness_scale=sk, fracture_scale=r)
                                     for sk, r in zip(s0, r0)], per_bag={})
     return refine(trials, p, held, effects, fit_effects=fit_effects, fracs=fracs,
-                  progress=say, max_nfev=max_nfev, start=start)
+                  progress=say, max_nfev=max_nfev, start=start, threads=threads, tick=tick)
 
 
-def _force_scales(trials, fracs, p):
+def _force_scales(trials, fracs, p, pool=None):
     """Per-trial force scales from the pre-fracture samples (geometric mean 1)."""
     out = []
-    for tr, fp in zip(trials, fracs):
+    q = ThreePhaseParams(p.fs_coeffs, p.K1, p.tau_s, [1e9, 0, 0], [0, 0, 0], [0] * 5, 0.0, 1e-3)
+    sims = _pmap(pool, lambda tr: _simulate(q, Effects(), tr), trials)
+    for tr, fp, sim in zip(trials, fracs, sims):
         stop = fp.index if fp else tr.x.size
-        sim = _simulate(ThreePhaseParams(p.fs_coeffs, p.K1, p.tau_s, [1e9, 0, 0], [0, 0, 0],
-                                         [0] * 5, 0.0, 1e-3), Effects(), tr)
         m = np.zeros(tr.x.size, dtype=bool)
         m[:stop] = tr.x[:stop] > 0
         if fp:
@@ -365,21 +412,25 @@ def fracture_scale_at(params, trial, j):
     return trial.x[j] / params.x_fracture(trial.v[j]) * (1.0 - 1e-12)
 
 
-def polish_fracture_scales(trials, params, s, r, effects_of, sigma, reach=8, fracs=None):
+def polish_fracture_scales(trials, params, s, r, effects_of, sigma, reach=8, fracs=None,
+                           pool=None, tick=None):
     """
     Move each trial's fracture to the neighbouring sample that fits best.
 
     The fracture sample is a step function of the fracture scale, so gradients cannot place
     it; this discrete search over the samples around the model's fracture does, with the
-    model (not a detector) deciding. Returns the new scales.
+    model (not a detector) deciding. Returns the new scales. Trials are searched in parallel
+    on ``pool`` when given; ``tick(done, total)`` is told as each finishes.
     """
     r = np.array(r, dtype=float)
-    for k, tr in enumerate(trials):
+
+    def search(k):
+        tr = trials[k]
         eff = effects_of(k)
         sim = _simulate(params.scaled(s[k], r[k]), eff, tr)
         idx = sim.event_indices(ph.EV_FRACTURE)
         if idx.size == 0:
-            continue
+            return r[k]
         j0 = int(idx[0])
         best = (float(np.sum(np.abs((sim.force - tr.f) / sigma))), r[k])
         centres = {j0}
@@ -398,8 +449,9 @@ def polish_fracture_scales(trials, params, s, r, effects_of, sigma, reach=8, fra
             cost = float(np.sum(np.abs((cand.force - tr.f) / sigma)))
             if cost < best[0]:
                 best = (cost, rk)
-        r[k] = best[1]
-    return r
+        return best[1]
+
+    return np.array(_pmap(pool, search, range(len(trials)), tick), dtype=float)
 
 
 def natural_units(trials):
@@ -439,7 +491,7 @@ def _bounds_of(key):
 
 def refine(trials, params, held=None, effects=None, fit_effects=(), per_bag=(), start=None,
            fracs=None, progress=None, max_nfev=60, sigma=None, fit_model=True, threads=2,
-           anchor_scales=True, tether=0.0):
+           anchor_scales=True, tether=0.0, tick=None):
     """
     Jointly refine three-phase parameters, per-trial specimen scales and effect parameters.
 
@@ -457,6 +509,8 @@ def refine(trials, params, held=None, effects=None, fit_effects=(), per_bag=(), 
     :param tether: weight of residual rows pulling the model coefficients (in natural units)
         towards their starting values; a leave-one-out fold uses it so that directions the
         remaining insertions cannot see keep the full-data values instead of drifting
+    :param tick: callable(stage, done, total) told the model evaluations of the joint
+        refinement and the trials of the fracture search as they finish
     :return: ThreePhaseFit
     """
     say = progress or (lambda msg: None)
@@ -517,7 +571,7 @@ def refine(trials, params, held=None, effects=None, fit_effects=(), per_bag=(), 
     n_data = int(starts[-1])
     # weight pinning the geometric means of the scales
     anchor = 10.0 * math.sqrt(n_data) if anchor_scales else 0.0
-    pool = ThreadPoolExecutor(max(1, threads)) if threads > 1 and n_tr > 1 else None
+    pool = _pool(threads, n_tr)
 
     def trial_residual(k, q, s_k, r_k, eff):
         tr = trials[k]
@@ -534,14 +588,19 @@ def refine(trials, params, held=None, effects=None, fit_effects=(), per_bag=(), 
 
     n_rows = n_data + 2 + (nf if tether > 0 else 0)
 
+    def extra_rows(theta, out):
+        """Fill the rows after the data: scale anchor, fixed zero, tether."""
+        out[0] = anchor * theta[o_z:o_w].mean()
+        out[1] = 0.0   # fracture scales are placed by the discrete search
+        if tether > 0:
+            out[2:] = tether * (theta[:nf] - theta0[:nf])
+        return out
+
     def residuals(theta):
         out = np.empty(n_rows)
         for k, rk in data_residuals(theta).items():
             out[starts[k]:starts[k + 1]] = rk
-        out[n_data] = anchor * theta[o_z:o_w].mean()
-        out[n_data + 1] = 0.0   # fracture scales are placed by the discrete search
-        if tether > 0:
-            out[n_data + 2:] = tether * (theta[:nf] - theta0[:nf])
+        extra_rows(theta, out[n_data:])
         return out
 
     # The fracture depth moves the fracture sample: its effect on the residual is a step
@@ -588,32 +647,56 @@ def refine(trials, params, held=None, effects=None, fit_effects=(), per_bag=(), 
         steps[o_b + j * n_bag:o_b + (j + 1) * n_bag] = 1e-3 * (hi - lo)
     glob_idx = list(range(nf)) + list(range(o_e, o_b))
 
+    local = []   # (column, trials touched, anchor row or -1)
+    for k in range(n_tr):
+        local.append((o_z + k, [k], n_data))
+    for j in range(len(bag_keys)):
+        for b in range(n_bag):
+            local.append((o_b + j * n_bag + b, list(np.flatnonzero(bag_of == b)), -1))
+
     def jacobian(theta):
-        """Forward differences that re-simulate only the trials a parameter touches."""
+        """
+        Forward differences that re-simulate only the trials a parameter touches.
+
+        Every (column, trial) simulation of one Jacobian goes to the pool as one batch, so
+        both cores stay busy; the columns are assembled in a fixed order, so the matrix is the
+        same whatever the number of threads.
+        """
         base_r = residuals(theta)
-        rows, cols, vals = [], [], []
+        columns = []   # (column, step, perturbed theta, trials, global column?, anchor row)
         for j in glob_idx:
-            h = steps[j] * max(1.0, abs(theta[j]))
-            if theta[j] + h > upper[j]:
-                h = -h
-            th = theta.copy()
-            th[j] += h
-            rows.append(np.arange(n_rows))
-            cols.append(np.full(n_rows, j))
-            vals.append((residuals(th) - base_r) / h)
-        local = []   # (column, trials touched, anchor row or -1)
-        for k in range(n_tr):
-            local.append((o_z + k, [k], n_data))
-        for j in range(len(bag_keys)):
-            for b in range(n_bag):
-                local.append((o_b + j * n_bag + b, list(np.flatnonzero(bag_of == b)), -1))
+            columns.append((j, list(range(n_tr)), True, -1))
         for j, ks, arow in local:
+            columns.append((j, ks, False, arow))
+        perturbed = []
+        for j, ks, is_glob, arow in columns:
             h = steps[j] * max(1.0, abs(theta[j]))
             if theta[j] + h > upper[j]:
                 h = -h
             th = theta.copy()
             th[j] += h
-            for k, rk in data_residuals(th, only=ks).items():
+            perturbed.append((h, th, unpack(th)))
+        tasks = [(c, k) for c, col in enumerate(columns) for k in col[1]]
+
+        def one(task):
+            c, k = task
+            _, th, (q, s, r, eff) = perturbed[c]
+            return trial_residual(k, q, s[k], r[k], trial_effects(eff, th, k))
+
+        results = iter(pool.map(one, tasks) if pool is not None else map(one, tasks))
+        rows, cols, vals = [], [], []
+        for (j, ks, is_glob, arow), (h, th, _) in zip(columns, perturbed):
+            if is_glob:
+                out = np.empty(n_rows)
+                for k in ks:
+                    out[starts[k]:starts[k + 1]] = next(results)
+                extra_rows(th, out[n_data:])
+                rows.append(np.arange(n_rows))
+                cols.append(np.full(n_rows, j))
+                vals.append((out - base_r) / h)
+                continue
+            for k in ks:
+                rk = next(results)
                 rows.append(np.arange(starts[k], starts[k + 1]))
                 cols.append(np.full(rk.size, j))
                 vals.append((rk - base_r[starts[k]:starts[k + 1]]) / h)
@@ -624,46 +707,62 @@ def refine(trials, params, held=None, effects=None, fit_effects=(), per_bag=(), 
         return csr_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
                           shape=(n_rows, theta.size))
 
+    evals = [0]
+
+    def counted(total, stage):
+        """Return ``residuals`` that tells ``tick`` how many evaluations it has made."""
+        if tick is None:
+            return residuals
+        evals[0] = 0
+
+        def fun(theta):
+            out = residuals(theta)
+            evals[0] += 1
+            tick(stage, min(evals[0], total), total)
+            return out
+        return fun
+
     xs = np.ones(theta0.size)
     xs[o_z:o_e] = 0.05   # typical specimen variability
     for j, key in enumerate(eff_keys + [k for k in bag_keys for _ in range(n_bag)]):
         lo, hi = _bounds_of(key)
         xs[o_e + j] = max(abs(theta0[o_e + j]), 1e-3 * (hi - lo))
     try:
-        res = least_squares(residuals, theta0, jac=jacobian, bounds=(lower, upper),
+        res = least_squares(counted(max_nfev, 'joint refinement'), theta0, jac=jacobian,
+                            bounds=(lower, upper),
                             loss='soft_l1', f_scale=10.0, x_scale=xs, max_nfev=max_nfev,
                             method='trf', tr_solver='lsmr')
+        # place each trial's fracture sample by a discrete search, then let the rest follow
+        q, s, r, eff = unpack(res.x)
+        say('fracture search')
+        r_new = polish_fracture_scales(trials, q, s, r, lambda k: trial_effects(eff, res.x, k),
+                                       sigma, fracs=fracs, pool=pool,
+                                       tick=_ticker(tick, 'fracture search'))
+        if np.any(r_new != r):
+            theta1 = res.x.copy()
+            theta1[o_w:o_e] = np.log(r_new)
+            # the fracture samples stay where the search put them while the rest follows
+            lo2, hi2 = lower.copy(), upper.copy()
+            lo2[o_w:o_e] = theta1[o_w:o_e] - 1e-12
+            hi2[o_w:o_e] = theta1[o_w:o_e] + 1e-12
+            nfev2 = max(5, max_nfev // 3)
+            say('joint refinement after fracture search')
+            res2 = least_squares(counted(nfev2, 'joint refinement after fracture search'),
+                                 theta1, jac=jacobian, bounds=(lo2, hi2),
+                                 loss='soft_l1', f_scale=10.0, x_scale=xs,
+                                 max_nfev=nfev2, method='trf', tr_solver='lsmr')
+            if res2.cost < res.cost:
+                res2.nfev += res.nfev
+                res = res2
     finally:
         if pool is not None:
             pool.shutdown()
-    # place each trial's fracture sample by a discrete search, then let the rest follow
-    q, s, r, eff = unpack(res.x)
-    r_new = polish_fracture_scales(trials, q, s, r, lambda k: trial_effects(eff, res.x, k),
-                                   sigma, fracs=fracs)
-    if np.any(r_new != r):
-        theta1 = res.x.copy()
-        theta1[o_w:o_e] = np.log(r_new)
-        # the fracture samples stay where the search put them while the rest follows
-        lo2, hi2 = lower.copy(), upper.copy()
-        lo2[o_w:o_e] = theta1[o_w:o_e] - 1e-12
-        hi2[o_w:o_e] = theta1[o_w:o_e] + 1e-12
-        pool = ThreadPoolExecutor(max(1, threads)) if threads > 1 and n_tr > 1 else None
-        try:
-            res2 = least_squares(residuals, theta1, jac=jacobian, bounds=(lo2, hi2),
-                                 loss='soft_l1', f_scale=10.0, x_scale=xs,
-                                 max_nfev=max(5, max_nfev // 3), method='trf',
-                                 tr_solver='lsmr')
-        finally:
-            if pool is not None:
-                pool.shutdown()
-        if res2.cost < res.cost:
-            res2.nfev += res.nfev
-            res = res2
     q, s, r, eff = unpack(res.x)
     # --- statistics -------------------------------------------------------------------
     say('uncertainty')
-    jac = res.jac.toarray() if hasattr(res.jac, 'toarray') else np.asarray(res.jac)
-    jac = jac[:n_data]
+    # J^T J from the sparse Jacobian: a dense copy would take n_data x (parameters + 2 scales
+    # per trial) doubles (2.9 GB for 64 trials of 40 k samples)
+    jac = csr_matrix(res.jac)[:n_data]
     pool = None
     resid = residuals(res.x)[:n_data] * sigma
     ndata = resid.size
@@ -676,10 +775,11 @@ def refine(trials, params, held=None, effects=None, fit_effects=(), per_bag=(), 
     labels += [f'{n}.{k}[{b}]' for n, k in bag_keys for b in range(n_bag)]
     stderr, correl = {}, {}
     try:
-        d = np.linalg.norm(jac, axis=0)
+        d = np.sqrt(np.asarray(jac.multiply(jac).sum(axis=0)).ravel())
         d[d == 0] = 1.0                       # columns scaled to unit norm before inverting
-        jn = jac / d
-        cov = np.linalg.pinv(jn.T @ jn, rcond=1e-12) / np.outer(d, d) * redchi / sigma ** 2
+        jn = jac @ diags(1.0 / d)
+        jtj = (jn.T @ jn).toarray()
+        cov = np.linalg.pinv(jtj, rcond=1e-12) / np.outer(d, d) * redchi / sigma ** 2
         sd = np.sqrt(np.maximum(np.diag(cov), 0.0))
         sd_si = sd.copy()
         sd_si[:nf] *= unit
