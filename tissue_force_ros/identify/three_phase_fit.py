@@ -36,6 +36,7 @@ import numpy as np
 from scipy.optimize import least_squares, minimize_scalar
 from scipy.sparse import csr_matrix, diags
 
+from . import blas
 from .fracture import before_floor, find_fracture
 from ..model import phases as ph
 from ..model.effects import Effects
@@ -265,7 +266,7 @@ def _deformation_stage(trials, fracs, prior, pool=None):
 
 
 def fit_three_phase(trials, prior=None, effects=None, fit_effects=(), progress=None,
-                    max_nfev=30, threads=2, tick=None):
+                    max_nfev=30, threads=2, tick=None, blas_threads=None):
     """
     Fit the three-phase model (and optionally effect parameters) to ``trials``.
 
@@ -279,6 +280,9 @@ def fit_three_phase(trials, prior=None, effects=None, fit_effects=(), progress=N
         refinement, the model evaluations) done within a stage; may be called from worker
         threads
     :param threads: trials processed in parallel in every stage (results do not depend on it)
+    :param blas_threads: limit numpy's and scipy's OpenBLAS pools to this many threads during
+        the fit (None: leave them as they are). Faster on a loaded machine, but the fitted
+        values depend on the BLAS thread count (see :mod:`.blas` and docs/identify.md)
     :raises ValueError: with the reason when the data cannot be fitted
     """
     say = progress or (lambda msg: None)
@@ -293,8 +297,9 @@ def fit_three_phase(trials, prior=None, effects=None, fit_effects=(), progress=N
             raise ValueError(f'{tr.bag} insertion {tr.index}: no contact found (depth never > 0)')
     pool = _pool(threads, len(trials))
     try:
-        return _fit_staged(trials, prior, effects, fit_effects, say, max_nfev, threads, pool,
-                           tick)
+        with blas.limit(blas_threads):
+            return _fit_staged(trials, prior, effects, fit_effects, say, max_nfev, threads,
+                               pool, tick)
     finally:
         if pool is not None:
             pool.shutdown()
@@ -491,7 +496,7 @@ def _bounds_of(key):
 
 def refine(trials, params, held=None, effects=None, fit_effects=(), per_bag=(), start=None,
            fracs=None, progress=None, max_nfev=60, sigma=None, fit_model=True, threads=2,
-           anchor_scales=True, tether=0.0, tick=None):
+           anchor_scales=True, tether=0.0, tick=None, blas_threads=None):
     """
     Jointly refine three-phase parameters, per-trial specimen scales and effect parameters.
 
@@ -511,8 +516,18 @@ def refine(trials, params, held=None, effects=None, fit_effects=(), per_bag=(), 
         remaining insertions cannot see keep the full-data values instead of drifting
     :param tick: callable(stage, done, total) told the model evaluations of the joint
         refinement and the trials of the fracture search as they finish
+    :param blas_threads: limit the OpenBLAS pools during the refinement (None: as they are;
+        see :func:`fit_three_phase`)
     :return: ThreePhaseFit
     """
+    with blas.limit(blas_threads):
+        return _refine(trials, params, held, effects, fit_effects, per_bag, start, fracs,
+                       progress, max_nfev, sigma, fit_model, threads, anchor_scales, tether,
+                       tick)
+
+
+def _refine(trials, params, held, effects, fit_effects, per_bag, start, fracs, progress,
+            max_nfev, sigma, fit_model, threads, anchor_scales, tether, tick):
     say = progress or (lambda msg: None)
     held = dict(held or {})
     effects = effects.copy() if effects is not None else Effects()
