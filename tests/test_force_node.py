@@ -310,36 +310,75 @@ def test_wrench_matches_batch_prediction(insertion_run):
     1 kHz poses + twists -> wrenches equal to the batch core on the same poses and ticks.
 
     The batch runs ``model.simulate`` at the wrench stamps (the tick times) with the depth and
-    speed interpolated between the published samples. Tolerance: the same value to 1e-6 N on
-    at least half of the ticks (measured: about 90 %: on the constant-speed parts the node's
+    speed interpolated between the published samples. Ticks that fall in a gap of the driver's
+    publishing (> 5 ms between two poses: the driver thread stalled) are left out: there the
+    batch interpolates towards a pose that the node, being causal, could not know yet (seen on
+    a loaded host: the batch starting the retraction tens of ms early). Tolerance, up to the
+    stop of the insertion (constant speed, path independent): the same value to 1e-6 N on at
+    least half of the ticks (measured: about 90 %: on the constant-speed parts the node's
     first-order extrapolation gives the same depth); |dF| <= 0.5 N + 1 % of |F| on 97 % of the
-    ticks (measured 98.5-100 % on a loaded 2-core host); and <= 5 N + 2 % on every tick but the
-    five around the fracture (one tick of timing there is the jump from F_S(X_f) to G(v)). The
-    differences come from the stop while cutting and from host stalls longer than the
-    extrapolation horizon: the node holds the newest twist (causal), the batch interpolates, and
-    the front force integrates a(v) dx with the slope a(v) at each step's speed (measured: up to
-    1.5 N that persists through the hold).
+    ticks; and <= 5 N + 2 % on every tick but the five around the fracture (one tick of timing
+    there is the jump from F_S(X_f) to G(v)). From the stop on (hold, retraction), |dF| <=
+    0.5 N + 3 % + D on 95 % of the ticks. The front force integrates a(v) dx with each step's
+    speed, so a tick merged over the deceleration by a host stall of length T (the node then
+    steps the last v T of cutting at the new speed) leaves an offset D = |a(v) - a(0)| v T
+    that persists through the hold; T is the longest step of the node's trace around the stop
+    (measured at a load average of 9-10 on 2 CPUs: offsets of 2.5-6.3 N at 200 N on up to 10 %
+    of the ticks, the same with the node before its raw-input change). The unloading on
+    retraction (1.7 N per ms) turns a late tick into a large error, hence 95 %. In the same way a
+    step of length T over the fracture moves the fracture point by up to v T deeper and leaves
+    |a(v)| v T on the front force (measured once at that load: 21 N after a stall there); both
+    allowances come from the node's own longest step near the event (0.3-4 N measured).
     """
+    from tissue_force_ros.model.presets import sheep_cof_2019
+
     run = insertion_run
     first, last = run['stamps'][0] + 2_000_000, run['stamps'][-1]
     ticks, f_node = run['graph'].axial(first, last)
     assert ticks.size > 1000, f'the node ran only {ticks.size} ticks'
     sim = batch_prediction(run, ticks)
+    stamps = run['stamps']
+    k = np.clip(np.searchsorted(stamps, ticks, side='right') - 1, 0, stamps.size - 2)
+    in_gap = stamps[k + 1] - stamps[k] > 5_000_000
+    assert np.mean(in_gap) < 0.2, f'{np.mean(in_gap):.0%} of the ticks in publishing gaps'
     err = np.abs(f_node - sim.force)
+    t_stop = run['start'] + int(run['motion'].t[np.flatnonzero(run['motion'].v > 0)[-1]] * NS)
+    pre = (ticks < t_stop) & ~in_gap
+    post = (ticks >= t_stop) & ~in_gap
     summary = f'error p50/p99/max {np.percentile(err, 50):.3g}/{np.percentile(err, 99):.3g}/' \
-              f'{err.max():.3g} N over {err.size} ticks'
-    assert np.mean(err < 1e-6) >= 0.5, summary
-    assert np.mean(err <= 0.5 + 0.01 * np.abs(sim.force)) >= 0.97, summary
+              f'{err.max():.3g} N over {err.size} ticks ({np.count_nonzero(in_gap)} in ' \
+              f'publishing gaps); before the stop p99 {np.percentile(err[pre], 99):.3g} N, ' \
+              f'after it p95 {np.percentile(err[post], 95):.3g} N'
+    # host stalls: a step of length T over the fracture or the stop leaves a lasting offset
+    coeffs = sheep_cof_2019().cut_slope_coeffs
+    v_ins = float(run['motion'].v.max())
+    a_ins = sum(c * v_ins ** n for n, c in enumerate(coeffs))
     frac = sim.event_indices(0)
     assert frac.size == 1, 'the batch core must fracture once'
-    mask = np.ones(err.size, dtype=bool)
+    t_frac = ticks[frac[0]]
+
+    def longest_step(t_ns):     # the steps of the two ticks at or after t_ns span it
+        steps = [r[3] for r in run['trace'] if r[0] >= t_ns][:2]
+        return max(steps, default=0.1)
+
+    d_frac = abs(a_ins) * v_ins * longest_step(t_frac)
+    d_stop = abs(a_ins - coeffs[0]) * v_ins * longest_step(t_stop)
+    allow = np.where(ticks > t_frac, d_frac, 0.0) + np.where(ticks >= t_stop, d_stop, 0.0)
+    summary += f'; stall offsets allowed {d_frac:.3g} N (fracture) {d_stop:.3g} N (stop)'
+    assert np.mean(err[pre] < 1e-6) >= 0.5, summary
+    assert np.mean(err[pre] <= 0.5 + 0.01 * np.abs(sim.force[pre]) + allow[pre]) >= 0.97, \
+        summary
+    assert np.mean(err[post] <= 0.5 + 0.03 * np.abs(sim.force[post]) + allow[post]) >= 0.95, \
+        summary
+    mask = pre.copy()
     mask[max(0, frac[0] - 10):frac[0] + 11] = False
     # a pose that reaches the node a tick late under CPU load moves the fracture by a tick or
     # two; away from it at most 0.2 % of the ticks may miss the bound
-    bad = err[mask] > 5.0 + 0.02 * np.abs(sim.force[mask])
+    bad = err[mask] > 5.0 + 0.02 * np.abs(sim.force[mask]) + allow[mask]
     assert np.mean(bad) <= 0.002, summary
     assert np.all(np.isfinite(f_node))
     assert sim.force.max() > 200.0     # the test does reach the interesting range
+    print(summary)
 
 
 def test_trace_steps_are_the_batch_core(insertion_run):
@@ -663,3 +702,58 @@ def test_time_jump_seen_by_the_timer_and_sim_time_switch_reset_the_site():
     finally:
         node.destroy_node()
         rclpy.try_shutdown(context=ctx)
+
+
+def test_output_clamped_to_max_force_and_counted():
+    """A static depth whose model force (97 N at 5 mm) exceeds max_force_n = 50 N."""
+    from tissue_force_ros.model.presets import sheep_cof_2019
+
+    graph = Graph({'max_force_n': 50.0, 'diagnostics_period': 0.2})
+    try:
+        assert wait_for(lambda: graph.phases, 3.0)
+        time.sleep(0.3)
+        _, stamps, _, _ = graph.stream(0.4, lambda t: 0.005)
+        t_end = time.time_ns()
+        assert wait_for(lambda: any(d.header.stamp.sec * NS + d.header.stamp.nanosec > t_end
+                                    for d in graph.diags), 3.0)
+        diag = diag_values(graph.diags[-1])
+    finally:
+        graph.close()
+    assert sheep_cof_2019().f_static(0.005) > 90.0
+    ticks, force = graph.axial(stamps[0] + 5_000_000, stamps[-1])
+    assert ticks.size > 200
+    assert np.all(force == 50.0), np.unique(force)
+    assert int(diag['clamped_count']) >= ticks.size
+
+
+def test_non_finite_model_force_gives_zero_and_throttled_fault_events():
+    """
+    A model that overflows (F_S = 1e308 x + 1e308 x^2 at 1.9 m is inf) on every tick.
+
+    Every tick publishes 0 N and counts a fault; the FAULT event comes at the first tick and
+    then at most once a second (not 1000 a second); the node keeps serving.
+    """
+    from std_srvs.srv import Trigger
+
+    graph = Graph({'three_phase.fs_coeffs': [1e308, 1e308, 0.0], 'diagnostics_period': 0.2})
+    try:
+        assert wait_for(lambda: graph.phases, 3.0)
+        time.sleep(0.3)
+        _, stamps, _, _ = graph.stream(0.5, lambda t: 1.9)
+        t_end = time.time_ns()
+        assert wait_for(lambda: any(d.header.stamp.sec * NS + d.header.stamp.nanosec > t_end
+                                    for d in graph.diags), 3.0)
+        diag = diag_values(graph.diags[-1])
+        level = graph.diags[-1].status[0].level
+        reset = graph.call(Trigger, 'reset', Trigger.Request())
+    finally:
+        graph.close()
+    assert reset.success
+    ticks, force = graph.axial(stamps[0], stamps[-1])
+    assert ticks.size > 250 and np.all(force == 0.0)
+    faults = [m for m in graph.events if m.kind_name == 'FAULT']
+    assert 1 <= len(faults) <= 2, [m.detail for m in faults]
+    assert 'non-finite model force' in faults[0].detail
+    assert all(math.isfinite(v) for m in faults for v in (m.depth, m.velocity, m.force))
+    assert int(diag['fault_count']) >= ticks.size
+    assert level in (b'\x01', b'\x02')        # WARN (stale at the end) or ERROR (faults)

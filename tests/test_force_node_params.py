@@ -28,6 +28,7 @@ import sys
 import time
 import uuid
 
+import numpy as np
 import pytest
 
 from test_force_node import diag_values, Graph, wait_for   # noqa: I100 - sibling test module
@@ -357,3 +358,43 @@ def test_shipped_config_matches_the_declared_parameters():
         assert graph.node._model_name == 'three_phase'
     finally:
         graph.close()
+
+
+def test_params_file_from_a_real_fit_loads_and_is_used(tmp_path):
+    """
+    ``tissue-force identify`` on an example bag, then the node on its file, unchanged.
+
+    The file carries the fit's extra keys (``fit.*`` with lists of numbers and of strings,
+    ``stderr.*``); the node must load it as it is, run the fitted coefficients (a static depth
+    gives F_S(x) of the file's ``fs_coeffs``) and keep the extras as read-only parameters.
+    """
+    import yaml
+
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    bag = os.path.join(root, 'bags', 'sheep_clean_5speeds.mcap')
+    out = tmp_path / 'fitted.yaml'
+    proc = subprocess.run([PYTHON, '-m', 'tissue_force_ros.cli.main', 'identify', bag,
+                           '--model', 'three_phase', '--out', str(out)],
+                          capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    doc = yaml.safe_load(out.read_text())['force_node']['ros__parameters']
+    a1, a2, a3 = doc['three_phase']['fs_coeffs']
+    graph = Graph(cli_args=['--ros-args', '--params-file', str(out)])
+    try:
+        node = graph.node
+        assert node.get_parameter('three_phase.K1').value == doc['three_phase']['K1']
+        assert node.get_parameter('fit.nrmsd').value == doc['fit']['nrmsd']
+        assert node.get_parameter(
+            'stderr.fs_coeffs_0').value == doc['stderr']['fs_coeffs_0']
+        assert node.describe_parameter('fit.nrmsd').read_only
+        assert wait_for(lambda: graph.phases, 3.0)
+        time.sleep(0.3)
+        depth = 0.006
+        _, stamps, _, _ = graph.stream(0.3, lambda t: depth)
+        time.sleep(0.05)
+    finally:
+        graph.close()
+    ticks, force = graph.axial(stamps[0] + 5_000_000, stamps[-1])
+    assert ticks.size > 100
+    expected = a1 * depth + a2 * depth ** 2 + a3 * depth ** 3
+    assert np.median(force) == pytest.approx(expected, rel=1e-9)

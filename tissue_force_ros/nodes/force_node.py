@@ -733,6 +733,8 @@ class ForceNode(Node):
         self._fault_reported = {}
         self._fault_event_ns = None
         self._fault_log_ns = None
+        self._model_fault_ns = None     # last FAULT event of a non-finite model force
+        self._model_faults_unreported = 0
         self._rejected_window = 0
         self._faults_window = 0
         self._clamped_window = 0
@@ -904,6 +906,7 @@ class ForceNode(Node):
         self._diag_last_ns = None
         self._fault_event_ns = None
         self._fault_log_ns = None
+        self._model_fault_ns = None
         self._time_jumps += 1
         self._time_jumps_window += 1
         self._reset_reason = reason
@@ -991,11 +994,7 @@ class ForceNode(Node):
         stepper = self._stepper
         f_model, phase, events = stepper.step(x, v, dt, (now_ns - self._t0_ns) * 1e-9)
         if f_model - f_model != 0.0:       # NaN or inf (cheaper than math.isfinite)
-            self._faults += 1
-            self._faults_window += 1
-            stepper.restore(self._checkpoint)
-            self._publish_event(ph.EV_FAULT, now_ns, x, v, 0.0,
-                                'non-finite model force: state restored to the last checkpoint')
+            self._model_fault(now_ns, x, v)
             f_model, phase, events = 0.0, stepper.phase, 0
         elif self._ticks & 63 == 0:
             self._checkpoint = stepper.snapshot()
@@ -1036,6 +1035,26 @@ class ForceNode(Node):
         if self.trace is not None:
             self.trace.append((now_ns, x, v, dt, f_model, force,
                                self._reported_phase, events))
+
+    def _model_fault(self, now_ns, x, v):
+        """
+        A non-finite model force: count it, restore the checkpoint; FAULT event at most 1/s.
+
+        A model that overflows at the current depth does so on every tick: the event (and one
+        log line) comes at the first and then once a second with the count since the last.
+        """
+        self._faults += 1
+        self._faults_window += 1
+        self._stepper.restore(self._checkpoint)
+        self._model_faults_unreported += 1
+        last = self._model_fault_ns
+        if last is None or now_ns - last >= safety.NS:
+            n, self._model_faults_unreported = self._model_faults_unreported, 0
+            self._model_fault_ns = now_ns
+            detail = ('non-finite model force: state restored to the last checkpoint, output 0 '
+                      f'({n} tick{"s" if n > 1 else ""} since the last report)')
+            self._publish_event(ph.EV_FAULT, now_ns, x, v, 0.0, detail)
+            self._log.error(f'{detail}; depth {x:.6g} m')
 
     def _swap_model(self, now_ns):
         """Install a pending model (keeping the site state when the model kind is unchanged)."""
