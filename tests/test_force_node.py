@@ -107,7 +107,7 @@ class Graph:
         def on_wrench(m):
             f = m.wrench.force
             self.wrenches.append((m.header.stamp.sec * NS + m.header.stamp.nanosec,
-                                  f.x, f.y, f.z, time.time_ns()))
+                                  f.x, f.y, f.z, time.time_ns(), m.header.frame_id))
 
         for key, store in (('phase', self.phases), ('events', self.events),
                            ('diagnostics', self.diags)):
@@ -166,7 +166,7 @@ class Graph:
         m.twist.linear.x, m.twist.linear.z = float(vx), float(vz)
         return m
 
-    def stream(self, duration, x_of_t, v_of_t=None, rate=1000.0):
+    def stream(self, duration, x_of_t, v_of_t=None, rate=1000.0, frame='tissue'):
         """
         Publish poses (and twists when ``v_of_t`` is given) at ``rate`` for ``duration`` s.
 
@@ -188,7 +188,7 @@ class Graph:
             if t > duration:
                 break
             x = float(x_of_t(t))
-            self.pose_pub.publish(self.pose_msg(stamp, x))
+            self.pose_pub.publish(self.pose_msg(stamp, x, frame=frame))
             v = 0.0
             if v_of_t is not None:
                 v = float(v_of_t(t))
@@ -704,26 +704,51 @@ def test_time_jump_seen_by_the_timer_and_sim_time_switch_reset_the_site():
         rclpy.try_shutdown(context=ctx)
 
 
-def test_output_clamped_to_max_force_and_counted():
-    """A static depth whose model force (97 N at 5 mm) exceeds max_force_n = 50 N."""
+def test_clamp_frame_diagnostics_and_a_late_phase_subscriber():
+    """
+    A static depth whose model force (97 N at 5 mm) exceeds max_force_n = 50 N.
+
+    Also: the wrench is in the pose frame (here one the node locks onto, ``frame_id: ''``),
+    /diagnostics reports rate, jitter, input age, phase and the clamps while the input flows,
+    and a subscriber that joins late gets the current phase from the latched topic.
+    """
+    from tissue_force_ros import interfaces
     from tissue_force_ros.model.presets import sheep_cof_2019
 
-    graph = Graph({'max_force_n': 50.0, 'diagnostics_period': 0.2})
+    graph = Graph({'max_force_n': 50.0, 'diagnostics_period': 0.2, 'frame_id': ''})
     try:
         assert wait_for(lambda: graph.phases, 3.0)
         time.sleep(0.3)
-        _, stamps, _, _ = graph.stream(0.4, lambda t: 0.005)
+        _, stamps, _, _ = graph.stream(0.6, lambda t: 0.005, frame='lab_frame')
+        late = []
+        e = interfaces.topic('force_node', 'phase')
+        graph.drv.create_subscription(interfaces.msg_type(e), graph.ns + e['name'],
+                                      late.append, interfaces.qos_profile(e))
+        assert wait_for(lambda: late, 3.0), 'the latched phase did not reach a late subscriber'
         t_end = time.time_ns()
         assert wait_for(lambda: any(d.header.stamp.sec * NS + d.header.stamp.nanosec > t_end
                                     for d in graph.diags), 3.0)
-        diag = diag_values(graph.diags[-1])
+        diags = list(graph.diags)
     finally:
         graph.close()
     assert sheep_cof_2019().f_static(0.005) > 90.0
     ticks, force = graph.axial(stamps[0] + 5_000_000, stamps[-1])
-    assert ticks.size > 200
+    assert ticks.size > 300
     assert np.all(force == 50.0), np.unique(force)
-    assert int(diag['clamped_count']) >= ticks.size
+    frames = {w[5] for w in graph.wrenches if stamps[0] + 5_000_000 <= w[0] <= stamps[-1]}
+    assert frames == {'lab_frame'}
+    assert late[-1].phase_name == graph.phases[-1].phase_name   # the current one, latched
+    during = [diag_values(d) for d in diags
+              if stamps[0] + 300_000_000 < d.header.stamp.sec * NS + d.header.stamp.nanosec
+              <= stamps[-1]]
+    assert during, 'no /diagnostics while the input flowed'
+    d = during[-1]
+    assert 500.0 < float(d['rate_achieved_hz']) < 1100.0, d['rate_achieved_hz']
+    assert 0.0 < float(d['period_p50_s']) < 0.002 and float(d['period_jitter_std_s']) >= 0.0
+    assert float(d['input_age_s']) < 0.1 and d['input_state'] == 'fresh'
+    assert d['phase'] == 'DEFORMATION' and float(d['force_n']) == 50.0
+    assert int(d['clamped_count']) > 0
+    assert int(diag_values(diags[-1])['clamped_count']) >= ticks.size
 
 
 def test_non_finite_model_force_gives_zero_and_throttled_fault_events():

@@ -398,3 +398,37 @@ def test_params_file_from_a_real_fit_loads_and_is_used(tmp_path):
     assert ticks.size > 100
     expected = a1 * depth + a2 * depth ** 2 + a3 * depth ** 3
     assert np.median(force) == pytest.approx(expected, rel=1e-9)
+
+
+def test_every_parameter_has_a_descriptor_with_unit_and_range(graph):
+    """Over the parameter services: descriptions with units, the ranges, read-only flags."""
+    from tissue_force_ros.model.effects import EFFECT_NAMES, SPECS
+    from tissue_force_ros.nodes import force_node as fn
+
+    client = _param_client(graph.drv, graph.fqn)
+    names = [n for n in _result(client.list_parameters()).result.names
+             if not n.startswith('qos_overrides.')]
+    described = {d.name: d for d in _result(client.describe_parameters(names)).descriptors}
+    assert set(described) == set(names)
+    for name, (_, text, bounds, read_only) in fn.NODE_PARAMETERS.items():
+        d = described[name]
+        assert d.description == text and d.read_only == read_only, name
+        if bounds is not None:
+            r = d.floating_point_range[0]
+            assert (r.from_value, r.to_value) == bounds, name
+    for fname, (text, unit, bounds) in fn.THREE_PHASE_DOC.items():
+        d = described[f'three_phase.{fname}']
+        assert text in d.description and unit in d.description, fname
+        if bounds is not None:
+            r = d.floating_point_range[0]
+            assert (r.from_value, r.to_value) == bounds, fname
+    for effect in EFFECT_NAMES:
+        assert f'effects.{effect}.enabled' in described
+        for p in SPECS[effect].params:
+            d = described[f'effects.{effect}.{p.name}']
+            assert p.unit in d.description, (effect, p.name)
+            r = d.floating_point_range[0]
+            assert (r.from_value, r.to_value) == (p.lower, p.upper), (effect, p.name)
+    undocumented = [n for n, d in described.items() if not d.description and n not in
+                    ('use_sim_time', 'start_type_description_service')]
+    assert not undocumented, undocumented
