@@ -23,7 +23,9 @@ two subjects run in turn as subprocesses:
   the newest pose's depth (the least a model node does), with the same period bookkeeping and
   /diagnostics as the force node;
 - ``force_node``: ``python -m tissue_force_ros.nodes.force_node --executor E``, three-phase
-  model, zero-order hold (``max_extrapolation: 0``) and a linear force ``F = a1 x``.
+  model, zero-order hold (``max_extrapolation: 0``) and a linear force ``F = a1 x``. The node
+  reads its pose raw and publishes its wrench pre-serialized (docs/force_node.md, *Cost of the
+  hot path*); the bare timer uses rclpy's messages, as a plain rclpy node does.
 
 This process publishes /tool/pose at 1 kHz (depth ``x = x0 + v0 (t - t0)``) and receives the
 wrench and /diagnostics. Figures, over a measurement window after a warm-up:
@@ -35,9 +37,10 @@ wrench and /diagnostics. Figures, over a measurement window after a warm-up:
   (decoded from the force: ``stamp = t0 + (F/a1 - x0)/v0``): pose transport + wait for the next
   tick + wrench transport;
 - CPU: the subject process's user+system time over the window (``/proc/<pid>/stat``), % of one
-  core.
+  core;
+- ``load_1min``: the host's 1-minute load average after each window (the figures depend on it).
 
-Targets (issue 6): at 1 kHz the force node keeps >= 0.99 x the bare timer's rate with a p99
+Targets (issue 4): at 1 kHz the force node keeps >= 0.99 x the bare timer's rate with a p99
 period within 0.1 ms of the bare timer's; its maximum rate is >= 80 % of the bare timer's. The
 default executor of ``force_node``'s ``main()`` is chosen from these figures.
 
@@ -266,6 +269,7 @@ class Harness:
             self.recording = False
             cpu = (cpu_seconds(proc.pid) - cpu0) / (time.monotonic() - wall0)
             rows, diags = list(self.rows), list(self.diags)
+            load = os.getloadavg()[0]
         finally:
             proc.send_signal(2)
             try:
@@ -273,7 +277,9 @@ class Harness:
             except subprocess.TimeoutExpired:
                 proc.kill()
                 proc.wait()
-        return summarize(rows, diags, cpu)
+        fig = summarize(rows, diags, cpu)
+        fig['load_1min'] = load       # the host's 1-minute load average after the window
+        return fig
 
 
 def parse_wrench(data):
