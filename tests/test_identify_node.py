@@ -293,6 +293,28 @@ def test_fit_failure_is_reported(bag, tmp_path, graph_factory, params, expect):
     assert not (tmp_path / 'p.yaml').exists()
 
 
+def test_bootstrap_parameter(bag, tmp_path, graph_factory, capsys):
+    """``bootstrap: N``: intervals in the file and the result, the same file as the CLI's."""
+    out = tmp_path / 'boot.yaml'
+    g = graph_factory(bags=[str(bag)], out=str(out), bootstrap=4, bootstrap_seed=3)
+    response, _ = g.call('fit')
+    assert response.success, response.message
+    (doc,) = g.wait_results(1)
+    assert doc['bootstrap']['resamples'] == 4 and doc['bootstrap']['seed'] == 3
+    assert doc['bootstrap']['lower']['K1'] <= doc['bootstrap']['upper']['K1']
+    assert 'Bootstrap over trials' in doc['report']
+    _, _, _, extra = load_params(str(out))
+    assert extra['bootstrap']['resamples'] == 4
+    assert extra['bootstrap']['lower']['fs_coeffs_0'] <= extra['bootstrap']['upper']['fs_coeffs_0']
+    cli_out = tmp_path / 'cli_boot.yaml'
+    assert cli(['identify', str(bag), '--out', str(cli_out), '--bootstrap', '4',
+                '--bootstrap-seed', '3']) == 0
+    capsys.readouterr()
+    assert _content(out) == _content(cli_out)
+    (bad,) = g.node.set_parameters([Parameter('bootstrap', value=-1)])
+    assert not bad.successful and '>= 0' in bad.reason
+
+
 def test_fit_on_start(bag, tmp_path, graph_factory):
     out = tmp_path / 'start.yaml'
     g = graph_factory(bags=[str(bag)], out=str(out), fit_on_start=True)

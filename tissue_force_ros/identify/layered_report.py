@@ -200,14 +200,15 @@ def identify_cli(args):
     import sys
 
     from .layered_fit import fit_layered
+    from .progress import Progress
     from ..bag.trials import load_trials
     from ..model.paramfile import write_params
 
     topics = {'pose': args.pose_topic, 'twist': args.twist_topic, 'wrench': args.wrench_topic}
     trials = load_trials(args.bags, topics=topics)
     print(f'{len(trials)} insertion(s) in {len(args.bags)} bag(s)', file=sys.stderr)
-    fit = fit_layered(trials, prior=args.prior,
-                      progress=lambda s: print(f'  fitting: {s} ...', file=sys.stderr))
+    with Progress('identify', quiet=getattr(args, 'quiet', False)) as bar:
+        fit = fit_layered(trials, prior=args.prior, progress=bar.stage)
     print(fit_report(fit))
     write_params(args.out, 'layered', fit.params, fit.effects, extra=fit_extra(fit),
                  header='written by tissue-force identify --model layered from: '

@@ -72,8 +72,12 @@ def _flat_values(p):
     return p.fs_coeffs + [p.K1, p.tau_s] + p.xf_coeffs + p.ff_coeffs + p.cut_slope_coeffs
 
 
-def write_report(folder, fit, trials, title='three-phase identification'):
-    """Write plots per trial and index.html into ``folder``; return the HTML path."""
+def write_report(folder, fit, trials, title='three-phase identification', text=None):
+    """
+    Write plots per trial and index.html into ``folder``; return the HTML path.
+
+    ``text`` replaces the page's text (default :func:`fit_report`), e.g. to add the bootstrap.
+    """
     import matplotlib
     matplotlib.use('Agg')
     import matplotlib.pyplot as plt
@@ -102,7 +106,7 @@ def write_report(folder, fit, trials, title='three-phase identification'):
         fig.savefig(os.path.join(folder, name), dpi=100)
         plt.close(fig)
         images.append(name)
-    return write_index(folder, title, fit_report(fit), images)
+    return write_index(folder, title, fit_report(fit) if text is None else text, images)
 
 
 def write_index(folder, title, text, images):

@@ -24,6 +24,10 @@ Parameters (names in the module constants below):
 - ``prior`` (string): parameter file or preset for starting values and unidentifiable
   coefficients, as ``tissue-force identify --prior``; empty: none.
 - ``fit_on_start`` (bool): run ``~/fit`` once when the node starts.
+- ``bootstrap`` (int, default 0): refit this many resamples of the insertions after the fit
+  (``tissue-force identify --bootstrap N``, three-phase only); the percentile intervals go into
+  the parameter file (``bootstrap.lower.*``, ``bootstrap.upper.*``) and the result.
+- ``bootstrap_seed`` (int, default 0): seed of the resampling.
 
 Services and topics (names, types and QoS from ``interfaces/topics.yaml``, node
 ``identify_node``):
@@ -69,6 +73,8 @@ MODEL = 'model'
 OUT = 'out'
 PRIOR = 'prior'
 FIT_ON_START = 'fit_on_start'
+BOOTSTRAP = 'bootstrap'
+BOOTSTRAP_SEED = 'bootstrap_seed'
 
 #: models the ``model`` parameter accepts
 MODELS = ('three_phase', 'layered')
@@ -95,7 +101,8 @@ def _finite(value):
     return value
 
 
-def run_fit(bags, model='three_phase', out='PARAMS.yaml', prior=None, progress=None):
+def run_fit(bags, model='three_phase', out='PARAMS.yaml', prior=None, progress=None,
+            bootstrap=0, bootstrap_seed=0):
     """
     Fit ``bags`` and write the parameter file, as ``tissue-force identify`` does.
 
@@ -104,6 +111,8 @@ def run_fit(bags, model='three_phase', out='PARAMS.yaml', prior=None, progress=N
     :param out: parameter file to write (replaced atomically)
     :param prior: parameter file or preset name, or None
     :param progress: callable(stage: str), or None
+    :param bootstrap: number of bootstrap resamples of the insertions (0: none)
+    :param bootstrap_seed: seed of the resampling
     :return: the result document (dict, JSON-able) of schema :data:`RESULT_SCHEMA`
     :raises ValueError: when the bags cannot be read or fitted (the message says why)
     """
@@ -124,12 +133,26 @@ def run_fit(bags, model='three_phase', out='PARAMS.yaml', prior=None, progress=N
         if name != 'three_phase':
             raise ValueError(f'prior {prior} is a {name} set, not three_phase')
     fit = fit_three_phase(trials, prior=prior_params, progress=progress)
+    extra = fit_extra(fit)
+    report = fit_report(fit)
+    boot_doc = None
+    if bootstrap:
+        from tissue_force_ros.identify.bootstrap import (bootstrap_extra, bootstrap_report,
+                                                         bootstrap_three_phase)
+        if progress is not None:
+            progress(f'bootstrap ({int(bootstrap)} resamples)')
+        boot = bootstrap_three_phase(trials, fit, n=int(bootstrap), seed=int(bootstrap_seed))
+        extra.update(bootstrap_extra(boot))
+        report += '\n' + bootstrap_report(boot)
+        boot_doc = {'resamples': boot.n_ok, 'failed': boot.n_failed, 'level': boot.level,
+                    'seed': boot.seed, 'lower': boot.lower, 'upper': boot.upper,
+                    'elapsed_s': boot.elapsed_s}
     out = os.path.abspath(out)
     folder = os.path.dirname(out)
     if folder:
         os.makedirs(folder, exist_ok=True)
     tmp = f'{out}.tmp{os.getpid()}'
-    write_params(tmp, 'three_phase', fit.params, fit.effects, extra=fit_extra(fit),
+    write_params(tmp, 'three_phase', fit.params, fit.effects, extra=extra,
                  header='written by identify_node (as tissue-force identify) from: ' +
                         ' '.join(map(str, bags)))
     os.replace(tmp, out)
@@ -163,7 +186,8 @@ def run_fit(bags, model='three_phase', out='PARAMS.yaml', prior=None, progress=N
         'held': {str(k): str(v) for k, v in fit.held.items()},
         'trials': trial_rows,
         'elapsed_s': time.monotonic() - t_start,
-        'report': fit_report(fit),
+        'bootstrap': boot_doc,
+        'report': report,
     })
 
 
@@ -206,6 +230,10 @@ class IdentifyNode(Node):
             description='parameter file or preset for starting values (empty: none)'))
         self.declare_parameter(FIT_ON_START, False, ParameterDescriptor(
             description='run ~/fit once at start-up', read_only=True))
+        self.declare_parameter(BOOTSTRAP, 0, ParameterDescriptor(
+            description='bootstrap resamples of the insertions after a fit (0: none)'))
+        self.declare_parameter(BOOTSTRAP_SEED, 0, ParameterDescriptor(
+            description='seed of the bootstrap resampling'))
         self._config = {}
         self._cache_parameters()
         self.add_on_set_parameters_callback(self.validate_parameters_callback)
@@ -241,6 +269,8 @@ class IdentifyNode(Node):
             OUT: self.get_parameter(OUT).value,
             PRIOR: self.get_parameter(PRIOR).value,
             FIT_ON_START: bool(self.get_parameter(FIT_ON_START).value),
+            BOOTSTRAP: int(self.get_parameter(BOOTSTRAP).value),
+            BOOTSTRAP_SEED: int(self.get_parameter(BOOTSTRAP_SEED).value),
         }
 
     def validate_parameters_callback(self, params):
@@ -251,6 +281,8 @@ class IdentifyNode(Node):
                                            reason=f'model must be one of {", ".join(MODELS)}')
             if p.name == OUT and not str(p.value or '').strip():
                 return SetParametersResult(successful=False, reason='out must be a path')
+            if p.name == BOOTSTRAP and int(p.value) < 0:
+                return SetParametersResult(successful=False, reason='bootstrap must be >= 0')
         return SetParametersResult(successful=True)
 
     def parameters_set_callback(self, params):
@@ -308,7 +340,9 @@ class IdentifyNode(Node):
         try:
             if kind == 'fit':
                 doc = run_fit(config[BAGS], config[MODEL], config[OUT], config[PRIOR] or None,
-                              progress=lambda s: self.get_logger().info(f'fitting: {s}'))
+                              progress=lambda s: self.get_logger().info(f'fitting: {s}'),
+                              bootstrap=config[BOOTSTRAP],
+                              bootstrap_seed=config[BOOTSTRAP_SEED])
                 return True, (f'fitted {len(doc["trials"])} insertion(s): NRMSD '
                               f'{doc["nrmsd"]:.3%}, wrote {doc["params_path"]}'), doc
             func, why = diagnose_function()
