@@ -98,8 +98,8 @@ def run(args):
                                          level=args.bootstrap_level, seed=args.bootstrap_seed,
                                          max_nfev=args.bootstrap_nfev,
                                          progress=bar.count('bootstrap resamples'))
-    text = fit_report(fit)
-    extra = fit_extra(fit)
+    text = fit_report(fit, trials)
+    extra = fit_extra(fit, trials)
     if boot is not None:
         from ..identify.bootstrap import bootstrap_extra, bootstrap_report
         text += '\n' + bootstrap_report(boot)

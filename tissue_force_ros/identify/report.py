@@ -29,8 +29,30 @@ from .three_phase_fit import param_names
 from ..model import phases as ph
 
 
-def fit_report(fit):
-    """Return the text report of a :class:`ThreePhaseFit`."""
+def population_nrmsd(fit, trials):
+    """
+    Return the NRMSD of each trial with the fitted parameters alone (specimen scales 1).
+
+    This is what the force node, which runs one parameter set, reaches on these recordings;
+    the per-trial NRMSD of the fit uses each trial's own stiffness and fracture scales.
+    """
+    from ..model.three_phase import ThreePhaseModel
+    from .three_phase_fit import nrmsd
+    out = []
+    for tr in trials:
+        sim = ThreePhaseModel(fit.params, fit.trial_effects(tr.bag), check=False).simulate(
+            tr.t, tr.x, tr.v)
+        out.append(nrmsd(tr.f, sim.force))
+    return out
+
+
+def fit_report(fit, trials=None):
+    """
+    Return the text report of a :class:`ThreePhaseFit`.
+
+    With the fitted ``trials`` the table also gives each trial's NRMSD with the parameter file
+    alone (specimen scales 1, column ``file``): what the force node reaches.
+    """
     lines = ['[[Fit Statistics]]',
              f'    method     = staged + least_squares (trf, soft_l1), nfev = {fit.nfev}',
              f'    ndata      = {fit.ndata}, noise = {fit.noise_n:.4g} N (free space)',
@@ -56,15 +78,21 @@ def fit_report(fit):
         for (a, b), c in sorted(fit.correl.items(), key=lambda kv: -abs(kv[1]))[:12]:
             lines.append(f'    C({a}, {b}) = {c:+.3f}')
     lines.append('[[Trials]] NRMSD per phase (cf. paper 000 Tables 2 and 4)')
+    pop = population_nrmsd(fit, trials) if trials is not None else None
     lines.append(f'    {"bag":30s} {"#":>3s} {"v mm/s":>7s} {"x_f mm":>7s} {"s_k":>6s} '
-                 f'{"r_k":>6s} {"deform":>8s} {"cutting":>8s} {"overall":>8s}')
-    for tf in fit.trials:
+                 f'{"r_k":>6s} {"deform":>8s} {"cutting":>8s} {"overall":>8s}'
+                 + (f' {"file":>8s}' if pop is not None else ''))
+    for k, tf in enumerate(fit.trials):
         xf = tf.fracture.x * 1e3 if tf.fracture else float('nan')
         n = tf.nrmsd
         lines.append(f'    {os.path.basename(str(tf.bag))[:30]:30s} {tf.index:3d} '
                      f'{tf.speed * 1e3:7.3f} {xf:7.3f} {tf.stiffness_scale:6.3f} '
                      f'{tf.fracture_scale:6.3f} {n["deformation"]:8.2%} {n["cutting"]:8.2%} '
-                     f'{n["overall"]:8.2%}')
+                     f'{n["overall"]:8.2%}' + (f' {pop[k]:8.2%}' if pop is not None else ''))
+    if pop is not None:
+        lines.append('    s_k, r_k: stiffness and fracture-depth scale of the trial (specimen '
+                     'variability); file: NRMSD with the parameter file alone (scales 1), '
+                     'what the force node reaches on this recording')
     return '\n'.join(lines)
 
 
@@ -106,7 +134,8 @@ def write_report(folder, fit, trials, title='three-phase identification', text=N
         fig.savefig(os.path.join(folder, name), dpi=100)
         plt.close(fig)
         images.append(name)
-    return write_index(folder, title, fit_report(fit) if text is None else text, images)
+    return write_index(folder, title, fit_report(fit, trials) if text is None else text,
+                       images)
 
 
 def write_index(folder, title, text, images):
@@ -122,13 +151,21 @@ def write_index(folder, title, text, images):
     return path
 
 
-def fit_extra(fit):
-    """Return the extra keys of the parameter file: fit statistics and uncertainties."""
+def fit_extra(fit, trials=None):
+    """
+    Return the extra keys of the parameter file: fit statistics and uncertainties.
+
+    With the fitted ``trials``, ``fit.trial_nrmsd_file`` holds each trial's NRMSD with the file's
+    parameters alone (specimen scales 1: what the force node reaches, see :func:`fit_report`).
+    """
+    stats = {'nrmsd': float(fit.nrmsd), 'noise_n': float(fit.noise_n),
+             'ndata': int(fit.ndata), 'bic': float(fit.bic),
+             'trial_nrmsd': [float(t.nrmsd['overall']) for t in fit.trials],
+             'held': sorted(fit.held) or ['none']}
+    if trials is not None:
+        stats['trial_nrmsd_file'] = [float(v) for v in population_nrmsd(fit, trials)]
     return {
-        'fit': {'nrmsd': float(fit.nrmsd), 'noise_n': float(fit.noise_n),
-                'ndata': int(fit.ndata), 'bic': float(fit.bic),
-                'trial_nrmsd': [float(t.nrmsd['overall']) for t in fit.trials],
-                'held': sorted(fit.held) or ['none']},
+        'fit': stats,
         'stderr': {name.replace('[', '_').replace(']', ''): float(v)
                    for name, v in fit.stderr.items() if np.isfinite(v)},
     }

@@ -133,8 +133,8 @@ def run_fit(bags, model='three_phase', out='PARAMS.yaml', prior=None, progress=N
         if name != 'three_phase':
             raise ValueError(f'prior {prior} is a {name} set, not three_phase')
     fit = fit_three_phase(trials, prior=prior_params, progress=progress)
-    extra = fit_extra(fit)
-    report = fit_report(fit)
+    extra = fit_extra(fit, trials)
+    report = fit_report(fit, trials)
     boot_doc = None
     if bootstrap:
         from tissue_force_ros.identify.bootstrap import (bootstrap_extra, bootstrap_report,
