@@ -17,6 +17,10 @@ What every model shares: a streaming :class:`Stepper` and a batch :meth:`Model.s
 
 Both drive the model's one step kernel (``kernels.py``): the stepper calls it once per tick
 from Python, the batch runs it in a compiled loop. ``Simulation`` holds a batch result.
+
+User effects (``effects.register_effect``) are batch only: :meth:`Model.simulate` adds their
+terms to the measured force after the kernel; :class:`Stepper` refuses a model that enables
+one (ValueError), so streaming and batch never disagree.
 """
 
 from dataclasses import dataclass
@@ -25,7 +29,7 @@ import numpy as np
 
 from . import kernels as k
 from . import phases as ph
-from .effects import Effects
+from .effects import Effects, user_force
 
 
 @dataclass
@@ -36,7 +40,8 @@ class Simulation:
     Attributes
     ----------
     t : s, x : m, v : m/s (the inputs)
-    force : N, measured axial force (tissue force through the sensor effects)
+    force : N, measured axial force (tissue force through the sensor effects, plus the
+        terms of any user effects)
     tissue_force : N, axial force of the tissue on the tool before the sensor effects
     phase : int codes of ``phases.py``
     events : int bit masks of ``phases.EV_*``
@@ -63,9 +68,20 @@ class Stepper:
     ``step(x, v, dt)`` returns ``(force, phase, events)``: the axial force in N (measured, i.e.
     with any sensor effects), the phase code and the event bit mask of this step. Time
     advances by ``dt`` from 0 unless ``t`` (s since the start of the recording) is given.
+
+    :raises ValueError: if the model enables a user effect (``effects.register_effect``):
+        its Python term acts on whole trajectories, which a 1 kHz stepper cannot run while
+        keeping streaming equal to batch; use :meth:`Model.simulate` for such models
     """
 
     def __init__(self, model):
+        user = model.effects.user_names()
+        if user:
+            raise ValueError(f'user effect(s) {", ".join(user)} cannot stream: a registered '
+                             'Python term is applied by the batch simulate() only, the '
+                             'streaming stepper (and the force node) runs the compiled '
+                             'kernel with the nine built-in effects; remove it from the '
+                             'effects to stream')
         self._kernel = model._step_kernel
         self._p = model.kernel_params()
         self._on, self._ep = model.effects.arrays()
@@ -166,7 +182,16 @@ class Model:
         on, ep = self.effects.arrays()
         self._batch_kernel(st, hist, self.kernel_params(), on, ep, t, x, v, float(dt0),
                            f, ft, phase, ev)
-        return Simulation(t, x, v, f, ft, phase.astype(np.int8), ev.astype(np.int16))
+        return self._with_user_terms(Simulation(t, x, v, f, ft, phase.astype(np.int8),
+                                                ev.astype(np.int16)))
+
+    def _with_user_terms(self, sim):
+        """Add the enabled user effects' terms to ``sim.force`` (after the kernel); return sim."""
+        extra = user_force(self.effects, sim.t, sim.x, sim.v, sim.force, sim.tissue_force,
+                           sim.phase, sim.events)
+        if extra is not None:
+            sim.force = sim.force + extra
+        return sim
 
 
 def derive_velocity(t, x):

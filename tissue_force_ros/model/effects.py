@@ -34,10 +34,19 @@ Terms (``x``, ``v`` measured depth and speed; ``t`` s since the first sample of 
 - ``tool_compliance``: the model sees ``x - F/k_t`` (``F`` of the previous step).
 
 Order of the measurement chain: tissue force -> ``+ m a`` -> delay -> ``+ b0 + b1 t``.
+
+User effects (``docs/custom_effects.md``): :func:`register_effect` adds a term of your own,
+an :class:`EffectSpec` and a vectorised Python function ``term(ctx, **params)`` returning an
+additive measured force in N. Its spec joins :data:`SPECS`, :class:`Effects` enables it like
+the nine, and batch :meth:`~tissue_force_ros.model.base.Model.simulate` adds its output after
+the kernel's measurement chain. :data:`EFFECT_NAMES` stays the nine (the kernel slot order);
+:func:`effect_names` lists the nine and the registered ones. The streaming stepper refuses
+user effects (a Python term per 1 kHz tick cannot keep its contract).
 """
 
 from dataclasses import dataclass, field
 import math
+import re
 
 import numpy as np
 
@@ -157,6 +166,10 @@ N_EFFECT_PARAMS = _off
 del _off, _s
 
 
+# Where an effect may show: the residual regions of the diagnosis (diagnose/regions.py).
+EFFECT_PHASES = ('free', 'contact', 'deformation', 'fracture', 'cutting', 'hold', 'retract')
+
+
 def canonical_param(effect, key):
     """Return the canonical name of parameter ``key`` (or an alias) of ``effect``."""
     spec = _spec(effect)
@@ -171,7 +184,331 @@ def _spec(effect):
     try:
         return SPECS[effect]
     except KeyError:
-        raise ValueError(f'unknown effect {effect!r}; known: {", ".join(EFFECT_NAMES)}') from None
+        raise ValueError(f'unknown effect {effect!r}; known: '
+                         f'{", ".join(effect_names())}') from None
+
+
+# --- user effects -----------------------------------------------------------------------------
+@dataclass(frozen=True)
+class TermContext:
+    """
+    What a user effect term receives: one trajectory, arrays of one length, SI, read-only.
+
+    Attributes
+    ----------
+    t : s, sample times as given to ``simulate`` (from the recording's first sample)
+    x : m, measured depth along the insertion axis (before contact_offset/tissue_motion/
+        tool_compliance: those change what the tissue model sees, not the measured pose)
+    v : m/s, measured speed
+    a : m/s^2, backward difference of ``v`` (``(v[i] - v[i-1]) / (t[i] - t[i-1])``; 0 at the
+        first sample and where the time step is 0), as ``tool_inertia`` uses
+    force : N, measured model force before any user term (kernel and its measurement chain)
+    tissue_force : N, tissue force before the sensor effects
+    phase : int codes of ``phases.py`` (``phases.PHASE_NAMES``)
+    events : int bit masks of ``phases.EV_*``
+
+    """
+
+    t: np.ndarray
+    x: np.ndarray
+    v: np.ndarray
+    a: np.ndarray
+    force: np.ndarray
+    tissue_force: np.ndarray
+    phase: np.ndarray
+    events: np.ndarray
+
+
+def backward_acceleration(t, v):
+    """Return ``a`` of :class:`TermContext`: backward differences of ``v``, m/s^2."""
+    t = np.asarray(t, dtype=float)
+    v = np.asarray(v, dtype=float)
+    a = np.zeros_like(v)
+    if v.size > 1:
+        dt = np.diff(t)
+        ok = dt > 0
+        a[1:] = np.where(ok, np.diff(v) / np.where(ok, dt, 1.0), 0.0)
+    return a
+
+
+def _default_starts(spec):
+    def starts(trials, sims, sigma):
+        return [{p.name: p.default for p in spec.params}]
+    return starts
+
+
+@dataclass(frozen=True)
+class UserEffect:
+    """
+    A registered user effect: its spec, its term and what the diagnosis needs.
+
+    Attributes
+    ----------
+    spec : EffectSpec (also ``SPECS[name]``)
+    term : callable ``term(ctx, **params) -> array`` of N, ``ctx`` a :class:`TermContext`
+    starts : callable ``starts(trials, sims, sigma) -> [ {param: value}, ... ]``, starting
+        values for the diagnosis' joint fit (the default gives one start at the defaults)
+    separate : str, which experiment separates the effect from the base parameters it
+        resembles ('' when none is known)
+
+    """
+
+    spec: EffectSpec
+    term: object
+    starts: object
+    separate: str = ''
+
+    @property
+    def name(self):
+        """Return the effect's name."""
+        return self.spec.name
+
+    def evaluate(self, ctx, values):
+        """Return the term's force (N, float array of ``ctx.t``'s length) at ``values``."""
+        n = ctx.t.shape[0]
+        out = self.term(ctx, **{p.name: float(values[p.name]) for p in self.spec.params})
+        try:
+            out = np.broadcast_to(np.asarray(out, dtype=float), (n,))
+        except (ValueError, TypeError):
+            raise ValueError(f'user effect {self.name!r}: term returned shape '
+                             f'{np.shape(out)}, expected ({n},) (one force in N per '
+                             'sample)') from None
+        return out
+
+    def start_values(self, trials, sims, sigma):
+        """
+        Call :attr:`starts` and return its starts checked: canonical names, every parameter.
+
+        Missing parameters take their defaults; aliases are accepted.
+
+        :raises ValueError: on an unknown parameter, an empty list or a value out of bounds
+        """
+        raw = list(self.starts(trials, sims, sigma) or ())
+        if not raw:
+            raise ValueError(f'user effect {self.name!r}: starts() gave no starting values')
+        out = []
+        for d in raw:
+            vals = Effects().add(self.name, **dict(d))
+            problems = vals.validate()
+            if problems:
+                raise ValueError(f'user effect {self.name!r}: starts() gave {d!r}: '
+                                 + '; '.join(problems))
+            out.append(vals[self.name])
+        return out
+
+
+_USER = {}   # name -> UserEffect, in registration order
+_NAME_RE = re.compile(r'^[A-Za-z_][A-Za-z0-9_]*$')
+
+
+def _check_spec(spec):
+    """Return the problems of a user EffectSpec (empty when it can be registered)."""
+    problems = []
+    if not isinstance(spec, EffectSpec):
+        return [f'spec must be an EffectSpec, got {type(spec).__name__}']
+    if not isinstance(spec.name, str) or not _NAME_RE.match(spec.name):
+        problems.append(f'name {spec.name!r} must be an identifier (letters, digits, _)')
+    params = spec.params
+    if not isinstance(params, tuple) or not params:
+        return problems + ['params must be a non-empty tuple of ParamSpec']
+    seen = {}
+    for q in params:
+        if not isinstance(q, ParamSpec):
+            problems.append(f'parameter {q!r} is not a ParamSpec')
+            continue
+        if not isinstance(q.name, str) or not _NAME_RE.match(q.name):
+            problems.append(f'parameter name {q.name!r} must be an identifier')
+        for key in (q.name,) + tuple(q.aliases):
+            if key in seen:
+                problems.append(f'parameter name or alias {key!r} used twice '
+                                f'({seen[key]} and {q.name})')
+            seen[key] = q.name
+        bounds = (q.default, q.lower, q.upper)
+        if not all(isinstance(b, (int, float)) and math.isfinite(b) for b in bounds):
+            problems.append(f'{q.name}: default and bounds must be finite numbers, got '
+                            f'default {q.default!r} in [{q.lower!r}, {q.upper!r}]')
+        elif not q.lower < q.upper:
+            problems.append(f'{q.name}: lower bound {q.lower:.6g} must be < upper bound '
+                            f'{q.upper:.6g} {q.unit}')
+        elif not q.lower <= q.default <= q.upper:
+            problems.append(f'{q.name}: default {q.default:.6g} {q.unit} is outside '
+                            f'[{q.lower:.6g}, {q.upper:.6g}]')
+        if not q.unit:
+            problems.append(f'{q.name}: unit is empty (SI unit text, e.g. "N/m")')
+    if problems:
+        return problems
+    by_name = {q.name: q for q in params}
+    if not spec.neutral:
+        problems.append('neutral is empty: give the parameter values meaning "no effect" '
+                        '(the diagnosis tests that the fitted interval excludes them)')
+    for key, val in dict(spec.neutral).items():
+        if key not in by_name:
+            problems.append(f'neutral names {key!r}, not a parameter '
+                            f'({", ".join(by_name)})')
+        elif not (isinstance(val, (int, float)) and by_name[key].lower <= val
+                  <= by_name[key].upper):
+            q = by_name[key]
+            problems.append(f'neutral {key} = {val!r} is outside [{q.lower:.6g}, '
+                            f'{q.upper:.6g}] {q.unit}')
+    phases = tuple(spec.phases) if isinstance(spec.phases, (tuple, list)) else None
+    if not phases:
+        problems.append(f'phases must be a non-empty tuple of {", ".join(EFFECT_PHASES)}')
+    else:
+        bad = [p for p in phases if p not in EFFECT_PHASES]
+        if bad:
+            problems.append(f'unknown phase(s) {", ".join(map(repr, bad))}; known: '
+                            f'{", ".join(EFFECT_PHASES)}')
+    if not isinstance(spec.sentence, str) or not spec.sentence.strip():
+        problems.append('sentence is empty (one plain sentence, formatted with the parameters)')
+    else:
+        try:
+            spec.sentence.format(**{q.name: q.default for q in params})
+        except (KeyError, IndexError, ValueError) as exc:
+            problems.append(f'sentence does not format with the parameters: {exc!r}')
+    return problems
+
+
+def register_effect(spec, term, starts=None, separate='', replace=False):
+    """
+    Register a user effect term; return its :class:`UserEffect`.
+
+    :param spec: :class:`EffectSpec` with a new identifier as name, a non-empty tuple of
+        :class:`ParamSpec` (SI unit, finite bounds, default inside them), the phases where
+        it shows (:data:`EFFECT_PHASES`), ``measurement`` (True for a sensor-side term), a
+        sentence formatted with the parameters and ``neutral`` ({param: value} meaning "no
+        effect", at least one)
+    :param term: ``term(ctx, **params) -> array``: the additive measured force, N, one per
+        sample of ``ctx`` (a :class:`TermContext`), vectorised with numpy
+    :param starts: ``starts(trials, sims, sigma) -> list of {param: value}``, starting values
+        for the diagnosis (``trials`` with ``t, x, v, f``; ``sims`` the baseline Simulations;
+        ``sigma`` the noise level, N); default: one start at the spec defaults
+    :param separate: which experiment separates the effect from look-alike base parameters
+    :param replace: allow re-registering a user effect of the same name (a reloaded module)
+    :raises ValueError: on a name of the nine, an already registered name (unless
+        ``replace``), a malformed spec or a term/starts that is not callable
+    """
+    problems = _check_spec(spec)
+    if not problems:
+        if spec.name in EFFECT_NAMES:
+            problems.append(f'{spec.name!r} is one of the nine built-in effects of SPEC '
+                            'section 4; choose another name')
+        elif spec.name in _USER and not replace:
+            problems.append(f'a user effect {spec.name!r} is already registered '
+                            '(unregister_effect() it first, or pass replace=True)')
+    if not callable(term):
+        problems.append('term must be callable: term(ctx, **params) -> force array, N')
+    if starts is not None and not callable(starts):
+        problems.append('starts must be callable: starts(trials, sims, sigma) -> [dict]')
+    if not isinstance(separate, str):
+        problems.append('separate must be a str')
+    if problems:
+        name = getattr(spec, 'name', spec)
+        raise ValueError(f'cannot register effect {name!r}: ' + '; '.join(problems))
+    spec = EffectSpec(spec.name, tuple(spec.params), tuple(spec.phases), bool(spec.measurement),
+                      spec.sentence, dict(spec.neutral))
+    user = UserEffect(spec, term, starts if starts is not None else _default_starts(spec),
+                      separate)
+    _USER.pop(spec.name, None)
+    _USER[spec.name] = user
+    SPECS[spec.name] = spec
+    return user
+
+
+def unregister_effect(name):
+    """Remove user effect ``name``; return True if it was registered (the nine stay)."""
+    if name in EFFECT_NAMES:
+        raise ValueError(f'{name!r} is a built-in effect and cannot be unregistered')
+    SPECS.pop(name, None)
+    return _USER.pop(name, None) is not None
+
+
+def user_effect(name):
+    """Return the registered :class:`UserEffect` ``name``, or None (also for the nine)."""
+    return _USER.get(name)
+
+
+def user_effects():
+    """Return the registered user effects, in registration order."""
+    return tuple(_USER.values())
+
+
+def effect_names():
+    """Return the nine built-in effect names, then the registered user effects' names."""
+    return EFFECT_NAMES + tuple(_USER)
+
+
+def load_effects_module(module):
+    """
+    Import ``module`` (dotted name, or a path to a ``.py`` file) so it registers its effects.
+
+    The diagnose CLI's ``--effects-module MODULE`` calls this. A module already imported is
+    not run again (its effects stay registered).
+
+    :return: the names of the user effects registered by this import, in order
+    :raises ValueError: if the module cannot be found
+    """
+    import importlib
+    import importlib.util
+    import os
+    import sys
+    before = set(_USER)
+    text = str(module)
+    if text.endswith('.py') or os.sep in text:
+        path = os.path.abspath(text)
+        if not os.path.isfile(path):
+            raise ValueError(f'effects module {text!r}: no such file')
+        mod_name = 'tissue_force_user_effects_' + re.sub(r'\W', '_', os.path.splitext(
+            os.path.basename(path))[0])
+        if mod_name not in sys.modules:
+            spec = importlib.util.spec_from_file_location(mod_name, path)
+            mod = importlib.util.module_from_spec(spec)
+            sys.modules[mod_name] = mod
+            try:
+                spec.loader.exec_module(mod)
+            except BaseException:
+                sys.modules.pop(mod_name, None)
+                raise
+    else:
+        try:
+            importlib.import_module(text)
+        except ModuleNotFoundError as exc:
+            if exc.name and text.startswith(exc.name):
+                raise ValueError(f'effects module {text!r} not found on the Python path '
+                                 '(give a dotted module name or a path to a .py file)') from None
+            raise
+    return tuple(n for n in _USER if n not in before)
+
+
+def user_force(effects, t, x, v, force, tissue_force, phase, events):
+    """
+    Return the summed force of the enabled user effects (N array), or None when there are none.
+
+    Every term sees the same context (``force`` before any user term), so their sum does not
+    depend on their order.
+
+    :raises ValueError: if ``effects`` enables a user effect that is no longer registered
+    """
+    names = effects.user_names()
+    if not names:
+        return None
+    ctx = _context(t, x, v, force, tissue_force, phase, events)
+    total = np.zeros(ctx.t.shape[0])
+    for name in names:
+        total = total + _USER[name].evaluate(ctx, effects[name])
+    return total
+
+
+def _readonly(a, dtype=float):
+    a = np.array(a, dtype=dtype)
+    a.flags.writeable = False
+    return a
+
+
+def _context(t, x, v, force, tissue_force, phase, events):
+    return TermContext(_readonly(t), _readonly(x), _readonly(v),
+                       _readonly(backward_acceleration(t, v)), _readonly(force),
+                       _readonly(tissue_force), _readonly(phase, np.int64),
+                       _readonly(events, np.int64))
 
 
 class Effects:
@@ -179,8 +516,8 @@ class Effects:
     A set of enabled effects with their parameter values (SI).
 
     ``Effects({'shaft_friction': {'c_f': 1500.0}})`` enables friction with ``c_f`` given and
-    the other parameters at their defaults. Iterating yields the enabled effect names in
-    canonical order.
+    the other parameters at their defaults. Iterating yields the enabled effect names: the nine
+    in canonical order, then registered user effects in registration order.
     """
 
     def __init__(self, mapping=None):
@@ -205,10 +542,26 @@ class Effects:
 
     def copy(self):
         """Return an independent copy."""
-        return Effects({k: dict(v) for k, v in self._values.items()})
+        out = Effects()
+        out._values = {k: dict(v) for k, v in self._values.items()}
+        return out
 
     def __iter__(self):
-        return iter([n for n in EFFECT_NAMES if n in self._values])
+        user = [n for n in _USER if n in self._values]
+        rest = [n for n in self._values if n not in SPECS]   # unregistered since added
+        return iter([n for n in EFFECT_NAMES if n in self._values] + user + rest)
+
+    def user_names(self):
+        """
+        Return the enabled user effects (not of the nine), in registration order.
+
+        :raises ValueError: if one was unregistered after it was enabled here
+        """
+        gone = [n for n in self._values if n not in SPECS]
+        if gone:
+            raise ValueError(f'effect(s) {", ".join(map(repr, gone))} enabled here are no '
+                             'longer registered (register_effect() them again)')
+        return [n for n in _USER if n in self._values]
 
     def __contains__(self, name):
         return name in self._values
@@ -230,6 +583,9 @@ class Effects:
         """Return a list of broken rules (empty when every value is within its bounds)."""
         problems = []
         for name in self:
+            if name not in SPECS:
+                problems.append(f'effect {name!r} is not registered any more')
+                continue
             for p in SPECS[name].params:
                 val = self._values[name][p.name]
                 if not math.isfinite(val):

@@ -495,6 +495,9 @@ class LayeredModel(Model):
         """
         Run :meth:`simulate` and also return the force terms of every sample.
 
+        ``sim.force`` includes the terms of enabled user effects (as :meth:`simulate`); the
+        returned ``terms`` are the kernel's tissue terms only.
+
         :return: ``(Simulation, terms)``; ``terms`` maps ``front`` (stiffness + cutting, N),
             ``stiffness`` (N), ``cohesive`` (N), ``wedge`` (N), ``friction`` (N), ``normal``
             (cavity normal force, N), ``fascia`` (interface band at the tip, -1 none),
@@ -512,7 +515,8 @@ class LayeredModel(Model):
         on, ep = self.effects.arrays()
         lk.ly_batch_terms(st, hist, self.kernel_params(), on, ep, t, x, v, float(dt0), f, ft,
                           phase, ev, terms, evl)
-        sim = Simulation(t, x, v, f, ft, phase.astype(np.int8), ev.astype(np.int16))
+        sim = self._with_user_terms(Simulation(t, x, v, f, ft, phase.astype(np.int8),
+                                               ev.astype(np.int16)))
         cols = {'fascia': lk.S_L_FASCIA, 'front': lk.S_L_FRONT, 'cohesive': lk.S_L_COH,
                 'wedge': lk.S_L_WEDGE, 'friction': lk.S_L_FRIC, 'normal': lk.S_L_NORMAL,
                 'stiffness': lk.S_L_STIFF}

@@ -27,6 +27,9 @@ first ``v > 0, x >= X_f(v) = h0 + h1 v + h2 v^2`` (eq. 27) with
 (eq. 28). Cutting: each advance ``dx`` of the front at ``v > 0`` adds ``a(v) dx`` to the front
 force, ``a(v) = sum_k c_k v^k`` (eq. 30), floored at ``f_floor``; behind the front the force
 unloads linearly over ``delta_back``; ``x <= 0`` after fracture is the exit.
+
+Registered user effects (``effects.register_effect``, ``docs/custom_effects.md``) are added to
+the measured force by the batch :meth:`simulate` only; the stepper refuses them.
 """
 
 from dataclasses import dataclass, field, fields
