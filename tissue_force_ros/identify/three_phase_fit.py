@@ -413,8 +413,22 @@ def _cutting_stage(trials, fracs, scales, p, deg_g, deg_a=4):
 
 
 def fracture_scale_at(params, trial, j):
-    """Return the fracture scale that makes the model fracture exactly at sample ``j``."""
-    return trial.x[j] / params.x_fracture(trial.v[j]) * (1.0 - 1e-12)
+    """
+    Return the fracture scale that makes the model fracture exactly at sample ``j``.
+
+    The threshold sits halfway between samples ``j - 1`` and ``j`` (in depth over X_f(v)),
+    so that a small shift of the depth the model sees (a contact offset, tissue motion, tool
+    compliance, a finite-difference step) does not move the fracture by one sample; the
+    simulated force is the same for any threshold in that interval.
+    """
+    hi = trial.x[j] / params.x_fracture(trial.v[j])
+    if j > 0 and trial.v[j - 1] > 0:
+        xf_prev = params.x_fracture(trial.v[j - 1])
+        if xf_prev > 0:
+            lo = trial.x[j - 1] / xf_prev
+            if lo < hi:
+                return 0.5 * (lo + hi)
+    return hi * (1.0 - 1e-12)
 
 
 def polish_fracture_scales(trials, params, s, r, effects_of, sigma, reach=8, fracs=None,
