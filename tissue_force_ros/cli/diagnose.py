@@ -45,6 +45,10 @@ def add_arguments(parser):
                         help='resampled clean sets per finding used to calibrate confidence')
     parser.add_argument('--no-heldout', action='store_true',
                         help='skip the leave-one-insertion-out proof (faster, less sure)')
+    parser.add_argument('--effects-module', action='append', default=[], metavar='MODULE',
+                        help='import MODULE (dotted name or .py path) first: the effects it '
+                             'registers join the candidates (docs/custom_effects.md); '
+                             'may be repeated')
     parser.add_argument('--quiet', action='store_true', help='no progress lines')
 
 
@@ -56,6 +60,10 @@ def run(args):
 
     from ..diagnose import run_diagnosis
     from ..diagnose.summary import summary_text
+    from ..model.effects import load_effects_module
+
+    for module in args.effects_module:
+        load_effects_module(module)
 
     t0 = time.time()
 

@@ -27,16 +27,54 @@ import math
 import numpy as np
 
 from ..model import phases as ph
-from ..model.effects import EFFECT_NAMES, SPECS
+from ..model.effects import EFFECT_NAMES, effect_names, SPECS, user_effect
 
-# (effect, parameter) pairs with one value per recording
-PER_RECORDING = tuple((s.name, q.name) for s in SPECS.values() for q in s.params
-                      if q.per_recording)
 
-# parameters that carry the size of an effect: "no effect" is the neutral value
-STRENGTH = {name: tuple(spec.neutral) or (spec.params[0].name,)
-            for name, spec in SPECS.items()}
-STRENGTH['tool_compliance'] = ('k_t',)
+def per_recording():
+    """Return the (effect, parameter) pairs with one value per recording (user effects too)."""
+    return tuple((n, q.name) for n in effect_names() for q in SPECS[n].params
+                 if q.per_recording)
+
+
+def strength_params(name):
+    """Return the parameters that carry the size of effect ``name`` (neutral = no effect)."""
+    if name == 'tool_compliance':
+        return ('k_t',)        # no effect is k_t -> infinity, not a neutral value
+    spec = SPECS[name]
+    return tuple(spec.neutral) or (spec.params[0].name,)
+
+
+def separate_text(name):
+    """Return what experiment separates effect ``name`` from the base parameters."""
+    if name in SEPARATE:
+        return SEPARATE[name]
+    user = user_effect(name)
+    return (user.separate if user is not None and user.separate else
+            'an experiment that excites the effect apart from the base model would')
+
+
+# what experiment separates an effect from the base parameters it resembles (issue 6 item 7)
+SEPARATE = {
+    'shaft_friction': 'holds and retractions after fracture separate shaft friction from the '
+                      'cutting slope a(v); insert-only recordings cannot',
+    'slow_relaxation': 'holds of several seconds (longer than tau2) at more than one depth '
+                       'separate a slow branch from K1, tau_s and the specimen scales',
+    'secondary_fracture': 'insertions deeper than the suspected structure at several speeds '
+                          'show whether the extra peak stays at one depth',
+    'sensor_bias_drift': 'a few seconds out of contact before and after each insertion pin '
+                         'the offset and its drift',
+    'sensor_delay': 'fast steps (contact, fracture, speed changes) recorded at a high sample '
+                    'rate separate a delay from the viscous time constant tau_s',
+    'tool_inertia': 'strong accelerations out of contact (a back-and-forth move in free '
+                    'space) measure the tool mass alone',
+    'contact_offset': 'a known entry point (setup record) or a slow approach through the '
+                      'surface separates a surface offset from the stiffness polynomial',
+    'tissue_motion': 'recordings longer than several periods of the motion, and holds, '
+                     'separate tissue motion from specimen variability',
+    'tool_compliance': 'holds at high force (the tip creeps forward as the force relaxes) and '
+                       'an independent tip measurement separate tool compliance from tissue '
+                       'stiffness',
+}
 
 
 def _ls(y, x):
@@ -63,6 +101,117 @@ def _dfdx(tr, sim):
 def _clip(name, key, value):
     q = next(q for q in SPECS[name].params if q.name == key)
     return float(min(max(value, q.lower), q.upper))
+
+
+def _secondary_starts(trials, sims, sigma, bin_m=2.5e-4, window_s=0.15):
+    """
+    Starts for a second fracture: where the cutting residual, binned over depth, peaks.
+
+    A deeper structure sits at one depth in every insertion, so the residual is pooled over
+    trials by depth (median per bin, robust to one trial's mistimed fracture) and the bump's
+    far edge gives ``x2``; the samples within ``window_s`` of the model's fracture are left out.
+    """
+    xs, rs = [], []
+    for tr, sim in zip(trials, sims):
+        m = (sim.phase == ph.CUTTING) & (tr.v > 0)
+        for i in sim.event_indices(ph.EV_FRACTURE):
+            m &= np.abs(tr.t - tr.t[i]) > window_s
+        xs.append(tr.x[m])
+        rs.append((tr.f - sim.force)[m])
+    x, r = np.concatenate(xs), np.concatenate(rs)
+    out = []
+    if x.size >= 20:
+        edges = np.arange(x.min(), x.max() + bin_m, bin_m)
+        idx = np.digitize(x, edges) - 1
+        med = np.array([np.median(r[idx == k]) if np.sum(idx == k) >= 3 else 0.0
+                        for k in range(edges.size)])
+        k = int(np.argmax(med))
+        if med[k] > 0:
+            half = med > 0.5 * med[k]
+            lo = k
+            while lo > 0 and half[lo - 1]:
+                lo -= 1
+            hi = k
+            while hi + 1 < half.size and half[hi + 1]:
+                hi += 1
+            x2 = edges[min(hi + 1, edges.size - 1)]
+            w = max((hi + 1 - lo) * bin_m, 5e-4)
+            out.append({'dF': _clip('secondary_fracture', 'dF', max(med[k], sigma)),
+                        'w': _clip('secondary_fracture', 'w', w),
+                        'x2': _clip('secondary_fracture', 'x2', x2)})
+    for tr, sim in zip(trials, sims):   # and the largest single bump
+        m = (sim.phase == ph.CUTTING) & (tr.v > 0)
+        if m.sum() < 5:
+            continue
+        rr = (tr.f - sim.force)[m]
+        i = int(np.argmax(rr))
+        out.append({'dF': _clip('secondary_fracture', 'dF', max(rr[i], sigma)), 'w': 1e-3,
+                    'x2': _clip('secondary_fracture', 'x2', tr.x[m][i])})
+        break
+    return out[:2] or [{'dF': 10 * sigma, 'w': 1e-3, 'x2': 0.02}]
+
+
+def _motion_starts(trials, sims, sigma, n_freq=2):
+    """
+    Starts for tissue motion: frequency from the residual spectrum, amplitude and phase linear.
+
+    The model sees ``x - A sin(2 pi f t + phi)``, so ``r ~ -dF/dx (A cos(phi) sin(2 pi f t) +
+    A sin(phi) cos(2 pi f t))``: for a trial frequency the amplitude and each recording's
+    phase follow by linear least squares; the frequency is scanned around the spectral peaks
+    for the best linear fit. Per-recording phases go in ``'_per_bag'``.
+    """
+    ys, ts, gs, bs = [], [], [], []
+    for tr, sim in zip(trials, sims):
+        m = (sim.phase != ph.FREE) & (sim.phase != ph.EXITED)
+        ys.append((tr.f - sim.force)[m])
+        ts.append(tr.t[m])
+        gs.append(_dfdx(tr, sim)[m])
+        bs.append(np.full(int(m.sum()), str(tr.bag), dtype=object))
+    y, t, g, b = (np.concatenate(a) for a in (ys, ts, gs, bs))
+    default = [{'A': 1e-4, 'f': 0.25, 'phi': 0.0}]
+    if y.size < 64:
+        return default
+    grid = np.linspace(t.min(), t.max(), 4096)
+    order = np.argsort(t)
+    yy = np.interp(grid, t[order], y[order])
+    spec = np.abs(np.fft.rfft((yy - yy.mean()) * np.hanning(yy.size)))
+    freq = np.fft.rfftfreq(yy.size, grid[1] - grid[0])
+    ok = (freq > 0.02) & (freq < 20)
+    peaks = [float(freq[k]) for k in np.argsort(np.where(ok, spec, 0))[::-1][:3]]
+    bags = sorted(set(b))
+    use = g != 0
+
+    def linear(f):
+        amps, phis, gain = [], {}, 0.0
+        for bag in bags:
+            m = use & (b == bag)
+            if m.sum() < 8:
+                phis[bag] = 0.0
+                continue
+            w = 2 * math.pi * f * t[m]
+            design = np.column_stack([-g[m] * np.sin(w), -g[m] * np.cos(w)])
+            coef, *_ = np.linalg.lstsq(design, y[m], rcond=None)
+            fit = design @ coef
+            gain += float(y[m] @ y[m] - (y[m] - fit) @ (y[m] - fit))
+            amps.append(math.hypot(*coef))
+            phis[bag] = math.atan2(coef[1], coef[0])
+        return gain, (float(np.median(amps)) if amps else 1e-4), phis
+
+    scored = []
+    for f0 in peaks:
+        for f in f0 * np.linspace(0.8, 1.2, 21):
+            if f > 0.01:
+                scored.append((linear(f), f))
+    scored.sort(key=lambda item: -item[0][0])
+    out = []
+    for (gain, amp, phis), f in scored:
+        if any(abs(f - o['f']) < 0.05 * f for o in out):
+            continue
+        out.append({'A': _clip('tissue_motion', 'A', amp), 'f': _clip('tissue_motion', 'f', f),
+                    'phi': 0.0, '_per_bag': {'phi': phis}})
+        if len(out) == n_freq:
+            break
+    return out or default
 
 
 def starts(name, trials, sims, sigma):
@@ -124,45 +273,13 @@ def starts(name, trials, sims, sigma):
             out.append({'K2': 2e3, 'tau2': tau})
         return out
     if name == 'secondary_fracture':
-        bumps = []
-        for tr, sim in zip(trials, sims):
-            m = (sim.phase == ph.CUTTING) & (tr.v > 0)
-            if m.sum() < 5:
-                continue
-            r = resid(tr, sim)[m]
-            i = int(np.argmax(r))
-            bumps.append((r[i], tr.x[m][i]))
-        bumps.sort(reverse=True)
-        out = []
-        for height, x2 in bumps[:2]:
-            out.append({'dF': _clip(name, 'dF', max(height, sigma)), 'w': 1e-3,
-                        'x2': _clip(name, 'x2', x2)})
-        return out or [{'dF': 10 * sigma, 'w': 1e-3, 'x2': 0.02}]
+        return _secondary_starts(trials, sims, sigma)
     if name == 'tissue_motion':
-        ys, ts = [], []
-        for tr, sim in zip(trials, sims):
-            m = sim.phase != ph.FREE
-            ys.append(resid(tr, sim)[m])
-            ts.append(tr.t[m])
-        y, t = np.concatenate(ys), np.concatenate(ts)
-        if y.size < 64:
-            return [{'A': 1e-4, 'f': 0.25, 'phi': 0.0}]
-        grid = np.linspace(t.min(), t.max(), 4096)
-        order = np.argsort(t)
-        yy = np.interp(grid, t[order], y[order])
-        spec = np.abs(np.fft.rfft((yy - yy.mean()) * np.hanning(yy.size)))
-        freq = np.fft.rfftfreq(yy.size, grid[1] - grid[0])
-        ok = (freq > 0.02) & (freq < 20)
-        top = np.argsort(np.where(ok, spec, 0))[::-1][:2]
-        slope = []
-        for tr, sim in zip(trials, sims):
-            g = _dfdx(tr, sim)
-            slope.append(np.abs(g[sim.phase == ph.DEFORMATION]))
-        g = float(np.median(np.concatenate(slope))) if slope else 1e4
-        amp = float(np.std(y)) * math.sqrt(2) / max(g, 1.0)
-        return [{'A': _clip(name, 'A', amp), 'f': _clip(name, 'f', float(freq[k])), 'phi': 0.0}
-                for k in top]
+        return _motion_starts(trials, sims, sigma)
+    user = user_effect(name)
+    if user is not None:
+        return user.start_values(trials, sims, sigma)
     raise ValueError(f'no starting values for effect {name!r}')
 
 
-assert set(STRENGTH) == set(EFFECT_NAMES)
+assert set(SEPARATE) == set(EFFECT_NAMES)

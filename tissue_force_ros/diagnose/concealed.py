@@ -63,8 +63,10 @@ CASES = (
          ('sensor_bias_drift',), 'missing_physics'),
     Case('sensor_delay', {'sensor_delay': {'delay': 0.02}}, ('sensor_delay',),
          'missing_physics'),
-    Case('tool_inertia', {'tool_inertia': {'m': 1.0}}, ('tool_inertia',), 'missing_physics',
-         noise_n=0.2, motion={**MOTION, 'accel': 1.0}),
+    # a heavy instrument (2 kg beyond the sensor) on a stage accelerating at 0.25 m/s^2:
+    # 0.5 N pulses of 5-30 ms at every start and stop, sampled at 500 Hz
+    Case('tool_inertia', {'tool_inertia': {'m': 2.0}}, ('tool_inertia',), 'missing_physics',
+         noise_n=0.2, motion={**MOTION, 'accel': 0.25, 'rate_hz': 500}),
     Case('contact_offset', {'contact_offset': {'x0': 5e-4}}, ('contact_offset',),
          'missing_physics'),
     Case('tissue_motion', {'tissue_motion': {'A': 2e-4, 'f': 0.3}}, ('tissue_motion',),

@@ -39,8 +39,10 @@ import numpy as np
 from . import candidates as cand
 from .regions import label_samples, locate
 from ..identify.fracture import find_fracture
-from ..identify.three_phase_fit import fit_three_phase, nrmsd, refine
-from ..model.effects import EFFECT_NAMES, SPECS
+from ..identify.three_phase_fit import fit_three_phase, fracture_scale_at, nrmsd, refine
+from ..model import phases as ph
+from ..model.effects import effect_names, SPECS
+from ..model.three_phase import ThreePhaseModel
 
 SCHEMA = 'tissue_force.diagnosis/1'
 
@@ -57,6 +59,8 @@ class Candidate:
     interval_ok: bool
     z_strength: float
     params: dict = field(default_factory=dict)
+    explained: dict = field(default_factory=dict)   # located region -> fraction of excess removed
+    collinear: tuple = ()                            # (effect param, model param, correlation)
     heldout_before: float = float('nan')
     heldout_after: float = float('nan')
     confidence: float = 0.0
@@ -87,7 +91,7 @@ def _strength(fit, name):
     """Return the z-score of the effect size against "no effect" (largest over its params)."""
     spec = SPECS[name]
     best = 0.0
-    for key in cand.STRENGTH[name]:
+    for key in cand.strength_params(name):
         val = fit.effects[name][key]
         se = fit.stderr.get(f'{name}.{key}', float('nan'))
         if not math.isfinite(se) or se <= 0:
@@ -101,38 +105,167 @@ def _strength(fit, name):
     return best
 
 
+def _n_free(fit):
+    """Return the number of estimated coefficients of ``fit`` (model and effect ones)."""
+    return len(fit.free) + sum(1 for k in fit.stderr if k.split('.')[0] in SPECS)
+
+
+def criterion(fit):
+    """
+    Return the BIC of ``fit`` under the likelihood the fit maximises.
+
+    The joint fit minimises a soft-L1 loss of the residuals in units of the estimated noise
+    (robust to a fracture sample placed one sample off); with the noise fixed, twice that
+    cost is the -2 log-likelihood, so ``2 cost + k ln n`` is the matching BIC. Comparing a
+    robust fit by the Gaussian SSE instead ranks fits by a criterion they did not minimise.
+    """
+    return 2.0 * float(fit.cost) + _n_free(fit) * math.log(max(int(fit.ndata), 2))
+
+
+def _collinear(fit, name):
+    """Return (effect parameter, model parameter, correlation) of the strongest such pair."""
+    best = ()
+    for (a, b), c in fit.correl.items():
+        for mine, other in ((a, b), (b, a)):
+            if mine.startswith(name + '.') and other.split('.')[0] not in SPECS \
+                    and not other.startswith(('stiffness_scale', 'fracture_scale')):
+                if not best or abs(c) > abs(best[2]):
+                    best = (mine, other, float(c))
+    return best
+
+
 def _sse(trials, sims, masks):
     return sum(float(np.sum((tr.f[m] - s.force[m]) ** 2)) for tr, s, m in
                zip(trials, sims, masks))
 
 
+def _effects_of(trials, fit, effects, per_bag):
+    """Return k -> the effects of trial k, with the per-recording values of ``per_bag``."""
+    bags = list(getattr(fit, 'bags', []) or []) or sorted({str(tr.bag) for tr in trials})
+
+    def effects_of(k):
+        eff = effects.copy()
+        if per_bag and str(trials[k].bag) in bags:
+            b = bags.index(str(trials[k].bag))
+            for key, vals in per_bag.items():
+                n, q = key.split('.')
+                if n in eff:
+                    eff.add(n, **{q: vals[b]})
+        return eff
+    return effects_of
+
+
+def _robust_cost(params, effects, trial, sigma, f_scale=10.0):
+    """Return the soft-L1 cost of one trial, as the joint fit's least_squares computes it."""
+    z = (ThreePhaseModel(params, effects, check=False).simulate(
+        trial.t, trial.x, trial.v).force - trial.f) / sigma
+    return float(np.sum(f_scale ** 2 * (np.sqrt(1.0 + (z / f_scale) ** 2) - 1.0)))
+
+
+def place_fractures(trials, params, s, r, effects_of, sigma, reach=8):
+    """
+    Move each trial's fracture to the nearby sample that minimises the fit's own loss.
+
+    Like :func:`polish_fracture_scales` (the fracture sample is discrete, so a search places
+    it), but scored with the soft-L1 loss that least_squares minimises: an L1 score prefers
+    leaving a two-sample misplaced drop to shifting the small residuals of the whole cut.
+    """
+    r = np.array(r, dtype=float)
+    for k, tr in enumerate(trials):
+        eff = effects_of(k)
+        sim = ThreePhaseModel(params.scaled(s[k], r[k]), eff, check=False).simulate(
+            tr.t, tr.x, tr.v)
+        idx = sim.event_indices(ph.EV_FRACTURE)
+        if idx.size == 0:
+            continue
+        j0 = int(idx[0])
+        best = (_robust_cost(params.scaled(s[k], r[k]), eff, tr, sigma), r[k])
+        for j in range(max(1, j0 - reach), min(tr.x.size, j0 + reach + 1)):
+            if j == j0 or tr.v[j] <= 0 or tr.x[j] <= 0 or params.x_fracture(tr.v[j]) <= 0:
+                continue
+            rk = fracture_scale_at(params, tr, j)
+            cost = _robust_cost(params.scaled(s[k], rk), eff, tr, sigma)
+            if cost < best[0]:
+                best = (cost, rk)
+        r[k] = best[1]
+    return r
+
+
+def _warm_start(trials, fit, effects, sigma, extra_per_bag=None):
+    """
+    Return a warm start from ``fit`` with each fracture re-placed for ``effects``.
+
+    An effect that shifts the measured force in time or depth (delay, offset, compliance)
+    moves where the model's fracture drop lands; the fracture samples are discrete, so they
+    are placed again by the discrete search before the gradient steps start.
+    """
+    s = [tf.stiffness_scale for tf in fit.trials]
+    r = [tf.fracture_scale for tf in fit.trials]
+    per_bag = dict(fit.per_bag or {})
+    per_bag.update(extra_per_bag or {})
+    r = place_fractures(trials, fit.params, s, r, _effects_of(trials, fit, effects, per_bag),
+                        sigma)
+    return SimpleNamespace(trials=[SimpleNamespace(stiffness_scale=a, fracture_scale=b)
+                                   for a, b in zip(s, r)], per_bag=per_bag)
+
+
+def settle(trials, fit, fit_effects, per_bag, sigma, max_nfev, rounds=3):
+    """
+    Alternate the discrete fracture placement and gradient steps until neither gains.
+
+    The fracture samples are fixed inside least_squares and moved between its runs, so a
+    continuous parameter coupled to them (a delay shifting the drop) needs a few rounds.
+    """
+    for _ in range(rounds):
+        again = refine(trials, fit.params, fit.held, fit.effects, fit_effects=fit_effects,
+                       per_bag=per_bag, start=_warm_start(trials, fit, fit.effects, sigma),
+                       max_nfev=max(5, max_nfev // 3), sigma=sigma)
+        gained = again.cost < fit.cost * (1.0 - 1e-4)
+        if again.cost < fit.cost:
+            fit = again
+        if not gained:
+            break
+    return fit
+
+
 def _fit_candidate(trials, current, chosen, name, sigma, max_nfev, screen_nfev=6):
     """Fit effect ``name`` jointly: each start briefly, then the best one to convergence."""
     sims = current.predict(trials)
-    per_bag = [k for k in cand.PER_RECORDING if k[0] in chosen + [name]]
+    per_bag = [k for k in cand.per_recording() if k[0] in chosen + [name]]
     best = None
     starts = cand.starts(name, trials, sims, sigma)
+    bags = sorted({str(tr.bag) for tr in trials})
     for start in starts:
+        start = dict(start)
+        own = {f'{name}.{key}': [float(vals.get(b, start[key])) for b in bags]
+               for key, vals in start.pop('_per_bag', {}).items()}
         effects = current.effects.copy().add(name, **start)
         try:
             fit = refine(trials, current.params, current.held, effects,
-                         fit_effects=chosen + [name], per_bag=per_bag, start=current,
+                         fit_effects=chosen + [name], per_bag=per_bag,
+                         start=_warm_start(trials, current, effects, sigma, own),
                          max_nfev=screen_nfev if len(starts) > 1 else max_nfev, sigma=sigma)
         except (ValueError, FloatingPointError):
             continue
         if best is None or fit.cost < best.cost:
             best = fit
-    if best is not None and len(starts) > 1:
+    if best is None:
+        return None
+    # a candidate whose every start gains nothing over the current fit in the screening
+    # steps is not fitted further: it keeps its screened solution (and fails the gates)
+    if best.cost > current.cost * (1.0 - 1e-4):
+        return best
+    if len(starts) > 1:
         best = refine(trials, best.params, best.held, best.effects,
                       fit_effects=chosen + [name], per_bag=per_bag, start=best,
                       max_nfev=max_nfev, sigma=sigma)
-    return best
+    return settle(trials, best, chosen + [name], per_bag, sigma, max_nfev)
 
 
 def heldout(trials, fit, chosen, sigma, max_nfev=5):
     """Leave-one-insertion-out predictions: fit on the others, predict the one left out."""
     n = len(trials)
-    per_bag = [k for k in cand.PER_RECORDING if k[0] in chosen]
+    per_bag = [k for k in cand.per_recording() if k[0] in chosen]
     speeds = np.array([float(np.max(tr.v)) for tr in trials])
     preds = []
     for k in range(n):
@@ -168,6 +301,62 @@ def _nrmsd_masked(trials, preds, masks):
     return nrmsd(f, p)
 
 
+def explained_regions(trials, before, after, masks, labels, located, sigma, touch=0.05):
+    """
+    Return {region: fraction of its excess residual removed} for each significant region.
+
+    Only the located significant regions that the effect touches (at least ``touch`` of the
+    region's samples are where the effect acts) are scored. The excess is the residual sum of
+    squares above the noise floor ``n sigma^2``; an effect that explains a region removes most
+    of it, a term that only fits one wiggle of a larger pattern removes little.
+    """
+    out = {}
+    for reg in located:
+        if not reg.significant:
+            continue
+        n = hit = 0
+        sse_b = sse_a = 0.0
+        for tr, sb, sa, lab, m in zip(trials, before, after, labels, masks):
+            inside = lab == reg.region
+            n += int(inside.sum())
+            hit += int((inside & m).sum())
+            sse_b += float(np.sum((tr.f[inside] - sb.force[inside]) ** 2))
+            sse_a += float(np.sum((tr.f[inside] - sa.force[inside]) ** 2))
+        excess = sse_b - n * sigma ** 2
+        if n == 0 or hit < max(3, touch * n) or excess <= 0:
+            continue
+        out[reg.region] = (sse_b - sse_a) / excess
+    return out
+
+
+def _score(trials, fit, ref, name, sigma, labels, located):
+    """Return the :class:`Candidate` of effect ``name`` (fit) against the fit without it."""
+    masks = _effect_mask(fit, name, trials, sigma)
+    ref_sims, fit_sims = ref.predict(trials), fit.predict(trials)
+    before = _sse(trials, ref_sims, masks)
+    after = _sse(trials, fit_sims, masks)
+    z = _strength(fit, name)
+    c = Candidate(name, fit, criterion(fit) - criterion(ref), masks,
+                  1.0 - after / before if before > 0 else 0.0, z > 2.0, z,
+                  dict(fit.effects[name]),
+                  explained_regions(trials, ref_sims, fit_sims, masks, labels, located, sigma))
+    c.collinear = _collinear(fit, name)
+    return c
+
+
+def _passes(c):
+    """
+    Return True when candidate ``c`` passes the in-sample gates of a finding.
+
+    BIC lower by more than 10, the size parameter's interval excludes "no effect", the SSE
+    where the effect acts falls by a quarter, and it explains a located region (half of that
+    region's excess residual or more): a bump fitted to one wiggle of a ripple does not.
+    """
+    return (c.delta_bic < -10 and c.interval_ok and c.region_gain > 0.25
+            and any(m.any() for m in c.where)
+            and max(c.explained.values(), default=0.0) >= 0.5)
+
+
 def _where(trials, sims, masks):
     phases = set()
     xs = []
@@ -194,7 +383,6 @@ def _resample_clean(trials, fit, sigma, rng):
     out = []
     for tr in trials:
         p = fit.params.scaled(math.exp(rng.normal(0, sd_s)), math.exp(rng.normal(0, sd_r)))
-        from ..model.three_phase import ThreePhaseModel
         sim = ThreePhaseModel(p, fit.trial_effects(tr.bag), check=False).simulate(
             tr.t, tr.x, tr.v)
         out.append(SimpleNamespace(bag=tr.bag, index=tr.index, t=tr.t, x=tr.x, v=tr.v,
@@ -209,7 +397,7 @@ def _null_gain(trials, fit_without, chosen, name, sigma, n_sets, seed, max_nfev)
     for _ in range(n_sets):
         clean = _resample_clean(trials, fit_without, sigma, rng)
         base = refine(clean, fit_without.params, fit_without.held, fit_without.effects,
-                      fit_effects=chosen, per_bag=[k for k in cand.PER_RECORDING
+                      fit_effects=chosen, per_bag=[k for k in cand.per_recording()
                                                    if k[0] in chosen],
                       start=fit_without, max_nfev=max_nfev, sigma=sigma)
         c = _fit_candidate(clean, base, chosen, name, sigma, max_nfev)
@@ -242,35 +430,35 @@ def diagnose_trials(trials, model='three_phase', progress=None, max_effects=3, l
     if model != 'three_phase':
         raise ValueError('diagnose supports --model three_phase for now (the layered '
                          'diagnosis is not built yet)')
-    names = list(candidates or EFFECT_NAMES)
+    names = list(candidates or effect_names())
     _say(progress, 'baseline fit')
     base = fit_three_phase(trials)
     sigma = base.noise_n
-    for _ in range(1):   # one more pass from the staged+joint solution
-        again = refine(trials, base.params, base.held, base.effects, start=base,
-                       max_nfev=max_nfev, sigma=sigma)
-        done = again.cost > base.cost * (1 - 1e-3)
-        if again.cost < base.cost:
-            base = again
-        if done:
-            break
+    base = settle(trials, base, [], [], sigma, 3 * max_nfev)
     sims = base.predict(trials)
     labels = [label_samples(tr, sim) for tr, sim in zip(trials, sims)]
-    located = locate(trials, sims, labels, sigma)
+    located = baseline_located = locate(trials, sims, labels, sigma)
     _say(progress, 'baseline held-out predictions')
     base_preds = heldout(trials, base, [], sigma) if loo else [s.force for s in sims]
     all_masks = [np.ones(tr.t.size, dtype=bool) for tr in trials]
     baseline = {'nrmsd': float(base.nrmsd),
                 'heldout_nrmsd': float(_nrmsd_masked(trials, base_preds, all_masks))}
     current, chosen, findings = base, [], []
+    tried = {}   # effect -> its last Candidate (for the identifiability notes)
     current_preds = base_preds
     significant = [r for r in located if r.significant]
-    for _ in range(max_effects if significant else 0):
+    for round_ in range(max_effects if significant else 0):
+        if round_:
+            sims = current.predict(trials)
+            labels = [label_samples(tr, sim) for tr, sim in zip(trials, sims)]
+            located = locate(trials, sims, labels, sigma)
+            if not any(r.significant for r in located):
+                break   # the selected model explains every region: nothing left to name
         # the same optimisation budget without a new effect: candidates are compared with
         # this refit, so a candidate is not credited with what more iterations alone give
         _say(progress, 'null refit')
         null = refine(trials, current.params, current.held, current.effects,
-                      fit_effects=chosen, per_bag=[k for k in cand.PER_RECORDING
+                      fit_effects=chosen, per_bag=[k for k in cand.per_recording()
                                                    if k[0] in chosen],
                       start=current, max_nfev=max_nfev, sigma=sigma)
         if null.cost < current.cost:
@@ -283,25 +471,27 @@ def diagnose_trials(trials, model='three_phase', progress=None, max_effects=3, l
             fit = _fit_candidate(trials, current, chosen, name, sigma, max_nfev)
             if fit is None:
                 continue
-            # the fair null: the same model without the effect, refitted from the
-            # candidate's own solution, so both end in the same basin
-            rest = [k for k in cand.PER_RECORDING if k[0] in chosen]
-            null_c = refine(trials, fit.params, fit.held, fit.effects.copy().remove(name),
-                            fit_effects=chosen, per_bag=rest, start=fit,
-                            max_nfev=max(4, max_nfev // 2), sigma=sigma)
-            ref = null_c if null_c.bic < current.bic else current
-            masks = _effect_mask(fit, name, trials, sigma)
-            before = _sse(trials, ref.predict(trials), masks)
-            after = _sse(trials, fit.predict(trials), masks)
-            gain = 1.0 - after / before if before > 0 else 0.0
-            z = _strength(fit, name)
-            trials_c.append(Candidate(name, fit, fit.bic - ref.bic, masks, gain, z > 2.0, z,
-                                      dict(fit.effects[name])))
-            c = trials_c[-1]
+            c = _score(trials, fit, current, name, sigma, labels, located)
+            if _passes(c):
+                # the fair null: the same model without the effect, refitted from the
+                # candidate's own solution with the same treatment, so both end in the same
+                # basin and the effect is not credited with what more iterations alone give
+                rest = [k for k in cand.per_recording() if k[0] in chosen]
+                null_c = refine(trials, fit.params, fit.held, fit.effects.copy().remove(name),
+                                fit_effects=chosen, per_bag=rest, start=fit,
+                                max_nfev=max(4, max_nfev // 2), sigma=sigma)
+                null_c = settle(trials, null_c, chosen, rest, sigma, max_nfev)
+                if criterion(null_c) < criterion(current):
+                    c = _score(trials, fit, null_c, name, sigma, labels, located)
+            trials_c.append(c)
+            tried[name] = c
             _say(progress, f'  {name}: dBIC {c.delta_bic:.1f}, region gain {c.region_gain:.3f}, '
-                           f'z {c.z_strength:.1f}, nfev {fit.nfev}, {c.params}')
-        viable = [c for c in trials_c if c.delta_bic < -10 and c.interval_ok
-                  and c.region_gain > 0.25 and any(m.any() for m in c.where)]
+                           f'z {c.z_strength:.1f}, explains '
+                           f'{ {k: round(v, 2) for k, v in c.explained.items()} }, '
+                           f'nfev {fit.nfev}, {c.params}')
+        # a finding must explain a located region (most of its excess residual), not only
+        # the samples it touches: a bump fitted to one wiggle of a ripple explains neither
+        viable = [c for c in trials_c if _passes(c)]
         viable.sort(key=lambda c: c.delta_bic)
         accepted = None
         for c in viable[:2]:
@@ -334,11 +524,12 @@ def diagnose_trials(trials, model='three_phase', progress=None, max_effects=3, l
             rest = [n for n in chosen if n != old.name]
             fit_wo = refine(trials, current.params, current.held,
                             current.effects.copy().remove(old.name), fit_effects=rest,
-                            per_bag=[k for k in cand.PER_RECORDING if k[0] in rest],
+                            per_bag=[k for k in cand.per_recording() if k[0] in rest],
                             start=current, max_nfev=max_nfev, sigma=sigma)
-            if fit_wo.bic - current.bic < 10.0:
+            d_removal = criterion(fit_wo) - criterion(current)
+            if d_removal < 10.0:
                 _say(progress, f'  {old.name} is redundant (dBIC of removal '
-                               f'{fit_wo.bic - current.bic:.1f}): dropped')
+                               f'{d_removal:.1f}): dropped')
                 findings.remove(old)
                 chosen.remove(old.name)
                 current = fit_wo
@@ -373,6 +564,18 @@ def diagnose_trials(trials, model='three_phase', progress=None, max_effects=3, l
                                  if k.startswith(c.name + '.')},
             'region_gain': float(c.region_gain),
         })
+    identifiability = []
+    for name, c in tried.items():
+        if name in chosen or not c.collinear or abs(c.collinear[2]) < 0.9:
+            continue
+        if c.delta_bic >= -10 and max(c.explained.values(), default=0.0) < 0.25:
+            continue   # nothing there to separate
+        identifiability.append({
+            'effect': name, 'parameter': c.collinear[0], 'correlated_with': c.collinear[1],
+            'correlation': round(c.collinear[2], 3),
+            'note': f'{name} could not be told apart from {c.collinear[1]} in these '
+                    f'recordings (correlation {c.collinear[2]:+.2f}); '
+                    f'{cand.separate_text(name)}.'})
     if any(f['confidence'] > 0.5 for f in out_findings):
         verdict = 'missing_physics'   # low-confidence findings alone do not make a verdict
     elif unexplained:
@@ -382,9 +585,10 @@ def diagnose_trials(trials, model='three_phase', progress=None, max_effects=3, l
     return {
         'schema': SCHEMA, 'model': model, 'verdict': verdict, 'baseline': baseline,
         'findings': out_findings, 'unexplained': unexplained,
+        'identifiability': identifiability,
         'located': [{'region': r.region, 'significant': r.significant, 'n': r.n,
                      'bias_z': r.bias_z, 'rms_ratio': r.rms_ratio,
-                     'description': r.describe()} for r in located],
+                     'description': r.describe()} for r in baseline_located],
         'noise_n': float(sigma), 'n_trials': len(trials),
         'final': {'nrmsd': float(current.nrmsd), 'effects': chosen,
                   'params': current.params.to_dict()},

@@ -81,6 +81,12 @@ class RegionStat:
                           ('corr_dfdt', 'force rate')):
             if abs(d.get(key, 0.0)) > 0.5:
                 parts.append(f'correlated with {text} ({d[key]:+.2f})')
+        names = {'a': 'acceleration', 'dfdt': 'force rate', 'v': 'speed', 't': 'time',
+                 'ell': 'depth past fracture'}
+        strong = [f'{names[k]} (z = {z:+.0f})' for k, z in d.get('structure_z', {}).items()
+                  if abs(z) > 8 and abs(d.get(f'corr_{k}', 0.0)) <= 0.5]
+        if strong:
+            parts.append('follows ' + ', '.join(strong))
         if d.get('period_time_s'):
             parts.append(f'periodic in time (period {d["period_time_s"]:.3g} s)')
         if d.get('period_depth_m'):
@@ -138,8 +144,43 @@ def _periodicity(y, coord, min_cycles=3.0):
     return float(1.0 / freq[k])
 
 
-def locate(trials, sims, labels, sigma, z_thresh=6.0, rms_thresh=1.5, min_n=20):
-    """Return the list of :class:`RegionStat`, one per region present."""
+SIGNALS = ('a', 'dfdt', 'v', 't', 'ell')
+
+
+def _structure(r, cat, parts, sigma):
+    """
+    Return {signal: (z, explained variance)} of the residual regressed on each signal.
+
+    A residual can be small on average and still structured: a tool mass gives short pulses
+    with the acceleration, a delay a lag proportional to the force rate. The z-score of each
+    one-signal regression uses the effective sample size of what the regression leaves (its
+    autocorrelation), and the explained variance says how much of the residual it is (N^2).
+    """
+    out = {}
+    n = r.size
+    for key in SIGNALS:
+        sc = cat[key] - cat[key].mean()
+        ss = float(sc @ sc)
+        if ss <= 0 or not np.isfinite(ss):
+            continue
+        beta = float(sc @ r) / ss
+        left = r - beta * sc
+        bounds = np.cumsum([0] + [p.size for p in parts['r']])
+        n_eff = sum(_n_eff(left[a:b]) for a, b in zip(bounds[:-1], bounds[1:]))
+        z = beta * math.sqrt(ss) / sigma * math.sqrt(min(n_eff, n) / n)
+        out[key] = (float(z), beta * beta * ss / n)
+    return out
+
+
+def locate(trials, sims, labels, sigma, z_thresh=6.0, rms_thresh=1.5, min_n=20,
+           struct_z=8.0, struct_var=0.1):
+    """
+    Return the list of :class:`RegionStat`, one per region present.
+
+    A region is significant when its residual is biased (``|z| > z_thresh``), larger than the
+    noise (RMS over ``rms_thresh`` sigma) or structured: one of :data:`SIGNALS` explains more
+    than ``struct_var`` sigma^2 of it with ``|z| > struct_z``.
+    """
     out = []
     for region in REGIONS:
         parts = {k: [] for k in ('r', 'x', 't', 'v', 'a', 'ell', 'dfdt')}
@@ -178,7 +219,12 @@ def locate(trials, sims, labels, sigma, z_thresh=6.0, rms_thresh=1.5, min_n=20):
         if rms_ratio > rms_thresh:
             desc['period_time_s'] = _periodicity(r, cat['t'])
             desc['period_depth_m'] = _periodicity(r, cat['x'])
-        sig = (abs(bias_z) > z_thresh and abs(r.mean()) > 0.2 * sigma) or rms_ratio > rms_thresh
+        structure = _structure(r, cat, parts, sigma)
+        desc['structure_z'] = {k: z for k, (z, _) in structure.items()}
+        structured = any(abs(z) > struct_z and expl > struct_var * sigma ** 2
+                         for z, expl in structure.values())
+        sig = ((abs(bias_z) > z_thresh and abs(r.mean()) > 0.2 * sigma)
+               or rms_ratio > rms_thresh or structured)
         big = np.abs(r) > 2 * sigma
         xs = cat['x'][big] if big.any() else cat['x']
         ts = cat['t'][big] if big.any() else cat['t']

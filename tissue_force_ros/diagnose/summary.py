@@ -30,6 +30,8 @@ def summary_text(doc):
         lines.append(f'    {f["explanation"]}')
     for u in doc['unexplained']:
         lines.append(f'  unexplained: {u["description"]}')
+    for note in doc.get('identifiability', []):
+        lines.append(f'  not separable here: {note["note"]}')
     if not doc['findings'] and not doc['unexplained']:
         lines.append('  the model explains the recordings to the noise level: nothing is missing')
     return '\n'.join(lines)
