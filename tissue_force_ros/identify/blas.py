@@ -18,7 +18,7 @@ Limit the OpenBLAS thread pools of numpy and scipy for the duration of a fit.
 The joint refinement's trust-region solver (``least_squares(..., tr_solver='lsmr')``) takes
 norms of vectors longer than 10 000 elements, which OpenBLAS splits over its threads; on a
 loaded 2-core machine each such call waits milliseconds for the second thread, which makes
-BLAS threading cost 3 to 5 times the fit's wall time (docs/identify.md). A threaded dot product
+BLAS threading cost 3 to 6 times the fit's wall time (docs/identify.md). A threaded dot product
 also sums in another order than a serial one, and the refinement (which ends at ``max_nfev``)
 is sensitive to that: changing the thread count changes the fitted values, not only the time.
 That is why :func:`limit` is opt-in (``blas_threads=`` of the fits).

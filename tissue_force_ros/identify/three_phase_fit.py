@@ -150,6 +150,66 @@ def _simulate(params, effects, trial):
     return sim
 
 
+def _kernel_run(model, st, hist, t, x, v, dt0):
+    """Run ``model``'s batch kernel over ``t, x, v`` from state ``st, hist`` (updated)."""
+    n = t.shape[0]
+    out = (np.empty(n), np.empty(n), np.empty(n), np.empty(n))    # f, ft, phase, events
+    if n:
+        on, ep = model.effects.arrays()
+        model._batch_kernel(st, hist, model.kernel_params(), on, ep, t, x, v, float(dt0), *out)
+    return out
+
+
+def _assemble(model, t, x, v, head, tail):
+    """Return the Simulation made of kernel outputs ``head`` then ``tail`` (as ``simulate``)."""
+    from ..model.base import Simulation
+    f, ft, phase, ev = (np.concatenate([a, b]) for a, b in zip(head, tail))
+    return model._with_user_terms(Simulation(t, x, v, f, ft, phase.astype(np.int8),
+                                             ev.astype(np.int16)))
+
+
+def split_simulation(model, trial, split):
+    """
+    Simulate ``trial`` in two kernel runs split before sample ``split``; keep the state there.
+
+    The kernel is a sequential state machine, so the two runs give the same samples bit for
+    bit as one (``Model.simulate``). Before the fracture the kernel reads only ``F_S``, ``K1``,
+    ``tau_s`` and ``X_f`` of the parameters, so when no sample before ``split`` fractured,
+    :func:`continue_simulation` from the kept state gives, for parameters that differ only in
+    ``G`` or ``a(v)`` (or ``f_floor``, ``delta_back``), what a whole run would give.
+
+    :return: ``(sim, checkpoint)``: the Simulation (user effect terms added, as
+        ``simulate``) and ``(split, head outputs, state, history)``, or None when ``split``
+        is not inside the trial or a fracture happened before it
+    """
+    from ..model import kernels as kern
+    t = np.ascontiguousarray(trial.t, dtype=float)
+    x = np.ascontiguousarray(trial.x, dtype=float)
+    v = np.ascontiguousarray(trial.v, dtype=float)
+    n = t.shape[0]
+    st, hist = kern.new_state()
+    if split is None or not 0 < split <= n:
+        full = _kernel_run(model, st, hist, t, x, v, 0.0)
+        return _assemble(model, t, x, v, full, [a[:0] for a in full]), None
+    head = _kernel_run(model, st, hist, t[:split], x[:split], v[:split], 0.0)
+    keep = (split, head, st.copy(), hist.copy()) if st[kern.S_FRACT] == 0.0 else None
+    tail = _kernel_run(model, st, hist, t[split:], x[split:], v[split:],
+                       t[split] - t[split - 1] if split < n else 0.0)
+    return _assemble(model, t, x, v, head, tail), keep
+
+
+def continue_simulation(model, trial, checkpoint):
+    """Return the Simulation of ``model`` over ``trial`` from a kept pre-fracture state."""
+    split, head, st, hist = checkpoint
+    t = np.ascontiguousarray(trial.t, dtype=float)
+    x = np.ascontiguousarray(trial.x, dtype=float)
+    v = np.ascontiguousarray(trial.v, dtype=float)
+    n = t.shape[0]
+    tail = _kernel_run(model, st.copy(), hist.copy(), t[split:], x[split:], v[split:],
+                       t[split] - t[split - 1] if split < n else 0.0)
+    return _assemble(model, t, x, v, head, tail)
+
+
 def noise_level(trials):
     """Estimate the force noise (N) from the free-space samples (x < 0) of all trials."""
     parts = []
@@ -683,15 +743,40 @@ def _refine(trials, params, held, effects, fit_effects, per_bag, start, fracs, p
         for b in range(n_bag):
             local.append((o_b + j * n_bag + b, list(np.flatnonzero(bag_of == b)), -1))
 
+    # columns of G(v) and a(v): they act from the fracture on, so their differences are
+    # simulated from the state kept just before each trial's fracture (split_simulation)
+    post_fracture = {j for j in range(nf) if names[free_idx[j]].startswith(
+        ('ff_coeffs', 'cut_slope_coeffs'))}
+    split_at = [None] * n_tr       # fracture sample of each trial at the last Jacobian
+
+    def base_one(k, q, s, r, eff, theta):
+        model = ThreePhaseModel(q.scaled(s[k], r[k]), trial_effects(eff, theta, k),
+                                check=False)
+        sim, keep = split_simulation(model, trials[k], split_at[k])
+        idx = sim.event_indices(ph.EV_FRACTURE)
+        # no fracture: G(v) and a(v) act nowhere, the whole trial is the kept head
+        return ((sim.force - trials[k].f) / sigma, keep,
+                int(idx[0]) if idx.size else trials[k].t.size)
+
     def jacobian(theta):
         """
         Forward differences that re-simulate only the trials a parameter touches.
 
         Every (column, trial) simulation of one Jacobian goes to the pool as one batch, so
         both cores stay busy; the columns are assembled in a fixed order, so the matrix is the
-        same whatever the number of threads.
+        same whatever the number of threads. The base point is simulated in two runs split at
+        each trial's fracture sample of the previous Jacobian; the G(v) and a(v) columns then
+        simulate from the kept state only (the same bits as whole runs).
         """
-        base_r = residuals(theta)
+        q0, s0, r0, eff0 = unpack(theta)
+        based = _pmap(pool, lambda k: base_one(k, q0, s0, r0, eff0, theta), range(n_tr))
+        base_r = np.empty(n_rows)
+        keeps = []
+        for k, (rk, keep, frac) in enumerate(based):
+            base_r[starts[k]:starts[k + 1]] = rk
+            keeps.append(keep)
+            split_at[k] = frac      # where the next Jacobian splits this trial
+        extra_rows(theta, base_r[n_data:])
         columns = []   # (column, step, perturbed theta, trials, global column?, anchor row)
         for j in glob_idx:
             columns.append((j, list(range(n_tr)), True, -1))
@@ -710,6 +795,11 @@ def _refine(trials, params, held, effects, fit_effects, per_bag, start, fracs, p
         def one(task):
             c, k = task
             _, th, (q, s, r, eff) = perturbed[c]
+            if columns[c][0] in post_fracture and keeps[k] is not None:
+                model = ThreePhaseModel(q.scaled(s[k], r[k]), trial_effects(eff, th, k),
+                                        check=False)
+                return ((continue_simulation(model, trials[k], keeps[k]).force - trials[k].f)
+                        / sigma)
             return trial_residual(k, q, s[k], r[k], trial_effects(eff, th, k))
 
         results = iter(pool.map(one, tasks) if pool is not None else map(one, tasks))

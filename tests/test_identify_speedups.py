@@ -1,0 +1,105 @@
+# Copyright 2026 tissue_force_ros maintainers
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
+"""
+The three-phase fit's speed-ups change no bit of the result (docs/identify.md, Speed).
+
+- a simulation split in two kernel runs equals one run, and a run continued from the state
+  kept before the fracture with other ``G(v)``/``a(v)`` equals a whole run, with all nine
+  effects on (the Jacobian's ``G``/``a`` columns rely on it);
+- the fit with one thread equals the fit with two;
+- ``blas.limit`` sets the OpenBLAS pools and restores them.
+"""
+
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+from tissue_force_ros.identify import blas
+from tissue_force_ros.identify.three_phase_fit import (continue_simulation, fit_three_phase,
+                                                       split_simulation)
+from tissue_force_ros.model import Effects, ThreePhaseModel
+from tissue_force_ros.model import phases as ph
+from tissue_force_ros.model.presets import sheep_cof_2019
+from tissue_force_ros.recording import synthesize
+
+ALL_EFFECTS = {
+    'shaft_friction': {'c_f': 3000.0}, 'slow_relaxation': {'K2': 2e4, 'tau2': 0.8},
+    'secondary_fracture': {'dF': 40.0, 'w': 1.5e-3, 'x2': 0.019},
+    'sensor_bias_drift': {'b0': 1.5, 'b1': 0.05}, 'sensor_delay': {'delay': 0.012},
+    'tool_inertia': {'m': 0.4}, 'contact_offset': {'x0': 4e-4},
+    'tissue_motion': {'A': 3e-4, 'f': 0.3}, 'tool_compliance': {'k_t': 2e5},
+}
+
+
+def _trials(n=3, seed=4):
+    motion = {'rate_hz': 200, 'accel': 0.05, 'approach': 0.001,
+              'insertions': [{'speed': f'{v} mm/min', 'depth': '20 mm', 'hold': 0.3,
+                              'pause': 0.2} for v in (100, 250, 500)[:n]]}
+    rec = synthesize(ThreePhaseModel(sheep_cof_2019()), motion, noise_n=0.5,
+                     stiffness_cv=0.03, fracture_cv=0.01, seed=seed)
+    out = []
+    for k in range(n):
+        m = rec.insertion == k
+        out.append(SimpleNamespace(bag='sim', index=k, t=rec.t[m], x=rec.depth[m],
+                                   v=rec.speed[m], f=rec.axial_force[m]))
+    return out
+
+
+@pytest.mark.parametrize('effects', [{}, ALL_EFFECTS], ids=['bare', 'all-effects'])
+def test_split_and_continued_runs_equal_whole_runs(effects):
+    eff = Effects(effects)
+    other = sheep_cof_2019()
+    other.ff_coeffs = [other.ff_coeffs[0] * 1.01] + other.ff_coeffs[1:]
+    other.cut_slope_coeffs = [c * 1.2 for c in other.cut_slope_coeffs]
+    other.f_floor = 50.0
+    for tr in _trials():
+        model = ThreePhaseModel(sheep_cof_2019(), eff, check=False)
+        whole = model.simulate(tr.t, tr.x, tr.v)
+        i_f = int(whole.event_indices(ph.EV_FRACTURE)[0])
+        for split in (None, 1, 17, i_f - 5, i_f, i_f + 3, tr.t.size):
+            sim, keep = split_simulation(model, tr, split)
+            for name in ('force', 'tissue_force', 'phase', 'events'):
+                np.testing.assert_array_equal(getattr(sim, name), getattr(whole, name))
+            assert (keep is not None) == (split is not None and split <= i_f), split
+            if keep is not None:
+                changed = ThreePhaseModel(other, eff, check=False)
+                np.testing.assert_array_equal(
+                    continue_simulation(changed, tr, keep).force,
+                    changed.simulate(tr.t, tr.x, tr.v).force)
+
+
+def test_threads_do_not_change_the_fit():
+    trials = _trials()
+    one = fit_three_phase(trials, threads=1, max_nfev=8)
+    two = fit_three_phase(trials, threads=2, max_nfev=8)
+    for name in ('fs_coeffs', 'K1', 'tau_s', 'xf_coeffs', 'ff_coeffs', 'cut_slope_coeffs'):
+        assert getattr(one.params, name) == getattr(two.params, name), name
+    assert one.cost == two.cost and one.nfev == two.nfev
+    assert [t.stiffness_scale for t in one.trials] == [t.stiffness_scale for t in two.trials]
+
+
+def test_blas_limit_sets_and_restores_the_pools():
+    import scipy.linalg  # noqa: F401 - load scipy's OpenBLAS too
+    before = blas.threads()
+    if not before:
+        pytest.skip('no OpenBLAS library found in this process')
+    with blas.limit(1):
+        assert blas.threads() == [1] * len(before)
+        with blas.limit(1):
+            assert blas.threads() == [1] * len(before)
+        assert blas.threads() == [1] * len(before)
+    assert blas.threads() == before
+    with blas.limit(None):
+        assert blas.threads() == before
