@@ -32,39 +32,95 @@ from tissue_force_ros.diagnose.concealed import (CASES, HELD_OUT_SEEDS, score, T
                                                  write_case)
 
 
+def _one(job):
+    """Generate, diagnose and score one case; return its row (and print it)."""
+    group, seed, name, out, sets = job
+    case = next(c for c in CASES if c.name == name)
+    truth = write_case(case, out, seed)
+    t0 = time.time()
+    doc = run_diagnosis([truth['bag']], calibration_sets=sets)
+    elapsed = time.time() - t0
+    with open(truth['bag'][:-5] + '.diagnosis.json', 'w') as fh:
+        json.dump(doc, fh, indent=1)
+    sc = score(truth, doc)
+    print(f'{group:8s} {case.name:24s} {doc["verdict"]:24s} right={sc["right"]!s:5s} '
+          f'named={",".join(sc["named"]) or "-":30s} false={len(sc["false_claims"])} '
+          f'{elapsed:6.0f} s', flush=True)
+    return {'group': group, 'case': case.name, 'seed': seed, 'time_s': elapsed,
+            'verdict': doc['verdict'], **sc}
+
+
 def main():
     """Generate, diagnose and score the cases; print the table, write the JSON."""
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument('--out', default='bags/concealed')
     parser.add_argument('--cases', help='comma-separated case names (default: all)')
     parser.add_argument('--held-out', action='store_true', help='run the held-out seeds too')
+    parser.add_argument('--only-held-out', action='store_true',
+                        help='run the held-out seeds only (rows of other runs are kept)')
     parser.add_argument('--quick', action='store_true', help='no calibration sets')
+    parser.add_argument('--jobs', type=int, default=1, help='cases diagnosed in parallel')
     args = parser.parse_args()
     wanted = set(args.cases.split(',')) if args.cases else None
-    seeds = [('tuning', s) for s in TUNING_SEEDS]
-    if args.held_out:
+    seeds = [] if args.only_held_out else [('tuning', s) for s in TUNING_SEEDS]
+    if args.held_out or args.only_held_out:
         seeds += [('held-out', s) for s in HELD_OUT_SEEDS]
-    rows = []
-    for group, seed in seeds:
-        for case in CASES:
-            if wanted and case.name not in wanted:
-                continue
-            truth = write_case(case, args.out, seed)
-            t0 = time.time()
-            doc = run_diagnosis([truth['bag']], calibration_sets=0 if args.quick else 2)
-            elapsed = time.time() - t0
-            with open(truth['bag'][:-5] + '.diagnosis.json', 'w') as fh:
-                json.dump(doc, fh, indent=1)
-            sc = score(truth, doc)
-            rows.append({'group': group, 'case': case.name, 'seed': seed, 'time_s': elapsed,
-                         'verdict': doc['verdict'], **sc})
-            print(f'{group:8s} {case.name:24s} {doc["verdict"]:24s} right={sc["right"]!s:5s} '
-                  f'named={",".join(sc["named"]) or "-":30s} false={len(sc["false_claims"])} '
-                  f'{elapsed:6.0f} s', flush=True)
+    work = [(group, seed, case) for group, seed in seeds for case in CASES
+            if not wanted or case.name in wanted]
+    jobs = [(group, seed, case.name, args.out, 0 if args.quick else 2)
+            for group, seed, case in work]
+    if args.jobs > 1:
+        from concurrent.futures import ProcessPoolExecutor
+        with ProcessPoolExecutor(args.jobs) as pool:
+            rows = list(pool.map(_one, jobs))
+    else:
+        rows = [_one(job) for job in jobs]
     path = os.path.join(os.path.dirname(__file__), 'results', 'diagnose_concealed.json')
+    old = []
+    if os.path.exists(path):          # rows of cases not run now are kept
+        with open(path) as fh:
+            old = json.load(fh)
+    ran = {(r['group'], r['case'], r['seed']) for r in rows}
+    rows = [r for r in old if (r['group'], r['case'], r['seed']) not in ran] + rows
     with open(path, 'w') as fh:
         json.dump(rows, fh, indent=1)
     print(f'wrote {path}')
+    print(f'wrote {write_table(rows, args.out)}')
+
+
+def write_table(rows, folder):
+    """Write ``<folder>/RESULTS.md``: one line per case and seed, then the totals per group."""
+    truth = {c.name: c for c in CASES}
+    lines = ['# Concealed-effect results', '',
+             'Written by `bench/diagnose_concealed.py` (full runs: two calibration sets). The '
+             'bags are regenerated bit-for-bit from the case and seed (`write_case`); the '
+             'truth and each diagnosis are the JSON files beside them.', '',
+             '| group | case | seed | hidden (SI) | verdict | named (conf. > 0.5) | right | '
+             'false claims | parameter error | time s |', '|---|---|---|---|---|---|---|---|---|---|']
+    order = {c.name: i for i, c in enumerate(CASES)}
+    for r in sorted(rows, key=lambda r: (r['group'] != 'tuning', r['seed'],
+                                         order.get(r['case'], 99))):
+        case = truth.get(r['case'])
+        hidden = '; '.join(f'{n} ' + ', '.join(f'{k}={v:g}' for k, v in p.items())
+                           for n, p in (case.effects.items() if case else ()))
+        if case is not None and case.outsider:
+            hidden = 'depth ripple (not in the library)'
+        err = ', '.join(f'{k} {v:.0%}' for k, v in r.get('param_rel_error', {}).items())
+        lines.append(f'| {r["group"]} | {r["case"]} | {r["seed"]} | {hidden or "-"} | '
+                     f'{r["verdict"]} | {", ".join(r["named"]) or "-"} | '
+                     f'{"yes" if r["right"] else "no"} | {len(r["false_claims"])} | '
+                     f'{err or "-"} | {r["time_s"]:.0f} |')
+    lines.append('')
+    for group in ('tuning', 'held-out'):
+        g = [r for r in rows if r['group'] == group]
+        if g:
+            lines.append(f'- {group}: {sum(r["right"] for r in g)}/{len(g)} right, '
+                         f'{sum(len(r["false_claims"]) for r in g)} false claims')
+    path = os.path.join(folder, 'RESULTS.md')
+    os.makedirs(folder, exist_ok=True)
+    with open(path, 'w') as fh:
+        fh.write('\n'.join(lines) + '\n')
+    return path
 
 
 if __name__ == '__main__':

@@ -103,6 +103,54 @@ def _clip(name, key, value):
     return float(min(max(value, q.lower), q.upper))
 
 
+def _hold_relaxation(trials, sims):
+    """Return (median fall of the residual over the holds in contact, N; speed before, m/s)."""
+    drops, speeds = [], []
+    for tr, sim in zip(trials, sims):
+        inside = (sim.phase != ph.FREE) & (sim.phase != ph.EXITED)
+        still = inside & (np.abs(tr.v) < 1e-9)
+        edges = np.flatnonzero(np.diff(still.astype(int)))
+        bounds = list(edges + 1)
+        if still[0]:
+            bounds = [0] + bounds
+        if still[-1]:
+            bounds = bounds + [still.size]
+        r = tr.f - sim.force
+        for a, b in zip(bounds[::2], bounds[1::2]):
+            if b - a < 10 or a == 0:
+                continue
+            k = max(2, (b - a) // 10)
+            drops.append(float(np.median(r[a:a + k]) - np.median(r[b - k:b])))
+            speeds.append(float(abs(tr.v[a - 1])))
+    if not drops:
+        return 0.0, 0.0
+    return float(np.median(drops)), float(np.median(speeds))
+
+
+def _onset_shift(trials, sims, sigma, level=3.0, run=3):
+    """
+    Return the median depth by which the measured force rises later than the model's, m.
+
+    The onset is the first depth, moving in, from which the force stays above ``level``
+    noise SDs for ``run`` samples; a surface deeper than the model thinks shows as a later
+    measured onset (the baseline's cubic absorbs the rest of the offset).
+    """
+    def onset(x, f, moving):
+        above = (f > level * sigma) & moving
+        if above.size < run:
+            return None
+        ok = np.convolve(above.astype(int), np.ones(run, dtype=int), 'valid') == run
+        i = np.flatnonzero(ok)
+        return float(x[i[0]]) if i.size else None
+    shifts = []
+    for tr, sim in zip(trials, sims):
+        moving = tr.v > 0
+        a, b = onset(tr.x, tr.f, moving), onset(tr.x, sim.force, moving)
+        if a is not None and b is not None:
+            shifts.append(a - b)
+    return float(np.median(shifts)) if shifts else 0.0
+
+
 def _secondary_starts(trials, sims, sigma, bin_m=2.5e-4, window_s=0.15):
     """
     Starts for a second fracture: where the cutting residual, binned over depth, peaks.
@@ -151,67 +199,80 @@ def _secondary_starts(trials, sims, sigma, bin_m=2.5e-4, window_s=0.15):
     return out[:2] or [{'dF': 10 * sigma, 'w': 1e-3, 'x2': 0.02}]
 
 
-def _motion_starts(trials, sims, sigma, n_freq=2):
-    """
-    Starts for tissue motion: frequency from the residual spectrum, amplitude and phase linear.
+def _held_slope(tr, sim):
+    """dF/dx of the model while moving, carried forward through holds (N/m)."""
+    g = _dfdx(tr, sim)
+    moving = np.abs(tr.v) > 1e-9
+    idx = np.where(moving, np.arange(g.size), 0)
+    np.maximum.accumulate(idx, out=idx)
+    return np.where(moving, g, g[idx])
 
-    The model sees ``x - A sin(2 pi f t + phi)``, so ``r ~ -dF/dx (A cos(phi) sin(2 pi f t) +
-    A sin(phi) cos(2 pi f t))``: for a trial frequency the amplitude and each recording's
-    phase follow by linear least squares; the frequency is scanned around the spectral peaks
-    for the best linear fit. Per-recording phases go in ``'_per_bag'``.
+
+def _motion_starts(trials, sims, sigma, n_freq=2, f_lo=0.02, f_hi=5.0, chunk=256):
+    """
+    Starts for tissue motion: a scan of frequencies with amplitude and phase linear.
+
+    The model sees ``x - A sin(2 pi f t + phi)``, so while the tip deforms the tissue
+    ``r ~ -dF/dx (A cos(phi) sin(2 pi f t) + A sin(phi) cos(2 pi f t))``: for each trial
+    frequency the amplitude and each recording's phase follow by linear least squares over the
+    deformation samples (a periodogram of the residual weighted by the model's stiffness,
+    which handles the gaps that defeat an FFT; after fracture the response to a backward
+    motion is the unloading, not dF/dx, so those samples are left out), on a grid fine enough
+    to keep the phase over the whole recording. Per-recording phases go in ``'_per_bag'``.
     """
     ys, ts, gs, bs = [], [], [], []
     for tr, sim in zip(trials, sims):
-        m = (sim.phase != ph.FREE) & (sim.phase != ph.EXITED)
+        g = _dfdx(tr, sim)
+        m = (sim.phase == ph.DEFORMATION) & (g != 0)
         ys.append((tr.f - sim.force)[m])
         ts.append(tr.t[m])
-        gs.append(_dfdx(tr, sim)[m])
+        gs.append(g[m])
         bs.append(np.full(int(m.sum()), str(tr.bag), dtype=object))
     y, t, g, b = (np.concatenate(a) for a in (ys, ts, gs, bs))
     default = [{'A': 1e-4, 'f': 0.25, 'phi': 0.0}]
     if y.size < 64:
         return default
-    grid = np.linspace(t.min(), t.max(), 4096)
-    order = np.argsort(t)
-    yy = np.interp(grid, t[order], y[order])
-    spec = np.abs(np.fft.rfft((yy - yy.mean()) * np.hanning(yy.size)))
-    freq = np.fft.rfftfreq(yy.size, grid[1] - grid[0])
-    ok = (freq > 0.02) & (freq < 20)
-    peaks = [float(freq[k]) for k in np.argsort(np.where(ok, spec, 0))[::-1][:3]]
     bags = sorted(set(b))
-    use = g != 0
-
-    def linear(f):
-        amps, phis, gain = [], {}, 0.0
-        for bag in bags:
-            m = use & (b == bag)
-            if m.sum() < 8:
-                phis[bag] = 0.0
-                continue
-            w = 2 * math.pi * f * t[m]
-            design = np.column_stack([-g[m] * np.sin(w), -g[m] * np.cos(w)])
-            coef, *_ = np.linalg.lstsq(design, y[m], rcond=None)
-            fit = design @ coef
-            gain += float(y[m] @ y[m] - (y[m] - fit) @ (y[m] - fit))
-            amps.append(math.hypot(*coef))
-            phis[bag] = math.atan2(coef[1], coef[0])
-        return gain, (float(np.median(amps)) if amps else 1e-4), phis
-
-    scored = []
-    for f0 in peaks:
-        for f in f0 * np.linspace(0.8, 1.2, 21):
-            if f > 0.01:
-                scored.append((linear(f), f))
-    scored.sort(key=lambda item: -item[0][0])
+    groups = [np.flatnonzero(b == bag) for bag in bags if np.sum(b == bag) >= 8]
+    span = max(float(t.max() - t.min()), 1.0)
+    grid = np.arange(f_lo, f_hi, 0.25 / span)
+    gain = np.zeros(grid.size)
+    coefs = np.zeros((grid.size, len(groups), 2))
+    for j, idx in enumerate(groups):
+        gy, gg, tt = g[idx] * y[idx], g[idx] ** 2, t[idx]
+        for a in range(0, grid.size, chunk):
+            w = 2 * math.pi * grid[a:a + chunk, None] * tt[None, :]
+            sn, cs = np.sin(w), np.cos(w)
+            s11, s22, s12 = (sn * sn) @ gg, (cs * cs) @ gg, (sn * cs) @ gg
+            b1, b2 = -(sn @ gy), -(cs @ gy)
+            det = s11 * s22 - s12 ** 2
+            det = np.where(np.abs(det) > 0, det, np.inf)
+            c1 = (s22 * b1 - s12 * b2) / det
+            c2 = (s11 * b2 - s12 * b1) / det
+            coefs[a:a + chunk, j] = np.column_stack([c1, c2])
+            gain[a:a + chunk] += c1 * b1 + c2 * b2      # explained sum of squares
     out = []
-    for (gain, amp, phis), f in scored:
-        if any(abs(f - o['f']) < 0.05 * f for o in out):
+    for k in np.argsort(gain)[::-1]:
+        f = float(grid[k])
+        if any(abs(f - o['f']) < 0.1 * f for o in out):
             continue
-        out.append({'A': _clip('tissue_motion', 'A', amp), 'f': _clip('tissue_motion', 'f', f),
-                    'phi': 0.0, '_per_bag': {'phi': phis}})
+        amps = np.hypot(coefs[k, :, 0], coefs[k, :, 1])
+        phis = {bag: float(math.atan2(coefs[k, j, 1], coefs[k, j, 0]))
+                for j, bag in enumerate(bags[:len(groups)])}
+        out.append({'A': _clip('tissue_motion', 'A', float(np.median(amps))),
+                    'f': _clip('tissue_motion', 'f', f), 'phi': 0.0, '_per_bag': {'phi': phis}})
         if len(out) == n_freq:
             break
-    return out or default
+    if not out:
+        return default
+    # the linear phase is only a guess once the baseline has absorbed part of the motion:
+    # the best line gets three more phases, a quarter turn apart
+    turns = []
+    for q in (0.5, 1.0, -0.5):
+        phis = {bag: float((p + q * math.pi + math.pi) % (2 * math.pi) - math.pi)
+                for bag, p in out[0]['_per_bag']['phi'].items()}
+        turns.append({**out[0], '_per_bag': {'phi': phis}})
+    return out[:1] + turns + out[1:]
 
 
 def starts(name, trials, sims, sigma):
@@ -246,7 +307,9 @@ def starts(name, trials, sims, sigma):
             return resid(tr, sim)[m], -g[m]
         y, g = _stack(trials, sims, fn)
         x0 = _ls(y, g)
-        return [{'x0': _clip(name, 'x0', x0)}, {'x0': _clip(name, 'x0', -x0)}]
+        onset = _onset_shift(trials, sims, sigma)
+        out = [{'x0': _clip(name, 'x0', onset)}] if onset else []
+        return out + [{'x0': _clip(name, 'x0', x0)}, {'x0': _clip(name, 'x0', -x0)}][:2 - len(out)]
     if name == 'tool_compliance':
         def fn(tr, sim):
             m = sim.phase == ph.DEFORMATION
@@ -268,9 +331,13 @@ def starts(name, trials, sims, sigma):
         return [{'c_f': _clip(name, 'c_f', cf), 'b_f': 0.0, 'v_s': 5e-4},
                 {'c_f': _clip(name, 'c_f', cf), 'b_f': 0.0, 'v_s': 5e-5}]
     if name == 'slow_relaxation':
+        drop, speed = _hold_relaxation(trials, sims)
         out = []
         for tau in (0.3, 1.5, 6.0):
-            out.append({'K2': 2e3, 'tau2': tau})
+            # a Maxwell branch loaded at speed v carries about K2 v tau2 when the hold starts
+            # and sheds it during the hold: K2 from the residual's fall over the holds
+            k2 = drop / (speed * tau) if drop > 0 and speed > 0 else 2e3
+            out.append({'K2': _clip(name, 'K2', k2), 'tau2': tau})
         return out
     if name == 'secondary_fracture':
         return _secondary_starts(trials, sims, sigma)

@@ -30,7 +30,7 @@ The diagnosis: baseline fit, locate, candidates fitted jointly, held-out proof, 
 5. Structured residual left over is reported as unexplained, never forced onto a name.
 """
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 import math
 from types import SimpleNamespace
 
@@ -38,7 +38,6 @@ import numpy as np
 
 from . import candidates as cand
 from .regions import label_samples, locate
-from ..identify.fracture import find_fracture
 from ..identify.three_phase_fit import fit_three_phase, fracture_scale_at, nrmsd, refine
 from ..model import phases as ph
 from ..model.effects import effect_names, SPECS
@@ -191,7 +190,106 @@ def place_fractures(trials, params, s, r, effects_of, sigma, reach=8):
     return r
 
 
-def _warm_start(trials, fit, effects, sigma, extra_per_bag=None):
+def _drop_lag(effects, trial):
+    """Return the samples by which the measured drop trails the tissue fracture (a delay)."""
+    if 'sensor_delay' not in effects or trial.t.size < 2:
+        return 0
+    dt = float(np.median(np.diff(trial.t)))
+    return int(round(effects['sensor_delay']['delay'] / dt)) if dt > 0 else 0
+
+
+def _fracture_index(params, effects, trial):
+    sim = ThreePhaseModel(params, effects, check=False).simulate(trial.t, trial.x, trial.v)
+    idx = sim.event_indices(ph.EV_FRACTURE)
+    return int(idx[0]) if idx.size else trial.t.size
+
+
+def align_fractures(trials, fit, s, r, effects_of, params=None, iterations=40):
+    """
+    Return fracture scales that keep each measured drop where ``fit`` has it, for new effects.
+
+    An effect that changes the depth the tissue sees (contact offset, tissue motion, tool
+    compliance: ``x - x0``, ``x - A sin``, ``x - F/k_t``) moves the model's fracture by many
+    samples at a fixed fracture scale; the data's drop has not moved. The scale that puts the
+    fracture back on the same sample is found by bisection (the fracture sample grows with
+    the scale), once for the first sample at or past the target and once for the next, and
+    the middle of that interval is taken.
+    """
+    r = np.array(r, dtype=float)
+    params = fit.params if params is None else params
+    for k, tr in enumerate(trials):
+        eff_old = fit.trial_effects(tr.bag) if hasattr(fit, 'trial_effects') else effects_of(k)
+        eff_new = effects_of(k)
+        j_old = _fracture_index(fit.params.scaled(s[k], r[k]), eff_old, tr)
+        if j_old >= tr.t.size:
+            continue
+        target = j_old + _drop_lag(eff_old, tr) - _drop_lag(eff_new, tr)
+        r[k] = scale_hitting(params, s[k], r[k], eff_new, tr, target, iterations)
+    return r
+
+
+def scale_hitting(params, s_k, r_k, effects, trial, target, iterations=40):
+    """
+    Return the fracture scale (near ``r_k``) at which the model fractures on sample ``target``.
+
+    Bisection over the log scale (the fracture sample grows with the scale) for the first
+    scale reaching ``target`` and the first reaching ``target + 1``; the middle of that
+    interval is returned, or ``r_k`` when no scale within a factor 4 hits the sample.
+    """
+    if _fracture_index(params.scaled(s_k, r_k), effects, trial) == target:
+        return r_k
+
+    def first_scale(j):
+        lo, hi = math.log(r_k) - math.log(4.0), math.log(r_k) + math.log(4.0)
+        if _fracture_index(params.scaled(s_k, math.exp(lo)), effects, trial) >= j:
+            return None
+        for _ in range(iterations):
+            mid = 0.5 * (lo + hi)
+            if _fracture_index(params.scaled(s_k, math.exp(mid)), effects, trial) >= j:
+                hi = mid
+            else:
+                lo = mid
+        return hi
+    a, b = first_scale(target), first_scale(target + 1)
+    return math.exp(0.5 * (a + b)) if a is not None and b is not None and b > a else r_k
+
+
+def remapped_stiffness(trials, fit, name, start):
+    """
+    Return ``fit.params`` with ``F_S`` re-expanded for an effect that remaps the depth.
+
+    A contact offset or a tool compliance changes the depth the tissue sees (``x - x0``,
+    ``x - F/k_t``); the baseline's cubic ``F_S(x)`` has absorbed most of it, so adding the
+    effect alone makes the fit far worse and the joint fit starts in a narrow valley. The
+    cubic is re-fitted (linear least squares over the deformation samples) so that
+    ``F_S'(x_seen) = F_S(x)``: the start then differs from the baseline only where the two
+    are truly different (the contact onset, the high forces).
+    """
+    if name not in ('contact_offset', 'tool_compliance'):
+        return fit.params
+    xs, xsn = [], []
+    for tr, sim in zip(trials, fit.predict(trials)):
+        m = (sim.phase == ph.DEFORMATION) & (tr.v > 0)
+        if name == 'contact_offset':
+            seen = tr.x - start['x0']
+        else:
+            seen = tr.x - sim.tissue_force / max(start['k_t'], 1e-9)
+        m &= seen > 0
+        xs.append(tr.x[m])
+        xsn.append(seen[m])
+    x, xn = np.concatenate(xs), np.concatenate(xsn)
+    if x.size < 10:
+        return fit.params
+    a = fit.params.fs_coeffs
+    target = x * (a[0] + x * (a[1] + x * a[2]))
+    design = np.column_stack([xn, xn ** 2, xn ** 3])
+    coef, *_ = np.linalg.lstsq(design, target, rcond=None)
+    if not np.all(np.isfinite(coef)) or coef[0] <= 0:
+        return fit.params
+    return replace(fit.params, fs_coeffs=[float(c) for c in coef])
+
+
+def _warm_start(trials, fit, effects, sigma, extra_per_bag=None, params=None):
     """
     Return a warm start from ``fit`` with each fracture re-placed for ``effects``.
 
@@ -203,8 +301,10 @@ def _warm_start(trials, fit, effects, sigma, extra_per_bag=None):
     r = [tf.fracture_scale for tf in fit.trials]
     per_bag = dict(fit.per_bag or {})
     per_bag.update(extra_per_bag or {})
-    r = place_fractures(trials, fit.params, s, r, _effects_of(trials, fit, effects, per_bag),
-                        sigma)
+    effects_of = _effects_of(trials, fit, effects, per_bag)
+    params = fit.params if params is None else params
+    r = align_fractures(trials, fit, s, r, effects_of, params)
+    r = place_fractures(trials, params, s, r, effects_of, sigma)
     return SimpleNamespace(trials=[SimpleNamespace(stiffness_scale=a, fracture_scale=b)
                                    for a, b in zip(s, r)], per_bag=per_bag)
 
@@ -228,43 +328,63 @@ def settle(trials, fit, fit_effects, per_bag, sigma, max_nfev, rounds=3):
     return fit
 
 
-def _fit_candidate(trials, current, chosen, name, sigma, max_nfev, screen_nfev=6):
-    """Fit effect ``name`` jointly: each start briefly, then the best one to convergence."""
+def _screen_candidate(trials, current, chosen, name, sigma, screen_nfev=6):
+    """
+    Fit effect ``name`` briefly from each start with the base model held; return the best.
+
+    Only the effect's parameters and the specimen scales move (a few columns of Jacobian
+    instead of ~30), which ranks the candidates cheaply; the joint fit follows for the
+    promising ones (:func:`_joint_candidate`).
+    """
     sims = current.predict(trials)
     per_bag = [k for k in cand.per_recording() if k[0] in chosen + [name]]
     best = None
-    starts = cand.starts(name, trials, sims, sigma)
     bags = sorted({str(tr.bag) for tr in trials})
-    for start in starts:
+    for start in cand.starts(name, trials, sims, sigma):
         start = dict(start)
         own = {f'{name}.{key}': [float(vals.get(b, start[key])) for b in bags]
                for key, vals in start.pop('_per_bag', {}).items()}
         effects = current.effects.copy().add(name, **start)
+        params = remapped_stiffness(trials, current, name, start)
         try:
-            fit = refine(trials, current.params, current.held, effects,
-                         fit_effects=chosen + [name], per_bag=per_bag,
-                         start=_warm_start(trials, current, effects, sigma, own),
-                         max_nfev=screen_nfev if len(starts) > 1 else max_nfev, sigma=sigma)
+            fit = refine(trials, params, current.held, effects,
+                         fit_effects=chosen + [name], per_bag=per_bag, fit_model=False,
+                         start=_warm_start(trials, current, effects, sigma, own, params),
+                         max_nfev=screen_nfev, sigma=sigma)
         except (ValueError, FloatingPointError):
             continue
         if best is None or fit.cost < best.cost:
             best = fit
-    if best is None:
-        return None
-    # a candidate whose every start gains nothing over the current fit in the screening
-    # steps is not fitted further: it keeps its screened solution (and fails the gates)
-    if best.cost > current.cost * (1.0 - 1e-4):
+    return best
+
+
+def _joint_candidate(trials, screened, chosen, name, sigma, max_nfev):
+    """Fit effect ``name`` jointly with the base model from its screened solution."""
+    per_bag = [k for k in cand.per_recording() if k[0] in chosen + [name]]
+    fit = refine(trials, screened.params, screened.held, screened.effects,
+                 fit_effects=chosen + [name], per_bag=per_bag, start=screened,
+                 max_nfev=max_nfev, sigma=sigma)
+    return settle(trials, fit, chosen + [name], per_bag, sigma, max_nfev)
+
+
+def _fit_candidate(trials, current, chosen, name, sigma, max_nfev, screen_nfev=6):
+    """Screen effect ``name``, then fit it jointly unless the screening gained nothing."""
+    best = _screen_candidate(trials, current, chosen, name, sigma, screen_nfev)
+    if best is None or best.cost > current.cost * (1.0 - 1e-4):
         return best
-    if len(starts) > 1:
-        best = refine(trials, best.params, best.held, best.effects,
-                      fit_effects=chosen + [name], per_bag=per_bag, start=best,
-                      max_nfev=max_nfev, sigma=sigma)
-    return settle(trials, best, chosen + [name], per_bag, sigma, max_nfev)
+    return _joint_candidate(trials, best, chosen, name, sigma, max_nfev)
+
+
+def _k_effect(name, n_bags):
+    """Return the number of coefficients effect ``name`` adds (per-recording ones per bag)."""
+    return sum(n_bags if q.per_recording else 1 for q in SPECS[name].params)
 
 
 def heldout(trials, fit, chosen, sigma, max_nfev=5):
     """Leave-one-insertion-out predictions: fit on the others, predict the one left out."""
     n = len(trials)
+    if n < 2:   # one insertion: nothing to leave out, the figures are in-sample
+        return [sim.force for sim in fit.predict(trials)]
     per_bag = [k for k in cand.per_recording() if k[0] in chosen]
     speeds = np.array([float(np.max(tr.v)) for tr in trials])
     preds = []
@@ -285,9 +405,21 @@ def heldout(trials, fit, chosen, sigma, max_nfev=5):
                       sigma=sigma, tether=0.05 * math.sqrt(n_fold))
         # the left-out insertion keeps its own specimen scales (and breathing phase),
         # estimated on it with every model and effect coefficient fixed
+        # (its fracture, a specimen property too, lands on the sample where the full-data
+        # model puts it: the data's drop, as the model with these effects sees it)
+        tk = fit.trials[k]
+        eff_k = fit.trial_effects(trials[k].bag)
+        j_full = _fracture_index(fit.params.scaled(tk.stiffness_scale, tk.fracture_scale),
+                                 eff_k, trials[k])
+        r_k = scale_hitting(fold.params, tk.stiffness_scale, tk.fracture_scale, eff_k,
+                            trials[k], j_full) if j_full < trials[k].t.size else tk.fracture_scale
+        own_start = SimpleNamespace(trials=[SimpleNamespace(stiffness_scale=tk.stiffness_scale,
+                                                            fracture_scale=r_k)],
+                                    per_bag={key: [vals[fit.bags.index(str(trials[k].bag))]]
+                                             for key, vals in (fit.per_bag or {}).items()})
         own = refine([trials[k]], fold.params, fold.held, fold.effects, fit_effects=(),
                      per_bag=per_bag, fit_model=False, max_nfev=8, sigma=sigma,
-                     anchor_scales=False, threads=1, fracs=[find_fracture(trials[k])])
+                     anchor_scales=False, threads=1, start=own_start)
         preds.append(own.predict([trials[k]])[0].force)
     return preds
 
@@ -331,8 +463,14 @@ def explained_regions(trials, before, after, masks, labels, located, sigma, touc
 
 def _score(trials, fit, ref, name, sigma, labels, located):
     """Return the :class:`Candidate` of effect ``name`` (fit) against the fit without it."""
-    masks = _effect_mask(fit, name, trials, sigma)
     ref_sims, fit_sims = ref.predict(trials), fit.predict(trials)
+    # where it shows: where the effect itself changes the prediction, and where the fit
+    # with it differs from the fit without it (an offset or a compliance re-expands F_S, so
+    # switching the effect off alone is no measure of where it acts)
+    masks = []
+    for m, a, b in zip(_effect_mask(fit, name, trials, sigma), fit_sims, ref_sims):
+        d = np.abs(a.force - b.force)
+        masks.append(m | (d > max(0.5 * sigma, 0.05 * float(d.max()) if d.size else 0.0)))
     before = _sse(trials, ref_sims, masks)
     after = _sse(trials, fit_sims, masks)
     z = _strength(fit, name)
@@ -464,13 +602,34 @@ def diagnose_trials(trials, model='three_phase', progress=None, max_effects=3, l
         if null.cost < current.cost:
             current = null
         trials_c = []
+        n_bags = len({str(tr.bag) for tr in trials})
+        n_data = sum(tr.t.size for tr in trials)
+        # the screening's null: the same brief refit of the specimen scales without a new
+        # effect (the scales alone gain a little, which no candidate may claim)
+        null_p = refine(trials, current.params, current.held, current.effects,
+                        fit_effects=chosen, per_bag=[k for k in cand.per_recording()
+                                                     if k[0] in chosen],
+                        fit_model=False, start=current, max_nfev=6, sigma=sigma)
+        floor = min(null_p.cost, current.cost)
+        screened = []
         for name in names:
             if name in chosen:
                 continue
-            _say(progress, f'candidate {name}')
-            fit = _fit_candidate(trials, current, chosen, name, sigma, max_nfev)
-            if fit is None:
+            p = _screen_candidate(trials, current, chosen, name, sigma)
+            if p is None:
                 continue
+            score = 2.0 * (p.cost - floor) + _k_effect(name, n_bags) * math.log(n_data)
+            _say(progress, f'screen {name}: dBIC {score:.1f}, {dict(p.effects[name])}')
+            screened.append((score, name, p))
+        # the joint fit for every candidate the screening favours (at most five) and for at
+        # least three: an effect collinear with base parameters (a contact offset with the
+        # stiffness cubic) can gain only once those move with it
+        screened.sort(key=lambda item: item[0])
+        joint = [item for item in screened if item[0] < -10][:5]
+        joint += [item for item in screened if item not in joint][:max(0, 3 - len(joint))]
+        for score, name, p in joint:
+            _say(progress, f'candidate {name}')
+            fit = _joint_candidate(trials, p, chosen, name, sigma, max_nfev)
             c = _score(trials, fit, current, name, sigma, labels, located)
             if _passes(c):
                 # the fair null: the same model without the effect, refitted from the
@@ -535,6 +694,12 @@ def diagnose_trials(trials, model='three_phase', progress=None, max_effects=3, l
                 current = fit_wo
                 current_preds = heldout(trials, current, chosen, sigma) if loo else \
                     [s.force for s in current.predict(trials)]
+    if chosen:
+        # the selected model, converged further: the reported parameters and what is left
+        _say(progress, 'final fit of the selected model')
+        current = settle(trials, current, chosen,
+                         [k for k in cand.per_recording() if k[0] in chosen], sigma,
+                         3 * max_nfev)
     if fits is not None:
         fits.update(baseline=base, final=current, trials=trials)
     # final residual: what is left unexplained
@@ -590,6 +755,9 @@ def diagnose_trials(trials, model='three_phase', progress=None, max_effects=3, l
                      'bias_z': r.bias_z, 'rms_ratio': r.rms_ratio,
                      'description': r.describe()} for r in baseline_located],
         'noise_n': float(sigma), 'n_trials': len(trials),
+        'heldout': ('leave-one-insertion-out' if loo and len(trials) > 1 else
+                    'in-sample (one insertion: nothing to leave out)' if loo else
+                    'in-sample (--no-heldout)'),
         'final': {'nrmsd': float(current.nrmsd), 'effects': chosen,
                   'params': current.params.to_dict()},
     }
