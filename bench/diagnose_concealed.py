@@ -40,6 +40,7 @@ def _one(job):
     t0 = time.time()
     doc = run_diagnosis([truth['bag']], calibration_sets=sets)
     elapsed = time.time() - t0
+    doc['run_time_s'] = elapsed
     with open(truth['bag'][:-5] + '.diagnosis.json', 'w') as fh:
         json.dump(doc, fh, indent=1)
     sc = score(truth, doc)
@@ -60,7 +61,13 @@ def main():
                         help='run the held-out seeds only (rows of other runs are kept)')
     parser.add_argument('--quick', action='store_true', help='no calibration sets')
     parser.add_argument('--jobs', type=int, default=1, help='cases diagnosed in parallel')
+    parser.add_argument('--table-only', action='store_true',
+                        help='rebuild the results from the truth and diagnosis JSON in --out')
     args = parser.parse_args()
+    if args.table_only:
+        rows = _rows_from_files(args.out)
+        print(f'wrote {write_table(rows, args.out)} ({len(rows)} cases)')
+        return
     wanted = set(args.cases.split(',')) if args.cases else None
     seeds = [] if args.only_held_out else [('tuning', s) for s in TUNING_SEEDS]
     if args.held_out or args.only_held_out:
@@ -88,6 +95,25 @@ def main():
     print(f'wrote {write_table(rows, args.out)}')
 
 
+def _rows_from_files(folder):
+    """Return result rows rebuilt from ``<case>_<seed>.truth.json`` and ``.diagnosis.json``."""
+    import glob
+    rows = []
+    for path in sorted(glob.glob(os.path.join(folder, '*.truth.json'))):
+        diag = path[:-len('.truth.json')] + '.diagnosis.json'
+        if not os.path.exists(diag):
+            continue
+        with open(path) as fh:
+            truth = json.load(fh)
+        with open(diag) as fh:
+            doc = json.load(fh)
+        group = 'held-out' if truth['seed'] in HELD_OUT_SEEDS else 'tuning'
+        rows.append({'group': group, 'case': truth['case'], 'seed': truth['seed'],
+                     'time_s': doc.get('run_time_s', float('nan')), 'verdict': doc['verdict'],
+                     **score(truth, doc)})
+    return rows
+
+
 def write_table(rows, folder):
     """Write ``<folder>/RESULTS.md``: one line per case and seed, then the totals per group."""
     truth = {c.name: c for c in CASES}
@@ -96,7 +122,7 @@ def write_table(rows, folder):
              'bags are regenerated bit-for-bit from the case and seed (`write_case`); the '
              'truth and each diagnosis are the JSON files beside them.', '',
              '| group | case | seed | hidden (SI) | verdict | named (conf. > 0.5) | right | '
-             'false claims | parameter error | time s |', '|---|---|---|---|---|---|---|---|---|---|']
+             'false claims | parameter error | time s |', '|---' * 10 + '|']
     order = {c.name: i for i, c in enumerate(CASES)}
     for r in sorted(rows, key=lambda r: (r['group'] != 'tuning', r['seed'],
                                          order.get(r['case'], 99))):

@@ -556,6 +556,23 @@ def _confidence(gain, null):
     return float(0.5 * (1.0 + math.erf((gain - mu) / (sd * math.sqrt(2.0)))))
 
 
+def noise_of(trials, fit):
+    """
+    Return the force noise, N: the fit's free-space estimate, else from the residual itself.
+
+    Without samples out of contact (a recording that starts on the surface) the noise is the
+    robust spread of the residual's first differences over 2 (a model misfit changes slowly
+    from sample to sample, the noise does not).
+    """
+    if any(int(np.sum(tr.x < -1e-4)) > 10 for tr in trials) and math.isfinite(fit.noise_n) \
+            and fit.noise_n > 0:
+        return float(fit.noise_n)
+    d = np.concatenate([np.diff(tr.f - sim.force) / math.sqrt(2.0)
+                        for tr, sim in zip(trials, fit.predict(trials)) if tr.t.size > 2])
+    sigma = float(1.4826 * np.median(np.abs(d - np.median(d)))) if d.size else float('nan')
+    return sigma if math.isfinite(sigma) and sigma > 0 else float(fit.noise_n)
+
+
 def diagnose_trials(trials, model='three_phase', progress=None, max_effects=3, loo=True,
                     calibration_sets=3, seed=0, max_nfev=20, candidates=None, fits=None):
     """
@@ -571,7 +588,7 @@ def diagnose_trials(trials, model='three_phase', progress=None, max_effects=3, l
     names = list(candidates or effect_names())
     _say(progress, 'baseline fit')
     base = fit_three_phase(trials)
-    sigma = base.noise_n
+    sigma = noise_of(trials, base)
     base = settle(trials, base, [], [], sigma, 3 * max_nfev)
     sims = base.predict(trials)
     labels = [label_samples(tr, sim) for tr, sim in zip(trials, sims)]
