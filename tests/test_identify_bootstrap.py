@@ -24,7 +24,7 @@ speeds, and every interval must be wider with four trials than with twelve.
 Measured (16 resamples, 5 evaluations each; fits with ``blas_threads=1``, about 3 s for the
 12 trials): 95 % intervals of ``F_S`` and ``G`` 3.2 % wide with 12 trials, 8.2-8.6 % with 4
 (ratio 2.5-2.7; sqrt(3) = 1.7 expected for a mean, the percentile interval of 16 resamples
-is coarse); ``a(v)`` 3-6 % and 11-140 %.
+is coarse); ``a(v)`` 3-6 % and 10-125 %.
 
 Not asserted, in words: ``X_f(v)`` at one speed is the mean of that speed's one to three
 fracture points (2 % scatter); a percentile bootstrap of a mean of three values is too narrow

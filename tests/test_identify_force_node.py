@@ -27,9 +27,10 @@ report states for that insertion with the file's parameters (column ``file`` of 
 ``fit.trial_nrmsd_file`` in PARAMS.yaml: specimen scales 1, since the node runs one parameter
 set; the fit's own per-trial NRMSD uses the trial's fitted scales and is lower) plus 0.25
 percentage points for sample timing: ticks that merge two samples under load, the
-first-order hold of a late pose. Measured: node 1.48 % against 1.46 % stated (0.07 % with the
-trial's own scales: with scales 1 the model fractures one sample away from the recording,
-and the 300 N drop of that one sample makes most of the 1.46 %). Node settings beyond the file:
+first-order hold of a late pose. Measured: node 1.48 % and 1.52 % (two runs; 0.08 % and 0.37 %
+from the offline model) against 1.46 % stated (0.07 % with the trial's own scales: with scales 1
+the model fractures one sample away from the recording, and the 300 N drop of that one sample
+makes most of the 1.46 %). Node settings beyond the file:
 the setup of the bag (axis -z, entry 0), ``rate_hz`` 200 (the bag's rate) and
 ``max_extrapolation`` 11 ms (two pose periods plus 1 ms: the replay publishes ``/clock`` just
 before each sample, so a tick usually holds the previous pose, and under load the one before;

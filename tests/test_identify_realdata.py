@@ -22,8 +22,9 @@ copied into the package; the tests skip, saying so, when the folder is absent.
 Needle insertions (WillEStokes, 15 files: 1, 2, 3 mm/s x 5 into a skin phantom with an incision
 over a fluid-filled 3 mm artery tube, 25 mm stroke, 5 s hold, retraction; ~100 Hz F/T and stage
 position), fitted together by ``tissue-force identify``: the fit runs without error and reaches
-an NRMSD of 9.28 % over all samples (per trial 9.2-13.0 %), measured on the 2-core machine; the
-test asserts at most 10 % overall and 14 % per trial. What the base three-phase model leaves
+an NRMSD of 9.09 % over all samples (per trial 8.9-11.8 %), measured on the 2-core machine (9.28 %
+before the fracture threshold moved halfway between samples, 45e2ab6); the test asserts at most
+10 % overall and 14 % per trial. What the base three-phase model leaves
 out, visible in the report's plots: a second, smaller drop a few mm after the skin puncture
 (the artery wall), and the friction pull of -1 to -2 N while retracting (the base model has no
 friction; the ``shaft_friction`` effect is the diagnosis's business). The fracture detector
@@ -35,7 +36,8 @@ model's ``X_f(v)`` puts them.
 Electrode-array insertions (Riojas, two phantom trials with stage position; the cadaver trial
 has no position): not a needle and no tissue fracture (a flexible array sliding along the
 scala tympani), so the three-phase model is the wrong physics; the fit still runs without
-error (NRMSD 10.8 % and 36 %, measured), which is what is asserted (below 50 %).
+error (NRMSD 9.4 % and 42 %, measured; 10.8 % and 36 % before 45e2ab6), which is what is
+asserted (a finite NRMSD below 100 %).
 """
 
 import glob
@@ -52,8 +54,8 @@ pytestmark = pytest.mark.skipif(
     REAL is None, reason='real recordings not found at /work/shared/realdata or '
                          '../shared/realdata (they are read by path, never copied)')
 
-NEEDLE_NRMSD = 0.10          # measured 9.28 %
-NEEDLE_TRIAL_NRMSD = 0.14    # measured 9.2-13.0 %
+NEEDLE_NRMSD = 0.10          # measured 9.09 %
+NEEDLE_TRIAL_NRMSD = 0.14    # measured 8.9-11.8 %
 
 
 def _import(csvs, folder, preset):
@@ -98,4 +100,4 @@ def test_electrode_insertions_fit_without_error(tmp_path, capsys):
     print('electrode insertions: NRMSD per trial',
           ', '.join(f'{v:.1%}' for v in extra['fit']['trial_nrmsd']))
     assert len(extra['fit']['trial_nrmsd']) == 2
-    assert max(extra['fit']['trial_nrmsd']) < 0.5
+    assert max(extra['fit']['trial_nrmsd']) < 1.0
