@@ -122,7 +122,14 @@ def test_wrench_template_round_trip(frame):
         ref = WrenchStamped()
         ref.header = m.header
         ref.wrench.force.x, ref.wrench.force.y, ref.wrench.force.z = force
-        assert bytes(buf) == bytes(serialize_message(ref))   # byte for byte rclpy's own
+        # byte for byte rclpy's own, except the alignment padding between the frame string
+        # and the force: CDR leaves padding unspecified and rclpy's serializer does not clear
+        # it (stray bytes there made this comparison flaky); the template clears it
+        mine, theirs = bytearray(buf), bytearray(serialize_message(ref))
+        pad = slice(16 + len(frame.encode()) + 1, off)
+        assert all(b == 0 for b in mine[pad])
+        mine[pad] = theirs[pad] = bytes(len(mine[pad]))
+        assert mine == theirs
 
 
 def test_node_reads_raw_input_and_survives_malformed_bytes():

@@ -367,6 +367,10 @@ def wrench_template(frame):
     buf = bytearray(ref)
     _STAMP_LE.pack_into(buf, 4, 0, 0)
     _VEC3_LE.pack_into(buf, off, 0.0, 0.0, 0.0)
+    # the alignment padding after the frame string is unspecified in CDR and rclpy's
+    # serializer leaves whatever was in memory there: clear it so the output is deterministic
+    end = 16 + len(frame.encode('utf-8')) + 1
+    buf[end:off] = bytes(off - end)
     return buf, off
 
 
