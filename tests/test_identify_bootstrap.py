@@ -35,7 +35,6 @@ intervals say more about the optimiser than about the data (the report marks a f
 outside its interval with ``*``).
 """
 
-from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -57,12 +56,7 @@ N_BOOT = 16
 
 def trials_of(rec):
     """Split a synthesised recording into trial records (the fitter's data contract)."""
-    out = []
-    for k in range(int(rec.insertion.max()) + 1):
-        m = rec.insertion == k
-        out.append(SimpleNamespace(bag='sim', index=k, t=rec.t[m], x=rec.depth[m],
-                                   v=rec.speed[m], f=rec.axial_force[m]))
-    return out
+    return rec.trials()
 
 
 @pytest.fixture(scope='module')

@@ -61,12 +61,7 @@ def motion(n, depth='45 mm'):
 
 def trials_of(rec):
     """Split a synthesised recording into trial records (the fitter's data contract)."""
-    out = []
-    for k in range(int(rec.insertion.max()) + 1):
-        m = rec.insertion == k
-        out.append(SimpleNamespace(bag='sim', index=k, t=rec.t[m], x=rec.depth[m],
-                                   v=rec.speed[m], f=rec.axial_force[m]))
-    return out
+    return rec.trials()
 
 
 def record(case, n, seed, depth='45 mm', cv=0.03):

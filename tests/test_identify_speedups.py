@@ -22,7 +22,6 @@ The three-phase fit's speed-ups change no bit of the result (docs/identify.md, S
 - ``blas.limit`` sets the OpenBLAS pools and restores them.
 """
 
-from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -49,12 +48,7 @@ def _trials(n=3, seed=4):
                               'pause': 0.2} for v in (100, 250, 500)[:n]]}
     rec = synthesize(ThreePhaseModel(sheep_cof_2019()), motion, noise_n=0.5,
                      stiffness_cv=0.03, fracture_cv=0.01, seed=seed)
-    out = []
-    for k in range(n):
-        m = rec.insertion == k
-        out.append(SimpleNamespace(bag='sim', index=k, t=rec.t[m], x=rec.depth[m],
-                                   v=rec.speed[m], f=rec.axial_force[m]))
-    return out
+    return rec.trials()[:n]
 
 
 @pytest.mark.parametrize('effects', [{}, ALL_EFFECTS], ids=['bare', 'all-effects'])

@@ -14,7 +14,6 @@
 
 """Three-phase identification: known parameters recovered from simulated insertions."""
 
-from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -31,12 +30,7 @@ SPEEDS = (70, 100, 150, 250, 500)
 
 def trials_of(rec):
     """Split a synthesised recording into trial records (the fitter's data contract)."""
-    out = []
-    for k in range(int(rec.insertion.max()) + 1):
-        m = rec.insertion == k
-        out.append(SimpleNamespace(bag='sim', index=k, t=rec.t[m], x=rec.depth[m],
-                                   v=rec.speed[m], f=rec.axial_force[m]))
-    return out
+    return rec.trials()
 
 
 @pytest.fixture(scope='module')

@@ -48,6 +48,16 @@ class Recording:
     frame: str = 'tissue'
     truth: dict = field(default_factory=dict)
 
+    def trials(self, bag='sim'):
+        """Return one trial record per insertion: bag, index, t, x, v, f (the fitter's data)."""
+        from types import SimpleNamespace
+        out = []
+        for k in range(int(self.insertion.max()) + 1 if self.insertion.size else 0):
+            m = self.insertion == k
+            out.append(SimpleNamespace(bag=bag, index=k, t=self.t[m], x=self.depth[m],
+                                       v=self.speed[m], f=self.axial_force[m]))
+        return out
+
 
 def _perpendicular(u):
     a = np.array([1.0, 0.0, 0.0]) if abs(u[0]) < 0.9 else np.array([0.0, 1.0, 0.0])

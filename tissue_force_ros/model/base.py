@@ -29,7 +29,7 @@ import numpy as np
 
 from . import kernels as k
 from . import phases as ph
-from .effects import Effects, user_force
+from .effects import backward_rate, Effects, user_force
 
 
 @dataclass
@@ -196,12 +196,4 @@ class Model:
 
 def derive_velocity(t, x):
     """Backward-difference speed of ``x(t)``, m/s; 0 at the first sample and where dt = 0."""
-    t = np.asarray(t, dtype=float)
-    x = np.asarray(x, dtype=float)
-    v = np.zeros_like(x)
-    if x.size > 1:
-        dt = np.diff(t)
-        dx = np.diff(x)
-        with np.errstate(divide='ignore', invalid='ignore'):
-            v[1:] = np.where(dt > 0, dx / np.where(dt > 0, dt, 1.0), 0.0)
-    return v
+    return backward_rate(t, x)

@@ -219,16 +219,22 @@ class TermContext:
     events: np.ndarray
 
 
-def backward_acceleration(t, v):
-    """Return ``a`` of :class:`TermContext`: backward differences of ``v``, m/s^2."""
+def backward_rate(t, y):
+    """Backward-difference rate of ``y(t)``; 0 at the first sample and where dt = 0."""
     t = np.asarray(t, dtype=float)
-    v = np.asarray(v, dtype=float)
-    a = np.zeros_like(v)
-    if v.size > 1:
+    y = np.asarray(y, dtype=float)
+    r = np.zeros_like(y)
+    if y.size > 1:
         dt = np.diff(t)
         ok = dt > 0
-        a[1:] = np.where(ok, np.diff(v) / np.where(ok, dt, 1.0), 0.0)
-    return a
+        with np.errstate(divide='ignore', invalid='ignore'):
+            r[1:] = np.where(ok, np.diff(y) / np.where(ok, dt, 1.0), 0.0)
+    return r
+
+
+def backward_acceleration(t, v):
+    """Return ``a`` of :class:`TermContext`: backward differences of ``v``, m/s^2."""
+    return backward_rate(t, v)
 
 
 def _default_starts(spec):
