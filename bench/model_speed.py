@@ -121,9 +121,10 @@ def main():
             us = time_stepper(stepper.step, t, x, v)
             sps = time_batch(model, n_batch)
             rows.append((f'{name}, {label}', us, sps))
-    print(f'{"model":40s} {"stream us/step":>15s} {"batch M samples/s":>18s}')
+    print(f'{"model":40s} {"stream us/step":>15s} {"batch M samples/s":>18s} '
+          f'{"batch ns/sample":>16s}')
     for label, us, sps in rows:
-        batch = f'{sps / 1e6:18.2f}' if sps else f'{"-":>18s}'
+        batch = f'{sps / 1e6:18.2f} {1e9 / sps:16.1f}' if sps else f'{"-":>18s} {"-":>16s}'
         print(f'{label:40s} {us:15.3f} {batch}')
     peer_us = rows[0][1]
     print(f'\nratio three_phase bare stepper / pure-Python peer: {rows[1][1] / peer_us:.2f}')
@@ -133,7 +134,8 @@ def main():
         'machine': {'python': platform.python_version(), 'cpu_count': os.cpu_count(),
                     'platform': platform.platform()},
         'targets': {'stream_us_all_effects_max': 10.0, 'batch_three_phase_min_sps': 5e6},
-        'rows': [{'case': label, 'stream_us_per_step': us, 'batch_samples_per_s': sps}
+        'rows': [{'case': label, 'stream_us_per_step': us, 'batch_samples_per_s': sps,
+                  'batch_ns_per_sample': 1e9 / sps if sps else None}
                  for label, us, sps in rows],
     }
     path = os.path.join(os.path.dirname(__file__), 'results', 'model_speed.json')

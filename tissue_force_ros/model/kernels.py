@@ -23,6 +23,15 @@ runs them as plain Python, e.g. to debug); numba is the field's standard for com
 numerical Python loops and is the only way to reach millions of samples per second for a
 model with history (phase switches, Maxwell branches, delay lines) without writing C.
 
+Speed: every kernel is compiled with :data:`KERNEL_OPTIONS`. ``_nrt=False`` compiles it without
+numba's reference counting: otherwise each helper call increfs and decrefs every array it is
+passed, atomic calls that numba's pruning pass cannot remove across branches (numba issue
+#2350), even once inlined; that was ~70 % of a sample's cost. ``forceinline`` makes LLVM inline
+the helpers into ``tp_step``/``ly_step`` and those into the batch loops (no argument passing of
+the array structs). Together: ~105 -> ~9 ns per sample in ``tp_batch`` without effects,
+bit-identical. The kernels allocate nothing, so they need no runtime; a kernel that did
+(``np.empty`` ...) would fail to compile rather than leak.
+
 Layout: ``state`` is a float64 vector (indices ``S_*``), ``hist`` a (2, HIST_LEN) ring buffer of
 (time, force) for the sensor delay, ``params`` the model vector (``P_*`` for three-phase),
 ``on``/``ep`` the effect flags and parameters (``effects.Effects.arrays``). Units are SI.
@@ -42,6 +51,10 @@ except ImportError:  # pragma: no cover
         return lambda f: f
 
 from . import phases as ph
+
+#: numba options of every kernel (see "Speed" above); the batch loops add ``nogil``
+KERNEL_OPTIONS = {'cache': True, 'forceinline': True, '_nrt': False}
+kernel = njit(**KERNEL_OPTIONS)
 
 # --- state vector -----------------------------------------------------------------------
 S_PHASE = 0      # phase code (phases.py)
@@ -107,7 +120,7 @@ def new_state():
 
 
 # --- equations shared by both models ----------------------------------------------------------
-@njit(cache=True)
+@kernel
 def poly(c, k0, n, v):
     """Return ``sum_k c[k0+k] v^k`` for k < n (Horner)."""
     acc = 0.0
@@ -116,7 +129,7 @@ def poly(c, k0, n, v):
     return acc
 
 
-@njit(cache=True)
+@kernel
 def maxwell_update(f, k, tau, v, dt):
     """Exact Maxwell-branch update for constant ``v`` over ``dt``: ``dF/dt = k v - F/tau``."""
     if dt <= 0.0:
@@ -125,7 +138,7 @@ def maxwell_update(f, k, tau, v, dt):
     return f * a + k * tau * v * (1.0 - a)
 
 
-@njit(cache=True)
+@kernel
 def contact_dt(x_prev, x, v, dt):
     """Part of the step spent in contact (``x > 0``) when entering contact at speed ``v``."""
     if x_prev <= 0.0 and x > 0.0 and v > 0.0:
@@ -133,7 +146,7 @@ def contact_dt(x_prev, x, v, dt):
     return dt
 
 
-@njit(cache=True)
+@kernel
 def model_kinematics(st, on, ep, t, x, v):
     """Return the depth and speed the tissue model sees (contact offset, motion, compliance)."""
     xm = x
@@ -150,7 +163,7 @@ def model_kinematics(st, on, ep, t, x, v):
     return xm, vm
 
 
-@njit(cache=True)
+@kernel
 def slow_branch(st, on, ep, xm, vm, dt_c):
     """Advance the slow-relaxation branch; it acts only in contact and resets out of it."""
     if on[E_RELAX] == 0.0:
@@ -162,7 +175,7 @@ def slow_branch(st, on, ep, xm, vm, dt_c):
     return st[S_F2]
 
 
-@njit(cache=True)
+@kernel
 def shaft_friction(st, on, ep, xm, vm):
     """Friction along the shaft past the fracture point, N (+ resisting insertion)."""
     if on[E_FRICTION] == 0.0 or st[S_FRACT] == 0.0:
@@ -173,7 +186,7 @@ def shaft_friction(st, on, ep, xm, vm):
     return math.tanh(vm / ep[EP_VS]) * (ep[EP_CF] + ep[EP_BF] * abs(vm)) * ell
 
 
-@njit(cache=True)
+@kernel
 def secondary_peak(on, ep, xc):
     """Extra front force rising over ``w`` before ``x2``, gone once the front passes ``x2``."""
     if on[E_SECONDARY] == 0.0 or xc > ep[EP_X2]:
@@ -184,7 +197,7 @@ def secondary_peak(on, ep, xc):
     return ep[EP_DF] * min(r, 1.0)
 
 
-@njit(cache=True)
+@kernel
 def unload(f_front, xc, xm, delta_back):
     """Elastic unloading of the front force when the tip is ``xc - xm`` behind the front."""
     r = 1.0 - (xc - xm) / delta_back
@@ -193,7 +206,7 @@ def unload(f_front, xc, xm, delta_back):
     return f_front * r
 
 
-@njit(cache=True)
+@kernel
 def delayed(st, hist, t, f, delay):
     """Push ``(t, f)`` into the ring buffer and return ``f`` at ``t - delay`` (linear interp)."""
     n = hist.shape[1]
@@ -202,13 +215,14 @@ def delayed(st, hist, t, f, delay):
     hist[1, head] = f
     count = min(int(st[S_HCOUNT]) + 1, n)
     st[S_HCOUNT] = count
-    st[S_HHEAD] = (head + 1) % n
+    st[S_HHEAD] = head + 1 if head + 1 < n else 0   # wrap by compare: no integer division
     tq = t - delay
     if delay <= 0.0:
         return f
     newer = head
-    for k in range(1, count):
-        i = (head - k) % n
+    i = head
+    for _ in range(1, count):
+        i = i - 1 if i > 0 else n - 1              # (head - k) mod n, k = 1 .. count - 1
         if hist[0, i] <= tq:
             t0 = hist[0, i]
             t1 = hist[0, newer]
@@ -220,7 +234,7 @@ def delayed(st, hist, t, f, delay):
     return hist[1, newer]   # older than the buffer: the oldest value held
 
 
-@njit(cache=True)
+@kernel
 def measure(st, hist, on, ep, t, v, dt, ft):
     """Measurement chain: tissue force -> + m a -> delay -> + b0 + b1 t."""
     fs = ft
@@ -236,13 +250,13 @@ def measure(st, hist, on, ep, t, v, dt, ft):
 
 
 # --- three-phase model (SPEC section 2) -------------------------------------------------------
-@njit(cache=True)
+@kernel
 def fs_static(p, x):
     """Static force ``F_S = a1 x + a2 x^2 + a3 x^3`` (eq. 12), N."""
     return x * (p[P_FS] + x * (p[P_FS + 1] + x * p[P_FS + 2]))
 
 
-@njit(cache=True)
+@kernel
 def tp_core(st, p, on, ep, xm, vm, dt):
     """Advance the three-phase site by one step; return the tissue force, N."""
     events = 0
@@ -294,7 +308,7 @@ def tp_core(st, p, on, ep, xm, vm, dt):
     return front + f2 + shaft_friction(st, on, ep, xm, vm)
 
 
-@njit(cache=True)
+@kernel
 def finish_step(st, hist, on, ep, t, v, dt, ft, xm, vm):
     """Record a step's tissue force and kinematics, run the measurement chain, return it."""
     st[S_FT_PREV] = ft
@@ -308,7 +322,7 @@ def finish_step(st, hist, on, ep, t, v, dt, ft, xm, vm):
     return fm
 
 
-@njit(cache=True)
+@kernel
 def tp_step(st, hist, p, on, ep, t, x, v, dt):
     """One sample of the three-phase model with effects; return the measured force, N."""
     st[S_EVENTS] = 0.0
@@ -317,7 +331,7 @@ def tp_step(st, hist, p, on, ep, t, x, v, dt):
     return finish_step(st, hist, on, ep, t, v, dt, ft, xm, vm)
 
 
-@njit(cache=True, nogil=True)
+@njit(nogil=True, **KERNEL_OPTIONS)
 def tp_batch(st, hist, p, on, ep, t, x, v, dt0, f_out, ft_out, phase_out, ev_out):
     """Run ``tp_step`` over a trajectory (``dt`` from consecutive ``t``; ``dt0`` for the first)."""
     n = t.shape[0]

@@ -20,6 +20,7 @@ ep, t, x, v, dt) -> measured force`` advances one site by one sample; ``ly_batch
 compiled loop. The shared helpers (``model_kinematics``, ``contact_dt``, ``slow_branch``,
 ``shaft_friction``, ``secondary_peak``, ``unload``, ``measure``) are called exactly as
 ``tp_core``/``tp_step`` call them, so every effect acts on this model in streaming and batch.
+All are compiled with ``kernels.KERNEL_OPTIONS`` (inlined, without reference counting).
 
 The parameter vector ``params`` is one float64 array: a header of ``H_LEN`` scalars (tool
 geometry, derived constants, array offsets) followed by the layer arrays (``L`` values each) and
@@ -43,9 +44,9 @@ import math
 
 from . import phases as ph
 from .kernels import (
-    contact_dt, finish_step, model_kinematics, njit, S_DMG, S_EV_LAYER, S_EVENTS, S_FC,
-    S_FRACT, S_FT, S_LAYER, S_PHASE, S_XC, S_XF, S_XPREV, secondary_peak, shaft_friction,
-    slow_branch, unload)
+    KERNEL_OPTIONS, S_DMG, S_EVENTS, S_EV_LAYER, S_FC, S_FRACT, S_FT, S_LAYER, S_PHASE, S_XC,
+    S_XF, S_XPREV, contact_dt, finish_step, kernel, model_kinematics, njit, secondary_peak,
+    shaft_friction, slow_branch, unload)
 
 # --- state slots the shared layout leaves free (23..31), used by the layered model only ------
 S_L_FASCIA = 23   # interface band at the tip (z_j <= x < z_j + h_j), -1 none
@@ -93,7 +94,7 @@ BIG = 1.0e300
 
 
 # --- tool geometry and its closed-form integrals ------------------------------------------
-@njit(cache=True)
+@kernel
 def cavity_pressure(lam):
     """Return ``p/mu = ln lam + (1 - lam^-2)/2`` of a cylindrical cavity (0 for ``lam <= 1``)."""
     if lam <= 1.0:
@@ -101,7 +102,7 @@ def cavity_pressure(lam):
     return math.log(lam) + 0.5 * (1.0 - 1.0 / (lam * lam))
 
 
-@njit(cache=True)
+@kernel
 def tool_radius(p, s):
     """Return the tool radius ``r(s)`` at ``s`` behind the apex, m (0 for ``s <= 0``)."""
     if s <= 0.0:
@@ -114,7 +115,7 @@ def tool_radius(p, s):
     return p[H_R2]
 
 
-@njit(cache=True)
+@kernel
 def _circle_area(rt, s):
     """Return ``int_0^s sqrt(u (2 rt - u)) du`` for ``0 <= s <= rt``."""
     arg = (s - rt) / rt
@@ -124,7 +125,7 @@ def _circle_area(rt, s):
         0.5 * rt * rt * (math.asin(arg) + 0.5 * math.pi)
 
 
-@njit(cache=True)
+@kernel
 def tool_area(p, s):
     """Return ``I(s) = int_0^s r(u) du``, m^2 (the indentation integral)."""
     if s <= 0.0:
@@ -137,7 +138,7 @@ def tool_area(p, s):
     return p[H_IE] + p[H_R2] * (s - p[H_SE])
 
 
-@njit(cache=True)
+@kernel
 def q_wedge(p, s):
     """Return ``Q_W(s) = int_0^s 2 pi r r' P(r/r1) du = pi r1^2 (lam^2 - 1) ln lam``, m^2."""
     if s <= p[H_SN]:
@@ -148,7 +149,7 @@ def q_wedge(p, s):
     return math.pi * p[H_R1] * p[H_R1] * (lam * lam - 1.0) * math.log(lam)
 
 
-@njit(cache=True)
+@kernel
 def q_normal(p, s):
     """Return ``Q_N(s) = int_0^s 2 pi r P(r/r1) du``, m^2 (``Q_W / tan(theta)`` on the taper)."""
     if s <= p[H_SN]:
@@ -160,7 +161,7 @@ def q_normal(p, s):
     return q_wedge(p, s) / p[H_TAN]
 
 
-@njit(cache=True)
+@kernel
 def cavity_forces(p, x):
     """
     Return ``(N, W)``: normal force and axial (wedge) force of the cavity pressure, N.
@@ -186,7 +187,7 @@ def cavity_forces(p, x):
 
 
 # --- layers, stiffness, cohesive law ---------------------------------------------------------
-@njit(cache=True)
+@kernel
 def layer_at(p, x):
     """Return the index of the deepest layer whose top is at or above ``x`` (-1 if none)."""
     n_l = int(p[H_L])
@@ -200,7 +201,7 @@ def layer_at(p, x):
     return idx
 
 
-@njit(cache=True)
+@kernel
 def stiffness(p, i, y):
     """Return ``8 mu_i I(d)``, ``d = y - top_i`` (held at the layer thickness but in the last)."""
     if i < 0:
@@ -215,7 +216,7 @@ def stiffness(p, i, y):
     return 8.0 * p[int(p[H_OFF_MU]) + i] * tool_area(p, d)
 
 
-@njit(cache=True)
+@kernel
 def cohesive_force(p, j, delta, dmax):
     """
     Return ``A_c T_j`` of interface ``j`` at opening ``delta`` with history ``dmax``, N.
@@ -244,7 +245,7 @@ def cohesive_force(p, j, delta, dmax):
 
 
 # --- the model ------------------------------------------------------------------------------
-@njit(cache=True)
+@kernel
 def ly_core(st, p, on, ep, xm, vm, dt):
     """Advance the layered site by one step; return the tissue force, N."""
     events = 0
@@ -349,7 +350,7 @@ def ly_core(st, p, on, ep, xm, vm, dt):
     return front + extra + coh + ww + fric + f2 + shaft_friction(st, on, ep, xm, vm)
 
 
-@njit(cache=True)
+@kernel
 def ly_step(st, hist, p, on, ep, t, x, v, dt):
     """One sample of the layered model with effects; return the measured force, N."""
     st[S_EVENTS] = 0.0
@@ -358,7 +359,7 @@ def ly_step(st, hist, p, on, ep, t, x, v, dt):
     return finish_step(st, hist, on, ep, t, v, dt, ft, xm, vm)
 
 
-@njit(cache=True, nogil=True)
+@njit(nogil=True, **KERNEL_OPTIONS)
 def ly_batch(st, hist, p, on, ep, t, x, v, dt0, f_out, ft_out, phase_out, ev_out):
     """Run ``ly_step`` over a trajectory (``dt`` from consecutive ``t``; ``dt0`` for the first)."""
     n = t.shape[0]
@@ -370,7 +371,7 @@ def ly_batch(st, hist, p, on, ep, t, x, v, dt0, f_out, ft_out, phase_out, ev_out
         ev_out[i] = st[S_EVENTS]
 
 
-@njit(cache=True)
+@kernel
 def ly_batch_terms(st, hist, p, on, ep, t, x, v, dt0, f_out, ft_out, phase_out, ev_out,
                    terms_out, ev_layer_out):
     """Run ``ly_batch`` and also record the state slots ``S_L_FASCIA..S_L_STIFF`` per sample."""
