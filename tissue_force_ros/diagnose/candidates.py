@@ -296,7 +296,8 @@ def starts(name, trials, sims, sigma):
     if name == 'sensor_delay':
         y, d = _stack(trials, sims, lambda tr, sim: (resid(tr, sim), dfdt(sim)))
         lin = max(-_ls(y, d), 1e-4)
-        return [{'delay': _clip(name, 'delay', v)} for v in sorted({lin, 0.005, 0.03, 0.1})]
+        return [{'delay': _clip(name, 'delay', v)}
+                for v in sorted({lin, 0.005, 0.01, 0.02, 0.04, 0.1})]
     if name == 'tool_inertia':
         y, a = _stack(trials, sims, lambda tr, sim: (resid(tr, sim), np.gradient(tr.v, tr.t)))
         return [{'m': _clip(name, 'm', max(_ls(y, a), 1e-3))}]
@@ -309,7 +310,8 @@ def starts(name, trials, sims, sigma):
         x0 = _ls(y, g)
         onset = _onset_shift(trials, sims, sigma)
         out = [{'x0': _clip(name, 'x0', onset)}] if onset else []
-        return out + [{'x0': _clip(name, 'x0', x0)}, {'x0': _clip(name, 'x0', -x0)}][:2 - len(out)]
+        out += [{'x0': _clip(name, 'x0', x0)}, {'x0': _clip(name, 'x0', -x0)}][:2 - len(out)]
+        return out
     if name == 'tool_compliance':
         def fn(tr, sim):
             m = sim.phase == ph.DEFORMATION

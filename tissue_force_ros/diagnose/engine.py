@@ -254,6 +254,10 @@ def scale_hitting(params, s_k, r_k, effects, trial, target, iterations=40):
     return math.exp(0.5 * (a + b)) if a is not None and b is not None and b > a else r_k
 
 
+# effects that change the depth the tissue sees, which the baseline cubic F_S has absorbed
+REMAPS = ('contact_offset', 'tool_compliance')
+
+
 def remapped_stiffness(trials, fit, name, start):
     """
     Return ``fit.params`` with ``F_S`` re-expanded for an effect that remaps the depth.
@@ -265,7 +269,7 @@ def remapped_stiffness(trials, fit, name, start):
     ``F_S'(x_seen) = F_S(x)``: the start then differs from the baseline only where the two
     are truly different (the contact onset, the high forces).
     """
-    if name not in ('contact_offset', 'tool_compliance'):
+    if name not in REMAPS:
         return fit.params
     xs, xsn = [], []
     for tr, sim in zip(trials, fit.predict(trials)):
@@ -433,14 +437,16 @@ def _nrmsd_masked(trials, preds, masks):
     return nrmsd(f, p)
 
 
-def explained_regions(trials, before, after, masks, labels, located, sigma, touch=0.05):
+def explained_regions(trials, before, after, masks, labels, located, sigma, touch=3):
     """
     Return {region: fraction of its excess residual removed} for each significant region.
 
-    Only the located significant regions that the effect touches (at least ``touch`` of the
-    region's samples are where the effect acts) are scored. The excess is the residual sum of
-    squares above the noise floor ``n sigma^2``; an effect that explains a region removes most
-    of it, a term that only fits one wiggle of a larger pattern removes little.
+    Only the located significant regions that the effect touches (on ``touch`` samples or
+    more) are scored; a sparse effect (a tool mass at each start and stop) acts on a few per
+    cent of a region and can still be all of its structure. The excess is the residual sum of
+    squares above the noise floor ``n sigma^2``, or what the region's strongest one-signal
+    regression explains when that is more; an effect that explains a region removes most of
+    it, a term that only fits one wiggle of a larger pattern removes little.
     """
     out = {}
     for reg in located:
@@ -454,8 +460,12 @@ def explained_regions(trials, before, after, masks, labels, located, sigma, touc
             hit += int((inside & m).sum())
             sse_b += float(np.sum((tr.f[inside] - sb.force[inside]) ** 2))
             sse_a += float(np.sum((tr.f[inside] - sa.force[inside]) ** 2))
-        excess = sse_b - n * sigma ** 2
-        if n == 0 or hit < max(3, touch * n) or excess <= 0:
+        # a structured region's excess is at least what its best one-signal regression
+        # explains (sparse pulses, a tool mass at every start and stop, leave the RMS near
+        # the noise): z^2 sigma^2
+        z = max((abs(v) for v in reg.descriptors.get('structure_z', {}).values()), default=0.0)
+        excess = max(sse_b - n * sigma ** 2, z * z * sigma ** 2 if z > 8.0 else 0.0)
+        if n == 0 or hit < touch or excess <= 0:
             continue
         out[reg.region] = (sse_b - sse_a) / excess
     return out
@@ -513,38 +523,52 @@ def _where(trials, sims, masks):
 
 
 def _resample_clean(trials, fit, sigma, rng):
-    """Recordings simulated from ``fit``: same motions, white noise, redrawn specimen scales."""
+    """
+    Return recordings simulated from ``fit`` and the specimen scales they were drawn with.
+
+    Same motions, white noise of ``sigma``, specimen scales redrawn with the spread of the
+    fitted ones. The scales drawn are the start of the clean set's base fit: its fracture
+    samples are where the simulated drops are, as on the recording, where the baseline placed
+    them (a start from the recording's scales would leave drops tens of samples off in slow
+    insertions, a misfit any candidate touching the fracture could claim).
+    """
     s = np.array([tf.stiffness_scale for tf in fit.trials])
     r = np.array([tf.fracture_scale for tf in fit.trials])
     sd_s = float(np.std(np.log(s))) if s.size > 1 else 0.0
     sd_r = float(np.std(np.log(r))) if r.size > 1 else 0.0
-    out = []
+    out, drawn = [], []
     for tr in trials:
-        p = fit.params.scaled(math.exp(rng.normal(0, sd_s)), math.exp(rng.normal(0, sd_r)))
-        sim = ThreePhaseModel(p, fit.trial_effects(tr.bag), check=False).simulate(
-            tr.t, tr.x, tr.v)
+        s_k, r_k = math.exp(rng.normal(0, sd_s)), math.exp(rng.normal(0, sd_r))
+        sim = ThreePhaseModel(fit.params.scaled(s_k, r_k), fit.trial_effects(tr.bag),
+                              check=False).simulate(tr.t, tr.x, tr.v)
         out.append(SimpleNamespace(bag=tr.bag, index=tr.index, t=tr.t, x=tr.x, v=tr.v,
                                    f=sim.force + rng.normal(0, sigma, tr.t.size),
                                    segments=getattr(tr, 'segments', [])))
-    return out
+        drawn.append(SimpleNamespace(stiffness_scale=s_k, fracture_scale=r_k))
+    return out, SimpleNamespace(trials=drawn, per_bag=fit.per_bag)
 
 
-def _null_gain(trials, fit_without, chosen, name, sigma, n_sets, seed, max_nfev):
+def _null_gain(trials, fit_without, chosen, name, sigma, n_sets, seed, max_nfev,
+               progress=None):
+    """Return the region gains of candidate ``name`` on clean sets simulated without it."""
     rng = np.random.default_rng(seed)
     gains = []
+    rest = [k for k in cand.per_recording() if k[0] in chosen]
     for _ in range(n_sets):
-        clean = _resample_clean(trials, fit_without, sigma, rng)
+        clean, drawn = _resample_clean(trials, fit_without, sigma, rng)
         base = refine(clean, fit_without.params, fit_without.held, fit_without.effects,
-                      fit_effects=chosen, per_bag=[k for k in cand.per_recording()
-                                                   if k[0] in chosen],
-                      start=fit_without, max_nfev=max_nfev, sigma=sigma)
+                      fit_effects=chosen, per_bag=rest, start=drawn, max_nfev=max_nfev,
+                      sigma=sigma)
         c = _fit_candidate(clean, base, chosen, name, sigma, max_nfev)
         if c is None:
             continue
         masks = _effect_mask(c, name, clean, sigma)
         before = _sse(clean, base.predict(clean), masks)
         after = _sse(clean, c.predict(clean), masks)
-        gains.append(1.0 - after / before if before > 0 else 0.0)
+        # a fit that makes its region worse fakes nothing: its gain counts as none
+        gains.append(max(1.0 - after / before, 0.0) if before > 0 else 0.0)
+        _say(progress, f'  clean set: region gain {gains[-1]:.3f}, '
+                       f'dBIC {criterion(c) - criterion(base):.1f}, {dict(c.effects[name])}')
     return gains
 
 
@@ -573,6 +597,44 @@ def noise_of(trials, fit):
     return sigma if math.isfinite(sigma) and sigma > 0 else float(fit.noise_n)
 
 
+def _with_depth(trial, x):
+    """Return a copy of ``trial`` with depths ``x``, m (other fields shared)."""
+    out = SimpleNamespace(**vars(trial))
+    out.x = x
+    return out
+
+
+def _origin_fit(trials, base, sigma, max_nfev):
+    """
+    Return the baseline with the depth origin fitted (a contact offset), or None.
+
+    Fitted from the baseline, and from a staged fit redone with the depths moved to the
+    first estimate of the origin: with the origin at the force onset, the staged fit has
+    no depth for the force already there and mimics it with a fast viscous branch (K1 25x
+    too stiff, tau_s 25x too short), a valley the joint fit does not leave.
+    """
+    p = _screen_candidate(trials, base, [], 'contact_offset', sigma)
+    if p is None:
+        return None
+    fit = _joint_candidate(trials, p, [], 'contact_offset', sigma, max_nfev)
+    x0 = float(fit.effects['contact_offset']['x0'])
+    try:
+        moved = fit_three_phase([_with_depth(tr, tr.x - x0) for tr in trials])
+    except ValueError:
+        return fit
+    again = refine(trials, moved.params, moved.held,
+                   moved.effects.copy().add('contact_offset', x0=x0),
+                   fit_effects=['contact_offset'], start=moved, max_nfev=max_nfev, sigma=sigma)
+    again = settle(trials, again, ['contact_offset'], [], sigma, max_nfev)
+    return again if again.cost < fit.cost else fit
+
+
+def origin_estimated(trials):
+    """Return True when a trial's entry point was estimated (no setup record, no option)."""
+    return any('entry_point' in (getattr(tr, 'setup', None) or {}).get('estimated', ())
+               for tr in trials)
+
+
 def diagnose_trials(trials, model='three_phase', progress=None, max_effects=3, loo=True,
                     calibration_sets=3, seed=0, max_nfev=20, candidates=None, fits=None):
     """
@@ -590,15 +652,26 @@ def diagnose_trials(trials, model='three_phase', progress=None, max_effects=3, l
     base = fit_three_phase(trials)
     sigma = noise_of(trials, base)
     base = settle(trials, base, [], [], sigma, 3 * max_nfev)
+    # without a setup record the depth origin is the force onset, which lags the surface: a
+    # contact offset cannot be told from that estimate, so it joins the baseline
+    nuisance = []
+    origin_unknown = origin_estimated(trials) and 'contact_offset' in names
+    if origin_unknown:
+        names.remove('contact_offset')
+        _say(progress, 'entry point estimated from the force onset: the depth origin is '
+                       'fitted with the baseline')
+        fit = _origin_fit(trials, base, sigma, max_nfev)
+        if fit is not None and criterion(fit) < criterion(base):
+            base, nuisance = fit, ['contact_offset']
     sims = base.predict(trials)
     labels = [label_samples(tr, sim) for tr, sim in zip(trials, sims)]
     located = baseline_located = locate(trials, sims, labels, sigma)
     _say(progress, 'baseline held-out predictions')
-    base_preds = heldout(trials, base, [], sigma) if loo else [s.force for s in sims]
+    base_preds = heldout(trials, base, nuisance, sigma) if loo else [s.force for s in sims]
     all_masks = [np.ones(tr.t.size, dtype=bool) for tr in trials]
     baseline = {'nrmsd': float(base.nrmsd),
                 'heldout_nrmsd': float(_nrmsd_masked(trials, base_preds, all_masks))}
-    current, chosen, findings = base, [], []
+    current, chosen, findings = base, list(nuisance), []
     tried = {}   # effect -> its last Candidate (for the identifiability notes)
     current_preds = base_preds
     significant = [r for r in located if r.significant]
@@ -640,10 +713,12 @@ def diagnose_trials(trials, model='three_phase', progress=None, max_effects=3, l
             screened.append((score, name, p))
         # the joint fit for every candidate the screening favours (at most five) and for at
         # least three: an effect collinear with base parameters (a contact offset with the
-        # stiffness cubic) can gain only once those move with it
+        # stiffness cubic) can gain only once those move with it; so the depth remaps always
+        # get one (with the base held, a right compliance screens at dBIC +1e5)
         screened.sort(key=lambda item: item[0])
         joint = [item for item in screened if item[0] < -10][:5]
         joint += [item for item in screened if item not in joint][:max(0, 3 - len(joint))]
+        joint += [item for item in screened if item not in joint and item[1] in REMAPS]
         for score, name, p in joint:
             _say(progress, f'candidate {name}')
             fit = _joint_candidate(trials, p, chosen, name, sigma, max_nfev)
@@ -687,8 +762,10 @@ def diagnose_trials(trials, model='three_phase', progress=None, max_effects=3, l
         if calibration_sets:
             _say(progress, f'confidence of {c.name} on resampled clean sets')
             null = _null_gain(trials, current, chosen, c.name, sigma, calibration_sets,
-                              seed + len(chosen), max_nfev)
+                              seed + len(chosen), max_nfev, progress)
             c.confidence = _confidence(c.region_gain, null)
+            _say(progress, f'  region gain {c.region_gain:.3f} against clean sets '
+                           f'{[round(g, 3) for g in null]}: confidence {c.confidence:.2f}')
         else:
             c.confidence = min(0.99, c.region_gain)
         findings.append(c)
@@ -747,6 +824,17 @@ def diagnose_trials(trials, model='three_phase', progress=None, max_effects=3, l
             'region_gain': float(c.region_gain),
         })
     identifiability = []
+    if origin_unknown:
+        fitted = (f'the origin is fitted with the baseline (x0 = '
+                  f'{current.effects["contact_offset"]["x0"] * 1e3:+.3f} mm)' if nuisance else
+                  'an origin fitted with the baseline did not improve on the estimate')
+        identifiability.append({
+            'effect': 'contact_offset', 'parameter': 'contact_offset.x0',
+            'correlated_with': 'entry_point', 'correlation': 1.0,
+            'note': f'the entry point was estimated from the force onset (no setup record), '
+                    f'so a contact offset cannot be told apart from the depth origin; '
+                    f'{fitted}; '
+                    f'{cand.separate_text("contact_offset")}.'})
     for name, c in tried.items():
         if name in chosen or not c.collinear or abs(c.collinear[2]) < 0.9:
             continue
@@ -775,7 +863,7 @@ def diagnose_trials(trials, model='three_phase', progress=None, max_effects=3, l
         'heldout': ('leave-one-insertion-out' if loo and len(trials) > 1 else
                     'in-sample (one insertion: nothing to leave out)' if loo else
                     'in-sample (--no-heldout)'),
-        'final': {'nrmsd': float(current.nrmsd), 'effects': chosen,
+        'final': {'nrmsd': float(current.nrmsd), 'effects': chosen, 'nuisance': nuisance,
                   'params': current.params.to_dict()},
     }
 

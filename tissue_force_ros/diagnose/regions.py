@@ -154,7 +154,8 @@ def _structure(r, cat, parts, sigma):
     A residual can be small on average and still structured: a tool mass gives short pulses
     with the acceleration, a delay a lag proportional to the force rate. The z-score of each
     one-signal regression uses the effective sample size of what the regression leaves (its
-    autocorrelation), and the explained variance says how much of the residual it is (N^2).
+    autocorrelation), and the explained variance (N^2) over the samples where the signal acts
+    (above a tenth of its largest value) says how much of the residual it is there.
     """
     out = {}
     n = r.size
@@ -168,7 +169,11 @@ def _structure(r, cat, parts, sigma):
         bounds = np.cumsum([0] + [p.size for p in parts['r']])
         n_eff = sum(_n_eff(left[a:b]) for a, b in zip(bounds[:-1], bounds[1:]))
         z = beta * math.sqrt(ss) / sigma * math.sqrt(min(n_eff, n) / n)
-        out[key] = (float(z), beta * beta * ss / n)
+        # explained variance where the signal acts (a sparse signal, the acceleration of a
+        # stage that starts and stops, acts on a few samples only)
+        active = np.abs(sc) > 0.1 * float(np.max(np.abs(sc)))
+        n_act = max(int(active.sum()), 1)
+        out[key] = (float(z), beta * beta * float(sc[active] @ sc[active]) / n_act)
     return out
 
 
@@ -179,7 +184,7 @@ def locate(trials, sims, labels, sigma, z_thresh=6.0, rms_thresh=1.5, min_n=20,
 
     A region is significant when its residual is biased (``|z| > z_thresh``), larger than the
     noise (RMS over ``rms_thresh`` sigma) or structured: one of :data:`SIGNALS` explains more
-    than ``struct_var`` sigma^2 of it with ``|z| > struct_z``.
+    than ``struct_var`` sigma^2 of it where it acts, with ``|z| > struct_z``.
     """
     out = []
     for region in REGIONS:

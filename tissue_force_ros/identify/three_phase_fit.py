@@ -551,6 +551,32 @@ def natural_units(trials):
     return np.array(units)
 
 
+def fracture_shift(effects, t, x, v, f):
+    """
+    Return how far, m, the depth the tissue sees at a measured drop lies short of ``x``.
+
+    At a drop measured at time ``t``, depth ``x``, speed ``v`` and tissue force ``f`` just
+    before it: a contact offset, tissue motion and a tool compliance remap the depth the tissue
+    sees (``x0``, ``A sin(2 pi f t + phi)``, ``f / k_t``); a sensor delay shows a fracture that
+    happened ``delay`` earlier, ``v delay`` shallower.
+    """
+    shift = 0.0
+    if 'contact_offset' in effects:
+        shift += effects['contact_offset']['x0']
+    if 'tissue_motion' in effects:
+        e = effects['tissue_motion']
+        shift += e['A'] * math.sin(2.0 * math.pi * e['f'] * t + e['phi'])
+    if 'tool_compliance' in effects:
+        shift += f / max(effects['tool_compliance']['k_t'], 1e-9)
+    if 'sensor_delay' in effects:
+        shift += v * effects['sensor_delay']['delay']
+    return shift
+
+
+# the effects fracture_shift knows
+DROP_MOVERS = ('contact_offset', 'tissue_motion', 'tool_compliance', 'sensor_delay')
+
+
 def _effect_keys(fit_effects, per_bag):
     """Return the (effect, parameter) pairs fitted globally and per recording."""
     from ..model.effects import SPECS
@@ -633,6 +659,12 @@ def _refine(trials, params, held, effects, fit_effects, per_bag, start, fracs, p
     nf, ne = len(free_idx), len(eff_keys)
     o_z, o_w, o_e, o_b = nf, nf + n_tr, nf + 2 * n_tr, nf + 2 * n_tr + ne
 
+    # each trial's fracture is pinned to the measured drop: while an effect that moves the
+    # drop (offset, motion, compliance, delay: fracture_shift) changes, the fracture scale
+    # follows so the drop stays on its sample; otherwise a finite-difference step in x0 that
+    # crosses a sample boundary gives a derivative of a whole drop and stalls the fit
+    pins = [None] * n_tr   # (t, x, v, f at the drop, shift at the pin) per trial
+
     def unpack(theta):
         vec = base.copy()
         vec[free_idx] = theta[:nf] * unit
@@ -641,7 +673,31 @@ def _refine(trials, params, held, effects, fit_effects, per_bag, start, fracs, p
         eff = effects.copy()
         for (n, k), val in zip(eff_keys, theta[o_e:o_b]):
             eff.add(n, **{k: val})
-        return q, np.exp(theta[o_z:o_w]), np.exp(theta[o_w:o_e]), eff
+        r = np.exp(theta[o_w:o_e])
+        for k, pin in enumerate(pins):
+            if pin is not None:
+                t_d, x_d, v_d, f_d, shift0 = pin
+                now = fracture_shift(trial_effects(eff, theta, k), t_d, x_d, v_d, f_d)
+                r[k] *= max(x_d - now, 0.1 * (x_d - shift0)) / (x_d - shift0)
+        return q, np.exp(theta[o_z:o_w]), r, eff
+
+    def pin_at(theta):
+        """Pin every trial's fracture to the drop of the model at ``theta``."""
+        pins[:] = [None] * n_tr
+        q, s, r, eff = unpack(theta)
+        for k, tr in enumerate(trials):
+            eff_k = trial_effects(eff, theta, k)
+            if not any(n in eff_k for n in DROP_MOVERS):
+                continue
+            sim = _simulate(q.scaled(s[k], r[k]), eff_k, tr)
+            idx = sim.event_indices(ph.EV_FRACTURE)
+            if idx.size == 0:
+                continue
+            j = int(idx[0])
+            drop = (tr.t[j], tr.x[j], tr.v[j], float(sim.tissue_force[max(j - 1, 0)]))
+            shift0 = fracture_shift(eff_k, *drop)
+            if tr.x[j] - shift0 > 0:
+                pins[k] = drop + (shift0,)
 
     def trial_effects(eff, theta, k):
         if not bag_keys:
@@ -721,6 +777,7 @@ def _refine(trials, params, held, effects, fit_effects, per_bag, start, fracs, p
     lower[o_w:o_e] = theta0[o_w:o_e] - 1e-12
     upper[o_w:o_e] = theta0[o_w:o_e] + 1e-12
     theta0 = np.clip(theta0, lower, upper)
+    pin_at(theta0)
     steps = np.full(theta0.size, 1e-4)
     for j, i in enumerate(free_idx):
         if names[i].startswith('xf_coeffs'):
@@ -860,6 +917,8 @@ def _refine(trials, params, held, effects, fit_effects, per_bag, start, fracs, p
         if np.any(r_new != r):
             theta1 = res.x.copy()
             theta1[o_w:o_e] = np.log(r_new)
+            pins_first = list(pins)
+            pin_at(theta1)
             # the fracture samples stay where the search put them while the rest follows
             lo2, hi2 = lower.copy(), upper.copy()
             lo2[o_w:o_e] = theta1[o_w:o_e] - 1e-12
@@ -873,6 +932,8 @@ def _refine(trials, params, held, effects, fit_effects, per_bag, start, fracs, p
             if res2.cost < res.cost:
                 res2.nfev += res.nfev
                 res = res2
+            else:
+                pins[:] = pins_first
     finally:
         if pool is not None:
             pool.shutdown()
