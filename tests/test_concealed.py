@@ -16,13 +16,17 @@
 Proof on concealed effects (issue 6 item 6): a recording hides physics the model lacks.
 
 Each case is generated with a seed that was never looked at while the diagnosis was tuned
-(``concealed.HELD_OUT_SEEDS``) and diagnosed as ``tissue-force diagnose`` would. Asserted: the
-hidden effect is named first with confidence > 0.5, its size within the stated tolerance of
-the truth and the held-out NRMSD over its region improved by the stated factor; clean cases
-give no finding above 0.5; the outsider (a ripple periodic in depth, not a library effect)
-gives ``unexplained_mismatch`` and names nothing. The full set (all nine effects, two
-combinations, two clean cases, the outsider) runs in ``bench/diagnose_concealed.py``; this
-file runs the cases that fit the test-suite budget.
+(``concealed.HELD_OUT_SEEDS``) at half the bench's sample rate (the suite's time budget), and
+diagnosed as ``tissue-force diagnose`` would, with one calibration set. Asserted for every
+case of :data:`EXPECT`: the verdict; the hidden effects named (confidence > 0.5), the first
+finding one of them, nothing else named; each stated parameter within its tolerance of the
+truth; the held-out NRMSD over the first finding's region improved by the stated factor.
+Clean cases name nothing and say ``no_significant_mismatch``; the outsider (a ripple periodic
+in depth, not a library effect) says ``unexplained_mismatch``, names nothing and describes
+the ripple as periodic in depth. The tolerances come from the tuning seed's errors (bench
+table, ``bags/concealed/RESULTS.md``) with room for a different noise draw; the collinear
+ones (contact offset with the stiffness cubic, tissue motion's amplitude with the specimen
+scales) are wider. The whole set at the bench's rate: ``bench/diagnose_concealed.py``.
 """
 
 from dataclasses import replace
@@ -36,41 +40,52 @@ BY_NAME = {c.name: c for c in CASES}
 SEED = HELD_OUT_SEEDS[0]
 RATE_HZ = 125   # half the bench's sample rate, to fit the suite's time budget
 
-# case -> (parameter, relative tolerance on the truth, held-out improvement factor); the
-# shaft-friction proof is tests/test_diagnose.py's example bag
-PROVED = {
-    'sensor_delay': ('delay', 0.30, 1.5),
+# case -> ({'effect.param': relative tolerance}, held-out improvement factor of the first
+# finding over its region)
+EXPECT = {
+    'shaft_friction': ({'shaft_friction.c_f': 0.15}, 2.0),
+    'slow_relaxation': ({'slow_relaxation.K2': 0.2, 'slow_relaxation.tau2': 0.2}, 2.0),
+    'secondary_fracture': ({'secondary_fracture.dF': 0.25, 'secondary_fracture.x2': 0.05},
+                           1.3),
+    'sensor_bias_drift': ({'sensor_bias_drift.b0': 0.1, 'sensor_bias_drift.b1': 0.2}, 1.5),
+    'sensor_delay': ({'sensor_delay.delay': 0.3}, 1.5),
+    'tool_inertia': ({'tool_inertia.m': 0.2}, 1.5),
+    'contact_offset': ({'contact_offset.x0': 0.3}, 1.0),
+    'tool_compliance': ({'tool_compliance.k_t': 0.3}, 1.1),
+    'friction+bias': ({'shaft_friction.c_f': 0.15, 'sensor_bias_drift.b0': 0.1}, 1.5),
+    'delay+relaxation': ({'sensor_delay.delay': 0.3, 'slow_relaxation.K2': 0.2}, 1.5),
+    'clean': ({}, None),
+    'clean_tilted_no_setup': ({}, None),
+    'outsider_depth_ripple': ({}, None),
 }
 
 
 def _diagnose(name, tmp_path):
     case = BY_NAME[name]
-    case = replace(case, motion={**case.motion, 'rate_hz': RATE_HZ})
+    case = replace(case, motion={**case.motion, 'rate_hz': RATE_HZ * case.motion['rate_hz']
+                                 // 250})
     truth = write_case(case, str(tmp_path), SEED)
     doc = run_diagnosis([truth['bag']], calibration_sets=1)
     return truth, doc, score(truth, doc)
 
 
-@pytest.mark.parametrize('name', sorted(PROVED))
-def test_concealed_effect_is_found(name, tmp_path):
+@pytest.mark.parametrize('name', list(EXPECT))
+def test_concealed_case(name, tmp_path):
     truth, doc, sc = _diagnose(name, tmp_path)
-    key, tol, factor = PROVED[name]
-    assert doc['verdict'] == 'missing_physics', doc['verdict']
-    assert sc['named'] and sc['named'][0] == name, sc['named']
+    tolerances, factor = EXPECT[name]
+    assert doc['verdict'] == truth['verdict'], (doc['verdict'], doc['findings'],
+                                                doc['unexplained'])
+    assert set(sc['named']) == set(truth['expected']), sc['named']
     assert not sc['false_claims'], sc['false_claims']
-    first = doc['findings'][0]
-    assert first['parameters'][key] == pytest.approx(truth['effects'][name][key], rel=tol)
-    assert first['heldout_nrmsd_after'] * factor < first['heldout_nrmsd_before']
-
-
-def test_clean_case_is_left_alone(tmp_path):
-    truth, doc, sc = _diagnose('clean', tmp_path)
-    assert not sc['named'], sc['named']
-    assert doc['verdict'] == 'no_significant_mismatch'
-
-
-def test_outsider_is_unexplained_not_named(tmp_path):
-    truth, doc, sc = _diagnose('outsider_depth_ripple', tmp_path)
-    assert doc['verdict'] == 'unexplained_mismatch'
-    assert not sc['named'], sc['named']
-    assert any('periodic in depth' in u['description'] for u in doc['unexplained'])
+    if truth['expected']:
+        assert sc['named'][0] in truth['expected']
+    found = {f['effect']: f for f in doc['findings']}
+    for key, tol in tolerances.items():
+        effect, param = key.split('.')
+        want = truth['effects'][effect][param]
+        assert found[effect]['parameters'][param] == pytest.approx(want, rel=tol), key
+    if factor is not None:
+        first = doc['findings'][0]
+        assert first['heldout_nrmsd_after'] * factor < first['heldout_nrmsd_before'], first
+    if truth['outsider']:
+        assert any('periodic in depth' in u['description'] for u in doc['unexplained'])

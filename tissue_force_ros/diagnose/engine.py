@@ -597,36 +597,50 @@ def noise_of(trials, fit):
     return sigma if math.isfinite(sigma) and sigma > 0 else float(fit.noise_n)
 
 
-def _with_depth(trial, x):
-    """Return a copy of ``trial`` with depths ``x``, m (other fields shared)."""
+def _as_seen(trial, effects):
+    """
+    Return a copy of ``trial`` with the depth the tissue sees under a contact offset, m.
+
+    A staged fit of the copy is the baseline as it would have been fitted in the tissue's own
+    frame (``x - x0``).
+    """
     out = SimpleNamespace(**vars(trial))
-    out.x = x
+    if 'contact_offset' in effects:
+        out.x = trial.x - effects['contact_offset']['x0']
     return out
 
 
-def _origin_fit(trials, base, sigma, max_nfev):
+def _restaged(trials, fit, chosen, name, sigma, max_nfev):
     """
-    Return the baseline with the depth origin fitted (a contact offset), or None.
+    Return ``fit`` or, when better, the joint fit started from a staged fit redone in the
+    depth the tissue sees under its contact offset.
 
-    Fitted from the baseline, and from a staged fit redone with the depths moved to the
-    first estimate of the origin: with the origin at the force onset, the staged fit has
-    no depth for the force already there and mimics it with a fast viscous branch (K1 25x
-    too stiff, tau_s 25x too short), a valley the joint fit does not leave.
+    The baseline was staged in the measured depth: with the origin at the force onset (no
+    setup record) it mimics the force already there at depth zero with a fast viscous branch
+    (K1 25x too stiff, tau_s 25x too short), a valley the joint fit does not leave; a staged
+    fit in the tissue's frame starts out of it. (Tried for tissue motion too: the in-sample
+    fit gained, A 0.155 mm for 0.2 instead of 0.086, but the held-out NRMSD doubled.)
     """
+    try:
+        moved = fit_three_phase([_as_seen(tr, fit.trial_effects(tr.bag)) for tr in trials])
+    except ValueError:
+        return fit
+    per_bag = [k for k in cand.per_recording() if k[0] in chosen + [name]]
+    again = refine(trials, moved.params, moved.held, fit.effects, fit_effects=chosen + [name],
+                   per_bag=per_bag, start=SimpleNamespace(trials=moved.trials,
+                                                          per_bag=fit.per_bag),
+                   max_nfev=max_nfev, sigma=sigma)
+    again = settle(trials, again, chosen + [name], per_bag, sigma, max_nfev)
+    return again if again.cost < fit.cost else fit
+
+
+def _origin_fit(trials, base, sigma, max_nfev):
+    """Return the baseline with the depth origin fitted (a contact offset), or None."""
     p = _screen_candidate(trials, base, [], 'contact_offset', sigma)
     if p is None:
         return None
     fit = _joint_candidate(trials, p, [], 'contact_offset', sigma, max_nfev)
-    x0 = float(fit.effects['contact_offset']['x0'])
-    try:
-        moved = fit_three_phase([_with_depth(tr, tr.x - x0) for tr in trials])
-    except ValueError:
-        return fit
-    again = refine(trials, moved.params, moved.held,
-                   moved.effects.copy().add('contact_offset', x0=x0),
-                   fit_effects=['contact_offset'], start=moved, max_nfev=max_nfev, sigma=sigma)
-    again = settle(trials, again, ['contact_offset'], [], sigma, max_nfev)
-    return again if again.cost < fit.cost else fit
+    return _restaged(trials, fit, [], 'contact_offset', sigma, max_nfev)
 
 
 def origin_estimated(trials):
