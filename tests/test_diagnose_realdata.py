@@ -33,9 +33,10 @@ What is asserted, established on the data (docs/realdata.md):
   hold (single exponential, time constant 1.4-2.1 s), which the base model cannot do after
   the fracture (a stopped tool holds the front force), and the needle is pulled (-1.6 to
   -2.4 N) while retracting, where the base model's force is never negative;
-* the holds' relaxation is named: ``slow_relaxation`` is a finding (measured K2 188 N/m,
-  tau2 3.69 s, confidence 0.46 by region gain, so the verdict stays ``unexplained_mismatch``;
-  the joint fit on all 15 from the holds gives K2 185 N/m, tau2 3.76 s), with a time constant
+* the holds' relaxation is named: ``slow_relaxation`` is a finding (measured at session 3:
+  K2 194 N/m, tau2 3.27 s, confidence 0.48 by region gain without calibration sets, so the
+  verdict stays ``unexplained_mismatch``; the full diagnosis of all 15 gives K2 206 N/m,
+  tau2 5.4 s, docs/realdata.md), with a time constant
   of the order of the holds' (0.5-10 s); a friction finding must pull (c_f > 0);
 * the sensor offset is the same before contact and after the needle leaves (within 30 mN), so
   no finding may claim an offset drift of more than 50 mN over a recording.
