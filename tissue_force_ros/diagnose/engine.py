@@ -597,50 +597,35 @@ def noise_of(trials, fit):
     return sigma if math.isfinite(sigma) and sigma > 0 else float(fit.noise_n)
 
 
-def _as_seen(trial, effects):
-    """
-    Return a copy of ``trial`` with the depth the tissue sees under a contact offset, m.
-
-    A staged fit of the copy is the baseline as it would have been fitted in the tissue's own
-    frame (``x - x0``).
-    """
-    out = SimpleNamespace(**vars(trial))
-    if 'contact_offset' in effects:
-        out.x = trial.x - effects['contact_offset']['x0']
-    return out
-
-
-def _restaged(trials, fit, chosen, name, sigma, max_nfev):
-    """
-    Return ``fit`` or, when better, the joint fit started from a staged fit redone in the
-    depth the tissue sees under its contact offset.
-
-    The baseline was staged in the measured depth: with the origin at the force onset (no
-    setup record) it mimics the force already there at depth zero with a fast viscous branch
-    (K1 25x too stiff, tau_s 25x too short), a valley the joint fit does not leave; a staged
-    fit in the tissue's frame starts out of it. (Tried for tissue motion too: the in-sample
-    fit gained, A 0.155 mm for 0.2 instead of 0.086, but the held-out NRMSD doubled.)
-    """
-    try:
-        moved = fit_three_phase([_as_seen(tr, fit.trial_effects(tr.bag)) for tr in trials])
-    except ValueError:
-        return fit
-    per_bag = [k for k in cand.per_recording() if k[0] in chosen + [name]]
-    again = refine(trials, moved.params, moved.held, fit.effects, fit_effects=chosen + [name],
-                   per_bag=per_bag, start=SimpleNamespace(trials=moved.trials,
-                                                          per_bag=fit.per_bag),
-                   max_nfev=max_nfev, sigma=sigma)
-    again = settle(trials, again, chosen + [name], per_bag, sigma, max_nfev)
-    return again if again.cost < fit.cost else fit
-
-
 def _origin_fit(trials, base, sigma, max_nfev):
-    """Return the baseline with the depth origin fitted (a contact offset), or None."""
+    """
+    Return the baseline with the depth origin fitted (a contact offset ``x0``), or None.
+
+    The joint fit from the baseline, then, if better, the joint fit from a staged fit redone
+    in the depth the tissue sees (``x - x0``): with the origin at the force onset (no setup
+    record) the baseline mimics the force already there at depth zero with a fast viscous
+    branch (K1 25x too stiff, tau_s 25x too short), a valley the joint fit does not leave.
+    (Tried for tissue motion too: the in-sample fit gained, A 0.155 mm for 0.2 instead of
+    0.086, but the held-out NRMSD doubled.)
+    """
     p = _screen_candidate(trials, base, [], 'contact_offset', sigma)
     if p is None:
         return None
     fit = _joint_candidate(trials, p, [], 'contact_offset', sigma, max_nfev)
-    return _restaged(trials, fit, [], 'contact_offset', sigma, max_nfev)
+    x0 = fit.effects['contact_offset']['x0']
+    moved = []
+    for tr in trials:
+        moved.append(SimpleNamespace(**vars(tr)))
+        moved[-1].x = tr.x - x0
+    try:
+        staged = fit_three_phase(moved)
+    except ValueError:
+        return fit
+    again = refine(trials, staged.params, staged.held, fit.effects,
+                   fit_effects=['contact_offset'], start=staged, max_nfev=max_nfev,
+                   sigma=sigma)
+    again = settle(trials, again, ['contact_offset'], [], sigma, max_nfev)
+    return again if again.cost < fit.cost else fit
 
 
 def origin_estimated(trials):
