@@ -47,6 +47,9 @@ def test_estimated_setup_and_segments(three):
     assert np.dot(s['axis'], prof['axis']) > 0              # depth grows while force rises
     # entry point: tip position at the force onset, within a fraction of a millimetre
     assert np.linalg.norm(np.array(s['entry_point']) - prof['entry']) < 5e-4
+    # and the user is told that the onset lies past the surface, and what to give instead
+    assert any('entry point estimated at the force onset' in w and '--entry' in w
+               for w in s['warnings'])
     for t in trials:
         assert [seg[0] for seg in t.segments] == ['approach', 'insert', 'hold', 'retract']
         assert abs(t.x.max() - 0.02) < 5e-4
@@ -84,6 +87,7 @@ def test_metadata_and_options_setup(tmp_path):
     path = write_insertion_bag(tmp_path / 'meta.mcap', prof, setup=True)
     (t,) = load_trials(path)
     assert t.setup['source'] == 'metadata' and t.setup['estimated'] == []
+    assert not any('entry point estimated' in w for w in t.setup['warnings'])
     assert np.allclose(t.setup['entry_point'], prof['entry'])
     assert np.allclose(t.setup['axis'], prof['axis'])
     assert np.allclose(t.x, prof['x'], atol=1e-12)

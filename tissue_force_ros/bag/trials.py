@@ -558,6 +558,11 @@ def _load_one(path, setup, topics, recover, position_unit):
                            'tissue_force_setup record', path, names['wrench'])
         entry = p_w[onset]
         estimated.append('entry_point')
+        warnings.append('entry point estimated at the force onset, which lies past the tissue '
+                        'surface (the force must first rise above the noise): a fit can absorb '
+                        'the gap in the viscous branch (K1 and tau_s 25x off on a simulated '
+                        'clean recording 0.45 mm short); give --entry or write a '
+                        'tissue_force_setup record')
     if 'options' in origin.values():
         source = 'options'
     elif 'metadata' in origin.values():

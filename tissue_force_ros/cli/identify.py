@@ -83,6 +83,9 @@ def run(args):
     topics = {'pose': args.pose_topic, 'twist': args.twist_topic, 'wrench': args.wrench_topic}
     trials = load_trials(args.bags, topics=topics)
     print(f'{len(trials)} insertion(s) in {len(args.bags)} bag(s)', file=sys.stderr)
+    for bag, setup in {str(tr.bag): tr.setup for tr in trials}.items():
+        for w in setup.get('warnings', []):
+            print(f'warning: {bag}: {w}', file=sys.stderr)
     prior = None
     if args.prior:
         name, prior, _, _ = load_params(args.prior)
