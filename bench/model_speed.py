@@ -32,15 +32,8 @@ import time
 import numpy as np
 
 from tissue_force_ros.model import Effects, ThreePhaseModel
+from tissue_force_ros.model.presets import ALL_EFFECTS_SHEEP as ALL_EFFECTS
 from tissue_force_ros.model.presets import load_preset, sheep_cof_2019
-
-ALL_EFFECTS = {
-    'shaft_friction': {'c_f': 3000.0}, 'slow_relaxation': {'K2': 2e4, 'tau2': 0.8},
-    'secondary_fracture': {'dF': 40.0, 'w': 1.5e-3, 'x2': 0.019},
-    'sensor_bias_drift': {'b0': 1.5, 'b1': 0.05}, 'sensor_delay': {'delay': 0.012},
-    'tool_inertia': {'m': 0.4}, 'contact_offset': {'x0': 4e-4},
-    'tissue_motion': {'A': 3e-4, 'f': 0.3}, 'tool_compliance': {'k_t': 2e5},
-}
 
 
 def trajectory(n, rate=1000.0, speed=4e-3, depth=0.025):

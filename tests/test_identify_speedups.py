@@ -30,16 +30,9 @@ from tissue_force_ros.identify.three_phase_fit import (continue_simulation, fit_
                                                        split_simulation)
 from tissue_force_ros.model import Effects, ThreePhaseModel
 from tissue_force_ros.model import phases as ph
+from tissue_force_ros.model.presets import ALL_EFFECTS_SHEEP as ALL_EFFECTS
 from tissue_force_ros.model.presets import sheep_cof_2019
 from tissue_force_ros.recording import synthesize
-
-ALL_EFFECTS = {
-    'shaft_friction': {'c_f': 3000.0}, 'slow_relaxation': {'K2': 2e4, 'tau2': 0.8},
-    'secondary_fracture': {'dF': 40.0, 'w': 1.5e-3, 'x2': 0.019},
-    'sensor_bias_drift': {'b0': 1.5, 'b1': 0.05}, 'sensor_delay': {'delay': 0.012},
-    'tool_inertia': {'m': 0.4}, 'contact_offset': {'x0': 4e-4},
-    'tissue_motion': {'A': 3e-4, 'f': 0.3}, 'tool_compliance': {'k_t': 2e5},
-}
 
 
 def _trials(n=3, seed=4):

@@ -73,6 +73,16 @@ def sheep_cof_2019():
 
 THREE_PHASE_PRESETS = {'sheep_cof_2019': sheep_cof_2019}
 
+#: every effect of the library switched on at a value of the size it has in a needle
+#: insertion with ``sheep_cof_2019`` (SI; what the speed benchmark and tests run "all nine")
+ALL_EFFECTS_SHEEP = {
+    'shaft_friction': {'c_f': 3000.0}, 'slow_relaxation': {'K2': 2e4, 'tau2': 0.8},
+    'secondary_fracture': {'dF': 40.0, 'w': 1.5e-3, 'x2': 0.019},
+    'sensor_bias_drift': {'b0': 1.5, 'b1': 0.05}, 'sensor_delay': {'delay': 0.012},
+    'tool_inertia': {'m': 0.4}, 'contact_offset': {'x0': 4e-4},
+    'tissue_motion': {'A': 3e-4, 'f': 0.3}, 'tool_compliance': {'k_t': 2e5},
+}
+
 
 def _layered():
     try:
