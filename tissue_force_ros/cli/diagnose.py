@@ -22,9 +22,12 @@ report the effects that improve the leave-one-insertion-out held-out NRMSD and t
 explain their own region. The verdict is missing_physics, no_significant_mismatch or
 unexplained_mismatch (structured residual that no known effect explains). Specimen variability
 between insertions is modelled by per-insertion scales and is never reported as an effect.
+--model layered compares with the layered muscle model of paper 001 (probe insertions through
+fascia: needs at least one puncture drop); the steps are the same (docs/diagnose.md).
 
 examples:
   tissue-force diagnose run.mcap --model three_phase --json diagnosis.json --report diag/
+  tissue-force diagnose probe.mcap --model layered --json diagnosis.json
   tissue-force diagnose bags/*.mcap --json out.json --candidates shaft_friction,sensor_delay
 """
 

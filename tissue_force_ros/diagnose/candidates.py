@@ -26,6 +26,7 @@ import math
 
 import numpy as np
 
+from .regions import fracture_depth, loading
 from ..model import phases as ph
 from ..model.effects import EFFECT_NAMES, effect_names, SPECS, user_effect
 
@@ -223,7 +224,7 @@ def _motion_starts(trials, sims, sigma, n_freq=2, f_lo=0.02, f_hi=5.0, chunk=256
     ys, ts, gs, bs = [], [], [], []
     for tr, sim in zip(trials, sims):
         g = _dfdx(tr, sim)
-        m = (sim.phase == ph.DEFORMATION) & (g != 0)
+        m = loading(sim) & (g != 0)
         ys.append((tr.f - sim.force)[m])
         ts.append(tr.t[m])
         gs.append(g[m])
@@ -303,7 +304,7 @@ def starts(name, trials, sims, sigma):
         return [{'m': _clip(name, 'm', max(_ls(y, a), 1e-3))}]
     if name == 'contact_offset':
         def fn(tr, sim):
-            m = sim.phase == ph.DEFORMATION
+            m = loading(sim)
             g = _dfdx(tr, sim)
             return resid(tr, sim)[m], -g[m]
         y, g = _stack(trials, sims, fn)
@@ -314,7 +315,7 @@ def starts(name, trials, sims, sigma):
         return out
     if name == 'tool_compliance':
         def fn(tr, sim):
-            m = sim.phase == ph.DEFORMATION
+            m = loading(sim)
             g = _dfdx(tr, sim)
             return resid(tr, sim)[m], -(sim.force * g)[m]
         y, g = _stack(trials, sims, fn)
@@ -323,9 +324,7 @@ def starts(name, trials, sims, sigma):
                 {'k_t': 1e5}]
     if name == 'shaft_friction':
         def fn(tr, sim):
-            i_f = sim.event_indices(ph.EV_FRACTURE)
-            xf = tr.x[i_f[0]] if i_f.size else np.inf
-            ell = np.maximum(tr.x - xf, 0.0)
+            ell = np.maximum(tr.x - fracture_depth(tr, sim), 0.0)
             m = (tr.v < 0) & (ell > 0)
             return resid(tr, sim)[m], -ell[m]
         y, ell = _stack(trials, sims, fn)

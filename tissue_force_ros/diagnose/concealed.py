@@ -50,6 +50,7 @@ class Case:
     axis: tuple = (0.0, 0.0, -1.0)
     setup: bool = True
     outsider: bool = False
+    model: str = 'three_phase'      # the model the case is diagnosed with (and made from)
 
 
 CASES = (
@@ -86,6 +87,44 @@ CASES = (
 )
 
 
+# the layered cases (paper 001): preset L1-L2-L (three fascia punctures at 16, 22 and 30 mm),
+# insertions to 40 mm at 0.5, 1 and 2 mm/s with a 5 s hold and a retraction, 100 Hz, noise
+# 0.05 N; forces of 10-25 N, so the effect sizes are those of this range. Tool inertia is not
+# among them: at these speeds m a is a few mN, far below any sensor's noise.
+LAYERED_PRESET = 'L1-L2-L'
+LAYERED_MOTION = {'rate_hz': 100, 'accel': 0.05, 'approach': 0.002, 'insertions': [
+    {'speed': f'{v} mm/s', 'depth': '40 mm', 'hold': 5.0, 'retract_speed': '2 mm/s',
+     'pause': 0.5} for v in (0.5, 1.0, 2.0)]}
+
+
+def _layered(name, effects, expected, verdict, **kw):
+    return Case(name, effects, expected, verdict, noise_n=0.05, motion=dict(LAYERED_MOTION),
+                model='layered', **kw)
+
+
+LAYERED_CASES = (
+    _layered('layered_shaft_friction', {'shaft_friction': {'c_f': 40.0}}, ('shaft_friction',),
+             'missing_physics'),
+    _layered('layered_slow_relaxation', {'slow_relaxation': {'K2': 2000.0, 'tau2': 2.0}},
+             ('slow_relaxation',), 'missing_physics'),
+    _layered('layered_secondary_fracture',
+             {'secondary_fracture': {'dF': 1.5, 'w': 1.5e-3, 'x2': 0.027}},
+             ('secondary_fracture',), 'missing_physics'),
+    _layered('layered_sensor_bias_drift', {'sensor_bias_drift': {'b0': 0.3, 'b1': 0.002}},
+             ('sensor_bias_drift',), 'missing_physics'),
+    _layered('layered_sensor_delay', {'sensor_delay': {'delay': 0.05}}, ('sensor_delay',),
+             'missing_physics'),
+    _layered('layered_contact_offset', {'contact_offset': {'x0': 5e-4}}, ('contact_offset',),
+             'missing_physics'),
+    _layered('layered_tissue_motion', {'tissue_motion': {'A': 2e-4, 'f': 0.3}},
+             ('tissue_motion',), 'missing_physics'),
+    _layered('layered_tool_compliance', {'tool_compliance': {'k_t': 1e5}}, ('tool_compliance',),
+             'missing_physics'),
+    _layered('layered_clean', {}, (), 'no_significant_mismatch'),
+    _layered('layered_outsider_depth_ripple', {}, (), 'unexplained_mismatch', outsider=True),
+)
+
+
 def ripple(depth, start=0.012, amplitude=15.0, period=1.5e-3):
     """The outsider: a force ripple periodic in depth past ``start`` (not a library term)."""
     past = np.maximum(depth - start, 0.0)
@@ -96,15 +135,23 @@ def write_case(case, folder, seed):
     """Write ``<folder>/<case>_<seed>.mcap`` and its truth JSON; return the truth dict."""
     from ..bag.writer import BagWriter
     from ..model import Effects, ThreePhaseModel
+    from ..model.layered import layered_preset, LayeredModel
     from ..model.presets import sheep_cof_2019
     from ..recording import synthesize
     os.makedirs(folder, exist_ok=True)
-    model = ThreePhaseModel(sheep_cof_2019(), Effects(case.effects))
-    rec = synthesize(model, case.motion, noise_n=case.noise_n, stiffness_cv=0.03,
-                     fracture_cv=0.01, seed=seed, axis=case.axis)
+    if case.model == 'layered':
+        model = LayeredModel(layered_preset(LAYERED_PRESET), Effects(case.effects))
+        rec = synthesize(model, case.motion, noise_n=case.noise_n, stiffness_cv=0.03,
+                         fracture_cv=0.03, seed=seed, axis=case.axis)
+        outsider = ripple(rec.depth, amplitude=0.5)
+    else:
+        model = ThreePhaseModel(sheep_cof_2019(), Effects(case.effects))
+        rec = synthesize(model, case.motion, noise_n=case.noise_n, stiffness_cv=0.03,
+                         fracture_cv=0.01, seed=seed, axis=case.axis)
+        outsider = ripple(rec.depth)
     force = rec.force
     if case.outsider:
-        force = force - ripple(rec.depth)[:, None] * rec.axis
+        force = force - outsider[:, None] * rec.axis
     t_ns = np.int64(1_700_000_000_000_000_000) + np.round(rec.t * 1e9).astype(np.int64)
     path = os.path.join(folder, f'{case.name}_{seed}.mcap')
     with BagWriter(path) as bag:
@@ -115,7 +162,8 @@ def write_case(case, folder, seed):
         bag.write_wrench('/tool/wrench', t_ns, force, rec.torque, rec.frame)
     truth = {'case': case.name, 'seed': seed, 'bag': path, 'effects': rec.truth['effects'],
              'expected': list(case.expected), 'verdict': case.verdict,
-             'outsider': case.outsider, 'setup': case.setup, 'axis': list(case.axis)}
+             'outsider': case.outsider, 'setup': case.setup, 'axis': list(case.axis),
+             'model': case.model}
     with open(path[:-5] + '.truth.json', 'w') as fh:
         json.dump(truth, fh, indent=1)
     return truth

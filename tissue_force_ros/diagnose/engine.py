@@ -332,7 +332,7 @@ def settle(trials, fit, fit_effects, per_bag, sigma, max_nfev, rounds=3):
     return fit
 
 
-def _screen_candidate(trials, current, chosen, name, sigma, screen_nfev=6):
+def _screen_candidate(be, trials, current, chosen, name, sigma, screen_nfev=6):
     """
     Fit effect ``name`` briefly from each start with the base model held; return the best.
 
@@ -344,17 +344,21 @@ def _screen_candidate(trials, current, chosen, name, sigma, screen_nfev=6):
     per_bag = [k for k in cand.per_recording() if k[0] in chosen + [name]]
     best = None
     bags = sorted({str(tr.bag) for tr in trials})
-    for start in cand.starts(name, trials, sims, sigma):
+    for start in cand.starts(name, trials, sims, sigma) + be.starts(name, trials, current):
         start = dict(start)
         own = {f'{name}.{key}': [float(vals.get(b, start[key])) for b in bags]
                for key, vals in start.pop('_per_bag', {}).items()}
-        effects = current.effects.copy().add(name, **start)
-        params = remapped_stiffness(trials, current, name, start)
+        # keys starting with '_' are for the backend (a change of the model with the start)
+        effects = current.effects.copy().add(name, **{k: v for k, v in start.items()
+                                                      if not k.startswith('_')})
+        params, held = be.remap(trials, current, name, start)
+        # a start that changes the model (an interface taken out) refits the model too
+        changed = any(k.startswith('_') for k in start)
         try:
-            fit = refine(trials, params, current.held, effects,
-                         fit_effects=chosen + [name], per_bag=per_bag, fit_model=False,
-                         start=_warm_start(trials, current, effects, sigma, own, params),
-                         max_nfev=screen_nfev, sigma=sigma)
+            fit = be.refine(trials, params, held, effects,
+                            fit_effects=chosen + [name], per_bag=per_bag, fit_model=changed,
+                            start=be.warm_start(trials, current, effects, sigma, own, params),
+                            max_nfev=screen_nfev, sigma=sigma)
         except (ValueError, FloatingPointError):
             continue
         if best is None or fit.cost < best.cost:
@@ -362,21 +366,21 @@ def _screen_candidate(trials, current, chosen, name, sigma, screen_nfev=6):
     return best
 
 
-def _joint_candidate(trials, screened, chosen, name, sigma, max_nfev):
+def _joint_candidate(be, trials, screened, chosen, name, sigma, max_nfev):
     """Fit effect ``name`` jointly with the base model from its screened solution."""
     per_bag = [k for k in cand.per_recording() if k[0] in chosen + [name]]
-    fit = refine(trials, screened.params, screened.held, screened.effects,
-                 fit_effects=chosen + [name], per_bag=per_bag, start=screened,
-                 max_nfev=max_nfev, sigma=sigma)
-    return settle(trials, fit, chosen + [name], per_bag, sigma, max_nfev)
+    fit = be.refine(trials, screened.params, screened.held, screened.effects,
+                    fit_effects=chosen + [name], per_bag=per_bag, start=screened,
+                    max_nfev=max_nfev, sigma=sigma)
+    return be.converge(trials, fit, chosen + [name], per_bag, sigma, max_nfev)
 
 
-def _fit_candidate(trials, current, chosen, name, sigma, max_nfev, screen_nfev=6):
+def _fit_candidate(be, trials, current, chosen, name, sigma, max_nfev, screen_nfev=6):
     """Screen effect ``name``, then fit it jointly unless the screening gained nothing."""
-    best = _screen_candidate(trials, current, chosen, name, sigma, screen_nfev)
+    best = _screen_candidate(be, trials, current, chosen, name, sigma, screen_nfev)
     if best is None or best.cost > current.cost * (1.0 - 1e-4):
         return best
-    return _joint_candidate(trials, best, chosen, name, sigma, max_nfev)
+    return _joint_candidate(be, trials, best, chosen, name, sigma, max_nfev)
 
 
 def _k_effect(name, n_bags):
@@ -421,11 +425,27 @@ def heldout(trials, fit, chosen, sigma, max_nfev=5):
                                                             fracture_scale=r_k)],
                                     per_bag={key: [vals[fit.bags.index(str(trials[k].bag))]]
                                              for key, vals in (fit.per_bag or {}).items()})
-        own = refine([trials[k]], fold.params, fold.held, fold.effects, fit_effects=(),
-                     per_bag=per_bag, fit_model=False, max_nfev=8, sigma=sigma,
+        own = refine([trials[k]], fold.params, fold.held,
+                     own_effects(fit, fold, trials[k], per_bag), fit_effects=(),
+                     fit_model=False, max_nfev=8, sigma=sigma,
                      anchor_scales=False, threads=1, start=own_start)
         preds.append(own.predict([trials[k]])[0].force)
     return preds
+
+
+def own_effects(fit, fold, trial, per_bag):
+    """
+    Return the effects of a left-out insertion: the fold's, with its recording's own values.
+
+    The per-recording parameters (a breathing phase) belong to the recording, not to the
+    physics the other insertions teach: they come from the full-data fit.
+    """
+    eff = fold.effects.copy()
+    full = fit.trial_effects(trial.bag)
+    for name, q in per_bag:
+        if name in eff and name in full:
+            eff.add(name, **{q: full[name][q]})
+    return eff
 
 
 def _nrmsd_masked(trials, preds, masks):
@@ -522,7 +542,7 @@ def _where(trials, sims, masks):
     return where
 
 
-def _resample_clean(trials, fit, sigma, rng):
+def _resample_clean(be, trials, fit, sigma, rng):
     """
     Return recordings simulated from ``fit`` and the specimen scales they were drawn with.
 
@@ -539,8 +559,8 @@ def _resample_clean(trials, fit, sigma, rng):
     out, drawn = [], []
     for tr in trials:
         s_k, r_k = math.exp(rng.normal(0, sd_s)), math.exp(rng.normal(0, sd_r))
-        sim = ThreePhaseModel(fit.params.scaled(s_k, r_k), fit.trial_effects(tr.bag),
-                              check=False).simulate(tr.t, tr.x, tr.v)
+        sim = be.model(fit.params.scaled(s_k, r_k), fit.trial_effects(tr.bag),
+                       check=False).simulate(tr.t, tr.x, tr.v)
         out.append(SimpleNamespace(bag=tr.bag, index=tr.index, t=tr.t, x=tr.x, v=tr.v,
                                    f=sim.force + rng.normal(0, sigma, tr.t.size),
                                    segments=getattr(tr, 'segments', [])))
@@ -548,18 +568,18 @@ def _resample_clean(trials, fit, sigma, rng):
     return out, SimpleNamespace(trials=drawn, per_bag=fit.per_bag)
 
 
-def _null_gain(trials, fit_without, chosen, name, sigma, n_sets, seed, max_nfev,
+def _null_gain(be, trials, fit_without, chosen, name, sigma, n_sets, seed, max_nfev,
                progress=None):
     """Return the region gains of candidate ``name`` on clean sets simulated without it."""
     rng = np.random.default_rng(seed)
     gains = []
     rest = [k for k in cand.per_recording() if k[0] in chosen]
     for _ in range(n_sets):
-        clean, drawn = _resample_clean(trials, fit_without, sigma, rng)
-        base = refine(clean, fit_without.params, fit_without.held, fit_without.effects,
-                      fit_effects=chosen, per_bag=rest, start=drawn, max_nfev=max_nfev,
-                      sigma=sigma)
-        c = _fit_candidate(clean, base, chosen, name, sigma, max_nfev)
+        clean, drawn = _resample_clean(be, trials, fit_without, sigma, rng)
+        base = be.refine(clean, fit_without.params, fit_without.held, fit_without.effects,
+                         fit_effects=chosen, per_bag=rest, start=drawn, max_nfev=max_nfev,
+                         sigma=sigma)
+        c = _fit_candidate(be, clean, base, chosen, name, sigma, max_nfev)
         if c is None:
             continue
         masks = _effect_mask(c, name, clean, sigma)
@@ -597,7 +617,7 @@ def noise_of(trials, fit):
     return sigma if math.isfinite(sigma) and sigma > 0 else float(fit.noise_n)
 
 
-def _origin_fit(trials, base, sigma, max_nfev):
+def _origin_fit(be, trials, base, sigma, max_nfev):
     """
     Return the baseline with the depth origin fitted (a contact offset ``x0``), or None.
 
@@ -608,24 +628,72 @@ def _origin_fit(trials, base, sigma, max_nfev):
     (Tried for tissue motion too: the in-sample fit gained, A 0.155 mm for 0.2 instead of
     0.086, but the held-out NRMSD doubled.)
     """
-    p = _screen_candidate(trials, base, [], 'contact_offset', sigma)
+    p = _screen_candidate(be, trials, base, [], 'contact_offset', sigma)
     if p is None:
         return None
-    fit = _joint_candidate(trials, p, [], 'contact_offset', sigma, max_nfev)
+    fit = _joint_candidate(be, trials, p, [], 'contact_offset', sigma, max_nfev)
     x0 = fit.effects['contact_offset']['x0']
     moved = []
     for tr in trials:
         moved.append(SimpleNamespace(**vars(tr)))
         moved[-1].x = tr.x - x0
     try:
-        staged = fit_three_phase(moved)
+        staged = be.baseline(moved)
     except ValueError:
         return fit
-    again = refine(trials, staged.params, staged.held, fit.effects,
-                   fit_effects=['contact_offset'], start=staged, max_nfev=max_nfev,
-                   sigma=sigma)
-    again = settle(trials, again, ['contact_offset'], [], sigma, max_nfev)
+    again = be.refine(trials, staged.params, staged.held, fit.effects,
+                      fit_effects=['contact_offset'], start=staged, max_nfev=max_nfev,
+                      sigma=sigma)
+    again = be.settle(trials, again, ['contact_offset'], [], sigma, max_nfev)
     return again if again.cost < fit.cost else fit
+
+
+@dataclass(frozen=True)
+class Backend:
+    """
+    A model's side of the diagnosis: everything the engine asks of the model goes here.
+
+    ``baseline(trials)`` is the identification fit; ``refine`` the joint refinement of model,
+    specimen scales and effect parameters (the arguments of
+    :func:`..identify.three_phase_fit.refine`); ``warm_start(trials, fit, effects, sigma,
+    extra_per_bag, params)`` the start of a candidate's fit; ``remap(trials, fit, name,
+    start)`` the model (params, held) re-expressed for a candidate's start: for an effect that
+    changes the depth the tissue sees (:data:`REMAPS`), or a start that changes the model
+    (keys starting with ``_``); ``settle`` the refinement run to convergence;
+    ``heldout(trials, fit, chosen, sigma)`` the leave-one-insertion-out predictions;
+    ``converge`` a fit with effects converged as far as the backend can (``settle``'s
+    arguments; the candidates' joint fits and the reported one);
+    ``starts(name, trials, fit)`` the backend's own starts of a candidate, beyond those of
+    :func:`.candidates.starts`; ``model`` the Model class.
+    """
+
+    model: type
+    baseline: object
+    refine: object
+    warm_start: object
+    remap: object
+    settle: object
+    heldout: object
+    converge: object
+    starts: object
+
+
+def _remap_three_phase(trials, fit, name, start):
+    return remapped_stiffness(trials, fit, name, start), fit.held
+
+
+THREE_PHASE = Backend(ThreePhaseModel, fit_three_phase, refine, _warm_start, _remap_three_phase,
+                      settle, heldout, settle, lambda name, trials, fit: [])
+
+
+def backend(model):
+    """Return the :class:`Backend` of ``model`` ('three_phase' or 'layered')."""
+    if model == 'three_phase':
+        return THREE_PHASE
+    if model == 'layered':
+        from .layered import LAYERED
+        return LAYERED
+    raise ValueError(f'unknown model {model!r}: three_phase or layered')
 
 
 def origin_estimated(trials):
@@ -643,14 +711,12 @@ def diagnose_trials(trials, model='three_phase', progress=None, max_effects=3, l
     :param calibration_sets: resampled clean sets per finding for the confidence
     :param fits: a dict that receives the 'baseline' and 'final' fits (for the report)
     """
-    if model != 'three_phase':
-        raise ValueError('diagnose supports --model three_phase for now (the layered '
-                         'diagnosis is not built yet)')
+    be = backend(model)
     names = list(candidates or effect_names())
     _say(progress, 'baseline fit')
-    base = fit_three_phase(trials)
+    base = be.baseline(trials)
     sigma = noise_of(trials, base)
-    base = settle(trials, base, [], [], sigma, 3 * max_nfev)
+    base = be.settle(trials, base, [], [], sigma, 3 * max_nfev)
     # without a setup record the depth origin is the force onset, which lags the surface: a
     # contact offset cannot be told from that estimate, so it joins the baseline
     nuisance = []
@@ -659,14 +725,14 @@ def diagnose_trials(trials, model='three_phase', progress=None, max_effects=3, l
         names.remove('contact_offset')
         _say(progress, 'entry point estimated from the force onset: the depth origin is '
                        'fitted with the baseline')
-        fit = _origin_fit(trials, base, sigma, max_nfev)
+        fit = _origin_fit(be, trials, base, sigma, max_nfev)
         if fit is not None and criterion(fit) < criterion(base):
             base, nuisance = fit, ['contact_offset']
     sims = base.predict(trials)
     labels = [label_samples(tr, sim) for tr, sim in zip(trials, sims)]
     located = baseline_located = locate(trials, sims, labels, sigma)
     _say(progress, 'baseline held-out predictions')
-    base_preds = heldout(trials, base, nuisance, sigma) if loo else [s.force for s in sims]
+    base_preds = be.heldout(trials, base, nuisance, sigma) if loo else [s.force for s in sims]
     all_masks = [np.ones(tr.t.size, dtype=bool) for tr in trials]
     baseline = {'nrmsd': float(base.nrmsd),
                 'heldout_nrmsd': float(_nrmsd_masked(trials, base_preds, all_masks))}
@@ -684,10 +750,10 @@ def diagnose_trials(trials, model='three_phase', progress=None, max_effects=3, l
         # the same optimisation budget without a new effect: candidates are compared with
         # this refit, so a candidate is not credited with what more iterations alone give
         _say(progress, 'null refit')
-        null = refine(trials, current.params, current.held, current.effects,
-                      fit_effects=chosen, per_bag=[k for k in cand.per_recording()
-                                                   if k[0] in chosen],
-                      start=current, max_nfev=max_nfev, sigma=sigma)
+        null = be.refine(trials, current.params, current.held, current.effects,
+                         fit_effects=chosen, per_bag=[k for k in cand.per_recording()
+                                                      if k[0] in chosen],
+                         start=current, max_nfev=max_nfev, sigma=sigma)
         if null.cost < current.cost:
             current = null
         trials_c = []
@@ -695,16 +761,16 @@ def diagnose_trials(trials, model='three_phase', progress=None, max_effects=3, l
         n_data = sum(tr.t.size for tr in trials)
         # the screening's null: the same brief refit of the specimen scales without a new
         # effect (the scales alone gain a little, which no candidate may claim)
-        null_p = refine(trials, current.params, current.held, current.effects,
-                        fit_effects=chosen, per_bag=[k for k in cand.per_recording()
-                                                     if k[0] in chosen],
-                        fit_model=False, start=current, max_nfev=6, sigma=sigma)
+        null_p = be.refine(trials, current.params, current.held, current.effects,
+                           fit_effects=chosen, per_bag=[k for k in cand.per_recording()
+                                                        if k[0] in chosen],
+                           fit_model=False, start=current, max_nfev=6, sigma=sigma)
         floor = min(null_p.cost, current.cost)
         screened = []
         for name in names:
             if name in chosen:
                 continue
-            p = _screen_candidate(trials, current, chosen, name, sigma)
+            p = _screen_candidate(be, trials, current, chosen, name, sigma)
             if p is None:
                 continue
             score = 2.0 * (p.cost - floor) + _k_effect(name, n_bags) * math.log(n_data)
@@ -720,17 +786,17 @@ def diagnose_trials(trials, model='three_phase', progress=None, max_effects=3, l
         joint += [item for item in screened if item not in joint and item[1] in REMAPS]
         for score, name, p in joint:
             _say(progress, f'candidate {name}')
-            fit = _joint_candidate(trials, p, chosen, name, sigma, max_nfev)
+            fit = _joint_candidate(be, trials, p, chosen, name, sigma, max_nfev)
             c = _score(trials, fit, current, name, sigma, labels, located)
             if _passes(c):
                 # the fair null: the same model without the effect, refitted from the
                 # candidate's own solution with the same treatment, so both end in the same
                 # basin and the effect is not credited with what more iterations alone give
                 rest = [k for k in cand.per_recording() if k[0] in chosen]
-                null_c = refine(trials, fit.params, fit.held, fit.effects.copy().remove(name),
-                                fit_effects=chosen, per_bag=rest, start=fit,
-                                max_nfev=max(4, max_nfev // 2), sigma=sigma)
-                null_c = settle(trials, null_c, chosen, rest, sigma, max_nfev)
+                null_c = be.refine(trials, fit.params, fit.held, fit.effects.copy().remove(name),
+                                   fit_effects=chosen, per_bag=rest, start=fit,
+                                   max_nfev=max(4, max_nfev // 2), sigma=sigma)
+                null_c = be.settle(trials, null_c, chosen, rest, sigma, max_nfev)
                 if criterion(null_c) < criterion(current):
                     c = _score(trials, fit, null_c, name, sigma, labels, located)
             trials_c.append(c)
@@ -746,7 +812,7 @@ def diagnose_trials(trials, model='three_phase', progress=None, max_effects=3, l
         accepted = None
         for c in viable[:2]:
             _say(progress, f'held-out proof of {c.name}')
-            preds = heldout(trials, c.fit, chosen + [c.name], sigma) if loo else \
+            preds = be.heldout(trials, c.fit, chosen + [c.name], sigma) if loo else \
                 [s.force for s in c.fit.predict(trials)]
             c.heldout_before = _nrmsd_masked(trials, current_preds, c.where)
             c.heldout_after = _nrmsd_masked(trials, preds, c.where)
@@ -760,7 +826,7 @@ def diagnose_trials(trials, model='three_phase', progress=None, max_effects=3, l
         c, preds = accepted
         if calibration_sets:
             _say(progress, f'confidence of {c.name} on resampled clean sets')
-            null = _null_gain(trials, current, chosen, c.name, sigma, calibration_sets,
+            null = _null_gain(be, trials, current, chosen, c.name, sigma, calibration_sets,
                               seed + len(chosen), max_nfev, progress)
             c.confidence = _confidence(c.region_gain, null)
             _say(progress, f'  region gain {c.region_gain:.3f} against clean sets '
@@ -774,10 +840,10 @@ def diagnose_trials(trials, model='three_phase', progress=None, max_effects=3, l
         for old in [f for f in findings[:-1]]:
             _say(progress, f're-check {old.name} given {c.name}')
             rest = [n for n in chosen if n != old.name]
-            fit_wo = refine(trials, current.params, current.held,
-                            current.effects.copy().remove(old.name), fit_effects=rest,
-                            per_bag=[k for k in cand.per_recording() if k[0] in rest],
-                            start=current, max_nfev=max_nfev, sigma=sigma)
+            fit_wo = be.refine(trials, current.params, current.held,
+                               current.effects.copy().remove(old.name), fit_effects=rest,
+                               per_bag=[k for k in cand.per_recording() if k[0] in rest],
+                               start=current, max_nfev=max_nfev, sigma=sigma)
             d_removal = criterion(fit_wo) - criterion(current)
             if d_removal < 10.0:
                 _say(progress, f'  {old.name} is redundant (dBIC of removal '
@@ -785,14 +851,14 @@ def diagnose_trials(trials, model='three_phase', progress=None, max_effects=3, l
                 findings.remove(old)
                 chosen.remove(old.name)
                 current = fit_wo
-                current_preds = heldout(trials, current, chosen, sigma) if loo else \
+                current_preds = be.heldout(trials, current, chosen, sigma) if loo else \
                     [s.force for s in current.predict(trials)]
     if chosen:
         # the selected model, converged further: the reported parameters and what is left
         _say(progress, 'final fit of the selected model')
-        current = settle(trials, current, chosen,
-                         [k for k in cand.per_recording() if k[0] in chosen], sigma,
-                         3 * max_nfev)
+        current = be.converge(trials, current, chosen,
+                              [k for k in cand.per_recording() if k[0] in chosen], sigma,
+                              3 * max_nfev)
     if fits is not None:
         fits.update(baseline=base, final=current, trials=trials)
     # final residual: what is left unexplained

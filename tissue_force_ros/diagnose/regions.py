@@ -17,7 +17,8 @@ Locate a mismatch: residuals by motion state and phase, against the noise of the
 
 Every sample gets a region label from the fitted model's phase and the motion: ``free`` (out
 of the tissue), ``contact`` (first millimetre after contact), ``deformation``, ``fracture``
-(around the model's fracture sample), ``cutting``, ``hold`` and ``retract``. For each region the
+(around the model's fracture sample), ``puncture`` (the layered model loading a fascia),
+``cutting``, ``hold`` and ``retract``. For each region the
 residual is compared with the noise level: a bias test with an effective sample size that
 accounts for the residual's autocorrelation, an excess-RMS test, and descriptors of its
 structure (correlation with speed, acceleration, depth past fracture, time, force rate, and
@@ -31,7 +32,34 @@ import numpy as np
 
 from ..model import phases as ph
 
-REGIONS = ('free', 'contact', 'deformation', 'fracture', 'cutting', 'hold', 'retract')
+REGIONS = ('free', 'contact', 'deformation', 'fracture', 'puncture', 'cutting', 'hold',
+           'retract')
+
+
+def fracture_depth(trial, sim):
+    """
+    Return the depth ``x_f*`` past which the tool cuts, m (inf when it never does).
+
+    The three-phase model's fracture event; the layered model cuts from the surface on
+    (its front phases without a fracture event), so ``x_f* = 0`` there.
+    """
+    idx = sim.event_indices(ph.EV_FRACTURE)
+    if idx.size:
+        return float(trial.x[idx[0]])
+    return 0.0 if np.any(np.isin(sim.phase, (ph.CUTTING, ph.PUNCTURING))) else math.inf
+
+
+def loading(sim):
+    """
+    Return the samples where the force follows the depth the tissue sees (no crack behind).
+
+    Deformation in the three-phase model; in the layered model, which cuts from the surface,
+    every sample at the front (deformation of a fresh layer, cutting, a puncture).
+    """
+    m = sim.phase == ph.DEFORMATION
+    if sim.event_indices(ph.EV_FRACTURE).size == 0:
+        m |= np.isin(sim.phase, (ph.CUTTING, ph.PUNCTURING))
+    return m
 
 
 def label_samples(trial, sim, fracture_window_s=0.15, contact_depth=1e-3):
@@ -45,7 +73,8 @@ def label_samples(trial, sim, fracture_window_s=0.15, contact_depth=1e-3):
     moving_out = v < -0.02 * vmax
     still = ~moving_in & ~moving_out
     lab[inside & moving_in & (sim.phase == ph.DEFORMATION)] = 'deformation'
-    lab[inside & moving_in & np.isin(sim.phase, (ph.CUTTING, ph.PUNCTURING))] = 'cutting'
+    lab[inside & moving_in & (sim.phase == ph.CUTTING)] = 'cutting'
+    lab[inside & moving_in & (sim.phase == ph.PUNCTURING)] = 'puncture'   # layered model
     lab[inside & still] = 'hold'
     lab[inside & moving_out] = 'retract'
     first = np.flatnonzero(inside)
@@ -196,8 +225,7 @@ def locate(trials, sims, labels, sigma, z_thresh=6.0, rms_thresh=1.5, min_n=20,
             r = tr.f - sim.force
             a = np.gradient(tr.v, tr.t) if tr.t.size > 2 else np.zeros_like(tr.v)
             dfdt = np.gradient(sim.force, tr.t) if tr.t.size > 2 else np.zeros_like(tr.v)
-            i_f = sim.event_indices(ph.EV_FRACTURE)
-            xf = tr.x[i_f[0]] if i_f.size else np.inf
+            xf = fracture_depth(tr, sim)
             parts['r'].append(r[m])
             parts['x'].append(tr.x[m])
             parts['t'].append(tr.t[m])

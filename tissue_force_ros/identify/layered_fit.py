@@ -49,6 +49,7 @@ from scipy.optimize import least_squares, lsq_linear, minimize_scalar
 from scipy.signal import find_peaks
 from scipy.sparse import csr_matrix
 
+from .per_recording import bounds_of, effect_keys, fd_step, PerRecordingEffects
 from .three_phase_fit import noise_level, nrmsd, TrialFit
 from ..model.effects import Effects
 from ..model.layered import layered_preset, LAYERED_PRESETS, LayeredModel, LayeredParams
@@ -102,7 +103,7 @@ class Drop:
 
 
 @dataclass
-class LayeredFit:
+class LayeredFit(PerRecordingEffects):
     """
     Result of :func:`fit_layered`.
 
@@ -125,6 +126,7 @@ class LayeredFit:
     noise_n : force noise, N (free space)
     notes : further facts in words (unconfirmed drops, missing retraction, ...)
     success, message, nfev, cost, ndata, bic
+    per_bag, bags : effect parameters with one value per recording and the recordings' order
 
     """
 
@@ -148,16 +150,10 @@ class LayeredFit:
     ndata: int
     bic: float = float('nan')
     notes: list = field(default_factory=list)
+    per_bag: dict = field(default_factory=dict)   # 'effect.param' -> value per recording
+    bags: list = field(default_factory=list)      # recording names, order of per_bag values
 
-    def predict(self, trials):
-        """Return the Simulation of each trial (per-trial scales applied when known)."""
-        scales = {(tf.bag, tf.index): (tf.stiffness_scale, tf.fracture_scale)
-                  for tf in self.trials}
-        out = []
-        for tr in trials:
-            s, r = scales.get((tr.bag, tr.index), (1.0, 1.0))
-            out.append(_simulate(self.params.scaled(s, r), self.effects, tr))
-        return out
+    model_class = LayeredModel
 
 
 def _simulate(params, effects, trial):
@@ -525,7 +521,7 @@ def nearest_preset(mu, sigma, gc, floor=500.0):
 
 # --- the fit ------------------------------------------------------------------------------
 def fit_layered(trials, prior=None, effects=None, fit_k=False, fit_fascia='auto', progress=None,
-                max_nfev=40, threads=2):
+                max_nfev=40, threads=2, exclude=()):
     """
     Fit the layered model to ``trials`` (staged, then jointly; see the module docstring).
 
@@ -545,6 +541,8 @@ def fit_layered(trials, prior=None, effects=None, fit_k=False, fit_fascia='auto'
     :param progress: callable(stage: str) for progress reporting
     :param max_nfev: evaluation budget of the joint refinement
     :param threads: trials simulated in parallel (the numba kernels release the GIL)
+    :param exclude: depths (m) of drops not to take for interfaces (the diagnosis asks whether
+        a drop is a structure inside a layer instead)
     :return: LayeredFit
     :raises ValueError: with the reason when the data cannot be fitted (no contact, no
         puncture drop found)
@@ -566,6 +564,12 @@ def fit_layered(trials, prior=None, effects=None, fit_k=False, fit_fascia='auto'
     soft = template.tool_major_diameter
     per_trial = [find_drops(tr, sigma_n, softening_length=soft) for tr in trials]
     groups, other = match_drops(per_trial, len(trials))
+    for z in exclude:
+        gone = [g for g in groups
+                if abs(float(np.median([d.x_onset for d in g.values()])) - z) < MATCH_TOL]
+        groups = [g for g in groups if g not in gone]
+        if gone:
+            notes.append(f'drop at {z * 1e3:.2f} mm not taken for an interface (on request)')
     if not groups:
         thr = DROP_SD * sigma_n if math.isfinite(sigma_n) else float('nan')
         raise ValueError(
@@ -646,20 +650,7 @@ def fit_layered(trials, prior=None, effects=None, fit_k=False, fit_fascia='auto'
     say('joint refinement')
     ref = _refine(trials, staged, effects, fit_k, fascia_free, sigma_n, x_end, max_nfev,
                   threads)
-    (params, free, stderr, correl, s, r, res, resid, sigma_used, bic) = ref
-    all_f = np.concatenate([np.asarray(tr.f) for tr in trials])
-    model_f = resid + all_f
-    tfits = []
-    off = 0
-    for k, tr in enumerate(trials):
-        n = np.asarray(tr.t).size
-        fk = model_f[off:off + n]
-        off += n
-        tfits.append(_trial_fit(tr, fk, params.scaled(s[k], r[k]), effects, s[k], r[k]))
-    ndata = all_f.size
-    return LayeredFit(params, effects, staged, prior_name, free, held, stderr, correl, tfits,
-                      per_trial, k_rise, nrmsd(all_f, model_f), sigma_used, bool(res.success),
-                      str(res.message), int(res.nfev), float(res.cost), ndata, bic, notes)
+    return _result(trials, ref, staged, prior_name, held, per_trial, k_rise, notes)
 
 
 def _trial_fit(tr, fk, params, effects, s_k, r_k):
@@ -714,8 +705,15 @@ def _held_reasons(prior_name, fit_k, fascia_free, steps, noise, k_rise, k_held, 
 
 
 def _refine(trials, staged, effects, fit_k, fascia_free, sigma, x_end, max_nfev, threads,
-            ftol=1e-5):
-    """Joint least-squares refinement; see :func:`fit_layered`."""
+            ftol=1e-5, fit_model=True, fit_effects=(), per_bag=(), start=None,
+            anchor_scales=True):
+    """
+    Joint least-squares refinement; see :func:`fit_layered` and :func:`refine_layered`.
+
+    theta = [model multipliers/offsets | log stiffness scales | log fracture scales |
+    global effect parameters | per-recording effect parameters]; with ``anchor_scales`` the
+    last trial's log scales are minus the sum of the others' (geometric means fixed to 1).
+    """
     n_tr = len(trials)
     n_l, n_j = staged.n_layers, staged.n_interfaces
     # free parameters: (flat name, kind, start, unit); 'mult' -> value = theta * unit,
@@ -741,15 +739,27 @@ def _refine(trials, staged, effects, fit_k, fascia_free, sigma, x_end, max_nfev,
     spec.append(('cutting_G_c', 'mult', staged.cutting_G_c, max(staged.cutting_G_c, 1.0)))
     spec.append(('friction_coefficient', 'mult', staged.friction_coefficient,
                  max(staged.friction_coefficient, 0.05)))
+    if not fit_model:
+        spec = []
     nf = len(spec)
     names = [s[0] for s in spec]
-    n_sc = n_tr - 1           # log scales of the first n-1 trials; the last makes the sum 0
+    n_sc = n_tr - 1 if anchor_scales else n_tr
     o_s, o_r = nf, nf + n_sc
+    bags = sorted({str(tr.bag) for tr in trials})
+    bag_of = np.array([bags.index(str(tr.bag)) for tr in trials])
+    n_bag = len(bags)
+    effects = effects.copy()
+    eff_keys, bag_keys = effect_keys(fit_effects, set(per_bag))
+    o_e = o_r + n_sc
+    o_b = o_e + len(eff_keys)
+
+    def log_scales(part):
+        return np.append(part, -part.sum()) if anchor_scales else part
 
     def unpack(theta):
         vals = {}
-        for (name, kind, start, unit), th in zip(spec, theta[:nf]):
-            vals[name] = start + th * unit if kind == 'offset' else th * unit
+        for (name, kind, start_v, unit), th in zip(spec, theta[:nf]):
+            vals[name] = start_v + th * unit if kind == 'offset' else th * unit
         arr = {key: list(getattr(staged, key)) for key in
                ('layer_mu', 'interface_depths', 'interface_sigma_mn', 'interface_G_c',
                 'interface_K', 'interface_thickness')}
@@ -764,26 +774,35 @@ def _refine(trials, staged, effects, fit_k, fascia_free, sigma, x_end, max_nfev,
         p = _params(staged, arr['interface_depths'], arr['interface_thickness'],
                     arr['layer_mu'], arr['interface_K'], arr['interface_sigma_mn'],
                     arr['interface_G_c'], scal['cutting_G_c'], scal['friction_coefficient'],
-                    x_end, staged.layer_names)
-        ls = np.append(theta[o_s:o_r], -theta[o_s:o_r].sum())
-        lr = np.append(theta[o_r:], -theta[o_r:].sum())
-        return p, np.exp(ls), np.exp(lr)
+                    x_end, staged.layer_names) if fit_model else staged
+        eff = effects.copy()
+        for (n, k), val in zip(eff_keys, theta[o_e:o_b]):
+            eff.add(n, **{k: float(val)})
+        return p, np.exp(log_scales(theta[o_s:o_r])), np.exp(log_scales(theta[o_r:o_e])), eff
+
+    def trial_effects(eff, theta, k):
+        if not bag_keys:
+            return eff
+        eff = eff.copy()
+        for j, (n, key) in enumerate(bag_keys):
+            eff.add(n, **{key: float(theta[o_b + j * n_bag + bag_of[k]])})
+        return eff
 
     lens = [np.asarray(tr.t).size for tr in trials]
     starts = np.concatenate([[0], np.cumsum(lens)]).astype(int)
-    if not math.isfinite(sigma) or sigma <= 0:
+    if sigma is None or not math.isfinite(sigma) or sigma <= 0:
         sigma = 1e-3 * max(float(np.ptp(np.concatenate([tr.f for tr in trials]))), 1e-9)
     n_data = int(starts[-1])
     pool = ThreadPoolExecutor(threads) if threads > 1 and n_tr > 1 else None
     f_meas = [np.asarray(tr.f, dtype=float) for tr in trials]
 
     def data_residuals(theta, only=None):
-        p, s, r = unpack(theta)
+        p, s, r, eff = unpack(theta)
         ks = range(n_tr) if only is None else only
 
         def one(k):
-            return k, (_simulate(p.scaled(s[k], r[k]), effects, trials[k]).force
-                       - f_meas[k]) / sigma
+            return k, (_simulate(p.scaled(s[k], r[k]), trial_effects(eff, theta, k),
+                                 trials[k]).force - f_meas[k]) / sigma
         return dict(pool.map(one, ks) if pool is not None else map(one, ks))
 
     last = {}
@@ -797,31 +816,59 @@ def _refine(trials, staged, effects, fit_k, fascia_free, sigma, x_end, max_nfev,
         last['theta'], last['r'] = theta.copy(), out.copy()
         return out
 
-    theta0 = np.zeros(nf + 2 * n_sc)
+    # starting values: the staged model, then a previous fit's scales and per-bag values
+    z0, w0 = np.zeros(n_tr), np.zeros(n_tr)
+    if start is not None and len(start.trials) == n_tr:
+        z0 = np.log([tf.stiffness_scale for tf in start.trials])
+        w0 = np.log([tf.fracture_scale for tf in start.trials])
+        if anchor_scales:
+            z0, w0 = z0 - z0.mean(), w0 - w0.mean()
+    eff0 = [effects[n][k] for n, k in eff_keys]
+    bag0 = []
+    for n, k in bag_keys:
+        prev = (getattr(start, 'per_bag', None) or {}).get(f'{n}.{k}')
+        bag0.extend(prev if prev is not None and len(prev) == n_bag
+                    else [effects[n][k]] * n_bag)
+    theta0 = np.concatenate([np.zeros(nf), z0[:n_sc], w0[:n_sc], eff0, bag0])
     lower = np.full(theta0.size, -np.inf)
     upper = np.full(theta0.size, np.inf)
     steps = np.full(theta0.size, 1e-4)
     dxs = [float(np.median(np.diff(np.asarray(tr.x)[inserting_stroke(tr)])))
            for tr in trials]
     dx = max([d for d in dxs if math.isfinite(d) and d > 0] or [1e-6])
-    for j, (name, kind, start, unit) in enumerate(spec):
+    for j, (name, kind, start_v, unit) in enumerate(spec):
         if kind == 'offset':
             theta0[j] = 0.0
             lower[j], upper[j] = -1.0, 1.0          # +-1 mm around the staged value
             if name.startswith('interface_thickness'):
-                lower[j] = (0.1e-3 - start) / unit    # at least 0.1 mm of fascia
+                lower[j] = (0.1e-3 - start_v) / unit    # at least 0.1 mm of fascia
             steps[j] = max(DEPTH_STEP_SAMPLES * dx, 5e-6) / unit
         else:
-            theta0[j] = start / unit
+            theta0[j] = start_v / unit
             if name.startswith('layer_mu') or name in ('cutting_G_c', 'friction_coefficient'):
                 lower[j], upper[j] = 0.0, 20.0 * max(theta0[j], 1.0)
             else:
                 lower[j], upper[j] = 0.2 * theta0[j], 5.0 * theta0[j]
             steps[j] = 1e-3 if name.startswith(('interface_K', 'interface_sigma')) else 1e-4
-    lower[o_s:], upper[o_s:] = -1.0, 1.0
-    steps[o_s:] = 1e-3
+    lower[o_s:o_e], upper[o_s:o_e] = -1.0, 1.0
+    steps[o_s:o_e] = 1e-3
+    for j, key in enumerate(eff_keys):
+        lower[o_e + j], upper[o_e + j] = bounds_of(key)
+        steps[o_e + j] = fd_step(key, theta0[o_e + j])
+    for j, key in enumerate(bag_keys):
+        lo, hi = bounds_of(key)
+        lower[o_b + j * n_bag:o_b + (j + 1) * n_bag] = lo
+        upper[o_b + j * n_bag:o_b + (j + 1) * n_bag] = hi
+        steps[o_b + j * n_bag:o_b + (j + 1) * n_bag] = 1e-3 * (hi - lo)
     theta0 = np.clip(theta0, lower, upper)
-    glob_idx = list(range(nf))
+    glob_idx = list(range(nf)) + list(range(o_e, o_b))
+    local = []    # (column, trials it touches)
+    for k in range(n_sc):     # with the anchor, a scale column moves the last trial too
+        touched = [k, n_tr - 1] if anchor_scales else [k]
+        local += [(o_s + k, touched), (o_r + k, touched)]
+    for j in range(len(bag_keys)):
+        for b in range(n_bag):
+            local.append((o_b + j * n_bag + b, list(np.flatnonzero(bag_of == b))))
 
     def jacobian(theta):
         base_r = residuals(theta)
@@ -835,70 +882,145 @@ def _refine(trials, staged, effects, fit_k, fascia_free, sigma, x_end, max_nfev,
             rows.append(np.arange(n_data))
             cols.append(np.full(n_data, j))
             vals.append((residuals(th) - base_r) / h)
-        for k in range(n_sc):     # a scale column touches its trial and the last one
-            for j in (o_s + k, o_r + k):
-                h = steps[j]
-                if theta[j] + h > upper[j]:
-                    h = -h
-                th = theta.copy()
-                th[j] += h
-                for kk, rk in data_residuals(th, only=[k, n_tr - 1]).items():
-                    rows.append(np.arange(starts[kk], starts[kk + 1]))
-                    cols.append(np.full(rk.size, j))
-                    vals.append((rk - base_r[starts[kk]:starts[kk + 1]]) / h)
+        for j, touched in local:
+            h = steps[j] * max(1.0, abs(theta[j]))
+            if theta[j] + h > upper[j]:
+                h = -h
+            th = theta.copy()
+            th[j] += h
+            for kk, rk in data_residuals(th, only=touched).items():
+                rows.append(np.arange(starts[kk], starts[kk + 1]))
+                cols.append(np.full(rk.size, j))
+                vals.append((rk - base_r[starts[kk]:starts[kk + 1]]) / h)
         if not rows:
             return csr_matrix((n_data, theta.size))
         return csr_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
                           shape=(n_data, theta.size))
 
     xs = np.ones(theta0.size)
-    for j, (name, kind, start, unit) in enumerate(spec):
+    for j, (name, kind, start_v, unit) in enumerate(spec):
         xs[j] = 0.05 if kind == 'offset' else max(abs(theta0[j]), 0.05)
-    xs[o_s:] = 0.03
+    xs[o_s:o_e] = 0.03
+    for j, key in enumerate(eff_keys + [k for k in bag_keys for _ in range(n_bag)]):
+        lo, hi = bounds_of(key)
+        xs[o_e + j] = max(abs(theta0[o_e + j]), 1e-3 * (hi - lo))
     try:
-        res = least_squares(residuals, theta0, jac=jacobian, bounds=(lower, upper),
-                            loss='soft_l1', f_scale=10.0, x_scale=xs, max_nfev=max_nfev,
-                            method='trf', tr_solver='lsmr', ftol=ftol, xtol=1e-6)
+        if theta0.size:
+            res = least_squares(residuals, theta0, jac=jacobian, bounds=(lower, upper),
+                                loss='soft_l1', f_scale=10.0, x_scale=xs, max_nfev=max_nfev,
+                                method='trf', tr_solver='lsmr', ftol=ftol, xtol=1e-6)
+        else:
+            z = residuals(theta0)
+            res = SimpleNamespace(x=theta0, success=True, message='nothing to fit', nfev=1,
+                                  cost=float(np.sum(100.0 * (np.sqrt(1.0 + (z / 10.0) ** 2)
+                                                             - 1.0))))
         jac = jacobian(res.x).toarray()
         resid = residuals(res.x) * sigma
     finally:
         if pool is not None:
             pool.shutdown()
-    params, s, r = unpack(res.x)
+    params, s, r, eff = unpack(res.x)
     ndata = resid.size
     nvary = theta0.size
     redchi = float(resid @ resid) / max(ndata - nvary, 1)
     stderr, correl = {}, {}
-    units = np.array([sp[3] for sp in spec])
+    units = np.ones(theta0.size)
+    units[:nf] = [sp[3] for sp in spec]
+    labels = list(names) + [None] * (2 * n_sc) + [f'{n}.{k}' for n, k in eff_keys]
+    labels += [f'{n}.{k}[{b}]' for n, k in bag_keys for b in range(n_bag)]
     try:
         d = np.linalg.norm(jac, axis=0)
         d[d == 0] = 1.0
         jn = jac / d
         cov = np.linalg.pinv(jn.T @ jn, rcond=1e-12) / np.outer(d, d) * redchi / sigma ** 2
         sd = np.sqrt(np.maximum(np.diag(cov), 0.0))
-        for j, name in enumerate(names):
+        for j, name in enumerate(labels):
+            if name is None:
+                continue
             stderr[name] = float(sd[j] * units[j])
             if name.startswith('interface_thickness'):
                 # the next layer's top is a step in the force: resolved to a sample at best
                 stderr[name] = max(stderr[name], dx / math.sqrt(12.0))
-        for a in range(nf):
-            for b in range(a + 1, nf):
-                if sd[a] > 0 and sd[b] > 0:
-                    c = cov[a, b] / (sd[a] * sd[b])
+        named = [j for j, name in enumerate(labels) if name is not None]
+        for a, ja in enumerate(named):
+            for jb in named[a + 1:]:
+                if sd[ja] > 0 and sd[jb] > 0:
+                    c = cov[ja, jb] / (sd[ja] * sd[jb])
                     if abs(c) >= 0.1:
-                        correl[(names[a], names[b])] = float(c)
+                        correl[(labels[ja], labels[jb])] = float(c)
         for lab, off, sc in (('stiffness_scale', o_s, s), ('fracture_scale', o_r, r)):
             block = cov[off:off + n_sc, off:off + n_sc]
             for k in range(n_sc):
                 stderr[f'{lab}[{k}]'] = float(math.sqrt(max(block[k, k], 0.0)) * sc[k])
-            if n_sc:
+            if n_sc and anchor_scales:
                 stderr[f'{lab}[{n_tr - 1}]'] = float(math.sqrt(max(block.sum(), 0.0))
                                                      * sc[-1])
     except np.linalg.LinAlgError:  # pragma: no cover
         pass
+    per_bag_values = {}
+    for j, (n, k) in enumerate(bag_keys):
+        vals = res.x[o_b + j * n_bag:o_b + (j + 1) * n_bag]
+        per_bag_values[f'{n}.{k}'] = [float(v) for v in vals]
     bic = ndata * math.log(max(float(resid @ resid) / ndata, 1e-300)) + nvary * math.log(ndata)
-    return params, names, stderr, correl, s, r, res, resid, sigma, bic
+    return SimpleNamespace(params=params, free=names, stderr=stderr, correl=correl, s=s, r=r,
+                           res=res, resid=resid, sigma=sigma, bic=bic, effects=eff,
+                           per_bag=per_bag_values, bags=bags,
+                           trial_effects=lambda k: trial_effects(eff, res.x, k))
+
+
+def _x_end(params):
+    """Return the depth the last layer of ``params`` reaches, m."""
+    return float(params.layer_tops[-1] + params.layer_thicknesses[-1])
+
+
+def _result(trials, ref, staged, prior_name, held, drops, k_rise, notes):
+    """Return the :class:`LayeredFit` of the refinement ``ref`` (see :func:`_refine`)."""
+    all_f = np.concatenate([np.asarray(tr.f) for tr in trials])
+    model_f = ref.resid + all_f
+    tfits = []
+    off = 0
+    for k, tr in enumerate(trials):
+        n = np.asarray(tr.t).size
+        fk = model_f[off:off + n]
+        off += n
+        tfits.append(_trial_fit(tr, fk, ref.params.scaled(ref.s[k], ref.r[k]),
+                                ref.trial_effects(k), ref.s[k], ref.r[k]))
+    res = ref.res
+    return LayeredFit(ref.params, ref.effects, staged, prior_name, ref.free, held, ref.stderr,
+                      ref.correl, tfits, drops, k_rise, nrmsd(all_f, model_f), ref.sigma,
+                      bool(res.success), str(res.message), int(res.nfev), float(res.cost),
+                      all_f.size, ref.bic, notes, ref.per_bag, ref.bags)
+
+
+def refine_layered(trials, params, held=None, effects=None, fit_effects=(), per_bag=(),
+                   start=None, max_nfev=20, sigma=None, fit_model=True, anchor_scales=True,
+                   threads=2, **_ignored):
+    """
+    Jointly refine a layered model, per-trial specimen scales and effect parameters.
+
+    The same refinement as stage 5 of :func:`fit_layered`, from ``params`` instead of the
+    staged values, with the parameters of the effects ``fit_effects`` estimated next to the
+    model's (the diagnosis fits each candidate effect this way). Arguments as
+    :func:`.three_phase_fit.refine`; ``held`` (a fit's ``held``) says whether ``K`` and each
+    fascia thickness are estimated. Options of the three-phase refinement that have no layered
+    counterpart (``tether``, ``tick``, ...) are accepted and ignored.
+
+    :return: LayeredFit
+    """
+    held = dict(held or {})
+    effects = effects.copy() if effects is not None else Effects()
+    fit_k = 'interface_K[0]' not in held
+    fascia_free = [f'interface_thickness[{j}]' not in held
+                   for j in range(params.n_interfaces)]
+    if sigma is None:
+        sigma = noise_level(trials)
+    ref = _refine(trials, params, effects, fit_k, fascia_free, sigma, _x_end(params),
+                  max_nfev, threads, fit_model=fit_model, fit_effects=tuple(fit_effects),
+                  per_bag=tuple(per_bag), start=start, anchor_scales=anchor_scales)
+    return _result(trials, ref, params, getattr(start, 'prior_name', ''), held,
+                   getattr(start, 'drops', []), getattr(start, 'k_rise', []),
+                   list(getattr(start, 'notes', [])))
 
 
 __all__ = ['Drop', 'find_drops', 'fit_layered', 'inserting_stroke', 'LayeredFit',
-           'match_drops', 'nearest_preset', 'resolve_prior']
+           'match_drops', 'nearest_preset', 'refine_layered', 'resolve_prior']

@@ -27,7 +27,7 @@ variability is neither averaged into bias nor mistaken for missing physics.
 """
 
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 import math
 import threading
 from types import SimpleNamespace
@@ -38,6 +38,7 @@ from scipy.sparse import csr_matrix, diags
 
 from . import blas
 from .fracture import before_floor, find_fracture
+from .per_recording import bounds_of, effect_keys, fd_step, PerRecordingEffects
 from ..model import phases as ph
 from ..model.effects import Effects
 from ..model.three_phase import ThreePhaseModel, ThreePhaseParams
@@ -81,7 +82,7 @@ class TrialFit:
 
 
 @dataclass
-class ThreePhaseFit:
+class ThreePhaseFit(PerRecordingEffects):
     """
     Result of :func:`fit_three_phase`.
 
@@ -117,32 +118,7 @@ class ThreePhaseFit:
     per_bag: dict = field(default_factory=dict)   # 'effect.param' -> value per recording
     bags: list = field(default_factory=list)      # recording names, order of per_bag values
 
-    def without(self, name):
-        """Return a copy of this fit with effect ``name`` switched off (nothing refitted)."""
-        return replace(self, effects=self.effects.copy().remove(name),
-                       per_bag={k: v for k, v in self.per_bag.items()
-                                if not k.startswith(name + '.')})
-
-    def trial_effects(self, bag):
-        """Return the effects of recording ``bag`` (per-recording values applied)."""
-        if not self.per_bag or str(bag) not in self.bags:
-            return self.effects
-        eff = self.effects.copy()
-        b = self.bags.index(str(bag))
-        for key, vals in self.per_bag.items():
-            name, param = key.split('.')
-            eff.add(name, **{param: vals[b]})
-        return eff
-
-    def predict(self, trials):
-        """Return the Simulation of each trial (per-trial scales applied when known)."""
-        scales = {(tf.bag, tf.index): (tf.stiffness_scale, tf.fracture_scale)
-                  for tf in self.trials}
-        out = []
-        for tr in trials:
-            s, r = scales.get((tr.bag, tr.index), (1.0, 1.0))
-            out.append(_simulate(self.params.scaled(s, r), self.trial_effects(tr.bag), tr))
-        return out
+    model_class = ThreePhaseModel
 
 
 def _simulate(params, effects, trial):
@@ -577,23 +553,6 @@ def fracture_shift(effects, t, x, v, f):
 DROP_MOVERS = ('contact_offset', 'tissue_motion', 'tool_compliance', 'sensor_delay')
 
 
-def _effect_keys(fit_effects, per_bag):
-    """Return the (effect, parameter) pairs fitted globally and per recording."""
-    from ..model.effects import SPECS
-    glob, bag = [], []
-    for name in fit_effects:
-        for q in SPECS[name].params:
-            key = (name, q.name)
-            (bag if (q.per_recording and key in per_bag) or key in per_bag else glob).append(key)
-    return glob, bag
-
-
-def _bounds_of(key):
-    from ..model.effects import SPECS
-    q = next(q for q in SPECS[key[0]].params if q.name == key[1])
-    return q.lower, q.upper
-
-
 def refine(trials, params, held=None, effects=None, fit_effects=(), per_bag=(), start=None,
            fracs=None, progress=None, max_nfev=60, sigma=None, fit_model=True, threads=2,
            anchor_scales=True, tether=0.0, tick=None, blas_threads=None):
@@ -645,7 +604,7 @@ def _refine(trials, params, held, effects, fit_effects, per_bag, start, fracs, p
     bags = sorted({str(tr.bag) for tr in trials})
     bag_of = np.array([bags.index(str(tr.bag)) for tr in trials])
     n_bag = len(bags)
-    eff_keys, bag_keys = _effect_keys(fit_effects, set(per_bag))
+    eff_keys, bag_keys = effect_keys(fit_effects, set(per_bag))
     eff0 = np.array([effects[n][k] for n, k in eff_keys]) if eff_keys else np.zeros(0)
     bag0 = []
     for n, k in bag_keys:
@@ -769,9 +728,9 @@ def _refine(trials, params, held, effects, fit_effects, per_bag, start, fracs, p
     lower[o_z:o_w] = -3.0
     upper[o_z:o_w] = 3.0
     for j, key in enumerate(eff_keys):
-        lower[o_e + j], upper[o_e + j] = _bounds_of(key)
+        lower[o_e + j], upper[o_e + j] = bounds_of(key)
     for j, key in enumerate(bag_keys):
-        lo, hi = _bounds_of(key)
+        lo, hi = bounds_of(key)
         lower[o_b + j * n_bag:o_b + (j + 1) * n_bag] = lo
         upper[o_b + j * n_bag:o_b + (j + 1) * n_bag] = hi
     lower[o_w:o_e] = theta0[o_w:o_e] - 1e-12
@@ -785,11 +744,9 @@ def _refine(trials, params, held, effects, fit_effects, per_bag, start, fracs, p
     steps[o_w:o_e] = 1e-2
     # effect parameters: a step of 0.1 % of the value (or of 1e-4 of the allowed span near 0)
     for j, key in enumerate(eff_keys):
-        lo, hi = _bounds_of(key)
-        val = abs(theta0[o_e + j])
-        steps[o_e + j] = 1e-3 * max(val, 1e-4 * (hi - lo)) / max(1.0, val)
+        steps[o_e + j] = fd_step(key, theta0[o_e + j])
     for j, key in enumerate(bag_keys):
-        lo, hi = _bounds_of(key)
+        lo, hi = bounds_of(key)
         steps[o_b + j * n_bag:o_b + (j + 1) * n_bag] = 1e-3 * (hi - lo)
     glob_idx = list(range(nf)) + list(range(o_e, o_b))
 
@@ -901,7 +858,7 @@ def _refine(trials, params, held, effects, fit_effects, per_bag, start, fracs, p
     xs = np.ones(theta0.size)
     xs[o_z:o_e] = 0.05   # typical specimen variability
     for j, key in enumerate(eff_keys + [k for k in bag_keys for _ in range(n_bag)]):
-        lo, hi = _bounds_of(key)
+        lo, hi = bounds_of(key)
         xs[o_e + j] = max(abs(theta0[o_e + j]), 1e-3 * (hi - lo))
     try:
         res = least_squares(counted(max_nfev, 'joint refinement'), theta0, jac=jacobian,

@@ -270,6 +270,49 @@ class LayeredParams:
         d['cutting_G_c'] = self.cutting_G_c * f
         return LayeredParams(**d)
 
+    def shifted(self, dz):
+        """
+        Return the same tissue with its interfaces ``dz`` deeper, m (one value or one each).
+
+        The surface stays at 0 and the last layer's bottom where it was; the layer below
+        interface ``j`` starts ``dz[j]`` deeper too. The diagnosis uses it to re-express a fit
+        for an effect that changes the depth the tissue sees (a contact offset: every
+        interface ``x0`` shallower in the tissue's own depth).
+        """
+        n_j = self.n_interfaces
+        dz = [float(d) for d in (dz if np.ndim(dz) else [dz] * n_j)]
+        if len(dz) != n_j:
+            raise ValueError(f'shifted: {len(dz)} shifts for {n_j} interfaces')
+        d = self.to_dict()
+        d['interface_depths'] = [z + s for z, s in zip(self.interface_depths, dz)]
+        move_top = [0.0] + [dz[min(i - 1, n_j - 1)] if n_j else 0.0
+                            for i in range(1, self.n_layers)]
+        move_bottom = [dz[i] if i < n_j else 0.0 for i in range(self.n_layers)]
+        if self.n_layers:
+            move_bottom[-1] = 0.0
+        d['layer_tops'] = [t + m for t, m in zip(self.layer_tops, move_top)]
+        d['layer_thicknesses'] = [h + b - m for h, b, m in
+                                  zip(self.layer_thicknesses, move_bottom, move_top)]
+        return LayeredParams(**d)
+
+    def without_interface(self, j):
+        """
+        Return the tissue without interface ``j``: the layers above and below it become one.
+
+        The merged layer keeps the upper layer's name and modulus and reaches the lower
+        layer's bottom. (The diagnosis asks whether a drop is a fascia or a structure inside
+        one layer, a secondary fracture.)
+        """
+        d = self.to_dict()
+        for key in INTERFACE_KEYS:
+            d[key] = [v for i, v in enumerate(getattr(self, key)) if i != j]
+        keep = [i for i in range(self.n_layers) if i != j + 1]
+        for key in ('layer_names',) + tuple(LAYER_KEYS):
+            d[key] = [getattr(self, key)[i] for i in keep]
+        if j + 1 < self.n_layers:
+            d['layer_thicknesses'][j] = self.layer_bottoms[j + 1] - self.layer_tops[j]
+        return LayeredParams(**d)
+
     # --- closed forms (the kernel's own functions, vectorised) -------------------------------
     def _vec(self, fn, *args):
         p = self.to_array()

@@ -1,0 +1,275 @@
+# Copyright 2026 tissue_force_ros maintainers
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
+"""
+The layered model's side of the diagnosis (paper 001; :class:`.engine.Backend`).
+
+The engine's steps are the same for both models; what differs is how the model is fitted:
+
+- baseline: :func:`..identify.layered_fit.fit_layered` (drops, geometry, moduli, laws, joint);
+- candidates: :func:`..identify.layered_fit.refine_layered`, the same joint refinement with the
+  effect's parameters next to the model's. The puncture of an interface is a cohesive
+  softening over ``delta_f`` (about a millimetre), a continuous function of the interface
+  depth, so no discrete placement is needed (the three-phase fracture is one sample);
+- a depth remap (contact offset, tool compliance) moves the interfaces to where the tissue
+  sees them (:meth:`..model.layered.LayeredParams.shifted`);
+- held-out: fit on the other insertions, then the left-out insertion's own specimen scales
+  with every model and effect coefficient fixed.
+"""
+
+from dataclasses import replace
+from types import SimpleNamespace
+
+import numpy as np
+
+from . import candidates as cand
+from .engine import Backend, own_effects
+from ..identify.layered_fit import fit_layered, inserting_stroke, refine_layered
+from ..model.effects import Effects
+from ..model.layered import LayeredModel, LayeredParams
+
+
+def warm_start(trials, fit, effects, sigma, extra_per_bag=None, params=None):
+    """Return the start of a candidate's refinement: ``fit``'s scales and per-bag values."""
+    per_bag = dict(fit.per_bag or {})
+    per_bag.update(extra_per_bag or {})
+    return SimpleNamespace(trials=fit.trials, per_bag=per_bag,
+                           prior_name=getattr(fit, 'prior_name', ''),
+                           drops=getattr(fit, 'drops', []), k_rise=getattr(fit, 'k_rise', []),
+                           notes=getattr(fit, 'notes', []))
+
+
+def interface_forces(trials, fit):
+    """Return the median model force where the tip reaches each interface, N."""
+    sims = fit.predict(trials)
+    out = []
+    for z in fit.params.interface_depths:
+        vals = []
+        for tr, sim in zip(trials, sims):
+            idx = inserting_stroke(tr)
+            hit = idx[tr.x[idx] >= z]
+            if hit.size:
+                vals.append(float(sim.tissue_force[hit[0]]))
+        out.append(float(np.median(vals)) if vals else 0.0)
+    return out
+
+
+def _held_without(held, j):
+    """Return ``held`` renumbered for a model without interface ``j``."""
+    out = {}
+    for key, why in held.items():
+        base, _, idx = key.partition('[')
+        if base.startswith('interface_') and idx[:-1].isdigit():
+            i = int(idx[:-1])
+            if i == j:
+                continue
+            key = f'{base}[{i - 1 if i > j else i}]'
+        out[key] = why
+    return out
+
+
+def remap(trials, fit, name, start):
+    """
+    Return ``(params, held)`` of ``fit`` re-expressed for a candidate's start.
+
+    A contact offset ``x0``: the tissue sees ``x - x0``, so every interface the baseline placed
+    at measured depth ``z`` lies at ``z - x0`` in the tissue. A tool compliance ``k_t``: the tip
+    is ``F/k_t`` behind the measured pose, most at the force the interface is reached with.
+    A start with ``_remove_interface = j`` (:func:`starts`) takes interface ``j`` out.
+    """
+    if '_remove_interface' in start:
+        j = int(start['_remove_interface'])
+        try:   # the staged fit again, without that drop as an interface
+            staged = fit_layered(trials, exclude=[fit.params.interface_depths[j]])
+            return staged.params, staged.held
+        except ValueError:
+            return fit.params.without_interface(j), _held_without(fit.held, j)
+    if name == 'contact_offset':
+        return fit.params.shifted(-start['x0']), fit.held
+    if name == 'tool_compliance':
+        k_t = max(start['k_t'], 1e-9)
+        return fit.params.shifted([-f / k_t for f in interface_forces(trials, fit)]), fit.held
+    return fit.params, fit.held
+
+
+def starts(name, trials, fit):
+    """
+    Return the layered starts of candidate ``name`` beyond the generic ones.
+
+    A secondary fracture: the baseline takes every force drop for a fascia, so a structure
+    inside a layer (a force rising to a peak and gone once the front passes it) became an
+    interface of its own, with a layer below it. For each interface, a start without it and
+    with a secondary fracture at its peak (its drop, width and depth from the drops found),
+    so the two readings of that drop compete (by the same gates as every candidate).
+    """
+    if name != 'secondary_fracture' or fit.params.n_interfaces < 1:
+        return []
+    out = []
+    for j, z in enumerate(fit.params.interface_depths):
+        near = [d for per in (getattr(fit, 'drops', None) or []) for d in per
+                if abs(d.x_onset - z) < 1.5e-3]
+        if near:
+            x2 = float(np.median([d.x_peak for d in near]))
+            dF = float(np.median([d.fall for d in near]))
+            w = float(np.median([max(d.x_peak - d.x_onset, 5e-4) for d in near]))
+        else:
+            x2, dF, w = z + 5e-4, fit.params.puncture_peak_force(j), 1e-3
+        out.append({'dF': dF, 'w': w, 'x2': x2, '_remove_interface': j})
+    return out
+
+
+def _robust_cost(fit, params, trials, sigma, f_scale=10.0):
+    """Return the soft-L1 cost of ``params`` with ``fit``'s scales and effects (as refined)."""
+    cost = 0.0
+    for tr, tf in zip(trials, fit.trials):
+        sim = LayeredModel(params.scaled(tf.stiffness_scale, tf.fracture_scale),
+                           fit.trial_effects(tr.bag), check=False).simulate(tr.t, tr.x, tr.v)
+        z = (sim.force - tr.f) / sigma
+        cost += float(np.sum(f_scale ** 2 * (np.sqrt(1.0 + (z / f_scale) ** 2) - 1.0)))
+    return cost
+
+
+def _moved(p, j, key, delta):
+    """
+    Return ``p`` with interface ``j`` moved ``delta`` deeper (m), or its fascia thickened.
+
+    ``interface_depths``: the interface moves, the layer below keeps its top (the fascia
+    thins); ``interface_thickness``: the layer below starts ``delta`` deeper.
+    """
+    d = p.to_dict()
+    h, thick, tops = list(p.interface_thickness), list(p.layer_thicknesses), list(p.layer_tops)
+    if key == 'interface_depths':
+        depths = list(p.interface_depths)
+        depths[j] += delta
+        h[j] -= delta
+        thick[j] += delta
+        d['interface_depths'] = depths
+    else:
+        h[j] += delta
+        tops[j + 1] += delta
+        thick[j + 1] -= delta
+    d.update(interface_thickness=h, layer_thicknesses=thick, layer_tops=tops)
+    return LayeredParams(**d)
+
+
+def place_interfaces(trials, fit, sigma, reach=10):
+    """
+    Return ``fit.params`` with each interface depth and fascia thickness placed by a search.
+
+    The cohesive rise of an interface spans ``delta0 = sigma_mn / K`` (a few micrometres) and
+    the next layer's indentation restarts as a step one fascia below: both act on one or two
+    samples, so a finite-difference step cannot move them far (the three-phase fracture
+    sample has the same trouble). Each is moved in steps of half the finest sample spacing
+    of depth (the slowest insertion's), up to ``reach`` either way, to the place of least
+    robust cost, one after the other.
+    """
+    steps = [np.median(np.diff(tr.x[inserting_stroke(tr)])) for tr in trials]
+    dx = 0.5 * min([float(d) for d in steps if np.isfinite(d) and d > 0] or [1e-6])
+    p = fit.params
+    best = _robust_cost(fit, p, trials, sigma)
+    free_h = [f'interface_thickness[{j}]' not in fit.held for j in range(p.n_interfaces)]
+    for j in range(p.n_interfaces):
+        for key in ('interface_depths', 'interface_thickness'):
+            if key == 'interface_thickness' and not free_h[j]:
+                continue
+            base = p
+            for k in range(-reach, reach + 1):
+                if k == 0:
+                    continue
+                q = _moved(base, j, key, k * dx)
+                if q.validate():
+                    continue
+                c = _robust_cost(fit, q, trials, sigma)
+                if c < best:
+                    best, p = c, q
+    return p
+
+
+def settle(trials, fit, fit_effects, per_bag, sigma, max_nfev, rounds=3):
+    """
+    Alternate the placement of the interfaces and gradient steps until neither gains.
+
+    The interfaces are placed by a search (:func:`place_interfaces`), the rest follows by
+    the joint refinement (as the three-phase fracture samples and their refinement).
+    """
+    for _ in range(rounds):
+        params = place_interfaces(trials, fit, sigma)
+        again = refine_layered(trials, params, fit.held, fit.effects, fit_effects=fit_effects,
+                               per_bag=per_bag, start=warm_start(trials, fit, fit.effects, sigma),
+                               max_nfev=max(5, max_nfev // 3), sigma=sigma)
+        gained = again.cost < fit.cost * (1.0 - 1e-4)
+        if again.cost < fit.cost:
+            fit = again
+        if not gained:
+            break
+    return fit
+
+
+def converge(trials, fit, chosen, per_bag, sigma, max_nfev):
+    """
+    Return ``fit`` converged: settled, and restaged on the recordings without its effects.
+
+    The staged estimates of the baseline (drops, geometry, moduli, cohesive laws) were made on
+    recordings that carry the missing effects; a relaxing branch or a bias shapes the drops
+    the cohesive laws come from, and the joint refinement does not leave that valley (nor
+    the model a candidate's start changed: an interface taken out). So the staged fit is
+    redone on the measured force minus what the fitted effects add, and the
+    joint fit with the effects is run from there; the better of the two (by the criterion)
+    is kept.
+    """
+    from .engine import criterion
+    fit = settle(trials, fit, chosen, per_bag, sigma, max_nfev)
+    bare = replace(fit, effects=Effects(), per_bag={})
+    corrected = []
+    for tr, with_e, without in zip(trials, fit.predict(trials), bare.predict(trials)):
+        corrected.append(SimpleNamespace(**vars(tr)))
+        corrected[-1].f = tr.f - (with_e.force - without.force)
+    try:
+        staged = fit_layered(corrected)
+    except ValueError:
+        return fit
+    start = warm_start(trials, fit, fit.effects, sigma)
+    again = refine_layered(trials, staged.params, staged.held, fit.effects, fit_effects=chosen,
+                           per_bag=per_bag, start=start, max_nfev=max_nfev, sigma=sigma)
+    again = settle(trials, again, chosen, per_bag, sigma, max_nfev)
+    return again if criterion(again) < criterion(fit) else fit
+
+
+def heldout(trials, fit, chosen, sigma, max_nfev=5):
+    """Leave-one-insertion-out predictions: fit on the others, predict the one left out."""
+    n = len(trials)
+    if n < 2:   # one insertion: nothing to leave out, the figures are in-sample
+        return [sim.force for sim in fit.predict(trials)]
+    per_bag = [k for k in cand.per_recording() if k[0] in chosen]
+    preds = []
+    for k in range(n):
+        keep = [j for j in range(n) if j != k]
+        others = [trials[j] for j in keep]
+        start = warm_start(others, fit, fit.effects, sigma)
+        start.trials = [fit.trials[j] for j in keep]
+        fold = refine_layered(others, fit.params, fit.held, fit.effects, fit_effects=chosen,
+                              per_bag=per_bag, start=start, max_nfev=max_nfev, sigma=sigma)
+        # the left-out insertion keeps its own specimen scales, estimated on it with every
+        # model and effect coefficient fixed (its recording's own values, e.g. the breathing
+        # phase, from the full fit)
+        own = refine_layered([trials[k]], fold.params, fold.held,
+                             own_effects(fit, fold, trials[k], per_bag), fit_model=False,
+                             max_nfev=8, sigma=sigma, anchor_scales=False, threads=1,
+                             start=SimpleNamespace(trials=[fit.trials[k]], per_bag={}))
+        preds.append(own.predict([trials[k]])[0].force)
+    return preds
+
+
+LAYERED = Backend(LayeredModel, fit_layered, refine_layered, warm_start, remap, settle, heldout,
+                  converge, starts)

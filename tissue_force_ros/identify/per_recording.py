@@ -1,0 +1,88 @@
+# Copyright 2026 tissue_force_ros maintainers
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
+"""
+Effect parameters in a fit: global ones and those with one value per recording (bag).
+
+Both fitters (:mod:`.three_phase_fit`, :mod:`.layered_fit`) estimate effect parameters next
+to the model's; a parameter marked ``per_recording`` in the effect library (tissue motion's
+phase: breathing is not synchronised with trials) gets one value per bag. The fit results
+share :class:`PerRecordingEffects` to switch an effect off and to give each trial its effects.
+"""
+
+from dataclasses import replace
+
+from ..model.effects import SPECS
+
+
+def effect_keys(fit_effects, per_bag):
+    """Return the (effect, parameter) pairs of ``fit_effects`` fitted globally and per bag."""
+    glob, bag = [], []
+    for name in fit_effects:
+        for q in SPECS[name].params:
+            key = (name, q.name)
+            (bag if key in per_bag else glob).append(key)
+    return glob, bag
+
+
+def bounds_of(key):
+    """Return the (lower, upper) bounds of effect parameter ``key = (effect, parameter)``."""
+    q = next(q for q in SPECS[key[0]].params if q.name == key[1])
+    return q.lower, q.upper
+
+
+def fd_step(key, value):
+    """Return the relative finite-difference step of an effect parameter at ``value``."""
+    lo, hi = bounds_of(key)
+    val = abs(value)
+    return 1e-3 * max(val, 1e-4 * (hi - lo)) / max(1.0, val)
+
+
+class PerRecordingEffects:
+    """
+    Mixin of fit results with ``params``, ``effects``, ``trials`` (per-trial scales),
+    ``per_bag`` ('effect.param' -> one value per recording) and ``bags`` (their order).
+
+    Subclasses set ``model_class`` (the model the fit simulates).
+    """
+
+    model_class = None
+
+    def without(self, name):
+        """Return a copy of this fit with effect ``name`` switched off (nothing refitted)."""
+        return replace(self, effects=self.effects.copy().remove(name),
+                       per_bag={k: v for k, v in self.per_bag.items()
+                                if not k.startswith(name + '.')})
+
+    def trial_effects(self, bag):
+        """Return the effects of recording ``bag`` (per-recording values applied)."""
+        if not self.per_bag or str(bag) not in self.bags:
+            return self.effects
+        eff = self.effects.copy()
+        b = self.bags.index(str(bag))
+        for key, vals in self.per_bag.items():
+            name, param = key.split('.')
+            eff.add(name, **{param: vals[b]})
+        return eff
+
+    def predict(self, trials):
+        """Return the Simulation of each trial (per-trial scales applied when known)."""
+        scales = {(tf.bag, tf.index): (tf.stiffness_scale, tf.fracture_scale)
+                  for tf in self.trials}
+        out = []
+        for tr in trials:
+            s, r = scales.get((tr.bag, tr.index), (1.0, 1.0))
+            out.append(self.model_class(self.params.scaled(s, r), self.trial_effects(tr.bag),
+                                        check=False).simulate(tr.t, tr.x, tr.v))
+        return out
