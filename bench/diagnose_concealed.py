@@ -19,7 +19,7 @@ Writes the bags and truth into ``bags/concealed/`` (or ``--out``), the diagnosis
 them and ``bench/results/diagnose_concealed.json``. Tuning seeds and held-out seeds (never
 looked at while developing) are reported separately. Slow: minutes per case.
 
-Run: ``.venv/bin/python bench/diagnose_concealed.py [--cases shaft_friction,clean] [--quick]``
+Run: ``.venv/bin/python bench/diagnose_concealed.py [--model layered] [--cases A,B] [--quick]``
 """
 
 import argparse
@@ -28,17 +28,20 @@ import os
 import time
 
 from tissue_force_ros.diagnose import run_diagnosis
-from tissue_force_ros.diagnose.concealed import (CASES, HELD_OUT_SEEDS, score, TUNING_SEEDS,
-                                                 write_case)
+from tissue_force_ros.diagnose.concealed import (CASES, HELD_OUT_SEEDS, LAYERED_CASES, score,
+                                                 TUNING_SEEDS, write_case)
+
+CASE_SETS = {'three_phase': CASES, 'layered': LAYERED_CASES}
+ALL_CASES = {c.name: c for c in CASES + LAYERED_CASES}
 
 
 def _one(job):
     """Generate, diagnose and score one case; return its row (and print it)."""
     group, seed, name, out, sets = job
-    case = next(c for c in CASES if c.name == name)
+    case = ALL_CASES[name]
     truth = write_case(case, out, seed)
     t0 = time.time()
-    doc = run_diagnosis([truth['bag']], calibration_sets=sets)
+    doc = run_diagnosis([truth['bag']], model=case.model, calibration_sets=sets)
     elapsed = time.time() - t0
     doc['run_time_s'] = elapsed
     with open(truth['bag'][:-5] + '.diagnosis.json', 'w') as fh:
@@ -54,7 +57,10 @@ def _one(job):
 def main():
     """Generate, diagnose and score the cases; print the table, write the JSON."""
     parser = argparse.ArgumentParser(description=__doc__)
-    parser.add_argument('--out', default='bags/concealed')
+    parser.add_argument('--model', choices=sorted(CASE_SETS), default='three_phase',
+                        help='the case set: three-phase (sheep preset) or layered (L1-L2-L)')
+    parser.add_argument('--out', help='folder of bags and results (default: bags/concealed, '
+                                      'bags/concealed_layered for --model layered)')
     parser.add_argument('--cases', help='comma-separated case names (default: all)')
     parser.add_argument('--held-out', action='store_true', help='run the held-out seeds too')
     parser.add_argument('--only-held-out', action='store_true',
@@ -64,15 +70,18 @@ def main():
     parser.add_argument('--table-only', action='store_true',
                         help='rebuild the results from the truth and diagnosis JSON in --out')
     args = parser.parse_args()
+    cases = CASE_SETS[args.model]
+    args.out = args.out or ('bags/concealed' if args.model == 'three_phase'
+                            else 'bags/concealed_layered')
     if args.table_only:
         rows = _rows_from_files(args.out)
-        print(f'wrote {write_table(rows, args.out)} ({len(rows)} cases)')
+        print(f'wrote {write_table(rows, args.out, cases)} ({len(rows)} cases)')
         return
     wanted = set(args.cases.split(',')) if args.cases else None
     seeds = [] if args.only_held_out else [('tuning', s) for s in TUNING_SEEDS]
     if args.held_out or args.only_held_out:
         seeds += [('held-out', s) for s in HELD_OUT_SEEDS]
-    work = [(group, seed, case) for group, seed in seeds for case in CASES
+    work = [(group, seed, case) for group, seed in seeds for case in cases
             if not wanted or case.name in wanted]
     jobs = [(group, seed, case.name, args.out, 0 if args.quick else 2)
             for group, seed, case in work]
@@ -82,7 +91,8 @@ def main():
             rows = list(pool.map(_one, jobs))
     else:
         rows = [_one(job) for job in jobs]
-    path = os.path.join(os.path.dirname(__file__), 'results', 'diagnose_concealed.json')
+    suffix = '' if args.model == 'three_phase' else '_layered'
+    path = os.path.join(os.path.dirname(__file__), 'results', f'diagnose_concealed{suffix}.json')
     old = []
     if os.path.exists(path):          # rows of cases not run now are kept
         with open(path) as fh:
@@ -92,7 +102,7 @@ def main():
     with open(path, 'w') as fh:
         json.dump(rows, fh, indent=1)
     print(f'wrote {path}')
-    print(f'wrote {write_table(rows, args.out)}')
+    print(f'wrote {write_table(rows, args.out, cases)}')
 
 
 def _rows_from_files(folder):
@@ -114,16 +124,18 @@ def _rows_from_files(folder):
     return rows
 
 
-def write_table(rows, folder):
+def write_table(rows, folder, cases=CASES):
     """Write ``<folder>/RESULTS.md``: one line per case and seed, then the totals per group."""
-    truth = {c.name: c for c in CASES}
-    lines = ['# Concealed-effect results', '',
+    truth = {c.name: c for c in cases}
+    model = cases[0].model if cases else 'three_phase'
+    title = '# Concealed-effect results' + (' (layered model)' if model == 'layered' else '')
+    lines = [title, '',
              'Written by `bench/diagnose_concealed.py` (full runs: two calibration sets). The '
              'bags are regenerated bit-for-bit from the case and seed (`write_case`); the '
              'truth and each diagnosis are the JSON files beside them.', '',
              '| group | case | seed | hidden (SI) | verdict | named (conf. > 0.5) | right | '
              'false claims | parameter error | time s |', '|---' * 10 + '|']
-    order = {c.name: i for i, c in enumerate(CASES)}
+    order = {c.name: i for i, c in enumerate(cases)}
     for r in sorted(rows, key=lambda r: (r['group'] != 'tuning', r['seed'],
                                          order.get(r['case'], 99))):
         case = truth.get(r['case'])
@@ -131,7 +143,7 @@ def write_table(rows, folder):
                            for n, p in (case.effects.items() if case else ()))
         if case is not None and case.outsider:
             hidden = 'depth ripple (not in the library)'
-        err = ', '.join(f'{k} {v:.0%}' for k, v in r.get('param_rel_error', {}).items())
+        err = ', '.join(f'{k} {v:.1%}' for k, v in r.get('param_rel_error', {}).items())
         lines.append(f'| {r["group"]} | {r["case"]} | {r["seed"]} | {hidden or "-"} | '
                      f'{r["verdict"]} | {", ".join(r["named"]) or "-"} | '
                      f'{"yes" if r["right"] else "no"} | {len(r["false_claims"])} | '

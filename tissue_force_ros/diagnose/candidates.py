@@ -209,37 +209,20 @@ def _held_slope(tr, sim):
     return np.where(moving, g, g[idx])
 
 
-def _motion_starts(trials, sims, sigma, n_freq=2, f_lo=0.02, f_hi=5.0, chunk=256):
+def _periodogram(y, t, g, b, bags, grid, chunk=256):
     """
-    Starts for tissue motion: a scan of frequencies with amplitude and phase linear.
+    Return ``(gain, coefs)`` of ``r ~ -g (c1 sin(2 pi f t) + c2 cos(2 pi f t))`` over ``grid``.
 
-    The model sees ``x - A sin(2 pi f t + phi)``, so while the tip deforms the tissue
-    ``r ~ -dF/dx (A cos(phi) sin(2 pi f t) + A sin(phi) cos(2 pi f t))``: for each trial
-    frequency the amplitude and each recording's phase follow by linear least squares over the
-    deformation samples (a periodogram of the residual weighted by the model's stiffness,
-    which handles the gaps that defeat an FFT; after fracture the response to a backward
-    motion is the unloading, not dF/dx, so those samples are left out), on a grid fine enough
-    to keep the phase over the whole recording. Per-recording phases go in ``'_per_bag'``.
+    One ``(c1, c2)`` per recording (the phase is the recording's), solved by linear least
+    squares at each frequency; ``gain`` is the explained sum of squares over all recordings
+    (recordings with fewer than 8 samples are skipped: their coefficients stay 0).
     """
-    ys, ts, gs, bs = [], [], [], []
-    for tr, sim in zip(trials, sims):
-        g = _dfdx(tr, sim)
-        m = loading(sim) & (g != 0)
-        ys.append((tr.f - sim.force)[m])
-        ts.append(tr.t[m])
-        gs.append(g[m])
-        bs.append(np.full(int(m.sum()), str(tr.bag), dtype=object))
-    y, t, g, b = (np.concatenate(a) for a in (ys, ts, gs, bs))
-    default = [{'A': 1e-4, 'f': 0.25, 'phi': 0.0}]
-    if y.size < 64:
-        return default
-    bags = sorted(set(b))
-    groups = [np.flatnonzero(b == bag) for bag in bags if np.sum(b == bag) >= 8]
-    span = max(float(t.max() - t.min()), 1.0)
-    grid = np.arange(f_lo, f_hi, 0.25 / span)
     gain = np.zeros(grid.size)
-    coefs = np.zeros((grid.size, len(groups), 2))
-    for j, idx in enumerate(groups):
+    coefs = np.zeros((grid.size, len(bags), 2))
+    for j, bag in enumerate(bags):
+        idx = np.flatnonzero(b == bag)
+        if idx.size < 8:
+            continue
         gy, gg, tt = g[idx] * y[idx], g[idx] ** 2, t[idx]
         for a in range(0, grid.size, chunk):
             w = 2 * math.pi * grid[a:a + chunk, None] * tt[None, :]
@@ -251,29 +234,92 @@ def _motion_starts(trials, sims, sigma, n_freq=2, f_lo=0.02, f_hi=5.0, chunk=256
             c1 = (s22 * b1 - s12 * b2) / det
             c2 = (s11 * b2 - s12 * b1) / det
             coefs[a:a + chunk, j] = np.column_stack([c1, c2])
-            gain[a:a + chunk] += c1 * b1 + c2 * b2      # explained sum of squares
+            gain[a:a + chunk] += c1 * b1 + c2 * b2
+    return gain, coefs
+
+
+def _motion_start(k, grid, coefs, bags):
+    amps = np.hypot(coefs[k, :, 0], coefs[k, :, 1])
+    phis = {bag: float(math.atan2(coefs[k, j, 1], coefs[k, j, 0])) for j, bag in enumerate(bags)}
+    return {'A': _clip('tissue_motion', 'A', float(np.median(amps))),
+            'f': _clip('tissue_motion', 'f', float(grid[k])), 'phi': 0.0,
+            '_per_bag': {'phi': phis}}
+
+
+def _turned(start, q):
+    """Return ``start`` with every recording's phase turned by ``q`` pi."""
+    phis = {bag: float((p + q * math.pi + math.pi) % (2 * math.pi) - math.pi)
+            for bag, p in start['_per_bag']['phi'].items()}
+    return {**start, '_per_bag': {'phi': phis}}
+
+
+def _motion_starts(trials, sims, sigma, n_freq=2, f_lo=0.02, f_hi=5.0):
+    """
+    Starts for tissue motion: scans of frequencies with amplitude and phase linear.
+
+    The model sees ``x - A sin(2 pi f t + phi)``, so while the tip deforms the tissue
+    ``r ~ -dF/dx (A cos(phi) sin(2 pi f t) + A sin(phi) cos(2 pi f t))``: for each trial
+    frequency the amplitude and each recording's phase follow by linear least squares over the
+    loading samples (a periodogram of the residual weighted by the model's stiffness,
+    which handles the gaps that defeat an FFT; after fracture the response to a backward
+    motion is the unloading, not dF/dx, so those samples are left out), on a grid fine enough
+    to keep the phase over the whole recording. Where the motion acts mostly through the
+    speed (a friction that changes sign as the tissue moves back and forth during a hold,
+    the layered model's cavity friction) the stiffness weighting misses it, so a plain
+    periodogram of the residual over every sample in contact adds its best frequency when it
+    differs. Per-recording phases go in ``'_per_bag'``.
+    """
+    parts = {key: [] for key in ('y', 't', 'g', 'b', 'yc', 'tc', 'bc')}
+    for tr, sim in zip(trials, sims):
+        g = _dfdx(tr, sim)
+        m = loading(sim) & (g != 0)
+        r = tr.f - sim.force
+        parts['y'].append(r[m])
+        parts['t'].append(tr.t[m])
+        parts['g'].append(g[m])
+        parts['b'].append(np.full(int(m.sum()), str(tr.bag), dtype=object))
+        c = (sim.phase != ph.FREE) & (sim.phase != ph.EXITED)
+        parts['yc'].append(r[c] - (r[c].mean() if c.any() else 0.0))
+        parts['tc'].append(tr.t[c])
+        parts['bc'].append(np.full(int(c.sum()), str(tr.bag), dtype=object))
+    y, t, g, b, yc, tc, bc = (np.concatenate(parts[key]) for key in parts)
+    default = [{'A': 1e-4, 'f': 0.25, 'phi': 0.0}]
+    if y.size < 64:
+        return default
+    bags = sorted(set(b))
+    span = max(float(t.max() - t.min()), 1.0)
+    grid = np.arange(f_lo, f_hi, 0.25 / span)
+    gain, coefs = _periodogram(y, t, g, b, bags, grid)
     out = []
     for k in np.argsort(gain)[::-1]:
         f = float(grid[k])
         if any(abs(f - o['f']) < 0.1 * f for o in out):
             continue
-        amps = np.hypot(coefs[k, :, 0], coefs[k, :, 1])
-        phis = {bag: float(math.atan2(coefs[k, j, 1], coefs[k, j, 0]))
-                for j, bag in enumerate(bags[:len(groups)])}
-        out.append({'A': _clip('tissue_motion', 'A', float(np.median(amps))),
-                    'f': _clip('tissue_motion', 'f', f), 'phi': 0.0, '_per_bag': {'phi': phis}})
+        out.append(_motion_start(k, grid, coefs, bags))
         if len(out) == n_freq:
             break
     if not out:
         return default
     # the linear phase is only a guess once the baseline has absorbed part of the motion:
     # the best line gets three more phases, a quarter turn apart
-    turns = []
-    for q in (0.5, 1.0, -0.5):
-        phis = {bag: float((p + q * math.pi + math.pi) % (2 * math.pi) - math.pi)
-                for bag, p in out[0]['_per_bag']['phi'].items()}
-        turns.append({**out[0], '_per_bag': {'phi': phis}})
-    return out[:1] + turns + out[1:]
+    found = out[:1] + [_turned(out[0], q) for q in (0.5, 1.0, -0.5)] + out[1:]
+    if yc.size >= 64:
+        bags_c = sorted(set(bc))
+        gain_c, coefs_c = _periodogram(yc, tc, np.ones_like(yc), bc, bags_c, grid)
+        k = int(np.argmax(gain_c))
+        # only a line well above the noise's highest over the grid (~ 2 ln(grid) sigma^2)
+        strong = gain_c[k] > 50.0 * sigma ** 2 * len(bags_c)
+        if strong and all(abs(grid[k] - o['f']) > 0.02 * grid[k] for o in out):
+            # its phases from the stiffness-weighted fit at that frequency; the amplitude lies
+            # between that fit's (which the speed-driven part does not follow) and the force
+            # amplitude over the median stiffness (which takes all of it for stiffness)
+            plain = _motion_start(k, grid, coefs, bags)
+            force_amp = float(np.median(np.hypot(coefs_c[k, :, 0], coefs_c[k, :, 1])))
+            hi = _clip('tissue_motion', 'A', force_amp / max(float(np.median(np.abs(g))), 1e-9))
+            lo = plain['A']
+            mid = {**plain, 'A': math.sqrt(lo * hi) if lo > 0 and hi > lo else lo}
+            found += [mid, _turned(mid, 1.0), plain, {**plain, 'A': hi}]
+    return found
 
 
 def starts(name, trials, sims, sigma):

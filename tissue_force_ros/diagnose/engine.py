@@ -320,10 +320,17 @@ def settle(trials, fit, fit_effects, per_bag, sigma, max_nfev, rounds=3):
     The fracture samples are fixed inside least_squares and moved between its runs, so a
     continuous parameter coupled to them (a delay shifting the drop) needs a few rounds.
     """
+    def step(f):
+        return refine(trials, f.params, f.held, f.effects, fit_effects=fit_effects,
+                      per_bag=per_bag, start=_warm_start(trials, f, f.effects, sigma),
+                      max_nfev=max(5, max_nfev // 3), sigma=sigma)
+    return alternate(fit, step, rounds)
+
+
+def alternate(fit, step, rounds=3):
+    """Return the best of ``fit`` and ``step`` (fit -> fit) repeated until it gains < 1e-4."""
     for _ in range(rounds):
-        again = refine(trials, fit.params, fit.held, fit.effects, fit_effects=fit_effects,
-                       per_bag=per_bag, start=_warm_start(trials, fit, fit.effects, sigma),
-                       max_nfev=max(5, max_nfev // 3), sigma=sigma)
+        again = step(fit)
         gained = again.cost < fit.cost * (1.0 - 1e-4)
         if again.cost < fit.cost:
             fit = again

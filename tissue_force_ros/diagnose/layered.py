@@ -34,9 +34,9 @@ from types import SimpleNamespace
 import numpy as np
 
 from . import candidates as cand
-from .engine import Backend, own_effects
+from .engine import alternate, Backend, own_effects
 from ..identify.layered_fit import fit_layered, inserting_stroke, refine_layered
-from ..model.effects import Effects
+from ..identify.per_recording import bounds_of
 from ..model.layered import LayeredModel, LayeredParams
 
 
@@ -129,12 +129,21 @@ def starts(name, trials, fit):
     return out
 
 
-def _robust_cost(fit, params, trials, sigma, f_scale=10.0):
-    """Return the soft-L1 cost of ``params`` with ``fit``'s scales and effects (as refined)."""
+def _robust_cost(fit, params, trials, sigma, override=None, f_scale=10.0):
+    """
+    Return the soft-L1 cost of ``params`` with ``fit``'s scales and effects (as refined).
+
+    :param override: {effect: {param: value}} replacing some of the fit's effect values
+    """
     cost = 0.0
     for tr, tf in zip(trials, fit.trials):
-        sim = LayeredModel(params.scaled(tf.stiffness_scale, tf.fracture_scale),
-                           fit.trial_effects(tr.bag), check=False).simulate(tr.t, tr.x, tr.v)
+        eff = fit.trial_effects(tr.bag)
+        if override:
+            eff = eff.copy()
+            for name, vals in override.items():
+                eff.add(name, **vals)
+        sim = LayeredModel(params.scaled(tf.stiffness_scale, tf.fracture_scale), eff,
+                           check=False).simulate(tr.t, tr.x, tr.v)
         z = (sim.force - tr.f) / sigma
         cost += float(np.sum(f_scale ** 2 * (np.sqrt(1.0 + (z / f_scale) ** 2) - 1.0)))
     return cost
@@ -163,37 +172,55 @@ def _moved(p, j, key, delta):
     return LayeredParams(**d)
 
 
-def place_interfaces(trials, fit, sigma, reach=10):
+def place_interfaces(trials, fit, sigma, reach=4, scales=(16, 4, 1)):
     """
-    Return ``fit.params`` with each interface depth and fascia thickness placed by a search.
+    Return ``(params, effects)`` of ``fit`` with the step-like depths placed by a search.
 
     The cohesive rise of an interface spans ``delta0 = sigma_mn / K`` (a few micrometres) and
-    the next layer's indentation restarts as a step one fascia below: both act on one or two
-    samples, so a finite-difference step cannot move them far (the three-phase fracture
-    sample has the same trouble). Each is moved in steps of half the finest sample spacing
-    of depth (the slowest insertion's), up to ``reach`` either way, to the place of least
-    robust cost, one after the other.
+    the next layer's indentation restarts as a step one fascia below; a secondary peak is gone
+    once the front passes its depth ``x2``. Each acts on one or two samples, so a
+    finite-difference step cannot move it far (the three-phase fracture sample has the same
+    trouble). Each interface depth, fascia thickness and ``x2`` is moved, one after the other,
+    to the place of least robust cost among ``reach`` steps either way of ``scales`` times
+    half the finest sample spacing of depth (the slowest insertion's), coarse to fine.
     """
     steps = [np.median(np.diff(tr.x[inserting_stroke(tr)])) for tr in trials]
     dx = 0.5 * min([float(d) for d in steps if np.isfinite(d) and d > 0] or [1e-6])
     p = fit.params
-    best = _robust_cost(fit, p, trials, sigma)
+    sec = dict(fit.effects['secondary_fracture']) if 'secondary_fracture' in fit.effects else None
+    over = {'secondary_fracture': sec} if sec else None
+    best = _robust_cost(fit, p, trials, sigma, over)
     free_h = [f'interface_thickness[{j}]' not in fit.held for j in range(p.n_interfaces)]
-    for j in range(p.n_interfaces):
-        for key in ('interface_depths', 'interface_thickness'):
-            if key == 'interface_thickness' and not free_h[j]:
-                continue
-            base = p
+    moves = [(j, key) for j in range(p.n_interfaces)
+             for key in ('interface_depths', 'interface_thickness')
+             if key == 'interface_depths' or free_h[j]]
+    moves += [(None, 'x2')] if sec else []
+    lo, hi = bounds_of(('secondary_fracture', 'x2'))
+    for j, key in moves:
+        for scale in scales:
+            base_p, base_x2 = p, sec['x2'] if sec else None
             for k in range(-reach, reach + 1):
+                delta = k * scale * dx
                 if k == 0:
                     continue
-                q = _moved(base, j, key, k * dx)
+                if key == 'x2':
+                    if not lo <= base_x2 + delta <= hi:
+                        continue
+                    trial = {'secondary_fracture': dict(sec, x2=base_x2 + delta)}
+                    c = _robust_cost(fit, p, trials, sigma, trial)
+                    if c < best:
+                        best, sec, over = c, trial['secondary_fracture'], trial
+                    continue
+                q = _moved(base_p, j, key, delta)
                 if q.validate():
                     continue
-                c = _robust_cost(fit, q, trials, sigma)
+                c = _robust_cost(fit, q, trials, sigma, over)
                 if c < best:
                     best, p = c, q
-    return p
+    effects = fit.effects.copy()
+    if sec:
+        effects.add('secondary_fracture', **sec)
+    return p, effects
 
 
 def settle(trials, fit, fit_effects, per_bag, sigma, max_nfev, rounds=3):
@@ -203,17 +230,54 @@ def settle(trials, fit, fit_effects, per_bag, sigma, max_nfev, rounds=3):
     The interfaces are placed by a search (:func:`place_interfaces`), the rest follows by
     the joint refinement (as the three-phase fracture samples and their refinement).
     """
-    for _ in range(rounds):
-        params = place_interfaces(trials, fit, sigma)
-        again = refine_layered(trials, params, fit.held, fit.effects, fit_effects=fit_effects,
-                               per_bag=per_bag, start=warm_start(trials, fit, fit.effects, sigma),
-                               max_nfev=max(5, max_nfev // 3), sigma=sigma)
-        gained = again.cost < fit.cost * (1.0 - 1e-4)
-        if again.cost < fit.cost:
-            fit = again
-        if not gained:
-            break
-    return fit
+    def step(f):
+        params, effects = place_interfaces(trials, f, sigma)
+        return refine_layered(trials, params, f.held, effects, fit_effects=fit_effects,
+                              per_bag=per_bag, start=warm_start(trials, f, f.effects, sigma),
+                              max_nfev=max(5, max_nfev // 3), sigma=sigma)
+    return alternate(fit, step, rounds)
+
+
+# effects that change the depth the tissue sees, and the one that shifts the measured time
+DEPTH_SIDE = ('contact_offset', 'tissue_motion', 'tool_compliance')
+TIME_SIDE = ('sensor_delay',)
+
+
+def without_effects(trials, fit):
+    """
+    Return ``trials`` as the tissue alone would have given them, by ``fit``'s effects.
+
+    The measured force is the tissue's at the depth it sees, plus the force-side terms
+    (friction, a slow branch, a secondary peak, inertia, bias, user terms), all read through
+    the sensor's delay. Undone in reverse: the force-side terms the fit predicts are
+    subtracted, the delay is taken back (``f(t + delay)``), and the depth becomes the one the
+    tissue sees (``x - x0``, ``x - A sin(2 pi f t + phi)``, ``x - F/k_t`` with the fit's
+    tissue force) with its speed.
+    """
+    force_side = [n for n in fit.effects if n not in DEPTH_SIDE + TIME_SIDE]
+    kept = fit.effects.copy()
+    for n in force_side:
+        kept.remove(n)
+    bare = replace(fit, effects=kept, per_bag={k: v for k, v in fit.per_bag.items()
+                                               if k.split('.')[0] not in force_side})
+    out = []
+    for tr, with_e, without in zip(trials, fit.predict(trials), bare.predict(trials)):
+        eff = fit.trial_effects(tr.bag)
+        f = tr.f - (with_e.force - without.force)
+        if 'sensor_delay' in eff:
+            f = np.interp(tr.t + eff['sensor_delay']['delay'], tr.t, f)
+        x, v = np.array(tr.x, dtype=float), np.array(tr.v, dtype=float)
+        if 'contact_offset' in eff:
+            x = x - eff['contact_offset']['x0']
+        if 'tissue_motion' in eff:
+            m = eff['tissue_motion']
+            w = 2.0 * np.pi * m['f']
+            x = x - m['A'] * np.sin(w * tr.t + m['phi'])
+            v = v - m['A'] * w * np.cos(w * tr.t + m['phi'])
+        if 'tool_compliance' in eff:
+            x = x - with_e.tissue_force / eff['tool_compliance']['k_t']
+        out.append(SimpleNamespace(**dict(vars(tr), t=tr.t, x=x, v=v, f=f)))
+    return out
 
 
 def converge(trials, fit, chosen, per_bag, sigma, max_nfev):
@@ -224,19 +288,14 @@ def converge(trials, fit, chosen, per_bag, sigma, max_nfev):
     recordings that carry the missing effects; a relaxing branch or a bias shapes the drops
     the cohesive laws come from, and the joint refinement does not leave that valley (nor
     the model a candidate's start changed: an interface taken out). So the staged fit is
-    redone on the measured force minus what the fitted effects add, and the
-    joint fit with the effects is run from there; the better of the two (by the criterion)
-    is kept.
+    redone on the recordings with the fitted effects taken out (:func:`without_effects`), and
+    the joint fit with the effects is run from there; the better of the two (by the
+    criterion) is kept.
     """
     from .engine import criterion
     fit = settle(trials, fit, chosen, per_bag, sigma, max_nfev)
-    bare = replace(fit, effects=Effects(), per_bag={})
-    corrected = []
-    for tr, with_e, without in zip(trials, fit.predict(trials), bare.predict(trials)):
-        corrected.append(SimpleNamespace(**vars(tr)))
-        corrected[-1].f = tr.f - (with_e.force - without.force)
     try:
-        staged = fit_layered(corrected)
+        staged = fit_layered(without_effects(trials, fit))
     except ValueError:
         return fit
     start = warm_start(trials, fit, fit.effects, sigma)
