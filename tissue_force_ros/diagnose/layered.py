@@ -15,15 +15,21 @@
 """
 The layered model's side of the diagnosis (paper 001; :class:`.engine.Backend`).
 
-The engine's steps are the same for both models; what differs is how the model is fitted:
+The engine's steps are the same for both models; what differs is how the model is fitted
+(``docs/diagnose.md``, "The layered model"):
 
 - baseline: :func:`..identify.layered_fit.fit_layered` (drops, geometry, moduli, laws, joint);
 - candidates: :func:`..identify.layered_fit.refine_layered`, the same joint refinement with the
-  effect's parameters next to the model's. The puncture of an interface is a cohesive
-  softening over ``delta_f`` (about a millimetre), a continuous function of the interface
-  depth, so no discrete placement is needed (the three-phase fracture is one sample);
+  effect's parameters next to the model's;
+- step-like depths (an interface's steep cohesive rise, the next layer's restart one fascia
+  below, a secondary peak's end) act on a sample or two, so they are placed by a search
+  between gradient runs (:func:`place_interfaces`, :func:`settle`), as the three-phase
+  fracture sample is;
+- each candidate's fit is also restaged from the recordings with its effects undone
+  (:func:`without_effects`, :func:`converge`);
 - a depth remap (contact offset, tool compliance) moves the interfaces to where the tissue
-  sees them (:meth:`..model.layered.LayeredParams.shifted`);
+  sees them (:meth:`..model.layered.LayeredParams.shifted`); a drop may be a structure inside
+  a layer instead of a fascia (:func:`starts`);
 - held-out: fit on the other insertions, then the left-out insertion's own specimen scales
   with every model and effect coefficient fixed.
 """
