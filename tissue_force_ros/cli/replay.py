@@ -317,9 +317,13 @@ def run(args):
     context = rclpy.Context()
     rclpy.init(args=getattr(args, 'ros_argv', None), context=context)
     stop = threading.Event()
-    previous_term = None
+    previous = {}
     if threading.current_thread() is threading.main_thread():
-        previous_term = signal.signal(signal.SIGTERM, lambda signum, frame: stop.set())
+        # Ctrl-C and SIGTERM stop the replay between two stamps (the statistics are printed);
+        # rclpy installs no handler for a context of its own, and a shell that starts the
+        # replay in the background passes SIGINT on as ignored
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            previous[sig] = signal.signal(sig, lambda signum, frame: stop.set())
     node = None
     stats = None
     try:
@@ -346,8 +350,8 @@ def run(args):
     except (KeyboardInterrupt, ExternalShutdownException):
         say('replay: interrupted')
     finally:
-        if previous_term is not None:
-            signal.signal(signal.SIGTERM, previous_term)
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
         if node is not None:
             node.destroy_node()
         rclpy.try_shutdown(context=context)
