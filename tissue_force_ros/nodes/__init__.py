@@ -20,3 +20,18 @@ ROS 2 nodes of the package.
 - :mod:`.safety` its input validation, stale ramp, velocity filter and output guards, pure
   Python so that they are testable without ROS.
 """
+
+
+def ctrl_c_stops():
+    """
+    Let SIGINT end the process even when it was started with SIGINT ignored.
+
+    A non-interactive shell starts background jobs (``cmd &``, a test runner started that way)
+    with SIGINT ignored; Python then raises no KeyboardInterrupt and a node waits on, as
+    ``ros2 run`` nodes (rclcpp) do not. Called before ``rclpy.init`` in the nodes' mains.
+    """
+    import signal
+    import threading
+    if threading.current_thread() is threading.main_thread() and \
+            signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
+        signal.signal(signal.SIGINT, signal.default_int_handler)

@@ -65,6 +65,7 @@ from tissue_force_ros.model import phases as ph
 from tissue_force_ros.model.effects import canonical_param, EFFECT_NAMES, Effects, SPECS
 from tissue_force_ros.model.paramfile import model_class
 from tissue_force_ros.model.presets import load_preset, preset_names
+from tissue_force_ros.nodes import ctrl_c_stops
 from tissue_force_ros.nodes import safety
 
 NODE_NAME = 'force_node'
@@ -1316,6 +1317,7 @@ def main(args=None):
     """Run the force node until Ctrl-C; return 1 when the parameters are unusable."""
     argv = list(sys.argv if args is None else args)
     options = parse_arguments(remove_ros_args(args=argv)[1:])
+    ctrl_c_stops()
     rclpy.init(args=argv)
     node = None
     try:

@@ -64,6 +64,7 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 
 from tissue_force_ros import interfaces
+from tissue_force_ros.nodes import ctrl_c_stops
 
 NODE_NAME = 'identify_node'
 
@@ -396,6 +397,7 @@ class IdentifyNode(Node):
 
 def main(args=None):
     """Run the node (ROS executable ``identify_node``) on a multi-threaded executor."""
+    ctrl_c_stops()
     rclpy.init(args=args)
     node = None
     try:
