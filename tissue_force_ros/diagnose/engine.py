@@ -38,7 +38,8 @@ import numpy as np
 
 from . import candidates as cand
 from .regions import label_samples, locate
-from ..identify.three_phase_fit import fit_three_phase, fracture_scale_at, nrmsd, refine
+from ..identify.three_phase_fit import (fit_three_phase, fracture_scale_at, nrmsd, refine,
+                                        soft_l1_cost)
 from ..model import phases as ph
 from ..model.effects import effect_names, SPECS
 from ..model.three_phase import ThreePhaseModel
@@ -158,7 +159,7 @@ def _robust_cost(params, effects, trial, sigma, f_scale=10.0):
     """Return the soft-L1 cost of one trial, as the joint fit's least_squares computes it."""
     z = (ThreePhaseModel(params, effects, check=False).simulate(
         trial.t, trial.x, trial.v).force - trial.f) / sigma
-    return float(np.sum(f_scale ** 2 * (np.sqrt(1.0 + (z / f_scale) ** 2) - 1.0)))
+    return soft_l1_cost(z, f_scale)
 
 
 def place_fractures(trials, params, s, r, effects_of, sigma, reach=8):

@@ -43,6 +43,7 @@ from . import candidates as cand
 from .engine import alternate, Backend, own_effects
 from ..identify.layered_fit import fit_layered, inserting_stroke, refine_layered
 from ..identify.per_recording import bounds_of
+from ..identify.three_phase_fit import soft_l1_cost
 from ..model.layered import LayeredModel, LayeredParams
 
 
@@ -151,7 +152,7 @@ def _robust_cost(fit, params, trials, sigma, override=None, f_scale=10.0):
         sim = LayeredModel(params.scaled(tf.stiffness_scale, tf.fracture_scale), eff,
                            check=False).simulate(tr.t, tr.x, tr.v)
         z = (sim.force - tr.f) / sigma
-        cost += float(np.sum(f_scale ** 2 * (np.sqrt(1.0 + (z / f_scale) ** 2) - 1.0)))
+        cost += soft_l1_cost(z, f_scale)
     return cost
 
 

@@ -50,7 +50,7 @@ from scipy.signal import find_peaks
 from scipy.sparse import csr_matrix
 
 from .per_recording import bounds_of, effect_keys, fd_step, PerRecordingEffects
-from .three_phase_fit import noise_level, nrmsd, TrialFit
+from .three_phase_fit import noise_level, nrmsd, soft_l1_cost, TrialFit
 from ..model.effects import Effects
 from ..model.layered import layered_preset, LAYERED_PRESETS, LayeredModel, LayeredParams
 
@@ -912,8 +912,7 @@ def _refine(trials, staged, effects, fit_k, fascia_free, sigma, x_end, max_nfev,
         else:
             z = residuals(theta0)
             res = SimpleNamespace(x=theta0, success=True, message='nothing to fit', nfev=1,
-                                  cost=float(np.sum(100.0 * (np.sqrt(1.0 + (z / 10.0) ** 2)
-                                                             - 1.0))))
+                                  cost=soft_l1_cost(z))
         jac = jacobian(res.x).toarray()
         resid = residuals(res.x) * sigma
     finally:

@@ -210,6 +210,11 @@ def nrmsd(measured, model):
     return rmsd / span if span > 0 else float('inf')
 
 
+def soft_l1_cost(z, f_scale=10.0):
+    """Return the cost least_squares minimises with ``loss='soft_l1'`` for residuals ``z``."""
+    return float(np.sum(f_scale ** 2 * (np.sqrt(1.0 + (z / f_scale) ** 2) - 1.0)))
+
+
 def _polyfit(v, y, degree, prior):
     """Fit y(v) with a polynomial of ``degree`` (coeffs low to high); pad with the prior."""
     out = list(prior)
