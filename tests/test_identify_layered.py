@@ -246,3 +246,36 @@ def test_cli_identifies_a_simulated_bag(tmp_path, capsys):
     capsys.readouterr()
     assert main(['identify', str(short), '--model', 'layered', '--out', str(out)]) == 1
     assert 'no puncture found' in capsys.readouterr().err
+
+
+def test_physical_limits_box_holds_every_broken_rule():
+    """Every corner of the refit box obeys the rules the free fit broke (paper 001)."""
+    from itertools import product
+    from tissue_force_ros.identify.layered_fit import _physical_limits
+    staged = layered_preset('L1-L2-L')
+    d = staged.to_dict()
+    # a long soft decay read as one law (delta_f 20 mm), a steep-less rise (delta0 2 mm),
+    # and the first fascia reaching past the second interface
+    d['interface_G_c'][0] = 0.5 * d['interface_sigma_mn'][0] * 20e-3
+    d['interface_K'][1] = d['interface_sigma_mn'][1] / 2e-3
+    d['interface_thickness'][0] = d['interface_depths'][1] - d['interface_depths'][0] + 1e-4
+    bad = LayeredParams(**d)
+    for fit_k in (False, True):
+        lim = _physical_limits(bad, staged, fit_k)
+        assert {'interface_G_c[0]', 'interface_sigma_mn[0]', 'interface_sigma_mn[1]',
+                'interface_depths[0]', 'interface_thickness[0]',
+                'interface_depths[1]'} <= set(lim)
+        assert ('interface_K[1]' in lim) == fit_k
+        assert all(lo < hi for lo, hi in lim.values())
+        names = sorted(lim)
+        for corner in product((0, 1), repeat=len(names)):
+            v = {n: lim[n][c] for n, c in zip(names, corner)}
+            kk = [v.get(f'interface_K[{j}]', bad.interface_K[j]) for j in range(2)]
+            sig = [v.get(f'interface_sigma_mn[{j}]', bad.interface_sigma_mn[j])
+                   for j in range(2)]
+            gc = [v.get(f'interface_G_c[{j}]', bad.interface_G_c[j]) for j in range(2)]
+            assert 2 * gc[0] / sig[0] <= bad.tool_major_diameter
+            assert sig[1] / kk[1] <= bad.tool_minor_diameter
+            assert (v['interface_depths[0]'] + v['interface_thickness[0]']
+                    < v['interface_depths[1]'])
+    assert _physical_limits(staged, staged, False) == {}

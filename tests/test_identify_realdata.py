@@ -101,3 +101,23 @@ def test_electrode_insertions_fit_without_error(tmp_path, capsys):
           ', '.join(f'{v:.1%}' for v in extra['fit']['trial_nrmsd']))
     assert len(extra['fit']['trial_nrmsd']) == 2
     assert max(extra['fit']['trial_nrmsd']) < 1.0
+
+
+def test_layered_fit_of_a_needle_insertion_writes_a_physical_parameter_file(tmp_path, capsys):
+    """
+    The layered model (made for muscle) fits this skin/artery insertion poorly; its free fit
+    put one fascia past the next interface and delta_f far above d_major (before the
+    physical refit, the written file broke validate()). The file must now pass check-params,
+    and the report must say which bounds were needed.
+    """
+    csvs = sorted(glob.glob(str(REAL / 'needle-insertion-phantom-stokes' / '*_1_0_5_1_*.csv')))
+    assert len(csvs) == 1
+    bags = _import(csvs, tmp_path / 'needle', 'stokes-needle')
+    out = tmp_path / 'layered.yaml'
+    capsys.readouterr()
+    assert main(['identify', *bags, '--model', 'layered', '--out', str(out)]) == 0
+    report = capsys.readouterr().out
+    assert 'refitted with' in report and 'validate(): no rule broken' in report
+    model, params, _, _ = load_params(str(out))
+    assert model == 'layered' and params.validate() == []
+    assert main(['check-params', str(out)]) == 0

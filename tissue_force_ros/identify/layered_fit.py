@@ -648,8 +648,8 @@ def fit_layered(trials, prior=None, effects=None, fit_k=False, fit_fascia='auto'
     held = _held_reasons(prior_name, fit_k, fascia_free, steps, noise_ok, k_rise, k0,
                          thickness)
     say('joint refinement')
-    ref = _refine(trials, staged, effects, fit_k, fascia_free, sigma_n, x_end, max_nfev,
-                  threads)
+    ref = _refine_physical(trials, staged, effects, fit_k, fascia_free, sigma_n, x_end,
+                           max_nfev, threads, notes)
     return _result(trials, ref, staged, prior_name, held, per_trial, k_rise, notes)
 
 
@@ -706,9 +706,12 @@ def _held_reasons(prior_name, fit_k, fascia_free, steps, noise, k_rise, k_held, 
 
 def _refine(trials, staged, effects, fit_k, fascia_free, sigma, x_end, max_nfev, threads,
             ftol=1e-5, fit_model=True, fit_effects=(), per_bag=(), start=None,
-            anchor_scales=True):
+            anchor_scales=True, limits=None):
     """
     Joint least-squares refinement; see :func:`fit_layered` and :func:`refine_layered`.
+
+    ``limits`` ({flat name: (lo, hi)}, SI) replaces the default box of those model parameters
+    (see :func:`_physical_limits`).
 
     theta = [model multipliers/offsets | log stiffness scales | log fracture scales |
     global effect parameters | per-recording effect parameters]; with ``anchor_scales`` the
@@ -850,6 +853,10 @@ def _refine(trials, staged, effects, fit_k, fascia_free, sigma, x_end, max_nfev,
             else:
                 lower[j], upper[j] = 0.2 * theta0[j], 5.0 * theta0[j]
             steps[j] = 1e-3 if name.startswith(('interface_K', 'interface_sigma')) else 1e-4
+        if limits and name in limits:
+            lo, hi = limits[name]
+            off = start_v if kind == 'offset' else 0.0
+            lower[j], upper[j] = (lo - off) / unit, (hi - off) / unit
     lower[o_s:o_e], upper[o_s:o_e] = -1.0, 1.0
     steps[o_s:o_e] = 1e-3
     for j, key in enumerate(eff_keys):
@@ -967,6 +974,81 @@ def _refine(trials, staged, effects, fit_k, fascia_free, sigma, x_end, max_nfev,
                            trial_effects=lambda k: trial_effects(eff, res.x, k))
 
 
+def _physical_limits(params, staged, fit_k):
+    """
+    Return boxes ``{flat name: (lo, hi)}`` (SI) inside which the rules ``params`` breaks hold.
+
+    A free fit can leave the region paper 001 allows: ``delta0 = sigma_mn / K <= d_minor``,
+    ``delta_f = 2 G_c / sigma_mn <= d_major`` (a long soft decay read as one cohesive law) and
+    layers of positive thickness (a fascia reaching past the next interface). Every point of
+    the returned box obeys the broken rule, so a refit inside it ends physical. The layer boxes
+    are built around ``staged``, whose geometry is valid (checked by :func:`fit_layered`).
+    """
+    lim = {}
+    d_min, d_maj = params.tool_minor_diameter, params.tool_major_diameter
+    for j in range(params.n_interfaces):
+        sig, gc, kk = (params.interface_sigma_mn[j], params.interface_G_c[j],
+                       params.interface_K[j])
+        d0_bad, df_bad = sig / kk > d_min, 2.0 * gc / sig > d_maj
+        if not (d0_bad or df_bad):
+            continue
+        sig_lo, sig_hi = 0.2 * sig, 5.0 * sig
+        if d0_bad:
+            sig_hi = 0.999 * kk * d_min
+            sig_lo = min(sig_lo, 0.5 * sig_hi)
+            if fit_k:
+                lim[f'interface_K[{j}]'] = (kk, 5.0 * kk)
+        if df_bad:
+            sig_lo = min(0.8 * sig, 0.5 * sig_hi)
+            g_hi = 0.999 * sig_lo * d_maj / 2.0
+            lim[f'interface_G_c[{j}]'] = (0.1 * g_hi, g_hi)
+        lim[f'interface_sigma_mn[{j}]'] = (sig_lo, sig_hi)
+    for j in range(params.n_interfaces - 1):
+        z, h, z_next = (params.interface_depths[j], params.interface_thickness[j],
+                        params.interface_depths[j + 1])
+        if z + h < z_next:
+            continue
+        zs, hs, zs_next = (staged.interface_depths[j], staged.interface_thickness[j],
+                           staged.interface_depths[j + 1])
+        part = (zs_next - zs - hs) / 4.0      # three moves of a quarter leave a quarter
+        if part <= 0:
+            continue      # no valid geometry to bound around: validate() reports it
+        lim[f'interface_depths[{j}]'] = (zs - 1e-3, zs + part)
+        lim[f'interface_thickness[{j}]'] = (min(0.1e-3, 0.5 * (hs + part)), hs + part)
+        lim[f'interface_depths[{j + 1}]'] = (zs_next - part, zs_next + 1e-3)
+    return lim
+
+
+def _refine_physical(trials, staged, effects, fit_k, fascia_free, sigma, x_end, max_nfev,
+                     threads, notes, **kw):
+    """
+    :func:`_refine`, refitted inside :func:`_physical_limits` when the result breaks a rule.
+
+    A note in ``notes`` names each bound that was needed. At most two refits; a rule still
+    broken after them shows in the consistency report.
+    """
+    ref = _refine(trials, staged, effects, fit_k, fascia_free, sigma, x_end, max_nfev,
+                  threads, **kw)
+    if not kw.get('fit_model', True):
+        return ref
+    limits = {}
+    for _ in range(2):
+        new = _physical_limits(ref.params, staged, fit_k)
+        if not new:
+            break
+        broken = ', '.join(sorted(new))
+        notes.append(f'the free fit left the physical region (paper 001: delta0 <= d_minor, '
+                     f'delta_f <= d_major, layers of positive thickness): refitted with '
+                     f'{broken} bounded')
+        limits.update(new)
+        start = SimpleNamespace(
+            trials=[SimpleNamespace(stiffness_scale=a, fracture_scale=b)
+                    for a, b in zip(ref.s, ref.r)], per_bag=ref.per_bag)
+        ref = _refine(trials, ref.params, ref.effects, fit_k, fascia_free, sigma, x_end,
+                      max_nfev, threads, **dict(kw, start=start, limits=limits))
+    return ref
+
+
 def _x_end(params):
     """Return the depth the last layer of ``params`` reaches, m."""
     return float(params.layer_tops[-1] + params.layer_thicknesses[-1])
@@ -1013,12 +1095,13 @@ def refine_layered(trials, params, held=None, effects=None, fit_effects=(), per_
                    for j in range(params.n_interfaces)]
     if sigma is None:
         sigma = noise_level(trials)
-    ref = _refine(trials, params, effects, fit_k, fascia_free, sigma, _x_end(params),
-                  max_nfev, threads, fit_model=fit_model, fit_effects=tuple(fit_effects),
-                  per_bag=tuple(per_bag), start=start, anchor_scales=anchor_scales)
+    notes = list(getattr(start, 'notes', []))
+    ref = _refine_physical(trials, params, effects, fit_k, fascia_free, sigma, _x_end(params),
+                           max_nfev, threads, notes, fit_model=fit_model,
+                           fit_effects=tuple(fit_effects), per_bag=tuple(per_bag), start=start,
+                           anchor_scales=anchor_scales)
     return _result(trials, ref, params, getattr(start, 'prior_name', ''), held,
-                   getattr(start, 'drops', []), getattr(start, 'k_rise', []),
-                   list(getattr(start, 'notes', [])))
+                   getattr(start, 'drops', []), getattr(start, 'k_rise', []), notes)
 
 
 __all__ = ['Drop', 'find_drops', 'fit_layered', 'inserting_stroke', 'LayeredFit',
