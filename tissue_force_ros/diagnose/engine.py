@@ -19,7 +19,8 @@ The diagnosis: baseline fit, locate, candidates fitted jointly, held-out proof, 
 2. Locate significant, structured residual by region (:mod:`.regions`).
 3. Each effect of the library is simulated inside the model and fitted jointly with the base
    parameters from several starts (:mod:`.candidates`); it is a finding only when the BIC
-   drops, its size parameter's interval excludes "no effect", it explains its own region
+   drops, its size (a size parameter's interval, or the force it makes) excludes "no
+   effect", it explains its own region
    (the residual there falls by a quarter or more) and the leave-one-insertion-out held-out
    NRMSD over that region improves. Effects are added by forward selection and re-checked
    by removal.
@@ -103,6 +104,51 @@ def _strength(fit, name):
             z = abs(val - neutral) / se
         best = max(best, z)
     return best
+
+
+def _size_z(trials, fit, name):
+    """
+    Return the z-score of the size of effect ``name``'s force against "no effect".
+
+    The size is the RMS over all samples of what the effect adds to the prediction; its
+    standard error comes by the delta method from the joint covariance of the effect's global
+    parameters (standard errors and correlations of the fit). When two parameters trade off,
+    each alone can be loose while the force they make together is not: shaft friction fitted
+    with ``v_s`` above every speed leaves only ``c_f / v_s`` identified.
+    """
+    keys = [q.name for q in SPECS[name].params
+            if math.isfinite(fit.stderr.get(f'{name}.{q.name}', float('nan')))
+            and fit.stderr[f'{name}.{q.name}'] > 0]
+    if not keys:
+        return 0.0
+    off = [sim.force for sim in fit.without(name).predict(trials)]
+
+    def size(f):
+        d = np.concatenate([sim.force - o for sim, o in zip(f.predict(trials), off)])
+        return float(np.sqrt(np.mean(d * d))) if d.size else 0.0
+
+    g0 = size(fit)
+    if not g0 > 0:
+        return 0.0
+    grad, se = [], []
+    for key in keys:
+        q = next(q for q in SPECS[name].params if q.name == key)
+        val = fit.effects[name][key]
+        h = 1e-2 * max(abs(val), 1e-3 * (q.upper - q.lower))
+        if val + h > q.upper:
+            h = -h
+        moved = replace(fit, effects=fit.effects.copy().add(name, **{key: val + h}))
+        grad.append((size(moved) - g0) / h)
+        se.append(fit.stderr[f'{name}.{key}'])
+    grad, se = np.array(grad), np.array(se)
+    corr = np.eye(len(keys))
+    for a in range(len(keys)):
+        for b in range(a + 1, len(keys)):
+            ka, kb = f'{name}.{keys[a]}', f'{name}.{keys[b]}'
+            c = fit.correl.get((ka, kb), fit.correl.get((kb, ka), 0.0))
+            corr[a, b] = corr[b, a] = c
+    var = float((grad * se) @ corr @ (grad * se))
+    return g0 / math.sqrt(var) if var > 0 else 0.0
 
 
 def _n_free(fit):
@@ -356,7 +402,8 @@ def _screen_candidate(be, trials, current, chosen, name, sigma, screen_nfev=6):
         start = dict(start)
         own = {f'{name}.{key}': [float(vals.get(b, start[key])) for b in bags]
                for key, vals in start.pop('_per_bag', {}).items()}
-        # keys starting with '_' are for the backend (a change of the model with the start)
+        # keys starting with '_' are for the backend (a change of the model with the start;
+        # '_nfev': the evaluations a start needs, when the model moves with it)
         effects = current.effects.copy().add(name, **{k: v for k, v in start.items()
                                                       if not k.startswith('_')})
         params, held = be.remap(trials, current, name, start)
@@ -366,7 +413,7 @@ def _screen_candidate(be, trials, current, chosen, name, sigma, screen_nfev=6):
             fit = be.refine(trials, params, held, effects,
                             fit_effects=chosen + [name], per_bag=per_bag, fit_model=changed,
                             start=be.warm_start(trials, current, effects, sigma, own, params),
-                            max_nfev=screen_nfev, sigma=sigma)
+                            max_nfev=int(start.get('_nfev', screen_nfev)), sigma=sigma)
         except (ValueError, FloatingPointError):
             continue
         if best is None or fit.cost < best.cost:
@@ -512,6 +559,8 @@ def _score(trials, fit, ref, name, sigma, labels, located):
     before = _sse(trials, ref_sims, masks)
     after = _sse(trials, fit_sims, masks)
     z = _strength(fit, name)
+    if z <= 2.0 and len(SPECS[name].params) > 1:
+        z = max(z, _size_z(trials, fit, name))
     c = Candidate(name, fit, criterion(fit) - criterion(ref), masks,
                   1.0 - after / before if before > 0 else 0.0, z > 2.0, z,
                   dict(fit.effects[name]),

@@ -93,7 +93,8 @@ def remap(trials, fit, name, start):
     A contact offset ``x0``: the tissue sees ``x - x0``, so every interface the baseline placed
     at measured depth ``z`` lies at ``z - x0`` in the tissue. A tool compliance ``k_t``: the tip
     is ``F/k_t`` behind the measured pose, most at the force the interface is reached with.
-    A start with ``_remove_interface = j`` (:func:`starts`) takes interface ``j`` out.
+    A start with ``_remove_interface = j`` (:func:`starts`) takes interface ``j`` out; one
+    with ``_free_model`` changes nothing but has the model refitted with the effect.
     """
     if '_remove_interface' in start:
         j = int(start['_remove_interface'])
@@ -114,12 +115,28 @@ def starts(name, trials, fit):
     """
     Return the layered starts of candidate ``name`` beyond the generic ones.
 
+    Shaft friction: starts over ``v_s`` with the model refitted (``_free_model``).
+
     A secondary fracture: the baseline takes every force drop for a fascia, so a structure
     inside a layer (a force rising to a peak and gone once the front passes it) became an
     interface of its own, with a layer below it. For each interface, a start without it and
     with a secondary fracture at its peak (its drop, width and depth from the drops found),
     so the two readings of that drop compete (by the same gates as every candidate).
     """
+    if name == 'shaft_friction':
+        # the baseline's cavity friction mu_f N(x) has taken what it could of the shaft
+        # friction: held there, a friction start only finds the rest (fitted as a damper,
+        # v_s above every speed); with the model free, mu_f can give it back. v_s, the knee
+        # of tanh(v / v_s), is a shape the gradient hardly moves: starts half a decade apart
+        # where the recorded speeds resolve the knee, a third of the typical speed to three
+        # times it (a knee far below every speed is Coulomb friction, the generic starts')
+        generic = cand.starts(name, trials, fit.predict(trials), fit.noise_n)[0]
+        speed = float(np.median(np.concatenate(
+            [np.abs(np.asarray(tr.v)[inserting_stroke(tr)]) for tr in trials])))
+        lo, hi = bounds_of((name, 'v_s'))
+        # (the ~30 model coefficients move too: 15 evaluations, where 6 left v_s wandering)
+        return [{**generic, 'v_s': float(np.clip(speed * m, lo, hi)), '_free_model': 1,
+                 '_nfev': 15} for m in (0.3, 1.0, 3.0)]
     if name != 'secondary_fracture' or fit.params.n_interfaces < 1:
         return []
     out = []
