@@ -90,7 +90,8 @@ CASES = (
 # the layered cases (paper 001): preset L1-L2-L (three fascia punctures at 16, 22 and 30 mm),
 # insertions to 40 mm at 0.5, 1 and 2 mm/s with a 5 s hold and a retraction, 100 Hz, noise
 # 0.05 N; forces of 10-25 N, so the effect sizes are those of this range. Tool inertia is not
-# among them: at these speeds m a is a few mN, far below any sensor's noise.
+# among them: at these speeds m a is a few mN, far below any sensor's noise. Two combinations
+# and a clean case with a tilted axis and no setup record (the axis and entry estimated).
 LAYERED_PRESET = 'L1-L2-L'
 LAYERED_MOTION = {'rate_hz': 100, 'accel': 0.05, 'approach': 0.002, 'insertions': [
     {'speed': f'{v} mm/s', 'depth': '40 mm', 'hold': 5.0, 'retract_speed': '2 mm/s',
@@ -120,7 +121,15 @@ LAYERED_CASES = (
              ('tissue_motion',), 'missing_physics'),
     _layered('layered_tool_compliance', {'tool_compliance': {'k_t': 1e5}}, ('tool_compliance',),
              'missing_physics'),
+    _layered('layered_friction+bias', {'shaft_friction': {'c_f': 40.0},
+                                       'sensor_bias_drift': {'b0': 0.3, 'b1': 0.002}},
+             ('shaft_friction', 'sensor_bias_drift'), 'missing_physics'),
+    _layered('layered_delay+relaxation', {'sensor_delay': {'delay': 0.05},
+                                          'slow_relaxation': {'K2': 2000.0, 'tau2': 2.0}},
+             ('sensor_delay', 'slow_relaxation'), 'missing_physics'),
     _layered('layered_clean', {}, (), 'no_significant_mismatch'),
+    _layered('layered_clean_tilted_no_setup', {}, (), 'no_significant_mismatch',
+             axis=(0.2, 0.1, -1.0), setup=False),
     _layered('layered_outsider_depth_ripple', {}, (), 'unexplained_mismatch', outsider=True),
 )
 

@@ -202,49 +202,56 @@ def place_interfaces(trials, fit, sigma, reach=4, scales=(16, 4, 1)):
 
     The cohesive rise of an interface spans ``delta0 = sigma_mn / K`` (a few micrometres) and
     the next layer's indentation restarts as a step one fascia below; a secondary peak is gone
-    once the front passes its depth ``x2``. Each acts on one or two samples, so a
-    finite-difference step cannot move it far (the three-phase fracture sample has the same
-    trouble). Each interface depth, fascia thickness and ``x2`` is moved, one after the other,
-    to the place of least robust cost among ``reach`` steps either way of ``scales`` times
-    half the finest sample spacing of depth (the slowest insertion's), coarse to fine.
+    once the front passes its depth ``x2``; the indentation force starts as a step at the
+    tissue surface, which a contact offset ``x0`` places (the interfaces kept where they are
+    in measured depth). Each acts on one or two samples, so a finite-difference step cannot
+    move it far (the three-phase fracture sample has the same trouble). Each interface depth,
+    fascia thickness, ``x2`` and ``x0`` is moved, one after the other, to the place of least
+    robust cost among ``reach`` steps either way of ``scales`` times half the finest sample
+    spacing of depth (the slowest insertion's), coarse to fine.
     """
     steps = [np.median(np.diff(tr.x[inserting_stroke(tr)])) for tr in trials]
     dx = 0.5 * min([float(d) for d in steps if np.isfinite(d) and d > 0] or [1e-6])
     p = fit.params
-    sec = dict(fit.effects['secondary_fracture']) if 'secondary_fracture' in fit.effects else None
-    over = {'secondary_fracture': sec} if sec else None
+    # effect parameters placed like depths: {effect: values}, passed as overrides
+    over = {n: dict(fit.effects[n]) for n, _ in STEP_PARAMS if n in fit.effects}
     best = _robust_cost(fit, p, trials, sigma, over)
     free_h = [f'interface_thickness[{j}]' not in fit.held for j in range(p.n_interfaces)]
-    moves = [(j, key) for j in range(p.n_interfaces)
-             for key in ('interface_depths', 'interface_thickness')
-             if key == 'interface_depths' or free_h[j]]
-    moves += [(None, 'x2')] if sec else []
-    lo, hi = bounds_of(('secondary_fracture', 'x2'))
+    # the surface first, then the interfaces, then a secondary peak
+    moves = [('contact_offset', 'x0')] if 'contact_offset' in over else []
+    moves += [(j, key) for j in range(p.n_interfaces)
+              for key in ('interface_depths', 'interface_thickness')
+              if key == 'interface_depths' or free_h[j]]
+    moves += [('secondary_fracture', 'x2')] if 'secondary_fracture' in over else []
     for j, key in moves:
         for scale in scales:
-            base_p, base_x2 = p, sec['x2'] if sec else None
+            base_p, base_over = p, over
             for k in range(-reach, reach + 1):
                 delta = k * scale * dx
                 if k == 0:
                     continue
-                if key == 'x2':
-                    if not lo <= base_x2 + delta <= hi:
+                if isinstance(j, str):       # an effect parameter
+                    lo, hi = bounds_of((j, key))
+                    val = base_over[j][key] + delta
+                    if not lo <= val <= hi:
                         continue
-                    trial = {'secondary_fracture': dict(sec, x2=base_x2 + delta)}
-                    c = _robust_cost(fit, p, trials, sigma, trial)
-                    if c < best:
-                        best, sec, over = c, trial['secondary_fracture'], trial
-                    continue
-                q = _moved(base_p, j, key, delta)
+                    trial = {**base_over, j: dict(base_over[j], **{key: val})}
+                    q = base_p.shifted(-delta) if j == 'contact_offset' else base_p
+                else:
+                    trial, q = base_over, _moved(base_p, j, key, delta)
                 if q.validate():
                     continue
-                c = _robust_cost(fit, q, trials, sigma, over)
+                c = _robust_cost(fit, q, trials, sigma, trial)
                 if c < best:
-                    best, p = c, q
+                    best, p, over = c, q, trial
     effects = fit.effects.copy()
-    if sec:
-        effects.add('secondary_fracture', **sec)
+    for n, vals in over.items():
+        effects.add(n, **vals)
     return p, effects
+
+
+#: effect parameters that place a step in depth (searched by :func:`place_interfaces`)
+STEP_PARAMS = (('contact_offset', 'x0'), ('secondary_fracture', 'x2'))
 
 
 def settle(trials, fit, fit_effects, per_bag, sigma, max_nfev, rounds=3):
