@@ -35,6 +35,7 @@ The engine's steps are the same for both models; what differs is how the model i
 """
 
 from dataclasses import replace
+import math
 from types import SimpleNamespace
 
 import numpy as np
@@ -203,12 +204,15 @@ def place_interfaces(trials, fit, sigma, reach=4, scales=(16, 4, 1)):
     The cohesive rise of an interface spans ``delta0 = sigma_mn / K`` (a few micrometres) and
     the next layer's indentation restarts as a step one fascia below; a secondary peak is gone
     once the front passes its depth ``x2``; the indentation force starts as a step at the
-    tissue surface, which a contact offset ``x0`` places (the interfaces kept where they are
-    in measured depth). Each acts on one or two samples, so a finite-difference step cannot
-    move it far (the three-phase fracture sample has the same trouble). Each interface depth,
-    fascia thickness, ``x2`` and ``x0`` is moved, one after the other, to the place of least
-    robust cost among ``reach`` steps either way of ``scales`` times half the finest sample
-    spacing of depth (the slowest insertion's), coarse to fine.
+    tissue surface, which a contact offset ``x0`` places. Each acts on one or two samples, so
+    a finite-difference step cannot move it far (the three-phase fracture sample has the same
+    trouble). Each interface depth, fascia thickness, ``x2`` and ``x0`` is moved, one after
+    the other, to the place of least robust cost among ``reach`` steps either way of
+    ``scales`` times half the finest sample spacing of depth (the slowest insertion's),
+    coarse to fine; ``x0`` with the interfaces kept where they are in measured depth. A tool
+    compliance ``k_t`` puts each interface ``F_j / k_t`` deeper in measured depth (``F_j``
+    the force it is reached with), so it is searched the same way (in steps of ``ln k_t``)
+    with the interfaces kept where they are reached.
     """
     steps = [np.median(np.diff(tr.x[inserting_stroke(tr)])) for tr in trials]
     dx = 0.5 * min([float(d) for d in steps if np.isfinite(d) and d > 0] or [1e-6])
@@ -217,8 +221,10 @@ def place_interfaces(trials, fit, sigma, reach=4, scales=(16, 4, 1)):
     over = {n: dict(fit.effects[n]) for n, _ in STEP_PARAMS if n in fit.effects}
     best = _robust_cost(fit, p, trials, sigma, over)
     free_h = [f'interface_thickness[{j}]' not in fit.held for j in range(p.n_interfaces)]
-    # the surface first, then the interfaces, then a secondary peak
-    moves = [('contact_offset', 'x0')] if 'contact_offset' in over else []
+    # the compliance and the surface first, then the interfaces, then a secondary peak
+    moves = [('tool_compliance', 'k_t')] if 'tool_compliance' in over else []
+    moves += [('contact_offset', 'x0')] if 'contact_offset' in over else []
+    forces = interface_forces(trials, fit) if 'tool_compliance' in over else []
     moves += [(j, key) for j in range(p.n_interfaces)
               for key in ('interface_depths', 'interface_thickness')
               if key == 'interface_depths' or free_h[j]]
@@ -232,11 +238,17 @@ def place_interfaces(trials, fit, sigma, reach=4, scales=(16, 4, 1)):
                     continue
                 if isinstance(j, str):       # an effect parameter
                     lo, hi = bounds_of((j, key))
-                    val = base_over[j][key] + delta
+                    old_v = base_over[j][key]
+                    # k_t in steps of its logarithm, by about 8 % at the finest scale
+                    val = old_v * math.exp(k * scale * 0.08) if key == 'k_t' else old_v + delta
                     if not lo <= val <= hi:
                         continue
                     trial = {**base_over, j: dict(base_over[j], **{key: val})}
-                    q = base_p.shifted(-delta) if j == 'contact_offset' else base_p
+                    q = base_p
+                    if j == 'contact_offset':
+                        q = base_p.shifted(-delta)
+                    elif j == 'tool_compliance':   # each interface where it was reached
+                        q = base_p.shifted([f * (1.0 / old_v - 1.0 / val) for f in forces])
                 else:
                     trial, q = base_over, _moved(base_p, j, key, delta)
                 if q.validate():
@@ -251,7 +263,8 @@ def place_interfaces(trials, fit, sigma, reach=4, scales=(16, 4, 1)):
 
 
 #: effect parameters that place a step in depth (searched by :func:`place_interfaces`)
-STEP_PARAMS = (('contact_offset', 'x0'), ('secondary_fracture', 'x2'))
+STEP_PARAMS = (('tool_compliance', 'k_t'), ('contact_offset', 'x0'),
+               ('secondary_fracture', 'x2'))
 
 
 def settle(trials, fit, fit_effects, per_bag, sigma, max_nfev, rounds=3):
