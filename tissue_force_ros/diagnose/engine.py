@@ -39,6 +39,7 @@ import numpy as np
 
 from . import candidates as cand
 from .regions import label_samples, locate
+from ..identify.per_recording import bounds_of
 from ..identify.three_phase_fit import (fit_three_phase, fracture_scale_at, nrmsd, refine,
                                         soft_l1_cost)
 from ..model import phases as ph
@@ -132,10 +133,10 @@ def _size_z(trials, fit, name):
         return 0.0
     grad, se = [], []
     for key in keys:
-        q = next(q for q in SPECS[name].params if q.name == key)
+        lo, hi = bounds_of((name, key))
         val = fit.effects[name][key]
-        h = 1e-2 * max(abs(val), 1e-3 * (q.upper - q.lower))
-        if val + h > q.upper:
+        h = 1e-2 * max(abs(val), 1e-3 * (hi - lo))
+        if val + h > hi:
             h = -h
         moved = replace(fit, effects=fit.effects.copy().add(name, **{key: val + h}))
         grad.append((size(moved) - g0) / h)

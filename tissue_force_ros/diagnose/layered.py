@@ -218,17 +218,15 @@ def place_interfaces(trials, fit, sigma, reach=4, scales=(16, 4, 1)):
     dx = 0.5 * min([float(d) for d in steps if np.isfinite(d) and d > 0] or [1e-6])
     p = fit.params
     # effect parameters placed like depths: {effect: values}, passed as overrides
-    over = {n: dict(fit.effects[n]) for n, _ in STEP_PARAMS if n in fit.effects}
+    over = {n: dict(fit.effects[n]) for n, _ in SURFACE_STEPS + PEAK_STEPS if n in fit.effects}
     best = _robust_cost(fit, p, trials, sigma, over)
     free_h = [f'interface_thickness[{j}]' not in fit.held for j in range(p.n_interfaces)]
-    # the compliance and the surface first, then the interfaces, then a secondary peak
-    moves = [('tool_compliance', 'k_t')] if 'tool_compliance' in over else []
-    moves += [('contact_offset', 'x0')] if 'contact_offset' in over else []
     forces = interface_forces(trials, fit) if 'tool_compliance' in over else []
+    moves = [(n, k) for n, k in SURFACE_STEPS if n in over]
     moves += [(j, key) for j in range(p.n_interfaces)
               for key in ('interface_depths', 'interface_thickness')
               if key == 'interface_depths' or free_h[j]]
-    moves += [('secondary_fracture', 'x2')] if 'secondary_fracture' in over else []
+    moves += [(n, k) for n, k in PEAK_STEPS if n in over]
     for j, key in moves:
         for scale in scales:
             base_p, base_over = p, over
@@ -262,9 +260,10 @@ def place_interfaces(trials, fit, sigma, reach=4, scales=(16, 4, 1)):
     return p, effects
 
 
-#: effect parameters that place a step in depth (searched by :func:`place_interfaces`)
-STEP_PARAMS = (('tool_compliance', 'k_t'), ('contact_offset', 'x0'),
-               ('secondary_fracture', 'x2'))
+#: effect parameters that place a step in depth (searched by :func:`place_interfaces`): those
+#: that move every interface, searched before them, and a secondary peak, after them
+SURFACE_STEPS = (('tool_compliance', 'k_t'), ('contact_offset', 'x0'))
+PEAK_STEPS = (('secondary_fracture', 'x2'),)
 
 
 def settle(trials, fit, fit_effects, per_bag, sigma, max_nfev, rounds=3):
