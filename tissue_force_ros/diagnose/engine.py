@@ -39,7 +39,7 @@ import numpy as np
 
 from . import candidates as cand
 from .regions import label_samples, locate
-from ..identify.per_recording import bounds_of
+from ..identify.per_recording import bounds_of, scales_start
 from ..identify.three_phase_fit import (fit_three_phase, fracture_scale_at, nrmsd, refine,
                                         soft_l1_cost)
 from ..model import phases as ph
@@ -357,8 +357,7 @@ def _warm_start(trials, fit, effects, sigma, extra_per_bag=None, params=None):
     params = fit.params if params is None else params
     r = align_fractures(trials, fit, s, r, effects_of, params)
     r = place_fractures(trials, params, s, r, effects_of, sigma)
-    return SimpleNamespace(trials=[SimpleNamespace(stiffness_scale=a, fracture_scale=b)
-                                   for a, b in zip(s, r)], per_bag=per_bag)
+    return scales_start(s, r, per_bag)
 
 
 def settle(trials, fit, fit_effects, per_bag, sigma, max_nfev, rounds=3):
@@ -477,10 +476,9 @@ def heldout(trials, fit, chosen, sigma, max_nfev=5):
                                  eff_k, trials[k])
         r_k = scale_hitting(fold.params, tk.stiffness_scale, tk.fracture_scale, eff_k,
                             trials[k], j_full) if j_full < trials[k].t.size else tk.fracture_scale
-        own_start = SimpleNamespace(trials=[SimpleNamespace(stiffness_scale=tk.stiffness_scale,
-                                                            fracture_scale=r_k)],
-                                    per_bag={key: [vals[fit.bags.index(str(trials[k].bag))]]
-                                             for key, vals in (fit.per_bag or {}).items()})
+        own_start = scales_start([tk.stiffness_scale], [r_k],
+                                 {key: [vals[fit.bags.index(str(trials[k].bag))]]
+                                  for key, vals in (fit.per_bag or {}).items()})
         own = refine([trials[k]], fold.params, fold.held,
                      own_effects(fit, fold, trials[k], per_bag), fit_effects=(),
                      fit_model=False, max_nfev=8, sigma=sigma,

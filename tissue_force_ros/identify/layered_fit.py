@@ -49,7 +49,8 @@ from scipy.optimize import least_squares, lsq_linear, minimize_scalar
 from scipy.signal import find_peaks
 from scipy.sparse import csr_matrix
 
-from .per_recording import bounds_of, effect_keys, fd_step, PerRecordingEffects
+from .per_recording import (bounds_of, effect_keys, fd_step, PerRecordingEffects,
+                            scales_start)
 from .three_phase_fit import noise_level, nrmsd, soft_l1_cost, TrialFit
 from ..model.effects import Effects
 from ..model.layered import layered_preset, LAYERED_PRESETS, LayeredModel, LayeredParams
@@ -1041,9 +1042,7 @@ def _refine_physical(trials, staged, effects, fit_k, fascia_free, sigma, x_end, 
                      f'delta_f <= d_major, layers of positive thickness): refitted with '
                      f'{broken} bounded')
         limits.update(new)
-        start = SimpleNamespace(
-            trials=[SimpleNamespace(stiffness_scale=a, fracture_scale=b)
-                    for a, b in zip(ref.s, ref.r)], per_bag=ref.per_bag)
+        start = scales_start(ref.s, ref.r, ref.per_bag)
         ref = _refine(trials, ref.params, ref.effects, fit_k, fascia_free, sigma, x_end,
                       max_nfev, threads, **dict(kw, start=start, limits=limits))
     return ref

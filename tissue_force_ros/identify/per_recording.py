@@ -22,8 +22,19 @@ share :class:`PerRecordingEffects` to switch an effect off and to give each tria
 """
 
 from dataclasses import replace
+from types import SimpleNamespace
 
 from ..model.effects import SPECS
+
+
+def scales_start(stiffness, fracture, per_bag=None):
+    """
+    Return the ``start`` of a refinement: one stiffness and fracture scale per trial, in the
+    trials' order, and the per-recording effect values (``'effect.param'`` -> list).
+    """
+    return SimpleNamespace(trials=[SimpleNamespace(stiffness_scale=a, fracture_scale=b)
+                                   for a, b in zip(stiffness, fracture)],
+                           per_bag={} if per_bag is None else per_bag)
 
 
 def effect_keys(fit_effects, per_bag):

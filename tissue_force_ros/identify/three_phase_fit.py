@@ -30,7 +30,6 @@ from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 import math
 import threading
-from types import SimpleNamespace
 
 import numpy as np
 from scipy.optimize import least_squares, minimize_scalar
@@ -38,7 +37,8 @@ from scipy.sparse import csr_matrix, diags
 
 from . import blas
 from .fracture import before_floor, find_fracture
-from .per_recording import bounds_of, effect_keys, fd_step, PerRecordingEffects
+from .per_recording import (bounds_of, effect_keys, fd_step, PerRecordingEffects,
+                            scales_start)
 from ..model import phases as ph
 from ..model.effects import Effects
 from ..model.three_phase import ThreePhaseModel, ThreePhaseParams
@@ -385,10 +385,9 @@ def _fit_staged(trials, prior, effects, fit_effects, say, max_nfev, threads, poo
     ff, cut = _cutting_stage(trials, fracs, s0, p, deg2)
     p = ThreePhaseParams(p.fs_coeffs, p.K1, p.tau_s, xf, ff, cut, prior.f_floor,
                          prior.delta_back)
-    start = SimpleNamespace(trials=[SimpleNamespace(stiffness_scale=sk, fracture_scale=r)
-                                    for sk, r in zip(s0, r0)], per_bag={})
     return refine(trials, p, held, effects, fit_effects=fit_effects, fracs=fracs,
-                  progress=say, max_nfev=max_nfev, start=start, threads=threads, tick=tick)
+                  progress=say, max_nfev=max_nfev, start=scales_start(s0, r0),
+                  threads=threads, tick=tick)
 
 
 def _force_scales(trials, fracs, p, pool=None):
