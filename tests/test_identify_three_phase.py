@@ -109,3 +109,34 @@ def test_clean_recording_with_specimen_variability_fits_to_the_noise(truth):
     s_true = np.array(rec.truth['stiffness_scale'])
     ratio = s_fit / s_true
     assert np.ptp(ratio) < 0.01
+
+
+@pytest.mark.parametrize('effects', [
+    {'contact_offset': {'x0': 5e-4}},
+    {'tissue_motion': {'A': 2e-4, 'f': 0.3, 'phi': 1.0}},
+    {'tool_compliance': {'k_t': 1e6}},
+], ids=['offset', 'motion', 'compliance'])
+def test_fracture_scale_at_places_the_fracture_in_the_depth_the_tissue_sees(truth, effects):
+    # the scale that puts the fracture on sample j, for effects that remap the depth: in the
+    # measured depth the fracture of a slow insertion would land tens of samples away
+    from tissue_force_ros.identify.three_phase_fit import fracture_scale_at
+    from tissue_force_ros.model import Effects, phases as ph
+    eff = Effects(effects)
+    motion = {'rate_hz': 250, 'accel': 0.05, 'approach': 0.002, 'insertions': [
+        {'speed': '70 mm/min', 'depth': '20 mm', 'hold': 1.0}]}
+    tr = trials_of(synthesize(ThreePhaseModel(truth), motion, noise_n=0.0, seed=1))[0]
+    model = ThreePhaseModel(truth, eff, check=False)
+    j0 = int(model.simulate(tr.t, tr.x, tr.v).event_indices(ph.EV_FRACTURE)[0])
+    # the force while loading, past j0 too (a compliance's lag is F/k_t): no fracture yet
+    loading = ThreePhaseModel(truth.scaled(1.0, 2.0), eff, check=False).simulate(
+        tr.t, tr.x, tr.v).tissue_force
+    for j in (j0 - 40, j0 - 3, j0 + 5, j0 + 40):
+        r = fracture_scale_at(truth, tr, j, eff, loading)
+        moved = ThreePhaseModel(truth.scaled(1.0, r), eff, check=False)
+        got = moved.simulate(tr.t, tr.x, tr.v).event_indices(ph.EV_FRACTURE)[0]
+        assert got == j
+        if 'contact_offset' in effects:   # the measured depth alone misses the sample
+            r0 = fracture_scale_at(truth, tr, j)
+            miss = ThreePhaseModel(truth.scaled(1.0, r0), eff, check=False)
+            assert abs(miss.simulate(tr.t, tr.x, tr.v).event_indices(ph.EV_FRACTURE)[0]
+                       - j) > 20

@@ -40,7 +40,7 @@ from .fracture import before_floor, find_fracture
 from .per_recording import (bounds_of, effect_keys, fd_step, PerRecordingEffects,
                             scales_start)
 from ..model import phases as ph
-from ..model.effects import Effects
+from ..model.effects import Effects, seen_kinematics
 from ..model.three_phase import ThreePhaseModel, ThreePhaseParams
 
 # free-parameter names in vector order: name, kernel-params accessor
@@ -452,23 +452,46 @@ def _cutting_stage(trials, fracs, scales, p, deg_g, deg_a=4):
     return ff, cut
 
 
-def fracture_scale_at(params, trial, j):
+def fracture_scale_at(params, trial, j, effects=None, tissue_force=None):
     """
     Return the fracture scale that makes the model fracture exactly at sample ``j``.
 
     The threshold sits halfway between samples ``j - 1`` and ``j`` (in depth over X_f(v)),
     so that a small shift of the depth the model sees (a contact offset, tissue motion, tool
     compliance, a finite-difference step) does not move the fracture by one sample; the
-    simulated force is the same for any threshold in that interval.
+    simulated force is the same for any threshold in that interval. With ``effects`` the
+    depth and speed are those the tissue sees (:func:`..model.effects.seen_kinematics`;
+    ``tissue_force``, N per sample, the model's force while loading, for a compliance:
+    :func:`loading_force`): a 0.5 mm offset is a hundred samples of a slow insertion.
     """
-    hi = trial.x[j] / params.x_fracture(trial.v[j])
-    if j > 0 and trial.v[j - 1] > 0:
-        xf_prev = params.x_fracture(trial.v[j - 1])
+    lo_j = max(j - 1, 0)
+    t, x, v = trial.t[lo_j:j + 1], trial.x[lo_j:j + 1], trial.v[lo_j:j + 1]
+    if effects is not None:
+        f_prev = 0.0
+        if tissue_force is not None:
+            f_prev = np.asarray(tissue_force)[[max(i - 1, 0) for i in range(lo_j, j + 1)]]
+        x, v = seen_kinematics(effects, t, x, v, f_prev)
+    hi = x[-1] / params.x_fracture(v[-1])
+    if j > 0 and v[0] > 0:
+        xf_prev = params.x_fracture(v[0])
         if xf_prev > 0:
-            lo = trial.x[j - 1] / xf_prev
+            lo = x[0] / xf_prev
             if lo < hi:
                 return 0.5 * (lo + hi)
     return hi * (1.0 - 1e-12)
+
+
+def loading_force(params, s_k, r_k, effects, trial):
+    """
+    Return the tissue force, N per sample, of the loading continued past the fracture.
+
+    What :func:`fracture_scale_at` needs for a tool compliance (``x - F/k_t``) at samples past
+    the model's fracture at scale ``r_k``: the same trial with the fracture postponed. None
+    when ``effects`` hold no compliance (the force is then not needed).
+    """
+    if 'tool_compliance' not in effects:
+        return None
+    return _simulate(params.scaled(s_k, 2.0 * r_k), effects, trial).tissue_force
 
 
 def polish_fracture_scales(trials, params, s, r, effects_of, sigma, reach=8, fracs=None,
@@ -492,6 +515,7 @@ def polish_fracture_scales(trials, params, s, r, effects_of, sigma, reach=8, fra
             return r[k]
         j0 = int(idx[0])
         best = (float(np.sum(np.abs((sim.force - tr.f) / sigma))), r[k])
+        f_load = loading_force(params, s[k], r[k], eff, tr)
         centres = {j0}
         if fracs is not None and k < len(fracs) and fracs[k] is not None:
             centres.add(int(fracs[k].index))   # also look where the data break is
@@ -503,7 +527,7 @@ def polish_fracture_scales(trials, params, s, r, effects_of, sigma, reach=8, fra
             xf = params.x_fracture(tr.v[j]) * 1.0
             if xf <= 0:
                 continue
-            rk = fracture_scale_at(params, tr, j) / 1.0
+            rk = fracture_scale_at(params, tr, j, eff, f_load)
             cand = _simulate(params.scaled(s[k], rk), eff, tr)
             cost = float(np.sum(np.abs((cand.force - tr.f) / sigma)))
             if cost < best[0]:
@@ -540,14 +564,7 @@ def fracture_shift(effects, t, x, v, f):
     sees (``x0``, ``A sin(2 pi f t + phi)``, ``f / k_t``); a sensor delay shows a fracture that
     happened ``delay`` earlier, ``v delay`` shallower.
     """
-    shift = 0.0
-    if 'contact_offset' in effects:
-        shift += effects['contact_offset']['x0']
-    if 'tissue_motion' in effects:
-        e = effects['tissue_motion']
-        shift += e['A'] * math.sin(2.0 * math.pi * e['f'] * t + e['phi'])
-    if 'tool_compliance' in effects:
-        shift += f / max(effects['tool_compliance']['k_t'], 1e-9)
+    shift = x - float(seen_kinematics(effects, t, x, v, f)[0])
     if 'sensor_delay' in effects:
         shift += v * effects['sensor_delay']['delay']
     return shift

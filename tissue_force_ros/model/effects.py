@@ -237,6 +237,30 @@ def backward_acceleration(t, v):
     return backward_rate(t, v)
 
 
+def seen_kinematics(effects, t, x, v, force_prev=0.0):
+    """
+    Return ``(x_m, v_m)``: the depth (m) and speed (m/s) the tissue model sees.
+
+    The same remap as the kernels' (``kernels.model_kinematics``), vectorised for analysis:
+    ``x - x0`` (contact offset), ``x - A sin(2 pi f t + phi)`` and its rate (tissue motion),
+    ``x - F/k_t`` (tool compliance, ``force_prev`` the tissue force of the previous step, N).
+    ``t`` in s from the recording's first sample; scalars or arrays.
+    """
+    xm = np.array(x, dtype=float)
+    vm = np.array(v, dtype=float)
+    if 'contact_offset' in effects:
+        xm = xm - effects['contact_offset']['x0']
+    if 'tissue_motion' in effects:
+        e = effects['tissue_motion']
+        w = 2.0 * math.pi * e['f']
+        arg = w * np.asarray(t, dtype=float) + e['phi']
+        xm = xm - e['A'] * np.sin(arg)
+        vm = vm - e['A'] * w * np.cos(arg)
+    if 'tool_compliance' in effects:
+        xm = xm - np.asarray(force_prev, dtype=float) / effects['tool_compliance']['k_t']
+    return xm, vm
+
+
 def _default_starts(spec):
     def starts(trials, sims, sigma):
         return [{p.name: p.default for p in spec.params}]
