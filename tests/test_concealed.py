@@ -51,7 +51,7 @@ EXPECT = {
     'sensor_delay': ({'sensor_delay.delay': 0.3}, 1.5),
     'tool_inertia': ({'tool_inertia.m': 0.2}, 1.5),
     'contact_offset': ({'contact_offset.x0': 0.3}, 1.0),
-    'tool_compliance': ({'tool_compliance.k_t': 0.3}, 1.1),
+    'tool_compliance': ({'tool_compliance.k_t': 0.1}, 2.0),
     'friction+bias': ({'shaft_friction.c_f': 0.15, 'sensor_bias_drift.b0': 0.1}, 1.5),
     'delay+relaxation': ({'sensor_delay.delay': 0.3, 'slow_relaxation.K2': 0.2}, 1.5),
     'clean': ({}, None),

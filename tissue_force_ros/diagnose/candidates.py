@@ -366,8 +366,13 @@ def starts(name, trials, sims, sigma):
             return resid(tr, sim)[m], -(sim.force * g)[m]
         y, g = _stack(trials, sims, fn)
         inv = _ls(y, g)
-        return [{'k_t': _clip(name, 'k_t', 1.0 / inv)} if inv > 0 else {'k_t': 1e6},
-                {'k_t': 1e5}]
+        out = [_clip(name, 'k_t', 1.0 / inv)] if inv > 0 else []
+        # the linear estimate fails where the baseline has absorbed the lag: also tip lags
+        # of 10 um to 1 mm at the high forces (half-decade steps)
+        f_hi = np.concatenate([np.abs(sim.force[loading(sim)]) for sim in sims])
+        f_hi = float(np.percentile(f_hi, 95)) if f_hi.size else 10.0
+        out += [_clip(name, 'k_t', f_hi / lag) for lag in (1e-5, 3e-5, 1e-4, 3e-4, 1e-3)]
+        return [{'k_t': k} for k in out]
     if name == 'shaft_friction':
         def fn(tr, sim):
             ell = np.maximum(tr.x - fracture_depth(tr, sim), 0.0)

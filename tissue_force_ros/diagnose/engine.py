@@ -40,8 +40,8 @@ import numpy as np
 from . import candidates as cand
 from .regions import label_samples, locate
 from ..identify.per_recording import bounds_of, scales_start
-from ..identify.three_phase_fit import (fit_three_phase, fracture_scale_at, nrmsd, refine,
-                                        soft_l1_cost)
+from ..identify.three_phase_fit import (fit_three_phase, fracture_scale_at, loading_force,
+                                        nrmsd, refine, soft_l1_cost)
 from ..model import phases as ph
 from ..model.effects import effect_names, SPECS
 from ..model.three_phase import ThreePhaseModel
@@ -227,10 +227,11 @@ def place_fractures(trials, params, s, r, effects_of, sigma, reach=8):
             continue
         j0 = int(idx[0])
         best = (_robust_cost(params.scaled(s[k], r[k]), eff, tr, sigma), r[k])
+        f_load = loading_force(params, s[k], r[k], eff, tr)
         for j in range(max(1, j0 - reach), min(tr.x.size, j0 + reach + 1)):
             if j == j0 or tr.v[j] <= 0 or tr.x[j] <= 0 or params.x_fracture(tr.v[j]) <= 0:
                 continue
-            rk = fracture_scale_at(params, tr, j)
+            rk = fracture_scale_at(params, tr, j, eff, f_load)
             cost = _robust_cost(params.scaled(s[k], rk), eff, tr, sigma)
             if cost < best[0]:
                 best = (cost, rk)
@@ -394,9 +395,21 @@ def _screen_candidate(be, trials, current, chosen, name, sigma, screen_nfev=6):
     instead of ~30), which ranks the candidates cheaply; the joint fit follows for the
     promising ones (:func:`_joint_candidate`).
     """
+    fits = _screen_fits(be, trials, current, chosen, name, sigma, screen_nfev)
+    return fits[0] if fits else None
+
+
+def _distinct(a, b, name):
+    """True when the fits ``a`` and ``b`` hold effect ``name`` at different values (> 20 %)."""
+    return any(abs(u - v) > 0.2 * max(abs(u), abs(v))
+               for u, v in zip(a.effects[name].values(), b.effects[name].values()))
+
+
+def _screen_fits(be, trials, current, chosen, name, sigma, screen_nfev=6):
+    """Return the screening fits of effect ``name`` from each of its starts, best first."""
     sims = current.predict(trials)
     per_bag = [k for k in cand.per_recording() if k[0] in chosen + [name]]
-    best = None
+    fits = []
     bags = sorted({str(tr.bag) for tr in trials})
     for start in cand.starts(name, trials, sims, sigma) + be.starts(name, trials, current):
         start = dict(start)
@@ -416,9 +429,8 @@ def _screen_candidate(be, trials, current, chosen, name, sigma, screen_nfev=6):
                             max_nfev=int(start.get('_nfev', screen_nfev)), sigma=sigma)
         except (ValueError, FloatingPointError):
             continue
-        if best is None or fit.cost < best.cost:
-            best = fit
-    return best
+        fits.append(fit)
+    return sorted(fits, key=lambda f: f.cost)
 
 
 def _joint_candidate(be, trials, screened, chosen, name, sigma, max_nfev):
@@ -430,12 +442,35 @@ def _joint_candidate(be, trials, screened, chosen, name, sigma, max_nfev):
     return be.converge(trials, fit, chosen + [name], per_bag, sigma, max_nfev)
 
 
+def _joint_starts(fits, name):
+    """
+    Return the screened fits the joint fit of ``name`` starts from (``fits`` best first).
+
+    The best; for a depth remap (:data:`REMAPS`) also the best at a different value, since
+    with the base held its screening cost says little (the cubic has absorbed the remap).
+    """
+    if name not in REMAPS:
+        return fits[:1]
+    return fits[:1] + [f for f in fits[1:] if _distinct(f, fits[0], name)][:1]
+
+
+def _joint_best(be, trials, starts, chosen, name, sigma, max_nfev):
+    """Return the best (by :func:`criterion`) of the joint fits from ``starts``."""
+    return min((_joint_candidate(be, trials, p, chosen, name, sigma, max_nfev)
+                for p in starts), key=criterion)
+
+
 def _fit_candidate(be, trials, current, chosen, name, sigma, max_nfev, screen_nfev=6):
-    """Screen effect ``name``, then fit it jointly unless the screening gained nothing."""
-    best = _screen_candidate(be, trials, current, chosen, name, sigma, screen_nfev)
-    if best is None or best.cost > current.cost * (1.0 - 1e-4):
-        return best
-    return _joint_candidate(be, trials, best, chosen, name, sigma, max_nfev)
+    """
+    Screen effect ``name``, then fit it jointly as the diagnosis does (a depth remap always;
+    another effect unless the screening gained nothing).
+    """
+    fits = _screen_fits(be, trials, current, chosen, name, sigma, screen_nfev)
+    if not fits:
+        return None
+    if name not in REMAPS and fits[0].cost > current.cost * (1.0 - 1e-4):
+        return fits[0]
+    return _joint_best(be, trials, _joint_starts(fits, name), chosen, name, sigma, max_nfev)
 
 
 def _k_effect(name, n_bags):
@@ -826,12 +861,13 @@ def diagnose_trials(trials, model='three_phase', progress=None, max_effects=3, l
         for name in names:
             if name in chosen:
                 continue
-            p = _screen_candidate(be, trials, current, chosen, name, sigma)
-            if p is None:
+            tries = _screen_fits(be, trials, current, chosen, name, sigma)
+            if not tries:
                 continue
+            p = tries[0]
             score = 2.0 * (p.cost - floor) + _k_effect(name, n_bags) * math.log(n_data)
             _say(progress, f'screen {name}: dBIC {score:.1f}, {dict(p.effects[name])}')
-            screened.append((score, name, p))
+            screened.append((score, name, _joint_starts(tries, name)))
         # the joint fit for every candidate the screening favours (at most five) and for at
         # least three: an effect collinear with base parameters (a contact offset with the
         # stiffness cubic) can gain only once those move with it; so the depth remaps always
@@ -840,9 +876,9 @@ def diagnose_trials(trials, model='three_phase', progress=None, max_effects=3, l
         joint = [item for item in screened if item[0] < -10][:5]
         joint += [item for item in screened if item not in joint][:max(0, 3 - len(joint))]
         joint += [item for item in screened if item not in joint and item[1] in REMAPS]
-        for score, name, p in joint:
+        for score, name, ps in joint:
             _say(progress, f'candidate {name}')
-            fit = _joint_candidate(be, trials, p, chosen, name, sigma, max_nfev)
+            fit = _joint_best(be, trials, ps, chosen, name, sigma, max_nfev)
             c = _score(trials, fit, current, name, sigma, labels, located)
             if _passes(c):
                 # the fair null: the same model without the effect, refitted from the
