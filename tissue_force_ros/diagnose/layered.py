@@ -45,6 +45,7 @@ from .engine import alternate, Backend, own_effects
 from ..identify.layered_fit import fit_layered, inserting_stroke, refine_layered
 from ..identify.per_recording import bounds_of
 from ..identify.three_phase_fit import soft_l1_cost
+from ..model.effects import seen_kinematics
 from ..model.layered import LayeredModel, LayeredParams
 
 
@@ -309,16 +310,8 @@ def without_effects(trials, fit):
         f = tr.f - (with_e.force - without.force)
         if 'sensor_delay' in eff:
             f = np.interp(tr.t + eff['sensor_delay']['delay'], tr.t, f)
-        x, v = np.array(tr.x, dtype=float), np.array(tr.v, dtype=float)
-        if 'contact_offset' in eff:
-            x = x - eff['contact_offset']['x0']
-        if 'tissue_motion' in eff:
-            m = eff['tissue_motion']
-            w = 2.0 * np.pi * m['f']
-            x = x - m['A'] * np.sin(w * tr.t + m['phi'])
-            v = v - m['A'] * w * np.cos(w * tr.t + m['phi'])
-        if 'tool_compliance' in eff:
-            x = x - with_e.tissue_force / eff['tool_compliance']['k_t']
+        # (a compliance with the fit's tissue force at the sample itself)
+        x, v = seen_kinematics(eff, tr.t, tr.x, tr.v, with_e.tissue_force)
         out.append(SimpleNamespace(**dict(vars(tr), t=tr.t, x=x, v=v, f=f)))
     return out
 
