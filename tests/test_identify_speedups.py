@@ -18,14 +18,23 @@ The three-phase fit's speed-ups change no bit of the result (docs/identify.md, S
 - a simulation split in two kernel runs equals one run, and a run continued from the state
   kept before the fracture with other ``G(v)``/``a(v)`` equals a whole run, with all nine
   effects on (the Jacobian's ``G``/``a`` columns rely on it);
-- the fit with one thread equals the fit with two;
+- the fit with one thread equals the fit with two (three-phase and layered: the Jacobian's
+  simulations run on the pool in batches);
+- the Jacobian assembled column by column is the matrix a COO build gives;
 - ``blas.limit`` sets the OpenBLAS pools and restores them.
 """
 
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
+from scipy.sparse import csr_matrix
+from tissue_force_ros.bag.trials import load_trials
+from tissue_force_ros.diagnose.concealed import LAYERED_CASES, write_case
 from tissue_force_ros.identify import blas
+from tissue_force_ros.identify.jacobian import by_columns
+from tissue_force_ros.identify.layered_fit import fit_layered
 from tissue_force_ros.identify.three_phase_fit import (continue_simulation, fit_three_phase,
                                                        split_simulation)
 from tissue_force_ros.model import Effects, ThreePhaseModel
@@ -75,6 +84,44 @@ def test_threads_do_not_change_the_fit():
         assert getattr(one.params, name) == getattr(two.params, name), name
     assert one.cost == two.cost and one.nfev == two.nfev
     assert [t.stiffness_scale for t in one.trials] == [t.stiffness_scale for t in two.trials]
+
+
+def test_layered_threads_do_not_change_the_fit(tmp_path):
+    case = next(c for c in LAYERED_CASES if c.name == 'layered_shaft_friction')
+    case = replace(case, motion={**case.motion, 'rate_hz': 50})
+    trials = load_trials([write_case(case, str(tmp_path), 5)['bag']])
+    one = fit_layered(trials, threads=1, max_nfev=8)
+    two = fit_layered(trials, threads=2, max_nfev=8)
+    assert one.params.to_dict() == two.params.to_dict()
+    assert one.cost == two.cost
+    assert [t.stiffness_scale for t in one.trials] == [t.stiffness_scale for t in two.trials]
+
+
+def test_jacobian_by_columns_is_the_coo_matrix():
+    rng = np.random.default_rng(3)
+    n_rows, n_cols, starts = 51, 9, [0, 12, 31, 50]    # row 50: after the data
+    rows, vals, coo = {}, {}, ([], [], [])
+    for j in (0, 1, 2, 4, 5, 8):          # columns 3, 6, 7 stay empty
+        ks = [0, 1, 2] if j < 3 else sorted(rng.choice(3, size=2, replace=False))
+        rows[j] = [np.arange(starts[k], starts[k + 1]) for k in ks]
+        if j == 5:
+            rows[j].append(np.array([n_rows - 1]))   # an anchor row after the data
+        vals[j] = [rng.normal(size=r.size) for r in rows[j]]
+        for r, v in zip(rows[j], vals[j]):
+            coo[0].append(v)
+            coo[1].append(r)
+            coo[2].append(np.full(r.size, j))
+    got = csr_matrix(by_columns(rows, vals, (n_rows, n_cols)))
+    want = csr_matrix((np.concatenate(coo[0]), (np.concatenate(coo[1]), np.concatenate(coo[2]))),
+                      shape=(n_rows, n_cols))
+    want.sort_indices()
+    np.testing.assert_array_equal(got.indptr, want.indptr)
+    np.testing.assert_array_equal(got.indices, want.indices)
+    np.testing.assert_array_equal(got.data, want.data)
+    x, u = rng.normal(size=n_cols), rng.normal(size=n_rows)
+    np.testing.assert_array_equal(got @ x, want @ x)
+    np.testing.assert_array_equal(got.T @ u, want.T @ u)
+    assert by_columns({}, {}, (4, 3)).nnz == 0
 
 
 def test_blas_limit_sets_and_restores_the_pools():

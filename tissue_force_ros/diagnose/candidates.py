@@ -209,32 +209,40 @@ def _held_slope(tr, sim):
     return np.where(moving, g, g[idx])
 
 
-def _periodogram(y, t, g, b, bags, grid, chunk=256):
+def _periodogram(y, t, g, b, bags, grid, chunk=64):
     """
     Return ``(gain, coefs)`` of ``r ~ -g (c1 sin(2 pi f t) + c2 cos(2 pi f t))`` over ``grid``.
 
     One ``(c1, c2)`` per recording (the phase is the recording's), solved by linear least
     squares at each frequency; ``gain`` is the explained sum of squares over all recordings
-    (recordings with fewer than 8 samples are skipped: their coefficients stay 0).
+    (recordings with fewer than 8 samples are skipped: their coefficients stay 0). ``grid``
+    is evenly spaced (Hz). The normal equations need the sums of ``g y e^{iw}`` and
+    ``g^2 e^{2iw}`` (``sin^2 = (1 - cos 2w) / 2``, ``sin cos = sin 2w / 2``); the phasors of a
+    block of frequencies are those of its first one turned by a table computed once.
     """
     gain = np.zeros(grid.size)
     coefs = np.zeros((grid.size, len(bags), 2))
+    df = float(grid[1] - grid[0]) if grid.size > 1 else 0.0
     for j, bag in enumerate(bags):
         idx = np.flatnonzero(b == bag)
         if idx.size < 8:
             continue
         gy, gg, tt = g[idx] * y[idx], g[idx] ** 2, t[idx]
+        g_sum = float(np.sum(gg))
+        turn = np.exp(2j * math.pi * df * np.arange(chunk)[:, None] * tt[None, :])
         for a in range(0, grid.size, chunk):
-            w = 2 * math.pi * grid[a:a + chunk, None] * tt[None, :]
-            sn, cs = np.sin(w), np.cos(w)
-            s11, s22, s12 = (sn * sn) @ gg, (cs * cs) @ gg, (sn * cs) @ gg
-            b1, b2 = -(sn @ gy), -(cs @ gy)
+            m = min(chunk, grid.size - a)
+            e = turn[:m] * np.exp(2j * math.pi * grid[a] * tt)[None, :]
+            z1 = e @ gy               # sum g y (cos w + i sin w)
+            z2 = (e * e) @ gg         # sum g^2 (cos 2w + i sin 2w)
+            s11, s22, s12 = 0.5 * (g_sum - z2.real), 0.5 * (g_sum + z2.real), 0.5 * z2.imag
+            b1, b2 = -z1.imag, -z1.real
             det = s11 * s22 - s12 ** 2
             det = np.where(np.abs(det) > 0, det, np.inf)
             c1 = (s22 * b1 - s12 * b2) / det
             c2 = (s11 * b2 - s12 * b1) / det
-            coefs[a:a + chunk, j] = np.column_stack([c1, c2])
-            gain[a:a + chunk] += c1 * b1 + c2 * b2
+            coefs[a:a + m, j] = np.column_stack([c1, c2])
+            gain[a:a + m] += c1 * b1 + c2 * b2
     return gain, coefs
 
 

@@ -47,8 +47,8 @@ from types import SimpleNamespace
 import numpy as np
 from scipy.optimize import least_squares, lsq_linear, minimize_scalar
 from scipy.signal import find_peaks
-from scipy.sparse import csr_matrix
 
+from .jacobian import by_columns, map_batched
 from .per_recording import (bounds_of, effect_keys, fd_step, PerRecordingEffects,
                             scales_start)
 from .three_phase_fit import noise_level, nrmsd, soft_l1_cost, TrialFit
@@ -800,13 +800,16 @@ def _refine(trials, staged, effects, fit_k, fascia_free, sigma, x_end, max_nfev,
     pool = ThreadPoolExecutor(threads) if threads > 1 and n_tr > 1 else None
     f_meas = [np.asarray(tr.f, dtype=float) for tr in trials]
 
+    def trial_residual(k, theta, p, s, r, eff):
+        return (_simulate(p.scaled(s[k], r[k]), trial_effects(eff, theta, k),
+                          trials[k]).force - f_meas[k]) / sigma
+
     def data_residuals(theta, only=None):
-        p, s, r, eff = unpack(theta)
+        unpacked = unpack(theta)
         ks = range(n_tr) if only is None else only
 
         def one(k):
-            return k, (_simulate(p.scaled(s[k], r[k]), trial_effects(eff, theta, k),
-                                 trials[k]).force - f_meas[k]) / sigma
+            return k, trial_residual(k, theta, *unpacked)
         return dict(pool.map(one, ks) if pool is not None else map(one, ks))
 
     last = {}
@@ -878,32 +881,37 @@ def _refine(trials, staged, effects, fit_k, fascia_free, sigma, x_end, max_nfev,
         for b in range(n_bag):
             local.append((o_b + j * n_bag + b, list(np.flatnonzero(bag_of == b))))
 
+    all_rows = np.arange(n_data)
+    trial_rows = [np.arange(starts[k], starts[k + 1]) for k in range(n_tr)]
+
     def jacobian(theta):
+        """Forward differences; every (column, trial) simulation goes to the pool at once."""
         base_r = residuals(theta)
-        rows, cols, vals = [], [], []
-        for j in glob_idx:
+        columns = [(j, None) for j in glob_idx] + [(j, sorted(set(touched)))
+                                                   for j, touched in local]
+        perturbed = []
+        for j, _ in columns:
             h = steps[j] * max(1.0, abs(theta[j]))
             if theta[j] + h > upper[j]:
                 h = -h
             th = theta.copy()
             th[j] += h
-            rows.append(np.arange(n_data))
-            cols.append(np.full(n_data, j))
-            vals.append((residuals(th) - base_r) / h)
-        for j, touched in local:
-            h = steps[j] * max(1.0, abs(theta[j]))
-            if theta[j] + h > upper[j]:
-                h = -h
-            th = theta.copy()
-            th[j] += h
-            for kk, rk in data_residuals(th, only=touched).items():
-                rows.append(np.arange(starts[kk], starts[kk + 1]))
-                cols.append(np.full(rk.size, j))
-                vals.append((rk - base_r[starts[kk]:starts[kk + 1]]) / h)
-        if not rows:
-            return csr_matrix((n_data, theta.size))
-        return csr_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
-                          shape=(n_data, theta.size))
+            perturbed.append((h, th, unpack(th)))
+        tasks = [(c, k) for c, (_, ks) in enumerate(columns)
+                 for k in (range(n_tr) if ks is None else ks)]
+        results = map_batched(pool, lambda task: trial_residual(
+            task[1], perturbed[task[0]][1], *perturbed[task[0]][2]), tasks)
+        rows, vals = {}, {}   # column -> its row ranges (increasing) and values
+        for (j, ks), (h, _, _) in zip(columns, perturbed):
+            if ks is None:
+                out = np.empty(n_data)
+                for k in range(n_tr):
+                    out[starts[k]:starts[k + 1]] = next(results)
+                rows[j], vals[j] = [all_rows], [(out - base_r) / h]
+                continue
+            rows[j] = [trial_rows[k] for k in ks]
+            vals[j] = [(next(results) - base_r[starts[k]:starts[k + 1]]) / h for k in ks]
+        return by_columns(rows, vals, (n_data, theta.size))
 
     xs = np.ones(theta0.size)
     for j, (name, kind, start_v, unit) in enumerate(spec):

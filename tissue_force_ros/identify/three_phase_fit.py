@@ -37,6 +37,7 @@ from scipy.sparse import csr_matrix, diags
 
 from . import blas
 from .fracture import before_floor, find_fracture
+from .jacobian import by_columns, map_batched
 from .per_recording import (bounds_of, effect_keys, fd_step, PerRecordingEffects,
                             scales_start)
 from ..model import phases as ph
@@ -784,6 +785,9 @@ def _refine(trials, params, held, effects, fit_effects, per_bag, start, fracs, p
         ('ff_coeffs', 'cut_slope_coeffs'))}
     split_at = [None] * n_tr       # fracture sample of each trial at the last Jacobian
 
+    all_rows = np.arange(n_rows)
+    trial_rows = [np.arange(starts[k], starts[k + 1]) for k in range(n_tr)]
+
     def base_one(k, q, s, r, eff, theta):
         model = ThreePhaseModel(q.scaled(s[k], r[k]), trial_effects(eff, theta, k),
                                 check=False)
@@ -837,29 +841,24 @@ def _refine(trials, params, held, effects, fit_effects, per_bag, start, fracs, p
                         / sigma)
             return trial_residual(k, q, s[k], r[k], trial_effects(eff, th, k))
 
-        results = iter(pool.map(one, tasks) if pool is not None else map(one, tasks))
-        rows, cols, vals = [], [], []
+        results = map_batched(pool, one, tasks)
+        rows, vals = {}, {}   # column -> its row ranges (increasing) and values
         for (j, ks, is_glob, arow), (h, th, _) in zip(columns, perturbed):
             if is_glob:
                 out = np.empty(n_rows)
                 for k in ks:
                     out[starts[k]:starts[k + 1]] = next(results)
                 extra_rows(th, out[n_data:])
-                rows.append(np.arange(n_rows))
-                cols.append(np.full(n_rows, j))
-                vals.append((out - base_r) / h)
+                rows[j], vals[j] = [all_rows], [(out - base_r) / h]
                 continue
+            rows[j], vals[j] = [], []
             for k in ks:
-                rk = next(results)
-                rows.append(np.arange(starts[k], starts[k + 1]))
-                cols.append(np.full(rk.size, j))
-                vals.append((rk - base_r[starts[k]:starts[k + 1]]) / h)
+                rows[j].append(trial_rows[k])
+                vals[j].append((next(results) - base_r[starts[k]:starts[k + 1]]) / h)
             if arow >= 0:
-                rows.append(np.array([arow]))
-                cols.append(np.array([j]))
-                vals.append(np.array([anchor / n_tr]))
-        return csr_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
-                          shape=(n_rows, theta.size))
+                rows[j].append(np.array([arow]))
+                vals[j].append(np.array([anchor / n_tr]))
+        return by_columns(rows, vals, (n_rows, theta.size))
 
     evals = [0]
 

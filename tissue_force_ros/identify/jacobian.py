@@ -1,0 +1,59 @@
+# Copyright 2026 tissue_force_ros maintainers
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
+"""
+Parts of the forward-difference Jacobians of the joint fits (three-phase and layered).
+
+A Jacobian column re-simulates only the trials its parameter touches; all (column, trial)
+simulations of one Jacobian run on a thread pool as one batch (the kernels release the GIL),
+and the sparse matrix is assembled column by column.
+"""
+
+import numpy as np
+from scipy.sparse import csc_matrix
+
+
+def map_batched(pool, fn, items, batches=16):
+    """
+    Return ``map(fn, items)`` (an iterator, in order), run on ``pool`` in ~``batches`` runs.
+
+    A Jacobian is thousands of short simulations: one future each costs more in the executor
+    than a loop over a run of them does. Without a pool, a plain ``map``.
+    """
+    if pool is None:
+        return map(fn, items)
+    items = list(items)
+    size = max(1, -(-len(items) // batches))
+    runs = pool.map(lambda run: [fn(item) for item in run],
+                    [items[i:i + size] for i in range(0, len(items), size)])
+    return (out for run in runs for out in run)
+
+
+def by_columns(rows, vals, shape):
+    """
+    Return the sparse matrix of ``shape`` whose column j holds ``vals[j]`` at ``rows[j]``.
+
+    ``rows`` and ``vals`` map a column to lists of arrays, the rows increasing within it;
+    the matrix is built in CSC form as a forward-difference Jacobian is computed, column by
+    column, with nothing to sort or sum (least_squares converts it to CSR).
+    """
+    indptr = np.zeros(shape[1] + 1, dtype=np.int64)
+    order = sorted(rows)
+    for j in order:
+        indptr[j + 1] = sum(r.size for r in rows[j])
+    if not order:
+        return csc_matrix(shape)
+    return csc_matrix((np.concatenate([v for j in order for v in vals[j]]),
+                       np.concatenate([r for j in order for r in rows[j]]),
+                       np.cumsum(indptr)), shape=shape)
