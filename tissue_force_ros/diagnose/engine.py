@@ -40,8 +40,8 @@ import numpy as np
 from . import candidates as cand
 from .regions import label_samples, locate
 from ..identify.per_recording import bounds_of, scales_start
-from ..identify.three_phase_fit import (fit_three_phase, fracture_scale_at, loading_force,
-                                        nrmsd, refine, soft_l1_cost)
+from ..identify.three_phase_fit import (fit_three_phase, nrmsd, polish_fracture_scales,
+                                        refine, soft_l1_cost)
 from ..model import phases as ph
 from ..model.effects import effect_names, SPECS
 from ..model.three_phase import ThreePhaseModel
@@ -202,43 +202,6 @@ def _effects_of(trials, fit, effects, per_bag):
     return effects_of
 
 
-def _robust_cost(params, effects, trial, sigma, f_scale=10.0):
-    """Return the soft-L1 cost of one trial, as the joint fit's least_squares computes it."""
-    z = (ThreePhaseModel(params, effects, check=False).simulate(
-        trial.t, trial.x, trial.v).force - trial.f) / sigma
-    return soft_l1_cost(z, f_scale)
-
-
-def place_fractures(trials, params, s, r, effects_of, sigma, reach=8):
-    """
-    Move each trial's fracture to the nearby sample that minimises the fit's own loss.
-
-    Like :func:`polish_fracture_scales` (the fracture sample is discrete, so a search places
-    it), but scored with the soft-L1 loss that least_squares minimises: an L1 score prefers
-    leaving a two-sample misplaced drop to shifting the small residuals of the whole cut.
-    """
-    r = np.array(r, dtype=float)
-    for k, tr in enumerate(trials):
-        eff = effects_of(k)
-        sim = ThreePhaseModel(params.scaled(s[k], r[k]), eff, check=False).simulate(
-            tr.t, tr.x, tr.v)
-        idx = sim.event_indices(ph.EV_FRACTURE)
-        if idx.size == 0:
-            continue
-        j0 = int(idx[0])
-        best = (_robust_cost(params.scaled(s[k], r[k]), eff, tr, sigma), r[k])
-        f_load = loading_force(params, s[k], r[k], eff, tr)
-        for j in range(max(1, j0 - reach), min(tr.x.size, j0 + reach + 1)):
-            if j == j0 or tr.v[j] <= 0 or tr.x[j] <= 0 or params.x_fracture(tr.v[j]) <= 0:
-                continue
-            rk = fracture_scale_at(params, tr, j, eff, f_load)
-            cost = _robust_cost(params.scaled(s[k], rk), eff, tr, sigma)
-            if cost < best[0]:
-                best = (cost, rk)
-        r[k] = best[1]
-    return r
-
-
 def _drop_lag(effects, trial):
     """Return the samples by which the measured drop trails the tissue fracture (a delay)."""
     if 'sensor_delay' not in effects or trial.t.size < 2:
@@ -357,7 +320,7 @@ def _warm_start(trials, fit, effects, sigma, extra_per_bag=None, params=None):
     effects_of = _effects_of(trials, fit, effects, per_bag)
     params = fit.params if params is None else params
     r = align_fractures(trials, fit, s, r, effects_of, params)
-    r = place_fractures(trials, params, s, r, effects_of, sigma)
+    r = polish_fracture_scales(trials, params, s, r, effects_of, sigma, cost=soft_l1_cost)
     return scales_start(s, r, per_bag)
 
 

@@ -495,15 +495,23 @@ def loading_force(params, s_k, r_k, effects, trial):
     return _simulate(params.scaled(s_k, 2.0 * r_k), effects, trial).tissue_force
 
 
+def l1_cost(z):
+    """Return the sum of absolute residuals ``z`` (the fracture search's default score)."""
+    return float(np.sum(np.abs(z)))
+
+
 def polish_fracture_scales(trials, params, s, r, effects_of, sigma, reach=8, fracs=None,
-                           pool=None, tick=None):
+                           pool=None, tick=None, cost=l1_cost):
     """
     Move each trial's fracture to the neighbouring sample that fits best.
 
     The fracture sample is a step function of the fracture scale, so gradients cannot place
     it; this discrete search over the samples around the model's fracture does, with the
-    model (not a detector) deciding. Returns the new scales. Trials are searched in parallel
-    on ``pool`` when given; ``tick(done, total)`` is told as each finishes.
+    model (not a detector) deciding. Returns the new scales. ``cost`` scores the residuals
+    over ``sigma`` (the diagnosis passes the soft-L1 loss its least_squares minimises: an L1
+    score prefers leaving a two-sample misplaced drop to shifting the small residuals of the
+    whole cut). Trials are searched in parallel on ``pool`` when given; ``tick(done, total)``
+    is told as each finishes.
     """
     r = np.array(r, dtype=float)
 
@@ -515,7 +523,7 @@ def polish_fracture_scales(trials, params, s, r, effects_of, sigma, reach=8, fra
         if idx.size == 0:
             return r[k]
         j0 = int(idx[0])
-        best = (float(np.sum(np.abs((sim.force - tr.f) / sigma))), r[k])
+        best = (cost((sim.force - tr.f) / sigma), r[k])
         f_load = loading_force(params, s[k], r[k], eff, tr)
         centres = {j0}
         if fracs is not None and k < len(fracs) and fracs[k] is not None:
@@ -529,10 +537,9 @@ def polish_fracture_scales(trials, params, s, r, effects_of, sigma, reach=8, fra
             if xf <= 0:
                 continue
             rk = fracture_scale_at(params, tr, j, eff, f_load)
-            cand = _simulate(params.scaled(s[k], rk), eff, tr)
-            cost = float(np.sum(np.abs((cand.force - tr.f) / sigma)))
-            if cost < best[0]:
-                best = (cost, rk)
+            c = cost((_simulate(params.scaled(s[k], rk), eff, tr).force - tr.f) / sigma)
+            if c < best[0]:
+                best = (c, rk)
         return best[1]
 
     return np.array(_pmap(pool, search, range(len(trials)), tick), dtype=float)
