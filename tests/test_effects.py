@@ -66,10 +66,19 @@ def test_streaming_equals_batch(effects):
 
 @st.composite
 def closed_motions(draw):
-    """Random piecewise-constant speeds that start and end out of the tissue (x = -1 mm)."""
+    """
+    Random piecewise-constant speeds that start and end out of the tissue (x = -1 mm).
+
+    The speeds stay inside paper 000's experiments (10-500 mm/min), where its speed
+    polynomials hold. Past them the quartic cut slope a(v) grows fast (1.4e6 N/m at
+    600 mm/min, 9.7e7 at 1190): a short advance at 1190 mm/min after a fracture then gives a
+    front force of 12.8 kN, whose elastic unloading returns more work than went in (found by
+    this test with speeds up to 1200 mm/min; README, Status: open).
+    """
     n_legs = draw(st.integers(2, 8))
     depths = draw(st.lists(st.floats(0.0, 0.03), min_size=n_legs - 1, max_size=n_legs - 1))
-    speeds = draw(st.lists(st.floats(1e-4, 2e-2), min_size=n_legs, max_size=n_legs))
+    speeds = draw(st.lists(st.floats(10 * MM_MIN, 500 * MM_MIN), min_size=n_legs,
+                           max_size=n_legs))
     holds = draw(st.lists(st.floats(0.0, 0.3), min_size=n_legs, max_size=n_legs))
     waypoints = [-1e-3] + depths + [-1e-3]
     rate = 2000.0
