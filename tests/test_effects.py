@@ -101,6 +101,36 @@ def test_passivity_over_closed_motions(motion):
     assert work >= -1e-9
 
 
+def _legs(*legs, rate=2000.0):
+    """Positions of straight legs ``(to_depth_m, speed_m_s)`` from x = -1 mm, at ``rate``."""
+    x = [-1e-3]
+    for b, speed in legs:
+        n = max(1, int(abs(b - x[-1]) / speed * rate))
+        x.extend(np.linspace(x[-1], b, n + 1)[1:])
+    return np.arange(len(x)) / rate, np.array(x)
+
+
+def test_passivity_fails_past_the_speed_range_where_check_params_says():
+    from tissue_force_ros.model.consistency import three_phase_facts
+    p = sheep_cof_2019()
+    fact = next(f for f in three_phase_facts(p).facts if 'extrapolated' in f)
+    v_bad = float(fact.split('from ')[1].split(' mm/min')[0]) * MM_MIN
+    assert 500 * MM_MIN < v_bad < 520 * MM_MIN        # where a(v) turns positive (floor 0)
+    assert p.cut_slope(v_bad) > 0 > p.cut_slope(0.99 * v_bad)
+    work = {}
+    for v in (450 * MM_MIN, 700 * MM_MIN):
+        # fracture at 400 mm/min, cut until the front force sits on the floor (22 mm), then
+        # a 0.3 mm advance (shorter than delta_back = 1 mm) at v, and out: the work from 22 mm
+        t, x = _legs((0.022, 400 * MM_MIN), (0.0223, v), (-1e-3, 400 * MM_MIN))
+        sim = ThreePhaseModel(p).simulate(t, x)
+        assert sim.event_indices(ph.EV_FRACTURE).size == 1
+        start = int(np.argmax(x >= 0.022))
+        assert sim.force[start] == p.f_floor
+        work[v] = float(np.sum(sim.force[start + 1:] * np.diff(x[start:])))
+    assert work[450 * MM_MIN] >= 0.0
+    assert work[700 * MM_MIN] < -1e-3, work     # the unloading returns more than went in
+
+
 def _run(effects, motion):
     model = ThreePhaseModel(sheep_cof_2019(), Effects(effects))
     return model.simulate(motion.t, motion.x, motion.v)

@@ -22,6 +22,7 @@ value). A set with violations must not be used by the force node.
 """
 
 from dataclasses import dataclass, field
+import math
 
 import numpy as np
 
@@ -57,6 +58,38 @@ def default_speed_range():
     """Return the speed range of paper 000's experiments (10-500 mm/min) in m/s."""
     lo, hi = TABLE3_SPEED_RANGE_MM_MIN
     return lo * MM_MIN, hi * MM_MIN
+
+
+def passive_slope(p, f_c, advance=0.0):
+    """
+    Return the steepest cutting slope, N/m, at which an advance stays passive.
+
+    Behind the front the tissue unloads over ``delta_back``, so a front force ``F_c`` stores
+    ``F_c delta_back / 2``. An advance ``L`` (m) from ``f_c`` (N) at slope ``a`` puts in
+    ``f_c L + a L^2 / 2`` and stores ``a L delta_back / 2`` more: the cut dissipates (>= 0)
+    only while ``a (delta_back - L) <= 2 f_c``. (inf for advances of ``delta_back`` or more.)
+    """
+    room = p.delta_back - advance
+    return 2.0 * f_c / room if room > 0 else math.inf
+
+
+def _passive_limit(p, hi, factor=4.0, n=3001):
+    """
+    Return a sentence on the speed past the range (up to ``factor`` times ``hi``) from which
+    the extrapolated cutting slope breaks :func:`passive_slope` at the floor force, or None.
+    """
+    grid = np.linspace(hi, factor * hi, n)
+    bad = np.flatnonzero(p.cut_slope(grid) > passive_slope(p, p.f_floor))
+    if bad.size == 0 or bad[0] == 0:
+        return None
+    v = grid[bad[0]]
+    return (f'Past {hi / MM_MIN:.4g} mm/min the speed polynomials are extrapolated: from '
+            f'{v / MM_MIN:.4g} mm/min on the cutting slope a(v) exceeds 2 F_floor / delta_back '
+            f'= {passive_slope(p, p.f_floor) / 1e3:.4g} N/mm (at {factor * hi / MM_MIN:.4g} '
+            f'mm/min it is {p.cut_slope(factor * hi) / 1e3:.4g} N/mm), so a short advance from '
+            'the floor force stores more in the unloading behind the front than it put in (not '
+            'passive; an advance L from F_c stays passive while a (delta_back - L) <= 2 F_c); '
+            'use the set inside its speed range.')
 
 
 def three_phase_facts(p, speed_range=None, compare_table3=True):
@@ -115,6 +148,9 @@ def three_phase_facts(p, speed_range=None, compare_table3=True):
     else:
         rep.facts.append(f'The cutting slope a(v) spans {a.min() / 1e3:.4g} to '
                          f'{a.max() / 1e3:.4g} N/mm over the range.')
+    passive = _passive_limit(p, hi)
+    if passive is not None:
+        rep.facts.append(passive)
     visc = p.K1 * hi * max(p.tau_s, 0.0)
     rep.facts.append(f'The Maxwell branch saturates at K1 v tau_s = {visc:.3g} N at '
                      f'{hi / MM_MIN:.4g} mm/min (relaxation time {p.tau_s * 1e3:.3g} ms).')
