@@ -22,6 +22,7 @@ force_node:
     stale_ramp_time: 0.05           # s, linear ramp of a stale output to zero
     max_force_n: 1000.0             # N, clamp of the published |F|
     max_speed: 1.0                  # m/s, faster pose jumps and twists are rejected
+    model_speed_max_mps: 0.0        # m/s, fastest insertion the set holds for (0: 500 mm/min)
     workspace_radius: 2.0           # m, farther tip positions are rejected
     future_tolerance: 0.02          # s, largest accepted lead of an input stamp (clock skew)
     apply_sensor_effects: false     # include sensor_bias_drift / sensor_delay / tool_inertia

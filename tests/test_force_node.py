@@ -751,6 +751,49 @@ def test_clamp_frame_diagnostics_and_a_late_phase_subscriber():
     assert int(diag_values(diags[-1])['clamped_count']) >= ticks.size
 
 
+@pytest.mark.parametrize('speed_max', [0.0, 0.02], ids=['preset-range', 'from-identify'])
+def test_insertions_faster_than_the_model_holds_for_are_counted_and_warned(speed_max):
+    """
+    250 mm/min, then 700 mm/min (past paper 000's 500 mm/min, where the speed polynomials are
+    extrapolated), with twists. With the default (0: the preset's range) /diagnostics counts
+    the fast ticks in contact and warns; with ``model_speed_max_mps`` = 20 mm/s (as identify
+    writes for a recording that fast) nothing is counted. The force is the model's either way.
+    """
+    from diagnostic_msgs.msg import DiagnosticStatus
+    slow, fast = 250e-3 / 60.0, 700e-3 / 60.0
+    graph = Graph({'diagnostics_period': 0.2, 'model_speed_max_mps': speed_max})
+
+    def x_of_t(t):
+        return 1e-3 + slow * min(t, 0.5) + fast * max(t - 0.5, 0.0)
+
+    try:
+        assert wait_for(lambda: graph.phases, 3.0)
+        _, stamps, _, _ = graph.stream(1.0, x_of_t, lambda t: slow if t < 0.5 else fast)
+        t_end = time.time_ns()
+        assert wait_for(lambda: any(d.header.stamp.sec * NS + d.header.stamp.nanosec > t_end
+                                    for d in graph.diags), 3.0)
+        diags = list(graph.diags)
+    finally:
+        graph.close()
+
+    def at(d):
+        return d.header.stamp.sec * NS + d.header.stamp.nanosec
+    slow_part = [d for d in diags if stamps[0] + 200_000_000 < at(d) <= stamps[0] + 450_000_000]
+    assert slow_part, 'no /diagnostics during the slow part'
+    assert int(diag_values(slow_part[-1])['speed_above_model_count']) == 0
+    last = diag_values(diags[-1])
+    fast_ticks = int(last['speed_above_model_count'])
+    warned = [st for d in diags for st in d.status
+              if 'force_node' in st.name and 'faster than the model' in st.message]
+    if speed_max == 0.0:
+        assert float(last['model_speed_max_mps']) == pytest.approx(500e-3 / 60.0)
+        assert 300 < fast_ticks < 600, fast_ticks     # ~0.5 s at 1 kHz
+        assert warned and all(st.level == DiagnosticStatus.WARN for st in warned)
+    else:
+        assert float(last['model_speed_max_mps']) == 0.02
+        assert fast_ticks == 0 and not warned
+
+
 def test_non_finite_model_force_gives_zero_and_throttled_fault_events():
     """
     A model that overflows (F_S = 1e308 x + 1e308 x^2 at 1.9 m is inf) on every tick.

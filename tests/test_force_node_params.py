@@ -365,7 +365,8 @@ def test_params_file_from_a_real_fit_loads_and_is_used(tmp_path):
     ``tissue-force identify`` on an example bag, then the node on its file, unchanged.
 
     The file carries the fit's extra keys (``fit.*`` with lists of numbers and of strings,
-    ``stderr.*``); the node must load it as it is, run the fitted coefficients (a static depth
+    ``stderr.*``) and the recording's fastest insertion (``model_speed_max_mps``, a node
+    setting); the node must load it as it is, run the fitted coefficients (a static depth
     gives F_S(x) of the file's ``fs_coeffs``) and keep the extras as read-only parameters.
     """
     import yaml
@@ -387,6 +388,9 @@ def test_params_file_from_a_real_fit_loads_and_is_used(tmp_path):
         assert node.get_parameter(
             'stderr.fs_coeffs_0').value == doc['stderr']['fs_coeffs_0']
         assert node.describe_parameter('fit.nrmsd').read_only
+        # the bag's fastest insertion is 500 mm/min: the node checks the speed against it
+        assert doc['model_speed_max_mps'] == pytest.approx(500e-3 / 60.0, rel=0.02)
+        assert node.get_parameter('model_speed_max_mps').value == doc['model_speed_max_mps']
         assert wait_for(lambda: graph.phases, 3.0)
         time.sleep(0.3)
         depth = 0.006

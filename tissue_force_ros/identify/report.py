@@ -151,6 +151,22 @@ def write_index(folder, title, text, images):
     return path
 
 
+def insertion_speed_max(trials):
+    """
+    Return the fastest insertion of ``trials``, m/s: the largest of each trial's median speed
+    while it moves inwards in contact (0 when none does).
+
+    The fitted speed polynomials hold up to about this speed; the force node warns past it.
+    """
+    speeds = []
+    for tr in trials:
+        v = np.asarray(tr.v, dtype=float)
+        inwards = (np.asarray(tr.x) > 0) & (v > 0)
+        if inwards.any():
+            speeds.append(float(np.median(v[inwards])))
+    return max(speeds, default=0.0)
+
+
 def fit_extra(fit, trials=None):
     """
     Return the extra keys of the parameter file: fit statistics and uncertainties.
@@ -162,9 +178,14 @@ def fit_extra(fit, trials=None):
              'ndata': int(fit.ndata), 'bic': float(fit.bic),
              'trial_nrmsd': [float(t.nrmsd['overall']) for t in fit.trials],
              'held': sorted(fit.held) or ['none']}
+    extra = {}
     if trials is not None:
         stats['trial_nrmsd_file'] = [float(v) for v in population_nrmsd(fit, trials)]
+        fastest = insertion_speed_max(trials)
+        if fastest > 0:
+            extra['model_speed_max_mps'] = fastest   # read by the force node (diagnostics)
     return {
+        **extra,
         'fit': stats,
         'stderr': {name.replace('[', '_').replace(']', ''): float(v)
                    for name, v in fit.stderr.items() if np.isfinite(v)},

@@ -62,6 +62,7 @@ from rclpy.utilities import remove_ros_args
 from tissue_force_ros import interfaces
 from tissue_force_ros.model import kernels
 from tissue_force_ros.model import phases as ph
+from tissue_force_ros.model.consistency import default_speed_range
 from tissue_force_ros.model.effects import canonical_param, EFFECT_NAMES, Effects, SPECS
 from tissue_force_ros.model.paramfile import model_class
 from tissue_force_ros.model.presets import load_preset, preset_names
@@ -85,6 +86,7 @@ P_STALE_TIMEOUT = 'stale_timeout'
 P_STALE_RAMP = 'stale_ramp_time'
 P_MAX_FORCE = 'max_force_n'
 P_MAX_SPEED = 'max_speed'
+P_MODEL_SPEED = 'model_speed_max_mps'
 P_WORKSPACE = 'workspace_radius'
 P_FUTURE = 'future_tolerance'
 P_APPLY_SENSOR = 'apply_sensor_effects'
@@ -97,6 +99,13 @@ ENABLED = 'enabled'
 MODEL_NAMES = ('three_phase', 'layered')
 VELOCITY_SOURCES = ('auto', 'twist', 'pose')
 DEFAULT_PRESET = 'sheep_cof_2019'
+#: The fastest insertion of paper 000's experiments, m/s (500 mm/min): the three-phase speed
+#: polynomials are extrapolated past it (``tissue-force check-params`` says from where the
+#: preset stops being passive).
+PAPER_SPEED_MAX = default_speed_range()[1]
+#: A tick counts as faster than the model holds for past this factor of ``model_speed_max_mps``
+#: (room for the noise of a speed differentiated from poses).
+SPEED_MARGIN = 1.25
 
 #: The node's own settings: name -> (default, description with units, (lower, upper) or None,
 #: read_only).
@@ -126,6 +135,11 @@ NODE_PARAMETERS = {
     P_MAX_FORCE: (1000.0, 'Clamp of the published axial force |F|, N', (0.0, 1.0e6), False),
     P_MAX_SPEED: (1.0, 'Fastest plausible tip speed, m/s: faster pose jumps and twists are '
                   'rejected', (1e-6, 1.0e3), False),
+    P_MODEL_SPEED: (0.0, 'Fastest insertion speed the model parameters hold for, m/s: ticks '
+                    'in contact faster than 1.25 times it are counted and warned about on '
+                    '/diagnostics (the three-phase speed polynomials are extrapolated there; '
+                    "identify writes the recording's fastest insertion; 0 = for three_phase "
+                    "paper 000's 500 mm/min, for layered no check)", (0.0, 1.0e3), False),
     P_WORKSPACE: (2.0, 'Farthest plausible tip distance from the entry point, m',
                   (1e-6, 1.0e6), False),
     P_FUTURE: (0.02, 'Largest lead of an input stamp over the node clock (clock skew), s',
@@ -609,6 +623,8 @@ class ForceNode(Node):
         self._stale_ramp = float(g(P_STALE_RAMP).value)
         self._max_force = float(g(P_MAX_FORCE).value)
         self._max_speed = float(g(P_MAX_SPEED).value)
+        self._model_speed = float(g(P_MODEL_SPEED).value) or (
+            PAPER_SPEED_MAX if str(g(P_MODEL).value) == 'three_phase' else math.inf)
         self._workspace = float(g(P_WORKSPACE).value)
         self._future = float(g(P_FUTURE).value)
         self._apply_sensor = bool(g(P_APPLY_SENSOR).value)
@@ -734,6 +750,8 @@ class ForceNode(Node):
         self._last_scale = 0.0
         self._reported_phase = None
         self._clamped = 0
+        self._fast = 0                  # ticks in contact faster than the model's speed range
+        self._fast_window = 0
         self._faults = 0
         self._fault_reported = {}
         self._fault_event_ns = None
@@ -1004,6 +1022,9 @@ class ForceNode(Node):
         elif self._ticks & 63 == 0:
             self._checkpoint = stepper.snapshot()
 
+        if v > SPEED_MARGIN * self._model_speed and x > 0.0:
+            self._fast += 1
+            self._fast_window += 1
         force = f_model * scale
         limit = self._max_force
         if force > limit or force < -limit:
@@ -1181,6 +1202,11 @@ class ForceNode(Node):
             level = DiagnosticStatus.WARN
             message = (f'{self._rejected_window} input samples rejected, '
                        f'{self._clamped_window} outputs clamped in the last {window:.3g} s')
+        if self._fast_window:
+            level = DiagnosticStatus.WARN
+            message = (f'{self._fast_window} ticks in contact faster than the model holds for '
+                       f'(> {SPEED_MARGIN * self._model_speed * 6e4:.4g} mm/min) in the last '
+                       f'{window:.3g} s: its speed polynomials are extrapolated')
         if state != safety.FRESH:
             level = DiagnosticStatus.WARN
             message = 'waiting for input' if state == safety.WAITING else \
@@ -1193,7 +1219,7 @@ class ForceNode(Node):
             level = DiagnosticStatus.ERROR
             message = f'{self._faults_window} faults in the last {window:.3g} s'
         self._rejected_window = self._clamped_window = self._faults_window = 0
-        self._time_jumps_window = 0
+        self._time_jumps_window = self._fast_window = 0
         phase = self._reported_phase
         excluded = [n for n in self._effects if n not in self._model.effects]
         values = [
@@ -1219,6 +1245,8 @@ class ForceNode(Node):
             ('force_n', f'{self._last_force:.6g}'),
             ('output_scale', f'{self._last_scale:.6g}'),
             ('clamped_count', str(self._clamped)),
+            ('model_speed_max_mps', f'{self._model_speed:.6g}'),
+            ('speed_above_model_count', str(self._fast)),
             ('stale_episodes_count', str(self._stale.episodes)),
             ('time_jump_resets_count', str(self._time_jumps)),
             ('fault_count', str(self._faults)),
