@@ -106,7 +106,7 @@ class Graph:
 
         def on_wrench(m):
             f = m.wrench.force
-            self.wrenches.append((m.header.stamp.sec * NS + m.header.stamp.nanosec,
+            self.wrenches.append((stamp_of(m),
                                   f.x, f.y, f.z, time.time_ns(), m.header.frame_id))
 
         for key, store in (('phase', self.phases), ('events', self.events),
@@ -130,6 +130,10 @@ class Graph:
     def _spin(self, executor):
         while not self._stop and self.ctx.ok():
             executor.spin_once(timeout_sec=0.05)
+
+    def wait_diagnostics_after(self, t_ns, timeout=3.0):
+        """Wait for a /diagnostics message stamped after ``t_ns``; return whether it came."""
+        return wait_for(lambda: any(stamp_of(d) > t_ns for d in self.diags), timeout)
 
     def close(self):
         """Stop the threads, destroy the nodes and shut the context down."""
@@ -240,6 +244,11 @@ class Graph:
             return future.result()
         finally:
             self.drv.destroy_client(client)
+
+
+def stamp_of(msg):
+    """Return the header stamp of ``msg`` in ns."""
+    return msg.header.stamp.sec * NS + msg.header.stamp.nanosec
 
 
 def diag_values(msg):
@@ -460,7 +469,7 @@ def test_stale_input_ramps_to_zero_then_recovers():
     assert np.count_nonzero(after) > 50
     np.testing.assert_allclose(force[after], f_static, rtol=1e-6)
     stale_event = graph.events[1]
-    delay = (stale_event.header.stamp.sec * NS + stale_event.header.stamp.nanosec - last) / NS
+    delay = (stamp_of(stale_event) - last) / NS
     assert timeout < delay < timeout + ramp      # at the first tick past the timeout
     names = [m.phase_name for m in graph.phases]
     assert names == ['STALE', 'DEFORMATION', 'STALE', 'DEFORMATION', 'STALE'], names
@@ -559,8 +568,7 @@ def test_fuzzed_input_never_reaches_the_output():
             # 4 messages in flight (the node counts what it received)
             wait_for(lambda: i + 2 - sum(counter.received.values()) <= 4, 1.0, step=2e-4)
         t_end = time.time_ns()
-        assert wait_for(lambda: any(d.header.stamp.sec * NS + d.header.stamp.nanosec > t_end
-                                    + 200_000_000 for d in graph.diags), 3.0)
+        assert graph.wait_diagnostics_after(t_end + 200_000_000)
         diag = diag_values(graph.diags[-1])
         reset = graph.call(Trigger, 'reset', Trigger.Request())
     finally:
@@ -616,7 +624,7 @@ def test_backward_time_jump_resets_the_site_and_accepts_the_new_stamps():
         tail = t0 + 600_000_000    # more sim time, so that /diagnostics reports the second pass
         graph.sim_stream(tail, 0.15, lambda t: x_of_t(0.5))
         wait_for(lambda: any(diag_values(d).get('time_jump_resets_count') == '1'
-                             and d.header.stamp.sec * NS + d.header.stamp.nanosec > tail
+                             and stamp_of(d) > tail
                              for d in graph.diags), 2.0)
         wrenches = list(graph.wrenches)
         events, phases, diags = list(graph.events), list(graph.phases), list(graph.diags)
@@ -628,7 +636,7 @@ def test_backward_time_jump_resets_the_site_and_accepts_the_new_stamps():
     # by 0.5 s less the /clock steps the node did not see (its /clock queue holds one)
     jump = float(re.fullmatch(r'ROS time jumped back by (\S+) s', reset.detail).group(1))
     assert 0.4 < jump <= 0.5, reset.detail
-    stamp = reset.header.stamp.sec * NS + reset.header.stamp.nanosec
+    stamp = stamp_of(reset)
     assert t0 <= stamp < t0 + 50_000_000           # stamped in the new time line
     names = [m.phase_name for m in phases]
     i = names.index('CUTTING')
@@ -726,8 +734,7 @@ def test_clamp_frame_diagnostics_and_a_late_phase_subscriber():
                                       late.append, interfaces.qos_profile(e))
         assert wait_for(lambda: late, 3.0), 'the latched phase did not reach a late subscriber'
         t_end = time.time_ns()
-        assert wait_for(lambda: any(d.header.stamp.sec * NS + d.header.stamp.nanosec > t_end
-                                    for d in graph.diags), 3.0)
+        assert graph.wait_diagnostics_after(t_end)
         diags = list(graph.diags)
     finally:
         graph.close()
@@ -739,8 +746,7 @@ def test_clamp_frame_diagnostics_and_a_late_phase_subscriber():
     assert frames == {'lab_frame'}
     assert late[-1].phase_name == graph.phases[-1].phase_name   # the current one, latched
     during = [diag_values(d) for d in diags
-              if stamps[0] + 300_000_000 < d.header.stamp.sec * NS + d.header.stamp.nanosec
-              <= stamps[-1]]
+              if stamps[0] + 300_000_000 < stamp_of(d) <= stamps[-1]]
     assert during, 'no /diagnostics while the input flowed'
     d = during[-1]
     assert 500.0 < float(d['rate_achieved_hz']) < 1100.0, d['rate_achieved_hz']
@@ -770,15 +776,13 @@ def test_insertions_faster_than_the_model_holds_for_are_counted_and_warned(speed
         assert wait_for(lambda: graph.phases, 3.0)
         _, stamps, _, _ = graph.stream(1.0, x_of_t, lambda t: slow if t < 0.5 else fast)
         t_end = time.time_ns()
-        assert wait_for(lambda: any(d.header.stamp.sec * NS + d.header.stamp.nanosec > t_end
-                                    for d in graph.diags), 3.0)
+        assert graph.wait_diagnostics_after(t_end)
         diags = list(graph.diags)
     finally:
         graph.close()
 
-    def at(d):
-        return d.header.stamp.sec * NS + d.header.stamp.nanosec
-    slow_part = [d for d in diags if stamps[0] + 200_000_000 < at(d) <= stamps[0] + 450_000_000]
+    slow_part = [d for d in diags
+                 if stamps[0] + 200_000_000 < stamp_of(d) <= stamps[0] + 450_000_000]
     assert slow_part, 'no /diagnostics during the slow part'
     assert int(diag_values(slow_part[-1])['speed_above_model_count']) == 0
     last = diag_values(diags[-1])
@@ -809,8 +813,7 @@ def test_non_finite_model_force_gives_zero_and_throttled_fault_events():
         time.sleep(0.3)
         _, stamps, _, _ = graph.stream(0.5, lambda t: 1.9)
         t_end = time.time_ns()
-        assert wait_for(lambda: any(d.header.stamp.sec * NS + d.header.stamp.nanosec > t_end
-                                    for d in graph.diags), 3.0)
+        assert graph.wait_diagnostics_after(t_end)
         diag = diag_values(graph.diags[-1])
         level = graph.diags[-1].status[0].level
         reset = graph.call(Trigger, 'reset', Trigger.Request())
