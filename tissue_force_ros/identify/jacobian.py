@@ -24,6 +24,20 @@ import numpy as np
 from scipy.sparse import csc_matrix
 
 
+def forward_step(theta, j, step, upper):
+    """
+    Return ``(h, theta + h e_j)``: the forward-difference step of column ``j``.
+
+    ``h = step * max(1, |theta_j|)``, taken backwards when forwards would pass ``upper``.
+    """
+    h = step * max(1.0, abs(theta[j]))
+    if theta[j] + h > upper:
+        h = -h
+    th = theta.copy()
+    th[j] += h
+    return h, th
+
+
 def map_batched(pool, fn, items, batches=16):
     """
     Return ``map(fn, items)`` (an iterator, in order), run on ``pool`` in ~``batches`` runs.

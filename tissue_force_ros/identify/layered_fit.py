@@ -48,7 +48,7 @@ import numpy as np
 from scipy.optimize import least_squares, lsq_linear, minimize_scalar
 from scipy.signal import find_peaks
 
-from .jacobian import by_columns, map_batched
+from .jacobian import by_columns, forward_step, map_batched
 from .per_recording import (bounds_of, effect_keys, fd_step, PerRecordingEffects,
                             scales_start)
 from .three_phase_fit import noise_level, nrmsd, soft_l1_cost, TrialFit
@@ -891,11 +891,7 @@ def _refine(trials, staged, effects, fit_k, fascia_free, sigma, x_end, max_nfev,
                                                    for j, touched in local]
         perturbed = []
         for j, _ in columns:
-            h = steps[j] * max(1.0, abs(theta[j]))
-            if theta[j] + h > upper[j]:
-                h = -h
-            th = theta.copy()
-            th[j] += h
+            h, th = forward_step(theta, j, steps[j], upper[j])
             perturbed.append((h, th, unpack(th)))
         tasks = [(c, k) for c, (_, ks) in enumerate(columns)
                  for k in (range(n_tr) if ks is None else ks)]

@@ -37,7 +37,7 @@ from scipy.sparse import csr_matrix, diags
 
 from . import blas
 from .fracture import before_floor, find_fracture
-from .jacobian import by_columns, map_batched
+from .jacobian import by_columns, forward_step, map_batched
 from .per_recording import (bounds_of, effect_keys, fd_step, PerRecordingEffects,
                             scales_start)
 from ..model import phases as ph
@@ -830,11 +830,7 @@ def _refine(trials, params, held, effects, fit_effects, per_bag, start, fracs, p
             columns.append((j, ks, False, arow))
         perturbed = []
         for j, ks, is_glob, arow in columns:
-            h = steps[j] * max(1.0, abs(theta[j]))
-            if theta[j] + h > upper[j]:
-                h = -h
-            th = theta.copy()
-            th[j] += h
+            h, th = forward_step(theta, j, steps[j], upper[j])
             perturbed.append((h, th, unpack(th)))
         tasks = [(c, k) for c, col in enumerate(columns) for k in col[1]]
 
