@@ -625,6 +625,7 @@ class ForceNode(Node):
         self._max_speed = float(g(P_MAX_SPEED).value)
         self._model_speed = float(g(P_MODEL_SPEED).value) or (
             PAPER_SPEED_MAX if str(g(P_MODEL).value) == 'three_phase' else math.inf)
+        self._fast_speed = SPEED_MARGIN * self._model_speed   # the tick's threshold, m/s
         self._workspace = float(g(P_WORKSPACE).value)
         self._future = float(g(P_FUTURE).value)
         self._apply_sensor = bool(g(P_APPLY_SENSOR).value)
@@ -1022,7 +1023,7 @@ class ForceNode(Node):
         elif self._ticks & 63 == 0:
             self._checkpoint = stepper.snapshot()
 
-        if v > SPEED_MARGIN * self._model_speed and x > 0.0:
+        if v > self._fast_speed and x > 0.0:
             self._fast += 1
             self._fast_window += 1
         force = f_model * scale
@@ -1205,7 +1206,7 @@ class ForceNode(Node):
         if self._fast_window:
             level = DiagnosticStatus.WARN
             message = (f'{self._fast_window} ticks in contact faster than the model holds for '
-                       f'(> {SPEED_MARGIN * self._model_speed * 6e4:.4g} mm/min) in the last '
+                       f'(> {self._fast_speed * 6e4:.4g} mm/min) in the last '
                        f'{window:.3g} s: its speed polynomials are extrapolated')
         if state != safety.FRESH:
             level = DiagnosticStatus.WARN
