@@ -335,14 +335,15 @@ def probes(trials, fits, facts, loo=True, progress=None):
     ``secondary_fracture`` at the second force peak (the artery) and ``contact_offset`` at the
     measured contact depth. Reported: parameters with
     standard errors, NRMSD, residual RMS by region, the change of the engine's criterion
-    and, for slow relaxation, the leave-one-insertion-out NRMSD (the engine's ``heldout``).
+    and, for slow relaxation, the leave-one-insertion-out NRMSD (the diagnosis's ``heldout``).
     """
-    from tissue_force_ros.diagnose import engine
+    from tissue_force_ros.diagnose import scoring
+    from tissue_force_ros.diagnose.three_phase import heldout
     from tissue_force_ros.diagnose.regions import label_samples
     from tissue_force_ros.identify.three_phase_fit import refine
     base = fits['baseline']
     sigma = base.noise_n
-    crit = getattr(engine, 'criterion', lambda f: f.bic)
+    crit = scoring.criterion
     med = lambda key: float(np.median([f[key] for f in facts]))         # noqa: E731
     tau = float(np.median([f['hold']['exp_tau_s'] for f in facts]))
     relaxed = float(np.median([f['hold']['f_start_n'] - f['hold']['exp_f_inf_n']
@@ -385,13 +386,13 @@ def probes(trials, fits, facts, loo=True, progress=None):
             if loo:
                 if progress:
                     progress('probe slow_relaxation: held-out predictions')
-                preds = engine.heldout(trials, fit, [name], sigma)
-                base_preds = engine.heldout(trials, base, [], sigma)
+                preds = heldout(trials, fit, [name], sigma)
+                base_preds = heldout(trials, base, [], sigma)
                 masks = {'all': [np.ones(tr.t.size, bool) for tr in trials],
                          'hold': [lab == 'hold' for lab in labels]}
                 row['heldout_nrmsd'] = {
-                    k: {'before': float(engine._nrmsd_masked(trials, base_preds, m)),
-                        'after': float(engine._nrmsd_masked(trials, preds, m))}
+                    k: {'before': float(scoring.nrmsd_masked(trials, base_preds, m)),
+                        'after': float(scoring.nrmsd_masked(trials, preds, m))}
                     for k, m in masks.items()}
         out[name] = row
     return out

@@ -31,6 +31,10 @@ from ..model import phases as ph
 from ..model.effects import EFFECT_NAMES, effect_names, SPECS, user_effect
 
 
+# effects that change the depth the tissue sees, which the baseline cubic F_S has absorbed
+REMAPS = ('contact_offset', 'tool_compliance')
+
+
 def per_recording():
     """Return the (effect, parameter) pairs with one value per recording (user effects too)."""
     return tuple((n, q.name) for n in effect_names() for q in SPECS[n].params

@@ -13,7 +13,7 @@
 # limitations under the License.
 
 """
-The layered model's side of the diagnosis (paper 001; :class:`.engine.Backend`).
+The layered model's side of the diagnosis (paper 001; :class:`.backend.Backend`).
 
 The engine's steps are the same for both models; what differs is how the model is fitted
 (``docs/diagnose.md``, "The layered model"):
@@ -41,7 +41,8 @@ from types import SimpleNamespace
 import numpy as np
 
 from . import candidates as cand
-from .engine import alternate, Backend, own_effects
+from .backend import alternate, Backend, own_effects
+from .scoring import criterion
 from ..identify.layered_fit import fit_layered, inserting_stroke, refine_layered
 from ..identify.per_recording import bounds_of
 from ..identify.three_phase_fit import soft_l1_cost
@@ -328,7 +329,6 @@ def converge(trials, fit, chosen, per_bag, sigma, max_nfev):
     the joint fit with the effects is run from there; the better of the two (by the
     criterion) is kept.
     """
-    from .engine import criterion
     fit = settle(trials, fit, chosen, per_bag, sigma, max_nfev)
     try:
         staged = fit_layered(without_effects(trials, fit))

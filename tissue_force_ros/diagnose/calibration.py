@@ -1,0 +1,94 @@
+# Copyright 2026 tissue_force_ros maintainers
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
+"""
+Calibrated confidence: a finding's region gain against the same fit on resampled clean sets.
+
+Recordings simulated from the selected model without the effect (same motions, the estimated
+noise and specimen spread) give the null distribution of the region gain a candidate reaches
+where there is nothing to find; the confidence is the normal probability of the observed gain
+against that null (docs/diagnose.md, "Confidence").
+"""
+
+import math
+from types import SimpleNamespace
+
+import numpy as np
+
+from . import candidates as cand
+from .scoring import criterion, effect_mask, sse
+from .selection import fit_candidate
+
+
+def _say(progress, msg):
+    if progress:
+        progress(msg)
+
+
+def resample_clean(be, trials, fit, sigma, rng):
+    """
+    Return recordings simulated from ``fit`` and the specimen scales they were drawn with.
+
+    Same motions, white noise of ``sigma``, specimen scales redrawn with the spread of the
+    fitted ones. The scales drawn are the start of the clean set's base fit: its fracture
+    samples are where the simulated drops are, as on the recording, where the baseline placed
+    them (a start from the recording's scales would leave drops tens of samples off in slow
+    insertions, a misfit any candidate touching the fracture could claim).
+    """
+    s = np.array([tf.stiffness_scale for tf in fit.trials])
+    r = np.array([tf.fracture_scale for tf in fit.trials])
+    sd_s = float(np.std(np.log(s))) if s.size > 1 else 0.0
+    sd_r = float(np.std(np.log(r))) if r.size > 1 else 0.0
+    out, drawn = [], []
+    for tr in trials:
+        s_k, r_k = math.exp(rng.normal(0, sd_s)), math.exp(rng.normal(0, sd_r))
+        sim = be.model(fit.params.scaled(s_k, r_k), fit.trial_effects(tr.bag),
+                       check=False).simulate(tr.t, tr.x, tr.v)
+        out.append(SimpleNamespace(bag=tr.bag, index=tr.index, t=tr.t, x=tr.x, v=tr.v,
+                                   f=sim.force + rng.normal(0, sigma, tr.t.size),
+                                   segments=getattr(tr, 'segments', [])))
+        drawn.append(SimpleNamespace(stiffness_scale=s_k, fracture_scale=r_k))
+    return out, SimpleNamespace(trials=drawn, per_bag=fit.per_bag)
+
+
+def null_gains(be, trials, fit_without, chosen, name, sigma, n_sets, seed, max_nfev,
+               progress=None):
+    """Return the region gains of candidate ``name`` on clean sets simulated without it."""
+    rng = np.random.default_rng(seed)
+    gains = []
+    rest = [k for k in cand.per_recording() if k[0] in chosen]
+    for _ in range(n_sets):
+        clean, drawn = resample_clean(be, trials, fit_without, sigma, rng)
+        base = be.refine(clean, fit_without.params, fit_without.held, fit_without.effects,
+                         fit_effects=chosen, per_bag=rest, start=drawn, max_nfev=max_nfev,
+                         sigma=sigma)
+        c = fit_candidate(be, clean, base, chosen, name, sigma, max_nfev)
+        if c is None:
+            continue
+        masks = effect_mask(c, name, clean, sigma)
+        before = sse(clean, base.predict(clean), masks)
+        after = sse(clean, c.predict(clean), masks)
+        # a fit that makes its region worse fakes nothing: its gain counts as none
+        gains.append(max(1.0 - after / before, 0.0) if before > 0 else 0.0)
+        _say(progress, f'  clean set: region gain {gains[-1]:.3f}, '
+                       f'dBIC {criterion(c) - criterion(base):.1f}, {dict(c.effects[name])}')
+    return gains
+
+
+def confidence_of(gain, null):
+    if not null:
+        return 0.5
+    mu = float(np.mean(null))
+    sd = max(float(np.std(null)), 0.02, 0.25 * abs(mu))
+    return float(0.5 * (1.0 + math.erf((gain - mu) / (sd * math.sqrt(2.0)))))

@@ -1,0 +1,256 @@
+# Copyright 2026 tissue_force_ros maintainers
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
+"""
+How a candidate effect is scored against the fit without it: the gates of a finding.
+
+A candidate is a finding only when the BIC (:func:`criterion`) drops by more than 10, its size
+excludes "no effect" (a size parameter's interval, :func:`_strength`, or the force it makes,
+:func:`_size_z`), the residual where it acts falls by a quarter and it explains a located
+region (:func:`explained_regions`); :func:`passes_gates` says all of it at once.
+"""
+
+from dataclasses import dataclass, field, replace
+import math
+
+import numpy as np
+
+from . import candidates as cand
+from .regions import label_samples
+from ..identify.per_recording import bounds_of
+from ..identify.three_phase_fit import nrmsd
+from ..model.effects import SPECS
+
+
+@dataclass
+class Candidate:
+    """One candidate effect fitted jointly with the base model."""
+
+    name: str
+    fit: object
+    delta_bic: float
+    where: list          # boolean mask per trial
+    region_gain: float   # 1 - SSE_after / SSE_before over its region (full data)
+    interval_ok: bool
+    z_strength: float
+    params: dict = field(default_factory=dict)
+    explained: dict = field(default_factory=dict)   # located region -> fraction of excess removed
+    collinear: tuple = ()                            # (effect param, model param, correlation)
+    heldout_before: float = float('nan')
+    heldout_after: float = float('nan')
+    confidence: float = 0.0
+
+
+def effect_mask(fit, name, trials, sigma):
+    """Samples where the fitted effect changes the predicted force by more than the noise."""
+    with_e = fit.predict(trials)
+    without_sims = fit.without(name).predict(trials)
+    masks = []
+    for a, b in zip(with_e, without_sims):
+        d = np.abs(a.force - b.force)
+        masks.append(d > max(0.5 * sigma, 0.05 * float(d.max()) if d.size else 0.0))
+    return masks
+
+
+def _strength(fit, name):
+    """Return the z-score of the effect size against "no effect" (largest over its params)."""
+    spec = SPECS[name]
+    best = 0.0
+    for key in cand.strength_params(name):
+        val = fit.effects[name][key]
+        se = fit.stderr.get(f'{name}.{key}', float('nan'))
+        if not math.isfinite(se) or se <= 0:
+            continue
+        neutral = spec.neutral.get(key)
+        if neutral is None:        # tool compliance: no effect is k_t -> infinity
+            z = abs(val) / se
+        else:
+            z = abs(val - neutral) / se
+        best = max(best, z)
+    return best
+
+
+def _size_z(trials, fit, name):
+    """
+    Return the z-score of the size of effect ``name``'s force against "no effect".
+
+    The size is the RMS over all samples of what the effect adds to the prediction; its
+    standard error comes by the delta method from the joint covariance of the effect's global
+    parameters (standard errors and correlations of the fit). When two parameters trade off,
+    each alone can be loose while the force they make together is not: shaft friction fitted
+    with ``v_s`` above every speed leaves only ``c_f / v_s`` identified.
+    """
+    keys = [q.name for q in SPECS[name].params
+            if math.isfinite(fit.stderr.get(f'{name}.{q.name}', float('nan')))
+            and fit.stderr[f'{name}.{q.name}'] > 0]
+    if not keys:
+        return 0.0
+    off = [sim.force for sim in fit.without(name).predict(trials)]
+
+    def size(f):
+        d = np.concatenate([sim.force - o for sim, o in zip(f.predict(trials), off)])
+        return float(np.sqrt(np.mean(d * d))) if d.size else 0.0
+
+    g0 = size(fit)
+    if not g0 > 0:
+        return 0.0
+    grad, se = [], []
+    for key in keys:
+        lo, hi = bounds_of((name, key))
+        val = fit.effects[name][key]
+        h = 1e-2 * max(abs(val), 1e-3 * (hi - lo))
+        if val + h > hi:
+            h = -h
+        moved = replace(fit, effects=fit.effects.copy().add(name, **{key: val + h}))
+        grad.append((size(moved) - g0) / h)
+        se.append(fit.stderr[f'{name}.{key}'])
+    grad, se = np.array(grad), np.array(se)
+    corr = np.eye(len(keys))
+    for a in range(len(keys)):
+        for b in range(a + 1, len(keys)):
+            ka, kb = f'{name}.{keys[a]}', f'{name}.{keys[b]}'
+            c = fit.correl.get((ka, kb), fit.correl.get((kb, ka), 0.0))
+            corr[a, b] = corr[b, a] = c
+    var = float((grad * se) @ corr @ (grad * se))
+    return g0 / math.sqrt(var) if var > 0 else 0.0
+
+
+def _n_free(fit):
+    """Return the number of estimated coefficients of ``fit`` (model and effect ones)."""
+    return len(fit.free) + sum(1 for k in fit.stderr if k.split('.')[0] in SPECS)
+
+
+def criterion(fit):
+    """
+    Return the BIC of ``fit`` under the likelihood the fit maximises.
+
+    The joint fit minimises a soft-L1 loss of the residuals in units of the estimated noise
+    (robust to a fracture sample placed one sample off); with the noise fixed, twice that
+    cost is the -2 log-likelihood, so ``2 cost + k ln n`` is the matching BIC. Comparing a
+    robust fit by the Gaussian SSE instead ranks fits by a criterion they did not minimise.
+    """
+    return 2.0 * float(fit.cost) + _n_free(fit) * math.log(max(int(fit.ndata), 2))
+
+
+def _collinear(fit, name):
+    """Return (effect parameter, model parameter, correlation) of the strongest such pair."""
+    best = ()
+    for (a, b), c in fit.correl.items():
+        for mine, other in ((a, b), (b, a)):
+            if mine.startswith(name + '.') and other.split('.')[0] not in SPECS \
+                    and not other.startswith(('stiffness_scale', 'fracture_scale')):
+                if not best or abs(c) > abs(best[2]):
+                    best = (mine, other, float(c))
+    return best
+
+
+def sse(trials, sims, masks):
+    return sum(float(np.sum((tr.f[m] - s.force[m]) ** 2)) for tr, s, m in
+               zip(trials, sims, masks))
+
+
+def nrmsd_masked(trials, preds, masks):
+    use = [k for k, pr in enumerate(preds) if pr is not None]
+    if not use:
+        return float('nan')
+    f = np.concatenate([trials[k].f[masks[k]] for k in use])
+    p = np.concatenate([preds[k][masks[k]] for k in use])
+    return nrmsd(f, p)
+
+
+def explained_regions(trials, before, after, masks, labels, located, sigma, touch=3):
+    """
+    Return {region: fraction of its excess residual removed} for each significant region.
+
+    Only the located significant regions that the effect touches (on ``touch`` samples or
+    more) are scored; a sparse effect (a tool mass at each start and stop) acts on a few per
+    cent of a region and can still be all of its structure. The excess is the residual sum of
+    squares above the noise floor ``n sigma^2``, or what the region's strongest one-signal
+    regression explains when that is more; an effect that explains a region removes most of
+    it, a term that only fits one wiggle of a larger pattern removes little.
+    """
+    out = {}
+    for reg in located:
+        if not reg.significant:
+            continue
+        n = hit = 0
+        sse_b = sse_a = 0.0
+        for tr, sb, sa, lab, m in zip(trials, before, after, labels, masks):
+            inside = lab == reg.region
+            n += int(inside.sum())
+            hit += int((inside & m).sum())
+            sse_b += float(np.sum((tr.f[inside] - sb.force[inside]) ** 2))
+            sse_a += float(np.sum((tr.f[inside] - sa.force[inside]) ** 2))
+        # a structured region's excess is at least what its best one-signal regression
+        # explains (sparse pulses, a tool mass at every start and stop, leave the RMS near
+        # the noise): z^2 sigma^2
+        z = max((abs(v) for v in reg.descriptors.get('structure_z', {}).values()), default=0.0)
+        excess = max(sse_b - n * sigma ** 2, z * z * sigma ** 2 if z > 8.0 else 0.0)
+        if n == 0 or hit < touch or excess <= 0:
+            continue
+        out[reg.region] = (sse_b - sse_a) / excess
+    return out
+
+
+def score_candidate(trials, fit, ref, name, sigma, labels, located):
+    """Return the :class:`Candidate` of effect ``name`` (fit) against the fit without it."""
+    ref_sims, fit_sims = ref.predict(trials), fit.predict(trials)
+    # where it shows: where the effect itself changes the prediction, and where the fit
+    # with it differs from the fit without it (an offset or a compliance re-expands F_S, so
+    # switching the effect off alone is no measure of where it acts)
+    masks = []
+    for m, a, b in zip(effect_mask(fit, name, trials, sigma), fit_sims, ref_sims):
+        d = np.abs(a.force - b.force)
+        masks.append(m | (d > max(0.5 * sigma, 0.05 * float(d.max()) if d.size else 0.0)))
+    before = sse(trials, ref_sims, masks)
+    after = sse(trials, fit_sims, masks)
+    z = _strength(fit, name)
+    if z <= 2.0 and len(SPECS[name].params) > 1:
+        z = max(z, _size_z(trials, fit, name))
+    c = Candidate(name, fit, criterion(fit) - criterion(ref), masks,
+                  1.0 - after / before if before > 0 else 0.0, z > 2.0, z,
+                  dict(fit.effects[name]),
+                  explained_regions(trials, ref_sims, fit_sims, masks, labels, located, sigma))
+    c.collinear = _collinear(fit, name)
+    return c
+
+
+def passes_gates(c):
+    """
+    Return True when candidate ``c`` passes the in-sample gates of a finding.
+
+    BIC lower by more than 10, the size parameter's interval excludes "no effect", the SSE
+    where the effect acts falls by a quarter, and it explains a located region (half of that
+    region's excess residual or more): a bump fitted to one wiggle of a ripple does not.
+    """
+    return (c.delta_bic < -10 and c.interval_ok and c.region_gain > 0.25
+            and any(m.any() for m in c.where)
+            and max(c.explained.values(), default=0.0) >= 0.5)
+
+
+def where_of(trials, sims, masks):
+    phases = set()
+    xs = []
+    for tr, sim, m in zip(trials, sims, masks):
+        if not m.any():
+            continue
+        lab = label_samples(tr, sim)
+        phases.update(str(v) for v in np.unique(lab[m]))
+        xs.append(tr.x[m])
+    order = ['free', 'contact', 'deformation', 'fracture', 'cutting', 'hold', 'retract']
+    where = {'phases': [p for p in order if p in phases]}
+    if xs:
+        x = np.concatenate(xs)
+        where['depth_m'] = [float(x.min()), float(x.max())]
+    return where

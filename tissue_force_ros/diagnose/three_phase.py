@@ -1,0 +1,248 @@
+# Copyright 2026 tissue_force_ros maintainers
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
+"""
+The three-phase model's side of the diagnosis (paper 000; :class:`.backend.Backend`).
+
+- baseline: :func:`..identify.three_phase_fit.fit_three_phase`; candidates:
+  :func:`..identify.three_phase_fit.refine`, the joint refinement with the effect's
+  parameters next to the model's;
+- the fracture sample is discrete: it is placed by a search between gradient runs
+  (:func:`warm_start`, :func:`settle`), and an effect that moves the depth the tissue sees
+  keeps each drop on the data's sample (:func:`align_fractures`);
+- a depth remap (contact offset, tool compliance) re-expands the stiffness cubic
+  (:func:`remapped_stiffness`);
+- held-out: fit on the other insertions, then the left-out insertion's own specimen scales
+  with every model and effect coefficient fixed (:func:`heldout`).
+"""
+
+from dataclasses import replace
+import math
+from types import SimpleNamespace
+
+import numpy as np
+
+from . import candidates as cand
+from .backend import alternate, Backend, own_effects
+from .candidates import REMAPS
+from ..identify.per_recording import scales_start
+from ..identify.three_phase_fit import (fit_three_phase, polish_fracture_scales, refine,
+                                        soft_l1_cost)
+from ..model import phases as ph
+from ..model.three_phase import ThreePhaseModel
+
+
+def _effects_of(trials, fit, effects, per_bag):
+    """Return k -> the effects of trial k, with the per-recording values of ``per_bag``."""
+    bags = list(getattr(fit, 'bags', []) or []) or sorted({str(tr.bag) for tr in trials})
+
+    def effects_of(k):
+        eff = effects.copy()
+        if per_bag and str(trials[k].bag) in bags:
+            b = bags.index(str(trials[k].bag))
+            for key, vals in per_bag.items():
+                n, q = key.split('.')
+                if n in eff:
+                    eff.add(n, **{q: vals[b]})
+        return eff
+    return effects_of
+
+
+def _subset_fit(fit, keep):
+    """Return a shallow view of ``fit`` with only the trials in ``keep`` (for warm starts)."""
+    return SimpleNamespace(trials=[fit.trials[k] for k in keep], per_bag=fit.per_bag)
+
+
+def _drop_lag(effects, trial):
+    """Return the samples by which the measured drop trails the tissue fracture (a delay)."""
+    if 'sensor_delay' not in effects or trial.t.size < 2:
+        return 0
+    dt = float(np.median(np.diff(trial.t)))
+    return int(round(effects['sensor_delay']['delay'] / dt)) if dt > 0 else 0
+
+
+def _fracture_index(params, effects, trial):
+    sim = ThreePhaseModel(params, effects, check=False).simulate(trial.t, trial.x, trial.v)
+    idx = sim.event_indices(ph.EV_FRACTURE)
+    return int(idx[0]) if idx.size else trial.t.size
+
+
+def align_fractures(trials, fit, s, r, effects_of, params=None, iterations=40):
+    """
+    Return fracture scales that keep each measured drop where ``fit`` has it, for new effects.
+
+    An effect that changes the depth the tissue sees (contact offset, tissue motion, tool
+    compliance: ``x - x0``, ``x - A sin``, ``x - F/k_t``) moves the model's fracture by many
+    samples at a fixed fracture scale; the data's drop has not moved. The scale that puts the
+    fracture back on the same sample is found by bisection (the fracture sample grows with
+    the scale), once for the first sample at or past the target and once for the next, and
+    the middle of that interval is taken.
+    """
+    r = np.array(r, dtype=float)
+    params = fit.params if params is None else params
+    for k, tr in enumerate(trials):
+        eff_old = fit.trial_effects(tr.bag) if hasattr(fit, 'trial_effects') else effects_of(k)
+        eff_new = effects_of(k)
+        j_old = _fracture_index(fit.params.scaled(s[k], r[k]), eff_old, tr)
+        if j_old >= tr.t.size:
+            continue
+        target = j_old + _drop_lag(eff_old, tr) - _drop_lag(eff_new, tr)
+        r[k] = scale_hitting(params, s[k], r[k], eff_new, tr, target, iterations)
+    return r
+
+
+def scale_hitting(params, s_k, r_k, effects, trial, target, iterations=40):
+    """
+    Return the fracture scale (near ``r_k``) at which the model fractures on sample ``target``.
+
+    Bisection over the log scale (the fracture sample grows with the scale) for the first
+    scale reaching ``target`` and the first reaching ``target + 1``; the middle of that
+    interval is returned, or ``r_k`` when no scale within a factor 4 hits the sample.
+    """
+    if _fracture_index(params.scaled(s_k, r_k), effects, trial) == target:
+        return r_k
+
+    def first_scale(j):
+        lo, hi = math.log(r_k) - math.log(4.0), math.log(r_k) + math.log(4.0)
+        if _fracture_index(params.scaled(s_k, math.exp(lo)), effects, trial) >= j:
+            return None
+        for _ in range(iterations):
+            mid = 0.5 * (lo + hi)
+            if _fracture_index(params.scaled(s_k, math.exp(mid)), effects, trial) >= j:
+                hi = mid
+            else:
+                lo = mid
+        return hi
+    a, b = first_scale(target), first_scale(target + 1)
+    return math.exp(0.5 * (a + b)) if a is not None and b is not None and b > a else r_k
+
+
+def remapped_stiffness(trials, fit, name, start):
+    """
+    Return ``fit.params`` with ``F_S`` re-expanded for an effect that remaps the depth.
+
+    A contact offset or a tool compliance changes the depth the tissue sees (``x - x0``,
+    ``x - F/k_t``); the baseline's cubic ``F_S(x)`` has absorbed most of it, so adding the
+    effect alone makes the fit far worse and the joint fit starts in a narrow valley. The
+    cubic is re-fitted (linear least squares over the deformation samples) so that
+    ``F_S'(x_seen) = F_S(x)``: the start then differs from the baseline only where the two
+    are truly different (the contact onset, the high forces).
+    """
+    if name not in REMAPS:
+        return fit.params
+    xs, xsn = [], []
+    for tr, sim in zip(trials, fit.predict(trials)):
+        m = (sim.phase == ph.DEFORMATION) & (tr.v > 0)
+        if name == 'contact_offset':
+            seen = tr.x - start['x0']
+        else:
+            seen = tr.x - sim.tissue_force / max(start['k_t'], 1e-9)
+        m &= seen > 0
+        xs.append(tr.x[m])
+        xsn.append(seen[m])
+    x, xn = np.concatenate(xs), np.concatenate(xsn)
+    if x.size < 10:
+        return fit.params
+    a = fit.params.fs_coeffs
+    target = x * (a[0] + x * (a[1] + x * a[2]))
+    design = np.column_stack([xn, xn ** 2, xn ** 3])
+    coef, *_ = np.linalg.lstsq(design, target, rcond=None)
+    if not np.all(np.isfinite(coef)) or coef[0] <= 0:
+        return fit.params
+    return replace(fit.params, fs_coeffs=[float(c) for c in coef])
+
+
+def warm_start(trials, fit, effects, sigma, extra_per_bag=None, params=None):
+    """
+    Return a warm start from ``fit`` with each fracture re-placed for ``effects``.
+
+    An effect that shifts the measured force in time or depth (delay, offset, compliance)
+    moves where the model's fracture drop lands; the fracture samples are discrete, so they
+    are placed again by the discrete search before the gradient steps start.
+    """
+    s = [tf.stiffness_scale for tf in fit.trials]
+    r = [tf.fracture_scale for tf in fit.trials]
+    per_bag = dict(fit.per_bag or {})
+    per_bag.update(extra_per_bag or {})
+    effects_of = _effects_of(trials, fit, effects, per_bag)
+    params = fit.params if params is None else params
+    r = align_fractures(trials, fit, s, r, effects_of, params)
+    r = polish_fracture_scales(trials, params, s, r, effects_of, sigma, cost=soft_l1_cost)
+    return scales_start(s, r, per_bag)
+
+
+def settle(trials, fit, fit_effects, per_bag, sigma, max_nfev, rounds=3):
+    """
+    Alternate the discrete fracture placement and gradient steps until neither gains.
+
+    The fracture samples are fixed inside least_squares and moved between its runs, so a
+    continuous parameter coupled to them (a delay shifting the drop) needs a few rounds.
+    """
+    def step(f):
+        return refine(trials, f.params, f.held, f.effects, fit_effects=fit_effects,
+                      per_bag=per_bag, start=warm_start(trials, f, f.effects, sigma),
+                      max_nfev=max(5, max_nfev // 3), sigma=sigma)
+    return alternate(fit, step, rounds)
+
+
+def heldout(trials, fit, chosen, sigma, max_nfev=5):
+    """Leave-one-insertion-out predictions: fit on the others, predict the one left out."""
+    n = len(trials)
+    if n < 2:   # one insertion: nothing to leave out, the figures are in-sample
+        return [sim.force for sim in fit.predict(trials)]
+    per_bag = [k for k in cand.per_recording() if k[0] in chosen]
+    speeds = np.array([float(np.max(tr.v)) for tr in trials])
+    preds = []
+    for k in range(n):
+        keep = [j for j in range(n) if j != k]
+        lo, hi = speeds[keep].min(), speeds[keep].max()
+        if n > 2 and not (0.98 * lo <= speeds[k] <= 1.02 * hi):
+            # the speed laws X_f(v), G(v), a(v) would be extrapolated: such a fold tests the
+            # polynomial, not the physics, so it is left out of the held-out score
+            preds.append(None)
+            continue
+        others = [trials[j] for j in keep]
+        # tethered to the full-data solution: what the other insertions cannot see (e.g.
+        # a(v) at the left-out speed) keeps its full-data value instead of drifting
+        n_fold = sum(trials[j].t.size for j in keep)
+        fold = refine(others, fit.params, fit.held, fit.effects, fit_effects=chosen,
+                      per_bag=per_bag, start=_subset_fit(fit, keep), max_nfev=max_nfev,
+                      sigma=sigma, tether=0.05 * math.sqrt(n_fold))
+        # the left-out insertion keeps its own specimen scales (and breathing phase),
+        # estimated on it with every model and effect coefficient fixed
+        # (its fracture, a specimen property too, lands on the sample where the full-data
+        # model puts it: the data's drop, as the model with these effects sees it)
+        tk = fit.trials[k]
+        eff_k = fit.trial_effects(trials[k].bag)
+        j_full = _fracture_index(fit.params.scaled(tk.stiffness_scale, tk.fracture_scale),
+                                 eff_k, trials[k])
+        r_k = scale_hitting(fold.params, tk.stiffness_scale, tk.fracture_scale, eff_k,
+                            trials[k], j_full) if j_full < trials[k].t.size else tk.fracture_scale
+        own_start = scales_start([tk.stiffness_scale], [r_k],
+                                 {key: [vals[fit.bags.index(str(trials[k].bag))]]
+                                  for key, vals in (fit.per_bag or {}).items()})
+        own = refine([trials[k]], fold.params, fold.held,
+                     own_effects(fit, fold, trials[k], per_bag), fit_effects=(),
+                     fit_model=False, max_nfev=8, sigma=sigma,
+                     anchor_scales=False, threads=1, start=own_start)
+        preds.append(own.predict([trials[k]])[0].force)
+    return preds
+
+
+def remap(trials, fit, name, start):
+    return remapped_stiffness(trials, fit, name, start), fit.held
+
+
+THREE_PHASE = Backend(ThreePhaseModel, fit_three_phase, refine, warm_start, remap,
+                      settle, heldout, settle, lambda name, trials, fit: [])
