@@ -25,8 +25,8 @@ Clean cases name nothing and say ``no_significant_mismatch``; the outsider (a ri
 in depth, not a library effect) says ``unexplained_mismatch``, names nothing and describes
 the ripple as periodic in depth. The tolerances come from the tuning seed's errors (bench
 table, ``bags/concealed/RESULTS.md``) with room for a different noise draw; the collinear
-ones (contact offset with the stiffness cubic, tissue motion's amplitude with the specimen
-scales) are wider. The whole set at the bench's rate: ``bench/diagnose_concealed.py``.
+ones (contact offset with the stiffness cubic) are wider. The whole set at the bench's rate:
+``bench/diagnose_concealed.py``.
 """
 
 from dataclasses import replace
@@ -52,9 +52,10 @@ EXPECT = {
     'tool_inertia': ({'tool_inertia.m': 0.2}, 1.5),
     'contact_offset': ({'contact_offset.x0': 0.3}, 1.0),
     'tool_compliance': ({'tool_compliance.k_t': 0.1}, 2.0),
-    # the amplitude comes out about half the truth (README, Status); added in session 7 after
-    # this seed's run at this rate was seen: A 59 % low, f 0.001 %, held-out factor 1.79
-    'tissue_motion': ({'tissue_motion.f': 0.01, 'tissue_motion.A': 0.7}, 1.5),
+    # added in session 7 after this seed's run at this rate was seen (A 59 % low, the known
+    # limit then); A tightened in session 8 after the reported fit was restaged
+    # (three_phase.restaged) and this run seen: A 0.6 % low, f 0.05 %, held-out factor 1.79
+    'tissue_motion': ({'tissue_motion.f': 0.01, 'tissue_motion.A': 0.05}, 1.5),
     'friction+bias': ({'shaft_friction.c_f': 0.15, 'sensor_bias_drift.b0': 0.1}, 1.5),
     'delay+relaxation': ({'sensor_delay.delay': 0.3, 'slow_relaxation.K2': 0.2}, 1.5),
     'clean': ({}, None),

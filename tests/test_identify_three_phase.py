@@ -18,7 +18,7 @@
 import numpy as np
 import pytest
 
-from tissue_force_ros.identify.fracture import find_fracture
+from tissue_force_ros.identify.fracture import find_fracture, fracture_at
 from tissue_force_ros.identify.three_phase_fit import fit_three_phase
 from tissue_force_ros.model import ThreePhaseModel
 from tissue_force_ros.model.presets import sheep_cof_2019
@@ -140,3 +140,46 @@ def test_fracture_scale_at_places_the_fracture_in_the_depth_the_tissue_sees(trut
             miss = ThreePhaseModel(truth.scaled(1.0, r0), eff, check=False)
             assert abs(miss.simulate(tr.t, tr.x, tr.v).event_indices(ph.EV_FRACTURE)[0]
                        - j) > 20
+
+
+def test_fracture_at_the_sample_found_is_the_point_found(truth):
+    motion = {'rate_hz': 250, 'insertions': [{'speed': '150 mm/min', 'depth': '20 mm'}]}
+    tr = trials_of(synthesize(ThreePhaseModel(truth), motion, noise_n=0.5, seed=4))[0]
+    found = find_fracture(tr)
+    assert fracture_at(tr, found.index) == found
+    later = fracture_at(tr, found.index + 5)
+    assert later.x > found.x and later.slope == pytest.approx(found.slope, rel=0.05)
+    assert fracture_at(tr, 0) is None          # out of the tissue: no inserting stroke yet
+
+
+def test_known_fracture_samples_keep_the_staged_fit_on_the_drops(truth):
+    """
+    Recordings in the frame the tissue sees (tissue motion undone with its true values) have
+    a speed that swings by up to 30 %; the detector's cutting line then drops samples and
+    places some fractures tens of samples off (session 8). Given the samples of the measured
+    drops, the staged fit fits the recordings to the noise.
+    """
+    from dataclasses import replace
+    from types import SimpleNamespace
+    from tissue_force_ros.diagnose.concealed import CASES, HELD_OUT_SEEDS
+    from tissue_force_ros.model import Effects
+    from tissue_force_ros.model import phases as ph
+    from tissue_force_ros.model.effects import seen_kinematics
+    case = {c.name: c for c in CASES}['tissue_motion']
+    motion = {**case.motion, 'rate_hz': 125}
+    rec = synthesize(ThreePhaseModel(truth, Effects(case.effects)), motion, noise_n=1.0,
+                     stiffness_cv=0.03, fracture_cv=0.01, seed=HELD_OUT_SEEDS[0])
+    effects = Effects(rec.truth['effects'])
+    moved, drops = [], []
+    for k, tr in enumerate(trials_of(rec)):
+        x, v = seen_kinematics(effects, tr.t, tr.x, tr.v)
+        moved.append(SimpleNamespace(**dict(vars(tr), x=x, v=v)))
+        site = truth.scaled(rec.truth['stiffness_scale'][k], rec.truth['fracture_scale'][k])
+        sim = ThreePhaseModel(site).simulate(tr.t, x, v)
+        drops.append(int(sim.event_indices(ph.EV_FRACTURE)[0]))
+    detected = [find_fracture(tr).index for tr in moved]
+    assert max(abs(a - b) for a, b in zip(detected, drops)) > 50   # the detector's miss
+    res = fit_three_phase(moved, fracture_indices=drops)
+    assert res.nrmsd < 0.003                   # 1 N noise on a ~600 N span (0.12 %)
+    assert res.params.K1 == pytest.approx(truth.K1, rel=0.2)
+    assert fit_three_phase(moved).nrmsd > 5 * res.nrmsd     # detected: 1.7 %

@@ -16,7 +16,12 @@
 What the diagnosis asks of a model (:class:`Backend`), and the steps both models share.
 """
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
+from types import SimpleNamespace
+
+import numpy as np
+
+from ..model.effects import seen_kinematics
 
 
 @dataclass(frozen=True)
@@ -28,12 +33,14 @@ class Backend:
     specimen scales and effect parameters (the arguments of
     :func:`..identify.three_phase_fit.refine`); ``warm_start(trials, fit, effects, sigma,
     extra_per_bag, params)`` the start of a candidate's fit; ``remap(trials, fit, name,
-    start)`` the model (params, held) re-expressed for a candidate's start: for an effect that
-    changes the depth the tissue sees (:data:`.candidates.REMAPS`), or a start that changes the model
-    (keys starting with ``_``); ``settle`` the refinement run to convergence;
+    start)`` the model (params, held) re-expressed for a candidate's start: for an effect
+    that changes the depth the tissue sees (:data:`.candidates.REMAPS`), or a start that
+    changes the model (keys starting with ``_``); ``settle`` the refinement run to
+    convergence;
     ``heldout(trials, fit, chosen, sigma)`` the leave-one-insertion-out predictions;
-    ``converge`` a fit with effects converged as far as the backend can (``settle``'s
-    arguments; the candidates' joint fits and the reported one);
+    ``converge`` a candidate's joint fit converged as far as the backend can (``settle``'s
+    arguments); ``final`` the same for the reported fit of the selected model (it may take
+    longer: it runs once);
     ``starts(name, trials, fit)`` the backend's own starts of a candidate, beyond those of
     :func:`.candidates.starts`; ``model`` the Model class.
     """
@@ -47,6 +54,7 @@ class Backend:
     heldout: object
     converge: object
     starts: object
+    final: object
 
 
 def alternate(fit, step, rounds=3):
@@ -74,6 +82,40 @@ def own_effects(fit, fold, trial, per_bag):
         if name in eff and name in full:
             eff.add(name, **{q: full[name][q]})
     return eff
+
+
+# effects that change the depth the tissue sees, and the one that shifts the measured time
+DEPTH_SIDE = ('contact_offset', 'tissue_motion', 'tool_compliance')
+TIME_SIDE = ('sensor_delay',)
+
+
+def without_effects(trials, fit):
+    """
+    Return ``trials`` as the tissue alone would have given them, by ``fit``'s effects.
+
+    The measured force is the tissue's at the depth it sees, plus the force-side terms
+    (friction, a slow branch, a secondary peak, inertia, bias, user terms), all read through
+    the sensor's delay. Undone in reverse: the force-side terms the fit predicts are
+    subtracted, the delay is taken back (``f(t + delay)``), and the depth becomes the one the
+    tissue sees (``x - x0``, ``x - A sin(2 pi f t + phi)``, ``x - F/k_t`` with the fit's
+    tissue force) with its speed.
+    """
+    force_side = [n for n in fit.effects if n not in DEPTH_SIDE + TIME_SIDE]
+    kept = fit.effects.copy()
+    for n in force_side:
+        kept.remove(n)
+    bare = replace(fit, effects=kept, per_bag={k: v for k, v in fit.per_bag.items()
+                                               if k.split('.')[0] not in force_side})
+    out = []
+    for tr, with_e, without in zip(trials, fit.predict(trials), bare.predict(trials)):
+        eff = fit.trial_effects(tr.bag)
+        f = tr.f - (with_e.force - without.force)
+        if 'sensor_delay' in eff:
+            f = np.interp(tr.t + eff['sensor_delay']['delay'], tr.t, f)
+        # (a compliance with the fit's tissue force at the sample itself)
+        x, v = seen_kinematics(eff, tr.t, tr.x, tr.v, with_e.tissue_force)
+        out.append(SimpleNamespace(**dict(vars(tr), t=tr.t, x=x, v=v, f=f)))
+    return out
 
 
 def backend(model):

@@ -379,7 +379,7 @@ def diagnose_trials(trials, model='three_phase', progress=None, max_effects=3, l
     if chosen:
         # the selected model, converged further: the reported parameters and what is left
         _say(progress, 'final fit of the selected model')
-        current = be.converge(trials, current, chosen, _per_bag(chosen), sigma, 3 * max_nfev)
+        current = be.final(trials, current, chosen, _per_bag(chosen), sigma, 3 * max_nfev)
     if fits is not None:
         fits.update(baseline=base, final=current, trials=trials)
     # final residual: what is left unexplained

@@ -26,7 +26,7 @@ The engine's steps are the same for both models; what differs is how the model i
   between gradient runs (:func:`place_interfaces`, :func:`settle`), as the three-phase
   fracture sample is;
 - each candidate's fit is also restaged from the recordings with its effects undone
-  (:func:`without_effects`, :func:`converge`);
+  (:func:`.backend.without_effects`, :func:`converge`);
 - a depth remap (contact offset, tool compliance) moves the interfaces to where the tissue
   sees them (:meth:`..model.layered.LayeredParams.shifted`); a drop may be a structure inside
   a layer instead of a fascia (:func:`starts`);
@@ -34,19 +34,17 @@ The engine's steps are the same for both models; what differs is how the model i
   with every model and effect coefficient fixed.
 """
 
-from dataclasses import replace
 import math
 from types import SimpleNamespace
 
 import numpy as np
 
 from . import candidates as cand
-from .backend import alternate, Backend, own_effects
+from .backend import alternate, Backend, own_effects, without_effects
 from .scoring import criterion
 from ..identify.layered_fit import fit_layered, inserting_stroke, refine_layered
 from ..identify.per_recording import bounds_of
 from ..identify.three_phase_fit import soft_l1_cost
-from ..model.effects import seen_kinematics
 from ..model.layered import LayeredModel, LayeredParams
 
 
@@ -283,40 +281,6 @@ def settle(trials, fit, fit_effects, per_bag, sigma, max_nfev, rounds=3):
     return alternate(fit, step, rounds)
 
 
-# effects that change the depth the tissue sees, and the one that shifts the measured time
-DEPTH_SIDE = ('contact_offset', 'tissue_motion', 'tool_compliance')
-TIME_SIDE = ('sensor_delay',)
-
-
-def without_effects(trials, fit):
-    """
-    Return ``trials`` as the tissue alone would have given them, by ``fit``'s effects.
-
-    The measured force is the tissue's at the depth it sees, plus the force-side terms
-    (friction, a slow branch, a secondary peak, inertia, bias, user terms), all read through
-    the sensor's delay. Undone in reverse: the force-side terms the fit predicts are
-    subtracted, the delay is taken back (``f(t + delay)``), and the depth becomes the one the
-    tissue sees (``x - x0``, ``x - A sin(2 pi f t + phi)``, ``x - F/k_t`` with the fit's
-    tissue force) with its speed.
-    """
-    force_side = [n for n in fit.effects if n not in DEPTH_SIDE + TIME_SIDE]
-    kept = fit.effects.copy()
-    for n in force_side:
-        kept.remove(n)
-    bare = replace(fit, effects=kept, per_bag={k: v for k, v in fit.per_bag.items()
-                                               if k.split('.')[0] not in force_side})
-    out = []
-    for tr, with_e, without in zip(trials, fit.predict(trials), bare.predict(trials)):
-        eff = fit.trial_effects(tr.bag)
-        f = tr.f - (with_e.force - without.force)
-        if 'sensor_delay' in eff:
-            f = np.interp(tr.t + eff['sensor_delay']['delay'], tr.t, f)
-        # (a compliance with the fit's tissue force at the sample itself)
-        x, v = seen_kinematics(eff, tr.t, tr.x, tr.v, with_e.tissue_force)
-        out.append(SimpleNamespace(**dict(vars(tr), t=tr.t, x=x, v=v, f=f)))
-    return out
-
-
 def converge(trials, fit, chosen, per_bag, sigma, max_nfev):
     """
     Return ``fit`` converged: settled, and restaged on the recordings without its effects.
@@ -325,8 +289,9 @@ def converge(trials, fit, chosen, per_bag, sigma, max_nfev):
     recordings that carry the missing effects; a relaxing branch or a bias shapes the drops
     the cohesive laws come from, and the joint refinement does not leave that valley (nor
     the model a candidate's start changed: an interface taken out). So the staged fit is
-    redone on the recordings with the fitted effects taken out (:func:`without_effects`), and
-    the joint fit with the effects is run from there; the better of the two (by the
+    redone on the recordings with the fitted effects taken out
+    (:func:`.backend.without_effects`), and the joint fit with the effects is run from there;
+    the better of the two (by the
     criterion) is kept.
     """
     fit = settle(trials, fit, chosen, per_bag, sigma, max_nfev)
@@ -367,4 +332,4 @@ def heldout(trials, fit, chosen, sigma, max_nfev=5):
 
 
 LAYERED = Backend(LayeredModel, fit_layered, refine_layered, warm_start, remap, settle, heldout,
-                  converge, starts)
+                  converge, starts, converge)

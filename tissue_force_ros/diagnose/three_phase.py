@@ -24,7 +24,8 @@ The three-phase model's side of the diagnosis (paper 000; :class:`.backend.Backe
 - a depth remap (contact offset, tool compliance) re-expands the stiffness cubic
   (:func:`remapped_stiffness`);
 - held-out: fit on the other insertions, then the left-out insertion's own specimen scales
-  with every model and effect coefficient fixed (:func:`heldout`).
+  with every model and effect coefficient fixed (:func:`heldout`);
+- the reported fit is restaged on the recordings with its effects undone (:func:`restaged`).
 """
 
 from dataclasses import replace
@@ -34,8 +35,10 @@ from types import SimpleNamespace
 import numpy as np
 
 from . import candidates as cand
-from .backend import alternate, Backend, own_effects
+from .backend import alternate, Backend, own_effects, without_effects
 from .candidates import REMAPS
+from .scoring import criterion
+from ..identify.fracture import find_fracture
 from ..identify.per_recording import scales_start
 from ..identify.three_phase_fit import (fit_three_phase, polish_fracture_scales, refine,
                                         soft_l1_cost)
@@ -240,9 +243,67 @@ def heldout(trials, fit, chosen, sigma, max_nfev=5):
     return preds
 
 
+def _misplaced(sims, drops, reach):
+    """True when a model fracture (``sims``) is more than ``reach`` samples from its drop."""
+    for sim, drop in zip(sims, drops):
+        if drop is None:
+            continue
+        idx = sim.event_indices(ph.EV_FRACTURE)
+        if idx.size == 0 or abs(int(idx[0]) - drop.index) > reach:
+            return True
+    return False
+
+
+def restaged(trials, fit, chosen, per_bag, sigma, max_nfev, rounds=3, reach=8):
+    """
+    Return ``fit`` restaged on the recordings with its effects undone, while that gains.
+
+    The baseline's staged estimates (stiffness cubic, viscous branch, fracture points, the
+    speed laws X_f, G and a) were made on recordings that carry the missing effects, and the
+    joint refinement does not leave that valley. Tissue motion is the plain case: the
+    baseline puts fractures up to 40 samples off the measured drops, with a fracture force
+    and a cutting law to match, and the joint fit from there finds half the amplitude
+    (session 8, held-out seed at 125 Hz: A 0.082 mm for 0.2, cost 6.3e5; the truth's 1.06e4).
+    Each round the staged fit is redone on the recordings with the fitted effects undone
+    (:func:`.backend.without_effects`), each fracture on the sample of the measured drop
+    (found, as the baseline finds it, over the measured depth and speed with the force-side
+    terms and the delay undone), then the joint fit with the effects runs from there. A
+    round is run only while some model fracture is more than ``reach`` samples (the
+    fracture search's) from its measured drop, and kept only when it lowers the criterion
+    (there: 5.7e5, 4.9e4, 3.4e4; A 0.192, 0.197, 0.199 mm).
+    """
+    for _ in range(rounds):
+        undone = without_effects(trials, fit)
+        drops = [find_fracture(SimpleNamespace(**dict(vars(u), x=tr.x, v=tr.v)))
+                 for u, tr in zip(undone, trials)]
+        if not _misplaced(fit.predict(trials), drops, reach):
+            break
+        try:
+            staged = fit_three_phase(undone, fracture_indices=[getattr(d, 'index', None)
+                                                               for d in drops])
+        except ValueError:
+            break
+        start = scales_start([tf.stiffness_scale for tf in staged.trials],
+                             [tf.fracture_scale for tf in staged.trials], fit.per_bag)
+        again = refine(trials, staged.params, staged.held, fit.effects, fit_effects=chosen,
+                       per_bag=per_bag, start=start, max_nfev=max(5, max_nfev // 3),
+                       sigma=sigma)
+        again = settle(trials, again, chosen, per_bag, sigma, max_nfev)
+        if not criterion(again) < criterion(fit):
+            break
+        fit = again
+    return fit
+
+
+def final(trials, fit, chosen, per_bag, sigma, max_nfev):
+    """Return the reported fit: ``fit`` settled, then :func:`restaged`."""
+    fit = settle(trials, fit, chosen, per_bag, sigma, max_nfev)
+    return restaged(trials, fit, chosen, per_bag, sigma, max_nfev)
+
+
 def remap(trials, fit, name, start):
     return remapped_stiffness(trials, fit, name, start), fit.held
 
 
 THREE_PHASE = Backend(ThreePhaseModel, fit_three_phase, refine, warm_start, remap,
-                      settle, heldout, settle, lambda name, trials, fit: [])
+                      settle, heldout, settle, lambda name, trials, fit: [], final)

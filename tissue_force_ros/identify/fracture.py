@@ -122,13 +122,25 @@ def find_fracture(trial, min_samples=8):
         j0 = best[1]
         step = max(1, int(np.ceil((n - 2 * min_samples) / 120)))
         cand = np.arange(max(min_samples, j0 - step), min(n - min_samples, j0 + step + 1))
-    j = best[1]
     if best[0] > 0.8 * _cubic_sse(x, f):
         return None
-    right = slice(j, n)
-    keep = _cutting_samples(f[right], v[right], f[j], v[j])
-    xs, fs = x[right][keep], f[right][keep]
-    (c0, c1), _ = _line(xs, fs)
-    i = int(idx[j])
-    return FracturePoint(i, float(trial.x[i]), float(trial.v[i]), float(c0 + c1 * trial.x[i]),
-                         float(c1), int(keep.sum()))
+    return fracture_at(trial, int(idx[best[1]]))
+
+
+def fracture_at(trial, i):
+    """
+    Return the :class:`FracturePoint` of ``trial`` with the fracture on sample ``i``.
+
+    Its depth and speed are the trial's at ``i``; the force at fracture and the cutting slope
+    come from the straight line through the cutting samples that follow (as in
+    :func:`find_fracture`). None when ``i`` is not in the first inserting stroke.
+    """
+    idx = inserting_samples(trial)
+    if idx.size == 0 or not idx[0] <= i <= idx[-1]:
+        return None
+    j = int(i - idx[0])
+    x, f, v = trial.x[idx[j:]], trial.f[idx[j:]], trial.v[idx[j:]]
+    keep = _cutting_samples(f, v, f[0], v[0])
+    (c0, c1), _ = _line(x[keep], f[keep])
+    return FracturePoint(int(i), float(trial.x[i]), float(trial.v[i]),
+                         float(c0 + c1 * trial.x[i]), float(c1), int(keep.sum()))

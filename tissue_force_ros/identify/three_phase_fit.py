@@ -36,7 +36,7 @@ from scipy.optimize import least_squares, minimize_scalar
 from scipy.sparse import csr_matrix, diags
 
 from . import blas
-from .fracture import before_floor, find_fracture
+from .fracture import before_floor, find_fracture, fracture_at
 from .jacobian import by_columns, forward_step, map_batched
 from .per_recording import (bounds_of, effect_keys, fd_step, PerRecordingEffects,
                             scales_start)
@@ -308,7 +308,8 @@ def _deformation_stage(trials, fracs, prior, pool=None):
 
 
 def fit_three_phase(trials, prior=None, effects=None, fit_effects=(), progress=None,
-                    max_nfev=30, threads=2, tick=None, blas_threads=None):
+                    max_nfev=30, threads=2, tick=None, blas_threads=None,
+                    fracture_indices=None):
     """
     Fit the three-phase model (and optionally effect parameters) to ``trials``.
 
@@ -325,6 +326,8 @@ def fit_three_phase(trials, prior=None, effects=None, fit_effects=(), progress=N
     :param blas_threads: limit numpy's and scipy's OpenBLAS pools to this many threads during
         the fit (None: leave them as they are). Faster on a loaded machine, but the fitted
         values depend on the BLAS thread count (see :mod:`.blas` and docs/identify.md)
+    :param fracture_indices: each trial's fracture sample, when known (an entry None: found
+        from the data, as without the option); the staged estimates start from these
     :raises ValueError: with the reason when the data cannot be fitted
     """
     say = progress or (lambda msg: None)
@@ -341,15 +344,22 @@ def fit_three_phase(trials, prior=None, effects=None, fit_effects=(), progress=N
     try:
         with blas.limit(blas_threads):
             return _fit_staged(trials, prior, effects, fit_effects, say, max_nfev, threads,
-                               pool, tick)
+                               pool, tick, fracture_indices)
     finally:
         if pool is not None:
             pool.shutdown()
 
 
-def _fit_staged(trials, prior, effects, fit_effects, say, max_nfev, threads, pool, tick):
+def _fit_staged(trials, prior, effects, fit_effects, say, max_nfev, threads, pool, tick,
+                fracture_indices=None):
     say('fracture points')
-    fracs = _pmap(pool, find_fracture, trials, _ticker(tick, 'fracture points'))
+    given = list(fracture_indices or [None] * len(trials))
+
+    def fracture_point(k):
+        if given[k] is None:
+            return find_fracture(trials[k])
+        return fracture_at(trials[k], given[k])
+    fracs = _pmap(pool, fracture_point, range(len(trials)), _ticker(tick, 'fracture points'))
     found = [fp for fp in fracs if fp is not None]
     held = {}
     speeds = np.array([fp.v for fp in found])
