@@ -27,7 +27,7 @@ from types import SimpleNamespace
 import numpy as np
 
 from . import candidates as cand
-from .scoring import criterion, effect_mask, sse
+from .scoring import criterion, effect_mask, region_gain
 from .selection import fit_candidate
 
 
@@ -77,10 +77,9 @@ def null_gains(be, trials, fit_without, chosen, name, sigma, n_sets, seed, max_n
         if c is None:
             continue
         masks = effect_mask(c, name, clean, sigma)
-        before = sse(clean, base.predict(clean), masks)
-        after = sse(clean, c.predict(clean), masks)
+        gain = region_gain(clean, base.predict(clean), c.predict(clean), masks, sigma)
         # a fit that makes its region worse fakes nothing: its gain counts as none
-        gains.append(max(1.0 - after / before, 0.0) if before > 0 else 0.0)
+        gains.append(max(gain, 0.0))
         _say(progress, f'  clean set: region gain {gains[-1]:.3f}, '
                        f'dBIC {criterion(c) - criterion(base):.1f}, {dict(c.effects[name])}')
     return gains

@@ -20,8 +20,8 @@ The diagnosis: baseline fit, locate, candidates fitted jointly, held-out proof, 
 3. Each effect of the library is simulated inside the model and fitted jointly with the base
    parameters from several starts (:mod:`.candidates`, :mod:`.selection`); it is a finding
    only when the BIC drops, its size (a size parameter's interval, or the force it makes)
-   excludes "no effect", it explains its own region (the residual there falls by a quarter or
-   more; :mod:`.scoring`) and the leave-one-insertion-out held-out NRMSD over that region
+   excludes "no effect", it explains its own region (a quarter or more of the excess residual
+   there goes; :mod:`.scoring`) and the leave-one-insertion-out held-out NRMSD over that region
    improves. Effects are added by forward selection and re-checked by removal.
 4. ``confidence`` is calibrated on resampled clean sets (:mod:`.calibration`): recordings
    simulated from the selected model without the effect (same motions, the estimated noise

@@ -17,8 +17,9 @@ How a candidate effect is scored against the fit without it: the gates of a find
 
 A candidate is a finding only when the BIC (:func:`criterion`) drops by more than 10, its size
 excludes "no effect" (a size parameter's interval, :func:`_strength`, or the force it makes,
-:func:`_size_z`), the residual where it acts falls by a quarter and it explains a located
-region (:func:`explained_regions`); :func:`passes_gates` says all of it at once.
+:func:`_size_z`), a quarter or more of the excess residual where it acts goes
+(:func:`region_gain`) and it explains a located region (:func:`explained_regions`);
+:func:`passes_gates` says all of it at once.
 """
 
 from dataclasses import dataclass, field, replace
@@ -41,7 +42,7 @@ class Candidate:
     fit: object
     delta_bic: float
     where: list          # boolean mask per trial
-    region_gain: float   # 1 - SSE_after / SSE_before over its region (full data)
+    region_gain: float   # share of the excess residual removed where it acts (region_gain)
     interval_ok: bool
     z_strength: float
     params: dict = field(default_factory=dict)
@@ -160,6 +161,24 @@ def sse(trials, sims, masks):
                zip(trials, sims, masks))
 
 
+def region_gain(trials, before, after, masks, sigma):
+    """
+    Return the share of the excess residual that ``after`` removes from ``before`` in ``masks``.
+
+    The excess is the residual sum of squares above the noise floor ``n sigma^2``, floored at
+    three standard deviations of that floor (``3 sqrt(2 n) sigma^2``) so that a clean region
+    gives no share to claim. Measured against the whole SSE instead, an effect at the size
+    of the noise could never pass a gate: a 1 N bias drift under 1 N noise removes 68 % of
+    its excess but only 16 % of the SSE (session 8). Never above 1.
+    """
+    b, a = sse(trials, before, masks), sse(trials, after, masks)
+    n = sum(int(np.count_nonzero(m)) for m in masks)
+    if n == 0:
+        return 0.0
+    excess = max(b - n * sigma ** 2, 3.0 * math.sqrt(2.0 * n) * sigma ** 2)
+    return min((b - a) / excess, 1.0)
+
+
 def nrmsd_masked(trials, preds, masks):
     use = [k for k, pr in enumerate(preds) if pr is not None]
     if not use:
@@ -213,13 +232,11 @@ def score_candidate(trials, fit, ref, name, sigma, labels, located):
     for m, a, b in zip(effect_mask(fit, name, trials, sigma), fit_sims, ref_sims):
         d = np.abs(a.force - b.force)
         masks.append(m | (d > max(0.5 * sigma, 0.05 * float(d.max()) if d.size else 0.0)))
-    before = sse(trials, ref_sims, masks)
-    after = sse(trials, fit_sims, masks)
     z = _strength(fit, name)
     if z <= 2.0 and len(SPECS[name].params) > 1:
         z = max(z, _size_z(trials, fit, name))
     c = Candidate(name, fit, criterion(fit) - criterion(ref), masks,
-                  1.0 - after / before if before > 0 else 0.0, z > 2.0, z,
+                  region_gain(trials, ref_sims, fit_sims, masks, sigma), z > 2.0, z,
                   dict(fit.effects[name]),
                   explained_regions(trials, ref_sims, fit_sims, masks, labels, located, sigma))
     c.collinear = _collinear(fit, name)
@@ -230,9 +247,10 @@ def passes_gates(c):
     """
     Return True when candidate ``c`` passes the in-sample gates of a finding.
 
-    BIC lower by more than 10, the size parameter's interval excludes "no effect", the SSE
-    where the effect acts falls by a quarter, and it explains a located region (half of that
-    region's excess residual or more): a bump fitted to one wiggle of a ripple does not.
+    BIC lower by more than 10, the size parameter's interval excludes "no effect", a quarter
+    of the excess residual where the effect acts goes, and it explains a located region (half
+    of that region's excess residual or more): a bump fitted to one wiggle of a ripple does
+    not.
     """
     return (c.delta_bic < -10 and c.interval_ok and c.region_gain > 0.25
             and any(m.any() for m in c.where)
