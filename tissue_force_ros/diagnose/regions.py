@@ -149,9 +149,42 @@ def _trim(parts, frac=0.02, per_part=2):
     return np.concatenate(masks)
 
 
-def _periodicity(y, coord, min_cycles=3.0):
-    """Return the dominant period of y(coord) when one spectral line stands out, else None."""
+def _period_range(parts, min_cycles=1.5, samples_per_cycle=8):
+    """
+    Return the (shortest, longest) period one insertion's samples in ``parts`` can show.
+
+    A period must repeat within one insertion (``min_cycles`` of it inside the median
+    insertion's span: else the line is the cycle of the insertions themselves) and be
+    resolved by its samples (``samples_per_cycle`` of the median step between consecutive
+    samples that move: else it is the interleaving of insertions at the same depth, or the
+    pose noise of a hold).
+    """
+    spans = [float(np.ptp(c)) for c in parts if c.size > 1]
+    steps = np.concatenate([np.abs(np.diff(c)) for c in parts if c.size > 1] or [np.zeros(0)])
+    steps = steps[steps > 0]
+    if not spans or steps.size == 0:
+        return math.inf, 0.0
+    return samples_per_cycle * float(np.median(steps)), float(np.median(spans)) / min_cycles
+
+
+def _insertion_cycle(parts):
+    """Return the median time between the starts of consecutive insertions, s (None: < 3)."""
+    starts = np.sort([float(c[0]) for c in parts if c.size])
+    return float(np.median(np.diff(starts))) if starts.size >= 3 else None
+
+
+def _periodicity(y, coord, parts=None, cycle=None, min_cycles=3.0):
+    """
+    Return the dominant period of y(coord) when one spectral line stands out, else None.
+
+    ``parts``: the coordinate of each insertion, which bounds the periods it can show
+    (:func:`_period_range`); ``cycle``: the insertion cycle, s, whose harmonics are not
+    reported (a misfit repeated in every insertion is periodic in time with it).
+    """
     if y.size < 64:
+        return None
+    shortest, longest = _period_range(parts) if parts is not None else (0.0, math.inf)
+    if shortest >= longest:
         return None
     order = np.argsort(coord)
     c = coord[order]
@@ -164,7 +197,12 @@ def _periodicity(y, coord, min_cycles=3.0):
     yy = yy - np.polyval(np.polyfit(u, yy, 2), u)
     spec = np.abs(np.fft.rfft(yy * np.hanning(yy.size))) ** 2
     freq = np.fft.rfftfreq(yy.size, grid[1] - grid[0])
-    ok = freq * span >= min_cycles
+    with np.errstate(divide='ignore'):
+        period = np.where(freq > 0, 1.0 / np.maximum(freq, 1e-300), math.inf)
+    ok = (freq * span >= min_cycles) & (period >= shortest) & (period <= longest)
+    if cycle:
+        harmonic = cycle / np.where(np.isfinite(period), period, 1.0)
+        ok &= np.abs(harmonic - np.round(harmonic)) > 0.05
     if not ok.any():
         return None
     k = np.argmax(np.where(ok, spec, 0))
@@ -250,8 +288,9 @@ def locate(trials, sims, labels, sigma, z_thresh=6.0, rms_thresh=1.5, min_n=20,
                 'corr_ell': _corr(r, cat['ell']), 'corr_t': _corr(r, cat['t']),
                 'corr_dfdt': _corr(r, cat['dfdt'])}
         if rms_ratio > rms_thresh:
-            desc['period_time_s'] = _periodicity(r, cat['t'])
-            desc['period_depth_m'] = _periodicity(r, cat['x'])
+            desc['period_time_s'] = _periodicity(r, cat['t'], parts['t'],
+                                                 _insertion_cycle(parts['t']))
+            desc['period_depth_m'] = _periodicity(r, cat['x'], parts['x'])
         structure = _structure(r, cat, parts, sigma)
         desc['structure_z'] = {k: z for k, (z, _) in structure.items()}
         structured = any(abs(z) > struct_z and expl > struct_var * sigma ** 2

@@ -92,8 +92,9 @@ EFFECT_SPECS = (
         _p('b_f', 0.0, 0.0, 1.0e8, 'N*s/m^2', 'viscous friction per metre of shaft and m/s'),
         _p('v_s', 5.0e-4, 1.0e-6, 0.1, 'm/s', 'speed scale of the tanh stick-slip smoothing'),
     ), ('cutting', 'hold', 'retract'), False,
-        'Friction along the shaft inside the cut adds {c_f:.3g} N per metre of shaft past the '
-        'fracture point, resisting the motion in both directions.', {'c_f': 0.0, 'b_f': 0.0}),
+        'Friction along the shaft inside the cut adds {c_f:.3g} N per metre of shaft past '
+        'where the cut began, resisting the motion in both directions.',
+        {'c_f': 0.0, 'b_f': 0.0}),
     EffectSpec('slow_relaxation', (
         _p('K2', 1.0e4, 0.0, 1.0e8, 'N/m', 'stiffness of the second Maxwell branch'),
         _p('tau2', 1.0, 1.0e-3, 1.0e3, 's', 'relaxation time of the second branch (>= 10 tau_s)',
@@ -121,7 +122,8 @@ EFFECT_SPECS = (
         _p('delay', 0.01, 0.0, 0.5, 's', 'measurement delay of the force signal',
            aliases=('Delta', 'delta', 'lag')),
     ), ('deformation', 'fracture'), True,
-        'The force signal lags the motion by {delay:.3g} s, visible at contact and fracture.',
+        'The force signal lags the motion by {delay:.3g} s, visible where the force changes '
+        'fast.',
         {'delay': 0.0}),
     EffectSpec('tool_inertia', (
         _p('m', 0.2, 0.0, 5.0, 'kg', 'mass between the sensor and the tip (a hand-held or '

@@ -1,0 +1,64 @@
+# Copyright 2026 tissue_force_ros maintainers
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
+"""The gates' measure of what an effect removes where it acts (diagnose/scoring.py)."""
+
+from types import SimpleNamespace
+
+import numpy as np
+
+from tissue_force_ros.diagnose.scoring import region_gain
+
+
+def _case(f):
+    return [SimpleNamespace(f=f)], [np.ones(f.size, dtype=bool)]
+
+
+def _pred(force):
+    return [SimpleNamespace(force=force)]
+
+
+def test_an_effect_the_size_of_the_noise_removes_its_whole_excess():
+    """A 1 N bias under 1 N noise: half the SSE at most, but all of its excess residual."""
+    rng = np.random.default_rng(1)
+    n, sigma = 20000, 1.0
+    f = rng.normal(0.0, sigma, n) - 1.0
+    trials, masks = _case(f)
+    gain = region_gain(trials, _pred(np.zeros(n)), _pred(np.full(n, -1.0)), masks, sigma)
+    sse_gain = 1.0 - np.sum((f + 1.0) ** 2) / np.sum(f ** 2)
+    assert sse_gain < 0.55                     # half the SSE at most: b^2 / (sigma^2 + b^2)
+    assert gain > 0.95
+
+
+def test_a_clean_region_leaves_nothing_to_claim():
+    """On noise alone a fitted term removes a few sigma^2: no share of a floored excess."""
+    rng = np.random.default_rng(2)
+    n, sigma = 20000, 1.0
+    f = rng.normal(0.0, sigma, n)
+    trials, masks = _case(f)
+    fitted = np.full(n, float(np.mean(f)))    # the best constant: an overfit of one term
+    gain = region_gain(trials, _pred(np.zeros(n)), _pred(fitted), masks, sigma)
+    assert 0.0 <= gain < 0.05
+
+
+def test_a_partial_fix_of_a_large_misfit_gives_its_share_and_a_worse_fit_a_negative_one():
+    rng = np.random.default_rng(3)
+    n, sigma = 10000, 1.0
+    misfit = 5.0 * np.sin(np.linspace(0.0, 20.0, n))
+    f = misfit + rng.normal(0.0, sigma, n)
+    trials, masks = _case(f)
+    half = region_gain(trials, _pred(np.zeros(n)), _pred(0.5 * misfit), masks, sigma)
+    assert 0.7 < half < 0.8                    # (1 - 0.5^2) of the excess
+    worse = region_gain(trials, _pred(np.zeros(n)), _pred(-misfit), masks, sigma)
+    assert worse < -1.0
