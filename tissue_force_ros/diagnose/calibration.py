@@ -67,7 +67,7 @@ def null_gains(be, trials, fit_without, chosen, name, sigma, n_sets, seed, max_n
     """Return the region gains of candidate ``name`` on clean sets simulated without it."""
     rng = np.random.default_rng(seed)
     gains = []
-    rest = [k for k in cand.per_recording() if k[0] in chosen]
+    rest = cand.per_recording_of(chosen)
     for _ in range(n_sets):
         clean, drawn = resample_clean(be, trials, fit_without, sigma, rng)
         base = be.refine(clean, fit_without.params, fit_without.held, fit_without.effects,

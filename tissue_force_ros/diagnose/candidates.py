@@ -41,6 +41,11 @@ def per_recording():
                  if q.per_recording)
 
 
+def per_recording_of(names):
+    """Return the (effect, parameter) pairs of :func:`per_recording` of the effects ``names``."""
+    return [k for k in per_recording() if k[0] in names]
+
+
 def strength_params(name):
     """Return the parameters that carry the size of effect ``name`` (neutral = no effect)."""
     if name == 'tool_compliance':

@@ -56,11 +56,6 @@ def _say(progress, msg):
         progress(msg)
 
 
-def _per_bag(chosen):
-    """Return the per-recording (effect, parameter) pairs of the effects in ``chosen``."""
-    return [k for k in cand.per_recording() if k[0] in chosen]
-
-
 def _located(trials, fit, sigma):
     """Return the region labels of every sample and the located regions of ``fit``'s residual."""
     sims = fit.predict(trials)
@@ -139,7 +134,7 @@ def _candidates_round(be, trials, names, current, chosen, sigma, labels, located
     (:class:`.scoring.Candidate`).
     """
     null = be.refine(trials, current.params, current.held, current.effects,
-                     fit_effects=chosen, per_bag=_per_bag(chosen), start=current,
+                     fit_effects=chosen, per_bag=cand.per_recording_of(chosen), start=current,
                      max_nfev=max_nfev, sigma=sigma)
     if null.cost < current.cost:
         current = null
@@ -148,7 +143,7 @@ def _candidates_round(be, trials, names, current, chosen, sigma, labels, located
     # the screening's null: the same brief refit of the specimen scales without a new
     # effect (the scales alone gain a little, which no candidate may claim)
     null_p = be.refine(trials, current.params, current.held, current.effects,
-                       fit_effects=chosen, per_bag=_per_bag(chosen), fit_model=False,
+                       fit_effects=chosen, per_bag=cand.per_recording_of(chosen), fit_model=False,
                        start=current, max_nfev=6, sigma=sigma)
     floor = min(null_p.cost, current.cost)
     screened = []
@@ -179,7 +174,7 @@ def _candidates_round(be, trials, names, current, chosen, sigma, labels, located
             # the fair null: the same model without the effect, refitted from the
             # candidate's own solution with the same treatment, so both end in the same
             # basin and the effect is not credited with what more iterations alone give
-            rest = _per_bag(chosen)
+            rest = cand.per_recording_of(chosen)
             null_c = be.refine(trials, fit.params, fit.held, fit.effects.copy().remove(name),
                                fit_effects=chosen, per_bag=rest, start=fit,
                                max_nfev=max(4, max_nfev // 2), sigma=sigma)
@@ -239,7 +234,7 @@ def _recheck(be, trials, findings, chosen, current, current_preds, sigma, loo, m
         rest = [n for n in chosen if n != old.name]
         fit_wo = be.refine(trials, current.params, current.held,
                            current.effects.copy().remove(old.name), fit_effects=rest,
-                           per_bag=_per_bag(rest), start=current, max_nfev=max_nfev,
+                           per_bag=cand.per_recording_of(rest), start=current, max_nfev=max_nfev,
                            sigma=sigma)
         d_removal = criterion(fit_wo) - criterion(current)
         if d_removal < 10.0:
@@ -379,7 +374,8 @@ def diagnose_trials(trials, model='three_phase', progress=None, max_effects=3, l
     if chosen:
         # the selected model, converged further: the reported parameters and what is left
         _say(progress, 'final fit of the selected model')
-        current = be.final(trials, current, chosen, _per_bag(chosen), sigma, 3 * max_nfev)
+        current = be.final(trials, current, chosen, cand.per_recording_of(chosen), sigma,
+                           3 * max_nfev)
     if fits is not None:
         fits.update(baseline=base, final=current, trials=trials)
     # final residual: what is left unexplained

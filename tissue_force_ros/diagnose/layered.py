@@ -311,7 +311,7 @@ def heldout(trials, fit, chosen, sigma, max_nfev=5):
     n = len(trials)
     if n < 2:   # one insertion: nothing to leave out, the figures are in-sample
         return [sim.force for sim in fit.predict(trials)]
-    per_bag = [k for k in cand.per_recording() if k[0] in chosen]
+    per_bag = cand.per_recording_of(chosen)
     preds = []
     for k in range(n):
         keep = [j for j in range(n) if j != k]

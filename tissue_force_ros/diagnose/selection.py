@@ -48,7 +48,7 @@ def _distinct(a, b, name):
 def screen_fits(be, trials, current, chosen, name, sigma, screen_nfev=6):
     """Return the screening fits of effect ``name`` from each of its starts, best first."""
     sims = current.predict(trials)
-    per_bag = [k for k in cand.per_recording() if k[0] in chosen + [name]]
+    per_bag = cand.per_recording_of(chosen + [name])
     fits = []
     bags = sorted({str(tr.bag) for tr in trials})
     for start in cand.starts(name, trials, sims, sigma) + be.starts(name, trials, current):
@@ -75,7 +75,7 @@ def screen_fits(be, trials, current, chosen, name, sigma, screen_nfev=6):
 
 def joint_candidate(be, trials, screened, chosen, name, sigma, max_nfev):
     """Fit effect ``name`` jointly with the base model from its screened solution."""
-    per_bag = [k for k in cand.per_recording() if k[0] in chosen + [name]]
+    per_bag = cand.per_recording_of(chosen + [name])
     fit = be.refine(trials, screened.params, screened.held, screened.effects,
                     fit_effects=chosen + [name], per_bag=per_bag, start=screened,
                     max_nfev=max_nfev, sigma=sigma)

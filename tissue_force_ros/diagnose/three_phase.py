@@ -40,8 +40,8 @@ from .candidates import REMAPS
 from .scoring import criterion
 from ..identify.fracture import find_fracture
 from ..identify.per_recording import scales_start
-from ..identify.three_phase_fit import (fit_three_phase, polish_fracture_scales, refine,
-                                        soft_l1_cost)
+from ..identify.three_phase_fit import (FRACTURE_REACH, fit_three_phase, polish_fracture_scales,
+                                        refine, soft_l1_cost)
 from ..model import phases as ph
 from ..model.three_phase import ThreePhaseModel
 
@@ -204,7 +204,7 @@ def heldout(trials, fit, chosen, sigma, max_nfev=5):
     n = len(trials)
     if n < 2:   # one insertion: nothing to leave out, the figures are in-sample
         return [sim.force for sim in fit.predict(trials)]
-    per_bag = [k for k in cand.per_recording() if k[0] in chosen]
+    per_bag = cand.per_recording_of(chosen)
     speeds = np.array([float(np.max(tr.v)) for tr in trials])
     preds = []
     for k in range(n):
@@ -254,7 +254,7 @@ def _misplaced(sims, drops, reach):
     return False
 
 
-def restaged(trials, fit, chosen, per_bag, sigma, max_nfev, rounds=3, reach=8):
+def restaged(trials, fit, chosen, per_bag, sigma, max_nfev, rounds=3, reach=FRACTURE_REACH):
     """
     Return ``fit`` restaged on the recordings with its effects undone, while that gains.
 

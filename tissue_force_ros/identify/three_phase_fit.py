@@ -510,8 +510,12 @@ def l1_cost(z):
     return float(np.sum(np.abs(z)))
 
 
-def polish_fracture_scales(trials, params, s, r, effects_of, sigma, reach=8, fracs=None,
-                           pool=None, tick=None, cost=l1_cost):
+#: samples either way of the model's fracture (and of the data's break) the search tries
+FRACTURE_REACH = 8
+
+
+def polish_fracture_scales(trials, params, s, r, effects_of, sigma, reach=FRACTURE_REACH,
+                           fracs=None, pool=None, tick=None, cost=l1_cost):
     """
     Move each trial's fracture to the neighbouring sample that fits best.
 
