@@ -57,6 +57,12 @@ class Backend:
     final: object
 
 
+def say(progress, msg):
+    """Tell ``progress`` (a callable of one string, or None) what the diagnosis does."""
+    if progress:
+        progress(msg)
+
+
 def alternate(fit, step, rounds=3):
     """Return the best of ``fit`` and ``step`` (fit -> fit) repeated until it gains < 1e-4."""
     for _ in range(rounds):

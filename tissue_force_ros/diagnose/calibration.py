@@ -27,13 +27,9 @@ from types import SimpleNamespace
 import numpy as np
 
 from . import candidates as cand
+from .backend import say
 from .scoring import criterion, effect_mask, region_gain
 from .selection import fit_candidate
-
-
-def _say(progress, msg):
-    if progress:
-        progress(msg)
 
 
 def resample_clean(be, trials, fit, sigma, rng):
@@ -80,8 +76,8 @@ def null_gains(be, trials, fit_without, chosen, name, sigma, n_sets, seed, max_n
         gain = region_gain(clean, base.predict(clean), c.predict(clean), masks, sigma)
         # a fit that makes its region worse fakes nothing: its gain counts as none
         gains.append(max(gain, 0.0))
-        _say(progress, f'  clean set: region gain {gains[-1]:.3f}, '
-                       f'dBIC {criterion(c) - criterion(base):.1f}, {dict(c.effects[name])}')
+        say(progress, f'  clean set: region gain {gains[-1]:.3f}, '
+                      f'dBIC {criterion(c) - criterion(base):.1f}, {dict(c.effects[name])}')
     return gains
 
 

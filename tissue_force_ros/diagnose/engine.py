@@ -39,7 +39,7 @@ from types import SimpleNamespace
 import numpy as np
 
 from . import candidates as cand
-from .backend import backend
+from .backend import backend, say
 from .calibration import confidence_of, null_gains
 from .candidates import REMAPS
 from .regions import label_samples, locate
@@ -49,11 +49,6 @@ from .selection import joint_best, joint_candidate, joint_starts, k_effect, scre
 from ..model.effects import effect_names, SPECS
 
 SCHEMA = 'tissue_force.diagnosis/1'
-
-
-def _say(progress, msg):
-    if progress:
-        progress(msg)
 
 
 def _located(trials, fit, sigma):
@@ -155,7 +150,7 @@ def _candidates_round(be, trials, names, current, chosen, sigma, labels, located
             continue
         p = tries[0]
         score = 2.0 * (p.cost - floor) + k_effect(name, n_bags) * math.log(n_data)
-        _say(progress, f'screen {name}: dBIC {score:.1f}, {dict(p.effects[name])}')
+        say(progress, f'screen {name}: dBIC {score:.1f}, {dict(p.effects[name])}')
         screened.append((score, name, joint_starts(tries, name)))
     # the joint fit for every candidate the screening favours (at most five) and for at
     # least three: an effect collinear with base parameters (a contact offset with the
@@ -167,7 +162,7 @@ def _candidates_round(be, trials, names, current, chosen, sigma, labels, located
     joint += [item for item in screened if item not in joint and item[1] in REMAPS]
     scored = []
     for score, name, ps in joint:
-        _say(progress, f'candidate {name}')
+        say(progress, f'candidate {name}')
         fit = joint_best(be, trials, ps, chosen, name, sigma, max_nfev)
         c = score_candidate(trials, fit, current, name, sigma, labels, located)
         if passes_gates(c):
@@ -182,10 +177,10 @@ def _candidates_round(be, trials, names, current, chosen, sigma, labels, located
             if criterion(null_c) < criterion(current):
                 c = score_candidate(trials, fit, null_c, name, sigma, labels, located)
         scored.append(c)
-        _say(progress, f'  {name}: dBIC {c.delta_bic:.1f}, region gain {c.region_gain:.3f}, '
-                       f'z {c.z_strength:.1f}, explains '
-                       f'{ {k: round(v, 2) for k, v in c.explained.items()} }, '
-                       f'nfev {fit.nfev}, {c.params}')
+        say(progress, f'  {name}: dBIC {c.delta_bic:.1f}, region gain {c.region_gain:.3f}, '
+                      f'z {c.z_strength:.1f}, explains '
+                      f'{ {k: round(v, 2) for k, v in c.explained.items()} }, '
+                      f'nfev {fit.nfev}, {c.params}')
     return current, scored
 
 
@@ -195,12 +190,12 @@ def _held_out_proof(be, trials, viable, current_preds, chosen, sigma, loo, progr
     candidates whose held-out NRMSD over its region improves by 2 % or more, else None.
     """
     for c in viable[:2]:
-        _say(progress, f'held-out proof of {c.name}')
+        say(progress, f'held-out proof of {c.name}')
         preds = _predictions(be, trials, c.fit, chosen + [c.name], sigma, loo)
         c.heldout_before = nrmsd_masked(trials, current_preds, c.where)
         c.heldout_after = nrmsd_masked(trials, preds, c.where)
-        _say(progress, f'  held-out NRMSD over its region: {c.heldout_before:.4%} -> '
-                       f'{c.heldout_after:.4%}')
+        say(progress, f'  held-out NRMSD over its region: {c.heldout_before:.4%} -> '
+                      f'{c.heldout_after:.4%}')
         if c.heldout_after < 0.98 * c.heldout_before:
             return c, preds
     return None
@@ -211,12 +206,12 @@ def _calibrate(be, trials, c, fit_without, chosen, sigma, calibration_sets, seed
     """Return the confidence of finding ``c``: its region gain against resampled clean sets."""
     if not calibration_sets:
         return min(0.99, c.region_gain)
-    _say(progress, f'confidence of {c.name} on resampled clean sets')
+    say(progress, f'confidence of {c.name} on resampled clean sets')
     null = null_gains(be, trials, fit_without, chosen, c.name, sigma, calibration_sets,
                       seed + len(chosen), max_nfev, progress)
     confidence = confidence_of(c.region_gain, null)
-    _say(progress, f'  region gain {c.region_gain:.3f} against clean sets '
-                   f'{[round(g, 3) for g in null]}: confidence {confidence:.2f}')
+    say(progress, f'  region gain {c.region_gain:.3f} against clean sets '
+                  f'{[round(g, 3) for g in null]}: confidence {confidence:.2f}')
     return confidence
 
 
@@ -230,7 +225,7 @@ def _recheck(be, trials, findings, chosen, current, current_preds, sigma, loo, m
     """
     newest = findings[-1]
     for old in list(findings[:-1]):
-        _say(progress, f're-check {old.name} given {newest.name}')
+        say(progress, f're-check {old.name} given {newest.name}')
         rest = [n for n in chosen if n != old.name]
         fit_wo = be.refine(trials, current.params, current.held,
                            current.effects.copy().remove(old.name), fit_effects=rest,
@@ -238,8 +233,8 @@ def _recheck(be, trials, findings, chosen, current, current_preds, sigma, loo, m
                            sigma=sigma)
         d_removal = criterion(fit_wo) - criterion(current)
         if d_removal < 10.0:
-            _say(progress, f'  {old.name} is redundant (dBIC of removal '
-                           f'{d_removal:.1f}): dropped')
+            say(progress, f'  {old.name} is redundant (dBIC of removal '
+                          f'{d_removal:.1f}): dropped')
             findings.remove(old)
             chosen.remove(old.name)
             current = fit_wo
@@ -321,7 +316,7 @@ def diagnose_trials(trials, model='three_phase', progress=None, max_effects=3, l
     """
     be = backend(model)
     names = list(candidates or effect_names())
-    _say(progress, 'baseline fit')
+    say(progress, 'baseline fit')
     base = be.baseline(trials)
     sigma = noise_of(trials, base)
     base = be.settle(trials, base, [], [], sigma, 3 * max_nfev)
@@ -331,14 +326,14 @@ def diagnose_trials(trials, model='three_phase', progress=None, max_effects=3, l
     origin_unknown = origin_estimated(trials) and 'contact_offset' in names
     if origin_unknown:
         names.remove('contact_offset')
-        _say(progress, 'entry point estimated from the force onset: the depth origin is '
-                       'fitted with the baseline')
+        say(progress, 'entry point estimated from the force onset: the depth origin is '
+                      'fitted with the baseline')
         fit = origin_fit(be, trials, base, sigma, max_nfev)
         if fit is not None and criterion(fit) < criterion(base):
             base, nuisance = fit, ['contact_offset']
     labels, located = _located(trials, base, sigma)
     baseline_located = located
-    _say(progress, 'baseline held-out predictions')
+    say(progress, 'baseline held-out predictions')
     base_preds = _predictions(be, trials, base, nuisance, sigma, loo)
     all_masks = [np.ones(tr.t.size, dtype=bool) for tr in trials]
     baseline = {'nrmsd': float(base.nrmsd),
@@ -352,7 +347,7 @@ def diagnose_trials(trials, model='three_phase', progress=None, max_effects=3, l
             labels, located = _located(trials, current, sigma)
             if not any(r.significant for r in located):
                 break   # the selected model explains every region: nothing left to name
-        _say(progress, 'null refit')
+        say(progress, 'null refit')
         current, scored = _candidates_round(be, trials, names, current, chosen, sigma, labels,
                                             located, max_nfev, progress)
         tried.update((c.name, c) for c in scored)
@@ -373,7 +368,7 @@ def diagnose_trials(trials, model='three_phase', progress=None, max_effects=3, l
                                           current_preds, sigma, loo, max_nfev, progress)
     if chosen:
         # the selected model, converged further: the reported parameters and what is left
-        _say(progress, 'final fit of the selected model')
+        say(progress, 'final fit of the selected model')
         current = be.final(trials, current, chosen, cand.per_recording_of(chosen), sigma,
                            3 * max_nfev)
     if fits is not None:

@@ -197,8 +197,7 @@ def _periodicity(y, coord, parts=None, cycle=None, min_cycles=3.0):
     yy = yy - np.polyval(np.polyfit(u, yy, 2), u)
     spec = np.abs(np.fft.rfft(yy * np.hanning(yy.size))) ** 2
     freq = np.fft.rfftfreq(yy.size, grid[1] - grid[0])
-    with np.errstate(divide='ignore'):
-        period = np.where(freq > 0, 1.0 / np.maximum(freq, 1e-300), math.inf)
+    period = np.where(freq > 0, 1.0 / np.maximum(freq, 1e-300), math.inf)
     ok = (freq * span >= min_cycles) & (period >= shortest) & (period <= longest)
     if cycle:
         harmonic = cycle / np.where(np.isfinite(period), period, 1.0)
