@@ -45,3 +45,4 @@ def ros_domain():
         mp.delenv('ROS_LOCALHOST_ONLY', raising=False)
         mp.delenv('ROS_STATIC_PEERS', raising=False)
         yield ROS_DOMAIN_ID
+

@@ -33,6 +33,8 @@ from dataclasses import replace
 
 import pytest
 
+from processes import run_in_processes, selected_params
+
 from tissue_force_ros.diagnose import run_diagnosis
 from tissue_force_ros.diagnose.concealed import CASES, HELD_OUT_SEEDS, score, write_case
 
@@ -64,18 +66,30 @@ EXPECT = {
 }
 
 
-def _diagnose(name, tmp_path):
+def _diagnose(name, folder):
+    """Generate case ``name`` at the suite's rate, diagnose it; return truth, JSON, score."""
     case = BY_NAME[name]
     case = replace(case, motion={**case.motion, 'rate_hz': RATE_HZ * case.motion['rate_hz']
                                  // 250})
-    truth = write_case(case, str(tmp_path), SEED)
+    truth = write_case(case, folder, SEED)
     doc = run_diagnosis([truth['bag']], calibration_sets=1)
     return truth, doc, score(truth, doc)
 
 
+@pytest.fixture(scope='module')
+def diagnosed(request, tmp_path_factory):
+    """Every selected case diagnosed once, two at a time (processes.run_in_processes)."""
+    folder = str(tmp_path_factory.mktemp('concealed'))
+    names = selected_params(request, 'test_concealed_case', 'name')
+    results = run_in_processes(_diagnose, [(name, folder) for name in names])
+    return {job[0]: result for job, result in results.items()}
+
+
 @pytest.mark.parametrize('name', list(EXPECT))
-def test_concealed_case(name, tmp_path):
-    truth, doc, sc = _diagnose(name, tmp_path)
+def test_concealed_case(name, diagnosed):
+    if isinstance(diagnosed[name], Exception):
+        raise diagnosed[name]
+    truth, doc, sc = diagnosed[name]
     tolerances, factor = EXPECT[name]
     assert doc['verdict'] == truth['verdict'], (doc['verdict'], doc['findings'],
                                                 doc['unexplained'])

@@ -37,6 +37,8 @@ import jsonschema
 import numpy as np
 import pytest
 
+from processes import run_in_processes, selected_params
+
 from tissue_force_ros.cli.main import main
 from tissue_force_ros.diagnose.concealed import HELD_OUT_SEEDS, LAYERED_CASES, score, write_case
 from tissue_force_ros.diagnose.layered import converge
@@ -128,15 +130,31 @@ def test_refine_layered_fits_an_effect_jointly_with_the_model():
     assert 'sensor_bias_drift.b0' in conv.stderr
 
 
-@pytest.mark.parametrize('name', list(EXPECT))
-def test_layered_concealed_case(name, tmp_path):
+def _diagnose(name, folder):
+    """Generate case ``name`` at the suite's rate and diagnose it through the CLI."""
     case = BY_NAME[name]
     case = replace(case, motion={**case.motion, 'rate_hz': RATE_HZ})
-    truth = write_case(case, str(tmp_path), SEED)
-    out = tmp_path / 'd.json'
+    truth = write_case(case, folder, SEED)
+    out = Path(folder) / f'{name}.diagnosis.json'
     assert main(['diagnose', truth['bag'], '--model', 'layered', '--json', str(out),
                  '--calibration-sets', '1', '--quiet']) == 0
-    doc = json.loads(out.read_text())
+    return truth, json.loads(out.read_text())
+
+
+@pytest.fixture(scope='module')
+def diagnosed(request, tmp_path_factory):
+    """Every selected case diagnosed once, two at a time (processes.run_in_processes)."""
+    folder = str(tmp_path_factory.mktemp('layered_concealed'))
+    names = selected_params(request, 'test_layered_concealed_case', 'name')
+    results = run_in_processes(_diagnose, [(name, folder) for name in names])
+    return {job[0]: result for job, result in results.items()}
+
+
+@pytest.mark.parametrize('name', list(EXPECT))
+def test_layered_concealed_case(name, diagnosed):
+    if isinstance(diagnosed[name], Exception):
+        raise diagnosed[name]
+    truth, doc = diagnosed[name]
     if SCHEMA.exists():
         jsonschema.validate(doc, json.loads(SCHEMA.read_text()))
     assert doc['model'] == 'layered'

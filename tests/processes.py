@@ -1,0 +1,62 @@
+# Copyright 2026 tissue_force_ros maintainers
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
+"""
+Run slow test cases side by side in worker processes (the suite's time budget, README).
+
+The concealed-effect proofs diagnose one recording per case; each diagnosis is single-threaded
+work, so two cases at a time on two cores halve the file's wall time. Test modules call
+:func:`run_in_processes` from a module-scoped fixture and read their case's result.
+"""
+
+import multiprocessing
+import os
+from concurrent.futures import ProcessPoolExecutor
+
+import pytest
+
+
+#: Variables that hold numpy's BLAS to one thread in a worker process (two workers on two cores
+#: run twice as fast as one worker with two BLAS threads: the diagnosis' linear algebra is small).
+ONE_THREAD = {'OPENBLAS_NUM_THREADS': '1', 'OMP_NUM_THREADS': '1', 'MKL_NUM_THREADS': '1'}
+
+
+def run_in_processes(func, jobs, workers=None):
+    """Run ``func(*job)`` for every job in fresh processes; return ``{job: result or exception}``.
+
+    Jobs run in spawned processes (nothing of this process' ROS graph or BLAS pool is forked)
+    with one BLAS thread each, on ``min(2, cpu count)`` workers unless ``workers`` is given.
+    ``func`` must be a module-level function. An exception in one job is returned for that job,
+    so each test fails on its own case only.
+    """
+    workers = workers or max(1, min(2, os.cpu_count() or 1))
+    with pytest.MonkeyPatch.context() as mp:
+        for key, value in ONE_THREAD.items():
+            mp.setenv(key, value)
+        with ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context('spawn')) as pool:
+            futures = {job: pool.submit(func, *job) for job in jobs}
+            results = {}
+            for job, future in futures.items():
+                try:
+                    results[job] = future.result()
+                except Exception as exc:   # noqa: BLE001 - handed to the test of that job
+                    results[job] = exc
+    return results
+
+
+def selected_params(request, test_name, param):
+    """Values of ``param`` of the parametrized ``test_name`` items this session will run."""
+    return [item.callspec.params[param] for item in request.session.items
+            if getattr(item, 'originalname', None) == test_name
+            and item.path == request.path and param in item.callspec.params]
