@@ -138,7 +138,7 @@ def _n_eff(r):
 
 
 def _trim(parts, frac=0.02, per_part=2):
-    """Return a mask over the concatenated parts without each part's largest residuals."""
+    """Return one mask per part without the part's largest residuals."""
     masks = []
     for p in parts:
         m = np.ones(p.size, dtype=bool)
@@ -146,7 +146,7 @@ def _trim(parts, frac=0.02, per_part=2):
         if k > 0:
             m[np.argpartition(np.abs(p), -k)[-k:]] = False
         masks.append(m)
-    return np.concatenate(masks)
+    return masks
 
 
 def _period_range(parts, min_cycles=1.5, samples_per_cycle=8):
@@ -278,7 +278,7 @@ def locate(trials, sims, labels, sigma, z_thresh=6.0, rms_thresh=1.5, min_n=20,
             continue
         # trimmed statistics: a fracture mis-timed by one sample leaves one huge residual per
         # trial, which says nothing about missing physics; systematic residual survives trimming
-        keep = _trim(parts['r'])
+        keep = np.concatenate(_trim(parts['r']))
         rt = r[keep]
         n_eff = sum(_n_eff(p) for p in parts['r']) * rt.size / r.size
         bias_z = float(rt.mean() / (sigma / math.sqrt(max(n_eff, 1.0))))
@@ -290,7 +290,14 @@ def locate(trials, sims, labels, sigma, z_thresh=6.0, rms_thresh=1.5, min_n=20,
             desc['period_time_s'] = _periodicity(r, cat['t'], parts['t'],
                                                  _insertion_cycle(parts['t']))
             desc['period_depth_m'] = _periodicity(r, cat['x'], parts['x'])
-        structure = _structure(r, cat, parts, sigma)
+        # the structure regression without each insertion's two largest residuals: a puncture
+        # one sample off is one sample with a large force rate and a residual of the drop's
+        # size, which a regression on the force rate reads as a lag; a lag at every drop, a
+        # mass's pulse at every start and stop hold over more samples than that
+        masks = _trim(parts['r'], frac=0.0)
+        few = np.concatenate(masks)
+        structure = _structure(r[few], {k: v[few] for k, v in cat.items()},
+                               {'r': [p[m] for p, m in zip(parts['r'], masks)]}, sigma)
         desc['structure_z'] = {k: z for k, (z, _) in structure.items()}
         structured = any(abs(z) > struct_z and expl > struct_var * sigma ** 2
                          for z, expl in structure.values())
