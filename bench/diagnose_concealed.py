@@ -86,8 +86,12 @@ def main():
     jobs = [(group, seed, case.name, args.out, 0 if args.quick else 2)
             for group, seed, case in work]
     if args.jobs > 1:
+        # spawned workers with one BLAS thread each: a diagnosis is no faster with two
+        import multiprocessing
         from concurrent.futures import ProcessPoolExecutor
-        with ProcessPoolExecutor(args.jobs) as pool:
+        os.environ.update(OPENBLAS_NUM_THREADS='1', OMP_NUM_THREADS='1', MKL_NUM_THREADS='1')
+        with ProcessPoolExecutor(args.jobs,
+                                 mp_context=multiprocessing.get_context('spawn')) as pool:
             rows = list(pool.map(_one, jobs))
     else:
         rows = [_one(job) for job in jobs]
