@@ -243,6 +243,23 @@ def heldout(trials, fit, chosen, sigma, max_nfev=5):
     return preds
 
 
+#: A fit whose soft-L1 cost (in units of the noise, about n/2 at the noise) is more than this
+#: times n/2 leaves residual well above the noise (RMS about 1.4 sigma): its staged base
+#: estimates may carry the effect (:func:`restaged`).
+EXCESS = 2.0
+
+
+def _above_noise(fit, excess=EXCESS):
+    """True when ``fit`` leaves residual well above the noise (:data:`EXCESS`)."""
+    return 2.0 * float(fit.cost) > excess * int(fit.ndata)
+
+
+def _undoing_moves(trials, undone, sigma):
+    """True when the recordings with the effects undone differ by more than the noise (RMS)."""
+    n = sum(tr.f.size for tr in trials)
+    return sum(float(np.sum((u.f - tr.f) ** 2)) for u, tr in zip(undone, trials)) > n * sigma ** 2
+
+
 def _misplaced(sims, drops, reach):
     """True when a model fracture (``sims``) is more than ``reach`` samples from its drop."""
     for sim, drop in zip(sims, drops):
@@ -269,14 +286,20 @@ def restaged(trials, fit, chosen, per_bag, sigma, max_nfev, rounds=3, reach=FRAC
     (found, as the baseline finds it, over the measured depth and speed with the force-side
     terms and the delay undone), then the joint fit with the effects runs from there. A
     round is run only while some model fracture is more than ``reach`` samples (the
-    fracture search's) from its measured drop, and kept only when it lowers the criterion
-    (there: 5.7e5, 4.9e4, 3.4e4; A 0.192, 0.197, 0.199 mm).
+    fracture search's) from its measured drop or, when undoing the effects moves the
+    recordings by more than the noise, the residual is well above the noise
+    (:data:`EXCESS`), and kept only when it lowers the criterion (there: 5.7e5, 4.9e4,
+    3.4e4; A 0.192, 0.197, 0.199 mm). The second trigger is a second fracture (session 9
+    probe: dF 25 N, w 2 mm, x2 15 mm among fractures at 10-17 mm): the cutting law staged
+    on the extra peak keeps the joint fit at 6.9 times the noise's cost with every fracture
+    in place; restaged, 1.05 times, and the candidate explains its region.
     """
     for _ in range(rounds):
         undone = without_effects(trials, fit)
         drops = [find_fracture(SimpleNamespace(**dict(vars(u), x=tr.x, v=tr.v)))
                  for u, tr in zip(undone, trials)]
-        if not _misplaced(fit.predict(trials), drops, reach):
+        if not (_misplaced(fit.predict(trials), drops, reach)
+                or (_above_noise(fit) and _undoing_moves(trials, undone, sigma))):
             break
         try:
             staged = fit_three_phase(undone, fracture_indices=[getattr(d, 'index', None)
@@ -295,6 +318,12 @@ def restaged(trials, fit, chosen, per_bag, sigma, max_nfev, rounds=3, reach=FRAC
     return fit
 
 
+def converge(trials, fit, chosen, per_bag, sigma, max_nfev):
+    """Return a candidate's joint fit settled, then :func:`restaged` once."""
+    fit = settle(trials, fit, chosen, per_bag, sigma, max_nfev)
+    return restaged(trials, fit, chosen, per_bag, sigma, max_nfev, rounds=1)
+
+
 def final(trials, fit, chosen, per_bag, sigma, max_nfev):
     """Return the reported fit: ``fit`` settled, then :func:`restaged`."""
     fit = settle(trials, fit, chosen, per_bag, sigma, max_nfev)
@@ -306,4 +335,4 @@ def remap(trials, fit, name, start):
 
 
 THREE_PHASE = Backend(ThreePhaseModel, fit_three_phase, refine, warm_start, remap,
-                      settle, heldout, settle, lambda name, trials, fit: [], final)
+                      settle, heldout, converge, lambda name, trials, fit: [], final)
