@@ -17,7 +17,7 @@ Run slow test cases side by side in worker processes (the suite's time budget, R
 
 The concealed-effect proofs diagnose one recording per case; each diagnosis is single-threaded
 work, so two cases at a time on two cores halve the file's wall time. Test modules call
-:func:`run_in_processes` from a module-scoped fixture and read their case's result.
+:func:`run_selected` from a module-scoped fixture and read their case's :func:`outcome`.
 """
 
 import multiprocessing
@@ -55,8 +55,18 @@ def run_in_processes(func, jobs, workers=None):
     return results
 
 
-def selected_params(request, test_name, param):
-    """Values of ``param`` of the parametrized ``test_name`` items this session will run."""
-    return [item.callspec.params[param] for item in request.session.items
-            if getattr(item, 'originalname', None) == test_name
-            and item.path == request.path and param in item.callspec.params]
+def run_selected(request, folder, func, test_name, param='name'):
+    """Run ``func(value, folder)`` for every ``param`` value of the parametrized ``test_name``
+    this session will run (:func:`run_in_processes`); return ``{value: result or exception}``."""
+    values = [item.callspec.params[param] for item in request.session.items
+              if getattr(item, 'originalname', None) == test_name
+              and item.path == request.path and param in item.callspec.params]
+    results = run_in_processes(func, [(value, folder) for value in values])
+    return {job[0]: result for job, result in results.items()}
+
+
+def outcome(results, key):
+    """Return the result for ``key`` of :func:`run_selected`; raise its exception here."""
+    if isinstance(results[key], Exception):
+        raise results[key]
+    return results[key]

@@ -33,7 +33,7 @@ from dataclasses import replace
 
 import pytest
 
-from processes import run_in_processes, selected_params
+from processes import outcome, run_selected
 
 from tissue_force_ros.diagnose import run_diagnosis
 from tissue_force_ros.diagnose.concealed import Case, CASES, HELD_OUT_SEEDS, score, write_case
@@ -94,18 +94,14 @@ def _diagnose(name, folder):
 
 @pytest.fixture(scope='module')
 def diagnosed(request, tmp_path_factory):
-    """Every selected case diagnosed once, two at a time (processes.run_in_processes)."""
-    folder = str(tmp_path_factory.mktemp('concealed'))
-    names = selected_params(request, 'test_concealed_case', 'name')
-    results = run_in_processes(_diagnose, [(name, folder) for name in names])
-    return {job[0]: result for job, result in results.items()}
+    """Every selected case diagnosed once, two at a time (processes.run_selected)."""
+    return run_selected(request, str(tmp_path_factory.mktemp('concealed')), _diagnose,
+                        'test_concealed_case')
 
 
 @pytest.mark.parametrize('name', list(EXPECT))
 def test_concealed_case(name, diagnosed):
-    if isinstance(diagnosed[name], Exception):
-        raise diagnosed[name]
-    truth, doc, sc = diagnosed[name]
+    truth, doc, sc = outcome(diagnosed, name)
     tolerances, factor = EXPECT[name]
     assert doc['verdict'] == truth['verdict'], (doc['verdict'], doc['findings'],
                                                 doc['unexplained'])

@@ -37,7 +37,7 @@ import jsonschema
 import numpy as np
 import pytest
 
-from processes import run_in_processes, selected_params
+from processes import outcome, run_selected
 
 from tissue_force_ros.cli.main import main
 from tissue_force_ros.diagnose.concealed import HELD_OUT_SEEDS, LAYERED_CASES, score, write_case
@@ -143,18 +143,14 @@ def _diagnose(name, folder):
 
 @pytest.fixture(scope='module')
 def diagnosed(request, tmp_path_factory):
-    """Every selected case diagnosed once, two at a time (processes.run_in_processes)."""
-    folder = str(tmp_path_factory.mktemp('layered_concealed'))
-    names = selected_params(request, 'test_layered_concealed_case', 'name')
-    results = run_in_processes(_diagnose, [(name, folder) for name in names])
-    return {job[0]: result for job, result in results.items()}
+    """Every selected case diagnosed once, two at a time (processes.run_selected)."""
+    return run_selected(request, str(tmp_path_factory.mktemp('layered_concealed')), _diagnose,
+                        'test_layered_concealed_case')
 
 
 @pytest.mark.parametrize('name', list(EXPECT))
 def test_layered_concealed_case(name, diagnosed):
-    if isinstance(diagnosed[name], Exception):
-        raise diagnosed[name]
-    truth, doc = diagnosed[name]
+    truth, doc = outcome(diagnosed, name)
     if SCHEMA.exists():
         jsonschema.validate(doc, json.loads(SCHEMA.read_text()))
     assert doc['model'] == 'layered'
