@@ -329,14 +329,17 @@ def test_entry_from_first_contact_latches_the_first_pose():
     try:
         assert wait_for(lambda: graph.phases, 3.0)
         time.sleep(0.2)
-        graph.stream(0.5, lambda t: 0.5 + 0.004 * t)
+        _, stamps, xs, _ = graph.stream(0.5, lambda t: 0.5 + 0.004 * t)
         trace = list(graph.node.trace)
         latched = graph.node._entry_latched
     finally:
         graph.close()
-    assert latched is not None and abs(latched[2] - 0.5) < 1e-3
+    # the entry is the first pose published, not a later one
+    assert latched is not None and latched[2] == pytest.approx(xs[0], abs=1e-9)
     fresh = [r for r in trace if r[6] != 6]
-    assert fresh[0][1] == pytest.approx(0.0, abs=1e-5)
+    # the first tick in contact sees no more depth than the tool moved since that pose (the
+    # timer may run a few ms after it on a loaded machine: 33 um, 8 ms, was seen)
+    assert 0.0 <= fresh[0][1] <= 0.004 * (fresh[0][0] - stamps[0]) / 1e9 + 1e-7
     assert max(r[1] for r in fresh) == pytest.approx(0.002, abs=2e-4)
     assert any(m.kind_name == 'CONTACT' for m in graph.events)
 
