@@ -42,7 +42,9 @@ class Backend:
     arguments); ``final`` the same for the reported fit of the selected model (it may take
     longer: it runs once);
     ``starts(name, trials, fit)`` the backend's own starts of a candidate, beyond those of
-    :func:`.candidates.starts`; ``model`` the Model class.
+    :func:`.candidates.starts`; ``restage`` (``settle``'s arguments) the joint fit of the
+    round's strongest candidate redone from base estimates staged without its effects (or
+    returned as it is); ``model`` the Model class.
     """
 
     model: type
@@ -55,6 +57,7 @@ class Backend:
     converge: object
     starts: object
     final: object
+    restage: object
 
 
 def say(progress, msg):

@@ -161,9 +161,16 @@ def _candidates_round(be, trials, names, current, chosen, sigma, labels, located
     joint += [item for item in screened if item not in joint][:max(0, 3 - len(joint))]
     joint += [item for item in screened if item not in joint and item[1] in REMAPS]
     scored = []
-    for score, name, ps in joint:
+    for i, (score, name, ps) in enumerate(joint):
         say(progress, f'candidate {name}')
         fit = joint_best(be, trials, ps, chosen, name, sigma, max_nfev)
+        if i == 0:
+            # the strongest candidate's base estimates restaged without it (a second
+            # fracture among the first fractures' depths: the cutting law staged on its peak
+            # held the joint fit at 7 times the noise's cost); every candidate's would cost
+            # more than it finds (bench/diagnose_speed.py 55 -> 64-69 s)
+            fit = be.restage(trials, fit, chosen + [name],
+                             cand.per_recording_of(chosen + [name]), sigma, max_nfev)
         c = score_candidate(trials, fit, current, name, sigma, labels, located)
         if passes_gates(c):
             # the fair null: the same model without the effect, refitted from the

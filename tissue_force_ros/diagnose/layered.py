@@ -332,4 +332,4 @@ def heldout(trials, fit, chosen, sigma, max_nfev=5):
 
 
 LAYERED = Backend(LayeredModel, fit_layered, refine_layered, warm_start, remap, settle, heldout,
-                  converge, starts, converge)
+                  converge, starts, converge, lambda trials, fit, *args: fit)

@@ -318,9 +318,8 @@ def restaged(trials, fit, chosen, per_bag, sigma, max_nfev, rounds=3, reach=FRAC
     return fit
 
 
-def converge(trials, fit, chosen, per_bag, sigma, max_nfev):
-    """Return a candidate's joint fit settled, then :func:`restaged` once."""
-    fit = settle(trials, fit, chosen, per_bag, sigma, max_nfev)
+def restage_once(trials, fit, chosen, per_bag, sigma, max_nfev):
+    """Return a candidate's joint fit :func:`restaged` once (when a trigger fires)."""
     return restaged(trials, fit, chosen, per_bag, sigma, max_nfev, rounds=1)
 
 
@@ -335,4 +334,4 @@ def remap(trials, fit, name, start):
 
 
 THREE_PHASE = Backend(ThreePhaseModel, fit_three_phase, refine, warm_start, remap,
-                      settle, heldout, converge, lambda name, trials, fit: [], final)
+                      settle, heldout, settle, lambda name, trials, fit: [], final, restage_once)
