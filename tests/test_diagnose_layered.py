@@ -61,6 +61,9 @@ EXPECT = {
     # shaft friction: c_f and v_s trade off when the fit's knee drifts above the speeds; the
     # size gate on the friction force and the model-free starts over v_s are what name it
     'layered_shaft_friction': ({'shaft_friction.c_f': 0.1}, 1.5),
+    # tool compliance: k_t is profiled (held at each value, the rest refitted); before, the
+    # joint fit stalled 28-48 % stiff with a standard error of 0.02-0.2 %
+    'layered_tool_compliance': ({'tool_compliance.k_t': 0.15}, 1.3),
     'layered_clean': ({}, None),
     # no setup record: the surface is placed by the search with the interfaces, not read off
     # the force onset alone (a 2.7 N step one sample off was left as unexplained)
@@ -168,3 +171,6 @@ def test_layered_concealed_case(name, diagnosed):
         assert sc['param_rel_error'][key] <= tol, (key, sc['param_rel_error'])
     first = doc['findings'][0]
     assert first['heldout_nrmsd_after'] * factor <= first['heldout_nrmsd_before'], first
+    if name == 'layered_tool_compliance':   # the profile's interval holds the truth
+        err = abs(first['parameters']['k_t'] - truth['effects']['tool_compliance']['k_t'])
+        assert err <= 3 * first['parameter_stderr']['tool_compliance.k_t'], first

@@ -34,6 +34,7 @@ The engine's steps are the same for both models; what differs is how the model i
   with every model and effect coefficient fixed.
 """
 
+from dataclasses import replace
 import math
 from types import SimpleNamespace
 
@@ -197,7 +198,7 @@ def _moved(p, j, key, delta):
     return LayeredParams(**d)
 
 
-def place_interfaces(trials, fit, sigma, reach=4, scales=(16, 4, 1)):
+def place_interfaces(trials, fit, sigma, free=None, reach=4, scales=(16, 4, 1)):
     """
     Return ``(params, effects)`` of ``fit`` with the step-like depths placed by a search.
 
@@ -212,13 +213,16 @@ def place_interfaces(trials, fit, sigma, reach=4, scales=(16, 4, 1)):
     coarse to fine; ``x0`` with the interfaces kept where they are in measured depth. A tool
     compliance ``k_t`` puts each interface ``F_j / k_t`` deeper in measured depth (``F_j``
     the force it is reached with), so it is searched the same way (in steps of ``ln k_t``)
-    with the interfaces kept where they are reached.
+    with the interfaces kept where they are reached. Only the effects in ``free`` (default:
+    all of ``fit``'s) have their parameters searched; the others are held.
     """
     steps = [np.median(np.diff(tr.x[inserting_stroke(tr)])) for tr in trials]
     dx = 0.5 * min([float(d) for d in steps if np.isfinite(d) and d > 0] or [1e-6])
     p = fit.params
     # effect parameters placed like depths: {effect: values}, passed as overrides
-    over = {n: dict(fit.effects[n]) for n, _ in SURFACE_STEPS + PEAK_STEPS if n in fit.effects}
+    free = list(fit.effects) if free is None else free
+    over = {n: dict(fit.effects[n]) for n, _ in SURFACE_STEPS + PEAK_STEPS
+            if n in fit.effects and n in free}
     best = _robust_cost(fit, p, trials, sigma, over)
     free_h = [f'interface_thickness[{j}]' not in fit.held for j in range(p.n_interfaces)]
     forces = interface_forces(trials, fit) if 'tool_compliance' in over else []
@@ -274,7 +278,7 @@ def settle(trials, fit, fit_effects, per_bag, sigma, max_nfev, rounds=3):
     the joint refinement (as the three-phase fracture samples and their refinement).
     """
     def step(f):
-        params, effects = place_interfaces(trials, f, sigma)
+        params, effects = place_interfaces(trials, f, sigma, free=fit_effects)
         return refine_layered(trials, params, f.held, effects, fit_effects=fit_effects,
                               per_bag=per_bag, start=warm_start(trials, f, f.effects, sigma),
                               max_nfev=max(5, max_nfev // 3), sigma=sigma)
@@ -306,6 +310,95 @@ def converge(trials, fit, chosen, per_bag, sigma, max_nfev):
     return again if criterion(again) < criterion(fit) else fit
 
 
+#: effect parameters the reported fit profiles (:func:`profile`): a tool compliance moves
+#: every interface in measured depth and the moduli with it; the joint fit stalls in that
+#: valley (k_t 28 and 48 % stiff on the bench's two seeds, with a standard error of 0.02 %)
+PROFILED = (('tool_compliance', 'k_t'),)
+
+
+def _held_at(trials, fit, chosen, per_bag, sigma, max_nfev, name, key, value, forces):
+    """Return ``fit`` refitted and settled with ``name.key`` held at ``value``."""
+    old = fit.effects[name][key]
+    effects = fit.effects.copy().add(name, **{**fit.effects[name], key: value})
+    params = fit.params
+    if key == 'k_t':   # each interface kept where it is reached (as in place_interfaces)
+        params = params.shifted([f * (1.0 / old - 1.0 / value) for f in forces])
+    rest = [c for c in chosen if c != name]
+    per_bag = [k for k in per_bag if k[0] != name]
+    held = refine_layered(trials, params, fit.held, effects, fit_effects=rest, per_bag=per_bag,
+                          start=warm_start(trials, fit, effects, sigma), max_nfev=max_nfev,
+                          sigma=sigma)
+    return settle(trials, held, rest, per_bag, sigma, max_nfev)
+
+
+def profile(trials, fit, chosen, per_bag, sigma, max_nfev, name, key, step=0.2, walk=4):
+    """
+    Return ``(fit, stderr)`` of the least cost along ``name.key``, everything else refitted.
+
+    At each value (in steps of its logarithm) the parameter is held and the model, the
+    specimen scales and the other effects are refitted and the interfaces placed again
+    (:func:`settle`); the profile walks downhill from ``fit``'s value by ``step`` (at most
+    ``walk`` steps), is sampled at half and a quarter step around its least point and, with a
+    parabola ``a (u - u*)^2 + c`` through the points within a step (``u = ln value``),
+    once more at the vertex. The fit of least cost is returned with the parameter held. Its
+    standard error is the half-width where the parabola rises by 0.5 (twice the cost is
+    -2 log-likelihood, in noise units) plus the points' scatter about it (the optimiser's
+    own spread, which no finer sampling removes), ``value * sqrt((0.5 + s) / a)``.
+    """
+    forces = interface_forces(trials, fit)
+    lo, hi = (math.log(b) for b in bounds_of((name, key)))
+    tried = {}
+
+    def at(u):
+        u = min(max(u, lo), hi)
+        if all(abs(u - v) > 1e-3 for v in tried):
+            tried[u] = _held_at(trials, fit, chosen, per_bag, sigma, max_nfev, name, key,
+                                math.exp(u), forces)
+        return u
+
+    def least():
+        return min(tried, key=lambda v: tried[v].cost)
+
+    u0 = math.log(fit.effects[name][key])
+    for u in (u0 - step, u0, u0 + step):
+        at(u)
+    for _ in range(walk):
+        best = least()
+        if min(tried) < best < max(tried):
+            break   # bracketed
+        n = len(tried)
+        at(best + (step if best == max(tried) else -step))
+        if len(tried) == n:
+            break   # at a bound
+    best = least()
+    for d in (-0.5 * step, 0.5 * step, -0.25 * step, 0.25 * step):
+        at(best + d)
+    us = np.array(sorted(v for v in tried if abs(v - best) <= step + 1e-9))
+    costs = np.array([tried[v].cost for v in us])
+    coef = np.polyfit(us - best, costs, 2)
+    a, b = coef[0], coef[1]
+    if a > 0:
+        scatter = float(np.sqrt(np.sum((costs - np.polyval(coef, us - best)) ** 2)
+                                / max(us.size - 3, 1)))
+        half = math.sqrt((0.5 + scatter) / a)
+        at(best + float(np.clip(-b / (2 * a), us[0] - best, us[-1] - best)))
+    else:   # no curvature over the sampled range: known no better than that range
+        half = 0.5 * float(us[-1] - us[0])
+    best = least()
+    out = tried[best]
+    stderr = {**out.stderr, f'{name}.{key}': math.exp(best) * half}
+    return replace(out, stderr=stderr), stderr[f'{name}.{key}']
+
+
+def final(trials, fit, chosen, per_bag, sigma, max_nfev):
+    """Return the reported fit: :func:`converge`, then the :data:`PROFILED` parameters."""
+    fit = converge(trials, fit, chosen, per_bag, sigma, max_nfev)
+    for name, key in PROFILED:
+        if name in chosen and name in fit.effects:
+            fit, _ = profile(trials, fit, chosen, per_bag, sigma, max_nfev // 3, name, key)
+    return fit
+
+
 def heldout(trials, fit, chosen, sigma, max_nfev=5):
     """Leave-one-insertion-out predictions: fit on the others, predict the one left out."""
     n = len(trials)
@@ -332,4 +425,4 @@ def heldout(trials, fit, chosen, sigma, max_nfev=5):
 
 
 LAYERED = Backend(LayeredModel, fit_layered, refine_layered, warm_start, remap, settle, heldout,
-                  converge, starts, converge, lambda trials, fit, *args: fit)
+                  converge, starts, final, lambda trials, fit, *args: fit)
