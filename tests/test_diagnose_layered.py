@@ -31,6 +31,7 @@ the model are checked first, against the force they must leave unchanged.
 
 from dataclasses import replace
 import json
+import math
 from pathlib import Path
 
 import jsonschema
@@ -41,7 +42,7 @@ from processes import outcome, run_selected
 
 from tissue_force_ros.cli.main import main
 from tissue_force_ros.diagnose.concealed import HELD_OUT_SEEDS, LAYERED_CASES, score, write_case
-from tissue_force_ros.diagnose.layered import converge
+from tissue_force_ros.diagnose.layered import converge, motion_starts
 from tissue_force_ros.identify.layered_fit import fit_layered, refine_layered
 from tissue_force_ros.model import Effects
 from tissue_force_ros.model.layered import layered_preset, LayeredModel
@@ -53,21 +54,22 @@ BY_NAME = {c.name: c for c in LAYERED_CASES}
 SEED = HELD_OUT_SEEDS[0]
 RATE_HZ = 50    # half the bench's sample rate, to fit the suite's time budget
 
-# case -> ({'effect.param': relative tolerance}, held-out improvement factor)
+# case -> ({'effect.param': relative tolerance}, held-out improvement factor), the longest
+# diagnoses first (they run two at a time in this order)
 EXPECT = {
     'layered_secondary_fracture': ({'secondary_fracture.dF': 0.1, 'secondary_fracture.w': 0.2,
                                     'secondary_fracture.x2': 0.01}, 3.0),
+    # tool compliance: k_t is profiled (held at each value, the rest refitted); before, the
+    # joint fit stalled 28-48 % stiff with a standard error of 0.02-0.2 %
+    'layered_tool_compliance': ({'tool_compliance.k_t': 0.15}, 1.3),
     'layered_tissue_motion': ({'tissue_motion.A': 0.1, 'tissue_motion.f': 0.01}, 3.0),
     # shaft friction: c_f and v_s trade off when the fit's knee drifts above the speeds; the
     # size gate on the friction force and the model-free starts over v_s are what name it
     'layered_shaft_friction': ({'shaft_friction.c_f': 0.1}, 1.5),
-    # tool compliance: k_t is profiled (held at each value, the rest refitted); before, the
-    # joint fit stalled 28-48 % stiff with a standard error of 0.02-0.2 %
-    'layered_tool_compliance': ({'tool_compliance.k_t': 0.15}, 1.3),
-    'layered_clean': ({}, None),
     # no setup record: the surface is placed by the search with the interfaces, not read off
     # the force onset alone (a 2.7 N step one sample off was left as unexplained)
     'layered_clean_tilted_no_setup': ({}, None),
+    'layered_clean': ({}, None),
 }
 
 
@@ -131,6 +133,28 @@ def test_refine_layered_fits_an_effect_jointly_with_the_model():
     assert b['b0'] == pytest.approx(truth['b0'], rel=0.03)
     assert b['b1'] == pytest.approx(truth['b1'], rel=0.07)
     assert 'sensor_bias_drift.b0' in conv.stderr
+
+
+def test_motion_starts_read_amplitude_and_phase_off_the_cost():
+    """
+    Tissue motion in a layered recording acts mostly through the speed (the cavity friction
+    turns with it); the grid start reads its amplitude and phase off the cost with the model
+    held, to the grid's resolution (a factor 2 in A, 30 degrees in phase).
+    """
+    truth = {'A': 1.5e-4, 'f': 0.2, 'phi': 0.5}
+    motion = {'rate_hz': 50, 'accel': 0.05, 'approach': 0.003, 'insertions': [
+        {'speed': f'{v} mm/s', 'depth': '38 mm', 'hold': 4.0, 'retract_speed': '3 mm/s',
+         'pause': 0.5} for v in (0.8, 1.6, 3.0)]}
+    rec = synthesize(LayeredModel(layered_preset('L2-L3-R'), Effects({'tissue_motion': truth})),
+                     motion, noise_n=0.08, stiffness_cv=0.04, fracture_cv=0.01, seed=2106,
+                     phi_random=False)
+    trials = rec.trials()
+    base = fit_layered(trials)
+    best = motion_starts(trials, base, base.noise_n, [0.2, 0.7])[0]
+    assert best['f'] == 0.2
+    assert truth['A'] / 1.5 <= best['A'] <= truth['A'] * 1.5
+    (phi,) = best['_per_bag']['phi'].values()
+    assert abs((phi - truth['phi'] + math.pi) % (2 * math.pi) - math.pi) <= math.pi / 6
 
 
 def _diagnose(name, folder):

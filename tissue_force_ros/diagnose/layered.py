@@ -119,6 +119,9 @@ def starts(name, trials, fit):
 
     Shaft friction: starts over ``v_s`` with the model refitted (``_free_model``).
 
+    Tissue motion: at each frequency of the generic starts, the amplitude and phases of
+    least cost on a grid (:func:`motion_starts`), the best two.
+
     A secondary fracture: the baseline takes every force drop for a fascia, so a structure
     inside a layer (a force rising to a peak and gone once the front passes it) became an
     interface of its own, with a layer below it. For each interface, a start without it and
@@ -139,6 +142,10 @@ def starts(name, trials, fit):
         # (the ~30 model coefficients move too: 15 evaluations, where 6 left v_s wandering)
         return [{**generic, 'v_s': float(np.clip(speed * m, lo, hi)), '_free_model': 1,
                  '_nfev': 15} for m in (0.3, 1.0, 3.0)]
+    if name == 'tissue_motion':
+        generic = cand.starts(name, trials, fit.predict(trials), fit.noise_n)
+        freqs = sorted({round(float(g['f']), 9) for g in generic})
+        return motion_starts(trials, fit, fit.noise_n, freqs)[:2]
     if name != 'secondary_fracture' or fit.params.n_interfaces < 1:
         return []
     out = []
@@ -155,14 +162,55 @@ def starts(name, trials, fit):
     return out
 
 
-def _robust_cost(fit, params, trials, sigma, override=None, f_scale=10.0):
+def motion_starts(trials, fit, sigma, freqs, amp_step=2.0, n_phase=12):
+    """
+    Return tissue-motion starts at each of ``freqs``, amplitude and phases from a grid, best first.
+
+    The linear starts (:func:`.candidates.starts`) read the response to the motion as the
+    stiffness's (or the force's). With the layered model the motion acts mostly through the
+    speed (the cavity friction turns with it), so their amplitude and phases can be far off
+    (a probe recording, A = 0.15 mm at 0.2 Hz: a start of 0.03 mm with the phase a third of a
+    turn off, which the screening left for 0.36 Hz). At each frequency the amplitude (steps of
+    ``amp_step`` from 5 um to 1 mm) and each recording's phase (``n_phase`` values) are chosen
+    by the robust cost with the model held, by simulation (about 15 ms a pass of 3e4 samples).
+    """
+    lo, hi = bounds_of(('tissue_motion', 'A'))
+    amps = np.exp(np.arange(math.log(max(lo, 5e-6)), math.log(min(hi, 1e-3)) + 1e-9,
+                            math.log(amp_step)))
+    phases = np.linspace(-math.pi, math.pi, n_phase, endpoint=False)
+    groups = {}
+    for k, tr in enumerate(trials):
+        groups.setdefault(str(tr.bag), set()).add(k)
+    found = []
+    for f in freqs:
+        best = None
+        for amp in amps:
+            total, phis = 0.0, {}
+            for bag, idx in groups.items():   # each recording's phase on its own
+                costs = [_robust_cost(fit, fit.params, trials, sigma,
+                                      {'tissue_motion': {'A': amp, 'f': f, 'phi': q}}, only=idx)
+                         for q in phases]
+                j = int(np.argmin(costs))
+                total += costs[j]
+                phis[bag] = float(phases[j])
+            if best is None or total < best[0]:
+                best = (total, amp, phis)
+        found.append((best[0], {'A': float(best[1]), 'f': float(f), 'phi': 0.0,
+                                '_per_bag': {'phi': best[2]}}))
+    return [start for _, start in sorted(found, key=lambda item: item[0])]
+
+
+def _robust_cost(fit, params, trials, sigma, override=None, f_scale=10.0, only=None):
     """
     Return the soft-L1 cost of ``params`` with ``fit``'s scales and effects (as refined).
 
     :param override: {effect: {param: value}} replacing some of the fit's effect values
+    :param only: indices of the trials to sum over (default: all)
     """
     cost = 0.0
-    for tr, tf in zip(trials, fit.trials):
+    for k, (tr, tf) in enumerate(zip(trials, fit.trials)):
+        if only is not None and k not in only:
+            continue
         eff = fit.trial_effects(tr.bag)
         if override:
             eff = eff.copy()
