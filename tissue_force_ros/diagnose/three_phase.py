@@ -318,11 +318,6 @@ def restaged(trials, fit, chosen, per_bag, sigma, max_nfev, rounds=3, reach=FRAC
     return fit
 
 
-def restage_once(trials, fit, chosen, per_bag, sigma, max_nfev):
-    """Return a candidate's joint fit :func:`restaged` once (when a trigger fires)."""
-    return restaged(trials, fit, chosen, per_bag, sigma, max_nfev, rounds=1)
-
-
 def final(trials, fit, chosen, per_bag, sigma, max_nfev):
     """Return the reported fit: ``fit`` settled, then :func:`restaged`."""
     fit = settle(trials, fit, chosen, per_bag, sigma, max_nfev)
@@ -334,4 +329,4 @@ def remap(trials, fit, name, start):
 
 
 THREE_PHASE = Backend(ThreePhaseModel, fit_three_phase, refine, warm_start, remap,
-                      settle, heldout, settle, lambda name, trials, fit: [], final, restage_once)
+                      settle, heldout, settle, lambda name, trials, fit: [], final, restaged)
