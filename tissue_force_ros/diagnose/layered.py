@@ -381,17 +381,17 @@ def _held_at(trials, fit, chosen, per_bag, sigma, max_nfev, name, key, value, fo
 
 def profile(trials, fit, chosen, per_bag, sigma, max_nfev, name, key, step=0.2, walk=4):
     """
-    Return ``(fit, stderr)`` of the least cost along ``name.key``, everything else refitted.
+    Return the fit of least cost along ``name.key``, everything else refitted.
 
     At each value (in steps of its logarithm) the parameter is held and the model, the
     specimen scales and the other effects are refitted and the interfaces placed again
     (:func:`settle`); the profile walks downhill from ``fit``'s value by ``step`` (at most
     ``walk`` steps), is sampled at half and a quarter step around its least point and, with a
     parabola ``a (u - u*)^2 + c`` through the points within a step (``u = ln value``),
-    once more at the vertex. The fit of least cost is returned with the parameter held. Its
-    standard error is the half-width where the parabola rises by 0.5 (twice the cost is
-    -2 log-likelihood, in noise units) plus the points' scatter about it (the optimiser's
-    own spread, which no finer sampling removes), ``value * sqrt((0.5 + s) / a)``.
+    once more at the vertex. The fit of least cost is returned with the parameter held and,
+    in its ``stderr``, the parameter's: the half-width where the parabola rises by 0.5 (twice
+    the cost is -2 log-likelihood, in noise units) plus the points' scatter about it (the
+    optimiser's own spread, which no finer sampling removes), ``value sqrt((0.5 + s) / a)``.
     """
     forces = interface_forces(trials, fit)
     lo, hi = (math.log(b) for b in bounds_of((name, key)))
@@ -434,8 +434,7 @@ def profile(trials, fit, chosen, per_bag, sigma, max_nfev, name, key, step=0.2, 
         half = 0.5 * float(us[-1] - us[0])
     best = least()
     out = tried[best]
-    stderr = {**out.stderr, f'{name}.{key}': math.exp(best) * half}
-    return replace(out, stderr=stderr), stderr[f'{name}.{key}']
+    return replace(out, stderr={**out.stderr, f'{name}.{key}': math.exp(best) * half})
 
 
 def final(trials, fit, chosen, per_bag, sigma, max_nfev):
@@ -443,7 +442,7 @@ def final(trials, fit, chosen, per_bag, sigma, max_nfev):
     fit = converge(trials, fit, chosen, per_bag, sigma, max_nfev)
     for name, key in PROFILED:
         if name in chosen and name in fit.effects:
-            fit, _ = profile(trials, fit, chosen, per_bag, sigma, max_nfev // 3, name, key)
+            fit = profile(trials, fit, chosen, per_bag, sigma, max_nfev // 3, name, key)
     return fit
 
 
