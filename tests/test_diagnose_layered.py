@@ -139,7 +139,7 @@ def test_motion_starts_read_amplitude_and_phase_off_the_cost():
     """
     Tissue motion in a layered recording acts mostly through the speed (the cavity friction
     turns with it); the grid start reads its amplitude and phase off the cost with the model
-    held, to the grid's resolution (a factor 2 in A, 30 degrees in phase).
+    held, to the grid's resolution (A within a factor 1.5, the phase within 30 degrees).
     """
     truth = {'A': 1.5e-4, 'f': 0.2, 'phi': 0.5}
     motion = {'rate_hz': 50, 'accel': 0.05, 'approach': 0.003, 'insertions': [
