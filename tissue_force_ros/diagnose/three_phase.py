@@ -318,10 +318,45 @@ def restaged(trials, fit, chosen, per_bag, sigma, max_nfev, rounds=3, reach=FRAC
     return fit
 
 
+def motion_restarts(trials, fit, chosen, per_bag, sigma, max_nfev, steps=(0.15, 0.05, 0.025),
+                    reach=2):
+    """
+    Return ``fit`` or a fit restaged from a tissue-motion frequency nearby, whichever is best.
+
+    Over a recording of length ``T`` the motion's phase turns by ``2 pi T df`` for a frequency
+    error ``df``, so the cost has many basins in ``f``, and the staged base carries what the
+    motion fit misses. On a probe recording (0.1 mm at 0.5 Hz, 111 s) the reported fit ended
+    at f 0.5005 Hz, A 16 % low and 16 times the noise's cost, which no restaging round
+    improved; restaged from the truth's motion it reached 0.99 times. So while the fit stays
+    above the noise (:data:`EXCESS`) it is restaged (:func:`restaged`, every parameter free)
+    from the frequencies ``k step / T`` away (``0 < |k| <= reach``), the best by the criterion
+    kept, for each of ``steps`` in turn (there: 8.2, 1.7 times; A 0.5 % off, 32 s).
+    """
+    span = {}
+    for tr in trials:
+        lo, hi = span.get(str(tr.bag), (tr.t[0], tr.t[-1]))
+        span[str(tr.bag)] = (min(lo, tr.t[0]), max(hi, tr.t[-1]))
+    length = max(float(hi - lo) for lo, hi in span.values())
+    for step in steps:
+        if 'tissue_motion' not in fit.effects or not _above_noise(fit):
+            break
+        motion = fit.effects['tissue_motion']
+        best = fit
+        for k in [k for k in range(-reach, reach + 1) if k]:
+            moved = replace(fit, effects=fit.effects.copy().add(
+                'tissue_motion', **{**motion, 'f': motion['f'] + k * step / length}))
+            again = restaged(trials, moved, chosen, per_bag, sigma, max_nfev)
+            if again is not moved and criterion(again) < criterion(best):
+                best = again
+        fit = best
+    return fit
+
+
 def final(trials, fit, chosen, per_bag, sigma, max_nfev):
-    """Return the reported fit: ``fit`` settled, then :func:`restaged`."""
+    """Return the reported fit: ``fit`` settled, :func:`restaged`, :func:`motion_restarts`."""
     fit = settle(trials, fit, chosen, per_bag, sigma, max_nfev)
-    return restaged(trials, fit, chosen, per_bag, sigma, max_nfev)
+    fit = restaged(trials, fit, chosen, per_bag, sigma, max_nfev)
+    return motion_restarts(trials, fit, chosen, per_bag, sigma, max_nfev)
 
 
 def remap(trials, fit, name, start):
