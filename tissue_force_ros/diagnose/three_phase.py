@@ -343,6 +343,8 @@ def motion_restarts(trials, fit, chosen, per_bag, sigma, max_nfev, steps=(0.15, 
         motion = fit.effects['tissue_motion']
         best = fit
         for k in [k for k in range(-reach, reach + 1) if k]:
+            # ``moved`` keeps ``fit``'s cost: restaged keeps a round only when it beats that,
+            # and returns ``moved`` itself (no fit of its own) when none does
             moved = replace(fit, effects=fit.effects.copy().add(
                 'tissue_motion', **{**motion, 'f': motion['f'] + k * step / length}))
             again = restaged(trials, moved, chosen, per_bag, sigma, max_nfev)
