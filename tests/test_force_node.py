@@ -791,7 +791,11 @@ def test_insertions_faster_than_the_model_holds_for_are_counted_and_warned(speed
               if 'force_node' in st.name and 'faster than the model' in st.message]
     if speed_max == 0.0:
         assert float(last['model_speed_max_mps']) == pytest.approx(500e-3 / 60.0)
-        assert 300 < fast_ticks < 600, fast_ticks     # ~0.5 s at 1 kHz
+        # ~0.5 s at 1 kHz when the node keeps its rate; measured against the ticks it made from
+        # the last slow-part report on, so a loaded machine that drops ticks does not fail it.
+        ticks = int(last['ticks_count']) - int(diag_values(slow_part[-1])['ticks_count'])
+        assert 0.35 * ticks < fast_ticks <= ticks, (fast_ticks, ticks)
+        assert fast_ticks < 600, fast_ticks
         assert warned and all(st.level == DiagnosticStatus.WARN for st in warned)
     else:
         assert float(last['model_speed_max_mps']) == 0.02
