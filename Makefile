@@ -104,7 +104,7 @@ $(MSGS_STAMP): $(VENV_STAMP)
 	touch $@
 
 test: venv
-	$(PY) -m pytest -q tests
+	$(PY) -m pytest -q --durations=15 tests
 
 demo: venv
 	$(PY) -m tissue_force_ros.demo --out demo_out

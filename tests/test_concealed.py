@@ -16,9 +16,10 @@
 Proof on concealed effects (issue 6 item 6): a recording hides physics the model lacks.
 
 Each case is generated with a seed that was never looked at while the diagnosis was tuned
-(``concealed.HELD_OUT_SEEDS``) at half the bench's sample rate (the suite's time budget), and
-diagnosed as ``tissue-force diagnose`` would, with one calibration set. Asserted for every
-case of :data:`EXPECT`: the verdict; the hidden effects named (confidence > 0.5), the first
+(``concealed.HELD_OUT_SEEDS``) at a quarter of the bench's sample rate (the suite's time
+budget; half for the two cases that need more, :data:`HALF_RATE`), and diagnosed as
+``tissue-force diagnose`` would, with one calibration set. Asserted for every case of
+:data:`EXPECT`: the verdict; the hidden effects named (confidence > 0.5), the first
 finding one of them, nothing else named; each stated parameter within its tolerance of the
 truth; the held-out NRMSD over the first finding's region improved by the stated factor.
 Clean cases name nothing and say ``no_significant_mismatch``; the outsider (a ripple periodic
@@ -52,10 +53,18 @@ PROBE_CASES = (
 )
 BY_NAME = {c.name: c for c in CASES + PROBE_CASES}
 SEED = HELD_OUT_SEEDS[0]
-RATE_HZ = 125   # half the bench's sample rate, to fit the suite's time budget
+#: the suite samples each case at its bench rate over this (62 Hz for most): the suite's time
+#: budget (CI on two cores), the diagnosis' cost is about proportional to the samples
+RATE_DIVISOR = 4
+#: cases sampled at half the bench's rate instead, measured at a quarter (session 11): tool
+#: inertia's 5-30 ms pulses are one to four samples at 125 Hz and were not found; the second
+#: fracture among the first ones was left unexplained at 50 Hz
+HALF_RATE = ('tool_inertia', 'secondary_fracture_among_first')
 
 # case -> ({'effect.param': relative tolerance}, held-out improvement factor of the first
-# finding over its region)
+# finding over its region). Set at half the bench's rate; at a quarter (session 11) every case
+# of RATE_DIVISOR passed them unchanged (the largest error 3.3 %, the dF of the secondary
+# fracture; the smallest factor 1.27, the contact offset's)
 EXPECT = {
     'shaft_friction': ({'shaft_friction.c_f': 0.15}, 2.0),
     'slow_relaxation': ({'slow_relaxation.K2': 0.2, 'slow_relaxation.tau2': 0.2}, 2.0),
@@ -85,8 +94,8 @@ EXPECT = {
 def _diagnose(name, folder):
     """Generate case ``name`` at the suite's rate, diagnose it; return truth, JSON, score."""
     case = BY_NAME[name]
-    case = replace(case, motion={**case.motion, 'rate_hz': RATE_HZ * case.motion['rate_hz']
-                                 // 250})
+    divisor = 2 if name in HALF_RATE else RATE_DIVISOR
+    case = replace(case, motion={**case.motion, 'rate_hz': case.motion['rate_hz'] // divisor})
     truth = write_case(case, folder, SEED)
     doc = run_diagnosis([truth['bag']], calibration_sets=1)
     return truth, doc, score(truth, doc)

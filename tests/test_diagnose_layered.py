@@ -17,7 +17,7 @@ The layered diagnosis (``--model layered``, paper 001's model) on concealed effe
 
 Recordings from ``concealed.LAYERED_CASES``: preset L1-L2-L (fascia at 16, 22 and 30 mm),
 three insertions at 0.5, 1 and 2 mm/s to 40 mm with 5 s holds and retractions, noise 0.05 N,
-specimen variability 3 %, made with the held-out seed at half the bench's 100 Hz, and diagnosed
+specimen variability 3 %, made with the held-out seed at 40 Hz (the bench's: 100), and diagnosed
 through the CLI as an outside check would, with one calibration set. (The held-out seed was
 not looked at while tuning, except for shaft friction: its miss on that seed was studied in
 sessions 4 and 5, so that case is no longer blind.) Asserted: schema-valid JSON, the verdict,
@@ -52,7 +52,10 @@ from tissue_force_ros.recording import synthesize
 SCHEMA = Path(__file__).resolve().parents[2] / 'shared' / 'schemas' / 'diagnosis-1.schema.json'
 BY_NAME = {c.name: c for c in LAYERED_CASES}
 SEED = HELD_OUT_SEEDS[0]
-RATE_HZ = 50    # half the bench's sample rate, to fit the suite's time budget
+#: the suite's sample rate (the bench's is 100 Hz), for the suite's time budget: at 40 Hz
+#: (session 11) every case met its tolerance (the largest error 1.5 %, k_t's); at 25 Hz
+#: two did not (k_t 16 % off; the secondary fracture's held-out factor 2.7)
+RATE_HZ = 40
 
 # case -> ({'effect.param': relative tolerance}, held-out improvement factor), the longest
 # diagnoses first (they run two at a time in this order)
