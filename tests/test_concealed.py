@@ -17,7 +17,7 @@ Proof on concealed effects (issue 6 item 6): a recording hides physics the model
 
 Each case is generated with a seed that was never looked at while the diagnosis was tuned
 (``concealed.HELD_OUT_SEEDS``) at a quarter of the bench's sample rate (the suite's time
-budget; half for the two cases that need more, :data:`HALF_RATE`), and diagnosed as
+budget; more for the two cases that need it, :data:`DIVISOR_OF`), and diagnosed as
 ``tissue-force diagnose`` would, with one calibration set. Asserted for every case of
 :data:`EXPECT`: the verdict; the hidden effects named (confidence > 0.5), the first
 finding one of them, nothing else named; each stated parameter within its tolerance of the
@@ -56,10 +56,10 @@ SEED = HELD_OUT_SEEDS[0]
 #: the suite samples each case at its bench rate over this (62 Hz for most): the suite's time
 #: budget (CI on two cores), the diagnosis' cost is about proportional to the samples
 RATE_DIVISOR = 4
-#: cases sampled at half the bench's rate instead, measured at a quarter (session 11): tool
-#: inertia's 5-30 ms pulses are one to four samples at 125 Hz and were not found; the second
-#: fracture among the first ones was left unexplained at 50 Hz
-HALF_RATE = ('tool_inertia', 'secondary_fracture_among_first')
+#: cases sampled faster, as measured at a quarter (session 11): tool inertia's 5-30 ms pulses
+#: are one to four samples at 125 Hz and were not found (at 166 Hz: m 6.6 % off); the second
+#: fracture among the first ones was left unexplained at 50 Hz (at 66 Hz its w was 9.8 % off)
+DIVISOR_OF = {'tool_inertia': 3, 'secondary_fracture_among_first': 2}
 
 # case -> ({'effect.param': relative tolerance}, held-out improvement factor of the first
 # finding over its region). Set at half the bench's rate; at a quarter (session 11) every case
@@ -94,7 +94,7 @@ EXPECT = {
 def _diagnose(name, folder):
     """Generate case ``name`` at the suite's rate, diagnose it; return truth, JSON, score."""
     case = BY_NAME[name]
-    divisor = 2 if name in HALF_RATE else RATE_DIVISOR
+    divisor = DIVISOR_OF.get(name, RATE_DIVISOR)
     case = replace(case, motion={**case.motion, 'rate_hz': case.motion['rate_hz'] // divisor})
     truth = write_case(case, folder, SEED)
     doc = run_diagnosis([truth['bag']], calibration_sets=1)
