@@ -337,21 +337,38 @@ def motion_restarts(trials, fit, chosen, per_bag, sigma, max_nfev, steps=(0.15, 
         lo, hi = span.get(str(tr.bag), (tr.t[0], tr.t[-1]))
         span[str(tr.bag)] = (min(lo, tr.t[0]), max(hi, tr.t[-1]))
     length = max(float(hi - lo) for lo, hi in span.values())
+    centre = {bag: 0.5 * float(lo + hi) for bag, (lo, hi) in span.items()}
     for step in steps:
         if 'tissue_motion' not in fit.effects or not _above_noise(fit):
             break
-        motion = fit.effects['tissue_motion']
         best = fit
         for k in [k for k in range(-reach, reach + 1) if k]:
             # ``moved`` keeps ``fit``'s cost: restaged keeps a round only when it beats that,
             # and returns ``moved`` itself (no fit of its own) when none does
-            moved = replace(fit, effects=fit.effects.copy().add(
-                'tissue_motion', **{**motion, 'f': motion['f'] + k * step / length}))
+            moved = _moved_frequency(fit, k * step / length, centre)
             again = restaged(trials, moved, chosen, per_bag, sigma, max_nfev)
             if again is not moved and criterion(again) < criterion(best):
                 best = again
         fit = best
     return fit
+
+
+def _moved_frequency(fit, df, centre):
+    """
+    Return ``fit`` with the motion frequency ``df`` (Hz) higher and each recording's phase
+    turned by ``-2 pi df t_c`` so that the motion is unchanged at the middle ``t_c`` of the
+    recording (``centre``: bag -> s): the phase error then grows to either end, not to one.
+    """
+    motion = fit.effects['tissue_motion']
+    per_bag = dict(fit.per_bag or {})
+    phis = per_bag.get('tissue_motion.phi')
+    if phis is not None and len(phis) == len(fit.bags):
+        per_bag['tissue_motion.phi'] = [
+            float((p - 2.0 * math.pi * df * centre.get(str(bag), 0.0) + math.pi)
+                  % (2.0 * math.pi) - math.pi) for p, bag in zip(phis, fit.bags)]
+    return replace(fit, effects=fit.effects.copy().add('tissue_motion',
+                                                       **{**motion, 'f': motion['f'] + df}),
+                   per_bag=per_bag)
 
 
 def final(trials, fit, chosen, per_bag, sigma, max_nfev):

@@ -63,6 +63,8 @@ class ParamSpec:
     description: str
     aliases: tuple = ()
     per_recording: bool = False   # one value per bag (e.g. the breathing phase)
+    period: float = 0.0           # a phase: values this far apart are the same (0: none)
+    phase_of: str = ''            # the frequency parameter (Hz) this phase turns with
 
 
 @dataclass(frozen=True)
@@ -142,7 +144,8 @@ EFFECT_SPECS = (
         _p('f', 0.25, 0.01, 50.0, 'Hz', 'frequency of the surface motion',
            aliases=('frequency', 'freq')),
         _p('phi', 0.0, -math.pi, math.pi, 'rad', 'phase at the first sample of the recording',
-           aliases=('phase',), per_recording=True),
+           aliases=('phase',), per_recording=True, period=2.0 * math.pi,
+           phase_of='f'),
     ), ('deformation', 'cutting', 'hold', 'retract'), False,
         'The tissue moves periodically ({A:.3g} m at {f:.3g} Hz, e.g. breathing), modulating '
         'the force wherever the tool is in contact.', {'A': 0.0}),
