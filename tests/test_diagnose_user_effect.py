@@ -51,7 +51,7 @@ MOTION = {'rate_hz': 200, 'accel': 0.05, 'approach': 0.003, 'repeats': 2, 'inser
 
 
 def test_registered_effect_is_named_and_fitted(cable_drag, tmp_path):
-    """Cable drag (k_c = 1500 N/m, 27 N at 18 mm) hidden in the recording: named, k_c within 10 %."""
+    """Cable drag (k_c = 1500 N/m, 27 N at 18 mm) hidden in a recording: named, k_c within 10 %."""
     case = Case('cable', {'cable_drag': {'k_c': 1500.0}}, ('cable_drag',), 'missing_physics',
                 motion=MOTION)
     truth = write_case(case, str(tmp_path), seed=5)

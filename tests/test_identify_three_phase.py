@@ -159,7 +159,6 @@ def test_known_fracture_samples_keep_the_staged_fit_on_the_drops(truth):
     places some fractures tens of samples off (session 8). Given the samples of the measured
     drops, the staged fit fits the recordings to the noise.
     """
-    from dataclasses import replace
     from types import SimpleNamespace
     from tissue_force_ros.diagnose.concealed import CASES, HELD_OUT_SEEDS
     from tissue_force_ros.model import Effects
