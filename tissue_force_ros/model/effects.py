@@ -370,9 +370,16 @@ def _check_spec(spec):
                             f'[{q.lower:.6g}, {q.upper:.6g}]')
         if not q.unit:
             problems.append(f'{q.name}: unit is empty (SI unit text, e.g. "N/m")')
+        if not (isinstance(q.period, (int, float)) and math.isfinite(q.period)
+                and q.period >= 0):
+            problems.append(f'{q.name}: period must be a finite number >= 0 (0: not a phase)')
     if problems:
         return problems
     by_name = {q.name: q for q in params}
+    for q in params:
+        if q.phase_of and (not q.period or not q.per_recording or q.phase_of not in by_name):
+            problems.append(f'{q.name}: phase_of needs a periodic per-recording phase and a '
+                            f'frequency parameter of this effect, got {q.phase_of!r}')
     if not spec.neutral:
         problems.append('neutral is empty: give the parameter values meaning "no effect" '
                         '(the diagnosis tests that the fitted interval excludes them)')
