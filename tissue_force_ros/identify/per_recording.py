@@ -74,11 +74,27 @@ def wrap_columns(theta, columns):
     """
     theta = theta.copy()
     for j, key in columns:
-        period = _spec(key).period
-        if period:
-            lo = bounds_of(key)[0]
-            theta[j] = lo + (theta[j] - lo) % period
+        theta[j] = wrapped(key, theta[j])
     return theta
+
+
+def wrapped(key, value):
+    """Return ``value`` of ``key`` brought into ``[lower, lower + period)`` if it is periodic."""
+    period = _spec(key).period
+    if not period:
+        return value
+    lo = bounds_of(key)[0]
+    return lo + (value - lo) % period
+
+
+def recording_spans(trials):
+    """Return ``{bag: (first, last sample time)}`` over each recording's trials, s."""
+    span = {}
+    for tr in trials:
+        if len(tr.t):
+            lo, hi = span.get(str(tr.bag), (tr.t[0], tr.t[-1]))
+            span[str(tr.bag)] = (float(min(lo, tr.t[0])), float(max(hi, tr.t[-1])))
+    return span
 
 
 def effect_columns(eff_keys, bag_keys, o_e, o_b, n_bag):
@@ -102,11 +118,8 @@ def phase_centring(trials, bags, eff_keys, bag_keys, o_e, o_b, effects):
     from ``effects``; phases of parameters without ``phase_of`` are left alone.
     """
     n_bag = len(bags)
-    centre = np.zeros(n_bag)
-    for b, bag in enumerate(bags):
-        ts = [(float(tr.t[0]), float(tr.t[-1])) for tr in trials
-              if str(tr.bag) == bag and len(tr.t)]
-        centre[b] = 0.5 * (min(a for a, _ in ts) + max(z for _, z in ts)) if ts else 0.0
+    span = recording_spans(trials)
+    centre = np.array([0.5 * sum(span.get(bag, (0.0, 0.0))) for bag in bags])
     pairs = []    # (phase columns, frequency column or None, fixed frequency)
     for j, key in enumerate(bag_keys):
         freq = _spec(key).phase_of
