@@ -39,7 +39,7 @@ from .backend import alternate, Backend, own_effects, without_effects
 from .candidates import REMAPS
 from .scoring import criterion
 from ..identify.fracture import find_fracture
-from ..identify.per_recording import recording_spans, scales_start, wrapped
+from ..identify.per_recording import scales_start
 from ..identify.three_phase_fit import (FRACTURE_REACH, fit_three_phase, polish_fracture_scales,
                                         refine, soft_l1_cost)
 from ..model import phases as ph
@@ -332,43 +332,26 @@ def motion_restarts(trials, fit, chosen, per_bag, sigma, max_nfev, steps=(0.15, 
     from the frequencies ``k step / T`` away (``0 < |k| <= reach``), the best by the criterion
     kept, for each of ``steps`` in turn (there: 8.2, 1.7 times; A 0.5 % off, 32 s).
     """
-    span = recording_spans(trials)
-    length = max(hi - lo for lo, hi in span.values())
-    centre = {bag: 0.5 * (lo + hi) for bag, (lo, hi) in span.items()}
+    span = {}
+    for tr in trials:
+        lo, hi = span.get(str(tr.bag), (tr.t[0], tr.t[-1]))
+        span[str(tr.bag)] = (min(lo, tr.t[0]), max(hi, tr.t[-1]))
+    length = max(float(hi - lo) for lo, hi in span.values())
     for step in steps:
         if 'tissue_motion' not in fit.effects or not _above_noise(fit):
             break
+        motion = fit.effects['tissue_motion']
         best = fit
         for k in [k for k in range(-reach, reach + 1) if k]:
             # ``moved`` keeps ``fit``'s cost: restaged keeps a round only when it beats that,
             # and returns ``moved`` itself (no fit of its own) when none does
-            moved = _moved_frequency(fit, k * step / length, centre)
+            moved = replace(fit, effects=fit.effects.copy().add(
+                'tissue_motion', **{**motion, 'f': motion['f'] + k * step / length}))
             again = restaged(trials, moved, chosen, per_bag, sigma, max_nfev)
             if again is not moved and criterion(again) < criterion(best):
                 best = again
         fit = best
     return fit
-
-
-PHASE = ('tissue_motion', 'phi')
-
-
-def _moved_frequency(fit, df, centre):
-    """
-    Return ``fit`` with the motion frequency ``df`` (Hz) higher and each recording's phase
-    turned by ``-2 pi df t_c`` so that the motion is unchanged at the middle ``t_c`` of the
-    recording (``centre``: bag -> s): the phase error then grows to either end, not to one.
-    """
-    motion = fit.effects['tissue_motion']
-    per_bag = dict(fit.per_bag or {})
-    phis = per_bag.get('tissue_motion.phi')
-    if phis is not None and len(phis) == len(fit.bags):
-        per_bag['tissue_motion.phi'] = [
-            float(wrapped(PHASE, p - 2.0 * math.pi * df * centre.get(str(bag), 0.0)))
-            for p, bag in zip(phis, fit.bags)]
-    return replace(fit, effects=fit.effects.copy().add('tissue_motion',
-                                                       **{**motion, 'f': motion['f'] + df}),
-                   per_bag=per_bag)
 
 
 def final(trials, fit, chosen, per_bag, sigma, max_nfev):

@@ -22,10 +22,7 @@ share :class:`PerRecordingEffects` to switch an effect off and to give each tria
 """
 
 from dataclasses import replace
-import math
 from types import SimpleNamespace
-
-import numpy as np
 
 from ..model.effects import SPECS
 
@@ -52,110 +49,8 @@ def effect_keys(fit_effects, per_bag):
 
 def bounds_of(key):
     """Return the (lower, upper) bounds of effect parameter ``key = (effect, parameter)``."""
-    q = _spec(key)
+    q = next(q for q in SPECS[key[0]].params if q.name == key[1])
     return q.lower, q.upper
-
-
-def fit_bounds(key):
-    """
-    Return the bounds of ``key`` inside a fit: a periodic parameter (a phase) gets a period
-    more on each side, so a value near a bound can move across it (:func:`wrap_columns` brings
-    it back after); other parameters their library bounds.
-    """
-    lo, hi = bounds_of(key)
-    period = _spec(key).period
-    return (lo - period, hi + period) if period else (lo, hi)
-
-
-def wrap_columns(theta, columns):
-    """
-    Return ``theta`` with every periodic parameter among ``columns`` (``[(column, key)]``)
-    brought into its library bounds, ``[lower, lower + period)``: the same model.
-    """
-    theta = theta.copy()
-    for j, key in columns:
-        theta[j] = wrapped(key, theta[j])
-    return theta
-
-
-def wrapped(key, value):
-    """Return ``value`` of ``key`` brought into ``[lower, lower + period)`` if it is periodic."""
-    period = _spec(key).period
-    if not period:
-        return value
-    lo = bounds_of(key)[0]
-    return lo + (value - lo) % period
-
-
-def recording_spans(trials):
-    """Return ``{bag: (first, last sample time)}`` over each recording's trials, s."""
-    span = {}
-    for tr in trials:
-        if len(tr.t):
-            lo, hi = span.get(str(tr.bag), (tr.t[0], tr.t[-1]))
-            span[str(tr.bag)] = (float(min(lo, tr.t[0])), float(max(hi, tr.t[-1])))
-    return span
-
-
-def effect_columns(eff_keys, bag_keys, o_e, o_b, n_bag):
-    """Return ``[(column, key)]`` of the effect parameters in a fit's parameter vector."""
-    out = [(o_e + j, key) for j, key in enumerate(eff_keys)]
-    for j, key in enumerate(bag_keys):
-        out += [(o_b + j * n_bag + b, key) for b in range(n_bag)]
-    return out
-
-
-def phase_centring(trials, bags, eff_keys, bag_keys, o_e, o_b, effects):
-    """
-    Return ``(to_fit, from_fit)``: maps of a fit's parameter vector between the library's
-    per-recording phases (at t = 0) and phases at the middle ``t_c`` of each recording's
-    trials, ``phi_c = phi + 2 pi f t_c``, which the fit moves instead.
-
-    With the phase at t = 0, a change ``df`` of the frequency turns the motion by
-    ``2 pi df t_c`` where the data are, which ``phi`` must undo: a narrow diagonal valley
-    along which the trust region crawls (a probe's fit stopped with f 1.7 % off). At the middle
-    the two are nearly independent. ``f`` is read from the vector when it is fitted, else
-    from ``effects``; phases of parameters without ``phase_of`` are left alone.
-    """
-    n_bag = len(bags)
-    span = recording_spans(trials)
-    centre = np.array([0.5 * sum(span.get(bag, (0.0, 0.0))) for bag in bags])
-    pairs = []    # (phase columns, frequency column or None, fixed frequency)
-    for j, key in enumerate(bag_keys):
-        freq = _spec(key).phase_of
-        if not freq:
-            continue
-        fkey = (key[0], freq)
-        fcol = o_e + eff_keys.index(fkey) if fkey in eff_keys else None
-        fixed = effects[key[0]][freq] if key[0] in effects else 0.0
-        pairs.append((np.arange(o_b + j * n_bag, o_b + (j + 1) * n_bag), fcol, fixed))
-
-    def shifted(theta, sign):
-        if not pairs:
-            return theta
-        out = np.array(theta, dtype=float)
-        for cols, fcol, fixed in pairs:
-            f = theta[fcol] if fcol is not None else fixed
-            out[cols] = theta[cols] + sign * 2.0 * math.pi * f * centre
-        return out
-    return (lambda theta: shifted(theta, 1.0)), (lambda theta: shifted(theta, -1.0))
-
-
-def _spec(key):
-    return next(q for q in SPECS[key[0]].params if q.name == key[1])
-
-
-def x_scale_of(key, value):
-    """
-    Return the characteristic size of effect parameter ``key`` at ``value`` (``x_scale`` of
-    least_squares): the value itself, or 1e-3 of the allowed span near 0; a phase's is one
-    radian wherever it is (a phase near 0 is not a small number).
-    """
-    period = _spec(key).period
-    if period:
-        return period / (2.0 * math.pi)
-    lo, hi = bounds_of(key)
-    return max(abs(value), 1e-3 * (hi - lo))
 
 
 def fd_step(key, value):

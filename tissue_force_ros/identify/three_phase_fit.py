@@ -38,9 +38,8 @@ from scipy.sparse import csr_matrix, diags
 from . import blas
 from .fracture import before_floor, find_fracture, fracture_at
 from .jacobian import by_columns, forward_step, map_batched
-from .per_recording import (bounds_of, effect_columns, effect_keys, fd_step, fit_bounds,
-                            phase_centring, PerRecordingEffects, scales_start,
-                            wrap_columns, x_scale_of)
+from .per_recording import (bounds_of, effect_keys, fd_step, PerRecordingEffects,
+                            scales_start)
 from ..model import phases as ph
 from ..model.effects import Effects, seen_kinematics
 from ..model.three_phase import ThreePhaseModel, ThreePhaseParams
@@ -661,8 +660,6 @@ def _refine(trials, params, held, effects, fit_effects, per_bag, start, fracs, p
     unit = natural_units(trials)[free_idx]
     nf, ne = len(free_idx), len(eff_keys)
     o_z, o_w, o_e, o_b = nf, nf + n_tr, nf + 2 * n_tr, nf + 2 * n_tr + ne
-    # the fit moves each motion phase at the middle of its recording's trials
-    to_fit, from_fit = phase_centring(trials, bags, eff_keys, bag_keys, o_e, o_b, effects)
 
     # each trial's fracture is pinned to the measured drop: while an effect that moves the
     # drop (offset, motion, compliance, delay: fracture_shift) changes, the fracture scale
@@ -708,7 +705,6 @@ def _refine(trials, params, held, effects, fit_effects, per_bag, start, fracs, p
         if not bag_keys:
             return eff
         eff = eff.copy()
-        theta = from_fit(theta)
         for j, (n, key) in enumerate(bag_keys):
             eff.add(n, **{key: theta[o_b + j * n_bag + bag_of[k]]})
         return eff
@@ -774,12 +770,15 @@ def _refine(trials, params, held, effects, fit_effects, per_bag, start, fracs, p
             lower[j], upper[j] = 1e-4 / unit[j], 100.0 / unit[j]
     lower[o_z:o_w] = -3.0
     upper[o_z:o_w] = 3.0
-    eff_cols = effect_columns(eff_keys, bag_keys, o_e, o_b, n_bag)
-    for j, key in eff_cols:
-        lower[j], upper[j] = fit_bounds(key)
+    for j, key in enumerate(eff_keys):
+        lower[o_e + j], upper[o_e + j] = bounds_of(key)
+    for j, key in enumerate(bag_keys):
+        lo, hi = bounds_of(key)
+        lower[o_b + j * n_bag:o_b + (j + 1) * n_bag] = lo
+        upper[o_b + j * n_bag:o_b + (j + 1) * n_bag] = hi
     lower[o_w:o_e] = theta0[o_w:o_e] - 1e-12
     upper[o_w:o_e] = theta0[o_w:o_e] + 1e-12
-    theta0 = np.clip(wrap_columns(to_fit(theta0), eff_cols), lower, upper)
+    theta0 = np.clip(theta0, lower, upper)
     pin_at(theta0)
     steps = np.full(theta0.size, 1e-4)
     for j, i in enumerate(free_idx):
@@ -896,13 +895,13 @@ def _refine(trials, params, held, effects, fit_effects, per_bag, start, fracs, p
     xs = np.ones(theta0.size)
     xs[o_z:o_e] = 0.05   # typical specimen variability
     for j, key in enumerate(eff_keys + [k for k in bag_keys for _ in range(n_bag)]):
-        xs[o_e + j] = x_scale_of(key, theta0[o_e + j])
+        lo, hi = bounds_of(key)
+        xs[o_e + j] = max(abs(theta0[o_e + j]), 1e-3 * (hi - lo))
     try:
         res = least_squares(counted(max_nfev, 'joint refinement'), theta0, jac=jacobian,
                             bounds=(lower, upper),
                             loss='soft_l1', f_scale=10.0, x_scale=xs, max_nfev=max_nfev,
                             method='trf', tr_solver='lsmr')
-        res.x = wrap_columns(res.x, eff_cols)
         # place each trial's fracture sample by a discrete search, then let the rest follow
         q, s, r, eff = unpack(res.x)
         say('fracture search')
@@ -924,7 +923,6 @@ def _refine(trials, params, held, effects, fit_effects, per_bag, start, fracs, p
                                  theta1, jac=jacobian, bounds=(lo2, hi2),
                                  loss='soft_l1', f_scale=10.0, x_scale=xs,
                                  max_nfev=nfev2, method='trf', tr_solver='lsmr')
-            res2.x = wrap_columns(res2.x, eff_cols)
             if res2.cost < res.cost:
                 res2.nfev += res.nfev
                 res = res2
@@ -971,9 +969,8 @@ def _refine(trials, params, held, effects, fit_effects, per_bag, start, fracs, p
     except np.linalg.LinAlgError:  # pragma: no cover
         pass
     per_bag_values = {}
-    library = wrap_columns(from_fit(res.x), eff_cols)    # phases at t = 0 again
     for j, (n, k) in enumerate(bag_keys):
-        vals = library[o_b + j * n_bag:o_b + (j + 1) * n_bag]
+        vals = res.x[o_b + j * n_bag:o_b + (j + 1) * n_bag]
         per_bag_values[f'{n}.{k}'] = [float(v) for v in vals]
     all_f = np.concatenate([tr.f for tr in trials])
     model_f = resid + all_f

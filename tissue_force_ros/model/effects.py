@@ -63,8 +63,6 @@ class ParamSpec:
     description: str
     aliases: tuple = ()
     per_recording: bool = False   # one value per bag (e.g. the breathing phase)
-    period: float = 0.0           # a phase: values this far apart are the same (0: none)
-    phase_of: str = ''            # the frequency parameter (Hz) this phase turns with
 
 
 @dataclass(frozen=True)
@@ -144,8 +142,7 @@ EFFECT_SPECS = (
         _p('f', 0.25, 0.01, 50.0, 'Hz', 'frequency of the surface motion',
            aliases=('frequency', 'freq')),
         _p('phi', 0.0, -math.pi, math.pi, 'rad', 'phase at the first sample of the recording',
-           aliases=('phase',), per_recording=True, period=2.0 * math.pi,
-           phase_of='f'),
+           aliases=('phase',), per_recording=True),
     ), ('deformation', 'cutting', 'hold', 'retract'), False,
         'The tissue moves periodically ({A:.3g} m at {f:.3g} Hz, e.g. breathing), modulating '
         'the force wherever the tool is in contact.', {'A': 0.0}),
@@ -370,16 +367,9 @@ def _check_spec(spec):
                             f'[{q.lower:.6g}, {q.upper:.6g}]')
         if not q.unit:
             problems.append(f'{q.name}: unit is empty (SI unit text, e.g. "N/m")')
-        if not (isinstance(q.period, (int, float)) and math.isfinite(q.period)
-                and q.period >= 0):
-            problems.append(f'{q.name}: period must be a finite number >= 0 (0: not a phase)')
     if problems:
         return problems
     by_name = {q.name: q for q in params}
-    for q in params:
-        if q.phase_of and (not q.period or not q.per_recording or q.phase_of not in by_name):
-            problems.append(f'{q.name}: phase_of needs a periodic per-recording phase and a '
-                            f'frequency parameter of this effect, got {q.phase_of!r}')
     if not spec.neutral:
         problems.append('neutral is empty: give the parameter values meaning "no effect" '
                         '(the diagnosis tests that the fitted interval excludes them)')
