@@ -182,3 +182,34 @@ def test_known_fracture_samples_keep_the_staged_fit_on_the_drops(truth):
     assert res.nrmsd < 0.003                   # 1 N noise on a ~600 N span (0.12 %)
     assert res.params.K1 == pytest.approx(truth.K1, rel=0.2)
     assert fit_three_phase(moved).nrmsd > 5 * res.nrmsd     # detected: 1.7 %
+
+
+@pytest.mark.parametrize('phi', [3.1, -3.1])
+def test_a_motion_phase_near_pi_is_reached_across_the_bound_and_reported_wrapped(truth, phi):
+    """
+    Tissue motion at phase ``phi`` (0.04 rad from +-pi), the fit started 0.08 rad away across
+    the bound (at ``-phi``): the phase is periodic, so the fit crosses +-pi to the truth
+    (a fit bounded at +-pi stops on the bound, 0.04 rad off; a probe's fit did so with its
+    frequency 1.7 % off) and reports it in [-pi, pi).
+    """
+    import math
+    from tissue_force_ros.identify.per_recording import scales_start
+    from tissue_force_ros.identify.three_phase_fit import refine
+    from tissue_force_ros.model import Effects
+    motion = {'rate_hz': 100, 'accel': 0.05, 'approach': 0.002, 'insertions': [
+        {'speed': f'{v} mm/min', 'depth': '20 mm', 'hold': 1.0, 'pause': 0.5}
+        for v in (150, 500)]}
+    rec = synthesize(ThreePhaseModel(truth, Effects({'tissue_motion': {'A': 3e-4, 'f': 0.3,
+                                                                       'phi': phi}})),
+                     motion, noise_n=0.5, seed=5, phi_random=False)
+    start = scales_start(rec.truth['stiffness_scale'], rec.truth['fracture_scale'],
+                         {'tissue_motion.phi': [-phi]})
+    fit = refine(trials_of(rec), truth, effects=Effects({'tissue_motion': {'A': 3e-4,
+                                                                           'f': 0.3}}),
+                 fit_effects=['tissue_motion'], per_bag=[('tissue_motion', 'phi')],
+                 start=start, fit_model=False, max_nfev=60, sigma=0.5)
+    (got,) = fit.per_bag['tissue_motion.phi']
+    assert -math.pi <= got < math.pi
+    assert abs((got - phi + math.pi) % (2 * math.pi) - math.pi) < 0.025, got
+    assert fit.effects['tissue_motion']['A'] == pytest.approx(3e-4, rel=0.02)
+    assert fit.effects['tissue_motion']['f'] == pytest.approx(0.3, rel=0.005)

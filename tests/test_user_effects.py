@@ -179,6 +179,7 @@ def test_name_clash_and_malformed_specs_are_refused(cable):
         'default 200 N/m is outside': (replace(q, default=200.0, upper=100.0),),
         'must be finite': (replace(q, upper=float('inf')),),
         'unit is empty': (replace(q, unit=''),),
+        'period must be': (replace(q, period=-1.0),),
     }
     for msg, params in bad.items():
         with pytest.raises(ValueError, match=msg):

@@ -174,13 +174,17 @@ def _candidates_round(be, trials, names, current, chosen, sigma, labels, located
         c = score_candidate(trials, fit, current, name, sigma, labels, located)
         if passes_gates(c):
             # the fair null: the same model without the effect, refitted from the
-            # candidate's own solution with the same treatment, so both end in the same
-            # basin and the effect is not credited with what more iterations alone give
+            # candidate's own solution with the same treatment (restaged too when the
+            # candidate was), so both end in the same basin and the effect is not credited
+            # with what more iterations alone give (a 7 um contact offset "found" beside
+            # tissue motion, session 11: its restaging had reached a better basin)
             rest = cand.per_recording_of(chosen)
             null_c = be.refine(trials, fit.params, fit.held, fit.effects.copy().remove(name),
                                fit_effects=chosen, per_bag=rest, start=fit,
                                max_nfev=max(4, max_nfev // 2), sigma=sigma)
             null_c = be.settle(trials, null_c, chosen, rest, sigma, max_nfev)
+            if i == 0:
+                null_c = be.restage(trials, null_c, chosen, rest, sigma, max_nfev)
             if criterion(null_c) < criterion(current):
                 c = score_candidate(trials, fit, null_c, name, sigma, labels, located)
         scored.append(c)

@@ -39,7 +39,7 @@ from .backend import alternate, Backend, own_effects, without_effects
 from .candidates import REMAPS
 from .scoring import criterion
 from ..identify.fracture import find_fracture
-from ..identify.per_recording import scales_start
+from ..identify.per_recording import recording_spans, scales_start
 from ..identify.three_phase_fit import (FRACTURE_REACH, fit_three_phase, polish_fracture_scales,
                                         refine, soft_l1_cost)
 from ..model import phases as ph
@@ -332,11 +332,8 @@ def motion_restarts(trials, fit, chosen, per_bag, sigma, max_nfev, steps=(0.15, 
     from the frequencies ``k step / T`` away (``0 < |k| <= reach``), the best by the criterion
     kept, for each of ``steps`` in turn (there: 8.2, 1.7 times; A 0.5 % off, 32 s).
     """
-    span = {}
-    for tr in trials:
-        lo, hi = span.get(str(tr.bag), (tr.t[0], tr.t[-1]))
-        span[str(tr.bag)] = (min(lo, tr.t[0]), max(hi, tr.t[-1]))
-    length = max(float(hi - lo) for lo, hi in span.values())
+    span = recording_spans(trials)
+    length = max(hi - lo for lo, hi in span.values())
     for step in steps:
         if 'tissue_motion' not in fit.effects or not _above_noise(fit):
             break

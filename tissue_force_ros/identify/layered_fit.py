@@ -49,8 +49,8 @@ from scipy.optimize import least_squares, lsq_linear, minimize_scalar
 from scipy.signal import find_peaks
 
 from .jacobian import by_columns, forward_step, map_batched
-from .per_recording import (bounds_of, effect_keys, fd_step, PerRecordingEffects,
-                            scales_start)
+from .per_recording import (bounds_of, effect_columns, effect_keys, fd_step, fit_bounds,
+                            PerRecordingEffects, scales_start, wrap_columns, x_scale_of)
 from .three_phase_fit import noise_level, nrmsd, soft_l1_cost, TrialFit
 from ..model.effects import Effects
 from ..model.layered import layered_preset, LAYERED_PRESETS, LayeredModel, LayeredParams
@@ -864,14 +864,14 @@ def _refine(trials, staged, effects, fit_k, fascia_free, sigma, x_end, max_nfev,
     lower[o_s:o_e], upper[o_s:o_e] = -1.0, 1.0
     steps[o_s:o_e] = 1e-3
     for j, key in enumerate(eff_keys):
-        lower[o_e + j], upper[o_e + j] = bounds_of(key)
         steps[o_e + j] = fd_step(key, theta0[o_e + j])
     for j, key in enumerate(bag_keys):
         lo, hi = bounds_of(key)
-        lower[o_b + j * n_bag:o_b + (j + 1) * n_bag] = lo
-        upper[o_b + j * n_bag:o_b + (j + 1) * n_bag] = hi
         steps[o_b + j * n_bag:o_b + (j + 1) * n_bag] = 1e-3 * (hi - lo)
-    theta0 = np.clip(theta0, lower, upper)
+    eff_cols = effect_columns(eff_keys, bag_keys, o_e, o_b, n_bag)
+    for j, key in eff_cols:
+        lower[j], upper[j] = fit_bounds(key)
+    theta0 = np.clip(wrap_columns(theta0, eff_cols), lower, upper)
     glob_idx = list(range(nf)) + list(range(o_e, o_b))
     local = []    # (column, trials it touches)
     for k in range(n_sc):     # with the anchor, a scale column moves the last trial too
@@ -914,13 +914,13 @@ def _refine(trials, staged, effects, fit_k, fascia_free, sigma, x_end, max_nfev,
         xs[j] = 0.05 if kind == 'offset' else max(abs(theta0[j]), 0.05)
     xs[o_s:o_e] = 0.03
     for j, key in enumerate(eff_keys + [k for k in bag_keys for _ in range(n_bag)]):
-        lo, hi = bounds_of(key)
-        xs[o_e + j] = max(abs(theta0[o_e + j]), 1e-3 * (hi - lo))
+        xs[o_e + j] = x_scale_of(key, theta0[o_e + j])
     try:
         if theta0.size:
             res = least_squares(residuals, theta0, jac=jacobian, bounds=(lower, upper),
                                 loss='soft_l1', f_scale=10.0, x_scale=xs, max_nfev=max_nfev,
                                 method='trf', tr_solver='lsmr', ftol=ftol, xtol=1e-6)
+            res.x = wrap_columns(res.x, eff_cols)
         else:
             z = residuals(theta0)
             res = SimpleNamespace(x=theta0, success=True, message='nothing to fit', nfev=1,

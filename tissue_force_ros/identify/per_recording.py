@@ -22,6 +22,7 @@ share :class:`PerRecordingEffects` to switch an effect off and to give each tria
 """
 
 from dataclasses import replace
+import math
 from types import SimpleNamespace
 
 from ..model.effects import SPECS
@@ -49,8 +50,74 @@ def effect_keys(fit_effects, per_bag):
 
 def bounds_of(key):
     """Return the (lower, upper) bounds of effect parameter ``key = (effect, parameter)``."""
-    q = next(q for q in SPECS[key[0]].params if q.name == key[1])
+    q = _spec(key)
     return q.lower, q.upper
+
+
+def fit_bounds(key):
+    """
+    Return the bounds of ``key`` inside a fit: a periodic parameter (a phase) gets a period
+    more on each side, so a value near a bound can move across it (:func:`wrap_columns` brings
+    it back after); other parameters their library bounds.
+    """
+    lo, hi = bounds_of(key)
+    period = _spec(key).period
+    return (lo - period, hi + period) if period else (lo, hi)
+
+
+def wrap_columns(theta, columns):
+    """
+    Return ``theta`` with every periodic parameter among ``columns`` (``[(column, key)]``)
+    brought into its library bounds, ``[lower, lower + period)``: the same model.
+    """
+    theta = theta.copy()
+    for j, key in columns:
+        theta[j] = wrapped(key, theta[j])
+    return theta
+
+
+def wrapped(key, value):
+    """Return ``value`` of ``key`` brought into ``[lower, lower + period)`` if it is periodic."""
+    period = _spec(key).period
+    if not period:
+        return value
+    lo = bounds_of(key)[0]
+    return lo + (value - lo) % period
+
+
+def recording_spans(trials):
+    """Return ``{bag: (first, last sample time)}`` over each recording's trials, s."""
+    span = {}
+    for tr in trials:
+        if len(tr.t):
+            lo, hi = span.get(str(tr.bag), (tr.t[0], tr.t[-1]))
+            span[str(tr.bag)] = (float(min(lo, tr.t[0])), float(max(hi, tr.t[-1])))
+    return span
+
+
+def effect_columns(eff_keys, bag_keys, o_e, o_b, n_bag):
+    """Return ``[(column, key)]`` of the effect parameters in a fit's parameter vector."""
+    out = [(o_e + j, key) for j, key in enumerate(eff_keys)]
+    for j, key in enumerate(bag_keys):
+        out += [(o_b + j * n_bag + b, key) for b in range(n_bag)]
+    return out
+
+
+def _spec(key):
+    return next(q for q in SPECS[key[0]].params if q.name == key[1])
+
+
+def x_scale_of(key, value):
+    """
+    Return the characteristic size of effect parameter ``key`` at ``value`` (``x_scale`` of
+    least_squares): the value itself, or 1e-3 of the allowed span near 0; a phase's is one
+    radian wherever it is (a phase near 0 is not a small number).
+    """
+    period = _spec(key).period
+    if period:
+        return period / (2.0 * math.pi)
+    lo, hi = bounds_of(key)
+    return max(abs(value), 1e-3 * (hi - lo))
 
 
 def fd_step(key, value):

@@ -38,8 +38,8 @@ from scipy.sparse import csr_matrix, diags
 from . import blas
 from .fracture import before_floor, find_fracture, fracture_at
 from .jacobian import by_columns, forward_step, map_batched
-from .per_recording import (bounds_of, effect_keys, fd_step, PerRecordingEffects,
-                            scales_start)
+from .per_recording import (bounds_of, effect_columns, effect_keys, fd_step, fit_bounds,
+                            PerRecordingEffects, scales_start, wrap_columns, x_scale_of)
 from ..model import phases as ph
 from ..model.effects import Effects, seen_kinematics
 from ..model.three_phase import ThreePhaseModel, ThreePhaseParams
@@ -770,15 +770,12 @@ def _refine(trials, params, held, effects, fit_effects, per_bag, start, fracs, p
             lower[j], upper[j] = 1e-4 / unit[j], 100.0 / unit[j]
     lower[o_z:o_w] = -3.0
     upper[o_z:o_w] = 3.0
-    for j, key in enumerate(eff_keys):
-        lower[o_e + j], upper[o_e + j] = bounds_of(key)
-    for j, key in enumerate(bag_keys):
-        lo, hi = bounds_of(key)
-        lower[o_b + j * n_bag:o_b + (j + 1) * n_bag] = lo
-        upper[o_b + j * n_bag:o_b + (j + 1) * n_bag] = hi
+    eff_cols = effect_columns(eff_keys, bag_keys, o_e, o_b, n_bag)
+    for j, key in eff_cols:
+        lower[j], upper[j] = fit_bounds(key)
     lower[o_w:o_e] = theta0[o_w:o_e] - 1e-12
     upper[o_w:o_e] = theta0[o_w:o_e] + 1e-12
-    theta0 = np.clip(theta0, lower, upper)
+    theta0 = np.clip(wrap_columns(theta0, eff_cols), lower, upper)
     pin_at(theta0)
     steps = np.full(theta0.size, 1e-4)
     for j, i in enumerate(free_idx):
@@ -895,13 +892,13 @@ def _refine(trials, params, held, effects, fit_effects, per_bag, start, fracs, p
     xs = np.ones(theta0.size)
     xs[o_z:o_e] = 0.05   # typical specimen variability
     for j, key in enumerate(eff_keys + [k for k in bag_keys for _ in range(n_bag)]):
-        lo, hi = bounds_of(key)
-        xs[o_e + j] = max(abs(theta0[o_e + j]), 1e-3 * (hi - lo))
+        xs[o_e + j] = x_scale_of(key, theta0[o_e + j])
     try:
         res = least_squares(counted(max_nfev, 'joint refinement'), theta0, jac=jacobian,
                             bounds=(lower, upper),
                             loss='soft_l1', f_scale=10.0, x_scale=xs, max_nfev=max_nfev,
                             method='trf', tr_solver='lsmr')
+        res.x = wrap_columns(res.x, eff_cols)
         # place each trial's fracture sample by a discrete search, then let the rest follow
         q, s, r, eff = unpack(res.x)
         say('fracture search')
@@ -923,6 +920,7 @@ def _refine(trials, params, held, effects, fit_effects, per_bag, start, fracs, p
                                  theta1, jac=jacobian, bounds=(lo2, hi2),
                                  loss='soft_l1', f_scale=10.0, x_scale=xs,
                                  max_nfev=nfev2, method='trf', tr_solver='lsmr')
+            res2.x = wrap_columns(res2.x, eff_cols)
             if res2.cost < res.cost:
                 res2.nfev += res.nfev
                 res = res2

@@ -63,6 +63,7 @@ class ParamSpec:
     description: str
     aliases: tuple = ()
     per_recording: bool = False   # one value per bag (e.g. the breathing phase)
+    period: float = 0.0           # a phase: values this far apart are the same (0: none)
 
 
 @dataclass(frozen=True)
@@ -142,7 +143,7 @@ EFFECT_SPECS = (
         _p('f', 0.25, 0.01, 50.0, 'Hz', 'frequency of the surface motion',
            aliases=('frequency', 'freq')),
         _p('phi', 0.0, -math.pi, math.pi, 'rad', 'phase at the first sample of the recording',
-           aliases=('phase',), per_recording=True),
+           aliases=('phase',), per_recording=True, period=2.0 * math.pi),
     ), ('deformation', 'cutting', 'hold', 'retract'), False,
         'The tissue moves periodically ({A:.3g} m at {f:.3g} Hz, e.g. breathing), modulating '
         'the force wherever the tool is in contact.', {'A': 0.0}),
@@ -367,6 +368,9 @@ def _check_spec(spec):
                             f'[{q.lower:.6g}, {q.upper:.6g}]')
         if not q.unit:
             problems.append(f'{q.name}: unit is empty (SI unit text, e.g. "N/m")')
+        if not (isinstance(q.period, (int, float)) and math.isfinite(q.period)
+                and q.period >= 0):
+            problems.append(f'{q.name}: period must be a finite number >= 0 (0: not a phase)')
     if problems:
         return problems
     by_name = {q.name: q for q in params}
