@@ -435,12 +435,17 @@ def test_stale_input_ramps_to_zero_then_recovers():
     Hold still at 5 mm, stop publishing 0.4 s, publish again: ramp, STALE, RECOVERED.
 
     The timeout and ramp are 0.1 s each here (defaults 20 and 50 ms) so that a scheduling
-    stall of the shared test host does not add stale episodes of its own.
+    stall of the shared test host rarely adds a stale episode of its own; one that does (more
+    than 0.1 s without input) is allowed only as the node counted it on /diagnostics
+    (``stale_episodes_count``) and reported it (a STALE, RECOVERED pair, whose ticks the force
+    checks leave out). The gap's STALE event must come at the node's first tick past the
+    timeout (from its trace), however late the host lets that tick come.
     """
     from tissue_force_ros.model.presets import sheep_cof_2019
 
     timeout, ramp = 0.1, 0.1
-    graph = Graph({'stale_timeout': timeout, 'stale_ramp_time': ramp})
+    graph = Graph({'stale_timeout': timeout, 'stale_ramp_time': ramp,
+                   'diagnostics_period': 0.2}, trace=20000)
     try:
         assert wait_for(lambda: graph.phases, 3.0)
         time.sleep(0.3)
@@ -448,31 +453,48 @@ def test_stale_input_ramps_to_zero_then_recovers():
         _, stamps1, _, _ = graph.stream(0.6, lambda t: depth)
         time.sleep(0.4)
         _, stamps2, _, _ = graph.stream(0.3, lambda t: depth)
-        wait_for(lambda: [m.kind_name for m in graph.events].count('STALE') >= 2, 3.0)
-        time.sleep(0.05)
+        assert wait_for(lambda: any(m.kind_name == 'STALE' and stamp_of(m) > stamps2[-1]
+                                    for m in graph.events), 3.0), 'no STALE after the input'
+        t_end = time.time_ns()
+        assert graph.wait_diagnostics_after(t_end)
+        episodes = int(diag_values(graph.diags[-1])['stale_episodes_count'])
+        trace = np.array([r[0] for r in list(graph.node.trace)], dtype=np.int64)
     finally:
         graph.close()
-    f_static = sheep_cof_2019().f_static(depth)
+    events = list(graph.events)
+    kinds = [m.kind_name for m in events]
+    assert episodes >= 2 and \
+        kinds == ['CONTACT'] + ['STALE', 'RECOVERED'] * (episodes - 1) + ['STALE'], \
+        (kinds, episodes)
+    names = [m.phase_name for m in graph.phases]
+    assert names == ['STALE'] + ['DEFORMATION', 'STALE'] * episodes, (names, episodes)
     last = stamps1[-1]
+    gap = [i for i, m in enumerate(events)
+           if m.kind_name == 'STALE' and last < stamp_of(m) < stamps2[0]]
+    assert len(gap) == 1, kinds
+    stale_event, recovered = events[gap[0]], events[gap[0] + 1]
+    stale_ns = stamp_of(stale_event)
+    k = int(np.searchsorted(trace, stale_ns))
+    assert 0 < k < trace.size and trace[k] == stale_ns, 'the STALE tick is not in the trace'
+    delay = (stale_ns - last) / NS
+    # at the first tick past the timeout: the tick before it was within it
+    assert (trace[k - 1] - last) / NS <= timeout < delay, (delay, (trace[k - 1] - last) / NS)
+    f_static = sheep_cof_2019().f_static(depth)
     ticks, force = graph.axial(last - 100_000_000, stamps2[-1])
+    other = np.zeros(ticks.size, dtype=bool)       # in a stale episode of a host stall
+    for i, m in enumerate(events[:-1]):
+        if m.kind_name == 'STALE' and i != gap[0]:
+            other |= (ticks >= stamp_of(m)) & (ticks < stamp_of(events[i + 1]))
     age = (ticks - last) / NS
-    before = age <= timeout
+    before = (age <= timeout) & ~other
     np.testing.assert_allclose(force[before & (age > -0.05)], f_static, rtol=1e-6)
     during = (age > timeout) & (ticks < stamps2[0])
     expected = f_static * np.clip(1.0 - (age[during] - timeout) / ramp, 0.0, 1.0)
     np.testing.assert_allclose(force[during], expected, rtol=1e-6, atol=1e-9)
     assert np.all(force[during & (age > timeout + ramp)] == 0.0)
-    kinds = [m.kind_name for m in graph.events]
-    assert kinds[:4] == ['CONTACT', 'STALE', 'RECOVERED', 'STALE'], kinds
-    recovered = graph.events[2].header.stamp
-    after = ticks >= recovered.sec * NS + recovered.nanosec    # from the first fresh tick on
+    after = (ticks >= stamp_of(recovered)) & ~other     # from the first fresh tick on
     assert np.count_nonzero(after) > 50
     np.testing.assert_allclose(force[after], f_static, rtol=1e-6)
-    stale_event = graph.events[1]
-    delay = (stamp_of(stale_event) - last) / NS
-    assert timeout < delay < timeout + ramp      # at the first tick past the timeout
-    names = [m.phase_name for m in graph.phases]
-    assert names == ['STALE', 'DEFORMATION', 'STALE', 'DEFORMATION', 'STALE'], names
 
 
 def test_velocity_from_poses_without_twist():
@@ -656,9 +678,18 @@ def test_backward_time_jump_resets_the_site_and_accepts_the_new_stamps():
           f'{np.percentile(err, 90):.3g} / {err.max():.3g} N')
     assert np.median(err) < 0.2 and np.mean(err < 2.0) > 0.9, np.percentile(err, [50, 90])
     d = diag_values([m for m in diags if diag_values(m).get('time_jump_resets_count') == '1'][-1])
-    assert int(d['accepted_pose_count']) >= 0.9 * (stamps1.size + stamps2.size)
-    # a second-pass pose that arrives before the /clock jump is out of order: a few at most
-    assert int(d['rejected_pose_out_of_order_count']) <= 3, d
+    # measured against the poses that reached the node: a loaded host drops best-effort 1 kHz
+    # poses (queue 10) when the node falls behind, and that is not the node's doing
+    received = int(d['received_pose_count'])
+    assert received >= 0.5 * (stamps1.size + stamps2.size), d
+    # every pose that arrived is accepted but a few: a second-pass pose that arrives before the
+    # /clock jump is out of order, and the first pose of pass 1 or of the tail (0.1 s on) taken
+    # before its /clock is in the future
+    rejected = int(d['rejected_pose_out_of_order_count']), \
+        int(d['rejected_pose_future_stamp_count'])
+    assert rejected[0] <= 3 and rejected[1] <= 2, d
+    assert int(d['rejected_total_count']) == sum(rejected), d
+    assert int(d['accepted_pose_count']) + sum(rejected) == received, d
 
 
 def test_time_jump_seen_by_the_timer_and_sim_time_switch_reset_the_site():
