@@ -49,13 +49,26 @@ def test_state_text_lines():
 
 
 def test_once_snapshot_of_a_live_force_node(capsys):
+    """
+    ``--once`` against a live node fed a static depth: wrench, DEFORMATION, diagnostics.
+
+    The poses flow until the monitor returns, however long its discovery takes on a loaded
+    host, and the stale timeout is 0.25 s so that a stall of the feeding thread (one GIL for
+    node, driver, feeder and monitor) does not show STALE: staleness has its own tests.
+    """
     from tissue_force_ros.cli.main import main
 
-    graph = Graph()
+    graph = Graph({'stale_timeout': 0.25, 'diagnostics_period': 0.2})
     try:
         assert wait_for(lambda: graph.phases, 3.0)
         time.sleep(0.2)
-        feeder = threading.Thread(target=graph.stream, args=(3.0, lambda t: 0.004))
+        done = threading.Event()
+
+        def feed():
+            while not done.is_set():
+                graph.stream(0.2, lambda t: 0.004)
+
+        feeder = threading.Thread(target=feed)
         feeder.start()
         remaps = [f'--remap={name}:={graph.ns}{name}' for name in
                   ('/tissue_force/wrench', '/tissue_force/phase', '/tissue_force/events',
@@ -63,6 +76,7 @@ def test_once_snapshot_of_a_live_force_node(capsys):
         try:
             rc = main(['monitor', '--once', '--timeout', '8'] + remaps)
         finally:
+            done.set()
             feeder.join()
     finally:
         graph.close()
@@ -86,6 +100,13 @@ def test_once_without_publisher_fails_quickly(capsys):
 
 
 def test_duration_and_plot(tmp_path, capsys):
+    """
+    ``--duration 2 --plot``: exits after 2 s, writes the PNG, lists a FRACTURE it received.
+
+    The fake source publishes a FRACTURE every 0.1 s once the monitor's subscription has
+    matched (events are volatile: one sent before is lost), so that its discovery may take
+    most of the 2 s on a loaded host.
+    """
     import rclpy
     from rclpy.context import Context
     from rclpy.executors import SingleThreadedExecutor
@@ -111,7 +132,7 @@ def test_duration_and_plot(tmp_path, capsys):
         msg.wrench.force.z = -float(count[0] % 50)
         wpub.publish(msg)
         count[0] += 1
-        if count[0] % 50 == 25:
+        if count[0] % 10 == 5 and epub.get_subscription_count() > 0:
             ev = interfaces.msg_type(e)(kind=0, kind_name='FRACTURE', layer=-1)
             ev.header.stamp = msg.header.stamp
             epub.publish(ev)
