@@ -30,7 +30,14 @@ percentage points for sample timing: ticks that merge two samples under load, th
 first-order hold of a late pose. Measured: node 1.48 % and 1.52 % (two runs; 0.08 % and 0.37 %
 from the offline model) against 1.46 % stated (0.07 % with the trial's own scales: with scales 1
 the model fractures one sample away from the recording, and the 300 N drop of that one sample
-makes most of the 1.46 %). Node settings beyond the file:
+makes most of the 1.46 %). A pose late at the fracture moves the node's FRACTURE a sample (or
+two) from the offline model's, and that one sample adds ~0.6 pp (2.11 % measured with the
+FRACTURE one sample late, forced by max_extrapolation 0): so the node's FRACTURE must be within
+2 samples of the offline model's, and the samples between the two (one fractured, the other
+not) are left out of the node's NRMSD, none when they agree (as measured). A fixed +-2-sample
+mask on both figures does not do: it takes the recording's own fracture sample out of the
+stated figure (0.10 % left), while the node keeps its one-sample speed lag through the
+deceleration (a 6 N offset through the hold): 0.40 % measured. Node settings beyond the file:
 the setup of the bag (axis -z, entry 0), ``rate_hz`` 200 (the bag's rate) and
 ``max_extrapolation`` 11 ms (two pose periods plus 1 ms: the replay publishes ``/clock`` just
 before each sample, so a tick usually holds the previous pose, and under load the one before;
@@ -90,17 +97,22 @@ def fitted(tmp_path_factory):
 
 
 class Listener:
-    """A node on its own context recording /tissue_force/wrench, with a parameter client."""
+    """A node on its own context recording /tissue_force/wrench and /tissue_force/events."""
 
     def __init__(self):
+        from tissue_force_ros import interfaces
+
         self.context = rclpy.Context()
         rclpy.init(context=self.context)
         self.node = rclpy.create_node('identify_force_node_listener', context=self.context)
-        self.got = []
+        self.got, self.events = [], []
         qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=5000,
                          reliability=ReliabilityPolicy.RELIABLE)
         self.node.create_subscription(WrenchStamped, '/tissue_force/wrench',
                                       self.got.append, qos)
+        e = interfaces.topic('force_node', 'events')
+        self.node.create_subscription(interfaces.msg_type(e), e['name'], self.events.append,
+                                      interfaces.qos_profile(e))
         self.executor = SingleThreadedExecutor(context=self.context)
         self.executor.add_node(self.node)
         self.thread = threading.Thread(target=self.executor.spin, daemon=True)
@@ -146,7 +158,8 @@ def test_force_node_reproduces_the_recording_within_the_reported_nrmsd(fitted):
     bag = bags[k]
     # the same figure computed here: the file's parameters over this recording, offline
     (trial,) = load_trials([str(bag)])
-    model_f = ThreePhaseModel(params, check=False).simulate(trial.t, trial.x, trial.v).force
+    offline = ThreePhaseModel(params, check=False).simulate(trial.t, trial.x, trial.v)
+    model_f = offline.force
     assert nrmsd(trial.f, model_f) == pytest.approx(stated, rel=1e-9)
 
     lis = Listener()
@@ -173,7 +186,7 @@ def test_force_node_reproduces_the_recording_within_the_reported_nrmsd(fitted):
                               capture_output=True, text=True, timeout=120)
         assert proc.returncode == 0, proc.stdout + proc.stderr
         time.sleep(0.5)
-        wrenches = list(lis.got)
+        wrenches, events = list(lis.got), list(lis.events)
     finally:
         node.send_signal(signal.SIGINT)
         try:
@@ -194,9 +207,21 @@ def test_force_node_reproduces_the_recording_within_the_reported_nrmsd(fitted):
     # one wrench per tick, stamped with the tick's sim time: one of the replayed stamps
     assert np.isin(ticks, stamps).all()
     idx = np.searchsorted(stamps, ticks)
-    node_nrmsd = float(np.sqrt(np.mean((predicted - measured[idx]) ** 2)) / np.ptp(measured))
-    vs_model = float(np.sqrt(np.mean((predicted - model_f[idx]) ** 2)) / np.ptp(measured))
-    print(f'node NRMSD {node_nrmsd:.3%} over {ticks.size} ticks of {stamps.size}; stated '
-          f'{stated:.3%} (own scales {extra["fit"]["trial_nrmsd"][k]:.3%}); node vs the '
-          f'offline model {vs_model:.3%}')
+    # the node fractures at the offline model's sample, or a sample or two away from it when a
+    # pose came late; the samples in between are not compared (one fractured, one not)
+    frac = offline.event_indices(0)
+    assert frac.size == 1, frac                         # the offline model fractures once
+    k_model = int(frac[0])
+    fractures = [_ns(m.header.stamp) for m in events if m.kind_name == 'FRACTURE']
+    assert len(fractures) == 1 and fractures[0] in stamps, \
+        ([(m.kind_name, _ns(m.header.stamp)) for m in events], node_out)
+    k_node = int(np.searchsorted(stamps, fractures[0]))
+    assert abs(k_node - k_model) <= 2, (k_node, k_model)
+    same = (idx < min(k_node, k_model)) | (idx >= max(k_node, k_model))
+    span = np.ptp(measured)
+    node_nrmsd = float(np.sqrt(np.mean((predicted[same] - measured[idx[same]]) ** 2)) / span)
+    vs_model = float(np.sqrt(np.mean((predicted - model_f[idx]) ** 2)) / span)
+    print(f'node NRMSD {node_nrmsd:.3%} over {np.count_nonzero(same)} ticks of {stamps.size} '
+          f'(FRACTURE at sample {k_node}, offline {k_model}); stated {stated:.3%} (own scales '
+          f'{extra["fit"]["trial_nrmsd"][k]:.3%}); node vs the offline model {vs_model:.3%}')
     assert node_nrmsd <= stated + TIMING_TOLERANCE, (node_nrmsd, stated)
