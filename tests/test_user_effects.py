@@ -180,6 +180,7 @@ def test_name_clash_and_malformed_specs_are_refused(cable):
         'must be finite': (replace(q, upper=float('inf')),),
         'unit is empty': (replace(q, unit=''),),
         'period must be': (replace(q, period=-1.0),),
+        'must equal upper - lower': (replace(q, period=2.0 * (q.upper - q.lower)),),
     }
     for msg, params in bad.items():
         with pytest.raises(ValueError, match=msg):

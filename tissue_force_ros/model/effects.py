@@ -368,9 +368,15 @@ def _check_spec(spec):
                             f'[{q.lower:.6g}, {q.upper:.6g}]')
         if not q.unit:
             problems.append(f'{q.name}: unit is empty (SI unit text, e.g. "N/m")')
-        if not (isinstance(q.period, (int, float)) and math.isfinite(q.period)
-                and q.period >= 0):
+        if isinstance(q.period, bool) or not (isinstance(q.period, (int, float))
+                                              and math.isfinite(q.period) and q.period >= 0):
             problems.append(f'{q.name}: period must be a finite number >= 0 (0: not a phase)')
+        elif q.period and all(isinstance(b, (int, float)) and math.isfinite(b)
+                              for b in (q.lower, q.upper)) \
+                and abs(q.period - (q.upper - q.lower)) > 1e-9 * q.period:
+            # the fits report a phase wrapped into [lower, lower + period): the library bounds
+            problems.append(f'{q.name}: period {q.period:.6g} must equal upper - lower '
+                            f'({q.upper - q.lower:.6g}) for a phase')
     if problems:
         return problems
     by_name = {q.name: q for q in params}
