@@ -27,6 +27,7 @@ import math
 import numpy as np
 
 from .regions import fracture_depth, loading
+from ..identify.per_recording import wrapped
 from ..model import phases as ph
 from ..model.effects import EFFECT_NAMES, effect_names, SPECS, user_effect
 
@@ -263,9 +264,12 @@ def _motion_start(k, grid, coefs, bags):
             '_per_bag': {'phi': phis}}
 
 
+PHASE = ('tissue_motion', 'phi')
+
+
 def _turned(start, q):
     """Return ``start`` with every recording's phase turned by ``q`` pi."""
-    phis = {bag: float((p + q * math.pi + math.pi) % (2 * math.pi) - math.pi)
+    phis = {bag: float(wrapped(PHASE, p + q * math.pi))
             for bag, p in start['_per_bag']['phi'].items()}
     return {**start, '_per_bag': {'phi': phis}}
 
