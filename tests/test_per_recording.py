@@ -15,11 +15,13 @@
 """Effect parameters inside a fit: periodic phases, their bounds and wrapping."""
 
 import math
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
 
-from tissue_force_ros.identify.per_recording import fit_bounds, wrap_columns, x_scale_of
+from tissue_force_ros.identify.per_recording import (fit_bounds, per_bag_of, wrap_columns,
+                                                     x_scale_of)
 
 PHI = ('tissue_motion', 'phi')
 F = ('tissue_motion', 'f')
@@ -40,3 +42,12 @@ def test_wrapping_brings_phases_into_the_bounds_and_leaves_the_rest():
     assert np.allclose(np.sin(out[:4]), np.sin(theta[:4])) and np.allclose(
         np.cos(out[:4]), np.cos(theta[:4]))
     assert out[3] == pytest.approx(-math.pi) and out[4] == 0.3
+
+
+def test_a_subset_keeps_the_values_of_its_own_recordings():
+    """A fold without recording 'a' (its only insertion left out) keeps b's and c's phases."""
+    per_bag = {'tissue_motion.phi': [0.1, 0.2, 0.3]}
+    trials = [SimpleNamespace(bag=b) for b in ('c', 'b', 'c')]
+    assert per_bag_of(per_bag, ['a', 'b', 'c'], trials) == {'tissue_motion.phi': [0.2, 0.3]}
+    assert per_bag_of(per_bag, ['a', 'b', 'c'], [SimpleNamespace(bag='x')]) == {}
+    assert per_bag_of({}, ['a'], trials) == {}

@@ -39,7 +39,7 @@ from .backend import alternate, Backend, own_effects, without_effects
 from .candidates import REMAPS
 from .scoring import criterion
 from ..identify.fracture import find_fracture
-from ..identify.per_recording import recording_spans, scales_start
+from ..identify.per_recording import per_bag_of, recording_spans, scales_start
 from ..identify.three_phase_fit import (FRACTURE_REACH, fit_three_phase, polish_fracture_scales,
                                         refine, soft_l1_cost)
 from ..model import phases as ph
@@ -62,9 +62,15 @@ def _effects_of(trials, fit, effects, per_bag):
     return effects_of
 
 
-def _subset_fit(fit, keep):
-    """Return a shallow view of ``fit`` with only the trials in ``keep`` (for warm starts)."""
-    return SimpleNamespace(trials=[fit.trials[k] for k in keep], per_bag=fit.per_bag)
+def _subset_fit(fit, keep, trials):
+    """
+    Return a shallow view of ``fit`` with only the trials in ``keep`` (for warm starts) and the
+    per-recording values of their recordings (a fold without a recording's only insertion
+    would otherwise start every phase from the effect's default).
+    """
+    others = [trials[k] for k in keep]
+    return SimpleNamespace(trials=[fit.trials[k] for k in keep],
+                           per_bag=per_bag_of(fit.per_bag, fit.bags, others))
 
 
 def _drop_lag(effects, trial):
@@ -220,7 +226,7 @@ def heldout(trials, fit, chosen, sigma, max_nfev=5):
         # a(v) at the left-out speed) keeps its full-data value instead of drifting
         n_fold = sum(trials[j].t.size for j in keep)
         fold = refine(others, fit.params, fit.held, fit.effects, fit_effects=chosen,
-                      per_bag=per_bag, start=_subset_fit(fit, keep), max_nfev=max_nfev,
+                      per_bag=per_bag, start=_subset_fit(fit, keep, trials), max_nfev=max_nfev,
                       sigma=sigma, tether=0.05 * math.sqrt(n_fold))
         # the left-out insertion keeps its own specimen scales (and breathing phase),
         # estimated on it with every model and effect coefficient fixed

@@ -38,6 +38,21 @@ def scales_start(stiffness, fracture, per_bag=None):
                            per_bag={} if per_bag is None else per_bag)
 
 
+def per_bag_of(per_bag, bags, trials):
+    """
+    Return ``per_bag`` ({key: one value per name of ``bags``}) for the recordings of ``trials``
+    only, in the order a fit of them keeps (sorted names): the warm start of a fit of a subset.
+    """
+    if not per_bag:
+        return per_bag
+    names = sorted({str(tr.bag) for tr in trials})
+    index = {str(b): i for i, b in enumerate(bags)}
+    if any(name not in index for name in names):
+        return {}
+    return {key: [vals[index[name]] for name in names] for key, vals in per_bag.items()
+            if len(vals) == len(bags)}
+
+
 def effect_keys(fit_effects, per_bag):
     """Return the (effect, parameter) pairs of ``fit_effects`` fitted globally and per bag."""
     glob, bag = [], []
