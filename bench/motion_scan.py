@@ -44,15 +44,7 @@ MOTION = 'tissue_motion'
 
 def periodogram_of(trials, fit, grid):
     """Return (bags, coefficients [grid, bag, 2]) of the fit's residual while loading."""
-    parts = {key: [] for key in 'ytgb'}
-    for tr, sim in zip(trials, fit.predict(trials)):
-        g = cand._dfdx(tr, sim)
-        m = cand.loading(sim) & (g != 0)
-        parts['y'].append((tr.f - sim.force)[m])
-        parts['t'].append(tr.t[m])
-        parts['g'].append(g[m])
-        parts['b'].append(np.full(int(m.sum()), str(tr.bag), dtype=object))
-    y, t, g, b = (np.concatenate(parts[k]) for k in 'ytgb')
+    y, t, g, b = cand.loading_residual(trials, fit.predict(trials))
     bags = sorted(set(b))
     return bags, cand._periodogram(y, t, g, b, bags, grid)[1]
 

@@ -274,6 +274,19 @@ def _turned(start, q):
     return {**start, '_per_bag': {'phi': phis}}
 
 
+def loading_residual(trials, sims):
+    """Return (residual N, time s, dF/dx N/m, bag) of the loading samples where dF/dx != 0."""
+    parts = {key: [] for key in 'ytgb'}
+    for tr, sim in zip(trials, sims):
+        g = _dfdx(tr, sim)
+        m = loading(sim) & (g != 0)
+        parts['y'].append((tr.f - sim.force)[m])
+        parts['t'].append(tr.t[m])
+        parts['g'].append(g[m])
+        parts['b'].append(np.full(int(m.sum()), str(tr.bag), dtype=object))
+    return tuple(np.concatenate(parts[key]) for key in 'ytgb')
+
+
 def _motion_starts(trials, sims, sigma, n_freq=2, f_lo=0.02, f_hi=5.0):
     """
     Starts for tissue motion: scans of frequencies with amplitude and phase linear.
@@ -290,20 +303,15 @@ def _motion_starts(trials, sims, sigma, n_freq=2, f_lo=0.02, f_hi=5.0):
     periodogram of the residual over every sample in contact adds its best frequency when it
     differs. Per-recording phases go in ``'_per_bag'``.
     """
-    parts = {key: [] for key in ('y', 't', 'g', 'b', 'yc', 'tc', 'bc')}
+    y, t, g, b = loading_residual(trials, sims)
+    parts = {key: [] for key in ('yc', 'tc', 'bc')}
     for tr, sim in zip(trials, sims):
-        g = _dfdx(tr, sim)
-        m = loading(sim) & (g != 0)
         r = tr.f - sim.force
-        parts['y'].append(r[m])
-        parts['t'].append(tr.t[m])
-        parts['g'].append(g[m])
-        parts['b'].append(np.full(int(m.sum()), str(tr.bag), dtype=object))
         c = (sim.phase != ph.FREE) & (sim.phase != ph.EXITED)
         parts['yc'].append(r[c] - (r[c].mean() if c.any() else 0.0))
         parts['tc'].append(tr.t[c])
         parts['bc'].append(np.full(int(c.sum()), str(tr.bag), dtype=object))
-    y, t, g, b, yc, tc, bc = (np.concatenate(parts[key]) for key in parts)
+    yc, tc, bc = (np.concatenate(parts[key]) for key in parts)
     default = [{'A': 1e-4, 'f': 0.25, 'phi': 0.0}]
     if y.size < 64:
         return default

@@ -913,8 +913,8 @@ def _refine(trials, staged, effects, fit_k, fascia_free, sigma, x_end, max_nfev,
     for j, (name, kind, start_v, unit) in enumerate(spec):
         xs[j] = 0.05 if kind == 'offset' else max(abs(theta0[j]), 0.05)
     xs[o_s:o_e] = 0.03
-    for j, key in enumerate(eff_keys + [k for k in bag_keys for _ in range(n_bag)]):
-        xs[o_e + j] = x_scale_of(key, theta0[o_e + j])
+    for j, key in eff_cols:
+        xs[j] = x_scale_of(key, theta0[j])
     try:
         if theta0.size:
             res = least_squares(residuals, theta0, jac=jacobian, bounds=(lower, upper),

@@ -891,8 +891,8 @@ def _refine(trials, params, held, effects, fit_effects, per_bag, start, fracs, p
 
     xs = np.ones(theta0.size)
     xs[o_z:o_e] = 0.05   # typical specimen variability
-    for j, key in enumerate(eff_keys + [k for k in bag_keys for _ in range(n_bag)]):
-        xs[o_e + j] = x_scale_of(key, theta0[o_e + j])
+    for j, key in eff_cols:
+        xs[j] = x_scale_of(key, theta0[j])
     try:
         res = least_squares(counted(max_nfev, 'joint refinement'), theta0, jac=jacobian,
                             bounds=(lower, upper),
