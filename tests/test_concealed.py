@@ -37,12 +37,11 @@ import pytest
 from processes import outcome, run_selected
 
 from tissue_force_ros.diagnose import run_diagnosis
-from tissue_force_ros.diagnose.concealed import Case, CASES, HELD_OUT_SEEDS, score, write_case
+from tissue_force_ros.diagnose.concealed import (Case, CASES, HELD_OUT_SEEDS, score,
+                                                 SHORT_CASES, SHORT_MOTION, write_case)
 
-#: An outside-style probe's motion (session 8): holds of 1.5-3 s, retraction at 500 mm/min.
-PROBE_MOTION = {'rate_hz': 200, 'accel': 0.05, 'approach': 0.002, 'repeats': 2, 'insertions': [
-    {'speed': f'{v} mm/min', 'depth': '20 mm', 'hold': hold, 'retract_speed': '500 mm/min',
-     'pause': 0.5} for v, hold in ((70, 1.5), (150, 2.0), (300, 1.0), (500, 3.0))]}
+#: An outside-style probe's motion (session 8): the short one's four speeds twice.
+PROBE_MOTION = {**SHORT_MOTION, 'repeats': 2}
 #: Beyond the bench's set: a second fracture at 15 mm, among the first fractures' depths
 #: (10-17 mm here). The probe found it fitted right and refused (the cutting law staged on the
 #: extra peak kept the joint fit at 7 times the noise's cost); see three_phase.restaged.
@@ -51,7 +50,7 @@ PROBE_CASES = (
          {'secondary_fracture': {'dF': 25.0, 'w': 2.0e-3, 'x2': 0.015}},
          ('secondary_fracture',), 'missing_physics', motion=PROBE_MOTION),
 )
-BY_NAME = {c.name: c for c in CASES + PROBE_CASES}
+BY_NAME = {c.name: c for c in CASES + PROBE_CASES + SHORT_CASES}
 SEED = HELD_OUT_SEEDS[0]
 #: the suite samples each case at its bench rate over this (62 Hz for most): the suite's time
 #: budget (CI on two cores), the diagnosis' cost is about proportional to the samples
@@ -83,6 +82,9 @@ EXPECT = {
     'secondary_fracture_among_first': ({'secondary_fracture.dF': 0.1,
                                         'secondary_fracture.w': 0.1,
                                         'secondary_fracture.x2': 0.02}, 3.0),
+    # set after this seed's run was seen (session 13, 50 Hz): A 0.02 %, f 0.06 %, factor 15
+    # (before the restarts kept the phase at the recording's middle: f 1.2 % low)
+    'tissue_motion_short': ({'tissue_motion.f': 0.01, 'tissue_motion.A': 0.05}, 3.0),
     'friction+bias': ({'shaft_friction.c_f': 0.15, 'sensor_bias_drift.b0': 0.1}, 1.5),
     'delay+relaxation': ({'sensor_delay.delay': 0.3, 'slow_relaxation.K2': 0.2}, 1.5),
     'clean': ({}, None),

@@ -287,6 +287,24 @@ def loading_residual(trials, sims):
     return tuple(np.concatenate(parts[key]) for key in 'ytgb')
 
 
+def motion_grid(trials, sims, grid, min_amp=1e-4):
+    """
+    Tissue-motion starts at every frequency of the evenly spaced ``grid`` (Hz): each
+    recording's phase and the amplitude (at least ``min_amp``, m: the baseline has taken part
+    of the motion) from the stiffness-weighted periodogram of the residual while loading.
+    """
+    y, t, g, b = loading_residual(trials, sims)
+    if y.size < 64:
+        return []
+    bags = sorted(set(b))
+    coefs = _periodogram(y, t, g, b, bags, np.asarray(grid, dtype=float))[1]
+    out = []
+    for k in range(len(grid)):
+        start = _motion_start(k, grid, coefs, bags)
+        out.append({**start, 'A': _clip('tissue_motion', 'A', max(start['A'], min_amp))})
+    return out
+
+
 def _motion_starts(trials, sims, sigma, n_freq=2, f_lo=0.02, f_hi=5.0):
     """
     Starts for tissue motion: scans of frequencies with amplitude and phase linear.

@@ -134,6 +134,20 @@ LAYERED_CASES = (
 )
 
 
+#: An outside-style probe's motion (session 8, ``bench/probe_recordings.sh``): holds of
+#: 1.5-3 s, retraction at 500 mm/min; once through the four speeds (56 s at 200 Hz).
+SHORT_MOTION = {'rate_hz': 200, 'accel': 0.05, 'approach': 0.002, 'repeats': 1, 'insertions': [
+    {'speed': f'{v} mm/min', 'depth': '20 mm', 'hold': hold, 'retract_speed': '500 mm/min',
+     'pause': 0.5} for v, hold in ((70, 1.5), (150, 2.0), (300, 1.0), (500, 3.0))]}
+
+#: Beyond the bench's set: tissue motion in a short recording, where the baseline takes much
+#: of the motion into its stiffness and relaxation (docs/diagnose.md, known limits).
+SHORT_CASES = (
+    Case('tissue_motion_short', {'tissue_motion': {'A': 2.5e-4, 'f': 0.25}},
+         ('tissue_motion',), 'missing_physics', motion=SHORT_MOTION),
+)
+
+
 def ripple(depth, start=0.012, amplitude=15.0, period=1.5e-3):
     """The outsider: a force ripple periodic in depth past ``start`` (not a library term)."""
     past = np.maximum(depth - start, 0.0)

@@ -212,6 +212,48 @@ def _held_out_proof(be, trials, viable, current_preds, chosen, sigma, loo, progr
     return None
 
 
+#: The residual's cost (soft-L1, units of the noise) over n/2 above which a round that
+#: accepted nothing tries the backend's scans (:func:`_last_resort`): far above the noise.
+SCAN_EXCESS = 5.0
+
+
+def _last_resort(be, trials, names, current, chosen, sigma, labels, located, current_preds,
+                 loo, max_nfev, progress, tried):
+    """
+    Return (candidate, held-out predictions) of a backend scan that passes every gate, or None.
+
+    Run when no candidate of the round was accepted and the fit stays far above the noise
+    (:data:`SCAN_EXCESS`): effects whose cost has many basins (the motion's frequency) that
+    no start reached. The scanned fit is scored like any candidate, against the fair null
+    (the current fit restaged the same way without it), and must pass the held-out proof.
+    """
+    n_data = sum(tr.t.size for tr in trials)
+    if be.scan is None or current.cost <= SCAN_EXCESS * 0.5 * n_data:
+        return None
+    for name in names:
+        if name in chosen:
+            continue
+        fit = be.scan(trials, current, chosen, name, sigma, max_nfev)
+        if fit is None:
+            continue
+        say(progress, f'scan of {name}')
+        c = score_candidate(trials, fit, current, name, sigma, labels, located)
+        if passes_gates(c):
+            rest = cand.per_recording_of(chosen)
+            null_c = be.restage(trials, current, chosen, rest, sigma, max_nfev)
+            if criterion(null_c) < criterion(current):
+                c = score_candidate(trials, fit, null_c, name, sigma, labels, located)
+        tried[name] = c
+        say(progress, f'  {name} (scan): dBIC {c.delta_bic:.1f}, region gain '
+                      f'{c.region_gain:.3f}, {c.params}')
+        if passes_gates(c):
+            accepted = _held_out_proof(be, trials, [c], current_preds, chosen, sigma, loo,
+                                       progress)
+            if accepted is not None:
+                return accepted
+    return None
+
+
 def _calibrate(be, trials, c, fit_without, chosen, sigma, calibration_sets, seed, max_nfev,
                progress):
     """Return the confidence of finding ``c``: its region gain against resampled clean sets."""
@@ -367,6 +409,9 @@ def diagnose_trials(trials, model='three_phase', progress=None, max_effects=3, l
         viable = sorted((c for c in scored if passes_gates(c)), key=lambda c: c.delta_bic)
         accepted = _held_out_proof(be, trials, viable, current_preds, chosen, sigma, loo,
                                    progress)
+        if accepted is None:
+            accepted = _last_resort(be, trials, names, current, chosen, sigma, labels, located,
+                                    current_preds, loo, max_nfev, progress, tried)
         if accepted is None:
             break
         c, preds = accepted

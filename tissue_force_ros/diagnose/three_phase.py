@@ -39,7 +39,7 @@ from .backend import alternate, Backend, own_effects, without_effects
 from .candidates import REMAPS
 from .scoring import criterion
 from ..identify.fracture import find_fracture
-from ..identify.per_recording import per_bag_of, recording_spans, scales_start
+from ..identify.per_recording import per_bag_of, recording_spans, scales_start, wrapped
 from ..identify.three_phase_fit import (FRACTURE_REACH, fit_three_phase, polish_fracture_scales,
                                         refine, soft_l1_cost)
 from ..model import phases as ph
@@ -277,7 +277,8 @@ def _misplaced(sims, drops, reach):
     return False
 
 
-def restaged(trials, fit, chosen, per_bag, sigma, max_nfev, rounds=3, reach=FRACTURE_REACH):
+def restaged(trials, fit, chosen, per_bag, sigma, max_nfev, rounds=3, reach=FRACTURE_REACH,
+             forced=False):
     """
     Return ``fit`` restaged on the recordings with its effects undone, while that gains.
 
@@ -298,30 +299,62 @@ def restaged(trials, fit, chosen, per_bag, sigma, max_nfev, rounds=3, reach=FRAC
     3.4e4; A 0.192, 0.197, 0.199 mm). The second trigger is a second fracture (session 9
     probe: dF 25 N, w 2 mm, x2 15 mm among fractures at 10-17 mm): the cutting law staged
     on the extra peak keeps the joint fit at 6.9 times the noise's cost with every fracture
-    in place; restaged, 1.05 times, and the candidate explains its region.
+    in place; restaged, 1.05 times, and the candidate explains its region. ``forced`` runs
+    the first round whatever the triggers say.
     """
-    for _ in range(rounds):
+    for k in range(rounds):
         undone = without_effects(trials, fit)
-        drops = [find_fracture(SimpleNamespace(**dict(vars(u), x=tr.x, v=tr.v)))
-                 for u, tr in zip(undone, trials)]
-        if not (_misplaced(fit.predict(trials), drops, reach)
+        drops = _drops(trials, undone)
+        if not ((forced and k == 0) or _misplaced(fit.predict(trials), drops, reach)
                 or (_above_noise(fit) and _undoing_moves(trials, undone, sigma))):
             break
-        try:
-            staged = fit_three_phase(undone, fracture_indices=[getattr(d, 'index', None)
-                                                               for d in drops])
-        except ValueError:
+        again = _restage_once(trials, fit, chosen, per_bag, sigma, max_nfev, undone, drops)
+        if again is None:
             break
-        start = scales_start([tf.stiffness_scale for tf in staged.trials],
-                             [tf.fracture_scale for tf in staged.trials], fit.per_bag)
-        again = refine(trials, staged.params, staged.held, fit.effects, fit_effects=chosen,
-                       per_bag=per_bag, start=start, max_nfev=max(5, max_nfev // 3),
-                       sigma=sigma)
         again = settle(trials, again, chosen, per_bag, sigma, max_nfev)
         if not criterion(again) < criterion(fit):
             break
         fit = again
     return fit
+
+
+def _drops(trials, undone):
+    """Return the measured drop of each recording ``undone`` (over the measured depth, speed)."""
+    return [find_fracture(SimpleNamespace(**dict(vars(u), x=tr.x, v=tr.v)))
+            for u, tr in zip(undone, trials)]
+
+
+def _restage_once(trials, fit, chosen, per_bag, sigma, max_nfev, undone=None, drops=None):
+    """
+    Return one round of :func:`restaged` (staged on ``undone``, then one joint fit; no
+    settling), or None when the staging fails.
+    """
+    undone = without_effects(trials, fit) if undone is None else undone
+    drops = _drops(trials, undone) if drops is None else drops
+    try:
+        staged = fit_three_phase(undone, fracture_indices=[getattr(d, 'index', None)
+                                                           for d in drops])
+    except ValueError:
+        return None
+    start = scales_start([tf.stiffness_scale for tf in staged.trials],
+                         [tf.fracture_scale for tf in staged.trials], fit.per_bag)
+    return refine(trials, staged.params, staged.held, fit.effects, fit_effects=chosen,
+                  per_bag=per_bag, start=start, max_nfev=max(5, max_nfev // 3), sigma=sigma)
+
+
+def _phases_kept_at_middle(fit, span, df):
+    """
+    Return ``fit.per_bag`` with each recording's motion phase turned by ``-2 pi df t_mid``:
+    after the frequency moves by ``df`` (Hz) the motion keeps its phase at the middle
+    ``t_mid`` of the recording's span (s).
+    """
+    key = 'tissue_motion.phi'
+    per_bag = dict(fit.per_bag or {})
+    if key in per_bag:
+        mids = [0.5 * sum(span.get(str(b), (0.0, 0.0))) for b in fit.bags]
+        per_bag[key] = [float(wrapped(cand.PHASE, phi - 2.0 * math.pi * df * mid))
+                        for phi, mid in zip(per_bag[key], mids)]
+    return per_bag
 
 
 def motion_restarts(trials, fit, chosen, per_bag, sigma, max_nfev, steps=(0.15, 0.05, 0.025),
@@ -347,14 +380,134 @@ def motion_restarts(trials, fit, chosen, per_bag, sigma, max_nfev, steps=(0.15, 
         best = fit
         for k in [k for k in range(-reach, reach + 1) if k]:
             # ``moved`` keeps ``fit``'s cost: restaged keeps a round only when it beats that,
-            # and returns ``moved`` itself (no fit of its own) when none does
+            # and returns ``moved`` itself (no fit of its own) when none does; each
+            # recording's phase is kept at the middle of its span, where the fit matched it
+            df = k * step / length
             moved = replace(fit, effects=fit.effects.copy().add(
-                'tissue_motion', **{**motion, 'f': motion['f'] + k * step / length}))
-            again = restaged(trials, moved, chosen, per_bag, sigma, max_nfev)
+                'tissue_motion', **{**motion, 'f': motion['f'] + df}),
+                per_bag=_phases_kept_at_middle(fit, span, df))
+            again = restaged(trials, moved, chosen, per_bag, sigma, max_nfev, forced=True)
             if again is not moved and criterion(again) < criterion(best):
                 best = again
         fit = best
     return fit
+
+
+#: The last-resort scan of the motion frequency (:func:`motion_scan`): its range, Hz
+#: (breathing and heartbeat); the step over the scanned recording's span T (on the
+#: short-recording probe, T 56 s, one restaging round from a start 0.007 Hz off the truth
+#: reached 19-25 times the noise's cost, against 39 or more for every frequency away from
+#: it); the most frequencies; the local minima of the coarse pass restaged in full.
+SCAN_RANGE = (0.05, 1.0)
+SCAN_STEP_T = 0.8
+SCAN_MAX = 80
+SCAN_KEEP = 4
+
+
+def _with_motion(fit, name, start, bags=None):
+    """Return ``fit`` with the motion ``start`` (a :func:`.candidates.motion_grid` row)."""
+    phis = start['_per_bag']['phi']
+    effects = fit.effects.copy().add(name, A=start['A'], f=start['f'], phi=0.0)
+    own = {f'{name}.phi': [phis.get(str(b), 0.0) for b in (bags or fit.bags)]}
+    return replace(fit, effects=effects, per_bag={**(fit.per_bag or {}), **own})
+
+
+def _lowest_minima(costs, keep):
+    """Return the indices of the ``keep`` lowest local minima of the sequence ``costs``."""
+    c = np.asarray(costs, dtype=float)
+    idx = [k for k in range(c.size) if np.isfinite(c[k])
+           and (k == 0 or c[k] <= c[k - 1]) and (k == c.size - 1 or c[k] <= c[k + 1])]
+    return sorted(idx, key=lambda k: c[k])[:keep]
+
+
+def _scan_trials(trials):
+    """
+    Return the indices of the trials :func:`motion_scan` scans: the first run of consecutive
+    insertions of the longest recording that holds each of its speeds (within 2 %).
+    """
+    span = recording_spans(trials)
+    if not span:
+        return []
+    bag = max(sorted(span), key=lambda b: span[b][1] - span[b][0])
+    own = sorted((k for k, tr in enumerate(trials) if str(tr.bag) == bag and tr.t.size),
+                 key=lambda k: trials[k].t[0])
+    speeds = [float(np.max(trials[k].v)) for k in own]   # insertion speeds, m/s
+
+    def seen(v, among):
+        return any(abs(v - u) <= 0.02 * max(u, 1e-12) for u in among)
+    keep, got = [], []
+    for k, v in zip(own, speeds):
+        keep.append(k)
+        if not seen(v, got):
+            got.append(v)
+        if all(seen(u, got) for u in speeds):
+            break
+    return keep
+
+
+def motion_scan(trials, fit, chosen, name, sigma, max_nfev):
+    """
+    Return a fit with tissue motion found by a scan of its frequency, or None.
+
+    When the baseline has taken the motion into its stiffness and relaxation (a short
+    recording: four insertions, 0.25 mm at 0.25 Hz), the truth's motion added to it costs
+    more than the baseline, so every gradient fit from a start moves away, and the
+    periodograms of its residual have no line at the motion; restaged with the motion
+    (:func:`restaged`), the base gives it back (``bench/motion_scan.py``). So on one
+    recording's insertions of every speed (:func:`_scan_trials`: one phase to start, where
+    the phases of several recordings from the periodogram of an absorbed residual start too
+    far off; a short span, so few frequencies), each frequency of a grid starts the motion
+    with the phase and amplitude of the periodogram there and gets one restaging round
+    (:func:`_restage_once`); the :data:`SCAN_KEEP` lowest local minima of that coarse pass
+    are restaged in full, and the best is carried to every recording: the base held at it,
+    each recording's phase from the periodogram of what the motion-free model leaves, then
+    the joint fit restaged. ``name`` must be ``'tissue_motion'`` (other effects: None).
+    """
+    if name != 'tissue_motion':
+        return None
+    keep = _scan_trials(trials)
+    if not keep:
+        return None
+    sub = [trials[k] for k in keep]
+    bag = str(sub[0].bag)
+    span = recording_spans(sub)
+    with_it = chosen + [name]
+    per_bag = cand.per_recording_of(with_it)
+    nfev = max(5, max_nfev // 3)
+    sub_fit = fit if len(keep) == len(trials) else refine(
+        sub, fit.params, fit.held, fit.effects, fit_effects=chosen,
+        per_bag=cand.per_recording_of(chosen), start=_subset_fit(fit, keep, trials),
+        max_nfev=nfev, sigma=sigma)
+    lo, hi = SCAN_RANGE
+    step = max(SCAN_STEP_T / max(span[bag][1] - span[bag][0], 1.0), (hi - lo) / SCAN_MAX)
+    grid = np.arange(lo, hi + 1e-12, step)
+    coarse = [_restage_once(sub, _with_motion(sub_fit, name, start, [bag]), with_it, per_bag,
+                            sigma, max_nfev)
+              for start in cand.motion_grid(sub, sub_fit.predict(sub), grid)]
+    costs = [criterion(q) if q is not None else math.inf for q in coarse]
+    fits = [restaged(sub, coarse[k], with_it, per_bag, sigma, max_nfev)
+            for k in _lowest_minima(costs, SCAN_KEEP)]
+    if not fits:
+        return None
+    best = min(fits, key=criterion)
+    if len(keep) == len(trials):
+        return best
+    # every recording: the base held at the scan's, each one's phase from what is left
+    others = best.effects.copy()
+    others.remove(name)
+    held_base = refine(trials, best.params, best.held, others, fit_effects=(),
+                       fit_model=False, max_nfev=8, sigma=sigma, start=None)
+    motion = dict(best.effects[name])
+    start = cand.motion_grid(trials, held_base.predict(trials), [motion['f']])
+    if not start:
+        return None
+    start = {**start[0], 'A': motion['A'], 'f': motion['f']}
+    start['_per_bag']['phi'][bag] = best.per_bag[f'{name}.phi'][0]
+    moved = _with_motion(held_base, name, start, held_base.bags)
+    joint = refine(trials, best.params, best.held, moved.effects, fit_effects=with_it,
+                   per_bag=per_bag, start=moved, max_nfev=nfev, sigma=sigma)
+    return restaged(trials, settle(trials, joint, with_it, per_bag, sigma, max_nfev), with_it,
+                    per_bag, sigma, max_nfev)
 
 
 def final(trials, fit, chosen, per_bag, sigma, max_nfev):
@@ -369,4 +522,5 @@ def remap(trials, fit, name, start):
 
 
 THREE_PHASE = Backend(ThreePhaseModel, fit_three_phase, refine, warm_start, remap,
-                      settle, heldout, settle, lambda name, trials, fit: [], final, restaged)
+                      settle, heldout, settle, lambda name, trials, fit: [], final, restaged,
+                      motion_scan)

@@ -1,0 +1,134 @@
+# Copyright 2026 tissue_force_ros maintainers
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
+"""
+The last-resort scan of the tissue-motion frequency (three_phase.motion_scan): which
+insertions it scans, which coarse results it refines, when the engine runs it, and a short
+recording whose motion only the scan finds: the probe of session 12 (0.25 mm at 0.25 Hz, the
+four speeds once, seed 3201, the scan's tuning case) at 50 Hz, diagnosed with and without
+the scan. The held-out seed of the same case is in tests/test_concealed.py.
+"""
+
+from dataclasses import replace
+import os
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+from processes import outcome, run_selected
+
+from tissue_force_ros.diagnose import engine, run_diagnosis, three_phase
+from tissue_force_ros.diagnose.backend import Backend
+from tissue_force_ros.diagnose.concealed import score, SHORT_CASES, write_case
+from tissue_force_ros.diagnose.three_phase import _lowest_minima, _scan_trials
+
+SEED = 3201
+RATE_HZ = 50
+
+
+def _trial(bag, t0, speed, n=20):
+    t = t0 + np.linspace(0.0, 5.0, n)
+    v = np.concatenate([np.full(n - 5, speed), np.full(5, -5e-3)])   # retraction at 5 mm/s
+    return SimpleNamespace(bag=bag, t=t, v=v, f=np.zeros(n))
+
+
+def test_the_scan_takes_the_first_insertions_of_every_speed_of_the_longest_recording():
+    speeds = (1e-3, 2e-3, 4e-3)
+    short = [_trial('a', 10.0 * k, v) for k, v in enumerate(speeds)]
+    # recording b: 2 repeats of the three speeds, stored out of time order
+    long_ = [_trial('b', 10.0 * k, speeds[k % 3] * (1.0 + 0.01 * (k // 3))) for k in range(6)]
+    trials = short + long_[::-1]
+    keep = _scan_trials(trials)
+    assert [trials[k].t[0] for k in keep] == [0.0, 10.0, 20.0]
+    assert {trials[k].bag for k in keep} == {'b'}
+    # a speed first seen late: the run reaches it
+    late = [_trial('c', 10.0 * k, v) for k, v in enumerate((1e-3, 1e-3, 2e-3, 1e-3, 3e-3))]
+    assert [late[k].t[0] for k in _scan_trials(late)] == [0.0, 10.0, 20.0, 30.0, 40.0]
+    assert _scan_trials([]) == []
+
+
+def test_lowest_minima_are_local_minima_lowest_first():
+    costs = [5.0, 3.0, 4.0, 9.0, 1.0, 2.0, 8.0, 7.0, np.inf, 6.0]
+    assert _lowest_minima(costs, 2) == [4, 1]
+    assert _lowest_minima(costs, 10) == [4, 1, 9, 7]
+    assert _lowest_minima([np.inf, np.inf], 3) == []
+
+
+def _backend(scan):
+    fail = lambda *a, **k: pytest.fail('not expected')  # noqa: E731
+    return Backend(object, fail, fail, fail, fail, fail, fail, fail, fail, fail, fail, scan)
+
+
+@pytest.mark.parametrize('excess, runs', [(0.9 * engine.SCAN_EXCESS, False),
+                                          (1.1 * engine.SCAN_EXCESS, True)])
+def test_the_engine_scans_only_far_above_the_noise(excess, runs):
+    trials = [SimpleNamespace(t=np.zeros(500)), SimpleNamespace(t=np.zeros(300))]
+    current = SimpleNamespace(cost=excess * 0.5 * 800)
+    called = []
+
+    def scan(trials, fit, chosen, name, sigma, max_nfev):
+        called.append(name)
+        return None                      # no fit: nothing is scored
+    out = engine._last_resort(_backend(scan), trials, ['tissue_motion', 'sensor_delay'],
+                              current, [], 1.0, None, None, None, False, 10, None, {})
+    assert out is None
+    assert called == (['tissue_motion', 'sensor_delay'] if runs else [])
+    # an effect already chosen is not scanned again
+    called.clear()
+    engine._last_resort(_backend(scan), trials, ['tissue_motion'], current, ['tissue_motion'],
+                        1.0, None, None, None, False, 10, None, {})
+    assert called == []
+
+
+def _diagnose(variant, folder):
+    """Diagnose the short probe at 50 Hz with the backend's scan or without it."""
+    case, = SHORT_CASES
+    case = replace(case, motion={**case.motion, 'rate_hz': RATE_HZ})
+    truth = write_case(case, os.path.join(folder, variant), SEED)
+    kept = three_phase.THREE_PHASE
+    if variant == 'without_scan':      # this worker process only, put back below
+        three_phase.THREE_PHASE = replace(kept, scan=None)
+    try:
+        doc = run_diagnosis([truth['bag']], calibration_sets=1)
+    finally:
+        three_phase.THREE_PHASE = kept
+    return truth, doc
+
+
+@pytest.fixture(scope='module')
+def diagnosed(request, tmp_path_factory):
+    return run_selected(request, str(tmp_path_factory.mktemp('motion_scan')), _diagnose,
+                        'test_short_recording_motion', param='variant')
+
+
+@pytest.mark.parametrize('variant', ['with_scan', 'without_scan'])
+def test_short_recording_motion(variant, diagnosed):
+    """
+    Measured (session 13): without the scan the motion is not named (the baseline takes it,
+    every candidate start moves away); with it, tissue motion is named with A 1.5 % high,
+    f 0.2 % low, held-out NRMSD 7.5 % -> 0.52 %.
+    """
+    truth, doc = outcome(diagnosed, variant)
+    sc = score(truth, doc)
+    assert not sc['false_claims'], sc['false_claims']
+    if variant == 'without_scan':
+        assert sc['named'] == [] and doc['verdict'] == 'unexplained_mismatch'
+        return
+    assert doc['verdict'] == 'missing_physics' and sc['named'] == ['tissue_motion']
+    found, = doc['findings']
+    want = truth['effects']['tissue_motion']
+    assert found['parameters']['A'] == pytest.approx(want['A'], rel=0.05)
+    assert found['parameters']['f'] == pytest.approx(want['f'], rel=0.01)
+    assert found['heldout_nrmsd_after'] * 3.0 < found['heldout_nrmsd_before']
