@@ -369,7 +369,13 @@ def motion_restarts(trials, fit, chosen, per_bag, sigma, max_nfev, steps=(0.15, 
     improved; restaged from the truth's motion it reached 0.99 times. So while the fit stays
     above the noise (:data:`EXCESS`) it is restaged (:func:`restaged`, every parameter free)
     from the frequencies ``k step / T`` away (``0 < |k| <= reach``), the best by the criterion
-    kept, for each of ``steps`` in turn (there: 8.2, 1.7 times; A 0.5 % off, 32 s).
+    kept, for each of ``steps`` in turn (there: 8.2, 1.7 times; A 0.5 % off, 32 s). Each move
+    keeps every recording's phase at the middle of its span (where the fit matched it; kept
+    at t = 0, a move also turns the phase there by ``2 pi df T / 2``), and its first
+    restaging round runs whatever the triggers of :func:`restaged` say: on a short recording
+    (the four speeds once, 50 Hz, 0.25 mm at 0.25 Hz) undoing the motion moves the recording
+    by less than the noise while the fit stays at 3.3 times the noise's cost with f 1.2 % low;
+    so moved, 0.96 times and f 0.06 % off (1.1 times and 0.2 % with the phase kept at 0).
     """
     span = recording_spans(trials)
     length = max(hi - lo for lo, hi in span.values())
