@@ -400,10 +400,11 @@ def motion_restarts(trials, fit, chosen, per_bag, sigma, max_nfev, steps=(0.15, 
 
 
 #: The last-resort scan of the motion frequency (:func:`motion_scan`): its range, Hz
-#: (breathing and heartbeat); the step over the scanned recording's span T (on the
-#: short-recording probe, T 56 s, one restaging round from a start 0.007 Hz off the truth
-#: reached 19-25 times the noise's cost, against 39 or more for every frequency away from
-#: it); the most frequencies; the local minima of the coarse pass restaged in full.
+#: (breathing and heartbeat); the step over the scanned span T; the most frequencies; the
+#: local minima of the coarse pass restaged in full. On the short-recording probe (T 56 s,
+#: step 0.014 Hz) one restaging round from 0.007 Hz below the truth and 0.004 Hz above it
+#: reached 19 and 25 times the noise's cost, from 0.007 Hz above 39, as low as the best
+#: frequency far from the truth: hence several minima, not the lowest alone.
 SCAN_RANGE = (0.05, 1.0)
 SCAN_STEP_T = 0.8
 SCAN_MAX = 80
