@@ -57,18 +57,22 @@ lay d10 2110 --effect slow_relaxation=K2=1500,tau2=3.0 --effect contact_offset=x
 tp e01 3101 --effect tissue_motion=A=1e-4,f=0.5
 tp e02 3102 --rate 500 --effect tissue_motion=A=4e-4,f=0.15
 # session 12: short recordings (the four speeds once) with tissue motion, one bag (f01) and
-# three (f01-f03 diagnosed together as f123): known limits, docs/diagnose.md
+# three (f01-f03 diagnosed together as f123): named since session 13 by the last-resort scan
+# of the motion frequency (docs/diagnose.md, known limits)
 sed 's/^repeats: 2$/repeats: 1/' "$OUT/tp_8.yaml" > "$OUT/tp_4.yaml"
 for i in 1 2 3; do
   $TF simulate ${S/tp_8/tp_4} --out "$OUT/f0$i.mcap" --seed 320$i --effect tissue_motion=A=2.5e-4,f=0.25
 done
+verdict() {   # the verdict and the named effects (confidence) of a diagnosis JSON
+  python3 -c "import json,sys; d=json.load(open(sys.argv[1])); print(d['verdict'], [(f['effect'], round(f['confidence'], 2)) for f in d['findings']])" "$1"
+}
 for p in d01 d02 d03 d04 d05 d06 d07 d08 d09 d10 e01 e02; do
   model=layered; [[ $p == e* ]] && model=three_phase
   $TF diagnose "$OUT/$p.mcap" --model $model --json "$OUT/$p.json" --report "$OUT/${p}_rep" --quiet
-  echo "$p: $(python3 -c "import json,sys; d=json.load(open(sys.argv[1])); print(d['verdict'], [(f['effect'], round(f['confidence'], 2)) for f in d['findings']])" "$OUT/$p.json")"
+  echo "$p: $(verdict "$OUT/$p.json")"
 done
 $TF diagnose "$OUT/f01.mcap" --model three_phase --json "$OUT/f01.json" --quiet
 $TF diagnose "$OUT"/f0{1,2,3}.mcap --model three_phase --json "$OUT/f123.json" --quiet
 for p in f01 f123; do
-  echo "$p: $(python3 -c "import json,sys; print(json.load(open(sys.argv[1]))['verdict'])" "$OUT/$p.json")"
+  echo "$p: $(verdict "$OUT/$p.json")"
 done
