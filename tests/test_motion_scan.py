@@ -78,7 +78,7 @@ def test_the_engine_scans_only_far_above_the_noise(excess, runs):
     current = SimpleNamespace(cost=excess * 0.5 * 800)
     called = []
 
-    def scan(trials, fit, chosen, name, sigma, max_nfev):
+    def scan(trials, fit, chosen, name, sigma, max_nfev, progress):
         called.append(name)
         return None                      # no fit: nothing is scored
     out = engine._last_resort(_backend(scan), trials, ['tissue_motion', 'sensor_delay'],

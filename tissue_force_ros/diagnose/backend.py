@@ -44,9 +44,9 @@ class Backend:
     ``starts(name, trials, fit)`` the backend's own starts of a candidate, beyond those of
     :func:`.candidates.starts`; ``restage`` (``settle``'s arguments) the joint fit of the
     round's strongest candidate redone from base estimates staged without its effects (or
-    returned as it is); ``scan(trials, fit, chosen, name, sigma, max_nfev)`` the last resort
-    of effect ``name`` when no candidate was accepted and the residual stays far above the
-    noise (a fit with it, or None: no scan); ``model`` the Model class.
+    returned as it is); ``scan(trials, fit, chosen, name, sigma, max_nfev, progress)`` the
+    last resort of effect ``name`` when no candidate was accepted and the residual stays far
+    above the noise (a fit with it, or None: no scan); ``model`` the Model class.
     """
 
     model: type

@@ -233,10 +233,9 @@ def _last_resort(be, trials, names, current, chosen, sigma, labels, located, cur
     for name in names:
         if name in chosen:
             continue
-        fit = be.scan(trials, current, chosen, name, sigma, max_nfev)
+        fit = be.scan(trials, current, chosen, name, sigma, max_nfev, progress)
         if fit is None:
             continue
-        say(progress, f'scan of {name}')
         c = score_candidate(trials, fit, current, name, sigma, labels, located)
         if passes_gates(c):
             rest = cand.per_recording_of(chosen)

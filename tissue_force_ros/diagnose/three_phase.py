@@ -35,7 +35,7 @@ from types import SimpleNamespace
 import numpy as np
 
 from . import candidates as cand
-from .backend import alternate, Backend, own_effects, without_effects
+from .backend import alternate, Backend, own_effects, say, without_effects
 from .candidates import REMAPS
 from .scoring import criterion
 from ..identify.fracture import find_fracture
@@ -452,7 +452,7 @@ def _scan_trials(trials):
     return keep
 
 
-def motion_scan(trials, fit, chosen, name, sigma, max_nfev):
+def motion_scan(trials, fit, chosen, name, sigma, max_nfev, progress=None):
     """
     Return a fit with tissue motion found by a scan of its frequency, or None.
 
@@ -488,9 +488,14 @@ def motion_scan(trials, fit, chosen, name, sigma, max_nfev):
     lo, hi = SCAN_RANGE
     step = max(SCAN_STEP_T / max(span[bag][1] - span[bag][0], 1.0), (hi - lo) / SCAN_MAX)
     grid = np.arange(lo, hi + 1e-12, step)
-    coarse = [_restage_once(sub, _with_motion(sub_fit, name, start, [bag]), with_it, per_bag,
-                            sigma, max_nfev)
-              for start in cand.motion_grid(sub, sub_fit.predict(sub), grid)]
+    say(progress, f'last resort: scan of the {name} frequency, {grid[0]:.3g}-{grid[-1]:.3g} '
+                  f'Hz in {grid.size} steps on {len(sub)} insertion(s) of {bag}')
+    coarse = []
+    for k, start in enumerate(cand.motion_grid(sub, sub_fit.predict(sub), grid)):
+        coarse.append(_restage_once(sub, _with_motion(sub_fit, name, start, [bag]), with_it,
+                                    per_bag, sigma, max_nfev))
+        if (k + 1) % 10 == 0 or k + 1 == grid.size:
+            say(progress, f'  scanned {k + 1}/{grid.size} frequencies')
     costs = [criterion(q) if q is not None else math.inf for q in coarse]
     fits = [restaged(sub, coarse[k], with_it, per_bag, sigma, max_nfev)
             for k in _lowest_minima(costs, SCAN_KEEP)]
