@@ -57,9 +57,11 @@ def run_in_processes(func, jobs, workers=None):
 
 def run_selected(request, folder, func, test_name, param='name'):
     """Run ``func(value, folder)`` for every ``param`` value of the parametrized ``test_name``
-    this session will run (:func:`run_in_processes`); return ``{value: result or exception}``."""
+    (or any of a tuple of names) this session will run (:func:`run_in_processes`); return
+    ``{value: result or exception}``."""
+    names = (test_name,) if isinstance(test_name, str) else tuple(test_name)
     values = [item.callspec.params[param] for item in request.session.items
-              if getattr(item, 'originalname', None) == test_name
+              if getattr(item, 'originalname', None) in names
               and item.path == request.path and param in item.callspec.params]
     results = run_in_processes(func, [(value, folder) for value in values])
     return {job[0]: result for job, result in results.items()}

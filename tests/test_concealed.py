@@ -59,6 +59,9 @@ RATE_DIVISOR = 4
 #: are one to four samples at 125 Hz and were not found (at 166 Hz: m 6.6 % off); the second
 #: fracture among the first ones was left unexplained at 50 Hz (at 66 Hz its w was 9.8 % off)
 DIVISOR_OF = {'tool_inertia': 3, 'secondary_fracture_among_first': 2}
+#: cases on another seed than SEED (seed 1723 of the short recording was looked at while its
+#: motion restarts were changed)
+SEED_OF = {'tissue_motion_short': 5309}
 
 # case -> ({'effect.param': relative tolerance}, held-out improvement factor of the first
 # finding over its region). Set at half the bench's rate; at a quarter (session 11) every case
@@ -82,8 +85,9 @@ EXPECT = {
     'secondary_fracture_among_first': ({'secondary_fracture.dF': 0.1,
                                         'secondary_fracture.w': 0.1,
                                         'secondary_fracture.x2': 0.02}, 3.0),
-    # set after this seed's run was seen (session 13, 50 Hz): A 0.02 %, f 0.06 %, factor 15
-    # (before the restarts kept the phase at the recording's middle: f 1.2 % low)
+    # set from seed 1723's run at 50 Hz (session 13: A 0.02 %, f 0.06 %, factor 15; f 1.2 %
+    # low before the motion restarts kept the phase at the recording's middle, a change made
+    # while looking at it), so this case runs on a seed of its own (SEED_OF), not looked at
     'tissue_motion_short': ({'tissue_motion.f': 0.01, 'tissue_motion.A': 0.05}, 3.0),
     'friction+bias': ({'shaft_friction.c_f': 0.15, 'sensor_bias_drift.b0': 0.1}, 1.5),
     'delay+relaxation': ({'sensor_delay.delay': 0.3, 'slow_relaxation.K2': 0.2}, 1.5),
@@ -98,7 +102,7 @@ def _diagnose(name, folder):
     case = BY_NAME[name]
     divisor = DIVISOR_OF.get(name, RATE_DIVISOR)
     case = replace(case, motion={**case.motion, 'rate_hz': case.motion['rate_hz'] // divisor})
-    truth = write_case(case, folder, SEED)
+    truth = write_case(case, folder, SEED_OF.get(name, SEED))
     doc = run_diagnosis([truth['bag']], calibration_sets=1)
     return truth, doc, score(truth, doc)
 

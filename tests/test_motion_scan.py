@@ -17,7 +17,8 @@ The last-resort scan of the tissue-motion frequency (three_phase.motion_scan): w
 insertions it scans, which coarse results it refines, when the engine runs it, and a short
 recording whose motion only the scan finds: the probe of session 12 (0.25 mm at 0.25 Hz, the
 four speeds once, seed 3201, the scan's tuning case) at 50 Hz, diagnosed with and without
-the scan. The held-out seed of the same case is in tests/test_concealed.py.
+the scan, and the scan alone on it and a second recording (seed 3202). The same short case on
+a seed not looked at is in tests/test_concealed.py.
 """
 
 from dataclasses import replace
@@ -29,6 +30,7 @@ import pytest
 
 from processes import outcome, run_selected
 
+from tissue_force_ros.bag.trials import load_trials
 from tissue_force_ros.diagnose import engine, run_diagnosis, three_phase
 from tissue_force_ros.diagnose.backend import Backend
 from tissue_force_ros.diagnose.concealed import score, SHORT_CASES, write_case
@@ -39,9 +41,11 @@ RATE_HZ = 50
 
 
 def _trial(bag, t0, speed, n=20):
+    """An approach at 8 mm/s in free space, the insertion at ``speed``, retraction at 5 mm/s."""
     t = t0 + np.linspace(0.0, 5.0, n)
-    v = np.concatenate([np.full(n - 5, speed), np.full(5, -5e-3)])   # retraction at 5 mm/s
-    return SimpleNamespace(bag=bag, t=t, v=v, f=np.zeros(n))
+    x = np.concatenate([np.full(3, -1e-3), np.linspace(1e-4, 2e-2, n - 3)])
+    v = np.concatenate([np.full(3, 8e-3), np.full(n - 8, speed), np.full(5, -5e-3)])
+    return SimpleNamespace(bag=bag, t=t, x=x, v=v, f=np.zeros(n))
 
 
 def test_the_scan_takes_the_first_insertions_of_every_speed_of_the_longest_recording():
@@ -92,16 +96,38 @@ def test_the_engine_scans_only_far_above_the_noise(excess, runs):
     assert called == []
 
 
-def _diagnose(variant, folder):
-    """Diagnose the short probe at 50 Hz with the backend's scan or without it."""
+def _scan_two(folder):
+    """
+    The scan alone on two short recordings (seeds 3201, 3202) from their settled baseline:
+    one recording scanned, the result carried to the other (its phase read off what the
+    motion-free model leaves). Return (truth, the scanned fit's motion, cost over n/2).
+    """
     case, = SHORT_CASES
     case = replace(case, motion={**case.motion, 'rate_hz': RATE_HZ})
-    truth = write_case(case, os.path.join(folder, variant), SEED)
+    truths = [write_case(case, folder, seed) for seed in (SEED, SEED + 1)]
+    trials = load_trials([t['bag'] for t in truths])
+    be = three_phase.THREE_PHASE
+    base = be.baseline(trials)
+    sigma = engine.noise_of(trials, base)
+    base = be.settle(trials, base, [], [], sigma, 60)
+    fit = three_phase.motion_scan(trials, base, [], 'tissue_motion', sigma, 20)
+    return truths[0], dict(fit.effects['tissue_motion']), 2.0 * fit.cost / fit.ndata
+
+
+def _diagnose(variant, folder):
+    """Diagnose the short probe at 50 Hz with the backend's scan or without it."""
+    folder = os.path.join(folder, variant)
+    if variant == 'scan_two_recordings':
+        return _scan_two(folder)
+    case, = SHORT_CASES
+    case = replace(case, motion={**case.motion, 'rate_hz': RATE_HZ})
+    truths = [write_case(case, folder, SEED)]
+    truth = truths[0]
     kept = three_phase.THREE_PHASE
     if variant == 'without_scan':      # this worker process only, put back below
         three_phase.THREE_PHASE = replace(kept, scan=None)
     try:
-        doc = run_diagnosis([truth['bag']], calibration_sets=1)
+        doc = run_diagnosis([t['bag'] for t in truths], calibration_sets=1)
     finally:
         three_phase.THREE_PHASE = kept
     return truth, doc
@@ -110,7 +136,8 @@ def _diagnose(variant, folder):
 @pytest.fixture(scope='module')
 def diagnosed(request, tmp_path_factory):
     return run_selected(request, str(tmp_path_factory.mktemp('motion_scan')), _diagnose,
-                        'test_short_recording_motion', param='variant')
+                        ('test_short_recording_motion', 'test_scan_carries_the_motion'),
+                        param='variant')
 
 
 @pytest.mark.parametrize('variant', ['with_scan', 'without_scan'])
@@ -132,3 +159,17 @@ def test_short_recording_motion(variant, diagnosed):
     assert found['parameters']['A'] == pytest.approx(want['A'], rel=0.05)
     assert found['parameters']['f'] == pytest.approx(want['f'], rel=0.01)
     assert found['heldout_nrmsd_after'] * 3.0 < found['heldout_nrmsd_before']
+
+
+@pytest.mark.parametrize('variant', ['scan_two_recordings'])
+def test_scan_carries_the_motion(variant, diagnosed):
+    """
+    Two recordings: the scan's motion from the first, carried to the second, lands at the
+    truth and near the noise (measured, session 13: A 0.12 % high, f 0.11 % high, 1.46 times
+    the noise's cost; 45 s).
+    """
+    truth, motion, excess = outcome(diagnosed, variant)
+    want = truth['effects']['tissue_motion']
+    assert motion['A'] == pytest.approx(want['A'], rel=0.05)
+    assert motion['f'] == pytest.approx(want['f'], rel=0.01)
+    assert excess < 2.0

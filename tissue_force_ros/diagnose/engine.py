@@ -173,18 +173,7 @@ def _candidates_round(be, trials, names, current, chosen, sigma, labels, located
                              cand.per_recording_of(chosen + [name]), sigma, max_nfev)
         c = score_candidate(trials, fit, current, name, sigma, labels, located)
         if passes_gates(c):
-            # the fair null: the same model without the effect, refitted from the
-            # candidate's own solution with the same treatment (restaged too when the
-            # candidate was), so both end in the same basin and the effect is not credited
-            # with what more iterations alone give (a 7 um contact offset "found" beside
-            # tissue motion, session 11: its restaging had reached a better basin)
-            rest = cand.per_recording_of(chosen)
-            null_c = be.refine(trials, fit.params, fit.held, fit.effects.copy().remove(name),
-                               fit_effects=chosen, per_bag=rest, start=fit,
-                               max_nfev=max(4, max_nfev // 2), sigma=sigma)
-            null_c = be.settle(trials, null_c, chosen, rest, sigma, max_nfev)
-            if i == 0:
-                null_c = be.restage(trials, null_c, chosen, rest, sigma, max_nfev)
+            null_c = fair_null(be, trials, fit, name, chosen, sigma, max_nfev, i == 0)
             if criterion(null_c) < criterion(current):
                 c = score_candidate(trials, fit, null_c, name, sigma, labels, located)
         scored.append(c)
@@ -193,6 +182,22 @@ def _candidates_round(be, trials, names, current, chosen, sigma, labels, located
                       f'{ {k: round(v, 2) for k, v in c.explained.items()} }, '
                       f'nfev {fit.nfev}, {c.params}')
     return current, scored
+
+
+def fair_null(be, trials, fit, name, chosen, sigma, max_nfev, restage):
+    """
+    Return the fair null of candidate ``fit``: the same model without effect ``name``,
+    refitted from the candidate's own solution with the same treatment (restaged too when the
+    candidate was), so both end in the same basin and the effect is not credited with what
+    more iterations alone give (a 7 um contact offset "found" beside tissue motion, session
+    11: its restaging had reached a better basin).
+    """
+    rest = cand.per_recording_of(chosen)
+    null_c = be.refine(trials, fit.params, fit.held, fit.effects.copy().remove(name),
+                       fit_effects=chosen, per_bag=rest, start=fit,
+                       max_nfev=max(4, max_nfev // 2), sigma=sigma)
+    null_c = be.settle(trials, null_c, chosen, rest, sigma, max_nfev)
+    return be.restage(trials, null_c, chosen, rest, sigma, max_nfev) if restage else null_c
 
 
 def _held_out_proof(be, trials, viable, current_preds, chosen, sigma, loo, progress):
@@ -224,8 +229,9 @@ def _last_resort(be, trials, names, current, chosen, sigma, labels, located, cur
 
     Run when no candidate of the round was accepted and the fit stays far above the noise
     (:data:`SCAN_EXCESS`): effects whose cost has many basins (the motion's frequency) that
-    no start reached. The scanned fit is scored like any candidate, against the fair null
-    (the current fit restaged the same way without it), and must pass the held-out proof.
+    no start reached. The scanned fit is scored like any candidate, against its fair null
+    (:func:`fair_null`: its restaged base without it, refitted and restaged), and must pass
+    the held-out proof.
     """
     n_data = sum(tr.t.size for tr in trials)
     if be.scan is None or current.cost <= SCAN_EXCESS * 0.5 * n_data:
@@ -238,8 +244,7 @@ def _last_resort(be, trials, names, current, chosen, sigma, labels, located, cur
             continue
         c = score_candidate(trials, fit, current, name, sigma, labels, located)
         if passes_gates(c):
-            rest = cand.per_recording_of(chosen)
-            null_c = be.restage(trials, current, chosen, rest, sigma, max_nfev)
+            null_c = fair_null(be, trials, fit, name, chosen, sigma, max_nfev, True)
             if criterion(null_c) < criterion(current):
                 c = score_candidate(trials, fit, null_c, name, sigma, labels, located)
         tried[name] = c

@@ -40,6 +40,7 @@ from .candidates import REMAPS
 from .scoring import criterion
 from ..identify.fracture import find_fracture
 from ..identify.per_recording import per_bag_of, recording_spans, scales_start, wrapped
+from ..identify.report import insertion_speed_max
 from ..identify.three_phase_fit import (FRACTURE_REACH, fit_three_phase, polish_fracture_scales,
                                         refine, soft_l1_cost)
 from ..model import phases as ph
@@ -372,10 +373,11 @@ def motion_restarts(trials, fit, chosen, per_bag, sigma, max_nfev, steps=(0.15, 
     kept, for each of ``steps`` in turn (there: 8.2, 1.7 times; A 0.5 % off, 32 s). Each move
     keeps every recording's phase at the middle of its span (where the fit matched it; kept
     at t = 0, a move also turns the phase there by ``2 pi df T / 2``), and its first
-    restaging round runs whatever the triggers of :func:`restaged` say: on a short recording
-    (the four speeds once, 50 Hz, 0.25 mm at 0.25 Hz) undoing the motion moves the recording
-    by less than the noise while the fit stays at 3.3 times the noise's cost with f 1.2 % low;
-    so moved, 0.96 times and f 0.06 % off (1.1 times and 0.2 % with the phase kept at 0).
+    restaging round runs whatever the triggers of :func:`restaged` say (undoing tissue motion
+    leaves the measured force as it is, so only a misplaced fracture would trigger it): on a
+    short recording (the four speeds once, 50 Hz, 0.25 mm at 0.25 Hz) the fit stayed at 3.3
+    times the noise's cost with f 1.2 % low; so moved, 0.96 times and f 0.06 % off (1.1 times
+    and 0.2 % with the phase kept at 0).
     """
     span = recording_spans(trials)
     length = max(hi - lo for lo, hi in span.values())
@@ -430,7 +432,9 @@ def _lowest_minima(costs, keep):
 def _scan_trials(trials):
     """
     Return the indices of the trials :func:`motion_scan` scans: the first run of consecutive
-    insertions of the longest recording that holds each of its speeds (within 2 %).
+    insertions of the longest recording that holds each of its speeds (within 2 %; a trial's
+    speed is its median while it moves inwards in contact, not the approach's or the
+    retraction's).
     """
     span = recording_spans(trials)
     if not span:
@@ -438,7 +442,7 @@ def _scan_trials(trials):
     bag = max(sorted(span), key=lambda b: span[b][1] - span[b][0])
     own = sorted((k for k, tr in enumerate(trials) if str(tr.bag) == bag and tr.t.size),
                  key=lambda k: trials[k].t[0])
-    speeds = [float(np.max(trials[k].v)) for k in own]   # insertion speeds, m/s
+    speeds = [insertion_speed_max([trials[k]]) for k in own]   # insertion speeds, m/s
 
     def seen(v, among):
         return any(abs(v - u) <= 0.02 * max(u, 1e-12) for u in among)
@@ -472,7 +476,7 @@ def motion_scan(trials, fit, chosen, name, sigma, max_nfev, progress=None):
     """
     if name != 'tissue_motion':
         return None
-    keep = _scan_trials(trials)
+    keep = sorted(_scan_trials(trials))     # the fits keep the trials' order
     if not keep:
         return None
     sub = [trials[k] for k in keep]
@@ -486,8 +490,8 @@ def motion_scan(trials, fit, chosen, name, sigma, max_nfev, progress=None):
         per_bag=cand.per_recording_of(chosen), start=_subset_fit(fit, keep, trials),
         max_nfev=nfev, sigma=sigma)
     lo, hi = SCAN_RANGE
-    step = max(SCAN_STEP_T / max(span[bag][1] - span[bag][0], 1.0), (hi - lo) / SCAN_MAX)
-    grid = np.arange(lo, hi + 1e-12, step)
+    step = max(SCAN_STEP_T / max(span[bag][1] - span[bag][0], 1.0), (hi - lo) / (SCAN_MAX - 1))
+    grid = lo + step * np.arange(min(SCAN_MAX, int((hi - lo) / step + 1e-9) + 1))
     say(progress, f'last resort: scan of the {name} frequency, {grid[0]:.3g}-{grid[-1]:.3g} '
                   f'Hz in {grid.size} steps on {len(sub)} insertion(s) of {bag}')
     coarse = []
@@ -497,7 +501,9 @@ def motion_scan(trials, fit, chosen, name, sigma, max_nfev, progress=None):
         if (k + 1) % 10 == 0 or k + 1 == grid.size:
             say(progress, f'  scanned {k + 1}/{grid.size} frequencies')
     costs = [criterion(q) if q is not None else math.inf for q in coarse]
-    fits = [restaged(sub, coarse[k], with_it, per_bag, sigma, max_nfev)
+    # forced: undoing tissue motion leaves the measured force as it is (it acts on the
+    # depth), so restaged's own triggers would refine only minima whose fractures are off
+    fits = [restaged(sub, coarse[k], with_it, per_bag, sigma, max_nfev, forced=True)
             for k in _lowest_minima(costs, SCAN_KEEP)]
     if not fits:
         return None
@@ -519,7 +525,7 @@ def motion_scan(trials, fit, chosen, name, sigma, max_nfev, progress=None):
     joint = refine(trials, best.params, best.held, moved.effects, fit_effects=with_it,
                    per_bag=per_bag, start=moved, max_nfev=nfev, sigma=sigma)
     return restaged(trials, settle(trials, joint, with_it, per_bag, sigma, max_nfev), with_it,
-                    per_bag, sigma, max_nfev)
+                    per_bag, sigma, max_nfev, forced=True)
 
 
 def final(trials, fit, chosen, per_bag, sigma, max_nfev):
