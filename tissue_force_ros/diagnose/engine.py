@@ -171,11 +171,8 @@ def _candidates_round(be, trials, names, current, chosen, sigma, labels, located
             # more than it finds (bench/diagnose_speed.py 55 -> 64-69 s)
             fit = be.restage(trials, fit, chosen + [name],
                              cand.per_recording_of(chosen + [name]), sigma, max_nfev)
-        c = score_candidate(trials, fit, current, name, sigma, labels, located)
-        if passes_gates(c):
-            null_c = fair_null(be, trials, fit, name, chosen, sigma, max_nfev, i == 0)
-            if criterion(null_c) < criterion(current):
-                c = score_candidate(trials, fit, null_c, name, sigma, labels, located)
+        c = scored_fairly(be, trials, fit, current, name, chosen, sigma, labels, located,
+                          max_nfev, restage=i == 0)
         scored.append(c)
         say(progress, f'  {name}: dBIC {c.delta_bic:.1f}, region gain {c.region_gain:.3f}, '
                       f'z {c.z_strength:.1f}, explains '
@@ -184,20 +181,29 @@ def _candidates_round(be, trials, names, current, chosen, sigma, labels, located
     return current, scored
 
 
-def fair_null(be, trials, fit, name, chosen, sigma, max_nfev, restage):
+def scored_fairly(be, trials, fit, current, name, chosen, sigma, labels, located, max_nfev,
+                  restage):
     """
-    Return the fair null of candidate ``fit``: the same model without effect ``name``,
+    Return candidate ``fit`` (effect ``name``) scored against ``current`` or, when it passes
+    the gates, against its fair null if that is better: the same model without the effect,
     refitted from the candidate's own solution with the same treatment (restaged too when the
     candidate was), so both end in the same basin and the effect is not credited with what
     more iterations alone give (a 7 um contact offset "found" beside tissue motion, session
     11: its restaging had reached a better basin).
     """
+    c = score_candidate(trials, fit, current, name, sigma, labels, located)
+    if not passes_gates(c):
+        return c
     rest = cand.per_recording_of(chosen)
     null_c = be.refine(trials, fit.params, fit.held, fit.effects.copy().remove(name),
                        fit_effects=chosen, per_bag=rest, start=fit,
                        max_nfev=max(4, max_nfev // 2), sigma=sigma)
     null_c = be.settle(trials, null_c, chosen, rest, sigma, max_nfev)
-    return be.restage(trials, null_c, chosen, rest, sigma, max_nfev) if restage else null_c
+    if restage:
+        null_c = be.restage(trials, null_c, chosen, rest, sigma, max_nfev)
+    if criterion(null_c) < criterion(current):
+        c = score_candidate(trials, fit, null_c, name, sigma, labels, located)
+    return c
 
 
 def _held_out_proof(be, trials, viable, current_preds, chosen, sigma, loo, progress):
@@ -230,7 +236,7 @@ def _last_resort(be, trials, names, current, chosen, sigma, labels, located, cur
     Run when no candidate of the round was accepted and the fit stays far above the noise
     (:data:`SCAN_EXCESS`): effects whose cost has many basins (the motion's frequency) that
     no start reached. The scanned fit is scored like any candidate, against its fair null
-    (:func:`fair_null`: its restaged base without it, refitted and restaged), and must pass
+    (:func:`scored_fairly`: its restaged base without it, refitted and restaged), and must pass
     the held-out proof.
     """
     n_data = sum(tr.t.size for tr in trials)
@@ -242,11 +248,8 @@ def _last_resort(be, trials, names, current, chosen, sigma, labels, located, cur
         fit = be.scan(trials, current, chosen, name, sigma, max_nfev, progress)
         if fit is None:
             continue
-        c = score_candidate(trials, fit, current, name, sigma, labels, located)
-        if passes_gates(c):
-            null_c = fair_null(be, trials, fit, name, chosen, sigma, max_nfev, True)
-            if criterion(null_c) < criterion(current):
-                c = score_candidate(trials, fit, null_c, name, sigma, labels, located)
+        c = scored_fairly(be, trials, fit, current, name, chosen, sigma, labels, located,
+                          max_nfev, restage=True)
         tried[name] = c
         say(progress, f'  {name} (scan): dBIC {c.delta_bic:.1f}, region gain '
                       f'{c.region_gain:.3f}, {c.params}')
