@@ -27,26 +27,17 @@ Run: ``.venv/bin/python bench/motion_scan.py BAG... [--from 0.05 --to 1.0 --step
 """
 
 import argparse
-from dataclasses import replace
 import json
-import math
 import os
 import time
 
 import numpy as np
 
 from tissue_force_ros.bag.trials import load_trials
-from tissue_force_ros.diagnose import candidates as cand
+from tissue_force_ros.diagnose import candidates as cand, three_phase
 from tissue_force_ros.diagnose.engine import backend, noise_of
 
 MOTION = 'tissue_motion'
-
-
-def periodogram_of(trials, fit, grid):
-    """Return (bags, coefficients [grid, bag, 2]) of the fit's residual while loading."""
-    y, t, g, b = cand.loading_residual(trials, fit.predict(trials))
-    bags = sorted(set(b))
-    return bags, cand._periodogram(y, t, g, b, bags, grid)[1]
 
 
 def main():
@@ -67,17 +58,14 @@ def main():
     half_n = 0.5 * sum(tr.t.size for tr in trials)
     print(f'baseline cost {base.cost:.4g} (n/2 = {half_n:.4g}), noise {sigma:.3g} N')
     grid = np.arange(args.f_lo, args.f_hi + 1e-12, args.step)
-    bags, coefs = periodogram_of(trials, base, grid)
+    starts = cand.motion_grid(trials, base.predict(trials), grid, min_amp=args.min_amp)
     per_bag = cand.per_recording_of([MOTION])
     rows = []
     print(f'{"f start":>8} {"cost":>10} {"x n/2":>7} {"A fitted":>10} {"f fitted":>9}  s')
-    for k, f in enumerate(grid):
+    for f, start in zip(grid, starts):
         t0 = time.perf_counter()
-        phis = [float(math.atan2(coefs[k, j, 1], coefs[k, j, 0])) for j in range(len(bags))]
-        amp = max(float(np.median(np.hypot(coefs[k, :, 0], coefs[k, :, 1]))), args.min_amp)
-        effects = base.effects.copy().add(MOTION, A=amp, f=float(f), phi=0.0)
-        start = replace(base, effects=effects, per_bag={f'{MOTION}.phi': phis})
-        fit = be.restage(trials, start, [MOTION], per_bag, sigma, 20)
+        fit = be.restage(trials, three_phase.with_motion(base, MOTION, start), [MOTION],
+                         per_bag, sigma, 20)
         motion = dict(fit.effects[MOTION])
         row = {'f_start': float(f), 'cost': float(fit.cost), 'A': motion['A'], 'f': motion['f'],
                'phi': list((fit.per_bag or {}).get(f'{MOTION}.phi', [])),

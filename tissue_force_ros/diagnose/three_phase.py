@@ -413,7 +413,7 @@ SCAN_MAX = 80
 SCAN_KEEP = 4
 
 
-def _with_motion(fit, name, start, bags=None):
+def with_motion(fit, name, start, bags=None):
     """Return ``fit`` with the motion ``start`` (a :func:`.candidates.motion_grid` row)."""
     phis = start['_per_bag']['phi']
     effects = fit.effects.copy().add(name, A=start['A'], f=start['f'], phi=0.0)
@@ -496,7 +496,7 @@ def motion_scan(trials, fit, chosen, name, sigma, max_nfev, progress=None):
                   f'Hz in {grid.size} steps on {len(sub)} insertion(s) of {bag}')
     coarse = []
     for k, start in enumerate(cand.motion_grid(sub, sub_fit.predict(sub), grid)):
-        coarse.append(_restage_once(sub, _with_motion(sub_fit, name, start, [bag]), with_it,
+        coarse.append(_restage_once(sub, with_motion(sub_fit, name, start, [bag]), with_it,
                                     per_bag, sigma, max_nfev))
         if (k + 1) % 10 == 0 or k + 1 == grid.size:
             say(progress, f'  scanned {k + 1}/{grid.size} frequencies')
@@ -521,7 +521,7 @@ def motion_scan(trials, fit, chosen, name, sigma, max_nfev, progress=None):
         return None
     start = {**start[0], 'A': motion['A'], 'f': motion['f']}
     start['_per_bag']['phi'][bag] = best.per_bag[f'{name}.phi'][0]
-    moved = _with_motion(held_base, name, start, held_base.bags)
+    moved = with_motion(held_base, name, start, held_base.bags)
     joint = refine(trials, best.params, best.held, moved.effects, fit_effects=with_it,
                    per_bag=per_bag, start=moved, max_nfev=nfev, sigma=sigma)
     return restaged(trials, settle(trials, joint, with_it, per_bag, sigma, max_nfev), with_it,
