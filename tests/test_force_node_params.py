@@ -397,11 +397,12 @@ def test_params_file_from_a_real_fit_loads_and_is_used(tmp_path):
         assert wait_for(lambda: graph.phases, 3.0)
         time.sleep(0.3)
         depth = 0.006
-        _, stamps, _, _ = graph.stream(0.3, lambda t: depth)
+        _, stamps, _, _ = graph.stream(0.6, lambda t: depth)
         time.sleep(0.05)
     finally:
         graph.close()
     ticks, force = graph.axial(stamps[0] + 5_000_000, stamps[-1])
+    # ~595 at 1 kHz; a loaded host managed 86 in 0.3 s once (session 14), hence 0.6 s
     assert ticks.size > 100
     expected = a1 * depth + a2 * depth ** 2 + a3 * depth ** 3
     assert np.median(force) == pytest.approx(expected, rel=1e-9)

@@ -69,6 +69,11 @@ def say(progress, msg):
         progress(msg)
 
 
+def step_budget(max_nfev):
+    """Return the evaluations of one joint-fit step between discrete moves (a third, >= 5)."""
+    return max(5, max_nfev // 3)
+
+
 def alternate(fit, step, rounds=3):
     """Return the best of ``fit`` and ``step`` (fit -> fit) repeated until it gains < 1e-4."""
     for _ in range(rounds):

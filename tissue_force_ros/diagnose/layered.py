@@ -41,7 +41,7 @@ from types import SimpleNamespace
 import numpy as np
 
 from . import candidates as cand
-from .backend import alternate, Backend, own_effects, without_effects
+from .backend import alternate, Backend, own_effects, step_budget, without_effects
 from .scoring import criterion
 from ..identify.layered_fit import fit_layered, inserting_stroke, refine_layered
 from ..identify.per_recording import bounds_of
@@ -329,7 +329,7 @@ def settle(trials, fit, fit_effects, per_bag, sigma, max_nfev, rounds=3):
         params, effects = place_interfaces(trials, f, sigma, free=fit_effects)
         return refine_layered(trials, params, f.held, effects, fit_effects=fit_effects,
                               per_bag=per_bag, start=warm_start(trials, f, f.effects, sigma),
-                              max_nfev=max(5, max_nfev // 3), sigma=sigma)
+                              max_nfev=step_budget(max_nfev), sigma=sigma)
     return alternate(fit, step, rounds)
 
 

@@ -35,7 +35,7 @@ from types import SimpleNamespace
 import numpy as np
 
 from . import candidates as cand
-from .backend import alternate, Backend, own_effects, say, without_effects
+from .backend import alternate, Backend, own_effects, say, step_budget, without_effects
 from .candidates import REMAPS
 from .scoring import criterion
 from ..identify.fracture import find_fracture
@@ -202,7 +202,7 @@ def settle(trials, fit, fit_effects, per_bag, sigma, max_nfev, rounds=3):
     def step(f):
         return refine(trials, f.params, f.held, f.effects, fit_effects=fit_effects,
                       per_bag=per_bag, start=warm_start(trials, f, f.effects, sigma),
-                      max_nfev=max(5, max_nfev // 3), sigma=sigma)
+                      max_nfev=step_budget(max_nfev), sigma=sigma)
     return alternate(fit, step, rounds)
 
 
@@ -340,7 +340,7 @@ def _restage_once(trials, fit, chosen, per_bag, sigma, max_nfev, undone=None, dr
     start = scales_start([tf.stiffness_scale for tf in staged.trials],
                          [tf.fracture_scale for tf in staged.trials], fit.per_bag)
     return refine(trials, staged.params, staged.held, fit.effects, fit_effects=chosen,
-                  per_bag=per_bag, start=start, max_nfev=max(5, max_nfev // 3), sigma=sigma)
+                  per_bag=per_bag, start=start, max_nfev=step_budget(max_nfev), sigma=sigma)
 
 
 def _phases_kept_at_middle(fit, span, df):
@@ -349,7 +349,7 @@ def _phases_kept_at_middle(fit, span, df):
     after the frequency moves by ``df`` (Hz) the motion keeps its phase at the middle
     ``t_mid`` of the recording's span (s).
     """
-    key = 'tissue_motion.phi'
+    key = '.'.join(cand.PHASE)
     per_bag = dict(fit.per_bag or {})
     if key in per_bag:
         mids = [0.5 * sum(span.get(str(b), (0.0, 0.0))) for b in fit.bags]
@@ -484,7 +484,7 @@ def motion_scan(trials, fit, chosen, name, sigma, max_nfev, progress=None):
     span = recording_spans(sub)
     with_it = chosen + [name]
     per_bag = cand.per_recording_of(with_it)
-    nfev = max(5, max_nfev // 3)
+    nfev = step_budget(max_nfev)
     sub_fit = fit if len(keep) == len(trials) else refine(
         sub, fit.params, fit.held, fit.effects, fit_effects=chosen,
         per_bag=cand.per_recording_of(chosen), start=_subset_fit(fit, keep, trials),
