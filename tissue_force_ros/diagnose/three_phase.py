@@ -325,16 +325,19 @@ def _drops(trials, undone):
             for u, tr in zip(undone, trials)]
 
 
-def _restage_once(trials, fit, chosen, per_bag, sigma, max_nfev, undone=None, drops=None):
+def _restage_once(trials, fit, chosen, per_bag, sigma, max_nfev, undone=None, drops=None,
+                  staged_nfev=30):
     """
-    Return one round of :func:`restaged` (staged on ``undone``, then one joint fit; no
+    Return one round of :func:`restaged` (staged on ``undone``, its refinement given
+    ``staged_nfev`` evaluations, fit_three_phase's default; then one joint fit; no
     settling), or None when the staging fails.
     """
     undone = without_effects(trials, fit) if undone is None else undone
     drops = _drops(trials, undone) if drops is None else drops
     try:
         staged = fit_three_phase(undone, fracture_indices=[getattr(d, 'index', None)
-                                                           for d in drops])
+                                                           for d in drops],
+                                 max_nfev=staged_nfev)
     except ValueError:
         return None
     start = scales_start([tf.stiffness_scale for tf in staged.trials],
@@ -469,10 +472,12 @@ def motion_scan(trials, fit, chosen, name, sigma, max_nfev, progress=None):
     the phases of several recordings from the periodogram of an absorbed residual start too
     far off; a short span, so few frequencies), each frequency of a grid starts the motion
     with the phase and amplitude of the periodogram there and gets one restaging round
-    (:func:`_restage_once`); the :data:`SCAN_KEEP` lowest local minima of that coarse pass
-    are restaged in full, and the best is carried to every recording: the base held at it,
-    each recording's phase from the periodogram of what the motion-free model leaves, then
-    the joint fit restaged. ``name`` must be ``'tissue_motion'`` (other effects: None).
+    (:func:`_restage_once`, its staging given the budget of a joint step: the coarse pass
+    only ranks the frequencies; on the tuning case half the time, the same minima); the
+    :data:`SCAN_KEEP` lowest local minima of that coarse pass are restaged in full, and the
+    best is carried to every recording: the base held at it, each recording's phase from
+    the periodogram of what the motion-free model leaves, then the joint fit restaged.
+    ``name`` must be ``'tissue_motion'`` (other effects: None).
     """
     if name != 'tissue_motion':
         return None
@@ -494,10 +499,13 @@ def motion_scan(trials, fit, chosen, name, sigma, max_nfev, progress=None):
     grid = lo + step * np.arange(min(SCAN_MAX, int((hi - lo) / step + 1e-9) + 1))
     say(progress, f'last resort: scan of the {name} frequency, {grid[0]:.3g}-{grid[-1]:.3g} '
                   f'Hz in {grid.size} steps on {len(sub)} insertion(s) of {bag}')
+    # the measured drops are found with the force-side effects undone: the motion (a depth
+    # term) leaves them where they are, so one search serves every frequency
+    drops = _drops(sub, without_effects(sub, sub_fit))
     coarse = []
     for k, start in enumerate(cand.motion_grid(sub, sub_fit.predict(sub), grid)):
         coarse.append(_restage_once(sub, with_motion(sub_fit, name, start, [bag]), with_it,
-                                    per_bag, sigma, max_nfev))
+                                    per_bag, sigma, max_nfev, drops=drops, staged_nfev=nfev))
         if (k + 1) % 10 == 0 or k + 1 == grid.size:
             say(progress, f'  scanned {k + 1}/{grid.size} frequencies')
     costs = [criterion(q) if q is not None else math.inf for q in coarse]
