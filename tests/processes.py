@@ -55,14 +55,17 @@ def run_in_processes(func, jobs, workers=None):
     return results
 
 
-def run_selected(request, folder, func, test_name, param='name'):
+def run_selected(request, folder, func, test_name, param='name', first=()):
     """Run ``func(value, folder)`` for every ``param`` value of the parametrized ``test_name``
     (or any of a tuple of names) this session will run (:func:`run_in_processes`); return
-    ``{value: result or exception}``."""
+    ``{value: result or exception}``. The values in ``first`` (the slowest, in order) start
+    first, so that two workers end together rather than one waiting on a long last job."""
     names = (test_name,) if isinstance(test_name, str) else tuple(test_name)
     values = [item.callspec.params[param] for item in request.session.items
               if getattr(item, 'originalname', None) in names
               and item.path == request.path and param in item.callspec.params]
+    rank = {value: k for k, value in enumerate(first)}
+    values.sort(key=lambda value: rank.get(value, len(rank)))    # stable: the rest in order
     results = run_in_processes(func, [(value, folder) for value in values])
     return {job[0]: result for job, result in results.items()}
 

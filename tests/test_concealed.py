@@ -63,6 +63,12 @@ DIVISOR_OF = {'tool_inertia': 3, 'secondary_fracture_among_first': 2}
 #: motion restarts were changed)
 SEED_OF = {'tissue_motion_short': 5309}
 
+#: the cases that take longest, longest first (measured at the suite's rate, session 14: 93 s
+#: down to 40 s on a loaded host; the rest 7-37 s): started first, the two workers end together
+SLOWEST_FIRST = ('tissue_motion', 'delay+relaxation', 'friction+bias', 'sensor_delay',
+                 'tool_compliance', 'secondary_fracture_among_first', 'outsider_depth_ripple',
+                 'tool_inertia', 'secondary_fracture')
+
 # case -> ({'effect.param': relative tolerance}, held-out improvement factor of the first
 # finding over its region). Set at half the bench's rate; at a quarter (session 11) every case
 # of RATE_DIVISOR passed them unchanged (the largest error 3.3 %, the dF of the secondary
@@ -111,7 +117,7 @@ def _diagnose(name, folder):
 def diagnosed(request, tmp_path_factory):
     """Every selected case diagnosed once, two at a time (processes.run_selected)."""
     return run_selected(request, str(tmp_path_factory.mktemp('concealed')), _diagnose,
-                        'test_concealed_case')
+                        'test_concealed_case', first=SLOWEST_FIRST)
 
 
 @pytest.mark.parametrize('name', list(EXPECT))
