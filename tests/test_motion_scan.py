@@ -173,3 +173,33 @@ def test_scan_carries_the_motion(variant, diagnosed):
     assert motion['A'] == pytest.approx(want['A'], rel=0.05)
     assert motion['f'] == pytest.approx(want['f'], rel=0.01)
     assert excess < 2.0
+
+
+def test_the_motion_leaves_the_measured_drops_where_they_are(tmp_path):
+    """
+    The scan's coarse pass searches the measured drops once for every frequency: they are
+    found on the measured depth with the force-side effects undone, and tissue motion (a
+    depth term) undone leaves the force as it is. Checked on the probe's recording with the
+    motion at two frequencies; a sensor bias drift (a force-side term) undone does move the
+    force the search sees.
+    """
+    from tissue_force_ros.diagnose import candidates as cand
+    from tissue_force_ros.diagnose.backend import without_effects
+
+    case, = SHORT_CASES
+    truth = write_case(replace(case, motion={**case.motion, 'rate_hz': RATE_HZ}),
+                       str(tmp_path), SEED)
+    trials = load_trials([truth['bag']])
+    base = three_phase.THREE_PHASE.baseline(trials)
+    plain = [d.index for d in three_phase._drops(trials, without_effects(trials, base))]
+    for start in cand.motion_grid(trials, base.predict(trials), [0.1, 0.25]):
+        start = {**start, 'A': 2.5e-4}
+        moved = three_phase.with_motion(base, 'tissue_motion', start)
+        undone = without_effects(trials, moved)
+        assert [d.index for d in three_phase._drops(trials, undone)] == plain
+        assert all(np.array_equal(u.f, tr.f) for u, tr in zip(undone, trials))
+        assert not all(np.array_equal(u.x, tr.x) for u, tr in zip(undone, trials))
+    biased = replace(base, effects=base.effects.copy().add('sensor_bias_drift', b0=0.0,
+                                                           b1=0.5))
+    undone = without_effects(trials, biased)
+    assert not all(np.array_equal(u.f, tr.f) for u, tr in zip(undone, trials))
