@@ -42,7 +42,7 @@ from ..identify.fracture import find_fracture
 from ..identify.per_recording import per_bag_of, recording_spans, scales_start, wrapped
 from ..identify.report import insertion_speed_max
 from ..identify.three_phase_fit import (FRACTURE_REACH, fit_three_phase, polish_fracture_scales,
-                                        refine, soft_l1_cost)
+                                        refine, soft_l1_cost, STAGED_NFEV)
 from ..model import phases as ph
 from ..model.three_phase import ThreePhaseModel
 
@@ -326,11 +326,11 @@ def _drops(trials, undone):
 
 
 def _restage_once(trials, fit, chosen, per_bag, sigma, max_nfev, undone=None, drops=None,
-                  staged_nfev=30):
+                  staged_nfev=STAGED_NFEV):
     """
     Return one round of :func:`restaged` (staged on ``undone``, its refinement given
-    ``staged_nfev`` evaluations, fit_three_phase's default; then one joint fit; no
-    settling), or None when the staging fails.
+    ``staged_nfev`` evaluations; then one joint fit; no settling), or None when the staging
+    fails.
     """
     undone = without_effects(trials, fit) if undone is None else undone
     drops = _drops(trials, undone) if drops is None else drops

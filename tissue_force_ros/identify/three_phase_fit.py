@@ -307,8 +307,12 @@ def _deformation_stage(trials, fracs, prior, pool=None):
     return p, rows
 
 
+#: Model evaluations of :func:`fit_three_phase`'s joint refinement after the staged estimates.
+STAGED_NFEV = 30
+
+
 def fit_three_phase(trials, prior=None, effects=None, fit_effects=(), progress=None,
-                    max_nfev=30, threads=2, tick=None, blas_threads=None,
+                    max_nfev=STAGED_NFEV, threads=2, tick=None, blas_threads=None,
                     fracture_indices=None):
     """
     Fit the three-phase model (and optionally effect parameters) to ``trials``.
