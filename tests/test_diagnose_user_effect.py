@@ -63,3 +63,45 @@ def test_registered_effect_is_named_and_fitted(cable_drag, tmp_path):
     assert first['parameters']['k_c'] == pytest.approx(1500.0, rel=0.10)
     assert 'retracts' in first['explanation']
     assert first['heldout_nrmsd_after'] < first['heldout_nrmsd_before']
+
+
+TREND = EffectSpec('offset_trend', (ParamSpec('c0', 0.0, -1.0e3, 1.0e3, 'N', 'offset'),
+                                    ParamSpec('c1', 0.0, -1.0e2, 1.0e2, 'N/s', 'trend')),
+                   ('free', 'deformation', 'cutting', 'hold', 'retract'), True,
+                   'The force reads {c0:.3g} N high, rising by {c1:.3g} N/s.',
+                   {'c0': 0.0, 'c1': 0.0})
+
+
+@pytest.fixture
+def offset_trend():
+    """A user term that is sensor_bias_drift under another name: the same correction."""
+    register_effect(TREND, lambda ctx, c0, c1: c0 + c1 * ctx.t,
+                    starts=lambda trials, sims, sigma: [{'c0': 1.0, 'c1': 0.0}])
+    yield 'offset_trend'
+    unregister_effect('offset_trend')
+
+
+def test_two_terms_that_explain_one_residual_alike_are_not_named(offset_trend, tmp_path):
+    """
+    A bias drift (2 N + 0.02 N/s) hidden, with a user term of the same form registered beside
+    sensor_bias_drift: both pass every gate with the same correction, so the recordings cannot
+    tell them apart and neither is named; the note says so and the residual stays unexplained.
+    """
+    case = Case('drift', {'sensor_bias_drift': {'b0': 2.0, 'b1': 0.02}}, ('sensor_bias_drift',),
+                'missing_physics', motion=MOTION)
+    truth = write_case(case, str(tmp_path), seed=5)
+    doc = run_diagnosis([truth['bag']], candidates=['sensor_bias_drift', 'offset_trend'],
+                        calibration_sets=0, max_effects=2)
+    assert doc['findings'] == [], doc['findings']
+    assert doc['verdict'] == 'unexplained_mismatch'
+    notes = [n for n in doc['identifiability'] if n['parameter'] == 'force correction']
+    assert len(notes) == 1, doc['identifiability']
+    assert {notes[0]['effect'], notes[0]['correlated_with']} == {'sensor_bias_drift',
+                                                                 'offset_trend'}
+    assert notes[0]['correlation'] > 0.99
+    assert 'neither is named' in notes[0]['note']
+    # the control: with the library term alone, the drift is named
+    doc = run_diagnosis([truth['bag']], candidates=['sensor_bias_drift'], calibration_sets=0,
+                        max_effects=1)
+    assert [f['effect'] for f in doc['findings']] == ['sensor_bias_drift']
+    assert doc['findings'][0]['parameters']['b1'] == pytest.approx(0.02, rel=0.1)

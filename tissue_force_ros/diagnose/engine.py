@@ -22,7 +22,9 @@ The diagnosis: baseline fit, locate, candidates fitted jointly, held-out proof, 
    only when the BIC drops, its size (a size parameter's interval, or the force it makes)
    excludes "no effect", it explains its own region (a quarter or more of the excess residual
    there goes; :mod:`.scoring`) and the leave-one-insertion-out held-out NRMSD over that region
-   improves. Effects are added by forward selection and re-checked by removal.
+   improves; and no candidate of another effect explains the residual alike (then the
+   recordings cannot tell the two apart and neither is named; :func:`.scoring.alike`).
+   Effects are added by forward selection and re-checked by removal.
 4. ``confidence`` is calibrated on resampled clean sets (:mod:`.calibration`): recordings
    simulated from the selected model without the effect (same motions, the estimated noise
    and specimen spread) give the null distribution of the region gain; the confidence is the
@@ -43,7 +45,7 @@ from .backend import backend, say
 from .calibration import confidence_of, null_gains
 from .candidates import REMAPS
 from .regions import label_samples, locate
-from .scoring import criterion, nrmsd_masked, passes_gates, score_candidate, where_of
+from .scoring import alike, criterion, nrmsd_masked, passes_gates, score_candidate, where_of
 from .selection import joint_best, joint_candidate, joint_starts, k_effect, screen_candidate, \
     screen_fits
 from ..model.effects import effect_names, SPECS
@@ -221,6 +223,43 @@ def _held_out_proof(be, trials, viable, current_preds, chosen, sigma, loo, progr
         if c.heldout_after < 0.98 * c.heldout_before:
             return c, preds
     return None
+
+
+def _rival(be, trials, c, viable, current, current_preds, chosen, sigma, loo, progress):
+    """
+    Return (rival, correlation) of the first other ``viable`` candidate that explains the
+    residual as ``c`` does (:func:`.scoring.alike`) and passes the held-out proof too, else None.
+
+    Then the recordings cannot tell the two apart and neither is named: an unknown mismatch
+    (a base misfit the model cannot follow) is explained alike by several library terms,
+    while a missing effect is explained by its own term far better than by the others.
+    """
+    for o in viable:
+        r = alike(trials, c, o, current)
+        if r is None:
+            continue
+        say(progress, f'{o.name} explains the residual as {c.name} does (region gains '
+                      f'{o.region_gain:.3f}, {c.region_gain:.3f}; corrections correlate {r:.3f})')
+        if not math.isfinite(o.heldout_after):
+            preds = _predictions(be, trials, o.fit, chosen + [o.name], sigma, loo)
+            o.heldout_before = nrmsd_masked(trials, current_preds, o.where)
+            o.heldout_after = nrmsd_masked(trials, preds, o.where)
+        if o.heldout_after < 0.98 * o.heldout_before:
+            return o, r
+    return None
+
+
+def _alike_note(trials, c, o, r, labels):
+    """Return the identifiability note of candidates ``c`` and ``o`` that explain one residual."""
+    regions = sorted({str(v) for lab, m in zip(labels, c.where) for v in np.unique(lab[m])})
+    return {
+        'effect': c.name, 'parameter': 'force correction', 'correlated_with': o.name,
+        'correlation': round(r, 3),
+        'note': f'{c.name} and {o.name} explain the residual in {"/".join(regions)} alike '
+                f'(region gains {c.region_gain:.2f} and {o.region_gain:.2f}, held-out NRMSD '
+                f'{c.heldout_before:.3%} -> {c.heldout_after:.3%} and {o.heldout_after:.3%}; '
+                f'their corrections of the force correlate at {r:+.2f}), so neither is named: '
+                f'{cand.separate_text(c.name)}; {cand.separate_text(o.name)}.'}
 
 
 #: The residual's cost (soft-L1, units of the noise) over n/2 above which a round that
@@ -401,6 +440,7 @@ def diagnose_trials(trials, model='three_phase', progress=None, max_effects=3, l
     current, chosen, findings = base, list(nuisance), []
     current_preds = base_preds
     tried = {}   # effect -> its last Candidate (for the identifiability notes)
+    alike_notes = []   # candidates that explain one residual alike (neither named)
     significant = any(r.significant for r in located)
     for round_ in range(max_effects if significant else 0):
         if round_:
@@ -416,6 +456,14 @@ def diagnose_trials(trials, model='three_phase', progress=None, max_effects=3, l
         viable = sorted((c for c in scored if passes_gates(c)), key=lambda c: c.delta_bic)
         accepted = _held_out_proof(be, trials, viable, current_preds, chosen, sigma, loo,
                                    progress)
+        rival = None if accepted is None else _rival(
+            be, trials, accepted[0], viable, current, current_preds, chosen, sigma, loo,
+            progress)
+        if rival is not None:
+            alike_notes.append(_alike_note(trials, accepted[0], *rival, labels))
+            say(progress, f'  {accepted[0].name} and {rival[0].name} cannot be told apart '
+                          f'here: neither is named')
+            accepted = None
         if accepted is None:
             accepted = _last_resort(be, trials, names, current, chosen, sigma, labels, located,
                                     current_preds, loo, max_nfev, progress, tried)
@@ -445,7 +493,8 @@ def diagnose_trials(trials, model='three_phase', progress=None, max_effects=3, l
     return {
         'schema': SCHEMA, 'model': model, 'verdict': _verdict(out_findings, unexplained),
         'baseline': baseline, 'findings': out_findings, 'unexplained': unexplained,
-        'identifiability': _identifiability(tried, chosen, current, origin_unknown, nuisance),
+        'identifiability': _identifiability(tried, chosen, current, origin_unknown,
+                                            nuisance) + alike_notes,
         'located': [{'region': r.region, 'significant': r.significant, 'n': r.n,
                      'bias_z': r.bias_z, 'rms_ratio': r.rms_ratio,
                      'description': r.describe()} for r in baseline_located],

@@ -257,6 +257,41 @@ def passes_gates(c):
             and max(c.explained.values(), default=0.0) >= 0.5)
 
 
+#: Two candidates that pass every gate explain a residual alike when their region gains are
+#: within this ratio of each other and their corrections of the force correlate this much.
+ALIKE = 0.9
+
+
+def correction_correlation(trials, a, b, ref, masks):
+    """
+    Return the correlation of the force that fits ``a`` and ``b`` change of ``ref``'s, over
+    ``masks`` (a boolean mask per trial): near 1 when two effects make the same correction.
+    """
+    base = ref.predict(trials)
+    da, db = [], []
+    for sa, sb, s0, m in zip(a.predict(trials), b.predict(trials), base, masks):
+        da.append(sa.force[m] - s0.force[m])
+        db.append(sb.force[m] - s0.force[m])
+    da, db = np.concatenate(da), np.concatenate(db)
+    den = float(np.linalg.norm(da) * np.linalg.norm(db))
+    return float(da @ db) / den if den > 0 else 0.0
+
+
+def alike(trials, c, other, ref):
+    """
+    Return the correlation of ``c``'s and ``other``'s corrections when the two explain the
+    residual alike (:data:`ALIKE`: region gains within 10 %, corrections correlated at 0.9 or
+    more over where either acts), else None. Both are candidates of different effects against
+    the same fit ``ref``; which one the data would name then depends on the fit's path.
+    """
+    if other.name == c.name or \
+            min(c.region_gain, other.region_gain) < ALIKE * max(c.region_gain, other.region_gain):
+        return None
+    masks = [m | n for m, n in zip(c.where, other.where)]
+    r = correction_correlation(trials, c.fit, other.fit, ref, masks)
+    return r if r >= ALIKE else None
+
+
 def where_of(trials, sims, masks):
     phases = set()
     xs = []

@@ -212,7 +212,7 @@ def heldout(trials, fit, chosen, sigma, max_nfev=5):
     if n < 2:   # one insertion: nothing to leave out, the figures are in-sample
         return [sim.force for sim in fit.predict(trials)]
     per_bag = cand.per_recording_of(chosen)
-    speeds = np.array([float(np.max(tr.v)) for tr in trials])
+    speeds = np.array([insertion_speed_max([tr]) for tr in trials])   # m/s
     preds = []
     for k in range(n):
         keep = [j for j in range(n) if j != k]
