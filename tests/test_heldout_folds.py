@@ -23,7 +23,7 @@ insertion does not move the fold out.
 import numpy as np
 
 from tissue_force_ros.diagnose.backend import backend
-from tissue_force_ros.diagnose.three_phase import heldout
+from tissue_force_ros.diagnose.three_phase import heldout, scored_folds
 from tissue_force_ros.model import ThreePhaseModel
 from tissue_force_ros.model.presets import sheep_cof_2019
 from tissue_force_ros.recording import synthesize
@@ -47,3 +47,17 @@ def test_a_fast_approach_does_not_take_an_insertion_out_of_the_scored_folds():
     assert [p is None for p in preds] == [True, False, True]
     rms = float(np.sqrt(np.mean((preds[1] - trials[1].f) ** 2)))
     assert rms < 2.0, rms
+
+
+def test_folds_outside_the_other_speeds_are_not_scored():
+    mm_min = 1.0 / 60e3
+    assert scored_folds([100 * mm_min, 150 * mm_min, 250 * mm_min]) == [False, True, False]
+    # an insertion that never moves inwards in contact has no speed law to test: scored, and
+    # it does not widen the others' range down to 0
+    assert scored_folds([0.0, 100 * mm_min, 150 * mm_min, 250 * mm_min]) == \
+        [True, False, True, False]
+    # repeats of a speed are inside the others' range (to 2 %); with two insertions every
+    # fold is scored
+    assert scored_folds([1e-3, 1.01e-3, 2e-3, 2e-3]) == [True, True, True, True]
+    assert scored_folds([1e-3, 1.05e-3, 2e-3, 2e-3]) == [False, True, True, True]
+    assert scored_folds([1e-3, 2e-3]) == [True, True]

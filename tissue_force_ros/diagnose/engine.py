@@ -225,9 +225,9 @@ def _held_out_proof(be, trials, viable, current_preds, chosen, sigma, loo, progr
     return None
 
 
-def _rival(be, trials, c, viable, current, current_preds, chosen, sigma, loo, progress):
+def _rival(be, trials, c, viable, current_preds, chosen, sigma, loo, progress):
     """
-    Return (rival, correlation) of the first other ``viable`` candidate that explains the
+    Return (rival, similarity) of the first other ``viable`` candidate that explains the
     residual as ``c`` does (:func:`.scoring.alike`) and passes the held-out proof too, else None.
 
     Then the recordings cannot tell the two apart and neither is named: an unknown mismatch
@@ -235,11 +235,11 @@ def _rival(be, trials, c, viable, current, current_preds, chosen, sigma, loo, pr
     while a missing effect is explained by its own term far better than by the others.
     """
     for o in viable:
-        r = alike(trials, c, o, current)
+        r = alike(trials, c, o)
         if r is None:
             continue
         say(progress, f'{o.name} explains the residual as {c.name} does (region gains '
-                      f'{o.region_gain:.3f}, {c.region_gain:.3f}; corrections correlate {r:.3f})')
+                      f'{o.region_gain:.3f}, {c.region_gain:.3f}; corrections {r:.3f} alike)')
         if not math.isfinite(o.heldout_after):
             preds = _predictions(be, trials, o.fit, chosen + [o.name], sigma, loo)
             o.heldout_before = nrmsd_masked(trials, current_preds, o.where)
@@ -249,17 +249,43 @@ def _rival(be, trials, c, viable, current, current_preds, chosen, sigma, loo, pr
     return None
 
 
-def _alike_note(trials, c, o, r, labels):
+def _alike_note(trials, c, o, r):
     """Return the identifiability note of candidates ``c`` and ``o`` that explain one residual."""
-    regions = sorted({str(v) for lab, m in zip(labels, c.where) for v in np.unique(lab[m])})
+    where = where_of(trials, c.fit.predict(trials), [m | n for m, n in zip(c.where, o.where)])
     return {
         'effect': c.name, 'parameter': 'force correction', 'correlated_with': o.name,
         'correlation': round(r, 3),
-        'note': f'{c.name} and {o.name} explain the residual in {"/".join(regions)} alike '
-                f'(region gains {c.region_gain:.2f} and {o.region_gain:.2f}, held-out NRMSD '
-                f'{c.heldout_before:.3%} -> {c.heldout_after:.3%} and {o.heldout_after:.3%}; '
-                f'their corrections of the force correlate at {r:+.2f}), so neither is named: '
+        'note': f'{c.name} and {o.name} explain the residual in {"/".join(where["phases"])} '
+                f'alike (region gains {c.region_gain:.2f} and {o.region_gain:.2f}, held-out '
+                f'NRMSD over their regions {c.heldout_before:.3%} -> {c.heldout_after:.3%} '
+                f'and {o.heldout_before:.3%} -> {o.heldout_after:.3%}; their corrections of '
+                f'the force {r:.2f} alike), so neither is named: '
                 f'{cand.separate_text(c.name)}; {cand.separate_text(o.name)}.'}
+
+
+def _accept(be, trials, viable, current_preds, chosen, sigma, loo, progress, notes):
+    """
+    Return (candidate, held-out predictions) of the round's finding, or None: the held-out
+    proof of the best ``viable`` candidates, refusing a candidate and its rival when another
+    explains the residual alike (``notes`` receives why); the rest are tried after them.
+    """
+    pool = list(viable)
+    while pool:
+        accepted = _held_out_proof(be, trials, pool, current_preds, chosen, sigma, loo,
+                                   progress)
+        if accepted is None:
+            return None
+        rival = _rival(be, trials, accepted[0], pool, current_preds, chosen, sigma, loo,
+                       progress)
+        if rival is None:
+            return accepted
+        c, (o, r) = accepted[0], rival
+        notes.append(_alike_note(trials, c, o, r))
+        say(progress, f'  {c.name} and {o.name} cannot be told apart here: neither is named')
+        # the rest, but not those whose held-out proof already failed
+        pool = [x for x in pool
+                if x.name not in (c.name, o.name) and not math.isfinite(x.heldout_after)]
+    return None
 
 
 #: The residual's cost (soft-L1, units of the noise) over n/2 above which a round that
@@ -395,6 +421,18 @@ def _identifiability(tried, chosen, final, origin_unknown, nuisance):
     return notes
 
 
+def _unnamed_pairs(notes, chosen):
+    """Return the look-alike ``notes`` of pairs still unnamed at the end, one per pair."""
+    out, seen = [], set()
+    for n in notes:
+        pair = frozenset((n['effect'], n['correlated_with']))
+        if pair & set(chosen) or pair in seen:
+            continue
+        seen.add(pair)
+        out.append(n)
+    return out
+
+
 def _verdict(findings, unexplained):
     """Return the verdict: low-confidence findings alone do not make ``missing_physics``."""
     if any(f['confidence'] > 0.5 for f in findings):
@@ -454,19 +492,16 @@ def diagnose_trials(trials, model='three_phase', progress=None, max_effects=3, l
         # a finding must explain a located region (most of its excess residual), not only
         # the samples it touches: a bump fitted to one wiggle of a ripple explains neither
         viable = sorted((c for c in scored if passes_gates(c)), key=lambda c: c.delta_bic)
-        accepted = _held_out_proof(be, trials, viable, current_preds, chosen, sigma, loo,
-                                   progress)
-        rival = None if accepted is None else _rival(
-            be, trials, accepted[0], viable, current, current_preds, chosen, sigma, loo,
-            progress)
-        if rival is not None:
-            alike_notes.append(_alike_note(trials, accepted[0], *rival, labels))
-            say(progress, f'  {accepted[0].name} and {rival[0].name} cannot be told apart '
-                          f'here: neither is named')
-            accepted = None
+        n_notes = len(alike_notes)
+        accepted = _accept(be, trials, viable, current_preds, chosen, sigma, loo, progress,
+                           alike_notes)
         if accepted is None:
-            accepted = _last_resort(be, trials, names, current, chosen, sigma, labels, located,
-                                    current_preds, loo, max_nfev, progress, tried)
+            # the scan never takes up an effect just refused for a look-alike
+            refused = {n[k] for n in alike_notes[n_notes:]
+                       for k in ('effect', 'correlated_with')}
+            accepted = _last_resort(be, trials, [n for n in names if n not in refused], current,
+                                    chosen, sigma, labels, located, current_preds, loo,
+                                    max_nfev, progress, tried)
         if accepted is None:
             break
         c, preds = accepted
@@ -494,7 +529,7 @@ def diagnose_trials(trials, model='three_phase', progress=None, max_effects=3, l
         'schema': SCHEMA, 'model': model, 'verdict': _verdict(out_findings, unexplained),
         'baseline': baseline, 'findings': out_findings, 'unexplained': unexplained,
         'identifiability': _identifiability(tried, chosen, current, origin_unknown,
-                                            nuisance) + alike_notes,
+                                            nuisance) + _unnamed_pairs(alike_notes, chosen),
         'located': [{'region': r.region, 'significant': r.significant, 'n': r.n,
                      'bias_z': r.bias_z, 'rms_ratio': r.rms_ratio,
                      'description': r.describe()} for r in baseline_located],

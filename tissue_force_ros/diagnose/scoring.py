@@ -48,6 +48,7 @@ class Candidate:
     params: dict = field(default_factory=dict)
     explained: dict = field(default_factory=dict)   # located region -> fraction of excess removed
     collinear: tuple = ()                            # (effect param, model param, correlation)
+    ref: object = None                               # the fit without it, scored against
     heldout_before: float = float('nan')
     heldout_after: float = float('nan')
     confidence: float = 0.0
@@ -240,6 +241,7 @@ def score_candidate(trials, fit, ref, name, sigma, labels, located):
                   dict(fit.effects[name]),
                   explained_regions(trials, ref_sims, fit_sims, masks, labels, located, sigma))
     c.collinear = _collinear(fit, name)
+    c.ref = ref
     return c
 
 
@@ -258,37 +260,40 @@ def passes_gates(c):
 
 
 #: Two candidates that pass every gate explain a residual alike when their region gains are
-#: within this ratio of each other and their corrections of the force correlate this much.
+#: within this ratio of each other and their corrections of the force this similar (cosine).
 ALIKE = 0.9
 
 
-def correction_correlation(trials, a, b, ref, masks):
+def correction_similarity(trials, a, b, masks):
     """
-    Return the correlation of the force that fits ``a`` and ``b`` change of ``ref``'s, over
-    ``masks`` (a boolean mask per trial): near 1 when two effects make the same correction.
+    Return the cosine similarity of candidates ``a``'s and ``b``'s corrections of the force
+    (each one's fit minus the fit it was scored against) over ``masks`` (a boolean mask per
+    trial): 1 when two effects make the same correction, uncentred (a constant offset and a
+    ramp from zero are 0.87 alike over one span, not 0).
     """
-    base = ref.predict(trials)
     da, db = [], []
-    for sa, sb, s0, m in zip(a.predict(trials), b.predict(trials), base, masks):
-        da.append(sa.force[m] - s0.force[m])
-        db.append(sb.force[m] - s0.force[m])
+    for sa, ra, sb, rb, m in zip(a.fit.predict(trials), a.ref.predict(trials),
+                                 b.fit.predict(trials), b.ref.predict(trials), masks):
+        da.append(sa.force[m] - ra.force[m])
+        db.append(sb.force[m] - rb.force[m])
     da, db = np.concatenate(da), np.concatenate(db)
     den = float(np.linalg.norm(da) * np.linalg.norm(db))
     return float(da @ db) / den if den > 0 else 0.0
 
 
-def alike(trials, c, other, ref):
+def alike(trials, c, other):
     """
-    Return the correlation of ``c``'s and ``other``'s corrections when the two explain the
-    residual alike (:data:`ALIKE`: region gains within 10 %, corrections correlated at 0.9 or
-    more over where either acts), else None. Both are candidates of different effects against
-    the same fit ``ref``; which one the data would name then depends on the fit's path.
+    Return the similarity of ``c``'s and ``other``'s corrections when the two candidates of
+    different effects explain the residual alike (:data:`ALIKE`: region gains within 10 %,
+    corrections 0.9 alike or more over where either acts), else None: which one the data
+    would name then depends on the fit's path. Gains are capped at 1: two capped ones are
+    within 10 % and the corrections decide.
     """
     if other.name == c.name or \
             min(c.region_gain, other.region_gain) < ALIKE * max(c.region_gain, other.region_gain):
         return None
     masks = [m | n for m, n in zip(c.where, other.where)]
-    r = correction_correlation(trials, c.fit, other.fit, ref, masks)
+    r = correction_similarity(trials, c, other, masks)
     return r if r >= ALIKE else None
 
 

@@ -206,20 +206,34 @@ def settle(trials, fit, fit_effects, per_bag, sigma, max_nfev, rounds=3):
     return alternate(fit, step, rounds)
 
 
+def scored_folds(speeds):
+    """
+    Return, per insertion, whether its leave-one-out fold is scored, from each insertion's
+    speed, m/s (0: none inwards in contact). With more than two insertions a fold whose
+    speed lies outside the others' would extrapolate the speed laws X_f(v), G(v), a(v): it
+    tests the polynomial, not the physics, and is not scored; one without a speed is.
+    """
+    speeds = np.asarray(speeds, dtype=float)
+    out = []
+    for k, v in enumerate(speeds):
+        others = np.delete(speeds, k)
+        moving = others[others > 0]
+        out.append(not (speeds.size > 2 and v > 0 and moving.size
+                        and not 0.98 * moving.min() <= v <= 1.02 * moving.max()))
+    return out
+
+
 def heldout(trials, fit, chosen, sigma, max_nfev=5):
     """Leave-one-insertion-out predictions: fit on the others, predict the one left out."""
     n = len(trials)
     if n < 2:   # one insertion: nothing to leave out, the figures are in-sample
         return [sim.force for sim in fit.predict(trials)]
     per_bag = cand.per_recording_of(chosen)
-    speeds = np.array([insertion_speed_max([tr]) for tr in trials])   # m/s
+    scored = scored_folds([insertion_speed_max([tr]) for tr in trials])
     preds = []
     for k in range(n):
         keep = [j for j in range(n) if j != k]
-        lo, hi = speeds[keep].min(), speeds[keep].max()
-        if n > 2 and not (0.98 * lo <= speeds[k] <= 1.02 * hi):
-            # the speed laws X_f(v), G(v), a(v) would be extrapolated: such a fold tests the
-            # polynomial, not the physics, so it is left out of the held-out score
+        if not scored[k]:
             preds.append(None)
             continue
         others = [trials[j] for j in keep]
