@@ -101,6 +101,20 @@ def _git_blob(path):
     return hashlib.sha1(b'blob %d\0' % len(data) + data).hexdigest()
 
 
+def library_versions():
+    """
+    Return the versions of Python and the numerical libraries the fits run on: the real
+    recordings' baseline has basins close in cost, and a change of these has moved it (the
+    same findings, other parameters: docs/realdata.md).
+    """
+    import platform
+    import numba
+    import numpy
+    import scipy
+    return {'python': platform.python_version(), 'numpy': numpy.__version__,
+            'scipy': scipy.__version__, 'numba': numba.__version__}
+
+
 def engine_provenance(depth=30):
     """
     Return which commit the imported package is, file by file.
@@ -111,7 +125,8 @@ def engine_provenance(depth=30):
     """
     import tissue_force_ros
     pkg = pathlib.Path(tissue_force_ros.__file__).resolve().parent
-    out = {'module_path': str(pkg), 'head': None, 'matches_commit': None}
+    out = {'module_path': str(pkg), 'head': None, 'matches_commit': None,
+           'libraries': library_versions()}
 
     def git(*args):
         return subprocess.run(['git', *args], cwd=REPO, check=True, capture_output=True,
