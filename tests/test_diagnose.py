@@ -82,3 +82,37 @@ def test_friction_example_bag_names_shaft_friction(tmp_path):
     assert first['delta_bic'] < 0
     assert 'retract' in first['where']['phases']
     assert all(f['confidence'] <= 0.5 for f in doc['findings'][1:])
+
+
+def test_the_diagnosis_runs_with_one_blas_thread():
+    """
+    Threaded BLAS sums in another order and the diagnosis branches on its fits' last digits, so
+    it runs with OpenBLAS at one thread whatever the host's pool is (the tests' and benches'
+    configuration), and gives the pool back afterwards.
+    """
+    import numpy as np
+    from tissue_force_ros.diagnose.engine import diagnose_trials
+    from tissue_force_ros.identify import blas
+    from tissue_force_ros.model import ThreePhaseModel
+    from tissue_force_ros.model.presets import sheep_cof_2019
+    from tissue_force_ros.recording import synthesize
+
+    libs = blas._libraries()
+    saved = [int(get()) for get, _ in libs]
+    for _, put in libs:
+        put(2)
+    try:
+        if not libs or blas.threads() != [2] * len(libs):
+            pytest.skip('OpenBLAS here cannot run two threads (one core or a capped pool)')
+        motion = {'rate_hz': 100, 'approach': 0.003, 'insertions': [
+            {'speed': f'{v} mm/min', 'depth': '15 mm', 'hold': 0.5} for v in (150, 300)]}
+        rec = synthesize(ThreePhaseModel(sheep_cof_2019()), motion, noise_n=0.5, seed=2)
+        seen = []
+        doc = diagnose_trials(rec.trials(), progress=lambda _: seen.append(blas.threads()),
+                              calibration_sets=0, max_effects=1)
+        assert seen and all(t == [1] * len(libs) for t in seen), seen
+        assert blas.threads() == [2] * len(libs)
+        assert np.isfinite(doc['baseline']['nrmsd'])
+    finally:
+        for (_, put), n in zip(libs, saved):
+            put(n)
