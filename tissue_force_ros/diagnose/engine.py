@@ -209,6 +209,15 @@ def scored_fairly(be, trials, fit, current, name, chosen, sigma, labels, located
     return c
 
 
+def _held_out_of(be, trials, c, current_preds, chosen, sigma, loo):
+    """Set candidate ``c``'s held-out NRMSD over its region, before and after; return its
+    held-out predictions."""
+    preds = _predictions(be, trials, c.fit, chosen + [c.name], sigma, loo)
+    c.heldout_before = nrmsd_masked(trials, current_preds, c.where)
+    c.heldout_after = nrmsd_masked(trials, preds, c.where)
+    return preds
+
+
 def _held_out_proof(be, trials, viable, current_preds, chosen, sigma, loo, progress):
     """
     Return (candidate, its held-out predictions) of the first of the two best ``viable``
@@ -216,9 +225,7 @@ def _held_out_proof(be, trials, viable, current_preds, chosen, sigma, loo, progr
     """
     for c in viable[:2]:
         say(progress, f'held-out proof of {c.name}')
-        preds = _predictions(be, trials, c.fit, chosen + [c.name], sigma, loo)
-        c.heldout_before = nrmsd_masked(trials, current_preds, c.where)
-        c.heldout_after = nrmsd_masked(trials, preds, c.where)
+        preds = _held_out_of(be, trials, c, current_preds, chosen, sigma, loo)
         say(progress, f'  held-out NRMSD over its region: {c.heldout_before:.4%} -> '
                       f'{c.heldout_after:.4%}')
         if c.heldout_after < 0.98 * c.heldout_before:
@@ -242,9 +249,7 @@ def _rival(be, trials, c, viable, current_preds, chosen, sigma, loo, progress):
         say(progress, f'{o.name} explains the residual as {c.name} does (region gains '
                       f'{o.region_gain:.3f}, {c.region_gain:.3f}; corrections {r:.3f} alike)')
         if not math.isfinite(o.heldout_after):
-            preds = _predictions(be, trials, o.fit, chosen + [o.name], sigma, loo)
-            o.heldout_before = nrmsd_masked(trials, current_preds, o.where)
-            o.heldout_after = nrmsd_masked(trials, preds, o.where)
+            _held_out_of(be, trials, o, current_preds, chosen, sigma, loo)
         if o.heldout_after < 0.98 * o.heldout_before:
             return o, r
     return None
@@ -453,7 +458,7 @@ def diagnose_trials(trials, model='three_phase', progress=None, max_effects=3, l
     diagnosis branches on them, so with the host's default pool the verdict could depend on
     its core count (a short-recording motion probe, f123: A 2.497e-4 m at 0.2504 Hz with one
     thread, 0.8e-4 m at 0.183 Hz with two). One thread is what the tests and the concealed
-    benches prove, and is no slower on a loaded 2-core machine.
+    benches prove (and on a loaded 2-core machine the second thread mostly waits: identify.blas).
 
     :param candidates: effect names to try (default: the whole library)
     :param calibration_sets: resampled clean sets per finding for the confidence
