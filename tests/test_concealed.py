@@ -40,7 +40,7 @@ from tissue_force_ros.diagnose import run_diagnosis
 from tissue_force_ros.diagnose.concealed import (Case, CASES, HELD_OUT_SEEDS, score,
                                                  SHORT_CASES, SHORT_MOTION, write_case)
 
-#: An outside-style probe's motion (session 8): the short one's four speeds twice.
+#: An outside-style probe's motion: the short one's four speeds twice.
 PROBE_MOTION = {**SHORT_MOTION, 'repeats': 2}
 #: Beyond the bench's set: a second fracture at 15 mm, among the first fractures' depths
 #: (10-17 mm here). The probe found it fitted right and refused (the cutting law staged on the
@@ -55,7 +55,7 @@ SEED = HELD_OUT_SEEDS[0]
 #: the suite samples each case at its bench rate over this (62 Hz for most): the suite's time
 #: budget (CI on two cores), the diagnosis' cost is about proportional to the samples
 RATE_DIVISOR = 4
-#: cases sampled faster, as measured at a quarter (session 11): tool inertia's 5-30 ms pulses
+#: cases sampled faster, as measured at a quarter rate: tool inertia's 5-30 ms pulses
 #: are one to four samples at 125 Hz and were not found (at 166 Hz: m 6.6 % off); the second
 #: fracture among the first ones was left unexplained at 50 Hz (at 66 Hz its w was 9.8 % off)
 DIVISOR_OF = {'tool_inertia': 3, 'secondary_fracture_among_first': 2}
@@ -63,14 +63,14 @@ DIVISOR_OF = {'tool_inertia': 3, 'secondary_fracture_among_first': 2}
 #: motion restarts were changed)
 SEED_OF = {'tissue_motion_short': 5309}
 
-#: the cases that take longest, longest first (measured at the suite's rate, session 14: 93 s
+#: the cases that take longest, longest first (measured at the suite's rate: 93 s
 #: down to 40 s on a loaded host; the rest 7-37 s): started first, the two workers end together
 SLOWEST_FIRST = ('tissue_motion', 'delay+relaxation', 'friction+bias', 'sensor_delay',
                  'tool_compliance', 'secondary_fracture_among_first', 'outsider_depth_ripple',
                  'tool_inertia', 'secondary_fracture')
 
 # case -> ({'effect.param': relative tolerance}, held-out improvement factor of the first
-# finding over its region). Set at half the bench's rate; at a quarter (session 11) every case
+# finding over its region). Set at half the bench's rate; at a quarter every case
 # of RATE_DIVISOR passed them unchanged (the largest error 3.3 %, the dF of the secondary
 # fracture; the smallest factor 1.27, the contact offset's)
 EXPECT = {
@@ -83,15 +83,15 @@ EXPECT = {
     'tool_inertia': ({'tool_inertia.m': 0.2}, 1.5),
     'contact_offset': ({'contact_offset.x0': 0.3}, 1.0),
     'tool_compliance': ({'tool_compliance.k_t': 0.1}, 2.0),
-    # added in session 7 after this seed's run at this rate was seen (A 59 % low, the known
-    # limit then); A tightened in session 8 after the reported fit was restaged
+    # added after this seed's run at this rate was seen (A 59 % low, the known limit
+    # then); A tightened after the reported fit was restaged
     # (three_phase.restaged) and this run seen: A 0.6 % low, f 0.05 %, held-out factor 1.79
     'tissue_motion': ({'tissue_motion.f': 0.01, 'tissue_motion.A': 0.05}, 1.5),
-    # set after this seed's run was seen (session 9): errors under 0.5 %, factor 18
+    # set after this seed's run was seen: errors under 0.5 %, factor 18
     'secondary_fracture_among_first': ({'secondary_fracture.dF': 0.1,
                                         'secondary_fracture.w': 0.1,
                                         'secondary_fracture.x2': 0.02}, 3.0),
-    # set from seed 1723's run at 50 Hz (session 13: A 0.02 %, f 0.06 %, factor 15; f 1.2 %
+    # set from seed 1723's run at 50 Hz (A 0.02 %, f 0.06 %, factor 15; f 1.2 %
     # low before the motion restarts kept the phase at the recording's middle, a change made
     # while looking at it), so this case runs on a seed of its own (SEED_OF), not looked at
     'tissue_motion_short': ({'tissue_motion.f': 0.01, 'tissue_motion.A': 0.05}, 3.0),

@@ -53,7 +53,7 @@ SCHEMA = Path(__file__).resolve().parents[2] / 'shared' / 'schemas' / 'diagnosis
 BY_NAME = {c.name: c for c in LAYERED_CASES}
 SEED = HELD_OUT_SEEDS[0]
 #: the suite's sample rate (the bench's is 100 Hz), for the suite's time budget: at 40 Hz
-#: (session 11) every case met its tolerance (the largest error 1.5 %, k_t's); at 25 Hz
+#: every case met its tolerance (the largest error 1.5 %, k_t's); at 25 Hz
 #: two did not (k_t 16 % off; the secondary fracture's held-out factor 2.7)
 RATE_HZ = 40
 

@@ -33,7 +33,7 @@ What is asserted, established on the data (docs/realdata.md):
   hold (single exponential, time constant 1.4-2.1 s), which the base model cannot do after
   the fracture (a stopped tool holds the front force), and the needle is pulled (-1.6 to
   -2.4 N) while retracting, where the base model's force is never negative;
-* the holds' relaxation is named: ``slow_relaxation`` is a finding (measured at session 3:
+* the holds' relaxation is named: ``slow_relaxation`` is a finding (measured on three insertions:
   K2 194 N/m, tau2 3.27 s, confidence 0.48 by region gain without calibration sets, so the
   verdict stays ``unexplained_mismatch``; the full diagnosis of all 15 gives K2 206 N/m,
   tau2 5.4 s, docs/realdata.md), with a time constant

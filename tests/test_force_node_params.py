@@ -196,7 +196,7 @@ def test_layered_params_file_and_puncture_events(tmp_path):
     punctures = [m for m in graph.events if m.kind_name == 'PUNCTURE']
     assert [m.layer for m in punctures] == [0, 1]
     # the batch model punctures at 16.02 and 22.00 mm; a tick is reported at its own depth,
-    # so a host stall shows as a later one (23 mm once, session 14: a 25 ms late tick)
+    # so a host stall shows as a later one (23 mm once: a 25 ms late tick)
     assert [m.depth for m in punctures] == pytest.approx([16.02e-3, 22.0e-3], abs=1e-3)
     assert all(m.model == 'layered' for m in graph.phases)
     names = [m.phase_name for m in graph.phases]
@@ -404,7 +404,7 @@ def test_params_file_from_a_real_fit_loads_and_is_used(tmp_path):
     finally:
         graph.close()
     ticks, force = graph.axial(stamps[0] + 5_000_000, stamps[-1])
-    # ~595 at 1 kHz; a loaded host managed 86 in 0.3 s once (session 14), hence 0.6 s
+    # ~595 at 1 kHz; a loaded host managed 86 in 0.3 s once, hence 0.6 s
     assert ticks.size > 100
     expected = a1 * depth + a2 * depth ** 2 + a3 * depth ** 3
     assert np.median(force) == pytest.approx(expected, rel=1e-9)

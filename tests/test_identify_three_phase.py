@@ -156,7 +156,7 @@ def test_known_fracture_samples_keep_the_staged_fit_on_the_drops(truth):
     """
     Recordings in the frame the tissue sees (tissue motion undone with its true values) have
     a speed that swings by up to 30 %; the detector's cutting line then drops samples and
-    places some fractures tens of samples off (session 8). Given the samples of the measured
+    places some fractures tens of samples off. Given the samples of the measured
     drops, the staged fit fits the recordings to the noise.
     """
     from types import SimpleNamespace

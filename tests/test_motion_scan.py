@@ -15,7 +15,7 @@
 """
 The last-resort scan of the tissue-motion frequency (three_phase.motion_scan): which
 insertions it scans, which coarse results it refines, when the engine runs it, and a short
-recording whose motion only the scan finds: the probe of session 12 (0.25 mm at 0.25 Hz, the
+recording whose motion only the scan finds: the short-recording probe f01 (0.25 mm at 0.25 Hz, the
 four speeds once, seed 3201, the scan's tuning case) at 50 Hz, diagnosed with and without
 the scan, and the scan alone on it and a second recording (seed 3202). The same short case on
 a seed not looked at is in tests/test_concealed.py.
@@ -143,7 +143,7 @@ def diagnosed(request, tmp_path_factory):
 @pytest.mark.parametrize('variant', ['with_scan', 'without_scan'])
 def test_short_recording_motion(variant, diagnosed):
     """
-    Measured (session 13): without the scan the motion is not named (the baseline takes it,
+    Measured at 50 Hz: without the scan the motion is not named (the baseline takes it,
     every candidate start moves away); with it, tissue motion is named with A 1.5 % high,
     f 0.2 % low, held-out NRMSD 7.5 % -> 0.52 %.
     """
@@ -165,7 +165,7 @@ def test_short_recording_motion(variant, diagnosed):
 def test_scan_carries_the_motion(variant, diagnosed):
     """
     Two recordings: the scan's motion from the first, carried to the second, lands at the
-    truth and near the noise (measured, session 13: A 0.12 % high, f 0.11 % high, 1.46 times
+    truth and near the noise (measured: A 0.12 % high, f 0.11 % high, 1.46 times
     the noise's cost; 45 s).
     """
     truth, motion, excess = outcome(diagnosed, variant)
