@@ -38,8 +38,8 @@ Measured (seeds 11 and 1723, ~4.25e4 samples per case; the baseline's design was
 after a first held-out run and changed no count or verdict): the baseline names the hidden
 effect first in 8/14 and 7/14 cases but makes 70 and 61 false claims (only the plain clean case
 is right without one); 129 of the 131 false claims have confidence > 0.99, dBIC median -781 (-1
-to -22581), i.e. the dBIC-based confidence is not calibrated (session 9, one BLAS thread;
-session 6 with two: 64 held-out false claims, median -761). On the plain clean cases it names
+to -22581), i.e. the dBIC-based confidence is not calibrated (one BLAS thread;
+with two: 64 held-out false claims, median -761). On the plain clean cases it names
 nothing (the base fit reaches the noise); on the tilted clean case without setup it names 6 and
 2 effects (dBIC to -700). It never says "unexplained", even with 6-60x the noise left.
 Linearisation: R^2 of the effect's own columns 0.16 for a 20 ms delay (implied 5.4 ms), 0.03

@@ -12,7 +12,7 @@
 # See the License for the specific language governing permissions and
 # limitations under the License.
 
-# Outside-style probe recordings of session 10 (README, "Outside-style probe recordings"):
+# Outside-style probe recordings (docs/diagnose.md, "Outside-style probe recordings"):
 # simulate each with the CLI, then diagnose it as SPEC section 6 states.
 # Run from the repository: bash bench/probe_recordings.sh [OUT_DIR]   (about 45 min on 2 cores)
 set -euo pipefail
@@ -56,8 +56,8 @@ lay d09 2109 --effect sensor_delay=delay=0.03
 lay d10 2110 --effect slow_relaxation=K2=1500,tau2=3.0 --effect contact_offset=x0=8e-4
 tp e01 3101 --effect tissue_motion=A=1e-4,f=0.5
 tp e02 3102 --rate 500 --effect tissue_motion=A=4e-4,f=0.15
-# session 12: short recordings (the four speeds once) with tissue motion, one bag (f01) and
-# three (f01-f03 diagnosed together as f123): named since session 13 by the last-resort scan
+# short recordings (the four speeds once) with tissue motion, one bag (f01) and
+# three (f01-f03 diagnosed together as f123): named by the last-resort scan
 # of the motion frequency (docs/diagnose.md, known limits)
 sed 's/^repeats: 2$/repeats: 1/' "$OUT/tp_8.yaml" > "$OUT/tp_4.yaml"
 for i in 1 2 3; do

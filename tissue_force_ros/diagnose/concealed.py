@@ -134,7 +134,7 @@ LAYERED_CASES = (
 )
 
 
-#: An outside-style probe's motion (session 8, ``bench/probe_recordings.sh``): holds of
+#: An outside-style probe's motion (``bench/probe_recordings.sh``): holds of
 #: 1.5-3 s, retraction at 500 mm/min; once through the four speeds (56 s at 200 Hz).
 SHORT_MOTION = {'rate_hz': 200, 'accel': 0.05, 'approach': 0.002, 'repeats': 1, 'insertions': [
     {'speed': f'{v} mm/min', 'depth': '20 mm', 'hold': hold, 'retract_speed': '500 mm/min',

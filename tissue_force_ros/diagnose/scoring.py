@@ -170,7 +170,7 @@ def region_gain(trials, before, after, masks, sigma):
     three standard deviations of that floor (``3 sqrt(2 n) sigma^2``) so that a clean region
     gives no share to claim. Measured against the whole SSE instead, an effect at the size
     of the noise could never pass a gate: a 1 N bias drift under 1 N noise removes 68 % of
-    its excess but only 16 % of the SSE (session 8). Never above 1.
+    its excess but only 16 % of the SSE. Never above 1.
     """
     b, a = sse(trials, before, masks), sse(trials, after, masks)
     n = sum(int(np.count_nonzero(m)) for m in masks)

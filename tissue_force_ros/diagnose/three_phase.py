@@ -302,7 +302,8 @@ def restaged(trials, fit, chosen, per_bag, sigma, max_nfev, rounds=3, reach=FRAC
     joint refinement does not leave that valley. Tissue motion is the plain case: the
     baseline puts fractures up to 40 samples off the measured drops, with a fracture force
     and a cutting law to match, and the joint fit from there finds half the amplitude
-    (session 8, held-out seed at 125 Hz: A 0.082 mm for 0.2, cost 6.3e5; the truth's 1.06e4).
+    (measured on the held-out seed at 125 Hz: A 0.082 mm for 0.2, cost 6.3e5; the truth's
+    1.06e4).
     Each round the staged fit is redone on the recordings with the fitted effects undone
     (:func:`.backend.without_effects`), each fracture on the sample of the measured drop
     (found, as the baseline finds it, over the measured depth and speed with the force-side
@@ -311,8 +312,8 @@ def restaged(trials, fit, chosen, per_bag, sigma, max_nfev, rounds=3, reach=FRAC
     fracture search's) from its measured drop or, when undoing the effects moves the
     recordings by more than the noise, the residual is well above the noise
     (:data:`EXCESS`), and kept only when it lowers the criterion (there: 5.7e5, 4.9e4,
-    3.4e4; A 0.192, 0.197, 0.199 mm). The second trigger is a second fracture (session 9
-    probe: dF 25 N, w 2 mm, x2 15 mm among fractures at 10-17 mm): the cutting law staged
+    3.4e4; A 0.192, 0.197, 0.199 mm). The second trigger is a second fracture (a probe
+    recording: dF 25 N, w 2 mm, x2 15 mm among fractures at 10-17 mm): the cutting law staged
     on the extra peak keeps the joint fit at 6.9 times the noise's cost with every fracture
     in place; restaged, 1.05 times, and the candidate explains its region. ``forced`` runs
     the first round whatever the triggers say.
