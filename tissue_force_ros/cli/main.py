@@ -45,13 +45,24 @@ SUBCOMMANDS = {
 }
 
 
+def _debug_parent():
+    parent = argparse.ArgumentParser(add_help=False)
+    parent.add_argument('--debug', action='store_true', default=argparse.SUPPRESS,
+                        help='on an error, print the full Python traceback too')
+    return parent
+
+
 def build_parser():
     """Return the top-level argument parser with every subcommand attached."""
     parser = argparse.ArgumentParser(
         prog='tissue-force',
         description='Tool-tissue insertion forces for ROS 2: simulate, identify, diagnose. '
-                    'All quantities are SI (m, s, N) unless an option says otherwise.',
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+                    'All quantities are SI (m, s, N) unless an option says otherwise. '
+                    'An output file is written to a temporary file beside it and renamed into '
+                    'place when complete; an output path that is also an input is refused.',
+        epilog='exit status: 0 success, 1 error (bad input, damaged file, result refused), '
+               '2 usage error, 130 interrupted',
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter, parents=[_debug_parent()])
     sub = parser.add_subparsers(dest='command', metavar='COMMAND')
     for name, (module_name, help_text) in SUBCOMMANDS.items():
         try:
@@ -59,26 +70,92 @@ def build_parser():
         except ImportError:
             continue  # subcommand not built in this checkout
         p = sub.add_parser(name, help=help_text, description=module.DESCRIPTION,
-                           formatter_class=argparse.RawDescriptionHelpFormatter)
+                           formatter_class=argparse.RawDescriptionHelpFormatter,
+                           parents=[_debug_parent()])
         module.add_arguments(p)
         p.set_defaults(_run=module.run)
     return parser
 
 
+def _hint_for(command, exc):
+    """Return the hint printed under an error message (or ``None``)."""
+    from ..bag.errors import BagError
+    hint = getattr(exc, 'hint', None)
+    if hint:
+        return hint
+    if isinstance(exc, BagError) and exc.offset is not None:
+        if command in ('info', 'identify', 'diagnose', 'replay'):
+            return (f'the file is damaged; `tissue-force {command} --recover` keeps every '
+                    'intact message')
+        return 'the file is damaged; `tissue-force info --recover` shows what is intact'
+    return None
+
+
+def _message(exc):
+    """Return the one-line text of an exception a user should read."""
+    if isinstance(exc, OSError) and exc.strerror:
+        where = exc.filename if exc.filename is not None else ''
+        return f'{where}: {exc.strerror}' if where else exc.strerror
+    return str(exc).strip() or type(exc).__name__
+
+
+def report_error(command, exc, debug=False, stream=None):
+    """
+    Print ``exc`` as ``tissue-force <command>: error: ...`` (plus a hint); return the exit code.
+
+    Expected errors (:class:`~.safe_io.CliError`, ``ValueError``, ``OSError``) give their
+    message; anything else is reported as an internal error in one line. The Python traceback
+    is printed only when ``debug`` is true.
+    """
+    import traceback
+    from .safe_io import CliError
+    stream = stream or sys.stderr
+    prog = f'tissue-force {command}' if command else 'tissue-force'
+    if debug:
+        traceback.print_exception(type(exc), exc, exc.__traceback__, file=stream)
+    code = 1
+    if isinstance(exc, CliError):
+        code = exc.code
+        text = str(exc)
+    elif isinstance(exc, (ValueError, OSError)):
+        text = _message(exc)
+    else:
+        text = (f'internal error ({type(exc).__name__}: {_message(exc)})')
+    print(f'{prog}: error: {text}', file=stream)
+    hint = _hint_for(command, exc)
+    if hint is None and not isinstance(exc, (CliError, ValueError, OSError)):
+        hint = ('this is a bug, not your input: run again with --debug for the full trace '
+                'and report it')
+    if hint:
+        print(f'{prog}: hint: {hint}', file=stream)
+    return code
+
+
 def main(argv=None) -> int:
-    """Run ``tissue-force`` with ``argv`` (default: ``sys.argv[1:]``) and return the exit code."""
+    """
+    Run ``tissue-force`` with ``argv`` (default: ``sys.argv[1:]``) and return the exit code.
+
+    No subcommand ends in a Python traceback: every error is printed in one line with the
+    command and a hint, and the exit code is 1 (error) or 2 (usage); ``--debug`` adds the trace.
+    """
     parser = build_parser()
-    args = parser.parse_args(argv)
+    try:
+        args = parser.parse_args(argv)
+    except SystemExit as exc:          # --help (0) or a usage error (2), already printed
+        return int(exc.code or 0) if isinstance(exc.code, int) or exc.code is None else 2
     if not getattr(args, '_run', None):
         parser.print_help()
         return 2
+    debug = bool(getattr(args, 'debug', False))
     try:
         return int(args._run(args) or 0)
     except KeyboardInterrupt:
+        print(f'tissue-force {args.command}: interrupted', file=sys.stderr)
         return 130
-    except (ValueError, OSError) as exc:
-        print(f'tissue-force {args.command}: error: {exc}', file=sys.stderr)
-        return 1
+    except SystemExit as exc:
+        return exc.code if isinstance(exc.code, int) else (0 if exc.code is None else 1)
+    except BaseException as exc:       # noqa: B902 - the one place that turns errors into text
+        return report_error(args.command, exc, debug)
 
 
 if __name__ == '__main__':
