@@ -436,7 +436,7 @@ def test_any_frame_ids_and_floats_survive(tmp_path, frames, values, sec, nanosec
     torque = np.tile(np.array(values[3:]), (n, 1))
     t = sec * 10**9 + nanosec + np.arange(n, dtype=np.int64)
     path = tmp_path / f'h{abs(hash((tuple(frames), sec))) % 10**9}.mcap'
-    with BagWriter(path, chunk_size=256) as bag:
+    with BagWriter(path, chunk_size=256, allow_nonfinite=True) as bag:
         bag.write_wrench('/w', t, force, torque, frames)
     got = read_bag(path)['/w']
     assert got.frame_id.tolist() == frames

@@ -20,6 +20,11 @@ memory until :meth:`BagWriter.flush` or :meth:`BagWriter.close`, then merged in 
 and written as compressed chunks, each followed by its message indexes, as
 ``ros2 bag record -s mcap`` does. The summary repeats schemas and channels and holds statistics,
 chunk indexes and metadata indexes; footer and data-end records carry CRCs.
+
+The bag is written to a hidden temporary file beside ``path`` and renamed to ``path`` by
+:meth:`BagWriter.close`: an existing file at ``path`` is replaced only by a complete bag, and an
+exception inside ``with BagWriter(...)`` leaves no file behind (and an existing one untouched).
+Non-finite values (NaN, inf) are refused unless ``allow_nonfinite=True``.
 """
 
 import os
@@ -28,6 +33,7 @@ import zlib
 import numpy as np
 
 from . import cdr, mcapfmt
+from ..atomic import commit, discard, temp_path_for
 from .compression import compressor, mcap_name
 from .msgdefs import (DEFAULT_QOS, DEFINITIONS, POSE_STAMPED, TWIST_STAMPED, TYPE_HASHES,
                       WRENCH_STAMPED)
@@ -95,10 +101,12 @@ class BagWriter:
     :param compression: ``'zstd'`` (default), ``'lz4'`` or ``'none'``
     :param chunk_size: uncompressed bytes per chunk (rosbag2's default 768 KiB)
     :param flush_bytes: encoded bytes kept in memory before an automatic :meth:`flush`
+    :param allow_nonfinite: write NaN and inf values (refused by default: a recording with them
+        is damaged, and a reader would have to leave those samples out)
     """
 
     def __init__(self, path, compression='zstd', chunk_size=DEFAULT_CHUNK_SIZE,
-                 flush_bytes=256 << 20, library=None):
+                 flush_bytes=256 << 20, library=None, allow_nonfinite=False):
         self.path = os.fspath(path)
         self.compression = mcap_name(compression)
         self._compress = compressor(self.compression)
@@ -106,7 +114,11 @@ class BagWriter:
             raise ValueError('chunk_size must be positive')
         self.chunk_size = int(chunk_size)
         self.flush_bytes = int(flush_bytes)
-        self._file = open(self.path, 'wb')
+        self.allow_nonfinite = bool(allow_nonfinite)
+        if os.path.isdir(self.path):
+            raise IsADirectoryError(21, 'Is a directory', self.path)
+        self._tmp = temp_path_for(self.path)
+        self._file = open(self._tmp, 'wb')
         self._pos = 0
         self._crc = 0
         self._schemas = {}
@@ -129,9 +141,19 @@ class BagWriter:
         return self
 
     def __exit__(self, exc_type, exc, tb):
-        """Finish the file (also after an exception, so that what was written stays readable)."""
-        self.close()
+        """Finish and rename the file; after an exception, discard it (``path`` untouched)."""
+        if exc_type is None:
+            self.close()
+        else:
+            self.abort()
         return False
+
+    def abort(self):
+        """Drop what was written: remove the temporary file, leave ``path`` as it was."""
+        if not self._closed:
+            self._closed = True
+            self._file.close()
+            discard(self._tmp)
 
     # -- low level -----------------------------------------------------------------------------
 
@@ -220,6 +242,15 @@ class BagWriter:
         n = len(t_ns)
         log = t_ns if log_time_ns is None else _times(log_time_ns, n, 'log_time_ns')
         pub = log if publish_time_ns is None else _times(publish_time_ns, n, 'publish_time_ns')
+        if not self.allow_nonfinite:
+            for field_name, arr in values.items():
+                bad = ~np.isfinite(np.asarray(arr, dtype=np.float64))
+                if bad.any():
+                    rows = np.flatnonzero(bad.reshape(len(bad), -1).any(axis=1))
+                    raise ValueError(
+                        f'{topic}: {field_name} holds {len(rows)} message(s) with NaN or inf '
+                        f'(first: message {int(rows[0])}); a bag holds finite values '
+                        '(BagWriter(..., allow_nonfinite=True) writes them anyway)')
         cid = self.channel(topic, type_name)
         seq = self._next_sequence(cid, n)
         frames = [frame_id] if isinstance(frame_id, str) else list(frame_id)
@@ -420,9 +451,14 @@ class BagWriter:
     # -- finish --------------------------------------------------------------------------------
 
     def close(self):
-        """Flush, then write data end, summary, footer and closing magic. Idempotent."""
+        """
+        Flush, write data end, summary, footer and closing magic, rename into ``path``.
+
+        Idempotent. On an error the temporary file is removed and ``path`` is left as it was.
+        """
         if self._closed:
             return
+        done = False
         try:
             self.flush()
             self._write(mcapfmt.build_data_end(self._crc))
@@ -452,6 +488,13 @@ class BagWriter:
             head = mcapfmt.footer_head(summary_start, offsets_start)
             summary_crc = zlib.crc32(head, zlib.crc32(body))
             self._file.write(body + head + summary_crc.to_bytes(4, 'little') + mcapfmt.MAGIC)
+            self._file.flush()
+            os.fsync(self._file.fileno())
+            self._file.close()
+            commit(self._tmp, self.path)
+            done = True
         finally:
             self._closed = True
             self._file.close()
+            if not done:
+                discard(self._tmp)
