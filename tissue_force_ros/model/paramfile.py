@@ -15,20 +15,68 @@
 """
 Read and write ROS 2 parameter files of the force node (SPEC section 6).
 
-The file form is ``force_node: ros__parameters: {model, three_phase|layered, effects}``;
-a bare mapping with the same keys, or a preset name, is accepted too. Values are SI floats, so
-the force node loads the file unchanged with ``--ros-args --params-file P.yaml``.
+The file form is ``force_node: ros__parameters: {model, three_phase|layered, effects}`` (the top
+key may be ``/**`` or the node's name); a bare mapping with the same keys, or a preset name, is
+accepted too. Values are SI floats, so the force node loads the file unchanged with
+``--ros-args --params-file P.yaml``.
+
+Reading is strict (the file and the key are named in every message):
+
+- a model namespace must give every parameter that has no documented default
+  (:data:`OPTIONAL_KEYS`: ``f_floor`` 0 N and ``delta_back`` 1 mm of the three-phase model; the
+  tool geometry, friction and smoothing values of the layered model);
+- an unknown key inside a model namespace or an effect is refused, with the nearest known name;
+- values must be finite numbers (lists of them where the parameter is a list);
+- at the top of ``ros__parameters`` extra keys are welcome (fit statistics, uncertainties), but
+  a near-miss of a known key (``efects``, ``three_phse``) is refused with the suggestion, and
+  any other unknown key is reported through ``warn``.
+
+Writing is atomic: the file is written beside the target and renamed into place when complete.
 """
 
+import difflib
 import math
 import os
+import warnings
 
 import yaml
 
-from .effects import Effects
+from ..atomic import atomic_write
+from .effects import Effects, SPECS, effect_names
 from .presets import load_preset, preset_names
 
 NODE_NAME = 'force_node'
+
+#: parameters of each model namespace that have a documented default (may be left out)
+OPTIONAL_KEYS = {
+    'three_phase': frozenset({'f_floor', 'delta_back'}),
+    'layered': frozenset({'layer_names', 'cutting_G_c', 'tool_tip_radius',
+                          'tool_minor_diameter', 'tool_major_diameter', 'tool_taper_length',
+                          'friction_coefficient', 'v_eps', 'delta_back'}),
+}
+
+#: keys of ``ros__parameters`` besides the model namespaces: the force node's own settings and
+#: what ``identify`` writes (fit statistics, standard errors, bootstrap intervals)
+KNOWN_BODY_KEYS = frozenset({
+    'model', 'preset', 'effects', 'three_phase', 'layered',
+    'rate_hz', 'entry_point', 'axis', 'entry_from_first_contact', 'frame_id', 'velocity_source',
+    'velocity_cutoff_hz', 'max_extrapolation', 'stale_timeout', 'stale_ramp_time',
+    'max_force_n', 'max_speed', 'model_speed_max_mps', 'workspace_radius', 'future_tolerance',
+    'apply_sensor_effects', 'phase_hysteresis', 'diagnostics_period',
+    'fit', 'stderr', 'bootstrap', 'use_sim_time', 'start_type_description_service'})
+
+#: keys whose near-misses are refused rather than warned about (a typo there changes the model)
+_STRUCTURAL = ('model', 'preset', 'effects', 'three_phase', 'layered')
+
+
+def _near(word, choices, cutoff=0.6):
+    hits = difflib.get_close_matches(str(word), sorted(choices), n=1, cutoff=cutoff)
+    return hits[0] if hits else None
+
+
+def _did_you_mean(word, choices, cutoff=0.6):
+    hit = _near(word, choices, cutoff)
+    return f' (did you mean {hit!r}?)' if hit else ''
 
 
 def model_class(model_name):
@@ -42,51 +90,222 @@ def model_class(model_name):
     raise ValueError(f"unknown model {model_name!r}; use 'three_phase' or 'layered'")
 
 
-def parse_params(mapping, source='<mapping>'):
+def _number(value, where):
+    """Return ``value`` as a finite float; raise ValueError naming ``where`` otherwise."""
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise ValueError(f'{where} = {value!r}: expected a number (SI units)')
+    value = float(value)
+    if not math.isfinite(value):
+        raise ValueError(f'{where} = {value}: not a finite number')
+    return value
+
+
+def _check_value(value, default, where):
+    """Check ``value`` against the kind of the dataclass ``default`` (list or scalar)."""
+    if isinstance(default, list) or (default is None and isinstance(value, list)):
+        if isinstance(value, (int, float)) and not isinstance(value, bool):
+            raise ValueError(f'{where} = {value!r}: expected a list of numbers')
+        if not isinstance(value, list):
+            raise ValueError(f'{where} = {value!r}: expected a list')
+        if all(isinstance(v, str) for v in value) and value and where.endswith('layer_names'):
+            return list(value)
+        return [_number(v, f'{where}[{i}]') for i, v in enumerate(value)]
+    if where.endswith('interface_thickness') and isinstance(value, list):
+        return [_number(v, f'{where}[{i}]') for i, v in enumerate(value)]
+    return _number(value, where)
+
+
+def check_model_namespace(model_name, values, source='<mapping>'):
+    """
+    Return the checked ``values`` of a model namespace (``three_phase:`` or ``layered:``).
+
+    :raises ValueError: on a non-mapping, an unknown key (with the nearest known one), a
+        missing key without a documented default, or a value that is not a finite number
+    """
+    from dataclasses import fields, MISSING
+    where = f'{source}: {model_name}'
+    if not isinstance(values, dict):
+        raise ValueError(f'{where}: expected a mapping of parameters, not {values!r}')
+    cls = model_class(model_name).params_class
+    known = {f.name: f for f in fields(cls) if not f.name.startswith('_')}
+    for key in values:
+        if key not in known:
+            raise ValueError(f'{where}.{key}: unknown parameter{_did_you_mean(key, known, 0.5)}'
+                             f'; parameters: {", ".join(known)}')
+    missing = [k for k in known if k not in values and k not in OPTIONAL_KEYS[model_name]]
+    if missing:
+        raise ValueError(f'{where}: missing parameter(s) {", ".join(missing)} (only '
+                         f'{", ".join(sorted(OPTIONAL_KEYS[model_name]))} have documented '
+                         'defaults)')
+    out = {}
+    for key, value in values.items():
+        f = known[key]
+        default = f.default_factory() if f.default_factory is not MISSING else f.default
+        if key == 'layer_names':
+            if not isinstance(value, list) or not all(isinstance(v, str) for v in value):
+                raise ValueError(f'{where}.{key} = {value!r}: expected a list of names')
+            out[key] = list(value)
+            continue
+        out[key] = _check_value(value, default, f'{where}.{key}')
+    return out
+
+
+def check_effects(mapping, source='<mapping>'):
+    """
+    Return ``mapping`` (``effects:`` of a parameter file) with checked values.
+
+    :raises ValueError: unknown effect or parameter (nearest name suggested), a value that is
+        not a finite number
+    """
+    if mapping is None:
+        return {}
+    if not isinstance(mapping, dict):
+        raise ValueError(f'{source}: effects: expected a mapping {{effect: {{param: value}}}}, '
+                         f'not {mapping!r}')
+    names = effect_names()
+    out = {}
+    for name, params in mapping.items():
+        if name not in names:
+            raise ValueError(f'{source}: effects.{name}: unknown effect'
+                             f'{_did_you_mean(name, names)}; effects: {", ".join(names)}')
+        params = params or {}
+        if not isinstance(params, dict):
+            raise ValueError(f'{source}: effects.{name} = {params!r}: expected a mapping of '
+                             'parameters')
+        spec = SPECS.get(name)
+        valid = []
+        if spec is not None:
+            for p in spec.params:
+                valid += [p.name, *p.aliases]
+        checked = {}
+        for key, value in params.items():
+            if spec is not None and key not in valid:
+                raise ValueError(f'{source}: effects.{name}.{key}: unknown parameter'
+                                 f'{_did_you_mean(key, valid, 0.5)}; parameters: '
+                                 f'{", ".join(spec.param_names)}')
+            if key == 'enabled':
+                continue
+            checked[key] = _number(value, f'{source}: effects.{name}.{key}')
+        out[name] = checked
+    return out
+
+
+def _default_warn(message):
+    warnings.warn(message, UserWarning, stacklevel=3)
+
+
+def _unwrap(mapping, source):
+    """Return the ``ros__parameters`` body of a parameter-file mapping."""
+    if not isinstance(mapping, dict):
+        raise ValueError(f'{source}: expected a mapping of parameters, not '
+                         f'{type(mapping).__name__} {mapping!r:.60}')
+    for key in (NODE_NAME, '/' + NODE_NAME, '/**'):
+        if key in mapping and isinstance(mapping[key], dict):
+            mapping = mapping[key]
+            break
+    else:
+        # any one node name (a namespaced node: /ns/force_node) with ros__parameters
+        if len(mapping) == 1:
+            (only,) = mapping.values()
+            if isinstance(only, dict) and 'ros__parameters' in only:
+                mapping = only
+    if 'ros__parameters' in mapping:
+        mapping = mapping['ros__parameters']
+        if not isinstance(mapping, dict):
+            raise ValueError(f'{source}: ros__parameters: expected a mapping, not {mapping!r}')
+    return mapping
+
+
+def parse_params(mapping, source='<mapping>', warn=None):
     """
     Return ``(model_name, params, effects, extra)`` from a parameter mapping.
 
     ``mapping`` is the ``ros__parameters`` dict (or the whole file dict). ``extra`` holds the
     keys that are not model parameters (fit statistics, uncertainties, node settings).
 
-    :raises ValueError: on a missing model namespace or an unknown key.
+    :param warn: called with a one-line message for each unknown extra key (default: a Python
+        ``UserWarning``)
+    :raises ValueError: on a missing model namespace, an unknown or missing parameter, a
+        near-miss of a known key, or a value that is not a finite number (see module doc)
     """
-    if not isinstance(mapping, dict):
-        raise ValueError(f'{source}: expected a mapping of parameters')
-    for key in (NODE_NAME, '/' + NODE_NAME, '/**'):
-        if key in mapping and isinstance(mapping[key], dict):
-            mapping = mapping[key]
-            break
-    mapping = mapping.get('ros__parameters', mapping)
+    warn = warn or _default_warn
+    mapping = _unwrap(mapping, source)
+    for key in mapping:
+        if key in KNOWN_BODY_KEYS:
+            continue
+        hit = _near(key, _STRUCTURAL, 0.7)
+        if hit is not None:
+            raise ValueError(f'{source}: {key}: unknown key (did you mean {hit!r}?)')
+        hit = _near(key, KNOWN_BODY_KEYS, 0.8)
+        if hit is not None:
+            raise ValueError(f'{source}: {key}: unknown key (did you mean {hit!r}?)')
+        warn(f'{source}: key {key!r} is not a model or node parameter: kept as an extra key')
     if 'preset' in mapping and not any(k in mapping for k in ('three_phase', 'layered')):
-        model_name, params = load_preset(mapping['preset'])
-        effects = Effects(mapping.get('effects') or {})
+        preset = mapping['preset']
+        if not isinstance(preset, str) or preset not in preset_names():
+            raise ValueError(f'{source}: preset = {preset!r}: unknown preset'
+                             f'{_did_you_mean(preset, preset_names())}; presets: '
+                             f'{", ".join(preset_names())}')
+        model_name, params = load_preset(preset)
+        effects = Effects(check_effects(mapping.get('effects'), source))
         return model_name, params, effects, {k: v for k, v in mapping.items()
                                              if k not in ('effects',)}
-    model_name = mapping.get('model', 'three_phase' if 'three_phase' in mapping else 'layered')
+    if 'model' in mapping:
+        model_name = mapping['model']
+        if model_name not in ('three_phase', 'layered'):
+            raise ValueError(f'{source}: model = {model_name!r}: expected three_phase or '
+                             f'layered{_did_you_mean(model_name, ("three_phase", "layered"))}')
+    elif 'three_phase' in mapping:
+        model_name = 'three_phase'
+    elif 'layered' in mapping:
+        model_name = 'layered'
+    else:
+        raise ValueError(f'{source}: no model namespace (three_phase: or layered:) and no '
+                         f'preset; keys found: {", ".join(map(str, mapping)) or "none"}')
     if model_name not in mapping:
         raise ValueError(f'{source}: model is {model_name!r} but there is no '
                          f'{model_name!r} namespace')
-    params = model_class(model_name).params_class.from_dict(dict(mapping[model_name]))
-    effects = Effects(mapping.get('effects') or {})
+    values = check_model_namespace(model_name, mapping[model_name], source)
+    try:
+        params = model_class(model_name).params_class.from_dict(values)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f'{source}: {model_name}: {exc}') from None
+    effects = Effects(check_effects(mapping.get('effects'), source))
     extra = {k: v for k, v in mapping.items() if k not in ('model', model_name, 'effects')}
     return model_name, params, effects, extra
 
 
-def load_params(path_or_preset):
-    """Return ``(model_name, params, effects, extra)`` from a YAML file or a preset name."""
+def load_params(path_or_preset, warn=None):
+    """
+    Return ``(model_name, params, effects, extra)`` from a YAML file or a preset name.
+
+    :param warn: see :func:`parse_params`
+    :raises ValueError: no such file or preset, not YAML, or a parameter problem (the file and
+        the key are named)
+    """
+    path_or_preset = os.fspath(path_or_preset)
     if not os.path.exists(path_or_preset) and path_or_preset in preset_names():
         model_name, params = load_preset(path_or_preset)
         return model_name, params, Effects(), {'preset': path_or_preset}
+    if os.path.isdir(path_or_preset):
+        raise ValueError(f'{path_or_preset}: is a folder, not a parameter file')
     try:
-        with open(path_or_preset) as fh:
+        with open(path_or_preset, encoding='utf-8') as fh:
             data = yaml.safe_load(fh)
     except FileNotFoundError:
-        raise ValueError(f'{path_or_preset}: no such file and no preset of that name '
+        raise ValueError(f'{path_or_preset}: no such file and no preset of that name'
+                         f'{_did_you_mean(path_or_preset, preset_names())} '
                          f'(presets: {", ".join(preset_names())})') from None
+    except UnicodeDecodeError:
+        raise ValueError(f'{path_or_preset}: not a text (UTF-8) file') from None
     except yaml.YAMLError as exc:
-        raise ValueError(f'{path_or_preset}: not valid YAML: {exc}') from None
-    return parse_params(data or {}, path_or_preset)
+        mark = getattr(exc, 'problem_mark', None)
+        where = f' (line {mark.line + 1}, column {mark.column + 1})' if mark else ''
+        problem = getattr(exc, 'problem', None) or str(exc).splitlines()[0]
+        raise ValueError(f'{path_or_preset}: not valid YAML{where}: {problem}') from None
+    if data is None:
+        raise ValueError(f'{path_or_preset}: the file is empty')
+    return parse_params(data, path_or_preset, warn)
 
 
 def _ros_value(v):
@@ -98,7 +317,7 @@ def _ros_value(v):
     if isinstance(v, (list, tuple)):
         if all(isinstance(x, str) for x in v):
             return list(v)
-        return [float(x) for x in v]
+        return [_ros_value(float(x)) for x in v]
     if isinstance(v, int):
         return v
     v = float(v)
@@ -119,10 +338,14 @@ def params_document(model_name, params, effects=None, extra=None):
 
 
 def write_params(path, model_name, params, effects=None, extra=None, header=None):
-    """Write a ROS 2 parameter file the force node loads unchanged."""
+    """
+    Write a ROS 2 parameter file the force node loads unchanged.
+
+    The document is built (and checked: every value finite) before anything is written, then
+    written to a temporary file beside ``path`` and renamed into place.
+    """
     doc = params_document(model_name, params, effects, extra)
-    with open(path, 'w') as fh:
-        if header:
-            for line in header.splitlines():
-                fh.write(f'# {line}\n')
-        yaml.safe_dump(doc, fh, sort_keys=False, default_flow_style=None, width=99)
+    text = ''.join(f'# {line}\n' for line in (header or '').splitlines())
+    text += yaml.safe_dump(doc, sort_keys=False, default_flow_style=None, width=99)
+    with atomic_write(path) as fh:
+        fh.write(text)
