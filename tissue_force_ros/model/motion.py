@@ -28,9 +28,17 @@ A motion is a mapping (the ``--motion`` YAML of ``simulate``); numbers are SI, a
 
 ``build_motion(spec)`` returns a :class:`Motion` with ``t`` (s), ``x`` (m, depth along the
 axis), ``v`` (m/s, exact), the insertion index and the motion label of every sample.
+
+A spec is validated first (:func:`validate_motion`, the schema is :data:`TOP_KEYS` and
+:data:`INSERTION_KEYS`): unknown keys are refused with the nearest known one, a quantity must
+be a finite number or a string with a unit of the right kind (``speed: '5 N'`` is refused),
+signs and ranges are checked, and the message names the file, the key and the value.
 """
 
 from dataclasses import dataclass
+import difflib
+import math
+import re
 
 import numpy as np
 
@@ -38,14 +46,228 @@ from .units import to_si
 
 LABELS = ('approach', 'insert', 'hold', 'retract', 'pause')
 
+#: dimension exponents (length, time, force, mass, angle) of the unit symbols
+_DIMS = {
+    'm': (1, 0, 0, 0), 'mm': (1, 0, 0, 0), 'um': (1, 0, 0, 0), 'cm': (1, 0, 0, 0),
+    's': (0, 1, 0, 0), 'ms': (0, 1, 0, 0), 'us': (0, 1, 0, 0), 'ns': (0, 1, 0, 0),
+    'min': (0, 1, 0, 0), 'Hz': (0, -1, 0, 0),
+    'N': (0, 0, 1, 0), 'mN': (0, 0, 1, 0), 'kN': (0, 0, 1, 0),
+    'Pa': (-2, 0, 1, 0), 'kPa': (-2, 0, 1, 0), 'MPa': (-2, 0, 1, 0), 'GPa': (-2, 0, 1, 0),
+    'J': (1, 0, 1, 0), 'kJ': (1, 0, 1, 0), 'mJ': (1, 0, 1, 0),
+    'kg': (0, 0, 0, 1), 'g': (0, 0, 0, 1), 'rad': (0, 0, 0, 0), 'deg': (0, 0, 0, 0),
+    '1': (0, 0, 0, 0),
+}
+_TOKEN = re.compile(r'\s*([A-Za-z1]+)(?:\^(-?\d+))?\s*')
 
-def quantity(value, unit_hint=''):
-    """Return ``value`` in SI: numbers as given, strings like ``'25 mm'`` converted."""
+#: kinds of quantity: (dimension, SI unit shown in messages, example)
+KINDS = {
+    'length': ((1, 0, 0, 0), 'm', "'20 mm'"),
+    'speed': ((1, -1, 0, 0), 'm/s', "'100 mm/min'"),
+    'time': ((0, 1, 0, 0), 's', "'2 s'"),
+    'acceleration': ((1, -2, 0, 0), 'm/s^2', "'0.05 m/s^2'"),
+    'frequency': ((0, -1, 0, 0), 'Hz', "'1000 Hz'"),
+}
+
+#: top-level keys: kind, lowest (exclusive when ``strict``), highest, default (``None``: needed)
+TOP_KEYS = {
+    'rate_hz': ('frequency', 1.0, False, 1.0e5, 1000.0),
+    'accel': ('acceleration', 0.0, True, 100.0, 0.05),
+    'approach': ('length', 0.0, False, 0.5, 0.002),
+    'insertions': ('list', None, None, None, None),
+    'repeats': ('count', 1, False, 10000, 1),
+}
+#: keys of one insertion (same layout as :data:`TOP_KEYS`)
+INSERTION_KEYS = {
+    'speed': ('speed', 0.0, True, 1.0, None),
+    'depth': ('length', 0.0, True, 0.5, None),
+    'hold': ('time', 0.0, False, 3600.0, 0.0),
+    'retract_speed': ('speed', 0.0, True, 1.0, 'speed'),
+    'pause': ('time', 0.0, False, 3600.0, 0.5),
+}
+#: largest number of samples a motion may have (memory: about 40 bytes per sample and array)
+MAX_SAMPLES = 20_000_000
+
+
+def unit_dimension(unit):
+    """
+    Return the dimension exponents (length, time, force, mass) of a unit expression.
+
+    :raises ValueError: if a symbol is unknown
+    """
+    unit = (unit or '1').replace('·', '*').replace('²', '^2').replace('³', '^3')
+    unit = unit.replace('µ', 'u')
+    dim = [0, 0, 0, 0]
+    sign = 1
+    for part in re.split(r'([*/])', unit):
+        if part == '*':
+            continue
+        if part == '/':
+            sign = -1
+            continue
+        m = _TOKEN.fullmatch(part)
+        if not m or m.group(1) not in _DIMS:
+            raise ValueError(f'unknown unit {part.strip()!r} in {unit!r}')
+        power = int(m.group(2) or 1) * sign
+        dim = [d + power * e for d, e in zip(dim, _DIMS[m.group(1)])]
+        sign = 1
+    return tuple(dim)
+
+
+def quantity(value, unit_hint='', where='value'):
+    """
+    Return ``value`` in SI: numbers as given, strings like ``'25 mm'`` converted.
+
+    :param unit_hint: a kind of :data:`KINDS` (``'speed'``, ``'length'``, ...): the unit of a
+        string must then be of that kind
+    :param where: what the value is, named in the error message
+    :raises ValueError: not a number, an unknown unit, a unit of the wrong kind, not finite
+    """
+    kind = KINDS.get(unit_hint)
+    if isinstance(value, bool) or not isinstance(value, (int, float, str)):
+        raise ValueError(f'{where} = {value!r}: expected a number'
+                         + (f' ({kind[1]}) or a quantity like {kind[2]}' if kind else ''))
     if isinstance(value, str):
         parts = value.split(None, 1)
-        num = float(parts[0])
-        return float(to_si(num, parts[1])) if len(parts) > 1 else num
-    return float(value)
+        try:
+            num = float(parts[0]) if parts else float('nan')
+        except ValueError:
+            num = None
+        if num is None or not parts:
+            raise ValueError(f'{where} = {value!r}: expected a number'
+                             + (f' ({kind[1]}) or a quantity like {kind[2]}' if kind else ''))
+        if len(parts) > 1:
+            try:
+                dim = unit_dimension(parts[1])
+            except ValueError as exc:
+                raise ValueError(f'{where} = {value!r}: {exc}') from None
+            if kind and dim != kind[0]:
+                raise ValueError(f'{where} = {value!r}: {parts[1]!r} is not a unit of '
+                                 f'{unit_hint} (expected e.g. {kind[2]}, SI {kind[1]})')
+            num = float(to_si(num, parts[1]))
+    else:
+        num = float(value)
+    if not math.isfinite(num):
+        raise ValueError(f'{where} = {value!r}: not a finite number')
+    return num
+
+
+def _suggest(key, known):
+    near = difflib.get_close_matches(str(key), list(known), n=1, cutoff=0.6)
+    return f' (did you mean {near[0]!r}?)' if near else ''
+
+
+def _checked(mapping, schema, where, resolved=None):
+    """Return the SI values of ``mapping`` by ``schema`` (defaults filled); raise on a problem."""
+    for key in mapping:
+        if key not in schema:
+            raise ValueError(f'{where}: unknown key {key!r}{_suggest(key, schema)}; keys: '
+                             f'{", ".join(schema)}')
+    out = {}
+    for key, (kind, low, strict, high, default) in schema.items():
+        if kind == 'list':
+            continue
+        name = f'{where}: {key}'
+        if key not in mapping or mapping[key] is None:
+            if default is None:
+                raise ValueError(f'{name} is missing (it has no default)')
+            out[key] = out[default] if isinstance(default, str) else default
+            continue
+        value = mapping[key]
+        if kind == 'count':
+            if isinstance(value, bool) or not isinstance(value, int):
+                raise ValueError(f'{name} = {value!r}: expected a whole number')
+            num = value
+        else:
+            num = quantity(value, kind, name)
+        unit = KINDS[kind][1] if kind in KINDS else ''
+        if (num <= low) if strict else (num < low):
+            raise ValueError(f'{name} = {value!r}: must be {">" if strict else ">="} {low:g}'
+                             f'{" " + unit if unit else ""}'
+                             + (' (the direction is implied)' if key == 'retract_speed' else ''))
+        if num > high:
+            raise ValueError(f'{name} = {value!r}: more than {high:g}{" " + unit if unit else ""}'
+                             ' is implausible for an insertion rig')
+        out[key] = num
+    return out
+
+
+def validate_motion(spec, source='motion'):
+    """
+    Return the motion ``spec`` checked and in SI: ``{rate_hz, accel, approach, repeats,
+    insertions: [{speed, depth, hold, retract_speed, pause}]}`` (floats, s, m, m/s, m/s^2, Hz).
+
+    :param source: the file name, for the messages
+    :raises ValueError: naming the file, the key and the value of the first problem
+    """
+    if not isinstance(spec, dict):
+        raise ValueError(f'{source}: a motion file is a mapping with keys '
+                         f'{", ".join(TOP_KEYS)}, not a {type(spec).__name__}')
+    top = _checked(spec, TOP_KEYS, source)
+    items = spec.get('insertions')
+    if items is None:
+        raise ValueError(f'{source}: insertions is missing: give a list of insertions like '
+                         "[{speed: '100 mm/min', depth: '20 mm'}]")
+    if not isinstance(items, list):
+        raise ValueError(f'{source}: insertions = {items!r}: expected a list of insertions '
+                         "like [{speed: '100 mm/min', depth: '20 mm'}]")
+    if not items:
+        raise ValueError(f'{source}: insertions is empty: at least one insertion is needed')
+    checked = []
+    for k, item in enumerate(items):
+        where = f'{source}: insertions[{k}]'
+        if not isinstance(item, dict):
+            raise ValueError(f'{where} = {item!r}: expected a mapping with keys '
+                             f'{", ".join(INSERTION_KEYS)}')
+        checked.append(_checked(item, INSERTION_KEYS, where))
+    top['insertions'] = checked
+    total = 0.0
+    for it in checked:
+        d = it['depth'] + top['approach']
+        total += (_move_duration(d, it['speed'], top['accel'])
+                  + _move_duration(d, it['retract_speed'], top['accel'])
+                  + it['hold'] + it['pause'])
+    total *= top['repeats']
+    n = total * top['rate_hz']
+    if n > MAX_SAMPLES:
+        raise ValueError(f'{source}: the motion lasts {total:.4g} s at {top["rate_hz"]:g} Hz: '
+                         f'{n:.3g} samples, more than {MAX_SAMPLES:.3g}; lower rate_hz, '
+                         'repeats or hold, or raise the speeds')
+    return top
+
+
+def _move_duration(d, vmax, accel):
+    """Return the duration, s, of a trapezoidal move of length ``d`` (see _move_profile)."""
+    ta = vmax / accel
+    if accel * ta * ta >= d:
+        return 2.0 * math.sqrt(d / accel)
+    return 2.0 * ta + (d - accel * ta * ta) / vmax
+
+
+def load_motion(path):
+    """
+    Read and validate a motion YAML file; return ``(raw mapping, SI spec)``.
+
+    :raises ValueError: unreadable file, YAML syntax error (line and column), or a problem
+        found by :func:`validate_motion`
+    """
+    import yaml
+    try:
+        with open(path, encoding='utf-8') as fh:
+            raw = yaml.safe_load(fh)
+    except FileNotFoundError:
+        raise ValueError(f'{path}: no such motion file') from None
+    except IsADirectoryError:
+        raise ValueError(f'{path}: is a folder, not a motion file') from None
+    except UnicodeDecodeError:
+        raise ValueError(f'{path}: not a text (UTF-8) file') from None
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, 'problem_mark', None)
+        where = f' (line {mark.line + 1}, column {mark.column + 1})' if mark else ''
+        problem = getattr(exc, 'problem', None) or str(exc).splitlines()[0]
+        raise ValueError(f'{path}: not valid YAML{where}: {problem}') from None
+    if raw is None:
+        raise ValueError(f'{path}: the motion file is empty')
+    return raw, validate_motion(raw, str(path))
 
 
 @dataclass
@@ -92,25 +314,23 @@ def _move_profile(d, vmax, accel):
 
 
 def build_motion(spec):
-    """Sample the motion ``spec`` (see module docstring) and return a :class:`Motion`."""
-    rate = quantity(spec.get('rate_hz', 1000.0))
-    accel = quantity(spec.get('accel', 0.05))
-    approach = quantity(spec.get('approach', 0.002))
-    items = list(spec.get('insertions') or [])
-    if not items:
-        raise ValueError('motion: at least one entry under insertions is needed')
-    if rate <= 0 or accel <= 0 or approach < 0:
-        raise ValueError('motion: rate_hz and accel must be > 0 and approach >= 0')
-    items = items * int(spec.get('repeats', 1))
+    """
+    Sample the motion ``spec`` (see module docstring) and return a :class:`Motion`.
+
+    :raises ValueError: when :func:`validate_motion` finds a problem
+    """
+    spec = validate_motion(spec)
+    rate = spec['rate_hz']
+    accel = spec['accel']
+    approach = spec['approach']
+    items = spec['insertions'] * spec['repeats']
     pieces = []   # (duration, x_start, sign, pos, vel, label, insertion)
     for k, item in enumerate(items):
-        speed = quantity(item['speed'])
-        depth = quantity(item['depth'])
-        if speed <= 0 or depth <= 0:
-            raise ValueError(f'motion insertion {k}: speed and depth must be > 0')
-        rspeed = quantity(item.get('retract_speed', speed))
-        hold = quantity(item.get('hold', 0.0))
-        pause = quantity(item.get('pause', 0.5))
+        speed = item['speed']
+        depth = item['depth']
+        rspeed = item['retract_speed']
+        hold = item['hold']
+        pause = item['pause']
         start = -approach
         # approach at the insertion speed up to the surface is part of the same move
         dur, pos, vel = _move_profile(depth + approach, speed, accel)
