@@ -43,7 +43,9 @@ def add_arguments(parser):
     parser.add_argument('--params', required=True, metavar='P.yaml|PRESET',
                         help='parameter file (force_node: ros__parameters: ...) or preset name')
     parser.add_argument('--motion', required=True, metavar='M.yaml', help='motion file')
-    parser.add_argument('--out', required=True, metavar='OUT.mcap', help='bag to write')
+    parser.add_argument('--out', required=True, metavar='OUT.mcap',
+                        help='bag to write (an existing file is replaced only when the new bag '
+                             'is complete, and never when it is an input)')
     parser.add_argument('--effect', action='append', default=[], metavar='NAME=k=v,...',
                         help='add an effect (repeatable); canonical names of SPEC section 4')
     parser.add_argument('--noise', type=float, default=0.0, metavar='N',
@@ -76,13 +78,6 @@ def add_arguments(parser):
                         help='header stamp of the first sample, s since the epoch')
 
 
-def _vector(text, name):
-    vals = [float(v) for v in text.replace(',', ' ').split()]
-    if len(vals) != 3:
-        raise ValueError(f'--{name} needs three numbers, got {text!r}')
-    return vals
-
-
 def _quat_rotate_inverse(q, vec):
     """Rotate vectors (n, 3) by the inverse of unit quaternions q (n, 4, xyzw)."""
     import numpy as np
@@ -93,31 +88,49 @@ def _quat_rotate_inverse(q, vec):
 
 
 def run(args):
-    """Simulate and write the bag; return 0."""
+    """Check every input, simulate and write the bag; return 0."""
     import json
+    import os
 
     import numpy as np
-    import yaml
 
     from ..bag.writer import BagWriter
+    from ..model.motion import load_motion, validate_motion
     from ..model.paramfile import load_params, model_class
     from ..recording import synthesize
-    from ..model.effects import Effects
+    from .inputs import effect_options, number, vector, warn
+    from .safe_io import CliError, check_output_file, refuse_input_overwrite
 
-    model_name, params, effects, _ = load_params(args.params)
-    extra = Effects.parse(args.effect)
+    # every check before any work, and the output last touched
+    inputs = [p for p in (args.params, args.motion) if os.path.exists(p)]
+    refuse_input_overwrite(inputs, [('--out', args.out)])
+    check_output_file(args.out, '--out')
+    noise = number(args.noise, '--noise', low=0.0)
+    stiffness_cv = number(args.stiffness_cv, '--stiffness-cv', low=0.0, high=1.0)
+    fracture_cv = number(args.fracture_cv, '--fracture-cv', low=0.0, high=1.0)
+    spacing = number(args.spacing, '--spacing', low=0.0, high=1.0)
+    start_time = number(args.start_time, '--start-time', low=0.0, high=9.2e9)
+    axis = vector(args.axis, '--axis', nonzero=True)
+    entry = vector(args.entry, '--entry')
+    model_name, params, effects, _ = load_params(args.params, warn=warn)
+    extra = effect_options(args.effect)
     for name in extra:
         effects.add(name, **extra[name])
-    with open(args.motion) as fh:
-        motion = yaml.safe_load(fh) or {}
-    if args.rate:
-        motion['rate_hz'] = args.rate
+    for problem in effects.validate(getattr(params, 'tau_s', None)):
+        warn(f'--effect: {problem}')
+    motion, _ = load_motion(args.motion)
+    if args.rate is not None:
+        motion['rate_hz'] = number(args.rate, '--rate', low=0.0, strict_low=True)
+    validate_motion(motion, args.motion)
     model = model_class(model_name)(params, effects)
-    rec = synthesize(model, motion, noise_n=args.noise, stiffness_cv=args.stiffness_cv,
-                     fracture_cv=args.fracture_cv, seed=args.seed,
-                     axis=_vector(args.axis, 'axis'), entry_point=_vector(args.entry, 'entry'),
-                     spacing=args.spacing, frame=args.frame)
-    t_ns = np.int64(round(args.start_time * 1e9)) + np.round(rec.t * 1e9).astype(np.int64)
+    rec = synthesize(model, motion, noise_n=noise, stiffness_cv=stiffness_cv,
+                     fracture_cv=fracture_cv, seed=args.seed, axis=axis, entry_point=entry,
+                     spacing=spacing, frame=args.frame)
+    if not (np.all(np.isfinite(rec.force)) and np.all(np.isfinite(rec.position))):
+        raise CliError('the simulation produced non-finite forces or positions (NaN/inf): '
+                       'the parameter set or an effect is out of its range',
+                       hint=f'tissue-force check-params {args.params}')
+    t_ns = np.int64(round(start_time * 1e9)) + np.round(rec.t * 1e9).astype(np.int64)
     force = rec.force
     wframe = args.frame
     if args.wrench_frame == 'tool':
