@@ -73,7 +73,7 @@ def closed_motions(draw):
     polynomials hold. Past them the quartic cut slope a(v) grows fast (1.4e6 N/m at
     600 mm/min, 9.7e7 at 1190): a short advance at 1190 mm/min after a fracture then gives a
     front force of 12.8 kN, whose elastic unloading returns more work than went in (found by
-    this test with speeds up to 1200 mm/min; README, Status: open).
+    this test with speeds up to 1200 mm/min; README, Limits: open).
     """
     n_legs = draw(st.integers(2, 8))
     depths = draw(st.lists(st.floats(0.0, 0.03), min_size=n_legs - 1, max_size=n_legs - 1))
