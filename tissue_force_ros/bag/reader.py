@@ -290,6 +290,7 @@ class _File:
         self._batch = {}
         self.t_range = None
         self.chunked = False
+        self.chunks_read = 0
         self._decompress = Decompressor()
         size = os.path.getsize(self.path)
         self.size = size
@@ -640,6 +641,7 @@ class _File:
             if not end8 <= ci.offset < self.data_end:
                 raise BagError('chunk index points outside the data section', self.path,
                                topics, ci.offset)
+            self.chunks_read += 1
             try:
                 buf, b, (_, _, comp, usize, csize) = self._load_chunk(ci.offset, self.data_end)
                 if (b - ci.offset != ci.length or comp != ci.compression
@@ -687,10 +689,11 @@ class _File:
                     self.counts[cid] = self.counts.get(cid, 0) + max(0, (b - a - 6) // 16)
         if data_crc:
             if zlib.crc32(self.mv[:self.data_end]) != data_crc:
-                raise BagError('data section CRC mismatch: the chunks read are intact, the '
-                               'damage is elsewhere in the data section (metadata, schema, '
-                               'channel or index records); read with recover=True',
-                               self.path, offset=8)
+                where = ('the chunks read are intact, the damage is elsewhere in the data '
+                         'section (metadata, schema, channel or index records, or a chunk not '
+                         'read)' if self.chunks_read else 'no chunk was read to locate it')
+                raise BagError(f'data section CRC mismatch: {where}; read with recover=True '
+                               'to find and skip the damage', self.path, offset=8)
         return True
 
     def _note_time(self, t0, t1):

@@ -41,12 +41,18 @@ def run(args):
     """Print the report; return 0 when the set is usable, 1 when rejected."""
     from ..model.consistency import check
     from ..model.paramfile import load_params
+    from .inputs import number, warn
+    from .safe_io import CliError
     from ..model.units import to_si
 
-    model_name, params, effects, _ = load_params(args.params)
+    model_name, params, effects, _ = load_params(args.params, warn=warn)
     speed_range = None
     if args.speed_range:
-        speed_range = tuple(to_si(v, args.speed_unit) for v in args.speed_range)
+        low, high = (number(v, '--speed-range', low=0.0, strict_low=True)
+                     for v in args.speed_range)
+        if not low <= high:
+            raise CliError(f'--speed-range {low:g} {high:g}: LOW must not exceed HIGH', code=2)
+        speed_range = tuple(to_si(v, args.speed_unit) for v in (low, high))
     rep = check(model_name, params, effects, speed_range)
     print(f'{args.params}: {model_name} model')
     print(rep.text())

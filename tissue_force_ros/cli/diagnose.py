@@ -38,10 +38,16 @@ def add_arguments(parser):
     parser.add_argument('--model', choices=('three_phase', 'layered'), default='three_phase',
                         help='model the recordings are compared with')
     parser.add_argument('--json', required=True, metavar='OUT.json',
-                        help='write the diagnosis (schema tissue_force.diagnosis/1)')
+                        help='write the diagnosis (schema tissue_force.diagnosis/1; written '
+                             'atomically, an existing file is replaced, never when it is an '
+                             'input)')
     parser.add_argument('--report', metavar='DIR', help='write plots and index.html here')
+    parser.add_argument('--recover', action='store_true',
+                        help='read damaged bags like `ros2 bag reindex`: keep every intact '
+                             'message (as info --recover does)')
     parser.add_argument('--candidates', metavar='A,B,...',
-                        help='effects to try (default: the whole library)')
+                        help='effects to try (default: the whole library); an unknown name '
+                             'is refused with the list of valid ones')
     parser.add_argument('--max-effects', type=int, default=3,
                         help='largest number of effects added by forward selection')
     parser.add_argument('--calibration-sets', type=int, default=3,
@@ -51,39 +57,77 @@ def add_arguments(parser):
     parser.add_argument('--effects-module', action='append', default=[], metavar='MODULE',
                         help='import MODULE (dotted name or .py path) first: the effects it '
                              'registers join the candidates (docs/custom_effects.md); '
-                             'may be repeated')
+                             'may be repeated. This RUNS THE MODULE\'S CODE with your '
+                             'permissions: give only modules you trust')
     parser.add_argument('--quiet', action='store_true', help='no progress lines')
 
 
 def run(args):
-    """Diagnose and write the JSON; return 0."""
+    """Diagnose and write the JSON; return 0 (1 when the recordings cannot be judged)."""
     import json
+    import os
     import sys
     import time
 
-    from ..diagnose import run_diagnosis
+    from ..atomic import atomic_folder, atomic_write
+    from ..diagnose.engine import diagnose_trials
     from ..diagnose.summary import summary_text
     from ..model.effects import load_effects_module
+    from .inputs import candidate_names
+    from .loading import load_clean_trials
+    from .quality import contact_problem
+    from .safe_io import (CliError, check_input_files, check_output_file, check_output_folder,
+                          refuse_input_overwrite)
 
+    check_input_files(args.bags, 'bag')
+    if args.max_effects < 0:
+        raise CliError(f'--max-effects {args.max_effects}: needs >= 0', code=2)
+    if args.calibration_sets < 0:
+        raise CliError(f'--calibration-sets {args.calibration_sets}: needs >= 0', code=2)
+    inputs = list(args.bags) + [m for m in args.effects_module if os.path.exists(m)]
+    refuse_input_overwrite(inputs, [('--json', args.json), ('--report', args.report)])
+    check_output_file(args.json, '--json')
+    if args.report:
+        check_output_folder(args.report, '--report')
     for module in args.effects_module:
         load_effects_module(module)
-
+    names = candidate_names(args.candidates) if args.candidates else None
     t0 = time.time()
 
     def progress(msg):
         if not args.quiet:
             print(f'[{time.time() - t0:6.1f} s] {msg}', file=sys.stderr, flush=True)
 
-    names = [n.strip() for n in args.candidates.split(',')] if args.candidates else None
+    trials = load_clean_trials(args.bags, args.recover, what='diagnose')
+    if not trials:
+        raise CliError(f'{args.json} not written: no insertion found in the bags',
+                       hint='tissue-force info shows the setup and the insertions found')
+    problem = contact_problem(trials)
+    if problem:
+        raise CliError(f'cannot judge the model: {problem}; {args.json} not written',
+                       hint='a diagnosis compares the model with the force in contact')
     fits = {}
-    doc = run_diagnosis(args.bags, model=args.model, progress=progress, candidates=names,
-                        max_effects=args.max_effects, loo=not args.no_heldout,
-                        calibration_sets=args.calibration_sets, fits=fits)
-    with open(args.json, 'w') as fh:
-        json.dump(doc, fh, indent=2)
+    doc = diagnose_trials(trials, model=args.model, progress=progress, candidates=names,
+                          max_effects=args.max_effects, loo=not args.no_heldout,
+                          calibration_sets=args.calibration_sets, fits=fits)
+    text = json.dumps(doc, indent=2, allow_nan=False, default=_jsonable)
+    with atomic_write(args.json) as fh:
+        fh.write(text)
     print(summary_text(doc))
     print(f'wrote {args.json}')
     if args.report:
         from ..diagnose.report import write_report
-        print(f'report: {write_report(args.report, doc, fits)}')
+        with atomic_folder(args.report) as tmp:
+            index = write_report(tmp, doc, fits)
+        print(f'report: {os.path.join(args.report, os.path.relpath(index, tmp))}')
     return 0
+
+
+def _jsonable(value):
+    """Turn numpy scalars and arrays into JSON values (``json.dumps(default=...)``)."""
+    import numpy as np
+    if isinstance(value, np.generic):
+        return value.item()
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    raise TypeError(f'{type(value).__name__} is not JSON serialisable')

@@ -40,8 +40,17 @@ def add_arguments(parser):
     parser.add_argument('--model', choices=('three_phase', 'layered'), default='three_phase',
                         help='model to fit')
     parser.add_argument('--out', required=True, metavar='PARAMS.yaml',
-                        help='ROS 2 parameter file to write')
+                        help='ROS 2 parameter file to write (written only when the fit passes '
+                             'the quality gates, atomically; an existing file is replaced, '
+                             'never when it is an input)')
     parser.add_argument('--report', metavar='DIR', help='write plots and index.html here')
+    parser.add_argument('--recover', action='store_true',
+                        help='read damaged bags like `ros2 bag reindex`: keep every intact '
+                             'message (as info --recover does)')
+    parser.add_argument('--force', action='store_true',
+                        help='write the parameter file even when a quality gate fails (no '
+                             'contact, a broken rule, NRMSD > 50 %%); the file is marked '
+                             'fit: {forced: true} and the force node warns when it loads it')
     parser.add_argument('--prior', metavar='P.yaml|PRESET',
                         help='starting values and values for unidentifiable coefficients '
                              '(default: speed-independent X_f, G and a(v))')
@@ -61,36 +70,93 @@ def add_arguments(parser):
                         help='no progress line on stderr (it is shown only on a terminal)')
 
 
-def run(args):
-    """Fit and write; return 0 on success, 1 when the fit fails (with the reason)."""
-    import sys
-
-    from ..bag.trials import load_trials
-    from ..identify.progress import Progress
-    from ..identify.report import fit_extra, fit_report, write_report
-    from ..identify.three_phase_fit import fit_three_phase
-    from ..model.paramfile import load_params, write_params
-
+def _check_args(args):
+    """Check options and paths before any work (outputs never replace inputs)."""
+    import os
+    from .inputs import number
+    from .safe_io import check_input_files, check_output_file, check_output_folder
+    from .safe_io import CliError, refuse_input_overwrite
     if args.bootstrap < 0:
-        raise ValueError('--bootstrap N needs N >= 0')
-    if args.bootstrap and not 0.0 < args.bootstrap_level < 1.0:
-        raise ValueError('--bootstrap-level must lie between 0 and 1')
-    if args.model == 'layered':
-        if args.bootstrap:
-            raise ValueError('--bootstrap is available for --model three_phase only')
-        from ..identify.layered_report import identify_cli
-        return identify_cli(args)
+        raise CliError(f'--bootstrap {args.bootstrap}: needs N >= 0', code=2)
+    if args.bootstrap_nfev < 1:
+        raise CliError(f'--bootstrap-nfev {args.bootstrap_nfev}: needs K >= 1', code=2)
+    if args.bootstrap:
+        number(args.bootstrap_level, '--bootstrap-level', low=0.0, high=1.0, strict_low=True)
+        if not args.bootstrap_level < 1.0:
+            raise CliError('--bootstrap-level must lie between 0 and 1', code=2)
+    if args.model == 'layered' and args.bootstrap:
+        raise CliError('--bootstrap is available for --model three_phase only')
+    check_input_files(args.bags, 'bag')
+    inputs = list(args.bags)
+    if args.prior and os.path.exists(args.prior):
+        inputs.append(args.prior)
+    refuse_input_overwrite(inputs, [('--out', args.out), ('--report', args.report)])
+    check_output_file(args.out, '--out')
+    if args.report:
+        check_output_folder(args.report, '--report')
+
+
+def _budget_note(fit):
+    """Return a sentence on an optimiser that stopped at its evaluation budget, or ''."""
+    msg = str(getattr(fit, 'message', '') or '')
+    if 'aximum number of function evaluations' not in msg:
+        return ''
+    nrmsd = getattr(fit, 'nrmsd', float('nan'))
+    return (f'note: the optimiser stopped at its evaluation budget ("{msg}"); that is not a '
+            f'failure: the fit reached NRMSD {nrmsd * 100:.2f} % (noise '
+            f'{getattr(fit, "noise_n", float("nan")):.3g} N), which the quality gates judge')
+
+
+def _gate(problems, force, out):
+    """Print the gate failures; return the mark for a forced file, or raise CliError."""
+    from .safe_io import CliError
+    if not problems:
+        return None
+    if not force:
+        raise CliError(f'{out} not written: ' + '; '.join(problems),
+                       hint='check the recordings (tissue-force info); --force writes the file '
+                            'anyway, marked fit: {forced: true}')
+    from .inputs import warn
+    for p in problems:
+        warn(f'--force: writing {out} although {p}')
+    return {'forced': True, 'forced_reasons': list(problems)}
+
+
+def run(args):
+    """Fit and write; return 0 on success, 1 when the fit fails or a gate refuses it."""
+    import os
+    import sys
+    from ..identify.progress import Progress
+    from ..model.paramfile import load_params, write_params
+    from ..atomic import atomic_folder
+    from .inputs import warn
+    from .quality import contact_problem, fit_problems
+    from .safe_io import CliError
+    _check_args(args)
+    prior = None
+    if args.prior:
+        name, prior, _, _ = load_params(args.prior, warn=warn)
+        if name != args.model:
+            raise CliError(f'--prior {args.prior} is a {name} set, not {args.model}', code=2)
     topics = {'pose': args.pose_topic, 'twist': args.twist_topic, 'wrench': args.wrench_topic}
-    trials = load_trials(args.bags, topics=topics)
+    from .loading import load_clean_trials
+    trials = load_clean_trials(args.bags, args.recover, topics)
     print(f'{len(trials)} insertion(s) in {len(args.bags)} bag(s)', file=sys.stderr)
     for bag, setup in {str(tr.bag): tr.setup for tr in trials}.items():
         for w in setup.get('warnings', []):
             print(f'warning: {bag}: {w}', file=sys.stderr)
-    prior = None
-    if args.prior:
-        name, prior, _, _ = load_params(args.prior)
-        if name != 'three_phase':
-            raise ValueError(f'--prior {args.prior} is a {name} set, not three_phase')
+    problem = contact_problem(trials)
+    if problem and not trials:
+        raise CliError(f'{args.out} not written: {problem}',
+                       hint='tissue-force info shows the setup and the insertions found')
+    if problem and not args.force:
+        raise CliError(f'{args.out} not written: {problem}',
+                       hint='nothing to fit; --force fits and writes anyway, marked '
+                            'fit: {forced: true}')
+    if args.model == 'layered':
+        return _run_layered(args, trials, problem)
+    from ..identify.report import fit_extra, fit_report, write_report
+    from ..identify.three_phase_fit import fit_three_phase
     boot = None
     with Progress('identify', quiet=args.quiet) as bar:
         fit = fit_three_phase(trials, prior=prior, progress=bar.stage, tick=bar.tick)
@@ -108,9 +174,55 @@ def run(args):
         text += '\n' + bootstrap_report(boot)
         extra.update(bootstrap_extra(boot))
     print(text)
+    note = _budget_note(fit)
+    if note:
+        print(note)
+    problems = ([problem] if problem else []) + fit_problems(
+        'three_phase', fit.params, fit.effects, trials, getattr(fit, 'nrmsd', None))
+    mark = _gate(problems, args.force, args.out)
+    if mark:
+        extra.setdefault('fit', {}).update(mark)
     write_params(args.out, 'three_phase', fit.params, fit.effects, extra=extra,
-                 header='written by tissue-force identify from: ' + ' '.join(args.bags))
-    print(f'wrote {args.out}')
+                 header='written by tissue-force identify from: ' + ' '.join(args.bags)
+                 + ('\nFORCED past failed quality gates: ' + '; '.join(problems)
+                    if mark else ''))
+    print(f'wrote {args.out}' + (' (forced)' if mark else ''))
     if args.report:
-        print(f'report: {write_report(args.report, fit, trials, text=text)}')
+        with atomic_folder(args.report) as tmp:
+            index = write_report(tmp, fit, trials, text=text)
+        print(f'report: {os.path.join(args.report, os.path.relpath(index, tmp))}')
+    return 0
+
+
+def _run_layered(args, trials, problem):
+    """``identify --model layered``: fit, gate and write like the three-phase path."""
+    import os
+    from ..atomic import atomic_folder
+    from ..identify.layered_fit import fit_layered
+    from ..identify.layered_report import fit_extra, fit_report, write_report
+    from ..identify.progress import Progress
+    from ..model.paramfile import write_params
+    from .quality import fit_problems
+    with Progress('identify', quiet=getattr(args, 'quiet', False)) as bar:
+        fit = fit_layered(trials, prior=args.prior, progress=bar.stage)
+    print(fit_report(fit))
+    note = _budget_note(fit)
+    if note:
+        print(note)
+    problems = ([problem] if problem else []) + fit_problems(
+        'layered', fit.params, fit.effects, trials, getattr(fit, 'nrmsd', None))
+    mark = _gate(problems, args.force, args.out)
+    extra = fit_extra(fit)
+    if mark:
+        extra.setdefault('fit', {}).update(mark)
+    write_params(args.out, 'layered', fit.params, fit.effects, extra=extra,
+                 header='written by tissue-force identify --model layered from: '
+                        + ' '.join(args.bags)
+                 + ('\nFORCED past failed quality gates: ' + '; '.join(problems)
+                    if mark else ''))
+    print(f'wrote {args.out}' + (' (forced)' if mark else ''))
+    if args.report:
+        with atomic_folder(args.report) as tmp:
+            index = write_report(tmp, fit, trials)
+        print(f'report: {os.path.join(args.report, os.path.relpath(index, tmp))}')
     return 0

@@ -109,20 +109,96 @@ def _options(args):
     return options
 
 
+def _check_csv(path, options, positions=True):
+    """
+    Refuse what a bag must not hold, before anything is written; warn about what is left out.
+
+    Repeated time stamps and implausible magnitudes (beyond the limits of the bag reader's
+    sample check, e.g. a position of 1e308 m) are refused with the row and column named; rows
+    whose position is missing or not finite are counted in a warning (the pose is interpolated
+    over them).
+    """
+    import numpy as np
+    from tissue_force_ros.bag.csv_import import (FORCE_UNITS, parse_times, POSITION_UNITS,
+                                                 Table)
+    from tissue_force_ros.bag.samples import LIMITS
+    from .inputs import warn
+    from .safe_io import CliError
+    table = Table(path, options.delimiter)
+    if table.has(options.time_col):
+        raw = table.column(options.time_col)
+        t = parse_times(raw, options.time_unit, path, options.time_col)
+        same = np.flatnonzero(np.diff(t) == 0)
+        if len(same):
+            k = int(same[0]) + 1
+            raise CliError(f'{path}: time {raw[k]!r} (column {options.time_col!r}) repeats at '
+                           f'data row {k + 2}: {len(same)} row(s) with the stamp of the row '
+                           'before; a bag holds one sample per stamp',
+                           hint='remove the repeated rows (or check --time-col and '
+                                '--time-unit: a coarse unit merges stamps)')
+
+    def magnitudes(cols, scale, limit, what, unit):
+        if not cols or not all(table.has(c) for c in cols):
+            return None
+        with np.errstate(over='ignore', invalid='ignore'):
+            arr = table.floats(cols, scale)
+            big = np.isfinite(arr) & (np.abs(arr) > limit)
+        if big.any():
+            r, c = (int(v[0]) for v in np.nonzero(big))
+            raise CliError(f'{path}: data row {r + 2}, column {cols[c]!r}: {what} '
+                           f'{arr[r, c]:.6g} {unit} is implausible (|{what}| > {limit:g} {unit})',
+                           hint=f'check the column and its unit (--{what}-unit)')
+        return arr
+
+    magnitudes(options.force_cols, FORCE_UNITS.get(options.force_unit, 1.0),
+               LIMITS['force'], 'force', 'N')
+    if positions:
+        pos = magnitudes(options.position_cols, POSITION_UNITS.get(options.position_unit, 1.0),
+                         LIMITS['position'], 'position', 'm')
+        if pos is not None:
+            bad = np.flatnonzero(~np.all(np.isfinite(pos), axis=1))
+            if len(bad):
+                warn(f'{path}: {len(bad)} of {len(pos)} rows with a missing or non-finite '
+                     f'position (first: data row {int(bad[0]) + 2}): left out of the pose, '
+                     'which is interpolated over them')
+
+
 def run(args) -> int:
-    """Convert every CSV; print one line per bag written."""
+    """Check every input and output first, convert every CSV; print one line per bag written."""
+    import os
     from dataclasses import replace
     from pathlib import Path
 
-    from tissue_force_ros.bag.csv_import import import_csv, output_paths
+    from tissue_force_ros.bag.csv_import import _position_source, import_csv, output_paths
+    from .safe_io import (CliError, check_input_files, check_output_file, check_output_folder,
+                          refuse_input_overwrite)
 
+    check_input_files(args.csv, 'CSV')
+    if args.position_csv:
+        check_input_files(args.position_csv, 'position CSV')
+    if args.position_csv and len(args.position_csv) != len(args.csv):
+        raise CliError(f'--position-csv given {len(args.position_csv)} times for '
+                       f'{len(args.csv)} CSV files: give one per CSV, in order')
     options = _options(args)
     outs = output_paths(args.csv, args.out)
-    if args.position_csv and len(args.position_csv) != len(args.csv):
-        raise ValueError(f'--position-csv given {len(args.position_csv)} times for '
-                         f'{len(args.csv)} CSV files: give one per CSV, in order')
-    if len(outs) > 1 or outs[0].parent != Path(''):
-        outs[0].parent.mkdir(parents=True, exist_ok=True)
+    inputs = list(args.csv) + list(args.position_csv or [])
+    folder = len(outs) > 1 or outs[0].parent != Path(args.out).parent
+    refuse_input_overwrite(inputs, [('--out', o) for o in outs])
+    if folder:
+        check_output_folder(args.out, '--out')
+    else:
+        check_output_file(outs[0], '--out')
+    pos_opts = replace(options, time_col=options.position_time_col or options.time_col,
+                       time_unit=options.position_time_unit or options.time_unit,
+                       force_cols=())
+    for k, csv_path in enumerate(args.csv):
+        pos_csv = (args.position_csv[k] if args.position_csv
+                   else _position_source(csv_path, options))
+        _check_csv(csv_path, options, positions=not pos_csv)
+        if pos_csv:
+            _check_csv(pos_csv, pos_opts)
+    if folder:
+        os.makedirs(args.out, exist_ok=True)
     for k, (csv_path, out) in enumerate(zip(args.csv, outs)):
         opts = options
         if args.position_csv:

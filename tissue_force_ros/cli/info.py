@@ -39,19 +39,132 @@ def add_arguments(parser):
                         help='unit of the pose positions when they are not metres')
 
 
+def _strict(value):
+    """Return ``value`` with every non-finite float replaced by ``None`` (strict JSON)."""
+    import math
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    if isinstance(value, dict):
+        return {k: _strict(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_strict(v) for v in value]
+    return value
+
+
+def _checked_samples(path, info, args, setup, topics):
+    """
+    Add each topic's sample check to ``info``; analyse the good samples when some are bad.
+
+    ``samples[topic]`` holds the counts and first index of the messages with NaN or
+    inf, implausible magnitudes and stamps out of order (``tissue_force_ros.bag.samples``);
+    ``samples_left_out`` lists them in words. The setup and insertions then come from the
+    good samples, as ``identify`` and ``diagnose`` see them.
+    """
+    import os
+    import shutil
+    import tempfile
+
+    from tissue_force_ros.bag.errors import BagError
+    from tissue_force_ros.bag.info import bag_info
+    from tissue_force_ros.bag.reader import read_bag
+    from tissue_force_ros.bag.samples import sample_report, write_clean_copy
+
+    if not info['topics']:
+        return info
+    try:
+        bag = read_bag(path, topics=None, recover=args.recover)
+    except BagError:
+        return info
+    report = sample_report(bag)
+    info['samples'] = {name: rep.as_dict() for name, rep in report.items()}
+    bad = [rep for rep in report.values() if rep.bad]
+    if not bad:
+        return info
+    info['samples_left_out'] = [rep.text() for rep in bad]
+    if info['setup'].get('note') and info['setup']['source'] == 'none' \
+            and not info['setup'].get('error'):
+        return info                      # no pose or no wrench topic: nothing to analyse
+    work = tempfile.mkdtemp(prefix='tissue-force-info-')
+    try:
+        copy = os.path.join(work, 'good_samples.mcap')
+        try:
+            write_clean_copy(bag, copy)
+        except BagError as exc:
+            info['setup'] = {'source': 'none', 'note': 'insertion analysis failed',
+                             'error': exc.reason}
+            info['insertions'] = []
+            return info
+        clean = bag_info(copy, setup=setup, topics=topics,
+                         position_unit=args.position_unit)
+        info['setup'] = clean['setup']
+        info['insertions'] = clean['insertions']
+        if info['setup'].get('error'):
+            info['setup']['error'] = info['setup']['error'].replace(copy, path)
+    finally:
+        shutil.rmtree(work, ignore_errors=True)
+    return info
+
+
+def _one(path, args, setup, topics):
+    """Return the info object of one bag (a damaged bag: the consistent damage message)."""
+    from tissue_force_ros.bag.errors import BagError
+    from tissue_force_ros.bag.info import bag_info
+    from tissue_force_ros.bag.samples import damaged_bag_error
+    import warnings
+    from .inputs import warn
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter('always')
+        try:
+            info = bag_info(path, setup=setup, topics=topics, recover=args.recover,
+                            position_unit=args.position_unit)
+        except BagError as exc:
+            if exc.offset is not None and not args.recover:
+                raise damaged_bag_error(exc) from None
+            raise
+    if info.get('damage'):
+        from tissue_force_ros.bag.samples import damage_places
+        files = {d['offset']: d['file'] for d in info['damage']}
+        info['damage'] = [{'file': files[off], 'offset': off, 'what': what} for off, what in
+                          damage_places([(d['file'], d['offset'], d['what'])
+                                         for d in info['damage']])]
+    info = _checked_samples(path, info, args, setup, topics)
+    if 'samples_left_out' not in info:     # else the analysis was of the good samples
+        for w in dict.fromkeys(str(c.message) for c in caught):
+            warn(f'{path}: {w}')
+    return _strict(info)
+
+
 def run(args) -> int:
     """Print the report of every bag; return 0 when every bag could be read."""
     import json
 
-    from tissue_force_ros.bag.info import bag_info, format_info
+    from tissue_force_ros.bag.info import format_info
+    from .inputs import vector
+    from .safe_io import check_input_files
 
+    check_input_files(args.bags, 'bag')
+    if args.entry:
+        vector(args.entry, '--entry')
+    if args.axis:
+        vector(args.axis, '--axis', nonzero=True)
     setup = {k: v for k, v in (('entry_point', args.entry), ('axis', args.axis)) if v}
     topics = {k: v for k, v in (('pose', args.pose_topic), ('twist', args.twist_topic),
                                 ('wrench', args.wrench_topic)) if v}
-    infos = [bag_info(b, setup=setup or None, topics=topics or None, recover=args.recover,
-                      position_unit=args.position_unit) for b in args.bags]
+    infos = [_one(b, args, setup or None, topics or None) for b in args.bags]
     if args.json:
-        print(json.dumps(infos, indent=2))
+        print(json.dumps(infos, indent=2, allow_nan=False))
     else:
-        print('\n\n'.join(format_info(i) for i in infos))
+        print('\n\n'.join(_format(i, format_info) for i in infos))
     return 0
+
+
+def _format(info, format_info):
+    """Return the text report of one bag: ``format_info`` plus the samples left out."""
+    shown = dict(info, insertions=[
+        {k: (float('nan') if v is None and k in ('t_start', 't_end', 'max_depth_m',
+                                                  'peak_force_n') else v)
+         for k, v in ins.items()} for ins in info['insertions']])
+    text = format_info(shown).replace(' nan ', ' -   ')
+    for line in info.get('samples_left_out', []):
+        text += f'\n{"Bad samples:":19s}{line} (left out of the analysis)'
+    return text

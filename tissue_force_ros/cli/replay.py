@@ -69,7 +69,8 @@ def add_arguments(parser):
     parser.add_argument('--max-loops', type=int, metavar='N',
                         help='with --loop, stop after N passes')
     parser.add_argument('--recover', action='store_true',
-                        help='replay what can be read from a damaged bag')
+                        help='read a damaged bag like `ros2 bag reindex` and replay every '
+                             'intact message (as info --recover does)')
     parser.add_argument('--quiet', action='store_true', help='print nothing but errors')
 
 
@@ -301,16 +302,25 @@ def run(args):
 
     from ..bag.replay import load_plan, Player
 
-    if not args.rate > 0:
-        raise ValueError(f'--rate must be > 0, not {args.rate}')
-    if args.clock_rate < 0:
-        raise ValueError(f'--clock-rate must be >= 0, not {args.clock_rate}')
+    from ..bag.errors import BagError
+    from ..bag.samples import damaged_bag_error
+    from .inputs import number
+    from .safe_io import check_input_files
+
+    check_input_files([args.bag], 'bag')
+    number(args.rate, '--rate', low=0.0, strict_low=True)
+    number(args.clock_rate, '--clock-rate', low=0.0)
 
     def say(text):
         if not args.quiet:
             print(text, flush=True)
 
-    plan = load_plan(args.bag, topics=args.topics, start_s=args.start, recover=args.recover)
+    try:
+        plan = load_plan(args.bag, topics=args.topics, start_s=args.start, recover=args.recover)
+    except BagError as exc:
+        if exc.offset is not None and not args.recover:
+            raise damaged_bag_error(exc) from None
+        raise
     if not plan.n_messages:
         print(f'replay: {args.bag}: nothing to replay', file=sys.stderr)
         return 1
