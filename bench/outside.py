@@ -1,0 +1,668 @@
+# Copyright 2026 tissue_force_ros maintainers
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
+"""
+Outside-style evaluation of identification and diagnosis (issue 22 item 5).
+
+Cases come from the reference simulator ``bench/refsim.py`` (SPEC sections 2 and 4 in plain
+numpy, nothing imported from the package): random specimens around ``sheep_cof_2019``, random
+protocols, noise 0.2-2 N, 100-1000 Hz, the nine library effects from just detectable (chi^2 ~ 500)
+to large, pairs, clean cases and three effects outside the library. Case ``i`` has a fixed seed;
+cases 0-49 are the tuning split, the rest the unseen split.
+
+The package is run as a user would, through its CLI exactly as SPEC section 6 states it:
+
+    tissue-force identify BAGS --model three_phase --out P.yaml
+    tissue-force diagnose BAGS --model three_phase --json OUT.json
+
+Each case's result goes to ``WORK/results/<case>.json``; a case whose result exists is skipped
+(resume). Crashes and timeouts of the CLI count as wrong and keep their stderr tail.
+
+Run:  .venv/bin/python bench/outside.py [--split tuning|unseen|all] [--limit N] [--jobs N]
+                                        [--work DIR] [--n-cases 200] [--cases 0,3,17]
+Writes bench/results/outside.json (``--out``) and prints the table.
+"""
+
+import argparse
+import json
+import math
+import os
+import shutil
+import subprocess
+import sys
+import time
+from collections import defaultdict
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+sys.path.insert(0, HERE)
+
+import refsim  # noqa: E402  (the reference simulator beside this file)
+
+N_TUNING = 50
+DEFAULT_WORK = '/tmp/tissue_force_outside'
+TOL_XF = 0.5e-3      # m
+TOL_REL = 0.08       # G and F_S
+TOL_PARAM = 0.25     # strict: effect parameters
+NAMED_CONFIDENCE = 0.5
+
+
+# ---------------------------------------------------------------------------------------------
+# Running the CLI
+
+def _cli():
+    exe = shutil.which('tissue-force', path=os.path.dirname(sys.executable) + os.pathsep +
+                       os.environ.get('PATH', ''))
+    return [exe] if exe else [sys.executable, '-m', 'tissue_force_ros.cli.main']
+
+
+def _run(cmd, log_path, timeout):
+    t0 = time.time()
+    try:
+        p = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout)
+        rc, out, err = p.returncode, p.stdout, p.stderr
+    except subprocess.TimeoutExpired as e:
+        rc = 'timeout'
+        out = e.stdout.decode() if isinstance(e.stdout, bytes) else (e.stdout or '')
+        err = e.stderr.decode() if isinstance(e.stderr, bytes) else (e.stderr or '')
+    elapsed = time.time() - t0
+    with open(log_path, 'w') as fh:
+        fh.write(' '.join(cmd) + '\n--- stdout\n' + out + '\n--- stderr\n' + err)
+    return {'rc': rc, 'time_s': elapsed, 'stderr_tail': err[-2000:] if rc != 0 else ''}
+
+
+def ensure_case(index, work, quick=False, kind=None, chi2_level=None):
+    """Generate case ``index`` under WORK/cases unless its truth.json is there; return truth."""
+    cases = os.path.join(work, 'cases')
+    os.makedirs(cases, exist_ok=True)
+    tag = ('q' if quick else 'c') + f'{index:03d}_'
+    for d in sorted(os.listdir(cases)):
+        if d.startswith(tag) and os.path.exists(os.path.join(cases, d, 'truth.json')):
+            with open(os.path.join(cases, d, 'truth.json')) as fh:
+                return json.load(fh), os.path.join(cases, d)
+    truth = refsim.make_case(index, cases, n_tuning=N_TUNING, quick=quick, kind=kind,
+                             chi2_level=chi2_level)
+    return truth, os.path.join(cases, truth['case'])
+
+
+def run_case(index, work, timeout=3600.0, diagnose=True, quick=False, kind=None,
+             chi2_level=None):
+    """Generate, identify, diagnose and score one case; write and return its result row."""
+    t0 = time.time()
+    truth, folder = ensure_case(index, work, quick, kind, chi2_level)
+    t_gen = time.time() - t0
+    bags = [os.path.join(folder, b['bag']) for b in truth['bags']]
+    out_dir = os.path.join(work, 'runs', truth['case'])
+    os.makedirs(out_dir, exist_ok=True)
+    params = os.path.join(out_dir, 'P.yaml')
+    diag = os.path.join(out_dir, 'OUT.json')
+    for p in (params, diag):
+        if os.path.exists(p):
+            os.remove(p)
+    ident = _run(_cli() + ['identify'] + bags + ['--model', 'three_phase', '--out', params],
+                 os.path.join(out_dir, 'identify.log'), timeout)
+    dg = None
+    if diagnose:
+        dg = _run(_cli() + ['diagnose'] + bags + ['--model', 'three_phase', '--json', diag],
+                  os.path.join(out_dir, 'diagnose.log'), timeout)
+    row = score_case(truth, params if os.path.exists(params) else None,
+                     diag if (diagnose and os.path.exists(diag)) else None, ident, dg)
+    row['time_generate_s'] = t_gen
+    res_dir = os.path.join(work, 'results')
+    os.makedirs(res_dir, exist_ok=True)
+    with open(os.path.join(res_dir, truth['case'] + '.json.part'), 'w') as fh:
+        json.dump(row, fh, indent=1)
+    os.replace(os.path.join(res_dir, truth['case'] + '.json.part'),
+               os.path.join(res_dir, truth['case'] + '.json'))
+    return row
+
+
+# ---------------------------------------------------------------------------------------------
+# Scoring
+
+def read_params(path):
+    """The three_phase namespace (and the extra flat keys) of a ROS 2 parameter file."""
+    import yaml
+    with open(path) as fh:
+        doc = yaml.safe_load(fh)
+    top = doc.get('/**') or doc.get('force_node') or next(iter(doc.values()))
+    rp = top['ros__parameters']
+    return rp
+
+
+def _flat(d, prefix=''):
+    out = {}
+    for k, v in (d or {}).items():
+        key = f'{prefix}{k}'
+        if isinstance(v, dict):
+            out.update(_flat(v, key + '.'))
+        else:
+            out[key] = v
+    return out
+
+
+def curve_errors(truth, rp):
+    """X_f, G at the recorded insertion speeds and F_S over the recorded deformation depths."""
+    tp = rp.get('three_phase', rp)
+    sp = truth['specimen']
+    ins = [t for t in truth['trials'] if t['kind'] == 'insert']
+    speeds = sorted({t['speed_mm_min'] * refsim.MM_MIN for t in ins})
+    xfs = [t['fracture']['x_m'] for t in truth['trials'] if t.get('fracture')]
+    x_hi = max(xfs) if xfs else max(t['depth_m'] for t in truth['trials'])
+    x_lo = max(2e-3, 0.15 * x_hi)
+    depths = [x_lo + (x_hi - x_lo) * k / 7 for k in range(8)]
+    e_xf = [abs(refsim.poly(tp['xf_coeffs'], v) - refsim.poly(sp['xf_coeffs'], v))
+            for v in speeds]
+    e_g = [abs(refsim.poly(tp['ff_coeffs'], v) / refsim.poly(sp['ff_coeffs'], v) - 1.0)
+           for v in speeds]
+    e_fs = [abs(refsim.fs_of({'fs_coeffs': tp['fs_coeffs']}, x) / refsim.fs_of(sp, x) - 1.0)
+            for x in depths]
+    ok = [e <= TOL_XF for e in e_xf] + [e <= TOL_REL for e in e_g] + \
+        [e <= TOL_REL for e in e_fs]
+    return {
+        'xf_max_err_mm': max(e_xf) * 1e3, 'g_max_rel_err': max(e_g), 'fs_max_rel_err': max(e_fs),
+        'xf_ok': all(e <= TOL_XF for e in e_xf), 'g_ok': all(e <= TOL_REL for e in e_g),
+        'fs_ok': all(e <= TOL_REL for e in e_fs),
+        'points_ok': sum(ok), 'points': len(ok), 'all_ok': all(ok),
+        'f_floor': [tp.get('f_floor'), sp['f_floor']],
+        'delta_back': [tp.get('delta_back'), sp['delta_back']],
+        'K1': [tp.get('K1'), sp['K1']], 'tau_s': [tp.get('tau_s'), sp['tau_s']],
+    }
+
+
+def _informed(effect, key, truth):
+    """False for a parameter the recording cannot inform (v_s far below every speed)."""
+    if effect == 'shaft_friction' and key == 'v_s':
+        vmin = min(t['speed_mm_min'] for t in truth['trials']) * refsim.MM_MIN
+        return vmin < 3.0 * truth['effects'][effect]['v_s']
+    if effect == 'tissue_motion' and key == 'phi':
+        return False
+    return True
+
+
+def param_errors(effect, true_p, fit_p, truth):
+    """Relative error of each truth parameter the finding reports (None when not reported)."""
+    errs = {}
+    for k, tv in true_p.items():
+        fv = fit_p.get(k)
+        if fv is None or not isinstance(fv, (int, float)) or not _informed(effect, k, truth):
+            errs[k] = None
+            continue
+        if tv == 0.0:
+            if effect == 'shaft_friction' and k == 'b_f':
+                vmax = max(t['speed_mm_min'] for t in truth['trials']) * refsim.MM_MIN
+                errs[k] = abs(fv) * vmax / max(abs(true_p.get('c_f', 0.0)), 1e-12)
+            else:
+                errs[k] = abs(fv)
+            continue
+        errs[k] = abs(fv / tv - 1.0)
+    return errs
+
+
+def _stderr_of(finding, key):
+    se = finding.get('parameter_stderr') or finding.get('stderr') or {}
+    for k in (f"{finding['effect']}.{key}", key):
+        if k in se and isinstance(se[k], (int, float)):
+            return float(se[k])
+    return None
+
+
+def score_case(truth, params_path, diag_path, ident, dg):
+    """The result row of one case."""
+    row = {'case': truth['case'], 'index': truth['index'], 'split': truth['split'],
+           'kind': truth['kind'], 'expect': truth['expect'], 'expect_verdict': truth['verdict'],
+           'hidden': sorted(list(truth['effects'])), 'chi2': truth['chi2'],
+           'protocol': truth['protocol'], 'noise_n': truth['noise_n'],
+           'rate_hz': truth['rate_hz'], 'n_bags': len(truth['bags']),
+           'samples': sum(b['samples'] for b in truth['bags']),
+           'identify': ident, 'diagnose': dg}
+    # identification
+    row['ident_ok'] = False
+    if params_path and ident['rc'] == 0:
+        try:
+            rp = read_params(params_path)
+            row['curves'] = curve_errors(truth, rp)
+            row['ident_ok'] = True
+            flat = _flat(rp)
+            cov = {}
+            for name in ('K1', 'tau_s', 'f_floor', 'delta_back'):
+                se = flat.get(f'stderr.{name}')
+                fv = row['curves'][name][0]
+                if isinstance(se, (int, float)) and isinstance(fv, (int, float)) and se > 0:
+                    cov[name] = abs(fv - truth['specimen'][name]) <= 2.0 * se
+            row['ident_coverage'] = cov
+        except Exception as e:  # a parameter file the bench cannot read is the package's fault
+            row['curves'] = None
+            row['ident_error'] = f'{type(e).__name__}: {e}'
+    # diagnosis
+    row['verdict'] = None
+    row['named'] = []
+    row['right'] = row['strict'] = False
+    row['false_claims'] = []
+    row['params'] = {}
+    row['coverage'] = {}
+    if dg is None:
+        row['verdict'] = 'not_run'
+        return row
+    if diag_path is None or dg['rc'] != 0:
+        row['verdict'] = 'crash' if dg['rc'] != 'timeout' else 'timeout'
+        return row
+    try:
+        with open(diag_path) as fh:
+            doc = json.load(fh)
+    except Exception as e:
+        row['verdict'] = 'crash'
+        row['diagnose']['stderr_tail'] += f'\nunreadable JSON: {e}'
+        return row
+    row['schema_ok'] = _schema_ok(doc)
+    row['verdict'] = doc.get('verdict')
+    findings = doc.get('findings') or []
+    # named = what the diagnosis claims: findings above confidence 0.5 (SPEC section 6: a clean
+    # recording yields no finding above 0.5; weaker ones may be listed without being claims)
+    claims = [f for f in findings if (f.get('confidence') or 0.0) > NAMED_CONFIDENCE]
+    named = [f.get('effect') for f in claims]
+    row['named'] = named
+    row['listed_low_confidence'] = [f.get('effect') for f in findings if f not in claims]
+    row['confidence'] = {f.get('effect'): f.get('confidence') for f in findings}
+    row['baseline'] = doc.get('baseline')
+    row['n_unexplained'] = len(doc.get('unexplained') or [])
+    expect = set(truth['expect'])
+    row['right'] = row['verdict'] == truth['verdict'] and set(named) == expect
+    row['named_expected'] = sorted(expect & set(named))
+    row['false_claims'] = sorted(set(n for n in named if n not in expect))
+    row['missed'] = sorted(expect - set(named))
+    strict = row['right'] and len(named) == len(set(named))
+    for f in claims:
+        e = f.get('effect')
+        if e not in truth['effects']:
+            continue
+        errs = param_errors(e, truth['effects'][e], f.get('parameters') or {}, truth)
+        row['params'][e] = {'true': truth['effects'][e], 'fit': f.get('parameters'),
+                            'rel_err': errs}
+        for k, err in errs.items():
+            informed = _informed(e, k, truth)
+            if informed and (err is None or err > TOL_PARAM):
+                strict = False   # an informed parameter not reported, or off by > 25 %
+            se = _stderr_of(f, k)
+            fv = (f.get('parameters') or {}).get(k)
+            if se is not None and se > 0 and isinstance(fv, (int, float)) and informed:
+                row['coverage'][f'{e}.{k}'] = abs(fv - truth['effects'][e][k]) <= 2.0 * se
+    row['params_ok'] = bool(row['right'] and strict)
+    row['strict'] = bool(strict)
+    return row
+
+
+def _schema_ok(doc):
+    path = os.path.join(HERE, '..', '..', 'shared', 'schemas', 'diagnosis-1.schema.json')
+    if not os.path.exists(path):
+        path = '/work/shared/schemas/diagnosis-1.schema.json'
+    try:
+        import jsonschema
+        with open(path) as fh:
+            jsonschema.validate(doc, json.load(fh))
+        return True
+    except ImportError:
+        return None
+    except Exception:
+        return False
+
+
+# ---------------------------------------------------------------------------------------------
+# refsim against the independent recordings of ../shared/outside
+
+OUTSIDE_DIR = os.path.join(HERE, '..', '..', 'shared', 'outside')
+
+
+def _spec_of(truth):
+    return {k: v for k, v in truth['specimen'].items()
+            if k not in ('units', 'trial_spread', 'spread')}
+
+
+def check_bag(path, spec, effects, kind, noise):
+    """
+    Replay one outside bag through refsim and fit the trial's own spread.
+
+    The depth is the twist integrated (trapezoid) and placed on the pose by its mean offset:
+    the pose carries ~2 um of noise, which a difference quotient would turn into a speed noise
+    of the order of the insertion speed. The unknowns are the trial's F_S scale and G scale
+    (least squares) and its h0 shift (the fracture sample: each of the samples around the
+    force drop is tried). Returns the residual statistics by region.
+    """
+    from scipy.optimize import least_squares
+    import numpy as np
+    b = refsim.read_bag(path)
+    t, x, v, F = b['t'], b['x'], b['v'], b['F']
+    xi = np.concatenate([[0.0], np.cumsum(0.5 * (v[1:] + v[:-1]) * np.diff(t))])
+    xs = xi + np.mean(x - xi)
+    cands = [None]
+    if kind == 'insert':
+        drop = np.nonzero(F < np.maximum.accumulate(F) - 10.0 * noise)[0]
+        i0 = int(drop[0]) if len(drop) else int(np.argmax(F))
+        cands = range(max(2, i0 - 4), i0 + 4)
+    best = None
+    for ic in cands:
+        dh0 = 0.0 if ic is None else xs[ic] - refsim.poly(spec['xf_coeffs'], v[ic]) - 1e-12
+
+        def res(p, dh0=dh0):
+            return refsim.replay(spec, t, xs, v, {'fs_scale': p[0], 'g_scale': p[1],
+                                                   'dh0': dh0}, effects)[0] - F
+        r = least_squares(res, [1.0, 1.0], diff_step=1e-4)
+        if best is None or r.cost < best[0].cost:
+            best = (r, dh0)
+    r, dh0 = best
+    Fs, site = refsim.replay(spec, t, xs, v, {'fs_scale': r.x[0], 'g_scale': r.x[1],
+                                               'dh0': dh0}, effects)
+    e = F - Fs
+    t_f = site.events[0][1] if site.events else float('inf')
+    regions = {'free': xs <= 0.0, 'deformation': (xs > 0.0) & (t < t_f),
+               'cutting': (xs > 0.0) & (t >= t_f) & (v > 0.0),
+               'hold_after_fracture': (xs > 0.0) & (t >= t_f) & (v == 0.0),
+               'retraction_after_fracture': (xs > 0.0) & (t >= t_f) & (v < 0.0)}
+    lat = b['force'] - np.outer(b['force'] @ b['u'], b['u'])
+    return {'bag': os.path.basename(path), 'samples': len(t),
+            'fs_scale': float(r.x[0]), 'g_scale': float(r.x[1]), 'dh0_mm': float(dh0 * 1e3),
+            'fracture': ({'t_s': float(site.events[0][1]), 'x_mm': float(site.events[0][2] * 1e3),
+                          'F_n': float(site.events[0][4])} if site.events else None),
+            'pose_noise_um': float(np.std(x - xs) * 1e6),
+            'lateral_noise_n': float(np.std(lat) * math.sqrt(1.5)),
+            'rms_n': float(np.sqrt(np.mean(e ** 2))), 'max_abs_n': float(np.max(np.abs(e))),
+            'rms_by_region_n': {k: (float(np.sqrt(np.mean(e[m] ** 2))) if m.any() else None)
+                                for k, m in regions.items()},
+            'mean_by_region_n': {k: (float(np.mean(e[m])) if m.any() else None)
+                                 for k, m in regions.items()}}
+
+
+def check_refsim(outside_dir=OUTSIDE_DIR, cases=None):
+    """refsim against every case of ``outside_dir``: per bag residual against its noise."""
+    out = {}
+    for case in sorted(os.listdir(outside_dir)):
+        tp = os.path.join(outside_dir, case, 'truth.json')
+        if not os.path.exists(tp) or (cases and case not in cases):
+            continue
+        with open(tp) as fh:
+            truth = json.load(fh)
+        spec = _spec_of(truth)
+        rows = [check_bag(os.path.join(outside_dir, case, tr['bag']), spec, truth['effects'],
+                          tr['kind'], truth['noise_n']) for tr in truth['trials']]
+        out[case] = {'noise_n': truth['noise_n'], 'effects': truth['effects'], 'bags': rows,
+                     'worst_rms_over_noise': max(r['rms_n'] for r in rows) / truth['noise_n']}
+        print(f'{case}: ' + ', '.join(f'{r["rms_n"]:.3f}' for r in rows) +
+              f' N rms (noise {truth["noise_n"]} N)', flush=True)
+    return out
+
+
+# ---------------------------------------------------------------------------------------------
+# Tables
+
+def _rate(rows, pred):
+    n = len(rows)
+    k = sum(1 for r in rows if pred(r))
+    return {'n': n, 'k': k, 'rate': (k / n) if n else None}
+
+
+def kind_group(row):
+    """Table row of a case: clean, pair, unknown, or the one hidden library effect."""
+    if row['kind'] in ('clean', 'pair'):
+        return row['kind']
+    if row['kind'] in refsim.UNKNOWN_EFFECTS:
+        return 'unknown'
+    return row['hidden'][0] if len(row['hidden']) == 1 else row['kind']
+
+
+def kind_rates(rows):
+    """Right verdict / named effects / parameters, crashes, timeouts and times of ``rows``."""
+    dg = [r['diagnose']['time_s'] for r in rows if r['diagnose']]
+    return {'right_verdict': _rate(rows, lambda r: r['verdict'] == r['expect_verdict']),
+            'named_right': _rate(rows, lambda r: set(r['named']) == set(r['expect'])),
+            'right': _rate(rows, lambda r: r['right']),
+            'params_ok': _rate(rows, lambda r: r['strict']),
+            'any_false_claim': _rate(rows, lambda r: bool(r['false_claims'])),
+            'crash': _rate(rows, lambda r: r['verdict'] == 'crash'),
+            'timeout': _rate(rows, lambda r: r['verdict'] == 'timeout'),
+            'identify_fail': _rate(rows, lambda r: r['identify']['rc'] != 0),
+            'curves_all_ok': _rate(rows, lambda r: bool(r.get('curves') and
+                                                        r['curves']['all_ok'])),
+            'diagnose_time_mean_s': sum(dg) / len(dg) if dg else None,
+            'diagnose_time_max_s': max(dg) if dg else None}
+
+
+def summarize(rows):
+    """Rates over ``rows`` (one split)."""
+    ran = [r for r in rows if r['verdict'] != 'not_run']
+    out = {'cases': len(rows),
+           'right': _rate(ran, lambda r: r['right']),
+           'strict': _rate(ran, lambda r: r['strict']),
+           'crash': _rate(ran, lambda r: r['verdict'] in ('crash', 'timeout')),
+           'any_false_claim': _rate(ran, lambda r: bool(r['false_claims'])),
+           'identify_crash': _rate(rows, lambda r: r['identify']['rc'] != 0),
+           'curves_all_ok': _rate(rows, lambda r: bool(r.get('curves') and
+                                                       r['curves']['all_ok'])),
+           'xf_ok': _rate(rows, lambda r: bool(r.get('curves') and r['curves']['xf_ok'])),
+           'g_ok': _rate(rows, lambda r: bool(r.get('curves') and r['curves']['g_ok'])),
+           'fs_ok': _rate(rows, lambda r: bool(r.get('curves') and r['curves']['fs_ok']))}
+    cov = [v for r in ran for v in r['coverage'].values()]
+    out['coverage_2se'] = {'n': len(cov), 'k': sum(cov), 'rate': sum(cov) / len(cov) if cov
+                           else None}
+    icov = [v for r in rows for v in (r.get('ident_coverage') or {}).values()]
+    out['identify_coverage_2se'] = {'n': len(icov), 'k': sum(icov),
+                                    'rate': sum(icov) / len(icov) if icov else None}
+    per_effect = {}
+    for e in refsim.EFFECTS + refsim.UNKNOWN_EFFECTS:
+        hid = [r for r in ran if e in r['hidden']]
+        not_hid = [r for r in ran if e not in r['hidden']]
+        per_effect[e] = {'hidden_in': len(hid),
+                         'right': _rate(hid, lambda r: r['right']),
+                         'strict': _rate(hid, lambda r: r['strict']),
+                         'named_when_hidden': _rate(hid, lambda r: e in r['named']),
+                         'false_claim': _rate(not_hid, lambda r: e in r['named'])}
+    out['per_effect'] = per_effect
+    kinds = defaultdict(list)
+    for r in ran:
+        kinds[kind_group(r)].append(r)
+    out['per_kind'] = {k: kind_rates(v) for k, v in sorted(kinds.items())}
+    levels = defaultdict(list)
+    for r in ran:
+        for e, c in r['chi2'].items():
+            levels[f'{c["target"]:g}'].append((r, e))
+    out['per_chi2_level'] = {lv: {'n': len(v), 'named': sum(1 for r, e in v if e in r['named'])}
+                             for lv, v in sorted(levels.items(), key=lambda kv: float(kv[0]))}
+    feats = sorted({f for r in rows for f in r['protocol']})
+    out['per_feature'] = {}
+    for f in feats:
+        w = [r for r in ran if r['protocol'].get(f)]
+        out['per_feature'][f] = {'right': _rate(w, lambda r: r['right']),
+                                 'any_false_claim': _rate(w, lambda r: bool(r['false_claims'])),
+                                 'crash': _rate(w, lambda r: r['verdict'] in ('crash',
+                                                                              'timeout')),
+                                 'curves_all_ok': _rate(w, lambda r: bool(
+                                     r.get('curves') and r['curves']['all_ok']))}
+    t_id = [r['identify']['time_s'] for r in rows]
+    t_dg = [r['diagnose']['time_s'] for r in ran if r['diagnose']]
+    out['time_s'] = {'identify_mean': sum(t_id) / len(t_id) if t_id else None,
+                     'identify_max': max(t_id) if t_id else None,
+                     'diagnose_mean': sum(t_dg) / len(t_dg) if t_dg else None,
+                     'diagnose_max': max(t_dg) if t_dg else None}
+    return out
+
+
+def _fmt(r):
+    if not r or r['n'] == 0:
+        return '   -   '
+    return f'{r["k"]:3d}/{r["n"]:<3d}'
+
+
+def print_table(summary, rows):
+    print(f'\n{"case":44s} {"expect":30s} {"verdict":24s} {"named":30s} R S  id  curves  '
+          f'id_s  dg_s')
+    for r in sorted(rows, key=lambda r: r['index']):
+        c = r.get('curves')
+        cur = f'{c["points_ok"]:2d}/{c["points"]:<2d}' if c else '  -  '
+        dgt = r['diagnose']['time_s'] if r['diagnose'] else float('nan')
+        print(f'{r["case"][:44]:44s} {",".join(r["expect"]) or "-":30s} '
+              f'{str(r["verdict"]):24s} {",".join(r["named"]) or "-":30s} '
+              f'{"Y" if r["right"] else "n"} {"Y" if r["strict"] else "n"}  '
+              f'{"ok" if r["identify"]["rc"] == 0 else "XX"}  {cur:6s} '
+              f'{r["identify"]["time_s"]:5.1f} {dgt:5.0f}')
+    for split, s in summary.items():
+        if not s['cases']:
+            continue
+        print(f'\n== {split}: {s["cases"]} cases')
+        for k in ('right', 'strict', 'crash', 'any_false_claim', 'identify_crash',
+                  'curves_all_ok', 'xf_ok', 'g_ok', 'fs_ok', 'coverage_2se',
+                  'identify_coverage_2se'):
+            print(f'  {k:24s} {_fmt(s[k])}')
+        print(f'  {"kind of case":20s} {"verdict":>8s} {"named":>8s} {"right":>8s} '
+              f'{"params":>8s} {"false":>8s} {"crash":>8s} {"timeout":>8s} {"curves":>8s} '
+              f'{"dg_s":>6s}')
+        for k, p in s['per_kind'].items():
+            print(f'  {k:20s} {_fmt(p["right_verdict"]):>8s} {_fmt(p["named_right"]):>8s} '
+                  f'{_fmt(p["right"]):>8s} {_fmt(p["params_ok"]):>8s} '
+                  f'{_fmt(p["any_false_claim"]):>8s} {_fmt(p["crash"]):>8s} '
+                  f'{_fmt(p["timeout"]):>8s} {_fmt(p["curves_all_ok"]):>8s} '
+                  f'{p["diagnose_time_mean_s"] or 0:6.0f}')
+        print(f'  {"effect":20s} {"hidden":>6s} {"right":>8s} {"strict":>8s} {"named":>8s} '
+              f'{"false":>8s}')
+        for e, p in s['per_effect'].items():
+            print(f'  {e:20s} {p["hidden_in"]:6d} {_fmt(p["right"]):>8s} '
+                  f'{_fmt(p["strict"]):>8s} {_fmt(p["named_when_hidden"]):>8s} '
+                  f'{_fmt(p["false_claim"]):>8s}')
+        print(f'  {"protocol feature":24s} {"right":>8s} {"false":>8s} {"crash":>8s} '
+              f'{"curves":>8s}')
+        for f, p in s['per_feature'].items():
+            print(f'  {f:24s} {_fmt(p["right"]):>8s} {_fmt(p["any_false_claim"]):>8s} '
+                  f'{_fmt(p["crash"]):>8s} {_fmt(p["curves_all_ok"]):>8s}')
+        t = s['time_s']
+        print(f'  time per case: identify {t["identify_mean"] or 0:.1f} s (max '
+              f'{t["identify_max"] or 0:.1f}), diagnose {t["diagnose_mean"] or 0:.0f} s (max '
+              f'{t["diagnose_max"] or 0:.0f})')
+
+
+def _job(args):
+    index, work, timeout, diagnose = args
+    try:
+        row = run_case(index, work, timeout, diagnose)
+        print(f'[{time.strftime("%H:%M:%S")}] {row["case"]}: {row["verdict"]} right='
+              f'{row["right"]} named={row["named"]}', flush=True)
+        return row
+    except Exception as e:  # a failure of the bench itself: report, do not hide
+        import traceback
+        print(f'bench error on case {index}: {e}\n{traceback.format_exc()}', flush=True)
+        return None
+
+
+def selected(split, n_cases, limit, cases):
+    if cases:
+        idx = [int(c) for c in cases.split(',')]
+    elif split == 'tuning':
+        idx = list(range(0, min(N_TUNING, n_cases)))
+    elif split == 'unseen':
+        idx = list(range(N_TUNING, n_cases))
+    else:
+        idx = list(range(n_cases))
+    return idx[:limit] if limit else idx
+
+
+def load_results(work, idx):
+    res_dir = os.path.join(work, 'results')
+    rows = []
+    if not os.path.isdir(res_dir):
+        return rows
+    want = {f'c{i:03d}_' for i in idx}
+    for f in sorted(os.listdir(res_dir)):
+        if f.endswith('.json') and f[:5] in want:
+            with open(os.path.join(res_dir, f)) as fh:
+                rows.append(json.load(fh))
+    return rows
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument('--work', default=DEFAULT_WORK, help='cases, runs and results (cache)')
+    ap.add_argument('--split', choices=('tuning', 'unseen', 'all'), default='all')
+    ap.add_argument('--limit', type=int, default=0, help='first N cases of the split')
+    ap.add_argument('--cases', default='', help='comma-separated case indices')
+    ap.add_argument('--n-cases', type=int, default=200)
+    ap.add_argument('--jobs', type=int, default=1)
+    ap.add_argument('--timeout', type=float, default=3600.0, help='per CLI call, s')
+    ap.add_argument('--no-diagnose', action='store_true', help='identify only')
+    ap.add_argument('--generate-only', action='store_true')
+    ap.add_argument('--rerun', action='store_true', help='ignore existing results')
+    ap.add_argument('--out', default=os.path.join(HERE, 'results', 'outside.json'))
+    ap.add_argument('--check-refsim', action='store_true',
+                    help='replay ../shared/outside through refsim, write '
+                    'bench/results/outside_refsim_check.json and stop')
+    args = ap.parse_args(argv)
+    if args.check_refsim:
+        doc = {'what': 'refsim replayed on the measured motion of each ../shared/outside bag, '
+               'the trial spread (F_S scale, G scale, h0 shift) fitted; residual = measured - '
+               'refsim axial force', 'cases': check_refsim()}
+        path = os.path.join(HERE, 'results', 'outside_refsim_check.json')
+        with open(path, 'w') as fh:
+            json.dump(doc, fh, indent=1)
+        print(f'wrote {path}')
+        return 0
+    idx = selected(args.split, args.n_cases, args.limit, args.cases)
+    work = os.path.abspath(args.work)
+    os.makedirs(work, exist_ok=True)
+    if args.generate_only:
+        for i in idx:
+            t0 = time.time()
+            truth, _ = ensure_case(i, work)
+            print(f'{truth["case"]}: {time.time() - t0:.1f} s', flush=True)
+        return 0
+    done = {r['index'] for r in load_results(work, idx)
+            if args.no_diagnose or r['verdict'] != 'not_run'} if not args.rerun else set()
+    todo = [i for i in idx if i not in done]
+    print(f'{len(idx)} cases selected, {len(done & set(idx))} done, {len(todo)} to run '
+          f'(work {work})', flush=True)
+    jobs = [(i, work, args.timeout, not args.no_diagnose) for i in todo]
+    t0 = time.time()
+    if args.jobs > 1 and len(jobs) > 1:
+        import multiprocessing as mp
+        with mp.get_context('spawn').Pool(args.jobs) as pool:
+            for _ in pool.imap_unordered(_job, jobs):
+                pass
+    else:
+        for j in jobs:
+            _job(j)
+    wall = time.time() - t0
+    rows = load_results(work, idx)
+    summary = {'tuning': summarize([r for r in rows if r['split'] == 'tuning']),
+               'unseen': summarize([r for r in rows if r['split'] == 'unseen'])}
+    print_table(summary, rows)
+    try:
+        engine = subprocess.run(['git', '-C', os.path.join(HERE, '..'), 'rev-parse', 'HEAD'],
+                                capture_output=True, text=True).stdout.strip()
+        dirty = bool(subprocess.run(['git', '-C', os.path.join(HERE, '..'), 'status',
+                                     '--porcelain', '--', 'tissue_force_ros'],
+                                    capture_output=True, text=True).stdout.strip())
+    except Exception:
+        engine, dirty = None, None
+    doc = {'bench': 'bench/outside.py', 'generator': 'bench/refsim.py',
+           'package_commit': engine, 'package_worktree_dirty': dirty,
+           'selection': {'split': args.split, 'limit': args.limit, 'cases': idx,
+                         'n_cases': args.n_cases},
+           'tolerances': {'xf_m': TOL_XF, 'g_rel': TOL_REL, 'fs_rel': TOL_REL,
+                          'param_rel': TOL_PARAM},
+           'wall_s_this_run': wall, 'summary': summary,
+           'cases': sorted(rows, key=lambda r: r['index'])}
+    os.makedirs(os.path.dirname(os.path.abspath(args.out)), exist_ok=True)
+    with open(args.out, 'w') as fh:
+        json.dump(doc, fh, indent=1, default=str)
+    print(f'\nwrote {args.out}')
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())
