@@ -77,8 +77,20 @@ def _run(cmd, log_path, timeout):
         err = e.stderr.decode() if isinstance(e.stderr, bytes) else (e.stderr or '')
     elapsed = time.time() - t0
     with open(log_path, 'w') as fh:
-        fh.write(' '.join(cmd) + '\n--- stdout\n' + out + '\n--- stderr\n' + err)
-    return {'rc': rc, 'time_s': elapsed, 'stderr_tail': err[-2000:] if rc != 0 else ''}
+        fh.write(' '.join(cmd) + f'\n--- rc {rc}, {elapsed:.1f} s\n--- stdout\n' + out +
+                 '\n--- stderr\n' + err)
+    tail = err[-2000:] if rc != 0 else ''
+    if isinstance(rc, int) and rc < 0:
+        tail += f'\n(killed by signal {-rc})'
+    return {'rc': rc, 'time_s': elapsed, 'stderr_tail': tail,
+            'load_avg_1min': os.getloadavg()[0]}
+
+
+def _plain(o):
+    """JSON for numpy scalars and arrays."""
+    if hasattr(o, 'tolist'):
+        return o.tolist()
+    raise TypeError(f'{type(o).__name__} is not JSON serializable')
 
 
 def ensure_case(index, work, quick=False, kind=None, chi2_level=None):
@@ -92,7 +104,9 @@ def ensure_case(index, work, quick=False, kind=None, chi2_level=None):
                 return json.load(fh), os.path.join(cases, d)
     truth = refsim.make_case(index, cases, n_tuning=N_TUNING, quick=quick, kind=kind,
                              chi2_level=chi2_level)
-    return truth, os.path.join(cases, truth['case'])
+    folder = os.path.join(cases, truth['case'])
+    with open(os.path.join(folder, 'truth.json')) as fh:   # plain JSON types, as on a resume
+        return json.load(fh), folder
 
 
 def run_case(index, work, timeout=3600.0, diagnose=True, quick=False, kind=None,
@@ -121,7 +135,7 @@ def run_case(index, work, timeout=3600.0, diagnose=True, quick=False, kind=None,
     res_dir = os.path.join(work, 'results')
     os.makedirs(res_dir, exist_ok=True)
     with open(os.path.join(res_dir, truth['case'] + '.json.part'), 'w') as fh:
-        json.dump(row, fh, indent=1)
+        json.dump(row, fh, indent=1, default=_plain)
     os.replace(os.path.join(res_dir, truth['case'] + '.json.part'),
                os.path.join(res_dir, truth['case'] + '.json'))
     return row
