@@ -268,6 +268,12 @@ def score_case(truth, params_path, diag_path, ident, dg):
     if dg is None:
         row['verdict'] = 'not_run'
         return row
+    if isinstance(dg['rc'], int) and dg['rc'] < 0 or \
+            isinstance(ident['rc'], int) and ident['rc'] < 0:
+        # a signal from outside the bench (our own timeout is 'timeout'): not the package's
+        # doing; the case is run again on the next resume
+        row['verdict'] = 'killed'
+        return row
     if diag_path is None or dg['rc'] != 0:
         row['verdict'] = 'crash' if dg['rc'] != 'timeout' else 'timeout'
         return row
@@ -452,8 +458,9 @@ def kind_rates(rows):
 
 def summarize(rows):
     """Rates over ``rows`` (one split)."""
-    ran = [r for r in rows if r['verdict'] != 'not_run']
+    ran = [r for r in rows if r['verdict'] not in ('not_run', 'killed')]
     out = {'cases': len(rows),
+           'killed_from_outside': sum(1 for r in rows if r['verdict'] == 'killed'),
            'right': _rate(ran, lambda r: r['right']),
            'strict': _rate(ran, lambda r: r['strict']),
            'crash': _rate(ran, lambda r: r['verdict'] in ('crash', 'timeout')),
@@ -636,7 +643,8 @@ def main(argv=None):
             print(f'{truth["case"]}: {time.time() - t0:.1f} s', flush=True)
         return 0
     done = {r['index'] for r in load_results(work, idx)
-            if args.no_diagnose or r['verdict'] != 'not_run'} if not args.rerun else set()
+            if r['verdict'] != 'killed' and (args.no_diagnose or r['verdict'] != 'not_run')
+            } if not args.rerun else set()
     todo = [i for i in idx if i not in done]
     print(f'{len(idx)} cases selected, {len(done & set(idx))} done, {len(todo)} to run '
           f'(work {work})', flush=True)

@@ -400,11 +400,14 @@ def test_score_crash_timeout_and_summary(tmp_path):
         rows.append(r)
     assert [r['verdict'] for r in rows] == ['crash', 'timeout']
     assert not any(r['right'] for r in rows)
+    killed = outside.score_case(copy.deepcopy(TRUTH), None, None, dict(OK),
+                                {'rc': -15, 'time_s': 50.0, 'stderr_tail': ''})
+    assert killed['verdict'] == 'killed'     # a signal from outside the bench: run again
     rows.append(score({'verdict': 'missing_physics',
                        'findings': [finding('shaft_friction', c_f=2000.0, b_f=0.0)]},
                       tmp_path=tmp_path))
-    s = outside.summarize(rows)
-    assert s['right']['k'] == 1 and s['right']['n'] == 3
+    s = outside.summarize(rows + [killed])
+    assert s['right']['k'] == 1 and s['right']['n'] == 3 and s['killed_from_outside'] == 1
     assert s['crash']['k'] == 2
     assert s['per_effect']['shaft_friction']['named_when_hidden']['k'] == 1
     assert s['per_kind']['shaft_friction']['right']['n'] == 3
