@@ -287,8 +287,9 @@ def prepare_bags(paths, workdir, recover=False, note=None):
             if r.bad:
                 note(f'{path}: {r.text()}: left out')
         if bag.damage:
-            note(f'{path}: recover mode: {len(bag.damage)} damaged place(s) skipped (first at '
-                 f'byte {bag.damage[0][1]}: {bag.damage[0][2]})')
+            places = damage_places(bag.damage)
+            note(f'{path}: recover mode: {len(places)} damaged place(s) skipped (first at '
+                 f'byte {places[0][0]}: {places[0][1]})')
         if any(r.bad for r in rep.values()) or bag.damage:
             stem = os.path.splitext(os.path.basename(os.path.normpath(path)))[0]
             copy = os.path.join(workdir, f'{k:03d}_{stem}.mcap')

@@ -127,7 +127,12 @@ def _check_csv(path, options, positions=True):
     table = Table(path, options.delimiter)
     if table.has(options.time_col):
         raw = table.column(options.time_col)
-        t = parse_times(raw, options.time_unit, path, options.time_col)
+        try:
+            t = parse_times(raw, options.time_unit, path, options.time_col)
+        except OverflowError:
+            raise CliError(f'{path}: column {options.time_col!r}: a time beyond what a bag '
+                           'stamps (int64 nanoseconds: up to year 2262)',
+                           hint='check --time-col and --time-unit') from None
         same = np.flatnonzero(np.diff(t) == 0)
         if len(same):
             k = int(same[0]) + 1

@@ -21,6 +21,7 @@ Each subcommand lives in ``tissue_force_ros/cli/<name>.py`` and provides ``DESCR
 """
 
 import argparse
+from contextlib import contextmanager
 import importlib
 import sys
 
@@ -131,6 +132,27 @@ def report_error(command, exc, debug=False, stream=None):
     return code
 
 
+@contextmanager
+def _warnings_as_lines(command, debug):
+    """
+    Show Python warnings as one line each (``tissue-force <cmd>: warning: ...``).
+
+    Numerical ``RuntimeWarning`` s of numpy and scipy (an overflow or an invalid value inside a
+    fit) say nothing a user can act on: they are shown only with ``--debug``.
+    """
+    import warnings
+
+    def show(message, category, filename, lineno, file=None, line=None):
+        where = f' ({filename}:{lineno})' if debug else ''
+        print(f'tissue-force {command}: warning: {message}{where}', file=sys.stderr)
+
+    with warnings.catch_warnings():
+        warnings.showwarning = show
+        if not debug:
+            warnings.simplefilter('ignore', RuntimeWarning)
+        yield
+
+
 def main(argv=None) -> int:
     """
     Run ``tissue-force`` with ``argv`` (default: ``sys.argv[1:]``) and return the exit code.
@@ -148,7 +170,8 @@ def main(argv=None) -> int:
         return 2
     debug = bool(getattr(args, 'debug', False))
     try:
-        return int(args._run(args) or 0)
+        with _warnings_as_lines(args.command, debug):
+            return int(args._run(args) or 0)
     except KeyboardInterrupt:
         print(f'tissue-force {args.command}: interrupted', file=sys.stderr)
         return 130
