@@ -568,6 +568,25 @@ def print_table(summary, rows):
               f'{t["diagnose_max"] or 0:.0f})')
 
 
+def rescore(row, work):
+    """Score one finished case again from its files; rewrite its result row."""
+    cases = os.path.join(work, 'cases')
+    with open(os.path.join(cases, row['case'], 'truth.json')) as fh:
+        truth = json.load(fh)
+    out_dir = os.path.join(work, 'runs', row['case'])
+    params = os.path.join(out_dir, 'P.yaml')
+    diag = os.path.join(out_dir, 'OUT.json')
+    new = score_case(truth, params if os.path.exists(params) else None,
+                     diag if os.path.exists(diag) and row['diagnose'] else None,
+                     row['identify'], row['diagnose'])
+    new['time_generate_s'] = row.get('time_generate_s')
+    path = os.path.join(work, 'results', row['case'] + '.json')
+    with open(path + '.part', 'w') as fh:
+        json.dump(new, fh, indent=1, default=_plain)
+    os.replace(path + '.part', path)
+    return new
+
+
 def _job(args):
     index, work, timeout, diagnose = args
     try:
@@ -619,6 +638,8 @@ def main(argv=None):
     ap.add_argument('--no-diagnose', action='store_true', help='identify only')
     ap.add_argument('--generate-only', action='store_true')
     ap.add_argument('--rerun', action='store_true', help='ignore existing results')
+    ap.add_argument('--rescore', action='store_true',
+                    help='score the existing runs again (after a change of the scorer)')
     ap.add_argument('--out', default=os.path.join(HERE, 'results', 'outside.json'))
     ap.add_argument('--check-refsim', action='store_true',
                     help='replay ../shared/outside through refsim, write '
@@ -642,6 +663,9 @@ def main(argv=None):
             truth, _ = ensure_case(i, work)
             print(f'{truth["case"]}: {time.time() - t0:.1f} s', flush=True)
         return 0
+    if args.rescore:
+        for r in load_results(work, idx):
+            rescore(r, work)
     done = {r['index'] for r in load_results(work, idx)
             if r['verdict'] != 'killed' and (args.no_diagnose or r['verdict'] != 'not_run')
             } if not args.rerun else set()

@@ -86,6 +86,11 @@ Effects (SPEC section 4), choices where the SPEC is silent written down here:
 Order: physical force (model + friction + relaxation + secondary + unknown terms) -> + m a ->
 delay -> + bias drift -> + white noise on each axis of the wrench vector.
 
+Recording, as ../shared/outside's bags are: /tool/wrench = -F u + N(0, sigma) on each axis;
+/tool/pose = entry + x u (+ a lateral offset between sites) + white noise of U(0, 3) um per
+case on each axis (the outside bags carry ~2 um); /tool/twist = the motion's analytic
+velocity, without noise; one stamp for the three.
+
 Unknown effects (not in the library, for the ``unexplained_mismatch`` cases):
 
 - velocity_squared: F += c v |v| in contact (a drag the library has no term for).
@@ -1052,12 +1057,18 @@ def make_case(index, out_dir, n_tuning=50, quick=False, kind=None, chi2_level=No
     t0_ns = int(1.78e18) + index * 10**12
     bag_rows = []
     trial_rows = []
+    # pose noise (the outside recordings carry ~2 um): its own stream, so that every other
+    # draw of the case is the same with or without it
+    prng = np.random.default_rng([20260522, index, 1])
+    pose_noise = float(prng.uniform(0.0, 3.0e-6))
+    features['pose_noise'] = pose_noise > 1.0e-6
     for k, (b, s) in enumerate(zip(bags, sims)):
         u = np.asarray(b['axis'], float)
         u /= np.linalg.norm(u)
         e = _perp(u)
         entry = np.asarray(b['entry'], float)
-        pos = entry + s['x'][:, None] * u + s['lat'][:, None] * e
+        pos = entry + s['x'][:, None] * u + s['lat'][:, None] * e + \
+            prng.normal(0.0, pose_noise, (len(s['t']), 3))
         vel = s['v'][:, None] * u + s['dlat'][:, None] * e
         force = -s['y'][:, None] * u + rng.normal(0.0, noise, (len(s['t']), 3))
         kinds = '+'.join(trials[i]['kind'] for i in b['sites'])
@@ -1093,6 +1104,7 @@ def make_case(index, out_dir, n_tuning=50, quick=False, kind=None, chi2_level=No
         'unknown_effects': [n for n in effect_names if n in UNKNOWN_EFFECTS],
         'chi2': chi2, 'chi2_total': chi2_total,
         'trials': trial_rows, 'bags': bag_rows, 'noise_n': noise, 'rate_hz': rate,
+        'pose_noise_m': pose_noise,
         'protocol': features,
         'specimen': dict(spec, units='SI: N, m, s; X_f = h0 + h1 v + h2 v^2 and G = g0 + g1 v + '
                          'g2 v^2 with v in m/s; a(v) = sum a_k v^k',
