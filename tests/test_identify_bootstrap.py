@@ -15,11 +15,12 @@
 """
 Bootstrap over trials (``tissue_force_ros.identify.bootstrap``, ``identify --bootstrap N``).
 
-Simulated set: preset ``sheep_cof_2019`` at 70, 150, 250 and 500 mm/min to 20 mm, three
-insertions per speed (12 trials) and the first four of them (one per speed), 100 Hz, noise
+Simulated set: preset ``sheep_cof_2019`` at 70, 100, 150, 250 and 500 mm/min to 20 mm (its
+degree-4 ``a(v)`` needs five speeds), two insertions per speed (10 trials) and the first five
+of them (one per speed), 100 Hz, noise
 0.5 N, specimen variability 5 % in force and 2 % in fracture depth (seed 5). The intervals
 must hold the true curves ``F_S(x)`` (4, 8, 11 mm), ``G(v)`` and ``a(v)`` at the recorded
-speeds, and every interval must be wider with four trials than with twelve.
+speeds, and every interval must be wider with five trials than with ten.
 
 Measured (16 resamples, 5 evaluations each; fits with ``blas_threads=1``, about 3 s for the
 12 trials): 95 % intervals of ``F_S`` and ``G`` 3.2 % wide with 12 trials, 8.2-8.6 % with 4
@@ -49,7 +50,7 @@ from tissue_force_ros.recording import synthesize
 import yaml
 
 MM_MIN = 1e-3 / 60.0
-SPEEDS = (70, 150, 250, 500)
+SPEEDS = (70, 100, 150, 250, 500)   # five: a(v) of degree 4 needs five speeds
 DEPTHS = np.array([4e-3, 8e-3, 11e-3])
 N_BOOT = 16
 
@@ -66,14 +67,14 @@ def truth():
 
 @pytest.fixture(scope='module')
 def boots(truth):
-    """Fit and bootstrap 12 trials and their first 4: {n: (trials, fit, BootstrapResult)}."""
-    motion = {'rate_hz': 100, 'accel': 0.05, 'approach': 0.002, 'repeats': 3, 'insertions': [
+    """Fit and bootstrap 10 trials and their first 5: {n: (trials, fit, BootstrapResult)}."""
+    motion = {'rate_hz': 100, 'accel': 0.05, 'approach': 0.002, 'repeats': 2, 'insertions': [
         {'speed': f'{v} mm/min', 'depth': '20 mm', 'hold': 1.0, 'pause': 0.5} for v in SPEEDS]}
     rec = synthesize(ThreePhaseModel(truth), motion, noise_n=0.5, stiffness_cv=0.05,
                      fracture_cv=0.02, seed=5)
     trials = trials_of(rec)
     out = {}
-    for sub in (trials, trials[:4]):
+    for sub in (trials, trials[:5]):
         # blas_threads=1: the quickest fit on a loaded 2-core machine (identify/blas.py)
         fit = fit_three_phase(sub, blas_threads=1)
         out[len(sub)] = (sub, fit, bootstrap_three_phase(sub, fit, n=N_BOOT, seed=1,
@@ -88,7 +89,7 @@ QUANTITIES = {
 }
 
 
-@pytest.mark.parametrize('n_trials', [12, 4])
+@pytest.mark.parametrize('n_trials', [10, 5])
 def test_intervals_contain_the_truth(truth, boots, n_trials):
     _, fit, boot = boots[n_trials]
     assert boot.n_ok == N_BOOT and boot.n_failed == 0
@@ -108,14 +109,14 @@ def test_intervals_are_wider_with_fewer_trials(boots):
             lo, hi = boot.interval_of(fn)
             width[n_trials, name] = hi - lo
     for name in QUANTITIES:
-        ratio = width[4, name] / width[12, name]
-        print(f'{name}: width with 4 trials / with 12 = {np.round(ratio, 2)}')
+        ratio = width[5, name] / width[10, name]
+        print(f'{name}: width with 5 trials / with 10 = {np.round(ratio, 2)}')
         assert np.all(ratio > 1.0), (name, ratio)
-    assert np.all(width[4, 'X_f(v)'] > width[12, 'X_f(v)'])
+    assert np.all(width[5, 'X_f(v)'] > width[10, 'X_f(v)'])
 
 
 def test_report_and_parameter_file_keys(boots):
-    _, fit, boot = boots[12]
+    _, fit, boot = boots[10]
     text = bootstrap_report(boot)
     assert f'{N_BOOT} resamples refitted' in text and '95% percentile intervals' in text
     assert 'curves at the recorded speeds' in text and '500.0 mm/min' in text
@@ -129,7 +130,7 @@ def test_report_and_parameter_file_keys(boots):
 
 
 def test_same_seed_same_intervals_and_errors(boots):
-    trials, fit, boot = boots[4]
+    trials, fit, boot = boots[5]
     again = bootstrap_three_phase(trials, fit, n=3, seed=1, max_nfev=5)
     np.testing.assert_array_equal(again.samples, boot.samples[:3])
     with pytest.raises(ValueError, match='at least two insertions'):

@@ -33,6 +33,7 @@ import os
 import numpy as np
 
 from .errors import BagError
+from .fusion import fused_depth
 from .msgdefs import POSE_STAMPED, TWIST_STAMPED, WRENCH_STAMPED
 from .reader import read_bag
 
@@ -92,6 +93,18 @@ class Trial:
         return {'t_start': t_start, 't_end': t_end,
                 'max_depth_m': float(np.max(self.x)) if len(self.x) else 0.0,
                 'peak_force_n': float(np.max(self.f)) if len(self.f) else 0.0}
+
+
+def insertion_speed(trial):
+    """
+    Return the insertion speed of ``trial``, m/s: the median speed while the tip advances in
+    contact (``x > 0``, ``v > 0``); 0 when it never does.
+
+    Free-space motion (jogs, the approach) and holds do not enter it.
+    """
+    v = np.asarray(trial.v, dtype=float)
+    inwards = (np.asarray(trial.x) > 0) & (v > 0)
+    return float(np.median(v[inwards])) if inwards.any() else 0.0
 
 
 # ---------------------------------------------------------------------------------------------
@@ -571,6 +584,7 @@ def _load_one(path, setup, topics, recover, position_unit):
         source = 'estimated'
     x = (p_w - entry) @ u
     f = -(fvec @ u)
+    fusion = 'pose used as recorded (no twist recorded)'
     if twist is not None:
         tt = rel(twist)
         lin = twist.linear
@@ -582,6 +596,9 @@ def _load_one(path, setup, topics, recover, position_unit):
         if position_unit == 'mm':
             lin = lin * 1e-3
         v = interp_rows(tw, tt, lin) @ u
+        x, fusion = fused_depth(tw, x, v)
+        if not fusion.startswith('depth fused') and 'disagrees' in fusion:
+            warnings.append(fusion)
     else:
         xp = (pos - entry) @ u
         if len(tp) > 1:
@@ -604,6 +621,7 @@ def _load_one(path, setup, topics, recover, position_unit):
             'axis': [float(c) for c in u], 'estimated': estimated,
             'topics': names, 't0_ns': t0_ns, 'force_threshold_n': float(thr),
             'noise_n': float(sigma), 'position_unit': position_unit or 'm',
+            'depth': fusion,
             'warnings': warnings}
     trials = []
     n = len(tw)

@@ -27,6 +27,7 @@ from types import SimpleNamespace
 import numpy as np
 
 from . import candidates as cand
+from ..identify.per_recording import SPECIMEN_NAMES, specimen_of
 from .backend import say
 from .scoring import criterion, effect_mask, region_gain
 from .selection import fit_candidate
@@ -42,19 +43,21 @@ def resample_clean(be, trials, fit, sigma, rng):
     them (a start from the recording's scales would leave drops tens of samples off in slow
     insertions, a misfit any candidate touching the fracture could claim).
     """
-    s = np.array([tf.stiffness_scale for tf in fit.trials])
-    r = np.array([tf.fracture_scale for tf in fit.trials])
-    sd_s = float(np.std(np.log(s))) if s.size > 1 else 0.0
-    sd_r = float(np.std(np.log(r))) if r.size > 1 else 0.0
+    # every specimen scale of the model (stiffness, fracture; for the three-phase model also
+    # the fracture force and the cutting law), drawn with the spread of the fitted ones
+    scales = np.array([specimen_of(tf) for tf in fit.trials], dtype=float)
+    spread = (np.std(np.log(scales), axis=0) if len(fit.trials) > 1
+              else np.zeros(scales.shape[1]))
+    names = SPECIMEN_NAMES[:scales.shape[1]]
     out, drawn = [], []
     for tr in trials:
-        s_k, r_k = math.exp(rng.normal(0, sd_s)), math.exp(rng.normal(0, sd_r))
-        sim = be.model(fit.params.scaled(s_k, r_k), fit.trial_effects(tr.bag),
+        draw = np.exp(rng.normal(0.0, spread))
+        sim = be.model(fit.params.scaled(*draw), fit.trial_effects(tr.bag),
                        check=False).simulate(tr.t, tr.x, tr.v)
         out.append(SimpleNamespace(bag=tr.bag, index=tr.index, t=tr.t, x=tr.x, v=tr.v,
                                    f=sim.force + rng.normal(0, sigma, tr.t.size),
                                    segments=getattr(tr, 'segments', [])))
-        drawn.append(SimpleNamespace(stiffness_scale=s_k, fracture_scale=r_k))
+        drawn.append(SimpleNamespace(**dict(zip(names, map(float, draw)))))
     return out, SimpleNamespace(trials=drawn, per_bag=fit.per_bag)
 
 

@@ -39,7 +39,8 @@ from .backend import alternate, Backend, own_effects, say, step_budget, without_
 from .candidates import REMAPS
 from .scoring import criterion
 from ..identify.fracture import find_fracture
-from ..identify.per_recording import per_bag_of, recording_spans, scales_start, wrapped
+from ..identify.per_recording import (per_bag_of, recording_spans, scales_start, start_of,
+                                      wrapped)
 from ..identify.report import insertion_speed_max
 from ..identify.three_phase_fit import (FRACTURE_REACH, fit_three_phase, polish_fracture_scales,
                                         refine, soft_l1_cost, STAGED_NFEV)
@@ -188,8 +189,11 @@ def warm_start(trials, fit, effects, sigma, extra_per_bag=None, params=None):
     effects_of = _effects_of(trials, fit, effects, per_bag)
     params = fit.params if params is None else params
     r = align_fractures(trials, fit, s, r, effects_of, params)
-    r = polish_fracture_scales(trials, params, s, r, effects_of, sigma, cost=soft_l1_cost)
-    return scales_start(s, r, per_bag)
+    g = [getattr(tf, 'fracture_force_scale', 1.0) for tf in fit.trials]
+    c = [getattr(tf, 'cutting_scale', 1.0) for tf in fit.trials]
+    r = polish_fracture_scales(trials, params, s, r, effects_of, sigma, cost=soft_l1_cost,
+                               specimen=[g, c])
+    return scales_start(s, r, per_bag, g, c)
 
 
 def settle(trials, fit, fit_effects, per_bag, sigma, max_nfev, rounds=3):
@@ -255,7 +259,9 @@ def heldout(trials, fit, chosen, sigma, max_nfev=5):
                             trials[k], j_full) if j_full < trials[k].t.size else tk.fracture_scale
         own_start = scales_start([tk.stiffness_scale], [r_k],
                                  {key: [vals[fit.bags.index(str(trials[k].bag))]]
-                                  for key, vals in (fit.per_bag or {}).items()})
+                                  for key, vals in (fit.per_bag or {}).items()},
+                                 [getattr(tk, 'fracture_force_scale', 1.0)],
+                                 [getattr(tk, 'cutting_scale', 1.0)])
         own = refine([trials[k]], fold.params, fold.held,
                      own_effects(fit, fold, trials[k], per_bag), fit_effects=(),
                      fit_model=False, max_nfev=8, sigma=sigma,
@@ -355,8 +361,7 @@ def _restage_once(trials, fit, chosen, per_bag, sigma, max_nfev, undone=None, dr
                                  max_nfev=staged_nfev)
     except ValueError:
         return None
-    start = scales_start([tf.stiffness_scale for tf in staged.trials],
-                         [tf.fracture_scale for tf in staged.trials], fit.per_bag)
+    start = start_of(staged, fit.per_bag)
     return refine(trials, staged.params, staged.held, fit.effects, fit_effects=chosen,
                   per_bag=per_bag, start=start, max_nfev=step_budget(max_nfev), sigma=sigma)
 

@@ -197,8 +197,10 @@ def bootstrap_three_phase(trials, fit, n=50, level=0.95, seed=0, max_nfev=8, fit
                 j = frac_index[k]
                 if j is not None and p_b.x_fracture(trials[k].v[j]) > 0:
                     r = fracture_scale_at(p_b, trials[k], j)
-                start_trials.append(SimpleNamespace(stiffness_scale=tf.stiffness_scale / g,
-                                                    fracture_scale=r))
+                start_trials.append(SimpleNamespace(
+                    stiffness_scale=tf.stiffness_scale / g, fracture_scale=r,
+                    fracture_force_scale=getattr(tf, 'fracture_force_scale', 1.0),
+                    cutting_scale=getattr(tf, 'cutting_scale', 1.0)))
             bags = sorted({str(tr.bag) for tr in sub})
             start_bag = {key: [vals[fit.bags.index(bg)] for bg in bags]
                          for key, vals in (fit.per_bag or {}).items()}

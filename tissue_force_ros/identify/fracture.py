@@ -19,9 +19,16 @@ The inserting part of a trial is split at the sample that best separates a risin
 deformation curve (cubic in depth, through the origin) from a straight cutting line: the
 split minimises the total squared error of the two fits. This finds the fracture whether the
 force drops at fracture (G below the deformation force), jumps up (G above it) or only kinks.
+
+A split is a rupture only when the physics of one shows: the force jumps at it (down, or up
+when ``G`` lies above the loading curve) or falls away from the loading curve after it (a kink
+down: the front force grows more slowly than the tissue was stiffening) by many noise levels
+within a millimetre. A deformation curve stopped before the
+rupture (a stress-relaxation test) stiffens smoothly and is split nowhere.
 """
 
 from dataclasses import dataclass
+import math
 
 import numpy as np
 
@@ -77,11 +84,15 @@ def _cutting_samples(f, v, f0, v0):
     return (f > 0.05 * max(f0, 1e-12)) & (v >= 0.95 * v0) & before_floor(f)
 
 
-def _cubic_sse(x, f):
+def _cubic(x, f):
     a = np.column_stack([x, x * x, x ** 3])
     coef, *_ = np.linalg.lstsq(a, f, rcond=None)
     r = f - a @ coef
-    return float(r @ r)
+    return coef, float(r @ r)
+
+
+def _cubic_sse(x, f):
+    return _cubic(x, f)[1]
 
 
 def _line(x, f):
@@ -91,13 +102,65 @@ def _line(x, f):
     return coef, float(r @ r)
 
 
+#: a rupture departs from the loading curve by this many noise levels within REACH_M
+DEPART_SIGMAS = 8.0
+#: m, how far past the split the departure is measured
+REACH_M = 1e-3
+
+
+def departure(x, f, v, j):
+    """
+    Return how far (N) the force after split ``j`` departs from the loading curve.
+
+    Both sides are fitted locally, over ``REACH_M`` of depth: a parabola before the split (the
+    loading curve, its value and slope at the split) and a straight line after it (the
+    cutting samples). The departure is the larger of the jump at the split (either way) and
+    the fall below the curve's tangent at the end of that reach (the drop plus the slope
+    lost, times the reach). Near 0 or negative where the force keeps stiffening smoothly.
+    """
+    xj = float(x[j])
+    left = np.flatnonzero(x[:j] > xj - REACH_M)
+    if left.size < 5:
+        left = np.arange(max(0, j - 5), j)
+    right = j + np.flatnonzero(x[j:] < xj + REACH_M)
+    if right.size < 3:
+        right = np.arange(j, min(x.size, j + 3))
+    keep = _cutting_samples(f[right], v[right], f[j], v[j])
+    if keep.sum() >= 3:
+        right = right[keep]
+    dl = x[left] - xj
+    a = np.column_stack([np.ones_like(dl), dl, dl * dl])
+    (load, load_slope, _), *_ = np.linalg.lstsq(a, f[left], rcond=None)
+    (c0, c1), _ = _line(x[right] - xj, f[right])
+    reach = float(np.max(x[right]) - xj)
+    drop = load - c0
+    return float(max(abs(drop), drop + (load_slope - c1) * max(reach, 0.0)))
+
+
+def sensor_noise(trial):
+    """
+    Return the force noise of ``trial``, N, from its free-space samples (``x < -0.1 mm``):
+    the robust spread of consecutive differences over the square root of 2 (a slow bias or
+    drift cancels). NaN when fewer than 10 such samples.
+    """
+    free = np.asarray(trial.x) < -1e-4
+    if free.sum() <= 10:
+        return float('nan')
+    d = np.diff(np.asarray(trial.f)[free]) / math.sqrt(2.0)
+    return float(1.4826 * np.median(np.abs(d - np.median(d))))
+
+
 def find_fracture(trial, min_samples=8):
     """
     Return the :class:`FracturePoint` of ``trial`` or None when no fracture is seen.
 
     A fracture is reported only when the two-piece fit explains the inserting force clearly
-    better than one smooth cubic (a 20 % lower error), so a trial that never fractures
-    (too shallow) gives None.
+    better than one smooth cubic (a 20 % lower error) and the force departs from the loading
+    curve at the split (:func:`departure`, more than :data:`DEPART_SIGMAS` times the sensor
+    noise, :func:`sensor_noise`), so a trial that never fractures (too shallow, or stopped
+    before the rupture) gives None. When the best split shows no departure (a speed that
+    swings bends the cutting line), the split of the largest departure is taken if it passes
+    both tests.
     """
     idx = inserting_samples(trial)
     if idx.size < 3 * min_samples:
@@ -111,20 +174,35 @@ def find_fracture(trial, min_samples=8):
                      .astype(int))
     for rounds in range(2):
         for j in cand:
-            right = slice(j, n)
-            keep = _cutting_samples(f[right], v[right], f[j], v[j])
-            if keep.sum() < min_samples // 2:
-                keep = np.ones(n - j, dtype=bool)
-            _, sse_r = _line(x[right][keep], f[right][keep])
-            sse = _cubic_sse(x[:j], f[:j]) + sse_r
+            sse = _two_piece_sse(x, f, v, j, min_samples)
             if sse < best[0]:
                 best = (sse, j)
         j0 = best[1]
         step = max(1, int(np.ceil((n - 2 * min_samples) / 120)))
         cand = np.arange(max(min_samples, j0 - step), min(n - min_samples, j0 + step + 1))
-    if best[0] > 0.8 * _cubic_sse(x, f):
+    smooth = 0.8 * _cubic_sse(x, f)
+    if best[0] > smooth:
         return None
-    return fracture_at(trial, int(idx[best[1]]))
+    noise = sensor_noise(trial)
+    if not noise > 0:
+        noise = math.sqrt(best[0] / max(n - 6, 1))
+    j = best[1]
+    if departure(x, f, v, j) < DEPART_SIGMAS * noise:
+        js = np.arange(min_samples, n - min_samples)
+        j = int(js[np.argmax([departure(x, f, v, i) for i in js])])
+        if (departure(x, f, v, j) < DEPART_SIGMAS * noise
+                or _two_piece_sse(x, f, v, j, min_samples) > smooth):
+            return None
+    return fracture_at(trial, int(idx[j]))
+
+
+def _two_piece_sse(x, f, v, j, min_samples):
+    """Return the squared error of the cubic before ``j`` plus the cutting line after it."""
+    right = slice(j, x.size)
+    keep = _cutting_samples(f[right], v[right], f[j], v[j])
+    if keep.sum() < min_samples // 2:
+        keep = np.ones(x.size - j, dtype=bool)
+    return _cubic_sse(x[:j], f[:j]) + _line(x[right][keep], f[right][keep])[1]
 
 
 def fracture_at(trial, i):

@@ -28,14 +28,49 @@ from types import SimpleNamespace
 from ..model.effects import SPECS
 
 
-def scales_start(stiffness, fracture, per_bag=None):
+def scales_start(stiffness, fracture, per_bag=None, fracture_force=None, cutting=None):
     """
-    Return the ``start`` of a refinement: one stiffness and fracture scale per trial, in the
-    trials' order, and the per-recording effect values (``'effect.param'`` -> list).
+    Return the ``start`` of a refinement: one stiffness and fracture scale per trial (and,
+    for the three-phase model, one fracture-force and one cutting scale), in the trials'
+    order, and the per-recording effect values (``'effect.param'`` -> list).
     """
-    return SimpleNamespace(trials=[SimpleNamespace(stiffness_scale=a, fracture_scale=b)
-                                   for a, b in zip(stiffness, fracture)],
-                           per_bag={} if per_bag is None else per_bag)
+    trials = [SimpleNamespace(stiffness_scale=a, fracture_scale=b)
+              for a, b in zip(stiffness, fracture)]
+    if fracture_force is not None:
+        for tf, g in zip(trials, fracture_force):
+            tf.fracture_force_scale = g
+    if cutting is not None:
+        for tf, c in zip(trials, cutting):
+            tf.cutting_scale = c
+    return SimpleNamespace(trials=trials, per_bag={} if per_bag is None else per_bag)
+
+
+#: the specimen scales of a trial, in the order of ``params.scaled`` (the layered model has
+#: the first two)
+SPECIMEN_NAMES = ('stiffness_scale', 'fracture_scale', 'fracture_force_scale', 'cutting_scale')
+
+
+def specimen_of(tf):
+    """
+    Return the specimen scales of a fitted trial as the arguments of ``params.scaled``.
+
+    ``(stiffness, fracture)``, plus the fracture-force and cutting scales where the model
+    has them.
+    """
+    g = getattr(tf, 'fracture_force_scale', None)
+    base = (tf.stiffness_scale, tf.fracture_scale)
+    return base if g is None else base + (g, getattr(tf, 'cutting_scale', 1.0))
+
+
+def start_of(fit, per_bag=None):
+    """Return the warm start (:func:`scales_start`) holding every specimen scale of ``fit``."""
+    g = [getattr(tf, 'fracture_force_scale', None) for tf in fit.trials]
+    c = [getattr(tf, 'cutting_scale', None) for tf in fit.trials]
+    return scales_start([tf.stiffness_scale for tf in fit.trials],
+                        [tf.fracture_scale for tf in fit.trials],
+                        fit.per_bag if per_bag is None else per_bag,
+                        None if any(v is None for v in g) else g,
+                        None if any(v is None for v in c) else c)
 
 
 def per_bag_of(per_bag, bags, trials):
@@ -171,11 +206,10 @@ class PerRecordingEffects:
 
     def predict(self, trials):
         """Return the Simulation of each trial (per-trial scales applied when known)."""
-        scales = {(tf.bag, tf.index): (tf.stiffness_scale, tf.fracture_scale)
-                  for tf in self.trials}
+        scales = {(tf.bag, tf.index): specimen_of(tf) for tf in self.trials}
         out = []
         for tr in trials:
-            s, r = scales.get((tr.bag, tr.index), (1.0, 1.0))
-            out.append(self.model_class(self.params.scaled(s, r), self.trial_effects(tr.bag),
+            specimen = scales.get((tr.bag, tr.index), ())
+            out.append(self.model_class(self.params.scaled(*specimen), self.trial_effects(tr.bag),
                                         check=False).simulate(tr.t, tr.x, tr.v))
         return out

@@ -21,6 +21,7 @@ writes PNG plots of measured vs fitted force over depth and time per trial and a
 """
 
 import html
+import math
 import os
 
 import numpy as np
@@ -80,24 +81,30 @@ def fit_report(fit, trials=None):
     lines.append('[[Trials]] NRMSD per phase (cf. paper 000 Tables 2 and 4)')
     pop = population_nrmsd(fit, trials) if trials is not None else None
     lines.append(f'    {"bag":30s} {"#":>3s} {"v mm/s":>7s} {"x_f mm":>7s} {"s_k":>6s} '
-                 f'{"r_k":>6s} {"deform":>8s} {"cutting":>8s} {"overall":>8s}'
-                 + (f' {"file":>8s}' if pop is not None else ''))
+                 f'{"r_k":>6s} {"g_k":>6s} {"c_k":>6s} {"deform":>8s} {"cutting":>8s} '
+                 f'{"overall":>8s}' + (f' {"file":>8s}' if pop is not None else ''))
+
+    def pct(value):
+        return f'{value:8.2%}' if math.isfinite(value) else f'{"-":>8s}'
     for k, tf in enumerate(fit.trials):
-        xf = tf.fracture.x * 1e3 if tf.fracture else float('nan')
+        xf = f'{tf.fracture.x * 1e3:7.3f}' if tf.fracture else f'{"-":>7s}'
         n = tf.nrmsd
         lines.append(f'    {os.path.basename(str(tf.bag))[:30]:30s} {tf.index:3d} '
-                     f'{tf.speed * 1e3:7.3f} {xf:7.3f} {tf.stiffness_scale:6.3f} '
-                     f'{tf.fracture_scale:6.3f} {n["deformation"]:8.2%} {n["cutting"]:8.2%} '
-                     f'{n["overall"]:8.2%}' + (f' {pop[k]:8.2%}' if pop is not None else ''))
-    if pop is not None:
-        lines.append('    s_k, r_k: stiffness and fracture-depth scale of the trial (specimen '
-                     'variability); file: NRMSD with the parameter file alone (scales 1), '
-                     'what the force node reaches on this recording')
+                     f'{tf.speed * 1e3:7.3f} {xf} {tf.stiffness_scale:6.3f} '
+                     f'{tf.fracture_scale:6.3f} {tf.fracture_force_scale:6.3f} '
+                     f'{tf.cutting_scale:6.3f} {pct(n["deformation"])} {pct(n["cutting"])} '
+                     f'{pct(n["overall"])}' + (f' {pct(pop[k])}' if pop is not None else ''))
+    lines.append('    s_k, r_k, g_k, c_k: the trial\'s own stiffness, fracture depth, force at '
+                 'rupture and cutting law over the file\'s (specimen variability; - where '
+                 'the trial has no such phase)'
+                 + ('; file: NRMSD with the parameter file alone (scales 1), what the force '
+                    'node reaches on this recording' if pop is not None else ''))
     return '\n'.join(lines)
 
 
 def _flat_values(p):
-    return p.fs_coeffs + [p.K1, p.tau_s] + p.xf_coeffs + p.ff_coeffs + p.cut_slope_coeffs
+    return (p.fs_coeffs + [p.K1, p.tau_s] + p.xf_coeffs + p.ff_coeffs + p.cut_slope_coeffs
+            + [p.f_floor, p.delta_back])
 
 
 def write_report(folder, fit, trials, title='three-phase identification', text=None):

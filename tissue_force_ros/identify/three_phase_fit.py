@@ -36,6 +36,8 @@ from scipy.optimize import least_squares, minimize_scalar
 from scipy.sparse import csr_matrix, diags
 
 from . import blas
+from ..bag.trials import insertion_speed
+from .cutting import cut_slopes, floor_level, unloading_distance
 from .fracture import before_floor, find_fracture, fracture_at
 from .jacobian import by_columns, forward_step, map_batched
 from .per_recording import (bounds_of, effect_columns, effect_keys, fd_step, fit_bounds,
@@ -46,7 +48,7 @@ from ..model.three_phase import ThreePhaseModel, ThreePhaseParams
 
 # free-parameter names in vector order: name, kernel-params accessor
 COEFF_GROUPS = (('fs_coeffs', 3), ('K1', 1), ('tau_s', 1), ('xf_coeffs', 3), ('ff_coeffs', 3),
-                ('cut_slope_coeffs', 5))
+                ('cut_slope_coeffs', 5), ('f_floor', 1), ('delta_back', 1))
 
 
 def param_names():
@@ -59,13 +61,12 @@ def param_names():
 
 def _flat(p):
     return np.array(p.fs_coeffs + [p.K1, p.tau_s] + p.xf_coeffs + p.ff_coeffs
-                    + p.cut_slope_coeffs)
+                    + p.cut_slope_coeffs + [p.f_floor, p.delta_back])
 
 
 def _unflat(vec, template):
     v = list(map(float, vec))
-    return ThreePhaseParams(v[0:3], v[3], v[4], v[5:8], v[8:11], v[11:16],
-                            template.f_floor, template.delta_back)
+    return ThreePhaseParams(v[0:3], v[3], v[4], v[5:8], v[8:11], v[11:16], v[16], v[17])
 
 
 @dataclass
@@ -80,6 +81,9 @@ class TrialFit:
     fracture_scale: float = 1.0
     nrmsd: dict = field(default_factory=dict)   # 'deformation', 'cutting', 'overall'
     n_samples: int = 0
+    fracture_force_scale: float = 1.0   # the trial's own force at rupture, times G(v)
+    cutting_scale: float = 1.0          # the trial's own cutting law, times a(v) and F_floor
+    kind: str = ''                      # what the trial is (bag.trials.classify)
 
 
 @dataclass
@@ -373,20 +377,40 @@ def _fit_staged(trials, prior, effects, fit_effects, say, max_nfev, threads, poo
     if not found:
         raise ValueError('no fracture found in any trial: insert deeper than the fracture '
                          'depth, or fit only the deformation phase')
-    deg2 = min(2, n_speeds - 1)
-    deg4 = min(4, n_speeds - 1)
-    xf = _polyfit(speeds, [fp.x for fp in found], deg2, prior.xf_coeffs)
-    ff = _polyfit(speeds, [fp.force for fp in found], deg2, prior.ff_coeffs)
-    cut = _polyfit(speeds, [fp.slope for fp in found], deg4, prior.cut_slope_coeffs)
-    if deg2 < 2:
-        why = (f'only {n_speeds} distinct insertion speed(s): record at three or more speeds to '
-               'identify the speed dependence')
-        for name in ('xf_coeffs', 'ff_coeffs'):
-            for k in range(deg2 + 1, 3):
-                held[f'{name}[{k}]'] = why
-    # a(v) is not held: the front also advances while the stage accelerates and brakes,
-    # which samples a(v) between the recorded speeds; weakly identified terms show in the
-    # standard errors instead
+    # the speed laws from the detected fracture points; forces over each trial's stiffness
+    # scale
+    s0 = _force_scales(trials, fracs, p, pool)
+    s_found = np.array([s0[k] for k, fp in enumerate(fracs) if fp is not None])
+    sigma = noise_level(trials)
+    if not math.isfinite(sigma) or sigma <= 0:
+        sigma = 1e-3 * max(float(np.ptp(np.concatenate([tr.f for tr in trials]))), 1e-9)
+    floor = floor_level(trials, fracs, s0, sigma)
+    if floor is None:
+        held['f_floor'] = ('no cut reaches a floor in these recordings (the front force never '
+                           'stops falling while the front advances)')
+    back = unloading_distance(trials, fracs, sigma)
+    if back is None:
+        held['delta_back'] = ('no retraction after a cut in these recordings: the unloading '
+                              'behind the front is not seen')
+    # each law's degree is limited by the distinct speeds; a(v) from the cut before the floor
+    slopes = cut_slopes(trials, fracs, s0, floor, sigma)
+    seen = np.isfinite(slopes)
+    n_cut = len(np.unique(np.round(speeds[seen] / max(float(np.max(speeds[seen], initial=0.0)),
+                                                        1e-12), 2)))
+    deg = {'xf_coeffs': min(2, n_speeds - 1), 'ff_coeffs': min(2, n_speeds - 1),
+           'cut_slope_coeffs': min(4, n_cut - 1)}
+    # a polynomial law of degree d needs d + 1 distinct speeds; terms beyond are held (the
+    # few samples of the braking at the end of each cut do not pin them: a degree-4 a(v)
+    # through four speeds swung to +7e4 N/m at rest and -4e5 N/m between two speeds)
+    for name, top, n in (('xf_coeffs', 2, n_speeds), ('ff_coeffs', 2, n_speeds),
+                         ('cut_slope_coeffs', 4, n_cut)):
+        for k in range(deg[name] + 1, top + 1):
+            held[f'{name}[{k}]'] = (f'only {n} distinct insertion speed(s): a speed law of '
+                                    f'degree {k} needs {k + 1}')
+    xf = _polyfit(speeds, [fp.x for fp in found], deg['xf_coeffs'], prior.xf_coeffs)
+    ff = _polyfit(speeds, np.array([fp.force for fp in found]) / s_found, deg['ff_coeffs'],
+                  prior.ff_coeffs)
+    cut = _polyfit(speeds[seen], slopes[seen], deg['cut_slope_coeffs'], prior.cut_slope_coeffs)
     p = ThreePhaseParams(p.fs_coeffs, p.K1, p.tau_s, xf, ff, cut, prior.f_floor,
                          prior.delta_back)
     # each trial's own fracture point starts where it was detected (specimen variability)
@@ -395,11 +419,12 @@ def _fit_staged(trials, prior, effects, fit_effects, say, max_nfev, threads, poo
         ok = fp is not None and p.x_fracture(tr.v[fp.index]) > 0
         r0.append(fracture_scale_at(p, tr, fp.index) if ok else 1.0)
     r0 = np.asarray(r0)
-    s0 = _force_scales(trials, fracs, p, pool)
     say('cutting stage')
-    ff, cut = _cutting_stage(trials, fracs, s0, p, deg2)
-    p = ThreePhaseParams(p.fs_coeffs, p.K1, p.tau_s, xf, ff, cut, prior.f_floor,
-                         prior.delta_back)
+    ff, cut = _cutting_stage(trials, fracs, s0, p, deg['ff_coeffs'], deg['cut_slope_coeffs'],
+                             floor=floor, sigma=sigma)
+    p = ThreePhaseParams(p.fs_coeffs, p.K1, p.tau_s, xf, ff, cut,
+                         prior.f_floor if floor is None else floor,
+                         prior.delta_back if back is None else back)
     return refine(trials, p, held, effects, fit_effects=fit_effects, fracs=fracs,
                   progress=say, max_nfev=max_nfev, start=scales_start(s0, r0),
                   threads=threads, tick=tick)
@@ -422,13 +447,15 @@ def _force_scales(trials, fracs, p, pool=None):
     return out / np.exp(np.mean(np.log(out)))
 
 
-def _cutting_stage(trials, fracs, scales, p, deg_g, deg_a=4):
+def _cutting_stage(trials, fracs, scales, p, deg_g, deg_a=4, floor=None, sigma=0.0):
     """
     Fit ``G(v)`` and ``a(v)`` by linear least squares over every front-advancing sample.
 
     While the front advances from the fracture, ``F_c = s_k (G(v_f) + sum_n a(v_n) dx_n)``
     (eqs. 28-30 with the trial's force scale ``s_k``), which is linear in the coefficients of
     ``G`` and ``a``; accelerations and braking sample ``a(v)`` between the recorded speeds.
+    With a ``floor`` (N), the samples within three noise levels (``sigma``) of it are left out:
+    there the front force is ``F_floor``, not the line.
     """
     rows, ys = [], []
     v_ref = max(max(float(np.max(np.abs(tr.v))) for tr in trials), 1e-9)
@@ -444,6 +471,12 @@ def _cutting_stage(trials, fracs, scales, p, deg_g, deg_a=4):
         n = stop[0] if stop.size else x.size
         x, v, f, dx = x[:n], v[:n], f[:n], dx[:n]
         keep = (f > 0.05 * max(float(f[0]) if f.size else 0.0, 1e-9)) & before_floor(f)
+        if floor is not None:
+            keep &= f > sk * floor + 3.0 * sigma
+            if keep.any():   # the first time the front force reaches the floor ends the line
+                reach = np.flatnonzero(~keep & (np.arange(n) > int(np.argmax(keep))))
+                if reach.size:
+                    keep[reach[0]:] = False
         if keep.sum() < 3:
             continue
         u = v / v_ref
@@ -467,19 +500,35 @@ def _cutting_stage(trials, fracs, scales, p, deg_g, deg_a=4):
     return ff, cut
 
 
+def _rupturing(trials, fracs, simulate):
+    """
+    Return the indices of the trials whose own force at rupture is fitted.
+
+    The trials found to rupture (``fracs``; without them, those the model ruptures at the
+    start, ``simulate(k)``), when two or more do: one rupture alone is the scale of ``G``.
+    """
+    if any(fp is not None for fp in fracs):
+        ks = [k for k, fp in enumerate(fracs) if fp is not None]
+    else:
+        ks = [k for k in range(len(trials))
+              if simulate(k).event_indices(ph.EV_FRACTURE).size]
+    return np.array(ks if len(ks) >= 2 else [], dtype=int)
+
+
 def fracture_scale_at(params, trial, j, effects=None, tissue_force=None):
     """
     Return the fracture scale that makes the model fracture exactly at sample ``j``.
 
-    The threshold sits halfway between samples ``j - 1`` and ``j`` (in depth over X_f(v)),
-    so that a small shift of the depth the model sees (a contact offset, tissue motion, tool
+    The threshold sits halfway between sample ``j`` and the deepest of the samples just before
+    it (in depth over X_f(v); a measured pose with noise steps back and forth), so that a
+    small shift of the depth the model sees (a contact offset, tissue motion, tool
     compliance, a finite-difference step) does not move the fracture by one sample; the
     simulated force is the same for any threshold in that interval. With ``effects`` the
     depth and speed are those the tissue sees (:func:`..model.effects.seen_kinematics`;
     ``tissue_force``, N per sample, the model's force while loading, for a compliance:
     :func:`loading_force`): a 0.5 mm offset is a hundred samples of a slow insertion.
     """
-    lo_j = max(j - 1, 0)
+    lo_j = max(j - FRACTURE_LOOKBACK, 0)
     t, x, v = trial.t[lo_j:j + 1], trial.x[lo_j:j + 1], trial.v[lo_j:j + 1]
     if effects is not None:
         f_prev = 0.0
@@ -487,13 +536,18 @@ def fracture_scale_at(params, trial, j, effects=None, tissue_force=None):
             f_prev = np.asarray(tissue_force)[[max(i - 1, 0) for i in range(lo_j, j + 1)]]
         x, v = seen_kinematics(effects, t, x, v, f_prev)
     hi = x[-1] / params.x_fracture(v[-1])
-    if j > 0 and v[0] > 0:
-        xf_prev = params.x_fracture(v[0])
-        if xf_prev > 0:
-            lo = x[0] / xf_prev
+    if j > 0:
+        xf_prev = params.x_fracture(np.asarray(v[:-1], dtype=float))
+        ok = (v[:-1] > 0) & (xf_prev > 0)
+        if ok.any():
+            lo = float(np.max(x[:-1][ok] / xf_prev[ok]))
             if lo < hi:
                 return 0.5 * (lo + hi)
     return hi * (1.0 - 1e-12)
+
+
+#: samples before a fracture whose depth the threshold of :func:`fracture_scale_at` clears
+FRACTURE_LOOKBACK = 20
 
 
 def loading_force(params, s_k, r_k, effects, trial):
@@ -517,9 +571,24 @@ def l1_cost(z):
 #: samples either way of the model's fracture (and of the data's break) the search tries
 FRACTURE_REACH = 8
 
+#: relative spread of a trial's rupture force about the specimen's, a weak Gaussian prior that
+#: decides only what the data leave open: with three speeds or fewer G(v) passes through
+#: every rupture and trades with the trials' own scales
+SPECIMEN_SPREAD = 0.02
+
+
+def speed_groups(speeds, rel=0.01):
+    """Return the index of each trial's distinct speed (speeds within ``rel`` of the fastest
+    are one), numbered from 0 in order of speed."""
+    v = np.asarray(speeds, dtype=float)
+    if v.size == 0:
+        return np.zeros(0, dtype=int)
+    key = np.round(v / max(float(np.max(np.abs(v))), 1e-12) / rel).astype(int)
+    return np.unique(key, return_inverse=True)[1].astype(int)
+
 
 def polish_fracture_scales(trials, params, s, r, effects_of, sigma, reach=FRACTURE_REACH,
-                           fracs=None, pool=None, tick=None, cost=l1_cost):
+                           fracs=None, pool=None, tick=None, cost=l1_cost, specimen=None):
     """
     Move each trial's fracture to the neighbouring sample that fits best.
 
@@ -529,14 +598,17 @@ def polish_fracture_scales(trials, params, s, r, effects_of, sigma, reach=FRACTU
     over ``sigma`` (the diagnosis passes the soft-L1 loss its least_squares minimises: an L1
     score prefers leaving a two-sample misplaced drop to shifting the small residuals of the
     whole cut). Trials are searched in parallel on ``pool`` when given; ``tick(done, total)``
-    is told as each finishes.
+    is told as each finishes. ``specimen``: the trials' fracture-force and cutting scales
+    (rows 0 and 1; default 1).
     """
     r = np.array(r, dtype=float)
+    sp = (np.ones((2, len(trials))) if specimen is None
+          else np.asarray(specimen, dtype=float).reshape(2, len(trials)))
 
     def search(k):
         tr = trials[k]
         eff = effects_of(k)
-        sim = _simulate(params.scaled(s[k], r[k]), eff, tr)
+        sim = _simulate(params.scaled(s[k], r[k], *sp[:, k]), eff, tr)
         idx = sim.event_indices(ph.EV_FRACTURE)
         if idx.size == 0:
             return r[k]
@@ -555,7 +627,8 @@ def polish_fracture_scales(trials, params, s, r, effects_of, sigma, reach=FRACTU
             if xf <= 0:
                 continue
             rk = fracture_scale_at(params, tr, j, eff, f_load)
-            c = cost((_simulate(params.scaled(s[k], rk), eff, tr).force - tr.f) / sigma)
+            c = cost((_simulate(params.scaled(s[k], rk, *sp[:, k]), eff, tr).force - tr.f)
+                     / sigma)
             if c < best[0]:
                 best = (c, rk)
         return best[1]
@@ -578,6 +651,7 @@ def natural_units(trials):
     units += [x_ref / v_ref ** k for k in range(3)]                # xf_coeffs
     units += [f_ref / v_ref ** k for k in range(3)]                # ff_coeffs
     units += [f_ref / x_ref / v_ref ** k for k in range(5)]        # cut_slope_coeffs
+    units += [f_ref, 1e-3]                                         # f_floor, delta_back
     return np.array(units)
 
 
@@ -663,7 +737,11 @@ def _refine(trials, params, held, effects, fit_effects, per_bag, start, fracs, p
     # 1e-2 to 1e15, which would make the step-size tests of least_squares meaningless
     unit = natural_units(trials)[free_idx]
     nf, ne = len(free_idx), len(eff_keys)
-    o_z, o_w, o_e, o_b = nf, nf + n_tr, nf + 2 * n_tr, nf + 2 * n_tr + ne
+    # theta: free model coefficients | per trial: log stiffness scale, log fracture scale,
+    # log fracture-force scale, log cutting scale | effect parameters | per-recording effects
+    o_z, o_w, o_g, o_c = nf, nf + n_tr, nf + 2 * n_tr, nf + 3 * n_tr
+    o_e = nf + 4 * n_tr
+    o_b = o_e + ne
 
     # each trial's fracture is pinned to the measured drop: while an effect that moves the
     # drop (offset, motion, compliance, delay: fracture_shift) changes, the fracture scale
@@ -679,18 +757,19 @@ def _refine(trials, params, held, effects, fit_effects, per_bag, start, fracs, p
         eff = effects.copy()
         for (n, k), val in zip(eff_keys, theta[o_e:o_b]):
             eff.add(n, **{k: val})
-        r = np.exp(theta[o_w:o_e])
+        r = np.exp(theta[o_w:o_g])
         for k, pin in enumerate(pins):
             if pin is not None:
                 t_d, x_d, v_d, f_d, shift0 = pin
                 now = fracture_shift(trial_effects(eff, theta, k), t_d, x_d, v_d, f_d)
                 r[k] *= max(x_d - now, 0.1 * (x_d - shift0)) / (x_d - shift0)
-        return q, np.exp(theta[o_z:o_w]), r, eff
+        # the fracture-force and cutting scales of each trial: row 0 and row 1
+        return q, np.exp(theta[o_z:o_w]), r, eff, np.exp(theta[o_g:o_e].reshape(2, n_tr))
 
     def pin_at(theta):
         """Pin every trial's fracture to the drop of the model at ``theta``."""
         pins[:] = [None] * n_tr
-        q, s, r, eff = unpack(theta)
+        q, s, r, eff, _ = unpack(theta)
         for k, tr in enumerate(trials):
             eff_k = trial_effects(eff, theta, k)
             if not any(n in eff_k for n in DROP_MOVERS):
@@ -724,27 +803,40 @@ def _refine(trials, params, held, effects, fit_effects, per_bag, start, fracs, p
     anchor = 10.0 * math.sqrt(n_data) if anchor_scales else 0.0
     pool = _pool(threads, n_tr)
 
-    def trial_residual(k, q, s_k, r_k, eff):
+    def trial_residual(k, q, s_k, r_k, sp_k, eff):
         tr = trials[k]
-        return (_simulate(q.scaled(s_k, r_k), eff, tr).force - tr.f) / sigma
+        return (_simulate(q.scaled(s_k, r_k, *sp_k), eff, tr).force - tr.f) / sigma
 
     def data_residuals(theta, only=None):
-        q, s, r, eff = unpack(theta)
+        q, s, r, eff, sp = unpack(theta)
         ks = range(n_tr) if only is None else only
 
         def one(k):
-            return k, trial_residual(k, q, s[k], r[k], trial_effects(eff, theta, k))
+            return k, trial_residual(k, q, s[k], r[k], sp[:, k], trial_effects(eff, theta, k))
         results = pool.map(one, ks) if pool is not None else map(one, ks)
         return dict(results)
 
-    n_rows = n_data + 2 + (nf if tether > 0 else 0)
+    # a trial's own cutting law is told from a(v) among the trials of one speed only: each
+    # speed's cutting scales have a geometric mean of 1 (one trial per speed: a(v) alone)
+    groups = speed_groups([insertion_speed(tr) for tr in trials])
+    n_grp = int(groups.max()) + 1 if groups.size else 0
+    o_t = 2 + n_tr + n_grp                    # first tether row after the data
+    n_rows = n_data + o_t + (nf if tether > 0 else 0)
 
     def extra_rows(theta, out):
-        """Fill the rows after the data: scale anchor, fixed zero, tether."""
+        """
+        Fill the rows after the data: scale anchor, fixed zero, fracture-force prior, cutting
+        scale anchors per speed, tether.
+        """
         out[0] = anchor * theta[o_z:o_w].mean()
         out[1] = 0.0   # fracture scales are placed by the discrete search
+        out[2:2 + n_tr] = theta[o_g:o_c] / SPECIMEN_SPREAD
+        for grp in range(n_grp):
+            members = groups == grp           # the rupturing trials of that speed
+            out[2 + n_tr + grp] = (anchor * theta[o_c:o_e][members].mean() if members.any()
+                                   else 0.0)
         if tether > 0:
-            out[2:] = tether * (theta[:nf] - theta0[:nf])
+            out[o_t:] = tether * (theta[:nf] - theta0[:nf])
         return out
 
     def residuals(theta):
@@ -758,13 +850,23 @@ def _refine(trials, params, held, effects, fit_effects, per_bag, start, fracs, p
     # function of sample size, so its finite-difference step must span several samples.
     z0 = np.zeros(n_tr)
     w0 = np.zeros(n_tr)
+    g0 = np.zeros(n_tr)
+    c0 = np.zeros(n_tr)
+    # a trial's own force at rupture is free where two or more trials rupture (one alone is
+    # the scale of G itself)
+    g_free = np.zeros(0, dtype=int)
     for k, fp in enumerate(fracs):   # without a warm start, fracture where it was detected
         if fp is not None and p.x_fracture(trials[k].v[fp.index]) > 0:
             w0[k] = math.log(fracture_scale_at(p, trials[k], fp.index))
     if start is not None and len(start.trials) == n_tr:
         z0 = np.log([tf.stiffness_scale for tf in start.trials])
         w0 = np.log([tf.fracture_scale for tf in start.trials])
-    theta0 = np.concatenate([base[free_idx] / unit, z0, w0, eff0, bag0])
+        g0 = np.log([getattr(tf, 'fracture_force_scale', 1.0) for tf in start.trials])
+        c0 = np.log([getattr(tf, 'cutting_scale', 1.0) for tf in start.trials])
+    theta0 = np.concatenate([base[free_idx] / unit, z0, w0, g0, c0, eff0, bag0])
+    g_free = _rupturing(trials, fracs, lambda k: _simulate(
+        _unflat(base, p).scaled(math.exp(z0[k]), math.exp(w0[k])), effects, trials[k]))
+    groups[np.setdiff1d(np.arange(n_tr), g_free)] = -1   # no cut: no cutting scale
     lower = np.full(theta0.size, -np.inf)
     upper = np.full(theta0.size, np.inf)
     for j, i in enumerate(free_idx):
@@ -772,20 +874,29 @@ def _refine(trials, params, held, effects, fit_effects, per_bag, start, fracs, p
             lower[j] = 0.0
         if names[i] == 'tau_s':
             lower[j], upper[j] = 1e-4 / unit[j], 100.0 / unit[j]
+        if names[i] == 'f_floor':
+            lower[j] = 0.0
+        if names[i] == 'delta_back':
+            lower[j], upper[j] = 1e-5 / unit[j], 0.05 / unit[j]
     lower[o_z:o_w] = -3.0
     upper[o_z:o_w] = 3.0
+    lower[o_g:o_e] = -1.0
+    upper[o_g:o_e] = 1.0
+    for k in np.setdiff1d(np.arange(n_tr), g_free):   # no rupture, no cut to scale: held
+        for j in (o_g + k, o_c + k):
+            lower[j], upper[j] = theta0[j] - 1e-12, theta0[j] + 1e-12
     eff_cols = effect_columns(eff_keys, bag_keys, o_e, o_b, n_bag)
     for j, key in eff_cols:
         lower[j], upper[j] = fit_bounds(key)
-    lower[o_w:o_e] = theta0[o_w:o_e] - 1e-12
-    upper[o_w:o_e] = theta0[o_w:o_e] + 1e-12
+    lower[o_w:o_g] = theta0[o_w:o_g] - 1e-12
+    upper[o_w:o_g] = theta0[o_w:o_g] + 1e-12
     theta0 = np.clip(wrap_columns(theta0, eff_cols), lower, upper)
     pin_at(theta0)
     steps = np.full(theta0.size, 1e-4)
     for j, i in enumerate(free_idx):
         if names[i].startswith('xf_coeffs'):
             steps[j] = 1e-2
-    steps[o_w:o_e] = 1e-2
+    steps[o_w:o_g] = 1e-2
     # effect parameters: a step of 0.1 % of the value (or of 1e-4 of the allowed span near 0)
     for j, key in enumerate(eff_keys):
         steps[o_e + j] = fd_step(key, theta0[o_e + j])
@@ -794,24 +905,29 @@ def _refine(trials, params, held, effects, fit_effects, per_bag, start, fracs, p
         steps[o_b + j * n_bag:o_b + (j + 1) * n_bag] = 1e-3 * (hi - lo)
     glob_idx = list(range(nf)) + list(range(o_e, o_b))
 
-    local = []   # (column, trials touched, anchor row or -1)
+    local = []   # (column, trials touched, (extra row, its derivative) or None)
     for k in range(n_tr):
-        local.append((o_z + k, [k], n_data))
+        local.append((o_z + k, [k], (n_data, anchor / n_tr)))
+    for k in g_free:
+        local.append((o_g + k, [k], (n_data + 2 + k, 1.0 / SPECIMEN_SPREAD)))
+        local.append((o_c + k, [k], (n_data + 2 + n_tr + groups[k],
+                                     anchor / np.count_nonzero(groups == groups[k]))))
     for j in range(len(bag_keys)):
         for b in range(n_bag):
-            local.append((o_b + j * n_bag + b, list(np.flatnonzero(bag_of == b)), -1))
+            local.append((o_b + j * n_bag + b, list(np.flatnonzero(bag_of == b)), None))
 
     # columns of G(v) and a(v): they act from the fracture on, so their differences are
     # simulated from the state kept just before each trial's fracture (split_simulation)
     post_fracture = {j for j in range(nf) if names[free_idx[j]].startswith(
-        ('ff_coeffs', 'cut_slope_coeffs'))}
+        ('ff_coeffs', 'cut_slope_coeffs', 'f_floor', 'delta_back'))}
+    post_fracture |= set(range(o_g, o_e))
     split_at = [None] * n_tr       # fracture sample of each trial at the last Jacobian
 
     all_rows = np.arange(n_rows)
     trial_rows = [np.arange(starts[k], starts[k + 1]) for k in range(n_tr)]
 
-    def base_one(k, q, s, r, eff, theta):
-        model = ThreePhaseModel(q.scaled(s[k], r[k]), trial_effects(eff, theta, k),
+    def base_one(k, q, s, r, sp, eff, theta):
+        model = ThreePhaseModel(q.scaled(s[k], r[k], *sp[:, k]), trial_effects(eff, theta, k),
                                 check=False)
         sim, keep = split_simulation(model, trials[k], split_at[k])
         idx = sim.event_indices(ph.EV_FRACTURE)
@@ -829,8 +945,8 @@ def _refine(trials, params, held, effects, fit_effects, per_bag, start, fracs, p
         each trial's fracture sample of the previous Jacobian; the G(v) and a(v) columns then
         simulate from the kept state only (the same bits as whole runs).
         """
-        q0, s0, r0, eff0 = unpack(theta)
-        based = _pmap(pool, lambda k: base_one(k, q0, s0, r0, eff0, theta), range(n_tr))
+        q0, s0, r0, eff0, sp0 = unpack(theta)
+        based = _pmap(pool, lambda k: base_one(k, q0, s0, r0, sp0, eff0, theta), range(n_tr))
         base_r = np.empty(n_rows)
         keeps = []
         for k, (rk, keep, frac) in enumerate(based):
@@ -838,9 +954,9 @@ def _refine(trials, params, held, effects, fit_effects, per_bag, start, fracs, p
             keeps.append(keep)
             split_at[k] = frac      # where the next Jacobian splits this trial
         extra_rows(theta, base_r[n_data:])
-        columns = []   # (column, step, perturbed theta, trials, global column?, anchor row)
+        columns = []   # (column, trials, global column?, (extra row, derivative) or None)
         for j in glob_idx:
-            columns.append((j, list(range(n_tr)), True, -1))
+            columns.append((j, list(range(n_tr)), True, None))
         for j, ks, arow in local:
             columns.append((j, ks, False, arow))
         perturbed = []
@@ -851,13 +967,13 @@ def _refine(trials, params, held, effects, fit_effects, per_bag, start, fracs, p
 
         def one(task):
             c, k = task
-            _, th, (q, s, r, eff) = perturbed[c]
+            _, th, (q, s, r, eff, sp) = perturbed[c]
             if columns[c][0] in post_fracture and keeps[k] is not None:
-                model = ThreePhaseModel(q.scaled(s[k], r[k]), trial_effects(eff, th, k),
-                                        check=False)
+                model = ThreePhaseModel(q.scaled(s[k], r[k], *sp[:, k]),
+                                        trial_effects(eff, th, k), check=False)
                 return ((continue_simulation(model, trials[k], keeps[k]).force - trials[k].f)
                         / sigma)
-            return trial_residual(k, q, s[k], r[k], trial_effects(eff, th, k))
+            return trial_residual(k, q, s[k], r[k], sp[:, k], trial_effects(eff, th, k))
 
         results = map_batched(pool, one, tasks)
         rows, vals = {}, {}   # column -> its row ranges (increasing) and values
@@ -873,9 +989,9 @@ def _refine(trials, params, held, effects, fit_effects, per_bag, start, fracs, p
             for k in ks:
                 rows[j].append(trial_rows[k])
                 vals[j].append((next(results) - base_r[starts[k]:starts[k + 1]]) / h)
-            if arow >= 0:
-                rows[j].append(np.array([arow]))
-                vals[j].append(np.array([anchor / n_tr]))
+            if arow is not None:
+                rows[j].append(np.array([arow[0]]))
+                vals[j].append(np.array([arow[1]]))
         return by_columns(rows, vals, (n_rows, theta.size))
 
     evals = [0]
@@ -904,20 +1020,20 @@ def _refine(trials, params, held, effects, fit_effects, per_bag, start, fracs, p
                             method='trf', tr_solver='lsmr')
         res.x = wrap_columns(res.x, eff_cols)
         # place each trial's fracture sample by a discrete search, then let the rest follow
-        q, s, r, eff = unpack(res.x)
+        q, s, r, eff, sp = unpack(res.x)
         say('fracture search')
         r_new = polish_fracture_scales(trials, q, s, r, lambda k: trial_effects(eff, res.x, k),
                                        sigma, fracs=fracs, pool=pool,
-                                       tick=_ticker(tick, 'fracture search'))
+                                       tick=_ticker(tick, 'fracture search'), specimen=sp)
         if np.any(r_new != r):
             theta1 = res.x.copy()
-            theta1[o_w:o_e] = np.log(r_new)
+            theta1[o_w:o_g] = np.log(r_new)
             pins_first = list(pins)
             pin_at(theta1)
             # the fracture samples stay where the search put them while the rest follows
             lo2, hi2 = lower.copy(), upper.copy()
-            lo2[o_w:o_e] = theta1[o_w:o_e] - 1e-12
-            hi2[o_w:o_e] = theta1[o_w:o_e] + 1e-12
+            lo2[o_w:o_g] = theta1[o_w:o_g] - 1e-12
+            hi2[o_w:o_g] = theta1[o_w:o_g] + 1e-12
             nfev2 = max(5, max_nfev // 3)
             say('joint refinement after fracture search')
             res2 = least_squares(counted(nfev2, 'joint refinement after fracture search'),
@@ -933,7 +1049,16 @@ def _refine(trials, params, held, effects, fit_effects, per_bag, start, fracs, p
     finally:
         if pool is not None:
             pool.shutdown()
-    q, s, r, eff = unpack(res.x)
+    q, s, r, eff, sp = unpack(res.x)
+    # the parameters at scale 1 are the population's (what the parameter file holds): the
+    # geometric means of the scales go into the coefficients (the same model output; the soft
+    # L1 loss makes the anchor rows pull only weakly)
+    gm_s = float(np.exp(np.mean(np.log(s))))
+    gm_g, gm_c = (np.exp(np.mean(np.log(sp[:, g_free]), axis=1)) if g_free.size
+                  else np.ones(2))
+    q = q.scaled(gm_s, 1.0, gm_g, gm_c)
+    s = s / gm_s
+    sp[:, g_free] /= np.array([[gm_g], [gm_c]])
     # --- statistics -------------------------------------------------------------------
     say('uncertainty')
     # J^T J from the sparse Jacobian: a dense copy would take n_data x (parameters + 2 scales
@@ -942,11 +1067,13 @@ def _refine(trials, params, held, effects, fit_effects, per_bag, start, fracs, p
     pool = None
     resid = residuals(res.x)[:n_data] * sigma
     ndata = resid.size
-    nvary = theta0.size - 2   # two scale means are fixed
+    nvary = theta0.size - 2 - n_grp   # the stiffness and cutting scale means are fixed
     redchi = float(resid @ resid) / max(ndata - nvary, 1)
     labels = [names[i] for i in free_idx]
     labels += [f'stiffness_scale[{k}]' for k in range(n_tr)]
     labels += [f'fracture_scale[{k}]' for k in range(n_tr)]
+    labels += [f'fracture_force_scale[{k}]' for k in range(n_tr)]
+    labels += [f'cutting_scale[{k}]' for k in range(n_tr)]
     labels += [f'{n}.{k}' for n, k in eff_keys]
     labels += [f'{n}.{k}[{b}]' for n, k in bag_keys for b in range(n_bag)]
     stderr, correl = {}, {}
@@ -959,6 +1086,13 @@ def _refine(trials, params, held, effects, fit_effects, per_bag, start, fracs, p
         sd = np.sqrt(np.maximum(np.diag(cov), 0.0))
         sd_si = sd.copy()
         sd_si[:nf] *= unit
+        for j, i in enumerate(free_idx):   # the force coefficients took the scales' means
+            if names[i].startswith(('fs_coeffs', 'K1')):
+                sd_si[j] *= gm_s
+            elif names[i].startswith(('cut_slope_coeffs', 'f_floor')):
+                sd_si[j] *= gm_s * gm_c
+            elif names[i].startswith('ff_coeffs'):
+                sd_si[j] *= gm_s * gm_g
         for j, lab in enumerate(labels):
             if j < o_z or j >= o_e:
                 stderr[lab] = float(sd_si[j])
@@ -979,15 +1113,21 @@ def _refine(trials, params, held, effects, fit_effects, per_bag, start, fracs, p
     tfits = []
     for k, tr in enumerate(trials):
         fk = model_f[starts[k]:starts[k + 1]]
-        sim_phase = _simulate(q.scaled(s[k], r[k]), trial_effects(eff, res.x, k), tr).phase
+        sim_phase = _simulate(q.scaled(s[k], r[k], *sp[:, k]), trial_effects(eff, res.x, k),
+                              tr).phase
         pre = sim_phase == ph.DEFORMATION
         post = np.isin(sim_phase, (ph.CUTTING, ph.BEHIND_FRONT))
         fp = fracs[k] if k < len(fracs) else None
-        tfits.append(TrialFit(tr.bag, tr.index, fp.v if fp else float(np.max(tr.v)), fp,
+        kind = ('insertion with rupture' if fp is not None else
+                'insertion stopped before rupture')
+        tfits.append(TrialFit(tr.bag, tr.index, fp.v if fp else insertion_speed(tr), fp,
                               float(s[k]), float(r[k]),
                               {'deformation': nrmsd(tr.f[pre], fk[pre]),
                                'cutting': nrmsd(tr.f[post], fk[post]),
-                               'overall': nrmsd(tr.f, fk)}, tr.t.size))
+                               'overall': nrmsd(tr.f, fk)}, tr.t.size,
+                              fracture_force_scale=float(sp[0, k]),
+                              cutting_scale=float(sp[1, k]),
+                              kind=kind))
     bic = ndata * math.log(max(float(resid @ resid) / ndata, 1e-300)) + nvary * math.log(ndata)
     return ThreePhaseFit(q, eff, [names[i] for i in free_idx], held, stderr, correl, tfits,
                          nrmsd(all_f, model_f), sigma, bool(res.success), str(res.message),

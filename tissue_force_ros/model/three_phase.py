@@ -114,18 +114,25 @@ class ThreePhaseParams:
             raise ValueError(f'unknown three_phase parameter(s): {", ".join(sorted(unknown))}')
         return cls(**d)
 
-    def scaled(self, stiffness_scale=1.0, fracture_scale=1.0):
+    def scaled(self, stiffness_scale=1.0, fracture_scale=1.0, fracture_force_scale=1.0,
+               cutting_scale=1.0):
         """
-        Return a specimen variant: forces times ``stiffness_scale``, X_f times ``fracture_scale``.
+        Return a specimen variant (SPEC section 4: each trial its own stiffness and fracture).
 
-        Specimen variability (paper 000, Table 3) is modelled this way, not as an effect.
+        Forces (``F_S``, ``K1``, ``G``, ``a(v)``, ``F_floor``) times ``stiffness_scale``;
+        ``X_f`` times ``fracture_scale``; ``G`` also times ``fracture_force_scale`` and the
+        cutting law (``a(v)``, ``F_floor``) also times ``cutting_scale``, so a trial's force at
+        rupture and its cutting force can vary apart from its stiffness (paper 000, Table 3).
+        Specimen variability is modelled this way, not as an effect.
         """
         s = float(stiffness_scale)
-        return ThreePhaseParams([c * s for c in self.fs_coeffs], self.K1 * s, self.tau_s,
-                                [c * fracture_scale for c in self.xf_coeffs],
-                                [c * s for c in self.ff_coeffs],
-                                [c * s for c in self.cut_slope_coeffs],
-                                self.f_floor * s, self.delta_back)
+        g = s * float(fracture_force_scale)
+        c = s * float(cutting_scale)
+        return ThreePhaseParams([k * s for k in self.fs_coeffs], self.K1 * s, self.tau_s,
+                                [k * fracture_scale for k in self.xf_coeffs],
+                                [k * g for k in self.ff_coeffs],
+                                [k * c for k in self.cut_slope_coeffs],
+                                self.f_floor * c, self.delta_back)
 
     # --- closed forms used by tests and checks ----------------------------------------------
     def f_static(self, x):
