@@ -270,11 +270,17 @@ def test_gates_refuse_a_broken_rule_and_a_poor_fit():
 def test_an_evaluation_budget_is_explained_not_a_failure():
     from types import SimpleNamespace
     from tissue_force_ros.cli.identify import _budget_note
-    fit = SimpleNamespace(message='The maximum number of function evaluations is exceeded.',
-                          nrmsd=0.012, noise_n=0.05)
-    note = _budget_note(fit)
-    assert 'not a failure' in note and '1.20 %' in note
+    from tissue_force_ros.cli.identify import _budget_line
+    msg = 'The maximum number of function evaluations is exceeded.'
+    fit = SimpleNamespace(message=msg, nrmsd=0.01, noise_n=0.05)
+    flat = SimpleNamespace(f=np.array([0.0, 4.0]))            # RMSD 0.04 N: at the noise
+    note = _budget_note(fit, [flat])
+    assert 'not a failure' in note and '1.00 %' in note and 'reached the noise' in note, note
+    steep = SimpleNamespace(f=np.array([0.0, 40.0]))           # RMSD 0.4 N: 8 times the noise
+    assert '8.0 times the noise' in _budget_note(fit, [steep])
     assert _budget_note(SimpleNamespace(message='`ftol` termination', nrmsd=0.01)) == ''
+    line = _budget_line(f'    success    = False ({msg})', fit)
+    assert 'False' not in line and 'evaluation budget reached' in line
 
 
 # --- strict inputs ---------------------------------------------------------------------------

@@ -41,7 +41,9 @@ def add_arguments(parser):
                         help='write the diagnosis (schema tissue_force.diagnosis/1; written '
                              'atomically, an existing file is replaced, never when it is an '
                              'input)')
-    parser.add_argument('--report', metavar='DIR', help='write plots and index.html here')
+    parser.add_argument('--report', metavar='DIR',
+                        help='write plots and index.html here (files of the same name are '
+                             'replaced when the report is complete; never an input)')
     parser.add_argument('--recover', action='store_true',
                         help='read damaged bags like `ros2 bag reindex`: keep every intact '
                              'message (as info --recover does)')

@@ -43,7 +43,9 @@ def add_arguments(parser):
                         help='ROS 2 parameter file to write (written only when the fit passes '
                              'the quality gates, atomically; an existing file is replaced, '
                              'never when it is an input)')
-    parser.add_argument('--report', metavar='DIR', help='write plots and index.html here')
+    parser.add_argument('--report', metavar='DIR',
+                        help='write plots and index.html here (files of the same name are '
+                             'replaced when the report is complete; never an input)')
     parser.add_argument('--recover', action='store_true',
                         help='read damaged bags like `ros2 bag reindex`: keep every intact '
                              'message (as info --recover does)')
@@ -96,15 +98,42 @@ def _check_args(args):
         check_output_folder(args.report, '--report')
 
 
-def _budget_note(fit):
-    """Return a sentence on an optimiser that stopped at its evaluation budget, or ''."""
+def _budget_note(fit, trials=()):
+    """
+    Return a sentence on an optimiser that stopped at its evaluation budget, or ``''``.
+
+    Stopping there is how these fits end (the budget is part of the method, see
+    docs/identify.md), not a failure: the sentence says whether the fit reached the noise
+    (RMSD at most 1.5 times the sensor noise; the RMSD is the NRMSD times the measured force
+    range of ``trials``). The quality gates judge the fit either way.
+    """
+    import math
     msg = str(getattr(fit, 'message', '') or '')
     if 'aximum number of function evaluations' not in msg:
         return ''
-    nrmsd = getattr(fit, 'nrmsd', float('nan'))
-    return (f'note: the optimiser stopped at its evaluation budget ("{msg}"); that is not a '
-            f'failure: the fit reached NRMSD {nrmsd * 100:.2f} % (noise '
-            f'{getattr(fit, "noise_n", float("nan")):.3g} N), which the quality gates judge')
+    nrmsd = float(getattr(fit, 'nrmsd', float('nan')))
+    noise = float(getattr(fit, 'noise_n', float('nan')) or float('nan'))
+    forces = [tr.f for tr in trials if len(tr.f)]
+    span = (max(float(f.max()) for f in forces) - min(float(f.min()) for f in forces)
+            if forces else float('nan'))
+    rmsd = nrmsd * span
+    head = (f'note: the optimiser stopped at its evaluation budget ({msg.rstrip(".")}); '
+            f'that is not a failure: NRMSD {nrmsd * 100:.2f} %')
+    if math.isfinite(rmsd) and math.isfinite(noise) and noise > 0:
+        if rmsd <= 1.5 * noise:
+            return f'{head}, RMSD {rmsd:.3g} N: the fit reached the noise ({noise:.3g} N)'
+        return (f'{head}, RMSD {rmsd:.3g} N, {rmsd / noise:.1f} times the noise '
+                f'({noise:.3g} N); the quality gates judge it')
+    return f'{head}; the quality gates judge it'
+
+
+def _budget_line(text, fit):
+    """Return the fit report with its ``success = False`` line of a reached budget reworded."""
+    msg = str(getattr(fit, 'message', '') or '')
+    if 'aximum number of function evaluations' not in msg:
+        return text
+    return text.replace(f'success    = False ({msg})',
+                        'success    = evaluation budget reached (see the note below)')
 
 
 def _gate(problems, force, out):
@@ -167,14 +196,14 @@ def run(args):
                                          level=args.bootstrap_level, seed=args.bootstrap_seed,
                                          max_nfev=args.bootstrap_nfev,
                                          progress=bar.count('bootstrap resamples'))
-    text = fit_report(fit, trials)
+    text = _budget_line(fit_report(fit, trials), fit)
     extra = fit_extra(fit, trials)
     if boot is not None:
         from ..identify.bootstrap import bootstrap_extra, bootstrap_report
         text += '\n' + bootstrap_report(boot)
         extra.update(bootstrap_extra(boot))
     print(text)
-    note = _budget_note(fit)
+    note = _budget_note(fit, trials)
     if note:
         print(note)
     problems = ([problem] if problem else []) + fit_problems(
@@ -205,8 +234,8 @@ def _run_layered(args, trials, problem):
     from .quality import fit_problems
     with Progress('identify', quiet=getattr(args, 'quiet', False)) as bar:
         fit = fit_layered(trials, prior=args.prior, progress=bar.stage)
-    print(fit_report(fit))
-    note = _budget_note(fit)
+    print(_budget_line(fit_report(fit), fit))
+    note = _budget_note(fit, trials)
     if note:
         print(note)
     problems = ([problem] if problem else []) + fit_problems(

@@ -45,7 +45,8 @@ def add_arguments(parser):
     """Add the import-csv options to ``parser``."""
     parser.add_argument('csv', nargs='+', metavar='CSV', help='force CSV file(s)')
     parser.add_argument('--out', required=True,
-                        help='output .mcap file, or a folder (one bag per CSV)')
+                        help='output .mcap file, or a folder (one bag per CSV); written '
+                             'atomically, an existing bag is replaced, never an input')
     parser.add_argument('--preset', choices=['stokes-needle', 'riojas-electrode'],
                         help='column names, units and sign of a known rig')
     parser.add_argument('--time-col', help='time column (default: time)')

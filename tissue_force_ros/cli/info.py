@@ -73,7 +73,9 @@ def _checked_samples(path, info, args, setup, topics):
         return info
     try:
         bag = read_bag(path, topics=None, recover=args.recover)
-    except BagError:
+    except BagError as exc:
+        if exc.offset is not None and not args.recover:
+            _raise_if_damaged(path)        # damage the summary read did not reach
         return info
     report = sample_report(bag)
     info['samples'] = {name: rep.as_dict() for name, rep in report.items()}
@@ -105,6 +107,18 @@ def _checked_samples(path, info, args, setup, topics):
     return info
 
 
+def _raise_if_damaged(path):
+    """Raise the consistent damage error when a recover scan finds damage in ``path``."""
+    from tissue_force_ros.bag.errors import BagError
+    from tissue_force_ros.bag.samples import damaged_bag_error, scan_damage
+    try:
+        places, _ = scan_damage(path)
+    except BagError:
+        return
+    if places:
+        raise damaged_bag_error(BagError('damaged', path, offset=places[0][0])) from None
+
+
 def _one(path, args, setup, topics):
     """Return the info object of one bag (a damaged bag: the consistent damage message)."""
     from tissue_force_ros.bag.errors import BagError
@@ -121,6 +135,8 @@ def _one(path, args, setup, topics):
             if exc.offset is not None and not args.recover:
                 raise damaged_bag_error(exc) from None
             raise
+    if not args.recover and info['setup'].get('note') == 'insertion analysis failed':
+        _raise_if_damaged(path)            # damage the summary read did not reach
     if info.get('damage'):
         from tissue_force_ros.bag.samples import damage_places
         files = {d['offset']: d['file'] for d in info['damage']}
