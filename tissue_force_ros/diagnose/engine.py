@@ -269,6 +269,53 @@ def _alike_note(trials, c, o, r):
                 f'{cand.separate_text(c.name)}; {cand.separate_text(o.name)}.'}
 
 
+#: A periodic effect is named only when each recording it is fitted on holds this many of its
+#: periods in contact: one period near an insertion's length is that insertion's own
+#: structure (its loading, rupture and hold), which any smooth periodic term can follow
+MIN_PERIODS = 3.0
+#: effect -> its frequency parameter (Hz)
+FREQUENCY = {'tissue_motion': 'f'}
+
+
+def periods_note(trials, c):
+    """
+    Return the identifiability note of a periodic candidate ``c`` with fewer than
+    :data:`MIN_PERIODS` periods in contact in some recording, or None (named as usual).
+    """
+    key = FREQUENCY.get(c.name)
+    if key is None or key not in c.params:
+        return None
+    f = abs(float(c.params[key]))
+    spans = {}
+    for tr in trials:   # each recording's time in contact, over its insertions
+        t = np.asarray(tr.t)[np.asarray(tr.x) > 0]
+        if t.size > 1:
+            spans[str(tr.bag)] = spans.get(str(tr.bag), 0.0) + float(t[-1] - t[0])
+    if not spans:
+        return None
+    bag, span = min(spans.items(), key=lambda kv: kv[1])
+    periods = f * span
+    if periods >= MIN_PERIODS:
+        return None
+    return {
+        'effect': c.name, 'parameter': f'{c.name}.{key}', 'correlated_with': 'trial structure',
+        'periods': round(periods, 3),
+        'note': f'{c.name} at {f:.3g} Hz would explain the residual, but a recording it is '
+                f'fitted on holds only {periods:.2g} of its periods in contact '
+                f'({span:.3g} s in {bag.rsplit("/", 1)[-1]}): one period near an insertion\'s '
+                f'length is that insertion\'s own structure, so it is not named (a periodic '
+                f'effect needs {MIN_PERIODS:g} periods in each recording); '
+                f'{cand.separate_text(c.name)}.'}
+
+
+def _periodic_ok(trials, c, notes):
+    """Return False (and add the note) for a periodic candidate with too few periods."""
+    note = periods_note(trials, c)
+    if note is not None and all(n['note'] != note['note'] for n in notes):
+        notes.append(note)
+    return note is None
+
+
 def _accept(be, trials, viable, current_preds, chosen, sigma, loo, progress, notes):
     """
     Return (candidate, held-out predictions) of the round's finding, or None: the held-out
@@ -300,7 +347,7 @@ SCAN_EXCESS = 5.0
 
 
 def _last_resort(be, trials, names, current, chosen, sigma, labels, located, current_preds,
-                 loo, max_nfev, progress, tried):
+                 loo, max_nfev, progress, tried, notes):
     """
     Return (candidate, held-out predictions) of a backend scan that passes every gate, or None.
 
@@ -308,7 +355,7 @@ def _last_resort(be, trials, names, current, chosen, sigma, labels, located, cur
     (:data:`SCAN_EXCESS`): effects whose cost has many basins (the motion's frequency) that
     no start reached. The scanned fit is scored like any candidate, against its fair null
     (:func:`scored_fairly`: its restaged base without it, refitted and restaged), and must pass
-    the held-out proof.
+    the held-out proof. A periodic scan with too few periods gets a note in ``notes``.
     """
     n_data = sum(tr.t.size for tr in trials)
     if be.scan is None or current.cost <= SCAN_EXCESS * 0.5 * n_data:
@@ -324,7 +371,7 @@ def _last_resort(be, trials, names, current, chosen, sigma, labels, located, cur
         tried[name] = c
         say(progress, f'  {name} (scan): dBIC {c.delta_bic:.1f}, region gain '
                       f'{c.region_gain:.3f}, {c.params}')
-        if passes_gates(c):
+        if passes_gates(c) and _periodic_ok(trials, c, notes):
             accepted = _held_out_proof(be, trials, [c], current_preds, chosen, sigma, loo,
                                        progress)
             if accepted is not None:
@@ -500,6 +547,7 @@ def _diagnose(trials, model, progress, max_effects, loo, calibration_sets, seed,
     current_preds = base_preds
     tried = {}   # effect -> its last Candidate (for the identifiability notes)
     alike_notes = []   # candidates that explain one residual alike (neither named)
+    period_notes = []  # periodic candidates with too few periods in a recording
     significant = any(r.significant for r in located)
     for round_ in range(max_effects if significant else 0):
         if round_:
@@ -512,7 +560,8 @@ def _diagnose(trials, model, progress, max_effects, loo, calibration_sets, seed,
         tried.update((c.name, c) for c in scored)
         # a finding must explain a located region (most of its excess residual), not only
         # the samples it touches: a bump fitted to one wiggle of a ripple explains neither
-        viable = sorted((c for c in scored if passes_gates(c)), key=lambda c: c.delta_bic)
+        viable = sorted((c for c in scored if passes_gates(c)
+                         and _periodic_ok(trials, c, period_notes)), key=lambda c: c.delta_bic)
         n_notes = len(alike_notes)
         accepted = _accept(be, trials, viable, current_preds, chosen, sigma, loo, progress,
                            alike_notes)
@@ -522,7 +571,7 @@ def _diagnose(trials, model, progress, max_effects, loo, calibration_sets, seed,
                        for k in ('effect', 'correlated_with')}
             accepted = _last_resort(be, trials, [n for n in names if n not in refused], current,
                                     chosen, sigma, labels, located, current_preds, loo,
-                                    max_nfev, progress, tried)
+                                    max_nfev, progress, tried, period_notes)
         if accepted is None:
             break
         c, preds = accepted
@@ -550,7 +599,8 @@ def _diagnose(trials, model, progress, max_effects, loo, calibration_sets, seed,
         'schema': SCHEMA, 'model': model, 'verdict': _verdict(out_findings, unexplained),
         'baseline': baseline, 'findings': out_findings, 'unexplained': unexplained,
         'identifiability': _identifiability(tried, chosen, current, origin_unknown,
-                                            nuisance) + _unnamed_pairs(alike_notes, chosen),
+                                            nuisance) + _unnamed_pairs(alike_notes, chosen)
+                           + [n for n in period_notes if n['effect'] not in chosen],
         'located': [{'region': r.region, 'significant': r.significant, 'n': r.n,
                      'bias_z': r.bias_z, 'rms_ratio': r.rms_ratio,
                      'description': r.describe()} for r in baseline_located],
