@@ -67,12 +67,17 @@ def null_gains(be, trials, fit_without, chosen, name, sigma, n_sets, seed, max_n
     rng = np.random.default_rng(seed)
     gains = []
     rest = cand.per_recording_of(chosen)
+    from .engine import NUMERICAL, record_failure
     for _ in range(n_sets):
         clean, drawn = resample_clean(be, trials, fit_without, sigma, rng)
-        base = be.refine(clean, fit_without.params, fit_without.held, fit_without.effects,
-                         fit_effects=chosen, per_bag=rest, start=drawn, max_nfev=max_nfev,
-                         sigma=sigma)
-        c = fit_candidate(be, clean, base, chosen, name, sigma, max_nfev)
+        try:
+            base = be.refine(clean, fit_without.params, fit_without.held, fit_without.effects,
+                             fit_effects=chosen, per_bag=rest, start=drawn, max_nfev=max_nfev,
+                             sigma=sigma)
+            c = fit_candidate(be, clean, base, chosen, name, sigma, max_nfev)
+        except NUMERICAL as exc:   # the set is left out of the confidence, and noted
+            record_failure('calibration set', name, exc, progress)
+            continue
         if c is None:
             continue
         masks = effect_mask(c, name, clean, sigma)

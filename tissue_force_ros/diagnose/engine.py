@@ -35,6 +35,7 @@ What differs between the models (baseline fit, joint refinement, held-out folds)
 backend's (:mod:`.backend`; :mod:`.three_phase`, :mod:`.layered`).
 """
 
+import contextvars
 import math
 from types import SimpleNamespace
 
@@ -52,6 +53,21 @@ from ..identify import blas
 from ..model.effects import effect_names, SPECS
 
 SCHEMA = 'tissue_force.diagnosis/1'
+
+
+#: what a candidate, a calibration set or a held-out fold may raise when its fit fails
+#: numerically; the diagnosis records it and goes on (only a failed baseline ends it)
+NUMERICAL = (ValueError, ArithmeticError, np.linalg.LinAlgError)
+_FAILURES = contextvars.ContextVar('diagnosis_failures', default=None)
+
+
+def record_failure(step, effect, exc, progress=None):
+    """Note that ``step`` of ``effect`` failed with ``exc`` (the JSON's ``failures``)."""
+    entry = {'step': step, 'effect': effect, 'reason': f'{type(exc).__name__}: {exc}'}
+    failures = _FAILURES.get()
+    if failures is not None:
+        failures.append(entry)
+    say(progress, f'  {step} of {effect} failed ({entry["reason"]}); going on without it')
 
 
 def _located(trials, fit, sigma):
@@ -148,7 +164,11 @@ def _candidates_round(be, trials, names, current, chosen, sigma, labels, located
     for name in names:
         if name in chosen:
             continue
-        tries = screen_fits(be, trials, current, chosen, name, sigma)
+        try:
+            tries = screen_fits(be, trials, current, chosen, name, sigma)
+        except NUMERICAL as exc:
+            record_failure('screening', name, exc, progress)
+            continue
         if not tries:
             continue
         p = tries[0]
@@ -166,16 +186,20 @@ def _candidates_round(be, trials, names, current, chosen, sigma, labels, located
     scored = []
     for i, (score, name, ps) in enumerate(joint):
         say(progress, f'candidate {name}')
-        fit = joint_best(be, trials, ps, chosen, name, sigma, max_nfev)
-        if i == 0:
-            # the strongest candidate's base estimates restaged without it (a second
-            # fracture among the first fractures' depths: the cutting law staged on its peak
-            # held the joint fit at 7 times the noise's cost); every candidate's would cost
-            # more than it finds (bench/diagnose_speed.py 55 -> 64-69 s)
-            fit = be.restage(trials, fit, chosen + [name],
-                             cand.per_recording_of(chosen + [name]), sigma, max_nfev)
-        c = scored_fairly(be, trials, fit, current, name, chosen, sigma, labels, located,
-                          max_nfev, restage=i == 0)
+        try:
+            fit = joint_best(be, trials, ps, chosen, name, sigma, max_nfev)
+            if i == 0:
+                # the strongest candidate's base estimates restaged without it (a second
+                # fracture among the first fractures' depths: the cutting law staged on its
+                # peak held the joint fit at 7 times the noise's cost); every candidate's
+                # would cost more than it finds (bench/diagnose_speed.py 55 -> 64-69 s)
+                fit = be.restage(trials, fit, chosen + [name],
+                                 cand.per_recording_of(chosen + [name]), sigma, max_nfev)
+            c = scored_fairly(be, trials, fit, current, name, chosen, sigma, labels, located,
+                              max_nfev, restage=i == 0)
+        except NUMERICAL as exc:
+            record_failure('joint fit', name, exc, progress)
+            continue
         scored.append(c)
         say(progress, f'  {name}: dBIC {c.delta_bic:.1f}, region gain {c.region_gain:.3f}, '
                       f'z {c.z_strength:.1f}, explains '
@@ -212,7 +236,13 @@ def scored_fairly(be, trials, fit, current, name, chosen, sigma, labels, located
 def _held_out_of(be, trials, c, current_preds, chosen, sigma, loo):
     """Set candidate ``c``'s held-out NRMSD over its region, before and after; return its
     held-out predictions."""
-    preds = _predictions(be, trials, c.fit, chosen + [c.name], sigma, loo)
+    try:
+        preds = _predictions(be, trials, c.fit, chosen + [c.name], sigma, loo)
+    except NUMERICAL as exc:   # not proven: the candidate is not named
+        record_failure('held-out proof', c.name, exc)
+        c.heldout_before = nrmsd_masked(trials, current_preds, c.where)
+        c.heldout_after = float('inf')
+        return None
     c.heldout_before = nrmsd_masked(trials, current_preds, c.where)
     c.heldout_after = nrmsd_masked(trials, preds, c.where)
     return preds
@@ -519,10 +549,32 @@ def diagnose_trials(trials, model='three_phase', progress=None, max_effects=3, l
 def _diagnose(trials, model, progress, max_effects, loo, calibration_sets, seed, max_nfev,
               candidates, fits):
     """:func:`diagnose_trials` with the BLAS pools as they are."""
+    failures = []
+    token = _FAILURES.set(failures)
+    try:
+        doc = _diagnose_steps(trials, model, progress, max_effects, loo, calibration_sets,
+                              seed, max_nfev, candidates, fits)
+    finally:
+        _FAILURES.reset(token)
+    doc['failures'] = failures
+    return doc
+
+
+def _diagnose_steps(trials, model, progress, max_effects, loo, calibration_sets, seed,
+                    max_nfev, candidates, fits):
     be = backend(model)
     names = list(candidates or effect_names())
+    unknown = [n for n in names if n not in effect_names()]
+    if unknown:
+        raise ValueError(f'unknown effect(s) {", ".join(unknown)}; the library has '
+                         f'{", ".join(effect_names())}')
     say(progress, 'baseline fit')
-    base = be.baseline(trials)
+    try:
+        base = be.baseline(trials)
+    except NUMERICAL as exc:
+        raise ValueError(f'the baseline fit failed ({type(exc).__name__}: {exc}); nothing can '
+                         'be diagnosed against it: check the recordings with tissue-force info '
+                         'and tissue-force identify') from None
     sigma = noise_of(trials, base)
     base = be.settle(trials, base, [], [], sigma, 3 * max_nfev)
     # without a setup record the depth origin is the force onset, which lags the surface: a

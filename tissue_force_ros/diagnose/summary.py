@@ -32,6 +32,9 @@ def summary_text(doc):
         lines.append(f'  unexplained: {u["description"]}')
     for note in doc.get('identifiability', []):
         lines.append(f'  not separable here: {note["note"]}')
+    for failed in doc.get('failures', []):
+        lines.append(f'  failed and left out: {failed["step"]} of {failed["effect"]} '
+                     f'({failed["reason"]})')
     if not doc['findings'] and not doc['unexplained']:
         lines.append('  the model explains the recordings to the noise level: nothing is missing')
     return '\n'.join(lines)
