@@ -25,8 +25,9 @@ motion between samples, the pose the position over ``FUSION_S``,
     x_hat[n] = a (x_hat[n-1] + dx_twist[n]) + (1 - a) x[n],    a = T / (T + dt),
 
 which leaves the pose noise times about ``sqrt(dt / 2T)`` and follows the motion without lag.
-A twist derived from the pose gives back the pose exactly; a twist that disagrees with the
-pose (another frame, a scale error, a lag) is not used.
+A twist derived from the pose carries the pose's own noise (the fused depth is then a light
+smoothing of the pose); a twist that disagrees with the pose (another frame, a scale error, a
+lag) is not used.
 """
 
 import numpy as np
@@ -34,6 +35,8 @@ from scipy.signal import lfilter
 
 #: s, the time constant over which the pose sets the fused depth
 FUSION_S = 0.5
+#: m, pose noise below this is none (rounding of a simulated trajectory; no stage resolves it)
+RESOLUTION_M = 1e-9
 
 
 def position_noise(x):
@@ -53,7 +56,7 @@ def fused_depth(t, x, v, time_constant=FUSION_S):
     """
     t, x, v = (np.asarray(a, dtype=float) for a in (t, x, v))
     sigma = position_noise(x)
-    if sigma == 0.0 or x.size < 16:
+    if sigma < RESOLUTION_M or x.size < 16:
         return x, 'pose used as recorded (no position noise)'
     dt = np.diff(t)
     step = float(np.median(dt))
