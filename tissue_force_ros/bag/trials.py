@@ -54,7 +54,8 @@ MM_SPEED_M_S = 2.0
 @dataclass
 class Trial:
     """
-    One insertion: free space before contact, insert, hold, retract, free space after.
+    One insertion: free space before contact, insert, hold, retract, free space after (with
+    any re-insertions into its cut site, :func:`same_site_insertions`).
 
     :ivar bag: path of the source bag
     :ivar index: insertion index within the bag (0-based)
@@ -244,6 +245,55 @@ def _runs(labels):
     starts = np.concatenate([[0], cut])
     stops = np.concatenate([cut, [len(labels)]])
     return [(str(labels[a]), int(a), int(b)) for a, b in zip(starts, stops)]
+
+
+#: m, insertions whose tips pass further apart than this laterally enter different sites
+SITE_RADIUS_M = 1e-3
+#: a re-insertion meets a cut site when its force over the earlier loading depths stays
+#: under this share of the earlier insertion's there (no tissue left to deform: friction)
+CUT_SITE_SHARE = 0.25
+
+
+def same_site_insertions(intervals, x, f, lateral):
+    """
+    Return ``(intervals, merged)``: each re-insertion into a cut site joined to the insertion
+    that cut it, so the model meets the site as the tissue does (SPEC section 2: the site stays
+    fractured).
+
+    An insertion re-enters the site of the one before it when (1) the tips pass within
+    :data:`SITE_RADIUS_M` laterally (``lateral``, m, N x 3: each sample's offset from the
+    axis; a pose without lateral information leaves this open) and (2) its force ``f`` over
+    the depths where the earlier one was loading (20-80 % of the depth of its peak force) stays
+    under :data:`CUT_SITE_SHARE` of the earlier one's: a fresh site (a specimen moved under a
+    fixed tool) loads again, a cut one offers only friction.
+    """
+    lateral = np.asarray(lateral, dtype=float)
+    if len(intervals) < 2:
+        return list(intervals), 0
+    out, merged = [intervals[0]], 0
+    for k in range(1, len(intervals)):
+        (a0, b0), (a1, b1) = intervals[k - 1], intervals[k]
+        near = np.linalg.norm(np.median(lateral[a1:b1], axis=0)
+                              - np.median(lateral[a0:b0], axis=0)) < SITE_RADIUS_M
+        if near and _meets_cut_site(x[a0:b0], f[a0:b0], x[a1:b1], f[a1:b1]):
+            out[-1] = (out[-1][0], b1)
+            merged += 1
+        else:
+            out.append((a1, b1))
+    return out, merged
+
+
+def _meets_cut_site(x0, f0, x1, f1):
+    """True when insertion 1 meets little force where insertion 0 was loading tissue."""
+    peak = int(np.argmax(f0))
+    if f0[peak] <= 0 or x0[peak] <= 0:
+        return False
+    loading = (x0[:peak] > 0.2 * x0[peak]) & (x0[:peak] < 0.8 * x0[peak])
+    inward = np.concatenate([[False], np.diff(x1) > 0])
+    again = inward & (x1 > 0.2 * x0[peak]) & (x1 < 0.8 * x0[peak])
+    if loading.sum() < 5 or again.sum() < 5:
+        return False
+    return float(np.median(f1[again])) < CUT_SITE_SHARE * float(np.median(f0[:peak][loading]))
 
 
 def insertion_intervals(x, hi, lo):
@@ -611,6 +661,10 @@ def _load_one(path, setup, topics, recover, position_unit):
     hi = max(0.02 * max(float(np.max(x)), 0.0), 1e-4)
     intervals = insertion_intervals(x, hi, hi / 2.0)
     intervals = [(a, b) for a, b in intervals if float(np.max(x[a:b])) > 2.0 * hi or span == 0]
+    intervals, merged = same_site_insertions(intervals, x, f, p_w - entry - np.outer(x, u))
+    if merged:
+        warnings.append(f'{merged} insertion(s) re-enter the cut site of the one before (no '
+                        'tissue to deform where it loaded): analysed with it as one trial')
     pushing = (x > hi) & (v > 0)
     if pushing.any():
         if np.median(f[pushing]) < -thr:
