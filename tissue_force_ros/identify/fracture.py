@@ -188,12 +188,21 @@ def find_fracture(trial, min_samples=8):
         noise = math.sqrt(best[0] / max(n - 6, 1))
     j = best[1]
     if departure(x, f, v, j) < DEPART_SIGMAS * noise:
-        js = np.arange(min_samples, n - min_samples)
-        j = int(js[np.argmax([departure(x, f, v, i) for i in js])])
+        j = _largest_departure(x, f, v, min_samples)
         if (departure(x, f, v, j) < DEPART_SIGMAS * noise
                 or _two_piece_sse(x, f, v, j, min_samples) > smooth):
             return None
     return fracture_at(trial, int(idx[j]))
+
+
+def _largest_departure(x, f, v, min_samples, grid=200):
+    """Return the split of the largest :func:`departure`: on a grid, then around its best."""
+    n = x.size
+    js = np.unique(np.linspace(min_samples, n - min_samples - 1, grid).astype(int))
+    best = int(js[np.argmax([departure(x, f, v, i) for i in js])])
+    step = max(1, int(np.ceil((n - 2 * min_samples) / grid)))
+    near = np.arange(max(min_samples, best - step), min(n - min_samples, best + step + 1))
+    return int(near[np.argmax([departure(x, f, v, i) for i in near])])
 
 
 def _two_piece_sse(x, f, v, j, min_samples):
