@@ -13,12 +13,29 @@
 # limitations under the License.
 
 """
-The example bags of ``bags/``: ``bags/regenerate.py`` rebuilds them bit for bit, and
-``tissue-force info --json`` on each validates against the schema and finds its insertions.
+The example bags of ``bags/``: ``bags/regenerate.py`` rebuilds them, and ``tissue-force info
+--json`` on each validates against the schema and finds its insertions.
+
+A rebuilt bag is compared with the committed one message by message after decoding, not by its
+bytes: the simulation's transcendentals, dot products and the tilted bag's rotations round in
+the last bits differently on another CPU (SIMD width, FMA) or numpy build, and the committed
+``sheep_no_setup.mcap`` was made on a host whose last bits differ from an AMD EPYC's (up to
+1.3e-15 of the force range, 4e-16 of the position range). What is an integer or a string is
+compared exactly: topics, types, schemas, channels, message counts, the order of the messages,
+their sequence numbers, log/publish times, header stamps and frame ids, the payload lengths,
+the metadata keys and their non-numeric values. Every float field (and every number in the
+metadata) is compared within :data:`FLOAT_RTOL` of the field's largest magnitude in the bag:
+rounding differences are a few ulp of that magnitude (times the condition of the few
+operations that make a sample), so 1e-9 leaves six orders of magnitude of margin, and it is
+physically nothing: 1e-9 of a 666 N force range is 7e-7 N, under a millionth of the simulated
+1 N noise (the test checks that bound for every bag's wrench), and 1e-9 of a 45 mm depth range
+is 4.5e-11 m. A real change (a seed, a model, an event shifted by a sample) moves values by the
+noise or more and fails.
 """
 
 import importlib.util
 import json
+import math
 from pathlib import Path
 
 import jsonschema
@@ -54,16 +71,112 @@ def test_committed_bags_match_sha256sums():
         assert (BAGS / name).stat().st_size < 2_000_000, name
 
 
-def test_regenerate_is_bit_for_bit(tmp_path):
-    digests = REGEN.generate(str(tmp_path), quiet=True)
-    assert digests == REGEN.read_sums()
-    for name in NAMES:
-        assert (tmp_path / name).read_bytes() == (BAGS / name).read_bytes(), name
+#: float fields and metadata numbers: tolerance relative to the field's largest magnitude
+FLOAT_RTOL = 1e-9
+#: metadata numbers: absolute floor (a computed zero; far below any SI quantity of SPEC.md)
+META_ATOL = 1e-15
+
+
+@pytest.fixture(scope='module')
+def regenerated(tmp_path_factory):
+    """Every example bag rebuilt by ``bags/regenerate.py`` into a fresh folder."""
+    out = tmp_path_factory.mktemp('regenerated')
+    REGEN.generate(str(out), quiet=True)
+    return out
+
+
+def _mcap_layout(path):
+    """Return the header, schemas, channels, metadata and messages (file order) of a bag."""
+    from mcap.reader import make_reader
+    with open(path, 'rb') as fh:
+        reader = make_reader(fh)
+        header = reader.get_header()
+        summary = reader.get_summary()
+        schemas = {s.id: (s.name, s.encoding, s.data) for s in summary.schemas.values()}
+        channels = sorted((c.topic, c.message_encoding, schemas[c.schema_id], c.metadata)
+                          for c in summary.channels.values())
+        metadata = {m.name: dict(m.metadata) for m in reader.iter_metadata()}
+        messages = [(c.topic, m.sequence, m.log_time, m.publish_time, len(m.data))
+                    for _, c, m in reader.iter_messages(log_time_order=False)]
+    return (header.profile, header.library), channels, metadata, messages
+
+
+def _same_value(got, want, where):
+    """Assert two decoded metadata values are equal: numbers within tolerance, else exactly."""
+    if isinstance(want, dict):
+        assert isinstance(got, dict) and sorted(got) == sorted(want), where
+        for k in want:
+            _same_value(got[k], want[k], f'{where}.{k}')
+    elif isinstance(want, list):
+        assert isinstance(got, list) and len(got) == len(want), where
+        for i, (g, w) in enumerate(zip(got, want)):
+            _same_value(g, w, f'{where}[{i}]')
+    elif isinstance(want, float):
+        assert type(got) is float, (where, got, want)
+        assert math.isclose(got, want, rel_tol=FLOAT_RTOL, abs_tol=META_ATOL), (where, got, want)
+    else:                  # str, int, bool, None
+        assert type(got) is type(want) and got == want, (where, got, want)
+
+
+def _parsed(text):
+    """A metadata string as data: JSON, else whitespace-separated floats, else the string."""
+    try:
+        return json.loads(text)
+    except ValueError:
+        pass
+    try:
+        return [float(w) for w in text.split()] or text
+    except ValueError:
+        return text
+
+
+@pytest.mark.parametrize('name', NAMES)
+def test_regenerated_bag_matches_the_committed_one_by_decoded_values(name, regenerated):
+    fresh, committed = regenerated / name, BAGS / name
+    head_f, channels_f, meta_f, messages_f = _mcap_layout(fresh)
+    head_c, channels_c, meta_c, messages_c = _mcap_layout(committed)
+    assert head_f == head_c
+    assert channels_f == channels_c
+    # message by message, in file order: topic, sequence, log and publish time, payload length
+    assert len(messages_f) == len(messages_c)
+    assert messages_f == messages_c
+    assert sorted(meta_f) == sorted(meta_c)
+    for record in meta_c:
+        assert sorted(meta_f[record]) == sorted(meta_c[record]), record
+        for key, text in meta_c[record].items():
+            _same_value(_parsed(meta_f[record][key]), _parsed(text), f'{record}.{key}')
+
+    a, b = read_bag(fresh), read_bag(committed)
+    assert {t: (i.type, i.schema_name, i.message_encoding, i.count) for t, i in a.topics.items()} \
+        == {t: (i.type, i.schema_name, i.message_encoding, i.count) for t, i in b.topics.items()}
+    assert sorted(a.data) == sorted(b.data) == ['/tool/pose', '/tool/twist', '/tool/wrench']
+    noise_n = json.loads(b.metadata['tissue_force_simulation']['truth'])['noise_n']
+    for topic in b.data:
+        got, want = a[topic], b[topic]
+        assert len(got) == len(want), topic
+        for attr in ('log_time', 'publish_time', 'stamp_ns'):
+            np.testing.assert_array_equal(getattr(got, attr), getattr(want, attr),
+                                          err_msg=f'{topic} {attr}')
+        np.testing.assert_array_equal(got.frame_id, want.frame_id, err_msg=f'{topic} frame_id')
+        assert sorted(got.fields) == sorted(want.fields), topic
+        for field_name, w in want.fields.items():
+            g = got.fields[field_name]
+            assert g.shape == w.shape, (topic, field_name)
+            scale = float(max(np.abs(w).max(initial=0.0), np.abs(g).max(initial=0.0)))
+            atol = FLOAT_RTOL * scale        # 0 for an all-zero field: exact
+            if field_name == 'force':        # the argument of the module docstring
+                assert atol <= 1e-6 * noise_n, (topic, atol, noise_n)
+            np.testing.assert_allclose(g, w, rtol=FLOAT_RTOL, atol=atol,
+                                       err_msg=f'{name} {topic} {field_name}')
 
 
 def test_check_mode(capsys):
-    assert REGEN.main(['--check', '--only', 'layered_L1-L2-L.mcap']) == 0
-    assert capsys.readouterr().out.startswith('ok   layered_L1-L2-L.mcap')
+    """``--check`` compares bytes (a DIFF on another CPU is expected; decoded values decide)."""
+    rc = REGEN.main(['--check', '--only', 'layered_L1-L2-L.mcap'])
+    out = capsys.readouterr().out
+    assert rc in (0, 1), out
+    assert out.startswith(('ok   layered_L1-L2-L.mcap ', 'DIFF layered_L1-L2-L.mcap ')[rc]), out
+    assert len(out.strip().splitlines()) == 1, out
 
 
 @pytest.fixture(scope='module')
