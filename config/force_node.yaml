@@ -6,7 +6,8 @@
 #
 # A later --params-file overrides an earlier one key by key, so this file holds the node's own
 # settings and no model namespace: without one (here or in a later file) the `preset` applies.
-force_node:
+# Keyed `/**` (every node that loads it, in any namespace: -r __ns:=/psm1, launch/*.launch.py).
+/**:
   ros__parameters:
     preset: sheep_cof_2019          # used when no three_phase:/layered: namespace is given
     # model: three_phase            # default: the namespace given, else the preset's model

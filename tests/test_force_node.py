@@ -18,10 +18,12 @@ Force node on a live ROS graph (no mocks): streams, batch agreement, stale, fuzz
 The node runs in this process with its own rclpy Context, spun by the executor its ``main()``
 uses, in a thread of its own; a driver node (another thread, same context) publishes the tool
 pose and twist at 1 kHz from the wall clock and records every output. The session's
-ROS_DOMAIN_ID and localhost discovery come from ``conftest.py``. Each graph's topics are also
-remapped under a prefix of its own, and the node runs in a namespace of that name unless it loads
-a parameter file (whose ``force_node:`` key names the node in the root namespace), so that another
-test session that drew the same domain (1 in 102 for two sessions) cannot mix its messages in.
+ROS_DOMAIN_ID and localhost discovery come from ``conftest.py``. Each graph also has a prefix of
+its own, so that another test session that drew the same domain (1 in 102 for two sessions) cannot
+mix its messages in: the node runs in a namespace of that name (its relative topic names move
+there; the absolute ``/diagnostics`` and ``/clock`` are remapped under it) unless it loads a
+parameter file keyed ``force_node:`` (the node in the root namespace): then every topic is
+remapped.
 """
 
 import math
@@ -46,21 +48,32 @@ def wait_for(predicate, timeout, step=0.01):
         time.sleep(step)
 
 
+def under(ns, entry):
+    """Return the name of a force node topic entry under the graph prefix ``ns``."""
+    return f'{ns}/{entry["name"].lstrip("/")}'
+
+
 def isolation_args(ns, namespace=True):
-    """Return ``--ros-args`` remapping the force node's topics under ``ns`` (and its namespace)."""
+    """
+    Return ``--ros-args`` putting the force node's topics under ``ns``.
+
+    In the namespace ``ns`` the relative names move there by themselves; only the absolute
+    ``/diagnostics`` is remapped. Without the namespace (a parameter file keyed ``force_node:``)
+    every topic is remapped.
+    """
     from tissue_force_ros import interfaces
 
     args = ['--ros-args'] + (['-r', f'__ns:={ns}'] if namespace else [])
     for e in interfaces.load_topics()['force_node'].values():
-        if e['kind'] == 'topic':
-            args += ['-r', f'{e["name"]}:={ns}{e["name"]}']
+        if e['kind'] == 'topic' and (not namespace or e['name'].startswith('/')):
+            args += ['-r', f'{e["name"]}:={under(ns, e)}']
     return args
 
 
 class Graph:
     """A force node and a driver node in one context, each spun in its own thread."""
 
-    def __init__(self, overrides=None, cli_args=None, trace=0, sim_time=False):
+    def __init__(self, overrides=None, cli_args=None, trace=0, sim_time=False, namespaced=None):
         import rclpy
         from rclpy.context import Context
         from rclpy.executors import SingleThreadedExecutor
@@ -72,7 +85,8 @@ class Graph:
         self.ctx = Context()
         rclpy.init(context=self.ctx)
         self.ns = '/g' + uuid.uuid4().hex[:10]
-        namespaced = '--params-file' not in (cli_args or [])
+        if namespaced is None:    # a parameter file keyed `force_node:` names the root one
+            namespaced = '--params-file' not in (cli_args or [])
         self.fqn = f'{self.ns}/force_node' if namespaced else '/force_node'
         args = list(cli_args or ['--ros-args']) + isolation_args(self.ns, namespaced)[1:]
         overrides = dict(overrides or {})
@@ -86,7 +100,7 @@ class Graph:
 
         def entry(key):
             e = interfaces.topic('force_node', key)
-            e['name'] = self.ns + e['name']
+            e['name'] = under(self.ns, e)
             return e
 
         def pub(key):
@@ -768,7 +782,7 @@ def test_clamp_frame_diagnostics_and_a_late_phase_subscriber():
         _, stamps, _, _ = graph.stream(0.6, lambda t: 0.005, frame='lab_frame')
         late = []
         e = interfaces.topic('force_node', 'phase')
-        graph.drv.create_subscription(interfaces.msg_type(e), graph.ns + e['name'],
+        graph.drv.create_subscription(interfaces.msg_type(e), under(graph.ns, e),
                                       late.append, interfaces.qos_profile(e))
         assert wait_for(lambda: late, 3.0), 'the latched phase did not reach a late subscriber'
         t_end = time.time_ns()

@@ -126,7 +126,7 @@ def test_params_file_in_spec_form_loads_and_graph_matches_topics_yaml(tmp_path):
         def endpoints(entry):
             getter = node.get_publishers_info_by_topic if entry['direction'] == 'out' \
                 else node.get_subscriptions_info_by_topic
-            return [i for i in getter(entry['name'])
+            return [i for i in getter(interfaces.full_name(entry, ns))
                     if i.node_name == 'force_node' and i.node_namespace == ns]
 
         entries = interfaces.load_topics()['force_node']
@@ -346,21 +346,35 @@ def test_entry_from_first_contact_latches_the_first_pose():
     assert any(m.kind_name == 'CONTACT' for m in graph.events)
 
 
-def test_shipped_config_matches_the_declared_parameters():
-    """config/force_node.yaml loads and names exactly the node's own settings."""
+def test_shipped_config_matches_the_declared_parameters(tmp_path):
+    """
+    config/force_node.yaml loads and names exactly the node's own settings.
+
+    It is keyed ``/**:`` so that it applies in any namespace: the node here runs in one, on a
+    copy with one value changed (the shipped values are the defaults, which prove nothing).
+    """
     import yaml
 
     from tissue_force_ros.nodes import force_node as fn
 
     path = os.path.join(os.path.dirname(__file__), '..', 'config', 'force_node.yaml')
     with open(path) as fh:
-        body = yaml.safe_load(fh)['force_node']['ros__parameters']
+        doc = yaml.safe_load(fh)
+    assert list(doc) == ['/**']
+    body = doc['/**']['ros__parameters']
     assert set(body) == set(fn.NODE_PARAMETERS) | {fn.P_PRESET}
     for name, (default, _, _, _) in fn.NODE_PARAMETERS.items():
         assert body[name] == default, name
-    graph = Graph(cli_args=['--ros-args', '--params-file', path])
+    with open(path) as fh:
+        text = fh.read()
+    assert text.count('stale_timeout: 0.02 ') == 1
+    changed = tmp_path / 'force_node.yaml'
+    changed.write_text(text.replace('stale_timeout: 0.02 ', 'stale_timeout: 0.25 '))
+    graph = Graph(cli_args=['--ros-args', '--params-file', str(changed)], namespaced=True)
     try:
+        assert graph.node.get_fully_qualified_name() == graph.fqn != '/force_node'
         assert graph.node._model_name == 'three_phase'
+        assert graph.node.get_parameter('stale_timeout').value == 0.25
     finally:
         graph.close()
 

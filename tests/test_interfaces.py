@@ -54,15 +54,15 @@ EVENT_FIELDS = {
 
 # (node, key, name, type, direction, reliability, durability, history, depth): the brief's table.
 EXPECTED_ENTRIES = [
-    ('force_node', 'pose', '/tool/pose', 'geometry_msgs/msg/PoseStamped', 'in',
+    ('force_node', 'pose', 'tool/pose', 'geometry_msgs/msg/PoseStamped', 'in',
      'best_effort', 'volatile', 'keep_last', 10),
-    ('force_node', 'twist', '/tool/twist', 'geometry_msgs/msg/TwistStamped', 'in',
+    ('force_node', 'twist', 'tool/twist', 'geometry_msgs/msg/TwistStamped', 'in',
      'best_effort', 'volatile', 'keep_last', 10),
-    ('force_node', 'wrench', '/tissue_force/wrench', 'geometry_msgs/msg/WrenchStamped', 'out',
+    ('force_node', 'wrench', 'tissue_force/wrench', 'geometry_msgs/msg/WrenchStamped', 'out',
      'reliable', 'volatile', 'keep_last', 10),
-    ('force_node', 'phase', '/tissue_force/phase', 'tissue_force_msgs/msg/Phase', 'out',
+    ('force_node', 'phase', 'tissue_force/phase', 'tissue_force_msgs/msg/Phase', 'out',
      'reliable', 'transient_local', 'keep_last', 1),
-    ('force_node', 'events', '/tissue_force/events', 'tissue_force_msgs/msg/Event', 'out',
+    ('force_node', 'events', 'tissue_force/events', 'tissue_force_msgs/msg/Event', 'out',
      'reliable', 'volatile', 'keep_last', 100),
     ('force_node', 'diagnostics', '/diagnostics', 'diagnostic_msgs/msg/DiagnosticArray', 'out',
      'reliable', 'volatile', 'keep_last', 10),
@@ -78,7 +78,7 @@ EXPECTED_ENTRIES = [
      'reliable', 'transient_local', 'keep_last', 1),
     ('replay', 'clock', '/clock', 'rosgraph_msgs/msg/Clock', 'out',
      'reliable', 'volatile', 'keep_last', 10),
-    ('replay', 'wrench', '/tool/wrench', 'geometry_msgs/msg/WrenchStamped', 'out',
+    ('replay', 'wrench', 'tool/wrench', 'geometry_msgs/msg/WrenchStamped', 'out',
      'reliable', 'volatile', 'keep_last', 10),
 ]
 
@@ -340,6 +340,23 @@ def test_full_name_expands_private_names():
     assert interfaces.full_name(entry) == '/force_node/reset'
     assert interfaces.full_name(entry, '/rig1') == '/rig1/force_node/reset'
     assert interfaces.full_name(interfaces.topic('replay', 'clock'), '/rig1') == '/clock'
+
+
+def test_topic_names_are_relative_but_diagnostics_and_clock():
+    """Every topic moves with the node's namespace; /diagnostics and /clock are graph-wide."""
+    absolute = {(e['node'], e['key']) for e in interfaces.entries()
+                if e['kind'] == 'topic' and e['name'].startswith('/')}
+    assert absolute == {('force_node', 'diagnostics'), ('monitor', 'diagnostics'),
+                        ('replay', 'clock')}
+    assert all(e['name'] in ('/diagnostics', '/clock') for e in interfaces.entries()
+               if (e['node'], e['key']) in absolute)
+    assert all(e['name'].startswith('~/') for e in interfaces.entries()
+               if e['kind'] == 'service')
+    wrench = interfaces.topic('force_node', 'wrench')
+    assert interfaces.full_name(wrench) == '/tissue_force/wrench'
+    assert interfaces.full_name(wrench, '/psm1') == '/psm1/tissue_force/wrench'
+    assert interfaces.full_name(interfaces.topic('force_node', 'diagnostics'),
+                                '/psm1') == '/diagnostics'
 
 
 def test_unknown_names_raise_key_error():

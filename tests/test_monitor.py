@@ -70,9 +70,8 @@ def test_once_snapshot_of_a_live_force_node(capsys):
 
         feeder = threading.Thread(target=feed)
         feeder.start()
-        remaps = [f'--remap={name}:={graph.ns}{name}' for name in
-                  ('/tissue_force/wrench', '/tissue_force/phase', '/tissue_force/events',
-                   '/diagnostics')]
+        # the monitor in the graph's namespace: its relative names move with it
+        remaps = [f'--remap=__ns:={graph.ns}', f'--remap=/diagnostics:={graph.ns}/diagnostics']
         try:
             rc = main(['monitor', '--once', '--timeout', '8'] + remaps)
         finally:
@@ -120,9 +119,9 @@ def test_duration_and_plot(tmp_path, capsys):
     node = rclpy.create_node('fake_force_source', context=ctx)
     w = interfaces.topic('force_node', 'wrench')
     e = interfaces.topic('force_node', 'events')
-    wpub = node.create_publisher(interfaces.msg_type(w), ns + w['name'],
+    wpub = node.create_publisher(interfaces.msg_type(w), f'{ns}/{w["name"]}',
                                  interfaces.qos_profile(w))
-    epub = node.create_publisher(interfaces.msg_type(e), ns + e['name'],
+    epub = node.create_publisher(interfaces.msg_type(e), f'{ns}/{e["name"]}',
                                  interfaces.qos_profile(e))
     count = [0]
 
@@ -152,8 +151,8 @@ def test_duration_and_plot(tmp_path, capsys):
     try:
         start = time.monotonic()
         rc = main(['monitor', '--duration', '2', '--plot', str(png), '--plain',
-                   '--refresh', '4', '--remap', f'{w["name"]}:={ns}{w["name"]}',
-                   '--remap', f'{e["name"]}:={ns}{e["name"]}'])
+                   '--refresh', '4', '--remap', f'{w["name"]}:={ns}/{w["name"]}',
+                   '--remap', f'{e["name"]}:={ns}/{e["name"]}'])
         elapsed = time.monotonic() - start
     finally:
         stop.set()
@@ -172,8 +171,7 @@ def test_duration_and_plot(tmp_path, capsys):
 def test_help_lists_options(flag, capsys):
     from tissue_force_ros.cli.main import main
 
-    with pytest.raises(SystemExit):
-        main(['monitor', flag])
+    assert main(['monitor', flag]) == 0          # the CLI returns argparse's exit code
     out = capsys.readouterr().out
     for option in ('--duration', '--plot', '--once', '--timeout', '--remap'):
         assert option in out

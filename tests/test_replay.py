@@ -455,7 +455,7 @@ def test_live_errors(tmp_path):
     assert proc.returncode == 1 and '/nope' in proc.stderr
     proc = subprocess.run(EXE + ['replay', str(tmp_path / 'a.mcap'), '--rate', '0'],
                           capture_output=True, text=True, timeout=30)
-    assert proc.returncode == 1 and '--rate' in proc.stderr
+    assert proc.returncode == 2 and '--rate' in proc.stderr     # a usage error (the CLI's 2)
 
 
 FORCE_NODE = importlib.util.find_spec('tissue_force_ros.nodes.force_node') is not None

@@ -110,9 +110,13 @@ def full_name(entry, namespace='/'):
     """
     Return the fully qualified ROS name of an entry, expanding a private ``~/`` name.
 
+    Topic names are relative (``tool/pose``) except ``/diagnostics`` and ``/clock``, so they
+    resolve in the namespace the node runs in.
+
     :param entry: an entry dict from :func:`topic` or :func:`load_topics`.
     :param namespace: namespace the node runs in.
-    :return: e.g. ``'/force_node/reset'`` for ``'~/reset'`` of ``force_node`` in ``/``.
+    :return: e.g. ``'/force_node/reset'`` for ``'~/reset'`` of ``force_node`` in ``/``,
+        ``'/psm1/tool/pose'`` for ``'tool/pose'`` in ``/psm1``.
     """
     name = entry['name']
     ns = '/' + namespace.strip('/') if namespace.strip('/') else ''

@@ -6,7 +6,10 @@
 #   qos_profiles: NAME -> {reliability: reliable|best_effort, durability: volatile|transient_local,
 #                          history: keep_last|keep_all, depth: int >= 1 (keep_last), description}
 #   nodes: NODE -> {description, topics: KEY -> ENTRY, services: KEY -> ENTRY}
-#   ENTRY: name      ROS name; '~/x' is private to the node (/<node>/x)
+#   ENTRY: name      ROS name. Relative ('tool/pose') resolves in the node's namespace, so that
+#                    `--ros-args -r __ns:=/psm1` moves it (/psm1/tool/pose); '~/x' is private
+#                    to the node (/<ns>/<node>/x); absolute ('/x') only for the graph-wide
+#                    /diagnostics and /clock, which stay where they are in any namespace
 #          type      'pkg/msg/Type' or 'pkg/srv/Type'
 #          direction topics: 'in' = the node subscribes, 'out' = the node publishes;
 #                    services: 'in' = the node serves it, 'out' = the node calls it
@@ -57,14 +60,14 @@ nodes:
     description: Real-time force model; tool pose (and twist) in, predicted wrench, phase and events out.
     topics:
       pose:
-        name: /tool/pose
+        name: tool/pose
         type: geometry_msgs/msg/PoseStamped
         direction: in
         qos: sensor_data
         units: {pose.position: m, pose.orientation: unit quaternion}
         description: Tool tip pose in the tissue frame; header.stamp is the sample time.
       twist:
-        name: /tool/twist
+        name: tool/twist
         type: geometry_msgs/msg/TwistStamped
         direction: in
         qos: sensor_data
@@ -72,21 +75,21 @@ nodes:
         units: {twist.linear: m/s, twist.angular: rad/s}
         description: Tool tip velocity; derived from the pose when absent.
       wrench:
-        name: /tissue_force/wrench
+        name: tissue_force/wrench
         type: geometry_msgs/msg/WrenchStamped
         direction: out
         qos: reliable
         units: {wrench.force: N, wrench.torque: N.m}
         description: Predicted force of the tissue on the tool (-F*u), in the pose frame.
       phase:
-        name: /tissue_force/phase
+        name: tissue_force/phase
         type: tissue_force_msgs/msg/Phase
         direction: out
         qos: latched
         units: {depth: m, velocity: m/s, force: N}
         description: Phase changes with depth, velocity and axial force at the change (latched).
       events:
-        name: /tissue_force/events
+        name: tissue_force/events
         type: tissue_force_msgs/msg/Event
         direction: out
         qos: events
@@ -144,7 +147,10 @@ nodes:
   replay:
     description: >-
       Publishes a bag's topics with /clock. Bag topics are published reliable (a reliable publisher
-      matches both best-effort and reliable subscribers).
+      matches both best-effort and reliable subscribers). It publishes each topic under the name
+      recorded in the bag, absolute in the package's bags (/tool/pose): in a namespace, remap
+      them onto the relative names below (-r /tool/pose:=tool/pose, as launch/offline.launch.py
+      does).
     topics:
       clock:
         name: /clock
@@ -154,14 +160,14 @@ nodes:
         units: {clock: 's + ns (builtin_interfaces/Time)'}
         description: Simulated time from the bag's header stamps.
       pose:
-        name: /tool/pose
+        name: tool/pose
         type: geometry_msgs/msg/PoseStamped
         direction: out
         qos: reliable
         units: {pose.position: m, pose.orientation: unit quaternion}
         description: Recorded tool tip pose.
       twist:
-        name: /tool/twist
+        name: tool/twist
         type: geometry_msgs/msg/TwistStamped
         direction: out
         qos: reliable
@@ -169,7 +175,7 @@ nodes:
         units: {twist.linear: m/s, twist.angular: rad/s}
         description: Recorded tool velocity, when the bag has it.
       wrench:
-        name: /tool/wrench
+        name: tool/wrench
         type: geometry_msgs/msg/WrenchStamped
         direction: out
         qos: reliable
@@ -183,21 +189,21 @@ nodes:
     description: Live view of the force node outputs, beside the measured wrench when there is one.
     topics:
       wrench:
-        name: /tissue_force/wrench
+        name: tissue_force/wrench
         type: geometry_msgs/msg/WrenchStamped
         direction: in
         qos: reliable
         units: {wrench.force: N, wrench.torque: N.m}
         description: Predicted wrench.
       phase:
-        name: /tissue_force/phase
+        name: tissue_force/phase
         type: tissue_force_msgs/msg/Phase
         direction: in
         qos: latched
         units: {depth: m, velocity: m/s, force: N}
         description: Phase changes (latched, so a late monitor sees the current phase).
       events:
-        name: /tissue_force/events
+        name: tissue_force/events
         type: tissue_force_msgs/msg/Event
         direction: in
         qos: events
@@ -212,7 +218,7 @@ nodes:
         units: {status.values: 'SI, unit named in each key'}
         description: Node health.
       measured_wrench:
-        name: /tool/wrench
+        name: tool/wrench
         type: geometry_msgs/msg/WrenchStamped
         direction: in
         qos: sensor_data

@@ -20,7 +20,9 @@ the tick time (first-order hold with the current speed, at most ``max_extrapolat
 zero-order hold), the depth ``x = (p - e) . u`` and speed ``v`` go into ``stepper.step(x, v,
 dt)`` with ``dt`` from consecutive tick times, and the axial force ``F`` is published as the
 force of the tissue on the tool, ``-F u``, in the pose frame, stamped with the tick time.
-Topic and service names, types and QoS come from ``interfaces/topics.yaml`` only.
+Topic and service names, types and QoS come from ``interfaces/topics.yaml`` only. The topic
+names are relative (``tool/pose``, ``tissue_force/wrench``), so ``--ros-args -r __ns:=/psm1``
+moves them all (``/psm1/tool/pose``); ``/diagnostics`` and ``/clock`` stay absolute.
 
 Safety (``safety.py``): invalid input is rejected and counted by reason; input older than
 ``stale_timeout`` ramps the output linearly to zero over ``stale_ramp_time`` (phase STALE, event
@@ -119,9 +121,9 @@ NODE_PARAMETERS = {
     P_ENTRY_FROM_FIRST: (False, 'true: the entry point is the tip position of the first '
                          'accepted pose after start or ~/reset (touch-off: the tip rests on '
                          'the surface then); entry_point is ignored', None, False),
-    P_FRAME: ('tissue', 'Expected header.frame_id of /tool/pose and /tool/twist; other frames '
+    P_FRAME: ('tissue', 'Expected header.frame_id of tool/pose and tool/twist; other frames '
               "are rejected ('' = lock onto the first accepted pose's frame)", None, False),
-    P_VEL_SOURCE: ('auto', "Speed source: 'auto' (/tool/twist while it is fresh, else the pose "
+    P_VEL_SOURCE: ('auto', "Speed source: 'auto' (tool/twist while it is fresh, else the pose "
                    "filter), 'twist' (required: stale without it) or 'pose'", None, False),
     P_VEL_CUTOFF: (20.0, 'Cutoff of the first-order low-pass on the backward-difference speed '
                    'from poses, Hz (0 = no low-pass; the lag is 1/(2 pi f_c))', (0.0, 10000.0),
@@ -448,6 +450,11 @@ class ForceNode(Node):
             return self.create_publisher(interfaces.msg_type(e), e['name'],
                                          interfaces.qos_profile(e))
 
+        # /diagnostics is one topic for the whole graph: the status names the node with its
+        # namespace ('psm1/force_node: ...'; 'force_node: ...' in the root namespace) and
+        # hardware_id is its fully qualified name, so that two arms' nodes stay apart
+        self._hardware_id = self.get_fully_qualified_name()
+        self._diag_name = f'{self._hardware_id.lstrip("/")}: tissue force model'
         self._wrench_pub = publisher('wrench')
         self._phase_pub = publisher('phase')
         self._event_pub = publisher('events')
@@ -481,7 +488,7 @@ class ForceNode(Node):
             f'{self._model_name} model at {self._rate:g} Hz; effects: '
             f'{", ".join(self._effects) or "none"}'
             f'{"" if self._apply_sensor else " (sensor effects excluded)"}; '
-            f'waiting for {entry("pose")["name"]}')
+            f'waiting for {self.resolve_topic_name(entry("pose")["name"])}')
 
     # --- parameters ---------------------------------------------------------------------------
     def _overrides(self):
@@ -1268,8 +1275,8 @@ class ForceNode(Node):
         except Exception as exc:  # noqa: B902
             self._internal_fault('diagnostics', exc)
             return
-        status = DiagnosticStatus(level=level, name=f'{self.get_name()}: tissue force model',
-                                  message=message, hardware_id='')
+        status = DiagnosticStatus(level=level, name=self._diag_name, message=message,
+                                  hardware_id=self._hardware_id)
         status.values = [KeyValue(key=k, value=v) for k, v in values]
         msg = DiagnosticArray(status=[status])
         msg.header.stamp = self._clock.now().to_msg()
