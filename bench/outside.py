@@ -132,6 +132,7 @@ def run_case(index, work, timeout=3600.0, diagnose=True, quick=False, kind=None,
     row = score_case(truth, params if os.path.exists(params) else None,
                      diag if (diagnose and os.path.exists(diag)) else None, ident, dg)
     row['time_generate_s'] = t_gen
+    row['package'] = package_state()
     res_dir = os.path.join(work, 'results')
     os.makedirs(res_dir, exist_ok=True)
     with open(os.path.join(res_dir, truth['case'] + '.json.part'), 'w') as fh:
@@ -484,8 +485,10 @@ def summarize(rows):
         per_effect[e] = {'hidden_in': len(hid),
                          'right': _rate(hid, lambda r: r['right']),
                          'strict': _rate(hid, lambda r: r['strict']),
-                         'named_when_hidden': _rate(hid, lambda r: e in r['named']),
-                         'false_claim': _rate(not_hid, lambda r: e in r['named'])}
+                         'named_when_hidden': (None if e in refsim.UNKNOWN_EFFECTS else
+                                               _rate(hid, lambda r: e in r['named'])),
+                         'false_claim': (None if e in refsim.UNKNOWN_EFFECTS else
+                                         _rate(not_hid, lambda r: e in r['named']))}
     out['per_effect'] = per_effect
     kinds = defaultdict(list)
     for r in ran:
@@ -585,6 +588,19 @@ def rescore(row, work):
         json.dump(new, fh, indent=1, default=_plain)
     os.replace(path + '.part', path)
     return new
+
+
+def package_state():
+    """The checkout's commit and whether tissue_force_ros/ has uncommitted changes."""
+    try:
+        git = ['git', '-C', os.path.join(HERE, '..')]
+        commit = subprocess.run(git + ['rev-parse', 'HEAD'], capture_output=True,
+                                text=True).stdout.strip()
+        dirty = bool(subprocess.run(git + ['status', '--porcelain', '--', 'tissue_force_ros'],
+                                    capture_output=True, text=True).stdout.strip())
+        return {'commit': commit, 'dirty': dirty}
+    except Exception:
+        return {'commit': None, 'dirty': None}
 
 
 def _job(args):
@@ -687,14 +703,8 @@ def main(argv=None):
     summary = {'tuning': summarize([r for r in rows if r['split'] == 'tuning']),
                'unseen': summarize([r for r in rows if r['split'] == 'unseen'])}
     print_table(summary, rows)
-    try:
-        engine = subprocess.run(['git', '-C', os.path.join(HERE, '..'), 'rev-parse', 'HEAD'],
-                                capture_output=True, text=True).stdout.strip()
-        dirty = bool(subprocess.run(['git', '-C', os.path.join(HERE, '..'), 'status',
-                                     '--porcelain', '--', 'tissue_force_ros'],
-                                    capture_output=True, text=True).stdout.strip())
-    except Exception:
-        engine, dirty = None, None
+    state = package_state()
+    engine, dirty = state['commit'], state['dirty']
     doc = {'bench': 'bench/outside.py', 'generator': 'bench/refsim.py',
            'package_commit': engine, 'package_worktree_dirty': dirty,
            'selection': {'split': args.split, 'limit': args.limit, 'cases': idx,
