@@ -24,7 +24,15 @@
   <exec_depend>python3-yaml</exec_depend>
   <exec_depend>python3-numba</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>
-  <exec_depend>python3-mcap-pip</exec_depend>
+  <!-- MCAP bags: the rosdep key mcap-ros2-support (pip) brings the mcap package with it.
+       zstandard and lz4 (the Python packages; MCAP chunk compression) have no rosdep key in
+       ros/rosdistro (rosdep/python.yaml, checked 2026-12 at 8468e88; the key `lz4` is the C
+       library and tool): pip installs them from setup.py's install_requires. -->
+  <exec_depend>mcap-ros2-support</exec_depend>
+  <!-- launch/*.launch.py -->
+  <exec_depend>launch</exec_depend>
+  <exec_depend>launch_ros</exec_depend>
+  <exec_depend>ament_index_python</exec_depend>
 
   <test_depend>ament_flake8</test_depend>
   <test_depend>ament_pep257</test_depend>

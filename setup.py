@@ -11,8 +11,10 @@ setup(
     packages=find_packages(exclude=['tests', 'tests.*', 'bench']),
     data_files=[
         ('share/ament_index/resource_index/packages', ['resource/' + package_name]),
-        ('share/' + package_name, ['package.xml']),
+        ('share/' + package_name, ['package.xml', 'LICENSE']),
         (os.path.join('share', package_name, 'config'), glob(os.path.join('config', '*.yaml'))),
+        (os.path.join('share', package_name, 'launch'),
+         glob(os.path.join('launch', '*.launch.py'))),
     ],
     package_data={package_name: ['interfaces/*.yaml', 'presets/*.yaml']},
     include_package_data=True,

@@ -442,3 +442,12 @@ def test_colcon_workspace_build(tmp_path):
     msgs_file, topics_file = out.split()
     assert msgs_file.startswith(str(tmp_path / 'install' / 'tissue_force_msgs'))
     assert topics_file.startswith(str(tmp_path / 'install' / 'tissue_force_ros'))
+    # where ros2 launch / ros2 run look: share/<pkg>/launch, share/<pkg>/config, lib/<pkg>
+    prefix = tmp_path / 'install' / 'tissue_force_ros'
+    share = prefix / 'share' / 'tissue_force_ros'
+    assert sorted(p.name for p in (share / 'launch').iterdir()) == [
+        'force_node.launch.py', 'offline.launch.py', 'two_arms.launch.py']
+    assert (share / 'config' / 'force_node.yaml').is_file()
+    assert (share / 'LICENSE').is_file() and (share / 'package.xml').is_file()
+    for exe in ('force_node', 'replay', 'tissue-force'):
+        assert (prefix / 'lib' / 'tissue_force_ros' / exe).is_file(), exe
