@@ -457,10 +457,14 @@ def test_a_rekeyed_identify_file_loads_into_a_namespaced_force_node(tmp_path):
     from tissue_force_ros.model.presets import sheep_cof_2019
 
     params = sheep_cof_2019().scaled(1.3, 1.0)
-    fitted = tmp_path / 'fitted.yaml'
-    write_params(str(fitted), 'three_phase', params, extra={'stale_timeout': 0.3})
+    written = tmp_path / 'written.yaml'
+    write_params(str(written), 'three_phase', params, extra={'stale_timeout': 0.3})
+    (section,) = yaml.safe_load(written.read_text()).values()
+    fitted = tmp_path / 'fitted.yaml'           # keyed as identify wrote its files before /**
+    fitted.write_text(yaml.safe_dump({'force_node': section}))
     # the copy is keyed /**: it applies in the graph's namespace (a random one) as in /psm1
     path = launch_args.params_for_namespace(str(fitted), '/psm1', folder=str(tmp_path))
+    assert path != str(fitted)
     graph = Graph(cli_args=['--ros-args', '--params-file', path], namespaced=True)
     try:
         node = graph.node
