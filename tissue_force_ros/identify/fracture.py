@@ -64,8 +64,10 @@ def before_floor(f, width=7):
     """
     Mask the samples before a falling front force reaches its floor.
 
-    After the floor the force can rise again (friction along the shaft grows with depth), which
-    no straight cutting line follows; the floor is where the smoothed force is lowest.
+    After the floor the force can rise again (friction along the shaft grows with depth) or
+    stay flat (a cutting floor), which no straight cutting line follows; the floor starts where
+    the smoothed force first comes within three of its noise levels of its lowest value after
+    the peak.
     """
     if f.size <= 2 * width + 1:
         return np.ones(f.size, dtype=bool)
@@ -75,7 +77,11 @@ def before_floor(f, width=7):
     i_min = i_max + int(np.argmin(smooth[i_max:]))
     falls = smooth[i_min] < smooth[i_max] - 0.05 * abs(smooth[i_max])
     if falls and i_min < smooth.size - 2:    # a minimum after the peak, before the end
-        m[i_min + width + 1:] = False
+        d2 = np.diff(f, 2)
+        sigma = 1.4826 * float(np.median(np.abs(d2 - np.median(d2)))) / np.sqrt(6.0 * width)
+        level = smooth[i_min] + 3.0 * sigma
+        i_floor = i_max + int(np.argmax(smooth[i_max:i_min + 1] <= level))
+        m[i_floor + width:] = False
     return m
 
 

@@ -278,18 +278,30 @@ def _deformation_stage(trials, fracs, prior, pool=None):
         rows.append(m)
 
     used = [(tr, m) for tr, m in zip(trials, rows) if m.any()]
+    n_used = len(used)
 
-    def design(tau):
-        cols, ys = [], []
-        unit = ThreePhaseParams([0.0, 0.0, 0.0], 1.0, tau, [1e9, 0, 0], [0, 0, 0],
+    def viscous(tau):
+        # the viscous force of K1 = 1 N/m, negative while retracting: the kernel clips the
+        # tissue force at 0, so it runs on a stiff spring that keeps the sum positive
+        spring = 1e9
+        unit = ThreePhaseParams([spring, 0.0, 0.0], 1.0, tau, [1e9, 0, 0], [0, 0, 0],
                                 [0] * 5, 0.0, 1e-3)
         fds = _pmap(pool, lambda tm: ThreePhaseModel(unit, check=False).simulate(
-            tm[0].t, tm[0].x, tm[0].v).tissue_force, used)
-        for (tr, m), fd in zip(used, fds):
+            tm[0].t, tm[0].x, tm[0].v).tissue_force - spring * tm[0].x, used)
+        return [fd[m] for (_, m), fd in zip(used, fds)]
+
+    def design(tau):
+        # each trial its own cubic (its specimen's stiffness: a spread of 3 % in F_S is 15 N
+        # at 500 N, which a common cubic would leave to K1 and tau_s), one viscous branch
+        blocks, ys = [], []
+        for k, ((tr, m), fd) in enumerate(zip(used, viscous(tau))):
             x = tr.x[m]
-            cols.append(np.column_stack([x, x * x, x ** 3, fd[m]]))
+            block = np.zeros((x.size, 3 * n_used + 1))
+            block[:, 3 * k:3 * k + 3] = np.column_stack([x, x * x, x ** 3])
+            block[:, -1] = fd
+            blocks.append(block)
             ys.append(tr.f[m])
-        return np.vstack(cols), np.concatenate(ys)
+        return np.vstack(blocks), np.concatenate(ys)
 
     def sse(log_tau):
         a, y = design(math.exp(log_tau))
@@ -305,7 +317,24 @@ def _deformation_stage(trials, fracs, prior, pool=None):
     tau = math.exp(res.x)
     a, y = design(tau)
     coef, *_ = np.linalg.lstsq(a, y, rcond=None)
-    p = ThreePhaseParams(list(coef[:3]), max(coef[3], 0.0), tau, prior.xf_coeffs,
+    k1 = max(float(coef[-1]), 0.0)
+    # the specimen's cubic: the trials' elastic forces as one shape times each trial's scale
+    # (alternating least squares, geometric mean of the scales 1)
+    fds = viscous(tau)
+    xs = [tr.x[m] for tr, m in used]
+    elastic = [tr.f[m] - k1 * fd for (tr, m), fd in zip(used, fds)]
+    scales = np.ones(n_used)
+    cubic = np.zeros(3)
+    for _ in range(8):
+        cols = np.vstack([s_k * np.column_stack([x, x * x, x ** 3])
+                          for s_k, x in zip(scales, xs)])
+        cubic, *_ = np.linalg.lstsq(cols, np.concatenate(elastic), rcond=None)
+        for k, (x, e) in enumerate(zip(xs, elastic)):
+            g = x * (cubic[0] + x * (cubic[1] + x * cubic[2]))
+            scales[k] = float(g @ e / (g @ g)) if g @ g > 0 else 1.0
+        scales = np.clip(scales, 0.2, 5.0)
+        scales /= float(np.exp(np.mean(np.log(scales))))
+    p = ThreePhaseParams([float(c) for c in cubic], k1, tau, prior.xf_coeffs,
                          prior.ff_coeffs, prior.cut_slope_coeffs, prior.f_floor,
                          prior.delta_back)
     return p, rows
