@@ -845,9 +845,14 @@ def _refine(trials, params, held, effects, fit_effects, per_bag, start, fracs, p
         results = pool.map(one, ks) if pool is not None else map(one, ks)
         return dict(results)
 
-    # a trial's own cutting law is told from a(v) among the trials of one speed only: each
-    # speed's cutting scales have a geometric mean of 1 (one trial per speed: a(v) alone)
+    # a trial's own cutting law: among the trials of one speed their cutting scales have a
+    # geometric mean of 1 (a(v) takes the speed's mean); a trial alone at its speed has the
+    # weak prior of the rupture force instead (a(v) takes what it can, the scale what a
+    # polynomial through the speeds cannot: a cutting law that does not follow the stiffness)
     groups = speed_groups([insertion_speed(tr) for tr in trials])
+
+    def group_weight(grp):
+        return anchor if np.count_nonzero(groups == grp) >= 2 else 1.0 / SPECIMEN_SPREAD
     n_grp = int(groups.max()) + 1 if groups.size else 0
     o_t = 2 + n_tr + n_grp                    # first tether row after the data
     n_rows = n_data + o_t + (nf if tether > 0 else 0)
@@ -862,8 +867,8 @@ def _refine(trials, params, held, effects, fit_effects, per_bag, start, fracs, p
         out[2:2 + n_tr] = theta[o_g:o_c] / SPECIMEN_SPREAD
         for grp in range(n_grp):
             members = groups == grp           # the rupturing trials of that speed
-            out[2 + n_tr + grp] = (anchor * theta[o_c:o_e][members].mean() if members.any()
-                                   else 0.0)
+            out[2 + n_tr + grp] = (group_weight(grp) * theta[o_c:o_e][members].mean()
+                                   if members.any() else 0.0)
         if tether > 0:
             out[o_t:] = tether * (theta[:nf] - theta0[:nf])
         return out
@@ -940,7 +945,8 @@ def _refine(trials, params, held, effects, fit_effects, per_bag, start, fracs, p
     for k in g_free:
         local.append((o_g + k, [k], (n_data + 2 + k, 1.0 / SPECIMEN_SPREAD)))
         local.append((o_c + k, [k], (n_data + 2 + n_tr + groups[k],
-                                     anchor / np.count_nonzero(groups == groups[k]))))
+                                     group_weight(groups[k])
+                                     / np.count_nonzero(groups == groups[k]))))
     for j in range(len(bag_keys)):
         for b in range(n_bag):
             local.append((o_b + j * n_bag + b, list(np.flatnonzero(bag_of == b)), None))
@@ -1096,7 +1102,8 @@ def _refine(trials, params, held, effects, fit_effects, per_bag, start, fracs, p
     pool = None
     resid = residuals(res.x)[:n_data] * sigma
     ndata = resid.size
-    nvary = theta0.size - 2 - n_grp   # the stiffness and cutting scale means are fixed
+    n_anchored = sum(np.count_nonzero(groups == grp) >= 2 for grp in range(n_grp))
+    nvary = theta0.size - 2 - n_anchored   # stiffness and cutting scale means fixed
     redchi = float(resid @ resid) / max(ndata - nvary, 1)
     labels = [names[i] for i in free_idx]
     labels += [f'stiffness_scale[{k}]' for k in range(n_tr)]
