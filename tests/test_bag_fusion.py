@@ -57,7 +57,7 @@ def test_a_noise_free_pose_is_used_as_recorded():
     t, x, v = _motion()
     fused, note = fused_depth(t, x, v)
     assert fused is x or np.array_equal(fused, x)
-    assert 'no position noise' in note and position_noise(x) < 1e-9
+    assert 'no position noise' in note and position_noise(x) < 1e-7
 
 
 def test_a_twist_that_disagrees_with_the_pose_is_not_used():

@@ -35,8 +35,9 @@ from scipy.signal import lfilter
 
 #: s, the time constant over which the pose sets the fused depth
 FUSION_S = 0.5
-#: m, pose noise below this is none (rounding of a simulated trajectory; no stage resolves it)
-RESOLUTION_M = 1e-9
+#: m, pose noise below this is left as it is: 0.1 um moves a 300 N front with a 0.5 mm
+#: delta_back by 0.06 N, under any force sensor's noise (and rounds a simulated trajectory)
+RESOLUTION_M = 1e-7
 
 
 def position_noise(x):

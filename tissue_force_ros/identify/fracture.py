@@ -46,18 +46,21 @@ class FracturePoint:
 
 
 def inserting_samples(trial):
-    """Return the indices of the first insertion stroke in contact: x > 0, v > 0, until a hold."""
-    x, v = trial.x, trial.v
-    idx = np.flatnonzero(x > 0)
-    if idx.size == 0:
-        return idx
-    start = idx[0]
-    stop = start
-    n = x.size
-    vmax = np.max(v[idx]) if idx.size else 0.0
-    while stop < n and v[stop] > 0.05 * vmax and x[stop] > 0:
-        stop += 1
-    return np.arange(start, stop)
+    """
+    Return the indices of the inserting samples: in contact (x > 0), moving inwards, at a new
+    depth (past every earlier sample), over the whole trial.
+
+    A hold before the rupture, a partial retraction and the re-advance to where the tip had
+    been, a re-insertion into the cut site: the samples at a new depth are the loading curve
+    and, after the rupture, the cut.
+    """
+    x, v = np.asarray(trial.x), np.asarray(trial.v)
+    inside = x > 0
+    if not inside.any():
+        return np.flatnonzero(inside)
+    vmax = float(np.max(v[inside]))
+    deepest = np.maximum.accumulate(np.concatenate([[-np.inf], x[:-1]]))
+    return np.flatnonzero(inside & (v > 0.05 * vmax) & (x > deepest))
 
 
 def before_floor(f, width=7):
@@ -226,12 +229,12 @@ def fracture_at(trial, i):
 
     Its depth and speed are the trial's at ``i``; the force at fracture and the cutting slope
     come from the straight line through the cutting samples that follow (as in
-    :func:`find_fracture`). None when ``i`` is not in the first inserting stroke.
+    :func:`find_fracture`). None when ``i`` is not an inserting sample.
     """
     idx = inserting_samples(trial)
-    if idx.size == 0 or not idx[0] <= i <= idx[-1]:
+    j = int(np.searchsorted(idx, i))
+    if idx.size == 0 or j >= idx.size or idx[j] != i:
         return None
-    j = int(i - idx[0])
     x, f, v = trial.x[idx[j:]], trial.f[idx[j:]], trial.v[idx[j:]]
     keep = _cutting_samples(f, v, f[0], v[0])
     (c0, c1), _ = _line(x[keep], f[keep])
