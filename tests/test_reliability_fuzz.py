@@ -39,7 +39,7 @@ import os
 import shutil
 import tempfile
 
-from hypothesis import given, HealthCheck, settings, strategies as st
+from hypothesis import assume, given, HealthCheck, settings, strategies as st
 import numpy as np
 import pytest
 import yaml
@@ -457,6 +457,8 @@ def test_every_bag_command_on_a_damaged_bag(work, bags, data, command):
 @_settings(30)
 @given(faults=sample_faults(), command=st.sampled_from(COMMANDS))
 def test_every_bag_command_on_bad_samples(work, bags, faults, command):
+    # replay paces by header stamp: a stamp moved by days would replay for days
+    assume(command[0] != 'replay' or not any(f[1] == 'stamp' for f in faults))
     inp, out = _fresh(work, 'smp')
     bag = _faulty(bags.base, os.path.join(inp, 'faulty.mcap'), faults)
     _run_bag_command(bag, out, command)
