@@ -187,6 +187,35 @@ def noise_level(f, window=20):
     return float(np.percentile(std, 20))
 
 
+def surface_before_onset(x, f, onset, thr, reach=20.0):
+    """
+    Return where the first loading reaches zero force, m along the axis from the onset
+    sample (0 or negative; 0 when it cannot be told).
+
+    The force rises from the surface (``F_S(0) = 0``) but is seen only once above the
+    threshold ``thr`` (N), a fraction of a millimetre in: the inward samples from the onset
+    until the axial force ``f`` passes ``reach`` thresholds are fitted with a parabola in
+    depth ``x`` and its root is taken (within 3 mm before the onset).
+    """
+    x, f = np.asarray(x, dtype=float), np.asarray(f, dtype=float)
+    if onset is None or onset >= x.size - 5 or not thr > 0:
+        return 0.0
+    past = np.flatnonzero(f[onset:] > reach * thr)
+    stop = onset + (int(past[0]) if past.size else x.size - onset)
+    seg = np.arange(onset, stop)
+    seg = seg[x[seg] >= np.maximum.accumulate(x[seg])]   # inwards, at a new depth
+    seg = seg[x[seg] - x[onset] < 3e-3]
+    if seg.size < 8 or np.ptp(x[seg]) <= 0:
+        return 0.0
+    c2, c1, c0 = np.polyfit(x[seg] - x[onset], f[seg], 2)
+    if c1 <= 0:
+        return 0.0
+    roots = np.roots([c2, c1, c0]) if c2 != 0 else np.array([-c0 / c1])
+    roots = roots[np.isreal(roots)].real
+    roots = roots[(roots <= 0.0) & (roots >= -3e-3)]
+    return float(roots.max()) if roots.size else 0.0
+
+
 def force_onset(t, f, sustain_s=0.05, min_samples=5):
     """
     Find the first sustained rise of the force magnitude above its noise.
@@ -620,12 +649,14 @@ def _load_one(path, setup, topics, recover, position_unit):
                            'entry point cannot be estimated; give it (--entry) or write a '
                            'tissue_force_setup record', path, names['wrench'])
         entry = p_w[onset]
+        back = surface_before_onset((p_w - entry) @ u, -((fvec - bias) @ u), onset, thr)
+        entry = entry + back * u
         estimated.append('entry_point')
         warnings.append('entry point estimated at the force onset, which lies past the tissue '
-                        'surface (the force must first rise above the noise): a fit can absorb '
-                        'the gap in the viscous branch (K1 and tau_s 25x off on a simulated '
-                        'clean recording 0.45 mm short); give --entry or write a '
-                        'tissue_force_setup record')
+                        'surface (the force must first rise above the noise), moved back '
+                        f'{-back * 1e3:.3g} mm to where the first loading extrapolates to '
+                        'zero force; give --entry or write a tissue_force_setup record for the '
+                        'surface itself')
     if 'options' in origin.values():
         source = 'options'
     elif 'metadata' in origin.values():

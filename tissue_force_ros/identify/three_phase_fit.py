@@ -454,9 +454,29 @@ def _fit_staged(trials, prior, effects, fit_effects, say, max_nfev, threads, poo
     p = ThreePhaseParams(p.fs_coeffs, p.K1, p.tau_s, xf, ff, cut,
                          prior.f_floor if floor is None else floor,
                          prior.delta_back if back is None else back)
+    g0 = _own_rupture(fracs, s0, p)
     return refine(trials, p, held, effects, fit_effects=fit_effects, fracs=fracs,
-                  progress=say, max_nfev=max_nfev, start=scales_start(s0, r0),
+                  progress=say, max_nfev=max_nfev, start=scales_start(s0, r0, None, g0),
                   threads=threads, tick=tick)
+
+
+def _own_rupture(fracs, s0, p):
+    """
+    Return each trial's starting fracture-force scale: its detected force at rupture over
+    ``s_k G(v_k)`` (1 without a rupture; geometric mean 1). The cutting scales start at 1:
+    a trial's cut slope and ``a(v)`` at its speed trade while ``a(v)`` can pass through every
+    speed, and the prior leaves them there.
+    """
+    g0 = np.ones(len(fracs))
+    found = [k for k, fp in enumerate(fracs) if fp is not None]
+    for k in found:
+        g_pop = p.f_fracture(fracs[k].v)
+        if g_pop > 0 and fracs[k].force > 0:
+            g0[k] = fracs[k].force / (s0[k] * g_pop)
+    np.clip(g0, 0.5, 2.0, out=g0)
+    if found:
+        g0[found] /= float(np.exp(np.mean(np.log(g0[found]))))
+    return g0
 
 
 def _force_scales(trials, fracs, p, pool=None):
@@ -1123,9 +1143,9 @@ def _refine(trials, params, held, effects, fit_effects, per_bag, start, fracs, p
         sd_si = sd.copy()
         sd_si[:nf] *= unit
         for j, i in enumerate(free_idx):   # the force coefficients took the scales' means
-            if names[i].startswith(('fs_coeffs', 'K1')):
+            if names[i].startswith(('fs_coeffs', 'K1', 'f_floor')):
                 sd_si[j] *= gm_s
-            elif names[i].startswith(('cut_slope_coeffs', 'f_floor')):
+            elif names[i].startswith('cut_slope_coeffs'):
                 sd_si[j] *= gm_s * gm_c
             elif names[i].startswith('ff_coeffs'):
                 sd_si[j] *= gm_s * gm_g
