@@ -19,7 +19,7 @@ The CSVs (WillEStokes; skin phantom with an incision over a fluid-filled 3 mm ar
 25 mm stroke, 5 s hold, retraction) are read by path from ``/work/shared/realdata`` (or
 ``../shared/realdata``), imported into a temporary folder and never copied; the tests skip,
 saying so, when the folder is absent. Trial 1 at each of 1, 2, 3 mm/s is diagnosed without
-leave-one-out and calibration (for time: a few tens of seconds), with three candidates:
+leave-one-out and calibration (for time: about 15 s), with three candidates and up to two effects:
 ``shaft_friction`` and ``slow_relaxation`` (what the recordings show) and ``sensor_bias_drift``
 (what they exclude). The full run and its discussion: ``bench/diagnose_realdata.py``,
 ``docs/realdata.md``.
@@ -33,11 +33,11 @@ What is asserted, established on the data (docs/realdata.md):
   hold (single exponential, time constant 1.4-2.1 s), which the base model cannot do after
   the fracture (a stopped tool holds the front force), and the needle is pulled (-1.6 to
   -2.4 N) while retracting, where the base model's force is never negative;
-* the holds' relaxation is named: ``slow_relaxation`` is a finding (measured on three insertions:
-  K2 194 N/m, tau2 3.27 s, confidence 0.48 by region gain without calibration sets, so the
-  verdict stays ``unexplained_mismatch``; the full diagnosis of all 15 gives K2 206 N/m,
-  tau2 5.4 s, docs/realdata.md), with a time constant
-  of the order of the holds' (0.5-10 s); a friction finding must pull (c_f > 0);
+* with up to two effects, the holds' relaxation is named: ``slow_relaxation`` is a finding
+  (measured on three insertions: K2 178 N/m, tau2 2.8 s, confidence 0.46 by region gain
+  without calibration sets; the full diagnosis of all 15 gives K2 206 N/m, tau2 5.4 s,
+  docs/realdata.md), with a time constant of the order of the holds' (0.5-10 s); the pull
+  while retracting is named first as ``shaft_friction``, which must pull (c_f > 0);
 * the sensor offset is the same before contact and after the needle leaves (within 30 mN), so
   no finding may claim an offset drift of more than 50 mN over a recording.
 """
@@ -77,7 +77,7 @@ def diagnosed(tmp_path_factory):
     assert main(['import-csv', *csvs, '--out', str(out), '--preset', 'stokes-needle']) == 0
     bags = [str(out / (Path(c).stem + '.mcap')) for c in csvs]
     fits = {}
-    doc = run_diagnosis(bags, candidates=CANDIDATES, max_effects=1, loo=False,
+    doc = run_diagnosis(bags, candidates=CANDIDATES, max_effects=2, loo=False,
                         calibration_sets=0, fits=fits)
     print(summary_text(doc))
     return doc, fits

@@ -193,6 +193,9 @@ def find_fracture(trial, min_samples=8):
     if best[0] > smooth:
         return None
     noise = sensor_noise(trial)
+    if not noise > 0:   # no free space recorded: the force's own sample-to-sample noise
+        d2 = np.diff(f, 2)
+        noise = 1.4826 * float(np.median(np.abs(d2 - np.median(d2)))) / math.sqrt(6.0)
     if not noise > 0:
         noise = math.sqrt(best[0] / max(n - 6, 1))
     j = best[1]

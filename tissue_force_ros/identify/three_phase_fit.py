@@ -329,6 +329,9 @@ def _deformation_stage(trials, fracs, prior, pool=None):
         cols = np.vstack([s_k * np.column_stack([x, x * x, x ** 3])
                           for s_k, x in zip(scales, xs)])
         cubic, *_ = np.linalg.lstsq(cols, np.concatenate(elastic), rcond=None)
+        if cubic[0] < 0:   # F_S rises from the surface (a depth zero before it: air)
+            cubic = np.concatenate([[0.0], np.linalg.lstsq(cols[:, 1:], np.concatenate(
+                elastic), rcond=None)[0]])
         for k, (x, e) in enumerate(zip(xs, elastic)):
             g = x * (cubic[0] + x * (cubic[1] + x * cubic[2]))
             scales[k] = float(g @ e / (g @ g)) if g @ g > 0 else 1.0
@@ -924,7 +927,7 @@ def _refine(trials, params, held, effects, fit_effects, per_bag, start, fracs, p
     lower = np.full(theta0.size, -np.inf)
     upper = np.full(theta0.size, np.inf)
     for j, i in enumerate(free_idx):
-        if names[i] == 'K1':
+        if names[i] in ('K1', 'fs_coeffs[0]'):   # F_S rises from the surface: a1 >= 0
             lower[j] = 0.0
         if names[i] == 'tau_s':
             lower[j], upper[j] = 1e-4 / unit[j], 100.0 / unit[j]
