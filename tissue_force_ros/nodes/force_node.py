@@ -413,6 +413,21 @@ class ForceNode(Node):
 
     def __init__(self, trace_length=0, **kwargs):
         super().__init__(NODE_NAME, **kwargs)
+        self._init_node_state()
+        self._declare_all_parameters()
+        self._configure_core(trace_length)
+        self._create_publishers()
+        self._create_inputs()
+        self.add_on_set_parameters_callback(self.on_set_parameters_callback)
+        self.add_post_set_parameters_callback(self.post_set_parameters_callback)
+        self._timer = self.create_timer(1.0 / self._rate, self.timer_callback)
+        self._diag_timer = self.create_timer(self._diag_period, self.diagnostics_callback)
+        self._register_jump_callback()
+        self._log_started()
+
+    # --- set-up steps (the managed node runs them from its lifecycle transitions) -------------
+    def _init_node_state(self):
+        """Set what every other step reads: the logger, the clock, the pending-change flags."""
         self._log = self.get_logger()
         self._clock = self.get_clock()
         # the rcl clock's own reader: 1 us instead of 4 us for Clock.now() (and sim time aware)
@@ -421,8 +436,17 @@ class ForceNode(Node):
         self._pending_model = None
         self._pending_preset = None
         self._reset_reason = None
-        self._declare_all_parameters()
+        #: Factor on the published force, 1 here; the managed node's activation ramp.
+        self._output_gain = 1.0
+        self._input_ns = None           # the newest input stamp the last tick used, ns
+        self._jump_handle = None
 
+    def _configure_core(self, trace_length):
+        """
+        Read and check the settings, build the model, the input gate and the runtime state.
+
+        :raises ValueError: with the broken rules, for unusable settings or model parameters.
+        """
         self._settings_from_parameters()
         model, effects, problems = build_model(*self._model_inputs({}))
         if problems:
@@ -442,13 +466,18 @@ class ForceNode(Node):
         self._vfilter = safety.VelocityFilter(self._cutoff)
         self._init_runtime_state(trace_length)
 
-        def entry(key):
-            return interfaces.topic(NODE_NAME, key)
+    def _create_publishers(self, managed=()):
+        """
+        Create the output publishers (topics.yaml keys ``wrench``, ``phase``, ``events``, ...).
 
+        :param managed: keys created as lifecycle publishers (``create_lifecycle_publisher``
+            of a managed node: they publish only while the node is active).
+        """
         def publisher(key):
-            e = entry(key)
-            return self.create_publisher(interfaces.msg_type(e), e['name'],
-                                         interfaces.qos_profile(e))
+            e = interfaces.topic(NODE_NAME, key)
+            create = self.create_lifecycle_publisher if key in managed else \
+                self.create_publisher
+            return create(interfaces.msg_type(e), e['name'], interfaces.qos_profile(e))
 
         # /diagnostics is one topic for the whole graph: the status names the node with its
         # namespace ('psm1/force_node: ...'; 'force_node: ...' in the root namespace) and
@@ -459,36 +488,42 @@ class ForceNode(Node):
         self._phase_pub = publisher('phase')
         self._event_pub = publisher('events')
         self._diag_pub = publisher('diagnostics')
-        self._phase_type = interfaces.msg_type(entry('phase'))
-        self._event_type = interfaces.msg_type(entry('events'))
+        self._phase_type = interfaces.msg_type(interfaces.topic(NODE_NAME, 'phase'))
+        self._event_type = interfaces.msg_type(interfaces.topic(NODE_NAME, 'events'))
+
+    def _create_inputs(self):
+        """Create the pose and twist subscriptions and the services; return them in a list."""
+        made = []
         self._input_types = {}
         for key, callback in (('pose', self.pose_callback), ('twist', self.twist_callback)):
-            e = entry(key)
+            e = interfaces.topic(NODE_NAME, key)
             self._input_types[key] = interfaces.msg_type(e)
             # raw: the callbacks read the serialized bytes (read_stamped_cdr)
-            self.create_subscription(self._input_types[key], e['name'], callback,
-                                     interfaces.qos_profile(e), raw=True)
+            made.append(self.create_subscription(self._input_types[key], e['name'], callback,
+                                                 interfaces.qos_profile(e), raw=True))
         for key, callback in (('reset', self.reset_callback),
                               ('set_preset', self.set_preset_callback)):
-            e = entry(key)
-            self.create_service(interfaces.msg_type(e), e['name'], callback,
-                                qos_profile=interfaces.qos_profile(e))
+            e = interfaces.topic(NODE_NAME, key)
+            made.append(self.create_service(interfaces.msg_type(e), e['name'], callback,
+                                            qos_profile=interfaces.qos_profile(e)))
+        return made
 
-        self.add_on_set_parameters_callback(self.on_set_parameters_callback)
-        self.add_post_set_parameters_callback(self.post_set_parameters_callback)
-        self._timer = self.create_timer(1.0 / self._rate, self.timer_callback)
-        self._diag_timer = self.create_timer(self._diag_period, self.diagnostics_callback)
+    def _register_jump_callback(self):
+        """Watch the node clock for backward jumps and time source changes."""
         # any backward jump of ROS time (>= 1 ns) and any switch between system and sim time;
         # rclpy calls it from the /clock subscription, in the node's default callback group
         self._jump_handle = self._clock.create_jump_callback(
             JumpThreshold(min_forward=None, min_backward=Duration(nanoseconds=-1),
                           on_clock_change=True),
             post_callback=self.time_jump_callback)
+
+    def _log_started(self):
+        pose_name = interfaces.topic(NODE_NAME, 'pose')['name']
         self._log.info(
             f'{self._model_name} model at {self._rate:g} Hz; effects: '
             f'{", ".join(self._effects) or "none"}'
             f'{"" if self._apply_sensor else " (sensor effects excluded)"}; '
-            f'waiting for {self.resolve_topic_name(entry("pose")["name"])}')
+            f'waiting for {self.resolve_topic_name(pose_name)}')
 
     # --- parameters ---------------------------------------------------------------------------
     def _overrides(self):
@@ -507,19 +542,27 @@ class ForceNode(Node):
         except Exception as exc:  # noqa: B902 - rclpy raises several types; report one
             raise ValueError(f'force_node: parameter {name} = {value!r}: {exc}') from None
 
-    def _declare_all_parameters(self):
-        """Declare the node, model and effect parameters, then any extra keys of the file."""
+    def _declare_all_parameters(self, strict=True):
+        """
+        Declare the node, model and effect parameters, then any extra keys of the file.
+
+        :param strict: True raises ValueError for an unknown preset or model; False declares
+            them as given (the defaults from the default preset) and leaves the refusal to
+            :meth:`_check_settings` (the managed node's configure transition).
+        """
         ov = self._overrides()
         preset = ov.get(P_PRESET, DEFAULT_PRESET)
-        if preset not in preset_names():
+        known_preset = preset in preset_names()
+        if not known_preset and strict:
             raise ValueError(f'force_node: unknown preset {preset!r}; known: '
                              f'{", ".join(preset_names())}')
         given = [m for m in MODEL_NAMES if any(n.startswith(m + '.') for n in ov)]
-        model_name = ov.get(P_MODEL) or (given[0] if given else load_preset(preset)[0])
-        if model_name not in MODEL_NAMES:
+        model_name = ov.get(P_MODEL) or (given[0] if given else load_preset(
+            preset if known_preset else DEFAULT_PRESET)[0])
+        if model_name not in MODEL_NAMES and strict:
             raise ValueError(f'force_node: model must be one of {MODEL_NAMES}, got '
                              f'{model_name!r}')
-        if not model_available(model_name):
+        if strict and not model_available(model_name):
             raise ValueError(f'force_node: the {model_name} model is not installed')
         self.declare_parameter(P_MODEL, model_name, _descriptor(
             "Model: 'three_phase' (paper 000) or 'layered' (paper 001); a change resets the "
@@ -945,17 +988,22 @@ class ForceNode(Node):
     # --- the tick -------------------------------------------------------------------------------
     def timer_callback(self):
         """Run one model step and publish the wrench (plus phase/events when they change)."""
-        now_ns = self._get_now().nanoseconds
+        self._run_tick(self._get_now().nanoseconds)
+
+    def _run_tick(self, now_ns):
+        """Run the tick at ``now_ns``; return False when it raised (counted, 0 N published)."""
         try:
             self._tick(now_ns)
         except Exception as exc:  # noqa: B902 - a tick must never take the node down
             if not self.context.ok():
-                return          # shutting down: publishers are gone
+                return True     # shutting down: publishers are gone
             self._internal_fault('tick', exc)
             try:
                 self._publish_wrench(now_ns, 0.0)
             except Exception:  # noqa: B902
                 pass
+            return False
+        return True
 
     def _tick(self, now_ns):
         if self._pending_preset is not None:
@@ -991,6 +1039,7 @@ class ForceNode(Node):
         input_ns = self._pose_ns
         if source == 'twist':
             input_ns = None if twist_ns is None or input_ns is None else min(input_ns, twist_ns)
+        self._input_ns = input_ns
         scale, transition = ramp.update(now_ns, input_ns)
         state = ramp.state
         if state is safety.FRESH:
@@ -1033,6 +1082,7 @@ class ForceNode(Node):
         if v > self._fast_speed and x > 0.0:
             self._fast += 1
             self._fast_window += 1
+        scale *= self._output_gain      # 1, or the managed node's activation ramp
         force = f_model * scale
         limit = self._max_force
         if force > limit or force < -limit:
@@ -1077,9 +1127,7 @@ class ForceNode(Node):
         A model that overflows at the current depth does so on every tick: the event (and one
         log line) comes at the first and then once a second with the count since the last.
         """
-        self._faults += 1
-        self._faults_window += 1
-        self._stepper.restore(self._checkpoint)
+        self._count_model_fault()
         self._model_faults_unreported += 1
         last = self._model_fault_ns
         if last is None or now_ns - last >= safety.NS:
@@ -1089,6 +1137,12 @@ class ForceNode(Node):
                       f'({n} tick{"s" if n > 1 else ""} since the last report)')
             self._publish_event(ph.EV_FAULT, now_ns, x, v, 0.0, detail)
             self._log.error(f'{detail}; depth {x:.6g} m')
+
+    def _count_model_fault(self):
+        """Count a non-finite model force and restore the model state of the last checkpoint."""
+        self._faults += 1
+        self._faults_window += 1
+        self._stepper.restore(self._checkpoint)
 
     def _swap_model(self, now_ns):
         """Install a pending model (keeping the site state when the model kind is unchanged)."""
@@ -1339,25 +1393,43 @@ def spin(executor, context=None):
                 raise
 
 
-def parse_arguments(argv=None):
-    """Parse the non-ROS arguments of the executable."""
+def argument_parser(prog='force_node', description='Real-time tissue force model node.'):
+    """Return the parser of the non-ROS arguments of the executable (``--executor``)."""
     parser = argparse.ArgumentParser(
-        prog='force_node', description='Real-time tissue force model node.',
+        prog=prog, description=description,
         formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     parser.add_argument('--executor', choices=EXECUTORS, default=DEFAULT_EXECUTOR,
                         help='rclpy executor that spins the node (docs/force_node.md)')
-    return parser.parse_args(argv)
+    return parser
+
+
+def parse_arguments(argv=None):
+    """Parse the non-ROS arguments of the executable."""
+    return argument_parser().parse_args(argv)
 
 
 def main(args=None):
     """Run the force node until Ctrl-C; return 1 when the parameters are unusable."""
+    return run_node(lambda options: ForceNode(), argument_parser(), args)
+
+
+def run_node(make_node, parser, args=None):
+    """
+    Run a node made by ``make_node(options)`` until Ctrl-C (the mains of the force nodes).
+
+    :param make_node: called after ``rclpy.init`` with the parsed non-ROS options; may raise
+        ValueError (unusable parameters: logged as fatal, exit code 1).
+    :param parser: the :class:`argparse.ArgumentParser` of the non-ROS arguments.
+    :param args: the command line (``sys.argv`` when None).
+    :return: the exit code, 0 or 1.
+    """
     argv = list(sys.argv if args is None else args)
-    options = parse_arguments(remove_ros_args(args=argv)[1:])
+    options = parser.parse_args(remove_ros_args(args=argv)[1:])
     ctrl_c_stops()
     rclpy.init(args=argv)
     node = None
     try:
-        node = ForceNode()
+        node = make_node(options)
         executor = make_executor(options.executor)
         executor.add_node(node)
         spin(executor)
