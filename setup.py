@@ -47,6 +47,7 @@ setup(
         'console_scripts': [
             'tissue-force = tissue_force_ros.cli.main:main',
             'force_node = tissue_force_ros.nodes.force_node:main',
+            'managed_force_node = tissue_force_ros.nodes.managed_force_node:main',
             'identify_node = tissue_force_ros.nodes.identify_node:main',
             'replay = tissue_force_ros.cli.replay:main',
         ],

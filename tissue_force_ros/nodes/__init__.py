@@ -17,6 +17,9 @@ ROS 2 nodes of the package.
 
 - :mod:`.force_node` the real-time force model (``force_node``): tool pose in, wrench, phase,
   events and diagnostics out (``docs/force_node.md``).
+- :mod:`.managed_force_node` the same node as a lifecycle (managed) node
+  (``managed_force_node``): configure, activate with the force ramped in, deactivate, faults
+  leave the active state.
 - :mod:`.safety` its input validation, stale ramp, velocity filter and output guards, pure
   Python so that they are testable without ROS.
 """
