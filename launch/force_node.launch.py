@@ -18,12 +18,16 @@ The force node with a parameter file, in a namespace, with remappings.
     ros2 launch tissue_force_ros force_node.launch.py
     ros2 launch tissue_force_ros force_node.launch.py namespace:=psm1 \\
         params_file:=/path/PARAMS.yaml remappings:='tool/pose:=/PSM1/tip_pose'
+    ros2 launch tissue_force_ros force_node.launch.py managed:=true    # lifecycle node
 
 The node loads the package's ``config/force_node.yaml`` (its own settings), then
 ``params_file`` (the model, e.g. the file ``tissue-force identify`` writes; a file keyed
 ``force_node:`` is re-keyed ``/**`` so that it applies in the namespace). Its topic names are
 relative: in ``namespace`` psm1 they are ``/psm1/tool/pose``, ``/psm1/tissue_force/wrench``, ...;
-``/diagnostics`` and ``/clock`` stay absolute. Documented in docs/force_node.md (Launch files).
+``/diagnostics`` and ``/clock`` stay absolute. ``managed:=true`` starts the managed (lifecycle)
+node instead, unconfigured (``ros2 lifecycle set /psm1/force_node configure``, then
+``activate``) or, with ``autostart:=true``, configured and active. Documented in
+docs/force_node.md (Launch files, Managed node).
 """
 
 import os
@@ -36,6 +40,8 @@ from launch_ros.actions import Node
 
 PACKAGE = 'tissue_force_ros'
 EXECUTABLE = 'force_node'
+#: The managed (lifecycle) node, same node name and interface (``managed:=true``).
+MANAGED_EXECUTABLE = 'managed_force_node'
 NODE_NAME = 'force_node'
 #: The node's own settings, relative to the package's share folder (setup.py data_files).
 CONFIG_FILE = 'config/force_node.yaml'
@@ -50,6 +56,10 @@ ARGUMENTS = {
     'use_sim_time': ('false', 'true: the node runs on /clock (a replay)'),
     'executor': ('events', 'rclpy executor of the node: events (its default), single or multi'),
     'log_level': ('info', 'Log level of the node: debug, info, warn, error, fatal'),
+    'managed': ('false', 'true: the managed (lifecycle) force node, which starts unconfigured '
+                         'and publishes only once configured and activated'),
+    'autostart': ('false', 'With managed:=true: configure and activate the node at start '
+                           '(ignored for the plain node, which is always publishing)'),
 }
 
 
@@ -68,12 +78,17 @@ def _node(context):
         parameters.append(params_for_namespace(params_file, normalize_namespace(namespace),
                                                NODE_NAME))
     parameters.append({'use_sim_time': as_bool(arg('use_sim_time'))})
+    managed = as_bool(arg('managed'))
+    arguments = ['--executor', arg('executor')]
+    if managed and as_bool(arg('autostart')):
+        arguments.append('--autostart')
     return [Node(
-        package=PACKAGE, executable=EXECUTABLE, name=NODE_NAME,
+        package=PACKAGE, executable=MANAGED_EXECUTABLE if managed else EXECUTABLE,
+        name=NODE_NAME,
         namespace=namespace or None,
         parameters=parameters,
         remappings=parse_remappings(arg('remappings')),
-        arguments=['--executor', arg('executor')],
+        arguments=arguments,
         ros_arguments=['--log-level', arg('log_level')],
         output='screen', emulate_tty=True)]
 

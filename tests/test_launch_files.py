@@ -360,6 +360,23 @@ def test_force_node_launch_namespace_params_file_and_remappings(launch, prefix, 
     assert load_params(params)[1] == load_params(str(fitted))[1]
 
 
+@pytest.mark.parametrize('autostart', ['false', 'true'])
+def test_force_node_launch_managed_starts_the_lifecycle_node(launch, prefix, autostart):
+    launch.run(_launch_file(prefix, 'force_node.launch.py'),
+               {'managed': 'true', 'autostart': autostart, 'namespace': 'psm1'})
+    (node,) = launch.nodes
+    assert (node['executable'], node['name'], node['namespace']) == \
+        ('managed_force_node', 'force_node', 'psm1')
+    assert node['arguments'] == ['--executor', 'events'] + \
+        (['--autostart'] if autostart == 'true' else [])
+
+
+def test_force_node_launch_autostart_without_managed_is_the_plain_node(launch, prefix):
+    launch.run(_launch_file(prefix, 'force_node.launch.py'), {'autostart': 'true'})
+    (node,) = launch.nodes
+    assert (node['executable'], node['arguments']) == ('force_node', ['--executor', 'events'])
+
+
 def test_two_arms_include_the_force_node_per_arm(launch, prefix, tmp_path):
     arm_file = tmp_path / 'psm2.yaml'
     arm_file.write_text('/**:\n  ros__parameters:\n    preset: sheep_cof_2019\n')
