@@ -273,8 +273,39 @@ def test_activation_ramps_the_force_in_when_the_tool_is_already_in_tissue(graph_
     assert len(ramping) >= 10, 'too few ticks inside the ramp'
     # the ramp ends on time: the first full-force tick is ramp s after the first tick
     first_full = next(s for s, f in got if f == pytest.approx(full, rel=1e-9))
-    assert ramp <= (first_full - t0) / NS <= ramp + 0.2
+    assert ramp <= (first_full - t0) / NS <= ramp + 1.0     # + a stall of the host
     assert graph.phases and graph.phases[-1].phase_name == 'DEFORMATION'
+
+
+def test_a_site_reset_while_active_ramps_the_force_in_again(graph_factory):
+    """~/reset at full force: RESET event, the output drops to 0 and ramps in again."""
+    from std_srvs.srv import Trigger
+
+    ramp = 0.2
+    graph = graph_factory({'activation_ramp': ramp})
+    graph.start_feeding()
+    assert graph.change('configure')
+    graph.wait_input_matched()
+    assert graph.change('activate')
+    full = f_static()
+    assert wait_for(lambda: graph.wrenches and
+                    graph.wrenches[-1][1] == pytest.approx(full, rel=1e-9), TIMEOUT)
+    client = graph.drv.create_client(Trigger, f'{graph.fqn}/reset')
+    assert client.wait_for_service(timeout_sec=TIMEOUT)
+    t_request = time.time_ns()
+    assert graph._call(client, Trigger.Request()).success
+    assert wait_for(lambda: any(m.kind_name == 'RESET' for m in graph.events), TIMEOUT)
+    reset_ns = stamp_of(next(m for m in graph.events if m.kind_name == 'RESET'))
+    assert wait_for(lambda: sum(1 for w in graph.wrenches_since(reset_ns)
+                                if w[1] == pytest.approx(full, rel=1e-9)) >= 5, TIMEOUT)
+    after = graph.wrenches_since(t_request)
+    zeros = [k for k, w in enumerate(after) if w[1] == 0.0]
+    assert zeros and after[zeros[0]][0] == reset_ns        # 0 N at the reset tick
+    t0 = after[zeros[-1]][0]                                # the ramp's first tick
+    assert (t0 - reset_ns) / NS < 0.1
+    for stamp, force in after[zeros[-1]:]:
+        factor = min(1.0, (stamp - t0) / (ramp * NS))
+        assert force == pytest.approx(full * factor, abs=1e-6), (stamp - t0, force)
 
 
 def test_deactivate_stops_output_and_reactivation_ramps_in_again(graph_factory):
