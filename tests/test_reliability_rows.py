@@ -230,6 +230,38 @@ def test_flipped_bytes_one_message_with_the_offset_and_recover_everywhere(bag, t
     assert sha(flipped) == before
 
 
+def test_flipped_bytes_in_an_index_record_are_located_too(bag, tmp_path):
+    """Damage between the chunks (a message index) gets the same one message, with its offset."""
+    chunked = variant(bag, str(tmp_path / 'chunked.mcap'), chunk_size=8000)
+    start, length = chunk_offsets(chunked)[2]
+    index = start + length                    # the chunk's message index records follow it
+    data = bytearray(open(chunked, 'rb').read())
+    for k in range(20):
+        data[index + 30 + k] ^= 0xFF
+    flipped = tmp_path / 'index_flipped.mcap'
+    flipped.write_bytes(bytes(data))
+    before = sha(flipped)
+    seen = set()
+    for argv in (('info', flipped),
+                 ('identify', flipped, '--out', tmp_path / 'p.yaml', '--quiet'),
+                 ('diagnose', flipped, '--json', tmp_path / 'd.json', '--quiet'),
+                 ('replay', flipped, '--quiet')):
+        res = cli(*argv)
+        no_traceback(res)
+        assert res.code == 1, res
+        line = res.err.splitlines()[0]
+        assert f'byte {index}: damaged: message index of the chunk at byte {start}' in line, res
+        assert 'the chunks read are intact' not in res.err and 'recover=True' not in res.err
+        seen.add(line.split(': error: ', 1)[1])
+    assert len(seen) == 1                                  # one consistent message
+    res = cli('info', '--recover', flipped)
+    assert res.code == 0 and f'byte {index}: message index' in res.out, res
+    res = cli('identify', flipped, '--recover', '--out', tmp_path / 'p.yaml', '--quiet')
+    assert res.code == 0 and 'recover mode: 1 damaged place(s) skipped' in res.err, res
+    assert (tmp_path / 'p.yaml').exists() and sha(flipped) == before
+    no_traceback(res)
+
+
 def test_replay_has_recover():
     res = cli('replay', '--help')
     assert res.code == 0 and '--recover' in res.out and 'intact' in res.out

@@ -739,15 +739,21 @@ class _File:
             footer = self._footer()
             if footer is not None:
                 end = footer[3]
+        last = None      # (position, {channel: offsets}, records) of the chunk just read
         while pos is not None and pos < end:
             try:
                 op, a, b = fmt.record_at(mm, pos, end)
                 if op == 0 or 0x10 <= op < 0x80:
                     raise _Damage(f'invalid opcode 0x{op:02x}', pos)
-                if op in (fmt.DATA_END, fmt.FOOTER):
+                if op == fmt.DATA_END:
+                    if self.recover:
+                        self._check_data_crc(pos, a, b)
+                    break
+                if op == fmt.FOOTER:
                     break
                 if op == fmt.CHUNK:
                     self.chunked = True
+                    last = None
                     buf, b, (t0, t1, _, _, _) = self._load_chunk(pos, end)
                     try:
                         offs = self._walk(buf, pos)
@@ -759,6 +765,10 @@ class _File:
                         self._keep(cid, buf, o, pos)
                     if offs:
                         self._note_time(t0, t1)
+                    last = (pos, offs, buf)
+                elif op == fmt.MESSAGE_INDEX:
+                    if self.recover and last is not None:
+                        self._check_index(a, b, pos, last)
                 elif op == fmt.MESSAGE:
                     if b - a < 22:
                         raise _Damage('message record too short', pos)
@@ -772,11 +782,59 @@ class _File:
             except fmt.Malformed as exc:
                 self._fail(exc.reason, exc.offset)
                 pos = self._resync(pos + 1, end)
+                last = None
             except _Damage as exc:
                 self._fail(exc.reason, exc.offset, exc.topic)
                 pos = self._resync(pos + 1, end)
+                last = None
         for cid, lst in loose.items():
             self._keep(cid, self.arr, np.asarray(lst, dtype=np.int64), None)
+
+    def _check_index(self, a, b, pos, last):
+        """
+        Compare the message index record at ``pos`` with the chunk it follows (recover mode).
+
+        The messages are read from the chunk whatever its index says; an index that disagrees
+        with them is still damage (a strict read fails on it), so it is listed.
+        """
+        chunk_pos, offs, buf = last
+        try:
+            cid, p = fmt.u2(self.mm, a, b)
+            ra, rb, p = fmt.prefixed_bytes(self.mm, p, b)
+            if p != b or (rb - ra) % 16:
+                raise fmt.Malformed('message index record is inconsistent', pos)
+        except fmt.Malformed as exc:
+            self._fail(f'message index of the chunk at byte {chunk_pos}: {exc.reason} '
+                       '(its messages are intact and read from the chunk)', pos)
+            return
+        pairs = self.arr[ra:rb].view('<u8').reshape(-1, 2)
+        mine = offs.get(cid, np.zeros(0, dtype=np.int64))
+        same = len(pairs) == len(mine)
+        if same and len(mine):
+            order = np.argsort(pairs[:, 1], kind='stable')
+            times = _gather(buf, mine + 15, 8, '<u8')
+            same = (np.array_equal(pairs[order, 1].astype(np.int64), mine)
+                    and np.array_equal(pairs[order, 0], times))
+        if not same:
+            self._fail(f'message index of the chunk at byte {chunk_pos} '
+                       f'({self._topics_of([cid]) or f"channel {cid}"}) disagrees with the '
+                       "chunk (its messages are intact and read from the chunk)", pos)
+
+    def _check_data_crc(self, pos, a, b):
+        """
+        Check the data section CRC of the data end record at ``pos`` (recover mode).
+
+        Only when nothing else was found damaged: the mismatch then lies outside every chunk's
+        messages (header, schema, channel, metadata or message index records), where a strict
+        read fails on it.
+        """
+        if self.damage or b - a != 4:
+            return
+        crc = int.from_bytes(self.mm[a:b], 'little')
+        if crc and zlib.crc32(self.mv[:pos]) != crc:
+            self._fail('data section CRC mismatch: the damage is outside the chunks, whose '
+                       'messages are intact (in the header, a schema, channel, metadata or '
+                       'message index record)', 8)
 
     def _record(self, op, a, b, pos):
         mm = self.mm
