@@ -267,6 +267,31 @@ def test_replay_has_recover():
     assert res.code == 0 and '--recover' in res.out and 'intact' in res.out
 
 
+def test_replay_recover_of_a_bag_cut_before_its_first_chunk_is_an_error_line(bag, tmp_path):
+    """Found by the property-based test: 'replay: ...: nothing to replay', no error line."""
+    chunked = variant(bag, str(tmp_path / 'chunked.mcap'), chunk_size=8000)
+    cut = tmp_path / 'cut.mcap'
+    cut.write_bytes(open(chunked, 'rb').read()[:chunk_offsets(chunked)[0][0]])
+    res = cli('replay', cut, '--recover', '--quiet')
+    assert res.code == 1 and 'tissue-force replay: error: ' in res.err, res
+    assert 'nothing to replay' in res.err
+    no_traceback(res)
+
+
+def test_the_replay_ros_executable_reports_errors_in_one_line(tmp_path):
+    """``ros2 run tissue_force_ros replay``: the same one line as ``tissue-force replay``."""
+    import contextlib
+    import io
+    from tissue_force_ros.cli.replay import main as replay_main
+    for argv, code, words in (([str(tmp_path / 'missing.mcap')], 1, 'no such file'),
+                              ([__file__, '--rate', '-1'], 2, '--rate -1.0: must be > 0')):
+        err = io.StringIO()
+        with contextlib.redirect_stderr(err):
+            got = replay_main(argv)
+        assert got == code and 'replay: error: ' in err.getvalue(), (argv, err.getvalue())
+        assert words in err.getvalue() and 'Traceback' not in err.getvalue()
+
+
 # --- quality gates ---------------------------------------------------------------------------
 
 def test_no_contact_writes_no_parameter_file_and_no_verdict(bag, tmp_path):

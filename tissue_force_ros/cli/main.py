@@ -100,18 +100,19 @@ def _message(exc):
     return str(exc).strip() or type(exc).__name__
 
 
-def report_error(command, exc, debug=False, stream=None):
+def report_error(command, exc, debug=False, stream=None, prog=None):
     """
     Print ``exc`` as ``tissue-force <command>: error: ...`` (plus a hint); return the exit code.
 
     Expected errors (:class:`~.safe_io.CliError`, ``ValueError``, ``OSError``) give their
     message; anything else is reported as an internal error in one line. The Python traceback
-    is printed only when ``debug`` is true.
+    is printed only when ``debug`` is true. ``prog`` replaces ``tissue-force <command>`` (a
+    ROS executable of its own, e.g. ``replay``).
     """
     import traceback
     from .safe_io import CliError
     stream = stream or sys.stderr
-    prog = f'tissue-force {command}' if command else 'tissue-force'
+    prog = prog or (f'tissue-force {command}' if command else 'tissue-force')
     if debug:
         traceback.print_exception(type(exc), exc, exc.__traceback__, file=stream)
     code = 1

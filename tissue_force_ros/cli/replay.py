@@ -305,7 +305,7 @@ def run(args):
     from ..bag.errors import BagError
     from ..bag.samples import damaged_bag_error
     from .inputs import number
-    from .safe_io import check_input_files
+    from .safe_io import check_input_files, CliError
 
     check_input_files([args.bag], 'bag')
     number(args.rate, '--rate', low=0.0, strict_low=True)
@@ -322,8 +322,8 @@ def run(args):
             raise damaged_bag_error(exc) from None
         raise
     if not plan.n_messages:
-        print(f'replay: {args.bag}: nothing to replay', file=sys.stderr)
-        return 1
+        raise CliError(f'{args.bag}: nothing to replay (no message on the topics chosen)',
+                       hint='tissue-force info shows the topics and messages of the bag')
     context = rclpy.Context()
     rclpy.init(args=getattr(args, 'ros_argv', None), context=context)
     stop = threading.Event()
@@ -341,8 +341,9 @@ def run(args):
             plan, clock=not args.no_clock, context=context)
         say(_describe(plan, args))
         if not plan.n_messages:
-            print(f'replay: {args.bag}: no topic can be published', file=sys.stderr)
-            return 1
+            raise CliError(f'{args.bag}: no topic can be published (no message class for '
+                           'any of its types)',
+                           hint='tissue-force info shows the topics and types of the bag')
         if args.wait_for_subscribers > 0:
             _wait_for_subscribers(node, context, args.wait_for_subscribers, args.wait_topics,
                                   args.wait_timeout, say, stop)
@@ -387,17 +388,23 @@ def main(argv=None) -> int:
 
     from rclpy.utilities import remove_ros_args
 
+    from .main import _debug_parent, report_error
+
     parser = argparse.ArgumentParser(prog='replay', description=DESCRIPTION,
-                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+                                     formatter_class=argparse.RawDescriptionHelpFormatter,
+                                     parents=[_debug_parent()])
     add_arguments(parser)
     argv = list(sys.argv[1:] if argv is None else argv)
     args = parser.parse_args(remove_ros_args(args=['replay'] + argv)[1:])
     args.ros_argv = ['replay'] + argv            # remaps, node name, namespace for rclpy
     try:
         return int(run(args) or 0)
-    except (ValueError, OSError) as exc:
-        print(f'replay: error: {exc}', file=sys.stderr)
-        return 1
+    except KeyboardInterrupt:
+        print('replay: interrupted', file=sys.stderr)
+        return 130
+    except Exception as exc:       # noqa: B902 - one line, as `tissue-force replay` prints it
+        return report_error('replay', exc, debug=bool(getattr(args, 'debug', False)),
+                            prog='replay')
 
 
 if __name__ == '__main__':
