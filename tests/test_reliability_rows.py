@@ -385,6 +385,7 @@ def test_motion_values_accepted_silently_before_are_refused(tmp_path, item, expe
 def test_bad_values_name_the_file_key_or_option(tmp_path, item, extra, expected):
     res, _ = _simulate(tmp_path, f'insertions:\n  - {item}\n', *extra)
     assert res.code in (1, 2) and expected in res.err, res
+    assert extra or 'motion.yaml: insertions[0]: speed = ' in res.err, res  # file and key
     assert 'could not convert' not in res.err and 'scale < 0' not in res.err
 
 
@@ -432,3 +433,8 @@ def test_effects_module_says_it_runs_code():
     res = cli('diagnose', '--help')
     text = ' '.join(res.out.split())
     assert res.code == 0 and "RUNS THE MODULE'S CODE" in text and 'trust' in text
+    docs = os.path.join(os.path.dirname(__file__), '..', 'docs', 'custom_effects.md')
+    with open(docs, encoding='utf-8') as fh:
+        section = fh.read().split('## 4. In `tissue-force diagnose`')[1]
+    section = ' '.join(section.split())
+    assert 'Importing the module runs its code' in section and 'you trust' in section
