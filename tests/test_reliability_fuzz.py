@@ -26,20 +26,32 @@ samples) and runs ``simulate``, ``check-params``, ``import-csv``, ``info``, ``id
 
 The generated values are drawn from lists of good and bad tokens (units, signs, NaN, inf,
 huge numbers, wrong types, typos), so that most inputs are nearly right, as a user's are,
-and the good ones stay short to simulate. ``TISSUE_FORCE_FUZZ_SCALE`` multiplies the
-number of examples (default 1: about 200 inputs in well under a minute);
-``TISSUE_FORCE_FUZZ_REPORT`` names a JSON file for the counts (inputs tried, exit codes,
-tracebacks, inputs changed), the figures the README gives.
+and the good ones stay short to simulate. Every damaged or faulty bag is given to every bag
+command (``info``, ``identify``, ``diagnose``, ``replay``, with and without ``--recover``).
+
+Time: the bags are one short insertion (a fit takes a fraction of a second), ``diagnose``
+runs with cheap options (one candidate, one effect, no held-out proof, no calibration) and
+``replay`` at ``--rate 1e9``, so that no header stamp, however far it was moved, paces the
+run (a stamp moved back by 1e15 ns, 11.6 days, makes a replay at ``--rate 1000`` last
+1,000 s; at ``1e9`` the whole int64 range of stamps plays in 9 s). A CLI run that takes
+longer than :data:`RUN_LIMIT_S` is stopped and fails the property (a hang is no clear
+outcome either). ``TISSUE_FORCE_FUZZ_SCALE`` multiplies the number of examples (default 1:
+320 generated inputs, about 1,000 CLI runs in well under a minute);
+``TISSUE_FORCE_FUZZ_REPORT`` names a JSON file for the counts (generated inputs, CLI runs,
+exit codes, tracebacks, inputs changed, slowest run), the figures the README gives.
 """
 
 import atexit
 from collections import Counter
+import contextlib
 import json
 import os
 import shutil
+import signal
 import tempfile
+import time
 
-from hypothesis import assume, given, HealthCheck, settings, strategies as st
+from hypothesis import given, HealthCheck, settings, strategies as st
 import numpy as np
 import pytest
 import yaml
@@ -48,6 +60,10 @@ from test_reliability_helpers import chunk_offsets, cli, sha, small_bag, variant
 
 SCALE = float(os.environ.get('TISSUE_FORCE_FUZZ_SCALE', '1'))
 COUNTS = Counter()
+
+#: longest wall time of one CLI run, s; every run here takes well under a second, so a run
+#: that reaches this limit does not end (or waits on bag time) and fails the property
+RUN_LIMIT_S = 60.0
 
 
 def _examples(n):
@@ -70,12 +86,46 @@ def _report():
 atexit.register(_report)
 
 
+class _TooSlow(BaseException):
+    """Raised in a CLI run that reached :data:`RUN_LIMIT_S` (not an ``Exception``)."""
+
+
+@contextlib.contextmanager
+def _run_limit(seconds):
+    """Stop the code inside after ``seconds`` of wall time (SIGALRM, then every second)."""
+    expired = []
+
+    def stop(signum, frame):
+        expired.append(True)
+        raise _TooSlow(f'stopped after {seconds:g} s')
+
+    previous = signal.signal(signal.SIGALRM, stop)
+    signal.setitimer(signal.ITIMER_REAL, seconds, 1.0)
+    try:
+        yield expired
+    finally:
+        signal.setitimer(signal.ITIMER_REAL, 0)
+        signal.signal(signal.SIGALRM, previous)
+
+
+def count_input(kind):
+    """Count one generated input (a file, a bag or a set of options) of ``kind``."""
+    COUNTS['generated_inputs'] += 1
+    COUNTS[f'generated_{kind}'] += 1
+
+
 def check_run(inputs, outdir, *argv):
     """Run ``tissue-force ARGV`` and assert the property; return the result."""
     before = {p: sha(p) for p in inputs}
-    res = cli(*argv)
+    t0 = time.monotonic()
+    with _run_limit(RUN_LIMIT_S) as expired:
+        res = cli(*argv)
+    took = time.monotonic() - t0
+    COUNTS['slowest_run_s'] = max(COUNTS['slowest_run_s'], round(took, 2))
+    assert not expired, (f'tissue-force {" ".join(map(str, argv))}: no outcome within '
+                         f'{RUN_LIMIT_S:g} s', res)
     command = str(argv[0])
-    COUNTS['inputs_tried'] += 1
+    COUNTS['cli_runs'] += 1
     COUNTS[f'{command}'] += 1
     COUNTS[f'exit_{res.code}'] += 1
     COUNTS[f'{command}_exit_{res.code}'] += 1
@@ -243,6 +293,7 @@ def _write(path, text):
        rate=_mostly([None, None, '100'], ['0', '-5', 'nan', '1e9', '1e6']),
        axis=_mostly(['0 0 -1', '0.6 0.8 0'], ['0 0 0', '1 0', 'a b c', '0 nan 1']))
 def test_simulate_any_motion(work, motion, effects, noise, rate, axis):
+    count_input('motion')
     inp, out = _fresh(work, 'sim')
     m = _write(os.path.join(inp, 'motion.yaml'), motion)
     argv = ['simulate', '--params', 'sheep_cof_2019', '--motion', m,
@@ -259,6 +310,7 @@ def test_simulate_any_motion(work, motion, effects, noise, rate, axis):
 @_settings(80)
 @given(params=param_texts(), simulate=_once_in(4))
 def test_check_params_and_simulate_any_parameter_file(work, params, simulate):
+    count_input('params')
     inp, out = _fresh(work, 'par')
     p = _write(os.path.join(inp, 'params.yaml'), params)
     check_run([p], out, 'check-params', p)
@@ -312,6 +364,7 @@ def csv_texts(draw):
            ('--torque-cols', 'tx,ty'), ('--delimiter', ';'), ('--preset', 'stokes-needle')]),
            max_size=3, unique=True))
 def test_import_csv_any_log(work, text, options):
+    count_input('csv')
     inp, out = _fresh(work, 'csv')
     c = _write(os.path.join(inp, 'log.csv'), text)
     bag = os.path.join(out, 'log.mcap')
@@ -423,11 +476,16 @@ def _faulty(src, dst, faults):
     return variant(src, dst, mutate)
 
 
+#: every bag command, each run on every generated bag; diagnose with cheap options (one
+#: candidate, one effect, no held-out proof, no calibration), replay at a rate that makes even
+#: a header stamp moved by years (faulty stamps, damage) replay in 9 s at most
+DIAGNOSE = ('--no-heldout', '--quiet', '--max-effects', '1', '--calibration-sets', '0',
+            '--candidates', 'shaft_friction')
 COMMANDS = [('info',), ('info', '--json'), ('info', '--recover'),
             ('identify', '--quiet'), ('identify', '--recover', '--quiet'),
-            ('diagnose', '--no-heldout', '--quiet', '--max-effects', '1'),
-            ('diagnose', '--recover', '--no-heldout', '--quiet', '--max-effects', '1'),
-            ('replay', '--rate', '1000', '--no-clock', '--quiet')]
+            ('diagnose', *DIAGNOSE), ('diagnose', '--recover', *DIAGNOSE),
+            ('replay', '--rate', '1e9', '--no-clock', '--quiet'),
+            ('replay', '--recover', '--rate', '1e9', '--no-clock', '--quiet')]
 
 
 def _run_bag_command(bag, out, command):
@@ -436,35 +494,41 @@ def _run_bag_command(bag, out, command):
     if name == 'identify':
         argv += ['--out', os.path.join(out, 'p.yaml')]
     elif name == 'diagnose':
-        argv += ['--json', os.path.join(out, 'd.json'), '--candidates', 'shaft_friction']
+        argv += ['--json', os.path.join(out, 'd.json')]
     res = check_run([bag], out, *argv)
     if name == 'info' and '--json' in command and res.code == 0:
         json.loads(res.out, parse_constant=lambda c: pytest.fail(f'bare {c} in info --json'))
     return res
 
 
-@_settings(50)
-@given(data=st.data(), command=st.sampled_from(COMMANDS))
-def test_every_bag_command_on_a_damaged_bag(work, bags, data, command):
+def _every_bag_command(bag, out):
+    for command in COMMANDS:
+        _run_bag_command(bag, out, command)
+
+
+@_settings(40)
+@given(data=st.data())
+def test_every_bag_command_on_a_damaged_bag(work, bags, data):
     ops = data.draw(damages(len(bags.raw), bags.chunks))
+    count_input('damaged_bag')
     inp, out = _fresh(work, 'dmg')
     bag = os.path.join(inp, 'damaged.mcap')
     with open(bag, 'wb') as fh:
         fh.write(_damaged(bags.raw, bags.chunks, ops))
-    _run_bag_command(bag, out, command)
+    _every_bag_command(bag, out)
 
 
-@_settings(30)
-@given(faults=sample_faults(), command=st.sampled_from(COMMANDS))
-def test_every_bag_command_on_bad_samples(work, bags, faults, command):
-    # replay paces by header stamp: a stamp moved by days would replay for days
-    assume(command[0] != 'replay' or not any(f[1] == 'stamp' for f in faults))
+@_settings(40)
+@given(faults=sample_faults())
+def test_every_bag_command_on_bad_samples(work, bags, faults):
+    count_input('faulty_bag')
     inp, out = _fresh(work, 'smp')
     bag = _faulty(bags.base, os.path.join(inp, 'faulty.mcap'), faults)
-    _run_bag_command(bag, out, command)
+    _every_bag_command(bag, out)
 
 
 def test_the_property_held_for_every_input():
     """Print the counts (``pytest -s``); nothing traced back, no input changed."""
     print('reliability fuzz:', dict(sorted(COUNTS.items())))
     assert COUNTS['tracebacks'] == 0 and COUNTS['inputs_changed'] == 0
+    assert COUNTS['slowest_run_s'] < RUN_LIMIT_S
