@@ -115,6 +115,21 @@ def _check_value(value, default, where):
     return _number(value, where)
 
 
+def missing_keys(model_name, keys):
+    """
+    Return the parameters of a ``model_name`` namespace that ``keys`` leave out and that have
+    no documented default (:data:`OPTIONAL_KEYS`), in declaration order.
+
+    The one rule of a complete namespace: :func:`check_model_namespace` (``check-params``, every
+    reader of parameter files) refuses a namespace with any of them missing, and the force node
+    warns when its overrides give a namespace in part (the preset supplies these).
+    """
+    from dataclasses import fields
+    optional = OPTIONAL_KEYS[model_name]
+    return [f.name for f in fields(model_class(model_name).params_class)
+            if not f.name.startswith('_') and f.name not in keys and f.name not in optional]
+
+
 def check_model_namespace(model_name, values, source='<mapping>'):
     """
     Return the checked ``values`` of a model namespace (``three_phase:`` or ``layered:``).
@@ -132,7 +147,7 @@ def check_model_namespace(model_name, values, source='<mapping>'):
         if key not in known:
             raise ValueError(f'{where}.{key}: unknown parameter{_did_you_mean(key, known, 0.5)}'
                              f'; parameters: {", ".join(known)}')
-    missing = [k for k in known if k not in values and k not in OPTIONAL_KEYS[model_name]]
+    missing = missing_keys(model_name, values)
     if missing:
         raise ValueError(f'{where}: missing parameter(s) {", ".join(missing)} (only '
                          f'{", ".join(sorted(OPTIONAL_KEYS[model_name]))} have documented '
