@@ -456,3 +456,124 @@ def test_every_parameter_has_a_descriptor_with_unit_and_range(graph):
     undocumented = [n for n, d in described.items() if not d.description and n not in
                     ('use_sim_time', 'start_type_description_service')]
     assert not undocumented, undocumented
+
+
+def _ros_params_file(path, three_phase):
+    """Write a parameter file keyed ``/**:`` (any node) with a ``three_phase:`` namespace."""
+    import yaml
+
+    path.write_text(yaml.safe_dump({'/**': {'ros__parameters': {
+        'model': 'three_phase', 'three_phase': three_phase, 'diagnostics_period': 0.1}}}))
+    return path
+
+
+def _diag_status(msg):
+    for status in msg.status:
+        if 'force_node' in status.name:
+            return status
+    return None
+
+
+def test_a_params_file_giving_only_k1_warns_and_names_the_preset_keys(tmp_path, capfd):
+    """
+    ``three_phase: {K1: ..}`` alone: the node runs on the preset's other values, and says so.
+
+    check-params refuses the same file (paramfile.missing_keys is the one rule); the node keeps
+    its documented behaviour (a partial namespace takes the rest from the preset) but warns
+    once in its log, names the keys and the preset in /diagnostics (level WARN) and publishes
+    a finite wrench. Loading a preset ends the mix: the key reads ``none`` again.
+    """
+    from diagnostic_msgs.msg import DiagnosticStatus
+
+    from tissue_force_msgs.srv import SetPreset
+    from tissue_force_ros.model.paramfile import load_params
+    from tissue_force_ros.model.presets import sheep_cof_2019
+
+    filled = 'fs_coeffs, tau_s, xf_coeffs, ff_coeffs, cut_slope_coeffs'
+    path = _ros_params_file(tmp_path / 'k1.yaml', {'K1': 50000.0})
+    with pytest.raises(ValueError, match='missing parameter.s. ' + filled):
+        load_params(path)                                  # what check-params reports
+    graph = Graph(cli_args=['--ros-args', '--params-file', str(path)], namespaced=True)
+    try:
+        assert graph.node.get_parameter('three_phase.K1').value == 50000.0
+        assert wait_for(lambda: graph.phases, 3.0)
+        _, stamps, _, _ = graph.stream(0.3, lambda t: 0.004)
+        assert graph.wait_diagnostics_after(stamps[-1])
+        statuses = [_diag_status(d) for d in list(graph.diags)]
+        ok = graph.call(SetPreset, 'set_preset', SetPreset.Request(preset='sheep_cof_2019'))
+        t = time.time_ns()
+        assert ok.success, ok.message
+        assert graph.wait_diagnostics_after(t + 50_000_000)
+        after = diag_values(graph.diags[-1])
+    finally:
+        graph.close()
+    log = capfd.readouterr().err
+    warned = [ln for ln in log.splitlines() if '[WARN]' in ln and 'partial three_phase' in ln]
+    assert len(warned) == 1, log
+    assert f'K1 given, {filled} taken from preset sheep_cof_2019' in warned[0]
+    assert 'check-params refuses' in warned[0]
+    # every report while the mix holds: the key and level WARN; with fresh input (no other
+    # warning) the message is the mix
+    for status in statuses:
+        values = {kv.key: kv.value for kv in status.values}
+        assert values['model_keys_from_preset'] == \
+            f'{filled.replace(", ", ",")} (sheep_cof_2019)'
+        assert status.level == DiagnosticStatus.WARN
+    assert any(st.message == f'partial three_phase parameters: {filled} from preset '
+               'sheep_cof_2019' for st in statuses), [st.message for st in statuses]
+    _, force = graph.axial(stamps[0] + 20_000_000, stamps[-1])
+    assert force.size > 10 and np.all(np.isfinite(force))
+    a1, a2, a3 = sheep_cof_2019().fs_coeffs             # the preset's F_S(x) at rest
+    assert np.median(force) == pytest.approx(a1 * 0.004 + a2 * 0.004 ** 2 + a3 * 0.004 ** 3,
+                                             rel=1e-6)
+    assert after['model_keys_from_preset'] == 'none'
+
+
+def test_a_complete_params_file_gives_no_preset_warning(tmp_path, capfd):
+    """Every key without a documented default given (f_floor, delta_back left out): no warning."""
+    from tissue_force_ros.model.paramfile import load_params
+    from tissue_force_ros.model.presets import sheep_cof_2019
+
+    values = sheep_cof_2019().scaled(1.1, 0.95).to_dict()
+    del values['f_floor'], values['delta_back']        # documented defaults
+    path = _ros_params_file(tmp_path / 'full.yaml', values)
+    load_params(path)                                   # check-params accepts it too
+    graph = Graph(cli_args=['--ros-args', '--params-file', str(path)], namespaced=True)
+    try:
+        assert graph.node.get_parameter('three_phase.K1').value == values['K1']
+        t = time.time_ns()
+        assert graph.wait_diagnostics_after(t)
+        status = _diag_status(graph.diags[-1])
+    finally:
+        graph.close()
+    log = capfd.readouterr().err
+    assert 'partial three_phase' not in log and 'three_phase model at' in log, log
+    assert {kv.key: kv.value for kv in status.values}['model_keys_from_preset'] == 'none'
+    assert 'partial' not in status.message
+
+
+def test_the_managed_node_warns_at_configure_on_a_partial_namespace():
+    """The managed node runs the same step: the warning and the WARN level after configure."""
+    import rclpy
+    from diagnostic_msgs.msg import DiagnosticStatus
+    from rclpy.context import Context
+    from rclpy.parameter import Parameter
+
+    from tissue_force_ros.nodes.managed_force_node import ManagedForceNode
+
+    ctx = Context()
+    rclpy.init(context=ctx)
+    try:
+        node = ManagedForceNode(context=ctx, cli_args=['--ros-args', '-r', '__ns:=/m' +
+                                                       uuid.uuid4().hex[:8]],
+                                parameter_overrides=[Parameter('three_phase.tau_s',
+                                                               value=0.03)])
+        node.trigger_configure()
+        warning = node.preset_fill_warning()
+        level, _, values = node.diagnostics_values()
+        node.destroy_node()
+    finally:
+        rclpy.try_shutdown(context=ctx)
+    assert warning.startswith('partial three_phase parameters: tau_s given, fs_coeffs, K1, ')
+    assert level == DiagnosticStatus.WARN
+    assert dict(values)['model_keys_from_preset'].startswith('fs_coeffs,K1,xf_coeffs')

@@ -66,7 +66,7 @@ from tissue_force_ros.model import kernels
 from tissue_force_ros.model import phases as ph
 from tissue_force_ros.model.consistency import default_speed_range
 from tissue_force_ros.model.effects import canonical_param, EFFECT_NAMES, Effects, SPECS
-from tissue_force_ros.model.paramfile import model_class
+from tissue_force_ros.model.paramfile import missing_keys, model_class
 from tissue_force_ros.model.presets import load_preset, preset_names
 from tissue_force_ros.nodes import ctrl_c_stops
 from tissue_force_ros.nodes import safety
@@ -222,21 +222,44 @@ def model_fields(model_name):
     return [f.name for f in fields(model_class(model_name).params_class)]
 
 
-def default_model_values(model_name, preset):
+def model_defaults(model_name, preset):
     """
-    Return the default values of a model namespace: the preset's when it is of that model.
+    Return ``(source, values)``: the default values of a model namespace and where they are from.
 
-    Otherwise the first preset of the model (three_phase: ``sheep_cof_2019``; layered: the first
-    puncture case), so that every declared parameter has a usable value.
+    The preset's when it is of that model; otherwise the first preset of the model (three_phase:
+    ``sheep_cof_2019``; layered: the first puncture case), so that every declared parameter has
+    a usable value. ``source`` is that preset's name, or None for the parameter class defaults
+    (a model without a preset).
     """
     try:
         name, params = load_preset(preset)
     except ValueError:
         name, params = None, None
+    source = preset
     if name != model_name:
         first = [p for p in preset_names() if load_preset(p)[0] == model_name]
+        source = first[0] if first else None
         params = load_preset(first[0])[1] if first else model_class(model_name).params_class()
-    return params.to_dict()
+    return source, params.to_dict()
+
+
+def default_model_values(model_name, preset):
+    """Return the default values of a model namespace (see :func:`model_defaults`)."""
+    return model_defaults(model_name, preset)[1]
+
+
+def preset_filled_keys(model_name, overrides):
+    """
+    Return the keys of a model namespace that the defaults fill in a partial override.
+
+    :param overrides: ``{name: value}`` of the parameter overrides (``--params-file``, ``-p``).
+    :return: ``(given, filled)``: the namespace's keys the overrides give and the keys without
+        a documented default that they leave out (``paramfile.missing_keys``, the rule by which
+        ``tissue-force check-params`` refuses a file); ``filled`` is empty when the overrides
+        give none of the namespace (the preset runs as it is) or all of its required keys.
+    """
+    given = [f for f in model_fields(model_name) if f'{model_name}.{f}' in overrides]
+    return given, (missing_keys(model_name, given) if given else [])
 
 
 def ros_value(value):
@@ -391,6 +414,11 @@ def wrench_template(frame):
     return buf, off
 
 
+def _source_text(preset):
+    """Return where preset-filled model values come from, for messages."""
+    return f'preset {preset}' if preset else 'the parameter class defaults'
+
+
 def _descriptor(description, bounds=None, read_only=False, dynamic=False):
     desc = ParameterDescriptor(description=description, read_only=read_only,
                                dynamic_typing=dynamic)
@@ -440,6 +468,9 @@ class ForceNode(Node):
         self._output_gain = 1.0
         self._input_ns = None           # the newest input stamp the last tick used, ns
         self._jump_handle = None
+        #: model -> (defaults preset, keys given, required keys still from that preset) of a
+        #: model namespace that the overrides give in part (filled by _declare_all_parameters)
+        self._preset_filled = {}
 
     def _configure_core(self, trace_length):
         """
@@ -524,6 +555,35 @@ class ForceNode(Node):
             f'{", ".join(self._effects) or "none"}'
             f'{"" if self._apply_sensor else " (sensor effects excluded)"}; '
             f'waiting for {self.resolve_topic_name(pose_name)}')
+        warning = self.preset_fill_warning()
+        if warning:
+            self._log.warning(warning)
+
+    def preset_fill_warning(self):
+        """
+        Return the warning about a partial model namespace of the running model, or ''.
+
+        The parameter files or ``-p`` give some keys of the model's namespace but not all
+        those without a documented default: the node runs with the rest from a preset
+        (documented), which ``tissue-force check-params`` refuses for a file. Said once at
+        start (configure for the managed node) and in /diagnostics while it holds.
+        """
+        entry = self._preset_filled.get(getattr(self, '_model_name', None))
+        if not entry or not entry[2]:
+            return ''
+        source, given, filled = entry
+        return (f'partial {self._model_name} parameters: {", ".join(given)} given, '
+                f'{", ".join(filled)} taken from {_source_text(source)} (tissue-force '
+                'check-params refuses such a file; give every key of the namespace, or none to '
+                'run the preset)')
+
+    def _note_model_sets(self, params):
+        """Forget the preset-filled keys that an accepted change (or a preset) sets."""
+        for p in params:
+            model, _, key = p.name.partition('.')
+            entry = self._preset_filled.get(model)
+            if entry and key in entry[2]:
+                entry[2].remove(key)
 
     # --- parameters ---------------------------------------------------------------------------
     def _overrides(self):
@@ -577,7 +637,10 @@ class ForceNode(Node):
         for model in MODEL_NAMES:
             if not model_available(model):
                 continue
-            defaults = default_model_values(model, preset)
+            source, defaults = model_defaults(model, preset)
+            given, filled = preset_filled_keys(model, ov)
+            if filled:
+                self._preset_filled[model] = (source, given, filled)
             doc = MODEL_DOCS[model]
             for fname in model_fields(model):
                 default = defaults.get(fname)
@@ -728,6 +791,7 @@ class ForceNode(Node):
     def post_set_parameters_callback(self, params):
         """Apply an accepted change: settings at once, the model at the next tick."""
         names = {p.name for p in params}
+        self._note_model_sets(params)
         self._settings_from_parameters()
         gate = self._gate
         if P_FRAME in names:
@@ -1260,6 +1324,12 @@ class ForceNode(Node):
         twist_age = (now_ns - twist_ns) * 1e-9 if twist_ns else float('inf')
         state = self._stale.state
         level, message = DiagnosticStatus.OK, 'ok'
+        filled = self._preset_filled.get(self._model_name)
+        filled = filled if filled and filled[2] else None
+        if filled is not None:      # lowest priority: any other message replaces it
+            level = DiagnosticStatus.WARN
+            message = (f'partial {self._model_name} parameters: {", ".join(filled[2])} from '
+                       f'{_source_text(filled[0])}')
         if self._clamped_window or self._rejected_window:
             level = DiagnosticStatus.WARN
             message = (f'{self._rejected_window} input samples rejected, '
@@ -1287,6 +1357,8 @@ class ForceNode(Node):
         values = [
             ('model', self._model_name),
             ('preset', str(self.get_parameter(P_PRESET).value)),
+            ('model_keys_from_preset', 'none' if filled is None else
+             f'{",".join(filled[2])} ({filled[0] or "class defaults"})'),
             ('effects_active', ','.join(self._model.effects) or 'none'),
             ('effects_excluded_sensor', ','.join(excluded) or 'none'),
             ('phase', PHASE_CONST.get(phase, 'NONE') if phase is not None else 'NONE'),

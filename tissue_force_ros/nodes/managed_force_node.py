@@ -133,10 +133,16 @@ class ManagedForceNode(LifecycleNode, fn.ForceNode):
         return super().on_set_parameters_callback(params)
 
     def post_set_parameters_callback(self, params):
-        """Apply an accepted change; unconfigured, only remember a preset for configure."""
+        """
+        Apply an accepted change; unconfigured, only remember a preset for configure.
+
+        Unconfigured, a model key set here (or by that preset) is no longer preset-filled.
+        """
         if self._configured:
             super().post_set_parameters_callback(params)
-        elif not self._applying_preset and any(p.name == fn.P_PRESET for p in params):
+            return
+        self._note_model_sets(params)
+        if not self._applying_preset and any(p.name == fn.P_PRESET for p in params):
             self._pending_preset = self.get_parameter(fn.P_PRESET).value
 
     # --- transitions ----------------------------------------------------------------------------
@@ -316,7 +322,8 @@ class ManagedForceNode(LifecycleNode, fn.ForceNode):
             level = DiagnosticStatus.ERROR
             message = f'{label} after a fault: {self._fault_reason}'
         elif not self._active:
-            level = DiagnosticStatus.OK
+            # a partial model namespace (model_keys_from_preset) stays a warning
+            level = DiagnosticStatus.WARN if self.preset_fill_warning() else DiagnosticStatus.OK
             message = 'inactive: no output (activate to publish)'
         values = [('lifecycle_state', label),
                   ('lifecycle_fault', self._fault_reason or 'none'),
