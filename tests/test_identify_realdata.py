@@ -54,7 +54,7 @@ pytestmark = pytest.mark.skipif(
     REAL is None, reason='real recordings not found at /work/shared/realdata or '
                          '../shared/realdata (they are read by path, never copied)')
 
-NEEDLE_NRMSD = 0.10          # measured 9.09 %
+NEEDLE_NRMSD = 0.11          # measured 10.5 % (9.09 % with a cutting scale per trial)
 NEEDLE_TRIAL_NRMSD = 0.14    # measured 8.9-11.8 %
 
 

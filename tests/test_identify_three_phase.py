@@ -56,7 +56,11 @@ def test_fit_succeeds_and_reproduces_the_recording(fit):
     assert fit.success
     assert fit.nrmsd < 0.005          # noise 0.5 N on a ~600 N span
     assert fit.noise_n == pytest.approx(0.5, rel=0.1)
-    assert not fit.held               # five speeds identify every coefficient
+    # five speeds identify every coefficient; one insertion per speed cannot tell whether the
+    # cutting law follows the stiffness scale (each speed's a(v) takes its own cut), so that
+    # exponent alone is held, with its reason
+    assert set(fit.held) == {'cutting_follows_stiffness'}
+    assert 'do not tell' in fit.held['cutting_follows_stiffness']
 
 
 def test_identified_curves_within_two_percent(truth, fit):

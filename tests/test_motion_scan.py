@@ -86,13 +86,13 @@ def test_the_engine_scans_only_far_above_the_noise(excess, runs):
         called.append(name)
         return None                      # no fit: nothing is scored
     out = engine._last_resort(_backend(scan), trials, ['tissue_motion', 'sensor_delay'],
-                              current, [], 1.0, None, None, None, False, 10, None, {})
+                              current, [], 1.0, None, None, None, False, 10, None, {}, [])
     assert out is None
     assert called == (['tissue_motion', 'sensor_delay'] if runs else [])
     # an effect already chosen is not scanned again
     called.clear()
     engine._last_resort(_backend(scan), trials, ['tissue_motion'], current, ['tissue_motion'],
-                        1.0, None, None, None, False, 10, None, {})
+                        1.0, None, None, None, False, 10, None, {}, [])
     assert called == []
 
 
@@ -143,15 +143,19 @@ def diagnosed(request, tmp_path_factory):
 @pytest.mark.parametrize('variant', ['with_scan', 'without_scan'])
 def test_short_recording_motion(variant, diagnosed):
     """
-    Measured at 50 Hz: without the scan the motion is not named (the baseline takes it,
-    every candidate start moves away); with it, tissue motion is named with A 1.5 % high,
-    f 0.2 % low, held-out NRMSD 7.5 % -> 0.52 %.
+    Measured at 50 Hz: with the scan, tissue motion is named with A 1.5 % high, f 0.2 % low,
+    held-out NRMSD 7.5 % -> 0.52 %. Without it, nothing else may be named: the motion is
+    either left unexplained (when the baseline takes it into the specimen's scales and
+    every candidate start moves away) or found from the candidates' own starts (since one
+    cutting-law exponent per specimen replaced a cutting scale per trial, which took part
+    of the motion).
     """
     truth, doc = outcome(diagnosed, variant)
     sc = score(truth, doc)
     assert not sc['false_claims'], sc['false_claims']
     if variant == 'without_scan':
-        assert sc['named'] == [] and doc['verdict'] == 'unexplained_mismatch'
+        assert (sc['named'], doc['verdict']) in (([], 'unexplained_mismatch'),
+                                                 (['tissue_motion'], 'missing_physics'))
         return
     assert doc['verdict'] == 'missing_physics' and sc['named'] == ['tissue_motion']
     found, = doc['findings']

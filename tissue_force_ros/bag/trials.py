@@ -28,6 +28,7 @@ Conventions (SPEC section 1): ``x = (p - entry_point) . u``, ``v = dx/dt``, and 
 
 import copy
 from dataclasses import dataclass, field
+import math
 import os
 
 import numpy as np
@@ -187,33 +188,71 @@ def noise_level(f, window=20):
     return float(np.percentile(std, 20))
 
 
-def surface_before_onset(x, f, onset, thr, reach=20.0):
+def surface_before_onset(x, f, onset, thr, reach=20.0, before=2e-3, after=3e-3):
     """
-    Return where the first loading reaches zero force, m along the axis from the onset
-    sample (0 or negative; 0 when it cannot be told).
+    Return where the tip meets the surface, m along the axis from the onset sample (0 or
+    negative; 0 when it cannot be told).
 
-    The force rises from the surface (``F_S(0) = 0``) but is seen only once above the
-    threshold ``thr`` (N), a fraction of a millimetre in: the inward samples from the onset
-    until the axial force ``f`` passes ``reach`` thresholds are fitted with a parabola in
-    depth ``x`` and its root is taken (within 3 mm before the onset).
+    The force is seen only once above the threshold ``thr`` (N), a fraction of a millimetre
+    past the surface. At the surface the elastic force starts from zero (``F_S(0) = 0``) but
+    the viscous branch rises to ``K1 tau_s v`` within ``v tau_s`` of travel, a step at the
+    depth resolution of the noise: extrapolating the loading curve to zero force would put the
+    surface ``K1 tau_s v / F_S'(0)`` too far out (0.4 mm at 100 mm/min in sheep tissue). So
+    the inward samples at a new depth from ``before`` m ahead of the onset until the axial
+    force ``f`` passes ``reach`` thresholds (at most ``after`` m past the onset) are fitted
+    with a hinge: zero force before the surface ``x_s``, ``c0 + c1 d + c2 d^2`` after it
+    (``d = x - x_s``, the step ``c0 >= 0``), ``x_s`` where the squared residual is least.
     """
     x, f = np.asarray(x, dtype=float), np.asarray(f, dtype=float)
     if onset is None or onset >= x.size - 5 or not thr > 0:
         return 0.0
     past = np.flatnonzero(f[onset:] > reach * thr)
     stop = onset + (int(past[0]) if past.size else x.size - onset)
-    seg = np.arange(onset, stop)
+    seg = np.arange(stop)
     seg = seg[x[seg] >= np.maximum.accumulate(x[seg])]   # inwards, at a new depth
-    seg = seg[x[seg] - x[onset] < 3e-3]
-    if seg.size < 8 or np.ptp(x[seg]) <= 0:
+    x_on = x[onset]
+    seg = seg[(x[seg] >= x_on - before) & (x[seg] - x_on < after)]
+    ahead = np.count_nonzero(x[seg] < x_on)
+    if seg.size < 8 or ahead < 3 or seg.size - ahead < 5:
         return 0.0
-    c2, c1, c0 = np.polyfit(x[seg] - x[onset], f[seg], 2)
-    if c1 <= 0:
+    order = np.argsort(x[seg], kind='stable')
+    xs = (x[seg][order] - x_on) * 1e3          # mm from the onset: well-conditioned sums
+    fs = f[seg][order]
+    # prefix sums: samples [0, i) lie ahead of a surface between xs[i-1] and xs[i]
+    pw = np.vstack([xs ** j for j in range(5)])
+    cw = np.concatenate([np.zeros((5, 1)), np.cumsum(pw, axis=1)], axis=1)
+    cf = np.concatenate([np.zeros((3, 1)), np.cumsum(pw[:3] * fs, axis=1)], axis=1)
+    cff = np.concatenate([[0.0], np.cumsum(fs * fs)])
+    n = xs.size
+
+    def sse_at(i):
+        """Squared residual of the hinge with the surface at xs[i] (inf if not rising)."""
+        s0 = xs[i]
+        m = [cw[j, n] - cw[j, i] for j in range(5)]          # sums of x^j after
+        g = [cf[j, n] - cf[j, i] for j in range(3)]          # sums of f x^j after
+        md = [sum(math.comb(k, j) * m[j] * (-s0) ** (k - j) for j in range(k + 1))
+              for k in range(5)]                             # ... of d = x - s0
+        gd = [sum(math.comb(k, j) * g[j] * (-s0) ** (k - j) for j in range(k + 1))
+              for k in range(3)]
+        a = np.array([[md[r + c] for c in range(3)] for r in range(3)])
+        rhs = np.array(gd)
+        try:
+            c = np.linalg.solve(a, rhs)
+            if c[0] < 0:
+                c = np.concatenate([[0.0], np.linalg.solve(a[1:, 1:], rhs[1:])])
+        except np.linalg.LinAlgError:
+            return math.inf
+        return cff[n] - float(c @ rhs) if c[1] >= 0 else math.inf
+
+    stride = max(1, (n - 7) // 800)          # a coarse pass, then every sample near its best
+    coarse = range(3, n - 4, stride)
+    i_best = min(coarse, key=sse_at)
+    near = range(max(3, i_best - stride), min(n - 4, i_best + stride + 1))
+    i_best = min(near, key=sse_at)
+    best = (sse_at(i_best), xs[i_best]) if math.isfinite(sse_at(i_best)) else (0.0, None)
+    if best[1] is None:
         return 0.0
-    roots = np.roots([c2, c1, c0]) if c2 != 0 else np.array([-c0 / c1])
-    roots = roots[np.isreal(roots)].real
-    roots = roots[(roots <= 0.0) & (roots >= -3e-3)]
-    return float(roots.max()) if roots.size else 0.0
+    return float(min(best[1], 0.0)) * 1e-3
 
 
 def force_onset(t, f, sustain_s=0.05, min_samples=5):

@@ -125,9 +125,13 @@ def departure(x, f, v, j):
     loading curve, its value and slope at the split) and a straight line after it (the
     cutting samples). The departure is the larger of the jump at the split (either way) and
     the fall below the curve's tangent at the end of that reach (the drop plus the slope
-    lost, times the reach). Near 0 or negative where the force keeps stiffening smoothly.
+    lost, times the reach). Near 0 or negative where the force keeps stiffening smoothly;
+    0 within half a reach of the first contact, where no loading curve is yet established
+    to depart from (the viscous branch rises there within ``v tau_s``: a kink, no rupture).
     """
     xj = float(x[j])
+    if xj - float(x[0]) < 0.5 * REACH_M:
+        return 0.0
     left = np.flatnonzero(x[:j] > xj - REACH_M)
     if left.size < 5:
         left = np.arange(max(0, j - 5), j)

@@ -667,7 +667,7 @@ def _trial_fit(tr, fk, params, effects, s_k, r_k):
     out['retraction'] = nrmsd(f[m], fk[m]) if m.sum() > 2 else float('nan')
     return TrialFit(tr.bag, tr.index, float(np.median(np.asarray(tr.v)[stroke]))
                     if stroke.any() else float(np.max(tr.v)), None, float(s_k), float(r_k),
-                    out, f.size)
+                    out, f.size, fracture_force_scale=None, cutting_scale=None)
 
 
 def _held_reasons(prior_name, fit_k, fascia_free, steps, noise, k_rise, k_held, thickness):

@@ -81,8 +81,10 @@ class TrialFit:
     fracture_scale: float = 1.0
     nrmsd: dict = field(default_factory=dict)   # 'deformation', 'cutting', 'overall'
     n_samples: int = 0
-    fracture_force_scale: float = 1.0   # the trial's own force at rupture, times G(v)
-    cutting_scale: float = 1.0          # the trial's own cutting law, times a(v) and F_floor
+    # the trial's own force at rupture (times G(v)) and cutting law (times a(v)); None for a
+    # model without them (layered: its fracture scale holds the strengths)
+    fracture_force_scale: float | None = 1.0
+    cutting_scale: float | None = 1.0
     kind: str = ''                      # what the trial is (bag.trials.classify)
 
 
@@ -122,6 +124,8 @@ class ThreePhaseFit(PerRecordingEffects):
     bic: float = float('nan')
     per_bag: dict = field(default_factory=dict)   # 'effect.param' -> value per recording
     bags: list = field(default_factory=list)      # recording names, order of per_bag values
+    # beta: each trial's cutting law is a(v) s_k^beta (1: it follows the stiffness scale)
+    cutting_follows_stiffness: float = 1.0
 
     model_class = ThreePhaseModel
 
@@ -431,9 +435,9 @@ def _fit_staged(trials, prior, effects, fit_effects, say, max_nfev, threads, poo
                                                         1e-12), 2)))
     deg = {'xf_coeffs': min(2, n_speeds - 1), 'ff_coeffs': min(2, n_speeds - 1),
            'cut_slope_coeffs': min(4, n_cut - 1)}
-    # a polynomial law of degree d needs d + 1 distinct speeds; terms beyond are held (the
-    # few samples of the braking at the end of each cut do not pin them: a degree-4 a(v)
-    # through four speeds swung to +7e4 N/m at rest and -4e5 N/m between two speeds)
+    # X_f(v) and G(v), one point per rupture: degree d needs d + 1 distinct speeds, terms
+    # beyond are held. a(v) starts so from the cut slopes; the cutting stage then reads its
+    # degree off every front-advancing sample, braking included (least BIC)
     for name, top, n in (('xf_coeffs', 2, n_speeds), ('ff_coeffs', 2, n_speeds),
                          ('cut_slope_coeffs', 4, n_cut)):
         for k in range(deg[name] + 1, top + 1):
@@ -449,18 +453,36 @@ def _fit_staged(trials, prior, effects, fit_effects, say, max_nfev, threads, poo
     r0 = []
     for tr, fp in zip(trials, fracs):
         ok = fp is not None and p.x_fracture(tr.v[fp.index]) > 0
-        r0.append(fracture_scale_at(p, tr, fp.index) if ok else 1.0)
+        if ok:
+            r0.append(fracture_scale_at(p, tr, fp.index))
+            continue
+        # no rupture seen (a relaxation test held before it): its own fracture point lies
+        # past its deepest sample, whatever X_f(v) extrapolates to at its speed
+        x_law = p.x_fracture(insertion_speed(tr))
+        r0.append(max(1.0, NO_RUPTURE_MARGIN * float(np.max(tr.x)) / x_law) if x_law > 0
+                  else 1.0)
     r0 = np.asarray(r0)
     say('cutting stage')
-    ff, cut = _cutting_stage(trials, fracs, s0, p, deg['ff_coeffs'], deg['cut_slope_coeffs'],
-                             floor=floor, sigma=sigma)
+    ff, cut, deg_a, beta = _cutting_stage(trials, fracs, s0, p, deg['ff_coeffs'], 4,
+                                          floor=floor, sigma=sigma)
+    for k in range(5):
+        held.pop(f'cut_slope_coeffs[{k}]', None)
+        if k > deg_a:
+            held[f'cut_slope_coeffs[{k}]'] = (
+                f'the cuts support a degree-{deg_a} cutting law a(v) (least BIC over the '
+                'front-advancing samples, braking included)')
     p = ThreePhaseParams(p.fs_coeffs, p.K1, p.tau_s, xf, ff, cut,
                          prior.f_floor if floor is None else floor,
                          prior.delta_back if back is None else back)
     g0 = _own_rupture(fracs, s0, p)
+    start = scales_start(s0, r0, None, g0)
+    if beta is None:
+        held['cutting_follows_stiffness'] = (
+            'the cuts do not tell whether the cutting law follows the stiffness scale (each '
+            'speed has its own cut); held at 1')
+    start.cutting_follows_stiffness = 1.0 if beta is None else beta
     return refine(trials, p, held, effects, fit_effects=fit_effects, fracs=fracs,
-                  progress=say, max_nfev=max_nfev, start=scales_start(s0, r0, None, g0),
-                  threads=threads, tick=tick)
+                  progress=say, max_nfev=max_nfev, start=start, threads=threads, tick=tick)
 
 
 def _own_rupture(fracs, s0, p):
@@ -508,10 +530,20 @@ def _cutting_stage(trials, fracs, scales, p, deg_g, deg_a=4, floor=None, sigma=0
     ``G`` and ``a``; accelerations and braking sample ``a(v)`` between the recorded speeds.
     With a ``floor`` (N), the samples within three noise levels (``sigma``) of it are left out:
     there the front force is ``F_floor``, not the line.
+
+    The degree of ``a(v)`` (at most ``deg_a``) is the one of least BIC over those samples,
+    each trial with its own force at rupture (as in the joint fit): the braking at the end
+    of a cut samples every speed below the insertion's, so a curved law can be read from
+    fewer insertion speeds than it has coefficients, and a law the cuts do not show is not
+    given terms that swing between the speeds. Before it, the exponent ``beta`` of the cutting
+    law's stiffness scaling (``s_k^beta a(v)``) is chosen on a grid by the same fit's error.
+
+    :return: (ff_coeffs, cut_slope_coeffs, degree of a(v), beta or None when the cuts do
+        not inform it)
     """
-    rows, ys = [], []
+    rows, ys, trial_of, rupture = [], [], [], []
     v_ref = max(max(float(np.max(np.abs(tr.v))) for tr in trials), 1e-9)
-    for tr, fp, sk in zip(trials, fracs, scales):
+    for k, (tr, fp, sk) in enumerate(zip(trials, fracs, scales)):
         if fp is None:
             continue
         i0 = fp.index
@@ -533,38 +565,90 @@ def _cutting_stage(trials, fracs, scales, p, deg_g, deg_a=4, floor=None, sigma=0
             continue
         u = v / v_ref
         cum = np.column_stack([np.cumsum(u ** k * dx) for k in range(deg_a + 1)])
-        uf = fp.v / v_ref
-        g_cols = np.tile([uf ** k for k in range(deg_g + 1)], (n, 1))
-        rows.append(sk * np.column_stack([g_cols, cum])[keep])
+        rows.append((cum[keep], np.full(int(keep.sum()), math.log(sk))))
         ys.append(f[keep])
+        trial_of.append(np.full(int(keep.sum()), len(trial_of)))
+        rupture.append((fp.v, sk))
     if not rows:
-        return p.ff_coeffs, p.cut_slope_coeffs
-    a = np.vstack(rows)
+        return p.ff_coeffs, p.cut_slope_coeffs, deg_a, 1.0
+    cum = np.vstack([r[0] for r in rows])
+    log_s = np.concatenate([r[1] for r in rows])
     y = np.concatenate(ys)
+    trial_of = np.concatenate(trial_of)
+    sse = {b: _cutting_degree(np.exp(b * log_s)[:, None] * cum, y, trial_of, deg_a)[1]
+           for b in (BETA_GRID if np.ptp(log_s) > 0 else (1.0,))}
+    beta = min(sse, key=sse.get)
+    if not (sigma > 0 and max(sse.values()) - sse[beta] > BETA_CHI2 * sigma ** 2):
+        beta = None          # the cuts do not tell: each speed's a(v) takes its own cut
+    cum = np.exp((1.0 if beta is None else beta) * log_s)[:, None] * cum
+    deg_a = _cutting_degree(cum, y, trial_of, deg_a)[0]
+    coef = _cutting_levels(cum[:, :deg_a + 1], y, trial_of)
+    n_tr = len(rupture)
+    cut = [float(coef[n_tr + k]) / v_ref ** k if k <= deg_a else 0.0 for k in range(5)]
+    # G(v) through the trials' own forces at rupture (each over its stiffness scale)
+    v_f = np.array([vf for vf, _ in rupture])
+    ff = _polyfit(v_f, coef[:n_tr] / np.array([sk for _, sk in rupture]), deg_g, p.ff_coeffs)
+    return ff, cut, deg_a, beta
+
+
+def _cutting_levels(cum, y, trial_of):
+    """Least squares of ``y`` on each trial's own level and the columns ``cum``."""
+    n_tr = int(trial_of.max()) + 1
+    a = np.column_stack([(trial_of[:, None] == np.arange(n_tr)[None, :]).astype(float), cum])
     norm = np.linalg.norm(a, axis=0)
     norm[norm == 0] = 1.0
     coef, *_ = np.linalg.lstsq(a / norm, y, rcond=1e-10)
-    coef = coef / norm
-    ff = list(p.ff_coeffs)
-    for k in range(deg_g + 1):
-        ff[k] = float(coef[k]) / v_ref ** k
-    cut = [float(coef[deg_g + 1 + k]) / v_ref ** k if k <= deg_a else 0.0 for k in range(5)]
-    return ff, cut
+    return coef / norm
 
 
-def _rupturing(trials, fracs, simulate):
+#: exponents of the cutting law's stiffness scaling tried by the cutting stage
+BETA_GRID = (-1.0, -0.5, 0.0, 0.5, 1.0, 1.5, 2.0)
+#: the exponent is informed when the squared error over the grid spans more than this many
+#: noise variances (3 standard deviations for one parameter)
+BETA_CHI2 = 9.0
+
+
+def _cutting_degree(cum, y, trial_of, top):
+    """
+    Return (degree, squared error at ``top``): the degree (0..``top``) of ``a(v)`` of least
+    BIC, ``y`` fitted by each trial's own level plus the first ``d + 1`` columns of ``cum``
+    (the speed powers integrated over the front's advance).
+    """
+    n_tr = int(trial_of.max()) + 1
+    levels = (trial_of[:, None] == np.arange(n_tr)[None, :]).astype(float)
+    n = y.size
+    best = (math.inf, 0)
+    sse = math.inf
+    for d in range(top + 1):
+        a = np.column_stack([levels, cum[:, :d + 1]])
+        norm = np.linalg.norm(a, axis=0)
+        norm[norm == 0] = 1.0
+        coef, _, rank, _ = np.linalg.lstsq(a / norm, y, rcond=1e-10)
+        if rank < a.shape[1]:
+            break
+        r = y - (a / norm) @ coef
+        sse = float(r @ r)
+        bic = n * math.log(max(sse / n, 1e-300)) + a.shape[1] * math.log(n)
+        if bic < best[0]:
+            best = (bic, d)
+    return best[1], sse
+
+
+def _rupturing(trials, fracs, simulate, least=2):
     """
     Return the indices of the trials whose own force at rupture is fitted.
 
     The trials found to rupture (``fracs``; without them, those the model ruptures at the
-    start, ``simulate(k)``), when two or more do: one rupture alone is the scale of ``G``.
+    start, ``simulate(k)``), when ``least`` or more do: where the model is fitted too, one
+    rupture alone is the scale of ``G`` (``least`` 2); against fixed coefficients (a
+    left-out insertion's own scales) it is that trial's own (``least`` 1).
     """
     if any(fp is not None for fp in fracs):
         ks = [k for k, fp in enumerate(fracs) if fp is not None]
     else:
         ks = [k for k in range(len(trials))
               if simulate(k).event_indices(ph.EV_FRACTURE).size]
-    return np.array(ks if len(ks) >= 2 else [], dtype=int)
+    return np.array(ks if len(ks) >= least else [], dtype=int)
 
 
 def fracture_scale_at(params, trial, j, effects=None, tissue_force=None):
@@ -672,13 +756,13 @@ def polish_fracture_scales(trials, params, s, r, effects_of, sigma, reach=FRACTU
             centres.add(int(fracs[k].index))   # also look where the data break is
         cands = sorted({j for c in centres
                         for j in range(max(1, c - reach), min(tr.x.size, c + reach + 1))})
-        for j in cands:
-            if j == j0 or tr.v[j] <= 0 or tr.x[j] <= 0:
-                continue
-            xf = params.x_fracture(tr.v[j]) * 1.0
-            if xf <= 0:
-                continue
-            rk = fracture_scale_at(params, tr, j, eff, f_load)
+        scales = [fracture_scale_at(params, tr, j, eff, f_load) for j in cands
+                  if j != j0 and tr.v[j] > 0 and tr.x[j] > 0
+                  and params.x_fracture(tr.v[j]) > 0]
+        if fracs is not None and k < len(fracs) and fracs[k] is None and tr.x[j0] > 0:
+            # the data show no rupture: also a fracture point past the deepest sample
+            scales.append(r[k] * NO_RUPTURE_MARGIN * float(np.max(tr.x)) / float(tr.x[j0]))
+        for rk in scales:
             c = cost((_simulate(params.scaled(s[k], rk, *sp[:, k]), eff, tr).force - tr.f)
                      / sigma)
             if c < best[0]:
@@ -686,6 +770,24 @@ def polish_fracture_scales(trials, params, s, r, effects_of, sigma, reach=FRACTU
         return best[1]
 
     return np.array(_pmap(pool, search, range(len(trials)), tick), dtype=float)
+
+
+#: a trial that does not rupture gets its fracture point this factor past its deepest sample
+NO_RUPTURE_MARGIN = 1.05
+
+
+def _start_beta(start, log_s, log_c):
+    """
+    Return the starting exponent of the cutting law's stiffness scaling: the start's own
+    (a fit), else read off its trials' scales (``c_k = s_k^(beta - 1)``), else 1.
+    """
+    beta = getattr(start, 'cutting_follows_stiffness', None)
+    if beta is not None and math.isfinite(beta):
+        return float(beta)
+    ss = float(log_s @ log_s)
+    if ss > 1e-8 and np.any(log_c != 0):
+        return float(np.clip(1.0 + float(log_s @ log_c) / ss, -1.0, 2.0))
+    return 1.0
 
 
 def natural_units(trials):
@@ -794,6 +896,14 @@ def _refine(trials, params, held, effects, fit_effects, per_bag, start, fracs, p
     o_z, o_w, o_g, o_c = nf, nf + n_tr, nf + 2 * n_tr, nf + 3 * n_tr
     o_e = nf + 4 * n_tr
     o_b = o_e + ne
+    # last: the exponent beta of the cutting law's stiffness scaling. Fitting the model, a
+    # trial's cutting law is a(v) s_k^beta (its scale c_k = s_k^(beta - 1)): beta 1 when the
+    # whole force follows the stiffness, 0 when the cutting law is the specimen's whatever
+    # the trial's stiffness (both readings of SPEC section 4 are met in recordings made
+    # elsewhere); one coefficient where a scale per trial would trade with a(v) and with
+    # the effects. Against fixed coefficients (a left-out insertion) c_k is the trial's own.
+    tied = bool(fit_model)
+    o_beta = o_b + len(bag_keys) * n_bag
 
     # each trial's fracture is pinned to the measured drop: while an effect that moves the
     # drop (offset, motion, compliance, delay: fracture_shift) changes, the fracture scale
@@ -816,7 +926,10 @@ def _refine(trials, params, held, effects, fit_effects, per_bag, start, fracs, p
                 now = fracture_shift(trial_effects(eff, theta, k), t_d, x_d, v_d, f_d)
                 r[k] *= max(x_d - now, 0.1 * (x_d - shift0)) / (x_d - shift0)
         # the fracture-force and cutting scales of each trial: row 0 and row 1
-        return q, np.exp(theta[o_z:o_w]), r, eff, np.exp(theta[o_g:o_e].reshape(2, n_tr))
+        sp = theta[o_g:o_e].reshape(2, n_tr)
+        if tied:
+            sp = np.vstack([sp[0], sp[1] + (theta[o_beta] - 1.0) * theta[o_z:o_w]])
+        return q, np.exp(theta[o_z:o_w]), r, eff, np.exp(sp)
 
     def pin_at(theta):
         """Pin every trial's fracture to the drop of the model at ``theta``."""
@@ -920,9 +1033,13 @@ def _refine(trials, params, held, effects, fit_effects, per_bag, start, fracs, p
         w0 = np.log([tf.fracture_scale for tf in start.trials])
         g0 = np.log([getattr(tf, 'fracture_force_scale', 1.0) for tf in start.trials])
         c0 = np.log([getattr(tf, 'cutting_scale', 1.0) for tf in start.trials])
-    theta0 = np.concatenate([base[free_idx] / unit, z0, w0, g0, c0, eff0, bag0])
+    beta0 = _start_beta(start, z0, c0)
+    if tied:
+        c0 = np.zeros(n_tr)      # the cutting scales follow from beta and the stiffness
+    theta0 = np.concatenate([base[free_idx] / unit, z0, w0, g0, c0, eff0, bag0, [beta0]])
     g_free = _rupturing(trials, fracs, lambda k: _simulate(
-        _unflat(base, p).scaled(math.exp(z0[k]), math.exp(w0[k])), effects, trials[k]))
+        _unflat(base, p).scaled(math.exp(z0[k]), math.exp(w0[k])), effects, trials[k]),
+        least=2 if fit_model else 1)
     groups[np.setdiff1d(np.arange(n_tr), g_free)] = -1   # no cut: no cutting scale
     lower = np.full(theta0.size, -np.inf)
     upper = np.full(theta0.size, np.inf)
@@ -942,6 +1059,11 @@ def _refine(trials, params, held, effects, fit_effects, per_bag, start, fracs, p
     for k in np.setdiff1d(np.arange(n_tr), g_free):   # no rupture, no cut to scale: held
         for j in (o_g + k, o_c + k):
             lower[j], upper[j] = theta0[j] - 1e-12, theta0[j] + 1e-12
+    if tied:
+        lower[o_c:o_e], upper[o_c:o_e] = -1e-12, 1e-12
+        lower[o_beta], upper[o_beta] = -1.0, 2.0
+    if not tied or 'cutting_follows_stiffness' in held:
+        lower[o_beta], upper[o_beta] = theta0[o_beta] - 1e-12, theta0[o_beta] + 1e-12
     eff_cols = effect_columns(eff_keys, bag_keys, o_e, o_b, n_bag)
     for j, key in eff_cols:
         lower[j], upper[j] = fit_bounds(key)
@@ -960,16 +1082,19 @@ def _refine(trials, params, held, effects, fit_effects, per_bag, start, fracs, p
     for j, key in enumerate(bag_keys):
         lo, hi = bounds_of(key)
         steps[o_b + j * n_bag:o_b + (j + 1) * n_bag] = 1e-3 * (hi - lo)
-    glob_idx = list(range(nf)) + list(range(o_e, o_b))
+    steps[o_beta] = 1e-2
+    beta_free = upper[o_beta] - lower[o_beta] > 1e-9 and g_free.size > 0
+    glob_idx = list(range(nf)) + list(range(o_e, o_b)) + ([o_beta] if beta_free else [])
 
     local = []   # (column, trials touched, (extra row, its derivative) or None)
     for k in range(n_tr):
         local.append((o_z + k, [k], (n_data, anchor / n_tr)))
     for k in g_free:
         local.append((o_g + k, [k], (n_data + 2 + k, 1.0 / SPECIMEN_SPREAD)))
-        local.append((o_c + k, [k], (n_data + 2 + n_tr + groups[k],
-                                     group_weight(groups[k])
-                                     / np.count_nonzero(groups == groups[k]))))
+        if not tied:
+            local.append((o_c + k, [k], (n_data + 2 + n_tr + groups[k],
+                                         group_weight(groups[k])
+                                         / np.count_nonzero(groups == groups[k]))))
     for j in range(len(bag_keys)):
         for b in range(n_bag):
             local.append((o_b + j * n_bag + b, list(np.flatnonzero(bag_of == b)), None))
@@ -978,7 +1103,7 @@ def _refine(trials, params, held, effects, fit_effects, per_bag, start, fracs, p
     # simulated from the state kept just before each trial's fracture (split_simulation)
     post_fracture = {j for j in range(nf) if names[free_idx[j]].startswith(
         ('ff_coeffs', 'cut_slope_coeffs', 'f_floor', 'delta_back'))}
-    post_fracture |= set(range(o_g, o_e))
+    post_fracture |= set(range(o_g, o_e)) | {o_beta}
     split_at = [None] * n_tr       # fracture sample of each trial at the last Jacobian
 
     all_rows = np.arange(n_rows)
@@ -1125,8 +1250,10 @@ def _refine(trials, params, held, effects, fit_effects, per_bag, start, fracs, p
     pool = None
     resid = residuals(res.x)[:n_data] * sigma
     ndata = resid.size
-    n_anchored = sum(np.count_nonzero(groups == grp) >= 2 for grp in range(n_grp))
-    nvary = theta0.size - 2 - n_anchored   # stiffness and cutting scale means fixed
+    n_anchored = 0 if tied else sum(np.count_nonzero(groups == grp) >= 2
+                                    for grp in range(n_grp))
+    # the stiffness and cutting scale means are fixed; held columns do not vary
+    nvary = int(np.count_nonzero(upper - lower > 1e-9)) - 1 - n_anchored
     redchi = float(resid @ resid) / max(ndata - nvary, 1)
     labels = [names[i] for i in free_idx]
     labels += [f'stiffness_scale[{k}]' for k in range(n_tr)]
@@ -1135,6 +1262,7 @@ def _refine(trials, params, held, effects, fit_effects, per_bag, start, fracs, p
     labels += [f'cutting_scale[{k}]' for k in range(n_tr)]
     labels += [f'{n}.{k}' for n, k in eff_keys]
     labels += [f'{n}.{k}[{b}]' for n, k in bag_keys for b in range(n_bag)]
+    labels += ['cutting_follows_stiffness']
     stderr, correl = {}, {}
     try:
         d = np.sqrt(np.asarray(jac.multiply(jac).sum(axis=0)).ravel())
@@ -1146,9 +1274,9 @@ def _refine(trials, params, held, effects, fit_effects, per_bag, start, fracs, p
         sd_si = sd.copy()
         sd_si[:nf] *= unit
         for j, i in enumerate(free_idx):   # the force coefficients took the scales' means
-            if names[i].startswith(('fs_coeffs', 'K1', 'f_floor')):
+            if names[i].startswith(('fs_coeffs', 'K1')):
                 sd_si[j] *= gm_s
-            elif names[i].startswith('cut_slope_coeffs'):
+            elif names[i].startswith(('cut_slope_coeffs', 'f_floor')):
                 sd_si[j] *= gm_s * gm_c
             elif names[i].startswith('ff_coeffs'):
                 sd_si[j] *= gm_s * gm_g
@@ -1191,4 +1319,4 @@ def _refine(trials, params, held, effects, fit_effects, per_bag, start, fracs, p
     return ThreePhaseFit(q, eff, [names[i] for i in free_idx], held, stderr, correl, tfits,
                          nrmsd(all_f, model_f), sigma, bool(res.success), str(res.message),
                          int(res.nfev), float(res.cost), ndata, bic, per_bag_values,
-                         bags)
+                         bags, float(res.x[o_beta]))

@@ -121,10 +121,9 @@ class ThreePhaseParams:
 
         Forces (``F_S``, ``K1``, ``G``, ``a(v)``, ``F_floor``) times ``stiffness_scale``;
         ``X_f`` times ``fracture_scale``; ``G`` also times ``fracture_force_scale`` and the
-        cutting slope ``a(v)`` also times ``cutting_scale``, so a trial's force at rupture and
-        its cutting law can vary apart from its stiffness (paper 000, Table 3); the floor the
-        cut settles on follows the stiffness only. Specimen variability is modelled this way,
-        not as an effect.
+        cutting law (``a(v)`` and the floor it settles on) also times ``cutting_scale``, so a
+        trial's force at rupture and its cutting law can vary apart from its stiffness (paper
+        000, Table 3). Specimen variability is modelled this way, not as an effect.
         """
         s = float(stiffness_scale)
         g = s * float(fracture_force_scale)
@@ -133,7 +132,7 @@ class ThreePhaseParams:
                                 [k * fracture_scale for k in self.xf_coeffs],
                                 [k * g for k in self.ff_coeffs],
                                 [k * c for k in self.cut_slope_coeffs],
-                                self.f_floor * s, self.delta_back)
+                                self.f_floor * c, self.delta_back)
 
     # --- closed forms used by tests and checks ----------------------------------------------
     def f_static(self, x):
