@@ -321,16 +321,14 @@ def test_diagnosis_with_the_forces_perturbed_at_1e_12(reference_diagnosis, pertu
 HELDOUT_RTOL = 0.05
 
 
-@pytest.mark.xfail(strict=False, reason=(
-    'the held-out evidence hinges on the last bits: the leave-one-insertion-out refits end at '
-    'their evaluation budget, so on this bag (figures from the host this test was written on) '
-    'the finding\'s held-out NRMSD over its region is 2.276 % -> 0.802 % as recorded, '
-    '1.840 % -> 1.602 % with the forces times '
-    '1 + 1e-12 N(0, 1) (and 1.811 % -> 1.465 % with two BLAS threads), an improvement of '
-    '2.8, 1.15 and 1.24 times against the 2 % the held-out proof asks; the baseline held-out '
-    'NRMSD 1.479 %, 1.184 % (1.164 %). The verdict, the named effect and its parameters agree '
-    '(tests above)'))
 def test_diagnosis_held_out_evidence_is_stable(reference_diagnosis, perturbed_diagnosis):
+    """
+    The held-out figures agree under a 1e-12 perturbation of the forces. They did not while a
+    left-out insertion kept the full fit's force at rupture and cutting scale against its
+    fold's laws (2.276 -> 0.802 % as recorded, 1.840 -> 1.602 % perturbed); with its own
+    (three_phase.heldout) they are 1.624 -> 0.186 % and 1.632 -> 0.186 %, baseline 1.033 and
+    1.038 % (measured on the 2-core machine).
+    """
     ref, other = reference_diagnosis[0], perturbed_diagnosis[0]
     pairs = [('baseline held-out NRMSD', ref['baseline']['heldout_nrmsd'],
               other['baseline']['heldout_nrmsd'])]
@@ -338,4 +336,5 @@ def test_diagnosis_held_out_evidence_is_stable(reference_diagnosis, perturbed_di
         for key in ('heldout_nrmsd_before', 'heldout_nrmsd_after'):
             pairs.append((f'{fa["effect"]} {key}', fa[key], fb[key]))
     for label, x, y in pairs:
+        print(f'{label}: {x:.4%} -> {y:.4%}')
         assert y == pytest.approx(x, rel=HELDOUT_RTOL), f'{label}: {x:.4%} -> {y:.4%}'
