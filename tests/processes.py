@@ -63,11 +63,18 @@ def run_selected(request, folder, func, test_name, param='name', first=()):
     names = (test_name,) if isinstance(test_name, str) else tuple(test_name)
     values = [item.callspec.params[param] for item in request.session.items
               if getattr(item, 'originalname', None) in names
-              and item.path == request.path and param in item.callspec.params]
+              and item.path == request.path and param in item.callspec.params
+              and not _not_run(item)]
     rank = {value: k for k, value in enumerate(first)}
     values.sort(key=lambda value: rank.get(value, len(rank)))    # stable: the rest in order
     results = run_in_processes(func, [(value, folder) for value in values])
     return {job[0]: result for job, result in results.items()}
+
+
+def _not_run(item):
+    """True for an item marked ``xfail(run=False)``: pytest will not run it, so neither do we."""
+    mark = item.get_closest_marker('xfail')
+    return mark is not None and mark.kwargs.get('run', True) is False
 
 
 def outcome(results, key):

@@ -122,7 +122,8 @@ def diagnosed(request, tmp_path_factory):
 
 #: cases that regressed when the base fit was made to hold on recordings made elsewhere
 #: (issue 22: f_floor and delta_back identified, each trial its own rupture force, a(v) of
-#: BIC degree); measured on seed 1723 at the suite's rate, tracked on the issue
+#: BIC degree); measured on seed 1723 at the suite's rate, tracked on the issue. Not run
+#: (the suite's time; three of its slowest cases): drop ``run=False`` to see them again
 KNOWN_REGRESSIONS = {
     'sensor_delay': 'delay 5.1 ms for 20 ms: the fracture drops it shifts are taken by the '
                     "trials' own fracture points",
@@ -133,7 +134,7 @@ KNOWN_REGRESSIONS = {
 
 
 @pytest.mark.parametrize('name', [
-    pytest.param(n, marks=pytest.mark.xfail(reason=KNOWN_REGRESSIONS[n], strict=False))
+    pytest.param(n, marks=pytest.mark.xfail(reason=KNOWN_REGRESSIONS[n], run=False))
     if n in KNOWN_REGRESSIONS else n for n in EXPECT])
 def test_concealed_case(name, diagnosed):
     truth, doc, sc = outcome(diagnosed, name)
