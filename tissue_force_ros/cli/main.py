@@ -64,6 +64,10 @@ def build_parser():
         epilog='exit status: 0 success, 1 error (bad input, damaged file, result refused), '
                '2 usage error, 130 interrupted',
         formatter_class=argparse.ArgumentDefaultsHelpFormatter, parents=[_debug_parent()])
+    from ..version import package_version
+    parser.add_argument('-V', '--version', action='version',
+                        version=f'%(prog)s {package_version()}',
+                        help='print the package version and exit')
     sub = parser.add_subparsers(dest='command', metavar='COMMAND')
     for name, (module_name, help_text) in SUBCOMMANDS.items():
         try:
