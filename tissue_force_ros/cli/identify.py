@@ -25,7 +25,9 @@ plots of measured vs fitted force per trial and an index.html. With --bootstrap 
 N resamples of the insertions (drawn with replacement, warm-started from the fit) and adds
 percentile intervals of every parameter to the report and to the parameter file
 (bootstrap.lower.*, bootstrap.upper.*). A progress line on stderr shows the stage and the
-trials or evaluations done when stderr is a terminal (--quiet: never).
+trials or evaluations done when stderr is a terminal (--quiet: never). The file records
+its provenance under fit.provenance: the package version, the command as run, the UTC time and
+each bag's path, SHA-256 and size.
 
 examples:
   tissue-force identify bags/*.mcap --model three_phase --out fitted.yaml --report fit_report
@@ -151,6 +153,14 @@ def _gate(problems, force, out):
     return {'forced': True, 'forced_reasons': list(problems)}
 
 
+def _add_provenance(extra, args):
+    """Put ``fit.provenance`` (bags with SHA-256 and size, version, command, UTC time)."""
+    from ..provenance import provenance
+    prov = getattr(args, '_provenance', None) or provenance(
+        args.bags, getattr(args, '_argv', None) or ['tissue-force', 'identify', *args.bags])
+    extra.setdefault('fit', {})['provenance'] = prov
+
+
 def run(args):
     """Fit and write; return 0 on success, 1 when the fit fails or a gate refuses it."""
     import os
@@ -170,6 +180,9 @@ def run(args):
     topics = {'pose': args.pose_topic, 'twist': args.twist_topic, 'wrench': args.wrench_topic}
     from .loading import load_clean_trials
     trials = load_clean_trials(args.bags, args.recover, topics)
+    from ..provenance import provenance
+    args._provenance = provenance(args.bags, getattr(args, '_argv', None)
+                                  or ['tissue-force', 'identify', *args.bags])
     print(f'{len(trials)} insertion(s) in {len(args.bags)} bag(s)', file=sys.stderr)
     for bag, setup in {str(tr.bag): tr.setup for tr in trials}.items():
         for w in setup.get('warnings', []):
@@ -211,6 +224,7 @@ def run(args):
     mark = _gate(problems, args.force, args.out)
     if mark:
         extra.setdefault('fit', {}).update(mark)
+    _add_provenance(extra, args)
     write_params(args.out, 'three_phase', fit.params, fit.effects, extra=extra,
                  header='written by tissue-force identify from: ' + ' '.join(args.bags)
                  + ('\nFORCED past failed quality gates: ' + '; '.join(problems)
@@ -244,6 +258,7 @@ def _run_layered(args, trials, problem):
     extra = fit_extra(fit)
     if mark:
         extra.setdefault('fit', {}).update(mark)
+    _add_provenance(extra, args)
     write_params(args.out, 'layered', fit.params, fit.effects, extra=extra,
                  header='written by tissue-force identify --model layered from: '
                         + ' '.join(args.bags)

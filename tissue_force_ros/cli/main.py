@@ -174,6 +174,7 @@ def main(argv=None) -> int:
         parser.print_help()
         return 2
     debug = bool(getattr(args, 'debug', False))
+    args._argv = ['tissue-force', *(sys.argv[1:] if argv is None else argv)]   # as run
     try:
         with _warnings_as_lines(args.command, debug):
             return int(args._run(args) or 0)

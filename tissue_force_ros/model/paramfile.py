@@ -323,15 +323,22 @@ def load_params(path_or_preset, warn=None):
     return parse_params(data, path_or_preset, warn)
 
 
-def _ros_value(v):
+#: extra keys under which lists of integers stay integer arrays (``fit.provenance.bags.size``);
+#: everywhere else a list of numbers is written as a double array, as the node declares them
+_INT_LIST_KEYS = frozenset({'provenance'})
+
+
+def _ros_value(v, keep_ints=False):
     """Return ``v`` as a ROS 2 parameter value: floats stay floats, lists homogeneous."""
     if isinstance(v, bool) or isinstance(v, str):
         return v
     if isinstance(v, dict):
-        return {k: _ros_value(x) for k, x in v.items()}
+        return {k: _ros_value(x, keep_ints or k in _INT_LIST_KEYS) for k, x in v.items()}
     if isinstance(v, (list, tuple)):
         if all(isinstance(x, str) for x in v):
             return list(v)
+        if keep_ints and v and all(isinstance(x, int) and not isinstance(x, bool) for x in v):
+            return [int(x) for x in v]
         return [_ros_value(float(x)) for x in v]
     if isinstance(v, int):
         return v
@@ -352,6 +359,32 @@ def params_document(model_name, params, effects=None, extra=None):
     return {NODE_NAME: {'ros__parameters': body}}
 
 
+def _rcl_reads_as_number(text):
+    """True when ``rcl``'s YAML parser would read the plain scalar ``text`` as a number."""
+    try:
+        float(text.replace('_', 'x'))   # `1e3`, `inf`, `nan` (an `_` is not rcl syntax)
+        return True
+    except ValueError:
+        pass
+    try:
+        int(text, 0)                    # `0x1f`, `0o7`
+        return True
+    except ValueError:
+        return False
+
+
+class _ParamDumper(yaml.SafeDumper):
+    """A safe dumper that quotes every string ``rcl`` would otherwise read as a number."""
+
+
+def _represent_str(dumper, text):
+    style = "'" if _rcl_reads_as_number(text) else None
+    return dumper.represent_scalar('tag:yaml.org,2002:str', text, style=style)
+
+
+_ParamDumper.add_representer(str, _represent_str)
+
+
 def write_params(path, model_name, params, effects=None, extra=None, header=None):
     """
     Write a ROS 2 parameter file the force node loads unchanged.
@@ -361,6 +394,7 @@ def write_params(path, model_name, params, effects=None, extra=None, header=None
     """
     doc = params_document(model_name, params, effects, extra)
     text = ''.join(f'# {line}\n' for line in (header or '').splitlines())
-    text += yaml.safe_dump(doc, sort_keys=False, default_flow_style=None, width=99)
+    text += yaml.dump(doc, Dumper=_ParamDumper, sort_keys=False, default_flow_style=None,
+                      width=99)
     with atomic_write(path) as fh:
         fh.write(text)
