@@ -94,6 +94,7 @@ P_FUTURE = 'future_tolerance'
 P_APPLY_SENSOR = 'apply_sensor_effects'
 P_PHASE_HYST = 'phase_hysteresis'
 P_DIAG_PERIOD = 'diagnostics_period'
+P_DEADLINE = 'wrench_deadline_periods'
 #: Namespace of the effect parameters: ``effects.<name>.enabled`` and ``effects.<name>.<param>``.
 EFFECTS_NS = 'effects'
 ENABLED = 'enabled'
@@ -153,6 +154,10 @@ NODE_PARAMETERS = {
                    'than this behind the crack front (the force unloads from the first um), m',
                    (0.0, 0.01), False),
     P_DIAG_PERIOD: (1.0, 'Period of /diagnostics, s', (0.01, 60.0), True),
+    P_DEADLINE: (5.0, 'QoS deadline offered on tissue_force/wrench, in timer periods '
+                 '(deadline = wrench_deadline_periods / rate_hz s; a subscriber requesting a '
+                 'deadline at least that long gets a deadline-missed event when the node falls '
+                 'silent); 0 = no deadline', (0.0, 1000.0), True),
 }
 
 #: Model parameter documentation: field -> (description, unit, (lower, upper) or None).
@@ -508,7 +513,10 @@ class ForceNode(Node):
             e = interfaces.topic(NODE_NAME, key)
             create = self.create_lifecycle_publisher if key in managed else \
                 self.create_publisher
-            return create(interfaces.msg_type(e), e['name'], interfaces.qos_profile(e))
+            qos = interfaces.qos_profile(e)
+            if key == 'wrench':
+                qos.deadline = self.wrench_deadline()
+            return create(interfaces.msg_type(e), e['name'], qos)
 
         # /diagnostics is one topic for the whole graph: the status names the node with its
         # namespace ('psm1/force_node: ...'; 'force_node: ...' in the root namespace) and
@@ -521,6 +529,17 @@ class ForceNode(Node):
         self._diag_pub = publisher('diagnostics')
         self._phase_type = interfaces.msg_type(interfaces.topic(NODE_NAME, 'phase'))
         self._event_type = interfaces.msg_type(interfaces.topic(NODE_NAME, 'events'))
+
+    def wrench_deadline(self):
+        """
+        Return the QoS deadline of tissue_force/wrench: ``wrench_deadline_periods / rate_hz``.
+
+        A ``Duration`` of 0 (rclpy's "no deadline") when ``wrench_deadline_periods`` is 0.
+        Both parameters are read-only, so the deadline fixed at start stays right.
+        """
+        periods = float(self.get_parameter(P_DEADLINE).value)
+        rate = float(self.get_parameter(P_RATE).value)
+        return Duration(nanoseconds=int(round(periods / rate * 1e9)) if periods > 0 else 0)
 
     def _create_inputs(self):
         """Create the pose and twist subscriptions and the services; return them in a list."""
