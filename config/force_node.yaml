@@ -29,6 +29,7 @@
     apply_sensor_effects: false     # include sensor_bias_drift / sensor_delay / tool_inertia
     phase_hysteresis: 2.0e-5        # m, retreat behind the front before BEHIND_FRONT is reported
     diagnostics_period: 1.0         # s (read-only)
+    wrench_deadline_periods: 5.0    # QoS deadline of the wrench = this / rate_hz s (read-only; 0 = none)
     # Effects: any parameter given enables the effect (or set effects.<name>.enabled), e.g.
     # effects:
     #   shaft_friction: {c_f: 2000.0, b_f: 0.0, v_s: 5.0e-4}
