@@ -18,6 +18,7 @@ result), busy answers during a fit, ``~/diagnose`` with and without the diagnosi
 failures, ``fit_on_start``, parameter validation, and the executable under SIGINT.
 """
 
+import hashlib
 import importlib.util
 import json
 import os
@@ -133,8 +134,19 @@ def graph_factory():
 
 
 def _content(path):
-    """Return a parameter file without its comment lines."""
-    return [ln for ln in open(path).read().splitlines() if not ln.startswith('#')]
+    """
+    Return a parameter file without its comment lines and its ``provenance`` block (the
+    command and the time differ between the node and the CLI by design).
+    """
+    out, inside = [], None
+    for ln in open(path).read().splitlines():
+        indent = len(ln) - len(ln.lstrip())
+        if inside is not None and (indent > inside or not ln.strip()):
+            continue
+        inside = indent if ln.strip() == 'provenance:' else None
+        if inside is None and not ln.startswith('#'):
+            out.append(ln)
+    return out
 
 
 def test_fit_writes_params_and_publishes_result(bag, tmp_path, graph_factory, capsys):
@@ -147,6 +159,9 @@ def test_fit_writes_params_and_publishes_result(bag, tmp_path, graph_factory, ca
     model, params, effects, extra = load_params(str(out))
     assert model == 'three_phase'
     assert len(params.fs_coeffs) == 3 and params.K1 > 0 and params.tau_s > 0
+    prov = extra['fit']['provenance']          # the node's files carry it as the CLI's do
+    assert prov['command'][0] == 'identify_node'
+    assert prov['bags']['sha256'] == [hashlib.sha256(open(bag, 'rb').read()).hexdigest()]
     (doc,) = g.wait_results(1)
     assert doc['schema'] == RESULT_SCHEMA and doc['kind'] == 'fit' and doc['success']
     assert doc['params_path'] == str(out)

@@ -149,6 +149,12 @@ def run_fit(bags, model='three_phase', out='PARAMS.yaml', prior=None, progress=N
                     'seed': boot.seed, 'lower': boot.lower, 'upper': boot.upper,
                     'elapsed_s': boot.elapsed_s}
     out = os.path.abspath(out)
+    from tissue_force_ros.provenance import provenance
+    # the node's own command: its executable and the parameters the fit ran with
+    command = ['identify_node', f'bags:={",".join(map(str, bags))}', f'out:={out}',
+               f'prior:={prior or ""}', f'bootstrap:={int(bootstrap or 0)}',
+               f'bootstrap_seed:={int(bootstrap_seed or 0)}']
+    extra.setdefault('fit', {})['provenance'] = provenance(list(bags), command)
     folder = os.path.dirname(out)
     if folder:
         os.makedirs(folder, exist_ok=True)
