@@ -249,10 +249,9 @@ def surface_before_onset(x, f, onset, thr, reach=20.0, before=2e-3, after=3e-3):
     i_best = min(coarse, key=sse_at)
     near = range(max(3, i_best - stride), min(n - 4, i_best + stride + 1))
     i_best = min(near, key=sse_at)
-    best = (sse_at(i_best), xs[i_best]) if math.isfinite(sse_at(i_best)) else (0.0, None)
-    if best[1] is None:
+    if not math.isfinite(sse_at(i_best)):
         return 0.0
-    return float(min(best[1], 0.0)) * 1e-3
+    return float(min(xs[i_best], 0.0)) * 1e-3
 
 
 def force_onset(t, f, sustain_s=0.05, min_samples=5):

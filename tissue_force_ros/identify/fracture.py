@@ -80,12 +80,20 @@ def before_floor(f, width=7):
     i_min = i_max + int(np.argmin(smooth[i_max:]))
     falls = smooth[i_min] < smooth[i_max] - 0.05 * abs(smooth[i_max])
     if falls and i_min < smooth.size - 2:    # a minimum after the peak, before the end
-        d2 = np.diff(f, 2)
-        sigma = 1.4826 * float(np.median(np.abs(d2 - np.median(d2)))) / np.sqrt(6.0 * width)
+        sigma = second_difference_noise(f) / np.sqrt(width)   # of the smoothed force
         level = smooth[i_min] + 3.0 * sigma
         i_floor = i_max + int(np.argmax(smooth[i_max:i_min + 1] <= level))
         m[i_floor + width:] = False
     return m
+
+
+def second_difference_noise(f):
+    """
+    Return the white noise of ``f`` (N) from its second differences: their robust spread over
+    ``sqrt(6)`` (a smooth curve's second differences are near 0).
+    """
+    d2 = np.diff(np.asarray(f, dtype=float), 2)
+    return 1.4826 * float(np.median(np.abs(d2 - np.median(d2)))) / math.sqrt(6.0)
 
 
 def _cutting_samples(f, v, f0, v0):
@@ -198,8 +206,7 @@ def find_fracture(trial, min_samples=8):
         return None
     noise = sensor_noise(trial)
     if not noise > 0:   # no free space recorded: the force's own sample-to-sample noise
-        d2 = np.diff(f, 2)
-        noise = 1.4826 * float(np.median(np.abs(d2 - np.median(d2)))) / math.sqrt(6.0)
+        noise = second_difference_noise(f)
     if not noise > 0:
         noise = math.sqrt(best[0] / max(n - 6, 1))
     j = best[1]

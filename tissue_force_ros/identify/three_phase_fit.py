@@ -438,8 +438,7 @@ def _fit_staged(trials, prior, effects, fit_effects, say, max_nfev, threads, poo
     # X_f(v) and G(v), one point per rupture: degree d needs d + 1 distinct speeds, terms
     # beyond are held. a(v) starts so from the cut slopes; the cutting stage then reads its
     # degree off every front-advancing sample, braking included (least BIC)
-    for name, top, n in (('xf_coeffs', 2, n_speeds), ('ff_coeffs', 2, n_speeds),
-                         ('cut_slope_coeffs', 4, n_cut)):
+    for name, top, n in (('xf_coeffs', 2, n_speeds), ('ff_coeffs', 2, n_speeds)):
         for k in range(deg[name] + 1, top + 1):
             held[f'{name}[{k}]'] = (f'only {n} distinct insertion speed(s): a speed law of '
                                     f'degree {k} needs {k + 1}')
@@ -465,12 +464,10 @@ def _fit_staged(trials, prior, effects, fit_effects, say, max_nfev, threads, poo
     say('cutting stage')
     ff, cut, deg_a, beta = _cutting_stage(trials, fracs, s0, p, deg['ff_coeffs'], 4,
                                           floor=floor, sigma=sigma)
-    for k in range(5):
-        held.pop(f'cut_slope_coeffs[{k}]', None)
-        if k > deg_a:
-            held[f'cut_slope_coeffs[{k}]'] = (
-                f'the cuts support a degree-{deg_a} cutting law a(v) (least BIC over the '
-                'front-advancing samples, braking included)')
+    for k in range(deg_a + 1, 5):
+        held[f'cut_slope_coeffs[{k}]'] = (
+            f'the cuts support a degree-{deg_a} cutting law a(v) (least BIC over the '
+            'front-advancing samples, braking included)')
     p = ThreePhaseParams(p.fs_coeffs, p.K1, p.tau_s, xf, ff, cut,
                          prior.f_floor if floor is None else floor,
                          prior.delta_back if back is None else back)
@@ -543,7 +540,7 @@ def _cutting_stage(trials, fracs, scales, p, deg_g, deg_a=4, floor=None, sigma=0
     """
     rows, ys, trial_of, rupture = [], [], [], []
     v_ref = max(max(float(np.max(np.abs(tr.v))) for tr in trials), 1e-9)
-    for k, (tr, fp, sk) in enumerate(zip(trials, fracs, scales)):
+    for tr, fp, sk in zip(trials, fracs, scales):
         if fp is None:
             continue
         i0 = fp.index
@@ -582,7 +579,7 @@ def _cutting_stage(trials, fracs, scales, p, deg_g, deg_a=4, floor=None, sigma=0
         beta = None          # the cuts do not tell: each speed's a(v) takes its own cut
     cum = np.exp((1.0 if beta is None else beta) * log_s)[:, None] * cum
     deg_a = _cutting_degree(cum, y, trial_of, deg_a)[0]
-    coef = _cutting_levels(cum[:, :deg_a + 1], y, trial_of)
+    coef = _cutting_levels(cum[:, :deg_a + 1], y, trial_of)[0]
     n_tr = len(rupture)
     cut = [float(coef[n_tr + k]) / v_ref ** k if k <= deg_a else 0.0 for k in range(5)]
     # G(v) through the trials' own forces at rupture (each over its stiffness scale)
@@ -592,13 +589,17 @@ def _cutting_stage(trials, fracs, scales, p, deg_g, deg_a=4, floor=None, sigma=0
 
 
 def _cutting_levels(cum, y, trial_of):
-    """Least squares of ``y`` on each trial's own level and the columns ``cum``."""
+    """
+    Return (coefficients, squared error, full rank?) of the least squares of ``y`` on each
+    trial's own level (its rupture force) and the columns ``cum``.
+    """
     n_tr = int(trial_of.max()) + 1
     a = np.column_stack([(trial_of[:, None] == np.arange(n_tr)[None, :]).astype(float), cum])
     norm = np.linalg.norm(a, axis=0)
     norm[norm == 0] = 1.0
-    coef, *_ = np.linalg.lstsq(a / norm, y, rcond=1e-10)
-    return coef / norm
+    coef, _, rank, _ = np.linalg.lstsq(a / norm, y, rcond=1e-10)
+    r = y - (a / norm) @ coef
+    return coef / norm, float(r @ r), rank == a.shape[1]
 
 
 #: exponents of the cutting law's stiffness scaling tried by the cutting stage
@@ -614,21 +615,15 @@ def _cutting_degree(cum, y, trial_of, top):
     BIC, ``y`` fitted by each trial's own level plus the first ``d + 1`` columns of ``cum``
     (the speed powers integrated over the front's advance).
     """
-    n_tr = int(trial_of.max()) + 1
-    levels = (trial_of[:, None] == np.arange(n_tr)[None, :]).astype(float)
-    n = y.size
+    n, n_tr = y.size, int(trial_of.max()) + 1
     best = (math.inf, 0)
     sse = math.inf
     for d in range(top + 1):
-        a = np.column_stack([levels, cum[:, :d + 1]])
-        norm = np.linalg.norm(a, axis=0)
-        norm[norm == 0] = 1.0
-        coef, _, rank, _ = np.linalg.lstsq(a / norm, y, rcond=1e-10)
-        if rank < a.shape[1]:
+        _, sse_d, full = _cutting_levels(cum[:, :d + 1], y, trial_of)
+        if not full:
             break
-        r = y - (a / norm) @ coef
-        sse = float(r @ r)
-        bic = n * math.log(max(sse / n, 1e-300)) + a.shape[1] * math.log(n)
+        sse = sse_d
+        bic = n * math.log(max(sse / n, 1e-300)) + (n_tr + d + 1) * math.log(n)
         if bic < best[0]:
             best = (bic, d)
     return best[1], sse
