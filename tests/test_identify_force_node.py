@@ -57,13 +57,13 @@ import pytest
 import rclpy
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+from sim_bags import one_insertion_bags
 from tissue_force_ros.bag import read_bag
 from tissue_force_ros.bag.trials import load_trials
 from tissue_force_ros.cli.main import main as cli
 from tissue_force_ros.identify.three_phase_fit import nrmsd
 from tissue_force_ros.model import ThreePhaseModel
 from tissue_force_ros.model.paramfile import load_params
-import yaml
 
 SPEEDS = (100, 250, 500)
 RATE = 200.0
@@ -79,17 +79,7 @@ def _ns(stamp):
 def fitted(tmp_path_factory):
     """Simulate the bags and identify them; return (bags, PARAMS.yaml path)."""
     folder = tmp_path_factory.mktemp('identify_force_node')
-    bags = []
-    for k, v in enumerate(SPEEDS):
-        motion = folder / f'motion_{v}.yaml'
-        motion.write_text(yaml.safe_dump({
-            'rate_hz': RATE, 'accel': 0.05, 'approach': 0.001,
-            'insertions': [{'speed': f'{v} mm/min', 'depth': '18 mm', 'hold': 0.2,
-                            'pause': 0.1}]}))
-        bag = folder / f'sheep_{v}.mcap'
-        assert cli(['simulate', '--params', 'sheep_cof_2019', '--motion', str(motion),
-                    '--out', str(bag), '--noise', '0.5', '--seed', str(20 + k)]) == 0
-        bags.append(bag)
+    bags = one_insertion_bags(folder, SPEEDS, RATE, 20)
     params = folder / 'PARAMS.yaml'
     assert cli(['identify', *map(str, bags), '--out', str(params), '--bootstrap', '4',
                 '--bootstrap-nfev', '3', '--quiet']) == 0

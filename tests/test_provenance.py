@@ -28,6 +28,7 @@ import os
 import pytest
 import yaml
 
+from sim_bags import one_insertion_bags
 from tissue_force_ros.cli.main import main as cli
 from tissue_force_ros.model.paramfile import load_params
 
@@ -37,17 +38,7 @@ RATE = 200.0
 @pytest.fixture(scope='module')
 def fitted(tmp_path_factory):
     folder = tmp_path_factory.mktemp('provenance')
-    bags = []
-    for k, v in enumerate((100, 400)):
-        motion = folder / f'motion_{v}.yaml'
-        motion.write_text(yaml.safe_dump({
-            'rate_hz': RATE, 'accel': 0.05, 'approach': 0.001,
-            'insertions': [{'speed': f'{v} mm/min', 'depth': '18 mm', 'hold': 0.2,
-                            'pause': 0.1}]}))
-        bag = folder / f'sheep_{v}.mcap'
-        assert cli(['simulate', '--params', 'sheep_cof_2019', '--motion', str(motion),
-                    '--out', str(bag), '--noise', '0.5', '--seed', str(40 + k)]) == 0
-        bags.append(bag)
+    bags = one_insertion_bags(folder, (100, 400), RATE, 40)
     params = folder / 'fitted.yaml'
     argv = ['identify', *map(str, bags), '--out', str(params), '--quiet']
     before = datetime.now(timezone.utc).replace(microsecond=0)
