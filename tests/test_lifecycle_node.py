@@ -192,6 +192,20 @@ class LifecycleGraph:
         assert wait_for(lambda: self.pose_pub.get_subscription_count() >= 1, TIMEOUT), \
             'the node did not subscribe the pose'
 
+    def bring_up(self):
+        """
+        Feed the pose, configure, activate and wait until the ramp has ended (the wrench at
+        the full ``F_S`` of the fed depth); return that force, N.
+        """
+        self.start_feeding()
+        assert self.change('configure')
+        self.wait_input_matched()
+        assert self.change('activate')
+        full = f_static()
+        assert wait_for(lambda: self.wrenches and
+                        self.wrenches[-1][1] == pytest.approx(full, rel=1e-9), TIMEOUT)
+        return full
+
     def wait_diagnostics_after(self, t_ns, count=1):
         """Wait for ``count`` /diagnostics messages stamped after ``t_ns``; return the last."""
         def later():
@@ -283,13 +297,7 @@ def test_a_site_reset_while_active_ramps_the_force_in_again(graph_factory):
 
     ramp = 0.2
     graph = graph_factory({'activation_ramp': ramp})
-    graph.start_feeding()
-    assert graph.change('configure')
-    graph.wait_input_matched()
-    assert graph.change('activate')
-    full = f_static()
-    assert wait_for(lambda: graph.wrenches and
-                    graph.wrenches[-1][1] == pytest.approx(full, rel=1e-9), TIMEOUT)
+    full = graph.bring_up()
     client = graph.drv.create_client(Trigger, f'{graph.fqn}/reset')
     assert client.wait_for_service(timeout_sec=TIMEOUT)
     t_request = time.time_ns()
@@ -311,13 +319,7 @@ def test_a_site_reset_while_active_ramps_the_force_in_again(graph_factory):
 def test_deactivate_stops_output_and_reactivation_ramps_in_again(graph_factory):
     """After deactivate: one zero wrench, the latched phase STALE, then silence; input runs."""
     graph = graph_factory({'activation_ramp': 0.05})
-    graph.start_feeding()
-    assert graph.change('configure')
-    graph.wait_input_matched()
-    assert graph.change('activate')
-    full = f_static()
-    assert wait_for(lambda: graph.wrenches and
-                    graph.wrenches[-1][1] == pytest.approx(full, rel=1e-9), TIMEOUT)
+    full = graph.bring_up()
     t_request = time.time_ns()
     assert graph.change('deactivate')
     assert graph.state() == 'inactive'
@@ -351,13 +353,7 @@ def test_stale_input_past_the_limit_gives_zero_wrench_fault_event_and_leaves_act
     limit = 0.4
     graph = graph_factory({'activation_ramp': 0.05, 'stale_timeout': 0.1,
                            'stale_fault_timeout': limit})
-    graph.start_feeding()
-    assert graph.change('configure')
-    graph.wait_input_matched()
-    assert graph.change('activate')
-    full = f_static()
-    assert wait_for(lambda: graph.wrenches and
-                    graph.wrenches[-1][1] == pytest.approx(full, rel=1e-9), TIMEOUT)
+    graph.bring_up()
     last_pose = graph.stop_feeding()
     assert wait_for(lambda: graph.state() == 'inactive', TIMEOUT), 'still active'
     assert wait_for(lambda: any(m.kind_name == 'FAULT' for m in graph.events), TIMEOUT)
