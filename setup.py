@@ -29,6 +29,9 @@ setup(
         'zstandard>=0.21',
         'lz4>=4',
         'matplotlib>=3.7',
+        # tissue-force batch: archives of bags as tasks on a Dask cluster (an embedded
+        # LocalCluster by default, any running scheduler with --scheduler)
+        'dask[distributed]>=2024.1',
     ],
     extras_require={
         'test': [
