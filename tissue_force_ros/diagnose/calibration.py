@@ -31,6 +31,7 @@ from ..identify.per_recording import SPECIMEN_NAMES, specimen_of
 from .backend import say
 from .scoring import criterion, effect_mask, region_gain
 from .selection import fit_candidate
+from ..progress import delta_bic, effect_values, step
 
 
 def resample_clean(be, trials, fit, sigma, rng):
@@ -68,7 +69,7 @@ def null_gains(be, trials, fit_without, chosen, name, sigma, n_sets, seed, max_n
     gains = []
     rest = cand.per_recording_of(chosen)
     from .engine import NUMERICAL, record_failure
-    for _ in range(n_sets):
+    for k in range(n_sets):
         clean, drawn = resample_clean(be, trials, fit_without, sigma, rng)
         try:
             base = be.refine(clean, fit_without.params, fit_without.held, fit_without.effects,
@@ -84,8 +85,9 @@ def null_gains(be, trials, fit_without, chosen, name, sigma, n_sets, seed, max_n
         gain = region_gain(clean, base.predict(clean), c.predict(clean), masks, sigma)
         # a fit that makes its region worse fakes nothing: its gain counts as none
         gains.append(max(gain, 0.0))
-        say(progress, f'  clean set: region gain {gains[-1]:.3f}, '
-                      f'dBIC {criterion(c) - criterion(base):.1f}, {dict(c.effects[name])}')
+        say(progress, step('clean set', k + 1, n_sets, f'region gain {gains[-1]:.2f}, '
+                           f'{delta_bic(criterion(c) - criterion(base))}; '
+                           f'{effect_values(name, c.effects[name])}', indent=1))
     return gains
 
 

@@ -51,6 +51,7 @@ from .selection import joint_best, joint_candidate, joint_starts, k_effect, scre
     screen_fits
 from ..identify import blas
 from ..model.effects import effect_names, SPECS
+from ..progress import delta_bic, effect_values, evidence, explained, percent, step
 
 SCHEMA = 'tissue_force.diagnosis/1'
 
@@ -173,7 +174,8 @@ def _candidates_round(be, trials, names, current, chosen, sigma, labels, located
             continue
         p = tries[0]
         score = 2.0 * (p.cost - floor) + k_effect(name, n_bags) * math.log(n_data)
-        say(progress, f'screen {name}: dBIC {score:.1f}, {dict(p.effects[name])}')
+        say(progress, step('screening', names.index(name) + 1, len(names), f'{name}, '
+                           f'{delta_bic(score)}; {effect_values(name, p.effects[name])}'))
         screened.append((score, name, joint_starts(tries, name)))
     # the joint fit for every candidate the screening favours (at most five) and for at
     # least three: an effect collinear with base parameters (a contact offset with the
@@ -185,7 +187,7 @@ def _candidates_round(be, trials, names, current, chosen, sigma, labels, located
     joint += [item for item in screened if item not in joint and item[1] in REMAPS]
     scored = []
     for i, (score, name, ps) in enumerate(joint):
-        say(progress, f'candidate {name}')
+        say(progress, step('joint fit', i + 1, len(joint), name))
         try:
             fit = joint_best(be, trials, ps, chosen, name, sigma, max_nfev)
             if i == 0:
@@ -201,10 +203,10 @@ def _candidates_round(be, trials, names, current, chosen, sigma, labels, located
             record_failure('joint fit', name, exc, progress)
             continue
         scored.append(c)
-        say(progress, f'  {name}: dBIC {c.delta_bic:.1f}, region gain {c.region_gain:.3f}, '
-                      f'z {c.z_strength:.1f}, explains '
-                      f'{ {k: round(v, 2) for k, v in c.explained.items()} }, '
-                      f'nfev {fit.nfev}, {c.params}')
+        say(progress, step(name, detail=f'{delta_bic(c.delta_bic)}, region gain '
+                           f'{c.region_gain:.2f}, z {c.z_strength:.1f}, explains '
+                           f'{explained(c.explained)}; {fit.nfev} evaluations; '
+                           f'{effect_values(name, c.params)}', indent=1))
     return current, scored
 
 
@@ -254,10 +256,11 @@ def _held_out_proof(be, trials, viable, current_preds, chosen, sigma, loo, progr
     candidates whose held-out NRMSD over its region improves by 2 % or more, else None.
     """
     for c in viable[:2]:
-        say(progress, f'held-out proof of {c.name}')
+        say(progress, step(f'{evidence(loo and len(trials) > 1)} proof', detail=c.name))
         preds = _held_out_of(be, trials, c, current_preds, chosen, sigma, loo)
-        say(progress, f'  held-out NRMSD over its region: {c.heldout_before:.4%} -> '
-                      f'{c.heldout_after:.4%}')
+        say(progress, step(c.name, detail=f'{evidence(loo and len(trials) > 1)} NRMSD over its '
+                           f'region {percent(c.heldout_before)} -> {percent(c.heldout_after)}',
+                           indent=1))
         if c.heldout_after < 0.98 * c.heldout_before:
             return c, preds
     return None
@@ -276,8 +279,9 @@ def _rival(be, trials, c, viable, current_preds, chosen, sigma, loo, progress):
         r = alike(trials, c, o)
         if r is None:
             continue
-        say(progress, f'{o.name} explains the residual as {c.name} does (region gains '
-                      f'{o.region_gain:.3f}, {c.region_gain:.3f}; corrections {r:.3f} alike)')
+        say(progress, step('look-alike', detail=f'{o.name} explains the residual as {c.name} '
+                           f'does (region gains {o.region_gain:.2f}, {c.region_gain:.2f}; '
+                           f'corrections {r:.2f} alike)'))
         if not math.isfinite(o.heldout_after):
             _held_out_of(be, trials, o, current_preds, chosen, sigma, loo)
         if o.heldout_after < 0.98 * o.heldout_before:
@@ -399,8 +403,8 @@ def _last_resort(be, trials, names, current, chosen, sigma, labels, located, cur
         c = scored_fairly(be, trials, fit, current, name, chosen, sigma, labels, located,
                           max_nfev, restage=True)
         tried[name] = c
-        say(progress, f'  {name} (scan): dBIC {c.delta_bic:.1f}, region gain '
-                      f'{c.region_gain:.3f}, {c.params}')
+        say(progress, step(f'{name} (scan)', detail=f'{delta_bic(c.delta_bic)}, region gain '
+                           f'{c.region_gain:.2f}; {effect_values(name, c.params)}', indent=1))
         if passes_gates(c) and _periodic_ok(trials, c, notes):
             accepted = _held_out_proof(be, trials, [c], current_preds, chosen, sigma, loo,
                                        progress)
@@ -414,12 +418,14 @@ def _calibrate(be, trials, c, fit_without, chosen, sigma, calibration_sets, seed
     """Return the confidence of finding ``c``: its region gain against resampled clean sets."""
     if not calibration_sets:
         return min(0.99, c.region_gain)
-    say(progress, f'confidence of {c.name} on resampled clean sets')
+    say(progress, step('confidence', detail=f'{c.name} on {calibration_sets} resampled clean '
+                       'set(s)'))
     null = null_gains(be, trials, fit_without, chosen, c.name, sigma, calibration_sets,
                       seed + len(chosen), max_nfev, progress)
     confidence = confidence_of(c.region_gain, null)
-    say(progress, f'  region gain {c.region_gain:.3f} against clean sets '
-                  f'{[round(g, 3) for g in null]}: confidence {confidence:.2f}')
+    say(progress, step(c.name, detail=f'confidence {confidence:.2f}: region gain '
+                       f'{c.region_gain:.2f} against clean sets '
+                       + (', '.join(f'{g:.2f}' for g in null) or 'none'), indent=1))
     return confidence
 
 
@@ -433,7 +439,7 @@ def _recheck(be, trials, findings, chosen, current, current_preds, sigma, loo, m
     """
     newest = findings[-1]
     for old in list(findings[:-1]):
-        say(progress, f're-check {old.name} given {newest.name}')
+        say(progress, step('re-check', detail=f'{old.name} given {newest.name}'))
         rest = [n for n in chosen if n != old.name]
         fit_wo = be.refine(trials, current.params, current.held,
                            current.effects.copy().remove(old.name), fit_effects=rest,
@@ -441,8 +447,8 @@ def _recheck(be, trials, findings, chosen, current, current_preds, sigma, loo, m
                            sigma=sigma)
         d_removal = criterion(fit_wo) - criterion(current)
         if d_removal < 10.0:
-            say(progress, f'  {old.name} is redundant (dBIC of removal '
-                          f'{d_removal:.1f}): dropped')
+            say(progress, step(old.name, detail=f'redundant ({delta_bic(d_removal)} when '
+                               'removed): dropped', indent=1))
             findings.remove(old)
             chosen.remove(old.name)
             current = fit_wo
@@ -568,7 +574,8 @@ def _diagnose_steps(trials, model, progress, max_effects, loo, calibration_sets,
     if unknown:
         raise ValueError(f'unknown effect(s) {", ".join(unknown)}; the library has '
                          f'{", ".join(effect_names())}')
-    say(progress, 'baseline fit')
+    say(progress, step('baseline fit', detail=f'{len(trials)} insertion(s), '
+                       f'{sum(tr.t.size for tr in trials)} samples'))
     try:
         base = be.baseline(trials)
     except NUMERICAL as exc:
@@ -590,7 +597,9 @@ def _diagnose_steps(trials, model, progress, max_effects, loo, calibration_sets,
             base, nuisance = fit, ['contact_offset']
     labels, located = _located(trials, base, sigma)
     baseline_located = located
-    say(progress, 'baseline held-out predictions')
+    say(progress, step(f'baseline {evidence(loo and len(trials) > 1)} predictions', detail=(
+        f'{len(trials)} folds, leave-one-insertion-out' if loo and len(trials) > 1
+        else 'one insertion: nothing to leave out' if loo else '--no-heldout')))
     base_preds = _predictions(be, trials, base, nuisance, sigma, loo)
     all_masks = [np.ones(tr.t.size, dtype=bool) for tr in trials]
     baseline = {'nrmsd': float(base.nrmsd),
@@ -606,7 +615,8 @@ def _diagnose_steps(trials, model, progress, max_effects, loo, calibration_sets,
             labels, located = _located(trials, current, sigma)
             if not any(r.significant for r in located):
                 break   # the selected model explains every region: nothing left to name
-        say(progress, 'null refit')
+        say(progress, step('round', round_ + 1, max_effects, f'null refit, then '
+                           f'{len([n for n in names if n not in chosen])} effect(s) to screen'))
         current, scored = _candidates_round(be, trials, names, current, chosen, sigma, labels,
                                             located, max_nfev, progress)
         tried.update((c.name, c) for c in scored)
@@ -636,7 +646,7 @@ def _diagnose_steps(trials, model, progress, max_effects, loo, calibration_sets,
                                           current_preds, sigma, loo, max_nfev, progress)
     if chosen:
         # the selected model, converged further: the reported parameters and what is left
-        say(progress, 'final fit of the selected model')
+        say(progress, step('final fit', detail='base model + ' + ', '.join(chosen)))
         current = be.final(trials, current, chosen, cand.per_recording_of(chosen), sigma,
                            3 * max_nfev)
     if fits is not None:

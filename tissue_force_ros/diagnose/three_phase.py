@@ -46,6 +46,7 @@ from ..identify.three_phase_fit import (FRACTURE_REACH, fit_three_phase, polish_
                                         refine, soft_l1_cost, STAGED_NFEV)
 from ..model import phases as ph
 from ..model.three_phase import ThreePhaseModel
+from ..progress import step as progress_step
 
 
 def _effects_of(trials, fit, effects, per_bag):
@@ -517,8 +518,9 @@ def motion_scan(trials, fit, chosen, name, sigma, max_nfev, progress=None):
     lo, hi = SCAN_RANGE
     step = max(SCAN_STEP_T / max(span[bag][1] - span[bag][0], 1.0), (hi - lo) / (SCAN_MAX - 1))
     grid = lo + step * np.arange(min(SCAN_MAX, int((hi - lo) / step + 1e-9) + 1))
-    say(progress, f'last resort: scan of the {name} frequency, {grid[0]:.3g}-{grid[-1]:.3g} '
-                  f'Hz in {grid.size} steps on {len(sub)} insertion(s) of {bag}')
+    say(progress, progress_step('frequency scan', 0, grid.size, f'last resort: {name} at '
+                                f'{grid[0]:.3g}-{grid[-1]:.3g} Hz on {len(sub)} insertion(s) '
+                                f'of {bag.rsplit("/", 1)[-1]}'))
     # the measured drops are found with the force-side effects undone: the motion (a depth
     # term) leaves them where they are, so one search serves every frequency
     drops = _drops(sub, without_effects(sub, sub_fit))
@@ -527,7 +529,7 @@ def motion_scan(trials, fit, chosen, name, sigma, max_nfev, progress=None):
         coarse.append(_restage_once(sub, with_motion(sub_fit, name, start, [bag]), with_it,
                                     per_bag, sigma, max_nfev, drops=drops, staged_nfev=nfev))
         if (k + 1) % 10 == 0 or k + 1 == grid.size:
-            say(progress, f'  scanned {k + 1}/{grid.size} frequencies')
+            say(progress, progress_step('frequency scan', k + 1, grid.size, indent=1))
     costs = [criterion(q) if q is not None else math.inf for q in coarse]
     # forced: undoing tissue motion leaves the measured force as it is (it acts on the
     # depth), so restaged's own triggers would refine only minima whose fractures are off
