@@ -99,7 +99,8 @@ def ensure_case(index, work, quick=False, kind=None, chi2_level=None):
     os.makedirs(cases, exist_ok=True)
     tag = ('q' if quick else 'c') + f'{index:03d}_'
     for d in sorted(os.listdir(cases)):
-        if d.startswith(tag) and os.path.exists(os.path.join(cases, d, 'truth.json')):
+        if d.startswith(tag) and os.path.exists(os.path.join(cases, d, 'truth.json')) and \
+                os.path.exists(os.path.join(cases, d, 'noise_free.npz')):
             with open(os.path.join(cases, d, 'truth.json')) as fh:
                 return json.load(fh), os.path.join(cases, d)
     truth = refsim.make_case(index, cases, n_tuning=N_TUNING, quick=quick, kind=kind,
@@ -133,6 +134,7 @@ def run_case(index, work, timeout=3600.0, diagnose=True, quick=False, kind=None,
                      diag if (diagnose and os.path.exists(diag)) else None, ident, dg)
     row['time_generate_s'] = t_gen
     row['package'] = package_state()
+    row['left'] = chi2_left(truth, folder)
     res_dir = os.path.join(work, 'results')
     os.makedirs(res_dir, exist_ok=True)
     with open(os.path.join(res_dir, truth['case'] + '.json.part'), 'w') as fh:
@@ -140,6 +142,48 @@ def run_case(index, work, timeout=3600.0, diagnose=True, quick=False, kind=None,
     os.replace(os.path.join(res_dir, truth['case'] + '.json.part'),
                os.path.join(res_dir, truth['case'] + '.json'))
     return row
+
+
+# ---------------------------------------------------------------------------------------------
+# What the base model leaves of a hidden effect
+
+def chi2_left(truth, folder):
+    """
+    The hidden effects' chi^2 that the package's base refit leaves: sum over every fitted
+    sample of (noise-free recorded force - base model fitted to the noisy recording)^2 / noise^2.
+
+    The generator sizes an effect by its chi^2 against the base model at the TRUE base
+    parameters; a refit of the base parameters (specimen spread, entry point, rupture forces)
+    absorbs part of it, and what it absorbs no diagnosis can see. The refit is the one
+    ``diagnose`` starts from (``run_diagnosis`` with no candidate), so the figure is an upper
+    bound of what any base refit leaves (a better fit would leave less). On a clean case it is
+    the refit's own error (parameter estimation and any model difference from refsim): the floor
+    an effect must rise above. Also returned: the same sum against the noise-free recording
+    without the effects (``chi2_vs_base``: how far the refit is from the true base model).
+    """
+    import numpy as np
+    from tissue_force_ros.diagnose import run_diagnosis
+    bags = [os.path.join(folder, b['bag']) for b in truth['bags']]
+    ref = np.load(os.path.join(folder, 'noise_free.npz'))
+    fits = {}
+    doc = run_diagnosis(bags, candidates=[], max_effects=0, loo=False, calibration_sets=0,
+                        fits=fits)
+    trials, base = fits['trials'], fits['baseline']
+    noise = truth['noise_n']
+    left = vs_base = 0.0
+    n = 0
+    names = [os.path.basename(b) for b in bags]
+    for tr, sim in zip(trials, base.predict(trials)):
+        k = names.index(os.path.basename(tr.bag))
+        t = ref[f't_{k}']
+        i = np.clip(np.searchsorted(t, tr.t - 0.5e-6), 0, len(t) - 1)
+        if np.max(np.abs(t[i] - tr.t)) > 1e-5:
+            raise RuntimeError(f'{tr.bag}: trial stamps do not match the generator\'s')
+        left += float(np.sum((ref[f'y_{k}'][i] - sim.force) ** 2)) / noise ** 2
+        vs_base += float(np.sum((ref[f'y_base_{k}'][i] - sim.force) ** 2)) / noise ** 2
+        n += len(i)
+    return {'chi2_left': left, 'chi2_vs_base': vs_base, 'samples_fitted': n,
+            'base_verdict': doc.get('verdict')}
 
 
 # ---------------------------------------------------------------------------------------------
@@ -425,6 +469,11 @@ def check_refsim(outside_dir=OUTSIDE_DIR, cases=None):
 # ---------------------------------------------------------------------------------------------
 # Tables
 
+# chi^2 left by the base refit: at the clean cases' floor, a region test's reach (a few times
+# sqrt(2n) of a region's n samples), a whole-recording one, far beyond
+CHI2_LEFT_BINS = ((0.0, 100.0), (100.0, 1000.0), (1000.0, 1.0e4), (1.0e4, float('inf')))
+
+
 def _rate(rows, pred):
     n = len(rows)
     k = sum(1 for r in rows if pred(r))
@@ -500,6 +549,16 @@ def summarize(rows):
             levels[f'{c["target"]:g}'].append((r, e))
     out['per_chi2_level'] = {lv: {'n': len(v), 'named': sum(1 for r, e in v if e in r['named'])}
                              for lv, v in sorted(levels.items(), key=lambda kv: float(kv[0]))}
+    out['per_chi2_left'] = {}
+    for lo, hi in CHI2_LEFT_BINS:
+        w = [r for r in ran if r['hidden'] and r.get('left') and
+             lo <= r['left']['chi2_left'] < hi]
+        out['per_chi2_left'][f'{lo:g}-{hi:g}'] = {
+            'right': _rate(w, lambda r: r['right']),
+            'missed_all': _rate(w, lambda r: bool(r['expect']) and not r['named_expected']),
+            'any_false_claim': _rate(w, lambda r: bool(r['false_claims']))}
+    floor = [r['left']['chi2_left'] for r in ran if not r['hidden'] and r.get('left')]
+    out['chi2_left_clean'] = {'n': len(floor), 'max': max(floor) if floor else None}
     feats = sorted({f for r in rows for f in r['protocol']})
     out['per_feature'] = {}
     for f in feats:
@@ -527,7 +586,7 @@ def _fmt(r):
 
 def print_table(summary, rows):
     print(f'\n{"case":44s} {"expect":30s} {"verdict":24s} {"named":30s} R S  id  curves  '
-          f'id_s  dg_s')
+          f'id_s  dg_s  left')
     for r in sorted(rows, key=lambda r: r['index']):
         c = r.get('curves')
         cur = f'{c["points_ok"]:2d}/{c["points"]:<2d}' if c else '  -  '
@@ -536,7 +595,8 @@ def print_table(summary, rows):
               f'{str(r["verdict"]):24s} {",".join(r["named"]) or "-":30s} '
               f'{"Y" if r["right"] else "n"} {"Y" if r["strict"] else "n"}  '
               f'{"ok" if r["identify"]["rc"] == 0 else "XX"}  {cur:6s} '
-              f'{r["identify"]["time_s"]:5.1f} {dgt:5.0f}')
+              f'{r["identify"]["time_s"]:5.1f} {dgt:5.0f} '
+              f'{(r.get("left") or {}).get("chi2_left", float("nan")):7.0f}')
     for split, s in summary.items():
         if not s['cases']:
             continue
@@ -560,6 +620,12 @@ def print_table(summary, rows):
             print(f'  {e:20s} {p["hidden_in"]:6d} {_fmt(p["right"]):>8s} '
                   f'{_fmt(p["strict"]):>8s} {_fmt(p["named_when_hidden"]):>8s} '
                   f'{_fmt(p["false_claim"]):>8s}')
+        floor = s['chi2_left_clean']['max']
+        print(f'  {"chi2 left by base refit":24s} {"right":>8s} {"missed":>8s} {"false":>8s}'
+              f'   (clean cases: max {"-" if floor is None else f"{floor:.0f}"})')
+        for b, p in s['per_chi2_left'].items():
+            print(f'  {b:24s} {_fmt(p["right"]):>8s} {_fmt(p["missed_all"]):>8s} '
+                  f'{_fmt(p["any_false_claim"]):>8s}')
         print(f'  {"protocol feature":24s} {"right":>8s} {"false":>8s} {"crash":>8s} '
               f'{"curves":>8s}')
         for f, p in s['per_feature'].items():
@@ -656,6 +722,8 @@ def main(argv=None):
     ap.add_argument('--rerun', action='store_true', help='ignore existing results')
     ap.add_argument('--rescore', action='store_true',
                     help='score the existing runs again (after a change of the scorer)')
+    ap.add_argument('--chi2-left', action='store_true',
+                    help='measure the chi^2 the base refit leaves for the existing runs')
     ap.add_argument('--out', default=os.path.join(HERE, 'results', 'outside.json'))
     ap.add_argument('--check-refsim', action='store_true',
                     help='replay ../shared/outside through refsim, write '
@@ -682,6 +750,15 @@ def main(argv=None):
     if args.rescore:
         for r in load_results(work, idx):
             rescore(r, work)
+    if args.chi2_left:
+        for r in load_results(work, idx):
+            truth, folder = ensure_case(r['index'], work)
+            r['left'] = chi2_left(truth, folder)
+            path = os.path.join(work, 'results', r['case'] + '.json')
+            with open(path + '.part', 'w') as fh:
+                json.dump(r, fh, indent=1, default=_plain)
+            os.replace(path + '.part', path)
+            print(f'{r["case"]}: chi2 left {r["left"]["chi2_left"]:.0f}', flush=True)
     done = {r['index'] for r in load_results(work, idx)
             if r['verdict'] != 'killed' and (args.no_diagnose or r['verdict'] != 'not_run')
             } if not args.rerun else set()

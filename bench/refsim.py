@@ -1095,6 +1095,12 @@ def make_case(index, out_dir, n_tuning=50, quick=False, kind=None, chi2_level=No
                 row['fracture'] = {'t_s': ev[0][1], 'x_m': ev[0][2], 'v_m_s': ev[0][3],
                                    'F_n': ev[0][4]}
             trial_rows.append(row)
+    # the noise-free axial force with and without the hidden effects, per bag, at the bags'
+    # stamps (s from the bag's first sample): what bench/outside.py's chi^2 left after the
+    # package's base refit is measured against
+    np.savez_compressed(os.path.join(folder, 'noise_free.npz'), **{
+        f'{key}_{k}': arr for k, (b, s) in enumerate(zip(base_sims, sims))
+        for key, arr in (('t', s['t'] - s['t'][0]), ('y', s['y']), ('y_base', b['y']))})
     expect = [n for n in effect_names if n in EFFECTS]
     verdict = ('unexplained_mismatch' if any(n in UNKNOWN_EFFECTS for n in effect_names) else
                'missing_physics' if expect else 'no_significant_mismatch')
