@@ -29,14 +29,21 @@ examples:
   tissue-force diagnose run.mcap --model three_phase --json diagnosis.json --report diag/
   tissue-force diagnose probe.mcap --model layered --json diagnosis.json
   tissue-force diagnose bags/*.mcap --json out.json --candidates shaft_friction,sensor_delay
+  tissue-force diagnose run.mcap --params MODEL.yaml --json d.json --params-out fixed.yaml
+
+--params MODEL.yaml holds a given model (the force node's parameter file, effects included) to
+the recordings: where it departs, and whether its parameters are off, physics is missing, both
+or neither (JSON key given_model); --params-out writes the corrected model (refit + effects
+found) as a parameter file the force node loads.
 """
 
 
 def add_arguments(parser):
     """Add the options of ``diagnose``."""
     parser.add_argument('bags', nargs='+', metavar='BAG', help='MCAP bags (ros2 profile)')
-    parser.add_argument('--model', choices=('three_phase', 'layered'), default='three_phase',
-                        help='model the recordings are compared with')
+    parser.add_argument('--model', choices=('three_phase', 'layered'), default=None,
+                        help='model the recordings are compared with (default: three_phase, '
+                             'or the model of --params)')
     parser.add_argument('--json', required=True, metavar='OUT.json',
                         help='write the diagnosis (schema tissue_force.diagnosis/1; written '
                              'atomically, an existing file is replaced, never when it is an '
@@ -61,6 +68,13 @@ def add_arguments(parser):
                              'registers join the candidates (docs/custom_effects.md); '
                              'may be repeated. This RUNS THE MODULE\'S CODE with your '
                              'permissions: give only modules you trust')
+    parser.add_argument('--params', metavar='MODEL.yaml',
+                        help='a given model (force-node parameter file, effects included, as '
+                             'identify writes it): run it as the force node would and say why '
+                             'it departs (JSON key given_model; docs/diagnose.md)')
+    parser.add_argument('--params-out', metavar='FILE.yaml',
+                        help='write the corrected model (base refitted + effects found) as a '
+                             'force-node parameter file (atomically; never an input)')
     parser.add_argument('--quiet', action='store_true', help='no progress lines')
 
 
@@ -87,8 +101,14 @@ def run(args):
     if args.calibration_sets < 0:
         raise CliError(f'--calibration-sets {args.calibration_sets}: needs >= 0', code=2)
     inputs = list(args.bags) + [m for m in args.effects_module if os.path.exists(m)]
-    refuse_input_overwrite(inputs, [('--json', args.json), ('--report', args.report)])
+    given = _given(args, check_input_files)
+    if args.params:
+        inputs.append(args.params)
+    refuse_input_overwrite(inputs, [('--json', args.json), ('--report', args.report),
+                                    ('--params-out', args.params_out)])
     check_output_file(args.json, '--json')
+    if args.params_out:
+        check_output_file(args.params_out, '--params-out')
     if args.report:
         check_output_folder(args.report, '--report')
     for module in args.effects_module:
@@ -113,16 +133,47 @@ def run(args):
                           max_effects=args.max_effects, loo=not args.no_heldout,
                           calibration_sets=args.calibration_sets, fits=fits)
     text = json.dumps(doc, indent=2, allow_nan=False, default=_jsonable)
+    if given is not None:
+        from ..diagnose.given_model import hold_given
+        progress('the given model held to the recordings')
+        doc['given_model'] = hold_given(given, trials, doc, fits)
+        text = json.dumps(doc, indent=2, allow_nan=False, default=_jsonable)
     with atomic_write(args.json) as fh:
         fh.write(text)
     print(summary_text(doc))
+    if given is not None:
+        print(f'given model {args.params}: {doc["given_model"]["sentence"]}')
     print(f'wrote {args.json}')
+    if args.params_out:
+        from ..diagnose.given_model import write_params_out
+        write_params_out(args.params_out, doc, fits, trials, bags=args.bags,
+                         command=getattr(args, '_argv', None))
+        print(f'wrote {args.params_out} (corrected model for the force node)')
     if args.report:
         from ..diagnose.report import write_report
         with atomic_folder(args.report) as tmp:
             index = write_report(tmp, doc, fits)
         print(f'report: {os.path.join(args.report, os.path.relpath(index, tmp))}')
     return 0
+
+
+def _given(args, check_input_files):
+    """Return the model of ``--params`` (and settle ``args.model``), or None."""
+    from .safe_io import CliError
+    if not args.params:
+        args.model = args.model or 'three_phase'
+        return None
+    from ..diagnose.given_model import load_given
+    check_input_files([args.params], '--params')
+    try:
+        given = load_given(args.params)
+    except ValueError as exc:
+        raise CliError(f'--params: {exc}', code=2) from None
+    if args.model and args.model != given.model_name:
+        raise CliError(f'--params {args.params} holds a {given.model_name} model, but --model '
+                       f'is {args.model}', code=2)
+    args.model = given.model_name
+    return given
 
 
 def _jsonable(value):
