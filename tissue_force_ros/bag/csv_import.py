@@ -70,6 +70,8 @@ class CsvOptions:
     wrench_topic: str = '/tool/wrench'
     compression: str = 'zstd'
     delimiter: str = ','
+    #: specimen id for the tissue_force_specimen record (bag/specimen.py), or None
+    specimen: str = None
     #: which option fields were set explicitly (a preset does not override them)
     explicit: frozenset = frozenset()
 
@@ -315,6 +317,10 @@ def import_csv(csv_path, out_path, options=None):
             written['setup'] = {'entry_point': None if entry is None else entry.tolist(),
                                 'axis': None if axis is None else (axis / np.linalg.norm(axis))
                                 .tolist()}
+        if options.specimen is not None:
+            from .specimen import write_specimen
+            write_specimen(bag, options.specimen)
+            written['specimen'] = options.specimen
         if pos is not None:
             finite = np.all(np.isfinite(pos), axis=1)
             pos_t, pos = pos_t[finite], pos[finite]

@@ -82,6 +82,9 @@ def add_arguments(parser):
     parser.add_argument('--no-setup', action='store_true',
                         help='write no setup record, even when a preset has one')
     parser.add_argument('--frame', default='tissue', help='frame_id of pose and wrench')
+    parser.add_argument('--specimen', metavar='ID',
+                        help='write the tissue_force_specimen record (id ID) into every bag: '
+                             'the specimen, read by batch --group-by specimen-metadata')
     parser.add_argument('--compression', default='zstd', choices=['zstd', 'lz4', 'none'],
                         help='MCAP chunk compression')
     parser.add_argument('--delimiter', default=',', help='CSV field separator')
@@ -101,8 +104,11 @@ def _options(args):
             given[name] = tuple(c.strip() for c in value.split(',') if c.strip())
     if args.position_axis is not None:
         given['position_axis'] = args.position_axis
+    from .inputs import specimen_option
+    specimen = None if args.specimen is None else specimen_option(args.specimen)
     options = CsvOptions(frame=args.frame, compression=args.compression,
-                         delimiter=args.delimiter, explicit=frozenset(given), **given)
+                         delimiter=args.delimiter, specimen=specimen,
+                         explicit=frozenset(given), **given)
     options = apply_preset(options, args.preset)
     if args.no_setup:
         from dataclasses import replace

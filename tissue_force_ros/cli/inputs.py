@@ -102,6 +102,16 @@ def effect_options(texts, option: str = '--effect'):
     return eff
 
 
+def specimen_option(text, option: str = '--specimen') -> str:
+    """Return a checked specimen id (``bag/specimen.py``); raise CliError (code 2) otherwise."""
+    from ..bag.specimen import check_specimen_id
+    try:
+        return check_specimen_id(text)
+    except ValueError as exc:
+        raise CliError(f'{option}: {exc}', hint='one line of printable characters, e.g. '
+                       'sheep-07-left', code=2) from None
+
+
 def candidate_names(text, option: str = '--candidates') -> list:
     """Return the effect names of ``A,B,...``; raise CliError (code 2) on an unknown one."""
     from ..model.effects import effect_names
@@ -113,4 +123,4 @@ def candidate_names(text, option: str = '--candidates') -> list:
     return names
 
 
-__all__ = ['candidate_names', 'effect_options', 'number', 'vector', 'warn']
+__all__ = ['candidate_names', 'effect_options', 'number', 'specimen_option', 'vector', 'warn']

@@ -39,6 +39,8 @@ SUBCOMMANDS = {
                  'fit model parameters from bags and write a ROS 2 parameter file'),
     'diagnose': ('tissue_force_ros.cli.diagnose',
                  'locate model/recording mismatch and name the missing physics'),
+    'batch': ('tissue_force_ros.cli.batch',
+              'identify and diagnose every group of an archive of bags on Dask'),
     'replay': ('tissue_force_ros.cli.replay',
                'publish a bag on ROS 2 topics with /clock'),
     'monitor': ('tissue_force_ros.cli.monitor',

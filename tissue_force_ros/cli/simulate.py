@@ -18,10 +18,11 @@ DESCRIPTION = """\
 Simulate insertions of a parameter set (ROS 2 parameter file or preset) driven by a motion file
 and write what a rig would record to an MCAP bag (ros2 profile): /tool/pose (PoseStamped),
 /tool/twist (TwistStamped) and /tool/wrench (WrenchStamped, the measured force of the tissue on
-the tool), plus the tissue_force_setup metadata record. Effects of SPEC section 4 are added
-with --effect NAME=k=v,... (SI values; parameters not given take their defaults). The truth
-(parameters, effects, per-insertion specimen scales) goes into a 'tissue_force_simulation'
-metadata record, which the analysis commands never read.
+the tool), plus the tissue_force_setup metadata record (with --specimen also the
+tissue_force_specimen record, docs/batch.md). Effects of SPEC section 4 are added with --effect
+NAME=k=v,... (SI values; parameters not given take their defaults). The truth (parameters,
+effects, per-insertion specimen scales) goes into a 'tissue_force_simulation' metadata record,
+which the analysis commands never read.
 
 motion file (numbers SI; strings like '100 mm/min' are converted):
   rate_hz: 1000
@@ -71,6 +72,9 @@ def add_arguments(parser):
     parser.add_argument('--no-setup', action='store_true',
                         help='omit the tissue_force_setup record (entry and axis must then be '
                              'estimated from the data)')
+    parser.add_argument('--specimen', metavar='ID',
+                        help='write the tissue_force_specimen record (id ID): the specimen '
+                             'the bag belongs to, read by batch --group-by specimen-metadata')
     parser.add_argument('--no-twist', action='store_true', help='do not record /tool/twist')
     parser.add_argument('--compression', choices=('zstd', 'lz4', 'none'), default='zstd',
                         help='chunk compression')
@@ -98,7 +102,8 @@ def run(args):
     from ..model.motion import load_motion, validate_motion
     from ..model.paramfile import load_params, model_class
     from ..recording import synthesize
-    from .inputs import effect_options, number, vector, warn
+    from ..bag.specimen import write_specimen
+    from .inputs import effect_options, number, specimen_option, vector, warn
     from .safe_io import CliError, check_output_file, refuse_input_overwrite
 
     # every check before any work, and the output last touched
@@ -112,6 +117,7 @@ def run(args):
     start_time = number(args.start_time, '--start-time', low=0.0, high=9.2e9)
     axis = vector(args.axis, '--axis', nonzero=True)
     entry = vector(args.entry, '--entry')
+    specimen = None if args.specimen is None else specimen_option(args.specimen)
     model_name, params, effects, _ = load_params(args.params, warn=warn)
     extra = effect_options(args.effect)
     for name in extra:
@@ -139,6 +145,8 @@ def run(args):
     with BagWriter(args.out, compression=args.compression) as bag:
         if not args.no_setup:
             bag.write_setup(args.frame, rec.entry_point, rec.axis)
+        if specimen is not None:
+            write_specimen(bag, specimen)
         bag.write_metadata('tissue_force_simulation', {
             'truth': json.dumps(rec.truth), 'motion': json.dumps(motion),
             'seed': str(args.seed)})
