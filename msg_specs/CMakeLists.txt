@@ -10,14 +10,18 @@ endif()
 
 find_package(ament_cmake REQUIRED)
 find_package(rosidl_default_generators REQUIRED)
+find_package(action_msgs REQUIRED)
 find_package(builtin_interfaces REQUIRED)
 find_package(std_msgs REQUIRED)
 
 rosidl_generate_interfaces(${PROJECT_NAME}
   "msg/Phase.msg"
   "msg/Event.msg"
+  "msg/Finding.msg"
   "srv/SetPreset.srv"
-  DEPENDENCIES builtin_interfaces std_msgs
+  "action/Identify.action"
+  "action/Diagnose.action"
+  DEPENDENCIES action_msgs builtin_interfaces std_msgs
 )
 
 ament_export_dependencies(rosidl_default_runtime)

@@ -5,7 +5,8 @@
   <version>0.1.0</version>
   <description>
     Messages and services of tissue_force_ros: insertion phase changes, insertion events
-    (fracture, layer puncture, exit, reset, faults) and preset selection. SI units (REP 103).
+    (fracture, layer puncture, exit, reset, faults), preset selection, and the actions that
+    identify and diagnose recorded bags (goal, feedback, typed result). SI units (REP 103).
   </description>
   <maintainer email="maintainers@tissue-force-ros.org">tissue_force_ros maintainers</maintainer>
   <license>Apache-2.0</license>
@@ -14,6 +15,7 @@
   <buildtool_depend>ament_cmake</buildtool_depend>
   <buildtool_depend>rosidl_default_generators</buildtool_depend>
 
+  <depend>action_msgs</depend>
   <depend>builtin_interfaces</depend>
   <depend>std_msgs</depend>
 

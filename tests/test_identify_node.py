@@ -32,6 +32,7 @@ import types
 
 import pytest
 import rclpy
+from rclpy.action import get_action_names_and_types
 from rclpy.executors import MultiThreadedExecutor, SingleThreadedExecutor
 from rclpy.parameter import Parameter
 from std_msgs.msg import String
@@ -194,14 +195,14 @@ def test_graph_matches_topics_yaml(bag, tmp_path, graph_factory):
     want = {interfaces.full_name(e): e for e in interfaces.load_topics()['identify_node'].values()}
     deadline = time.monotonic() + 10.0
     while time.monotonic() < deadline:
-        services = dict(g.client_node.get_service_names_and_types())
-        topics = dict(g.client_node.get_topic_names_and_types())
-        if all(n in services or n in topics for n in want):
+        tables = {'service': dict(g.client_node.get_service_names_and_types()),
+                  'topic': dict(g.client_node.get_topic_names_and_types()),
+                  'action': dict(get_action_names_and_types(g.client_node))}
+        if all(n in tables[e['kind']] for n, e in want.items()):
             break
         time.sleep(0.05)
     for name, entry in want.items():
-        table = services if entry['kind'] == 'service' else topics
-        assert table.get(name) == [entry['type']], name
+        assert tables[entry['kind']].get(name) == [entry['type']], name
     info = g.client_node.get_publishers_info_by_topic('/identify_node/result')
     assert len(info) == 1
     qos = interfaces.qos_profile(want['/identify_node/result'])

@@ -87,12 +87,13 @@ cmake --build "$BUILD_DIR" -j "$JOBS" > "$BUILD_DIR/build.log" 2>&1 \
 cmake --install "$BUILD_DIR" > "$BUILD_DIR/install.log" 2>&1 \
   || { cat "$BUILD_DIR/install.log" >&2; exit 1; }
 
-# 3. Verify: the types import and carry their compiled C typesupport.
+# 3. Verify: the types import and carry their compiled C typesupport (actions too).
 "$PY" -c "
 from rclpy.type_support import check_for_type_support
-from tissue_force_msgs.msg import Event, Phase
+from tissue_force_msgs.action import Diagnose, Identify
+from tissue_force_msgs.msg import Event, Finding, Phase
 from tissue_force_msgs.srv import SetPreset
-for t in (Phase, Event, SetPreset):
+for t in (Phase, Event, Finding, SetPreset, Identify, Diagnose):
     check_for_type_support(t)
 "
 

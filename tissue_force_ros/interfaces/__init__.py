@@ -13,7 +13,7 @@
 # limitations under the License.
 
 """
-Names, types and QoS of every topic and service of the package, read from ``topics.yaml``.
+Names, types and QoS of every topic, service and action of the package, from ``topics.yaml``.
 
 ``topics.yaml`` beside this module is the only place where a topic or service name, its type or
 its QoS is written down; nodes take them from here::
@@ -40,7 +40,9 @@ TOPICS_FILE = os.path.join(os.path.dirname(os.path.abspath(__file__)), 'topics.y
 #: Value of the file's ``schema`` key that this loader understands.
 SCHEMA = 'tissue_force.interfaces/1'
 
-_KINDS = {'topics': 'topic', 'services': 'service'}
+_KINDS = {'topics': 'topic', 'services': 'service', 'actions': 'action'}
+#: interface kind -> the middle part of its type name
+_TYPE_KIND = {'topic': 'msg', 'service': 'srv', 'action': 'action'}
 _DIRECTIONS = ('in', 'out')
 _POLICIES = {
     'reliability': ('reliable', 'best_effort'),
@@ -53,15 +55,15 @@ _REQUIRED_ENTRY_KEYS = ('name', 'type', 'direction', 'qos', 'units')
 
 def load_topics(path=None):
     """
-    Return every topic and service entry of the interface file, by node and key.
+    Return every topic, service and action entry of the interface file, by node and key.
 
     Each entry is a new dict (callers may modify it) holding the file's fields ``name``,
     ``type``, ``direction``, ``qos`` (profile name), ``units``, ``optional`` (default False) and
-    ``description``, plus ``node``, ``key``, ``kind`` (``'topic'`` or ``'service'``) and the
-    profile's ``reliability``, ``durability``, ``history`` and ``depth``.
+    ``description``, plus ``node``, ``key``, ``kind`` (``'topic'``, ``'service'`` or
+    ``'action'``) and the profile's ``reliability``, ``durability``, ``history`` and ``depth``.
 
     :param path: interface file to read; default :data:`TOPICS_FILE`.
-    :return: ``{node: {key: entry}}``; keys are unique per node across topics and services.
+    :return: ``{node: {key: entry}}``; keys are unique per node across all three kinds.
     :raises: ValueError if the file does not follow the schema described in its header.
     """
     return copy.deepcopy(_load(os.path.abspath(path or TOPICS_FILE))[1])
@@ -92,7 +94,7 @@ def topic(node, key, path=None):
     Return the entry of topic or service ``key`` of ``node``.
 
     :param node: node name as in the file, e.g. ``'force_node'``.
-    :param key: entry key, e.g. ``'wrench'`` or ``'reset'``.
+    :param key: entry key, e.g. ``'wrench'``, ``'reset'`` or ``'identify'`` (an action).
     :param path: interface file to read; default :data:`TOPICS_FILE`.
     :return: the entry dict (``name``, ``type``, ``qos``, policies, ``units``, ...).
     :raises: KeyError if the node or the key is not in the file.
@@ -154,9 +156,10 @@ def qos_profile(entry):
 
 def msg_type(entry):
     """
-    Import and return the message or service class of an entry.
+    Import and return the message, service or action class of an entry.
 
-    :param entry: an entry dict, or a type string ``'pkg/msg/Type'`` / ``'pkg/srv/Type'``.
+    :param entry: an entry dict, or a type string ``'pkg/msg/Type'``, ``'pkg/srv/Type'`` or
+        ``'pkg/action/Type'``.
     :return: the class, e.g. ``geometry_msgs.msg.WrenchStamped``.
     :raises: ImportError if the interface package is not installed (for ``tissue_force_msgs``:
         run ``make venv``, which builds ``msg_specs/``).
@@ -176,8 +179,9 @@ def msg_type(entry):
 
 def _split_type(type_name):
     parts = str(type_name).split('/')
-    if len(parts) != 3 or parts[1] not in ('msg', 'srv') or not all(parts):
-        raise ValueError(f"type {type_name!r} is not of the form 'pkg/msg/Type' or 'pkg/srv/Type'")
+    if len(parts) != 3 or parts[1] not in ('msg', 'srv', 'action') or not all(parts):
+        raise ValueError(f"type {type_name!r} is not of the form 'pkg/msg/Type', "
+                         "'pkg/srv/Type' or 'pkg/action/Type'")
     return parts
 
 
@@ -217,7 +221,7 @@ def _load(path):
                 if missing or unknown:
                     raise ValueError(f'{at}: missing {missing}, unknown {unknown}')
                 _split_type(raw['type'])
-                if (kind == 'service') != (raw['type'].split('/')[1] == 'srv'):
+                if raw['type'].split('/')[1] != _TYPE_KIND[kind]:
                     raise ValueError(f'{at}: type {raw["type"]} does not fit a {kind}')
                 if raw['direction'] not in _DIRECTIONS:
                     raise ValueError(f'{at}: direction must be one of {_DIRECTIONS}')

@@ -5,14 +5,17 @@
 # Schema (tissue_force.interfaces/1):
 #   qos_profiles: NAME -> {reliability: reliable|best_effort, durability: volatile|transient_local,
 #                          history: keep_last|keep_all, depth: int >= 1 (keep_last), description}
-#   nodes: NODE -> {description, topics: KEY -> ENTRY, services: KEY -> ENTRY}
+#   nodes: NODE -> {description, topics: KEY -> ENTRY, services: KEY -> ENTRY,
+#                   actions: KEY -> ENTRY}
 #   ENTRY: name      ROS name. Relative ('tool/pose') resolves in the node's namespace, so that
 #                    `--ros-args -r __ns:=/psm1` moves it (/psm1/tool/pose); '~/x' is private
 #                    to the node (/<ns>/<node>/x); absolute ('/x') only for the graph-wide
 #                    /diagnostics and /clock, which stay where they are in any namespace
-#          type      'pkg/msg/Type' or 'pkg/srv/Type'
+#          type      'pkg/msg/Type', 'pkg/srv/Type' or 'pkg/action/Type'
 #          direction topics: 'in' = the node subscribes, 'out' = the node publishes;
-#                    services: 'in' = the node serves it, 'out' = the node calls it
+#                    services and actions: 'in' = the node serves it, 'out' = the node calls it
+#          (an action's qos names its goal/result/cancel services' profile; its feedback and
+#          status topics keep rclpy's ActionServer defaults)
 #          qos       a key of qos_profiles
 #          units     field path -> unit (SI, REP 103); {} when the type carries no quantities
 #          optional  true when the node runs without it (default false)
@@ -143,6 +146,30 @@ nodes:
         qos: services
         units: {}
         description: Run the diagnosis on the configured bags; result on ~/result.
+    actions:
+      identify:
+        name: ~/identify
+        type: tissue_force_msgs/action/Identify
+        direction: in
+        qos: services
+        units: {result.nrmsd: fraction, result.noise_n: N, result.trial_nrmsd: fraction,
+                result.trial_speed: m/s, result.elapsed_s: s, feedback.elapsed_s: s}
+        description: >-
+          Identification of the goal's bags (or the node's) in a worker process: feedback with
+          the stage and its count, cancel stops the worker, a typed result with the paths
+          written; also on ~/result.
+      diagnosis:
+        name: ~/diagnosis
+        type: tissue_force_msgs/action/Diagnose
+        direction: in
+        qos: services
+        units: {result.baseline_nrmsd: fraction, result.baseline_heldout_nrmsd: fraction,
+                result.findings.depth_m: m, result.findings.parameter_values: SI (docs/diagnose.md),
+                result.noise_n: N, result.elapsed_s: s, feedback.elapsed_s: s}
+        description: >-
+          Diagnosis of the goal's bags (or the node's) in a worker process: feedback with the
+          step and its count, cancel stops the worker, a typed result (verdict, findings) with
+          the paths written; also on ~/result.
 
   replay:
     description: >-

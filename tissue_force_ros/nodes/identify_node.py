@@ -13,7 +13,7 @@
 # limitations under the License.
 
 """
-``identify_node``: identification and diagnosis of recorded bags as ROS services.
+``identify_node``: identification and diagnosis of recorded bags as ROS actions and services.
 
 Parameters (names in the module constants below):
 
@@ -40,23 +40,42 @@ Services and topics (names, types and QoS from ``interfaces/topics.yaml``, node
   ``tissue_force.identify_result/1``: per-trial NRMSD, the params path, ...) or of the last
   diagnosis (the document ``run_diagnosis`` returns).
 
-The work runs in one worker thread, one job at a time: a request while a job runs is answered
-at once with ``success=False`` (busy). The service callbacks sit in a reentrant callback group,
-and :func:`main` spins a ``MultiThreadedExecutor``, so the node keeps answering parameter,
-service and busy requests during a fit. The fitting itself is plain Python
-(:func:`run_fit`, no rclpy), R4.
+Actions (``tissue_force_msgs``, built from ``msg_specs/action/``):
+
+- ``~/identify`` (Identify): goal = bags, model, out, prior, report_dir, bootstrap (empty or
+  negative fields take the parameters above); feedback = the fit's stage, its count
+  (``done``/``total``: trials, evaluations, resamples), seconds and a readable line; result =
+  a typed summary (insertions, NRMSD, noise, per-insertion NRMSD and speed, convergence) with
+  ``params_path``, ``paths_written`` and the JSON of ``~/result``.
+- ``~/diagnosis`` (Diagnose): goal = bags, model, json_out, report_dir, candidates,
+  max_effects, calibration_sets, no_heldout; feedback = the diagnosis' steps with counts;
+  result = verdict, baseline NRMSD, what the figures are (held out or in-sample), typed
+  findings (``tissue_force_msgs/Finding``), what stays unexplained, ``paths_written``.
+
+An action's job runs in a spawned worker process (:func:`action_job`), so that cancel stops it
+wherever it is: SIGTERM (its atomic writers remove their temporary files), SIGKILL after
+:data:`CANCEL_GRACE_S`; the goal ends CANCELED and nothing is written. A goal is rejected while
+another job (action or service) runs. The services' jobs run in one worker thread, one job at a
+time: a request while a job runs is answered at once with ``success=False`` (busy). The
+callbacks sit in a reentrant callback group, and :func:`main` spins a
+``MultiThreadedExecutor``, so the node keeps answering parameter, service, cancel and busy
+requests during a job. The fitting itself is plain Python (:func:`run_fit`,
+:func:`run_diagnose`, no rclpy), R4.
 """
 
 import importlib
 import json
 import math
+import multiprocessing
 import os
+import queue as queue_module
 import sys
 import threading
 import time
 
 from rcl_interfaces.msg import ParameterDescriptor, ParameterType, SetParametersResult
 import rclpy
+from rclpy.action import ActionServer, CancelResponse, GoalResponse
 from rclpy.callback_groups import ReentrantCallbackGroup
 from rclpy.exceptions import ParameterUninitializedException
 from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
@@ -88,6 +107,10 @@ DIAGNOSE_UNAVAILABLE = 'diagnose is not available yet'
 
 DIAGNOSE_MODULE = 'tissue_force_ros.diagnose'
 
+#: the actions (keys of ``interfaces/topics.yaml``): ``identify`` (tissue_force_msgs/Identify)
+#: and ``diagnosis`` (tissue_force_msgs/Diagnose)
+ACTIONS = ('identify', 'diagnosis')
+
 
 def _finite(value):
     """Return ``value`` with non-finite floats replaced by None, recursively (strict JSON)."""
@@ -103,7 +126,7 @@ def _finite(value):
 
 
 def run_fit(bags, model='three_phase', out='PARAMS.yaml', prior=None, progress=None,
-            bootstrap=0, bootstrap_seed=0):
+            bootstrap=0, bootstrap_seed=0, tick=None, report_dir=None) -> dict:
     """
     Fit ``bags`` and write the parameter file, as ``tissue-force identify`` does.
 
@@ -114,7 +137,11 @@ def run_fit(bags, model='three_phase', out='PARAMS.yaml', prior=None, progress=N
     :param progress: callable(stage: str), or None
     :param bootstrap: number of bootstrap resamples of the insertions (0: none)
     :param bootstrap_seed: seed of the resampling
-    :return: the result document (dict, JSON-able) of schema :data:`RESULT_SCHEMA`
+    :param tick: callable(stage, done, total) of the fit's counts (trials, evaluations,
+        resamples), or None
+    :param report_dir: folder for the HTML report (``identify --report``), or None
+    :return: the result document (dict, JSON-able) of schema :data:`RESULT_SCHEMA`; its
+        ``paths_written`` lists the parameter file, then the report's files
     :raises ValueError: when the bags cannot be read or fitted (the message says why)
     """
     from tissue_force_ros.bag.trials import load_trials
@@ -133,7 +160,7 @@ def run_fit(bags, model='three_phase', out='PARAMS.yaml', prior=None, progress=N
         name, prior_params, _, _ = load_params(prior)
         if name != 'three_phase':
             raise ValueError(f'prior {prior} is a {name} set, not three_phase')
-    fit = fit_three_phase(trials, prior=prior_params, progress=progress)
+    fit = fit_three_phase(trials, prior=prior_params, progress=progress, tick=tick)
     extra = fit_extra(fit, trials)
     report = fit_report(fit, trials)
     boot_doc = None
@@ -142,7 +169,10 @@ def run_fit(bags, model='three_phase', out='PARAMS.yaml', prior=None, progress=N
                                                          bootstrap_three_phase)
         if progress is not None:
             progress(f'bootstrap ({int(bootstrap)} resamples)')
-        boot = bootstrap_three_phase(trials, fit, n=int(bootstrap), seed=int(bootstrap_seed))
+        boot = bootstrap_three_phase(
+            trials, fit, n=int(bootstrap), seed=int(bootstrap_seed),
+            progress=None if tick is None else (
+                lambda done, total: tick('bootstrap resamples', done, total)))
         extra.update(bootstrap_extra(boot))
         report += '\n' + bootstrap_report(boot)
         boot_doc = {'resamples': boot.n_ok, 'failed': boot.n_failed, 'level': boot.level,
@@ -159,10 +189,22 @@ def run_fit(bags, model='three_phase', out='PARAMS.yaml', prior=None, progress=N
     if folder:
         os.makedirs(folder, exist_ok=True)
     tmp = f'{out}.tmp{os.getpid()}'
-    write_params(tmp, 'three_phase', fit.params, fit.effects, extra=extra,
-                 header='written by identify_node (as tissue-force identify) from: ' +
-                        ' '.join(map(str, bags)))
-    os.replace(tmp, out)
+    try:
+        write_params(tmp, 'three_phase', fit.params, fit.effects, extra=extra,
+                     header='written by identify_node (as tissue-force identify) from: ' +
+                            ' '.join(map(str, bags)))
+        os.replace(tmp, out)
+    except BaseException:       # an error, or a canceled action's worker (SIGTERM)
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+    written = [out]
+    if report_dir:
+        from tissue_force_ros.identify.report import write_report
+        if progress is not None:
+            progress('report')
+        written += _write_folder(report_dir, lambda folder: write_report(folder, fit, trials,
+                                                                      text=report))
     trial_rows = []
     for tf in fit.trials:
         trial_rows.append({
@@ -182,6 +224,7 @@ def run_fit(bags, model='three_phase', out='PARAMS.yaml', prior=None, progress=N
         'model': model,
         'bags': [str(b) for b in bags],
         'params_path': out,
+        'paths_written': written,
         'nrmsd': float(fit.nrmsd),
         'noise_n': float(fit.noise_n),
         'ndata': int(fit.ndata),
@@ -196,6 +239,135 @@ def run_fit(bags, model='three_phase', out='PARAMS.yaml', prior=None, progress=N
         'bootstrap': boot_doc,
         'report': report,
     })
+
+
+def _write_folder(folder, write):
+    """Run ``write(tmp)`` in an atomic folder beside ``folder``; return the files it placed."""
+    from tissue_force_ros.atomic import atomic_folder
+    folder = os.path.abspath(folder)
+    with atomic_folder(folder) as tmp:
+        write(tmp)
+        rel = sorted(os.path.relpath(os.path.join(root, name), tmp)
+                     for root, _, files in os.walk(tmp) for name in files)
+    return [os.path.join(folder, r) for r in rel]
+
+
+def _refuse_inputs(bags, outputs):
+    """Raise ValueError when an output path (file or folder) is one of the input bags."""
+    inputs = {os.path.realpath(b) for b in bags}
+    for what, path in outputs:
+        if path and os.path.realpath(path) in inputs:
+            raise ValueError(f'{what} {path} is one of the input bags: refused')
+
+
+def run_diagnose(bags, model='three_phase', json_out=None, report_dir=None, candidates=None,
+                 max_effects=3, calibration_sets=3, loo=True, progress=None):
+    """
+    Diagnose ``bags`` as ``tissue-force diagnose`` does; write the JSON and report if asked.
+
+    :param bags: list of bag paths
+    :param model: ``'three_phase'`` or ``'layered'``
+    :param json_out: file for the diagnosis document (atomic), or None
+    :param report_dir: folder for the HTML report, or None
+    :param candidates: effect names to try (None or empty: the whole library)
+    :param max_effects: most effects added by forward selection
+    :param calibration_sets: resampled clean sets per finding (confidence)
+    :param loo: False for ``--no-heldout`` (the figures are then in-sample)
+    :param progress: callable(step) of the diagnosis' steps (:class:`..progress.Step`)
+    :return: ``(document, paths written)``; the document follows SPEC section 6
+    :raises ValueError: unreadable bags, no contact, unknown effects (the message says why)
+    """
+    from tissue_force_ros.cli.loading import load_clean_trials
+    from tissue_force_ros.cli.quality import contact_problem
+    from tissue_force_ros.diagnose.engine import diagnose_trials
+
+    if not bags:
+        raise ValueError(f'parameter {BAGS!r} is empty: give the bags to diagnose')
+    if model not in MODELS:
+        raise ValueError(f'model {model!r}: one of {", ".join(MODELS)}')
+    _refuse_inputs(bags, [('json_out', json_out), ('report_dir', report_dir)])
+    trials = load_clean_trials(list(bags), False, what='diagnose')
+    problem = contact_problem(trials)
+    if problem:
+        raise ValueError(f'cannot judge the model: {problem}')
+    fits = {}
+    doc = _finite(diagnose_trials(trials, model=model, progress=progress,
+                                  candidates=list(candidates or []) or None,
+                                  max_effects=int(max_effects), loo=bool(loo),
+                                  calibration_sets=int(calibration_sets), fits=fits))
+    written = []
+    if json_out:
+        from tissue_force_ros.atomic import atomic_write
+        json_out = os.path.abspath(json_out)
+        with atomic_write(json_out) as fh:
+            fh.write(json.dumps(doc, indent=2, allow_nan=False))
+        written.append(json_out)
+    if report_dir:
+        from tissue_force_ros.diagnose.report import write_report
+        if progress is not None:
+            progress('report')
+        written += _write_folder(report_dir, lambda folder: write_report(folder, doc, fits))
+    return doc, written
+
+
+#: Seconds between two count updates a worker sends (stage changes are always sent).
+FEEDBACK_INTERVAL_S = 0.1
+#: Seconds a canceled worker has to clean up after SIGTERM before it is killed.
+CANCEL_GRACE_S = 3.0
+
+
+def _stop_on_sigterm():
+    """In a worker process: SIGTERM raises SystemExit, so atomic writers remove their temps."""
+    import signal
+
+    def stop(signum, frame):
+        raise SystemExit(128 + signum)
+    signal.signal(signal.SIGTERM, stop)
+    signal.signal(signal.SIGINT, signal.SIG_IGN)    # Ctrl-C goes to the node, which stops us
+
+
+def action_job(kind, job, queue):
+    """
+    Run one action's job in a worker process; report on ``queue``.
+
+    Puts ``('feedback', stage, done, total, text)`` while it runs and, at the end,
+    ``('result', ok, one-line summary, document, paths written)``. ``kind`` is
+    ``'identify'`` (``job``: keyword arguments of :func:`run_fit`) or ``'diagnosis'``
+    (those of :func:`run_diagnose`). Module-level, so that a spawned process can run it.
+    """
+    _stop_on_sigterm()
+    last = {'stage': None, 't': 0.0}
+
+    def feed(stage, done, total, text, force):
+        now = time.monotonic()
+        if not force and stage == last['stage'] and 0 < done < total and \
+                now - last['t'] < FEEDBACK_INTERVAL_S:
+            return
+        last.update(stage=stage, t=now)
+        queue.put(('feedback', str(stage), int(done), int(total), str(text)))
+
+    def progress(msg):
+        feed(getattr(msg, 'stage', str(msg).strip()), getattr(msg, 'done', 0),
+             getattr(msg, 'total', 0), str(msg).strip(), True)
+
+    def tick(stage, done, total):
+        feed(stage, done, total, f'{stage} {int(done)}/{int(total)}', False)
+
+    try:
+        if kind == 'identify':
+            doc = run_fit(progress=progress, tick=tick, **job)
+            written = list(doc.get('paths_written', []))
+            summary = (f'fitted {len(doc["trials"])} insertion(s): NRMSD {doc["nrmsd"]:.3%}, '
+                       f'wrote {doc["params_path"]}')
+        else:
+            doc, written = run_diagnose(progress=progress, **job)
+            summary = (f'diagnosis of {len(job["bags"])} bag(s): {doc.get("verdict")}'
+                       + (f', wrote {", ".join(written)}' if written else ''))
+        queue.put(('result', True, summary, doc, written))
+    except Exception as exc:  # noqa: B902 - every failure is reported, the node lives on
+        queue.put(('result', False, f'{kind} failed: {exc}', {
+            'schema': RESULT_SCHEMA, 'kind': kind, 'success': False,
+            'bags': [str(b) for b in job.get('bags', [])], 'error': str(exc)}, []))
 
 
 def diagnose_function():
@@ -218,6 +390,72 @@ def diagnose_function():
     if not callable(func):
         return None, f'{DIAGNOSE_UNAVAILABLE}: {DIAGNOSE_MODULE} has no run_diagnosis'
     return func, None
+
+
+def _stop_process(proc):
+    """Stop a worker: SIGTERM (it removes its temporary files), SIGKILL after the grace time."""
+    if proc.is_alive():
+        proc.terminate()
+        proc.join(timeout=CANCEL_GRACE_S)
+    if proc.is_alive():
+        proc.kill()
+        proc.join(timeout=5.0)
+
+
+def _num(value, default=float('nan')):
+    """Return ``value`` as a float (None and non-numbers: ``default``)."""
+    try:
+        return float(value)
+    except (TypeError, ValueError):
+        return default
+
+
+def _identify_result(result, ok, summary, doc, written):
+    """Fill an ``Identify.Result`` from a :func:`run_fit` document."""
+    result.success = bool(ok)
+    result.message = summary
+    result.model = str(doc.get('model') or '')
+    result.params_path = str(doc.get('params_path') or '') if ok else ''
+    result.paths_written = [str(p) for p in written]
+    trials = doc.get('trials') or []
+    result.n_insertions = len(trials)
+    result.nrmsd = _num(doc.get('nrmsd'))
+    result.noise_n = _num(doc.get('noise_n'))
+    result.trial_nrmsd = [_num(t.get('nrmsd')) for t in trials]
+    result.trial_speed = [_num(t.get('speed_m_s')) for t in trials]
+    result.fit_converged = bool(doc.get('fit_converged', False))
+    result.nfev = max(int(doc.get('nfev') or 0), 0)
+
+
+def _diagnosis_result(result, ok, summary, doc, written):
+    """Fill a ``Diagnose.Result`` from a diagnosis document (SPEC section 6)."""
+    from tissue_force_msgs.msg import Finding
+    result.success = bool(ok)
+    result.message = summary
+    result.model = str(doc.get('model') or '')
+    result.verdict = str(doc.get('verdict') or '')
+    baseline = doc.get('baseline') or {}
+    result.baseline_nrmsd = _num(baseline.get('nrmsd'))
+    result.baseline_heldout_nrmsd = _num(baseline.get('heldout_nrmsd'))
+    result.heldout = str(doc.get('heldout') or '')
+    findings = []
+    for f in doc.get('findings') or []:
+        params = {k: v for k, v in (f.get('parameters') or {}).items()
+                  if isinstance(v, (int, float)) and not isinstance(v, bool)}
+        where = f.get('where') or {}
+        findings.append(Finding(
+            effect=str(f.get('effect', '')), confidence=_num(f.get('confidence')),
+            phases=[str(p) for p in where.get('phases') or []],
+            depth_m=[_num(d) for d in where.get('depth_m') or []],
+            parameter_names=list(params), parameter_values=[float(v) for v in params.values()],
+            heldout_nrmsd_before=_num(f.get('heldout_nrmsd_before')),
+            heldout_nrmsd_after=_num(f.get('heldout_nrmsd_after')),
+            delta_bic=_num(f.get('delta_bic')), explanation=str(f.get('explanation', ''))))
+    result.findings = findings
+    result.unexplained = [str(u.get('description', '')) for u in doc.get('unexplained') or []]
+    result.noise_n = _num(doc.get('noise_n'))
+    result.n_insertions = max(int(doc.get('n_trials') or 0), 0)
+    result.paths_written = [str(p) for p in written]
 
 
 class IdentifyNode(Node):
@@ -258,7 +496,17 @@ class IdentifyNode(Node):
                                 callback_group=group)
         self._lock = threading.Lock()
         self._job = None             # (kind, started monotonic, threading.Event, holder dict)
+        self._worker = None          # the running action's worker process
         self.last_result = None
+        self._action_servers = []
+        for kind in ACTIONS:
+            entry = interfaces.topic(NODE_NAME, kind)
+            self._action_servers.append(ActionServer(
+                self, interfaces.msg_type(entry), entry['name'],
+                execute_callback=lambda handle, kind=kind: self._execute(kind, handle),
+                goal_callback=lambda goal, kind=kind: self._goal(kind),
+                cancel_callback=lambda handle: CancelResponse.ACCEPT,
+                callback_group=group))
         if self._config[FIT_ON_START]:
             self.get_logger().info('fit_on_start: fitting ' + ', '.join(self._config[BAGS]))
             self._start('fit')
@@ -391,6 +639,140 @@ class IdentifyNode(Node):
         response.success = bool(holder.get('ok', False))
         response.message = holder.get('message', f'{kind}: no result')
         return response
+
+    # -- actions ---------------------------------------------------------------------------
+
+    def _goal(self, kind):
+        """Accept a goal when no job runs (and reserve the node for it), else reject it."""
+        with self._lock:
+            if self._job is not None:
+                self.get_logger().warn(f'{kind} goal rejected: a {self._job[0]} is running')
+                return GoalResponse.REJECT
+            self._job = (kind, time.monotonic(), None, None)
+        return GoalResponse.ACCEPT
+
+    def _job_of(self, kind, goal):
+        """Return the worker's keyword arguments for ``goal``, node parameters filling gaps."""
+        c = self._config
+        bags = [os.path.abspath(b) for b in (list(goal.bags) or c[BAGS])]
+        model = goal.model or c[MODEL]
+        if model not in MODELS:
+            raise ValueError(f'model {model!r}: one of {", ".join(MODELS)}')
+        if not bags:
+            raise ValueError(f'no bags: give them in the goal or the parameter {BAGS!r}')
+        report = os.path.abspath(goal.report_dir) if goal.report_dir else None
+        if kind == 'identify':
+            out = os.path.abspath(goal.out or c[OUT])
+            _refuse_inputs(bags, [('out', out), ('report_dir', report)])
+            return {'bags': bags, 'model': model, 'out': out,
+                    'prior': goal.prior or c[PRIOR] or None, 'report_dir': report,
+                    'bootstrap': goal.bootstrap if goal.bootstrap >= 0 else c[BOOTSTRAP],
+                    'bootstrap_seed': goal.bootstrap_seed if goal.bootstrap_seed >= 0
+                    else c[BOOTSTRAP_SEED]}
+        return {'bags': bags, 'model': model,
+                'json_out': os.path.abspath(goal.json_out) if goal.json_out else None,
+                'report_dir': report, 'candidates': list(goal.candidates),
+                'max_effects': goal.max_effects if goal.max_effects >= 0 else 3,
+                'calibration_sets': goal.calibration_sets if goal.calibration_sets >= 0 else 3,
+                'loo': not goal.no_heldout}
+
+    def _execute(self, kind, handle):
+        """Run an accepted goal in a worker process; feedback, cancel and the typed result."""
+        action = interfaces.msg_type(interfaces.topic(NODE_NAME, kind))
+        result = action.Result()
+        t0 = time.monotonic()
+        try:
+            try:
+                job = self._job_of(kind, handle.request)
+            except ValueError as exc:
+                result.message = f'{kind} refused: {exc}'
+                handle.abort()
+                self.get_logger().error(result.message)
+                return result
+            outcome, stage = self._run_worker(kind, job, handle, action, t0)
+            elapsed = time.monotonic() - t0
+            if outcome is None:              # canceled, or the node is shutting down
+                result.message = (f'{kind} canceled after {elapsed:.1f} s'
+                                  + (f' in stage {stage!r}' if stage else '')
+                                  + '; nothing written')
+                result.elapsed_s = elapsed
+                if handle.is_cancel_requested:
+                    handle.canceled()
+                else:
+                    handle.abort()
+                self.get_logger().info(result.message)
+                return result
+            ok, summary, doc, written = outcome
+            (_identify_result if kind == 'identify' else _diagnosis_result)(
+                result, ok, summary, doc, written)
+            result.elapsed_s = elapsed
+            try:
+                result.result_json = json.dumps(doc, allow_nan=False)
+            except (TypeError, ValueError) as exc:
+                result.result_json = json.dumps({'kind': kind, 'error': str(exc)})
+            self.last_result = result.result_json
+            if self.context.ok():
+                self.result_publisher.publish(self._string(data=result.result_json))
+            (handle.succeed if ok else handle.abort)()
+            (self.get_logger().info if ok else self.get_logger().error)(summary)
+            return result
+        finally:
+            with self._lock:
+                self._job = None
+
+    def _run_worker(self, kind, job, handle, action, t0):
+        """
+        Start the worker process and relay its feedback until it ends or the goal is canceled.
+
+        :return: ``((ok, summary, document, paths), last stage)``, or ``(None, last stage)``
+            when canceled (the worker stopped, its temporary files removed)
+        """
+        context = multiprocessing.get_context('spawn')   # nothing of the ROS graph is forked
+        channel = context.Queue()
+        proc = context.Process(target=action_job, args=(kind, job, channel),
+                               name=f'identify_node-{kind}', daemon=True)
+        proc.start()
+        self._worker = proc
+        stage = ''
+        try:
+            while True:
+                if handle.is_cancel_requested or not self.context.ok():
+                    _stop_process(proc)
+                    return None, stage
+                try:
+                    item = channel.get(timeout=0.05)
+                except queue_module.Empty:
+                    if proc.is_alive():
+                        continue
+                    try:
+                        item = channel.get(timeout=1.0)
+                    except queue_module.Empty:
+                        return (False, f'{kind} failed: the worker process ended (exit code '
+                                       f'{proc.exitcode}) without a result', {
+                                           'schema': RESULT_SCHEMA, 'kind': kind,
+                                           'success': False}, []), stage
+                if item[0] == 'feedback':
+                    _, stage, done, total, text = item
+                    handle.publish_feedback(action.Feedback(
+                        stage=stage, done=max(done, 0), total=max(total, 0),
+                        elapsed_s=time.monotonic() - t0, text=text))
+                    continue
+                return tuple(item[1:]), stage
+        finally:
+            if proc.is_alive():
+                proc.join(timeout=5.0)
+            _stop_process(proc)
+            channel.close()
+            self._worker = None
+
+    def destroy_node(self):
+        """Stop a running action's worker and the action servers, then destroy the node."""
+        if self._worker is not None:
+            _stop_process(self._worker)
+        for server in self._action_servers:
+            server.destroy()
+        self._action_servers = []
+        return super().destroy_node()
 
     def fit_callback(self, request, response):
         """Serve ``~/fit``: fit the configured bags, write ``out``, publish the result."""
