@@ -15,6 +15,9 @@ setup(
         (os.path.join('share', package_name, 'config'), glob(os.path.join('config', '*.yaml'))),
         (os.path.join('share', package_name, 'launch'),
          glob(os.path.join('launch', '*.launch.py'))),
+        # the ROS executables (ros2 run tissue_force_ros force_node): small launchers in
+        # lib/tissue_force_ros only, so that generic names stay off the venv's bin/ (PATH)
+        (os.path.join('lib', package_name), sorted(glob(os.path.join('scripts', '*')))),
     ],
     package_data={package_name: ['interfaces/*.yaml', 'presets/*.yaml']},
     include_package_data=True,
@@ -49,10 +52,6 @@ setup(
     entry_points={
         'console_scripts': [
             'tissue-force = tissue_force_ros.cli.main:main',
-            'force_node = tissue_force_ros.nodes.force_node:main',
-            'managed_force_node = tissue_force_ros.nodes.managed_force_node:main',
-            'identify_node = tissue_force_ros.nodes.identify_node:main',
-            'replay = tissue_force_ros.cli.replay:main',
         ],
     },
 )
