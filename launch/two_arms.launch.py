@@ -17,11 +17,14 @@ Two arms on one graph: a force node in ``/psm1`` and one in ``/psm2``.
 
     ros2 launch tissue_force_ros two_arms.launch.py \\
         psm1_params_file:=/path/PSM1.yaml psm2_params_file:=/path/PSM2.yaml
+    ros2 launch tissue_force_ros two_arms.launch.py managed:=true autostart:=true
 
 Each is ``force_node.launch.py`` in its namespace: ``/psm1/tool/pose`` in,
 ``/psm1/tissue_force/wrench`` out (and the same under ``/psm2``); both report on
 ``/diagnostics``, told apart by the status name and hardware_id (``/psm1/force_node``).
-``psmN_remappings`` connects an arm to the robot's own topic names.
+``psmN_remappings`` connects an arm to the robot's own topic names. ``managed:=true`` starts
+both as managed (lifecycle) nodes, unconfigured unless ``autostart:=true``, as in
+``force_node.launch.py``.
 """
 
 import os
@@ -42,6 +45,8 @@ ARGUMENTS = {
     '{arm}_remappings': ('', 'Remapping rules FROM:=TO of the {arm} force node, e.g. '
                              "'tool/pose:=/{arm}/tip_pose'"),
     'use_sim_time': ('false', 'true: both nodes run on /clock'),
+    'managed': ('false', 'true: both arms run the managed (lifecycle) force node'),
+    'autostart': ('false', 'With managed:=true: configure and activate both nodes at start'),
 }
 
 
@@ -62,5 +67,7 @@ def generate_launch_description():
         'params_file': LaunchConfiguration(f'{arm}_params_file'),
         'remappings': LaunchConfiguration(f'{arm}_remappings'),
         'use_sim_time': LaunchConfiguration('use_sim_time'),
+        'managed': LaunchConfiguration('managed'),
+        'autostart': LaunchConfiguration('autostart'),
     }.items())]) for arm in ARMS]
     return LaunchDescription(declared + arms)

@@ -449,5 +449,13 @@ def test_colcon_workspace_build(tmp_path):
         'force_node.launch.py', 'offline.launch.py', 'two_arms.launch.py']
     assert (share / 'config' / 'force_node.yaml').is_file()
     assert (share / 'LICENSE').is_file() and (share / 'package.xml').is_file()
-    for exe in ('force_node', 'replay', 'tissue-force'):
-        assert (prefix / 'lib' / 'tissue_force_ros' / exe).is_file(), exe
+    lib = prefix / 'lib' / 'tissue_force_ros'
+    for exe in ('force_node', 'managed_force_node', 'identify_node', 'replay', 'tissue-force'):
+        assert os.access(lib / exe, os.X_OK), exe
+        assert not (prefix / 'bin' / exe).exists(), exe        # nothing generic on PATH
+    # the launcher runs colcon's Python (read off tissue-force), with no venv on PATH
+    run = ('. install/setup.sh && PATH=/usr/bin:/bin && '
+           'install/tissue_force_ros/lib/tissue_force_ros/replay --help')
+    out = subprocess.run(['sh', '-c', run], cwd=tmp_path, env=env, capture_output=True,
+                         text=True, timeout=120)
+    assert out.returncode == 0 and out.stdout.startswith('usage: replay'), out

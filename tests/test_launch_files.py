@@ -16,8 +16,8 @@
 The launch files of ``launch/``, without ``launch``/``launch_ros`` (not on PyPI).
 
 Checked: each file compiles; ``setup.py``'s ``data_files`` install it (and every file it names)
-to ``share/tissue_force_ros``; every executable it starts is a console script (installed to
-``lib/tissue_force_ros``, where ``ros2 run``/``launch_ros`` look). Then each file is *run* against
+to ``share/tissue_force_ros``; every executable it starts is installed to
+``lib/tissue_force_ros`` (where ``ros2 run``/``launch_ros`` look). Then each file is *run* against
 small stand-ins of the launch classes it imports (:class:`MiniLaunch`): arguments declared with
 their defaults, ``OpaqueFunction`` called with the argument values, included files run with the
 arguments passed to them, which must be declared there (``ros2 launch`` would silently ignore a
@@ -99,6 +99,13 @@ def _console_scripts(kwargs):
     return {line.split('=')[0].strip() for line in kwargs['entry_points']['console_scripts']}
 
 
+def _executables(kwargs):
+    """Names installed to ``lib/tissue_force_ros``: launchers (data_files), console scripts."""
+    lib = f'lib/{PACKAGE}/'
+    return {dest[len(lib):] for dest in _installed(kwargs) if dest.startswith(lib)} | \
+        _console_scripts(kwargs)
+
+
 def test_setup_installs_the_launch_files_config_and_license(setup_kwargs):
     installed = _installed(setup_kwargs)
     for name in NAMES:
@@ -124,10 +131,10 @@ def _module_constants(path):
 
 @pytest.mark.parametrize('path', LAUNCH_FILES, ids=NAMES)
 def test_named_executables_and_share_files_are_installed(path, setup_kwargs):
-    """Executables (``*EXECUTABLE``) are console scripts; share-relative files are installed."""
+    """Executables (``*EXECUTABLE``) are in lib/tissue_force_ros; share files are installed."""
     constants = _module_constants(path)
     assert constants['PACKAGE'] == PACKAGE == setup_kwargs['name']
-    scripts = _console_scripts(setup_kwargs)
+    scripts = _executables(setup_kwargs)
     installed = _installed(setup_kwargs)
     for name, value in constants.items():
         if name.endswith('EXECUTABLE'):
@@ -302,14 +309,15 @@ class MiniLaunch:
 
 @pytest.fixture
 def prefix(tmp_path, setup_kwargs):
-    """An install prefix made from setup.py: data_files copied, console scripts as files."""
+    """An install prefix made from setup.py: data_files copied (the launchers in lib/ too),
+    console scripts as files."""
     root = tmp_path / 'install'
     for dest, src in _installed(setup_kwargs).items():
         target = root / dest
         target.parent.mkdir(parents=True, exist_ok=True)
         shutil.copy(src, target)
     lib = root / 'lib' / PACKAGE
-    lib.mkdir(parents=True)
+    lib.mkdir(parents=True, exist_ok=True)
     for script in _console_scripts(setup_kwargs):
         (lib / script).write_text('#!/bin/sh\n')
     return str(root)
@@ -388,6 +396,22 @@ def test_two_arms_include_the_force_node_per_arm(launch, prefix, tmp_path):
     assert launch.nodes[1]['remappings'] == []
     assert len(launch.nodes[0]['parameters']) == 2          # config, use_sim_time
     assert launch.nodes[1]['parameters'][1] == str(arm_file)
+
+
+@pytest.mark.parametrize('autostart', ['false', 'true'])
+def test_two_arms_pass_managed_and_autostart_through(launch, prefix, autostart):
+    launch.run(_launch_file(prefix, 'two_arms.launch.py'),
+               {'managed': 'true', 'autostart': autostart})
+    assert [(n['executable'], n['name'], n['namespace']) for n in launch.nodes] == [
+        ('managed_force_node', 'force_node', 'psm1'), ('managed_force_node', 'force_node', 'psm2')]
+    for node in launch.nodes:
+        assert node['arguments'] == ['--executor', 'events'] + \
+            (['--autostart'] if autostart == 'true' else [])
+
+
+def test_two_arms_default_to_the_plain_node(launch, prefix):
+    launch.run(_launch_file(prefix, 'two_arms.launch.py'))
+    assert [n['executable'] for n in launch.nodes] == ['force_node', 'force_node']
 
 
 @pytest.mark.parametrize('namespace', ['', 'psm1'])
