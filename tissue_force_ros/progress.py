@@ -192,6 +192,18 @@ def evidence(loo: bool) -> str:
     return 'held-out' if loo else 'in-sample'
 
 
+#: what the fits count in their stages (``tick=``): how a stage's ``done/total`` reads
+COUNTED = {'fracture points': '{done} of {total} trials',
+           'fracture search': '{done} of {total} trials',
+           'joint refinement': '{done} model evaluations (budget {total})',
+           'bootstrap resamples': '{done} of {total} resamples'}
+
+
+def count_text(stage: str, done: int, total: int) -> str:
+    """Return a stage's count in words: ``'19 model evaluations (budget 30)'``."""
+    return COUNTED.get(stage, '{done} of {total} done').format(done=int(done), total=int(total))
+
+
 class StageLines:
     """
     One plain line per stage on ``stream`` (a pipe, a CI log): the stage when it starts, and
@@ -224,7 +236,7 @@ class StageLines:
     def _end(self) -> None:
         if self._stage is not None and self._count is not None:
             done, total = self._count
-            self._line(f'  {self._stage}: {done}/{total} in '
+            self._line(f'  {self._stage}: {count_text(self._stage, done, total)} in '
                        f'{self.clock() - self._started:.1f} s')
         self._stage, self._count = None, None
 
@@ -246,7 +258,7 @@ class StageLines:
             self._count = (int(done), max(int(total), 1))
             if self.clock() - self._said >= self.heartbeat:
                 self._said = self.clock()
-                self._line(f'  {self._stage}: {done}/{total} so far, '
+                self._line(f'  {self._stage}: {count_text(self._stage, done, total)} so far, '
                            f'{self.clock() - self._started:.1f} s')
 
     def count(self, stage: str):
@@ -296,5 +308,5 @@ class StepLines:
             print(f'[{self.clock() - self.t0:6.1f} s] {msg}', file=self.stream, flush=True)
 
 
-__all__ = ['Step', 'StageLines', 'StepLines', 'delta_bic', 'effect_values', 'evidence',
+__all__ = ['COUNTED', 'Step', 'StageLines', 'StepLines', 'count_text', 'delta_bic', 'effect_values', 'evidence',
            'explained', 'percent', 'progress_display', 'quantity', 'step']

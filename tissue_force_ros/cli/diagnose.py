@@ -62,7 +62,8 @@ def add_arguments(parser):
     parser.add_argument('--calibration-sets', type=int, default=3,
                         help='resampled clean sets per finding used to calibrate confidence')
     parser.add_argument('--no-heldout', action='store_true',
-                        help='skip the leave-one-insertion-out proof (faster, less sure)')
+                        help='skip the leave-one-insertion-out proof (faster, less sure): '
+                             'the figures are in-sample and labelled so')
     parser.add_argument('--effects-module', action='append', default=[], metavar='MODULE',
                         help='import MODULE (dotted name or .py path) first: the effects it '
                              'registers join the candidates (docs/custom_effects.md); '
@@ -75,20 +76,21 @@ def add_arguments(parser):
     parser.add_argument('--params-out', metavar='FILE.yaml',
                         help='write the corrected model (base refitted + effects found) as a '
                              'force-node parameter file (atomically; never an input)')
-    parser.add_argument('--quiet', action='store_true', help='no progress lines')
+    parser.add_argument('--quiet', action='store_true',
+                        help='no progress lines (one line per step on stderr: its count, '
+                             'the seconds since the start, parameters with their units)')
 
 
 def run(args):
     """Diagnose and write the JSON; return 0 (1 when the recordings cannot be judged)."""
     import json
     import os
-    import sys
-    import time
 
     from ..atomic import atomic_folder, atomic_write
     from ..diagnose.engine import diagnose_trials
     from ..diagnose.summary import summary_text
     from ..model.effects import load_effects_module
+    from ..progress import StepLines
     from .inputs import candidate_names
     from .loading import load_clean_trials
     from .quality import contact_problem
@@ -114,12 +116,7 @@ def run(args):
     for module in args.effects_module:
         load_effects_module(module)
     names = candidate_names(args.candidates) if args.candidates else None
-    t0 = time.time()
-
-    def progress(msg):
-        if not args.quiet:
-            print(f'[{time.time() - t0:6.1f} s] {msg}', file=sys.stderr, flush=True)
-
+    progress = StepLines(quiet=args.quiet)
     trials = load_clean_trials(args.bags, args.recover, what='diagnose')
     if not trials:
         raise CliError(f'{args.json} not written: no insertion found in the bags',

@@ -24,8 +24,9 @@ one speed) are held at the prior and named in the report. With --report DIR it a
 plots of measured vs fitted force per trial and an index.html. With --bootstrap N it refits
 N resamples of the insertions (drawn with replacement, warm-started from the fit) and adds
 percentile intervals of every parameter to the report and to the parameter file
-(bootstrap.lower.*, bootstrap.upper.*). A progress line on stderr shows the stage and the
-trials or evaluations done when stderr is a terminal (--quiet: never). The file records
+(bootstrap.lower.*, bootstrap.upper.*). Progress goes to stderr: on a terminal one line
+rewritten in place (the stage and the trials or evaluations done), elsewhere (a pipe, a CI log)
+one plain line per stage with its count and seconds (--quiet: none). The file records
 its provenance under fit.provenance: the package version, the command as run, the UTC time and
 each bag's path, SHA-256 and size.
 
@@ -71,7 +72,8 @@ def add_arguments(parser):
     parser.add_argument('--bootstrap-nfev', type=int, default=8, metavar='K',
                         help='evaluations of each warm-started refit')
     parser.add_argument('--quiet', action='store_true',
-                        help='no progress line on stderr (it is shown only on a terminal)')
+                        help='no progress on stderr (a rewritten line on a terminal, one '
+                             'line per stage elsewhere)')
 
 
 def _check_args(args):
@@ -165,8 +167,8 @@ def run(args):
     """Fit and write; return 0 on success, 1 when the fit fails or a gate refuses it."""
     import os
     import sys
-    from ..identify.progress import Progress
     from ..model.paramfile import load_params, write_params
+    from ..progress import progress_display
     from ..atomic import atomic_folder
     from .inputs import warn
     from .quality import contact_problem, fit_problems
@@ -200,7 +202,7 @@ def run(args):
     from ..identify.report import fit_extra, fit_report, write_report
     from ..identify.three_phase_fit import fit_three_phase
     boot = None
-    with Progress('identify', quiet=args.quiet) as bar:
+    with progress_display('identify', quiet=args.quiet) as bar:
         fit = fit_three_phase(trials, prior=prior, progress=bar.stage, tick=bar.tick)
         if args.bootstrap:
             from ..identify.bootstrap import bootstrap_three_phase
@@ -243,10 +245,10 @@ def _run_layered(args, trials, problem):
     from ..atomic import atomic_folder
     from ..identify.layered_fit import fit_layered
     from ..identify.layered_report import fit_extra, fit_report, write_report
-    from ..identify.progress import Progress
     from ..model.paramfile import write_params
+    from ..progress import progress_display
     from .quality import fit_problems
-    with Progress('identify', quiet=getattr(args, 'quiet', False)) as bar:
+    with progress_display('identify', quiet=getattr(args, 'quiet', False)) as bar:
         fit = fit_layered(trials, prior=args.prior, progress=bar.stage)
     print(_budget_line(fit_report(fit), fit))
     note = _budget_note(fit, trials)

@@ -27,7 +27,7 @@ import os
 
 import numpy as np
 
-from .summary import summary_text
+from .summary import evidence_label, summary_text
 
 
 def write_report(folder, doc, fits):
@@ -80,7 +80,8 @@ def write_report(folder, doc, fits):
             '<h1>tissue-force diagnose</h1>',
             f'<pre>{html.escape(summary_text(doc))}</pre>',
             '<table border=1 cellpadding=4><tr><th>effect</th><th>confidence</th>'
-            '<th>where</th><th>held-out NRMSD before</th><th>after</th><th>&Delta;BIC</th>'
+            f'<th>where</th><th>{evidence_label(doc)} NRMSD before</th><th>after</th>'
+            '<th>&Delta;BIC</th>'
             f'<th>explanation</th></tr>{rows}</table>'] + page_given
     page += [f'<p><img src="{im}" style="max-width:100%"></p>' for im in images]
     path = os.path.join(folder, 'index.html')

@@ -14,19 +14,34 @@
 
 """A short terminal summary of a diagnosis document."""
 
+from ..progress import delta_bic, effect_values, percent
 
-def summary_text(doc):
+
+def evidence_label(doc) -> str:
+    """
+    Return what the document's ``heldout_*`` figures are: ``'held-out'`` when they come from
+    leave-one-insertion-out, ``'in-sample'`` otherwise (``--no-heldout``, one insertion).
+    """
+    return 'held-out' if str(doc.get('heldout', 'leave')).startswith('leave') else 'in-sample'
+
+
+def summary_text(doc) -> str:
     """Return a few lines: verdict, baseline fit, each finding, what is left unexplained."""
     b = doc['baseline']
+    label = evidence_label(doc)
     lines = [f'verdict: {doc["verdict"]}  (model {doc["model"]}, {doc.get("n_trials", "?")} '
              f'insertions, noise {doc.get("noise_n", float("nan")):.3g} N)',
-             f'baseline NRMSD {b["nrmsd"]:.2%}, held-out {b["heldout_nrmsd"]:.2%}']
+             f'baseline NRMSD {percent(b["nrmsd"])}, {label} {percent(b["heldout_nrmsd"])}']
+    if label == 'in-sample':
+        lines.append(f'  NRMSD figures {doc.get("heldout")}: no insertion is predicted from '
+                     'the others')
     for f in doc['findings']:
-        params = ', '.join(f'{k} = {v:.4g}' for k, v in f['parameters'].items())
+        params = effect_values(f['effect'], {k: v for k, v in f['parameters'].items()
+                                             if isinstance(v, (int, float))})
         lines.append(f'  {f["effect"]} (confidence {f["confidence"]:.2f}): {params}; '
-                     f'held-out NRMSD in {"/".join(f["where"]["phases"])} '
-                     f'{f["heldout_nrmsd_before"]:.2%} -> {f["heldout_nrmsd_after"]:.2%}, '
-                     f'dBIC {f["delta_bic"]:.0f}')
+                     f'{label} NRMSD in {"/".join(f["where"]["phases"])} '
+                     f'{percent(f["heldout_nrmsd_before"])} -> '
+                     f'{percent(f["heldout_nrmsd_after"])}, {delta_bic(f["delta_bic"])}')
         lines.append(f'    {f["explanation"]}')
     for u in doc['unexplained']:
         lines.append(f'  unexplained: {u["description"]}')
