@@ -30,6 +30,9 @@
        ros/rosdistro (rosdep/python.yaml, checked 2026-12 at 8468e88; the key `lz4` is the C
        library and tool): pip installs them from setup.py's install_requires. -->
   <exec_depend>mcap-ros2-support</exec_depend>
+  <!-- tissue-force batch runs on Dask distributed (the PyPI packages dask and distributed):
+       pip installs them from setup.py's install_requires; no rosdep key for them was checked,
+       so none is listed here. -->
   <!-- launch/*.launch.py -->
   <exec_depend>launch</exec_depend>
   <exec_depend>launch_ros</exec_depend>

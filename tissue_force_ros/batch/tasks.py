@@ -207,11 +207,13 @@ def run_step(name: str, bags, step: str, out: str, options: dict) -> dict:
     the command's own error line as ``reason``; it is not raised. Keys: ``group``, ``step``,
     ``status``, ``reason``, ``exit_code``, ``argv``, ``bags``, ``fingerprint``, ``wall_s`` and
     ``cpu_s`` (s, of this process while the step ran), ``started``/``ended`` (s since the
-    epoch), ``worker``, ``pid``, ``outputs`` and ``result`` (:mod:`.results`).
+    epoch), ``task_started``/``task_s`` (the whole task, result files included), ``worker``,
+    ``pid``, ``outputs`` and ``result`` (:mod:`.results`).
     """
     from ..atomic import atomic_write
     from ..cli.main import main as cli_main
     from .results import step_summary
+    entered = time.time()
     gdir = group_dir(out, name)
     os.makedirs(gdir, exist_ok=True)
     _clear_step(gdir, step)
@@ -243,6 +245,8 @@ def run_step(name: str, bags, step: str, out: str, options: dict) -> dict:
             doc['result'] = step_summary(step, out_file)
         except (OSError, ValueError, KeyError, TypeError) as exc:
             doc.update(status='failed', reason=f'{OUTPUT[step]} unreadable: {exc}')
+    doc['task_started'] = entered
+    doc['task_s'] = time.time() - entered     # the whole task: the step, log and result files
     with atomic_write(result_path(out, name, step)) as fh:
         json.dump(doc, fh, indent=1, allow_nan=False, default=float)
     return doc
