@@ -19,8 +19,8 @@ Exact strings for the number formatting (values with SI units and prefixes, a BI
 percentages, an effect's parameters); :class:`Step` as a str with its count; the plain
 line-per-stage display off a terminal (fake clock: counts with their units, seconds, the
 heartbeat of a long stage); and the commands as a pipe sees them: ``identify`` prints a
-line per stage, ``diagnose`` steps with counts and units and no dict dump, and with
-``--no-heldout`` says in-sample everywhere (stderr, summary, JSON, report).
+line per stage, the diagnosis' steps carry counts and units and no dict dump, and
+``diagnose --no-heldout`` says in-sample everywhere (stderr, summary, JSON, report).
 """
 
 import io
@@ -34,6 +34,7 @@ import yaml
 
 from tissue_force_ros.cli.main import main as cli
 from tissue_force_ros.diagnose.engine import run_diagnosis
+from tissue_force_ros.diagnose.summary import summary_text
 from tissue_force_ros.identify.progress import Progress
 from tissue_force_ros.progress import (count_text, delta_bic, effect_values, explained,
                                        percent, progress_display, quantity, StageLines, Step,
@@ -188,28 +189,29 @@ def test_diagnosis_steps_carry_counts(friction_bag):
     assert [(s.done, s.total) for s in steps if s.stage == 'screening'] == [(1, 2), (2, 2)]
     assert [(s.done, s.total) for s in steps if s.stage == 'clean set'] == [(1, 1)]
     assert steps[0] == 'baseline fit: 3 insertion(s), 6942 samples'
+    assert 'held-out proof: shaft_friction' in steps
     assert not any('{' in s for s in steps), [s for s in steps if '{' in s]
+    text = summary_text(doc)
+    assert ', held-out ' in text and 'held-out NRMSD in ' in text and 'c_f ' in text
+    assert 'in-sample' not in text
 
 
-@pytest.mark.parametrize('heldout', [True, False], ids=['heldout', 'no-heldout'])
-def test_diagnose_cli_progress_and_labels(friction_bag, tmp_path, heldout):
+def test_diagnose_cli_no_heldout_says_in_sample_everywhere(friction_bag, tmp_path):
     report = tmp_path / 'report'
     out = subprocess.run(EXE + ['diagnose', str(friction_bag), '--json', str(tmp_path / 'd.json'),
                                 '--candidates', 'shaft_friction', '--calibration-sets', '1',
-                                '--report', str(report)] + ([] if heldout else ['--no-heldout']),
+                                '--report', str(report), '--no-heldout'],
                          capture_output=True, text=True, timeout=300)
     assert out.returncode == 0, out.stderr
     err = out.stderr
     assert '[   0.' in err and 'round 1/3: null refit' in err
     assert 'screening 1/1: shaft_friction, ΔBIC -' in err
     assert 'kN/m' in err and 'µm/s' in err and "{'" not in err
-    doc = json.loads((tmp_path / 'd.json').read_text())
+    assert 'in-sample proof: shaft_friction' in err
+    assert 'baseline NRMSD ' in out.stdout and ', in-sample ' in out.stdout
+    assert 'in-sample NRMSD in ' in out.stdout
     page = (report / 'index.html').read_text()
-    word = 'held-out' if heldout else 'in-sample'
-    assert f'{word} proof: shaft_friction' in err
-    assert f'baseline NRMSD ' in out.stdout and f', {word} ' in out.stdout
-    assert f'{word} NRMSD in ' in out.stdout and f'{word} NRMSD before' in page
-    if not heldout:
-        assert doc['heldout'] == 'in-sample (--no-heldout)'
-        for text in (err, out.stdout, page):
-            assert 'held-out' not in text
+    assert 'in-sample NRMSD before' in page
+    assert json.loads((tmp_path / 'd.json').read_text())['heldout'] == 'in-sample (--no-heldout)'
+    for text in (err, out.stdout, page):
+        assert 'held-out' not in text
