@@ -127,8 +127,9 @@ EFFECT_SPECS = (
         'fast.',
         {'delay': 0.0}),
     EffectSpec('tool_inertia', (
-        _p('m', 0.2, 0.0, 5.0, 'kg', 'mass between the sensor and the tip (a hand-held or '
-           'robot-held tool: < 5 kg)', aliases=('mass',)),
+        _p('m', 0.2, 0.0, 100.0, 'kg', 'mass between the sensor and the tip (a hand-held or '
+           'robot-held tool: < 5 kg; a stage, motor or arm link carried by the sensor: more)',
+           aliases=('mass',)),
     ), ('free', 'deformation', 'cutting', 'hold', 'retract'), True,
         'The sensor also carries a tool mass of {m:.3g} kg, adding m*a during accelerations.',
         {'m': 0.0}),
