@@ -21,13 +21,17 @@ report; cancel stops the worker process (status CANCELED, nothing written, no te
 left) while the node keeps answering; a goal during a job is rejected and the Trigger
 services answer busy. ``~/diagnosis`` (tissue_force_msgs/Diagnose): a recording with shaft
 friction gives ``missing_physics`` with the typed finding and the JSON it wrote;
-``no_heldout`` says in-sample. Bad goals end aborted with a one-line message. Short bags
+``no_heldout`` says in-sample. Bad goals end aborted with a one-line message. Ctrl-C on the
+executable during a goal stops the worker and exits 0 without a traceback. Short bags
 (three insertions at 200 Hz), so the whole file runs in well under a minute.
 """
 
 import json
 import math
 import os
+import signal
+import subprocess
+import sys
 import threading
 import time
 
@@ -35,7 +39,7 @@ from action_msgs.msg import GoalStatus
 import pytest
 import rclpy
 from rclpy.action import ActionClient, get_action_names_and_types
-from rclpy.executors import MultiThreadedExecutor
+from rclpy.executors import MultiThreadedExecutor, SingleThreadedExecutor
 from rclpy.parameter import Parameter
 from std_msgs.msg import String
 from std_srvs.srv import Trigger
@@ -289,3 +293,65 @@ def test_bad_goal_is_aborted_with_one_line(bags, tmp_path, graph, action, goal, 
     assert not res.result.success and expect in res.result.message, res.result.message
     assert '\n' not in res.result.message and 'Traceback' not in res.result.message
     assert not (tmp_path / 'p.yaml').exists()
+
+
+def _children(pid):
+    """Return the pids of the live (not zombie) child processes of ``pid`` (Linux /proc)."""
+    out = []
+    for entry in os.listdir('/proc'):
+        if entry.isdigit():
+            try:
+                stat = open(f'/proc/{entry}/stat').read().rsplit(')', 1)[1].split()
+            except OSError:
+                continue
+            if int(stat[1]) == pid and stat[0] != 'Z':
+                out.append(int(entry))
+    return out
+
+
+def _alive(pid):
+    try:
+        return open(f'/proc/{pid}/stat').read().rsplit(')', 1)[1].split()[0] != 'Z'
+    except OSError:
+        return False
+
+
+def test_ctrl_c_during_a_goal_stops_the_worker_and_exits_cleanly(bags, tmp_path):
+    out = tmp_path / 'never.yaml'
+    proc = subprocess.Popen([sys.executable, '-m', 'tissue_force_ros.nodes.identify_node'],
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    context = rclpy.Context()
+    rclpy.init(context=context)
+    node = rclpy.create_node('identify_actions_sigint', context=context)
+    client = ActionClient(node, Identify, '/identify_node/identify')
+    executor = SingleThreadedExecutor(context=context)
+    executor.add_node(node)
+    try:
+        assert client.wait_for_server(timeout_sec=30.0)
+        stages = []
+        client.send_goal_async(Identify.Goal(bags=[str(bags['clean'])], out=str(out),
+                                             bootstrap=500),
+                               feedback_callback=lambda m: stages.append(m.feedback.stage))
+        deadline = time.monotonic() + 60.0
+        while not stages and time.monotonic() < deadline:
+            executor.spin_once(timeout_sec=0.05)
+        assert stages, 'no feedback'
+        workers = _children(proc.pid)
+        assert workers, 'no worker process'
+        proc.send_signal(signal.SIGINT)
+        output, _ = proc.communicate(timeout=30.0)
+        assert proc.returncode == 0, output
+        assert 'Traceback' not in output and 'Error' not in output, output
+        deadline = time.monotonic() + 5.0
+        while any(_alive(w) for w in workers) and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert not any(_alive(w) for w in workers)
+        assert not out.exists() and os.listdir(tmp_path) == []
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+        client.destroy()
+        executor.shutdown()
+        node.destroy_node()
+        rclpy.try_shutdown(context=context)

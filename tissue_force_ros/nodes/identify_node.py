@@ -497,6 +497,7 @@ class IdentifyNode(Node):
         self._lock = threading.Lock()
         self._job = None             # (kind, started monotonic, threading.Event, holder dict)
         self._worker = None          # the running action's worker process
+        self._closing = threading.Event()     # destroy_node: running goals end now
         self.last_result = None
         self._action_servers = []
         for kind in ACTIONS:
@@ -694,13 +695,12 @@ class IdentifyNode(Node):
             if outcome is None:              # canceled, or the node is shutting down
                 result.message = (f'{kind} canceled after {elapsed:.1f} s'
                                   + (f' in stage {stage!r}' if stage else '')
-                                  + '; nothing written')
+                                  + ('; the node is shutting down' if self._closing.is_set()
+                                     else '') + '; nothing written')
                 result.elapsed_s = elapsed
-                if handle.is_cancel_requested:
-                    handle.canceled()
-                else:
-                    handle.abort()
-                self.get_logger().info(result.message)
+                self._quietly(handle.canceled if handle.is_cancel_requested else handle.abort)
+                if self.context.ok():
+                    self.get_logger().info(result.message)
                 return result
             ok, summary, doc, written = outcome
             (_identify_result if kind == 'identify' else _diagnosis_result)(
@@ -736,7 +736,8 @@ class IdentifyNode(Node):
         stage = ''
         try:
             while True:
-                if handle.is_cancel_requested or not self.context.ok():
+                if handle.is_cancel_requested or self._closing.is_set() or \
+                        not self.context.ok():
                     _stop_process(proc)
                     return None, stage
                 try:
@@ -753,9 +754,11 @@ class IdentifyNode(Node):
                                            'success': False}, []), stage
                 if item[0] == 'feedback':
                     _, stage, done, total, text = item
-                    handle.publish_feedback(action.Feedback(
-                        stage=stage, done=max(done, 0), total=max(total, 0),
-                        elapsed_s=time.monotonic() - t0, text=text))
+                    if not self._quietly(handle.publish_feedback, action.Feedback(
+                            stage=stage, done=max(done, 0), total=max(total, 0),
+                            elapsed_s=time.monotonic() - t0, text=text)):
+                        _stop_process(proc)       # the context went down (Ctrl-C)
+                        return None, stage
                     continue
                 return tuple(item[1:]), stage
         finally:
@@ -765,10 +768,34 @@ class IdentifyNode(Node):
             channel.close()
             self._worker = None
 
+    def _quietly(self, func, *args):
+        """
+        Call ``func(*args)``; return True. While the node or its context shuts down (Ctrl-C
+        shuts the context first), a failure returns False instead of raising.
+        """
+        try:
+            func(*args)
+            return True
+        except Exception:  # noqa: B902 - rclpy raises RCLError/InvalidHandle at shutdown
+            if self._closing.is_set() or not self.context.ok():
+                return False
+            raise
+
     def destroy_node(self):
-        """Stop a running action's worker and the action servers, then destroy the node."""
-        if self._worker is not None:
-            _stop_process(self._worker)
+        """
+        End a running goal (its worker stopped, the goal aborted), then destroy the action
+        servers and the node. Waits up to :data:`CANCEL_GRACE_S` + 2 s for the goal to end.
+        """
+        self._closing.set()
+        deadline = time.monotonic() + CANCEL_GRACE_S + 2.0
+        while self._worker is not None and time.monotonic() < deadline:
+            time.sleep(0.02)
+        worker = self._worker
+        if worker is not None:
+            _stop_process(worker)
+        while self.busy() is not None and self.busy()[0] in ACTIONS and \
+                time.monotonic() < deadline:
+            time.sleep(0.02)
         for server in self._action_servers:
             server.destroy()
         self._action_servers = []
