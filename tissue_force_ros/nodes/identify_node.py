@@ -260,8 +260,9 @@ def _refuse_inputs(bags, outputs):
             raise ValueError(f'{what} {path} is one of the input bags: refused')
 
 
-def run_diagnose(bags, model='three_phase', json_out=None, report_dir=None, candidates=None,
-                 max_effects=3, calibration_sets=3, loo=True, progress=None):
+def run_diagnose(bags: list, model: str = 'three_phase', json_out: str = None,
+                 report_dir: str = None, candidates: list = None, max_effects: int = 3,
+                 calibration_sets: int = 3, loo: bool = True, progress=None) -> tuple:
     """
     Diagnose ``bags`` as ``tissue-force diagnose`` does; write the JSON and report if asked.
 
@@ -326,7 +327,7 @@ def _stop_on_sigterm():
     signal.signal(signal.SIGINT, signal.SIG_IGN)    # Ctrl-C goes to the node, which stops us
 
 
-def action_job(kind, job, queue):
+def action_job(kind: str, job: dict, queue) -> None:
     """
     Run one action's job in a worker process; report on ``queue``.
 
