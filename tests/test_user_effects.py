@@ -228,13 +228,88 @@ def test_term_of_the_wrong_shape_is_a_clear_error():
         unregister_effect('bad_shape')
 
 
-def test_stepper_refuses_a_user_effect(cable):
+def test_stepper_refuses_a_user_effect_without_a_stream_window(cable):
     model = ThreePhaseModel(sheep_cof_2019(), Effects({'cable_drag': {'k_c': 10.0}}))
-    with pytest.raises(ValueError, match='cable_drag cannot stream'):
+    with pytest.raises(ValueError, match='cable_drag cannot stream.*stream_window'):
         model.stepper()
     with pytest.raises(ValueError, match='cannot stream'):
         LayeredModel(layered_preset('L1-L2-L'), Effects({'cable_drag': {}})).stepper()
     ThreePhaseModel(sheep_cof_2019(), Effects({'tool_inertia': {}})).stepper()  # nine: fine
+
+
+MEAN5 = EffectSpec(
+    'mean5_damper',
+    (ParamSpec('c', 100.0, -1.0e4, 1.0e4, 'N*s/m', 'damping of the 5-sample mean speed'),),
+    ('deformation', 'cutting'), False, 'Damping of {c:.3g} N*s/m on the mean speed.',
+    {'c': 0.0})
+
+
+def mean5_term(ctx, c):
+    """Causal, four samples of memory: ``c`` times the mean of the last five speeds."""
+    v = np.asarray(ctx.v)
+    cs = np.concatenate([[0.0], np.cumsum(v)])
+    i = np.arange(v.size)
+    lo = np.maximum(0, i - 4)
+    return c * (cs[i + 1] - cs[lo]) / (i + 1 - lo)
+
+
+def _stream(model, t, x, v):
+    st = model.stepper()
+    return np.array([st.step(x[i], v[i], 0.0 if i == 0 else t[i] - t[i - 1], t[i])[0]
+                     for i in range(t.size)])
+
+
+@pytest.mark.parametrize('window', [5, 6, 64])
+def test_stepper_streams_a_user_effect_with_its_window_as_the_batch(window):
+    """The stepper runs the same term on the latest samples: equal to batch to rounding."""
+    register_effect(CABLE, cable_term, stream_window=1)
+    register_effect(DAMPER, lambda ctx, c: c * ctx.v + 0.01 * c * ctx.a, stream_window=2)
+    register_effect(MEAN5, mean5_term, stream_window=window)
+    try:
+        t, x, v = trajectory(3000)
+        on = {'cable_drag': {'k_c': 900.0}, 'rig_damper': {'c': 40.0},
+              'mean5_damper': {'c': 300.0}, 'shaft_friction': {}, 'sensor_delay': {},
+              'tissue_motion': {'phi': 0.4}}
+        for name, model in (('three_phase', ThreePhaseModel(sheep_cof_2019(), Effects(on))),
+                            ('layered', LayeredModel(layered_preset('L1-L2-L'), Effects(on)))):
+            batch = model.simulate(t, x, v).force
+            np.testing.assert_allclose(_stream(model, t, x, v), batch, rtol=0, atol=1e-9,
+                                       err_msg=name)
+            base = type(model)(model.params, Effects({k: on[k] for k in (
+                'shaft_friction', 'sensor_delay', 'tissue_motion')})).simulate(t, x, v).force
+            assert np.max(np.abs(batch - base)) > 1.0, name       # the terms act
+        # a checkpoint carries the window: restored, the stream goes on as before
+        model = ThreePhaseModel(sheep_cof_2019(), Effects(on))
+        st = model.stepper()
+        for i in range(1500):
+            st.step(x[i], v[i], 0.0 if i == 0 else t[i] - t[i - 1], t[i])
+        snap = st.snapshot()
+        a = [st.step(x[i], v[i], t[i] - t[i - 1], t[i])[0] for i in range(1500, 1600)]
+        st.restore(snap)
+        b = [st.step(x[i], v[i], t[i] - t[i - 1], t[i])[0] for i in range(1500, 1600)]
+        assert a == b
+    finally:
+        for name in ('cable_drag', 'rig_damper', 'mean5_damper'):
+            unregister_effect(name)
+
+
+def test_a_window_shorter_than_the_term_memory_departs_from_batch():
+    """The contract: a term with four samples of memory needs ``stream_window >= 5``."""
+    register_effect(MEAN5, mean5_term, stream_window=3)
+    try:
+        t, x, v = trajectory(3000)
+        model = ThreePhaseModel(sheep_cof_2019(), Effects({'mean5_damper': {'c': 300.0}}))
+        err = np.abs(_stream(model, t, x, v) - model.simulate(t, x, v).force)
+        assert err.max() > 1e-3
+    finally:
+        unregister_effect('mean5_damper')
+
+
+@pytest.mark.parametrize('window', [-1, 1.5, True, 10 ** 6, '2'])
+def test_a_bad_stream_window_is_refused(window):
+    with pytest.raises(ValueError, match='stream_window'):
+        register_effect(CABLE, cable_term, stream_window=window)
+    assert 'cable_drag' not in SPECS
 
 
 def test_unregistered_effect_is_unknown_again():

@@ -18,9 +18,12 @@ What every model shares: a streaming :class:`Stepper` and a batch :meth:`Model.s
 Both drive the model's one step kernel (``kernels.py``): the stepper calls it once per tick
 from Python, the batch runs it in a compiled loop. ``Simulation`` holds a batch result.
 
-User effects (``effects.register_effect``) are batch only: :meth:`Model.simulate` adds their
-terms to the measured force after the kernel; :class:`Stepper` refuses a model that enables
-one (ValueError), so streaming and batch never disagree.
+User effects (``effects.register_effect``): :meth:`Model.simulate` adds their terms to the
+measured force after the kernel (:func:`.effects.user_force` over the whole trajectory);
+:class:`Stepper` calls the same :func:`.effects.user_force` at each step on the latest
+``stream_window`` samples (:class:`UserTermStream`) and adds its last value, so streaming
+equals batch for a causal term that looks back no further; it refuses a model that enables a
+user effect registered without a window (ValueError).
 """
 
 from dataclasses import dataclass
@@ -29,7 +32,7 @@ import numpy as np
 
 from . import kernels as k
 from . import phases as ph
-from .effects import backward_rate, Effects, user_force
+from .effects import backward_rate, Effects, user_effect, user_force
 
 
 @dataclass
@@ -61,27 +64,93 @@ class Simulation:
         return np.flatnonzero(self.events.astype(np.int64) >> code & 1)
 
 
+class UserTermStream:
+    """
+    The enabled user effects' terms, streamed: one call of :func:`.effects.user_force` per step.
+
+    Holds the latest ``window`` samples (the largest ``stream_window`` of the enabled user
+    effects, at least 2 so that ``ctx.a`` at the last sample is the batch's backward
+    difference) of what a term's :class:`.effects.TermContext` carries, and evaluates the terms
+    on them exactly as the batch :meth:`Model.simulate` does on a whole trajectory; the value
+    at the last sample is the step's. Before ``window`` samples the window is the samples so
+    far, as the batch sees the start of a recording.
+
+    :param effects: the model's :class:`.effects.Effects`
+    :raises ValueError: if an enabled user effect was registered without a ``stream_window``
+    """
+
+    #: rows of the window: t s, x m, v m/s, force N, tissue force N, phase code, event mask
+    ROWS = 7
+
+    def __init__(self, effects: Effects):
+        names = effects.user_names()
+        users = [user_effect(n) for n in names]
+        lacking = [u.name for u in users if u.stream_window < 1]
+        if lacking:
+            raise ValueError(
+                f'user effect(s) {", ".join(lacking)} cannot stream: registered without a '
+                'stream_window, its Python term is applied by the batch simulate() only; '
+                'register it with register_effect(..., stream_window=N), N the samples its '
+                'term looks at (1: the current one only), to stream it')
+        self.effects = effects
+        self.names = tuple(names)
+        self.window = max([2] + [u.stream_window for u in users])
+        self.buf = np.zeros((self.ROWS, self.window))
+        self.n = 0
+
+    def step(self, t: float, x: float, v: float, force: float, tissue_force: float,
+             phase: int, events: int) -> float:
+        """Append one sample (SI) and return the user terms' summed force at it, N."""
+        b = self.buf
+        b[:, :-1] = b[:, 1:]
+        b[0, -1] = t
+        b[1, -1] = x
+        b[2, -1] = v
+        b[3, -1] = force
+        b[4, -1] = tissue_force
+        b[5, -1] = phase
+        b[6, -1] = events
+        n = self.n + 1 if self.n < self.window else self.window
+        self.n = n
+        s = self.window - n
+        total = user_force(self.effects, b[0, s:], b[1, s:], b[2, s:], b[3, s:], b[4, s:],
+                           b[5, s:], b[6, s:])
+        return float(total[-1])
+
+    def reset(self) -> None:
+        """Forget the samples (an intact site, a new time line)."""
+        self.n = 0
+
+    def snapshot(self):
+        """Return a copy of the window."""
+        return self.buf.copy(), self.n
+
+    def restore(self, snap) -> None:
+        """Restore a window returned by :meth:`snapshot`."""
+        self.buf, self.n = snap[0].copy(), snap[1]
+
+
 class Stepper:
     """
     Streaming evaluation of one insertion site: call :meth:`step` once per tick.
 
     ``step(x, v, dt)`` returns ``(force, phase, events)``: the axial force in N (measured, i.e.
-    with any sensor effects), the phase code and the event bit mask of this step. Time
-    advances by ``dt`` from 0 unless ``t`` (s since the start of the recording) is given.
+    with any sensor effects, plus the terms of streamable user effects), the phase code and the
+    event bit mask of this step. Time advances by ``dt`` from 0 unless ``t`` (s since the start
+    of the recording) is given.
 
-    :raises ValueError: if the model enables a user effect (``effects.register_effect``):
-        its Python term acts on whole trajectories, which a 1 kHz stepper cannot run while
-        keeping streaming equal to batch; use :meth:`Model.simulate` for such models
+    Every equation is the batch's: the nine built-in effects act inside the compiled kernel
+    (``kernels.tp_step`` / ``layered_kernels.ly_step``, the functions the batch loops call),
+    user effects through :class:`UserTermStream` (the batch's :func:`.effects.user_force` on
+    the latest samples).
+
+    :raises ValueError: if the model enables a user effect registered without a
+        ``stream_window`` (``effects.register_effect``): its Python term may need the whole
+        trajectory, so only :meth:`Model.simulate` runs it
     """
 
     def __init__(self, model):
-        user = model.effects.user_names()
-        if user:
-            raise ValueError(f'user effect(s) {", ".join(user)} cannot stream: a registered '
-                             'Python term is applied by the batch simulate() only, the '
-                             'streaming stepper (and the force node) runs the compiled '
-                             'kernel with the nine built-in effects; remove it from the '
-                             'effects to stream')
+        self._user = UserTermStream(model.effects) if model.effects.user_names() else None
         self._kernel = model._step_kernel
         self._p = model.kernel_params()
         self._on, self._ep = model.effects.arrays()
@@ -96,12 +165,16 @@ class Stepper:
         f = self._kernel(self.state, self.hist, self._p, self._on, self._ep,
                          float(t), float(x), float(v), float(dt))
         st = self.state
+        if self._user is not None:
+            f += self._user.step(t, x, v, f, st[k.S_FT], st[k.S_PHASE], st[k.S_EVENTS])
         return f, int(st[k.S_PHASE]), int(st[k.S_EVENTS])
 
     def reset(self):
         """Return the site to intact and forget the history (the ``~/reset`` service)."""
         self.state, self.hist = k.new_state()
         self.t = 0.0
+        if self._user is not None:
+            self._user.reset()
 
     @property
     def phase(self):
@@ -125,11 +198,18 @@ class Stepper:
 
     def snapshot(self):
         """Return a copy of the internal state (for the node's passivity/fault handling)."""
-        return self.state.copy(), self.hist.copy(), self.t
+        user = self._user.snapshot() if self._user is not None else None
+        return self.state.copy(), self.hist.copy(), self.t, user
 
     def restore(self, snap):
-        """Restore a state returned by :meth:`snapshot`."""
+        """Restore a state returned by :meth:`snapshot` (of a stepper of the same effects)."""
         self.state, self.hist, self.t = snap[0].copy(), snap[1].copy(), snap[2]
+        if self._user is not None:
+            if len(snap) > 3 and snap[3] is not None \
+                    and snap[3][0].shape == self._user.buf.shape:
+                self._user.restore(snap[3])
+            else:
+                self._user.reset()
 
 
 class Model:

@@ -40,8 +40,10 @@ an :class:`EffectSpec` and a vectorised Python function ``term(ctx, **params)`` 
 additive measured force in N. Its spec joins :data:`SPECS`, :class:`Effects` enables it like
 the nine, and batch :meth:`~tissue_force_ros.model.base.Model.simulate` adds its output after
 the kernel's measurement chain. :data:`EFFECT_NAMES` stays the nine (the kernel slot order);
-:func:`effect_names` lists the nine and the registered ones. The streaming stepper refuses
-user effects (a Python term per 1 kHz tick cannot keep its contract).
+:func:`effect_names` lists the nine and the registered ones. The streaming stepper (and the
+force node) runs a user term registered with ``stream_window=N`` on the last ``N`` samples at
+each step and takes its last value: the same function, so streaming equals batch for a causal
+term that looks back at most ``N - 1`` samples; it refuses a term registered without one.
 """
 
 from dataclasses import dataclass, field
@@ -284,6 +286,9 @@ class UserEffect:
         values for the diagnosis' joint fit (the default gives one start at the defaults)
     separate : str, which experiment separates the effect from the base parameters it
         resembles ('' when none is known)
+    stream_window : int, samples the term needs to give its value at the last one (1: it
+        depends on the current sample only; ``N``: on the last ``N``, e.g. ``ctx.a`` needs 2);
+        0: not streamable (the streaming stepper and the force node refuse it)
 
     """
 
@@ -291,6 +296,7 @@ class UserEffect:
     term: object
     starts: object
     separate: str = ''
+    stream_window: int = 0
 
     @property
     def name(self):
@@ -411,7 +417,12 @@ def _check_spec(spec):
     return problems
 
 
-def register_effect(spec, term, starts=None, separate='', replace=False):
+#: the longest ``stream_window`` a user effect may declare, samples (a Python term evaluated on
+#: this many samples at every 1 kHz tick of the force node: about 0.1 ms a tick)
+MAX_STREAM_WINDOW = 4096
+
+
+def register_effect(spec, term, starts=None, separate='', replace=False, stream_window=0):
     """
     Register a user effect term; return its :class:`UserEffect`.
 
@@ -427,8 +438,14 @@ def register_effect(spec, term, starts=None, separate='', replace=False):
         ``sigma`` the noise level, N); default: one start at the spec defaults
     :param separate: which experiment separates the effect from look-alike base parameters
     :param replace: allow re-registering a user effect of the same name (a reloaded module)
+    :param stream_window: samples the term looks at to give its value at the last of them
+        (1: pointwise in the current sample; ``N`` for a causal term with ``N - 1`` samples of
+        memory; at most :data:`MAX_STREAM_WINDOW`); the streaming stepper and the force node
+        evaluate the term on that many latest samples per step, so streaming equals batch
+        exactly for such a term. 0 (default): batch only, the stepper refuses the effect
     :raises ValueError: on a name of the nine, an already registered name (unless
-        ``replace``), a malformed spec or a term/starts that is not callable
+        ``replace``), a malformed spec, a term/starts that is not callable or a bad
+        ``stream_window``
     """
     problems = _check_spec(spec)
     if not problems:
@@ -444,13 +461,17 @@ def register_effect(spec, term, starts=None, separate='', replace=False):
         problems.append('starts must be callable: starts(trials, sims, sigma) -> [dict]')
     if not isinstance(separate, str):
         problems.append('separate must be a str')
+    if isinstance(stream_window, bool) or not isinstance(stream_window, int) \
+            or not 0 <= stream_window <= MAX_STREAM_WINDOW:
+        problems.append(f'stream_window must be an int in [0, {MAX_STREAM_WINDOW}] (samples '
+                        f'the term looks back, 0: batch only), got {stream_window!r}')
     if problems:
         name = getattr(spec, 'name', spec)
         raise ValueError(f'cannot register effect {name!r}: ' + '; '.join(problems))
     spec = EffectSpec(spec.name, tuple(spec.params), tuple(spec.phases), bool(spec.measurement),
                       spec.sentence, dict(spec.neutral))
     user = UserEffect(spec, term, starts if starts is not None else _default_starts(spec),
-                      separate)
+                      separate, int(stream_window))
     _USER.pop(spec.name, None)
     _USER[spec.name] = user
     SPECS[spec.name] = spec

@@ -65,7 +65,8 @@ from tissue_force_ros import interfaces
 from tissue_force_ros.model import kernels
 from tissue_force_ros.model import phases as ph
 from tissue_force_ros.model.consistency import default_speed_range
-from tissue_force_ros.model.effects import canonical_param, EFFECT_NAMES, Effects, SPECS
+from tissue_force_ros.model.effects import canonical_param, effect_names, Effects, \
+    load_effects_module, SPECS
 from tissue_force_ros.model.paramfile import missing_keys, model_class
 from tissue_force_ros.model.presets import load_preset, preset_names
 from tissue_force_ros.nodes import ctrl_c_stops
@@ -95,6 +96,7 @@ P_APPLY_SENSOR = 'apply_sensor_effects'
 P_PHASE_HYST = 'phase_hysteresis'
 P_DIAG_PERIOD = 'diagnostics_period'
 P_DEADLINE = 'wrench_deadline_periods'
+P_EFFECTS_MODULES = 'effects_modules'
 #: Namespace of the effect parameters: ``effects.<name>.enabled`` and ``effects.<name>.<param>``.
 EFFECTS_NS = 'effects'
 ENABLED = 'enabled'
@@ -148,8 +150,9 @@ NODE_PARAMETERS = {
     P_FUTURE: (0.02, 'Largest lead of an input stamp over the node clock (clock skew), s',
                (0.0, 10.0), False),
     P_APPLY_SENSOR: (False, 'true: include the sensor-side effects (sensor_bias_drift, '
-                     'sensor_delay, tool_inertia) in the published force; false: publish the '
-                     'tissue force only', None, False),
+                     'sensor_delay, tool_inertia and user effects registered as a '
+                     'measurement) in the published force; false: publish the tissue force '
+                     'only', None, False),
     P_PHASE_HYST: (2e-5, 'The phase topic reports BEHIND_FRONT only once the tip is more '
                    'than this behind the crack front (the force unloads from the first um), m',
                    (0.0, 0.01), False),
@@ -331,7 +334,32 @@ def build_model(model_name, model_values, effect_values, apply_sensor_effects):
         return None, effects, problems
     used = Effects({name: effects[name] for name in effects
                     if apply_sensor_effects or not SPECS[name].measurement})
-    return cls(params, used, check=False), effects, []
+    model = cls(params, used, check=False)
+    try:
+        model.stepper()     # a user effect registered without a stream_window cannot stream
+    except ValueError as exc:
+        return None, effects, [str(exc)]
+    return model, effects, []
+
+
+def load_modules(text):
+    """
+    Import the user effect modules named in ``text``; return the effects they registered.
+
+    :param text: module names or ``.py`` paths separated by commas or spaces (the
+        ``effects_modules`` parameter; a list of them is also accepted); '' for none
+    :raises ValueError: one line naming the module that cannot be found or raised on import
+    """
+    if isinstance(text, (list, tuple)):
+        text = ','.join(map(str, text))
+    names = []
+    for module in str(text or '').replace(',', ' ').split():
+        try:
+            names.extend(load_effects_module(module))
+        except Exception as exc:  # noqa: B902 - any error of a user's module: one line
+            raise ValueError(f'{P_EFFECTS_MODULES}: {module}: {type(exc).__name__}: {exc}') \
+                from None
+    return tuple(names)
 
 
 # --- plain CDR of the stamped geometry messages (the hot path) ----------------------------------
@@ -466,6 +494,7 @@ class ForceNode(Node):
         # the rcl clock's own reader: 1 us instead of 4 us for Clock.now() (and sim time aware)
         self._get_now = self._clock.handle.get_now
         self._applying_preset = False
+        self._module_problem = ''       # an effects module that failed (the managed node)
         self._pending_model = None
         self._pending_preset = None
         self._reset_reason = None
@@ -670,8 +699,25 @@ class ForceNode(Node):
                 self._declare(f'{model}.{fname}', ros_value(default),
                               f'{model} model: {text}, {unit}', bounds, False, ov)
 
+        modules = ov.get(P_EFFECTS_MODULES, '')
+        modules = ','.join(map(str, modules)) if isinstance(modules, (list, tuple)) \
+            else str(modules)
+        self.declare_parameter(P_EFFECTS_MODULES, modules, _descriptor(
+            'User effect modules to import at start (dotted names on the Python path or .py '
+            'paths, separated by commas or spaces; they register their effects, which are '
+            "then declared as effects.<name>.*); '' = none. Importing runs the module's "
+            'code: name only modules you trust', read_only=True), ignore_override=True)
+        try:
+            load_modules(modules)
+        except ValueError as exc:
+            if strict:
+                raise ValueError(f'force_node: {exc}') from None
+            self._module_problem = str(exc)
+            self._log.error(str(exc))
+        #: the effects whose parameters are declared: the nine, then the registered ones
+        self._effect_names = effect_names()
         enabled_in_file = self._effect_overrides(ov)
-        for name in EFFECT_NAMES:
+        for name in self._effect_names:
             spec = SPECS[name]
             self._declare(f'{EFFECTS_NS}.{name}.{ENABLED}', bool(name in enabled_in_file),
                           f'Enable the {name} effect (default: true when the file gives any '
@@ -702,7 +748,8 @@ class ForceNode(Node):
                 continue
             if len(parts) != 3 or parts[1] not in SPECS:
                 self._log.error(f'parameter {key}: unknown effect or malformed key (effects: '
-                                f'{", ".join(EFFECT_NAMES)}): ignored')
+                                f'{", ".join(effect_names())}; a user effect needs its module '
+                                f'in {P_EFFECTS_MODULES}): ignored')
                 continue
             name, pname = parts[1], parts[2]
             if pname == ENABLED:
@@ -733,7 +780,7 @@ class ForceNode(Node):
                 if self.has_parameter(pname):
                     values[fname] = self._value(pname, changes)
         effects = {}
-        for name in EFFECT_NAMES:
+        for name in self._effect_names:
             if self._value(f'{EFFECTS_NS}.{name}.{ENABLED}', changes):
                 effects[name] = {p.name: self._value(f'{EFFECTS_NS}.{name}.{p.name}', changes)
                                  for p in SPECS[name].params}
@@ -787,6 +834,8 @@ class ForceNode(Node):
         preset = self._value(P_PRESET, changes)
         if preset not in preset_names():
             problems.append(f'unknown preset {preset!r}; known: {", ".join(preset_names())}')
+        if self._module_problem:
+            problems.append(self._module_problem)
         return problems
 
     def on_set_parameters_callback(self, params):
@@ -870,7 +919,8 @@ class ForceNode(Node):
         self._ticks = 0
         self._late = 0
         self._last_tick_ns = None
-        self._t0_ns = None
+        self._t0_ns = None              # the effects' time origin (a pose stamp), ns
+        self._first_pose_ns = None      # first pose accepted while the origin is unset, ns
         self._diag_last_ns = None
         self._diag_last_ticks = 0
         self._x_hold = 0.0
@@ -944,6 +994,8 @@ class ForceNode(Node):
                 self._entry_latched = self._gate.position
                 self._log.info(f'entry point latched at the first pose: {self._entry_latched}')
             self._pose_ns = self._gate.last_ns['pose']
+            if self._t0_ns is None and self._first_pose_ns is None:
+                self._first_pose_ns = self._pose_ns     # the next step takes it as t = 0
             self._frame = frame
             self._pose_x = safety.depth_along(pos, entry, self._axis)
             self._vfilter.update(self._pose_ns, self._pose_x)
@@ -1057,6 +1109,8 @@ class ForceNode(Node):
         self._vfilter.reset()
         self._stale.restart()
         self._pose_ns = None
+        self._t0_ns = None              # the new time line's first pose is the origin
+        self._first_pose_ns = None
         self._pose_x = 0.0
         self._x_hold = 0.0
         self._last_tick_ns = None
@@ -1152,7 +1206,13 @@ class ForceNode(Node):
             self._velocity_used = 'none'
 
         if self._t0_ns is None:
-            self._t0_ns = now_ns
+            # the effects' time origin (SPEC 4: t from the first sample of the recording): the
+            # first pose accepted since start or a time jump; after a reset, the newest pose
+            first = self._first_pose_ns
+            if first is None:
+                first = self._pose_ns if self._pose_ns is not None else now_ns
+            self._t0_ns = first
+            self._first_pose_ns = None
             dt = 0.0
         stepper = self._stepper
         f_model, phase, events = stepper.step(x, v, dt, (now_ns - self._t0_ns) * 1e-9)
