@@ -30,7 +30,8 @@ Display (the command line): :func:`progress_display` returns the one rewritten l
 :class:`tissue_force_ros.identify.progress.Progress` on a terminal and :class:`StageLines`
 (one plain line per stage, with counts and seconds) otherwise, so that a CI log or a pipe
 sees each stage as it starts and what it did when it ends; :class:`StepLines` prints the
-diagnosis' steps, one line each with the elapsed time.
+diagnosis' steps, one line each with the elapsed time. The module sits at the package's top
+level, not in ``cli/``, since the diagnosis and ``identify_node`` format with it too.
 """
 
 import math
@@ -111,7 +112,7 @@ def quantity(value: float, unit: str = '', digits: int = 3) -> str:
 
 
 def _digits(v: float, digits: int) -> str:
-    """Return ``v`` to ``digits`` significant digits, without an exponent for |v| in [1e-3, 1e6)."""
+    """Return ``v`` to ``digits`` significant digits; no exponent for |v| in [1e-3, 1e6)."""
     if v == 0.0:
         return '0'
     text = f'{v:.{digits}g}'
@@ -176,7 +177,7 @@ def explained(fractions) -> str:
 
 
 def delta_bic(value: float) -> str:
-    """Return a BIC change as a signed whole number, ``'ΔBIC -12345'`` (its decimals mean nothing)."""
+    """Return a BIC change as a signed whole number, ``'ΔBIC -12345'`` (decimals mean nothing)."""
     v = float(value)
     return f'ΔBIC {v:+.0f}' if math.isfinite(v) else f'ΔBIC {v}'
 
@@ -188,7 +189,7 @@ def percent(fraction: float, digits: int = 2) -> str:
 
 
 def evidence(loo: bool) -> str:
-    """Return what the diagnosis' figures are: ``'held-out'`` (leave-one-out) or ``'in-sample'``."""
+    """Return what the diagnosis' figures are: ``'held-out'`` or ``'in-sample'``."""
     return 'held-out' if loo else 'in-sample'
 
 
@@ -308,5 +309,6 @@ class StepLines:
             print(f'[{self.clock() - self.t0:6.1f} s] {msg}', file=self.stream, flush=True)
 
 
-__all__ = ['COUNTED', 'Step', 'StageLines', 'StepLines', 'count_text', 'delta_bic', 'effect_values', 'evidence',
-           'explained', 'percent', 'progress_display', 'quantity', 'step']
+__all__ = ['COUNTED', 'Step', 'StageLines', 'StepLines', 'count_text', 'delta_bic',
+           'effect_values', 'evidence', 'explained', 'percent', 'progress_display', 'quantity',
+           'step']
