@@ -178,7 +178,7 @@ def test_every_effect_streams_with_the_batch_equations(tmp_path):
 
 
 # --- the closed loop ---------------------------------------------------------------------------
-def _write_bags(folder, seed):
+def _write_bags(folder, seed, hidden=None):
     """
     Write one bag per insertion of :data:`MOTION`, all stamped from the same instant.
 
@@ -190,7 +190,7 @@ def _write_bags(folder, seed):
     from tissue_force_ros.model import Effects, ThreePhaseModel
     from tissue_force_ros.model.presets import sheep_cof_2019
     from tissue_force_ros.recording import synthesize
-    model = ThreePhaseModel(sheep_cof_2019(), Effects(HIDDEN))
+    model = ThreePhaseModel(sheep_cof_2019(), Effects(HIDDEN if hidden is None else hidden))
     bags, recs = [], []
     for k, ins in enumerate(MOTION['insertions']):
         rec = synthesize(model, {**MOTION, 'insertions': [ins]}, noise_n=NOISE,
@@ -385,3 +385,78 @@ def test_diagnosed_file_on_the_live_node_lowers_the_nrmsd_as_stated(tmp_path):
         + NODE_VS_FILE_N / span
     assert figures['fixed'] / figures['given'] == pytest.approx(
         stated_corrected / stated_given, abs=SCALES_OF_FALL * fall / stated_given + 1e-9)
+
+
+CABLE_MODULE = '''
+import numpy as np
+from tissue_force_ros.model.effects import EffectSpec, ParamSpec, register_effect
+
+SPEC = EffectSpec(
+    'loop_cable_drag',
+    (ParamSpec('k_c', 500.0, 0.0, 1.0e5, 'N/m', 'drag of a cable per metre of depth'),),
+    ('retract',), False,
+    'A cable pulls back with {k_c:.3g} N per metre of depth while the tool retracts.',
+    {'k_c': 0.0})
+
+
+def term(ctx, k_c):
+    """N: -k_c x while retracting in the tissue (pointwise: one sample)."""
+    return np.where((ctx.v < 0) & (ctx.x > 0), -k_c * ctx.x, 0.0)
+
+
+register_effect(SPEC, term, stream_window=1)
+'''
+
+
+def test_a_user_effect_found_by_diagnose_streams_from_its_params_out_file(tmp_path):
+    """
+    The loop for a user effect: ``diagnose --effects-module M.py --params-out FIXED`` names a
+    hidden cable drag (``k_c`` 1500 N/m), FIXED carries it and ``effects_modules: M.py``
+    (absolute), and a live node loaded with FIXED (it imports M.py itself) streams it: over
+    every sample its force is the offline run of FIXED, to 1e-9 N.
+    """
+    from tissue_force_ros.bag.trials import load_trials
+    from tissue_force_ros.cli.main import main
+    from tissue_force_ros.diagnose.given_model import given_predictions, load_given
+    from tissue_force_ros.model.effects import unregister_effect
+    from tissue_force_ros.model.paramfile import load_params, write_params
+    from tissue_force_ros.model.presets import sheep_cof_2019
+
+    module = tmp_path / 'loop_cable.py'
+    module.write_text(CABLE_MODULE)
+    from tissue_force_ros.model.effects import load_effects_module
+    try:
+        load_effects_module(str(module))     # to simulate the recordings with it
+        bags, recs = _write_bags(tmp_path, seed=11, hidden={'loop_cable_drag': {'k_c': 1500.0}})
+        given, fixed = tmp_path / 'given.yaml', tmp_path / 'fixed.yaml'
+        write_params(str(given), 'three_phase', sheep_cof_2019())
+        js = tmp_path / 'diagnosis.json'
+        assert main(['diagnose', *map(str, bags), '--params', str(given), '--json', str(js),
+                     '--params-out', str(fixed), '--effects-module', str(module),
+                     '--candidates', 'loop_cable_drag,shaft_friction', '--no-heldout',
+                     '--calibration-sets', '0', '--quiet']) == 0
+        doc = json.loads(js.read_text())
+        assert doc['given_model']['missing_effects'] == ['loop_cable_drag'], \
+            doc['given_model']['sentence']
+        _, _, effects, extra = load_params(str(fixed))
+        assert 'loop_cable_drag' in effects and extra['effects_modules'] == str(module)
+        assert effects['loop_cable_drag']['k_c'] == pytest.approx(1500.0, rel=0.1)
+        trials = load_trials(list(map(str, bags)))
+        offline = given_predictions(load_given(str(fixed)), trials)
+        rec = recs[0]
+        wrenches, cuts = _lockstep_replay(fixed, recs, {
+            'rate_hz': RATE, 'axis': [float(c) for c in rec.axis],
+            'entry_point': [float(c) for c in rec.entry_point], 'workspace_radius': 1.0})
+    finally:
+        unregister_effect('loop_cable_drag')
+        sys.modules.pop('tissue_force_user_effects_loop_cable', None)
+    lo = 0
+    for rec, tr, sim, cut in zip(recs, trials, offline, cuts):
+        rows = [w for w in wrenches[lo:cut] if w[0] >= 1_700_000_000_000_000_000]
+        lo = cut
+        node_f = -np.array([w[1] * rec.axis[0] + w[2] * rec.axis[1] + w[3] * rec.axis[2]
+                            for w in rows])
+        assert node_f.size == rec.t.size
+        k_of = np.round(tr.t / (1.0 / RATE)).astype(int)    # the trial's samples in the bag
+        assert float(np.sqrt(np.mean((node_f[k_of] - sim.force) ** 2))) <= NODE_VS_FILE_N
+        assert np.max(np.abs(sim.force - sim.tissue_force)) > 5.0     # the drag acted, N

@@ -103,6 +103,8 @@ def run(args):
     if args.calibration_sets < 0:
         raise CliError(f'--calibration-sets {args.calibration_sets}: needs >= 0', code=2)
     inputs = list(args.bags) + [m for m in args.effects_module if os.path.exists(m)]
+    for module in args.effects_module:      # before --params, which may name their effects
+        load_effects_module(module)
     given = _given(args, check_input_files)
     if args.params:
         inputs.append(args.params)
@@ -113,8 +115,6 @@ def run(args):
         check_output_file(args.params_out, '--params-out')
     if args.report:
         check_output_folder(args.report, '--report')
-    for module in args.effects_module:
-        load_effects_module(module)
     names = candidate_names(args.candidates) if args.candidates else None
     progress = StepLines(quiet=args.quiet)
     trials = load_clean_trials(args.bags, args.recover, what='diagnose')
@@ -144,7 +144,8 @@ def run(args):
     if args.params_out:
         from ..diagnose.given_model import write_params_out
         write_params_out(args.params_out, doc, fits, trials, bags=args.bags,
-                         command=getattr(args, '_argv', None))
+                         command=getattr(args, '_argv', None),
+                         effects_modules=args.effects_module)
         print(f'wrote {args.params_out} (corrected model for the force node)')
     if args.report:
         from ..diagnose.report import write_report

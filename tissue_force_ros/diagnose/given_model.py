@@ -124,10 +124,11 @@ def load_given(path: str) -> GivenModel:
     if problems:
         raise ValueError(f'{path}: the force node would refuse this model: '
                          + '; '.join(problems))
-    user = effects.user_names()
-    if user:
-        raise ValueError(f'{path}: user effect(s) {", ".join(user)} cannot be run by the force '
-                         'node (its kernel streams the nine built-in effects only)')
+    from ..model.effects import user_effect
+    batch_only = [n for n in effects.user_names() if user_effect(n).stream_window < 1]
+    if batch_only:
+        raise ValueError(f'{path}: user effect(s) {", ".join(batch_only)} cannot be run by '
+                         'the force node: registered without a stream_window (batch only)')
     return GivenModel(model_name, params, effects, str(path))
 
 
@@ -484,7 +485,8 @@ def corrected_effects(doc: dict, fits: dict) -> Effects:
     return out
 
 
-def write_params_out(path: str, doc: dict, fits: dict, trials, bags=(), command=None) -> None:
+def write_params_out(path: str, doc: dict, fits: dict, trials, bags=(), command=None,
+                     effects_modules=()) -> None:
     """
     Write the corrected model (refit + found effects) as a force-node parameter file.
 
@@ -492,6 +494,9 @@ def write_params_out(path: str, doc: dict, fits: dict, trials, bags=(), command=
     ros__parameters:`` with the model namespace, ``effects:``, ``fit`` statistics and
     ``stderr``), so the node loads it unchanged; ``fit.source`` says it comes from a diagnosis
     and ``fit.provenance`` holds the bags (``bags``: paths, hashed here) and ``command`` (argv).
+    When a user effect is among the effects, ``effects_modules`` (the ``--effects-module``
+    arguments; a ``.py`` path made absolute) is written as the node's setting of that name, so
+    the node imports them and streams the effect (registered with a ``stream_window``).
     """
     from ..provenance import provenance
     from ..model.paramfile import write_params
@@ -513,6 +518,11 @@ def write_params_out(path: str, doc: dict, fits: dict, trials, bags=(), command=
     fit['effects_found'] = list(effects) or ['none']
     fit['provenance'] = provenance(list(bags), list(command or ['tissue-force', 'diagnose',
                                                                 *map(str, bags)]))
+    if effects.user_names() and effects_modules:
+        import os
+        extra['effects_modules'] = ','.join(
+            os.path.abspath(m) if str(m).endswith('.py') or os.sep in str(m) else str(m)
+            for m in effects_modules)
     header = (f'corrected model of a diagnosis ({doc["verdict"]}): the base model refitted '
               f'on the recordings plus the effects found ({", ".join(effects) or "none"})')
     write_params(path, model_name, final.params, effects, extra=extra, header=header)

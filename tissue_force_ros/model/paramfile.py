@@ -62,7 +62,8 @@ KNOWN_BODY_KEYS = frozenset({
     'rate_hz', 'entry_point', 'axis', 'entry_from_first_contact', 'frame_id', 'velocity_source',
     'velocity_cutoff_hz', 'max_extrapolation', 'stale_timeout', 'stale_ramp_time',
     'max_force_n', 'max_speed', 'model_speed_max_mps', 'workspace_radius', 'future_tolerance',
-    'apply_sensor_effects', 'phase_hysteresis', 'diagnostics_period', 'wrench_deadline_periods',
+    'apply_sensor_effects', 'effects_modules', 'phase_hysteresis', 'diagnostics_period',
+    'wrench_deadline_periods',
     'fit', 'stderr', 'bootstrap', 'use_sim_time', 'start_type_description_service'})
 
 #: keys whose near-misses are refused rather than warned about (a typo there changes the model)
