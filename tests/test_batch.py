@@ -163,8 +163,8 @@ def test_killed_worker_does_not_lose_the_batch(archive, cluster, tmp_path):
     from distributed import Client
     out = tmp_path / 'out'
     argv = ['batch', str(archive / 'clean'), str(archive / 'drift'), '--group-by', 'bag',
-            '--do', 'identify', '--out', str(out), '--scheduler', cluster.scheduler_address,
-            '--quiet']
+            '--do', 'identify,diagnose', '--candidates', CANDIDATES, '--out', str(out),
+            '--scheduler', cluster.scheduler_address, '--quiet']
     box = {}
     runner = threading.Thread(target=lambda: box.setdefault('rc', cli(argv)))
     with Client(cluster.scheduler_address) as client:
@@ -173,7 +173,7 @@ def test_killed_worker_does_not_lose_the_batch(archive, cluster, tmp_path):
         deadline = time.time() + 60
         while victim is None and time.time() < deadline:
             for addr, keys in client.run(_executing).items():
-                if keys:
+                if keys and keys[0].startswith('diagnose-'):    # the longer tasks
                     victim = (addr, keys[0], client.run(os.getpid, workers=[addr])[addr])
                     break
             time.sleep(0.05)
@@ -184,9 +184,11 @@ def test_killed_worker_does_not_lose_the_batch(archive, cluster, tmp_path):
     assert box['rc'] == 0
     doc = json.loads((out / 'summary.json').read_text())
     assert doc['n_groups'] == 4 and doc['n_failed_groups'] == 0
-    pids = {g['group']: json.loads((out / 'groups' / g['group'] / 'identify.result.json')
-                                   .read_text())['pid'] for g in doc['groups']}
+    pids = {(g['group'], step): json.loads((out / 'groups' / g['group'] /
+                                            f'{step}.result.json').read_text())['pid']
+            for g in doc['groups'] for step in ('identify', 'diagnose')}
     assert victim[2] not in pids.values()  # the killed task's result came from another process
+    assert all(g['verdict'] for g in doc['groups'])
     for g in doc['groups']:
         gdir = out / 'groups' / g['group']
         assert yaml.safe_load((gdir / 'params.yaml').read_text())

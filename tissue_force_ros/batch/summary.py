@@ -30,6 +30,9 @@ import time
 SUMMARY_SCHEMA = 'tissue_force.batch_summary/1'
 #: two-sided 95 % normal quantile used for the plotted intervals
 Z95 = 1.959963984540054
+#: marker colour of each diagnosis verdict in params.png
+VERDICT_COLOURS = {'no_significant_mismatch': 'tab:blue', 'missing_physics': 'tab:red',
+                   'unexplained_mismatch': 'tab:orange', 'not diagnosed': 'tab:grey'}
 
 
 def _group_row(group, steps: dict) -> dict:
@@ -173,10 +176,14 @@ def plot_params(doc: dict, path: str) -> bool:
     nrow = -(-len(names) // ncol)
     fig, axes = plt.subplots(nrow, ncol, figsize=(3.2 * ncol, 2.4 * nrow), squeeze=False)
     x = list(range(len(rows)))
+    verdicts = [r.get('verdict') or 'not diagnosed' for r in rows]
     for ax, name in zip(axes.flat, names):
-        val = [r['params'].get(name, float('nan')) for r in rows]
-        err = [Z95 * (r.get('stderr') or {}).get(name, float('nan')) for r in rows]
-        ax.errorbar(x, val, yerr=err, fmt='o', ms=3, capsize=2)
+        for verdict in dict.fromkeys(verdicts):
+            ks = [k for k in x if verdicts[k] == verdict]
+            ax.errorbar(ks, [rows[k]['params'].get(name, float('nan')) for k in ks],
+                        yerr=[Z95 * (rows[k].get('stderr') or {}).get(name, float('nan'))
+                              for k in ks], fmt='o', ms=3, capsize=2,
+                        color=VERDICT_COLOURS.get(verdict, 'grey'), label=verdict)
         ax.set_title(name, fontsize=8)
         ax.tick_params(labelsize=6)
         ax.set_xticks(x if len(rows) <= 30 else [])
@@ -184,9 +191,12 @@ def plot_params(doc: dict, path: str) -> bool:
             ax.set_xticklabels([r['group'] for r in rows], rotation=90, fontsize=5)
     for ax in list(axes.flat)[len(names):]:
         ax.set_visible(False)
-    fig.suptitle(f'fitted parameters (SI) across {len(rows)} groups, 95 % intervals '
-                 '(1.96 local stderr)', fontsize=9)
-    fig.tight_layout()
+    fig.suptitle(f'fitted parameters (SI) across {len(rows)} groups\n95 % intervals '
+                 '(1.96 local stderr); colour: the diagnosis verdict', fontsize=8)
+    handles, labels = axes.flat[0].get_legend_handles_labels()
+    fig.tight_layout(rect=(0, 0.04, 1, 0.97))
+    fig.legend(handles, labels, loc='lower center', ncol=len(labels), fontsize=7,
+               frameon=False)
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return True
