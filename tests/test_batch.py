@@ -235,7 +235,9 @@ def test_specimen_record_groups_bags(tmp_path, capsys):
     (['{archive}', '--out', '{archive}/clean/out'], 2, 'inside the input folder'),
     (['{archive}', '--candidates', 'drag'], 2, 'unknown effect'),
     (['{archive}', '--prior', 'no_such_preset'], 1, 'no such file and no preset'),
-], ids=['missing', 'empty', 'step', 'workers', 'out-in-input', 'candidate', 'prior'])
+    (['{archive}', '--scheduler', 'tcp://127.0.0.1:'], 1, 'cannot reach the Dask scheduler'),
+], ids=['missing', 'empty', 'step', 'workers', 'out-in-input', 'candidate', 'prior',
+        'scheduler'])
 def test_bad_input_one_line(archive, tmp_path, capsys, args, code, text):
     """Bad input: one error line, exit 1 or 2, no traceback, nothing written."""
     (tmp_path / 'empty').mkdir()

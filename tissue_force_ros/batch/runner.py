@@ -50,7 +50,13 @@ def dask_client(scheduler: str = None, workers: int = None, quiet: bool = False)
     from distributed import Client, LocalCluster
     cluster = None
     if scheduler:
-        client = Client(scheduler, timeout='20s')
+        try:
+            client = Client(scheduler, timeout='20s')
+        except (OSError, ValueError, TimeoutError) as exc:
+            err = OSError(f'cannot reach the Dask scheduler {scheduler}: {exc}')
+            err.hint = ('start one (dask scheduler; dask worker ADDRESS --nthreads 1) or leave '
+                        'out --scheduler for a LocalCluster')
+            raise err from None
     else:
         # a free port: several clusters may run on one host
         cluster = LocalCluster(n_workers=workers or default_workers(), threads_per_worker=1,

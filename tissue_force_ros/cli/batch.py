@@ -151,10 +151,10 @@ def run(args):
             print(f'{g.name}: ' + ' '.join(g.bags) + (f'  [{g.problem}]' if g.problem else ''))
         return 0
     out = os.path.abspath(args.out)
-    os.makedirs(os.path.join(out, 'groups'), exist_ok=True)
     progress = 'none' if args.quiet else ('bar' if sys.stderr.isatty() else 'lines')
     t0 = time.time()
     with dask_client(args.scheduler, args.workers, quiet=args.quiet) as client:
+        os.makedirs(os.path.join(out, 'groups'), exist_ok=True)
         n_workers = len(client.scheduler_info().get('workers', {}))
         results = run_groups(client, groups, steps, out, options, resume=args.resume,
                              retries=args.retries, progress=progress)
