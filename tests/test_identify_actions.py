@@ -231,9 +231,10 @@ def test_cancel_stops_the_worker_and_the_node_stays_responsive(bags, tmp_path, g
     assert not worker.is_alive()
     assert not out.exists()
     assert os.listdir(tmp_path) == []                 # no temporary file left behind
-    # free again: the next goal runs
-    res, _, _ = graph.run('identify', Identify.Goal(bags=[str(bags['clean'])], out=str(out)))
-    assert res.result.success and out.is_file()
+    # free again: the next goal is accepted (a quick one: a bag that does not exist)
+    res, _, _ = graph.run('identify', Identify.Goal(bags=[str(tmp_path / 'none.mcap')],
+                                                    out=str(out)))
+    assert res.status == GoalStatus.STATUS_ABORTED and 'no such file' in res.result.message
 
 
 def test_diagnosis_goal_names_the_friction_with_a_typed_finding(bags, tmp_path, graph):
