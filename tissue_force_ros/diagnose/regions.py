@@ -29,6 +29,7 @@ from dataclasses import dataclass, field
 import math
 
 import numpy as np
+from scipy.stats import norm
 
 from ..model import phases as ph
 
@@ -116,6 +117,9 @@ class RegionStat:
                   if abs(z) > 8 and abs(d.get(f'corr_{k}', 0.0)) <= 0.5]
         if strong:
             parts.append('follows ' + ', '.join(strong))
+        if d.get('excess_z', 0.0) > 8 and d.get('excess_variance', 0.0) > 0.1:
+            parts.append(f'variance {d["excess_variance"]:.2f} sigma^2 beyond the noise '
+                         f'(z = {d["excess_z"]:.0f})')
         if d.get('period_time_s'):
             parts.append(f'periodic in time (period {d["period_time_s"]:.3g} s)')
         if d.get('period_depth_m'):
@@ -147,6 +151,43 @@ def _trim(parts, frac=0.02, per_part=2):
             m[np.argpartition(np.abs(p), -k)[-k:]] = False
         masks.append(m)
     return masks
+
+
+def _trimmed_noise_moments(n, kept):
+    """
+    Return the mean and variance of ``(r / sigma)^2`` over the ``kept`` of ``n`` samples of
+    white Gaussian noise that remain after the largest ``n - kept`` are trimmed (the truncated
+    normal's second and fourth moments at the kept fraction's quantile).
+    """
+    q = kept / n
+    if q >= 1.0:
+        return 1.0, 2.0
+    c = float(norm.ppf(0.5 + 0.5 * q))
+    pdf = float(norm.pdf(c))
+    m2 = 1.0 - 2.0 * c * pdf / q
+    m4 = 3.0 - 2.0 * pdf * (c ** 3 + 3.0 * c) / q
+    return m2, max(m4 - m2 * m2, 1e-12)
+
+
+def excess_variance(parts, masks, sigma):
+    """
+    Return ``(excess, z)``: the trimmed residual's variance beyond the noise's, in sigma^2, and
+    its z score against white noise of level ``sigma`` trimmed alike (:func:`_trim`).
+    """
+    ss = expect = var = 0.0
+    kept = 0
+    for p, m in zip(parts, masks):
+        k = int(np.sum(m))
+        if k == 0:
+            continue
+        m2, v2 = _trimmed_noise_moments(p.size, k)
+        ss += float(np.sum((p[m] / sigma) ** 2))
+        expect += k * m2
+        var += k * v2
+        kept += k
+    if kept == 0 or expect <= 0:
+        return 0.0, 0.0
+    return (ss - expect) / expect, (ss - expect) / math.sqrt(var)
 
 
 def _period_range(parts, min_cycles=1.5, samples_per_cycle=8):
@@ -249,8 +290,9 @@ def locate(trials, sims, labels, sigma, z_thresh=6.0, rms_thresh=1.5, min_n=20,
     Return the list of :class:`RegionStat`, one per region present.
 
     A region is significant when its residual is biased (``|z| > z_thresh``), larger than the
-    noise (RMS over ``rms_thresh`` sigma) or structured: one of :data:`SIGNALS` explains more
-    than ``struct_var`` sigma^2 of it where it acts, with ``|z| > struct_z``.
+    noise (RMS over ``rms_thresh`` sigma, or a variance beyond the noise's of more than
+    ``struct_var`` sigma^2 with ``z > struct_z``) or structured: one of :data:`SIGNALS` explains
+    more than ``struct_var`` sigma^2 of it where it acts, with ``|z| > struct_z``.
     """
     out = []
     for region in REGIONS:
@@ -278,7 +320,8 @@ def locate(trials, sims, labels, sigma, z_thresh=6.0, rms_thresh=1.5, min_n=20,
             continue
         # trimmed statistics: a fracture mis-timed by one sample leaves one huge residual per
         # trial, which says nothing about missing physics; systematic residual survives trimming
-        keep = np.concatenate(_trim(parts['r']))
+        trimmed = _trim(parts['r'])
+        keep = np.concatenate(trimmed)
         rt = r[keep]
         n_eff = sum(_n_eff(p) for p in parts['r']) * rt.size / r.size
         bias_z = float(rt.mean() / (sigma / math.sqrt(max(n_eff, 1.0))))
@@ -301,8 +344,15 @@ def locate(trials, sims, labels, sigma, z_thresh=6.0, rms_thresh=1.5, min_n=20,
         desc['structure_z'] = {k: z for k, (z, _) in structure.items()}
         structured = any(abs(z) > struct_z and expl > struct_var * sigma ** 2
                          for z, expl in structure.values())
+        # variance beyond the noise's: a residual too small in every sample for the RMS test
+        # (a compliance's few tenths of the noise over a whole loading) but over so many samples
+        # that its excess is no chance; held to the size a structure must explain
+        excess, excess_z = excess_variance(parts['r'], trimmed, sigma)
+        desc['excess_variance'] = excess
+        desc['excess_z'] = excess_z
         sig = ((abs(bias_z) > z_thresh and abs(r.mean()) > 0.2 * sigma)
-               or rms_ratio > rms_thresh or structured)
+               or rms_ratio > rms_thresh or structured
+               or (excess_z > struct_z and excess > struct_var))
         big = np.abs(r) > 2 * sigma
         xs = cat['x'][big] if big.any() else cat['x']
         ts = cat['t'][big] if big.any() else cat['t']
