@@ -231,10 +231,9 @@ def backward_rate(t, y):
     y = np.asarray(y, dtype=float)
     r = np.zeros_like(y)
     if y.size > 1:
-        dt = np.diff(t)
-        ok = dt > 0
-        with np.errstate(divide='ignore', invalid='ignore'):
-            r[1:] = np.where(ok, np.diff(y) / np.where(ok, dt, 1.0), 0.0)
+        dt = t[1:] - t[:-1]
+        # divide only where dt > 0 (no errstate: ~10 us a call, paid per step when streaming)
+        np.divide(y[1:] - y[:-1], dt, out=r[1:], where=dt > 0)
     return r
 
 
