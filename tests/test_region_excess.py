@@ -1,0 +1,53 @@
+# Copyright 2026 tissue_force_ros maintainers
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
+"""The excess-variance test of a region (diagnose/regions.excess_variance)."""
+
+import numpy as np
+from hypothesis import given, settings, strategies as st
+
+from tissue_force_ros.diagnose.regions import _trim, excess_variance
+
+
+def _parts(rng, sizes, sigma, extra_sd=0.0):
+    return [rng.normal(0.0, sigma, n) + extra_sd * np.sin(np.linspace(0, 3, n)) * np.sqrt(2)
+            for n in sizes]
+
+
+@settings(max_examples=40, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), sigma=st.floats(0.05, 5.0),
+       sizes=st.lists(st.integers(30, 4000), min_size=1, max_size=6))
+def test_white_noise_is_no_excess(seed, sigma, sizes):
+    """Trimmed white noise at the stated level: the z score is a standard normal's."""
+    parts = _parts(np.random.default_rng(seed), sizes, sigma)
+    excess, z = excess_variance(parts, _trim(parts), sigma)
+    assert abs(z) < 5.0          # 5 sigma: one false alarm in 1.7 million
+    assert abs(excess) < 5.0 * np.sqrt(2.0 / sum(sizes)) + 0.02
+
+
+def test_z_scores_of_white_noise_are_standard():
+    rng = np.random.default_rng(3)
+    zs = [excess_variance(p, _trim(p), 1.0)[1] for p in
+          (_parts(rng, (2000, 500, 1200), 1.0) for _ in range(300))]
+    assert abs(np.mean(zs)) < 0.25 and 0.75 < np.std(zs) < 1.3
+
+
+def test_a_small_residual_over_many_samples_is_found():
+    """0.2 sigma^2 beyond the noise over 50 000 samples (a compliance over a loading)."""
+    parts = _parts(np.random.default_rng(5), (20000, 30000), 1.0, extra_sd=np.sqrt(0.2))
+    excess, z = excess_variance(parts, _trim(parts), 1.0)
+    assert 0.12 < excess < 0.3 and z > 8.0
+    # the same residual over 500 samples stays within what chance gives
+    few = _parts(np.random.default_rng(5), (500,), 1.0, extra_sd=np.sqrt(0.2))
+    assert excess_variance(few, _trim(few), 1.0)[1] < 8.0
