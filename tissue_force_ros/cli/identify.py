@@ -199,10 +199,17 @@ def run(args):
                             'fit: {forced: true}')
     if args.model == 'layered':
         return _run_layered(args, trials, problem)
+    from ..identify.entry import movable_bags, refine_estimated_entries
     from ..identify.report import fit_extra, fit_report, write_report
     from ..identify.three_phase_fit import fit_three_phase
     boot = None
     with progress_display('identify', quiet=args.quiet) as bar:
+        if movable_bags(trials):
+            bar.stage('estimated entry points')
+        trials, shifts = refine_estimated_entries(trials)
+        for bag, d in shifts.items():
+            print(f'note: {bag}: estimated entry point moved {d * 1e3:+.3g} mm along the axis '
+                  'to where the deformation law fits the whole loading', file=sys.stderr)
         fit = fit_three_phase(trials, prior=prior, progress=bar.stage, tick=bar.tick)
         if args.bootstrap:
             from ..identify.bootstrap import bootstrap_three_phase

@@ -37,6 +37,7 @@ backend's (:mod:`.backend`; :mod:`.three_phase`, :mod:`.layered`).
 
 import contextvars
 import math
+import os
 from types import SimpleNamespace
 
 import numpy as np
@@ -574,6 +575,12 @@ def _diagnose_steps(trials, model, progress, max_effects, loo, calibration_sets,
     if unknown:
         raise ValueError(f'unknown effect(s) {", ".join(unknown)}; the library has '
                          f'{", ".join(effect_names())}')
+    if model == 'three_phase':
+        from ..identify.entry import refine_estimated_entries
+        trials, shifts = refine_estimated_entries(trials)
+        if shifts:
+            say(progress, step('estimated entry points refined', detail=', '.join(
+                f'{os.path.basename(b)} {d * 1e3:+.3f} mm' for b, d in shifts.items())))
     say(progress, step('baseline fit', detail=f'{len(trials)} insertion(s), '
                        f'{sum(tr.t.size for tr in trials)} samples'))
     try:

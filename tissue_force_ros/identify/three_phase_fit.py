@@ -270,8 +270,8 @@ def _ticker(tick, stage):
     return None if tick is None else (lambda done, total: tick(stage, done, total))
 
 
-def _deformation_stage(trials, fracs, prior, pool=None):
-    """Fit a1..a3, K1, tau_s on pre-fracture samples; return (params, scales)."""
+def deformation_stage(trials, fracs, prior, pool=None):
+    """Fit a1..a3, K1, tau_s on pre-fracture samples; return (params, sample masks)."""
     rows = []
     for tr, fp in zip(trials, fracs):
         stop = fp.index if fp else tr.x.size
@@ -409,7 +409,7 @@ def _fit_staged(trials, prior, effects, fit_effects, say, max_nfev, threads, poo
     speeds = np.array([fp.v for fp in found])
     n_speeds = len(np.unique(np.round(speeds / max(speeds.max(), 1e-12), 2))) if found else 0
     say('deformation stage')
-    p, _ = _deformation_stage(trials, fracs, prior, pool)
+    p, _ = deformation_stage(trials, fracs, prior, pool)
     if not found:
         raise ValueError('no fracture found in any trial: insert deeper than the fracture '
                          'depth, or fit only the deformation phase')
