@@ -57,6 +57,11 @@ offset of the front force (``|a(v)| v T``, 10-25 N through the cut here) and the
 from its file's offline run by 0.23-0.39 % NRMSD, as much as the fall itself. Sample by sample,
 each tick holds exactly its own pose whatever the load (tests/test_identify_force_node.py runs
 the replay path, with a timing allowance). About 15-20 s.
+
+``test_a_user_effect_found_by_diagnose_streams_from_its_params_out_file``: the same loop for a
+user effect (``--effects-module``; the file carries ``effects_modules``).
+``test_the_node_refuses_what_it_cannot_stream``: a missing or failing module, a user effect
+registered without a ``stream_window``: ValueError at start (the executable's exit code 1).
 """
 
 import json
@@ -460,3 +465,46 @@ def test_a_user_effect_found_by_diagnose_streams_from_its_params_out_file(tmp_pa
         k_of = np.round(tr.t / (1.0 / RATE)).astype(int)    # the trial's samples in the bag
         assert float(np.sqrt(np.mean((node_f[k_of] - sim.force) ** 2))) <= NODE_VS_FILE_N
         assert np.max(np.abs(sim.force - sim.tissue_force)) > 5.0     # the drag acted, N
+
+
+BATCH_ONLY_MODULE = '''
+import numpy as np
+from tissue_force_ros.model.effects import EffectSpec, ParamSpec, register_effect
+
+register_effect(EffectSpec(
+    'loop_cumulative', (ParamSpec('c', 1.0, 0.0, 10.0, 'N/m', 'drag on the path so far'),),
+    ('cutting',), False, 'Drag of {c:.3g} N/m on the path.', {'c': 0.0}),
+    lambda ctx, c: c * np.cumsum(np.abs(np.diff(ctx.x, prepend=ctx.x[:1]))))
+'''
+
+
+@pytest.mark.parametrize('case', ['missing module', 'module raises', 'batch-only effect'])
+def test_the_node_refuses_what_it_cannot_stream(tmp_path, case):
+    """A module that cannot be imported, or a user effect without a stream window: no node."""
+    import rclpy
+    from rclpy.context import Context
+    from rclpy.parameter import Parameter
+    from tissue_force_ros.model.effects import unregister_effect
+    from tissue_force_ros.nodes.force_node import ForceNode
+
+    module = tmp_path / 'loop_refused.py'
+    overrides = [Parameter('effects_modules', value=str(module))]
+    if case == 'missing module':
+        words = 'no such file'
+    elif case == 'module raises':
+        module.write_text('raise RuntimeError("broken rig module")\n')
+        words = 'RuntimeError: broken rig module'
+    else:
+        module.write_text(BATCH_ONLY_MODULE)
+        overrides.append(Parameter('effects.loop_cumulative.enabled', value=True))
+        words = 'loop_cumulative cannot stream'
+    ctx = Context()
+    rclpy.init(context=ctx)
+    try:
+        with pytest.raises(ValueError, match=words):
+            ForceNode(context=ctx, parameter_overrides=overrides,
+                      cli_args=['--ros-args', '-r', f'__ns:=/refused{abs(hash(case)) % 10**6}'])
+    finally:
+        rclpy.try_shutdown(context=ctx)
+        unregister_effect('loop_cumulative')
+        sys.modules.pop('tissue_force_user_effects_loop_refused', None)
