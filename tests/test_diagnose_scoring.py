@@ -18,7 +18,7 @@ from types import SimpleNamespace
 
 import numpy as np
 
-from tissue_force_ros.diagnose.scoring import region_gain
+from tissue_force_ros.diagnose.scoring import Candidate, passes_gates, region_gain, unphysical
 
 
 def _case(f):
@@ -62,3 +62,20 @@ def test_a_partial_fix_of_a_large_misfit_gives_its_share_and_a_worse_fit_a_negat
     assert 0.7 < half < 0.8                    # (1 - 0.5^2) of the excess
     worse = region_gain(trials, _pred(np.zeros(n)), _pred(-misfit), masks, sigma)
     assert worse < -1.0
+
+
+def _fit(tau_s, tau2):
+    return SimpleNamespace(params=SimpleNamespace(tau_s=tau_s),
+                           effects={'slow_relaxation': {'K2': 8.0e4, 'tau2': tau2}})
+
+
+def test_a_second_branch_as_fast_as_the_first_is_no_slow_relaxation():
+    """SPEC section 4: tau2 >= 10 tau_s; a candidate under it passes no gate."""
+    assert unphysical('slow_relaxation', _fit(0.0089, 0.016))
+    assert unphysical('slow_relaxation', _fit(0.025, 0.8)) == ''
+    assert unphysical('shaft_friction', _fit(0.0089, 0.016)) == ''
+    good = Candidate('slow_relaxation', _fit(0.025, 0.8), -500.0, [np.ones(3, bool)], 0.9,
+                     True, 9.0, explained={'hold': 0.9})
+    assert passes_gates(good)
+    good.unphysical = unphysical('slow_relaxation', _fit(0.0089, 0.016))
+    assert not passes_gates(good)

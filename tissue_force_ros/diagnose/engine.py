@@ -208,6 +208,8 @@ def _candidates_round(be, trials, names, current, chosen, sigma, labels, located
                            f'{c.region_gain:.2f}, z {c.z_strength:.1f}, explains '
                            f'{explained(c.explained)}; {fit.nfev} evaluations; '
                            f'{effect_values(name, c.params)}', indent=1))
+        if c.unphysical:
+            say(progress, f'    not {name}: {c.unphysical}')
     return current, scored
 
 

@@ -52,6 +52,7 @@ class Candidate:
     heldout_before: float = float('nan')
     heldout_after: float = float('nan')
     confidence: float = 0.0
+    unphysical: str = ''                             # why it breaks its SPEC condition
 
 
 def effect_mask(fit, name, trials, sigma):
@@ -242,19 +243,39 @@ def score_candidate(trials, fit, ref, name, sigma, labels, located):
                   explained_regions(trials, ref_sims, fit_sims, masks, labels, located, sigma))
     c.collinear = _collinear(fit, name)
     c.ref = ref
+    c.unphysical = unphysical(name, fit)
     return c
+
+
+def unphysical(name, fit):
+    """
+    Return why the fitted effect breaks a condition SPEC section 4 sets on it, or ''.
+
+    ``slow_relaxation`` is a second Maxwell branch with ``tau2 >= 10 tau_s``: one as fast as
+    the first is the tissue's own branch refitted beside a first one pushed to a time no
+    sample resolves (a drag growing with the speed squared took that pair: K2 8.4e4 N/m,
+    tau2 16 ms), not a slow relaxation.
+    """
+    if name == 'slow_relaxation':
+        tau_s = getattr(fit.params, 'tau_s', None)
+        tau2 = fit.effects[name].get('tau2')
+        if tau_s is not None and tau2 is not None and tau2 < 10.0 * tau_s:
+            return (f'tau2 {tau2:.3g} s is under 10 tau_s ({tau_s:.3g} s; SPEC section 4): '
+                    'a branch as fast as the tissue\'s own')
+    return ''
 
 
 def passes_gates(c):
     """
     Return True when candidate ``c`` passes the in-sample gates of a finding.
 
-    BIC lower by more than 10, the size parameter's interval excludes "no effect", a quarter
+    Within its SPEC condition (:func:`unphysical`), BIC lower by more than 10, the size
+    parameter's interval excludes "no effect", a quarter
     of the excess residual where the effect acts goes, and it explains a located region (half
     of that region's excess residual or more): a bump fitted to one wiggle of a ripple does
     not.
     """
-    return (c.delta_bic < -10 and c.interval_ok and c.region_gain > 0.25
+    return (not c.unphysical and c.delta_bic < -10 and c.interval_ok and c.region_gain > 0.25
             and any(m.any() for m in c.where)
             and max(c.explained.values(), default=0.0) >= 0.5)
 
