@@ -468,13 +468,23 @@ def quat_z_to(u):
     return q / np.linalg.norm(q)
 
 
-def _solve_compliant(site, x_meas, off, dt, t, k_t, F_guess):
-    """Solve y = x_meas - F(y - off)/k_t for the tip depth y; commit the site to it."""
+def _solve_compliant(site, x_meas, off, dt, t, k_t, F_guess, v_meas=None):
+    """
+    Solve y = x_meas - F(y - off)/k_t for the tip depth y; commit the site to it.
+
+    ``v_meas``: the measured (pose) speed at the sample; the tip's is that minus the rate of
+    its lag over the step, ``(lag(y) - F_guess/k_t)/dt``, so that a stiff tool (k_t -> inf)
+    gives the rigid model's speeds, instantaneous ones included. Without it the step's mean.
+    """
     st = site.state()
+    lag_prev = F_guess / k_t
 
     def g(y):
         site.restore(st)
-        return y - x_meas + site.step(y - off, dt, t) / k_t
+        v_tip = None
+        if v_meas is not None:
+            v_tip = v_meas - ((x_meas - y) - lag_prev) / dt if dt > 0 else v_meas
+        return y - x_meas + site.step(y - off, dt, t, v_tip) / k_t
 
     y0 = x_meas - F_guess / k_t
     g0 = g(y0)
@@ -512,7 +522,7 @@ def physical_force(t, x, site_idx, sites, effects, phi, v=None):
 
     ``v``: the motion's instantaneous axial speed at the samples (the twist); the model's speed
     is that minus the surface's own speed under ``tissue_motion``. With ``tool_compliance`` the
-    tip's speed is the step's mean (the tip lag is solved per sample).
+    tip's speed is that minus the rate of the tip's lag (the lag is solved per sample).
     """
     n = len(t)
     F = np.zeros(n)
@@ -532,7 +542,7 @@ def physical_force(t, x, site_idx, sites, effects, phi, v=None):
         site = sites[site_idx[i]]
         # other sites are out of contact: their state does not change while the tool is away
         if kt and x[i] - off > -1e-3:
-            _solve_compliant(site, x[i], off, dt, t[i], kt, Fprev)
+            _solve_compliant(site, x[i], off, dt, t[i], kt, Fprev, v_now)
             F[i] = site._last_F      # the force at the committed solution
         else:
             F[i] = site.step(x[i] - off, dt, t[i], v_now)
