@@ -160,6 +160,8 @@ def run_fit(bags, model='three_phase', out='PARAMS.yaml', prior=None, progress=N
         name, prior_params, _, _ = load_params(prior)
         if name != 'three_phase':
             raise ValueError(f'prior {prior} is a {name} set, not three_phase')
+    from tissue_force_ros.identify.entry import refine_estimated_entries
+    trials, _ = refine_estimated_entries(trials)   # as the identify command does
     fit = fit_three_phase(trials, prior=prior_params, progress=progress, tick=tick)
     extra = fit_extra(fit, trials)
     report = fit_report(fit, trials)
