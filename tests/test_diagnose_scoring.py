@@ -79,3 +79,12 @@ def test_a_second_branch_as_fast_as_the_first_is_no_slow_relaxation():
     assert passes_gates(good)
     good.unphysical = unphysical('slow_relaxation', _fit(0.0089, 0.016))
     assert not passes_gates(good)
+
+
+def test_a_term_that_fits_one_region_by_spoiling_another_is_refused():
+    """Explaining retraction while making free space 29 times worse is no finding."""
+    c = Candidate('sensor_bias_drift', None, -48697.0, [np.ones(3, bool)], 0.58, True, 124.8,
+                  explained={'free': -28.7, 'retract': 0.74})
+    assert not passes_gates(c)
+    c.explained = {'free': -0.11, 'retract': 0.74}    # a little worse: within its excess
+    assert passes_gates(c)

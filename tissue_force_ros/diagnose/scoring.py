@@ -265,6 +265,13 @@ def unphysical(name, fit):
     return ''
 
 
+#: A candidate may leave a located region worse by at most this share of the region's excess
+#: residual: the missing physics explains the recording, so a term that fits one region by
+#: distorting another (a bias drift that fits a drag's pull in retraction and makes the
+#: out-of-contact residual 29 times worse, where a bias drift shows plainest) is not it.
+WORSE_LIMIT = -1.0
+
+
 def passes_gates(c):
     """
     Return True when candidate ``c`` passes the in-sample gates of a finding.
@@ -273,11 +280,12 @@ def passes_gates(c):
     parameter's interval excludes "no effect", a quarter
     of the excess residual where the effect acts goes, and it explains a located region (half
     of that region's excess residual or more): a bump fitted to one wiggle of a ripple does
-    not.
+    not; and it leaves no located region worse by more than its excess (:data:`WORSE_LIMIT`).
     """
     return (not c.unphysical and c.delta_bic < -10 and c.interval_ok and c.region_gain > 0.25
             and any(m.any() for m in c.where)
-            and max(c.explained.values(), default=0.0) >= 0.5)
+            and max(c.explained.values(), default=0.0) >= 0.5
+            and min(c.explained.values(), default=0.0) >= WORSE_LIMIT)
 
 
 #: Two candidates that pass every gate explain a residual alike when their region gains are
