@@ -218,7 +218,10 @@ def run_step(name: str, bags, step: str, out: str, options: dict) -> dict:
     os.makedirs(gdir, exist_ok=True)
     _clear_step(gdir, step)
     argv = step_argv(step, bags, gdir, options)
-    fp = fingerprint(argv, bags)
+    try:
+        fp = fingerprint(argv, bags)
+    except (OSError, ValueError) as exc:   # the command names the bad bag itself
+        fp = {'argv': list(argv), 'files': None, 'error': str(exc)}
     started, c0 = time.time(), time.process_time()
     with _captured() as (cout, cerr):
         try:
