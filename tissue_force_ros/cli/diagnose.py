@@ -79,6 +79,8 @@ def add_arguments(parser):
     parser.add_argument('--quiet', action='store_true',
                         help='no progress lines (one line per step on stderr: its count, '
                              'the seconds since the start, parameters with their units)')
+    from ..viewer import add_argument as add_viewer_argument
+    add_viewer_argument(parser)
 
 
 def run(args):
@@ -115,6 +117,8 @@ def run(args):
         check_output_file(args.params_out, '--params-out')
     if args.report:
         check_output_folder(args.report, '--report')
+    from ..viewer import check_args as check_viewer_args, write_for
+    check_viewer_args(args)
     names = candidate_names(args.candidates) if args.candidates else None
     progress = StepLines(quiet=args.quiet)
     trials = load_clean_trials(args.bags, args.recover, what='diagnose')
@@ -152,6 +156,7 @@ def run(args):
         with atomic_folder(args.report) as tmp:
             index = write_report(tmp, doc, fits)
         print(f'report: {os.path.join(args.report, os.path.relpath(index, tmp))}')
+    write_for(args, fits['trials'], fits['baseline'], fits['final'], command='diagnose')
     return 0
 
 

@@ -74,6 +74,8 @@ def add_arguments(parser):
     parser.add_argument('--quiet', action='store_true',
                         help='no progress on stderr (a rewritten line on a terminal, one '
                              'line per stage elsewhere)')
+    from ..viewer import add_argument as add_viewer_argument
+    add_viewer_argument(parser)
 
 
 def _check_args(args):
@@ -100,6 +102,8 @@ def _check_args(args):
     check_output_file(args.out, '--out')
     if args.report:
         check_output_folder(args.report, '--report')
+    from ..viewer import check_args as check_viewer_args
+    check_viewer_args(args)
 
 
 def _budget_note(fit, trials=()):
@@ -243,6 +247,8 @@ def run(args):
         with atomic_folder(args.report) as tmp:
             index = write_report(tmp, fit, trials, text=text)
         print(f'report: {os.path.join(args.report, os.path.relpath(index, tmp))}')
+    from ..viewer import write_for
+    write_for(args, trials, fit, command='identify')
     return 0
 
 
@@ -278,4 +284,6 @@ def _run_layered(args, trials, problem):
         with atomic_folder(args.report) as tmp:
             index = write_report(tmp, fit, trials)
         print(f'report: {os.path.join(args.report, os.path.relpath(index, tmp))}')
+    from ..viewer import write_for
+    write_for(args, trials, fit, command='identify')
     return 0
