@@ -30,9 +30,9 @@ import time
 import pytest
 import yaml
 
-from tissue_force_ros.cli.main import main as cli
-from tissue_force_ros.batch.archive import group_bags
 from tissue_force_ros.bag.specimen import read_specimen
+from tissue_force_ros.batch.archive import group_bags
+from tissue_force_ros.cli.main import main as cli
 
 #: a short candidate list keeps the diagnoses to seconds; the batch passes the same to each group
 CANDIDATES = 'shaft_friction,sensor_bias_drift'

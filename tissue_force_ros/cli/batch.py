@@ -82,7 +82,7 @@ def add_arguments(parser):
 
 def _steps(text) -> list:
     from ..batch.tasks import STEPS
-    from .safe_io import check_names, CliError
+    from .safe_io import CliError, check_names
     steps = check_names(str(text).split(','), STEPS, 'step', '--do')
     if not steps:
         raise CliError(f'--do {text!r}: no step named', hint='steps: ' + ', '.join(STEPS),
