@@ -35,6 +35,9 @@ setup(
         # tissue-force batch: archives of bags as tasks on a Dask cluster (an embedded
         # LocalCluster by default, any running scheduler with --scheduler)
         'dask[distributed]>=2024.1',
+        # tissue-force monitor --foxglove: the Foxglove WebSocket server (one wheel, no
+        # dependencies of its own; 0.30 is the API tests/test_foxglove_bridge.py runs against)
+        'foxglove-sdk>=0.30',
     ],
     extras_require={
         'test': [

@@ -29,6 +29,7 @@ interfaces/topics.yaml. Uses `rich` when it is installed, plain ANSI otherwise.
   tissue-force monitor --duration 10 --plot force.png
   tissue-force monitor --once                # one text snapshot (exit 1 if no wrench arrived)
   tissue-force monitor --remap /tissue_force/wrench:=/robot1/tissue_force/wrench
+  tissue-force monitor --foxglove --port 8765  # and serve the topics to Foxglove
 """
 
 #: Diagnostics keys shown, in order, with their labels.
@@ -62,6 +63,16 @@ def add_arguments(parser):
     parser.add_argument('--remap', action='append', default=[], metavar='FROM:=TO',
                         help='ROS remapping of a monitored name (repeatable), e.g. '
                              '/tissue_force/wrench:=/robot1/tissue_force/wrench')
+    parser.add_argument('--foxglove', action='store_true',
+                        help='also serve the monitored topics to Foxglove over its WebSocket '
+                             'protocol (foxglove-sdk): Open connection > Foxglove WebSocket > '
+                             'ws://HOST:PORT (docs/viewer.md)')
+    parser.add_argument('--port', type=int, default=8765, metavar='P',
+                        help='with --foxglove: TCP port of the WebSocket server (0: any free '
+                             'port, printed)')
+    parser.add_argument('--host', default='127.0.0.1', metavar='ADDR',
+                        help='with --foxglove: address to bind (0.0.0.0: reachable from '
+                             'other machines)')
 
 
 class MonitorState:
@@ -292,8 +303,10 @@ def run(args) -> int:
     _subscribe(node, state)
     start = time.monotonic()
     rc = 0
-    update = close = None
+    update = close = bridge = None
     try:
+        from ..foxglove_bridge import monitor_bridge
+        bridge = monitor_bridge(node, args)
         if args.once:
             while context.ok() and time.monotonic() - start < args.timeout and \
                     not state.complete():
@@ -320,6 +333,8 @@ def run(args) -> int:
     finally:
         if close is not None:
             close()
+        if bridge is not None:
+            bridge.stop()
         executor.shutdown()
         node.destroy_node()
         rclpy.try_shutdown(context=context)
