@@ -33,9 +33,9 @@
   <!-- tissue-force batch runs on Dask distributed (the PyPI packages dask and distributed):
        pip installs them from setup.py's install_requires; no rosdep key for them was checked,
        so none is listed here. -->
-  <!-- tissue-force monitor --foxglove serves live topics with the PyPI package foxglove-sdk:
-       pip installs it from setup.py's install_requires; no rosdep key for it was checked, so
-       none is listed here. -->
+  <!-- tissue-force monitor (option foxglove) serves live topics with the PyPI package
+       foxglove-sdk: pip installs it from setup.py's install_requires; no rosdep key for it
+       was checked, so none is listed here. -->
   <!-- launch/*.launch.py -->
   <exec_depend>launch</exec_depend>
   <exec_depend>launch_ros</exec_depend>
