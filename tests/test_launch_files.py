@@ -147,7 +147,8 @@ def test_named_executables_and_share_files_are_installed(path, setup_kwargs):
 ROSDEP_KEYS = {'numpy': 'python3-numpy', 'scipy': 'python3-scipy', 'numba': 'python3-numba',
                'pyyaml': 'python3-yaml', 'matplotlib': 'python3-matplotlib',
                'mcap-ros2-support': 'mcap-ros2-support', 'mcap': 'mcap-ros2-support',
-               'zstandard': None, 'lz4': None}
+               'zstandard': None, 'lz4': None,
+               'foxglove-sdk': None}
 
 
 def test_package_xml_names_every_runtime_dependency(setup_kwargs):
