@@ -12,7 +12,9 @@ setup(
     data_files=[
         ('share/ament_index/resource_index/packages', ['resource/' + package_name]),
         ('share/' + package_name, ['package.xml', 'LICENSE']),
-        (os.path.join('share', package_name, 'config'), glob(os.path.join('config', '*.yaml'))),
+        # config/: the force node's settings (*.yaml) and the Foxglove viewer layout (*.json)
+        (os.path.join('share', package_name, 'config'),
+         glob(os.path.join('config', '*.yaml')) + glob(os.path.join('config', '*.json'))),
         (os.path.join('share', package_name, 'launch'),
          glob(os.path.join('launch', '*.launch.py'))),
         # the ROS executables (ros2 run tissue_force_ros force_node): small launchers in
