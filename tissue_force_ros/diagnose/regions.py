@@ -118,8 +118,8 @@ class RegionStat:
         if strong:
             parts.append('follows ' + ', '.join(strong))
         if d.get('excess_z', 0.0) > 8 and d.get('excess_variance', 0.0) > 0.1:
-            parts.append(f'variance {d["excess_variance"]:.2f} sigma^2 beyond the noise '
-                         f'(z = {d["excess_z"]:.0f})')
+            parts.append(f'variance {d["excess_variance"]:.2f} times the noise\'s beyond '
+                         f'it out of contact (z = {d["excess_z"]:.0f})')
         if d.get('period_time_s'):
             parts.append(f'periodic in time (period {d["period_time_s"]:.3g} s)')
         if d.get('period_depth_m'):
@@ -171,11 +171,11 @@ def _trimmed_noise_moments(n, kept):
 
 def excess_variance(parts, masks, sigma):
     """
-    Return ``(excess, z)``: the trimmed residual's variance beyond the noise's, in sigma^2, and
-    its z score against white noise of level ``sigma`` trimmed alike (:func:`_trim`).
+    Return ``(excess, se)``: the trimmed residual's variance beyond white noise of level
+    ``sigma`` trimmed alike (:func:`_trim`), in units of that noise's variance, and its
+    standard error.
     """
     ss = expect = var = 0.0
-    kept = 0
     for p, m in zip(parts, masks):
         k = int(np.sum(m))
         if k == 0:
@@ -184,10 +184,26 @@ def excess_variance(parts, masks, sigma):
         ss += float(np.sum((p[m] / sigma) ** 2))
         expect += k * m2
         var += k * v2
-        kept += k
-    if kept == 0 or expect <= 0:
-        return 0.0, 0.0
-    return (ss - expect) / expect, (ss - expect) / math.sqrt(var)
+    if expect <= 0:
+        return 0.0, math.inf
+    return ss / expect - 1.0, math.sqrt(var) / expect
+
+
+def excess_over_free(region, free):
+    """
+    Return ``(excess, z)`` of a region's variance over the free region's (both from
+    :func:`excess_variance`): out of contact the model force is zero and the residual is the
+    sensor's own noise, so the comparison does not hang on the noise estimate (a few per cent
+    low on a short recording) the way a test against ``sigma`` alone does.
+    """
+    (e, se), (e_f, se_f) = region, free
+    rel = (1.0 + e) / (1.0 + e_f) - 1.0
+    se_rel = (1.0 + rel) * math.hypot(se / (1.0 + e), se_f / (1.0 + e_f))
+    return rel, (rel / se_rel if se_rel > 0 else 0.0)
+
+
+#: samples out of contact the excess-variance test needs as its noise reference
+MIN_FREE = 200
 
 
 def _period_range(parts, min_cycles=1.5, samples_per_cycle=8):
@@ -290,11 +306,12 @@ def locate(trials, sims, labels, sigma, z_thresh=6.0, rms_thresh=1.5, min_n=20,
     Return the list of :class:`RegionStat`, one per region present.
 
     A region is significant when its residual is biased (``|z| > z_thresh``), larger than the
-    noise (RMS over ``rms_thresh`` sigma, or a variance beyond the noise's of more than
-    ``struct_var`` sigma^2 with ``z > struct_z``) or structured: one of :data:`SIGNALS` explains
+    noise (RMS over ``rms_thresh`` sigma, or a variance beyond the free region's of more than
+    ``struct_var`` of it with ``z > struct_z``, :func:`excess_over_free`) or structured: one of :data:`SIGNALS` explains
     more than ``struct_var`` sigma^2 of it where it acts, with ``|z| > struct_z``.
     """
     out = []
+    free_ref = None
     for region in REGIONS:
         parts = {k: [] for k in ('r', 'x', 't', 'v', 'a', 'ell', 'dfdt')}
         for tr, sim, lab in zip(trials, sims, labels):
@@ -344,10 +361,16 @@ def locate(trials, sims, labels, sigma, z_thresh=6.0, rms_thresh=1.5, min_n=20,
         desc['structure_z'] = {k: z for k, (z, _) in structure.items()}
         structured = any(abs(z) > struct_z and expl > struct_var * sigma ** 2
                          for z, expl in structure.values())
-        # variance beyond the noise's: a residual too small in every sample for the RMS test
-        # (a compliance's few tenths of the noise over a whole loading) but over so many samples
-        # that its excess is no chance; held to the size a structure must explain
-        excess, excess_z = excess_variance(parts['r'], trimmed, sigma)
+        # variance beyond the noise's, the free region's residual the reference: a residual
+        # too small in every sample for the RMS test (a compliance's few tenths of the noise
+        # over a whole loading) but over so many samples that its excess is no chance; held
+        # to the size a structure must explain
+        ev = excess_variance(parts['r'], trimmed, sigma)
+        excess = excess_z = 0.0
+        if region == 'free':
+            free_ref = ev if r.size >= MIN_FREE else None
+        elif free_ref is not None:
+            excess, excess_z = excess_over_free(ev, free_ref)
         desc['excess_variance'] = excess
         desc['excess_z'] = excess_z
         sig = ((abs(bias_z) > z_thresh and abs(r.mean()) > 0.2 * sigma)
