@@ -88,3 +88,10 @@ def test_a_term_that_fits_one_region_by_spoiling_another_is_refused():
     assert not passes_gates(c)
     c.explained = {'free': -0.11, 'retract': 0.74}    # a little worse: within its excess
     assert passes_gates(c)
+
+
+def test_a_tissue_effect_may_reshape_the_fracture_region():
+    """Friction that explains the cut, holds and retraction but moves a fracture sample."""
+    c = Candidate('shaft_friction', None, -68119.0, [np.ones(3, bool)], 0.67, True, 25.0,
+                  explained={'fracture': -3.0, 'cutting': 1.0, 'hold': 0.99, 'retract': 1.0})
+    assert passes_gates(c)

@@ -265,10 +265,12 @@ def unphysical(name, fit):
     return ''
 
 
-#: A candidate may leave a located region worse by at most this share of the region's excess
-#: residual: the missing physics explains the recording, so a term that fits one region by
-#: distorting another (a bias drift that fits a drag's pull in retraction and makes the
-#: out-of-contact residual 29 times worse, where a bias drift shows plainest) is not it.
+#: A sensor-side effect may leave the out-of-contact residual worse by at most this share of
+#: that region's excess: out of contact the model force is zero and the reading is the sensor's
+#: alone, where such an effect shows plainest, so one that fits a region in contact by making
+#: the free region worse (a bias drift that took a drag's pull in retraction and made the free
+#: residual 29 times its excess worse) is contradicted there. (Tissue-side effects reshape the
+#: fit around a fracture, a region of a few samples whose excess is one sample's timing.)
 WORSE_LIMIT = -1.0
 
 
@@ -280,12 +282,14 @@ def passes_gates(c):
     parameter's interval excludes "no effect", a quarter
     of the excess residual where the effect acts goes, and it explains a located region (half
     of that region's excess residual or more): a bump fitted to one wiggle of a ripple does
-    not; and it leaves no located region worse by more than its excess (:data:`WORSE_LIMIT`).
+    not; and a sensor-side effect leaves the free region no worse than its excess
+    (:data:`WORSE_LIMIT`).
     """
     return (not c.unphysical and c.delta_bic < -10 and c.interval_ok and c.region_gain > 0.25
             and any(m.any() for m in c.where)
             and max(c.explained.values(), default=0.0) >= 0.5
-            and min(c.explained.values(), default=0.0) >= WORSE_LIMIT)
+            and not (SPECS[c.name].measurement
+                     and c.explained.get('free', 0.0) < WORSE_LIMIT))
 
 
 #: Two candidates that pass every gate explain a residual alike when their region gains are
