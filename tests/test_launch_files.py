@@ -148,7 +148,7 @@ ROSDEP_KEYS = {'numpy': 'python3-numpy', 'scipy': 'python3-scipy', 'numba': 'pyt
                'pyyaml': 'python3-yaml', 'matplotlib': 'python3-matplotlib',
                'mcap-ros2-support': 'mcap-ros2-support', 'mcap': 'mcap-ros2-support',
                'zstandard': None, 'lz4': None,
-               'foxglove-sdk': None}
+               'foxglove-sdk': None, 'dask': None}
 
 
 def test_package_xml_names_every_runtime_dependency(setup_kwargs):
@@ -162,7 +162,7 @@ def test_package_xml_names_every_runtime_dependency(setup_kwargs):
     exec_depends = {e.text for e in ET.fromstring(text).iter('exec_depend')}
     comments = ' '.join(re.findall(r'<!--(.*?)-->', text, re.S))
     for requirement in setup_kwargs['install_requires']:
-        name = re.split(r'[<>=!~ ]', requirement)[0].lower()
+        name = re.split(r'[<>=!~ \[]', requirement)[0].lower()    # extras: dask[distributed]
         assert name in ROSDEP_KEYS, f'{name}: add its rosdep key (or None) to ROSDEP_KEYS'
         key = ROSDEP_KEYS[name]
         if key is None:
