@@ -155,8 +155,8 @@ def chi2_left(truth, folder):
     The generator sizes an effect by its chi^2 against the base model at the TRUE base
     parameters; a refit of the base parameters (specimen spread, entry point, rupture forces)
     absorbs part of it, and what it absorbs no diagnosis can see. The refit is the one
-    ``diagnose`` starts from (``run_diagnosis`` with no candidate), so the figure is an upper
-    bound of what any base refit leaves (a better fit would leave less). On a clean case it is
+    ``diagnose`` starts from (``run_diagnosis`` with no effect round, ``max_effects=0``), so
+    the figure is an upper bound of what any base refit leaves (a better fit would leave less). On a clean case it is
     the refit's own error (parameter estimation and any model difference from refsim): the floor
     an effect must rise above. Also returned: the same sum against the noise-free recording
     without the effects (``chi2_vs_base``: how far the refit is from the true base model).

@@ -18,7 +18,8 @@ from types import SimpleNamespace
 
 import numpy as np
 
-from tissue_force_ros.diagnose.scoring import Candidate, passes_gates, region_gain, unphysical
+from tissue_force_ros.diagnose.scoring import (Candidate, free_worsening, passes_gates, region_gain,
+                                               unphysical)
 
 
 def _case(f):
@@ -84,10 +85,23 @@ def test_a_second_branch_as_fast_as_the_first_is_no_slow_relaxation():
 def test_a_term_that_fits_one_region_by_spoiling_another_is_refused():
     """Explaining retraction while making free space 29 times worse is no finding."""
     c = Candidate('sensor_bias_drift', None, -48697.0, [np.ones(3, bool)], 0.58, True, 124.8,
-                  explained={'free': -28.7, 'retract': 0.74})
+                  explained={'free': -28.7, 'retract': 0.74}, free_worse=28.7)
     assert not passes_gates(c)
-    c.explained = {'free': -0.11, 'retract': 0.74}    # a little worse: within its excess
+    c.explained, c.free_worse = {'free': -0.11, 'retract': 0.74}, 0.11   # within its excess
     assert passes_gates(c)
+
+
+def test_free_worsening_is_judged_on_a_clean_free_region_too():
+    """A bias added to a clean free region: 0.3 N over 1000 samples at 1 N noise."""
+    rng = np.random.default_rng(1)
+    f = rng.normal(0.0, 1.0, 1000)
+    f -= f.mean()                 # no cross term: the bias adds exactly 0.09 n sigma^2
+    tr = SimpleNamespace(f=f)
+    zero, off = SimpleNamespace(force=np.zeros(1000)), SimpleNamespace(force=np.full(1000, 0.3))
+    lab = np.full(1000, 'free', dtype=object)
+    w = free_worsening([tr], [zero], [off], [lab], 1.0)
+    assert abs(w - 0.9) < 1e-9    # 0.09 n sigma^2 added over a floor of 0.1 n sigma^2
+    assert free_worsening([tr], [zero], [zero], [lab], 1.0) == 0.0
 
 
 def test_a_tissue_effect_may_reshape_the_fracture_region():

@@ -27,7 +27,7 @@ def _parts(rng, sizes, sigma, extra_sd=0.0):
 
 @settings(max_examples=40, deadline=None)
 @given(seed=st.integers(0, 2**32 - 1), sigma=st.floats(0.05, 5.0),
-       sizes=st.lists(st.integers(30, 4000), min_size=1, max_size=6))
+       sizes=st.lists(st.integers(100, 4000), min_size=1, max_size=6))
 def test_white_noise_is_no_excess(seed, sigma, sizes):
     """Trimmed white noise at the stated level: the z score is a standard normal's."""
     parts = _parts(np.random.default_rng(seed), sizes, sigma)
@@ -65,3 +65,8 @@ def test_a_low_noise_estimate_makes_no_region_significant():
     excess, z = excess_over_free(excess_variance(region, _trim(region), 0.465),
                                  excess_variance(free, _trim(free), 0.465))
     assert abs(excess) < 0.1 and abs(z) < 5.0
+
+
+def test_parts_too_short_for_the_moments_are_left_out():
+    parts = _parts(np.random.default_rng(2), (40, 60), 1.0)
+    assert excess_variance(parts, _trim(parts), 1.0)[1] == np.inf

@@ -137,7 +137,8 @@ def run(args):
     if given is not None:
         from ..diagnose.given_model import hold_given
         progress('the given model held to the recordings')
-        doc['given_model'] = hold_given(given, trials, doc, fits)
+        # the trials the diagnosis fitted (estimated entry points refined, identify/entry.py)
+        doc['given_model'] = hold_given(given, fits['trials'], doc, fits)
         text = json.dumps(doc, indent=2, allow_nan=False, default=_jsonable)
     with atomic_write(args.json) as fh:
         fh.write(text)
@@ -147,7 +148,7 @@ def run(args):
     print(f'wrote {args.json}')
     if args.params_out:
         from ..diagnose.given_model import write_params_out
-        write_params_out(args.params_out, doc, fits, trials, bags=args.bags,
+        write_params_out(args.params_out, doc, fits, fits['trials'], bags=args.bags,
                          command=getattr(args, '_argv', None),
                          effects_modules=args.effects_module)
         print(f'wrote {args.params_out} (corrected model for the force node)')

@@ -224,6 +224,9 @@ def run(args):
                                          progress=bar.count('bootstrap resamples'))
     text = _budget_line(fit_report(fit, trials), fit)
     extra = fit_extra(fit, trials)
+    if shifts:   # the surfaces the fit stands on (parallel lists: rcl takes no list of maps)
+        extra['fit']['entry_refined_bags'] = [str(b) for b in shifts]
+        extra['fit']['entry_refined_m'] = [float(d) for d in shifts.values()]
     if boot is not None:
         from ..identify.bootstrap import bootstrap_extra, bootstrap_report
         text += '\n' + bootstrap_report(boot)

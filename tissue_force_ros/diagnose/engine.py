@@ -135,8 +135,8 @@ def origin_fit(be, trials, base, sigma, max_nfev):
 
 def origin_estimated(trials):
     """Return True when a trial's entry point was estimated (no setup record, no option)."""
-    return any('entry_point' in (getattr(tr, 'setup', None) or {}).get('estimated', ())
-               for tr in trials)
+    from ..identify.entry import estimated_entry
+    return any(estimated_entry(tr) for tr in trials)
 
 
 def _candidates_round(be, trials, names, current, chosen, sigma, labels, located, max_nfev,
@@ -577,9 +577,11 @@ def _diagnose_steps(trials, model, progress, max_effects, loo, calibration_sets,
     if unknown:
         raise ValueError(f'unknown effect(s) {", ".join(unknown)}; the library has '
                          f'{", ".join(effect_names())}')
+    entry_shifts = {}
     if model == 'three_phase':
         from ..identify.entry import refine_estimated_entries
         trials, shifts = refine_estimated_entries(trials)
+        entry_shifts = {str(b): float(d) for b, d in shifts.items()}
         if shifts:
             say(progress, step('estimated entry points refined', detail=', '.join(
                 f'{os.path.basename(b)} {d * 1e3:+.3f} mm' for b, d in shifts.items())))
@@ -676,6 +678,7 @@ def _diagnose_steps(trials, model, progress, max_effects, loo, calibration_sets,
                      'bias_z': r.bias_z, 'rms_ratio': r.rms_ratio,
                      'description': r.describe()} for r in baseline_located],
         'noise_n': float(sigma), 'n_trials': len(trials),
+        'entry_refined_m': entry_shifts,
         'heldout': ('leave-one-insertion-out' if loo and len(trials) > 1 else
                     'in-sample (one insertion: nothing to leave out)' if loo else
                     'in-sample (--no-heldout)'),

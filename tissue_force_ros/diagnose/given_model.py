@@ -171,15 +171,6 @@ def specimen_fit(given: GivenModel, trials, sigma: float, max_nfev: int = 10):
                      anchor_scales=False, max_nfev=max_nfev, sigma=sigma, threads=1, **kw)
 
 
-def _ratio(spec, given, keys):
-    """Return spec / given of the first coefficient of ``keys`` that is non-zero in ``given``."""
-    for key in keys:
-        for gv, sv in zip(np.atleast_1d(getattr(given, key)), np.atleast_1d(getattr(spec, key))):
-            if gv != 0 and math.isfinite(sv / gv):
-                return float(sv / gv)
-    return 1.0
-
-
 def scale_shifts(fit, given: GivenModel, force_rms: float, sigma: float) -> dict:
     """
     Return, per set of coefficients that one specimen scale multiplies, the recorded

@@ -169,16 +169,22 @@ def _trimmed_noise_moments(n, kept):
     return m2, max(m4 - m2 * m2, 1e-12)
 
 
+#: samples a part needs to enter the excess-variance test: on shorter ones the two samples
+#: :func:`_trim` takes at least are more than the asymptotic moments allow for (white noise
+#: reads +5 % excess over parts of 20 samples, +1 % over 75)
+MIN_PART = 100
+
+
 def excess_variance(parts, masks, sigma):
     """
     Return ``(excess, se)``: the trimmed residual's variance beyond white noise of level
     ``sigma`` trimmed alike (:func:`_trim`), in units of that noise's variance, and its
-    standard error.
+    standard error (parts shorter than :data:`MIN_PART` left out).
     """
     ss = expect = var = 0.0
     for p, m in zip(parts, masks):
         k = int(np.sum(m))
-        if k == 0:
+        if k == 0 or p.size < MIN_PART:
             continue
         m2, v2 = _trimmed_noise_moments(p.size, k)
         ss += float(np.sum((p[m] / sigma) ** 2))
@@ -204,6 +210,18 @@ def excess_over_free(region, free):
 
 #: samples out of contact the excess-variance test needs as its noise reference
 MIN_FREE = 200
+
+
+def _noise_reference(rs, xs, sigma):
+    """
+    Return :func:`excess_variance` of the sensor's own noise, or None (too few samples): the
+    free region's residual where the tip is out of the tissue (``x < 0``), each part's mean
+    removed (a tare offset is a bias, not noise).
+    """
+    parts = [r[x < 0] - np.mean(r[x < 0]) for r, x in zip(rs, xs) if np.sum(x < 0) >= MIN_PART]
+    if sum(p.size for p in parts) < MIN_FREE:
+        return None
+    return excess_variance(parts, _trim(parts), sigma)
 
 
 def _period_range(parts, min_cycles=1.5, samples_per_cycle=8):
@@ -368,7 +386,7 @@ def locate(trials, sims, labels, sigma, z_thresh=6.0, rms_thresh=1.5, min_n=20,
         ev = excess_variance(parts['r'], trimmed, sigma)
         excess = excess_z = 0.0
         if region == 'free':
-            free_ref = ev if r.size >= MIN_FREE else None
+            free_ref = _noise_reference(parts['r'], parts['x'], sigma)
         elif free_ref is not None:
             excess, excess_z = excess_over_free(ev, free_ref)
         desc['excess_variance'] = excess

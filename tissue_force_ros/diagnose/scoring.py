@@ -53,6 +53,7 @@ class Candidate:
     heldout_after: float = float('nan')
     confidence: float = 0.0
     unphysical: str = ''                             # why it breaks its SPEC condition
+    free_worse: float = 0.0                          # free-region SSE added / its excess
 
 
 def effect_mask(fit, name, trials, sigma):
@@ -244,7 +245,26 @@ def score_candidate(trials, fit, ref, name, sigma, labels, located):
     c.collinear = _collinear(fit, name)
     c.ref = ref
     c.unphysical = unphysical(name, fit)
+    if SPECS[name].measurement:
+        c.free_worse = free_worsening(trials, ref_sims, fit_sims, labels, sigma)
     return c
+
+
+def free_worsening(trials, before, after, labels, sigma, floor=0.1):
+    """
+    Return how much a fit adds to the free region's residual, in units of that region's excess
+    (its SSE above ``n sigma^2``, at least ``floor n sigma^2``): 0 when it adds nothing.
+    """
+    n = 0
+    sse_b = sse_a = 0.0
+    for tr, sb, sa, lab in zip(trials, before, after, labels):
+        m = lab == 'free'
+        n += int(m.sum())
+        sse_b += float(np.sum((tr.f[m] - sb.force[m]) ** 2))
+        sse_a += float(np.sum((tr.f[m] - sa.force[m]) ** 2))
+    if n == 0:
+        return 0.0
+    return (sse_a - sse_b) / max(sse_b - n * sigma ** 2, floor * n * sigma ** 2)
 
 
 def unphysical(name, fit):
@@ -265,13 +285,14 @@ def unphysical(name, fit):
     return ''
 
 
-#: A sensor-side effect may leave the out-of-contact residual worse by at most this share of
-#: that region's excess: out of contact the model force is zero and the reading is the sensor's
+#: A sensor-side effect may add to the out-of-contact residual at most this share of that
+#: region's excess (:func:`free_worsening`, the excess floored at 0.1 n sigma^2, so a clean free
+#: region is judged too): out of contact the model force is zero and the reading is the sensor's
 #: alone, where such an effect shows plainest, so one that fits a region in contact by making
 #: the free region worse (a bias drift that took a drag's pull in retraction and made the free
 #: residual 29 times its excess worse) is contradicted there. (Tissue-side effects reshape the
 #: fit around a fracture, a region of a few samples whose excess is one sample's timing.)
-WORSE_LIMIT = -1.0
+WORSE_LIMIT = 1.0
 
 
 def passes_gates(c):
@@ -282,14 +303,13 @@ def passes_gates(c):
     parameter's interval excludes "no effect", a quarter
     of the excess residual where the effect acts goes, and it explains a located region (half
     of that region's excess residual or more): a bump fitted to one wiggle of a ripple does
-    not; and a sensor-side effect leaves the free region no worse than its excess
+    not; and a sensor-side effect adds no more than its excess to the free region's residual
     (:data:`WORSE_LIMIT`).
     """
     return (not c.unphysical and c.delta_bic < -10 and c.interval_ok and c.region_gain > 0.25
             and any(m.any() for m in c.where)
             and max(c.explained.values(), default=0.0) >= 0.5
-            and not (SPECS[c.name].measurement
-                     and c.explained.get('free', 0.0) < WORSE_LIMIT))
+            and c.free_worse <= WORSE_LIMIT)
 
 
 #: Two candidates that pass every gate explain a residual alike when their region gains are

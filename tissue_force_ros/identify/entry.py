@@ -33,6 +33,7 @@ would take up the viscous step ``K1 tau_s v`` too, which only the speeds differi
 insertions of a recording (or a recording with a setup record) tell apart from it.
 """
 
+import copy
 from dataclasses import replace
 
 import numpy as np
@@ -74,8 +75,10 @@ def refine_estimated_entries(trials, max_shift: float = MAX_SHIFT, rounds: int =
     shifts = {b: 0.0 for b in bags}
     for _ in range(rounds):
         moved = [_moved(tr, shifts.get(tr.bag, 0.0)) for tr in trials]
+        moved_fracs = [fp if fp is None else replace(fp, x=fp.x + shifts.get(tr.bag, 0.0))
+                       for tr, fp in zip(trials, fracs)]
         try:
-            p, _ = deformation_stage(moved, fracs, prior)
+            p, _ = deformation_stage(moved, moved_fracs, prior)
         except (ValueError, np.linalg.LinAlgError):
             return trials, {}
         for b in bags:
@@ -143,6 +146,8 @@ def _best_shift(own, p, max_shift):
 
     grid = np.linspace(-max_shift, max_shift, 21)
     vals = [sse(d) for d in grid]
+    if not np.all(np.isfinite(vals)):
+        return 0.0
     i = int(np.argmin(vals))
     if i in (0, grid.size - 1):
         return 0.0
@@ -152,12 +157,12 @@ def _best_shift(own, p, max_shift):
 
 
 def _moved(tr, d, note=False):
-    """``tr`` with its depth moved by ``d`` (m) and its setup's entry point with it."""
+    """``tr`` (a copy) with its depth moved by ``d`` (m) and its setup's entry point with it."""
     if d == 0.0:
         return tr
     setup = dict(tr.setup)
-    axis = np.asarray(setup.get('axis', [0.0, 0.0, 1.0]), float)
-    if 'entry_point' in setup:
+    if 'entry_point' in setup and 'axis' in setup:
+        axis = np.asarray(setup['axis'], float)
         setup['entry_point'] = [float(c) for c in np.asarray(setup['entry_point'], float) -
                                 d * axis]
     if note:
@@ -166,7 +171,9 @@ def _moved(tr, d, note=False):
             f'estimated entry point moved {d * 1e3:+.3g} mm along the axis to where the '
             'deformation law fits the whole loading (the force onset alone places it within '
             'the noise)']
-    return replace(tr, x=tr.x + d, setup=setup)
+    out = copy.copy(tr)      # a Trial or a namespace of arrays alike
+    out.x, out.setup = tr.x + d, setup
+    return out
 
 
 __all__ = ['MAX_SHIFT', 'estimated_entry', 'movable_bags', 'refine_estimated_entries']
