@@ -31,7 +31,7 @@ from . import candidates as cand
 from .regions import label_samples
 from ..identify.per_recording import bounds_of
 from ..identify.three_phase_fit import nrmsd
-from ..model.effects import SPECS
+from ..model.effects import SPECS, TIED_LOWER
 
 
 @dataclass
@@ -271,16 +271,18 @@ def unphysical(name, fit):
     """
     Return why the fitted effect breaks a condition SPEC section 4 sets on it, or ''.
 
-    ``slow_relaxation`` is a second Maxwell branch with ``tau2 >= 10 tau_s``: one as fast as
-    the first is the tissue's own branch refitted beside a first one pushed to a time no
-    sample resolves (a drag growing with the speed squared took that pair: K2 8.4e4 N/m,
-    tau2 16 ms), not a slow relaxation.
+    The conditions are :data:`..model.effects.TIED_LOWER`: ``slow_relaxation`` is a second
+    Maxwell branch with ``tau2 >= 10 tau_s``; one as fast as the first is the tissue's own
+    branch refitted beside a first one pushed to a time no sample resolves (a drag growing with
+    the speed squared took that pair: K2 8.4e4 N/m, tau2 16 ms), not a slow relaxation. (Held
+    as a bound inside the joint fit instead, the same drag ends on it, tau2 at 10 tau_s, and so
+    does a true relaxation fitted beside a friction left out: no sign tells them apart.)
     """
-    if name == 'slow_relaxation':
-        tau_s = getattr(fit.params, 'tau_s', None)
-        tau2 = fit.effects[name].get('tau2')
-        if tau_s is not None and tau2 is not None and tau2 < 10.0 * tau_s:
-            return (f'tau2 {tau2:.3g} s is under 10 tau_s ({tau_s:.3g} s; SPEC section 4): '
+    for (effect, key), (base, factor) in TIED_LOWER.items():
+        value = fit.effects[name].get(key) if effect == name else None
+        ref = getattr(fit.params, base, None)
+        if value is not None and ref is not None and value < factor * ref:
+            return (f'{key} {value:.3g} is under {factor:g} {base} ({ref:.3g}; SPEC section 4): '
                     'a branch as fast as the tissue\'s own')
     return ''
 

@@ -159,6 +159,11 @@ EFFECT_SPECS = (
 )
 
 SPECS = {s.name: s for s in EFFECT_SPECS}
+
+#: SPEC section 4's conditions that tie an effect parameter to a base-model one:
+#: ``(effect, parameter) -> (base parameter, factor)``, the effect's value at least ``factor``
+#: times the base's (a slow relaxation is slow against the tissue's own branch: tau2 >= 10 tau_s)
+TIED_LOWER = {('slow_relaxation', 'tau2'): ('tau_s', 10.0)}
 EFFECT_NAMES = tuple(SPECS)
 EFFECT_INDEX = {name: i for i, name in enumerate(EFFECT_NAMES)}
 
