@@ -46,3 +46,22 @@ def ros_domain():
         mp.delenv('ROS_STATIC_PEERS', raising=False)
         yield ROS_DOMAIN_ID
 
+
+
+@pytest.fixture(scope='session')
+def setup_kwargs():
+    """The keyword arguments setup.py passes to setuptools.setup (setup.py run, not installed)."""
+    import os
+    import runpy
+    import setuptools
+
+    repo = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    got, saved, cwd = {}, setuptools.setup, os.getcwd()
+    setuptools.setup = lambda **kw: got.update(kw)
+    try:
+        os.chdir(repo)
+        runpy.run_path(os.path.join(repo, 'setup.py'), run_name='__main__')
+    finally:
+        setuptools.setup = saved
+        os.chdir(cwd)
+    return got

@@ -27,7 +27,6 @@ no venv, in install prefixes laid out as each installer does. The colcon build i
 import importlib
 import os
 import re
-import runpy
 import shutil
 import subprocess
 import sys
@@ -39,22 +38,6 @@ PACKAGE = 'tissue_force_ros'
 GENERIC = ('force_node', 'managed_force_node', 'identify_node', 'replay')
 #: a PATH with no venv and no python of this project
 BARE_PATH = '/usr/bin:/bin'
-
-
-@pytest.fixture(scope='module')
-def setup_kwargs():
-    """The keyword arguments setup.py passes to setuptools.setup."""
-    import setuptools
-
-    got, saved, cwd = {}, setuptools.setup, os.getcwd()
-    setuptools.setup = lambda **kw: got.update(kw)
-    try:
-        os.chdir(REPO)
-        runpy.run_path(os.path.join(REPO, 'setup.py'), run_name='__main__')
-    finally:
-        setuptools.setup = saved
-        os.chdir(cwd)
-    return got
 
 
 def test_one_console_script_and_the_launchers_go_to_lib(setup_kwargs):

@@ -68,22 +68,6 @@ def test_launch_file_compiles_and_defines_its_description(path):
 
 # --- setup.py ------------------------------------------------------------------------------------
 
-@pytest.fixture(scope='module')
-def setup_kwargs():
-    """The keyword arguments setup.py passes to setuptools.setup (run in the repository)."""
-    import setuptools
-
-    got = {}
-    saved, cwd = setuptools.setup, os.getcwd()
-    setuptools.setup = lambda **kw: got.update(kw)
-    try:
-        os.chdir(REPO)
-        runpy.run_path(os.path.join(REPO, 'setup.py'), run_name='__main__')
-    finally:
-        setuptools.setup = saved
-        os.chdir(cwd)
-    return got
-
 
 def _installed(kwargs):
     """Return {destination relative to the prefix: source path} of setup.py's data_files."""
