@@ -101,7 +101,13 @@ def test_live_topics_reach_a_websocket_client():
             client.close()
         if proc is not None and proc.poll() is None:
             proc.send_signal(signal.SIGINT)
-        err = proc.communicate(timeout=30)[1] if proc is not None else ''
+        err = ''
+        if proc is not None:
+            try:
+                err = proc.communicate(timeout=30)[1]
+            except subprocess.TimeoutExpired:     # never leave the server behind
+                proc.kill()
+                err = proc.communicate()[1] + '\n(monitor did not stop within 30 s of SIGINT)'
         done.set()
         if feeder.is_alive():
             feeder.join()
