@@ -428,7 +428,7 @@ FRAME_CHARS = st.characters(blacklist_characters='\x00', blacklist_categories=('
 @given(frames=st.lists(st.text(alphabet=FRAME_CHARS, max_size=12), min_size=1, max_size=30),
        values=st.lists(st.floats(allow_nan=True, allow_infinity=True, width=64),
                        min_size=6, max_size=6),
-       sec=st.integers(0, 2**31 - 1), nanosec=st.integers(0, 999_999_999))
+       sec=st.integers(0, 2**31 - 2), nanosec=st.integers(0, 999_999_999))   # + n ns fits int32 s
 def test_any_frame_ids_and_floats_survive(tmp_path, frames, values, sec, nanosec):
     """Random frame_ids (any length, unicode) and floats (NaN, inf, -0.0) read back bit-exact."""
     n = len(frames)
