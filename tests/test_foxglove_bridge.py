@@ -72,7 +72,10 @@ def test_live_topics_reach_a_websocket_client():
         proc = subprocess.Popen(
             EXE + ['monitor', '--foxglove', '--port', str(port), '--plain', '--refresh', '1',
                    f'--remap=__ns:={graph.ns}', f'--remap=/diagnostics:={graph.ns}/diagnostics'],
-            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
+            # SIGINT as a terminal gives it: a suite started in the background (nohup, `&`)
+            # passes SIGINT on ignored, and the monitor would never see the Ctrl-C sent below
+            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
         client = _connect(port, proc, 30.0)
         assert client.subprotocol in ('foxglove.sdk.v1', 'foxglove.websocket.v1')
         want = {f'{graph.ns}/tissue_force/{k}' for k in ('wrench', 'phase', 'events')}
