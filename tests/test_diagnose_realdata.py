@@ -114,10 +114,6 @@ def test_baseline_fit_and_the_mismatch_it_leaves(diagnosed):
     assert regions['hold']['significant']
 
 
-@pytest.mark.xfail(reason='known regression (issue 22): with F_S rising from the surface '
-                          '(a1 >= 0) the base fit puts force in the 3.4-4.4 mm of air after '
-                          'the recorded entry point, and sensor_bias_drift (b0 -1.1 N) is '
-                          'named for it ahead of contact_offset', strict=False)
 def test_findings_are_physical(diagnosed):
     doc, fits = diagnosed
     trials = fits['trials']
