@@ -100,6 +100,7 @@ def test_live_topics_reach_a_websocket_client():
                 or not any(s == phase['id'] for s, _, _ in got)):
             got += client.poll(0.2)
     finally:
+        done.set()       # first: a feeder left running keeps pytest from exiting
         if client is not None:
             client.close()
         if proc is not None and proc.poll() is None:
@@ -111,7 +112,6 @@ def test_live_topics_reach_a_websocket_client():
             except subprocess.TimeoutExpired:     # never leave the server behind
                 proc.kill()
                 err = proc.communicate()[1] + '\n(monitor did not stop within 30 s of SIGINT)'
-        done.set()
         if feeder.is_alive():
             feeder.join()
         graph.close()
