@@ -40,7 +40,7 @@ import numpy as np
 from scipy.optimize import minimize_scalar
 
 from .fracture import find_fracture
-from ..model.three_phase import ThreePhaseModel, ThreePhaseParams
+from ..model.three_phase import ThreePhaseParams
 
 #: m, the farthest an estimated surface is moved (the onset estimate's error is the depth over
 #: which the first loading stays within the noise: tens of micrometres on stiff tissue)
@@ -124,8 +124,7 @@ def _best_shift(own, p, max_shift):
             rows.append((tr, m))
     if not rows:
         return 0.0
-    unit = ThreePhaseParams([1e9, 0.0, 0.0], 1.0, p.tau_s, [1e9, 0, 0], [0, 0, 0], [0] * 5,
-                            0.0, 1e-3)
+    from .three_phase_fit import unit_viscous_force
     cubic = np.asarray(p.fs_coeffs, float)
 
     def sse(d):
@@ -133,10 +132,7 @@ def _best_shift(own, p, max_shift):
         for tr, m in rows:
             x = tr.x + d
             inside = x > 0
-            # the viscous force of K1 = 1 N/m (a stiff spring keeps the kernel off its clip)
-            fd = ThreePhaseModel(unit, check=False).simulate(tr.t, x, tr.v).tissue_force - \
-                1e9 * x
-            fd = np.where(inside, fd, 0.0)[m]
+            fd = np.where(inside, unit_viscous_force(tr.t, x, tr.v, p.tau_s), 0.0)[m]
             g = np.where(inside, x * (cubic[0] + x * (cubic[1] + x * cubic[2])), 0.0)[m]
             e = tr.f[m] - p.K1 * fd
             s = float(g @ e / (g @ g)) if g @ g > 0 else 0.0

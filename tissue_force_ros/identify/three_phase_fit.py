@@ -270,6 +270,19 @@ def _ticker(tick, stage):
     return None if tick is None else (lambda done, total: tick(stage, done, total))
 
 
+def unit_viscous_force(t, x, v, tau):
+    """
+    Return the viscous branch's force for K1 = 1 N/m and relaxation time ``tau`` (s), N per N/m.
+
+    Negative while retracting: the kernel clips the tissue force at 0, so it runs on a stiff
+    spring that keeps the sum positive, taken off again (meaningful where ``x > 0``).
+    """
+    spring = 1e9
+    unit = ThreePhaseParams([spring, 0.0, 0.0], 1.0, tau, [1e9, 0, 0], [0, 0, 0], [0] * 5,
+                            0.0, 1e-3)
+    return ThreePhaseModel(unit, check=False).simulate(t, x, v).tissue_force - spring * x
+
+
 def deformation_stage(trials, fracs, prior, pool=None):
     """Fit a1..a3, K1, tau_s on pre-fracture samples; return (params, sample masks)."""
     rows = []
@@ -285,13 +298,7 @@ def deformation_stage(trials, fracs, prior, pool=None):
     n_used = len(used)
 
     def viscous(tau):
-        # the viscous force of K1 = 1 N/m, negative while retracting: the kernel clips the
-        # tissue force at 0, so it runs on a stiff spring that keeps the sum positive
-        spring = 1e9
-        unit = ThreePhaseParams([spring, 0.0, 0.0], 1.0, tau, [1e9, 0, 0], [0, 0, 0],
-                                [0] * 5, 0.0, 1e-3)
-        fds = _pmap(pool, lambda tm: ThreePhaseModel(unit, check=False).simulate(
-            tm[0].t, tm[0].x, tm[0].v).tissue_force - spring * tm[0].x, used)
+        fds = _pmap(pool, lambda tm: unit_viscous_force(tm[0].t, tm[0].x, tm[0].v, tau), used)
         return [fd[m] for (_, m), fd in zip(used, fds)]
 
     def design(tau):
