@@ -29,6 +29,7 @@ import numpy as np
 from . import candidates as cand
 from ..identify.per_recording import SPECIMEN_NAMES, specimen_of
 from .backend import say
+from .failures import NUMERICAL, record_failure
 from .scoring import criterion, effect_mask, region_gain
 from .selection import fit_candidate
 from ..progress import delta_bic, effect_values, step
@@ -68,7 +69,6 @@ def null_gains(be, trials, fit_without, chosen, name, sigma, n_sets, seed, max_n
     rng = np.random.default_rng(seed)
     gains = []
     rest = cand.per_recording_of(chosen)
-    from .engine import NUMERICAL, record_failure
     for k in range(n_sets):
         clean, drawn = resample_clean(be, trials, fit_without, sigma, rng)
         try:

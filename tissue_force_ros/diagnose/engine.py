@@ -35,7 +35,6 @@ What differs between the models (baseline fit, joint refinement, held-out folds)
 backend's (:mod:`.backend`; :mod:`.three_phase`, :mod:`.layered`).
 """
 
-import contextvars
 import math
 import os
 from types import SimpleNamespace
@@ -46,6 +45,7 @@ from . import candidates as cand
 from .backend import backend, say
 from .calibration import confidence_of, null_gains
 from .candidates import REMAPS
+from .failures import collected, NUMERICAL, record_failure
 from .regions import label_samples, locate
 from .scoring import alike, criterion, nrmsd_masked, passes_gates, score_candidate, where_of
 from .selection import joint_best, joint_candidate, joint_starts, k_effect, screen_candidate, \
@@ -55,21 +55,6 @@ from ..model.effects import effect_names, SPECS
 from ..progress import delta_bic, effect_values, evidence, explained, percent, step
 
 SCHEMA = 'tissue_force.diagnosis/1'
-
-
-#: what a candidate, a calibration set or a held-out fold may raise when its fit fails
-#: numerically; the diagnosis records it and goes on (only a failed baseline ends it)
-NUMERICAL = (ValueError, ArithmeticError, np.linalg.LinAlgError)
-_FAILURES = contextvars.ContextVar('diagnosis_failures', default=None)
-
-
-def record_failure(step, effect, exc, progress=None):
-    """Note that ``step`` of ``effect`` failed with ``exc`` (the JSON's ``failures``)."""
-    entry = {'step': step, 'effect': effect, 'reason': f'{type(exc).__name__}: {exc}'}
-    failures = _FAILURES.get()
-    if failures is not None:
-        failures.append(entry)
-    say(progress, f'  {step} of {effect} failed ({entry["reason"]}); going on without it')
 
 
 def _located(trials, fit, sigma):
@@ -558,13 +543,9 @@ def diagnose_trials(trials, model='three_phase', progress=None, max_effects=3, l
 def _diagnose(trials, model, progress, max_effects, loo, calibration_sets, seed, max_nfev,
               candidates, fits):
     """:func:`diagnose_trials` with the BLAS pools as they are."""
-    failures = []
-    token = _FAILURES.set(failures)
-    try:
+    with collected() as failures:
         doc = _diagnose_steps(trials, model, progress, max_effects, loo, calibration_sets,
                               seed, max_nfev, candidates, fits)
-    finally:
-        _FAILURES.reset(token)
     doc['failures'] = failures
     return doc
 
