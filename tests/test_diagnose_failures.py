@@ -57,12 +57,12 @@ def test_a_failing_candidate_is_recorded_and_the_rest_go_on(drifting, monkeypatc
 
 
 def test_a_failed_baseline_says_what_to_check(drifting, monkeypatch):
-    from dataclasses import replace
-    be = engine.backend('three_phase')
+    from tissue_force_ros.diagnose.three_phase import ThreePhaseBackend
 
-    def failing(trials):
-        raise ValueError('no fracture found in any trial')
-    monkeypatch.setattr(engine, 'backend', lambda model: replace(be, baseline=failing))
+    class Failing(ThreePhaseBackend):
+        def baseline(self, trials):
+            raise ValueError('no fracture found in any trial')
+    monkeypatch.setattr(engine, 'backend', lambda model: Failing())
     with pytest.raises(ValueError, match='baseline fit failed.*tissue-force info'):
         diagnose_trials(drifting, loo=False, calibration_sets=0)
 

@@ -22,7 +22,7 @@ insertion does not move the fold out.
 
 import numpy as np
 
-from tissue_force_ros.diagnose.backend import backend
+from tissue_force_ros.diagnose.registry import backend
 from tissue_force_ros.diagnose.three_phase import heldout, scored_folds
 from tissue_force_ros.model import ThreePhaseModel
 from tissue_force_ros.model.presets import sheep_cof_2019

@@ -31,7 +31,7 @@ import pytest
 from processes import outcome, run_selected
 
 from tissue_force_ros.bag.trials import load_trials
-from tissue_force_ros.diagnose import engine, run_diagnosis, three_phase
+from tissue_force_ros.diagnose import engine, registry, run_diagnosis, three_phase
 from tissue_force_ros.diagnose.backend import Backend
 from tissue_force_ros.diagnose.concealed import score, SHORT_CASES, write_case
 from tissue_force_ros.diagnose.three_phase import _lowest_minima, _scan_trials
@@ -71,8 +71,18 @@ def test_lowest_minima_are_local_minima_lowest_first():
 
 
 def _backend(scan):
-    fail = lambda *a, **k: pytest.fail('not expected')  # noqa: E731
-    return Backend(object, fail, fail, fail, fail, fail, fail, fail, fail, fail, fail, scan)
+    """A backend whose only step is ``scan``: any other step the engine took fails the test."""
+    def fail(*args, **kwargs):
+        pytest.fail('not expected')
+
+    class ScanOnly(Backend):
+        name = 'scan_only'
+        baseline = refine = warm_start = settle = heldout = fit_extra = fail
+        remap = starts = converge = final = restage = fail
+
+        def scan(self, *args):
+            return scan(*args)
+    return ScanOnly()
 
 
 @pytest.mark.parametrize('excess, runs', [(0.9 * engine.SCAN_EXCESS, False),
@@ -123,13 +133,16 @@ def _diagnose(variant, folder):
     case = replace(case, motion={**case.motion, 'rate_hz': RATE_HZ})
     truths = [write_case(case, folder, SEED)]
     truth = truths[0]
-    kept = three_phase.THREE_PHASE
+    kept = registry.backend('three_phase')
     if variant == 'without_scan':      # this worker process only, put back below
-        three_phase.THREE_PHASE = replace(kept, scan=None)
+        class WithoutScan(three_phase.ThreePhaseBackend):
+            def scan(self, *args):
+                return None
+        registry.register_backend(WithoutScan(), replace=True)
     try:
         doc = run_diagnosis([t['bag'] for t in truths], calibration_sets=1)
     finally:
-        three_phase.THREE_PHASE = kept
+        registry.register_backend(kept, replace=True)
     return truth, doc
 
 

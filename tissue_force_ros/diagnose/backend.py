@@ -14,53 +14,240 @@
 
 """
 What the diagnosis asks of a model (:class:`Backend`), and the steps both models share.
+
+A backend is the model's side of every step of :mod:`.engine`: the baseline fit, the joint
+refinement of a candidate, its warm start and settling, the held-out folds, the reported fit.
+:class:`Backend` is abstract: a subclass implements the steps that have no common form
+(:meth:`Backend.baseline`, :meth:`Backend.refine`, :meth:`Backend.warm_start`,
+:meth:`Backend.settle`, :meth:`Backend.heldout`, :meth:`Backend.fit_extra`) and may override
+the others, whose defaults are documented with them (no model-specific start, no depth remap,
+convergence by settling, no restaging, no last-resort scan). One subclass per model:
+:class:`.three_phase.ThreePhaseBackend`, :class:`.layered.LayeredBackend`; the engine finds
+them by name in :mod:`.registry`.
+
+Units are SI throughout: time s, depth m, speed m/s, force N; ``sigma`` is the force noise, N;
+``max_nfev`` counts model evaluations per parameter (scipy's ``least_squares``).
+
+Terms of the signatures (plain objects, not classes of their own):
+
+- ``trials``: the insertions (:class:`..bag.trials.Trial`, or anything with its ``bag``,
+  ``index``, ``t``, ``x``, ``v``, ``f``);
+- ``fit``: a fit result of the model (:class:`..identify.three_phase_fit.ThreePhaseFit`,
+  :class:`..identify.layered_fit.LayeredFit`: ``params``, ``held``, ``effects``, ``trials``,
+  ``per_bag``, ``bags``, ``cost``, ``ndata``, ``predict(trials)``, ``trial_effects(bag)``);
+- ``chosen`` / ``fit_effects``: the names of the effects whose parameters are fitted;
+- ``per_bag``: the ``(effect, parameter)`` pairs with one value per recording
+  (:func:`.candidates.per_recording_of`).
 """
 
-from dataclasses import dataclass, replace
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from dataclasses import replace
 from types import SimpleNamespace
+from typing import Any, Callable, ClassVar, Optional, Sequence, TYPE_CHECKING
 
 import numpy as np
 
 from ..model.effects import seen_kinematics
 
+if TYPE_CHECKING:   # names for the annotations only
+    from ..bag.trials import Trial
+    from ..identify.per_recording import PerRecordingEffects as Fit
+    from ..model.effects import Effects
 
-@dataclass(frozen=True)
-class Backend:
+#: a progress callback: told one line of text at a time
+Progress = Optional[Callable[[str], None]]
+
+
+class Backend(ABC):
     """
-    A model's side of the diagnosis: everything the engine asks of the model goes here.
+    Abstract base of a model's side of the diagnosis: everything the engine asks of the model.
 
-    ``baseline(trials)`` is the identification fit; ``refine`` the joint refinement of model,
-    specimen scales and effect parameters (the arguments of
-    :func:`..identify.three_phase_fit.refine`); ``warm_start(trials, fit, effects, sigma,
-    extra_per_bag, params)`` the start of a candidate's fit; ``remap(trials, fit, name,
-    start)`` the model (params, held) re-expressed for a candidate's start: for an effect
-    that changes the depth the tissue sees (:data:`.candidates.REMAPS`), or a start that
-    changes the model (keys starting with ``_``); ``settle`` the refinement run to
-    convergence;
-    ``heldout(trials, fit, chosen, sigma)`` the leave-one-insertion-out predictions;
-    ``converge`` a candidate's joint fit converged as far as the backend can (``settle``'s
-    arguments); ``final`` the same for the reported fit of the selected model (it may take
-    longer: it runs once);
-    ``starts(name, trials, fit)`` the backend's own starts of a candidate, beyond those of
-    :func:`.candidates.starts`; ``restage`` (``settle``'s arguments) the joint fit of the
-    round's strongest candidate redone from base estimates staged without its effects (or
-    returned as it is); ``scan(trials, fit, chosen, name, sigma, max_nfev, progress)`` the
-    last resort of effect ``name`` when no candidate was accepted and the residual stays far
-    above the noise (a fit with it, or None: no scan); ``model`` the Model class.
+    Subclasses set :attr:`name` and :attr:`model` and implement the abstract methods; the
+    other methods have defaults that suit a model without the corresponding step. A backend
+    holds no state: one instance serves every diagnosis (the registry's, :mod:`.registry`).
+
+    Attributes
+    ----------
+    name : str
+        The model's name, as a parameter file and ``--model`` spell it (``'three_phase'``);
+        the key of the backend in :data:`.registry.BACKENDS`.
+    model : type
+        The model class (:class:`..model.base.Model` subclass) the fits simulate:
+        ``model(params, effects, check=False).simulate(t, x, v)``.
+
     """
 
-    model: type
-    baseline: object
-    refine: object
-    warm_start: object
-    remap: object
-    settle: object
-    heldout: object
-    converge: object
-    starts: object
-    final: object
-    restage: object
-    scan: object = None
+    name: ClassVar[str] = ''
+    model: ClassVar[Optional[type]] = None
+
+    # -- what every model provides -----------------------------------------------------------
+
+    @abstractmethod
+    def baseline(self, trials: Sequence[Trial]) -> Fit:
+        """
+        Return the identification fit of the model alone (no effect) to ``trials``.
+
+        Raises
+        ------
+        ValueError
+            When the recordings cannot be fitted (the reason in words); the engine ends the
+            diagnosis with it.
+
+        """
+
+    @abstractmethod
+    def refine(self, trials: Sequence[Trial], params: Any, held: Optional[dict] = None,
+               effects: Optional[Effects] = None, **options: Any) -> Fit:
+        """
+        Return the joint refinement of model, specimen scales and effect parameters.
+
+        Parameters
+        ----------
+        trials : sequence of Trial
+            The insertions fitted.
+        params : model parameters
+            The starting model coefficients (SI).
+        held : dict, optional
+            ``{flat name: reason}`` of the model coefficients kept fixed.
+        effects : Effects, optional
+            The effects in the model; their values start the fit.
+        **options
+            As :func:`..identify.three_phase_fit.refine`: ``fit_effects``, ``per_bag``,
+            ``start`` (a fit or warm start), ``max_nfev``, ``sigma`` (N), ``fit_model``,
+            ``anchor_scales``, ``threads``, ``tether``; an option without meaning for the
+            model is ignored.
+
+        """
+
+    @abstractmethod
+    def warm_start(self, trials: Sequence[Trial], fit: Fit, effects: Effects, sigma: float,
+                   extra_per_bag: Optional[dict] = None, params: Any = None) -> Any:
+        """
+        Return the ``start`` of a candidate's refinement from ``fit``, for ``effects``.
+
+        Parameters
+        ----------
+        trials : sequence of Trial
+            The insertions.
+        fit : Fit
+            The fit the candidate starts from (its specimen scales, per-recording values).
+        effects : Effects
+            The effects of the candidate's fit (``fit``'s and the candidate's).
+        sigma : float
+            The force noise, N.
+        extra_per_bag : dict, optional
+            ``{'effect.param': [one value per recording]}`` of the candidate's start.
+        params : model parameters, optional
+            The model coefficients the candidate starts from (default: ``fit.params``).
+
+        """
+
+    @abstractmethod
+    def settle(self, trials: Sequence[Trial], fit: Fit, fit_effects: Sequence[str],
+               per_bag: Sequence[tuple], sigma: float, max_nfev: int, rounds: int = 3) -> Fit:
+        """
+        Return ``fit`` settled: discrete placements and gradient steps until neither gains.
+
+        The placements (fracture samples, interfaces) are moved by a search between the
+        gradient runs, at most ``rounds`` rounds.
+        """
+
+    @abstractmethod
+    def heldout(self, trials: Sequence[Trial], fit: Fit, chosen: Sequence[str], sigma: float,
+                max_nfev: int = 5) -> list:
+        """
+        Return the leave-one-insertion-out predictions of ``fit``'s model with ``chosen``.
+
+        Returns
+        -------
+        list
+            Per insertion, the force predicted for it by a fit on the others, N (an array
+            of its samples), or None for a fold that is not scored; with one insertion the
+            in-sample predictions.
+
+        """
+
+    @abstractmethod
+    def fit_extra(self, fit: Fit, trials: Sequence[Trial]) -> dict:
+        """Return the extra keys of a parameter file written from ``fit`` (fit statistics)."""
+
+    # -- steps with a default ---------------------------------------------------------------
+
+    def remap(self, trials: Sequence[Trial], fit: Fit, name: str, start: dict) -> tuple:
+        """
+        Return ``(params, held)`` of ``fit`` re-expressed for a candidate's ``start``.
+
+        For an effect that changes the depth the tissue sees (:data:`.candidates.REMAPS`), or
+        a start that changes the model (keys starting with ``_``). Default: ``fit``'s model as
+        it is, ``(fit.params, fit.held)``.
+        """
+        return fit.params, fit.held
+
+    def starts(self, name: str, trials: Sequence[Trial], fit: Fit) -> list:
+        """
+        Return the backend's own starts of candidate ``name`` (dicts of effect values).
+
+        These come beyond those of :func:`.candidates.starts`. Default: none.
+        """
+        return []
+
+    def converge(self, trials: Sequence[Trial], fit: Fit, chosen: Sequence[str],
+                 per_bag: Sequence[tuple], sigma: float, max_nfev: int) -> Fit:
+        """
+        Return a candidate's joint fit converged as far as the backend can.
+
+        Default: :meth:`settle`.
+        """
+        return self.settle(trials, fit, chosen, per_bag, sigma, max_nfev)
+
+    def final(self, trials: Sequence[Trial], fit: Fit, chosen: Sequence[str],
+              per_bag: Sequence[tuple], sigma: float, max_nfev: int) -> Fit:
+        """
+        Return the reported fit of the selected model (run once: it may take longer).
+
+        Default: :meth:`converge`.
+        """
+        return self.converge(trials, fit, chosen, per_bag, sigma, max_nfev)
+
+    def restage(self, trials: Sequence[Trial], fit: Fit, chosen: Sequence[str],
+                per_bag: Sequence[tuple], sigma: float, max_nfev: int) -> Fit:
+        """
+        Return the joint fit of a round's strongest candidate, redone from staged estimates.
+
+        The base estimates are staged without the candidate's effects. Default: ``fit`` as
+        it is.
+        """
+        return fit
+
+    def scan(self, trials: Sequence[Trial], fit: Fit, chosen: Sequence[str], name: str,
+             sigma: float, max_nfev: int, progress: Progress = None) -> Optional[Fit]:
+        """
+        Return the last-resort fit of effect ``name``, or None when there is no scan of it.
+
+        Tried when no candidate of a round was accepted and the residual stays far above the
+        noise (:data:`.engine.SCAN_EXCESS`). Default: None for every effect.
+        """
+        return None
+
+    def refine_entries(self, trials: Sequence[Trial]) -> tuple:
+        """
+        Return ``(trials, shifts)``: the trials with estimated entry points refined.
+
+        ``shifts`` is ``{bag: m}``, the shift of each recording's depth origin. Default: the
+        trials as they are, no shift.
+        """
+        return trials, {}
+
+    def specimen_options(self, trials: Sequence[Trial]) -> dict:
+        """
+        Return the options of :meth:`refine` for a fit of the specimen scales alone.
+
+        These are used with every model coefficient held (a given model's specimens).
+        Default: none.
+        """
+        return {}
 
 
 def say(progress, msg):
@@ -133,14 +320,3 @@ def without_effects(trials, fit):
         x, v = seen_kinematics(eff, tr.t, tr.x, tr.v, with_e.tissue_force)
         out.append(SimpleNamespace(**dict(vars(tr), t=tr.t, x=x, v=v, f=f)))
     return out
-
-
-def backend(model):
-    """Return the :class:`Backend` of ``model`` ('three_phase' or 'layered')."""
-    if model == 'three_phase':
-        from .three_phase import THREE_PHASE
-        return THREE_PHASE
-    if model == 'layered':
-        from .layered import LAYERED
-        return LAYERED
-    raise ValueError(f'unknown model {model!r}: three_phase or layered')

@@ -32,7 +32,8 @@ The diagnosis: baseline fit, locate, candidates fitted jointly, held-out proof, 
 5. Structured residual left over is reported as unexplained, never forced onto a name.
 
 What differs between the models (baseline fit, joint refinement, held-out folds) is the
-backend's (:mod:`.backend`; :mod:`.three_phase`, :mod:`.layered`).
+backend's (:class:`.backend.Backend`; :mod:`.three_phase`, :mod:`.layered`), found by the
+model's name in :mod:`.registry`.
 """
 
 import math
@@ -42,11 +43,12 @@ from types import SimpleNamespace
 import numpy as np
 
 from . import candidates as cand
-from .backend import backend, say
+from .backend import say
 from .calibration import confidence_of, null_gains
 from .candidates import REMAPS
 from .failures import collected, NUMERICAL, record_failure
 from .regions import label_samples, locate
+from .registry import backend
 from .scoring import alike, criterion, nrmsd_masked, passes_gates, score_candidate, where_of
 from .selection import joint_best, joint_candidate, joint_starts, k_effect, screen_candidate, \
     screen_fits
@@ -380,7 +382,7 @@ def _last_resort(be, trials, names, current, chosen, sigma, labels, located, cur
     the held-out proof. A periodic scan with too few periods gets a note in ``notes``.
     """
     n_data = sum(tr.t.size for tr in trials)
-    if be.scan is None or current.cost <= SCAN_EXCESS * 0.5 * n_data:
+    if current.cost <= SCAN_EXCESS * 0.5 * n_data:
         return None
     for name in names:
         if name in chosen:
@@ -558,22 +560,7 @@ def _diagnose_steps(trials, model, progress, max_effects, loo, calibration_sets,
     if unknown:
         raise ValueError(f'unknown effect(s) {", ".join(unknown)}; the library has '
                          f'{", ".join(effect_names())}')
-    entry_shifts = {}
-    if model == 'three_phase':
-        from ..identify.entry import refine_estimated_entries
-        trials, shifts = refine_estimated_entries(trials)
-        entry_shifts = {str(b): float(d) for b, d in shifts.items()}
-        if shifts:
-            say(progress, step('estimated entry points refined', detail=', '.join(
-                f'{os.path.basename(b)} {d * 1e3:+.3f} mm' for b, d in shifts.items())))
-    say(progress, step('baseline fit', detail=f'{len(trials)} insertion(s), '
-                       f'{sum(tr.t.size for tr in trials)} samples'))
-    try:
-        base = be.baseline(trials)
-    except NUMERICAL as exc:
-        raise ValueError(f'the baseline fit failed ({type(exc).__name__}: {exc}); nothing can '
-                         'be diagnosed against it: check the recordings with tissue-force info '
-                         'and tissue-force identify') from None
+    trials, entry_shifts, base = _baseline_of(be, trials, progress)
     sigma = noise_of(trials, base)
     base = be.settle(trials, base, [], [], sigma, 3 * max_nfev)
     # without a setup record the depth origin is the force onset, which lags the surface: a
@@ -649,15 +636,47 @@ def _diagnose_steps(trials, model, progress, max_effects, loo, calibration_sets,
                     'description': f'{r.region}: {r.describe()}'} for r in left]
     out_findings = [_finding_doc(trials, c, current)
                     for c in sorted(findings, key=lambda c: c.delta_bic)]
+    notes = (_identifiability(tried, chosen, current, origin_unknown, nuisance)
+             + _unnamed_pairs(alike_notes, chosen)
+             + [n for n in period_notes if n['effect'] not in chosen])
+    return _document(model, trials, out_findings, unexplained, notes, baseline,
+                     baseline_located, sigma, entry_shifts, loo, current, chosen, nuisance)
+
+
+def _baseline_of(be, trials, progress):
+    """
+    Return ``(trials, entry_shifts, baseline fit)``: the backend's entry refinement and baseline.
+
+    ``entry_shifts`` is ``{bag: m}`` (the JSON's ``entry_refined_m``).
+
+    :raises ValueError: when the baseline fit fails numerically (what to check, in words)
+    """
+    trials, shifts = be.refine_entries(trials)
+    entry_shifts = {str(b): float(d) for b, d in shifts.items()}
+    if shifts:
+        say(progress, step('estimated entry points refined', detail=', '.join(
+            f'{os.path.basename(b)} {d * 1e3:+.3f} mm' for b, d in shifts.items())))
+    say(progress, step('baseline fit', detail=f'{len(trials)} insertion(s), '
+                       f'{sum(tr.t.size for tr in trials)} samples'))
+    try:
+        base = be.baseline(trials)
+    except NUMERICAL as exc:
+        raise ValueError(f'the baseline fit failed ({type(exc).__name__}: {exc}); nothing can '
+                         'be diagnosed against it: check the recordings with tissue-force info '
+                         'and tissue-force identify') from None
+    return trials, entry_shifts, base
+
+
+def _document(model, trials, findings, unexplained, notes, baseline, located, sigma,
+              entry_shifts, loo, current, chosen, nuisance):
+    """Return the SPEC section 6 document of a diagnosis (``failures`` is added by the caller)."""
     return {
-        'schema': SCHEMA, 'model': model, 'verdict': _verdict(out_findings, unexplained),
-        'baseline': baseline, 'findings': out_findings, 'unexplained': unexplained,
-        'identifiability': _identifiability(tried, chosen, current, origin_unknown,
-                                            nuisance) + _unnamed_pairs(alike_notes, chosen)
-                           + [n for n in period_notes if n['effect'] not in chosen],
+        'schema': SCHEMA, 'model': model, 'verdict': _verdict(findings, unexplained),
+        'baseline': baseline, 'findings': findings, 'unexplained': unexplained,
+        'identifiability': notes,
         'located': [{'region': r.region, 'significant': r.significant, 'n': r.n,
                      'bias_z': r.bias_z, 'rms_ratio': r.rms_ratio,
-                     'description': r.describe()} for r in baseline_located],
+                     'description': r.describe()} for r in located],
         'noise_n': float(sigma), 'n_trials': len(trials),
         'entry_refined_m': entry_shifts,
         'heldout': ('leave-one-insertion-out' if loo and len(trials) > 1 else

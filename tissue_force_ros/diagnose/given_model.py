@@ -46,8 +46,8 @@ import math
 
 import numpy as np
 
-from .backend import backend
 from .regions import label_samples, locate
+from .registry import backend
 from .scoring import nrmsd_masked
 from ..identify.three_phase_fit import SPECIMEN_SPREAD
 from ..model.effects import Effects
@@ -145,14 +145,6 @@ def given_predictions(given: GivenModel, trials) -> list:
     return [model.simulate(tr.t, tr.x, tr.v) for tr in trials]
 
 
-def _fractures(trials, model_name):
-    """Return each trial's measured drop (three-phase), for the specimen fit's start."""
-    if model_name != 'three_phase':
-        return None
-    from ..identify.fracture import find_fracture
-    return [find_fracture(tr) for tr in trials]
-
-
 def specimen_fit(given: GivenModel, trials, sigma: float, max_nfev: int = 10):
     """
     Return the given model with its coefficients held and each trial's specimen scales fitted.
@@ -160,15 +152,13 @@ def specimen_fit(given: GivenModel, trials, sigma: float, max_nfev: int = 10):
     What the recordings' specimens are against the file's population: each insertion its own
     force, fracture-depth, rupture-force and cutting scales (the scales a left-out insertion
     gets in the held-out proof), not anchored to a geometric mean of 1, every model and effect
-    coefficient at the file's value. Each three-phase fracture starts on the measured drop.
+    coefficient at the file's value. The backend gives the start
+    (:meth:`.backend.Backend.specimen_options`: each three-phase fracture on the measured drop).
     """
     be = backend(given.model_name)
-    kw = {}
-    fracs = _fractures(trials, given.model_name)
-    if fracs is not None:
-        kw['fracs'] = fracs
     return be.refine(trials, given.params, {}, given.effects, fit_effects=(), fit_model=False,
-                     anchor_scales=False, max_nfev=max_nfev, sigma=sigma, threads=1, **kw)
+                     anchor_scales=False, max_nfev=max_nfev, sigma=sigma, threads=1,
+                     **be.specimen_options(trials))
 
 
 def scale_shifts(fit, given: GivenModel, force_rms: float, sigma: float) -> dict:
@@ -493,12 +483,7 @@ def write_params_out(path: str, doc: dict, fits: dict, trials, bags=(), command=
     from ..model.paramfile import write_params
     model_name = doc['model']
     final = fits['final']
-    if model_name == 'three_phase':
-        from ..identify.report import fit_extra
-        extra = fit_extra(final, trials)
-    else:
-        from ..identify.layered_report import fit_extra
-        extra = fit_extra(final)
+    extra = backend(model_name).fit_extra(final, trials)
     effects = corrected_effects(doc, fits)
     stderr = {k.replace('[', '_').replace(']', ''): float(v) for k, v in final.stderr.items()
               if math.isfinite(v) and (('.' not in k) or k.split('.')[0] in effects)}

@@ -13,7 +13,7 @@
 # limitations under the License.
 
 """
-The layered model's side of the diagnosis (paper 001; :class:`.backend.Backend`).
+The layered model's side of the diagnosis (paper 001; :class:`LayeredBackend`).
 
 The engine's steps are the same for both models; what differs is how the model is fitted
 (``docs/diagnose.md``, "The layered model"):
@@ -44,6 +44,7 @@ from . import candidates as cand
 from .backend import alternate, Backend, own_effects, step_budget, without_effects
 from .scoring import criterion
 from ..identify.layered_fit import fit_layered, inserting_stroke, refine_layered
+from ..identify.layered_report import fit_extra
 from ..identify.per_recording import bounds_of
 from ..identify.three_phase_fit import soft_l1_cost
 from ..model.layered import LayeredModel, LayeredParams
@@ -471,5 +472,62 @@ def heldout(trials, fit, chosen, sigma, max_nfev=5):
     return preds
 
 
-LAYERED = Backend(LayeredModel, fit_layered, refine_layered, warm_start, remap, settle, heldout,
-                  converge, starts, final, lambda trials, fit, *args: fit)
+class LayeredBackend(Backend):
+    """
+    The layered model of paper 001 in the diagnosis (see the module's docstring).
+
+    Every step is a function of this module or of :mod:`..identify.layered_fit`; the methods
+    hold what the engine calls. Beyond the defaults of :class:`.backend.Backend`: a depth
+    remap moves the interfaces (:func:`remap`), its own starts of shaft friction, tissue
+    motion and a secondary fracture (:func:`starts`), a candidate converged by settling and
+    restaging (:func:`converge`), the reported fit profiled along a tool compliance
+    (:func:`final`). No restaging of the round's strongest candidate (:func:`converge`
+    restages every candidate already), no last-resort scan, the entry points as recorded.
+    """
+
+    name = 'layered'
+    model = LayeredModel
+
+    def baseline(self, trials):
+        """Return :func:`..identify.layered_fit.fit_layered` of ``trials``."""
+        return fit_layered(trials)
+
+    def refine(self, trials, params, held=None, effects=None, **options):
+        """Return :func:`..identify.layered_fit.refine_layered` (the same arguments)."""
+        return refine_layered(trials, params, held, effects, **options)
+
+    def warm_start(self, trials, fit, effects, sigma, extra_per_bag=None, params=None):
+        """Return :func:`warm_start` (``fit``'s scales and per-recording values)."""
+        return warm_start(trials, fit, effects, sigma, extra_per_bag, params)
+
+    def remap(self, trials, fit, name, start):
+        """Return :func:`remap` (the interfaces where the tissue sees them)."""
+        return remap(trials, fit, name, start)
+
+    def starts(self, name, trials, fit):
+        """Return :func:`starts` (the layered starts beyond the generic ones)."""
+        return starts(name, trials, fit)
+
+    def settle(self, trials, fit, fit_effects, per_bag, sigma, max_nfev, rounds=3):
+        """Return :func:`settle` (interface placement and gradient steps alternated)."""
+        return settle(trials, fit, fit_effects, per_bag, sigma, max_nfev, rounds)
+
+    def converge(self, trials, fit, chosen, per_bag, sigma, max_nfev):
+        """Return :func:`converge` (settled, and restaged without the effects)."""
+        return converge(trials, fit, chosen, per_bag, sigma, max_nfev)
+
+    def final(self, trials, fit, chosen, per_bag, sigma, max_nfev):
+        """Return :func:`final` (converged, then the :data:`PROFILED` parameters)."""
+        return final(trials, fit, chosen, per_bag, sigma, max_nfev)
+
+    def heldout(self, trials, fit, chosen, sigma, max_nfev=5):
+        """Return :func:`heldout` (the left-out insertion's own specimen scales fitted)."""
+        return heldout(trials, fit, chosen, sigma, max_nfev)
+
+    def fit_extra(self, fit, trials):
+        """Return :func:`..identify.layered_report.fit_extra` (``trials`` is not used)."""
+        return fit_extra(fit)
+
+
+#: the backend instance (the registry's: :mod:`.registry`)
+LAYERED = LayeredBackend()

@@ -13,7 +13,7 @@
 # limitations under the License.
 
 """
-The three-phase model's side of the diagnosis (paper 000; :class:`.backend.Backend`).
+The three-phase model's side of the diagnosis (paper 000; :class:`ThreePhaseBackend`).
 
 - baseline: :func:`..identify.three_phase_fit.fit_three_phase`; candidates:
   :func:`..identify.three_phase_fit.refine`, the joint refinement with the effect's
@@ -38,10 +38,11 @@ from . import candidates as cand
 from .backend import alternate, Backend, own_effects, say, step_budget, without_effects
 from .candidates import REMAPS
 from .scoring import criterion
+from ..identify.entry import refine_estimated_entries
 from ..identify.fracture import find_fracture
 from ..identify.per_recording import (per_bag_of, recording_spans, scales_start, start_of,
                                       wrapped)
-from ..identify.report import insertion_speed_max
+from ..identify.report import fit_extra, insertion_speed_max
 from ..identify.three_phase_fit import (FRACTURE_REACH, fit_three_phase, polish_fracture_scales,
                                         refine, soft_l1_cost, STAGED_NFEV)
 from ..model import phases as ph
@@ -566,9 +567,75 @@ def final(trials, fit, chosen, per_bag, sigma, max_nfev):
 
 
 def remap(trials, fit, name, start):
+    """Return ``(params, held)`` of ``fit`` for a candidate's start (stiffness re-expanded)."""
     return remapped_stiffness(trials, fit, name, start), fit.held
 
 
-THREE_PHASE = Backend(ThreePhaseModel, fit_three_phase, refine, warm_start, remap,
-                      settle, heldout, settle, lambda name, trials, fit: [], final, restaged,
-                      motion_scan)
+class ThreePhaseBackend(Backend):
+    """
+    The three-phase model of paper 000 in the diagnosis (see the module's docstring).
+
+    Every step is a function of this module or of :mod:`..identify.three_phase_fit`; the
+    methods hold what the engine calls. Beyond the defaults of :class:`.backend.Backend`:
+    the stiffness cubic re-expanded for a depth remap, a candidate converged by
+    :func:`settle`, the reported fit settled, restaged and restarted (:func:`final`), the
+    round's strongest candidate restaged (:func:`restaged`), a last-resort scan of the
+    tissue motion's frequency (:func:`motion_scan`), the estimated entry points refined
+    before the baseline (:func:`..identify.entry.refine_estimated_entries`) and each
+    specimen fit started on the measured drops.
+    """
+
+    name = 'three_phase'
+    model = ThreePhaseModel
+
+    def baseline(self, trials):
+        """Return :func:`..identify.three_phase_fit.fit_three_phase` of ``trials``."""
+        return fit_three_phase(trials)
+
+    def refine(self, trials, params, held=None, effects=None, **options):
+        """Return :func:`..identify.three_phase_fit.refine` (the same arguments)."""
+        return refine(trials, params, held, effects, **options)
+
+    def warm_start(self, trials, fit, effects, sigma, extra_per_bag=None, params=None):
+        """Return :func:`warm_start` (each fracture re-placed for ``effects``)."""
+        return warm_start(trials, fit, effects, sigma, extra_per_bag, params)
+
+    def remap(self, trials, fit, name, start):
+        """Return ``(params, held)`` with the stiffness cubic re-expanded (:func:`remap`)."""
+        return remap(trials, fit, name, start)
+
+    def settle(self, trials, fit, fit_effects, per_bag, sigma, max_nfev, rounds=3):
+        """Return :func:`settle` (fracture placement and gradient steps alternated)."""
+        return settle(trials, fit, fit_effects, per_bag, sigma, max_nfev, rounds)
+
+    def heldout(self, trials, fit, chosen, sigma, max_nfev=5):
+        """Return :func:`heldout` (the left-out insertion's own specimen scales fitted)."""
+        return heldout(trials, fit, chosen, sigma, max_nfev)
+
+    def final(self, trials, fit, chosen, per_bag, sigma, max_nfev):
+        """Return :func:`final` (settled, restaged, motion restarts)."""
+        return final(trials, fit, chosen, per_bag, sigma, max_nfev)
+
+    def restage(self, trials, fit, chosen, per_bag, sigma, max_nfev):
+        """Return :func:`restaged`."""
+        return restaged(trials, fit, chosen, per_bag, sigma, max_nfev)
+
+    def scan(self, trials, fit, chosen, name, sigma, max_nfev, progress=None):
+        """Return :func:`motion_scan` (tissue motion only; None for every other effect)."""
+        return motion_scan(trials, fit, chosen, name, sigma, max_nfev, progress)
+
+    def refine_entries(self, trials):
+        """Return :func:`..identify.entry.refine_estimated_entries` of ``trials``."""
+        return refine_estimated_entries(trials)
+
+    def specimen_options(self, trials):
+        """Return ``{'fracs': [the measured drop of each trial]}``: the fractures' start."""
+        return {'fracs': [find_fracture(tr) for tr in trials]}
+
+    def fit_extra(self, fit, trials):
+        """Return :func:`..identify.report.fit_extra` (each trial's NRMSD with the file)."""
+        return fit_extra(fit, trials)
+
+
+#: the backend instance (the registry's: :mod:`.registry`)
+THREE_PHASE = ThreePhaseBackend()
