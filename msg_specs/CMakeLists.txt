@@ -18,6 +18,7 @@ rosidl_generate_interfaces(${PROJECT_NAME}
   "msg/Phase.msg"
   "msg/Event.msg"
   "msg/Finding.msg"
+  "msg/Mismatch.msg"
   "srv/SetPreset.srv"
   "action/Identify.action"
   "action/Diagnose.action"

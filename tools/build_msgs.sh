@@ -91,9 +91,9 @@ cmake --install "$BUILD_DIR" > "$BUILD_DIR/install.log" 2>&1 \
 "$PY" -c "
 from rclpy.type_support import check_for_type_support
 from tissue_force_msgs.action import Diagnose, Identify
-from tissue_force_msgs.msg import Event, Finding, Phase
+from tissue_force_msgs.msg import Event, Finding, Mismatch, Phase
 from tissue_force_msgs.srv import SetPreset
-for t in (Phase, Event, Finding, SetPreset, Identify, Diagnose):
+for t in (Phase, Event, Finding, Mismatch, SetPreset, Identify, Diagnose):
     check_for_type_support(t)
 "
 

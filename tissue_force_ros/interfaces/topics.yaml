@@ -104,7 +104,38 @@ nodes:
         direction: out
         qos: reliable
         units: {status.values: 'SI, unit named in each key'}
-        description: Node health (input rate and age, phase, model).
+        description: Node health (input rate and age, phase, model, the mismatch watch).
+      measured_wrench:
+        name: tool/wrench
+        type: geometry_msgs/msg/WrenchStamped
+        direction: in
+        qos: sensor_data
+        optional: true
+        units: {wrench.force: N, wrench.torque: N.m}
+        description: >-
+          Measured wrench of an F/T sensor (the force of the tissue on the tool; frame_id the
+          pose frame or the tool frame, rotated by the pose orientation); when present the
+          mismatch watch compares it with the prediction at its stamp.
+      residual:
+        name: tissue_force/residual
+        type: geometry_msgs/msg/WrenchStamped
+        direction: out
+        qos: reliable
+        units: {wrench.force: N, wrench.torque: N.m}
+        description: >-
+          Measured minus predicted wrench at each measured stamp, in the pose frame (axial
+          residual r = F_measured - F_model along -u, the measured lateral force, the measured
+          torque).
+      mismatch:
+        name: tissue_force/mismatch
+        type: tissue_force_msgs/msg/Mismatch
+        direction: out
+        qos: events
+        units: {depth_from: m, depth_to: m, noise_n: N, bias_n: N, slope_n_per_m: N/m,
+                period_s: s, period_depth_m: m, specimen_offset_n: N}
+        description: >-
+          A region whose residual stayed significant against the noise: where, how large,
+          its shape and the library effects that match it best.
     services:
       reset:
         name: ~/reset
@@ -120,6 +151,19 @@ nodes:
         qos: services
         units: {}
         description: Load a named parameter preset and reset.
+    actions:
+      diagnose_recent:
+        name: ~/diagnose_recent
+        type: tissue_force_msgs/action/Diagnose
+        direction: in
+        qos: services
+        units: {result.baseline_nrmsd: fraction, result.baseline_heldout_nrmsd: fraction,
+                result.findings.depth_m: m, result.noise_n: N, result.elapsed_s: s,
+                feedback.elapsed_s: s}
+        description: >-
+          The offline diagnosis of the last watch.insertions insertions (poses and measured
+          wrenches) with the node's own parameters as the given model, in a worker process;
+          the goal's bags and model are not used.
 
   identify_node:
     description: Fits model parameters and diagnoses mismatch from bags, on request.

@@ -71,6 +71,8 @@ from tissue_force_ros.model.paramfile import missing_keys, model_class
 from tissue_force_ros.model.presets import load_preset, preset_names
 from tissue_force_ros.nodes import ctrl_c_stops
 from tissue_force_ros.nodes import safety
+from tissue_force_ros.watch import recent as watch_recent
+from tissue_force_ros.watch import watcher as watch
 
 NODE_NAME = 'force_node'
 
@@ -97,6 +99,31 @@ P_PHASE_HYST = 'phase_hysteresis'
 P_DIAG_PERIOD = 'diagnostics_period'
 P_DEADLINE = 'wrench_deadline_periods'
 P_EFFECTS_MODULES = 'effects_modules'
+#: Namespace of the mismatch watch's settings (``watch.<name>``; docs/force_node.md).
+WATCH_NS = 'watch'
+#: The mismatch watch's settings: name -> (default, description, (lower, upper) or None,
+#: read_only); read into :class:`..watch.watcher.WatchConfig` (same field names).
+WATCH_PARAMETERS = {
+    'enabled': (True, 'Watch the measured wrench (tool/wrench) when one arrives: residual, '
+                'region statistics, mismatch events, /diagnostics level', None, False),
+    'noise_n': (0.0, 'Noise standard deviation of the measured axial force, N; 0 = measured '
+                'on line out of contact (after 200 free samples)', (0.0, 1.0e4), False),
+    'z_threshold': (5.0, 'Test statistic a region must pass (excess variance over its '
+                    'standard error; out of contact also the mean)', (1.0, 1000.0), False),
+    'min_size': (1.5, 'RMS of the residual beyond the noise a region must have, noise '
+                 'units', (0.0, 1000.0), False),
+    'hold_time': (0.2, 'Time a region must stay significant before a mismatch event, s',
+                  (0.0, 600.0), False),
+    'rupture_window': (0.3, 'Half-width of the rupture region around a fracture or '
+                       'puncture, s (samples are committed this much later)', (0.0, 5.0),
+                       True),
+    'specimen_tolerance': (0.1, 'A mismatch that a specimen scale within this fraction of 1 '
+                           'explains raises no WARN', (0.0, 100.0), False),
+    'history': (0.5, 'Predictions kept to align measured stamps with, s', (0.01, 10.0),
+                True),
+    'insertions': (5, 'Insertions (poses and measured wrenches) kept for ~/diagnose_recent',
+                   None, True),
+}
 #: Namespace of the effect parameters: ``effects.<name>.enabled`` and ``effects.<name>.<param>``.
 EFFECTS_NS = 'effects'
 ENABLED = 'enabled'
@@ -374,8 +401,22 @@ def load_modules(text):
 _HEADER = (struct.Struct('>iII'), struct.Struct('<iII'))     # by the encapsulation byte 1
 _POSE_BODY = (struct.Struct('>7d'), struct.Struct('<7d'))     # position xyz, orientation xyzw
 _TWIST_BODY = (struct.Struct('>3d'), struct.Struct('<3d'))    # linear xyz (angular not read)
+_WRENCH_BODY = (struct.Struct('>6d'), struct.Struct('<6d'))  # force xyz, torque xyz
 _STAMP_LE = struct.Struct('<iI')
 _VEC3_LE = struct.Struct('<3d')
+_VEC6_LE = struct.Struct('<6d')
+
+
+def _rotate(q, vec):
+    """Return ``vec`` turned by the unit quaternion ``q`` (x, y, z, w)."""
+    qx, qy, qz, qw = q
+    vx, vy, vz = vec
+    # t = 2 q_v x v; v' = v + w t + q_v x t
+    tx = 2.0 * (qy * vz - qz * vy)
+    ty = 2.0 * (qz * vx - qx * vz)
+    tz = 2.0 * (qx * vy - qy * vx)
+    return (vx + qw * tx + (qy * tz - qz * ty), vy + qw * ty + (qz * tx - qx * tz),
+            vz + qw * tz + (qx * ty - qy * tx))
 
 
 def cdr_body_offset(frame_bytes_with_nul):
@@ -530,6 +571,34 @@ class ForceNode(Node):
         self._stale = safety.StaleRamp(self._stale_timeout, self._stale_ramp)
         self._vfilter = safety.VelocityFilter(self._cutoff)
         self._init_runtime_state(trace_length)
+        self._watch_setup()
+
+    def watch_config(self):
+        """Return the :class:`..watch.watcher.WatchConfig` of the ``watch.*`` parameters."""
+        cfg = watch.WatchConfig()
+        for name in WATCH_PARAMETERS:
+            if hasattr(cfg, name):
+                setattr(cfg, name, type(getattr(cfg, name))(
+                    self.get_parameter(f'{WATCH_NS}.{name}').value))
+        return cfg
+
+    def _watch_setup(self):
+        """Make the mismatch watcher (its screen on a thread of its own) and the ring."""
+        if getattr(self, '_watch_pool', None) is None:
+            from concurrent.futures import ThreadPoolExecutor
+            # the screen's batch runs release the GIL (numba nogil): off the timer's thread
+            self._watch_pool = ThreadPoolExecutor(max_workers=1,
+                                                  thread_name_prefix='mismatch_screen')
+        self._watcher = watch.MismatchWatcher(self.watch_config(), model=self._model,
+                                              executor=self._watch_pool)
+        self._ring = watch_recent.InsertionRing(
+            int(self.get_parameter(f'{WATCH_NS}.insertions').value))
+        self._watch_seen = False            # a measured wrench has arrived
+        self._pose_q = (0.0, 0.0, 0.0, 1.0)
+        self._wrench_cache = [None, None]
+        self._residual_frame = None
+        self._residual_buf = None
+        self._residual_off = 0
 
     def _create_publishers(self, managed=()):
         """
@@ -556,6 +625,9 @@ class ForceNode(Node):
         self._phase_pub = publisher('phase')
         self._event_pub = publisher('events')
         self._diag_pub = publisher('diagnostics')
+        self._residual_pub = publisher('residual')
+        self._mismatch_pub = publisher('mismatch')
+        self._mismatch_type = interfaces.msg_type(interfaces.topic(NODE_NAME, 'mismatch'))
         self._phase_type = interfaces.msg_type(interfaces.topic(NODE_NAME, 'phase'))
         self._event_type = interfaces.msg_type(interfaces.topic(NODE_NAME, 'events'))
 
@@ -580,6 +652,14 @@ class ForceNode(Node):
             # raw: the callbacks read the serialized bytes (read_stamped_cdr)
             made.append(self.create_subscription(self._input_types[key], e['name'], callback,
                                                  interfaces.qos_profile(e), raw=True))
+        e = interfaces.topic(NODE_NAME, 'measured_wrench')
+        self._input_types['measured_wrench'] = interfaces.msg_type(e)
+        made.append(self.create_subscription(self._input_types['measured_wrench'], e['name'],
+                                             self.measured_wrench_callback,
+                                             interfaces.qos_profile(e), raw=True))
+        if getattr(self, '_recent_host', None) is None:
+            from tissue_force_ros.nodes.recent_action import RecentDiagnosisHost
+            self._recent_host = RecentDiagnosisHost(self, NODE_NAME)
         for key, callback in (('reset', self.reset_callback),
                               ('set_preset', self.set_preset_callback)):
             e = interfaces.topic(NODE_NAME, key)
@@ -681,6 +761,9 @@ class ForceNode(Node):
             '~/set_preset'), ignore_override=True)
         for name, (default, description, bounds, read_only) in NODE_PARAMETERS.items():
             self._declare(name, default, description, bounds, read_only, ov)
+        for name, (default, description, bounds, read_only) in WATCH_PARAMETERS.items():
+            self._declare(f'{WATCH_NS}.{name}', default, f'Mismatch watch: {description}',
+                          bounds, read_only, ov)
 
         for model in MODEL_NAMES:
             if not model_available(model):
@@ -809,6 +892,7 @@ class ForceNode(Node):
         self._future = float(g(P_FUTURE).value)
         self._apply_sensor = bool(g(P_APPLY_SENSOR).value)
         self._phase_hyst = float(g(P_PHASE_HYST).value)
+        self._watch_on = bool(g(f'{WATCH_NS}.enabled').value)
         problems = self._check_settings({})
         if problems:
             raise ValueError('force_node: ' + '; '.join(problems))
@@ -836,6 +920,9 @@ class ForceNode(Node):
             problems.append(f'unknown preset {preset!r}; known: {", ".join(preset_names())}')
         if self._module_problem:
             problems.append(self._module_problem)
+        n = self._value(f'{WATCH_NS}.insertions', changes)
+        if not isinstance(n, int) or isinstance(n, bool) or not 0 <= n <= 1000:
+            problems.append(f'{WATCH_NS}.insertions must be an integer in [0, 1000], got {n!r}')
         return problems
 
     def on_set_parameters_callback(self, params):
@@ -883,6 +970,8 @@ class ForceNode(Node):
             self._pending_preset = self.get_parameter(P_PRESET).value
         if P_ENTRY_FROM_FIRST in names or P_ENTRY in names:
             self._entry_latched = None
+        if any(n.startswith(WATCH_NS + '.') for n in names):
+            self._watcher.configure(self.watch_config())
 
     def apply_preset(self, name):
         """
@@ -999,6 +1088,9 @@ class ForceNode(Node):
             self._frame = frame
             self._pose_x = safety.depth_along(pos, entry, self._axis)
             self._vfilter.update(self._pose_ns, self._pose_x)
+            self._pose_q = vals[3:]
+            if self._watch_seen:
+                self._ring.pose(self._pose_ns, pos, vals[3:])
         except Exception as exc:  # noqa: B902 - never let one message kill the node
             self._internal_fault('pose callback', exc)
 
@@ -1121,6 +1213,8 @@ class ForceNode(Node):
         self._time_jumps += 1
         self._time_jumps_window += 1
         self._reset_reason = reason
+        self._watcher.time_jumped()
+        self._ring.clear()
 
     # --- the tick -------------------------------------------------------------------------------
     def timer_callback(self):
@@ -1221,6 +1315,7 @@ class ForceNode(Node):
             f_model, phase, events = 0.0, stepper.phase, 0
         elif self._ticks & 63 == 0:
             self._checkpoint = stepper.snapshot()
+        model_phase = phase
 
         if v > self._fast_speed and x > 0.0:
             self._fast += 1
@@ -1262,6 +1357,178 @@ class ForceNode(Node):
         if self.trace is not None:
             self.trace.append((now_ns, x, v, dt, f_model, force,
                                self._reported_phase, events))
+        if self._watch_seen and state is safety.FRESH:
+            self._watch_tick(now_ns, x, v, f_model, model_phase, events)
+
+    # --- the mismatch watch -------------------------------------------------------------------
+    def _watch_tick(self, now_ns, x, v, f_model, phase, events):
+        """Hand the tick's prediction to the watcher; publish residuals and finished events."""
+        w = self._watcher
+        w.predict(now_ns, x, v, f_model, phase, events)
+        if phase != ph.FREE and phase != ph.EXITED:
+            self._ring.touched = True
+        if events >> ph.EV_EXIT & 1:
+            self._ring.cut()        # the insertion is complete; the free time opens the next
+        aligned = w.take_aligned()
+        for t_ns, r, _f, extra in aligned:
+            self._publish_residual(t_ns, r, extra)
+        if w._events:
+            for ev in w.poll():
+                self._publish_mismatch(ev)
+
+    def measured_wrench_callback(self, msg):
+        """
+        Take a measured wrench (an F/T sensor): axial force along the axis, queued for the watch.
+
+        :param msg: the serialized WrenchStamped (raw subscription) or a message. Its frame is
+            the pose frame, or else the tool frame, turned into the pose frame by the newest
+            pose's orientation.
+        """
+        try:
+            if not self._watch_on:
+                return
+            rec = None
+            if type(msg) is bytes:
+                rec = read_stamped_cdr(msg, _WRENCH_BODY, self._wrench_cache)
+                if rec is None:
+                    msg = deserialize_message(msg, self._input_types['measured_wrench'])
+            if rec is None:
+                f, tq = msg.wrench.force, msg.wrench.torque
+                rec = (msg.header.stamp.sec, msg.header.stamp.nanosec, msg.header.frame_id,
+                       (f.x, f.y, f.z, tq.x, tq.y, tq.z))
+            sec, nanosec, frame, vals = rec
+            if vals[0] - vals[0] != 0.0 or vals[1] - vals[1] != 0.0 or \
+                    vals[2] - vals[2] != 0.0:
+                return
+            t_ns = sec * 1_000_000_000 + nanosec
+            force, torque = vals[:3], vals[3:]
+            if frame and frame != self._frame:      # the tool frame: turn it by the pose's
+                force = _rotate(self._pose_q, force)
+                torque = _rotate(self._pose_q, torque)
+            ax = self._axis
+            axial = -(force[0] * ax[0] + force[1] * ax[1] + force[2] * ax[2])
+            lateral = (force[0] + axial * ax[0], force[1] + axial * ax[1],
+                       force[2] + axial * ax[2])
+            if not self._watch_seen:
+                self._watch_seen = True
+                self._log.info('measured wrench received: the mismatch watch is on')
+            self._watcher.measured(t_ns, axial, (lateral, torque))
+            self._ring.wrench(t_ns, force, torque)
+        except Exception as exc:  # noqa: B902 - never let one message kill the node
+            self._internal_fault('measured wrench callback', exc)
+
+    def _publish_residual(self, t_ns, r, extra):
+        """Publish measured - predicted at ``t_ns``: ``-r u`` + the lateral force, torque."""
+        if self._frame != self._residual_frame:
+            self._residual_frame = self._frame
+            made = wrench_template(self._frame)
+            self._residual_buf, self._residual_off = made if made else (None, 0)
+        lateral, torque = extra
+        ax = self._axis
+        fx = 0.0 - r * ax[0] + lateral[0]
+        fy = 0.0 - r * ax[1] + lateral[1]
+        fz = 0.0 - r * ax[2] + lateral[2]
+        buf = self._residual_buf
+        if buf is not None:
+            _STAMP_LE.pack_into(buf, 4, t_ns // 1_000_000_000, t_ns % 1_000_000_000)
+            _VEC6_LE.pack_into(buf, self._residual_off, fx, fy, fz, *torque)
+            self._residual_pub.publish(bytes(buf))
+            return
+        msg = WrenchStamped()
+        self._header(msg, t_ns)
+        f, tq = msg.wrench.force, msg.wrench.torque
+        f.x, f.y, f.z = fx, fy, fz
+        tq.x, tq.y, tq.z = (float(c) for c in torque)
+        self._residual_pub.publish(msg)
+
+    def _publish_mismatch(self, ev):
+        """Publish a :class:`..watch.watcher.MismatchEvent` as tissue_force_msgs/Mismatch."""
+        msg = self._mismatch_type()
+        self._header(msg, ev.stamp_ns)
+        msg.region, msg.region_name = int(ev.region), ev.region_name
+        msg.level, msg.level_name = int(ev.level), watch.LEVEL_NAMES[ev.level]
+        for field, t_ns in (('time_from', ev.t_from_ns), ('time_to', ev.t_to_ns)):
+            stamp = getattr(msg, field)
+            stamp.sec, stamp.nanosec = int(t_ns // 1_000_000_000), int(t_ns % 1_000_000_000)
+
+        def fin(value):
+            return float(value) if math.isfinite(value) else 0.0
+        msg.depth_from, msg.depth_to = fin(ev.depth_from), fin(ev.depth_to)
+        msg.n_samples = int(ev.n)
+        for name in ('noise_n', 'size', 'z', 'bias_n', 'bias_noise', 'slope_n_per_m',
+                     'corr_speed', 'corr_accel', 'period_s', 'period_depth_m',
+                     'specimen_scale', 'specimen_offset_n'):
+            setattr(msg, name, fin(getattr(ev, name)))
+        msg.shape = [str(s) for s in ev.shape]
+        msg.effects = [m.effect for m in ev.effects]
+        msg.effect_scores = [fin(m.score) for m in ev.effects]
+        msg.detail = ev.detail
+        self._mismatch_pub.publish(msg)
+        (self._log.error if ev.level == watch.ERROR else self._log.warning)(
+            f'mismatch: {ev.detail}')
+
+    def recent_job(self, goal):
+        """
+        Return the ``~/diagnose_recent`` worker's job (:func:`..watch.recent.run_recent`).
+
+        :raises ValueError: no insertion with measured wrenches recorded yet
+        """
+        import os
+        import tempfile
+        from tissue_force_ros.model.paramfile import write_params
+        insertions = self._ring.insertions()
+        if not insertions:
+            raise ValueError('no complete insertion with measured wrenches yet (an insertion '
+                             'ends when the tip leaves the tissue or at ~/reset)')
+        fd, path = tempfile.mkstemp(suffix='.yaml', prefix='force_node_params_')
+        os.close(fd)
+        try:
+            write_params(path, self._model_name, self._model.params, self._effects,
+                         header=f'the running {self.get_fully_qualified_name()}')
+            with open(path, encoding='utf-8') as fh:
+                text = fh.read()
+        finally:
+            os.unlink(path)
+        entry = self._entry_latched if self._entry_from_first and self._entry_latched \
+            else self._entry
+        return {'insertions': insertions, 'frame': self._frame or self._frame_id or 'tissue',
+                'entry': [float(c) for c in entry], 'axis': [float(c) for c in self._axis],
+                'params_text': text, 'model': self._model_name,
+                'json_out': os.path.abspath(goal.json_out) if goal.json_out else None,
+                'report_dir': os.path.abspath(goal.report_dir) if goal.report_dir else None,
+                'candidates': list(goal.candidates) or None,
+                'max_effects': goal.max_effects if goal.max_effects >= 0 else 3,
+                'calibration_sets': goal.calibration_sets if goal.calibration_sets >= 0
+                else 3, 'loo': not goal.no_heldout}
+
+    def watch_values(self):
+        """Return the watch's ``(level, message, [(key, value)])`` for /diagnostics."""
+        w = self._watcher
+        noise = w.sigma()
+        if not self._watch_on:
+            state = 'off'
+        elif not self._watch_seen:
+            state = 'waiting_for_measured'
+        elif noise is None:
+            state = 'measuring_noise'
+        else:
+            state = 'watching'
+        level = w.level()
+        last = w.last_event
+        message = last.detail if last is not None and level else ''
+        c = w.counts
+        values = [('watch_state', state),
+                  ('watch_noise_n', f'{noise[0]:.6g}' if noise else 'nan'),
+                  ('watch_noise_source', 'parameter' if w.config.noise_n > 0 else
+                   f'measured ({w.noise.samples()} free samples)'),
+                  ('watch_level', watch.LEVEL_NAMES[level]),
+                  ('watch_measured_count', str(c['measured'])),
+                  ('watch_aligned_count', str(c['aligned'])),
+                  ('watch_dropped_count', str(c['too_old'] + c['gap'] + c['overflow'])),
+                  ('watch_events_count', str(c['events'])),
+                  ('watch_last_event', last.detail if last is not None else 'none'),
+                  ('watch_insertions_kept', str(len(self._ring)))]
+        return level, message, values + w.region_values()
 
     def _model_fault(self, now_ns, x, v):
         """
@@ -1302,6 +1569,7 @@ class ForceNode(Node):
                 reason = f'model changed to {model.name}'
             self._model, self._effects, self._model_name = model, effects, model.name
             self._stepper = stepper
+            self._watcher.model = model
             self._reported_phase = None     # republish the latched phase with the new model
             self._log.info(f'model rebuilt: {model.name}, effects: '
                            f'{", ".join(effects) or "none"}')
@@ -1313,6 +1581,8 @@ class ForceNode(Node):
                 self._entry_latched = None
             self._publish_event(ph.EV_RESET, now_ns, self._last_x, self._last_v, 0.0, reason)
             self._log.info(f'site reset ({reason})')
+            self._watcher.site_reset(now_ns)
+            self._ring.cut()
         else:
             self._checkpoint = self._stepper.snapshot()
 
@@ -1431,6 +1701,9 @@ class ForceNode(Node):
             message = f'{self._faults_window} faults in the last {window:.3g} s'
         self._rejected_window = self._clamped_window = self._faults_window = 0
         self._time_jumps_window = self._fast_window = 0
+        w_level, w_message, w_values = self.watch_values()
+        if w_level > ord(level):
+            level, message = bytes([w_level]), f'mismatch: {w_message}'
         phase = self._reported_phase
         excluded = [n for n in self._effects if n not in self._model.effects]
         values = [
@@ -1471,7 +1744,7 @@ class ForceNode(Node):
         ]
         for (stream, reason), count in sorted(counter.rejected.items()):
             values.append((f'rejected_{stream}_{reason}_count', str(count)))
-        return level, message, values
+        return level, message, values + w_values
 
     def diagnostics_callback(self):
         """Publish the node's health on /diagnostics."""
@@ -1492,6 +1765,12 @@ class ForceNode(Node):
         handle, self._jump_handle = getattr(self, '_jump_handle', None), None
         if handle is not None:
             handle.unregister()
+        host, self._recent_host = getattr(self, '_recent_host', None), None
+        if host is not None:
+            host.destroy()
+        pool, self._watch_pool = getattr(self, '_watch_pool', None), None
+        if pool is not None:
+            pool.shutdown(wait=False)
         return super().destroy_node()
 
 

@@ -264,7 +264,8 @@ def _refuse_inputs(bags, outputs):
 
 def run_diagnose(bags: list, model: str = 'three_phase', json_out: str = None,
                  report_dir: str = None, candidates: list = None, max_effects: int = 3,
-                 calibration_sets: int = 3, loo: bool = True, progress=None) -> tuple:
+                 calibration_sets: int = 3, loo: bool = True, progress=None,
+                 params: str = None) -> tuple:
     """
     Diagnose ``bags`` as ``tissue-force diagnose`` does; write the JSON and report if asked.
 
@@ -277,6 +278,8 @@ def run_diagnose(bags: list, model: str = 'three_phase', json_out: str = None,
     :param calibration_sets: resampled clean sets per finding (confidence)
     :param loo: False for ``--no-heldout`` (the figures are then in-sample)
     :param progress: callable(step) of the diagnosis' steps (:class:`..progress.Step`)
+    :param params: a given model (a force-node parameter file) held to the recordings, as
+        ``tissue-force diagnose --params``: the document's ``given_model``; None: none
     :return: ``(document, paths written)``; the document follows SPEC section 6
     :raises ValueError: unreadable bags, no contact, unknown effects (the message says why)
     """
@@ -289,6 +292,13 @@ def run_diagnose(bags: list, model: str = 'three_phase', json_out: str = None,
     if model not in MODELS:
         raise ValueError(f'model {model!r}: one of {", ".join(MODELS)}')
     _refuse_inputs(bags, [('json_out', json_out), ('report_dir', report_dir)])
+    given = None
+    if params:
+        from tissue_force_ros.diagnose.given_model import load_given
+        given = load_given(params)
+        if given.model_name != model:
+            raise ValueError(f'the given model {params} is a {given.model_name} model, not '
+                             f'{model}')
     trials = load_clean_trials(list(bags), False, what='diagnose')
     problem = contact_problem(trials)
     if problem:
@@ -298,6 +308,11 @@ def run_diagnose(bags: list, model: str = 'three_phase', json_out: str = None,
                                   candidates=list(candidates or []) or None,
                                   max_effects=int(max_effects), loo=bool(loo),
                                   calibration_sets=int(calibration_sets), fits=fits))
+    if given is not None:
+        from tissue_force_ros.diagnose.given_model import hold_given
+        if progress is not None:
+            progress('the given model held to the recordings')
+        doc['given_model'] = _finite(hold_given(given, fits['trials'], doc, fits))
     written = []
     if json_out:
         from tissue_force_ros.atomic import atomic_write
@@ -335,8 +350,10 @@ def action_job(kind: str, job: dict, queue) -> None:
 
     Puts ``('feedback', stage, done, total, text)`` while it runs and, at the end,
     ``('result', ok, one-line summary, document, paths written)``. ``kind`` is
-    ``'identify'`` (``job``: keyword arguments of :func:`run_fit`) or ``'diagnosis'``
-    (those of :func:`run_diagnose`). Module-level, so that a spawned process can run it.
+    ``'identify'`` (``job``: keyword arguments of :func:`run_fit`), ``'diagnosis'``
+    (those of :func:`run_diagnose`) or ``'diagnose_recent'`` (those of
+    :func:`..watch.recent.run_recent`: the force node's recent insertions held to its own
+    model). Module-level, so that a spawned process can run it.
     """
     _stop_on_sigterm()
     last = {'stage': None, 't': 0.0}
@@ -362,6 +379,13 @@ def action_job(kind: str, job: dict, queue) -> None:
             written = list(doc.get('paths_written', []))
             summary = (f'fitted {len(doc["trials"])} insertion(s): NRMSD {doc["nrmsd"]:.3%}, '
                        f'wrote {doc["params_path"]}')
+        elif kind == 'diagnose_recent':
+            from tissue_force_ros.watch.recent import run_recent
+            doc, written = run_recent(progress=progress, **job)
+            given = doc.get('given_model') or {}
+            summary = (f'diagnosis of the last {len(job["insertions"])} insertion(s): '
+                       f'{doc.get("verdict")}; the node\'s model: {given.get("cause")}'
+                       + (f', wrote {", ".join(written)}' if written else ''))
         else:
             doc, written = run_diagnose(progress=progress, **job)
             summary = (f'diagnosis of {len(job["bags"])} bag(s): {doc.get("verdict")}'
@@ -393,6 +417,67 @@ def diagnose_function():
     if not callable(func):
         return None, f'{DIAGNOSE_UNAVAILABLE}: {DIAGNOSE_MODULE} has no run_diagnosis'
     return func, None
+
+
+def run_worker(kind: str, job: dict, action, t0: float, stopped, feedback,
+               on_worker=None) -> tuple:
+    """
+    Run an action's job in a spawned worker process and relay its feedback until it ends.
+
+    The machinery of this node's actions, shared with the force node's ``~/diagnose_recent``:
+    the job runs in :func:`action_job` in a process of its own (nothing of the ROS graph is
+    forked), so cancel stops it wherever it is (:func:`_stop_process`).
+
+    :param kind: the :func:`action_job` kind; :param job: its keyword arguments
+    :param action: the action type (its ``Feedback`` is built here)
+    :param t0: ``time.monotonic()`` at the goal's acceptance
+    :param stopped: callable, True when the goal must end now (cancel, shutdown)
+    :param feedback: callable(Feedback) -> bool; False ends the goal (the context went down)
+    :param on_worker: callable(process or None), told the running worker
+    :return: ``((ok, summary, document, paths), last stage)``, or ``(None, last stage)``
+        when stopped (the worker stopped, its temporary files removed)
+    """
+    context = multiprocessing.get_context('spawn')   # nothing of the ROS graph is forked
+    channel = context.Queue()
+    proc = context.Process(target=action_job, args=(kind, job, channel),
+                           name=f'{NODE_NAME}-{kind}', daemon=True)
+    proc.start()
+    if on_worker is not None:
+        on_worker(proc)
+    stage = ''
+    try:
+        while True:
+            if stopped():
+                _stop_process(proc)
+                return None, stage
+            try:
+                item = channel.get(timeout=0.05)
+            except queue_module.Empty:
+                if proc.is_alive():
+                    continue
+                try:
+                    item = channel.get(timeout=1.0)
+                except queue_module.Empty:
+                    return (False, f'{kind} failed: the worker process ended (exit code '
+                                   f'{proc.exitcode}) without a result', {
+                                       'schema': RESULT_SCHEMA, 'kind': kind,
+                                       'success': False}, []), stage
+            if item[0] == 'feedback':
+                _, stage, done, total, text = item
+                if not feedback(action.Feedback(
+                        stage=stage, done=max(done, 0), total=max(total, 0),
+                        elapsed_s=time.monotonic() - t0, text=text)):
+                    _stop_process(proc)       # the context went down (Ctrl-C)
+                    return None, stage
+                continue
+            return tuple(item[1:]), stage
+    finally:
+        if proc.is_alive():
+            proc.join(timeout=5.0)
+        _stop_process(proc)
+        channel.close()
+        if on_worker is not None:
+            on_worker(None)
 
 
 def _stop_process(proc):
@@ -724,52 +809,13 @@ class IdentifyNode(Node):
                 self._job = None
 
     def _run_worker(self, kind, job, handle, action, t0):
-        """
-        Start the worker process and relay its feedback until it ends or the goal is canceled.
-
-        :return: ``((ok, summary, document, paths), last stage)``, or ``(None, last stage)``
-            when canceled (the worker stopped, its temporary files removed)
-        """
-        context = multiprocessing.get_context('spawn')   # nothing of the ROS graph is forked
-        channel = context.Queue()
-        proc = context.Process(target=action_job, args=(kind, job, channel),
-                               name=f'identify_node-{kind}', daemon=True)
-        proc.start()
-        self._worker = proc
-        stage = ''
-        try:
-            while True:
-                if handle.is_cancel_requested or self._closing.is_set() or \
-                        not self.context.ok():
-                    _stop_process(proc)
-                    return None, stage
-                try:
-                    item = channel.get(timeout=0.05)
-                except queue_module.Empty:
-                    if proc.is_alive():
-                        continue
-                    try:
-                        item = channel.get(timeout=1.0)
-                    except queue_module.Empty:
-                        return (False, f'{kind} failed: the worker process ended (exit code '
-                                       f'{proc.exitcode}) without a result', {
-                                           'schema': RESULT_SCHEMA, 'kind': kind,
-                                           'success': False}, []), stage
-                if item[0] == 'feedback':
-                    _, stage, done, total, text = item
-                    if not self._quietly(handle.publish_feedback, action.Feedback(
-                            stage=stage, done=max(done, 0), total=max(total, 0),
-                            elapsed_s=time.monotonic() - t0, text=text)):
-                        _stop_process(proc)       # the context went down (Ctrl-C)
-                        return None, stage
-                    continue
-                return tuple(item[1:]), stage
-        finally:
-            if proc.is_alive():
-                proc.join(timeout=5.0)
-            _stop_process(proc)
-            channel.close()
-            self._worker = None
+        """Run the job in a worker process (:func:`run_worker`) for ``handle``."""
+        return run_worker(
+            kind, job, action, t0,
+            stopped=lambda: handle.is_cancel_requested or self._closing.is_set() or
+            not self.context.ok(),
+            feedback=lambda msg: self._quietly(handle.publish_feedback, msg),
+            on_worker=lambda proc: setattr(self, '_worker', proc))
 
     def _quietly(self, func, *args):
         """

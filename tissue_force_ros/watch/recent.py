@@ -46,6 +46,7 @@ class InsertionRing:
         self._new()
 
     def _new(self) -> None:
+        self.touched = False    # the tip was in the tissue during this one
         self.poses = []         # (t_ns, px, py, pz, qx, qy, qz, qw)
         self.wrenches = []      # (t_ns, fx, fy, fz, tx, ty, tz) in the pose frame
 
@@ -59,9 +60,13 @@ class InsertionRing:
         if len(self.wrenches) < self.max_samples:
             self.wrenches.append((t_ns, f[0], f[1], f[2], tq[0], tq[1], tq[2]))
 
+    def contact(self) -> None:
+        """Note that the tip is in the tissue (an insertion is under way)."""
+        self.touched = True
+
     def cut(self) -> None:
-        """End the insertion under way (kept when it has both streams); start the next."""
-        if self.n > 0 and self.poses and self.wrenches:
+        """End the insertion under way (kept when it touched and has both streams)."""
+        if self.n > 0 and self.touched and self.poses and self.wrenches:
             self.done.append((np.asarray(self.poses, dtype=float),
                               np.asarray(self.wrenches, dtype=float)))
         self._new()

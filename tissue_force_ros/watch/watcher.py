@@ -26,7 +26,9 @@ Regions: ``free`` (phases FREE, EXITED: out of contact, where the noise is measu
 ``deformation`` (DEFORMATION, PUNCTURING), ``rupture`` (the window around FRACTURE or
 PUNCTURE), ``cutting`` (CUTTING, BEHIND_FRONT: after the rupture in the tissue, holds and the
 retraction included). An *episode* is one free visit, or one region of one insertion (from its
-CONTACT event or a site reset).
+CONTACT event or a site reset). While cutting inwards, samples whose model force is below
+:data:`FLOOR_GUARD` of the insertion's largest are counted but not tested (the front force
+reaches its floor at each specimen's own depth).
 
 Levels, tested at most every ``test_period`` s of stamps (:func:`.stats.excess_test`):
 
@@ -41,7 +43,7 @@ Levels, tested at most every ``test_period`` s of stamps (:func:`.stats.excess_t
   residuals of the window are left out (a drop one sample early or late).
 
 A level must hold for ``hold_time`` s of stamps before a :class:`MismatchEvent` is made (once
-per episode and level). Its shape (bias, slope over depth, correlation with speed and
+per episode and level, and again when its size has grown by :data:`GROWTH`). Its shape (bias, slope over depth, correlation with speed and
 acceleration) comes from the sums; its periodicity and the library effects that match best
 (:func:`.screen.screen`) from the episode's samples, off the caller's thread when an
 ``executor`` is given. Nothing here imports ROS.
@@ -69,6 +71,13 @@ REGION_OF_PHASE = {ph.FREE: FREE, ph.EXITED: FREE, ph.DEFORMATION: DEFORMATION,
 _RUPTURE_EVENTS = (1 << ph.EV_FRACTURE) | (1 << ph.EV_PUNCTURE)
 _CONTACT_EVENT = 1 << ph.EV_CONTACT
 NS = 1_000_000_000
+#: while cutting inwards, samples whose model force is below this fraction of the insertion's
+#: largest are left out of the test: the front force falls to its floor there, and a specimen
+#: that ruptured elsewhere reaches it at its own depth (a kink no specimen term follows)
+FLOOR_GUARD = 0.1
+#: an episode's mismatch is reported again at the same level once its size has grown by this
+#: factor since the last report
+GROWTH = 2.0
 
 
 @dataclass
@@ -197,9 +206,13 @@ class _Region:
         self.since = [None, None, None]
         self.tested_ns = None
         self.last = None         # the episode's last test
+        self.f_max = 0.0         # the episode's largest model force, N
+        self.emitted_size = 0.0  # the size of the episode's last event
 
     def end_episode(self) -> None:
         self.episode.clear()
+        self.f_max = 0.0
+        self.emitted_size = 0.0
         self.level = self.emitted = OK
         self.since = [None, None, None]
         self.tested_ns = None
@@ -401,7 +414,10 @@ class MismatchWatcher:
         if region == FREE:
             self.noise.add(r)
         reg = self.regions[region]
-        reg.episode.add(t, r, f, x, v, a, g)
+        if f > reg.f_max:
+            reg.f_max = f
+        if region != CUTTING or v <= 0.0 or f >= FLOOR_GUARD * reg.f_max:
+            reg.episode.add(t, r, f, x, v, a, g)
         reg.n += 1
         reg.r += r
         reg.rr += r * r
@@ -461,8 +477,11 @@ class MismatchWatcher:
                     due = lv
             else:
                 reg.since[lv] = None
-        if due > reg.emitted:
+        test = adj if due == ERROR else raw
+        grown = due and due == reg.emitted and test.size >= GROWTH * reg.emitted_size
+        if due > reg.emitted or grown:
             reg.emitted = due
+            reg.emitted_size = test.size
             self._emit(region, due, t, reg.episode, raw, adj)
 
     def _judge_rupture(self, t) -> None:
