@@ -90,6 +90,9 @@ class MonitorState:
         self.force = None                      # (fx, fy, fz) of the newest wrench, N
         self.frame = ''
         self.measured = None                   # (fx, fy, fz) of the newest /tool/wrench
+        self.residual = None                   # (fx, fy, fz) of the newest residual
+        self.mismatch = None                   # (level name, detail) of the latest mismatch
+        self.mismatch_count = 0
         self.phase = None                      # (name, model, layer, depth, velocity, force)
         self.events = collections.deque(maxlen=max(1, int(max_events)))
         self.event_count = 0
@@ -115,6 +118,15 @@ class MonitorState:
     def add_measured(self, fx, fy, fz):
         """Record a measured wrench."""
         self.measured = (fx, fy, fz)
+
+    def add_residual(self, fx, fy, fz):
+        """Record the node's residual (measured - model) at a measured stamp."""
+        self.residual = (fx, fy, fz)
+
+    def add_mismatch(self, level_name, detail):
+        """Record a mismatch event of the node's watch."""
+        self.mismatch_count += 1
+        self.mismatch = (level_name, detail)
 
     def add_phase(self, name, model, layer, depth, velocity, force):
         """Record the current phase."""
@@ -166,6 +178,14 @@ class MonitorState:
             mx, my, mz = self.measured
             norm = math.sqrt(mx * mx + my * my + mz * mz)
             out.append(f'measured : |F| = {norm:9.3f} N   [{mx:+.3f}, {my:+.3f}, {mz:+.3f}] N')
+        if self.residual is not None:
+            rx, ry, rz = self.residual
+            norm = math.sqrt(rx * rx + ry * ry + rz * rz)
+            out.append(f'residual : |r| = {norm:9.3f} N   [{rx:+.3f}, {ry:+.3f}, {rz:+.3f}] N '
+                       '(measured - model)')
+        if self.mismatch is not None:
+            level, detail = self.mismatch
+            out.append(f'mismatch : {self.mismatch_count} received, latest {level}: {detail}')
         if self.phase is None:
             out.append('phase    : none received yet')
         else:
@@ -239,6 +259,13 @@ def _subscribe(node, state):
         f = msg.wrench.force
         state.add_measured(f.x, f.y, f.z)
 
+    def on_residual(msg):
+        f = msg.wrench.force
+        state.add_residual(f.x, f.y, f.z)
+
+    def on_mismatch(msg):
+        state.add_mismatch(msg.level_name, msg.detail)
+
     def on_phase(msg):
         state.add_phase(msg.phase_name, msg.model, msg.layer, msg.depth, msg.velocity, msg.force)
 
@@ -254,7 +281,8 @@ def _subscribe(node, state):
                                       {kv.key: kv.value for kv in status.values})
 
     for key, callback in (('wrench', on_wrench), ('phase', on_phase), ('events', on_event),
-                          ('diagnostics', on_diagnostics), ('measured_wrench', on_measured)):
+                          ('diagnostics', on_diagnostics), ('measured_wrench', on_measured),
+                          ('residual', on_residual), ('mismatch', on_mismatch)):
         e = entry(key)
         node.create_subscription(interfaces.msg_type(e), e['name'], callback,
                                  interfaces.qos_profile(e))

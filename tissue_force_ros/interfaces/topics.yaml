@@ -296,3 +296,19 @@ nodes:
         optional: true
         units: {wrench.force: N, wrench.torque: N.m}
         description: Measured wrench, for comparison, when a rig or a replay publishes it.
+      residual:
+        name: tissue_force/residual
+        type: geometry_msgs/msg/WrenchStamped
+        direction: in
+        qos: reliable
+        optional: true
+        units: {wrench.force: N, wrench.torque: N.m}
+        description: The force node's residual, measured minus model (its mismatch watch).
+      mismatch:
+        name: tissue_force/mismatch
+        type: tissue_force_msgs/msg/Mismatch
+        direction: in
+        qos: events
+        optional: true
+        units: {depth_from: m, depth_to: m, noise_n: N, bias_n: N}
+        description: Mismatch events of the force node's watch.
