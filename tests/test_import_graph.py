@@ -56,7 +56,13 @@ def is_ros(module):
 
 
 #: circles (as sorted tuples of their modules) left for now, each with the reason
-KNOWN_CYCLES = {}
+KNOWN_CYCLES = {
+    ('tissue_force_ros.nodes.identify_node', 'tissue_force_ros.watch.recent'):
+        'new with the mismatch watch (issue 26 item 2), both edges deferred: the worker of '
+        'identify_node runs watch.recent.run_recent, which calls identify_node.run_diagnose; '
+        'being worked on. Cut it by moving the ROS-free worker jobs (run_fit, run_diagnose) '
+        'out of the node module, which would also keep watch/ free of rclpy',
+}
 
 
 def module_name(path):
