@@ -1289,6 +1289,9 @@ class ForceNode(Node):
                 h = self._max_extrap
             x = self._pose_x + v * h if h > 0.0 else self._pose_x
             self._x_hold = x
+            # the instant the depth stands for (the pose's stamp plus the hold used): the
+            # watch aligns measured stamps with it, not with the tick time
+            x_ns = self._pose_ns + int(h * 1e9) if h > 0.0 else self._pose_ns
         elif state is safety.WAITING:
             self._publish_wrench(now_ns, 0.0)
             if self._reported_phase != ph.STALE:
@@ -1358,13 +1361,18 @@ class ForceNode(Node):
             self.trace.append((now_ns, x, v, dt, f_model, force,
                                self._reported_phase, events))
         if self._watch_seen and state is safety.FRESH:
-            self._watch_tick(now_ns, x, v, f_model, model_phase, events)
+            self._watch_tick(x_ns, x, v, f_model, model_phase, events)
 
     # --- the mismatch watch -------------------------------------------------------------------
-    def _watch_tick(self, now_ns, x, v, f_model, phase, events):
-        """Hand the tick's prediction to the watcher; publish residuals and finished events."""
+    def _watch_tick(self, x_ns, x, v, f_model, phase, events):
+        """
+        Hand the tick's prediction to the watcher; publish residuals and finished events.
+
+        :param x_ns: the instant the tick's depth stands for: the newest pose's stamp plus the
+            first-order hold used (the tick time when the hold reaches it)
+        """
         w = self._watcher
-        w.predict(now_ns, x, v, f_model, phase, events)
+        w.predict(x_ns, x, v, f_model, phase, events)
         if phase != ph.FREE and phase != ph.EXITED:
             self._ring.touched = True
         if events >> ph.EV_EXIT & 1:

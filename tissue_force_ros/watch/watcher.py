@@ -388,6 +388,12 @@ class MismatchWatcher:
             for k in (DEFORMATION, RUPTURE, CUTTING):
                 self.regions[k].end_episode()
             self._site.restart(kind == 'reset')
+            if kind == 'reset':     # a new site (or time line): the free visit ends too
+                if self._committed_region == FREE:
+                    self.noise.end_visit()
+                self.regions[FREE].end_episode()
+                self._committed_region = None
+                self._last_aligned = None
 
     def _commit(self, upto_ns) -> None:
         held = self._held
