@@ -23,6 +23,10 @@ The mismatch watch's pure core (``tissue_force_ros.watch``), without ROS: closed
   ``shaft_friction`` (its viscous part), with ``b_f`` recovered;
 - a residual that is a specimen scale of the model force: no ERROR; WARN only beyond
   ``specimen_tolerance``;
+- a specimen of its own (stiffness, fracture depth and force, cutting law) through the stop,
+  hold and retraction of a fast insertion, predicted with the speed a few input periods off
+  (the node's sampling): no ERROR; the same insertion with a hidden shaft friction: an ERROR
+  while cutting;
 - white noise alone: nothing; the monitor shows residual and mismatch.
 """
 
@@ -157,6 +161,53 @@ def test_a_specimen_scale_is_no_error_and_warns_only_beyond_the_tolerance():
         if want:
             e = [e for e in events if e.region == DEFORMATION][0]
             assert e.specimen_scale == pytest.approx(scale, rel=0.02)
+
+
+FAST = {'rate_hz': 250, 'accel': 0.05, 'approach': 0.005, 'repeats': 1, 'insertions': [
+    {'speed': '500 mm/min', 'depth': '20 mm', 'hold': 2.0, 'pause': 0.5}]}
+
+
+def _fast_insertion(specimen, effects=None, seed=5):
+    """The measured force of a specimen and the nominal model's prediction (speed as given)."""
+    from tissue_force_ros.model import Effects
+    from tissue_force_ros.recording import synthesize
+    p = sheep_cof_2019()
+    rec = synthesize(ThreePhaseModel(p.scaled(*specimen), Effects(effects or {})), FAST,
+                     noise_n=1.0, seed=seed)
+    return rec, p
+
+
+@pytest.mark.parametrize('specimen', [(1.03, 1.01, 1.02, 0.97), (0.97, 0.99, 0.98, 1.05)])
+@pytest.mark.parametrize('lag', [-3, 0, 2])
+def test_a_specimen_through_the_stop_hold_and_retraction_is_no_error(specimen, lag):
+    rec, p = _fast_insertion(specimen)
+    v = rec.speed.copy()            # the node's speed may be a few input periods off its depth
+    if lag > 0:
+        v[lag:] = rec.speed[:-lag]
+    elif lag < 0:
+        v[:lag] = rec.speed[-lag:]
+    model = ThreePhaseModel(p)
+    sim = model.simulate(rec.t, rec.depth, v)
+    assert sim.event_indices(ph.EV_FRACTURE).size == 1
+    t_ns = T0 + np.round(rec.t * 1e9).astype(np.int64)
+    w = MismatchWatcher(WatchConfig(noise_n=1.0, screen=False), model=model)
+    events = _feed(w, t_ns, rec.depth, v, sim.force, sim.phase, sim.events, rec.axial_force)
+    assert not [e for e in events if e.level == ERROR], [e.detail for e in events]
+    # the front offset and the off-cruise force released behind the front: none left there
+    assert w.regions[CUTTING].n > 500
+
+
+def test_a_hidden_shaft_friction_on_the_same_insertion_is_an_error_while_cutting():
+    rec, p = _fast_insertion((1.03, 1.01, 1.02, 0.97),
+                             {'shaft_friction': {'c_f': 3000.0}})
+    model = ThreePhaseModel(p)
+    sim = model.simulate(rec.t, rec.depth, rec.speed)
+    t_ns = T0 + np.round(rec.t * 1e9).astype(np.int64)
+    w = MismatchWatcher(WatchConfig(noise_n=1.0, screen=False), model=model)
+    events = _feed(w, t_ns, rec.depth, rec.speed, sim.force, sim.phase, sim.events,
+                   rec.axial_force)
+    assert [e for e in events if e.level == ERROR and e.region == CUTTING], \
+        [e.detail for e in events]
 
 
 def test_white_noise_alone_raises_nothing_and_the_noise_is_measured():

@@ -131,7 +131,7 @@ def _orthogonal(y, basis):
 
 
 def screen(model, t, x, v, r, mask, terms=(), model_force=None, model_slope=None, names=None,
-           period_s=None, top=3) -> list:
+           period_s=None, top=3, front=None, off_cruise=None) -> list:
     """
     Screen the library effects against a region's residual; return the best :class:`Match`es.
 
@@ -145,6 +145,9 @@ def screen(model, t, x, v, r, mask, terms=(), model_force=None, model_slope=None
         batch run of ``model``), N
     :param model_slope: the model's slope along the path for the ``'g'`` term, N/m (default:
         differences of the model force over depth)
+    :param front: the front fraction for the ``'1'`` term (default: 1 where the model force is
+        positive); :param off_cruise: the off-cruise front force for the ``'q'`` term, N
+        (default 0: no column)
     :param names: effects to screen (default: the whole library)
     :param period_s: the residual's period in time, s, if it has one (tissue motion)
     :param top: how many matches to return (best first; scores of 0 left out)
@@ -165,8 +168,11 @@ def screen(model, t, x, v, r, mask, terms=(), model_force=None, model_slope=None
         model_slope = np.zeros_like(f)
         model_slope[big] = np.diff(f, prepend=f[0])[big] / dx[big]
     g = np.asarray(model_slope, dtype=float)
+    w = (f > 0).astype(float) if front is None else np.asarray(front, dtype=float)
+    q = None if off_cruise is None else np.asarray(off_cruise, dtype=float)[mask]
     cols = [c for c in (f[mask] if 'F' in terms else None, g[mask] if 'g' in terms else None,
-                        (f[mask] > 0).astype(float) if '1' in terms else None)
+                        w[mask] if '1' in terms else None,
+                        q if 'q' in terms and q is not None and np.any(q) else None)
             if c is not None]
     basis = np.column_stack(cols) if cols else None
     y = _orthogonal(r[mask], basis)

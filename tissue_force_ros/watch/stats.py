@@ -21,7 +21,8 @@ of contact (:class:`NoiseMeter`): within each free visit the mean is removed (a 
 a bias, not noise), as :func:`..diagnose.regions._noise_reference` does offline.
 
 Tests (:func:`excess_test`): the residual left after a least-squares fit of the *specimen
-terms* (the model force ``F``, a scale of the specimen, and a constant, see :data:`TERMS`)
+terms* (a scale of the model force ``F``, and while cutting the front offset and the
+off-cruise front force, see :data:`TERMS`)
 has the excess variance ``e = RSS / ((n - p) sigma^2) - 1`` in units of the noise variance;
 under white noise of level ``sigma`` its standard error is ``sqrt(2 / n_eff)`` (``n_eff`` the
 effective sample size of the noise's lag-1 autocorrelation), widened by the noise estimate's
@@ -34,13 +35,24 @@ import math
 
 import numpy as np
 
-#: the specimen terms a region's test fits before it judges the residual: out of contact none
-#: (the model force is 0 there; what is left is the sensor's), in deformation a scale of the
-#: model force (a specimen's stiffness), at the rupture and while cutting also the model's
-#: slope along the path and a constant (a specimen's rupture point moves the cutting force by
-#: -a(v) dx_f until it reaches the floor; SPEC section 4: variability, not an effect)
+#: the specimen terms a region's test fits before it judges the residual (SPEC section 4: each
+#: trial its own stiffness scale, fracture depth and force, cutting law and floor scaled with
+#: it: variability, not an effect). Out of contact none (the model force is 0 there; what is
+#: left is the sensor's); in deformation ``'F'``, a scale of the model force (the specimen's
+#: stiffness). While cutting: ``'F'`` (the specimen's scale of the front force and its floor),
+#: ``'1'`` the *front offset* (a specimen that ruptured at its own depth and force cuts offset
+#: by ``G' - G - a(v) dx_f``; the front holds it while the tool stops, and it releases with the
+#: elastic unloading behind the front: the column is the front fraction ``w = F / F_front``,
+#: 1 at the front, 0 once the tissue lets go), and ``'q'``, the part of the front force the
+#: cutting law added at speeds off the insertion's cruise (the deceleration into a stop: the
+#: viscous part of ``a(v)`` changes with the speed and vanishes at 0, and a specimen's own
+#: law, like the node's sampling of it, need not follow the model's there; held through the
+#: stop, released with ``w`` on the retraction). At the rupture also the model's slope along
+#: the path ``'g'`` (a rupture point a little deeper or shallower)
 TERMS = {'free': (), 'deformation': ('F',), 'rupture': ('F', 'g', '1'),
-         'cutting': ('F', 'g', '1')}
+         'cutting': ('F', '1', 'q')}
+#: an advance of the front slower than this fraction of the episode's fastest adds to ``'q'``
+OFF_CRUISE = 0.97
 
 
 class Sums:
@@ -53,7 +65,10 @@ class Sums:
     r, rr : sum of r (N), of r^2 (N^2)
     f, ff, fr : sums of the model force F (N), F^2, F r
     g, gg, gr, fg : sums of the model's slope along the path g = dF/dx (N/m), g^2, g r, F g
-    h, hf, hg, hr : sums of h = 1 where the model force is positive (0 elsewhere), h F, h g, h r
+    h, hf, hg, hr : sums of w^2, w F, w g, w r; w the front fraction (the ``'1'`` column: by
+        default 1 where the model force is positive, 0 elsewhere)
+    q, qq, qf, qg, qh, qr : sums of the off-cruise front force q (N, the ``'q'`` column), q^2,
+        q F, q g, q w, q r
     x, xx, xr : depth x (m), x^2, x r
     v, vv, vr : speed v (m/s), v^2, v r
     a, aa, ar : acceleration a (m/s^2), a^2, a r
@@ -63,7 +78,7 @@ class Sums:
     """
 
     __slots__ = ('n', 'r', 'rr', 'f', 'ff', 'fr', 'g', 'gg', 'gr', 'fg', 'h', 'hf', 'hg', 'hr',
-                 'x', 'xx', 'xr', 'v', 'vv', 'vr', 'a', 'aa', 'ar', 't0', 't1', 'x0', 'x1')
+                 'q', 'qq', 'qf', 'qg', 'qh', 'qr', 'x', 'xx', 'xr', 'v', 'vv', 'vr', 'a', 'aa', 'ar', 't0', 't1', 'x0', 'x1')
 
     def __init__(self) -> None:
         self.clear()
@@ -74,14 +89,20 @@ class Sums:
         self.r = self.rr = self.f = self.ff = self.fr = 0.0
         self.g = self.gg = self.gr = self.fg = 0.0
         self.h = self.hf = self.hg = self.hr = 0.0
+        self.q = self.qq = self.qf = self.qg = self.qh = self.qr = 0.0
         self.x = self.xx = self.xr = self.v = self.vv = self.vr = 0.0
         self.a = self.aa = self.ar = 0.0
         self.t0 = self.t1 = 0
         self.x0, self.x1 = math.inf, -math.inf
 
     def add(self, t_ns: int, r: float, f: float, x: float, v: float, a: float,
-            g: float = 0.0) -> None:
-        """Add one sample: stamp ns, residual N, force N, depth m, m/s, m/s^2, dF/dx N/m."""
+            g: float = 0.0, w: float = None, q: float = 0.0) -> None:
+        """
+        Add one sample: stamp ns, residual N, force N, depth m, m/s, m/s^2, dF/dx N/m.
+
+        ``w``: the front fraction (default 1 where ``f > 0``, else 0); ``q``: the off-cruise
+        front force, N (:data:`TERMS`).
+        """
         if not self.n:
             self.t0 = t_ns
         self.n += 1
@@ -95,11 +116,20 @@ class Sums:
         self.gg += g * g
         self.gr += g * r
         self.fg += f * g
-        if f > 0.0:
-            self.h += 1.0
-            self.hf += f
-            self.hg += g
-            self.hr += r
+        if w is None:
+            w = 1.0 if f > 0.0 else 0.0
+        if w != 0.0:
+            self.h += w * w
+            self.hf += w * f
+            self.hg += w * g
+            self.hr += w * r
+        if q != 0.0:
+            self.q += q
+            self.qq += q * q
+            self.qf += q * f
+            self.qg += q * g
+            self.qh += q * w
+            self.qr += q * r
         self.x += x
         self.xx += x * x
         self.xr += x * r
@@ -115,12 +145,15 @@ class Sums:
             self.x1 = x
 
     @classmethod
-    def of(cls, t_ns, r, f, x, v, a, g=None) -> 'Sums':
+    def of(cls, t_ns, r, f, x, v, a, g=None, w=None, q=None) -> 'Sums':
         """Return the sums of arrays of samples (the same as adding them one by one)."""
         s = cls()
         g = np.zeros(len(r)) if g is None else g
+        f = np.asarray(f, dtype=float)
+        w = (f > 0.0).astype(float) if w is None else w
+        q = np.zeros(len(r)) if q is None else q
         for row in zip(np.asarray(t_ns).tolist(), *(np.asarray(c, dtype=float).tolist()
-                                                    for c in (r, f, x, v, a, g))):
+                                                    for c in (r, f, x, v, a, g, w, q))):
             s.add(*row)
         return s
 
@@ -183,23 +216,26 @@ def specimen_fit(s: Sums, terms: tuple) -> tuple:
     Return ``(coefficients, rss)``: the least-squares fit of the residual on ``terms``.
 
     :param s: the region's sums
-    :param terms: a subset of ``('F', 'g', '1')``: the model force (its coefficient is the
-        specimen's scale minus 1), the model's slope along the path ``dF/dx`` (its coefficient
-        is minus a shift of the specimen's rupture point, m) and a constant where the model
-        force is positive (N: the cutting force of a specimen that ruptured elsewhere is offset
-        while the tool is at the front, holds included, and 0 once the tissue lets go)
-    :return: ``({'F': scale - 1, 'g': -shift m, '1': offset N}, residual sum of squares
-        N^2)``; a term whose column is zero (a model force of 0) is left out
+    :param terms: a subset of ``('F', 'g', '1', 'q')``: the model force (its coefficient is
+        the specimen's scale minus 1), the model's slope along the path ``dF/dx`` (its
+        coefficient is minus a shift of the specimen's rupture point, m), the front offset (N:
+        the column is the front fraction ``w``, 1 at the front, holds included, falling to 0 as
+        the force releases behind it) and the off-cruise front force ``q`` (its coefficient is
+        the specimen's relative change of the cutting law off the cruise speed)
+    :return: ``({'F': scale - 1, 'g': -shift m, '1': offset N, 'q': change}, residual sum of
+        squares N^2)``; a term whose column is zero (a model force of 0) is left out
     """
     if s.n == 0:
         return {}, 0.0
     cols = [t for t in terms if not (t == 'F' and s.ff <= 1e-300)
-            and not (t == 'g' and s.gg <= 1e-300) and not (t == '1' and s.h <= 0.0)]
+            and not (t == 'g' and s.gg <= 1e-300) and not (t == '1' and s.h <= 0.0)
+            and not (t == 'q' and s.qq <= 1e-300)]
     if not cols:
         return {}, max(s.rr, 0.0)
     cross = {('F', 'F'): s.ff, ('F', 'g'): s.fg, ('F', '1'): s.hf, ('g', 'g'): s.gg,
-             ('g', '1'): s.hg, ('1', '1'): s.h}
-    rhs_of = {'F': s.fr, 'g': s.gr, '1': s.hr}
+             ('g', '1'): s.hg, ('1', '1'): s.h, ('F', 'q'): s.qf, ('g', 'q'): s.qg,
+             ('1', 'q'): s.qh, ('q', 'q'): s.qq}
+    rhs_of = {'F': s.fr, 'g': s.gr, '1': s.hr, 'q': s.qr}
     gram = [[cross.get((a, b), cross.get((b, a))) for b in cols] for a in cols]
     rhs = [rhs_of[c] for c in cols]
     beta = _solve(gram, rhs)
@@ -220,7 +256,8 @@ class Test:
     z : excess over its standard error
     size : RMS of the residual beyond the noise, noise units, ``sqrt(max(excess, 0))``
     bias_z : the mean residual over its standard error (tested out of contact only)
-    coefficients : the specimen terms fitted (``'F'``: scale - 1, ``'1'``: offset, N)
+    coefficients : the specimen terms fitted (``'F'``: scale - 1, ``'1'``: offset, N,
+        ``'q'``: the relative change off the cruise)
 
     """
 

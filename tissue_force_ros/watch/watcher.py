@@ -56,7 +56,7 @@ import math
 import numpy as np
 
 from .screen import screen
-from .stats import excess_test, NoiseMeter, period_of, Sums, TERMS
+from .stats import excess_test, NoiseMeter, OFF_CRUISE, period_of, Sums, TERMS
 from ..diagnose.regions import MIN_FREE
 from ..model import phases as ph
 
@@ -75,6 +75,10 @@ NS = 1_000_000_000
 #: largest are left out of the test: the front force falls to its floor there, and a specimen
 #: that ruptured elsewhere reaches it at its own depth (a kink no specimen term follows)
 FLOOR_GUARD = 0.1
+#: the aligned samples this long (s) before the prediction's first advance off the cruise are
+#: left out of the test with the deceleration's (the prediction's speed and the measured state
+#: may be a few input periods apart; the cutting law changes fast with the speed there)
+TURN_MARGIN = 0.05
 #: an episode's mismatch is reported again at the same level once its size has grown by this
 #: factor since the last report
 GROWTH = 2.0
@@ -234,14 +238,17 @@ class MismatchWatcher:
         self.executor = executor
         self.noise = NoiseMeter()
         self.regions = [_Region() for _ in REGIONS]
-        self._pred = deque()            # (t_ns, x, v, f, region)
+        self._pred = deque()            # (t_ns, x, v, f, region, w, q, off-cruise advance)
         self._pending = deque()         # measured (t_ns, axial, extra)
-        self._held = deque()            # aligned, not committed: [t, r, f, x, v, a, g, region]
+        self._held = deque()            # aligned, uncommitted: [t, r, f, x, v, a, g, region, w,
+        #                                 q, off-cruise advance]
         self._aligned = []              # (t_ns, r, f, extra) for the caller to publish
         self._boundaries = deque()      # (t_ns, kind) applied when committing past them
         self._events = []               # (event, future or None, snapshot)
         self.rupture_from = self.rupture_until = -1
         self._last_aligned = None       # (t_ns, v, f, x) of the previous aligned sample
+        self._front = None              # [x_c, F_front, fastest advance, off-cruise force,
+        #                                 the last prediction off the cruise]
         self._committed_region = None
         self.counts = {'measured': 0, 'aligned': 0, 'too_old': 0, 'gap': 0, 'events': 0,
                        'overflow': 0}
@@ -259,6 +266,7 @@ class MismatchWatcher:
         self._hist_ns = int(c.history * NS)
         self._gap_ns = int(c.max_gap * NS)
         self._test_ns = int(c.test_period * NS)
+        self._turn_ns = int(TURN_MARGIN * NS)
 
     # --- input ----------------------------------------------------------------------------
     def predict(self, t_ns: int, x: float, v: float, force: float, phase: int,
@@ -283,13 +291,28 @@ class MismatchWatcher:
         if events:
             if events & _CONTACT_EVENT:
                 self._boundaries.append((t_ns, 'contact'))
+                self._front = None
             if events & _RUPTURE_EVENTS:
                 w = self._w_ns
                 self.rupture_from, self.rupture_until = t_ns - w, t_ns + w
                 for h in self._held:
                     if h[0] >= self.rupture_from:
                         h[7] = RUPTURE
-        pred.append((t_ns, x, v, force, region))
+                self._front = [x, force, v, 0.0, False]
+        if region == CUTTING:
+            w, q, turn = self._front_terms(x, v, force, phase)
+            if turn and not self._front[4]:
+                # the speed leaves the cruise: the samples just before are in the turn too (a
+                # measured state a few input periods ahead of the prediction's speed)
+                since = t_ns - self._turn_ns
+                for h in reversed(self._held):
+                    if h[0] < since:
+                        break
+                    h[10] = True
+            self._front[4] = turn
+        else:
+            w, q, turn = (1.0 if force > 0.0 else 0.0), 0.0, False
+        pred.append((t_ns, x, v, force, region, w, q, turn))
         oldest = t_ns - self._hist_ns
         while pred[0][0] < oldest:
             pred.popleft()
@@ -299,6 +322,35 @@ class MismatchWatcher:
             self._commit(t_ns - self._w_ns)
         elif self.regions[RUPTURE].episode.n and t_ns - self._w_ns > self.rupture_until:
             self._commit(t_ns - self._w_ns)
+
+    def _front_terms(self, x: float, v: float, force: float, phase: int) -> tuple:
+        """
+        Return ``(w, q, off)`` of a cutting prediction: front fraction, off-cruise force, flag.
+
+        At the front (the model's CUTTING phase) ``w`` is 1 and the front force is the model's;
+        an advance slower than :data:`.stats.OFF_CRUISE` of the episode's fastest (``off``:
+        the deceleration into a stop) adds its change of the model force to ``q``; a stopped
+        tool adds nothing (the front holds; the cutting law's viscous part is gone at speed 0).
+        Behind the front ``w = F / F_front`` (the force releases with the unloading, and with
+        it a specimen's front offset) and ``q`` releases with it.
+        """
+        fr = self._front
+        if fr is None:
+            fr = self._front = [x, force, v if v > 0.0 else 0.0, 0.0, False]
+        if phase != ph.BEHIND_FRONT:
+            off = False
+            if x > fr[0] and v > 0.0:
+                if v > fr[2]:
+                    fr[2] = v
+                elif v < OFF_CRUISE * fr[2]:
+                    fr[3] += force - fr[1]
+                    off = True
+                fr[0] = x
+            fr[1] = force
+            return (1.0 if force > 0.0 else 0.0), fr[3], off
+        w = force / fr[1] if fr[1] > 0.0 else 0.0
+        w = 0.0 if w < 0.0 else (1.0 if w > 1.0 else w)
+        return w, fr[3] * w, False
 
     def measured(self, t_ns: int, axial: float, extra=None) -> None:
         """Queue one measured sample: stamp ns, axial force N (+ resisting), anything else."""
@@ -316,6 +368,7 @@ class MismatchWatcher:
         self._flush()
         self._boundaries.append((t_ns if t_ns is not None else -1, 'reset'))
         self._apply_boundaries(math.inf)
+        self._front = None
 
     def time_jumped(self) -> None:
         """Time went back: forget predictions and queued samples (the noise level stays)."""
@@ -327,6 +380,7 @@ class MismatchWatcher:
         self._apply_boundaries(math.inf)
         self.rupture_from = self.rupture_until = -1
         self._last_aligned = None
+        self._front = None
 
     def take_aligned(self) -> list:
         """Return and forget the aligned samples ``(t_ns, residual N, model N, extra)``."""
@@ -350,7 +404,7 @@ class MismatchWatcher:
                 k -= 1
             a = pred[k]
             if a[0] == t_m or k == len(pred) - 1:
-                x, v, f, region = a[1], a[2], a[3], a[4]
+                x, v, f, region, fw, fq, turn = a[1], a[2], a[3], a[4], a[5], a[6], a[7]
             else:
                 b = pred[k + 1]
                 span = b[0] - a[0]
@@ -361,6 +415,9 @@ class MismatchWatcher:
                 x = a[1] + w * (b[1] - a[1])
                 v = a[2] + w * (b[2] - a[2])
                 f = a[3] + w * (b[3] - a[3])
+                fw = a[5] + w * (b[5] - a[5])
+                fq = a[6] + w * (b[6] - a[6])
+                turn = a[7] or b[7]
                 region = a[4]
             if self.rupture_from <= t_m <= self.rupture_until:
                 region = RUPTURE
@@ -374,7 +431,7 @@ class MismatchWatcher:
             self._last_aligned = (t_m, v, f, x)
             r = axial - f
             self.counts['aligned'] += 1
-            self._held.append([t_m, r, f, x, v, acc, slope, region])
+            self._held.append([t_m, r, f, x, v, acc, slope, region, fw, fq, turn])
             self._aligned.append((t_m, r, f, extra))
 
     # --- committing -----------------------------------------------------------------------
@@ -407,7 +464,7 @@ class MismatchWatcher:
         if rupt.episode.n and upto_ns > self.rupture_until:
             self._judge_rupture(min(upto_ns, self.rupture_until))
 
-    def _commit_one(self, t, r, f, x, v, a, g, region) -> None:
+    def _commit_one(self, t, r, f, x, v, a, g, region, w=None, q=0.0, turn=False) -> None:
         prev = self._committed_region
         if region != prev:
             if prev == FREE:
@@ -422,12 +479,12 @@ class MismatchWatcher:
         reg = self.regions[region]
         if f > reg.f_max:
             reg.f_max = f
-        if region != CUTTING or v <= 0.0 or f >= FLOOR_GUARD * reg.f_max:
-            reg.episode.add(t, r, f, x, v, a, g)
+        if region != CUTTING or v <= 0.0 or (f >= FLOOR_GUARD * reg.f_max and not turn):
+            reg.episode.add(t, r, f, x, v, a, g, w, q)
         reg.n += 1
         reg.r += r
         reg.rr += r * r
-        if not self._site.add(t, x, v, f, r, g, region):
+        if not self._site.add(t, x, v, f, r, g, region, w, q):
             self.counts['overflow'] += 1
         if region == RUPTURE:
             return      # judged when its window closes (_judge_rupture)
@@ -503,11 +560,12 @@ class MismatchWatcher:
         reg = self.regions[RUPTURE]
         rows = self._site.rows(RUPTURE, reg.episode.t0, reg.episode.t1)
         if rows is not None and rows[0].size >= 3:
-            tt, x, v, f, r, a, g = rows
+            tt, x, v, f, r, a, g, w, q = rows
             k = min(rows[0].size - 2, max(3, int(0.02 * rows[0].size)))
             keep = np.ones(tt.size, dtype=bool)
             keep[np.argpartition(np.abs(r), -k)[-k:]] = False
-            s = Sums.of(tt[keep], r[keep], f[keep], x[keep], v[keep], a[keep], g[keep])
+            s = Sums.of(tt[keep], r[keep], f[keep], x[keep], v[keep], a[keep], g[keep],
+                        w[keep], q[keep])
             _, raw, adj = self._candidate(RUPTURE, s)
             reg.last = (raw, adj)
         reg.episode.clear()
@@ -544,7 +602,7 @@ class MismatchWatcher:
     def _finish(self, ev: MismatchEvent, snap) -> MismatchEvent:
         """Add the periodicity and the effect screen to ``ev`` (any thread); return it."""
         if snap is not None:
-            tt, x, v, f, r, g, mask = snap
+            tt, x, v, f, r, g, w, q, mask = snap
             period = period_of(r[mask], tt[mask])
             ev.period_s = float(period or 0.0)
             depth = period_of(r[mask], x[mask])
@@ -555,7 +613,8 @@ class MismatchWatcher:
                 terms = () if ev.level == WARN else TERMS[REGIONS[ev.region]]
                 try:
                     ev.effects = screen(self.model, tt, x, v, r, mask, terms=terms,
-                                        model_force=f, model_slope=g, period_s=period)
+                                        model_force=f, model_slope=g, period_s=period,
+                                        front=w, off_cruise=q)
                 except Exception:  # noqa: B902 - a screen failure must not lose the event
                     ev.effects = []
         ev.detail = ev.sentence()
@@ -611,7 +670,7 @@ class _SiteBuffer:
 
     def __init__(self, capacity: int) -> None:
         self.capacity = int(capacity)
-        self.cols = np.zeros((7, min(self.capacity, 4096)))   # t s, x, v, f, r, g, region
+        self.cols = np.zeros((9, min(self.capacity, 4096)))   # t s, x, v, f, r, g, region, w, q
         self.acc = np.zeros(self.cols.shape[1])
         self.n = 0
         self.t0_ns = None
@@ -621,7 +680,7 @@ class _SiteBuffer:
         if reset_time:
             self.t0_ns = None
 
-    def add(self, t, x, v, f, r, g, region) -> bool:
+    def add(self, t, x, v, f, r, g, region, w=None, q=0.0) -> bool:
         if self.t0_ns is None:
             self.t0_ns = t
         n = self.n
@@ -629,7 +688,7 @@ class _SiteBuffer:
             if n >= self.capacity:
                 return False
             grow = min(self.capacity, 2 * self.cols.shape[1])
-            cols = np.zeros((7, grow))
+            cols = np.zeros((9, grow))
             cols[:, :n] = self.cols[:, :n]
             self.cols = cols
         c = self.cols
@@ -640,6 +699,8 @@ class _SiteBuffer:
         c[4, n] = r
         c[5, n] = g
         c[6, n] = region
+        c[7, n] = (1.0 if f > 0.0 else 0.0) if w is None else w
+        c[8, n] = q
         self.n = n + 1
         return True
 
@@ -650,7 +711,7 @@ class _SiteBuffer:
         return c, (c[0] >= lo) & (c[0] <= hi)
 
     def rows(self, region, t0_ns, t1_ns):
-        """Return ``(t_ns, x, v, f, r, a, g)`` of ``region``'s samples in ``[t0, t1]``, or None."""
+        """Return ``(t_ns, x, v, f, r, a, g, w, q)`` of ``region``'s samples in ``[t0, t1]``."""
         if self.t0_ns is None or not self.n:
             return None
         c, m = self._window(t0_ns, t1_ns)
@@ -664,10 +725,11 @@ class _SiteBuffer:
             dt = np.diff(t)
             a[1:] = np.divide(np.diff(v), dt, out=np.zeros_like(dt), where=dt > 0)
         t_ns = (self.t0_ns + np.round(t * 1e9)).astype(np.int64)
-        return t_ns, c[1, m].copy(), v.copy(), c[3, m].copy(), c[4, m].copy(), a, c[5, m].copy()
+        return (t_ns, c[1, m].copy(), v.copy(), c[3, m].copy(), c[4, m].copy(), a,
+                c[5, m].copy(), c[7, m].copy(), c[8, m].copy())
 
     def snapshot(self, region, t0_ns, t1_ns):
-        """Return copies ``(t s, x, v, f, r, g, mask of the episode)`` of the buffer, or None."""
+        """Return copies ``(t s, x, v, f, r, g, w, q, episode mask)`` of the buffer, or None."""
         if self.t0_ns is None or not self.n:
             return None
         c, m = self._window(t0_ns, t1_ns)
@@ -675,4 +737,4 @@ class _SiteBuffer:
         if m.sum() < 3:
             return None
         c = c.copy()
-        return c[0], c[1], c[2], c[3], c[4], c[5], m
+        return c[0], c[1], c[2], c[3], c[4], c[5], c[7], c[8], m
