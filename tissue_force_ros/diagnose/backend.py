@@ -156,9 +156,13 @@ class Backend(ABC):
 
     @abstractmethod
     def heldout(self, trials: Sequence[Trial], fit: Fit, chosen: Sequence[str], sigma: float,
-                max_nfev: int = 5) -> list:
+                max_nfev: int = 5, mapper: Callable = map) -> list:
         """
         Return the leave-one-insertion-out predictions of ``fit``'s model with ``chosen``.
+
+        The folds are independent: ``mapper(fn, folds)`` (:mod:`.mapping`) runs them, one
+        task each on a cluster. The engine passes ``mapper`` only when it has a cluster, so a
+        backend without the parameter still diagnoses in one process.
 
         Returns
         -------

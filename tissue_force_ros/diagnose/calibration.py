@@ -21,6 +21,7 @@ where there is nothing to find; the confidence is the normal probability of the 
 against that null (docs/diagnose.md, "Confidence").
 """
 
+from functools import partial
 import math
 from types import SimpleNamespace
 
@@ -64,31 +65,51 @@ def resample_clean(be, trials, fit, sigma, rng):
 
 
 def null_gains(be, trials, fit_without, chosen, name, sigma, n_sets, seed, max_nfev,
-               progress=None):
-    """Return the region gains of candidate ``name`` on clean sets simulated without it."""
+               progress=None, mapper=map):
+    """
+    Return the region gains of candidate ``name`` on clean sets simulated without it.
+
+    The sets are drawn here, in order from one generator; their fits are mapped with
+    ``mapper`` (:mod:`.mapping`: one task per set with a cluster) and read in that order.
+    """
     rng = np.random.default_rng(seed)
+    # the draws do not depend on the fits: drawn first, the generator gives the same sets
+    sets = [resample_clean(be, trials, fit_without, sigma, rng) for _ in range(n_sets)]
     gains = []
-    rest = cand.per_recording_of(chosen)
-    for k in range(n_sets):
-        clean, drawn = resample_clean(be, trials, fit_without, sigma, rng)
-        try:
-            base = be.refine(clean, fit_without.params, fit_without.held, fit_without.effects,
-                             fit_effects=chosen, per_bag=rest, start=drawn, max_nfev=max_nfev,
-                             sigma=sigma)
-            c = fit_candidate(be, clean, base, chosen, name, sigma, max_nfev)
-        except NUMERICAL as exc:   # the set is left out of the confidence, and noted
-            record_failure('calibration set', name, exc, progress)
+    fitted = mapper(partial(_clean_gain, be, fit_without, chosen, name, sigma, max_nfev), sets)
+    for k, out in enumerate(fitted):
+        if isinstance(out, NUMERICAL):   # the set is left out of the confidence, and noted
+            record_failure('calibration set', name, out, progress)
             continue
-        if c is None:
+        if out is None:
             continue
-        masks = effect_mask(c, name, clean, sigma)
-        gain = region_gain(clean, base.predict(clean), c.predict(clean), masks, sigma)
-        # a fit that makes its region worse fakes nothing: its gain counts as none
-        gains.append(max(gain, 0.0))
-        say(progress, step('clean set', k + 1, n_sets, f'region gain {gains[-1]:.2f}, '
-                           f'{delta_bic(criterion(c) - criterion(base))}; '
-                           f'{effect_values(name, c.effects[name])}', indent=1))
+        gain, detail = out
+        gains.append(gain)
+        say(progress, step('clean set', k + 1, n_sets, detail, indent=1))
     return gains
+
+
+def _clean_gain(be, fit_without, chosen, name, sigma, max_nfev, drawn_set):
+    """
+    Return ``(region gain, progress text)`` of candidate ``name`` on one clean set (one
+    task), None when it gave no fit, or the numerical error.
+    """
+    clean, drawn = drawn_set
+    rest = cand.per_recording_of(chosen)
+    try:
+        base = be.refine(clean, fit_without.params, fit_without.held, fit_without.effects,
+                         fit_effects=chosen, per_bag=rest, start=drawn, max_nfev=max_nfev,
+                         sigma=sigma)
+        c = fit_candidate(be, clean, base, chosen, name, sigma, max_nfev)
+    except NUMERICAL as exc:
+        return exc
+    if c is None:
+        return None
+    masks = effect_mask(c, name, clean, sigma)
+    # a fit that makes its region worse fakes nothing: its gain counts as none
+    gain = max(region_gain(clean, base.predict(clean), c.predict(clean), masks, sigma), 0.0)
+    return gain, (f'region gain {gain:.2f}, {delta_bic(criterion(c) - criterion(base))}; '
+                  f'{effect_values(name, c.effects[name])}')
 
 
 def confidence_of(gain, null):

@@ -36,6 +36,7 @@ backend's (:class:`.backend.Backend`; :mod:`.three_phase`, :mod:`.layered`), fou
 model's name in :mod:`.registry`.
 """
 
+from functools import partial
 import math
 import os
 from types import SimpleNamespace
@@ -43,6 +44,7 @@ from types import SimpleNamespace
 import numpy as np
 
 from . import candidates as cand
+from . import mapping
 from .backend import say
 from .calibration import confidence_of, null_gains
 from .candidates import REMAPS
@@ -68,8 +70,12 @@ def _located(trials, fit, sigma):
 
 def _predictions(be, trials, fit, chosen, sigma, loo):
     """Return ``fit``'s held-out predictions (leave-one-insertion-out), or in-sample ones."""
-    return be.heldout(trials, fit, chosen, sigma) if loo else \
-        [s.force for s in fit.predict(trials)]
+    if not loo:
+        return [s.force for s in fit.predict(trials)]
+    # the folds as tasks with a cluster (a backend's heldout takes ``mapper`` then only)
+    mapper = mapping.current()
+    return be.heldout(trials, fit, chosen, sigma, **(
+        {} if mapper is mapping.serial else {'mapper': mapper}))
 
 
 def noise_of(trials, fit):
@@ -150,13 +156,12 @@ def _candidates_round(be, trials, names, current, chosen, sigma, labels, located
                        start=current, max_nfev=6, sigma=sigma)
     floor = min(null_p.cost, current.cost)
     screened = []
-    for name in names:
-        if name in chosen:
-            continue
-        try:
-            tries = screen_fits(be, trials, current, chosen, name, sigma)
-        except NUMERICAL as exc:
-            record_failure('screening', name, exc, progress)
+    todo = [n for n in names if n not in chosen]
+    # one task per effect with a cluster (:mod:`.mapping`), consumed in this order
+    mapped = mapping.current()(partial(_screened, be, trials, current, chosen, sigma), todo)
+    for name, tries in zip(todo, mapped):
+        if isinstance(tries, NUMERICAL):
+            record_failure('screening', name, tries, progress)
             continue
         if not tries:
             continue
@@ -174,30 +179,52 @@ def _candidates_round(be, trials, names, current, chosen, sigma, labels, located
     joint += [item for item in screened if item not in joint][:max(0, 3 - len(joint))]
     joint += [item for item in screened if item not in joint and item[1] in REMAPS]
     scored = []
-    for i, (score, name, ps) in enumerate(joint):
+    mapped = mapping.current()(partial(_joint_scored, be, trials, current, chosen, sigma,
+                                       labels, located, max_nfev),
+                               [(i == 0, name, ps) for i, (_, name, ps) in enumerate(joint)])
+    for i, (_, name, _) in enumerate(joint):
         say(progress, step('joint fit', i + 1, len(joint), name))
-        try:
-            fit = joint_best(be, trials, ps, chosen, name, sigma, max_nfev)
-            if i == 0:
-                # the strongest candidate's base estimates restaged without it (a second
-                # fracture among the first fractures' depths: the cutting law staged on its
-                # peak held the joint fit at 7 times the noise's cost); every candidate's
-                # would cost more than it finds (bench/diagnose_speed.py 55 -> 64-69 s)
-                fit = be.restage(trials, fit, chosen + [name],
-                                 cand.per_recording_of(chosen + [name]), sigma, max_nfev)
-            c = scored_fairly(be, trials, fit, current, name, chosen, sigma, labels, located,
-                              max_nfev, restage=i == 0)
-        except NUMERICAL as exc:
-            record_failure('joint fit', name, exc, progress)
+        c = next(mapped)
+        if isinstance(c, NUMERICAL):
+            record_failure('joint fit', name, c, progress)
             continue
         scored.append(c)
         say(progress, step(name, detail=f'{delta_bic(c.delta_bic)}, region gain '
                            f'{c.region_gain:.2f}, z {c.z_strength:.1f}, explains '
-                           f'{explained(c.explained)}; {fit.nfev} evaluations; '
+                           f'{explained(c.explained)}; {c.fit.nfev} evaluations; '
                            f'{effect_values(name, c.params)}', indent=1))
         if c.unphysical:
             say(progress, f'    not {name}: {c.unphysical}')
     return current, scored
+
+
+def _screened(be, trials, current, chosen, sigma, name):
+    """Return the screening fits of effect ``name`` (one task), or the numerical error."""
+    try:
+        return screen_fits(be, trials, current, chosen, name, sigma)
+    except NUMERICAL as exc:
+        return exc
+
+
+def _joint_scored(be, trials, current, chosen, sigma, labels, located, max_nfev, item):
+    """
+    Return the scored joint fit of ``item`` = (strongest, name, screened starts) (one task),
+    or the numerical error.
+    """
+    strongest, name, ps = item
+    try:
+        fit = joint_best(be, trials, ps, chosen, name, sigma, max_nfev)
+        if strongest:
+            # the strongest candidate's base estimates restaged without it (a second
+            # fracture among the first fractures' depths: the cutting law staged on its
+            # peak held the joint fit at 7 times the noise's cost); every candidate's
+            # would cost more than it finds (bench/diagnose_speed.py 55 -> 64-69 s)
+            fit = be.restage(trials, fit, chosen + [name],
+                             cand.per_recording_of(chosen + [name]), sigma, max_nfev)
+        return scored_fairly(be, trials, fit, current, name, chosen, sigma, labels, located,
+                             max_nfev, restage=strongest)
+    except NUMERICAL as exc:
+        return exc
 
 
 def scored_fairly(be, trials, fit, current, name, chosen, sigma, labels, located, max_nfev,
@@ -411,7 +438,7 @@ def _calibrate(be, trials, c, fit_without, chosen, sigma, calibration_sets, seed
     say(progress, step('confidence', detail=f'{c.name} on {calibration_sets} resampled clean '
                        'set(s)'))
     null = null_gains(be, trials, fit_without, chosen, c.name, sigma, calibration_sets,
-                      seed + len(chosen), max_nfev, progress)
+                      seed + len(chosen), max_nfev, progress, mapping.current())
     confidence = confidence_of(c.region_gain, null)
     say(progress, step(c.name, detail=f'confidence {confidence:.2f}: region gain '
                        f'{c.region_gain:.2f} against clean sets '
@@ -522,7 +549,8 @@ def _verdict(findings, unexplained):
 
 
 def diagnose_trials(trials, model='three_phase', progress=None, max_effects=3, loo=True,
-                    calibration_sets=3, seed=0, max_nfev=20, candidates=None, fits=None):
+                    calibration_sets=3, seed=0, max_nfev=20, candidates=None, fits=None,
+                    mapper=None):
     """
     Diagnose ``trials`` against ``model``; return the SPEC section 6 document (a dict).
 
@@ -536,8 +564,10 @@ def diagnose_trials(trials, model='three_phase', progress=None, max_effects=3, l
     :param candidates: effect names to try (default: the whole library)
     :param calibration_sets: resampled clean sets per finding for the confidence
     :param fits: a dict that receives the 'baseline' and 'final' fits (for the report)
+    :param mapper: how the independent pieces run (:mod:`.mapping`): None, one process;
+        ``DaskMapper(client)``, as tasks on a Dask cluster (same conclusions, docs/batch.md)
     """
-    with blas.limit(1):
+    with blas.limit(1), mapping.using(mapper):
         return _diagnose(trials, model, progress, max_effects, loo, calibration_sets, seed,
                          max_nfev, candidates, fits)
 

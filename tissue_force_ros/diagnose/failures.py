@@ -44,6 +44,13 @@ def record_failure(step, effect, exc, progress=None):
     say(progress, f'  {step} of {effect} failed ({entry["reason"]}); going on without it')
 
 
+def replay(entries):
+    """Add failure ``entries`` recorded elsewhere (a task on a Dask worker) to the current list."""
+    failures = _FAILURES.get()
+    if failures is not None:
+        failures.extend(entries)
+
+
 @contextlib.contextmanager
 def collected():
     """Collect the failures recorded inside the ``with`` block into the list it yields."""

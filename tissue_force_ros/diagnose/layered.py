@@ -35,6 +35,7 @@ The engine's steps are the same for both models; what differs is how the model i
 """
 
 from dataclasses import replace
+from functools import partial
 import math
 from types import SimpleNamespace
 
@@ -447,29 +448,36 @@ def final(trials, fit, chosen, per_bag, sigma, max_nfev):
     return fit
 
 
-def heldout(trials, fit, chosen, sigma, max_nfev=5):
-    """Leave-one-insertion-out predictions: fit on the others, predict the one left out."""
+def heldout(trials, fit, chosen, sigma, max_nfev=5, mapper=map):
+    """
+    Leave-one-insertion-out predictions: fit on the others, predict the one left out.
+
+    The folds are mapped with ``mapper`` (:mod:`.mapping`: one task per fold with a cluster).
+    """
     n = len(trials)
     if n < 2:   # one insertion: nothing to leave out, the figures are in-sample
         return [sim.force for sim in fit.predict(trials)]
     per_bag = cand.per_recording_of(chosen)
-    preds = []
-    for k in range(n):
-        keep = [j for j in range(n) if j != k]
-        others = [trials[j] for j in keep]
-        start = warm_start(others, fit, fit.effects, sigma)
-        start.trials = [fit.trials[j] for j in keep]
-        fold = refine_layered(others, fit.params, fit.held, fit.effects, fit_effects=chosen,
-                              per_bag=per_bag, start=start, max_nfev=max_nfev, sigma=sigma)
-        # the left-out insertion keeps its own specimen scales, estimated on it with every
-        # model and effect coefficient fixed (its recording's own values, e.g. the breathing
-        # phase, from the full fit)
-        own = refine_layered([trials[k]], fold.params, fold.held,
-                             own_effects(fit, fold, trials[k], per_bag), fit_model=False,
-                             max_nfev=8, sigma=sigma, anchor_scales=False, threads=1,
-                             start=SimpleNamespace(trials=[fit.trials[k]], per_bag={}))
-        preds.append(own.predict([trials[k]])[0].force)
-    return preds
+    return list(mapper(partial(_fold, trials, fit, chosen, sigma, max_nfev, per_bag),
+                       range(n)))
+
+
+def _fold(trials, fit, chosen, sigma, max_nfev, per_bag, k):
+    """Return the force predicted for insertion ``k`` by a fit on the others (one fold)."""
+    keep = [j for j in range(len(trials)) if j != k]
+    others = [trials[j] for j in keep]
+    start = warm_start(others, fit, fit.effects, sigma)
+    start.trials = [fit.trials[j] for j in keep]
+    fold = refine_layered(others, fit.params, fit.held, fit.effects, fit_effects=chosen,
+                          per_bag=per_bag, start=start, max_nfev=max_nfev, sigma=sigma)
+    # the left-out insertion keeps its own specimen scales, estimated on it with every
+    # model and effect coefficient fixed (its recording's own values, e.g. the breathing
+    # phase, from the full fit)
+    own = refine_layered([trials[k]], fold.params, fold.held,
+                         own_effects(fit, fold, trials[k], per_bag), fit_model=False,
+                         max_nfev=8, sigma=sigma, anchor_scales=False, threads=1,
+                         start=SimpleNamespace(trials=[fit.trials[k]], per_bag={}))
+    return own.predict([trials[k]])[0].force
 
 
 class LayeredBackend(Backend):
@@ -520,9 +528,9 @@ class LayeredBackend(Backend):
         """Return :func:`final` (converged, then the :data:`PROFILED` parameters)."""
         return final(trials, fit, chosen, per_bag, sigma, max_nfev)
 
-    def heldout(self, trials, fit, chosen, sigma, max_nfev=5):
+    def heldout(self, trials, fit, chosen, sigma, max_nfev=5, mapper=map):
         """Return :func:`heldout` (the left-out insertion's own specimen scales fitted)."""
-        return heldout(trials, fit, chosen, sigma, max_nfev)
+        return heldout(trials, fit, chosen, sigma, max_nfev, mapper)
 
     def fit_extra(self, fit, trials):
         """Return :func:`..identify.layered_report.fit_extra` (``trials`` is not used)."""

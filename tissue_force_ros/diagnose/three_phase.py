@@ -29,6 +29,7 @@ The three-phase model's side of the diagnosis (paper 000; :class:`ThreePhaseBack
 """
 
 from dataclasses import replace
+from functools import partial
 import math
 from types import SimpleNamespace
 
@@ -229,47 +230,54 @@ def scored_folds(speeds):
     return out
 
 
-def heldout(trials, fit, chosen, sigma, max_nfev=5):
-    """Leave-one-insertion-out predictions: fit on the others, predict the one left out."""
+def heldout(trials, fit, chosen, sigma, max_nfev=5, mapper=map):
+    """
+    Leave-one-insertion-out predictions: fit on the others, predict the one left out.
+
+    The folds are mapped with ``mapper`` (:mod:`.mapping`: one task per fold with a cluster).
+    """
     n = len(trials)
     if n < 2:   # one insertion: nothing to leave out, the figures are in-sample
         return [sim.force for sim in fit.predict(trials)]
     per_bag = cand.per_recording_of(chosen)
     scored = scored_folds([insertion_speed_max([tr]) for tr in trials])
-    preds = []
-    for k in range(n):
-        keep = [j for j in range(n) if j != k]
-        if not scored[k]:
-            preds.append(None)
-            continue
-        others = [trials[j] for j in keep]
-        # tethered to the full-data solution: what the other insertions cannot see (e.g.
-        # a(v) at the left-out speed) keeps its full-data value instead of drifting
-        n_fold = sum(trials[j].t.size for j in keep)
-        fold = refine(others, fit.params, fit.held, fit.effects, fit_effects=chosen,
-                      per_bag=per_bag, start=_subset_fit(fit, keep, trials), max_nfev=max_nfev,
-                      sigma=sigma, tether=0.05 * math.sqrt(n_fold))
-        # the left-out insertion keeps its own specimen scales (and breathing phase),
-        # estimated on it with every model and effect coefficient fixed
-        # (its fracture, a specimen property too, lands on the sample where the full-data
-        # model puts it: the data's drop, as the model with these effects sees it)
-        tk = fit.trials[k]
-        eff_k = fit.trial_effects(trials[k].bag)
-        j_full = _fracture_index(fit.params.scaled(tk.stiffness_scale, tk.fracture_scale),
-                                 eff_k, trials[k])
-        r_k = scale_hitting(fold.params, tk.stiffness_scale, tk.fracture_scale, eff_k,
-                            trials[k], j_full) if j_full < trials[k].t.size else tk.fracture_scale
-        own_start = scales_start([tk.stiffness_scale], [r_k],
-                                 {key: [vals[fit.bags.index(str(trials[k].bag))]]
-                                  for key, vals in (fit.per_bag or {}).items()},
-                                 [getattr(tk, 'fracture_force_scale', 1.0)],
-                                 [getattr(tk, 'cutting_scale', 1.0)])
-        own = refine([trials[k]], fold.params, fold.held,
-                     own_effects(fit, fold, trials[k], per_bag), fit_effects=(),
-                     fit_model=False, max_nfev=8, sigma=sigma,
-                     anchor_scales=False, threads=1, start=own_start)
-        preds.append(own.predict([trials[k]])[0].force)
-    return preds
+    folds = [k for k in range(n) if scored[k]]
+    preds = dict(zip(folds, mapper(partial(_fold, trials, fit, chosen, sigma, max_nfev,
+                                           per_bag), folds)))
+    return [preds.get(k) for k in range(n)]
+
+
+def _fold(trials, fit, chosen, sigma, max_nfev, per_bag, k):
+    """Return the force predicted for insertion ``k`` by a fit on the others (one fold)."""
+    n = len(trials)
+    keep = [j for j in range(n) if j != k]
+    others = [trials[j] for j in keep]
+    # tethered to the full-data solution: what the other insertions cannot see (e.g.
+    # a(v) at the left-out speed) keeps its full-data value instead of drifting
+    n_fold = sum(trials[j].t.size for j in keep)
+    fold = refine(others, fit.params, fit.held, fit.effects, fit_effects=chosen,
+                  per_bag=per_bag, start=_subset_fit(fit, keep, trials), max_nfev=max_nfev,
+                  sigma=sigma, tether=0.05 * math.sqrt(n_fold))
+    # the left-out insertion keeps its own specimen scales (and breathing phase),
+    # estimated on it with every model and effect coefficient fixed
+    # (its fracture, a specimen property too, lands on the sample where the full-data
+    # model puts it: the data's drop, as the model with these effects sees it)
+    tk = fit.trials[k]
+    eff_k = fit.trial_effects(trials[k].bag)
+    j_full = _fracture_index(fit.params.scaled(tk.stiffness_scale, tk.fracture_scale),
+                             eff_k, trials[k])
+    r_k = scale_hitting(fold.params, tk.stiffness_scale, tk.fracture_scale, eff_k,
+                        trials[k], j_full) if j_full < trials[k].t.size else tk.fracture_scale
+    own_start = scales_start([tk.stiffness_scale], [r_k],
+                             {key: [vals[fit.bags.index(str(trials[k].bag))]]
+                              for key, vals in (fit.per_bag or {}).items()},
+                             [getattr(tk, 'fracture_force_scale', 1.0)],
+                             [getattr(tk, 'cutting_scale', 1.0)])
+    own = refine([trials[k]], fold.params, fold.held,
+                 own_effects(fit, fold, trials[k], per_bag), fit_effects=(),
+                 fit_model=False, max_nfev=8, sigma=sigma,
+                 anchor_scales=False, threads=1, start=own_start)
+    return own.predict([trials[k]])[0].force
 
 
 #: A fit whose soft-L1 cost (in units of the noise, about n/2 at the noise) is more than this
@@ -608,9 +616,9 @@ class ThreePhaseBackend(Backend):
         """Return :func:`settle` (fracture placement and gradient steps alternated)."""
         return settle(trials, fit, fit_effects, per_bag, sigma, max_nfev, rounds)
 
-    def heldout(self, trials, fit, chosen, sigma, max_nfev=5):
+    def heldout(self, trials, fit, chosen, sigma, max_nfev=5, mapper=map):
         """Return :func:`heldout` (the left-out insertion's own specimen scales fitted)."""
-        return heldout(trials, fit, chosen, sigma, max_nfev)
+        return heldout(trials, fit, chosen, sigma, max_nfev, mapper)
 
     def final(self, trials, fit, chosen, per_bag, sigma, max_nfev):
         """Return :func:`final` (settled, restaged, motion restarts)."""
