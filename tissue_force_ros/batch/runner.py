@@ -27,6 +27,8 @@ import time
 
 from .tasks import is_complete, run_step
 
+#: the Dask setting of the environment a LocalCluster's worker processes are spawned with
+WORKER_ENVIRON = 'distributed.nanny.pre-spawn-environ'
 #: default number of times Dask reruns a task that raised (``Client.submit(retries=)``)
 DEFAULT_RETRIES = 2
 
@@ -47,6 +49,7 @@ def dask_client(scheduler: str = None, workers: int = None, quiet: bool = False)
     each (closed on exit). The dashboard address is printed on stderr when there is one.
     """
     import logging
+    import dask
     from distributed import Client, LocalCluster
     cluster = None
     if scheduler:
@@ -58,10 +61,13 @@ def dask_client(scheduler: str = None, workers: int = None, quiet: bool = False)
                         'out --scheduler for a LocalCluster')
             raise err from None
     else:
-        # a free port: several clusters may run on one host
-        cluster = LocalCluster(n_workers=workers or default_workers(), threads_per_worker=1,
-                               processes=True, dashboard_address=':0',
-                               silence_logs=logging.ERROR)
+        # a free port: several clusters may run on one host; without Dask's
+        # MALLOC_TRIM_THRESHOLD_=65536 for the workers (memory handed back to the system at
+        # every free: the fits' many small arrays took 1.5 to 2 times the CPU of one process)
+        with dask.config.set({f'{WORKER_ENVIRON}.MALLOC_TRIM_THRESHOLD_': None}):
+            cluster = LocalCluster(n_workers=workers or default_workers(), threads_per_worker=1,
+                                   processes=True, dashboard_address=':0',
+                                   silence_logs=logging.ERROR)
         client = Client(cluster)
     try:
         if not quiet:

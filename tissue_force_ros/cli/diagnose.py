@@ -14,6 +14,8 @@
 
 """``tissue-force diagnose``: locate model/recording mismatch and name the missing physics."""
 
+import contextlib
+
 DESCRIPTION = """\
 Fit the model to the insertions in the bags, locate where the residual is significant and
 structured (by phase, depth, time and motion state, against the noise measured in free space),
@@ -30,11 +32,18 @@ examples:
   tissue-force diagnose probe.mcap --model layered --json diagnosis.json
   tissue-force diagnose bags/*.mcap --json out.json --candidates shaft_friction,sensor_delay
   tissue-force diagnose run.mcap --params MODEL.yaml --json d.json --params-out fixed.yaml
+  tissue-force diagnose bags/*.mcap --json out.json --workers 2
+  tissue-force diagnose bags/*.mcap --json out.json --scheduler tcp://10.0.0.5:8786
 
 --params MODEL.yaml holds a given model (the force node's parameter file, effects included) to
 the recordings: where it departs, and whether its parameters are off, physics is missing, both
 or neither (JSON key given_model); --params-out writes the corrected model (refit + effects
 found) as a parameter file the force node loads.
+
+--workers N (a LocalCluster of N processes) or --scheduler ADDRESS (a running Dask scheduler)
+runs the independent pieces of the diagnosis as Dask tasks: the screening and joint fit of each
+candidate, the resampled clean sets, the held-out folds; the results are read in the order of
+the one-process run, so the conclusions are the same (docs/batch.md).
 """
 
 
@@ -76,6 +85,12 @@ def add_arguments(parser):
     parser.add_argument('--params-out', metavar='FILE.yaml',
                         help='write the corrected model (base refitted + effects found) as a '
                              'force-node parameter file (atomically; never an input)')
+    parser.add_argument('--scheduler', metavar='ADDRESS',
+                        help='run the pieces of the diagnosis as tasks on this Dask scheduler '
+                             '(its workers need this package)')
+    parser.add_argument('--workers', type=int, metavar='N',
+                        help='run the pieces of the diagnosis on a LocalCluster of N worker '
+                             'processes (default: none, one process)')
     parser.add_argument('--quiet', action='store_true',
                         help='no progress lines (one line per step on stderr: its count, '
                              'the seconds since the start, parameters with their units)')
@@ -104,6 +119,11 @@ def run(args):
         raise CliError(f'--max-effects {args.max_effects}: needs >= 0', code=2)
     if args.calibration_sets < 0:
         raise CliError(f'--calibration-sets {args.calibration_sets}: needs >= 0', code=2)
+    if args.workers is not None and args.workers < 1:
+        raise CliError(f'--workers {args.workers}: needs >= 1', code=2)
+    if args.scheduler and args.workers:
+        raise CliError('--workers sizes the LocalCluster; with --scheduler the cluster '
+                       'has its own workers', code=2)
     inputs = list(args.bags) + [m for m in args.effects_module if os.path.exists(m)]
     for module in args.effects_module:      # before --params, which may name their effects
         load_effects_module(module)
@@ -130,9 +150,10 @@ def run(args):
         raise CliError(f'cannot judge the model: {problem}; {args.json} not written',
                        hint='a diagnosis compares the model with the force in contact')
     fits = {}
-    doc = diagnose_trials(trials, model=args.model, progress=progress, candidates=names,
-                          max_effects=args.max_effects, loo=not args.no_heldout,
-                          calibration_sets=args.calibration_sets, fits=fits)
+    with _mapper(args) as mapper:
+        doc = diagnose_trials(trials, model=args.model, progress=progress, candidates=names,
+                              max_effects=args.max_effects, loo=not args.no_heldout,
+                              calibration_sets=args.calibration_sets, fits=fits, mapper=mapper)
     text = json.dumps(doc, indent=2, allow_nan=False, default=_jsonable)
     if given is not None:
         from ..diagnose.given_model import hold_given
@@ -159,6 +180,27 @@ def run(args):
         print(f'report: {os.path.join(args.report, os.path.relpath(index, tmp))}')
     write_for(args, fits['trials'], fits['baseline'], fits['final'], command='diagnose')
     return 0
+
+
+@contextlib.contextmanager
+def _mapper(args):
+    """
+    Yield the diagnosis's mapper: None (one process), or a
+    :class:`..diagnose.mapping.DaskMapper` on the client of ``--scheduler`` / ``--workers``
+    (:func:`..batch.runner.dask_client`), whose workers import ``--effects-module`` first.
+    """
+    if not (args.scheduler or args.workers):
+        yield None
+        return
+    import os
+    from ..batch.runner import dask_client
+    from ..diagnose.mapping import DaskMapper
+    from ..model.effects import load_effects_module
+    with dask_client(args.scheduler, args.workers, quiet=args.quiet) as client:
+        for module in args.effects_module:
+            client.run(load_effects_module,
+                       os.path.abspath(module) if os.path.exists(module) else module)
+        yield DaskMapper(client)
 
 
 def _given(args, check_input_files):
