@@ -62,7 +62,8 @@ def using(mapper):
 
 def _run(fn, item):
     """
-    Run one task on a worker: ``fn(item)`` with one BLAS thread, as the diagnosis runs.
+    Run one task on a worker: ``fn(item)`` with one BLAS thread, as the diagnosis runs
+    (``fn`` arrives scattered: a future of it in the task's arguments).
 
     Return ``(raised, value or exception, failures recorded, seconds)``: an exception is
     returned, not raised, so that the client raises it at the item's place in the order (and
@@ -77,11 +78,6 @@ def _run(fn, item):
         except Exception as exc:   # noqa: B902 - raised on the client, at the item's place
             value, raised = exc, True
     return raised, value, failures, time.perf_counter() - t0
-
-
-def _call(fn, item):
-    """Return :func:`_run` of ``fn`` (scattered once per map) and ``item``."""
-    return _run(fn, item)
 
 
 class DaskMapper:
@@ -107,7 +103,7 @@ class DaskMapper:
         if len(items) < 2:
             return map(fn, items)
         shared = self.client.scatter(fn, hash=False)
-        futures = self.client.map(_call, [shared] * len(items), items, pure=False)
+        futures = self.client.map(_run, [shared] * len(items), items, pure=False)
         self.tasks += len(items)
         return self._in_order(futures)
 
