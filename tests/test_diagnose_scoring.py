@@ -18,8 +18,9 @@ from types import SimpleNamespace
 
 import numpy as np
 
-from tissue_force_ros.diagnose.scoring import (Candidate, free_worsening, passes_gates, region_gain,
-                                               unphysical)
+from tissue_force_ros.diagnose.engine import crossings_note
+from tissue_force_ros.diagnose.scoring import (Candidate, free_worsening, heldout_z, passes_gates,
+                                               proven, region_gain, unphysical)
 
 
 def _case(f):
@@ -109,3 +110,61 @@ def test_a_tissue_effect_may_reshape_the_fracture_region():
     c = Candidate('shaft_friction', None, -68119.0, [np.ones(3, bool)], 0.67, True, 25.0,
                   explained={'fracture': -3.0, 'cutting': 1.0, 'hold': 0.99, 'retract': 1.0})
     assert passes_gates(c)
+
+
+def test_the_heldout_gain_of_a_true_correction_is_its_size_against_the_noise():
+    """Closed form: predictions short of a signal s by s; the correction's gain is
+    ||s||^2 +- 2 sigma ||s||, so z = ||s|| / (2 sigma) within one SD (here 5 +- 1)."""
+    rng = np.random.default_rng(7)
+    n, sigma = 40_000, 1.3
+    s = np.full(n, 2 * 5.0 * sigma / np.sqrt(n))             # ||s|| / (2 sigma) = 5
+    zs = [heldout_z([SimpleNamespace(f=s + rng.normal(0, sigma, n))], [np.zeros(n)], [s],
+                    [np.ones(n, bool)], sigma) for _ in range(200)]
+    assert abs(np.mean(zs) - 5.0) < 4 / np.sqrt(200)          # 4 standard errors of the mean
+    assert abs(np.std(zs) - 1.0) < 0.2                        # SD 1: 200 draws, +- 0.05 each
+
+
+def test_a_heldout_change_that_fits_noise_elsewhere_loses():
+    """Under the null the gain's mean is -||d||^2: z ~ N(-||d|| / (2 sigma), 1); a change the
+    size of 3 noise SDs per recording almost never passes the z of 3."""
+    rng = np.random.default_rng(8)
+    n, sigma = 5000, 0.7
+    zs = []
+    for _ in range(300):
+        d = rng.normal(0, 1, n)
+        d *= 3.0 * 2 * sigma / np.linalg.norm(d)              # ||d|| / (2 sigma) = 3
+        zs.append(heldout_z([SimpleNamespace(f=rng.normal(0, sigma, n))], [np.zeros(n)], [d],
+                            [np.ones(n, bool)], sigma))
+    assert abs(np.mean(zs) + 3.0) < 4 / np.sqrt(300)
+    assert max(zs) < 3.0
+
+
+def test_a_weak_effect_found_with_no_region_significant_is_held_to_its_own_tests():
+    """Blind: no region to explain; the BIC, interval and held-out z decide."""
+    c = Candidate('sensor_bias_drift', None, -192.0, [np.ones(3, bool)], 0.0, True, 13.7)
+    assert not passes_gates(c)          # with a region significant it explains none
+    c.blind = True
+    assert passes_gates(c)
+    c.heldout_z = 2.4
+    assert not proven(c)
+    c.heldout_z = 3.1
+    assert proven(c)
+    c.delta_bic = -9.0
+    assert not passes_gates(c)
+
+
+def _depth_trials(*deepest):
+    return [SimpleNamespace(x=np.linspace(-0.005, d, 50)) for d in deepest]
+
+
+def test_a_fracture_where_only_one_insertion_turns_back_is_not_named():
+    """A drop at 25.3 mm that one insertion of five passes (by 10 um) is that insertion's stop."""
+    c = SimpleNamespace(name='secondary_fracture', params={'dF': 2.0, 'w': 1e-3, 'x2': 0.0253})
+    note = crossings_note(_depth_trials(0.0192, 0.0212, 0.0232, 0.0100, 0.02531), c)
+    assert note is not None and note['crossings'] == 1
+    c.params['x2'] = 0.0198             # passed by four
+    assert crossings_note(_depth_trials(0.0216, 0.0217, 0.0070, 0.0210, 0.0214), c) is None
+    assert crossings_note(_depth_trials(0.0216), c) is None      # one insertion, passed
+    assert crossings_note(_depth_trials(0.0190), c) is not None  # one insertion, short of it
+    other = SimpleNamespace(name='shaft_friction', params={'c_f': 1.0})
+    assert crossings_note(_depth_trials(0.001), other) is None

@@ -51,7 +51,8 @@ from .candidates import REMAPS
 from .failures import collected, NUMERICAL, record_failure
 from .regions import label_samples, locate
 from .registry import backend
-from .scoring import alike, criterion, nrmsd_masked, passes_gates, score_candidate, where_of
+from .scoring import alike, criterion, heldout_z, nrmsd_masked, passes_gates, proven, \
+    score_candidate, where_of
 from .selection import joint_best, joint_candidate, joint_starts, k_effect, screen_candidate, \
     screen_fits
 from ..identify import blas
@@ -176,8 +177,11 @@ def _candidates_round(be, trials, names, current, chosen, sigma, labels, located
     # get one (with the base held, a right compliance screens at dBIC +1e5)
     screened.sort(key=lambda item: item[0])
     joint = [item for item in screened if item[0] < -10][:5]
-    joint += [item for item in screened if item not in joint][:max(0, 3 - len(joint))]
-    joint += [item for item in screened if item not in joint and item[1] in REMAPS]
+    if any(r.significant for r in located):
+        joint += [item for item in screened if item not in joint][:max(0, 3 - len(joint))]
+        joint += [item for item in screened if item not in joint and item[1] in REMAPS]
+    # (with no region significant, only what the screening favours: an effect below the
+    # variance test shows in its own likelihood or not at all)
     scored = []
     mapped = mapping.current()(partial(_joint_scored, be, trials, current, chosen, sigma,
                                        labels, located, max_nfev),
@@ -264,21 +268,23 @@ def _held_out_of(be, trials, c, current_preds, chosen, sigma, loo):
         return None
     c.heldout_before = nrmsd_masked(trials, current_preds, c.where)
     c.heldout_after = nrmsd_masked(trials, preds, c.where)
+    c.heldout_z = heldout_z(trials, current_preds, preds, c.where, sigma)
     return preds
 
 
 def _held_out_proof(be, trials, viable, current_preds, chosen, sigma, loo, progress):
     """
     Return (candidate, its held-out predictions) of the first of the two best ``viable``
-    candidates whose held-out NRMSD over its region improves by 2 % or more, else None.
+    candidates whose held-out proof holds (:func:`.scoring.proven`), else None.
     """
     for c in viable[:2]:
         say(progress, step(f'{evidence(loo and len(trials) > 1)} proof', detail=c.name))
         preds = _held_out_of(be, trials, c, current_preds, chosen, sigma, loo)
         say(progress, step(c.name, detail=f'{evidence(loo and len(trials) > 1)} NRMSD over its '
-                           f'region {percent(c.heldout_before)} -> {percent(c.heldout_after)}',
+                           f'region {percent(c.heldout_before)} -> {percent(c.heldout_after)}'
+                           + (f', gain {c.heldout_z:.1f} noise SDs' if c.blind else ''),
                            indent=1))
-        if c.heldout_after < 0.98 * c.heldout_before:
+        if proven(c):
             return c, preds
     return None
 
@@ -301,7 +307,7 @@ def _rival(be, trials, c, viable, current_preds, chosen, sigma, loo, progress):
                            f'corrections {r:.2f} alike)'))
         if not math.isfinite(o.heldout_after):
             _held_out_of(be, trials, o, current_preds, chosen, sigma, loo)
-        if o.heldout_after < 0.98 * o.heldout_before:
+        if proven(o):
             return o, r
     return None
 
@@ -359,9 +365,41 @@ def periods_note(trials, c):
                 f'{cand.separate_text(c.name)}.'}
 
 
+#: An effect at a depth is named only when this many insertions pass that depth (or every
+#: insertion, when fewer): a secondary fracture's drop where one insertion turns back is that
+#: insertion's own stop (the viscous force vanishing with the speed), and no held-out fold sees it
+MIN_CROSSINGS = 2
+#: effect -> its depth parameter (m): the depth its signature needs the front to pass
+DEPTH_FEATURE = {'secondary_fracture': 'x2'}
+
+
+def crossings_note(trials, c):
+    """
+    Return the identifiability note of a candidate ``c`` at a depth that fewer than
+    :data:`MIN_CROSSINGS` insertions pass (every insertion, when fewer), or None.
+    """
+    key = DEPTH_FEATURE.get(c.name)
+    if key is None or key not in c.params:
+        return None
+    depth = float(c.params[key])
+    deepest = [float(np.max(tr.x)) for tr in trials if np.asarray(tr.x).size]
+    passed = sum(d > depth for d in deepest)
+    if passed >= min(MIN_CROSSINGS, len(deepest)):
+        return None
+    return {
+        'effect': c.name, 'parameter': f'{c.name}.{key}', 'correlated_with': 'trial structure',
+        'crossings': int(passed),
+        'note': f'{c.name} at {depth * 1e3:.3g} mm would explain the residual, but '
+                f'{passed} of {len(deepest)} insertions pass that depth: a drop where an '
+                f'insertion turns back is that insertion\'s own stop, so it is not named (an '
+                f'effect at a depth needs {MIN_CROSSINGS} insertions past it); '
+                f'{cand.separate_text(c.name)}.'}
+
+
 def _periodic_ok(trials, c, notes):
-    """Return False (and add the note) for a periodic candidate with too few periods."""
-    note = periods_note(trials, c)
+    """Return False (and add the note) for a periodic candidate with too few periods, or one
+    at a depth too few insertions pass."""
+    note = periods_note(trials, c) or crossings_note(trials, c)
     if note is not None and all(n['note'] != note['note'] for n in notes):
         notes.append(note)
     return note is None
@@ -618,8 +656,10 @@ def _diagnose_steps(trials, model, progress, max_effects, loo, calibration_sets,
     tried = {}   # effect -> its last Candidate (for the identifiability notes)
     alike_notes = []   # candidates that explain one residual alike (neither named)
     period_notes = []  # periodic candidates with too few periods in a recording
-    significant = any(r.significant for r in located)
-    for round_ in range(max_effects if significant else 0):
+    # the first round runs with no region significant too: an effect whose change of each
+    # sample is well under the noise escapes the variance test but not its own likelihood
+    # (scoring.passes_gates, scoring.proven hold such a candidate to its own tests)
+    for round_ in range(max_effects):
         if round_:
             labels, located = _located(trials, current, sigma)
             if not any(r.significant for r in located):

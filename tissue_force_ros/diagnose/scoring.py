@@ -54,6 +54,8 @@ class Candidate:
     confidence: float = 0.0
     unphysical: str = ''                             # why it breaks its SPEC condition
     free_worse: float = 0.0                          # free-region SSE added / its excess
+    blind: bool = False                              # no located region was significant
+    heldout_z: float = float('nan')                  # held-out SSE gain / its noise SD
 
 
 def effect_mask(fit, name, trials, sigma):
@@ -182,6 +184,43 @@ def region_gain(trials, before, after, masks, sigma):
     return min((b - a) / excess, 1.0)
 
 
+#: the held-out z a candidate found with no region significant must pass (:func:`proven`)
+HELDOUT_Z = 3.0
+
+
+def heldout_z(trials, before, after, masks, sigma):
+    """
+    Return the held-out prediction error's gain of ``after`` over ``before`` in noise SDs.
+
+    ``before`` and ``after`` are held-out predictions (an array or None per trial): each
+    trial's predicted by fits it took no part in, so the noise ``e`` (SD ``sigma``) of its
+    samples is independent of the change ``d = after - before``. The gain
+    ``G = sum((f - before)^2 - (f - after)^2) = sum(2 r d - d^2)`` over ``masks``, with
+    ``r = f - before``, then has noise SD ``2 sigma ||d||`` and, when the change only fits
+    noise elsewhere, a mean of ``-||d||^2`` (a paired test of prediction errors). Return
+    ``G / (2 sigma ||d||)``; 0 when nothing changes.
+    """
+    gain = spread = 0.0
+    for tr, pb, pa, m in zip(trials, before, after, masks):
+        if pb is None or pa is None or not m.any():
+            continue
+        gain += float(np.sum((tr.f[m] - pb[m]) ** 2) - np.sum((tr.f[m] - pa[m]) ** 2))
+        spread += float(np.sum((pa[m] - pb[m]) ** 2))
+    return gain / (2.0 * sigma * math.sqrt(spread)) if spread > 0 else 0.0
+
+
+def proven(c):
+    """
+    True when candidate ``c``'s held-out proof holds: its held-out NRMSD over its region
+    lower by 2 % or more; for a candidate found with no region significant (``c.blind``, an
+    effect whose change of each sample is well under the noise, so an NRMSD moves by less
+    than 1 %), a held-out gain of :data:`HELDOUT_Z` noise SDs or more (:func:`heldout_z`).
+    """
+    if c.blind:
+        return c.heldout_z >= HELDOUT_Z
+    return c.heldout_after < 0.98 * c.heldout_before
+
+
 def nrmsd_masked(trials, preds, masks):
     use = [k for k, pr in enumerate(preds) if pr is not None]
     if not use:
@@ -231,10 +270,14 @@ def score_candidate(trials, fit, ref, name, sigma, labels, located):
     # where it shows: where the effect itself changes the prediction, and where the fit
     # with it differs from the fit without it (an offset or a compliance re-expands F_S, so
     # switching the effect off alone is no measure of where it acts)
+    # (a weak effect, found with no region significant, changes each sample by far less than
+    # the noise: its region is where its change is 5 % of its largest or more)
+    blind = not any(r.significant for r in located)
     masks = []
     for m, a, b in zip(effect_mask(fit, name, trials, sigma), fit_sims, ref_sims):
         d = np.abs(a.force - b.force)
-        masks.append(m | (d > max(0.5 * sigma, 0.05 * float(d.max()) if d.size else 0.0)))
+        floor = 0.0 if blind else 0.5 * sigma
+        masks.append(m | (d > max(floor, 0.05 * float(d.max()) if d.size else 0.0)))
     z = _strength(fit, name)
     if z <= 2.0 and len(SPECS[name].params) > 1:
         z = max(z, _size_z(trials, fit, name))
@@ -244,6 +287,7 @@ def score_candidate(trials, fit, ref, name, sigma, labels, located):
                   explained_regions(trials, ref_sims, fit_sims, masks, labels, located, sigma))
     c.collinear = _collinear(fit, name)
     c.ref = ref
+    c.blind = blind
     c.unphysical = unphysical(name, fit)
     if SPECS[name].measurement:
         c.free_worse = free_worsening(trials, ref_sims, fit_sims, labels, sigma)
@@ -306,8 +350,14 @@ def passes_gates(c):
     of the excess residual where the effect acts goes, and it explains a located region (half
     of that region's excess residual or more): a bump fitted to one wiggle of a ripple does
     not; and a sensor-side effect adds no more than its excess to the free region's residual
-    (:data:`WORSE_LIMIT`).
+    (:data:`WORSE_LIMIT`). A candidate screened with no region significant (``c.blind``: the
+    effect is weaker than the variance test sees, which its own likelihood can still show)
+    has no region to explain: the BIC, interval, SPEC and free-region gates hold, and its
+    held-out proof is the paired test of :func:`proven`.
     """
+    if c.blind:
+        return (not c.unphysical and c.delta_bic < -10 and c.interval_ok
+                and any(m.any() for m in c.where) and c.free_worse <= WORSE_LIMIT)
     return (not c.unphysical and c.delta_bic < -10 and c.interval_ok and c.region_gain > 0.25
             and any(m.any() for m in c.where)
             and max(c.explained.values(), default=0.0) >= 0.5
