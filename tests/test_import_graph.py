@@ -40,8 +40,10 @@ import pytest
 PACKAGE = 'tissue_force_ros'
 ROOT = pathlib.Path(__file__).resolve().parent.parent / PACKAGE
 
-#: the physics core and the identification: usable and testable without a ROS graph (N1)
-ROS_FREE = ('tissue_force_ros.model', 'tissue_force_ros.identify')
+#: the physics core and the identification, the mismatch watch's core and the worker jobs:
+#: usable and testable without a ROS graph (N1)
+ROS_FREE = ('tissue_force_ros.model', 'tissue_force_ros.identify', 'tissue_force_ros.watch',
+            'tissue_force_ros.jobs')
 #: top-level names a ROS-free module must not import, besides any message package
 #: (``*_msgs``, ``*_srvs``, ``*_interfaces``)
 ROS_NAMES = ('rclpy', 'rosbag2_py', 'rosidl_runtime_py', 'rosidl_parser', 'launch', 'launch_ros',
@@ -56,13 +58,7 @@ def is_ros(module):
 
 
 #: circles (as sorted tuples of their modules) left for now, each with the reason
-KNOWN_CYCLES = {
-    ('tissue_force_ros.nodes.identify_node', 'tissue_force_ros.watch.recent'):
-        'new with the mismatch watch (issue 26 item 2), both edges deferred: the worker of '
-        'identify_node runs watch.recent.run_recent, which calls identify_node.run_diagnose; '
-        'being worked on. Cut it by moving the ROS-free worker jobs (run_fit, run_diagnose) '
-        'out of the node module, which would also keep watch/ free of rclpy',
-}
+KNOWN_CYCLES = {}
 
 
 def module_name(path):

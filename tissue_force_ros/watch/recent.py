@@ -21,7 +21,7 @@ each has the out-of-contact samples the diagnosis measures the noise on). :func:
 is the worker-process job of the node's ``~/diagnose_recent`` action: it writes them as one
 bag (the package's MCAP form, with the node's setup record) and runs the offline diagnosis
 with the node's own parameter file as the given model (``tissue-force diagnose BAG --params
-FILE``, :func:`..nodes.identify_node.run_diagnose`).
+FILE``, :func:`..jobs.run_diagnose`).
 """
 
 from collections import deque
@@ -131,7 +131,7 @@ def run_recent(insertions: list, frame: str, entry, axis, params_text: str,
     :return: ``(document, paths written)``; the document has ``given_model`` (the node's
         model held to the insertions) and ``recent`` (how many insertions, the bag)
     """
-    from ..nodes.identify_node import run_diagnose
+    from ..jobs import run_diagnose
     with tempfile.TemporaryDirectory(prefix='tissue_force_recent_') as tmp:
         bag = os.path.abspath(bag_out) if bag_out else os.path.join(tmp, 'recent.mcap')
         write_recent_bag(bag, insertions, frame, entry, axis)
