@@ -27,6 +27,8 @@ The mismatch watch's pure core (``tissue_force_ros.watch``), without ROS: closed
   hold and retraction of a fast insertion, predicted with the speed a few input periods off
   (the node's sampling): no ERROR; the same insertion with a hidden shaft friction: an ERROR
   while cutting;
+- each insertion its own specimen terms, also when the tip enters the cut site again without a
+  reset (the cutting episode ends at EXIT);
 - white noise alone: nothing; the monitor shows residual and mismatch.
 """
 
@@ -208,6 +210,24 @@ def test_a_hidden_shaft_friction_on_the_same_insertion_is_an_error_while_cutting
                    rec.axial_force)
     assert [e for e in events if e.level == ERROR and e.region == CUTTING], \
         [e.detail for e in events]
+
+
+def test_each_insertion_has_its_own_specimen_terms_even_without_a_reset():
+    # two passes through a cut site, no reset between: the second is another trial (SPEC 4),
+    # its front offset its own (+8 N, then -8 N: one offset for both would be an ERROR)
+    rng = np.random.default_rng(6)
+    rows = []                                   # (phase, model force, measured offset, event)
+    for offset in (8.0, -8.0):
+        rows += [(ph.FREE if not rows else ph.EXITED, 0.0, 0.0, 0)] * 500
+        rows += [(ph.CUTTING, 200.0, offset, 0)] * 750
+        rows.append((ph.EXITED, 0.0, 0.0, 1 << ph.EV_EXIT))
+    phase, f, off, events = (np.array(c) for c in zip(*rows))
+    n = phase.size
+    t_ns = T0 + np.arange(n) * 4_000_000
+    x = np.where(f > 0, 0.015, -0.003)
+    w = MismatchWatcher(WatchConfig(noise_n=1.0, screen=False))
+    found = _feed(w, t_ns, x, np.zeros(n), f, phase, events, f + off + rng.normal(0, 1.0, n))
+    assert not [e for e in found if e.level == ERROR], [e.detail for e in found]
 
 
 def test_white_noise_alone_raises_nothing_and_the_noise_is_measured():

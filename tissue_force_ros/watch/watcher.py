@@ -26,7 +26,8 @@ Regions: ``free`` (phases FREE, EXITED: out of contact, where the noise is measu
 ``deformation`` (DEFORMATION, PUNCTURING), ``rupture`` (the window around FRACTURE or
 PUNCTURE), ``cutting`` (CUTTING, BEHIND_FRONT: after the rupture in the tissue, holds and the
 retraction included). An *episode* is one free visit, or one region of one insertion (from its
-CONTACT event or a site reset). While cutting inwards, samples whose model force is below
+CONTACT event or a site reset to its EXIT: a tip that enters the cut site again without a
+reset starts another trial, whose specimen terms are its own). While cutting inwards, samples whose model force is below
 :data:`FLOOR_GUARD` of the insertion's largest are counted but not tested (the front force
 reaches its floor at each specimen's own depth).
 
@@ -70,6 +71,9 @@ REGION_OF_PHASE = {ph.FREE: FREE, ph.EXITED: FREE, ph.DEFORMATION: DEFORMATION,
                    ph.PUNCTURING: DEFORMATION, ph.CUTTING: CUTTING, ph.BEHIND_FRONT: CUTTING}
 _RUPTURE_EVENTS = (1 << ph.EV_FRACTURE) | (1 << ph.EV_PUNCTURE)
 _CONTACT_EVENT = 1 << ph.EV_CONTACT
+#: the tip left the tissue after the rupture: the insertion is over (the next one is another
+#: trial, with a specimen of its own, SPEC section 4, even where the model's site stays cut)
+_EXIT_EVENT = 1 << ph.EV_EXIT
 NS = 1_000_000_000
 #: while cutting inwards, samples whose model force is below this fraction of the insertion's
 #: largest are left out of the test: the front force falls to its floor there, and a specimen
@@ -289,7 +293,7 @@ class MismatchWatcher:
             else:
                 pred.pop()
         if events:
-            if events & _CONTACT_EVENT:
+            if events & (_CONTACT_EVENT | _EXIT_EVENT):
                 self._boundaries.append((t_ns, 'contact'))
                 self._front = None
             if events & _RUPTURE_EVENTS:
