@@ -25,6 +25,13 @@ process CPU, and the client's), speed-up, and the per-task overhead: a task's wa
 client minus its time on the worker, measured for tasks submitted one at a time (no queue), and
 in the batch the idle gap on a worker between the end of one task and the start of the next.
 
+(a') One diagnosis spread over workers (issue 27 item 2): ``bags/sheep_friction.mcap`` (five
+insertions, shaft friction hidden) against the whole library, in one process (no client) and
+on a LocalCluster of 1 and of 2 workers (``diagnose_trials(mapper=DaskMapper(client))``):
+wall time, speed-up, the tasks and their median time on the worker, and the share of the
+wall time in the parts that stay on the client (baseline, null refits, final fit).
+``--diagnosis-only`` runs this part alone and updates its key of an existing JSON.
+
 (b) Projected: 1000 groups on 8, 32 and 128 workers, by list-scheduling 2000 task durations
 drawn (seeded) from the measured ones, each plus the measured per-task overhead, on W workers
 (diagnoses first, as the batch submits them). Assumptions are written into the JSON.
@@ -37,6 +44,7 @@ the fastest run of each counts: the host is shared.
 
 import argparse
 import heapq
+import importlib
 import json
 import os
 import platform
@@ -133,6 +141,70 @@ def _round_trips(client, groups, out, options, n=6):
     return {'n': n, 'overhead_s': over, 'median_overhead_s': statistics.median(over)}
 
 
+DIAGNOSIS_BAG = os.path.join(os.path.dirname(HERE), 'bags', 'sheep_friction.mcap')
+
+
+def _one_diagnosis(workers, calibration_sets=2):
+    """Diagnose :data:`DIAGNOSIS_BAG` in one process (``workers`` 0) or on a LocalCluster."""
+    from tissue_force_ros.bag.trials import load_trials
+    from tissue_force_ros.batch.runner import dask_client
+    from tissue_force_ros.diagnose.engine import diagnose_trials
+    from tissue_force_ros.diagnose.mapping import DaskMapper
+    trials = load_trials([DIAGNOSIS_BAG])
+    load0 = os.getloadavg()[0]
+    if not workers:
+        c0, t0 = time.process_time(), time.time()
+        doc = diagnose_trials(trials, calibration_sets=calibration_sets)
+        wall, mapper = time.time() - t0, None
+    else:
+        with dask_client(None, workers, quiet=True) as client:
+            # the workers' imports before the clock (a long-lived cluster has them)
+            client.run(importlib.import_module, 'tissue_force_ros.diagnose.engine')
+            mapper = DaskMapper(client)
+            c0, t0 = time.process_time(), time.time()
+            doc = diagnose_trials(trials, calibration_sets=calibration_sets, mapper=mapper)
+            wall = time.time() - t0
+    row = {'workers': workers, 'wall_s': wall, 'client_cpu_s': time.process_time() - c0,
+           'load_avg_1min': [load0, os.getloadavg()[0]], 'verdict': doc['verdict'],
+           'findings': {f['effect']: f['parameters'] for f in doc['findings']}}
+    if mapper is not None:
+        row.update(tasks=mapper.tasks, task_s_total=sum(mapper.task_s),
+                   task_cpu_s=sum(mapper.task_cpu_s),
+                   median_task_s=statistics.median(mapper.task_s) if mapper.task_s else None)
+    # what the host gave the diagnosis: its CPU time (client and tasks) per second of wall time
+    row['cores_used'] = (row['client_cpu_s'] + row.get('task_cpu_s', 0.0)) / wall
+    return row
+
+
+def _diagnosis_rows(repeats):
+    """Return the one-diagnosis figures: runs in one process and on 1 and 2 workers."""
+    runs = [_one_diagnosis(w) for _ in range(repeats) for w in (0, 1, 2)]
+    best = {w: min((r for r in runs if r['workers'] == w), key=lambda r: r['wall_s'])
+            for w in (0, 1, 2)}
+    return {'bag': os.path.relpath(DIAGNOSIS_BAG, os.path.dirname(HERE)),
+            'candidates': 'the whole library', 'calibration_sets': 2, 'runs': runs,
+            'speedup_2_vs_1': best[1]['wall_s'] / best[2]['wall_s'],
+            'speedup_2_vs_one_process': best[0]['wall_s'] / best[2]['wall_s'],
+            'same_conclusions': len({(r['verdict'], tuple(r['findings'])) for r in runs}) == 1,
+            'rule': 'fastest run of each; workers 0 = one process, no client'}
+
+
+def _print_diagnosis(rows):
+    print('one diagnosis (' + rows['bag'] + ', whole library):')
+    print('| workers | wall s | client CPU s | tasks | task s (sum) | task CPU s | cores used '
+          '| median task s | verdict |')
+    print('|---:|---:|---:|---:|---:|---:|---:|---:|---|')
+    for r in rows['runs']:
+        print(f'| {r["workers"] or "one process"} | {r["wall_s"]:.1f} | '
+              f'{r["client_cpu_s"]:.1f} | {r.get("tasks", "")} | '
+              f'{r.get("task_s_total") or 0:.1f} | {r.get("task_cpu_s") or 0:.1f} | '
+              f'{r["cores_used"]:.2f} | {r.get("median_task_s") or 0:.2f} | '
+              f'{r["verdict"]} {",".join(r["findings"])} |')
+    print(f'speed-up 2 vs 1 worker {rows["speedup_2_vs_1"]:.2f}, 2 workers vs one process '
+          f'{rows["speedup_2_vs_one_process"]:.2f}; same conclusions: '
+          f'{rows["same_conclusions"]}')
+
+
 def _makespan(durations, workers):
     """Return the wall time of list-scheduling ``durations`` (in order) on ``workers``."""
     free = [0.0] * workers
@@ -189,7 +261,22 @@ def main(argv=None):
     parser.add_argument('--figure', default=os.path.join(os.path.dirname(HERE), 'docs', 'img',
                                                          'batch_params.png'),
                         help="copy the last 2-worker run's params.png here")
+    parser.add_argument('--diagnosis-only', action='store_true',
+                        help='run only the one-diagnosis rows; update them in --out')
     args = parser.parse_args(argv)
+    if args.diagnosis_only:
+        rows = _diagnosis_rows(args.repeats)
+        doc = {}
+        if os.path.exists(args.out):
+            with open(args.out) as fh:
+                doc = json.load(fh)
+        doc['one_diagnosis'] = rows
+        doc.pop('not_measured', None)
+        with open(args.out, 'w') as fh:
+            json.dump(doc, fh, indent=1)
+            fh.write('\n')
+        _print_diagnosis(rows)
+        return 0 if rows['same_conclusions'] else 1
     options = {'model': 'three_phase', 'candidates': CANDIDATES, 'max_effects': 3,
                'calibration_sets': 3}
     load0 = os.getloadavg()
@@ -228,7 +315,7 @@ def main(argv=None):
         'targets': {'speedup_2_vs_1': 1.7, 'overhead_fraction_of_median_task': 0.05},
         'projection': projection,
         'assumptions': _assumptions(one),
-        'not_measured': 'one diagnosis spread over workers (issue 27 item 2) is not built',
+        'one_diagnosis': _diagnosis_rows(1),
     }
     os.makedirs(os.path.dirname(args.out), exist_ok=True)
     with open(args.out, 'w') as fh:
@@ -251,6 +338,7 @@ def main(argv=None):
         print(f'  {r["workers"]:4d} workers: {r["wall_s"] / 60:6.1f} min '
               f'(lower bound {r["lower_bound_s"] / 60:.1f} min, efficiency '
               f'{100 * r["efficiency"]:.0f} %)')
+    _print_diagnosis(doc['one_diagnosis'])
     print(f'wrote {args.out}')
     return 0 if all(r['failed'] == 0 for r in runs) else 1
 

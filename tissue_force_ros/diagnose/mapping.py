@@ -65,19 +65,19 @@ def _run(fn, item):
     Run one task on a worker: ``fn(item)`` with one BLAS thread, as the diagnosis runs
     (``fn`` arrives scattered: a future of it in the task's arguments).
 
-    Return ``(raised, value or exception, failures recorded, seconds)``: an exception is
-    returned, not raised, so that the client raises it at the item's place in the order (and
+    Return ``(raised, value or exception, failures recorded, seconds, CPU seconds)``: an
+    exception is returned, not raised, so that the client raises it at the item's place in the order (and
     Dask retries nothing); the failures the piece recorded are replayed on the client.
     """
     from ..identify import blas
     from .failures import collected
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     with blas.limit(1), collected() as failures:
         try:
             value, raised = fn(item), False
         except Exception as exc:   # noqa: B902 - raised on the client, at the item's place
             value, raised = exc, True
-    return raised, value, failures, time.perf_counter() - t0
+    return raised, value, failures, time.perf_counter() - t0, time.process_time() - c0
 
 
 class DaskMapper:
@@ -93,10 +93,11 @@ class DaskMapper:
 
     def __init__(self, client):
         self.client = client
-        #: tasks submitted, and the seconds each took on its worker, in the order read (for
-        #: the benchmark and the tests)
+        #: tasks submitted; the seconds and CPU seconds (its worker process's) each took, in
+        #: the order read (for the benchmark and the tests)
         self.tasks = 0
         self.task_s = []
+        self.task_cpu_s = []
 
     def __call__(self, fn, items):
         items = list(items)
@@ -110,8 +111,9 @@ class DaskMapper:
     def _in_order(self, futures):
         from .failures import replay
         for fut in futures:
-            raised, value, failures, seconds = fut.result()
+            raised, value, failures, seconds, cpu = fut.result()
             self.task_s.append(seconds)
+            self.task_cpu_s.append(cpu)
             replay(failures)
             if raised:
                 raise value
