@@ -28,8 +28,8 @@ PUNCTURE), ``cutting`` (CUTTING, BEHIND_FRONT: after the rupture in the tissue, 
 retraction included). An *episode* is one free visit, or one region of one insertion (from its
 CONTACT event or a site reset to its EXIT: a tip that enters the cut site again without a
 reset starts another trial, whose specimen terms are its own). While cutting inwards, samples
-whose model force is below :data:`FLOOR_GUARD` of the insertion's largest plus the front
-offset are counted but not tested (the front force reaches its floor at each specimen's own
+whose model force is below :data:`FLOOR_GUARD` of the insertion's largest are counted but
+not tested (the front force reaches its floor at each specimen's own
 depth), and so are those of a deceleration into a stop (:data:`TURN_MARGIN`).
 
 Levels, tested at most every ``test_period`` s of stamps (:func:`.stats.excess_test`):
@@ -77,9 +77,9 @@ _CONTACT_EVENT = 1 << ph.EV_CONTACT
 _EXIT_EVENT = 1 << ph.EV_EXIT
 NS = 1_000_000_000
 #: while cutting inwards, samples whose model force is below this fraction of the insertion's
-#: largest, plus the episode's front offset, are left out of the test: the front force falls to
-#: its floor there, and a specimen that ruptured elsewhere (its front that much above or below
-#: the model's) reaches it at its own depth (a kink no specimen term follows)
+#: largest are left out of the test: the front force falls to its floor there, and a specimen
+#: that ruptured elsewhere reaches it at its own depth (a kink no specimen term follows; a
+#: front offset larger than this fraction still shows there, see docs/force_node.md)
 FLOOR_GUARD = 0.1
 #: the aligned samples this long (s) before the prediction's first advance off the cruise are
 #: left out of the test with the deceleration's (the prediction's speed and the measured state
@@ -218,13 +218,11 @@ class _Region:
         self.last = None         # the episode's last test
         self.f_max = 0.0         # the episode's largest model force, N
         self.emitted_size = 0.0  # the size of the episode's last event
-        self.offset = 0.0        # |front offset| of the episode's last test, N
 
     def end_episode(self) -> None:
         self.episode.clear()
         self.f_max = 0.0
         self.emitted_size = 0.0
-        self.offset = 0.0
         self.level = self.emitted = OK
         self.since = [None, None, None]
         self.tested_ns = None
@@ -487,8 +485,7 @@ class MismatchWatcher:
         reg = self.regions[region]
         if f > reg.f_max:
             reg.f_max = f
-        if region != CUTTING or v <= 0.0 or (f >= FLOOR_GUARD * reg.f_max + reg.offset
-                                             and not turn):
+        if region != CUTTING or v <= 0.0 or (f >= FLOOR_GUARD * reg.f_max and not turn):
             reg.episode.add(t, r, f, x, v, a, g, w, q)
         reg.n += 1
         reg.r += r
@@ -539,8 +536,6 @@ class MismatchWatcher:
         level, raw, adj = self._candidate(region, reg.episode)
         reg.level = level
         reg.last = (raw, adj)
-        if adj is not None:
-            reg.offset = abs(adj.coefficients.get('1', 0.0))
         hold = int(self.config.hold_time * NS)
         due = OK
         for lv in (WARN, ERROR):
