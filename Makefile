@@ -103,8 +103,11 @@ $(MSGS_STAMP): $(VENV_STAMP)
 	tools/build_msgs.sh $(VENV)
 	touch $@
 
+# two workers, one test file each at a time (pytest-xdist; TEST_WORKERS=0 runs in one process)
+TEST_WORKERS ?= 2
+
 test: venv
-	$(PY) -m pytest -q --durations=15 tests
+	$(PY) -m pytest -q --durations=15 $(if $(filter 0,$(TEST_WORKERS)),,-n $(TEST_WORKERS) --dist loadfile) tests
 
 demo: venv
 	$(PY) -m tissue_force_ros.demo --out demo_out

@@ -44,6 +44,10 @@ setup(
     extras_require={
         'test': [
             'pytest>=7',
+            # make test runs the suite on two workers (CI has two cores; most tests wait on
+            # a ROS graph or a subprocess), one test file per worker (--dist loadfile: the
+            # module fixtures that diagnose a file's cases run once)
+            'pytest-xdist>=3.5',
             'hypothesis>=6',
             'jsonschema>=4',
             'rosbags>=0.9',

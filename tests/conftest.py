@@ -17,18 +17,30 @@ Shared pytest fixtures.
 
 ROS domain isolation: several ROS graphs may run on one machine at once (a test run, a benchmark,
 an outside check). Each pytest session therefore gets its own random ``ROS_DOMAIN_ID`` in 0-101
-and discovery limited to this host (``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``; the older
+(under pytest-xdist, ``make test``'s two workers: one draw per run from the run's id, the
+workers on consecutive domains, so they never share a graph) and discovery limited to this host (``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``; the older
 ``ROS_LOCALHOST_ONLY`` is deprecated in Jazzy and warns). The variables are set for the whole
 session, before any test runs, so every ``rclpy.init()`` and every subprocess a test starts
 share the session's domain. Tests must not call ``rclpy.init()`` at import time.
 """
 
+import os
 import random
 
 import pytest
 
+
+def _domain_id():
+    """The session's ROS domain in 0-101: random; xdist worker k of a run gets base + k."""
+    run, worker = os.environ.get('PYTEST_XDIST_TESTRUNUID'), os.environ.get('PYTEST_XDIST_WORKER')
+    if not run or not worker:
+        return random.SystemRandom().randint(0, 101)
+    base = random.Random(run).randint(0, 101)
+    return (base + int(worker.removeprefix('gw'))) % 102
+
+
 #: The session's ROS domain, drawn once per pytest process (each xdist worker has its own).
-ROS_DOMAIN_ID = random.SystemRandom().randint(0, 101)
+ROS_DOMAIN_ID = _domain_id()
 
 
 def pytest_report_header(config):

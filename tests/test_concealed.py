@@ -19,8 +19,8 @@ Each case is generated with a seed that was never looked at while the diagnosis 
 (``concealed.HELD_OUT_SEEDS``) at a quarter of the bench's sample rate (the suite's time
 budget; more for the two cases that need it, :data:`DIVISOR_OF`), and diagnosed as
 ``tissue-force diagnose`` would, with one calibration set. Asserted for every case of
-:data:`EXPECT`: the verdict; the hidden effects named (confidence > 0.5), the first
-finding one of them, nothing else named; each stated parameter within its tolerance of the
+:data:`EXPECT` but :data:`BENCH_ONLY`: the verdict; the hidden effects named (confidence >
+0.5), the first finding one of them, nothing else named; each stated parameter within its tolerance of the
 truth; the held-out NRMSD over the first finding's region improved by the stated factor.
 Clean cases name nothing and say ``no_significant_mismatch``; the outsider (a ripple periodic
 in depth, not a library effect) says ``unexplained_mismatch``, names nothing and describes
@@ -133,9 +133,16 @@ KNOWN_REGRESSIONS = {
 }
 
 
+#: cases the bench runs (``bench/diagnose_concealed.py``) and the suite does not, for its time
+#: budget (CI on two cores): two of the slowest, each covered here by cases of the same
+#: effects (case -> those); delay+relaxation stays, the one delay case the suite runs
+BENCH_ONLY = {'tissue_motion': 'tissue_motion_short',
+              'friction+bias': 'shaft_friction, sensor_bias_drift'}
+
+
 @pytest.mark.parametrize('name', [
     pytest.param(n, marks=pytest.mark.xfail(reason=KNOWN_REGRESSIONS[n], run=False))
-    if n in KNOWN_REGRESSIONS else n for n in EXPECT])
+    if n in KNOWN_REGRESSIONS else n for n in EXPECT if n not in BENCH_ONLY])
 def test_concealed_case(name, diagnosed):
     truth, doc, sc = outcome(diagnosed, name)
     tolerances, factor = EXPECT[name]
