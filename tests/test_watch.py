@@ -144,6 +144,29 @@ def test_a_residual_with_speed_past_the_rupture_screens_as_friction():
     assert found[0].strengths['b_f'] == pytest.approx(b_f, rel=0.3)
 
 
+@pytest.mark.parametrize('b_share, seed', [(0.0, s) for s in range(4)] + [(0.5, 4)])
+def test_friction_inwards_at_one_speed_screens_as_friction(b_share, seed):
+    """At one speed, up to a 2 % jitter (ticks on a loaded host), c_f ell and b_f |v| ell
+    are nearly one column: the bounded fit keeps both strengths >= 0 (an unbounded split
+    gave one a negative value and the friction a score of 0)."""
+    model = ThreePhaseModel(sheep_cof_2019())
+    dt = 0.004
+    t = np.arange(0.0, 4.0, dt)
+    rng = np.random.default_rng(seed)
+    v = 0.005 * (1.0 + 0.02 * rng.standard_normal(t.size))   # in to 18 mm at 5 mm/s
+    x = np.cumsum(v) * dt - 0.002
+    sim = model.simulate(t, x, v)
+    i_f = int(sim.event_indices(ph.EV_FRACTURE)[0])
+    ell = np.maximum(x - x[i_f], 0.0)
+    c_f = 2000.0                               # N/m: 16 N over 8 mm of shaft
+    r = c_f * ell * (1.0 - b_share) + c_f * b_share * ell * np.abs(v) / 0.005
+    r += rng.normal(0.0, 0.3, t.size)
+    mask = (np.arange(t.size) > i_f + 50) & (sim.phase != ph.FREE)
+    found = {m.effect: m for m in screen(model, t, x, v, r, mask, top=9)}
+    assert found['shaft_friction'].score > 0.9, found
+    assert all(val >= 0.0 for val in found['shaft_friction'].strengths.values())
+
+
 def test_a_specimen_scale_is_no_error_and_warns_only_beyond_the_tolerance():
     model = ThreePhaseModel(sheep_cof_2019())
     dt = 0.004

@@ -135,15 +135,19 @@ def action_job(kind: str, job: dict, queue) -> None:
     model). Module-level, so that a spawned process can run it.
     """
     _stop_on_sigterm()
-    last = {'stage': None, 't': 0.0}
+    last = {'stage': None, 't': 0.0, 'held': None}
 
     def feed(stage, done, total, text, force):
         now = time.monotonic()
+        item = ('feedback', str(stage), int(done), int(total), str(text))
         if not force and stage == last['stage'] and 0 < done < total and \
                 now - last['t'] < FEEDBACK_INTERVAL_S:
+            last['held'] = item      # sent before the next stage: a stage's last count shows
             return
-        last.update(stage=stage, t=now)
-        queue.put(('feedback', str(stage), int(done), int(total), str(text)))
+        if last['held'] is not None and last['held'][1] != item[1]:
+            queue.put(last['held'])
+        last.update(stage=stage, t=now, held=None)
+        queue.put(item)
 
     def progress(msg):
         feed(getattr(msg, 'stage', str(msg).strip()), getattr(msg, 'done', 0),
@@ -169,6 +173,8 @@ def action_job(kind: str, job: dict, queue) -> None:
             doc, written = run_diagnose(progress=progress, **job)
             summary = (f'diagnosis of {len(job["bags"])} bag(s): {doc.get("verdict")}'
                        + (f', wrote {", ".join(written)}' if written else ''))
+        if last['held'] is not None:
+            queue.put(last['held'])
         queue.put(('result', True, summary, doc, written))
     except Exception as exc:  # noqa: B902 - every failure is reported, the node lives on
         queue.put(('result', False, f'{kind} failed: {exc}', {

@@ -33,6 +33,7 @@ from dataclasses import dataclass
 import math
 
 import numpy as np
+from scipy.optimize import lsq_linear
 
 from ..model.effects import effect_names, SPECS
 
@@ -122,6 +123,28 @@ def _columns(model, name: str, t, x, v, base, period_s=None):
             yield key, value, h, col / h
 
 
+def _bounded_fit(X, y, found, name):
+    """
+    Return the least-squares steps of the strengths ``found`` (``(param, value, h, column)``)
+    within their parameters' bounds (scipy's ``lsq_linear``): two collinear strengths (a
+    friction's ``c_f`` and ``b_f |v|`` at one speed) split a residual arbitrarily, and an
+    unbounded split can give one a negative value and the effect a score of 0. A tissue
+    motion's two phases and a compliance's ``1/k_t`` stay unbounded (checked after).
+    """
+    spec = {p.name: p for p in SPECS[name].params}
+    keys = [key for key, *_ in found]
+    lo, hi = np.full(len(found), -np.inf), np.full(len(found), np.inf)
+    if name != 'tool_compliance':
+        for j, (key, value, _h, _c) in enumerate(found):
+            if keys.count(key) == 1 and key in spec:
+                lo[j], hi[j] = spec[key].lower - value, spec[key].upper - value
+    if np.all(np.isinf(lo)) and np.all(np.isinf(hi)):
+        return np.linalg.lstsq(X, y, rcond=None)[0]
+    scale = np.sqrt(np.sum(X * X, axis=0))      # columns of very different units
+    res = lsq_linear(X / scale, y, bounds=(lo * scale, hi * scale), method='bvls')
+    return res.x / scale
+
+
 def _orthogonal(y, basis):
     """Return ``y`` minus its least-squares projection on the columns of ``basis``."""
     if basis is None or basis.shape[1] == 0:
@@ -193,7 +216,7 @@ def screen(model, t, x, v, r, mask, terms=(), model_force=None, model_slope=None
         if not ok.any():
             continue
         beta = np.zeros(X.shape[1])
-        beta[ok] = np.linalg.lstsq(X[:, ok], y, rcond=None)[0]
+        beta[ok] = _bounded_fit(X[:, ok], y, [f for f, use in zip(found, ok) if use], name)
         rss = float(np.sum((y - X @ beta) ** 2))
         score = max(0.0, 1.0 - rss / total)
         fitted = {}
