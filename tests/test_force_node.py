@@ -363,7 +363,10 @@ def test_wrench_matches_batch_prediction(insertion_run):
     stamps = run['stamps']
     k = np.clip(np.searchsorted(stamps, ticks, side='right') - 1, 0, stamps.size - 2)
     in_gap = stamps[k + 1] - stamps[k] > 5_000_000
-    assert np.mean(in_gap) < 0.2, f'{np.mean(in_gap):.0%} of the ticks in publishing gaps'
+    # the ticks compared are those outside the gaps: enough of them, whatever the host's load
+    # (two test workers on two cores stalled the driver on 21 % of the ticks once)
+    assert np.count_nonzero(~in_gap) > 1000, \
+        f'{np.mean(in_gap):.0%} of the ticks in publishing gaps, {np.count_nonzero(~in_gap)} left'
     err = np.abs(f_node - sim.force)
     t_stop = run['start'] + int(run['motion'].t[np.flatnonzero(run['motion'].v > 0)[-1]] * NS)
     pre = (ticks < t_stop) & ~in_gap
