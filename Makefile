@@ -103,8 +103,10 @@ $(MSGS_STAMP): $(VENV_STAMP)
 	tools/build_msgs.sh $(VENV)
 	touch $@
 
-# two workers, one test file each at a time (pytest-xdist; TEST_WORKERS=0 runs in one process)
-TEST_WORKERS ?= 2
+# one process by default; TEST_WORKERS=2: two pytest-xdist workers, one test file each at a time
+# (13-14 min instead of about 20 on two cores, but the live timing tests can miss their
+# tolerances when they run beside a diagnosis fixture: not yet the default)
+TEST_WORKERS ?= 0
 
 test: venv
 	$(PY) -m pytest -q --durations=15 $(if $(filter 0,$(TEST_WORKERS)),,-n $(TEST_WORKERS) --dist loadfile) tests
