@@ -338,16 +338,8 @@ class ForceNode(ForceNodeParameters, ForceNodeDiagnostics, Node):
         """
         try:
             now_ns = self._get_now().nanoseconds
-            rec = None
-            if type(msg) is bytes:
-                rec = read_stamped_cdr(msg, _POSE_BODY, self._pose_cache)
-                if rec is None:     # not plain CDR: the middleware's own deserialization
-                    msg = deserialize_message(msg, self._input_types['pose'])
-            if rec is None:
-                header, p, q = msg.header, msg.pose.position, msg.pose.orientation
-                rec = (header.stamp.sec, header.stamp.nanosec, header.frame_id,
-                       (p.x, p.y, p.z, q.x, q.y, q.z, q.w))
-            sec, nanosec, frame, vals = rec
+            sec, nanosec, frame, vals = self._read_stamped(msg, _POSE_BODY, self._pose_cache,
+                                                           'pose', pose_floats)
             pos = vals[:3]
             entry = self._entry
             if self._entry_from_first:
@@ -379,20 +371,32 @@ class ForceNode(ForceNodeParameters, ForceNodeDiagnostics, Node):
         """
         try:
             now_ns = self._get_now().nanoseconds
-            rec = None
-            if type(msg) is bytes:
-                rec = read_stamped_cdr(msg, _TWIST_BODY, self._twist_cache)
-                if rec is None:
-                    msg = deserialize_message(msg, self._input_types['twist'])
-            if rec is None:
-                header, lin = msg.header, msg.twist.linear
-                rec = (header.stamp.sec, header.stamp.nanosec, header.frame_id,
-                       (lin.x, lin.y, lin.z))
+            rec = self._read_stamped(msg, _TWIST_BODY, self._twist_cache, 'twist', twist_floats)
             reason = self._gate.check_twist(rec[0], rec[1], rec[2], rec[3], now_ns)
             if reason is not None:
                 self._rejected('twist', reason, now_ns)
         except Exception as exc:  # noqa: B902
             self._internal_fault('twist callback', exc)
+
+    def _read_stamped(self, msg, body, cache, key, floats):
+        """
+        Return ``(sec, nanosec, frame_id, floats)`` of an input: raw CDR, else deserialized.
+
+        :param msg: the serialized message (the raw subscriptions) or a message object.
+        :param body: the float64 fields after the header (``_POSE_BODY``, ``_TWIST_BODY``,
+            ``_WRENCH_BODY``), read by :func:`~.force_node_cdr.read_stamped_cdr`.
+        :param cache: the input's ``[frame bytes, frame str]`` of :func:`read_stamped_cdr`.
+        :param key: the input's topics.yaml key: its type deserializes data that is not plain
+            CDR (the middleware's own deserialization).
+        :param floats: the same floats from a message object (:func:`pose_floats`, ...).
+        """
+        if type(msg) is bytes:
+            rec = read_stamped_cdr(msg, body, cache)
+            if rec is not None:
+                return rec
+            msg = deserialize_message(msg, self._input_types[key])
+        stamp = msg.header.stamp
+        return stamp.sec, stamp.nanosec, msg.header.frame_id, floats(msg)
 
     def _rejected(self, stream, reason, now_ns):
         """Count a rejected sample; at most once a second log it and send a FAULT event."""
@@ -672,16 +676,8 @@ class ForceNode(ForceNodeParameters, ForceNodeDiagnostics, Node):
         try:
             if not self._watch_on:
                 return
-            rec = None
-            if type(msg) is bytes:
-                rec = read_stamped_cdr(msg, _WRENCH_BODY, self._wrench_cache)
-                if rec is None:
-                    msg = deserialize_message(msg, self._input_types['measured_wrench'])
-            if rec is None:
-                f, tq = msg.wrench.force, msg.wrench.torque
-                rec = (msg.header.stamp.sec, msg.header.stamp.nanosec, msg.header.frame_id,
-                       (f.x, f.y, f.z, tq.x, tq.y, tq.z))
-            sec, nanosec, frame, vals = rec
+            sec, nanosec, frame, vals = self._read_stamped(
+                msg, _WRENCH_BODY, self._wrench_cache, 'measured_wrench', wrench_floats)
             if vals[0] - vals[0] != 0.0 or vals[1] - vals[1] != 0.0 or \
                     vals[2] - vals[2] != 0.0:
                 return
