@@ -518,6 +518,41 @@ class ForceNode(ForceNodeParameters, ForceNodeDiagnostics, Node):
         return True
 
     def _tick(self, now_ns):
+        """
+        Run one tick at ``now_ns`` (ns): input -> model step -> publish.
+
+        The input is the newest pose held to the tick time (or the held depth while stale); no
+        input yet publishes 0 N and the STALE phase only. The rare steps (events, a phase
+        change, the STALE phase) are called only when they have something to do.
+        """
+        dt = self._tick_start(now_ns)
+        held = self._tick_input(now_ns)
+        if held is None:
+            self._tick_waiting(now_ns)
+            return
+        x, v, x_ns, scale, transition, state = held
+        if self._t0_ns is None:
+            self._start_time_origin(now_ns)
+            dt = 0.0
+        f_model, phase, events = self._tick_step(now_ns, x, v, dt)
+        force = self._tick_force(f_model, scale, x, v)
+        self._publish_wrench(now_ns, force)
+        if transition is not None or events:
+            self._tick_events(now_ns, x, v, force, transition, events)
+        if state is not safety.FRESH or phase != self._reported_phase:
+            self._tick_phase(now_ns, x, v, force, phase, state)
+        if self.trace is not None:
+            self.trace.append((now_ns, x, v, dt, f_model, force,
+                               self._reported_phase, events))
+        if self._watch_seen and state is safety.FRESH:
+            self._watch_tick(x_ns, x, v, f_model, phase, events)
+
+    def _tick_start(self, now_ns):
+        """
+        Apply pending changes, catch the clock going back, record the tick period.
+
+        :return: ``dt``, s, since the last tick (0 at the first, after a jump or a pause).
+        """
         if self._pending_preset is not None:
             name, self._pending_preset = self._pending_preset, None
             ok, message = self.apply_preset(name)
@@ -531,19 +566,26 @@ class ForceNode(ForceNodeParameters, ForceNodeDiagnostics, Node):
         if self._pending_model is not None or self._reset_reason is not None:
             self._swap_model(now_ns)
         self._last_tick_ns = now_ns
-        if last is None:
-            dt = 0.0
-        else:
-            period = now_ns - last
-            dt = period * 1e-9
-            i = self._period_i
-            self._periods[i] = period
-            self._period_i = i + 1 if i + 1 < self._periods.shape[0] else 0
-            self._period_n += 1
-            if period > self._late_ns:
-                self._late += 1
         self._ticks += 1
+        if last is None:
+            return 0.0
+        period = now_ns - last
+        i = self._period_i
+        self._periods[i] = period
+        self._period_i = i + 1 if i + 1 < self._periods.shape[0] else 0
+        self._period_n += 1
+        if period > self._late_ns:
+            self._late += 1
+        return period * 1e-9
 
+    def _tick_input(self, now_ns):
+        """
+        Advance the input freshness; return the tick's input, or None while waiting for input.
+
+        :return: ``(x m, v m/s, x_ns, output scale, stale transition, input state)``: fresh, the
+            newest pose held to the tick time (first order, at most ``max_extrapolation``) and
+            the instant ``x_ns`` it stands for; stale, the held depth at rest (``x_ns`` None).
+        """
         gate = self._gate
         ramp = self._stale
         source = self._velocity_source
@@ -565,42 +607,62 @@ class ForceNode(ForceNodeParameters, ForceNodeDiagnostics, Node):
                 v = self._vfilter.v
                 self._velocity_used = 'pose'
             # first-order hold of the newest pose to the tick time, at most max_extrapolation
-            h = (now_ns - self._pose_ns) * 1e-9
+            pose_ns = self._pose_ns
+            h = (now_ns - pose_ns) * 1e-9
             if h > self._max_extrap:
                 h = self._max_extrap
             x = self._pose_x + v * h if h > 0.0 else self._pose_x
             self._x_hold = x
             # the instant the depth stands for (the pose's stamp plus the hold used): the
             # watch aligns measured stamps with it, not with the tick time
-            x_ns = self._pose_ns + int(h * 1e9) if h > 0.0 else self._pose_ns
-        elif state is safety.WAITING:
-            self._publish_wrench(now_ns, 0.0)
-            if self._reported_phase != ph.STALE:
-                self._report_phase(ph.STALE, now_ns, 0.0, 0.0, 0.0)
-            return
-        else:
-            x = self._x_hold
-            v = 0.0
-            self._velocity_used = 'none'
+            x_ns = pose_ns + int(h * 1e9) if h > 0.0 else pose_ns
+            return x, v, x_ns, scale, transition, state
+        if state is safety.WAITING:
+            return None
+        self._velocity_used = 'none'
+        return self._x_hold, 0.0, None, scale, transition, state
 
-        if self._t0_ns is None:
-            # the effects' time origin (SPEC 4: t from the first sample of the recording): the
-            # first pose accepted since start or a time jump; after a reset, the newest pose
-            first = self._first_pose_ns
-            if first is None:
-                first = self._pose_ns if self._pose_ns is not None else now_ns
-            self._t0_ns = first
-            self._first_pose_ns = None
-            dt = 0.0
+    def _tick_waiting(self, now_ns):
+        """Publish 0 N and, once, the STALE phase: no input accepted yet (or since a reset)."""
+        self._publish_wrench(now_ns, 0.0)
+        if self._reported_phase != ph.STALE:
+            self._report_phase(ph.STALE, now_ns, 0.0, 0.0, 0.0)
+
+    def _start_time_origin(self, now_ns):
+        """
+        Set the effects' time origin ``t = 0``, ns (SPEC 4: the first sample of the recording).
+
+        The first pose accepted since start or a time jump; after a reset, the newest pose.
+        """
+        first = self._first_pose_ns
+        if first is None:
+            first = self._pose_ns if self._pose_ns is not None else now_ns
+        self._t0_ns = first
+        self._first_pose_ns = None
+
+    def _tick_step(self, now_ns, x, v, dt):
+        """
+        Run the model step at depth ``x`` m, speed ``v`` m/s over ``dt`` s.
+
+        A non-finite force is a fault (:meth:`_model_fault`: the state restored, 0 N); every
+        64th tick the state is checkpointed. :return: ``(model force N, phase, event mask)``.
+        """
         stepper = self._stepper
         f_model, phase, events = stepper.step(x, v, dt, (now_ns - self._t0_ns) * 1e-9)
         if f_model - f_model != 0.0:       # NaN or inf (cheaper than math.isfinite)
             self._model_fault(now_ns, x, v)
-            f_model, phase, events = 0.0, stepper.phase, 0
-        elif self._ticks & 63 == 0:
+            return 0.0, stepper.phase, 0
+        if self._ticks & 63 == 0:
             self._checkpoint = stepper.snapshot()
-        model_phase = phase
+        return f_model, phase, events
 
+    def _tick_force(self, f_model, scale, x, v):
+        """
+        Return the force to publish, N: the model's times the stale ramp and the output gain.
+
+        Clamped to ``max_force_n``, never non-finite; counts the ticks in contact faster than the
+        model holds for and keeps the tick's values for /diagnostics.
+        """
         if v > self._fast_speed and x > 0.0:
             self._fast += 1
             self._fast_window += 1
@@ -614,8 +676,10 @@ class ForceNode(ForceNodeParameters, ForceNodeDiagnostics, Node):
         if force - force != 0.0:           # final guard: never publish a non-finite force
             force = 0.0
         self._last_x, self._last_v, self._last_force, self._last_scale = x, v, force, scale
-        self._publish_wrench(now_ns, force)
+        return force
 
+    def _tick_events(self, now_ns, x, v, force, transition, events):
+        """Send the STALE / RECOVERED event of a stale ``transition`` and the model's events."""
         if transition == 'stale':
             self._publish_event(ph.EV_STALE, now_ns, x, v, force,
                                 f'no input for {self._stale_timeout * 1e3:g} ms: output ramps '
@@ -625,24 +689,28 @@ class ForceNode(ForceNodeParameters, ForceNodeDiagnostics, Node):
             self._publish_event(ph.EV_RECOVERED, now_ns, x, v, force, 'input fresh again')
             self._log.info('input recovered')
         if events:
+            stepper = self._stepper
             for code in _MODEL_EVENTS:
                 if events >> code & 1:
                     layer = int(stepper.state[kernels.S_EV_LAYER]) if code == ph.EV_PUNCTURE \
                         else -1
                     self._publish_event(code, now_ns, x, v, force, '', layer)
+
+    def _tick_phase(self, now_ns, x, v, force, phase, state):
+        """
+        Publish the phase when it changed (STALE while the input is stale).
+
+        A retreat behind the crack front while CUTTING reports BEHIND_FRONT only past
+        ``phase_hysteresis`` m (noise, a hold).
+        """
         if state is safety.STALE:
             phase = ph.STALE
         elif phase == ph.BEHIND_FRONT and self._reported_phase == ph.CUTTING:
-            st = stepper.state
+            st = self._stepper.state
             if st[kernels.S_XC] - st[kernels.S_XM] <= self._phase_hyst:
                 phase = ph.CUTTING     # a retreat within the hysteresis (noise, a hold)
         if phase != self._reported_phase:
             self._report_phase(phase, now_ns, x, v, force)
-        if self.trace is not None:
-            self.trace.append((now_ns, x, v, dt, f_model, force,
-                               self._reported_phase, events))
-        if self._watch_seen and state is safety.FRESH:
-            self._watch_tick(x_ns, x, v, f_model, model_phase, events)
 
     # --- the mismatch watch -------------------------------------------------------------------
     def _watch_tick(self, x_ns, x, v, f_model, phase, events):
@@ -784,7 +852,7 @@ class ForceNode(ForceNodeParameters, ForceNodeDiagnostics, Node):
 
     def _model_fault(self, now_ns, x, v):
         """
-        A non-finite model force: count it, restore the checkpoint; FAULT event at most 1/s.
+        Count a non-finite model force and restore the checkpoint; a FAULT event at most 1/s.
 
         A model that overflows at the current depth does so on every tick: the event (and one
         log line) comes at the first and then once a second with the count since the last.
