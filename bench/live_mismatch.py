@@ -298,35 +298,24 @@ def rates(window, repeats):
     class Harness(nr.Harness):
         """node_rate's harness plus a measured wrench with each pose."""
 
-        def __init__(self):
-            self._wrench_ready = False
-            super().__init__()
-
-        def _publish(self):
+        def _pose_sender(self):
+            """Return node_rate's pose sender, also publishing the measured wrench."""
             e = interfaces.topic('replay', 'wrench')
             wpub = self.node.create_publisher(interfaces.msg_type(e), e['name'],
                                               interfaces.qos_profile(e))
             wmsg = interfaces.msg_type(e)()
             wmsg.header.frame_id = 'tissue'
             rng = np.random.default_rng(0)
-            period = NS // 1000
-            k = 0
-            msg = self.pose_type()
-            msg.header.frame_id = 'tissue'
-            msg.pose.orientation.w = 1.0
-            while not self._stop:
-                wait = self.t0 + k * period - time.time_ns()
-                if wait > 0:
-                    time.sleep(wait / NS)
-                now = time.time_ns()
-                msg.header.stamp.sec = wmsg.header.stamp.sec = now // NS
-                msg.header.stamp.nanosec = wmsg.header.stamp.nanosec = now % NS
-                z = nr.X0 + nr.V0 * (now - self.t0) / NS
-                msg.pose.position.z = z
-                self.pose_pub.publish(msg)
+            send_pose = super()._pose_sender()
+
+            def send(now):
+                z = send_pose(now)      # stamped like the pose
+                wmsg.header.stamp.sec = now // NS
+                wmsg.header.stamp.nanosec = now % NS
                 wmsg.wrench.force.z = -nr.A1 * z + 0.5 * float(rng.standard_normal())
                 wpub.publish(wmsg)
-                k = max(k + 1, (now - self.t0) // period)
+                return z
+            return send
 
     harness = Harness()
     nr.HARNESS_T0[0] = harness.t0

@@ -223,21 +223,37 @@ class Harness:
             self.executor.spin_once(timeout_sec=0.05)
 
     def _publish(self):
+        """Publish a pose at 1 kHz of the wall clock until :meth:`close` (own thread)."""
+        send = self._pose_sender()
         period = NS // 1000
         k = 0
-        msg = self.pose_type()
-        msg.header.frame_id = 'tissue'
-        msg.pose.orientation.w = 1.0
         while not self._stop:
             wait = self.t0 + k * period - time.time_ns()
             if wait > 0:
                 time.sleep(wait / NS)
             now = time.time_ns()
+            send(now)
+            k = max(k + 1, (now - self.t0) // period)
+
+    def _pose_sender(self):
+        """
+        Return ``send(now_ns)``: publish /tool/pose stamped ``now_ns``, return its depth, m.
+
+        The depth is ``X0 + V0 (t - t0)``; a subclass wraps the sender to publish more with
+        each pose (``bench/live_mismatch.py``: a measured wrench).
+        """
+        msg = self.pose_type()
+        msg.header.frame_id = 'tissue'
+        msg.pose.orientation.w = 1.0
+
+        def send(now):
             msg.header.stamp.sec = now // NS
             msg.header.stamp.nanosec = now % NS
-            msg.pose.position.z = X0 + V0 * (now - self.t0) / NS
+            z = X0 + V0 * (now - self.t0) / NS
+            msg.pose.position.z = z
             self.pose_pub.publish(msg)
-            k = max(k + 1, (now - self.t0) // period)
+            return z
+        return send
 
     def close(self):
         """Stop the threads and the context."""
