@@ -103,13 +103,22 @@ $(MSGS_STAMP): $(VENV_STAMP)
 	tools/build_msgs.sh $(VENV)
 	touch $@
 
-# one process by default; TEST_WORKERS=2: two pytest-xdist workers, one test file each at a time
-# (13-14 min instead of about 20 on two cores, but the live timing tests can miss their
-# tolerances when they run beside a diagnosis fixture: not yet the default)
-TEST_WORKERS ?= 0
+# TEST_WORKERS=2 (the default): first the live_timing tests alone (a live node timed against
+# the wall clock, with nothing beside it), then the rest on two pytest-xdist workers, one test
+# file each at a time (both run; either failing fails the target); TEST_WORKERS=0: the
+# whole suite in one process
+TEST_WORKERS ?= 2
+PYTEST = $(PY) -m pytest -q --durations=15
 
 test: venv
-	$(PY) -m pytest -q --durations=15 $(if $(filter 0,$(TEST_WORKERS)),,-n $(TEST_WORKERS) --dist loadfile) tests
+ifeq ($(TEST_WORKERS),0)
+	$(PYTEST) tests
+else
+	status=0; \
+	$(PYTEST) -m live_timing tests || status=$$?; \
+	$(PYTEST) -m 'not live_timing' -n $(TEST_WORKERS) --dist loadfile tests || status=$$?; \
+	exit $$status
+endif
 
 demo: venv
 	$(PY) -m tissue_force_ros.demo --out demo_out

@@ -77,3 +77,24 @@ def setup_kwargs():
         setuptools.setup = saved
         os.chdir(cwd)
     return got
+
+
+#: Test files that run longest (a module fixture of diagnoses), longest first: collected first,
+#: so that pytest-xdist's two workers start on them and end together instead of one worker
+#: taking the last long file alone.
+LONGEST_FIRST = ('test_outside_recordings.py', 'test_concealed.py', 'test_diagnose_layered.py',
+                 'test_reliability_fuzz.py', 'test_motion_scan.py', 'test_replay.py',
+                 'test_batch.py', 'test_diagnose.py', 'test_identify_actions.py')
+
+
+def pytest_configure(config):
+    """Register the ``live_timing`` marker."""
+    config.addinivalue_line(
+        'markers', 'live_timing: a live ROS graph timed against the wall clock; make test runs '
+                   'these in a pytest run of their own before the rest, with nothing beside them')
+
+
+def pytest_collection_modifyitems(session, config, items):
+    """Put the files of :data:`LONGEST_FIRST` first (in that order), the rest as collected."""
+    rank = {name: k for k, name in enumerate(LONGEST_FIRST)}
+    items.sort(key=lambda item: rank.get(item.path.name, len(rank)))

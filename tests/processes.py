@@ -32,15 +32,24 @@ import pytest
 ONE_THREAD = {'OPENBLAS_NUM_THREADS': '1', 'OMP_NUM_THREADS': '1', 'MKL_NUM_THREADS': '1'}
 
 
+def default_workers():
+    """Return the worker processes of :func:`run_in_processes`: ``min(2, cpu count)``, or one
+    under pytest-xdist (``make test``'s workers already share the cores: two cases each on two
+    workers would run four diagnoses on two cores)."""
+    if os.environ.get('PYTEST_XDIST_WORKER'):
+        return 1
+    return max(1, min(2, os.cpu_count() or 1))
+
+
 def run_in_processes(func, jobs, workers=None):
     """Run ``func(*job)`` for every job in fresh processes; return ``{job: result or exception}``.
 
     Jobs run in spawned processes (nothing of this process' ROS graph or BLAS pool is forked)
-    with one BLAS thread each, on ``min(2, cpu count)`` workers unless ``workers`` is given.
+    with one BLAS thread each, on :func:`default_workers` workers unless ``workers`` is given.
     ``func`` must be a module-level function. An exception in one job is returned for that job,
     so each test fails on its own case only.
     """
-    workers = workers or max(1, min(2, os.cpu_count() or 1))
+    workers = workers or default_workers()
     with pytest.MonkeyPatch.context() as mp:
         for key, value in ONE_THREAD.items():
             mp.setenv(key, value)

@@ -35,6 +35,10 @@ import uuid
 import numpy as np
 import pytest
 
+#: a live node against the wall clock: ``make test`` runs these alone, before the rest
+#: (conftest.py), so that a diagnosis beside them cannot stall the graph they time
+pytestmark = pytest.mark.live_timing
+
 NS = 1_000_000_000
 
 

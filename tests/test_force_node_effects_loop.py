@@ -74,6 +74,10 @@ import pytest
 
 from test_force_node import Graph, NS, wait_for   # noqa: I100 - sibling test module
 
+#: a live node against the wall clock: ``make test`` runs these alone, before the rest
+#: (conftest.py), so that a diagnosis beside them cannot stall the graph they time
+pytestmark = pytest.mark.live_timing
+
 RATE = 100.0
 MOTION = {'rate_hz': RATE, 'accel': 0.05, 'approach': 0.003, 'insertions': [
     {'speed': f'{v} mm/min', 'depth': '18 mm', 'hold': 1.0, 'pause': 0.3} for v in (150, 500)]}

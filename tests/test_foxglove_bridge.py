@@ -28,8 +28,14 @@ import sys
 import threading
 import time
 
+import pytest
+
 from foxglove_client import FoxgloveClient
 from test_force_node import Graph, wait_for   # noqa: I100 - sibling test module
+
+#: a live node against the wall clock: ``make test`` runs these alone, before the rest
+#: (conftest.py), so that a diagnosis beside them cannot stall the graph they time
+pytestmark = pytest.mark.live_timing
 
 EXE = [sys.executable, '-m', 'tissue_force_ros.cli.main']
 

@@ -65,6 +65,10 @@ from tissue_force_ros.identify.three_phase_fit import nrmsd
 from tissue_force_ros.model import ThreePhaseModel
 from tissue_force_ros.model.paramfile import load_params
 
+#: a live node against the wall clock: ``make test`` runs these alone, before the rest
+#: (conftest.py), so that a diagnosis beside them cannot stall the graph they time
+pytestmark = pytest.mark.live_timing
+
 SPEEDS = (100, 250, 500)
 RATE = 200.0
 TIMING_TOLERANCE = 0.0025       # NRMSD, absolute: 0.25 percentage points

@@ -42,6 +42,10 @@ import pytest
 
 from test_force_node import Graph, wait_for   # noqa: I100 - sibling test module
 
+#: a live node against the wall clock: ``make test`` runs these alone, before the rest
+#: (conftest.py), so that a diagnosis beside them cannot stall the graph they time
+pytestmark = pytest.mark.live_timing
+
 MOTION = {'rate_hz': 250, 'accel': 0.05, 'approach': 0.008, 'repeats': 1, 'insertions': [
     {'speed': '250 mm/min', 'depth': '20 mm', 'hold': 1.0, 'pause': 0.5}]}
 RATE = 3.0
