@@ -227,7 +227,9 @@ def test_replay_in_a_namespace_with_the_offline_launch_remappings(tmp_path):
     drv = Driver('replay_ns_listener')
     got, at_root = [], []
     entry = interfaces.topic('force_node', 'pose')
-    reliable = dict(entry, reliability='reliable')
+    # every pose is asserted: a reader queue of them all (at the topic's depth of 10 a test
+    # process starved for 0.1 s on a loaded host lost 4 of 20 from its queue)
+    reliable = dict(entry, reliability='reliable', depth=n)
     drv.subscribe(reliable, '/psm1/tool/pose', got)
     drv.subscribe(reliable, '/tool/pose', at_root)
     args = ['--ros-args', '-r', '__ns:=/psm1']

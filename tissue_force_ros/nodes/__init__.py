@@ -16,7 +16,10 @@
 ROS 2 nodes of the package.
 
 - :mod:`.force_node` the real-time force model (``force_node``): tool pose in, wrench, phase,
-  events and diagnostics out (``docs/force_node.md``).
+  events and diagnostics out (``docs/force_node.md``); its parameters (names, descriptors,
+  validation, the model built from them) in :mod:`.force_node_params`, the raw CDR of its
+  inputs and wrench in :mod:`.force_node_cdr`, ``/diagnostics`` in
+  :mod:`.force_node_diagnostics`.
 - :mod:`.managed_force_node` the same node as a lifecycle (managed) node
   (``managed_force_node``): configure, activate with the force ramped in, deactivate, faults
   leave the active state.
