@@ -61,3 +61,42 @@ def test_folds_outside_the_other_speeds_are_not_scored():
     assert scored_folds([1e-3, 1.01e-3, 2e-3, 2e-3]) == [True, True, True, True]
     assert scored_folds([1e-3, 1.05e-3, 2e-3, 2e-3]) == [False, True, True, True]
     assert scored_folds([1e-3, 2e-3]) == [True, True]
+
+
+def test_the_unscored_folds_are_held_out_out_of_contact_for_a_sensor_term():
+    """
+    free_space_folds: the slowest and the fastest insertion's folds, unscored by the NRMSD,
+    predict a sensor bias out of contact from the other insertions (NaN in contact), and the
+    paired held-out gain of the bias then counts those samples too.
+    """
+    from tissue_force_ros.diagnose.scoring import heldout_z
+    from tissue_force_ros.diagnose.three_phase import free_space_folds, FREE_DEPTH
+    from tissue_force_ros.model import Effects
+
+    b0, noise = 0.3, 0.5
+    model = ThreePhaseModel(sheep_cof_2019(), Effects({'sensor_bias_drift': {'b0': b0,
+                                                                            'b1': 0.0}}))
+    trials = synthesize(model, MOTION, noise_n=noise, seed=7).trials()
+    be = backend('three_phase')
+    base = be.baseline(trials)
+    start = Effects({'sensor_bias_drift': {'b0': 0.0, 'b1': 0.0}})
+    fit = be.refine(trials, base.params, base.held, start, fit_effects=['sensor_bias_drift'],
+                    start=base, max_nfev=20, sigma=noise)
+    chosen = ['sensor_bias_drift']
+    free = free_space_folds(trials, fit, chosen, noise)
+    assert [p is None for p in free] == [False, True, False]
+    for k in (0, 2):
+        out = trials[k].x < FREE_DEPTH
+        assert np.isnan(free[k][~out]).all() and np.isfinite(free[k][out]).all()
+        # the bias of a fit on the other two insertions: their free samples' mean, to 4 SEs
+        n_others = sum(int(np.sum(trials[j].x < FREE_DEPTH)) for j in range(3) if j != k)
+        assert abs(float(np.mean(free[k][out])) - b0) < 4 * noise / np.sqrt(n_others)
+    # the baseline predicts no force out of contact: the gain over those samples alone is
+    # the bias's, about ||b0|| / (2 sigma) noise SDs over them (here far above 3)
+    before = [np.where(trials[k].x < FREE_DEPTH, 0.0, np.nan) if k != 1 else None
+              for k in range(3)]
+    masks = [np.ones(tr.t.size, dtype=bool) for tr in trials]
+    n_free = sum(int(np.sum(trials[k].x < FREE_DEPTH)) for k in (0, 2))
+    expected = b0 * np.sqrt(n_free) / (2 * noise)
+    z = heldout_z(trials, before, free, masks, noise)
+    assert abs(z - expected) < 2.0, (z, expected)

@@ -179,6 +179,17 @@ class Backend(ABC):
 
     # -- steps with a default ---------------------------------------------------------------
 
+    def free_space_folds(self, trials: Sequence[Trial], fit: Fit, chosen: Sequence[str],
+                         sigma: float, max_nfev: int = 5, mapper: Callable = map) -> list:
+        """
+        Return the held-out predictions of the folds :meth:`heldout` does not score, valid
+        out of contact only (NaN in contact), None for the others.
+
+        Used by the paired held-out test of an effect below the variance test
+        (:func:`.scoring.heldout_z`). Default: every fold scored, nothing more.
+        """
+        return [None] * len(trials)
+
     def remap(self, trials: Sequence[Trial], fit: Fit, name: str, start: dict) -> tuple:
         """
         Return ``(params, held)`` of ``fit`` re-expressed for a candidate's ``start``.

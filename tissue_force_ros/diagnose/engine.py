@@ -256,11 +256,21 @@ def scored_fairly(be, trials, fit, current, name, chosen, sigma, labels, located
     return c
 
 
-def _held_out_of(be, trials, c, current_preds, chosen, sigma, loo):
-    """Set candidate ``c``'s held-out NRMSD over its region, before and after; return its
-    held-out predictions."""
+def _held_out_of(be, trials, c, current, current_preds, chosen, sigma, loo):
+    """Set candidate ``c``'s held-out NRMSD over its region, before and after (and its
+    held-out gain, :func:`.scoring.heldout_z`); return its held-out predictions.
+
+    ``current_preds`` are the held-out predictions of the ``current`` fit. A candidate found
+    with no region significant (``c.blind``) is tested on the folds the NRMSD leaves out
+    too, out of contact (:meth:`.backend.Backend.free_space_folds`): a sensor term there is
+    held out of every insertion, whatever its speed.
+    """
+    before, after = current_preds, None
     try:
-        preds = _predictions(be, trials, c.fit, chosen + [c.name], sigma, loo)
+        after = preds = _predictions(be, trials, c.fit, chosen + [c.name], sigma, loo)
+        if c.blind and loo and len(trials) > 1:
+            before = _with_free_space(be, trials, current, chosen, sigma, current_preds)
+            after = _with_free_space(be, trials, c.fit, chosen + [c.name], sigma, preds)
     except NUMERICAL as exc:   # not proven: the candidate is not named
         record_failure('held-out proof', c.name, exc)
         c.heldout_before = nrmsd_masked(trials, current_preds, c.where)
@@ -268,18 +278,28 @@ def _held_out_of(be, trials, c, current_preds, chosen, sigma, loo):
         return None
     c.heldout_before = nrmsd_masked(trials, current_preds, c.where)
     c.heldout_after = nrmsd_masked(trials, preds, c.where)
-    c.heldout_z = heldout_z(trials, current_preds, preds, c.where, sigma)
+    c.heldout_z = heldout_z(trials, before, after, c.where, sigma)
     return preds
 
 
-def _held_out_proof(be, trials, viable, current_preds, chosen, sigma, loo, progress):
+def _with_free_space(be, trials, fit, chosen, sigma, preds):
+    """Return ``preds`` with the folds it leaves out filled out of contact (NaN in contact)."""
+    if all(p is not None for p in preds):
+        return preds
+    mapper = mapping.current()
+    free = be.free_space_folds(trials, fit, chosen, sigma, **(
+        {} if mapper is mapping.serial else {'mapper': mapper}))
+    return [p if p is not None else q for p, q in zip(preds, free)]
+
+
+def _held_out_proof(be, trials, viable, current, current_preds, chosen, sigma, loo, progress):
     """
     Return (candidate, its held-out predictions) of the first of the two best ``viable``
     candidates whose held-out proof holds (:func:`.scoring.proven`), else None.
     """
     for c in viable[:2]:
         say(progress, step(f'{evidence(loo and len(trials) > 1)} proof', detail=c.name))
-        preds = _held_out_of(be, trials, c, current_preds, chosen, sigma, loo)
+        preds = _held_out_of(be, trials, c, current, current_preds, chosen, sigma, loo)
         say(progress, step(c.name, detail=f'{evidence(loo and len(trials) > 1)} NRMSD over its '
                            f'region {percent(c.heldout_before)} -> {percent(c.heldout_after)}'
                            + (f', gain {c.heldout_z:.1f} noise SDs' if c.blind else ''),
@@ -289,7 +309,7 @@ def _held_out_proof(be, trials, viable, current_preds, chosen, sigma, loo, progr
     return None
 
 
-def _rival(be, trials, c, viable, current_preds, chosen, sigma, loo, progress):
+def _rival(be, trials, c, viable, current, current_preds, chosen, sigma, loo, progress):
     """
     Return (rival, similarity) of the first other ``viable`` candidate that explains the
     residual as ``c`` does (:func:`.scoring.alike`) and passes the held-out proof too, else None.
@@ -306,7 +326,7 @@ def _rival(be, trials, c, viable, current_preds, chosen, sigma, loo, progress):
                            f'does (region gains {o.region_gain:.2f}, {c.region_gain:.2f}; '
                            f'corrections {r:.2f} alike)'))
         if not math.isfinite(o.heldout_after):
-            _held_out_of(be, trials, o, current_preds, chosen, sigma, loo)
+            _held_out_of(be, trials, o, current, current_preds, chosen, sigma, loo)
         if proven(o):
             return o, r
     return None
@@ -405,7 +425,7 @@ def _periodic_ok(trials, c, notes):
     return note is None
 
 
-def _accept(be, trials, viable, current_preds, chosen, sigma, loo, progress, notes):
+def _accept(be, trials, viable, current, current_preds, chosen, sigma, loo, progress, notes):
     """
     Return (candidate, held-out predictions) of the round's finding, or None: the held-out
     proof of the best ``viable`` candidates, refusing a candidate and its rival when another
@@ -413,12 +433,12 @@ def _accept(be, trials, viable, current_preds, chosen, sigma, loo, progress, not
     """
     pool = list(viable)
     while pool:
-        accepted = _held_out_proof(be, trials, pool, current_preds, chosen, sigma, loo,
-                                   progress)
+        accepted = _held_out_proof(be, trials, pool, current, current_preds, chosen, sigma,
+                                   loo, progress)
         if accepted is None:
             return None
-        rival = _rival(be, trials, accepted[0], pool, current_preds, chosen, sigma, loo,
-                       progress)
+        rival = _rival(be, trials, accepted[0], pool, current, current_preds, chosen, sigma,
+                       loo, progress)
         if rival is None:
             return accepted
         c, (o, r) = accepted[0], rival
@@ -461,8 +481,8 @@ def _last_resort(be, trials, names, current, chosen, sigma, labels, located, cur
         say(progress, step(f'{name} (scan)', detail=f'{delta_bic(c.delta_bic)}, region gain '
                            f'{c.region_gain:.2f}; {effect_values(name, c.params)}', indent=1))
         if passes_gates(c) and _periodic_ok(trials, c, notes):
-            accepted = _held_out_proof(be, trials, [c], current_preds, chosen, sigma, loo,
-                                       progress)
+            accepted = _held_out_proof(be, trials, [c], current, current_preds, chosen,
+                                       sigma, loo, progress)
             if accepted is not None:
                 return accepted
     return None
@@ -674,8 +694,8 @@ def _diagnose_steps(trials, model, progress, max_effects, loo, calibration_sets,
         viable = sorted((c for c in scored if passes_gates(c)
                          and _periodic_ok(trials, c, period_notes)), key=lambda c: c.delta_bic)
         n_notes = len(alike_notes)
-        accepted = _accept(be, trials, viable, current_preds, chosen, sigma, loo, progress,
-                           alike_notes)
+        accepted = _accept(be, trials, viable, current, current_preds, chosen, sigma, loo,
+                           progress, alike_notes)
         if accepted is None:
             # the scan never takes up an effect just refused for a look-alike
             refused = {n[k] for n in alike_notes[n_notes:]

@@ -198,11 +198,15 @@ def heldout_z(trials, before, after, masks, sigma):
     ``G = sum((f - before)^2 - (f - after)^2) = sum(2 r d - d^2)`` over ``masks``, with
     ``r = f - before``, then has noise SD ``2 sigma ||d||`` and, when the change only fits
     noise elsewhere, a mean of ``-||d||^2`` (a paired test of prediction errors). Return
-    ``G / (2 sigma ||d||)``; 0 when nothing changes.
+    ``G / (2 sigma ||d||)``; 0 when nothing changes. Samples where a prediction is NaN (a
+    fold held out of contact only) are left out.
     """
     gain = spread = 0.0
     for tr, pb, pa, m in zip(trials, before, after, masks):
-        if pb is None or pa is None or not m.any():
+        if pb is None or pa is None:
+            continue
+        m = m & np.isfinite(pb) & np.isfinite(pa)
+        if not m.any():
             continue
         gain += float(np.sum((tr.f[m] - pb[m]) ** 2) - np.sum((tr.f[m] - pa[m]) ** 2))
         spread += float(np.sum((pa[m] - pb[m]) ** 2))

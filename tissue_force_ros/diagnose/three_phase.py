@@ -247,6 +247,31 @@ def heldout(trials, fit, chosen, sigma, max_nfev=5, mapper=map):
     return [preds.get(k) for k in range(n)]
 
 
+#: Above the surface by more than this, m, a sample is out of contact (as the noise estimate)
+FREE_DEPTH = -1e-4
+
+
+def free_space_folds(trials, fit, chosen, sigma, max_nfev=5, mapper=map):
+    """
+    Return, per insertion, the force held out of the folds :func:`heldout` does not score,
+    out of contact only (NaN in contact); None for the scored folds.
+
+    Out of contact the model's force is the sensor's terms alone (a bias, the tool's inertia):
+    none of the speed laws that a fold at a speed outside the others' would extrapolate. So
+    there every fold is a fair held-out test of an effect that acts out of contact.
+    """
+    n = len(trials)
+    scored = scored_folds([insertion_speed_max([tr]) for tr in trials]) if n > 1 else [True]
+    folds = [k for k in range(n) if not scored[k]]
+    if not folds:
+        return [None] * n
+    per_bag = cand.per_recording_of(chosen)
+    preds = dict(zip(folds, mapper(partial(_fold, trials, fit, chosen, sigma, max_nfev,
+                                           per_bag), folds)))
+    return [None if k not in preds else np.where(trials[k].x < FREE_DEPTH, preds[k], np.nan)
+            for k in range(n)]
+
+
 def _fold(trials, fit, chosen, sigma, max_nfev, per_bag, k):
     """Return the force predicted for insertion ``k`` by a fit on the others (one fold)."""
     n = len(trials)
@@ -619,6 +644,10 @@ class ThreePhaseBackend(Backend):
     def heldout(self, trials, fit, chosen, sigma, max_nfev=5, mapper=map):
         """Return :func:`heldout` (the left-out insertion's own specimen scales fitted)."""
         return heldout(trials, fit, chosen, sigma, max_nfev, mapper)
+
+    def free_space_folds(self, trials, fit, chosen, sigma, max_nfev=5, mapper=map):
+        """Return :func:`free_space_folds` (the folds at an outside speed, out of contact)."""
+        return free_space_folds(trials, fit, chosen, sigma, max_nfev, mapper)
 
     def final(self, trials, fit, chosen, per_bag, sigma, max_nfev):
         """Return :func:`final` (settled, restaged, motion restarts)."""
