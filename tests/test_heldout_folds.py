@@ -74,8 +74,8 @@ def test_the_unscored_folds_are_held_out_out_of_contact_for_a_sensor_term():
     from tissue_force_ros.model import Effects
 
     b0, noise = 0.3, 0.5
-    model = ThreePhaseModel(sheep_cof_2019(), Effects({'sensor_bias_drift': {'b0': b0,
-                                                                            'b1': 0.0}}))
+    drift = Effects({'sensor_bias_drift': {'b0': b0, 'b1': 0.0}})
+    model = ThreePhaseModel(sheep_cof_2019(), drift)
     trials = synthesize(model, MOTION, noise_n=noise, seed=7).trials()
     be = backend('three_phase')
     base = be.baseline(trials)
