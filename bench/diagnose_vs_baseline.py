@@ -63,7 +63,8 @@ import numpy as np
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
-from generic_baseline import linearisation_check, run_baseline  # noqa: E402
+# after the sys.path line that finds bench/generic_baseline.py (E402), so not before numpy (I100)
+from generic_baseline import linearisation_check, run_baseline  # noqa: E402, I100
 from tissue_force_ros.bag.trials import load_trials  # noqa: E402
 from tissue_force_ros.diagnose.concealed import (CASES, HELD_OUT_SEEDS, score,  # noqa: E402
                                                  TUNING_SEEDS, write_case)

@@ -109,8 +109,8 @@ def acting_from(truth):
     from tissue_force_ros.model.presets import sheep_cof_2019
     from tissue_force_ros.recording import synthesize
     motion = truth['motion']
-    kw = dict(noise_n=0.0, stiffness_cv=0.03, fracture_cv=0.01, seed=truth['seed'],
-              axis=(0.0, 0.0, -1.0))
+    kw = {'noise_n': 0.0, 'stiffness_cv': 0.03, 'fracture_cv': 0.01, 'seed': truth['seed'],
+          'axis': (0.0, 0.0, -1.0)}
     with_ = synthesize(ThreePhaseModel(sheep_cof_2019(), Effects(truth['effects'])), motion,
                        **kw)
     without = synthesize(ThreePhaseModel(sheep_cof_2019()), motion, **kw)
@@ -241,7 +241,7 @@ def detection(cases, pace):
             n0 = len(player.events)
             first, last = player.play(truth['bag'], pace)
             time.sleep(1.5)         # the last screens
-            evs = [e for e in player.events[n0:]]
+            evs = list(player.events[n0:])
             errors = [e for e in evs if e.level == 2]
             acts = acting_from(truth)
             row = {'effect': truth['case'], 'acts_from_s': acts, 'events': len(evs),
@@ -346,7 +346,7 @@ def main(argv=None):
     parser.add_argument('--quick', action='store_true',
                         help='15 min of clean recording, 4 s rate windows')
     parser.add_argument('--pace', type=float, default=4.0,
-                        help='replay speed, times the recording\'s')
+                        help="replay speed, times the recording's")
     parser.add_argument('--repeats', type=int, default=3, help='rate windows per mode')
     args = parser.parse_args(argv)
     hours = 0.25 if args.quick else 1.0

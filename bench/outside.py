@@ -35,6 +35,7 @@ Writes bench/results/outside.json (``--out``) and prints the table.
 """
 
 import argparse
+from collections import defaultdict
 import json
 import math
 import os
@@ -42,7 +43,6 @@ import shutil
 import subprocess
 import sys
 import time
-from collections import defaultdict
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 sys.path.insert(0, HERE)
@@ -156,10 +156,11 @@ def chi2_left(truth, folder):
     parameters; a refit of the base parameters (specimen spread, entry point, rupture forces)
     absorbs part of it, and what it absorbs no diagnosis can see. The refit is the one
     ``diagnose`` starts from (``run_diagnosis`` with no effect round, ``max_effects=0``), so
-    the figure is an upper bound of what any base refit leaves (a better fit would leave less). On a clean case it is
-    the refit's own error (parameter estimation and any model difference from refsim): the floor
-    an effect must rise above. Also returned: the same sum against the noise-free recording
-    without the effects (``chi2_vs_base``: how far the refit is from the true base model).
+    the figure is an upper bound of what any base refit leaves (a better fit would leave less).
+    On a clean case it is the refit's own error (parameter estimation and any model difference
+    from refsim): the floor an effect must rise above. Also returned: the same sum against the
+    noise-free recording without the effects (``chi2_vs_base``: how far the refit is from the
+    true base model).
     """
     import numpy as np
     from tissue_force_ros.diagnose import run_diagnosis
@@ -178,7 +179,7 @@ def chi2_left(truth, folder):
         t = ref[f't_{k}']
         i = np.clip(np.searchsorted(t, tr.t - 0.5e-6), 0, len(t) - 1)
         if np.max(np.abs(t[i] - tr.t)) > 1e-5:
-            raise RuntimeError(f'{tr.bag}: trial stamps do not match the generator\'s')
+            raise RuntimeError(f"{tr.bag}: trial stamps do not match the generator's")
         left += float(np.sum((ref[f'y_{k}'][i] - sim.force) ** 2)) / noise ** 2
         vs_base += float(np.sum((ref[f'y_base_{k}'][i] - sim.force) ** 2)) / noise ** 2
         n += len(i)
@@ -280,7 +281,7 @@ def score_case(truth, params_path, diag_path, ident, dg):
     """The result row of one case."""
     row = {'case': truth['case'], 'index': truth['index'], 'split': truth['split'],
            'kind': truth['kind'], 'expect': truth['expect'], 'expect_verdict': truth['verdict'],
-           'hidden': sorted(list(truth['effects'])), 'chi2': truth['chi2'],
+           'hidden': sorted(truth['effects']), 'chi2': truth['chi2'],
            'protocol': truth['protocol'], 'noise_n': truth['noise_n'],
            'rate_hz': truth['rate_hz'], 'n_bags': len(truth['bags']),
            'samples': sum(b['samples'] for b in truth['bags']),
@@ -344,7 +345,7 @@ def score_case(truth, params_path, diag_path, ident, dg):
     expect = set(truth['expect'])
     row['right'] = row['verdict'] == truth['verdict'] and set(named) == expect
     row['named_expected'] = sorted(expect & set(named))
-    row['false_claims'] = sorted(set(n for n in named if n not in expect))
+    row['false_claims'] = sorted({n for n in named if n not in expect})
     row['missed'] = sorted(expect - set(named))
     strict = row['right'] and len(named) == len(set(named))
     for f in claims:
@@ -420,13 +421,13 @@ def check_bag(path, spec, effects, kind, noise):
 
         def res(p, dh0=dh0):
             return refsim.replay(spec, t, xs, v, {'fs_scale': p[0], 'g_scale': p[1],
-                                                   'dh0': dh0}, effects)[0] - F
+                                                  'dh0': dh0}, effects)[0] - F
         r = least_squares(res, [1.0, 1.0], diff_step=1e-4)
         if best is None or r.cost < best[0].cost:
             best = (r, dh0)
     r, dh0 = best
     Fs, site = refsim.replay(spec, t, xs, v, {'fs_scale': r.x[0], 'g_scale': r.x[1],
-                                               'dh0': dh0}, effects)
+                                              'dh0': dh0}, effects)
     e = F - Fs
     t_f = site.events[0][1] if site.events else float('inf')
     regions = {'free': xs <= 0.0, 'deformation': (xs > 0.0) & (t < t_f),

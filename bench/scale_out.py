@@ -302,7 +302,7 @@ def main(argv=None):
                   f'{min(x for r in runs for x in r["load_avg_1min"]):.1f}-'
                   f'{max(x for r in runs for x in r["load_avg_1min"]):.1f} on 2 cores), so the '
                   'workers competed with them for the two cores; wall times and the speed-up '
-                  'follow that load. cores_used = the tasks\' CPU time / wall time: what the '
+                  "follow that load. cores_used = the tasks' CPU time / wall time: what the "
                   'workers actually got.'),
         'archive': {'groups': args.groups, 'bags_per_group': len(SPEEDS), 'rate_hz': RATE_HZ,
                     'candidates': CANDIDATES, 'steps': ['identify', 'diagnose']},

@@ -20,9 +20,9 @@ work, so two cases at a time on two cores halve the file's wall time. Test modul
 :func:`run_selected` from a module-scoped fixture and read their case's :func:`outcome`.
 """
 
+from concurrent.futures import ProcessPoolExecutor
 import multiprocessing
 import os
-from concurrent.futures import ProcessPoolExecutor
 
 import pytest
 

@@ -14,9 +14,9 @@
 
 """Small simulated recordings shared by tests: one insertion per bag, sheep preset."""
 
-import yaml
-
 from tissue_force_ros.cli.main import main as cli
+
+import yaml
 
 
 def one_insertion_bags(folder, speeds, rate_hz, seed0):

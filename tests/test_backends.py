@@ -52,6 +52,7 @@ def test_the_base_class_needs_the_model_steps():
         Backend()
 
     class Partial(Backend):
+
         def baseline(self, trials):
             return None
     with pytest.raises(TypeError, match='heldout'):

@@ -14,10 +14,10 @@
 
 """The depth fused from a noisy pose and the recorded twist (``bag/fusion.py``)."""
 
-import numpy as np
 from hypothesis import given, settings, strategies as st
+import numpy as np
 
-from tissue_force_ros.bag.fusion import FUSION_S, fused_depth, position_noise
+from tissue_force_ros.bag.fusion import fused_depth, FUSION_S, position_noise
 
 DT = 0.005
 

@@ -137,7 +137,7 @@ def test_rosbags_reads_every_field(tmp_path, compression):
     d = _data(500)
     path = _write(tmp_path / 'bag.mcap', d, compression)
     expected = _expected(d)
-    seen = {k: 0 for k in expected}
+    seen = dict.fromkeys(expected, 0)
     with AnyReader([Path(path)]) as reader:
         types = {c.topic: c.msgtype for c in reader.connections}
         counts = {c.topic: c.msgcount for c in reader.connections}
@@ -168,7 +168,7 @@ def test_mcap_ros2_reads_every_field(tmp_path, compression):
     d = _data(300, seed=1)
     path = _write(tmp_path / 'bag.mcap', d, compression)
     expected = _expected(d)
-    seen = {k: 0 for k in expected}
+    seen = dict.fromkeys(expected, 0)
     with open(path, 'rb') as f:
         reader = make_reader(f, decoder_factories=[DecoderFactory()], validate_crcs=True)
         assert reader.get_header().profile == 'ros2'
@@ -276,9 +276,9 @@ def _raw_mcap(path, payloads, topic, type_name, definition, chunked=True, summar
     with open(path, 'wb') as f:
         kwargs = {}
         if not summary:
-            kwargs = dict(index_types=IndexType.NONE, repeat_channels=False,
-                          repeat_schemas=False, use_statistics=False,
-                          use_summary_offsets=False)
+            kwargs = {'index_types': IndexType.NONE, 'repeat_channels': False,
+                      'repeat_schemas': False, 'use_statistics': False,
+                      'use_summary_offsets': False}
         w = McapWriter(f, use_chunking=chunked, chunk_size=1500, **kwargs)
         w.start('ros2', 'test')
         sid = w.register_schema(type_name, 'ros2msg', definition.encode())

@@ -28,11 +28,12 @@ import threading
 import time
 
 import pytest
-import yaml
 
 from tissue_force_ros.bag.specimen import read_specimen
 from tissue_force_ros.batch.archive import group_bags
 from tissue_force_ros.cli.main import main as cli
+
+import yaml
 
 #: a short candidate list keeps the diagnoses to seconds; the batch passes the same to each group
 CANDIDATES = 'shaft_friction,sensor_bias_drift'

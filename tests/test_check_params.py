@@ -15,11 +15,12 @@
 """``tissue-force check-params``: facts in words, unphysical sets rejected with rule and value."""
 
 import pytest
-import yaml
 
 from tissue_force_ros.cli.main import main
 from tissue_force_ros.model.paramfile import load_params, write_params
 from tissue_force_ros.model.presets import sheep_cof_2019
+
+import yaml
 
 
 def test_preset_prints_the_inconsistency_facts(capsys):

@@ -20,8 +20,9 @@ Each case is generated with a seed that was never looked at while the diagnosis 
 budget; more for the two cases that need it, :data:`DIVISOR_OF`), and diagnosed as
 ``tissue-force diagnose`` would, with one calibration set. Asserted for every case of
 :data:`EXPECT` but :data:`BENCH_ONLY`: the verdict; the hidden effects named (confidence >
-0.5), the first finding one of them, nothing else named; each stated parameter within its tolerance of the
-truth; the held-out NRMSD over the first finding's region improved by the stated factor.
+0.5), the first finding one of them, nothing else named; each stated parameter within its
+tolerance of the truth; the held-out NRMSD over the first finding's region improved by the
+stated factor.
 Clean cases name nothing and say ``no_significant_mismatch``; the outsider (a ripple periodic
 in depth, not a library effect) says ``unexplained_mismatch``, names nothing and describes
 the ripple as periodic in depth. The tolerances come from the tuning seed's errors (bench
@@ -32,9 +33,8 @@ ones (contact offset with the stiffness cubic) are wider. The whole set at the b
 
 from dataclasses import replace
 
-import pytest
-
 from processes import outcome, run_selected
+import pytest
 
 from tissue_force_ros.diagnose import run_diagnosis
 from tissue_force_ros.diagnose.concealed import (Case, CASES, HELD_OUT_SEEDS, score,

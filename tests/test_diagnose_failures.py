@@ -36,7 +36,7 @@ MOTION = {'rate_hz': 60, 'accel': 0.05, 'approach': 0.002, 'insertions': [
 def drifting():
     """A short recording whose sensor drifts (b0 3 N, b1 0.2 N/s: far above 0.5 N of noise)."""
     model = ThreePhaseModel(sheep_cof_2019(), Effects({'sensor_bias_drift': {'b0': 3.0,
-                                                                            'b1': 0.2}}))
+                                                                             'b1': 0.2}}))
     return synthesize(model, MOTION, noise_n=0.5, seed=4).trials()
 
 
@@ -60,6 +60,7 @@ def test_a_failed_baseline_says_what_to_check(drifting, monkeypatch):
     from tissue_force_ros.diagnose.three_phase import ThreePhaseBackend
 
     class Failing(ThreePhaseBackend):
+
         def baseline(self, trials):
             raise ValueError('no fracture found in any trial')
     monkeypatch.setattr(engine, 'backend', lambda model: Failing())

@@ -36,9 +36,8 @@ from pathlib import Path
 
 import jsonschema
 import numpy as np
-import pytest
-
 from processes import outcome, run_selected
+import pytest
 
 from tissue_force_ros.cli.main import main
 from tissue_force_ros.diagnose.concealed import HELD_OUT_SEEDS, LAYERED_CASES, score, write_case

@@ -18,7 +18,7 @@ from hypothesis import given, settings, strategies as st
 import numpy as np
 import pytest
 
-from tissue_force_ros.model import Effects, EFFECT_NAMES, phases as ph, ThreePhaseModel
+from tissue_force_ros.model import EFFECT_NAMES, Effects, phases as ph, ThreePhaseModel
 from tissue_force_ros.model.motion import build_motion
 from tissue_force_ros.model.presets import sheep_cof_2019
 

@@ -16,11 +16,12 @@
 
 import numpy as np
 import pytest
-import yaml
 
 from tissue_force_ros.bag.trials import load_trials
 from tissue_force_ros.cli.main import main as cli
 from tissue_force_ros.identify.entry import movable_bags, refine_estimated_entries
+
+import yaml
 
 AXIS = np.array([0.0, 0.0, -1.0])   # simulate's default axis; the true entry point is 0 0 0
 

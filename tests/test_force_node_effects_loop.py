@@ -370,7 +370,6 @@ def test_diagnosed_file_on_the_live_node_lowers_the_nrmsd_as_stated(tmp_path):
         span = float(np.ptp(f_all))
         n_node = float(np.sqrt(np.mean((f - node_f) ** 2)) / span)
         n_off = float(np.sqrt(np.mean((f - off_f) ** 2)) / span)
-        dev = float(np.sqrt(np.mean((node_f - off_f) ** 2)) / span)
         dev_n = float(np.sqrt(np.mean((node_f - off_f) ** 2)))
         figures[key] = n_node
         print(f'{key}: node NRMSD {n_node:.4%} over {f.size} of {n_total} samples, offline '
@@ -471,7 +470,7 @@ def test_a_user_effect_found_by_diagnose_streams_from_its_params_out_file(tmp_pa
         assert np.max(np.abs(sim.force - sim.tissue_force)) > 5.0     # the drag acted, N
 
 
-BATCH_ONLY_MODULE = '''
+BATCH_ONLY_MODULE = """
 import numpy as np
 from tissue_force_ros.model.effects import EffectSpec, ParamSpec, register_effect
 
@@ -479,7 +478,7 @@ register_effect(EffectSpec(
     'loop_cumulative', (ParamSpec('c', 1.0, 0.0, 10.0, 'N/m', 'drag on the path so far'),),
     ('cutting',), False, 'Drag of {c:.3g} N/m on the path.', {'c': 0.0}),
     lambda ctx, c: c * np.cumsum(np.abs(np.diff(ctx.x, prepend=ctx.x[:1]))))
-'''
+"""
 
 
 @pytest.mark.parametrize('case', ['missing module', 'module raises', 'batch-only effect'])

@@ -28,10 +28,9 @@ import sys
 import threading
 import time
 
-import pytest
-
 from foxglove_client import FoxgloveClient
-from test_force_node import Graph, wait_for   # noqa: I100 - sibling test module
+import pytest
+from test_force_node import Graph, wait_for
 
 #: a live node against the wall clock: ``make test`` runs these alone, before the rest
 #: (conftest.py), so that a diagnosis beside them cannot stall the graph they time

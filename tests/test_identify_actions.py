@@ -44,12 +44,13 @@ from rclpy.parameter import Parameter
 from std_msgs.msg import String
 from std_srvs.srv import Trigger
 from tissue_force_msgs.action import Diagnose, Identify
-import yaml
 
 from tissue_force_ros import interfaces
 from tissue_force_ros.cli.main import main as cli
 from tissue_force_ros.model.paramfile import load_params
 from tissue_force_ros.nodes.identify_node import IdentifyNode
+
+import yaml
 
 SPEEDS_MM_MIN = (100, 250, 500)
 MOTION = {

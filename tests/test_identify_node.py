@@ -37,7 +37,6 @@ from rclpy.executors import MultiThreadedExecutor, SingleThreadedExecutor
 from rclpy.parameter import Parameter
 from std_msgs.msg import String
 from std_srvs.srv import Trigger
-import yaml
 
 from tissue_force_ros import interfaces
 from tissue_force_ros.cli.main import main as cli
@@ -45,6 +44,8 @@ from tissue_force_ros.model.paramfile import load_params
 from tissue_force_ros.nodes import identify_node
 from tissue_force_ros.nodes.identify_node import (DIAGNOSE_MODULE, DIAGNOSE_UNAVAILABLE,
                                                   IdentifyNode, RESULT_SCHEMA)
+
+import yaml
 
 MOTION = {
     'rate_hz': 200, 'accel': 0.05, 'approach': 0.001,

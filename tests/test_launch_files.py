@@ -41,9 +41,10 @@ import sys
 import types
 
 import pytest
-import yaml
 
 from tissue_force_ros.nodes import launch_args
+
+import yaml
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 PACKAGE = 'tissue_force_ros'
@@ -172,6 +173,7 @@ class Entity:
 
 
 class LaunchConfiguration(Entity):
+
     def perform(self, context):
         name = self.args[0]
         assert name in context.configs, f'LaunchConfiguration({name!r}) is not declared'
@@ -180,6 +182,7 @@ class LaunchConfiguration(Entity):
 
 
 class LaunchContext:
+
     def __init__(self, configs, file):
         self.configs, self.file, self.used = dict(configs), file, set()
 

@@ -16,13 +16,13 @@
 The force node's mismatch watch on a live graph (issue 26 item 2), real rclpy.
 
 Two one-insertion recordings of the sheep preset (``diagnose.concealed``'s cases on a shorter
-motion: 8 mm of air, 250 mm/min to 20 mm, a 1 s hold, the retraction, 250 Hz, 1 N noise, specimen spread
-3 % in stiffness and 1 % in the rupture point) are replayed with ``tissue-force replay`` (a
-subprocess, /clock from the stamps) onto one force node in sim time (in-process, its own
-namespace): first the clean one, then the one hiding shaft friction (c_f 3000 N/m), stamped
-from the same instant, so the node's clock goes back and it resets the site between them.
-Then ``~/diagnose_recent`` runs the offline diagnosis of the kept insertion in a worker
-process, the node's own model the given one.
+motion: 8 mm of air, 250 mm/min to 20 mm, a 1 s hold, the retraction, 250 Hz, 1 N noise,
+specimen spread 3 % in stiffness and 1 % in the rupture point) are replayed with
+``tissue-force replay`` (a subprocess, /clock from the stamps) onto one force node in sim time
+(in-process, its own namespace): first the clean one, then the one hiding shaft friction
+(c_f 3000 N/m), stamped from the same instant, so the node's clock goes back and it resets the
+site between them. Then ``~/diagnose_recent`` runs the offline diagnosis of the kept insertion
+in a worker process, the node's own model the given one.
 
 - clean: no mismatch event above WARN, /diagnostics never above WARN for the watch, residuals
   published at the measured stamps, the noise measured out of contact near 1 N;

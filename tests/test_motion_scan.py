@@ -26,9 +26,8 @@ import os
 from types import SimpleNamespace
 
 import numpy as np
-import pytest
-
 from processes import outcome, run_selected
+import pytest
 
 from tissue_force_ros.bag.trials import load_trials
 from tissue_force_ros.diagnose import engine, registry, run_diagnosis, three_phase
@@ -136,6 +135,7 @@ def _diagnose(variant, folder):
     kept = registry.backend('three_phase')
     if variant == 'without_scan':      # this worker process only, put back below
         class WithoutScan(three_phase.ThreePhaseBackend):
+
             def scan(self, *args):
                 return None
         registry.register_backend(WithoutScan(), replace=True)

@@ -32,7 +32,7 @@ import pytest
 BENCH = os.path.join(os.path.dirname(os.path.abspath(__file__)), '..', 'bench')
 sys.path.insert(0, BENCH)
 
-import outside  # noqa: E402
+import outside  # noqa: E402, I100 - after the sys.path line that finds bench/
 import refsim  # noqa: E402
 
 OUTSIDE = os.path.join(BENCH, '..', '..', 'shared', 'outside')

@@ -28,9 +28,8 @@ import json
 import os
 
 import numpy as np
-import pytest
-
 from processes import outcome, run_selected
+import pytest
 
 from tissue_force_ros.cli.main import main
 from tissue_force_ros.model.paramfile import load_params

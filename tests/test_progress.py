@@ -30,7 +30,6 @@ import subprocess
 import sys
 
 import pytest
-import yaml
 
 from tissue_force_ros.cli.main import main as cli
 from tissue_force_ros.diagnose.engine import run_diagnosis
@@ -39,6 +38,8 @@ from tissue_force_ros.identify.progress import Progress
 from tissue_force_ros.progress import (count_text, delta_bic, effect_values, explained,
                                        percent, progress_display, quantity, StageLines, Step,
                                        step, StepLines)
+
+import yaml
 
 EXE = [sys.executable, '-m', 'tissue_force_ros.cli.main']
 
@@ -128,6 +129,7 @@ def test_stage_lines_one_line_per_stage_with_counts_and_seconds():
 
 
 class Tty(io.StringIO):
+
     def isatty(self):
         return True
 

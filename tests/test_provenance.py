@@ -26,11 +26,12 @@ import hashlib
 import os
 
 import pytest
-import yaml
-
 from sim_bags import one_insertion_bags
+
 from tissue_force_ros.cli.main import main as cli
 from tissue_force_ros.model.paramfile import load_params
+
+import yaml
 
 RATE = 200.0
 
@@ -113,6 +114,7 @@ def test_sha256_is_streamed(tmp_path, monkeypatch):
     real_open = open
 
     class Spy:
+
         def __init__(self, fh):
             self.fh = fh
 

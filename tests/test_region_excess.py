@@ -14,8 +14,8 @@
 
 """The excess-variance test of a region (diagnose/regions.excess_variance, excess_over_free)."""
 
-import numpy as np
 from hypothesis import given, settings, strategies as st
+import numpy as np
 
 from tissue_force_ros.diagnose.regions import _trim, excess_over_free, excess_variance
 

@@ -54,9 +54,8 @@ import time
 from hypothesis import given, HealthCheck, settings, strategies as st
 import numpy as np
 import pytest
-import yaml
-
 from test_reliability_helpers import chunk_offsets, cli, sha, small_bag, variant
+import yaml
 
 SCALE = float(os.environ.get('TISSUE_FORCE_FUZZ_SCALE', '1'))
 COUNTS = Counter()
@@ -335,7 +334,7 @@ def csv_texts(draw):
                          min_size=1, max_size=10, unique=True))
     if not draw(_once_in(6)):
         cols = ['time', 'fx', 'fy', 'fz'] + [c for c in cols if c not in
-                                               ('time', 'fx', 'fy', 'fz')]
+                                             ('time', 'fx', 'fy', 'fz')]
     n = draw(_mostly(list(range(2, 26)), [0, 1]))
     step = draw(_mostly([0.01, 0.001, 0.005], [0.0, -0.01, 1e-12, 1e12]))
     odd_time = draw(_mostly([-1], list(range(n)) or [-1], one_in=4))   # one row's time odd

@@ -13,7 +13,7 @@
 # limitations under the License.
 
 """
-One test per row of issue 23's table: ordinary mistakes and damaged files, as a new user meets them.
+One test per row of issue 23's table: ordinary mistakes and damaged files, as new users meet them.
 
 Each test runs ``tissue-force`` in-process on a short simulated insertion (100 Hz, one
 insertion: a fit takes about a second) and checks the exit code, the message (file, key,
@@ -28,9 +28,8 @@ import shutil
 
 import numpy as np
 import pytest
-import yaml
-
 from test_reliability_helpers import chunk_offsets, cli, no_traceback, sha, small_bag, variant
+import yaml
 
 
 @pytest.fixture(scope='module')
@@ -373,7 +372,7 @@ def test_motion_values_accepted_silently_before_are_refused(tmp_path, item, expe
     res, out = _simulate(tmp_path, f'insertions:\n  - {item}\n')
     assert res.code in (1, 2) and expected in res.err, res
     assert not out.exists()
-    res, out = _simulate(tmp_path, "repeats: 0\ninsertions:\n  - {speed: 5 mm/s, depth: 5 mm}\n")
+    res, out = _simulate(tmp_path, 'repeats: 0\ninsertions:\n  - {speed: 5 mm/s, depth: 5 mm}\n')
     assert res.code in (1, 2) and 'repeats = 0' in res.err, res
 
 
@@ -413,7 +412,8 @@ def test_a_parameter_file_holding_only_k1_is_refused(tmp_path):
 
 
 @pytest.mark.parametrize('rows,code,expected', [
-    (['0,0,0,1,0,0,0', '0.01,0,0,1,0,0,0.001', '0.01,0,0,1,0,0,0.002'], 1, 'repeats at data row 4'),
+    (['0,0,0,1,0,0,0', '0.01,0,0,1,0,0,0.001', '0.01,0,0,1,0,0,0.002'], 1,
+     'repeats at data row 4'),
     (['0,0,0,1,0,0,0', '0.01,0,0,1,0,0,nan', '0.02,0,0,1,0,0,0.002', '0.03,0,0,1,0,0,0.003'], 0,
      '1 of 4 rows with a missing or non-finite position (first: data row 3)'),
     (['0,0,0,1,0,0,0', '0.01,0,0,1,0,0,1e308', '0.02,0,0,1,0,0,0.002'], 1,

@@ -40,12 +40,13 @@ from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.serialization import serialize_message
 from rosgraph_msgs.msg import Clock
 from std_msgs.msg import String
-import yaml
 
 from tissue_force_ros.bag import BagError, BagWriter, read_bag
 from tissue_force_ros.bag.msgdefs import DEFAULT_QOS
 from tissue_force_ros.bag.replay import cdr_header_stamp, load_plan, Player
 from tissue_force_ros.cli.main import main as cli
+
+import yaml
 
 T0 = 1_700_000_000_000_000_000
 MS = 1_000_000

@@ -44,8 +44,8 @@ whose reported errors here exceed their values. The diagnosis' effect parameters
 one of their reported standard errors (``parameter_stderr`` of each finding).
 """
 
-import json
 from dataclasses import replace
+import json
 from types import SimpleNamespace
 
 import numpy as np

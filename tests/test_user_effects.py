@@ -20,11 +20,11 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from tissue_force_ros.model import Effects, EFFECT_NAMES, ThreePhaseModel
+from tissue_force_ros.model import EFFECT_NAMES, Effects, ThreePhaseModel
 from tissue_force_ros.model import effects as fx
-from tissue_force_ros.model.effects import (EffectSpec, ParamSpec, SPECS, effect_names,
-                                            register_effect, unregister_effect, user_effect,
-                                            user_effects)
+from tissue_force_ros.model.effects import (effect_names, EffectSpec, ParamSpec,
+                                            register_effect, SPECS, unregister_effect,
+                                            user_effect, user_effects)
 from tissue_force_ros.model.layered import layered_preset, LayeredModel
 from tissue_force_ros.model.presets import sheep_cof_2019
 
@@ -186,11 +186,11 @@ def test_name_clash_and_malformed_specs_are_refused(cable):
         with pytest.raises(ValueError, match=msg):
             register_effect(replace(CABLE, name='other', params=params), cable_term)
     cases = {
-        'neutral is empty': dict(neutral={}),
-        "unknown phase.*'pulling'": dict(phases=('pulling',)),
-        'does not format': dict(sentence='{K:.3g} N/m'),
-        'must be an identifier': dict(name='cable.drag'),
-        'neutral names': dict(neutral={'kk': 0.0}),
+        'neutral is empty': {'neutral': {}},
+        "unknown phase.*'pulling'": {'phases': ('pulling',)},
+        'does not format': {'sentence': '{K:.3g} N/m'},
+        'must be an identifier': {'name': 'cable.drag'},
+        'neutral names': {'neutral': {'kk': 0.0}},
     }
     for msg, change in cases.items():
         with pytest.raises(ValueError, match=msg):

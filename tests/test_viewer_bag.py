@@ -26,9 +26,10 @@ import os
 
 import numpy as np
 import pytest
-import yaml
 
 from tissue_force_ros.cli.main import main as cli
+
+import yaml
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 FORCES = ('measured', 'model', 'corrected', 'residual', 'corrected_residual')

@@ -38,8 +38,8 @@ from hypothesis import given, settings, strategies as st
 import numpy as np
 import pytest
 
-from tissue_force_ros.model import ThreePhaseModel
 from tissue_force_ros.model import phases as ph
+from tissue_force_ros.model import ThreePhaseModel
 from tissue_force_ros.model.presets import sheep_cof_2019
 from tissue_force_ros.watch import MismatchWatcher, WatchConfig
 from tissue_force_ros.watch.screen import screen

@@ -51,7 +51,7 @@ def temp_path_for(path: str, suffix: str = '.part') -> str:
 
 
 def commit(tmp: str, path: str) -> None:
-    """Give ``tmp`` the mode of a new file (or of the file it replaces) and rename it to ``path``."""
+    """Give ``tmp`` the mode of a new file (or of the one it replaces); rename it to ``path``."""
     try:
         mode = os.stat(path).st_mode & 0o7777
     except OSError:

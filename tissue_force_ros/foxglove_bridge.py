@@ -56,6 +56,7 @@ class FoxgloveBridge:
         bridge = self
 
         class Listener(ServerListener):
+
             def on_subscribe(self, client, channel):
                 bridge._replay_latched(channel.id)
 

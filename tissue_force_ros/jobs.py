@@ -132,7 +132,7 @@ def run_fit(bags, model='three_phase', out='PARAMS.yaml', prior=None, progress=N
         if progress is not None:
             progress('report')
         written += _write_folder(report_dir, lambda folder: write_report(folder, fit, trials,
-                                                                      text=report))
+                                                                         text=report))
     trial_rows = []
     for tf in fit.trials:
         trial_rows.append({

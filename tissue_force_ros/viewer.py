@@ -56,7 +56,7 @@ METADATA = 'tissue_force_viewer'
 SUFFIX = '.viewer.mcap'
 
 
-def recording_stamps(trial) -> 'numpy.ndarray':
+def recording_stamps(trial) -> 'numpy.ndarray':  # noqa: F821 - numpy is imported on call
     """Return the trial's ``header.stamp`` values, int64 ns (``setup['t0_ns'] + t``)."""
     import numpy as np
     t0 = int(trial.setup.get('t0_ns', 0))
@@ -211,7 +211,7 @@ def add_argument(parser) -> None:
     """Add ``--viewer-bag`` to ``parser`` (``identify``, ``diagnose``)."""
     parser.add_argument('--viewer-bag', metavar='OUT.mcap|DIR',
                         help='also write an MCAP of measured, model and corrected force, '
-                             'residuals and phase on the recording\'s own stamps, for Foxglove '
+                             "residuals and phase on the recording's own stamps, for Foxglove "
                              '(config/foxglove_viewer.json) or PlotJuggler; several bags: a '
                              'folder, one <bag>.viewer.mcap each (docs/viewer.md)')
 

@@ -215,7 +215,7 @@ def _read_serialized(path, names):
 
     logs = {name: [] for name in names}
     payloads = {name: [] for name in names}
-    texts = {name: '' for name in names}
+    texts = dict.fromkeys(names, '')
     for file in bag_files(path):
         with open(file, 'rb') as fh:
             reader = make_reader(fh)

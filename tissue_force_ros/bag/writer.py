@@ -33,10 +33,10 @@ import zlib
 import numpy as np
 
 from . import cdr, mcapfmt
-from ..atomic import commit, discard, temp_path_for
 from .compression import compressor, mcap_name
 from .msgdefs import (DEFAULT_QOS, DEFINITIONS, POSE_STAMPED, TWIST_STAMPED, TYPE_HASHES,
                       WRENCH_STAMPED)
+from ..atomic import commit, discard, temp_path_for
 
 #: name of the MCAP metadata record holding the insertion setup (SPEC section 5)
 SETUP_RECORD = 'tissue_force_setup'

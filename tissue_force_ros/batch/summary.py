@@ -119,7 +119,7 @@ def summary_csv(doc: dict) -> str:
                     (st.get('diagnose') or {}).get('status', ''), r['verdict'] or '',
                     ' '.join(f['effect'] for f in r['findings'] or []), _fmt(r['nrmsd'])]
                    + [_fmt((r.get(k) or {}).get(n)) for n in names for k in ('params',
-                                                                              'stderr')])
+                                                                             'stderr')])
     return buf.getvalue()
 
 

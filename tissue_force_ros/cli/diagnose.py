@@ -76,7 +76,7 @@ def add_arguments(parser):
     parser.add_argument('--effects-module', action='append', default=[], metavar='MODULE',
                         help='import MODULE (dotted name or .py path) first: the effects it '
                              'registers join the candidates (docs/custom_effects.md); '
-                             'may be repeated. This RUNS THE MODULE\'S CODE with your '
+                             "may be repeated. This RUNS THE MODULE'S CODE with your "
                              'permissions: give only modules you trust')
     parser.add_argument('--params', metavar='MODEL.yaml',
                         help='a given model (force-node parameter file, effects included, as '

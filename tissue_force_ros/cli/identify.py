@@ -280,8 +280,8 @@ def _run_layered(args, trials, problem):
     write_params(args.out, 'layered', fit.params, fit.effects, extra=extra,
                  header='written by tissue-force identify --model layered from: '
                         + ' '.join(args.bags)
-                 + ('\nFORCED past failed quality gates: ' + '; '.join(problems)
-                    if mark else ''))
+                        + ('\nFORCED past failed quality gates: ' + '; '.join(problems)
+                           if mark else ''))
     print(f'wrote {args.out}' + (' (forced)' if mark else ''))
     if args.report:
         with atomic_folder(args.report) as tmp:

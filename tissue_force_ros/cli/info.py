@@ -178,7 +178,7 @@ def _format(info, format_info):
     """Return the text report of one bag: ``format_info`` plus the samples left out."""
     shown = dict(info, insertions=[
         {k: (float('nan') if v is None and k in ('t_start', 't_end', 'max_depth_m',
-                                                  'peak_force_n') else v)
+                                                 'peak_force_n') else v)
          for k, v in ins.items()} for ins in info['insertions']])
     text = format_info(shown).replace(' nan ', ' -   ')
     for line in info.get('samples_left_out', []):

@@ -294,7 +294,6 @@ def _describe(plan, args):
 def run(args):
     """Replay the bag; return 0 when it played to the end or was stopped (Ctrl-C, SIGTERM)."""
     import signal
-    import sys
     import threading
 
     import rclpy

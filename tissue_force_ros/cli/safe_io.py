@@ -37,7 +37,7 @@ class CliError(Exception):
 def suggest(word: str, choices) -> str:
     """Return ``" (did you mean 'x'?)"`` for the nearest of ``choices``, or ``''``."""
     near = difflib.get_close_matches(str(word), [str(c) for c in choices], n=1, cutoff=0.6)
-    return f" (did you mean {near[0]!r}?)" if near else ''
+    return f' (did you mean {near[0]!r}?)' if near else ''
 
 
 def check_names(given, valid, what: str, option: str) -> list:

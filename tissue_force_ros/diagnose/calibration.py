@@ -28,11 +28,11 @@ from types import SimpleNamespace
 import numpy as np
 
 from . import candidates as cand
-from ..identify.per_recording import SPECIMEN_NAMES, specimen_of
 from .backend import say
 from .failures import NUMERICAL, record_failure
 from .scoring import criterion, effect_mask, region_gain
 from .selection import fit_candidate
+from ..identify.per_recording import SPECIMEN_NAMES, specimen_of
 from ..progress import delta_bic, effect_values, step
 
 

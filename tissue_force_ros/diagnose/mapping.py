@@ -66,8 +66,9 @@ def _run(fn, item):
     (``fn`` arrives scattered: a future of it in the task's arguments).
 
     Return ``(raised, value or exception, failures recorded, seconds, CPU seconds)``: an
-    exception is returned, not raised, so that the client raises it at the item's place in the order (and
-    Dask retries nothing); the failures the piece recorded are replayed on the client.
+    exception is returned, not raised, so that the client raises it at the item's place in the
+    order (and Dask retries nothing); the failures the piece recorded are replayed on the
+    client.
     """
     from ..identify import blas
     from .failures import collected

@@ -325,8 +325,9 @@ def locate(trials, sims, labels, sigma, z_thresh=6.0, rms_thresh=1.5, min_n=20,
 
     A region is significant when its residual is biased (``|z| > z_thresh``), larger than the
     noise (RMS over ``rms_thresh`` sigma, or a variance beyond the free region's of more than
-    ``struct_var`` of it with ``z > struct_z``, :func:`excess_over_free`) or structured: one of :data:`SIGNALS` explains
-    more than ``struct_var`` sigma^2 of it where it acts, with ``|z| > struct_z``.
+    ``struct_var`` of it with ``z > struct_z``, :func:`excess_over_free`) or structured: one of
+    :data:`SIGNALS` explains more than ``struct_var`` sigma^2 of it where it acts, with
+    ``|z| > struct_z``.
     """
     out = []
     free_ref = None

@@ -72,7 +72,7 @@ def refine_estimated_entries(trials, max_shift: float = MAX_SHIFT, rounds: int =
     fracs = [find_fracture(tr) for tr in trials]
     prior = ThreePhaseParams([0, 0, 0], 0.0, 0.02, [0.01, 0, 0], [1.0, 0, 0], [0] * 5, 0.0,
                              1e-3)
-    shifts = {b: 0.0 for b in bags}
+    shifts = dict.fromkeys(bags, 0.0)
     for _ in range(rounds):
         moved = [_moved(tr, shifts.get(tr.bag, 0.0)) for tr in trials]
         moved_fracs = [fp if fp is None else replace(fp, x=fp.x + shifts.get(tr.bag, 0.0))

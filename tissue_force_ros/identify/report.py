@@ -94,8 +94,8 @@ def fit_report(fit, trials=None):
                      f'{tf.fracture_scale:6.3f} {tf.fracture_force_scale:6.3f} '
                      f'{tf.cutting_scale:6.3f} {pct(n["deformation"])} {pct(n["cutting"])} '
                      f'{pct(n["overall"])}' + (f' {pct(pop[k])}' if pop is not None else ''))
-    lines.append('    s_k, r_k, g_k, c_k: the trial\'s own stiffness, fracture depth, force at '
-                 'rupture and cutting law over the file\'s (specimen variability; - where '
+    lines.append("    s_k, r_k, g_k, c_k: the trial's own stiffness, fracture depth, force at "
+                 "rupture and cutting law over the file's (specimen variability; - where "
                  'the trial has no such phase)'
                  + ('; file: NRMSD with the parameter file alone (scales 1), what the force '
                     'node reaches on this recording' if pop is not None else ''))

@@ -36,12 +36,12 @@ from scipy.optimize import least_squares, minimize_scalar
 from scipy.sparse import csr_matrix, diags
 
 from . import blas
-from ..bag.trials import insertion_speed
 from .cutting import cut_slopes, floor_level, unloading_distance
 from .fracture import before_floor, find_fracture, fracture_at
 from .jacobian import by_columns, forward_step, map_batched
 from .per_recording import (bounds_of, effect_columns, effect_keys, fd_step, fit_bounds,
                             PerRecordingEffects, scales_start, wrap_columns, x_scale_of)
+from ..bag.trials import insertion_speed
 from ..model import phases as ph
 from ..model.effects import Effects, seen_kinematics
 from ..model.three_phase import ThreePhaseModel, ThreePhaseParams
@@ -439,7 +439,7 @@ def _fit_staged(trials, prior, effects, fit_effects, say, max_nfev, threads, poo
     slopes = cut_slopes(trials, fracs, s0, floor, sigma)
     seen = np.isfinite(slopes)
     n_cut = len(np.unique(np.round(speeds[seen] / max(float(np.max(speeds[seen], initial=0.0)),
-                                                        1e-12), 2)))
+                                                      1e-12), 2)))
     deg = {'xf_coeffs': min(2, n_speeds - 1), 'ff_coeffs': min(2, n_speeds - 1),
            'cut_slope_coeffs': min(4, n_cut - 1)}
     # X_f(v) and G(v), one point per rupture: degree d needs d + 1 distinct speeds, terms

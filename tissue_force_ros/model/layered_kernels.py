@@ -44,8 +44,8 @@ import math
 
 from . import phases as ph
 from .kernels import (
-    KERNEL_OPTIONS, S_DMG, S_EVENTS, S_EV_LAYER, S_FC, S_FRACT, S_FT, S_LAYER, S_PHASE, S_XC,
-    S_XF, S_XPREV, contact_dt, finish_step, kernel, model_kinematics, njit, secondary_peak,
+    contact_dt, finish_step, kernel, KERNEL_OPTIONS, model_kinematics, njit, S_DMG, S_EV_LAYER,
+    S_EVENTS, S_FC, S_FRACT, S_FT, S_LAYER, S_PHASE, S_XC, S_XF, S_XPREV, secondary_peak,
     shaft_friction, slow_branch, unload)
 
 # --- state slots the shared layout leaves free (23..31), used by the layered model only ------

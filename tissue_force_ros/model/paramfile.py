@@ -41,9 +41,9 @@ import warnings
 
 import yaml
 
-from ..atomic import atomic_write
-from .effects import Effects, SPECS, effect_names
+from .effects import effect_names, Effects, SPECS
 from .presets import load_preset, preset_names
+from ..atomic import atomic_write
 
 NODE_NAME = 'force_node'
 

@@ -78,7 +78,8 @@ class Sums:
     """
 
     __slots__ = ('n', 'r', 'rr', 'f', 'ff', 'fr', 'g', 'gg', 'gr', 'fg', 'h', 'hf', 'hg', 'hr',
-                 'q', 'qq', 'qf', 'qg', 'qh', 'qr', 'x', 'xx', 'xr', 'v', 'vv', 'vr', 'a', 'aa', 'ar', 't0', 't1', 'x0', 'x1')
+                 'q', 'qq', 'qf', 'qg', 'qh', 'qr', 'x', 'xx', 'xr', 'v', 'vv', 'vr', 'a', 'aa',
+                 'ar', 't0', 't1', 'x0', 'x1')
 
     def __init__(self) -> None:
         self.clear()

@@ -45,10 +45,10 @@ Levels, tested at most every ``test_period`` s of stamps (:func:`.stats.excess_t
   residuals of the window are left out (a drop one sample early or late).
 
 A level must hold for ``hold_time`` s of stamps before a :class:`MismatchEvent` is made (once
-per episode and level, and again when its size has grown by :data:`GROWTH`). Its shape (bias, slope over depth, correlation with speed and
-acceleration) comes from the sums; its periodicity and the library effects that match best
-(:func:`.screen.screen`) from the episode's samples, off the caller's thread when an
-``executor`` is given. Nothing here imports ROS.
+per episode and level, and again when its size has grown by :data:`GROWTH`). Its shape (bias,
+slope over depth, correlation with speed and acceleration) comes from the sums; its periodicity and
+the library effects that match best (:func:`.screen.screen`) from the episode's samples, off the
+caller's thread when an ``executor`` is given. Nothing here imports ROS.
 """
 
 from collections import deque
@@ -199,7 +199,7 @@ class MismatchEvent:
                      '(parameters off for this tissue?)')
         if self.effects:
             text += '; matches ' + ', '.join(f'{m.effect} ({m.score:.0%})'
-                                            for m in self.effects)
+                                             for m in self.effects)
         return text
 
 
