@@ -103,8 +103,9 @@ def _git_blob(path):
 
 def library_versions():
     """
-    Return the versions of Python and the numerical libraries the fits run on: the real
-    recordings' baseline has basins close in cost, and a change of these has moved it (the
+    Return the versions of Python and the numerical libraries the fits run on.
+
+    The real recordings' baseline has basins close in cost, and a change of these has moved it (the
     same findings, other parameters: docs/realdata.md).
     """
     import platform

@@ -122,7 +122,7 @@ def fmt_named(named, short=False):
 
 
 def yes(flag):
-    """yes / no / blank for a missing result."""
+    """Return yes / no / blank (a missing result) for ``flag``."""
     return '' if flag is None else ('yes' if flag else 'no')
 
 

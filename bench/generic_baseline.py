@@ -380,7 +380,7 @@ def _parameters(effect, lib, beta, support):
 
 
 def confidence(delta_bic):
-    """The naive BIC confidence: ``1 - exp(dBIC/2)`` clipped to [0, 1]."""
+    """Return the naive BIC confidence: ``1 - exp(dBIC/2)`` clipped to [0, 1]."""
     return float(np.clip(1.0 - math.exp(min(delta_bic / 2.0, 50.0)), 0.0, 1.0))
 
 

@@ -149,8 +149,10 @@ def run_case(index, work, timeout=3600.0, diagnose=True, quick=False, kind=None,
 
 def chi2_left(truth, folder):
     """
-    The hidden effects' chi^2 that the package's base refit leaves: sum over every fitted
-    sample of (noise-free recorded force - base model fitted to the noisy recording)^2 / noise^2.
+    Return the hidden effects' chi^2 that the package's base refit leaves.
+
+    Sum over every fitted sample of (noise-free recorded force - base model fitted to the noisy
+    recording)^2 / noise^2.
 
     The generator sizes an effect by its chi^2 against the base model at the TRUE base
     parameters; a refit of the base parameters (specimen spread, entry point, rupture forces)
@@ -191,7 +193,7 @@ def chi2_left(truth, folder):
 # Scoring
 
 def read_params(path):
-    """The three_phase namespace (and the extra flat keys) of a ROS 2 parameter file."""
+    """Return the three_phase namespace (and the extra flat keys) of a ROS 2 parameter file."""
     import yaml
     with open(path) as fh:
         doc = yaml.safe_load(fh)
@@ -241,7 +243,7 @@ def curve_errors(truth, rp):
 
 
 def _informed(effect, key, truth):
-    """False for a parameter the recording cannot inform (v_s far below every speed)."""
+    """Return False for a parameter the recording cannot inform (v_s far below every speed)."""
     if effect == 'shaft_friction' and key == 'v_s':
         vmin = min(t['speed_mm_min'] for t in truth['trials']) * refsim.MM_MIN
         return vmin < 3.0 * truth['effects'][effect]['v_s']
@@ -278,7 +280,7 @@ def _stderr_of(finding, key):
 
 
 def score_case(truth, params_path, diag_path, ident, dg):
-    """The result row of one case."""
+    """Return the result row of one case."""
     row = {'case': truth['case'], 'index': truth['index'], 'split': truth['split'],
            'kind': truth['kind'], 'expect': truth['expect'], 'expect_verdict': truth['verdict'],
            'hidden': sorted(truth['effects']), 'chi2': truth['chi2'],
@@ -449,7 +451,7 @@ def check_bag(path, spec, effects, kind, noise):
 
 
 def check_refsim(outside_dir=OUTSIDE_DIR, cases=None):
-    """refsim against every case of ``outside_dir``: per bag residual against its noise."""
+    """Check ``refsim`` against every case of ``outside_dir``: per bag residual against noise."""
     out = {}
     for case in sorted(os.listdir(outside_dir)):
         tp = os.path.join(outside_dir, case, 'truth.json')
@@ -658,7 +660,7 @@ def rescore(row, work):
 
 
 def package_state():
-    """The checkout's commit and whether tissue_force_ros/ has uncommitted changes."""
+    """Return the checkout's commit and whether tissue_force_ros/ has uncommitted changes."""
     try:
         git = ['git', '-C', os.path.join(HERE, '..')]
         commit = subprocess.run(git + ['rev-parse', 'HEAD'], capture_output=True,

@@ -167,13 +167,15 @@ def _curves_ok(spec):
 
 def draw_specimen(rng, base=SHEEP_COF_2019, rel=0.4):
     """
-    A specimen around ``base``: each parameter of F_S, K1, tau_s, X_f and G scaled by its own
-    U(1 - rel, 1 + rel); f_floor U(0, 60) N; delta_back U(0.1, 1) mm. The quartic cutting slope
-    a(v) is perturbed as a curve (its values at five speeds each scaled by U(1 - rel, 1 + rel),
-    the quartic through them), because the preset's coefficients cancel each other by two orders
-    of magnitude and scaling them one by one gives slopes of thousands of N/mm. Draws whose
-    curves are implausible over 10-500 mm/min (X_f outside 6-28 mm, G outside 80-1500 N, G far
-    from F_S(X_f), a(v) outside -1000..+100 N/mm) are drawn again.
+    Return a specimen around ``base``.
+
+    Each parameter of F_S, K1, tau_s, X_f and G scaled by its own U(1 - rel, 1 + rel);
+    f_floor U(0, 60) N; delta_back U(0.1, 1) mm. The quartic cutting slope a(v) is perturbed as a
+    curve (its values at five speeds each scaled by U(1 - rel, 1 + rel), the quartic through
+    them), because the preset's coefficients cancel each other by two orders of magnitude and
+    scaling them one by one gives slopes of thousands of N/mm. Draws whose curves are implausible
+    over 10-500 mm/min (X_f outside 6-28 mm, G outside 80-1500 N, G far from F_S(X_f), a(v)
+    outside -1000..+100 N/mm) are drawn again.
     """
     nodes = np.array([10.0, 60.0, 180.0, 330.0, 500.0]) * MM_MIN
     for _ in range(1000):
@@ -404,7 +406,7 @@ class Motion:
         self.x = x1
 
     def jog(self, A, f, n, label='jog'):
-        """n cycles of x = x_c - A/2 (1 - cos 2 pi f tau) (free space)."""
+        """Add ``n`` cycles of x = x_c - A/2 (1 - cos 2 pi f tau) (free space)."""
         x0, lat = self.x, self.lat
         w = 2 * math.pi * f
 
@@ -566,9 +568,10 @@ def sensor(t, F, a, effects):
 
 def simulate_bag(bag, spec, trials, effects):
     """
-    Noise-free simulation of one bag. ``bag``: {'motion': Motion, 'rate_hz', 'sites': [trial
-    indices by site slot], 'phi'}; returns dict with t, x, v, a, lat, dlat, F (physical), y
-    (measured axial, no noise), events.
+    Noise-free simulation of one bag.
+
+    ``bag``: {'motion': Motion, 'rate_hz', 'sites': [trial indices by site slot], 'phi'}; returns
+    dict with t, x, v, a, lat, dlat, F (physical), y (measured axial, no noise), events.
     """
     t, x, v, a, lat, dlat, slot = bag['motion'].sample(bag['rate_hz'])
     sites = {k: Site(spec, trials[ti], effects) for k, ti in enumerate(bag['sites'])}
@@ -754,8 +757,9 @@ def _loguniform(rng, lo, hi):
 def draw_protocol(rng, spec, spread, need_depth=None, quick=False):
     """
     Random protocol: sites (trials) grouped into bags, each site a plan of segments.
-    Returns (bags, trials, features): bags = [{'rate_hz', 'plan': [...], 'sites': [...],
-    'setup': bool, 'axis', 'entry'}], trials = [{'fs_scale', 'g_scale', 'dh0', 'kind', ...}].
+
+    Returns (bags, trials, features): bags = [{'rate_hz', 'plan': [...], 'sites': [...], 'setup':
+    bool, 'axis', 'entry'}], trials = [{'fs_scale', 'g_scale', 'dh0', 'kind', ...}].
     """
     n_ins = int(rng.integers(3, 7))          # insertions to past rupture
     n_relax = int(rng.choice([0, 0, 1, 1, 2]))
@@ -847,7 +851,7 @@ def draw_protocol(rng, spec, spread, need_depth=None, quick=False):
 
 
 def build_motion(bag, trials, rng):
-    """The Motion of one bag from its plan."""
+    """Return the Motion of one bag from its plan."""
     m = Motion(x0=-rng.uniform(4e-3, 8e-3))
     acc = rng.uniform(0.05, 0.5)
     m.hold(rng.uniform(0.3, 1.0), 'start')
@@ -1008,8 +1012,9 @@ CHI2_UNKNOWN = (3000.0, 2.0e4, 1.0e5)
 def make_case(index, out_dir, n_tuning=50, quick=False, kind=None, chi2_level=None):
     """
     Generate case ``index`` (seeded by it) into ``out_dir/<name>/``: bags and truth.json.
-    Returns the truth dict. Deterministic for a given index. ``quick``, ``kind`` (an effect
-    name, 'clean', 'pair', 'single') and ``chi2_level`` make the cheap cases of the tests.
+
+    Returns the truth dict. Deterministic for a given index. ``quick``, ``kind`` (an effect name,
+    'clean', 'pair', 'single') and ``chi2_level`` make the cheap cases of the tests.
     """
     rng = np.random.default_rng(20260522 + 7919 * index)
     if kind is None:

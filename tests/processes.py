@@ -33,16 +33,20 @@ ONE_THREAD = {'OPENBLAS_NUM_THREADS': '1', 'OMP_NUM_THREADS': '1', 'MKL_NUM_THRE
 
 
 def default_workers():
-    """Return the worker processes of :func:`run_in_processes`: ``min(2, cpu count)``, or one
-    under pytest-xdist (``make test``'s workers already share the cores: two cases each on two
-    workers would run four diagnoses on two cores)."""
+    """
+    Return the worker processes of :func:`run_in_processes`.
+
+    ``min(2, cpu count)``, or one under pytest-xdist (``make test``'s workers already share the
+    cores: two cases each on two workers would run four diagnoses on two cores).
+    """
     if os.environ.get('PYTEST_XDIST_WORKER'):
         return 1
     return max(1, min(2, os.cpu_count() or 1))
 
 
 def run_in_processes(func, jobs, workers=None):
-    """Run ``func(*job)`` for every job in fresh processes; return ``{job: result or exception}``.
+    """
+    Run ``func(*job)`` for every job in fresh processes; return ``{job: result or exception}``.
 
     Jobs run in spawned processes (nothing of this process' ROS graph or BLAS pool is forked)
     with one BLAS thread each, on :func:`default_workers` workers unless ``workers`` is given.
@@ -65,10 +69,14 @@ def run_in_processes(func, jobs, workers=None):
 
 
 def run_selected(request, folder, func, test_name, param='name', first=()):
-    """Run ``func(value, folder)`` for every ``param`` value of the parametrized ``test_name``
-    (or any of a tuple of names) this session will run (:func:`run_in_processes`); return
-    ``{value: result or exception}``. The values in ``first`` (the slowest, in order) start
-    first, so that two workers end together rather than one waiting on a long last job."""
+    """
+    Run ``func(value, folder)`` for the parameter values of a test this session will run.
+
+    Every ``param`` value of the parametrized ``test_name`` (or any of a tuple of names) this
+    session will run, in processes (:func:`run_in_processes`); return ``{value: result or
+    exception}``. The values in ``first`` (the slowest, in order) start first, so that two
+    workers end together rather than one waiting on a long last job.
+    """
     names = (test_name,) if isinstance(test_name, str) else tuple(test_name)
     values = [item.callspec.params[param] for item in request.session.items
               if getattr(item, 'originalname', None) in names
@@ -81,7 +89,11 @@ def run_selected(request, folder, func, test_name, param='name', first=()):
 
 
 def _not_run(item):
-    """True for an item marked ``xfail(run=False)``: pytest will not run it, so neither do we."""
+    """
+    Return True for an item marked ``xfail(run=False)``.
+
+    pytest will not run it, so neither do we.
+    """
     mark = item.get_closest_marker('xfail')
     return mark is not None and mark.kwargs.get('run', True) is False
 

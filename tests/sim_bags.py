@@ -21,8 +21,9 @@ import yaml
 
 def one_insertion_bags(folder, speeds, rate_hz, seed0):
     """
-    Write one bag per speed (mm/min) with ``tissue-force simulate``: one insertion to 18 mm,
-    0.2 s hold, 0.5 N noise, seed ``seed0 + k``; return the bag paths.
+    Write one bag per speed (mm/min) with ``tissue-force simulate``.
+
+    One insertion to 18 mm, 0.2 s hold, 0.5 N noise, seed ``seed0 + k``; return the bag paths.
     """
     bags = []
     for k, v in enumerate(speeds):

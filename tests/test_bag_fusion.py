@@ -24,8 +24,10 @@ DT = 0.005
 
 def _motion(speed=2e-3, depth=0.02, accel=0.05):
     """
+    Return the depth and the instantaneous speed at each sample of an insertion.
+
     Free space for 5 s, an insertion at ``speed`` to ``depth`` with ramps of ``accel``, a hold
-    (m, m/s, m/s^2): the depth and the instantaneous speed at each sample.
+    (m, m/s, m/s^2).
     """
     fine = DT / 100.0
     tf = np.arange(0.0, 20.0, fine)

@@ -13,9 +13,10 @@
 # limitations under the License.
 
 """
-A retraction and re-insertion into the cut site (issue 22 item 2): the site stays fractured
-(SPEC section 2), so the re-insertion is analysed with the insertion that cut it; a fresh site
-under the same tool pose (the specimen moved) stays a trial of its own.
+A retraction and re-insertion into the cut site (issue 22 item 2).
+
+The site stays fractured (SPEC section 2), so the re-insertion is analysed with the insertion that
+cut it; a fresh site under the same tool pose (the specimen moved) stays a trial of its own.
 """
 
 import numpy as np
@@ -76,8 +77,12 @@ def test_a_reinsertion_into_the_cut_site_is_one_trial(tmp_path, cut_site):
 
 
 def test_the_model_fits_a_reinsertion_to_the_noise(tmp_path):
-    """With the cut site kept, the re-insertion's friction-free approach and the resumed cut
-    are what the model predicts: the fit reaches the 0.5 N noise."""
+    """
+    With the cut site kept, the model predicts the re-insertion.
+
+    The re-insertion's friction-free approach and the resumed cut are what the model predicts:
+    the fit reaches the 0.5 N noise.
+    """
     path = write_insertion_bag(tmp_path / 'two.mcap', _profile(True), setup=True, twist=True)
     fit = fit_three_phase(load_trials(path))
     span = float(np.ptp(load_trials(path)[0].f))

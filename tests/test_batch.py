@@ -14,8 +14,9 @@
 
 
 """
-``tissue-force batch`` on a real Dask ``LocalCluster`` of 2 worker processes (issue 27): the
-per-group results equal the single-process commands' files, a failing group is reported while
+``tissue-force batch`` on a real Dask ``LocalCluster`` of 2 worker processes (issue 27).
+
+The per-group results equal the single-process commands' files, a failing group is reported while
 the others go on, a worker process killed mid-task does not lose the batch, ``--resume`` skips
 complete steps; the specimen record; bad input gives one line and exit 1 or 2.
 """
@@ -72,7 +73,7 @@ def _digest(folder):
 
 @pytest.fixture(scope='module')
 def archive(tmp_path_factory):
-    """An archive of three folders: clean (2 bags), drift (2 bags), broken (a cut bag)."""
+    """Return an archive of three folders: clean (2 bags), drift (2 bags), broken (a cut bag)."""
     root = tmp_path_factory.mktemp('batch') / 'archive'
     clean = _bags(root / 'clean', (50, 200), 1)
     _bags(root / 'drift', (50, 200), 7, effect='sensor_bias_drift=b0=-2,b1=0.04')
@@ -83,7 +84,7 @@ def archive(tmp_path_factory):
 
 @pytest.fixture(scope='module')
 def cluster():
-    """A LocalCluster of 2 worker processes, one thread each."""
+    """Yield a LocalCluster of 2 worker processes, one thread each."""
     from distributed import LocalCluster
     with LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
                       dashboard_address=':0') as lc:

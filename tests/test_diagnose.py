@@ -86,6 +86,8 @@ def test_friction_example_bag_names_shaft_friction(tmp_path):
 
 def test_the_diagnosis_runs_with_one_blas_thread():
     """
+    Run the diagnosis with OpenBLAS at one thread; give the pool back afterwards.
+
     Threaded BLAS sums in another order and the diagnosis branches on its fits' last digits, so
     it runs with OpenBLAS at one thread whatever the host's pool is (the tests' and benches'
     configuration), and gives the pool back afterwards.

@@ -31,7 +31,7 @@ CANDIDATES = ['shaft_friction', 'sensor_bias_drift']
 
 @pytest.fixture(scope='module')
 def client():
-    """A client of a LocalCluster of 2 worker processes, one thread each (the CLI's)."""
+    """Yield a client of a LocalCluster of 2 worker processes, one thread each (the CLI's)."""
     from tissue_force_ros.batch.runner import dask_client
     with dask_client(workers=2, quiet=True) as c:
         yield c

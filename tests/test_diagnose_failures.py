@@ -13,9 +13,10 @@
 # limitations under the License.
 
 """
-Failures contained (issue 22 item 3): a candidate whose fit fails numerically is recorded in the
-diagnosis (step, effect, reason) and the diagnosis goes on; only a failed baseline ends it, with
-a message that says what to check.
+Failures contained (issue 22 item 3).
+
+A candidate whose fit fails numerically is recorded in the diagnosis (step, effect, reason) and the
+diagnosis goes on; only a failed baseline ends it, with a message that says what to check.
 """
 
 import pytest
@@ -34,7 +35,11 @@ MOTION = {'rate_hz': 60, 'accel': 0.05, 'approach': 0.002, 'insertions': [
 
 @pytest.fixture(scope='module')
 def drifting():
-    """A short recording whose sensor drifts (b0 3 N, b1 0.2 N/s: far above 0.5 N of noise)."""
+    """
+    Return a short recording whose sensor drifts.
+
+    b0 3 N, b1 0.2 N/s: far above 0.5 N of noise.
+    """
     model = ThreePhaseModel(sheep_cof_2019(), Effects({'sensor_bias_drift': {'b0': 3.0,
                                                                              'b1': 0.2}}))
     return synthesize(model, MOTION, noise_n=0.5, seed=4).trials()

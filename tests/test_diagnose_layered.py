@@ -139,6 +139,8 @@ def test_refine_layered_fits_an_effect_jointly_with_the_model():
 
 def test_motion_starts_read_amplitude_and_phase_off_the_cost():
     """
+    The grid start reads a layered recording's tissue motion off the cost.
+
     Tissue motion in a layered recording acts mostly through the speed (the cavity friction
     turns with it); the grid start reads its amplitude and phase off the cost with the model
     held, to the grid's resolution (A within a factor 1.5, the phase within 30 degrees).

@@ -28,7 +28,7 @@ from tissue_force_ros.diagnose.scoring import Candidate
 
 
 def _trial(bag, seconds, rate=100.0):
-    """An insertion in contact for ``seconds`` (free space 1 s before and after)."""
+    """Return an insertion in contact for ``seconds`` (free space 1 s before and after)."""
     t = np.arange(0.0, seconds + 2.0, 1.0 / rate)
     x = np.where((t > 1.0) & (t < 1.0 + seconds), 1e-3, -1e-3)
     return SimpleNamespace(bag=bag, t=t, x=x)

@@ -51,8 +51,11 @@ def test_a_misfit_repeated_every_insertion_is_not_periodic_in_time_but_breathing
 
 
 def _punctures(lag, rng, n_trials=6, n=800, rate_hz=100.0, sigma=0.05):
-    """Trials that puncture three times (2 N drops) and their model; ``lag(k, j)``: how many
-    samples later the recorded drop j of trial k comes than the model's."""
+    """
+    Return trials that puncture three times (2 N drops) and their model.
+
+    ``lag(k, j)``: how many samples later the recorded drop j of trial k comes than the model's.
+    """
     trials, sims = [], []
     for k in range(n_trials):
         t = 10.0 * k + np.arange(n) / rate_hz
@@ -73,10 +76,13 @@ def _punctures(lag, rng, n_trials=6, n=800, rate_hz=100.0, sigma=0.05):
 
 
 def test_a_drop_one_sample_off_in_two_insertions_is_not_a_structure():
-    """A clean layered recording (probe seed 1313) was called unexplained: two punctures a
-    sample off left five residuals of the drop's size, which a regression on the force rate
-    read as a lag (z = -9). The structure regression leaves out each insertion's two largest
-    residuals."""
+    """
+    A clean layered recording (probe seed 1313) was called unexplained.
+
+    Two punctures a sample off left five residuals of the drop's size, which a regression on the
+    force rate read as a lag (z = -9). The structure regression leaves out each insertion's two
+    largest residuals.
+    """
     off = {(1, 0): 1, (3, 2): 1}
     stat = _punctures(lambda k, j: off.get((k, j), 0), np.random.default_rng(3))
     assert not stat.significant, stat.describe()

@@ -113,8 +113,12 @@ def test_a_tissue_effect_may_reshape_the_fracture_region():
 
 
 def test_the_heldout_gain_of_a_true_correction_is_its_size_against_the_noise():
-    """Closed form: predictions short of a signal s by s; the correction's gain is
-    ||s||^2 +- 2 sigma ||s||, so z = ||s|| / (2 sigma) within one SD (here 5 +- 1)."""
+    """
+    The held-out gain of a true correction is its size against the noise, in closed form.
+
+    Closed form: predictions short of a signal s by s; the correction's gain is
+    ||s||^2 +- 2 sigma ||s||, so z = ||s|| / (2 sigma) within one SD (here 5 +- 1).
+    """
     rng = np.random.default_rng(7)
     n, sigma = 40_000, 1.3
     s = np.full(n, 2 * 5.0 * sigma / np.sqrt(n))             # ||s|| / (2 sigma) = 5
@@ -125,8 +129,12 @@ def test_the_heldout_gain_of_a_true_correction_is_its_size_against_the_noise():
 
 
 def test_a_heldout_change_that_fits_noise_elsewhere_loses():
-    """Under the null the gain's mean is -||d||^2: z ~ N(-||d|| / (2 sigma), 1); a change the
-    size of 3 noise SDs per recording almost never passes the z of 3."""
+    """
+    A held-out change that fits noise elsewhere almost never passes.
+
+    Under the null the gain's mean is -||d||^2: z ~ N(-||d|| / (2 sigma), 1); a change the
+    size of 3 noise SDs per recording almost never passes the z of 3.
+    """
     rng = np.random.default_rng(8)
     n, sigma = 5000, 0.7
     zs = []

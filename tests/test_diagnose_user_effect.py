@@ -74,7 +74,7 @@ TREND = EffectSpec('offset_trend', (ParamSpec('c0', 0.0, -1.0e3, 1.0e3, 'N', 'of
 
 @pytest.fixture
 def offset_trend():
-    """A user term that is sensor_bias_drift under another name: the same correction."""
+    """Yield a user term that is sensor_bias_drift under another name: the same correction."""
     register_effect(TREND, lambda ctx, c0, c1: c0 + c1 * ctx.t,
                     starts=lambda trials, sims, sigma: [{'c0': 1.0, 'c1': 0.0}])
     yield 'offset_trend'
@@ -83,6 +83,8 @@ def offset_trend():
 
 def test_two_terms_that_explain_one_residual_alike_are_not_named(offset_trend, tmp_path):
     """
+    A user term of sensor_bias_drift's form: neither is named, and the note says why.
+
     A bias drift (2 N + 0.02 N/s) hidden, with a user term of the same form registered beside
     sensor_bias_drift: both pass every gate with the same correction, so the recordings cannot
     tell them apart and neither is named; the note says so and the residual stays unexplained.

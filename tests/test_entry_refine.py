@@ -44,7 +44,7 @@ def _bags(folder, plan):
 
 
 def _true_shift(trial):
-    """m the depth must move by: the estimated entry point's distance past the true one."""
+    """Return m the depth must move by: the estimated entry point's distance past the true one."""
     return float(np.asarray(trial.setup['entry_point'], float) @ AXIS)
 
 

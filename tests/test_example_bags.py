@@ -13,8 +13,10 @@
 # limitations under the License.
 
 """
-The example bags of ``bags/``: ``bags/regenerate.py`` rebuilds them, and ``tissue-force info
---json`` on each validates against the schema and finds its insertions.
+The example bags of ``bags/``.
+
+``bags/regenerate.py`` rebuilds them, and ``tissue-force info --json`` on each validates against
+the schema and finds its insertions.
 
 A rebuilt bag is compared with the committed one message by message after decoding, not by its
 bytes: the simulation's transcendentals, dot products and the tilted bag's rotations round in
@@ -119,7 +121,7 @@ def _same_value(got, want, where):
 
 
 def _parsed(text):
-    """A metadata string as data: JSON, else whitespace-separated floats, else the string."""
+    """Return a metadata string as data: JSON, else whitespace-separated floats, else text."""
     try:
         return json.loads(text)
     except ValueError:

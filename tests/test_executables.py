@@ -68,7 +68,7 @@ def test_generic_names_are_not_in_the_venv_bin():
 
 
 def _prefix(root, layout, shebang):
-    """An install prefix as colcon (console script beside) or pip (in bin/) lays it out."""
+    """Return an install prefix as colcon (console script beside) or pip (in bin/) lays it out."""
     lib = root / 'lib' / PACKAGE
     lib.mkdir(parents=True)
     for name in GENERIC:

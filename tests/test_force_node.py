@@ -819,6 +819,8 @@ def test_clamp_frame_diagnostics_and_a_late_phase_subscriber():
 @pytest.mark.parametrize('speed_max', [0.0, 0.02], ids=['preset-range', 'from-identify'])
 def test_insertions_faster_than_the_model_holds_for_are_counted_and_warned(speed_max):
     """
+    A speed past the preset's range: counted and warned unless ``model_speed_max_mps`` says so.
+
     250 mm/min, then 700 mm/min (past paper 000's 500 mm/min, where the speed polynomials are
     extrapolated), with twists. With the default (0: the preset's range) /diagnostics counts
     the fast ticks in contact and warns; with ``model_speed_max_mps`` = 20 mm/s (as identify

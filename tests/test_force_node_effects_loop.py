@@ -418,10 +418,12 @@ register_effect(SPEC, term, stream_window=1)
 
 def test_a_user_effect_found_by_diagnose_streams_from_its_params_out_file(tmp_path):
     """
-    The loop for a user effect: ``diagnose --effects-module M.py --params-out FIXED`` names a
-    hidden cable drag (``k_c`` 1500 N/m), FIXED carries it and ``effects_modules: M.py``
-    (absolute), and a live node loaded with FIXED (it imports M.py itself) streams it: over
-    every sample its force is the offline run of FIXED, to 1e-9 N.
+    The loop for a user effect.
+
+    ``diagnose --effects-module M.py --params-out FIXED`` names a hidden cable drag
+    (``k_c`` 1500 N/m), FIXED carries it and ``effects_modules: M.py`` (absolute), and a live
+    node loaded with FIXED (it imports M.py itself) streams it: over every sample its force is
+    the offline run of FIXED, to 1e-9 N.
     """
     from tissue_force_ros.bag.trials import load_trials
     from tissue_force_ros.cli.main import main

@@ -207,7 +207,7 @@ def test_layered_params_file_and_puncture_events(tmp_path):
 
 @pytest.fixture()
 def graph():
-    """An in-process force node with a driver; closed afterwards."""
+    """Yield an in-process force node with a driver; closed afterwards."""
     g = Graph()
     assert wait_for(lambda: g.phases, 3.0), 'no latched phase'
     yield g

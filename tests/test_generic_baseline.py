@@ -50,7 +50,11 @@ gb = _baseline_module()
 
 @pytest.fixture(scope='module')
 def bias_case(tmp_path_factory):
-    """A short recording with a 5 N sensor bias; the baseline's doc, fit, library, trials."""
+    """
+    Return a short recording with a 5 N sensor bias.
+
+    The baseline's doc, fit, library, trials.
+    """
     clean = next(c for c in CASES if c.name == 'clean')
     case = dataclasses.replace(
         clean, name='small_bias', effects={'sensor_bias_drift': {'b0': B0, 'b1': 0.0}},

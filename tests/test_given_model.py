@@ -107,8 +107,9 @@ def _check_named(doc):
 
 def _specimens(seed):
     """
-    Return the geometric means of the specimen scales the recording of ``seed`` drew (force,
-    fracture depth; as :func:`tissue_force_ros.recording.synthesize` draws them): the refit
+    Return the geometric means of the specimen scales the recording of ``seed`` drew.
+
+    Force, fracture depth; as :func:`tissue_force_ros.recording.synthesize` draws them: the refit
     estimates these specimens, the file's population differs from them by their spread.
     """
     rng = np.random.default_rng(seed)
@@ -118,9 +119,10 @@ def _specimens(seed):
 
 def _check_moved_hold_the_truth(doc, coefficients=True):
     """
-    Every moved entry is a shifted one and holds the truth within its uncertainty (a moved
-    coefficient's only with ``coefficients``: beside a found effect the joint fit's local
-    standard errors are not the accuracy, docs/diagnose.md, Known limits).
+    Every moved entry is a shifted one and holds the truth within its uncertainty.
+
+    A moved coefficient's only with ``coefficients``: beside a found effect the joint fit's local
+    standard errors are not the accuracy (docs/diagnose.md, Known limits).
     """
     s_mean, x_mean = _specimens(doc['_seed'])
     truth = _truth_params(True).scaled(s_mean, x_mean)
@@ -192,10 +194,12 @@ def test_clean_recording_of_the_file_is_none(runs):
 
 def test_params_out_is_loaded_by_the_force_node(runs):
     """
-    The corrected file of the friction case: the file reader, the node's own model check and a
-    live force node (rcl's --params-file parser, its declared parameters) all take it, with the
-    found friction within three of its standard errors of the truth; the node's model runs
-    the same force over the recording as the offline model of the file.
+    The corrected file of the friction case.
+
+    The file reader, the node's own model check and a live force node (rcl's --params-file parser,
+    its declared parameters) all take it, with the found friction within three of its standard
+    errors of the truth; the node's model runs the same force over the recording as the offline
+    model of the file.
     """
     import rclpy
     from rclpy.context import Context

@@ -13,11 +13,12 @@
 # limitations under the License.
 
 """
-Which leave-one-insertion-out folds the three-phase diagnosis scores (three_phase.heldout): a
-fold whose left-out insertion speed lies outside the others' would test the speed laws'
-extrapolation, not an effect, and is not scored. The speed is the insertion's (its median
-speed inwards in contact), not the fastest sample: an approach in free space faster than the
-insertion does not move the fold out.
+Which leave-one-insertion-out folds the three-phase diagnosis scores (three_phase.heldout).
+
+A fold whose left-out insertion speed lies outside the others' would test the speed laws'
+extrapolation, not an effect, and is not scored. The speed is the insertion's (its median speed
+inwards in contact), not the fastest sample: an approach in free space faster than the insertion
+does not move the fold out.
 """
 
 import numpy as np
@@ -65,6 +66,8 @@ def test_folds_outside_the_other_speeds_are_not_scored():
 
 def test_the_unscored_folds_are_held_out_out_of_contact_for_a_sensor_term():
     """
+    The folds the NRMSD leaves unscored predict a sensor bias out of contact.
+
     free_space_folds: the slowest and the fastest insertion's folds, unscored by the NRMSD,
     predict a sensor bias out of contact from the other insertions (NaN in contact), and the
     paired held-out gain of the bias then counts those samples too.

@@ -13,9 +13,11 @@
 # limitations under the License.
 
 """
-``identify_node`` on a live ROS graph: ``~/fit`` on a simulated bag (params file, latched
-result), busy answers during a fit, ``~/diagnose`` with and without the diagnosis module,
-failures, ``fit_on_start``, parameter validation, and the executable under SIGINT.
+``identify_node`` on a live ROS graph.
+
+``~/fit`` on a simulated bag (params file, latched result), busy answers during a fit,
+``~/diagnose`` with and without the diagnosis module, failures, ``fit_on_start``, parameter
+validation, and the executable under SIGINT.
 """
 
 import hashlib
@@ -137,8 +139,9 @@ def graph_factory():
 
 def _content(path):
     """
-    Return a parameter file without its comment lines and its ``provenance`` block (the
-    command and the time differ between the node and the CLI by design).
+    Return a parameter file without its comment lines and its ``provenance`` block.
+
+    The command and the time differ between the node and the CLI by design.
     """
     out, inside = [], None
     for ln in open(path).read().splitlines():

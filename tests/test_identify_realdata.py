@@ -105,10 +105,11 @@ def test_electrode_insertions_fit_without_error(tmp_path, capsys):
 
 def test_layered_fit_of_a_needle_insertion_writes_a_physical_parameter_file(tmp_path, capsys):
     """
-    The layered model (made for muscle) fits this skin/artery insertion poorly; its free fit
-    put one fascia past the next interface and delta_f far above d_major (before the
-    physical refit, the written file broke validate()). The file must now pass check-params,
-    and the report must say which bounds were needed.
+    The layered model (made for muscle) fits this skin/artery insertion poorly.
+
+    Its free fit put one fascia past the next interface and delta_f far above d_major (before the
+    physical refit, the written file broke validate()). The file must now pass check-params, and
+    the report must say which bounds were needed.
     """
     csvs = sorted(glob.glob(str(REAL / 'needle-insertion-phantom-stokes' / '*_1_0_5_1_*.csv')))
     assert len(csvs) == 1

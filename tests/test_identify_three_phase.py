@@ -158,6 +158,8 @@ def test_fracture_at_the_sample_found_is_the_point_found(truth):
 
 def test_known_fracture_samples_keep_the_staged_fit_on_the_drops(truth):
     """
+    Recordings in the frame the tissue sees: the staged fit reaches the noise.
+
     Recordings in the frame the tissue sees (tissue motion undone with its true values) have
     a speed that swings by up to 30 %; the detector places some fractures a dozen samples
     off (the cutting line bends with the speed). Given the samples of the measured drops,
@@ -195,6 +197,8 @@ def test_known_fracture_samples_keep_the_staged_fit_on_the_drops(truth):
 @pytest.mark.parametrize('phi', [3.1, -3.1])
 def test_a_motion_phase_near_pi_is_reached_across_the_bound_and_reported_wrapped(truth, phi):
     """
+    The fit of a tissue-motion phase near +-pi crosses +-pi to the truth.
+
     Tissue motion at phase ``phi`` (0.04 rad from +-pi), the fit started 0.08 rad away across
     the bound (at ``-phi``): the phase is periodic, so the fit crosses +-pi to the truth
     (a fit bounded at +-pi stops on the bound, 0.04 rad off; a probe's fit did so with its

@@ -13,8 +13,10 @@
 # limitations under the License.
 
 """
-``tissue-force info``: the real rosbag2 test bags (counts as rosbags reports them), synthetic
-insertion bags, damaged and empty bags; every ``--json`` output validated against the schema.
+``tissue-force info``.
+
+The real rosbag2 test bags (counts as rosbags reports them), synthetic insertion bags, damaged and
+empty bags; every ``--json`` output validated against the schema.
 """
 
 import json

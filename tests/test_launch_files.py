@@ -297,8 +297,11 @@ class MiniLaunch:
 
 @pytest.fixture
 def prefix(tmp_path, setup_kwargs):
-    """An install prefix made from setup.py: data_files copied (the launchers in lib/ too),
-    console scripts as files."""
+    """
+    Return an install prefix made from setup.py.
+
+    Its data_files copied (the launchers in lib/ too), console scripts as files.
+    """
     root = tmp_path / 'install'
     for dest, src in _installed(setup_kwargs).items():
         target = root / dest

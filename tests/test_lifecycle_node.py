@@ -153,7 +153,7 @@ class LifecycleGraph:
         return self._call(self.change_client, request).success
 
     def state(self):
-        """Return the label of the node's current state (``get_state``)."""
+        """Return the label of the node's current state, from ``get_state``."""
         from lifecycle_msgs.srv import GetState
 
         return self._call(self.state_client, GetState.Request()).current_state.label
@@ -194,8 +194,10 @@ class LifecycleGraph:
 
     def bring_up(self):
         """
-        Feed the pose, configure, activate and wait until the ramp has ended (the wrench at
-        the full ``F_S`` of the fed depth); return that force, N.
+        Feed the pose, configure, activate and wait until the ramp has ended; return the force.
+
+        The ramp has ended when the wrench is at the full ``F_S`` of the fed depth; that force is
+        returned, N.
         """
         self.start_feeding()
         assert self.change('configure')
@@ -403,7 +405,7 @@ def test_a_model_fault_gives_zero_wrench_fault_event_and_leaves_active(graph_fac
 
 
 def test_bad_parameters_fail_configure_until_they_are_fixed(graph_factory):
-    """configure refuses a negative stiffness (unconfigured, FAULT event); fixed, it passes."""
+    """``configure`` refuses a negative stiffness (unconfigured, FAULT event); fixed, it passes."""
     from rcl_interfaces.srv import SetParameters
     from rclpy.parameter import Parameter
 

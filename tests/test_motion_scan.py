@@ -13,12 +13,13 @@
 # limitations under the License.
 
 """
-The last-resort scan of the tissue-motion frequency (three_phase.motion_scan): which
-insertions it scans, which coarse results it refines, when the engine runs it, and a short
+The last-resort scan of the tissue-motion frequency (three_phase.motion_scan).
+
+Which insertions it scans, which coarse results it refines, when the engine runs it, and a short
 recording whose motion only the scan finds: the short-recording probe f01 (0.25 mm at 0.25 Hz, the
-four speeds once, seed 3201, the scan's tuning case) at 50 Hz, diagnosed with and without
-the scan, and the scan alone on it and a second recording (seed 3202). The same short case on
-a seed not looked at is in tests/test_concealed.py.
+four speeds once, seed 3201, the scan's tuning case) at 50 Hz, diagnosed with and without the scan,
+and the scan alone on it and a second recording (seed 3202). The same short case on a seed not
+looked at is in tests/test_concealed.py.
 """
 
 from dataclasses import replace
@@ -40,7 +41,11 @@ RATE_HZ = 50
 
 
 def _trial(bag, t0, speed, n=20):
-    """An approach at 8 mm/s in free space, the insertion at ``speed``, retraction at 5 mm/s."""
+    """
+    Return a trial: an approach, the insertion at ``speed``, the retraction.
+
+    The approach at 8 mm/s in free space, the insertion at ``speed``, retraction at 5 mm/s.
+    """
     t = t0 + np.linspace(0.0, 5.0, n)
     x = np.concatenate([np.full(3, -1e-3), np.linspace(1e-4, 2e-2, n - 3)])
     v = np.concatenate([np.full(3, 8e-3), np.full(n - 8, speed), np.full(5, -5e-3)])
@@ -70,7 +75,11 @@ def test_lowest_minima_are_local_minima_lowest_first():
 
 
 def _backend(scan):
-    """A backend whose only step is ``scan``: any other step the engine took fails the test."""
+    """
+    Return a backend whose only step is ``scan``.
+
+    Any other step the engine took fails the test.
+    """
     def fail(*args, **kwargs):
         pytest.fail('not expected')
 
@@ -107,8 +116,9 @@ def test_the_engine_scans_only_far_above_the_noise(excess, runs):
 
 def _scan_two(folder):
     """
-    The scan alone on two short recordings (seeds 3201, 3202) from their settled baseline:
-    one recording scanned, the result carried to the other (its phase read off what the
+    Run the scan alone on two short recordings (seeds 3201, 3202) from their settled baseline.
+
+    One recording scanned, the result carried to the other (its phase read off what the
     motion-free model leaves). Return (truth, the scanned fit's motion, cost over n/2).
     """
     case, = SHORT_CASES
@@ -156,6 +166,8 @@ def diagnosed(request, tmp_path_factory):
 @pytest.mark.parametrize('variant', ['with_scan', 'without_scan'])
 def test_short_recording_motion(variant, diagnosed):
     """
+    The short recording's tissue motion, diagnosed with the scan and without it.
+
     Measured at 50 Hz: with the scan, tissue motion is named with A 1.5 % high, f 0.2 % low,
     held-out NRMSD 7.5 % -> 0.52 %. Without it, nothing else may be named: the motion is
     either left unexplained (when the baseline takes it into the specimen's scales and
@@ -181,6 +193,8 @@ def test_short_recording_motion(variant, diagnosed):
 @pytest.mark.parametrize('variant', ['scan_two_recordings'])
 def test_scan_carries_the_motion(variant, diagnosed):
     """
+    The scan's motion from the first of two recordings, carried to the second, lands at the truth.
+
     Two recordings: the scan's motion from the first, carried to the second, lands at the
     truth and near the noise (measured: A 0.12 % high, f 0.11 % high, 1.46 times
     the noise's cost; 45 s).
@@ -194,11 +208,12 @@ def test_scan_carries_the_motion(variant, diagnosed):
 
 def test_the_motion_leaves_the_measured_drops_where_they_are(tmp_path):
     """
-    The scan's coarse pass searches the measured drops once for every frequency: they are
-    found on the measured depth with the force-side effects undone, and tissue motion (a
-    depth term) undone leaves the force as it is. Checked on the probe's recording with the
-    motion at two frequencies; a sensor bias drift (a force-side term) undone does move the
-    force the search sees.
+    The scan's coarse pass searches the measured drops once for every frequency.
+
+    They are found on the measured depth with the force-side effects undone, and tissue motion (a
+    depth term) undone leaves the force as it is. Checked on the probe's recording with the motion
+    at two frequencies; a sensor bias drift (a force-side term) undone does move the force the
+    search sees.
     """
     from tissue_force_ros.diagnose import candidates as cand
     from tissue_force_ros.diagnose.backend import without_effects

@@ -200,7 +200,11 @@ def test_two_force_nodes_in_psm1_and_psm2_publish_on_their_own_topics():
 
 
 def _offline_replay_remappings():
-    """The replay remappings of launch/offline.launch.py (a literal assigned at module level)."""
+    """
+    Return the replay remappings of launch/offline.launch.py.
+
+    They are a literal assigned at module level.
+    """
     path = os.path.join(REPO, 'launch', 'offline.launch.py')
     with open(path, encoding='utf-8') as fh:
         tree = ast.parse(fh.read(), path)

@@ -13,11 +13,12 @@
 # limitations under the License.
 
 """
-Recordings made by someone else: ``../shared/outside`` (an independent implementation of SPEC
-sections 2 and 4, a lab protocol: free-space jogs, four speeds to 7 mm past rupture, a
-stress-relaxation hold before rupture, pose noise, 2 % specimen spread in stiffness and,
-independently, in the force at rupture, a cutting floor). Read by path, never copied; skipped
-with the reason when absent.
+Recordings made by someone else.
+
+``../shared/outside`` (an independent implementation of SPEC sections 2 and 4, a lab protocol:
+free-space jogs, four speeds to 7 mm past rupture, a stress-relaxation hold before rupture, pose
+noise, 2 % specimen spread in stiffness and, independently, in the force at rupture, a cutting
+floor). Read by path, never copied; skipped with the reason when absent.
 
 The CLI is run as SPEC section 6 states it. Tolerances: the curves to SPEC's (X_f 0.5 mm, G and
 F_S 8 %), a found effect's parameters to 25 % where the fit reports them to better than 10 %,
@@ -113,7 +114,11 @@ def _diagnose(case, folder):
 
 @pytest.fixture(scope='module')
 def diagnoses(request, tmp_path_factory):
-    """The diagnoses of the outside cases this session runs, two at a time (tests/processes)."""
+    """
+    Return the diagnoses of the outside cases this session runs.
+
+    Two at a time (tests/processes).
+    """
     _case('p01_clean')
     return run_selected(request, str(tmp_path_factory.mktemp('outside_diagnose')), _diagnose,
                         'test_diagnose_names_what_the_outside_recording_hides', param='case')

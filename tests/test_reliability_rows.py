@@ -34,13 +34,13 @@ import yaml
 
 @pytest.fixture(scope='module')
 def base(tmp_path_factory):
-    """The short simulated insertion every test starts from (read only)."""
+    """Return the short simulated insertion every test starts from (read only)."""
     return small_bag(str(tmp_path_factory.mktemp('base')))
 
 
 @pytest.fixture
 def bag(base, tmp_path):
-    """A private copy of the base bag."""
+    """Return a private copy of the base bag."""
     dst = tmp_path / 'bag.mcap'
     shutil.copyfile(base, dst)
     return str(dst)

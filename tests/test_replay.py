@@ -72,6 +72,8 @@ def _pose_bag(path, n=5, period_ns=10 * MS, log_shift_ns=0):
 
 def _mixed_bag(path):
     """
+    Write a bag of every kind of channel the replay meets.
+
     Geometry plus String (no header), PointStamped (header, 3 ms after the poses), a recorded
     /clock, an unknown type and a latched String channel; log times 1 s after the stamps.
     """

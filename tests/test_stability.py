@@ -13,8 +13,9 @@
 # limitations under the License.
 
 """
-Stable conclusions (issue 22, item 4): identification and diagnosis do not hinge on the last
-bits of floating-point sums.
+Stable conclusions (issue 22, item 4).
+
+Identification and diagnosis do not hinge on the last bits of floating-point sums.
 
 Another CPU (SIMD width, FMA) or another BLAS thread count sums in another order, which changes
 results in the last bits; the fits end at a tolerance or a budget and the diagnosis branches on
@@ -160,7 +161,8 @@ SCALES = ('stiffness_scale', 'fracture_scale', 'fracture_force_scale', 'cutting_
 
 def _scale_stderr_bound(fit, trials, tf, attr, h=1e-4):
     """
-    The standard error of a trial's specimen scale were every other parameter known:
+    Return the standard error of a trial's specimen scale were every other parameter known.
+
     ``sigma / |df/ds|`` over the trial's samples (central differences of the fitted model).
     """
     tr = next(t for t in trials if t.index == tf.index)
@@ -272,7 +274,7 @@ def _assert_same_diagnosis(a, b):
 @pytest.fixture(scope='module')
 def two_thread_diagnosis(diagnosis_trials):
     """
-    The diagnosis on a host whose OpenBLAS pool is two threads (its default on two cores).
+    Return the diagnosis on a host whose OpenBLAS pool is two threads (its default on two cores).
 
     ``diagnose_trials`` holds the pool at one thread while it runs (engine docstring), so this
     is the one-thread diagnosis by construction; the test shows that the guard holds and that
@@ -323,10 +325,11 @@ HELDOUT_RTOL = 0.05
 
 def test_diagnosis_held_out_evidence_is_stable(reference_diagnosis, perturbed_diagnosis):
     """
-    The held-out figures agree under a 1e-12 perturbation of the forces. They did not while a
-    left-out insertion kept the full fit's force at rupture and cutting scale against its
-    fold's laws (2.276 -> 0.802 % as recorded, 1.840 -> 1.602 % perturbed); with its own
-    (three_phase.heldout) they are 1.624 -> 0.186 % and 1.632 -> 0.186 %, baseline 1.033 and
+    The held-out figures agree under a 1e-12 perturbation of the forces.
+
+    They did not while a left-out insertion kept the full fit's force at rupture and cutting scale
+    against its fold's laws (2.276 -> 0.802 % as recorded, 1.840 -> 1.602 % perturbed); with its
+    own (three_phase.heldout) they are 1.624 -> 0.186 % and 1.632 -> 0.186 %, baseline 1.033 and
     1.038 % (measured on the 2-core machine).
     """
     ref, other = reference_diagnosis[0], perturbed_diagnosis[0]

@@ -185,6 +185,8 @@ def test_bad_viewer_bag_is_one_line(bags, tmp_path, capsys, case):
 
 def test_viewer_bag_of_given_models_and_the_foxglove_layout(bags, tmp_path):
     """
+    The viewer bag of two given models, and the Foxglove layout's paths in it.
+
     The bag of two given models (preset; preset + the hidden friction) holds their forces and
     the corrected one's phases; every path of config/foxglove_viewer.json names a viewer topic
     and a field it has, by header stamp.

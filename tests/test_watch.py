@@ -82,7 +82,7 @@ def test_noise_meter_ignores_each_visits_offset(offsets, sigma, seed):
 
 
 def test_excess_of_a_constant_bias_over_white_noise_is_its_square():
-    """r = b + white noise of level sigma: excess b^2 / sigma^2, size b / sigma, bias z."""
+    """For r = b + white noise of level sigma: excess b^2 / sigma^2, size b / sigma, bias z."""
     n, sigma, b = 20000, 1.0, 2.0
     rng = np.random.default_rng(0)
     r = b + sigma * rng.standard_normal(n)
@@ -146,9 +146,13 @@ def test_a_residual_with_speed_past_the_rupture_screens_as_friction():
 
 @pytest.mark.parametrize('b_share, seed', [(0.0, s) for s in range(4)] + [(0.5, 4)])
 def test_friction_inwards_at_one_speed_screens_as_friction(b_share, seed):
-    """At one speed, up to a 2 % jitter (ticks on a loaded host), c_f ell and b_f |v| ell
+    """
+    The bounded fit keeps both strengths of a friction at one speed >= 0.
+
+    At one speed, up to a 2 % jitter (ticks on a loaded host), c_f ell and b_f |v| ell
     are nearly one column: the bounded fit keeps both strengths >= 0 (an unbounded split
-    gave one a negative value and the friction a score of 0)."""
+    gave one a negative value and the friction a score of 0).
+    """
     model = ThreePhaseModel(sheep_cof_2019())
     dt = 0.004
     t = np.arange(0.0, 4.0, dt)
@@ -193,7 +197,11 @@ FAST = {'rate_hz': 250, 'accel': 0.05, 'approach': 0.005, 'repeats': 1, 'inserti
 
 
 def _fast_insertion(specimen, effects=None, seed=5):
-    """The measured force of a specimen and the nominal model's prediction (speed as given)."""
+    """
+    Return the measured force of a specimen and the nominal model's prediction.
+
+    The speed is as given.
+    """
     from tissue_force_ros.model import Effects
     from tissue_force_ros.recording import synthesize
     p = sheep_cof_2019()

@@ -13,8 +13,9 @@
 # limitations under the License.
 
 """
-Atomic file output: nothing is ever left half written, and an existing file is replaced only
-by a complete new one.
+Atomic file output.
+
+Nothing is ever left half written, and an existing file is replaced only by a complete new one.
 
 Every writer of the package that produces a user-visible file (parameter YAML, diagnosis JSON,
 MCAP bags, report folders) writes into a temporary file *in the target folder* (so that the

@@ -166,8 +166,10 @@ def effect_values(effect: str, values) -> str:
 
 def explained(fractions) -> str:
     """
-    Return what a candidate explains of each located region: ``'100 % of cutting, 6 % of
-    hold'``; a region it makes worse is ``'fracture worse'``; none: ``'nothing'``.
+    Return what a candidate explains of each located region.
+
+    ``'100 % of cutting, 6 % of hold'``; a region it makes worse is ``'fracture worse'``; none:
+    ``'nothing'``.
 
     :param fractions: mapping region -> fraction of its excess residual removed
     """
@@ -207,9 +209,11 @@ def count_text(stage: str, done: int, total: int) -> str:
 
 class StageLines:
     """
-    One plain line per stage on ``stream`` (a pipe, a CI log): the stage when it starts, and
-    for a counted stage its count and seconds when it ends; a counted stage that runs longer
-    than ``heartbeat`` s prints its count again, so a log never stays silent for minutes.
+    One plain line per stage on ``stream`` (a pipe, a CI log).
+
+    The stage when it starts, and for a counted stage its count and seconds when it ends; a counted
+    stage that runs longer than ``heartbeat`` s prints its count again, so a log never stays silent
+    for minutes.
 
     Same calls as :class:`tissue_force_ros.identify.progress.Progress`: ``stage(name)``,
     ``tick(stage, done, total)``, ``count(stage)``, ``close()``.

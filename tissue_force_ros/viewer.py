@@ -218,8 +218,9 @@ def add_argument(parser) -> None:
 
 def outputs(bags, out) -> dict:
     """
-    Return ``{recording: viewer bag path}``: ``out`` itself for one recording, else
-    ``out/<recording stem>.viewer.mcap`` each.
+    Return ``{recording: viewer bag path}``.
+
+    ``out`` itself for one recording, else ``out/<recording stem>.viewer.mcap`` each.
 
     :raises ValueError: when two recordings would share a viewer bag name
     """

@@ -51,9 +51,11 @@ def position_noise(x):
 
 def fused_depth(t, x, v, time_constant=FUSION_S):
     """
-    Return ``(x_hat, note)``: the depth fused from the pose ``x`` (m) and the twist ``v`` (m/s)
-    at times ``t`` (s), and a sentence on what was done (``x`` returned unchanged when the
-    pose is noise-free, the sampling uneven or the twist disagrees with the pose).
+    Return ``(x_hat, note)``.
+
+    The depth fused from the pose ``x`` (m) and the twist ``v`` (m/s) at times ``t`` (s), and a
+    sentence on what was done (``x`` returned unchanged when the pose is noise-free, the sampling
+    uneven or the twist disagrees with the pose).
     """
     t, x, v = (np.asarray(a, dtype=float) for a in (t, x, v))
     sigma = position_noise(x)

@@ -102,8 +102,10 @@ def field_types(text: str, pkg: str) -> list:
 @functools.lru_cache(maxsize=64)
 def definition(type_name: str) -> str:
     """
-    Return the full schema text of ``type_name`` (``pkg/msg/Type``): its ``.msg`` text, then
-    each type it depends on (depth first, once each) after the ``MSG:`` separator.
+    Return the full schema text of ``type_name`` (``pkg/msg/Type``).
+
+    Its ``.msg`` text, then each type it depends on (depth first, once each) after the ``MSG:``
+    separator.
 
     :raises LookupError: when a ``.msg`` file of the type or of a dependency is missing
     """

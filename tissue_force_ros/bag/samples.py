@@ -207,8 +207,9 @@ def damage_places(damage):
 
 def scan_damage(path):
     """
-    Return ``(places, kept)`` of a recover-mode scan of ``path``: the damaged places
-    (:func:`damage_places`) and the number of intact stamped messages it keeps.
+    Return ``(places, kept)`` of a recover-mode scan of ``path``.
+
+    The damaged places (:func:`damage_places`) and the number of intact stamped messages it keeps.
 
     :raises BagError: when not even a recover read finds anything
     """

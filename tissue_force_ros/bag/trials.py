@@ -55,8 +55,10 @@ MM_SPEED_M_S = 2.0
 @dataclass
 class Trial:
     """
-    One insertion: free space before contact, insert, hold, retract, free space after (with
-    any re-insertions into its cut site, :func:`same_site_insertions`).
+    One insertion.
+
+    Free space before contact, insert, hold, retract, free space after (with any re-insertions into
+    its cut site, :func:`same_site_insertions`).
 
     :ivar bag: path of the source bag
     :ivar index: insertion index within the bag (0-based)
@@ -99,8 +101,10 @@ class Trial:
 
 def insertion_speed(trial):
     """
-    Return the insertion speed of ``trial``, m/s: the median speed while the tip advances in
-    contact (``x > 0``, ``v > 0``); 0 when it never does.
+    Return the insertion speed of ``trial``, m/s.
+
+    The median speed while the tip advances in contact (``x > 0``, ``v > 0``); 0 when it never
+    does.
 
     Free-space motion (jogs, the approach) and holds do not enter it.
     """
@@ -190,8 +194,9 @@ def noise_level(f, window=20):
 
 def surface_before_onset(x, f, onset, thr, reach=20.0, before=2e-3, after=3e-3):
     """
-    Return where the tip meets the surface, m along the axis from the onset sample (0 or
-    negative; 0 when it cannot be told).
+    Return where the tip meets the surface, m along the axis from the onset sample.
+
+    The distance is 0 or negative; 0 when it cannot be told.
 
     The force is seen only once above the threshold ``thr`` (N), a fraction of a millimetre
     past the surface. At the surface the elastic force starts from zero (``F_S(0) = 0``) but
@@ -323,9 +328,10 @@ CUT_SITE_SHARE = 0.25
 
 def same_site_insertions(intervals, x, f, lateral):
     """
-    Return ``(intervals, merged)``: each re-insertion into a cut site joined to the insertion
-    that cut it, so the model meets the site as the tissue does (SPEC section 2: the site stays
-    fractured).
+    Return ``(intervals, merged)``.
+
+    Each re-insertion into a cut site joined to the insertion that cut it, so the model meets the
+    site as the tissue does (SPEC section 2: the site stays fractured).
 
     An insertion re-enters the site of the one before it when (1) the tips pass within
     :data:`SITE_RADIUS_M` laterally (``lateral``, m, N x 3: each sample's offset from the
@@ -351,7 +357,7 @@ def same_site_insertions(intervals, x, f, lateral):
 
 
 def _meets_cut_site(x0, f0, x1, f1):
-    """True when insertion 1 meets little force where insertion 0 was loading tissue."""
+    """Return True when insertion 1 meets little force where insertion 0 was loading tissue."""
     peak = int(np.argmax(f0))
     if f0[peak] <= 0 or x0[peak] <= 0:
         return False

@@ -52,8 +52,10 @@ def flatten(value, prefix: str = '') -> dict:
 
 def identify_summary(path: str) -> dict:
     """
-    Return the fit of a parameter file: ``model``, ``params`` and ``stderr`` (flat, SI),
-    ``effects`` (flat, ``name.param``), ``nrmsd``, ``noise_n`` and ``forced``.
+    Return the fit of a parameter file.
+
+    ``model``, ``params`` and ``stderr`` (flat, SI), ``effects`` (flat, ``name.param``), ``nrmsd``,
+    ``noise_n`` and ``forced``.
     """
     import yaml
     with open(path, encoding='utf-8') as fh:
@@ -71,9 +73,11 @@ def identify_summary(path: str) -> dict:
 
 def diagnose_summary(path: str) -> dict:
     """
-    Return a diagnosis JSON in short: ``verdict``, ``baseline`` NRMSD (in-sample, held out),
-    ``findings`` (effect, confidence, parameters, their standard errors, phases, held-out NRMSD
-    before/after over the effect's region) and the number of ``unexplained`` regions.
+    Return a diagnosis JSON in short.
+
+    ``verdict``, ``baseline`` NRMSD (in-sample, held out), ``findings`` (effect, confidence,
+    parameters, their standard errors, phases, held-out NRMSD before/after over the effect's
+    region) and the number of ``unexplained`` regions.
     """
     with open(path, encoding='utf-8') as fh:
         doc = json.load(fh)

@@ -14,9 +14,11 @@
 
 
 """
-Running a batch on Dask: an embedded ``LocalCluster`` of worker processes, or a running
-scheduler; one task per group and step, retried on failure and resubmitted by Dask when its
-worker dies; results collected as they complete.
+Running a batch on Dask.
+
+An embedded ``LocalCluster`` of worker processes, or a running scheduler; one task per group and
+step, retried on failure and resubmitted by Dask when its worker dies; results collected as they
+complete.
 """
 
 from contextlib import contextmanager, redirect_stdout
@@ -44,9 +46,11 @@ def default_workers() -> int:
 @contextmanager
 def dask_client(scheduler: str = None, workers: int = None, quiet: bool = False):
     """
-    Yield a ``distributed.Client``: of the scheduler at ``scheduler`` (address, e.g.
-    ``tcp://host:8786``), or of a new ``LocalCluster`` of ``workers`` processes with one thread
-    each (closed on exit). The dashboard address is printed on stderr when there is one.
+    Yield a ``distributed.Client`` of a running scheduler or of a new ``LocalCluster``.
+
+    The client is of the scheduler at ``scheduler`` (address, e.g. ``tcp://host:8786``), or of a
+    new ``LocalCluster`` of ``workers`` processes with one thread each (closed on exit). The
+    dashboard address is printed on stderr when there is one.
     """
     import logging
     import dask

@@ -14,8 +14,10 @@
 
 
 """
-The archive summary of a batch: ``summary.json``, ``summary.csv``, ``summary.md`` and
-``params.png`` (the fitted parameters of every group with their 95 % intervals).
+The archive summary of a batch.
+
+``summary.json``, ``summary.csv``, ``summary.md`` and ``params.png`` (the fitted parameters of
+every group with their 95 % intervals).
 
 Intervals are ``value ± 1.96 stderr`` of the parameter file's local standard errors (the
 identification's ``stderr`` block; see docs/identify.md on how far they cover the truth).

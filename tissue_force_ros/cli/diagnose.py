@@ -185,9 +185,11 @@ def run(args):
 @contextlib.contextmanager
 def _mapper(args):
     """
-    Yield the diagnosis's mapper: None (one process), or a
-    :class:`..diagnose.mapping.DaskMapper` on the client of ``--scheduler`` / ``--workers``
-    (:func:`..batch.runner.dask_client`), whose workers import ``--effects-module`` first.
+    Yield the diagnosis's mapper.
+
+    None (one process), or a :class:`..diagnose.mapping.DaskMapper` on the client of
+    ``--scheduler`` / ``--workers`` (:func:`..batch.runner.dask_client`), whose workers import
+    ``--effects-module`` first.
     """
     if not (args.scheduler or args.workers):
         yield None

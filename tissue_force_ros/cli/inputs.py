@@ -13,8 +13,10 @@
 # limitations under the License.
 
 """
-Command-line values checked before any work: numbers finite and in range, vectors of three,
-effect names and parameters known (a typo lists the valid names and the nearest one).
+Command-line values checked before any work.
+
+Numbers finite and in range, vectors of three, effect names and parameters known (a typo lists the
+valid names and the nearest one).
 """
 
 import math

@@ -13,8 +13,10 @@
 # limitations under the License.
 
 """
-Checks every subcommand makes before any work: outputs never overwrite inputs, output folders
-exist and are writable, names given on the command line are known.
+Checks every subcommand makes before any work.
+
+Outputs never overwrite inputs, output folders exist and are writable, names given on the command
+line are known.
 
 :class:`CliError` is the error the top-level handler of ``tissue-force`` prints in one line
 (``tissue-force <cmd>: error: ...``) with a hint on the next; its ``code`` is the exit status
@@ -111,8 +113,10 @@ def refuse_input_overwrite(inputs, outputs) -> None:
 
 def check_output_file(path, option: str) -> None:
     """
-    Raise :class:`CliError` unless ``path`` can be written: its folder exists and is writable,
-    and it is not a folder. An existing file is replaced (atomically) only after the check.
+    Raise :class:`CliError` unless ``path`` can be written.
+
+    Its folder exists and is writable, and it is not a folder. An existing file is replaced
+    (atomically) only after the check.
     """
     path = os.fspath(path)
     if not path:
@@ -134,8 +138,9 @@ def check_output_file(path, option: str) -> None:
 
 def check_output_folder(path, option: str) -> None:
     """
-    Raise :class:`CliError` unless folder ``path`` exists and is writable, or can be created
-    (its nearest existing ancestor is a writable folder).
+    Raise :class:`CliError` unless folder ``path`` exists and is writable, or can be created.
+
+    It can be created when its nearest existing ancestor is a writable folder.
     """
     path = os.path.abspath(os.fspath(path))
     if os.path.exists(path):

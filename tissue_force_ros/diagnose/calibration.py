@@ -91,8 +91,9 @@ def null_gains(be, trials, fit_without, chosen, name, sigma, n_sets, seed, max_n
 
 def _clean_gain(be, fit_without, chosen, name, sigma, max_nfev, drawn_set):
     """
-    Return ``(region gain, progress text)`` of candidate ``name`` on one clean set (one
-    task), None when it gave no fit, or the numerical error.
+    Return ``(region gain, progress text)`` of candidate ``name`` on one clean set (one task).
+
+    None when it gave no fit, or the numerical error.
     """
     clean, drawn = drawn_set
     rest = cand.per_recording_of(chosen)

@@ -164,7 +164,7 @@ def _onset_shift(trials, sims, sigma, level=3.0, run=3):
 
 def _secondary_starts(trials, sims, sigma, bin_m=2.5e-4, window_s=0.15):
     """
-    Starts for a second fracture: where the cutting residual, binned over depth, peaks.
+    Return starts for a second fracture: where the cutting residual, binned over depth, peaks.
 
     A deeper structure sits at one depth in every insertion, so the residual is pooled over
     trials by depth (median per bin, robust to one trial's mistimed fracture) and the bump's
@@ -289,8 +289,9 @@ def loading_residual(trials, sims):
 
 def motion_grid(trials, sims, grid, min_amp=1e-4):
     """
-    Tissue-motion starts at every frequency of the evenly spaced ``grid`` (Hz): each
-    recording's phase and the amplitude (at least ``min_amp``, m: the baseline has taken part
+    Tissue-motion starts at every frequency of the evenly spaced ``grid`` (Hz).
+
+    Each recording's phase and the amplitude (at least ``min_amp``, m: the baseline has taken part
     of the motion) from the stiffness-weighted periodogram of the residual while loading.
     """
     y, t, g, b = loading_residual(trials, sims)
@@ -307,7 +308,7 @@ def motion_grid(trials, sims, grid, min_amp=1e-4):
 
 def _motion_starts(trials, sims, sigma, n_freq=2, f_lo=0.02, f_hi=5.0):
     """
-    Starts for tissue motion: scans of frequencies with amplitude and phase linear.
+    Return starts for tissue motion: scans of frequencies with amplitude and phase linear.
 
     The model sees ``x - A sin(2 pi f t + phi)``, so while the tip deforms the tissue
     ``r ~ -dF/dx (A cos(phi) sin(2 pi f t) + A sin(phi) cos(2 pi f t))``: for each trial

@@ -149,7 +149,11 @@ SHORT_CASES = (
 
 
 def ripple(depth, start=0.012, amplitude=15.0, period=1.5e-3):
-    """The outsider: a force ripple periodic in depth past ``start`` (not a library term)."""
+    """
+    Return the outsider: a force ripple periodic in depth past ``start``.
+
+    It is not a library term.
+    """
     past = np.maximum(depth - start, 0.0)
     return np.where(past > 0, amplitude * np.sin(2 * np.pi * past / period), 0.0)
 

@@ -163,8 +163,9 @@ def specimen_fit(given: GivenModel, trials, sigma: float, max_nfev: int = 10):
 
 def scale_shifts(fit, given: GivenModel, force_rms: float, sigma: float) -> dict:
     """
-    Return, per set of coefficients that one specimen scale multiplies, the recorded
-    specimens against the file's population.
+    Return the recorded specimens against the file's population, per set of coefficients.
+
+    A set of coefficients is one that one specimen scale multiplies.
 
     ``fit`` is :func:`specimen_fit`'s. A set (three-phase: ``F_S`` and ``K1``; ``X_f``;
     ``G``; ``a(v)`` and ``F_floor``) is multiplied, in trial ``k``, by the product of the

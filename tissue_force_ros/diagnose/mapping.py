@@ -62,8 +62,10 @@ def using(mapper):
 
 def _run(fn, item):
     """
-    Run one task on a worker: ``fn(item)`` with one BLAS thread, as the diagnosis runs
-    (``fn`` arrives scattered: a future of it in the task's arguments).
+    Run one task on a worker.
+
+    ``fn(item)`` with one BLAS thread, as the diagnosis runs (``fn`` arrives scattered: a future of
+    it in the task's arguments).
 
     Return ``(raised, value or exception, failures recorded, seconds, CPU seconds)``: an
     exception is returned, not raised, so that the client raises it at the item's place in the

@@ -155,9 +155,11 @@ def _trim(parts, frac=0.02, per_part=2):
 
 def _trimmed_noise_moments(n, kept):
     """
-    Return the mean and variance of ``(r / sigma)^2`` over the ``kept`` of ``n`` samples of
-    white Gaussian noise that remain after the largest ``n - kept`` are trimmed (the truncated
-    normal's second and fourth moments at the kept fraction's quantile).
+    Return the mean and variance of ``(r / sigma)^2`` over trimmed white Gaussian noise.
+
+    Over the ``kept`` of ``n`` samples of white Gaussian noise that remain after the largest
+    ``n - kept`` are trimmed (the truncated normal's second and fourth moments at the kept
+    fraction's quantile).
     """
     q = kept / n
     if q >= 1.0:
@@ -177,9 +179,11 @@ MIN_PART = 100
 
 def excess_variance(parts, masks, sigma):
     """
-    Return ``(excess, se)``: the trimmed residual's variance beyond white noise of level
-    ``sigma`` trimmed alike (:func:`_trim`), in units of that noise's variance, and its
-    standard error (parts shorter than :data:`MIN_PART` left out).
+    Return ``(excess, se)``.
+
+    The trimmed residual's variance beyond white noise of level ``sigma`` trimmed alike
+    (:func:`_trim`), in units of that noise's variance, and its standard error (parts shorter than
+    :data:`MIN_PART` left out).
     """
     ss = expect = var = 0.0
     for p, m in zip(parts, masks):
@@ -197,10 +201,11 @@ def excess_variance(parts, masks, sigma):
 
 def excess_over_free(region, free):
     """
-    Return ``(excess, z)`` of a region's variance over the free region's (both from
-    :func:`excess_variance`): out of contact the model force is zero and the residual is the
-    sensor's own noise, so the comparison does not hang on the noise estimate (a few per cent
-    low on a short recording) the way a test against ``sigma`` alone does.
+    Return ``(excess, z)`` of a region's variance over the free region's.
+
+    Both are from :func:`excess_variance`: out of contact the model force is zero and the residual
+    is the sensor's own noise, so the comparison does not hang on the noise estimate (a few per
+    cent low on a short recording) the way a test against ``sigma`` alone does.
     """
     (e, se), (e_f, se_f) = region, free
     rel = (1.0 + e) / (1.0 + e_f) - 1.0
@@ -214,8 +219,9 @@ MIN_FREE = 200
 
 def _noise_reference(rs, xs, sigma):
     """
-    Return :func:`excess_variance` of the sensor's own noise, or None (too few samples): the
-    free region's residual where the tip is out of the tissue (``x < 0``), each part's mean
+    Return :func:`excess_variance` of the sensor's own noise, or None (too few samples).
+
+    The free region's residual where the tip is out of the tissue (``x < 0``), each part's mean
     removed (a tare offset is a bias, not noise).
     """
     parts = [r[x < 0] - np.mean(r[x < 0]) for r, x in zip(rs, xs) if np.sum(x < 0) >= MIN_PART]

@@ -40,7 +40,7 @@ def screen_candidate(be, trials, current, chosen, name, sigma, screen_nfev=6):
 
 
 def _distinct(a, b, name):
-    """True when the fits ``a`` and ``b`` hold effect ``name`` at different values (> 20 %)."""
+    """Return True when the fits ``a`` and ``b`` hold effect ``name`` at values > 20 % apart."""
     return any(abs(u - v) > 0.2 * max(abs(u), abs(v))
                for u, v in zip(a.effects[name].values(), b.effects[name].values()))
 
@@ -102,8 +102,9 @@ def joint_best(be, trials, starts, chosen, name, sigma, max_nfev):
 
 def fit_candidate(be, trials, current, chosen, name, sigma, max_nfev, screen_nfev=6):
     """
-    Screen effect ``name``, then fit it jointly as the diagnosis does (a depth remap always;
-    another effect unless the screening gained nothing).
+    Screen effect ``name``, then fit it jointly as the diagnosis does.
+
+    Jointly with a depth remap always; with another effect unless the screening gained nothing.
     """
     fits = screen_fits(be, trials, current, chosen, name, sigma, screen_nfev)
     if not fits:

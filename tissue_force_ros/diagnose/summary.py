@@ -19,8 +19,10 @@ from ..progress import delta_bic, effect_values, percent
 
 def evidence_label(doc) -> str:
     """
-    Return what the document's ``heldout_*`` figures are: ``'held-out'`` when they come from
-    leave-one-insertion-out, ``'in-sample'`` otherwise (``--no-heldout``, one insertion).
+    Return what the document's ``heldout_*`` figures are.
+
+    ``'held-out'`` when they come from leave-one-insertion-out, ``'in-sample'`` otherwise
+    (``--no-heldout``, one insertion).
     """
     return 'held-out' if str(doc.get('heldout', 'leave')).startswith('leave') else 'in-sample'
 

@@ -112,7 +112,7 @@ def movable_bags(trials) -> list:
 
 
 def _best_shift(own, p, max_shift):
-    """The shift of one recording's surface that fits its loadings best (0 on the bound)."""
+    """Return the shift of one recording's surface that fits its loadings best (0 on the bound)."""
     rows = []
     for tr, fp in own:
         stop = fp.index if fp else tr.x.size

@@ -47,8 +47,10 @@ class FracturePoint:
 
 def inserting_samples(trial):
     """
-    Return the indices of the inserting samples: in contact (x > 0), moving inwards, at a new
-    depth (past every earlier sample), over the whole trial.
+    Return the indices of the inserting samples.
+
+    In contact (x > 0), moving inwards, at a new depth (past every earlier sample), over the whole
+    trial.
 
     A hold before the rupture, a partial retraction and the re-advance to where the tip had
     been, a re-insertion into the cut site: the samples at a new depth are the loading curve
@@ -89,8 +91,9 @@ def before_floor(f, width=7):
 
 def second_difference_noise(f):
     """
-    Return the white noise of ``f`` (N) from its second differences: their robust spread over
-    ``sqrt(6)`` (a smooth curve's second differences are near 0).
+    Return the white noise of ``f`` (N) from its second differences.
+
+    Their robust spread over ``sqrt(6)`` (a smooth curve's second differences are near 0).
     """
     d2 = np.diff(np.asarray(f, dtype=float), 2)
     return 1.4826 * float(np.median(np.abs(d2 - np.median(d2)))) / math.sqrt(6.0)
@@ -160,9 +163,10 @@ def departure(x, f, v, j):
 
 def sensor_noise(trial):
     """
-    Return the force noise of ``trial``, N, from its free-space samples (``x < -0.1 mm``):
-    the robust spread of consecutive differences over the square root of 2 (a slow bias or
-    drift cancels). NaN when fewer than 10 such samples.
+    Return the force noise of ``trial``, N, from its free-space samples (``x < -0.1 mm``).
+
+    The robust spread of consecutive differences over the square root of 2 (a slow bias or drift
+    cancels). NaN when fewer than 10 such samples.
     """
     free = np.asarray(trial.x) < -1e-4
     if free.sum() <= 10:

@@ -30,9 +30,11 @@ from ..model.effects import SPECS
 
 def scales_start(stiffness, fracture, per_bag=None, fracture_force=None, cutting=None):
     """
-    Return the ``start`` of a refinement: one stiffness and fracture scale per trial (and,
-    for the three-phase model, one fracture-force and one cutting scale), in the trials'
-    order, and the per-recording effect values (``'effect.param'`` -> list).
+    Return the ``start`` of a refinement.
+
+    One stiffness and fracture scale per trial (and, for the three-phase model, one fracture-force
+    and one cutting scale), in the trials' order, and the per-recording effect values
+    (``'effect.param'`` -> list).
     """
     trials = [SimpleNamespace(stiffness_scale=a, fracture_scale=b)
               for a, b in zip(stiffness, fracture)]
@@ -75,8 +77,10 @@ def start_of(fit, per_bag=None):
 
 def per_bag_of(per_bag, bags, trials):
     """
-    Return ``per_bag`` ({key: one value per name of ``bags``}) for the recordings of ``trials``
-    only, in the order a fit of them keeps (sorted names): the warm start of a fit of a subset.
+    Return ``per_bag`` for the recordings of ``trials`` only: the warm start of a fit of a subset.
+
+    ``per_bag`` is {key: one value per name of ``bags``}; the result is in the order a fit of
+    them keeps (sorted names).
     """
     if not per_bag:
         return per_bag
@@ -106,9 +110,11 @@ def bounds_of(key):
 
 def fit_bounds(key):
     """
-    Return the bounds of ``key`` inside a fit: a periodic parameter (a phase) gets a period
-    more on each side, so a value near a bound can move across it (:func:`wrap_columns` brings
-    it back after); other parameters their library bounds.
+    Return the bounds of ``key`` inside a fit.
+
+    A periodic parameter (a phase) gets a period more on each side, so a value near a bound can
+    move across it (:func:`wrap_columns` brings it back after); other parameters their library
+    bounds.
     """
     lo, hi = bounds_of(key)
     period = _spec(key).period
@@ -117,8 +123,10 @@ def fit_bounds(key):
 
 def wrap_columns(theta, columns):
     """
-    Return ``theta`` with every periodic parameter among ``columns`` (``[(column, key)]``)
-    brought into its library bounds, ``[lower, lower + period)``: the same model.
+    Return ``theta`` with every periodic parameter brought into its library bounds.
+
+    The periodic parameters among ``columns`` (``[(column, key)]``), brought into
+    ``[lower, lower + period)``: the same model.
     """
     theta = theta.copy()
     for j, key in columns:
@@ -159,9 +167,10 @@ def _spec(key):
 
 def x_scale_of(key, value):
     """
-    Return the characteristic size of effect parameter ``key`` at ``value`` (``x_scale`` of
-    least_squares): the value itself, or 1e-3 of the allowed span near 0; a phase's is one
-    radian wherever it is (a phase near 0 is not a small number).
+    Return the characteristic size of effect parameter ``key`` at ``value``.
+
+    It is the ``x_scale`` of least_squares: the value itself, or 1e-3 of the allowed span near 0; a
+    phase's is one radian wherever it is (a phase near 0 is not a small number).
     """
     period = _spec(key).period
     if period:
@@ -179,8 +188,10 @@ def fd_step(key, value):
 
 class PerRecordingEffects:
     """
-    Mixin of fit results with ``params``, ``effects``, ``trials`` (per-trial scales),
-    ``per_bag`` ('effect.param' -> one value per recording) and ``bags`` (their order).
+    Mixin of fit results with per-recording effects.
+
+    The results have ``params``, ``effects``, ``trials`` (per-trial scales), ``per_bag``
+    ('effect.param' -> one value per recording) and ``bags`` (their order).
 
     Subclasses set ``model_class`` (the model the fit simulates).
     """

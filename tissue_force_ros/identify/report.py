@@ -160,8 +160,9 @@ def write_index(folder, title, text, images):
 
 def insertion_speed_max(trials):
     """
-    Return the fastest insertion of ``trials``, m/s: the largest of each trial's median speed
-    while it moves inwards in contact (0 when none does).
+    Return the fastest insertion of ``trials``, m/s.
+
+    The largest of each trial's median speed while it moves inwards in contact (0 when none does).
 
     The fitted speed polynomials hold up to about this speed; the force node warns past it.
     """

@@ -491,10 +491,11 @@ def _fit_staged(trials, prior, effects, fit_effects, say, max_nfev, threads, poo
 
 def _own_rupture(fracs, s0, p):
     """
-    Return each trial's starting fracture-force scale: its detected force at rupture over
-    ``s_k G(v_k)`` (1 without a rupture; geometric mean 1). The cutting scales start at 1:
-    a trial's cut slope and ``a(v)`` at its speed trade while ``a(v)`` can pass through every
-    speed, and the prior leaves them there.
+    Return each trial's starting fracture-force scale.
+
+    Its detected force at rupture over ``s_k G(v_k)`` (1 without a rupture; geometric mean 1). The
+    cutting scales start at 1: a trial's cut slope and ``a(v)`` at its speed trade while ``a(v)``
+    can pass through every speed, and the prior leaves them there.
     """
     g0 = np.ones(len(fracs))
     found = [k for k, fp in enumerate(fracs) if fp is not None]
@@ -597,8 +598,9 @@ def _cutting_stage(trials, fracs, scales, p, deg_g, deg_a=4, floor=None, sigma=0
 
 def _cutting_levels(cum, y, trial_of):
     """
-    Return (coefficients, squared error, full rank?) of the least squares of ``y`` on each
-    trial's own level (its rupture force) and the columns ``cum``.
+    Return (coefficients, squared error, full rank?) of the least squares of ``y``.
+
+    ``y`` on each trial's own level (its rupture force) and the columns ``cum``.
     """
     n_tr = int(trial_of.max()) + 1
     a = np.column_stack([(trial_of[:, None] == np.arange(n_tr)[None, :]).astype(float), cum])
@@ -618,9 +620,10 @@ BETA_CHI2 = 9.0
 
 def _cutting_degree(cum, y, trial_of, top):
     """
-    Return (degree, squared error at ``top``): the degree (0..``top``) of ``a(v)`` of least
-    BIC, ``y`` fitted by each trial's own level plus the first ``d + 1`` columns of ``cum``
-    (the speed powers integrated over the front's advance).
+    Return (degree, squared error at ``top``).
+
+    The degree (0..``top``) of ``a(v)`` of least BIC, ``y`` fitted by each trial's own level plus
+    the first ``d + 1`` columns of ``cum`` (the speed powers integrated over the front's advance).
     """
     n, n_tr = y.size, int(trial_of.max()) + 1
     best = (math.inf, 0)
@@ -716,8 +719,11 @@ SPECIMEN_SPREAD = 0.02
 
 
 def speed_groups(speeds, rel=0.01):
-    """Return the index of each trial's distinct speed (speeds within ``rel`` of the fastest
-    are one), numbered from 0 in order of speed."""
+    """
+    Return the index of each trial's distinct speed, numbered from 0 in order of speed.
+
+    Speeds within ``rel`` of the fastest are one.
+    """
     v = np.asarray(speeds, dtype=float)
     if v.size == 0:
         return np.zeros(0, dtype=int)
@@ -780,8 +786,9 @@ NO_RUPTURE_MARGIN = 1.05
 
 def _start_beta(start, log_s, log_c):
     """
-    Return the starting exponent of the cutting law's stiffness scaling: the start's own
-    (a fit), else read off its trials' scales (``c_k = s_k^(beta - 1)``), else 1.
+    Return the starting exponent of the cutting law's stiffness scaling.
+
+    The start's own (a fit), else read off its trials' scales (``c_k = s_k^(beta - 1)``), else 1.
     """
     beta = getattr(start, 'cutting_follows_stiffness', None)
     if beta is not None and math.isfinite(beta):
@@ -997,8 +1004,9 @@ def _refine(trials, params, held, effects, fit_effects, per_bag, start, fracs, p
 
     def extra_rows(theta, out):
         """
-        Fill the rows after the data: scale anchor, fixed zero, fracture-force prior, cutting
-        scale anchors per speed, tether.
+        Fill the rows after the data.
+
+        Scale anchor, fixed zero, fracture-force prior, cutting scale anchors per speed, tether.
         """
         out[0] = anchor * theta[o_z:o_w].mean()
         out[1] = 0.0   # fracture scales are placed by the discrete search

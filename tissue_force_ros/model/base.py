@@ -193,7 +193,7 @@ class Stepper:
 
     @property
     def fractured(self):
-        """True once the site has fractured (three-phase) or been entered (layered)."""
+        """True once the three-phase site has fractured or the layered one been entered."""
         return bool(self.state[k.S_FRACT])
 
     def snapshot(self):

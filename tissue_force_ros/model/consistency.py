@@ -75,8 +75,10 @@ def passive_slope(p, f_c, advance=0.0):
 
 def _passive_limit(p, hi, factor=4.0, n=3001):
     """
-    Return a sentence on the speed past the range (up to ``factor`` times ``hi``) from which
-    the extrapolated cutting slope breaks :func:`passive_slope` at the floor force, or None.
+    Return a sentence on the speed past the range that breaks the passive slope, or None.
+
+    The speed past the range (up to ``factor`` times ``hi``) from which the extrapolated cutting
+    slope breaks :func:`passive_slope` at the floor force.
     """
     grid = np.linspace(hi, factor * hi, n)
     bad = np.flatnonzero(p.cut_slope(grid) > passive_slope(p, p.f_floor))

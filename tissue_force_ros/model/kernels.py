@@ -252,7 +252,7 @@ def measure(st, hist, on, ep, t, v, dt, ft):
 # --- three-phase model (SPEC section 2) -------------------------------------------------------
 @kernel
 def fs_static(p, x):
-    """Static force ``F_S = a1 x + a2 x^2 + a3 x^3`` (eq. 12), N."""
+    """Return the static force ``F_S = a1 x + a2 x^2 + a3 x^3`` (eq. 12), N."""
     return x * (p[P_FS] + x * (p[P_FS + 1] + x * p[P_FS + 2]))
 
 

@@ -193,8 +193,10 @@ def _checked(mapping, schema, where, resolved=None):
 
 def validate_motion(spec, source='motion'):
     """
-    Return the motion ``spec`` checked and in SI: ``{rate_hz, accel, approach, repeats,
-    insertions: [{speed, depth, hold, retract_speed, pause}]}`` (floats, s, m, m/s, m/s^2, Hz).
+    Return the motion ``spec`` checked and in SI.
+
+    ``{rate_hz, accel, approach, repeats, insertions: [{speed, depth, hold, retract_speed,
+    pause}]}`` (floats, s, m, m/s, m/s^2, Hz).
 
     :param source: the file name, for the messages
     :raises ValueError: naming the file, the key and the value of the first problem

@@ -118,8 +118,9 @@ def _check_value(value, default, where):
 
 def missing_keys(model_name, keys):
     """
-    Return the parameters of a ``model_name`` namespace that ``keys`` leave out and that have
-    no documented default (:data:`OPTIONAL_KEYS`), in declaration order.
+    Return the parameters of a ``model_name`` namespace that ``keys`` leave out, without default.
+
+    Those that have no documented default (:data:`OPTIONAL_KEYS`), in declaration order.
 
     The one rule of a complete namespace: :func:`check_model_namespace` (``check-params``, every
     reader of parameter files) refuses a namespace with any of them missing, and the force node
@@ -361,7 +362,7 @@ def params_document(model_name, params, effects=None, extra=None):
 
 
 def _rcl_reads_as_number(text):
-    """True when ``rcl``'s YAML parser would read the plain scalar ``text`` as a number."""
+    """Return True when ``rcl``'s YAML parser would read the plain scalar ``text`` as a number."""
     try:
         float(text.replace('_', 'x'))   # `1e3`, `inf`, `nan` (an `_` is not rcl syntax)
         return True

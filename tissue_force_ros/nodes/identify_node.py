@@ -604,8 +604,10 @@ class IdentifyNode(Node):
 
     def _quietly(self, func, *args):
         """
-        Call ``func(*args)``; return True. While the node or its context shuts down (Ctrl-C
-        shuts the context first), a failure returns False instead of raising.
+        Call ``func(*args)``; return True.
+
+        While the node or its context shuts down (Ctrl-C shuts the context first), a failure
+        returns False instead of raising.
         """
         try:
             func(*args)
@@ -617,8 +619,10 @@ class IdentifyNode(Node):
 
     def destroy_node(self):
         """
-        End a running goal (its worker stopped, the goal aborted), then destroy the action
-        servers and the node. Waits up to :data:`CANCEL_GRACE_S` + 2 s for the goal to end.
+        End a running goal, then destroy the action servers and the node.
+
+        The running goal's worker is stopped, the goal aborted. Waits up to
+        :data:`CANCEL_GRACE_S` + 2 s for the goal to end.
         """
         self._closing.set()
         deadline = time.monotonic() + CANCEL_GRACE_S + 2.0

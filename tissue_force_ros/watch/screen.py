@@ -125,11 +125,12 @@ def _columns(model, name: str, t, x, v, base, period_s=None):
 
 def _bounded_fit(X, y, found, name):
     """
-    Return the least-squares steps of the strengths ``found`` (``(param, value, h, column)``)
-    within their parameters' bounds (scipy's ``lsq_linear``): two collinear strengths (a
-    friction's ``c_f`` and ``b_f |v|`` at one speed) split a residual arbitrarily, and an
-    unbounded split can give one a negative value and the effect a score of 0. A tissue
-    motion's two phases and a compliance's ``1/k_t`` stay unbounded (checked after).
+    Return the least-squares steps of the strengths ``found`` within their parameters' bounds.
+
+    ``found`` holds ``(param, value, h, column)``; the fit is scipy's ``lsq_linear``: two collinear
+    strengths (a friction's ``c_f`` and ``b_f |v|`` at one speed) split a residual arbitrarily, and
+    an unbounded split can give one a negative value and the effect a score of 0. A tissue motion's
+    two phases and a compliance's ``1/k_t`` stay unbounded (checked after).
     """
     spec = {p.name: p for p in SPECS[name].params}
     keys = [key for key, *_ in found]

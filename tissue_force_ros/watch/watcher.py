@@ -370,7 +370,7 @@ class MismatchWatcher:
             self._align()
 
     def site_reset(self, t_ns: int = None) -> None:
-        """The node reset the site (intact again): the insertion's episodes end."""
+        """Take note that the node reset the site (intact again): the insertion's episodes end."""
         self._flush()
         self._boundaries.append((t_ns if t_ns is not None else -1, 'reset'))
         self._apply_boundaries(math.inf)
