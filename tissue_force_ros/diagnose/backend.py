@@ -182,8 +182,9 @@ class Backend(ABC):
     def free_space_folds(self, trials: Sequence[Trial], fit: Fit, chosen: Sequence[str],
                          sigma: float, max_nfev: int = 5, mapper: Callable = map) -> list:
         """
-        Return the held-out predictions of the folds :meth:`heldout` does not score, valid
-        out of contact only (NaN in contact), None for the others.
+        Return the held-out predictions of the folds :meth:`heldout` does not score.
+
+        They are valid out of contact only (NaN in contact), None for the others.
 
         Used by the paired held-out test of an effect below the variance test
         (:func:`.scoring.heldout_z`). Default: every fold scored, nothing more.

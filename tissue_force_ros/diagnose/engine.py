@@ -212,8 +212,9 @@ def _screened(be, trials, current, chosen, sigma, name):
 
 def _joint_scored(be, trials, current, chosen, sigma, labels, located, max_nfev, item):
     """
-    Return the scored joint fit of ``item`` = (strongest, name, screened starts) (one task),
-    or the numerical error.
+    Return the scored joint fit of ``item``, or the numerical error (one task).
+
+    ``item`` = (strongest, name, screened starts).
     """
     strongest, name, ps = item
     try:
@@ -234,12 +235,13 @@ def _joint_scored(be, trials, current, chosen, sigma, labels, located, max_nfev,
 def scored_fairly(be, trials, fit, current, name, chosen, sigma, labels, located, max_nfev,
                   restage):
     """
-    Return candidate ``fit`` (effect ``name``) scored against ``current`` or, when it passes
-    the gates, against its fair null if that is better: the same model without the effect,
-    refitted from the candidate's own solution with the same treatment (restaged too when the
-    candidate was), so both end in the same basin and the effect is not credited with what
-    more iterations alone give (a 7 um contact offset "found" beside tissue motion, session
-    11: its restaging had reached a better basin).
+    Return candidate ``fit`` (effect ``name``) scored against ``current`` or its fair null.
+
+    Against its fair null when it passes the gates and that is better: the same model without the
+    effect, refitted from the candidate's own solution with the same treatment (restaged too when
+    the candidate was), so both end in the same basin and the effect is not credited with what more
+    iterations alone give (a 7 um contact offset "found" beside tissue motion, session 11: its
+    restaging had reached a better basin).
     """
     c = score_candidate(trials, fit, current, name, sigma, labels, located)
     if not passes_gates(c):
@@ -257,8 +259,10 @@ def scored_fairly(be, trials, fit, current, name, chosen, sigma, labels, located
 
 
 def _held_out_of(be, trials, c, current, current_preds, chosen, sigma, loo):
-    """Set candidate ``c``'s held-out NRMSD over its region, before and after (and its
-    held-out gain, :func:`.scoring.heldout_z`); return its held-out predictions.
+    """
+    Set candidate ``c``'s held-out NRMSD over its region; return its held-out predictions.
+
+    The NRMSD before and after (and its held-out gain, :func:`.scoring.heldout_z`).
 
     ``current_preds`` are the held-out predictions of the ``current`` fit. A candidate found
     with no region significant (``c.blind``) is tested on the folds the NRMSD leaves out
@@ -294,8 +298,10 @@ def _with_free_space(be, trials, fit, chosen, sigma, preds):
 
 def _held_out_proof(be, trials, viable, current, current_preds, chosen, sigma, loo, progress):
     """
-    Return (candidate, its held-out predictions) of the first of the two best ``viable``
-    candidates whose held-out proof holds (:func:`.scoring.proven`), else None.
+    Return (candidate, its held-out predictions) of the first proven candidate, else None.
+
+    The first of the two best ``viable`` candidates whose held-out proof holds
+    (:func:`.scoring.proven`).
     """
     for c in viable[:2]:
         say(progress, step(f'{evidence(loo and len(trials) > 1)} proof', detail=c.name))
@@ -311,8 +317,10 @@ def _held_out_proof(be, trials, viable, current, current_preds, chosen, sigma, l
 
 def _rival(be, trials, c, viable, current, current_preds, chosen, sigma, loo, progress):
     """
-    Return (rival, similarity) of the first other ``viable`` candidate that explains the
-    residual as ``c`` does (:func:`.scoring.alike`) and passes the held-out proof too, else None.
+    Return (rival, similarity) of the first other ``viable`` candidate alike to ``c``, else None.
+
+    The rival explains the residual as ``c`` does (:func:`.scoring.alike`) and passes the
+    held-out proof too.
 
     Then the recordings cannot tell the two apart and neither is named: an unknown mismatch
     (a base misfit the model cannot follow) is explained alike by several library terms,
@@ -356,8 +364,10 @@ FREQUENCY = {'tissue_motion': 'f'}
 
 def periods_note(trials, c):
     """
-    Return the identifiability note of a periodic candidate ``c`` with fewer than
-    :data:`MIN_PERIODS` periods in contact in some recording, or None (named as usual).
+    Return the identifiability note of a periodic candidate ``c`` with too few periods, or None.
+
+    Too few: fewer than :data:`MIN_PERIODS` periods in contact in some recording; None: named as
+    usual.
     """
     key = FREQUENCY.get(c.name)
     if key is None or key not in c.params:
@@ -380,7 +390,7 @@ def periods_note(trials, c):
         'note': f'{c.name} at {f:.3g} Hz would explain the residual, but a recording it is '
                 f'fitted on holds only {periods:.2g} of its periods in contact '
                 f'({span:.3g} s in {bag.rsplit("/", 1)[-1]}): one period near an insertion\'s '
-                f'length is that insertion\'s own structure, so it is not named (a periodic '
+                f"length is that insertion's own structure, so it is not named (a periodic "
                 f'effect needs {MIN_PERIODS:g} periods in each recording); '
                 f'{cand.separate_text(c.name)}.'}
 
@@ -395,8 +405,9 @@ DEPTH_FEATURE = {'secondary_fracture': 'x2'}
 
 def crossings_note(trials, c):
     """
-    Return the identifiability note of a candidate ``c`` at a depth that fewer than
-    :data:`MIN_CROSSINGS` insertions pass (every insertion, when fewer), or None.
+    Return the identifiability note of a candidate ``c`` at a depth too few insertions pass.
+
+    Too few: fewer than :data:`MIN_CROSSINGS` (every insertion, when fewer); None otherwise.
     """
     key = DEPTH_FEATURE.get(c.name)
     if key is None or key not in c.params:
@@ -411,14 +422,17 @@ def crossings_note(trials, c):
         'crossings': int(passed),
         'note': f'{c.name} at {depth * 1e3:.3g} mm would explain the residual, but '
                 f'{passed} of {len(deepest)} insertions pass that depth: a drop where an '
-                f'insertion turns back is that insertion\'s own stop, so it is not named (an '
+                f"insertion turns back is that insertion's own stop, so it is not named (an "
                 f'effect at a depth needs {MIN_CROSSINGS} insertions past it); '
                 f'{cand.separate_text(c.name)}.'}
 
 
 def _periodic_ok(trials, c, notes):
-    """Return False (and add the note) for a periodic candidate with too few periods, or one
-    at a depth too few insertions pass."""
+    """
+    Return False (and add the note) for a candidate the recordings cannot identify.
+
+    A periodic candidate with too few periods, or one at a depth too few insertions pass.
+    """
     note = periods_note(trials, c) or crossings_note(trials, c)
     if note is not None and all(n['note'] != note['note'] for n in notes):
         notes.append(note)
@@ -427,9 +441,10 @@ def _periodic_ok(trials, c, notes):
 
 def _accept(be, trials, viable, current, current_preds, chosen, sigma, loo, progress, notes):
     """
-    Return (candidate, held-out predictions) of the round's finding, or None: the held-out
-    proof of the best ``viable`` candidates, refusing a candidate and its rival when another
-    explains the residual alike (``notes`` receives why); the rest are tried after them.
+    Return (candidate, held-out predictions) of the round's finding, or None.
+
+    The held-out proof of the best ``viable`` candidates, refusing a candidate and its rival when
+    another explains the residual alike (``notes`` receives why); the rest are tried after them.
     """
     pool = list(viable)
     while pool:
@@ -555,9 +570,10 @@ def _finding_doc(trials, c, final):
 
 def _identifiability(tried, chosen, final, origin_unknown, nuisance):
     """
-    Return the identifiability notes: the depth origin when it was estimated, and each tried
-    effect that could not be told apart from a model parameter (|correlation| >= 0.9) while
-    there was something to separate.
+    Return the identifiability notes.
+
+    The depth origin when it was estimated, and each tried effect that could not be told apart from
+    a model parameter (|correlation| >= 0.9) while there was something to separate.
     """
     notes = []
     if origin_unknown:

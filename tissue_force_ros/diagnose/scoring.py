@@ -59,7 +59,7 @@ class Candidate:
 
 
 def effect_mask(fit, name, trials, sigma):
-    """Samples where the fitted effect changes the predicted force by more than the noise."""
+    """Return the samples where the fitted effect changes the predicted force by over the noise."""
     with_e = fit.predict(trials)
     without_sims = fit.without(name).predict(trials)
     masks = []
@@ -215,10 +215,12 @@ def heldout_z(trials, before, after, masks, sigma):
 
 def proven(c):
     """
-    True when candidate ``c``'s held-out proof holds: its held-out NRMSD over its region
-    lower by 2 % or more; for a candidate found with no region significant (``c.blind``, an
-    effect whose change of each sample is well under the noise, so an NRMSD moves by less
-    than 1 %), a held-out gain of :data:`HELDOUT_Z` noise SDs or more (:func:`heldout_z`).
+    Return True when candidate ``c``'s held-out proof holds.
+
+    Its held-out NRMSD over its region lower by 2 % or more; for a candidate found with no region
+    significant (``c.blind``, an effect whose change of each sample is well under the noise, so an
+    NRMSD moves by less than 1 %), a held-out gain of :data:`HELDOUT_Z` noise SDs or more
+    (:func:`heldout_z`).
     """
     if c.blind:
         return c.heldout_z >= HELDOUT_Z
@@ -300,8 +302,10 @@ def score_candidate(trials, fit, ref, name, sigma, labels, located):
 
 def free_worsening(trials, before, after, labels, sigma, floor=0.1):
     """
-    Return how much a fit adds to the free region's residual, in units of that region's excess
-    (its SSE above ``n sigma^2``, at least ``floor n sigma^2``): 0 when it adds nothing.
+    Return how much a fit adds to the free region's residual, in units of that region's excess.
+
+    The excess is its SSE above ``n sigma^2``, at least ``floor n sigma^2``: 0 when it adds
+    nothing.
     """
     n = 0
     sse_b = sse_a = 0.0
@@ -331,7 +335,7 @@ def unphysical(name, fit):
         ref = getattr(fit.params, base, None)
         if value is not None and ref is not None and value < factor * ref:
             return (f'{key} {value:.3g} is under {factor:g} {base} ({ref:.3g}; SPEC section 4): '
-                    'a branch as fast as the tissue\'s own')
+                    "a branch as fast as the tissue's own")
     return ''
 
 
@@ -375,10 +379,11 @@ ALIKE = 0.9
 
 def correction_similarity(trials, a, b, masks):
     """
-    Return the cosine similarity of candidates ``a``'s and ``b``'s corrections of the force
-    (each one's fit minus the fit it was scored against) over ``masks`` (a boolean mask per
-    trial): 1 when two effects make the same correction, uncentred (a constant offset and a
-    ramp from zero are 0.87 alike over one span, not 0).
+    Return the cosine similarity of candidates ``a``'s and ``b``'s corrections of the force.
+
+    The corrections are each one's fit minus the fit it was scored against, over ``masks`` (a
+    boolean mask per trial): 1 when two effects make the same correction, uncentred (a constant
+    offset and a ramp from zero are 0.87 alike over one span, not 0).
     """
     da, db = [], []
     for sa, ra, sb, rb, m in zip(a.fit.predict(trials), a.ref.predict(trials),
@@ -392,10 +397,11 @@ def correction_similarity(trials, a, b, masks):
 
 def alike(trials, c, other):
     """
-    Return the similarity of ``c``'s and ``other``'s corrections when the two candidates of
-    different effects explain the residual alike (:data:`ALIKE`: region gains within 10 %,
-    corrections 0.9 alike or more over where either acts), else None: which one the data
-    would name then depends on the fit's path. Gains are capped at 1: two capped ones are
+    Return the similarity of ``c``'s and ``other``'s corrections when they are alike, else None.
+
+    Alike: the two candidates of different effects explain the residual alike (:data:`ALIKE`:
+    region gains within 10 %, corrections 0.9 alike or more over where either acts); which one
+    the data would name then depends on the fit's path. Gains are capped at 1: two capped ones are
     within 10 % and the corrections decide.
     """
     if other.name == c.name or \

@@ -44,7 +44,7 @@ from ..identify.fracture import find_fracture
 from ..identify.per_recording import (per_bag_of, recording_spans, scales_start, start_of,
                                       wrapped)
 from ..identify.report import fit_extra, insertion_speed_max
-from ..identify.three_phase_fit import (FRACTURE_REACH, fit_three_phase, polish_fracture_scales,
+from ..identify.three_phase_fit import (fit_three_phase, FRACTURE_REACH, polish_fracture_scales,
                                         refine, soft_l1_cost, STAGED_NFEV)
 from ..model import phases as ph
 from ..model.three_phase import ThreePhaseModel
@@ -69,9 +69,10 @@ def _effects_of(trials, fit, effects, per_bag):
 
 def _subset_fit(fit, keep, trials):
     """
-    Return a shallow view of ``fit`` with only the trials in ``keep`` (for warm starts) and the
-    per-recording values of their recordings (a fold without a recording's only insertion
-    would otherwise start every phase from the effect's default).
+    Return a shallow view of ``fit`` with only the trials in ``keep`` (for warm starts).
+
+    It holds the trials and the per-recording values of their recordings (a fold without a
+    recording's only insertion would otherwise start every phase from the effect's default).
     """
     others = [trials[k] for k in keep]
     return SimpleNamespace(trials=[fit.trials[k] for k in keep],
@@ -215,10 +216,11 @@ def settle(trials, fit, fit_effects, per_bag, sigma, max_nfev, rounds=3):
 
 def scored_folds(speeds):
     """
-    Return, per insertion, whether its leave-one-out fold is scored, from each insertion's
-    speed, m/s (0: none inwards in contact). With more than two insertions a fold whose
-    speed lies outside the others' would extrapolate the speed laws X_f(v), G(v), a(v): it
-    tests the polynomial, not the physics, and is not scored; one without a speed is.
+    Return, per insertion, whether its leave-one-out fold is scored.
+
+    From each insertion's speed, m/s (0: none inwards in contact). With more than two insertions a
+    fold whose speed lies outside the others' would extrapolate the speed laws X_f(v), G(v), a(v):
+    it tests the polynomial, not the physics, and is not scored; one without a speed is.
     """
     speeds = np.asarray(speeds, dtype=float)
     out = []
@@ -253,8 +255,9 @@ FREE_DEPTH = -1e-4
 
 def free_space_folds(trials, fit, chosen, sigma, max_nfev=5, mapper=map):
     """
-    Return, per insertion, the force held out of the folds :func:`heldout` does not score,
-    out of contact only (NaN in contact); None for the scored folds.
+    Return, per insertion, the force held out of the folds :func:`heldout` does not score.
+
+    Out of contact only (NaN in contact); None for the scored folds.
 
     Out of contact the model's force is the sensor's terms alone (a bias, the tool's inertia):
     none of the speed laws that a fold at a speed outside the others' would extrapolate. So
@@ -312,18 +315,18 @@ EXCESS = 2.0
 
 
 def _above_noise(fit, excess=EXCESS):
-    """True when ``fit`` leaves residual well above the noise (:data:`EXCESS`)."""
+    """Return True when ``fit`` leaves residual well above the noise (:data:`EXCESS`)."""
     return 2.0 * float(fit.cost) > excess * int(fit.ndata)
 
 
 def _undoing_moves(trials, undone, sigma):
-    """True when the recordings with the effects undone differ by more than the noise (RMS)."""
+    """Return True when the recordings with the effects undone differ by over the noise (RMS)."""
     n = sum(tr.f.size for tr in trials)
     return sum(float(np.sum((u.f - tr.f) ** 2)) for u, tr in zip(undone, trials)) > n * sigma ** 2
 
 
 def _misplaced(sims, drops, reach):
-    """True when a model fracture (``sims``) is more than ``reach`` samples from its drop."""
+    """Return True when a model fracture (``sims``) is over ``reach`` samples from its drop."""
     for sim, drop in zip(sims, drops):
         if drop is None:
             continue
@@ -384,9 +387,10 @@ def _drops(trials, undone):
 def _restage_once(trials, fit, chosen, per_bag, sigma, max_nfev, undone=None, drops=None,
                   staged_nfev=STAGED_NFEV):
     """
-    Return one round of :func:`restaged` (staged on ``undone``, its refinement given
-    ``staged_nfev`` evaluations; then one joint fit; no settling), or None when the staging
-    fails.
+    Return one round of :func:`restaged`, or None when the staging fails.
+
+    Staged on ``undone``, its refinement given ``staged_nfev`` evaluations; then one joint fit;
+    no settling.
     """
     undone = without_effects(trials, fit) if undone is None else undone
     drops = _drops(trials, undone) if drops is None else drops
@@ -403,9 +407,10 @@ def _restage_once(trials, fit, chosen, per_bag, sigma, max_nfev, undone=None, dr
 
 def _phases_kept_at_middle(fit, span, df):
     """
-    Return ``fit.per_bag`` with each recording's motion phase turned by ``-2 pi df t_mid``:
-    after the frequency moves by ``df`` (Hz) the motion keeps its phase at the middle
-    ``t_mid`` of the recording's span (s).
+    Return ``fit.per_bag`` with each recording's motion phase turned by ``-2 pi df t_mid``.
+
+    After the frequency moves by ``df`` (Hz) the motion keeps its phase at the middle ``t_mid`` of
+    the recording's span (s).
     """
     key = '.'.join(cand.PHASE)
     per_bag = dict(fit.per_bag or {})
@@ -489,10 +494,11 @@ def _lowest_minima(costs, keep):
 
 def _scan_trials(trials):
     """
-    Return the indices of the trials :func:`motion_scan` scans: the first run of consecutive
-    insertions of the longest recording that holds each of its speeds (within 2 %; a trial's
-    speed is its median while it moves inwards in contact, not the approach's or the
-    retraction's).
+    Return the indices of the trials :func:`motion_scan` scans.
+
+    The first run of consecutive insertions of the longest recording that holds each of its speeds
+    (within 2 %; a trial's speed is its median while it moves inwards in contact, not the
+    approach's or the retraction's).
     """
     span = recording_spans(trials)
     if not span:
