@@ -51,6 +51,20 @@ setup(
             'hypothesis>=6',
             'jsonschema>=4',
             'rosbags>=0.9',
+            # tests/test_lint.py: ament_flake8's rules (flake8 and the plugins ament_flake8
+            # uses) and ament_pep257's (pydocstyle, run through flake8-docstrings), as ROS 2
+            # Jazzy's colcon test would run them; flake8, not ruff: ruff lacks some of these
+            # checks (continuation lines, class newlines, google import order)
+            'flake8>=7',
+            'flake8-blind-except>=0.2',
+            'flake8-builtins>=2',
+            'flake8-class-newline>=1.6',
+            'flake8-comprehensions>=3',
+            'flake8-deprecated>=2',
+            'flake8-docstrings>=1.7',
+            'flake8-import-order>=0.18',
+            'flake8-quotes>=3.3',
+            'pydocstyle>=6.3',
         ],
     },
     zip_safe=True,

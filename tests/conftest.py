@@ -18,7 +18,8 @@ Shared pytest fixtures.
 ROS domain isolation: several ROS graphs may run on one machine at once (a test run, a benchmark,
 an outside check). Each pytest session therefore gets its own random ``ROS_DOMAIN_ID`` in 0-101
 (under pytest-xdist, ``make test``'s two workers: one draw per run from the run's id, the
-workers on consecutive domains, so they never share a graph) and discovery limited to this host (``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``; the older
+workers on consecutive domains, so they never share a graph) and discovery limited to this host
+(``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``; the older
 ``ROS_LOCALHOST_ONLY`` is deprecated in Jazzy and warns). The variables are set for the whole
 session, before any test runs, so every ``rclpy.init()`` and every subprocess a test starts
 share the session's domain. Tests must not call ``rclpy.init()`` at import time.
@@ -31,7 +32,7 @@ import pytest
 
 
 def _domain_id():
-    """The session's ROS domain in 0-101: random; xdist worker k of a run gets base + k."""
+    """Return the session's ROS domain in 0-101: random; xdist worker k of a run gets base + k."""
     run, worker = os.environ.get('PYTEST_XDIST_TESTRUNUID'), os.environ.get('PYTEST_XDIST_WORKER')
     if not run or not worker:
         return random.SystemRandom().randint(0, 101)
@@ -59,10 +60,9 @@ def ros_domain():
         yield ROS_DOMAIN_ID
 
 
-
 @pytest.fixture(scope='session')
 def setup_kwargs():
-    """The keyword arguments setup.py passes to setuptools.setup (setup.py run, not installed)."""
+    """Return the keyword arguments setup.py passes to setuptools.setup (run, not installed)."""
     import os
     import runpy
     import setuptools
@@ -88,10 +88,13 @@ LONGEST_FIRST = ('test_outside_recordings.py', 'test_concealed.py', 'test_diagno
 
 
 def pytest_configure(config):
-    """Register the ``live_timing`` marker."""
+    """Register the ``live_timing`` marker and the lint markers of ament's linters."""
     config.addinivalue_line(
         'markers', 'live_timing: a live ROS graph timed against the wall clock; make test runs '
                    'these in a pytest run of their own before the rest, with nothing beside them')
+    config.addinivalue_line('markers', 'linter: a lint check (tests/test_lint.py)')
+    config.addinivalue_line('markers', 'flake8: the ament_flake8 rules')
+    config.addinivalue_line('markers', 'pep257: the ament_pep257 rules')
 
 
 def pytest_collection_modifyitems(session, config, items):
