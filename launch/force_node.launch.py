@@ -12,11 +12,11 @@
 # See the License for the specific language governing permissions and
 # limitations under the License.
 
-"""
+r"""
 The force node with a parameter file, in a namespace, with remappings.
 
     ros2 launch tissue_force_ros force_node.launch.py
-    ros2 launch tissue_force_ros force_node.launch.py namespace:=psm1 \\
+    ros2 launch tissue_force_ros force_node.launch.py namespace:=psm1 \
         params_file:=/path/PARAMS.yaml remappings:='tool/pose:=/PSM1/tip_pose'
     ros2 launch tissue_force_ros force_node.launch.py managed:=true    # lifecycle node
 
@@ -51,7 +51,7 @@ ARGUMENTS = {
                       '(empty: the root namespace)'),
     'params_file': ('', 'Parameter file loaded after config/force_node.yaml, e.g. the one '
                         '`tissue-force identify` writes (empty: the preset of the config)'),
-    'remappings': ('', "Remapping rules FROM:=TO separated by spaces, e.g. "
+    'remappings': ('', 'Remapping rules FROM:=TO separated by spaces, e.g. '
                        "'tool/pose:=/PSM1/tip_pose tool/twist:=/PSM1/tip_twist'"),
     'use_sim_time': ('false', 'true: the node runs on /clock (a replay)'),
     'executor': ('events', 'rclpy executor of the node: events (its default), single or multi'),

@@ -12,10 +12,10 @@
 # See the License for the specific language governing permissions and
 # limitations under the License.
 
-"""
+r"""
 Offline work: replay a bag, run the force node on its /clock, watch both in the monitor.
 
-    ros2 launch tissue_force_ros offline.launch.py bag:=/path/run.mcap \\
+    ros2 launch tissue_force_ros offline.launch.py bag:=/path/run.mcap \
         params_file:=/path/PARAMS.yaml [namespace:=psm1] [rate:=0.5] [monitor:=false]
 
 ``replay`` publishes the bag's topics under their recorded names (absolute in the package's

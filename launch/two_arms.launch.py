@@ -12,10 +12,10 @@
 # See the License for the specific language governing permissions and
 # limitations under the License.
 
-"""
+r"""
 Two arms on one graph: a force node in ``/psm1`` and one in ``/psm2``.
 
-    ros2 launch tissue_force_ros two_arms.launch.py \\
+    ros2 launch tissue_force_ros two_arms.launch.py \
         psm1_params_file:=/path/PSM1.yaml psm2_params_file:=/path/PSM2.yaml
     ros2 launch tissue_force_ros two_arms.launch.py managed:=true autostart:=true
 

@@ -48,7 +48,7 @@ import pytest
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
 #: what is linted, relative to the repository root
-PATHS = ('tissue_force_ros', 'tests', 'bench', 'tools', 'setup.py')
+PATHS = ('tissue_force_ros', 'tests', 'bench', 'tools', 'launch', 'bags', 'docs', 'setup.py')
 
 #: ament_flake8's plugins (distribution names): its Jazzy package.xml depends on five and names
 #: flake8-blind-except, flake8-class-newline and flake8-deprecated in comments (left out only
