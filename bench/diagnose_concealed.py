@@ -27,9 +27,9 @@ import json
 import os
 import time
 
+from tissue_force_ros.cases.concealed import (CASES, HELD_OUT_SEEDS, LAYERED_CASES, score,
+                                              TUNING_SEEDS, write_case)
 from tissue_force_ros.diagnose import run_diagnosis
-from tissue_force_ros.diagnose.concealed import (CASES, HELD_OUT_SEEDS, LAYERED_CASES, score,
-                                                 TUNING_SEEDS, write_case)
 
 CASE_SETS = {'three_phase': CASES, 'layered': LAYERED_CASES}
 ALL_CASES = {c.name: c for c in CASES + LAYERED_CASES}

@@ -19,7 +19,7 @@ The baseline (``bench/generic_baseline.py``) is the naive approach of issue 6 it
 least-squares three-phase fit, then sparse regression (STLSQ) of the residual on linearised
 candidate terms of every SPEC section 4 effect, BIC choice with leave-one-insertion-out pruning
 and a dBIC-based confidence ``1 - exp(dBIC/2)``. It runs here on the concealed-effect cases
-(``tissue_force_ros/diagnose/concealed.py``) and is scored with the same ``score()`` as the
+(``tissue_force_ros/cases/concealed.py``) and is scored with the same ``score()`` as the
 package. The package's results are *read* from ``bench/results/diagnose_concealed.json``
 (written by ``bench/diagnose_concealed.py``, minutes per case); this script does not run the
 package's diagnosis. Bags are reused from ``bags/concealed/`` when that folder holds the case
@@ -66,8 +66,8 @@ sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 # after the sys.path line that finds bench/generic_baseline.py (E402), so not before numpy (I100)
 from generic_baseline import linearisation_check, run_baseline  # noqa: E402, I100
 from tissue_force_ros.bag.trials import load_trials  # noqa: E402
-from tissue_force_ros.diagnose.concealed import (CASES, HELD_OUT_SEEDS, score,  # noqa: E402
-                                                 TUNING_SEEDS, write_case)
+from tissue_force_ros.cases.concealed import (CASES, HELD_OUT_SEEDS, score,  # noqa: E402
+                                              TUNING_SEEDS, write_case)
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 RESULTS = os.path.join(ROOT, 'bench', 'results')

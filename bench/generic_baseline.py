@@ -480,7 +480,7 @@ def linearisation_check(trials, fit, lib, effects):
 if __name__ == '__main__':     # a quick look at one clean case (make bench runs every file)
     import tempfile
     from tissue_force_ros.bag.trials import load_trials
-    from tissue_force_ros.diagnose.concealed import CASES, write_case
+    from tissue_force_ros.cases.concealed import CASES, write_case
 
     case = next(c for c in CASES if c.name == 'clean')
     case = replace(case, motion={**case.motion, 'insertions': case.motion['insertions'][2:],

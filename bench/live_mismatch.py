@@ -16,7 +16,7 @@
 Benchmark the force node's mismatch watch on a live graph (issue 26 item 3).
 
 1. **Detection delay**, per effect: the nine single-effect three-phase cases of
-   ``diagnose.concealed`` (sheep preset, 1 N noise, 3 % / 1 % specimen spread; tool inertia
+   ``cases.concealed`` (sheep preset, 1 N noise, 3 % / 1 % specimen spread; tool inertia
    at 500 Hz, 0.2 N, 0.25 m/s^2) on one insertion each (250 mm/min to 20 mm, 2 s hold, the
    retraction, 5 mm of air first), written as bags, read back and replayed onto a force node
    in sim time (its own process and namespace): per sample its pose, twist and measured
@@ -67,7 +67,7 @@ def _motion(base, insertion):
 
 def make_cases(folder, seed=11):
     """Write the nine single-effect cases (one insertion each); return their truth dicts."""
-    from tissue_force_ros.diagnose.concealed import CASES, write_case
+    from tissue_force_ros.cases.concealed import CASES, write_case
     out = []
     for case in CASES:
         if len(case.effects) != 1 or case.outsider or case.model != 'three_phase':
@@ -83,7 +83,7 @@ def make_cases(folder, seed=11):
 
 def make_clean(folder, hours, seed0=100):
     """Write clean one-insertion recordings totalling ``hours`` of recording time."""
-    from tissue_force_ros.diagnose.concealed import CASES, MOTION, write_case
+    from tissue_force_ros.cases.concealed import CASES, MOTION, write_case
     clean = [c for c in CASES if c.name == 'clean'][0]
     speeds = ('70 mm/min', '150 mm/min', '250 mm/min', '500 mm/min')
     out, total, k = [], 0.0, 0

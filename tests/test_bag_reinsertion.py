@@ -23,7 +23,7 @@ import numpy as np
 import pytest
 
 from tissue_force_ros.bag import load_trials
-from tissue_force_ros.bag.testing import write_insertion_bag
+from tissue_force_ros.cases.bags import write_insertion_bag
 from tissue_force_ros.identify.three_phase_fit import fit_three_phase
 from tissue_force_ros.model import ThreePhaseModel
 from tissue_force_ros.model.presets import sheep_cof_2019

@@ -18,8 +18,8 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 from tissue_force_ros.bag import BagError, BagWriter, load_trials, read_bag, Trial
-from tissue_force_ros.bag.testing import insertion_profile, rotation_quat, write_insertion_bag
 from tissue_force_ros.bag.trials import interp_quat, quat_rotate
+from tissue_force_ros.cases.bags import insertion_profile, rotation_quat, write_insertion_bag
 
 AXIS = (0.3, 0.2, 1.0)
 

@@ -36,9 +36,9 @@ from dataclasses import replace
 from processes import outcome, run_selected
 import pytest
 
+from tissue_force_ros.cases.concealed import (Case, CASES, HELD_OUT_SEEDS, score,
+                                              SHORT_CASES, SHORT_MOTION, write_case)
 from tissue_force_ros.diagnose import run_diagnosis
-from tissue_force_ros.diagnose.concealed import (Case, CASES, HELD_OUT_SEEDS, score,
-                                                 SHORT_CASES, SHORT_MOTION, write_case)
 
 #: An outside-style probe's motion: the short one's four speeds twice.
 PROBE_MOTION = {**SHORT_MOTION, 'repeats': 2}

@@ -39,8 +39,8 @@ import numpy as np
 from processes import outcome, run_selected
 import pytest
 
+from tissue_force_ros.cases.concealed import HELD_OUT_SEEDS, LAYERED_CASES, score, write_case
 from tissue_force_ros.cli.main import main
-from tissue_force_ros.diagnose.concealed import HELD_OUT_SEEDS, LAYERED_CASES, score, write_case
 from tissue_force_ros.diagnose.layered import converge, motion_starts
 from tissue_force_ros.identify.layered_fit import fit_layered, refine_layered
 from tissue_force_ros.model import Effects

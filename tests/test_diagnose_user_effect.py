@@ -17,8 +17,8 @@
 import numpy as np
 import pytest
 
+from tissue_force_ros.cases.concealed import Case, write_case
 from tissue_force_ros.diagnose import run_diagnosis
-from tissue_force_ros.diagnose.concealed import Case, write_case
 from tissue_force_ros.model.effects import (EffectSpec, ParamSpec, register_effect,
                                             unregister_effect)
 

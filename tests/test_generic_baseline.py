@@ -31,7 +31,7 @@ import numpy as np
 import pytest
 
 from tissue_force_ros.bag.trials import load_trials
-from tissue_force_ros.diagnose.concealed import CASES, MOTION, write_case
+from tissue_force_ros.cases.concealed import CASES, MOTION, write_case
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 B0 = 5.0   # N

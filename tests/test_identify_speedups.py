@@ -31,7 +31,7 @@ import numpy as np
 import pytest
 from scipy.sparse import csr_matrix
 from tissue_force_ros.bag.trials import load_trials
-from tissue_force_ros.diagnose.concealed import LAYERED_CASES, write_case
+from tissue_force_ros.cases.concealed import LAYERED_CASES, write_case
 from tissue_force_ros.identify import blas
 from tissue_force_ros.identify.jacobian import by_columns
 from tissue_force_ros.identify.layered_fit import fit_layered

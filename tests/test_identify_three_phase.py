@@ -166,7 +166,7 @@ def test_known_fracture_samples_keep_the_staged_fit_on_the_drops(truth):
     the staged fit fits the recordings to the noise.
     """
     from types import SimpleNamespace
-    from tissue_force_ros.diagnose.concealed import CASES, HELD_OUT_SEEDS
+    from tissue_force_ros.cases.concealed import CASES, HELD_OUT_SEEDS
     from tissue_force_ros.model import Effects
     from tissue_force_ros.model import phases as ph
     from tissue_force_ros.model.effects import seen_kinematics

@@ -40,10 +40,10 @@ import pytest
 PACKAGE = 'tissue_force_ros'
 ROOT = pathlib.Path(__file__).resolve().parent.parent / PACKAGE
 
-#: the physics core and the identification, the mismatch watch's core and the worker jobs:
-#: usable and testable without a ROS graph (N1)
+#: the physics core and the identification, the mismatch watch's core, the worker jobs and the
+#: proof cases: usable and testable without a ROS graph (N1)
 ROS_FREE = ('tissue_force_ros.model', 'tissue_force_ros.identify', 'tissue_force_ros.watch',
-            'tissue_force_ros.jobs')
+            'tissue_force_ros.jobs', 'tissue_force_ros.cases')
 #: top-level names a ROS-free module must not import, besides any message package
 #: (``*_msgs``, ``*_srvs``, ``*_interfaces``)
 ROS_NAMES = ('rclpy', 'rosbag2_py', 'rosidl_runtime_py', 'rosidl_parser', 'launch', 'launch_ros',

@@ -27,7 +27,7 @@ import jsonschema
 import pytest
 from rosbags.rosbag2 import Reader
 from tissue_force_ros.bag import BagWriter
-from tissue_force_ros.bag.testing import insertion_profile, write_insertion_bag
+from tissue_force_ros.cases.bags import insertion_profile, write_insertion_bag
 from tissue_force_ros.cli.main import main
 
 REPO = Path(__file__).resolve().parents[1]

@@ -15,7 +15,7 @@
 """
 The force node's mismatch watch on a live graph (issue 26 item 2), real rclpy.
 
-Two one-insertion recordings of the sheep preset (``diagnose.concealed``'s cases on a shorter
+Two one-insertion recordings of the sheep preset (``cases.concealed``'s cases on a shorter
 motion: 8 mm of air, 250 mm/min to 20 mm, a 1 s hold, the retraction, 250 Hz, 1 N noise,
 specimen spread 3 % in stiffness and 1 % in the rupture point) are replayed with
 ``tissue-force replay`` (a subprocess, /clock from the stamps) onto one force node in sim time
@@ -52,7 +52,7 @@ RATE = 3.0
 
 
 def _bags(folder):
-    from tissue_force_ros.diagnose.concealed import CASES, write_case
+    from tissue_force_ros.cases.concealed import CASES, write_case
     cases = {c.name: c for c in CASES}
     out = {}
     for name in ('clean', 'shaft_friction'):

@@ -31,9 +31,9 @@ from processes import outcome, run_selected
 import pytest
 
 from tissue_force_ros.bag.trials import load_trials
+from tissue_force_ros.cases.concealed import score, SHORT_CASES, write_case
 from tissue_force_ros.diagnose import engine, registry, run_diagnosis, three_phase
 from tissue_force_ros.diagnose.backend import Backend
-from tissue_force_ros.diagnose.concealed import score, SHORT_CASES, write_case
 from tissue_force_ros.diagnose.three_phase import _lowest_minima, _scan_trials
 
 SEED = 3201

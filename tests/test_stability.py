@@ -53,8 +53,8 @@ import numpy as np
 import pytest
 
 from tissue_force_ros.bag.trials import load_trials
+from tissue_force_ros.cases.concealed import Case, write_case
 from tissue_force_ros.diagnose import diagnose_trials
-from tissue_force_ros.diagnose.concealed import Case, write_case
 from tissue_force_ros.identify import blas
 from tissue_force_ros.identify.three_phase_fit import fit_three_phase
 from tissue_force_ros.model import ThreePhaseModel

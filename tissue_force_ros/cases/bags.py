@@ -22,7 +22,7 @@ so that setup estimation and segmentation can be checked against known values.
 
 import numpy as np
 
-from .writer import BagWriter
+from ..bag.writer import BagWriter
 
 
 def insertion_profile(n_insertions=1, depth=0.02, speed=0.002, hold_s=2.0, gap_s=1.0,
