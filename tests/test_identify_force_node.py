@@ -30,8 +30,8 @@ host serves poses late, within the NRMSD of the same file with every pose as lat
 holds one (``max_extrapolation``, two samples: the newest pose moved on at its speed to the
 tick), whichever is larger: the node lies between the two (a run beside nothing: node 0.17 %,
 stated 0.07 %, bound 0.58 %; 0.33 % and 0.45 % in runs that failed a fixed 0.25-point margin).
-Measured: node 1.48 % and 1.52 % (two runs; 0.08 % and 0.37 % from the offline model) against 1.46 % stated (0.07 % with the trial's own scales: with scales 1
-the model fractures one sample away from the recording, and the 300 N drop of that one sample
+Measured: node 1.48 % and 1.52 % (two runs; 0.08 % and 0.37 % from the offline model) against
+1.46 % stated (0.07 % with the trial's own scales: with scales 1 the model fractures one sample away from the recording, and the 300 N drop of that one sample
 makes most of the 1.46 %). A pose late at the fracture moves the node's FRACTURE a sample (or
 two) from the offline model's, and that one sample adds ~0.6 pp (2.11 % measured with the
 FRACTURE one sample late, forced by max_extrapolation 0): so the node's FRACTURE must be within
