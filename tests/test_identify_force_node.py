@@ -22,28 +22,28 @@ parameters, not a trial's scales); ``tissue-force identify`` fits all three (wit
 node runs as its executable on that file unchanged
 (``python -m tissue_force_ros.nodes.force_node --ros-args --params-file PARAMS.yaml
 -p use_sim_time:=true``) and ``tissue-force replay`` plays the 500 mm/min bag with ``/clock``.
-The recorded ``/tissue_force/wrench`` must reproduce the recorded force within the NRMSD the
-report states for that insertion with the file's parameters (column ``file`` of the report,
-``fit.trial_nrmsd_file`` in PARAMS.yaml: specimen scales 1, since the node runs one parameter
-set; the fit's own per-trial NRMSD uses the trial's fitted scales and is lower), or, when the
-host serves poses late, within the NRMSD of the same file with every pose as late as the node
-holds one (``max_extrapolation``, two samples: the newest pose moved on at its speed to the
-tick), whichever is larger: the node lies between the two (a run beside nothing: node 0.17 %,
-stated 0.07 %, bound 0.58 %; 0.33 % and 0.45 % in runs that failed a fixed 0.25-point margin).
-Measured: node 1.48 % and 1.52 % (two runs; 0.08 % and 0.37 % from the offline model) against
-1.46 % stated (0.07 % with the trial's own scales: with scales 1 the model fractures one sample away from the recording, and the 300 N drop of that one sample
-makes most of the 1.46 %). A pose late at the fracture moves the node's FRACTURE a sample (or
-two) from the offline model's, and that one sample adds ~0.6 pp (2.11 % measured with the
-FRACTURE one sample late, forced by max_extrapolation 0): so the node's FRACTURE must be within
-2 samples of the offline model's, and the samples between the two (one fractured, the other
-not) are left out of the node's NRMSD, none when they agree (as measured). A fixed +-2-sample
-mask on both figures does not do: it takes the recording's own fracture sample out of the
-stated figure (0.10 % left), while the node keeps its one-sample speed lag through the
-deceleration (a 6 N offset through the hold): 0.40 % measured. Node settings beyond the file:
-the setup of the bag (axis -z, entry 0), ``rate_hz`` 200 (the bag's rate) and
-``max_extrapolation`` 11 ms (two pose periods plus 1 ms: the replay publishes ``/clock`` just
-before each sample, so a tick usually holds the previous pose, and under load the one before;
-docs/force_node.md: one input period plus transport).
+The recorded ``/tissue_force/wrench`` must reproduce the recorded force within the NRMSD the report
+states for that insertion with the file's parameters (column ``file`` of the report,
+``fit.trial_nrmsd_file`` in PARAMS.yaml: specimen scales 1, since the node runs one parameter set;
+the fit's own per-trial NRMSD uses the trial's fitted scales and is lower), or, when the host
+serves poses late, within the NRMSD of the same file with every pose as late as the node holds one
+(``max_extrapolation``, two samples: the newest pose moved on at its speed to the tick), whichever
+is larger: the node lies between the two (a run beside nothing: node 0.17 %, stated 0.07 %, bound
+0.58 %; 0.33 % and 0.45 % in runs that failed a fixed 0.25-point margin). Measured: node 1.48 % and
+1.52 % (two runs; 0.08 % and 0.37 % from the offline model) against 1.46 % stated (0.07 % with the
+trial's own scales: with scales 1 the model fractures one sample away from the recording, and the
+300 N drop of that one sample makes most of the 1.46 %). A pose late at the fracture moves the
+node's FRACTURE a sample (or two) from the offline model's, and that one sample adds ~0.6 pp (2.11
+% measured with the FRACTURE one sample late, forced by max_extrapolation 0): so the node's
+FRACTURE must be within 2 samples of the offline model's, and the samples between the two (one
+fractured, the other not) are left out of the node's NRMSD, none when they agree (as measured). A
+fixed +-2-sample mask on both figures does not do: it takes the recording's own fracture sample out
+of the stated figure (0.10 % left), while the node keeps its one-sample speed lag through the
+deceleration (a 6 N offset through the hold): 0.40 % measured. Node settings beyond the file: the
+setup of the bag (axis -z, entry 0), ``rate_hz`` 200 (the bag's rate) and ``max_extrapolation`` 11
+ms (two pose periods plus 1 ms: the replay publishes ``/clock`` just before each sample, so a tick
+usually holds the previous pose, and under load the one before; docs/force_node.md: one input
+period plus transport).
 """
 
 import os
