@@ -238,8 +238,9 @@ def test_force_node_reproduces_the_recording_within_the_reported_nrmsd(fitted):
     # the bound: every tick served with the pose of the samples before, held to its stamp as
     # far as the node holds (MAX_EXTRAPOLATION, two samples here), the file's parameters over
     # the recording otherwise; the node lies between the on-time model and that one
-    late = _held_late(trial, params, round(MAX_EXTRAPOLATION * RATE))
+    lag = round(MAX_EXTRAPOLATION * RATE)
+    late = _held_late(trial, params, lag)
     bound = max(stated, float(np.sqrt(np.mean((late[idx[same]] - measured[idx[same]]) ** 2))
                               / span))
-    print(f'bound (poses {round(MAX_EXTRAPOLATION * RATE)} samples late) {bound:.3%}')
+    print(f'bound (poses {lag} samples late) {bound:.3%}')
     assert node_nrmsd <= bound, (node_nrmsd, stated, bound)

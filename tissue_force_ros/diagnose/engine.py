@@ -73,10 +73,18 @@ def _predictions(be, trials, fit, chosen, sigma, loo):
     """Return ``fit``'s held-out predictions (leave-one-insertion-out), or in-sample ones."""
     if not loo:
         return [s.force for s in fit.predict(trials)]
-    # the folds as tasks with a cluster (a backend's heldout takes ``mapper`` then only)
+    return be.heldout(trials, fit, chosen, sigma, **_fold_mapper())
+
+
+def _fold_mapper():
+    """
+    Return the keyword arguments that map a backend's folds: ``{'mapper': ...}`` with a cluster.
+
+    The folds run as tasks with a cluster; without one nothing is passed, so a backend whose
+    fold methods take no ``mapper`` still diagnoses in one process.
+    """
     mapper = mapping.current()
-    return be.heldout(trials, fit, chosen, sigma, **(
-        {} if mapper is mapping.serial else {'mapper': mapper}))
+    return {} if mapper is mapping.serial else {'mapper': mapper}
 
 
 def noise_of(trials, fit):
@@ -240,7 +248,7 @@ def scored_fairly(be, trials, fit, current, name, chosen, sigma, labels, located
     Against its fair null when it passes the gates and that is better: the same model without the
     effect, refitted from the candidate's own solution with the same treatment (restaged too when
     the candidate was), so both end in the same basin and the effect is not credited with what more
-    iterations alone give (a 7 um contact offset "found" beside tissue motion, session 11: its
+    iterations alone give (a 7 um contact offset was once "found" beside tissue motion: its
     restaging had reached a better basin).
     """
     c = score_candidate(trials, fit, current, name, sigma, labels, located)
@@ -269,7 +277,7 @@ def _held_out_of(be, trials, c, current, current_preds, chosen, sigma, loo):
     too, out of contact (:meth:`.backend.Backend.free_space_folds`): a sensor term there is
     held out of every insertion, whatever its speed.
     """
-    before, after = current_preds, None
+    before = current_preds
     try:
         after = preds = _predictions(be, trials, c.fit, chosen + [c.name], sigma, loo)
         if c.blind and loo and len(trials) > 1:
@@ -290,9 +298,7 @@ def _with_free_space(be, trials, fit, chosen, sigma, preds):
     """Return ``preds`` with the folds it leaves out filled out of contact (NaN in contact)."""
     if all(p is not None for p in preds):
         return preds
-    mapper = mapping.current()
-    free = be.free_space_folds(trials, fit, chosen, sigma, **(
-        {} if mapper is mapping.serial else {'mapper': mapper}))
+    free = be.free_space_folds(trials, fit, chosen, sigma, **_fold_mapper())
     return [p if p is not None else q for p, q in zip(preds, free)]
 
 
