@@ -24,6 +24,7 @@ SIGINT; the force node with ``use_sim_time`` driven by the replay, once and in a
 
 import importlib.util
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -343,13 +344,22 @@ def _replay(*args, timeout=60.0):
     return proc.stdout
 
 
+def _assert_paced(out: str, rate: float) -> None:
+    """Check the player's own pacing: never ahead of ``rate``, behind by at most its lag."""
+    m = re.search(r', ([0-9.]+) s, \d+ distinct stamps', out)
+    n = re.search(r' in ([0-9.]+) s wall \(x([0-9.]+) of bag time\), max lag ([0-9.]+) ms', out)
+    assert m and n, out
+    bag_s, wall_s, lag_s = float(m[1]), float(n[1]), float(n[3]) * 1e-3
+    assert bag_s / rate - 1e-3 <= wall_s <= bag_s / rate + lag_s + 1e-3, out
+
+
 def test_live_replay_every_message_and_clock(sim_bag, listener):
     topics = ['/tool/pose', '/tool/twist', '/tool/wrench', '/clock']
     lis = listener(topics)
     t_start = time.monotonic()
     out = _replay(sim_bag, '--rate', '2', '--wait-for-subscribers', '1')
     assert 'replay: 2253 messages, 751 /clock, 1 pass(es)' in out, out
-    assert '(x2 of bag time)' in out, out           # the player's own pacing
+    _assert_paced(out, rate=2.0)
     bag = read_bag(sim_bag)
     pose, twist, wrench = bag['/tool/pose'], bag['/tool/twist'], bag['/tool/wrench']
     for name, n in [('/tool/pose', 751), ('/tool/twist', 751), ('/tool/wrench', 751),
