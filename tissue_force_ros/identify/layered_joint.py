@@ -32,6 +32,8 @@ from types import SimpleNamespace
 import numpy as np
 from scipy.optimize import least_squares
 
+from .fit_core import (bic_of, correlations, per_recording_values, standard_errors,
+                       uncertainty)
 from .jacobian import by_columns, forward_step, map_batched
 from .layered_drops import inserting_stroke
 from .layered_staged import _params, _simulate
@@ -269,51 +271,31 @@ def _refine(trials, staged, effects, fit_k, fascia_free, sigma, x_end, max_nfev,
         if pool is not None:
             pool.shutdown()
     params, s, r, eff = unpack(res.x)
-    ndata = resid.size
     nvary = theta0.size
-    redchi = float(resid @ resid) / max(ndata - nvary, 1)
     stderr, correl = {}, {}
     units = np.ones(theta0.size)
     units[:nf] = [sp[3] for sp in spec]
     labels = list(names) + [None] * (2 * n_sc) + [f'{n}.{k}' for n, k in eff_keys]
     labels += [f'{n}.{k}[{b}]' for n, k in bag_keys for b in range(n_bag)]
-    try:
-        d = np.linalg.norm(jac, axis=0)
-        d[d == 0] = 1.0
-        jn = jac / d
-        cov = np.linalg.pinv(jn.T @ jn, rcond=1e-12) / np.outer(d, d) * redchi / sigma ** 2
-        sd = np.sqrt(np.maximum(np.diag(cov), 0.0))
-        for j, name in enumerate(labels):
-            if name is None:
-                continue
-            stderr[name] = float(sd[j] * units[j])
+    unc = uncertainty(jac, resid, nvary, sigma)
+    if unc is not None:
+        stderr = standard_errors(unc.sd * units, labels)
+        for name in stderr:
             if name.startswith('interface_thickness'):
                 # the next layer's top is a step in the force: resolved to a sample at best
                 stderr[name] = max(stderr[name], dx / math.sqrt(12.0))
-        named = [j for j, name in enumerate(labels) if name is not None]
-        for a, ja in enumerate(named):
-            for jb in named[a + 1:]:
-                if sd[ja] > 0 and sd[jb] > 0:
-                    c = cov[ja, jb] / (sd[ja] * sd[jb])
-                    if abs(c) >= 0.1:
-                        correl[(labels[ja], labels[jb])] = float(c)
+        correl = correlations(unc, labels)
         for lab, off, sc in (('stiffness_scale', o_s, s), ('fracture_scale', o_r, r)):
-            block = cov[off:off + n_sc, off:off + n_sc]
+            block = unc.cov[off:off + n_sc, off:off + n_sc]
             for k in range(n_sc):
                 stderr[f'{lab}[{k}]'] = float(math.sqrt(max(block[k, k], 0.0)) * sc[k])
             if n_sc and anchor_scales:
                 stderr[f'{lab}[{n_tr - 1}]'] = float(math.sqrt(max(block.sum(), 0.0))
                                                      * sc[-1])
-    except np.linalg.LinAlgError:  # pragma: no cover
-        pass
-    per_bag_values = {}
-    for j, (n, k) in enumerate(bag_keys):
-        vals = res.x[o_b + j * n_bag:o_b + (j + 1) * n_bag]
-        per_bag_values[f'{n}.{k}'] = [float(v) for v in vals]
-    bic = ndata * math.log(max(float(resid @ resid) / ndata, 1e-300)) + nvary * math.log(ndata)
+    per_bag_values = per_recording_values(res.x, o_b, bag_keys, n_bag)
     return SimpleNamespace(params=params, free=names, stderr=stderr, correl=correl, s=s, r=r,
-                           res=res, resid=resid, sigma=sigma, bic=bic, effects=eff,
-                           per_bag=per_bag_values, bags=bags,
+                           res=res, resid=resid, sigma=sigma, bic=bic_of(resid, nvary),
+                           effects=eff, per_bag=per_bag_values, bags=bags,
                            trial_effects=lambda k: trial_effects(eff, res.x, k))
 
 

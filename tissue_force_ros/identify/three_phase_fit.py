@@ -33,10 +33,12 @@ import threading
 
 import numpy as np
 from scipy.optimize import least_squares, minimize_scalar
-from scipy.sparse import csr_matrix, diags
+from scipy.sparse import csr_matrix
 
 from . import blas
 from .cutting import cut_slopes, floor_level, unloading_distance
+from .fit_core import (bic_of, correlations, per_recording_values, standard_errors,
+                       uncertainty)
 from .fracture import before_floor, find_fracture, fracture_at
 from .jacobian import by_columns, forward_step, map_batched
 from .per_recording import (bounds_of, effect_columns, effect_keys, fd_step, fit_bounds,
@@ -1264,24 +1266,15 @@ def _refine(trials, params, held, effects, fit_effects, per_bag, start, fracs, p
                                     for grp in range(n_grp))
     # the stiffness and cutting scale means are fixed; held columns do not vary
     nvary = int(np.count_nonzero(upper - lower > 1e-9)) - 1 - n_anchored
-    redchi = float(resid @ resid) / max(ndata - nvary, 1)
-    labels = [names[i] for i in free_idx]
-    labels += [f'stiffness_scale[{k}]' for k in range(n_tr)]
-    labels += [f'fracture_scale[{k}]' for k in range(n_tr)]
-    labels += [f'fracture_force_scale[{k}]' for k in range(n_tr)]
-    labels += [f'cutting_scale[{k}]' for k in range(n_tr)]
+    # the per-trial scales are not reported (they are the trials' own)
+    labels = [names[i] for i in free_idx] + [None] * (4 * n_tr)
     labels += [f'{n}.{k}' for n, k in eff_keys]
     labels += [f'{n}.{k}[{b}]' for n, k in bag_keys for b in range(n_bag)]
     labels += ['cutting_follows_stiffness']
     stderr, correl = {}, {}
-    try:
-        d = np.sqrt(np.asarray(jac.multiply(jac).sum(axis=0)).ravel())
-        d[d == 0] = 1.0                       # columns scaled to unit norm before inverting
-        jn = jac @ diags(1.0 / d)
-        jtj = (jn.T @ jn).toarray()
-        cov = np.linalg.pinv(jtj, rcond=1e-12) / np.outer(d, d) * redchi / sigma ** 2
-        sd = np.sqrt(np.maximum(np.diag(cov), 0.0))
-        sd_si = sd.copy()
+    unc = uncertainty(jac, resid, nvary, sigma)
+    if unc is not None:
+        sd_si = unc.sd.copy()
         sd_si[:nf] *= unit
         for j, i in enumerate(free_idx):   # the force coefficients took the scales' means
             if names[i].startswith(('fs_coeffs', 'K1')):
@@ -1290,21 +1283,9 @@ def _refine(trials, params, held, effects, fit_effects, per_bag, start, fracs, p
                 sd_si[j] *= gm_s * gm_c
             elif names[i].startswith('ff_coeffs'):
                 sd_si[j] *= gm_s * gm_g
-        for j, lab in enumerate(labels):
-            if j < o_z or j >= o_e:
-                stderr[lab] = float(sd_si[j])
-        for i in range(len(labels)):
-            for j in range(i + 1, len(labels)):
-                if sd[i] > 0 and sd[j] > 0 and (i < o_z or i >= o_e) and (j < o_z or j >= o_e):
-                    c = cov[i, j] / (sd[i] * sd[j])
-                    if abs(c) >= 0.1:
-                        correl[(labels[i], labels[j])] = float(c)
-    except np.linalg.LinAlgError:  # pragma: no cover
-        pass
-    per_bag_values = {}
-    for j, (n, k) in enumerate(bag_keys):
-        vals = res.x[o_b + j * n_bag:o_b + (j + 1) * n_bag]
-        per_bag_values[f'{n}.{k}'] = [float(v) for v in vals]
+        stderr = standard_errors(sd_si, labels)
+        correl = correlations(unc, labels)
+    per_bag_values = per_recording_values(res.x, o_b, bag_keys, n_bag)
     all_f = np.concatenate([tr.f for tr in trials])
     model_f = resid + all_f
     tfits = []
@@ -1325,8 +1306,7 @@ def _refine(trials, params, held, effects, fit_effects, per_bag, start, fracs, p
                               fracture_force_scale=float(sp[0, k]),
                               cutting_scale=float(sp[1, k]),
                               kind=kind))
-    bic = ndata * math.log(max(float(resid @ resid) / ndata, 1e-300)) + nvary * math.log(ndata)
     return ThreePhaseFit(q, eff, [names[i] for i in free_idx], held, stderr, correl, tfits,
                          nrmsd(all_f, model_f), sigma, bool(res.success), str(res.message),
-                         int(res.nfev), float(res.cost), ndata, bic, per_bag_values,
-                         bags, float(res.x[o_beta]))
+                         int(res.nfev), float(res.cost), ndata, bic_of(resid, nvary),
+                         per_bag_values, bags, float(res.x[o_beta]))
