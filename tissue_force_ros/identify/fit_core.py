@@ -15,24 +15,273 @@
 """
 The fit-problem core that both joint refinements (three-phase and layered) share.
 
-A joint refinement estimates one dimensionless vector ``theta``. This module holds what does
-not depend on the model: the statistics at the solution (:func:`uncertainty`: covariance from
-the Jacobian, standard errors, correlations; :func:`bic_of`), in the manner of lmfit's
-``Minimizer`` tail. The model's residual, its parameter blocks and their bounds stay with
-each fitter.
+A joint refinement estimates one dimensionless vector ``theta``, in the manner of lmfit's
+``Parameters`` and ``Minimizer`` but over arrays: :class:`Layout` names its blocks (the model's
+parameters, per-trial scales, global effect parameters, per-recording effect parameters) so
+that no offset is kept by hand; :class:`ParameterVector` holds each column's start value,
+bounds (a held column is boxed to its value), finite-difference step and scale;
+:class:`Recordings` gives each trial its recording's effect values; :func:`forward_jacobian`
+differentiates the residual a fitter provides, column by column, re-simulating only the
+trials a column touches; :func:`solve` runs ``least_squares`` with the options both fits use;
+:func:`uncertainty`, :func:`standard_errors`, :func:`correlations` and :func:`bic_of` are the
+statistics at the solution. The model's residual and its parameters' meaning stay with each
+fitter.
 """
 
 from dataclasses import dataclass
 import math
-from typing import Optional, Sequence
+from typing import Callable, Optional, Sequence
 
 import numpy as np
+from scipy.optimize import least_squares
 from scipy.sparse import diags, issparse
+
+from .jacobian import by_columns, forward_step, map_batched
 
 #: ``rcond`` of the pseudo-inverse of the scaled ``J^T J``
 PINV_RCOND = 1e-12
 #: correlations below this size are not reported
 MIN_CORREL = 0.1
+#: half width of the box of a held column (inside least_squares, but not moving)
+HELD = 1e-12
+#: a column whose box is narrower than this does not count as varied
+VARIED = 1e-9
+#: ``f_scale`` of the soft-L1 loss, in noise SDs
+F_SCALE = 10.0
+
+
+class Layout:
+    """
+    Named consecutive blocks of a parameter vector: each block's slice by its name.
+
+    Blocks are added in vector order (:meth:`add`); a per-recording block holds, for each of
+    its keys, one column per recording (:meth:`add_per_recording`).
+    """
+
+    def __init__(self):
+        self._slices = {}
+        self.size = 0
+        self.recording_keys = []
+        self.n_bag = 0
+        self._per_recording = None
+
+    def add(self, name: str, size: int) -> slice:
+        """Append block ``name`` of ``size`` columns; return its slice."""
+        sl = slice(self.size, self.size + int(size))
+        self._slices[name] = sl
+        self.size += int(size)
+        return sl
+
+    def add_per_recording(self, name: str, keys: Sequence[tuple], n_bag: int) -> slice:
+        """Append block ``name``: ``n_bag`` columns for each ``(effect, parameter)`` key."""
+        self.recording_keys, self.n_bag = list(keys), int(n_bag)
+        self._per_recording = name
+        return self.add(name, len(keys) * n_bag)
+
+    def __getitem__(self, name: str) -> slice:
+        """Return the slice of block ``name``."""
+        return self._slices[name]
+
+    def start(self, name: str) -> int:
+        """Return the first column of block ``name``."""
+        return self._slices[name].start
+
+    def span(self, first: str, last: str) -> slice:
+        """Return the slice from block ``first`` to block ``last``, both included."""
+        return slice(self._slices[first].start, self._slices[last].stop)
+
+    def columns(self, name: str) -> range:
+        """Return the columns of block ``name``."""
+        sl = self._slices[name]
+        return range(sl.start, sl.stop)
+
+    def recording_column(self, j: int, b: int) -> int:
+        """Return the column of per-recording key ``j`` in recording ``b``."""
+        return self.start(self._per_recording) + j * self.n_bag + b
+
+    def pack(self, **parts) -> np.ndarray:
+        """Return the vector of every block's values (``parts``: block name -> values)."""
+        if set(parts) != set(self._slices):
+            raise ValueError(f'pack needs the blocks {list(self._slices)}, got {list(parts)}')
+        return np.concatenate([parts[name] for name in self._slices])
+
+    def per_recording_values(self, theta: np.ndarray) -> dict:
+        """Return ``{'effect.param': [one value per recording]}`` read off ``theta``."""
+        return per_recording_values(theta, self.start(self._per_recording),
+                                    self.recording_keys, self.n_bag)
+
+
+@dataclass
+class ParameterVector:
+    """
+    Start values, bounds, forward-difference steps and scales of ``theta``'s columns.
+
+    Attributes
+    ----------
+    layout : the :class:`Layout` of the vector
+    value : start value of each column
+    lower, upper : bounds (a held column: its value -+ :data:`HELD`)
+    step : relative forward-difference step (:func:`.jacobian.forward_step`)
+    scale : characteristic size (``x_scale`` of ``least_squares``)
+
+    """
+
+    layout: Layout
+    value: np.ndarray
+    lower: np.ndarray
+    upper: np.ndarray
+    step: np.ndarray
+    scale: np.ndarray
+
+    @classmethod
+    def unbounded(cls, layout: Layout, value: np.ndarray,
+                  step: float = 1e-4) -> 'ParameterVector':
+        """Return the vector of start ``value``, no bounds, one ``step``, unit scales."""
+        n = value.size
+        return cls(layout, value, np.full(n, -np.inf), np.full(n, np.inf), np.full(n, step),
+                   np.ones(n))
+
+    def hold(self, cols, at=None):
+        """Box columns ``cols`` (a slice, index or index array) to ``at`` (default: values)."""
+        at = self.value[cols] if at is None else at
+        self.lower[cols] = at - HELD
+        self.upper[cols] = at + HELD
+
+    def held_at(self, cols, at) -> tuple:
+        """Return copies of ``(lower, upper)`` with columns ``cols`` held at ``at``."""
+        lo, hi = self.lower.copy(), self.upper.copy()
+        lo[cols] = at - HELD
+        hi[cols] = at + HELD
+        return lo, hi
+
+    def n_varied(self) -> int:
+        """Return how many columns have a box wider than :data:`VARIED`."""
+        return int(np.count_nonzero(self.upper - self.lower > VARIED))
+
+    def varies(self, j: int) -> bool:
+        """Return whether column ``j`` has a box wider than :data:`VARIED`."""
+        return bool(self.upper[j] - self.lower[j] > VARIED)
+
+
+class Recordings:
+    """
+    The recordings (bags) of a fit's trials, in sorted order, and each trial's recording.
+
+    Per-recording effect parameters have one column per recording (:class:`Layout`); a
+    trial simulates with its own recording's values.
+    """
+
+    def __init__(self, trials: Sequence):
+        self.names = sorted({str(tr.bag) for tr in trials})
+        self.of = np.array([self.names.index(str(tr.bag)) for tr in trials])
+
+    def __len__(self) -> int:
+        """Return the number of recordings."""
+        return len(self.names)
+
+    def trials_of(self, b: int) -> list:
+        """Return the indices of the trials of recording ``b``."""
+        return list(np.flatnonzero(self.of == b))
+
+    def start_values(self, keys: Sequence[tuple], effects, start=None) -> list:
+        """
+        Return the start of a per-recording block: a previous fit's values, else ``effects``'.
+
+        ``start`` is a previous fit (or :func:`.per_recording.scales_start`) whose
+        ``per_bag`` holds one value per recording, or None.
+        """
+        out = []
+        for n, k in keys:
+            prev = (getattr(start, 'per_bag', None) or {}).get(f'{n}.{k}')
+            out.extend(prev if prev is not None and len(prev) == len(self)
+                       else [effects[n][k]] * len(self))
+        return out
+
+    def trial_effects(self, eff, layout: Layout, theta: np.ndarray, k: int):
+        """Return ``eff`` with trial ``k``'s per-recording values of ``theta`` applied."""
+        if not layout.recording_keys:
+            return eff
+        eff = eff.copy()
+        for j, (n, key) in enumerate(layout.recording_keys):
+            eff.add(n, **{key: theta[layout.recording_column(j, self.of[k])]})
+        return eff
+
+
+@dataclass
+class Column:
+    """
+    A column of a forward-difference Jacobian.
+
+    Attributes
+    ----------
+    index : its column in ``theta``
+    trials : the trials it touches (None: every trial, and the extra rows are recomputed)
+    extra : ``(row, derivative)`` of the one extra row a local column moves, or None
+
+    """
+
+    index: int
+    trials: Optional[list] = None
+    extra: Optional[tuple] = None
+
+
+def forward_jacobian(theta: np.ndarray, base: np.ndarray, columns: Sequence[Column],
+                     vec: ParameterVector, unpack: Callable, residual: Callable, pool,
+                     starts: np.ndarray, extra_rows: Optional[Callable] = None):
+    """
+    Return the forward-difference Jacobian (sparse, CSC) of a trial-wise residual at ``theta``.
+
+    :param base: the residual at ``theta`` (data rows of the trials in order, then extra rows)
+    :param columns: the :class:`Column` s to differentiate, in assembly order
+    :param vec: gives each column's step and upper bound
+    :param unpack: ``theta -> model`` (whatever ``residual`` takes), once per column
+    :param residual: ``(column, trial, theta, unpack(theta)) ->`` the trial's residual rows
+    :param pool: thread pool of the (column, trial) simulations, all in one batch, or None
+    :param starts: first row of each trial, and the number of data rows last
+    :param extra_rows: ``(theta, out)`` fills the rows after the data (a global column's)
+    """
+    n_tr, n_rows = len(starts) - 1, base.size
+    perturbed = []
+    for col in columns:
+        h, th = forward_step(theta, col.index, vec.step[col.index], vec.upper[col.index])
+        perturbed.append((h, th, unpack(th)))
+    tasks = [(c, k) for c, col in enumerate(columns)
+             for k in (range(n_tr) if col.trials is None else col.trials)]
+    results = map_batched(pool, lambda task: residual(
+        columns[task[0]].index, task[1], perturbed[task[0]][1], perturbed[task[0]][2]), tasks)
+    rows, vals = {}, {}   # column -> its row ranges (increasing) and values
+    for col, (h, th, _) in zip(columns, perturbed):
+        j = col.index
+        if col.trials is None:
+            out = np.empty(n_rows)
+            for k in range(n_tr):
+                out[starts[k]:starts[k + 1]] = next(results)
+            if extra_rows is not None:
+                extra_rows(th, out[starts[-1]:])
+            rows[j], vals[j] = [np.arange(n_rows)], [(out - base) / h]
+            continue
+        rows[j], vals[j] = [], []
+        for k in col.trials:
+            rows[j].append(np.arange(starts[k], starts[k + 1]))
+            vals[j].append((next(results) - base[starts[k]:starts[k + 1]]) / h)
+        if col.extra is not None:
+            rows[j].append(np.array([col.extra[0]]))
+            vals[j].append(np.array([col.extra[1]]))
+    return by_columns(rows, vals, (n_rows, theta.size))
+
+
+def solve(fun: Callable, theta0: np.ndarray, jac: Callable, bounds: tuple,
+          x_scale: np.ndarray, max_nfev: int, **tolerances):
+    """
+    Return ``least_squares`` of ``fun`` from ``theta0``: trust-region reflective, soft-L1.
+
+    Both joint fits use these options: ``loss='soft_l1'`` with ``f_scale`` :data:`F_SCALE`
+    noise SDs, ``tr_solver='lsmr'`` on the sparse Jacobian ``jac``; ``tolerances`` are
+    ``ftol``, ``xtol``, ... of ``least_squares``.
+    """
+    return least_squares(fun, theta0, jac=jac, bounds=bounds, loss='soft_l1', f_scale=F_SCALE,
+                         x_scale=x_scale, max_nfev=max_nfev, method='trf', tr_solver='lsmr',
+                         **tolerances)
 
 
 @dataclass

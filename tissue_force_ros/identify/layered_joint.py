@@ -26,15 +26,14 @@ result leaves the region paper 001 allows. :func:`.layered_fit.fit_layered` and
 """
 
 from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass
 import math
 from types import SimpleNamespace
 
 import numpy as np
-from scipy.optimize import least_squares
 
-from .fit_core import (bic_of, correlations, per_recording_values, standard_errors,
-                       uncertainty)
-from .jacobian import by_columns, forward_step, map_batched
+from .fit_core import (bic_of, Column, correlations, forward_jacobian, Layout, ParameterVector,
+                       Recordings, solve, standard_errors, uncertainty)
 from .layered_drops import inserting_stroke
 from .layered_staged import _params, _simulate
 from .per_recording import (bounds_of, effect_columns, effect_keys, fd_step, fit_bounds,
@@ -43,6 +42,280 @@ from .three_phase_fit import soft_l1_cost
 
 #: finite-difference step of a depth parameter, in samples of depth (and at least 5 um)
 DEPTH_STEP_SAMPLES = 4
+#: the arrays of LayeredParams a model parameter of the fit can be an element of
+_ARRAYS = ('layer_mu', 'interface_depths', 'interface_sigma_mn', 'interface_G_c', 'interface_K',
+           'interface_thickness')
+
+
+@dataclass
+class _Free:
+    """
+    A model parameter of the refinement: ``theta = value / unit`` or ``(value - start) / unit``.
+
+    ``kind`` is ``'mult'`` (the value is ``theta * unit``) or ``'offset'`` (the value is
+    ``start + theta * unit``: a depth, m).
+    """
+
+    name: str
+    kind: str
+    start: float
+    unit: float
+
+    def value(self, th):
+        """Return the SI value at ``th``."""
+        return self.start + th * self.unit if self.kind == 'offset' else th * self.unit
+
+
+def _free_parameters(staged, fit_k, fascia_free):
+    """Return the :class:`_Free` model parameters of a refinement from ``staged``."""
+    spec = []
+    mu_ref = max(max(staged.layer_mu), 1.0)
+    for i in range(staged.n_layers):
+        spec.append(_Free(f'layer_mu[{i}]', 'mult', staged.layer_mu[i],
+                          max(staged.layer_mu[i], 1e-2 * mu_ref)))
+    for j in range(staged.n_interfaces):
+        spec.append(_Free(f'interface_depths[{j}]', 'offset', staged.interface_depths[j], 1e-3))
+        if fascia_free[j]:
+            spec.append(_Free(f'interface_thickness[{j}]', 'offset',
+                              staged.interface_thickness[j], 1e-3))
+    for j in range(staged.n_interfaces):
+        spec.append(_Free(f'interface_sigma_mn[{j}]', 'mult', staged.interface_sigma_mn[j],
+                          staged.interface_sigma_mn[j]))
+        spec.append(_Free(f'interface_G_c[{j}]', 'mult', staged.interface_G_c[j],
+                          staged.interface_G_c[j]))
+        if fit_k:
+            spec.append(_Free(f'interface_K[{j}]', 'mult', staged.interface_K[j],
+                              staged.interface_K[j]))
+    spec.append(_Free('cutting_G_c', 'mult', staged.cutting_G_c, max(staged.cutting_G_c, 1.0)))
+    spec.append(_Free('friction_coefficient', 'mult', staged.friction_coefficient,
+                      max(staged.friction_coefficient, 0.05)))
+    return spec
+
+
+class _Problem:
+    """
+    The layered joint fit's residual over ``theta`` and its Jacobian.
+
+    theta = [model multipliers/offsets | log stiffness scales | log fracture scales |
+    global effect parameters | per-recording effect parameters] (blocks ``model``,
+    ``stiffness``, ``fracture``, ``effects``, ``per_recording`` of :attr:`layout`); with
+    ``anchor_scales`` the last trial's log scales are minus the sum of the others' (geometric
+    means fixed to 1).
+    """
+
+    def __init__(self, trials, staged, effects, spec, eff_keys, bag_keys, sigma, x_end,
+                 fit_model, anchor_scales, pool):
+        self.trials, self.staged, self.effects = trials, staged, effects
+        self.spec, self.eff_keys = spec, eff_keys
+        self.x_end, self.fit_model, self.anchor_scales = x_end, fit_model, anchor_scales
+        self.sigma, self.pool = sigma, pool
+        self.n_tr = len(trials)
+        self.n_sc = self.n_tr - 1 if anchor_scales else self.n_tr
+        self.rec = Recordings(trials)
+        self.layout = Layout()
+        for name, size in (('model', len(spec)), ('stiffness', self.n_sc),
+                           ('fracture', self.n_sc), ('effects', len(eff_keys))):
+            self.layout.add(name, size)
+        self.layout.add_per_recording('per_recording', bag_keys, len(self.rec))
+        lens = [np.asarray(tr.t).size for tr in trials]
+        self.starts = np.concatenate([[0], np.cumsum(lens)]).astype(int)
+        self.n_data = int(self.starts[-1])
+        self.f_meas = [np.asarray(tr.f, dtype=float) for tr in trials]
+        self._last = {}
+
+    def log_scales(self, part):
+        """Return every trial's log scale from the free ones (the anchored last appended)."""
+        return np.append(part, -part.sum()) if self.anchor_scales else part
+
+    def unpack(self, theta):
+        """Return ``(params, stiffness scales, fracture scales, effects)`` at ``theta``."""
+        lay = self.layout
+        staged = self.staged
+        arr = {key: list(getattr(staged, key)) for key in _ARRAYS}
+        scal = {'cutting_G_c': staged.cutting_G_c,
+                'friction_coefficient': staged.friction_coefficient}
+        for fp, th in zip(self.spec, theta[lay['model']]):
+            if '[' in fp.name:
+                key, i = fp.name[:-1].split('[')
+                arr[key][int(i)] = fp.value(th)
+            else:
+                scal[fp.name] = fp.value(th)
+        p = _params(staged, arr['interface_depths'], arr['interface_thickness'],
+                    arr['layer_mu'], arr['interface_K'], arr['interface_sigma_mn'],
+                    arr['interface_G_c'], scal['cutting_G_c'], scal['friction_coefficient'],
+                    self.x_end, staged.layer_names) if self.fit_model else staged
+        eff = self.effects.copy()
+        for (n, k), val in zip(self.eff_keys, theta[lay['effects']]):
+            eff.add(n, **{k: float(val)})
+        return (p, np.exp(self.log_scales(theta[lay['stiffness']])),
+                np.exp(self.log_scales(theta[lay['fracture']])), eff)
+
+    def trial_effects(self, eff, theta, k):
+        """Return ``eff`` with trial ``k``'s per-recording values at ``theta``."""
+        return self.rec.trial_effects(eff, self.layout, theta, k)
+
+    def trial_residual(self, k, theta, p, s, r, eff):
+        """Return trial ``k``'s residual over ``sigma`` of the model unpacked from ``theta``."""
+        return (_simulate(p.scaled(s[k], r[k]), self.trial_effects(eff, theta, k),
+                          self.trials[k]).force - self.f_meas[k]) / self.sigma
+
+    def residuals(self, theta):
+        """Return the residual of every trial at ``theta`` (the last point's is kept)."""
+        last = self._last
+        if 'theta' in last and np.array_equal(last['theta'], theta):
+            return last['r'].copy()       # least_squares asks for f, then J, at one point
+        unpacked = self.unpack(theta)
+
+        def one(k):
+            return k, self.trial_residual(k, theta, *unpacked)
+        ks = range(self.n_tr)
+        out = np.empty(self.n_data)
+        for k, rk in dict(self.pool.map(one, ks) if self.pool is not None
+                          else map(one, ks)).items():
+            out[self.starts[k]:self.starts[k + 1]] = rk
+        last['theta'], last['r'] = theta.copy(), out.copy()
+        return out
+
+    def columns(self):
+        """Return the Jacobian's :class:`.fit_core.Column` s: global first, then local."""
+        lay = self.layout
+        cols = [Column(j) for j in list(lay.columns('model')) + list(lay.columns('effects'))]
+        local = []    # (column, trials it touches)
+        for k in range(self.n_sc):     # with the anchor, a scale column moves the last trial
+            touched = [k, self.n_tr - 1] if self.anchor_scales else [k]
+            local += [(lay.start('stiffness') + k, touched),
+                      (lay.start('fracture') + k, touched)]
+        for j in range(len(lay.recording_keys)):
+            for b in range(len(self.rec)):
+                local.append((lay.recording_column(j, b), self.rec.trials_of(b)))
+        return cols + [Column(j, sorted(set(touched))) for j, touched in local]
+
+    def jacobian(self, theta, vec):
+        """Forward differences; every (column, trial) simulation goes to the pool at once."""
+        return forward_jacobian(
+            theta, self.residuals(theta), self.columns(), vec, self.unpack,
+            lambda j, k, th, unpacked: self.trial_residual(k, th, *unpacked), self.pool,
+            self.starts)
+
+
+def _depth_sample(trials):
+    """Return the median depth step of the inserting strokes, m (1 um without one)."""
+    dxs = [float(np.median(np.diff(np.asarray(tr.x)[inserting_stroke(tr)])))
+           for tr in trials]
+    return max([d for d in dxs if math.isfinite(d) and d > 0] or [1e-6])
+
+
+def _start_vector(prob, effects, start, limits, dx):
+    """
+    Return the :class:`.fit_core.ParameterVector` of ``prob`` from the staged model.
+
+    The start: the staged values, a previous fit's (``start``) scales and per-recording
+    values; depth offsets within +-1 mm, moduli and strengths within factors of the staged
+    values (``limits``: boxes of model parameters, SI), scales within ``e^-+1``.
+    """
+    lay, n_tr, n_sc = prob.layout, prob.n_tr, prob.n_sc
+    z0, w0 = np.zeros(n_tr), np.zeros(n_tr)
+    if start is not None and len(start.trials) == n_tr:
+        z0 = np.log([tf.stiffness_scale for tf in start.trials])
+        w0 = np.log([tf.fracture_scale for tf in start.trials])
+        if prob.anchor_scales:
+            z0, w0 = z0 - z0.mean(), w0 - w0.mean()
+    vec = ParameterVector.unbounded(lay, lay.pack(
+        model=np.zeros(len(prob.spec)), stiffness=z0[:n_sc], fracture=w0[:n_sc],
+        effects=[effects[n][k] for n, k in prob.eff_keys],
+        per_recording=prob.rec.start_values(lay.recording_keys, effects, start)))
+    theta0, lower, upper, steps = vec.value, vec.lower, vec.upper, vec.step
+    for j, fp in enumerate(prob.spec):
+        if fp.kind == 'offset':
+            theta0[j] = 0.0
+            lower[j], upper[j] = -1.0, 1.0          # +-1 mm around the staged value
+            if fp.name.startswith('interface_thickness'):
+                lower[j] = (0.1e-3 - fp.start) / fp.unit    # at least 0.1 mm of fascia
+            steps[j] = max(DEPTH_STEP_SAMPLES * dx, 5e-6) / fp.unit
+        else:
+            theta0[j] = fp.start / fp.unit
+            if fp.name.startswith('layer_mu') or fp.name in ('cutting_G_c',
+                                                             'friction_coefficient'):
+                lower[j], upper[j] = 0.0, 20.0 * max(theta0[j], 1.0)
+            else:
+                lower[j], upper[j] = 0.2 * theta0[j], 5.0 * theta0[j]
+            steps[j] = 1e-3 if fp.name.startswith(('interface_K', 'interface_sigma')) else 1e-4
+        if limits and fp.name in limits:
+            lo, hi = limits[fp.name]
+            off = fp.start if fp.kind == 'offset' else 0.0
+            lower[j], upper[j] = (lo - off) / fp.unit, (hi - off) / fp.unit
+    scales = lay.span('stiffness', 'fracture')
+    lower[scales], upper[scales] = -1.0, 1.0
+    steps[scales] = 1e-3
+    _effect_steps_and_bounds(vec, prob.eff_keys)
+    for j, fp in enumerate(prob.spec):
+        vec.scale[j] = 0.05 if fp.kind == 'offset' else max(abs(vec.value[j]), 0.05)
+    vec.scale[scales] = 0.03
+    for j, key in _effect_columns(lay, prob.eff_keys):
+        vec.scale[j] = x_scale_of(key, vec.value[j])
+    return vec
+
+
+def _effect_columns(lay, eff_keys):
+    """Return ``[(column, key)]`` of the global and per-recording effect parameters."""
+    return effect_columns(eff_keys, lay.recording_keys, lay.start('effects'),
+                          lay.start('per_recording'), lay.n_bag)
+
+
+def _effect_steps_and_bounds(vec, eff_keys):
+    """Set the effect columns' steps and bounds; bring the start inside them (wrapped)."""
+    lay = vec.layout
+    o_e = lay.start('effects')
+    for j, key in enumerate(eff_keys):
+        vec.step[o_e + j] = fd_step(key, vec.value[o_e + j])
+    for j, key in enumerate(lay.recording_keys):
+        lo, hi = bounds_of(key)
+        vec.step[lay.recording_column(j, 0):lay.recording_column(j, lay.n_bag)] = 1e-3 * (hi - lo)
+    eff_cols = _effect_columns(lay, eff_keys)
+    for j, key in eff_cols:
+        vec.lower[j], vec.upper[j] = fit_bounds(key)
+    vec.value = np.clip(wrap_columns(vec.value, eff_cols), vec.lower, vec.upper)
+
+
+def _solve(prob, vec, max_nfev, ftol):
+    """Return ``(least_squares result, Jacobian at it (dense), residual at it, N)``."""
+    eff_cols = _effect_columns(prob.layout, prob.eff_keys)
+    if vec.value.size:
+        res = solve(prob.residuals, vec.value, lambda th: prob.jacobian(th, vec),
+                    (vec.lower, vec.upper), vec.scale, max_nfev, ftol=ftol, xtol=1e-6)
+        res.x = wrap_columns(res.x, eff_cols)
+    else:
+        z = prob.residuals(vec.value)
+        res = SimpleNamespace(x=vec.value, success=True, message='nothing to fit', nfev=1,
+                              cost=soft_l1_cost(z))
+    return res, prob.jacobian(res.x, vec).toarray(), prob.residuals(res.x) * prob.sigma
+
+
+def _standard_errors(prob, jac, resid, s, r, dx):
+    """Return ``(stderr, correl)`` of the model, effect and scale parameters (SI)."""
+    lay, n_sc, n_tr = prob.layout, prob.n_sc, prob.n_tr
+    units = np.ones(lay.size)
+    units[lay['model']] = [fp.unit for fp in prob.spec]
+    labels = [fp.name for fp in prob.spec] + [None] * (2 * n_sc)
+    labels += [f'{n}.{k}' for n, k in prob.eff_keys]
+    labels += [f'{n}.{k}[{b}]' for n, k in lay.recording_keys for b in range(lay.n_bag)]
+    unc = uncertainty(jac, resid, lay.size, prob.sigma)
+    if unc is None:
+        return {}, {}
+    stderr = standard_errors(unc.sd * units, labels)
+    for name in stderr:
+        if name.startswith('interface_thickness'):
+            # the next layer's top is a step in the force: resolved to a sample at best
+            stderr[name] = max(stderr[name], dx / math.sqrt(12.0))
+    correl = correlations(unc, labels)
+    for lab, block, sc in (('stiffness_scale', 'stiffness', s),
+                           ('fracture_scale', 'fracture', r)):
+        cov = unc.cov[lay[block], lay[block]]
+        for k in range(n_sc):
+            stderr[f'{lab}[{k}]'] = float(math.sqrt(max(cov[k, k], 0.0)) * sc[k])
+        if n_sc and prob.anchor_scales:
+            stderr[f'{lab}[{n_tr - 1}]'] = float(math.sqrt(max(cov.sum(), 0.0)) * sc[-1])
+    return stderr, correl
 
 
 def _refine(trials, staged, effects, fit_k, fascia_free, sigma, x_end, max_nfev, threads,
@@ -52,251 +325,31 @@ def _refine(trials, staged, effects, fit_k, fascia_free, sigma, x_end, max_nfev,
     Joint least-squares refinement; see :func:`fit_layered` and :func:`refine_layered`.
 
     ``limits`` ({flat name: (lo, hi)}, SI) replaces the default box of those model parameters
-    (see :func:`_physical_limits`).
-
-    theta = [model multipliers/offsets | log stiffness scales | log fracture scales |
-    global effect parameters | per-recording effect parameters]; with ``anchor_scales`` the
-    last trial's log scales are minus the sum of the others' (geometric means fixed to 1).
+    (see :func:`_physical_limits`). The parameter vector: :class:`_Problem`.
     """
-    n_tr = len(trials)
-    n_l, n_j = staged.n_layers, staged.n_interfaces
-    # free parameters: (flat name, kind, start, unit); 'mult' -> value = theta * unit,
-    # 'offset' -> value = start + theta * unit
-    spec = []
-    mu_ref = max(max(staged.layer_mu), 1.0)
-    for i in range(n_l):
-        spec.append((f'layer_mu[{i}]', 'mult', staged.layer_mu[i],
-                     max(staged.layer_mu[i], 1e-2 * mu_ref)))
-    for j in range(n_j):
-        spec.append((f'interface_depths[{j}]', 'offset', staged.interface_depths[j], 1e-3))
-        if fascia_free[j]:
-            spec.append((f'interface_thickness[{j}]', 'offset', staged.interface_thickness[j],
-                         1e-3))
-    for j in range(n_j):
-        spec.append((f'interface_sigma_mn[{j}]', 'mult', staged.interface_sigma_mn[j],
-                     staged.interface_sigma_mn[j]))
-        spec.append((f'interface_G_c[{j}]', 'mult', staged.interface_G_c[j],
-                     staged.interface_G_c[j]))
-        if fit_k:
-            spec.append((f'interface_K[{j}]', 'mult', staged.interface_K[j],
-                         staged.interface_K[j]))
-    spec.append(('cutting_G_c', 'mult', staged.cutting_G_c, max(staged.cutting_G_c, 1.0)))
-    spec.append(('friction_coefficient', 'mult', staged.friction_coefficient,
-                 max(staged.friction_coefficient, 0.05)))
-    if not fit_model:
-        spec = []
-    nf = len(spec)
-    names = [s[0] for s in spec]
-    n_sc = n_tr - 1 if anchor_scales else n_tr
-    o_s, o_r = nf, nf + n_sc
-    bags = sorted({str(tr.bag) for tr in trials})
-    bag_of = np.array([bags.index(str(tr.bag)) for tr in trials])
-    n_bag = len(bags)
+    spec = _free_parameters(staged, fit_k, fascia_free) if fit_model else []
     effects = effects.copy()
     eff_keys, bag_keys = effect_keys(fit_effects, set(per_bag))
-    o_e = o_r + n_sc
-    o_b = o_e + len(eff_keys)
-
-    def log_scales(part):
-        return np.append(part, -part.sum()) if anchor_scales else part
-
-    def unpack(theta):
-        vals = {}
-        for (name, kind, start_v, unit), th in zip(spec, theta[:nf]):
-            vals[name] = start_v + th * unit if kind == 'offset' else th * unit
-        arr = {key: list(getattr(staged, key)) for key in
-               ('layer_mu', 'interface_depths', 'interface_sigma_mn', 'interface_G_c',
-                'interface_K', 'interface_thickness')}
-        scal = {'cutting_G_c': staged.cutting_G_c,
-                'friction_coefficient': staged.friction_coefficient}
-        for name, val in vals.items():
-            if '[' in name:
-                key, i = name[:-1].split('[')
-                arr[key][int(i)] = val
-            else:
-                scal[name] = val
-        p = _params(staged, arr['interface_depths'], arr['interface_thickness'],
-                    arr['layer_mu'], arr['interface_K'], arr['interface_sigma_mn'],
-                    arr['interface_G_c'], scal['cutting_G_c'], scal['friction_coefficient'],
-                    x_end, staged.layer_names) if fit_model else staged
-        eff = effects.copy()
-        for (n, k), val in zip(eff_keys, theta[o_e:o_b]):
-            eff.add(n, **{k: float(val)})
-        return p, np.exp(log_scales(theta[o_s:o_r])), np.exp(log_scales(theta[o_r:o_e])), eff
-
-    def trial_effects(eff, theta, k):
-        if not bag_keys:
-            return eff
-        eff = eff.copy()
-        for j, (n, key) in enumerate(bag_keys):
-            eff.add(n, **{key: float(theta[o_b + j * n_bag + bag_of[k]])})
-        return eff
-
-    lens = [np.asarray(tr.t).size for tr in trials]
-    starts = np.concatenate([[0], np.cumsum(lens)]).astype(int)
     if sigma is None or not math.isfinite(sigma) or sigma <= 0:
         sigma = 1e-3 * max(float(np.ptp(np.concatenate([tr.f for tr in trials]))), 1e-9)
-    n_data = int(starts[-1])
-    pool = ThreadPoolExecutor(threads) if threads > 1 and n_tr > 1 else None
-    f_meas = [np.asarray(tr.f, dtype=float) for tr in trials]
-
-    def trial_residual(k, theta, p, s, r, eff):
-        return (_simulate(p.scaled(s[k], r[k]), trial_effects(eff, theta, k),
-                          trials[k]).force - f_meas[k]) / sigma
-
-    def data_residuals(theta, only=None):
-        unpacked = unpack(theta)
-        ks = range(n_tr) if only is None else only
-
-        def one(k):
-            return k, trial_residual(k, theta, *unpacked)
-        return dict(pool.map(one, ks) if pool is not None else map(one, ks))
-
-    last = {}
-
-    def residuals(theta):
-        if 'theta' in last and np.array_equal(last['theta'], theta):
-            return last['r'].copy()       # least_squares asks for f, then J, at one point
-        out = np.empty(n_data)
-        for k, rk in data_residuals(theta).items():
-            out[starts[k]:starts[k + 1]] = rk
-        last['theta'], last['r'] = theta.copy(), out.copy()
-        return out
-
-    # starting values: the staged model, then a previous fit's scales and per-bag values
-    z0, w0 = np.zeros(n_tr), np.zeros(n_tr)
-    if start is not None and len(start.trials) == n_tr:
-        z0 = np.log([tf.stiffness_scale for tf in start.trials])
-        w0 = np.log([tf.fracture_scale for tf in start.trials])
-        if anchor_scales:
-            z0, w0 = z0 - z0.mean(), w0 - w0.mean()
-    eff0 = [effects[n][k] for n, k in eff_keys]
-    bag0 = []
-    for n, k in bag_keys:
-        prev = (getattr(start, 'per_bag', None) or {}).get(f'{n}.{k}')
-        bag0.extend(prev if prev is not None and len(prev) == n_bag
-                    else [effects[n][k]] * n_bag)
-    theta0 = np.concatenate([np.zeros(nf), z0[:n_sc], w0[:n_sc], eff0, bag0])
-    lower = np.full(theta0.size, -np.inf)
-    upper = np.full(theta0.size, np.inf)
-    steps = np.full(theta0.size, 1e-4)
-    dxs = [float(np.median(np.diff(np.asarray(tr.x)[inserting_stroke(tr)])))
-           for tr in trials]
-    dx = max([d for d in dxs if math.isfinite(d) and d > 0] or [1e-6])
-    for j, (name, kind, start_v, unit) in enumerate(spec):
-        if kind == 'offset':
-            theta0[j] = 0.0
-            lower[j], upper[j] = -1.0, 1.0          # +-1 mm around the staged value
-            if name.startswith('interface_thickness'):
-                lower[j] = (0.1e-3 - start_v) / unit    # at least 0.1 mm of fascia
-            steps[j] = max(DEPTH_STEP_SAMPLES * dx, 5e-6) / unit
-        else:
-            theta0[j] = start_v / unit
-            if name.startswith('layer_mu') or name in ('cutting_G_c', 'friction_coefficient'):
-                lower[j], upper[j] = 0.0, 20.0 * max(theta0[j], 1.0)
-            else:
-                lower[j], upper[j] = 0.2 * theta0[j], 5.0 * theta0[j]
-            steps[j] = 1e-3 if name.startswith(('interface_K', 'interface_sigma')) else 1e-4
-        if limits and name in limits:
-            lo, hi = limits[name]
-            off = start_v if kind == 'offset' else 0.0
-            lower[j], upper[j] = (lo - off) / unit, (hi - off) / unit
-    lower[o_s:o_e], upper[o_s:o_e] = -1.0, 1.0
-    steps[o_s:o_e] = 1e-3
-    for j, key in enumerate(eff_keys):
-        steps[o_e + j] = fd_step(key, theta0[o_e + j])
-    for j, key in enumerate(bag_keys):
-        lo, hi = bounds_of(key)
-        steps[o_b + j * n_bag:o_b + (j + 1) * n_bag] = 1e-3 * (hi - lo)
-    eff_cols = effect_columns(eff_keys, bag_keys, o_e, o_b, n_bag)
-    for j, key in eff_cols:
-        lower[j], upper[j] = fit_bounds(key)
-    theta0 = np.clip(wrap_columns(theta0, eff_cols), lower, upper)
-    glob_idx = list(range(nf)) + list(range(o_e, o_b))
-    local = []    # (column, trials it touches)
-    for k in range(n_sc):     # with the anchor, a scale column moves the last trial too
-        touched = [k, n_tr - 1] if anchor_scales else [k]
-        local += [(o_s + k, touched), (o_r + k, touched)]
-    for j in range(len(bag_keys)):
-        for b in range(n_bag):
-            local.append((o_b + j * n_bag + b, list(np.flatnonzero(bag_of == b))))
-
-    all_rows = np.arange(n_data)
-    trial_rows = [np.arange(starts[k], starts[k + 1]) for k in range(n_tr)]
-
-    def jacobian(theta):
-        """Forward differences; every (column, trial) simulation goes to the pool at once."""
-        base_r = residuals(theta)
-        columns = [(j, None) for j in glob_idx] + [(j, sorted(set(touched)))
-                                                   for j, touched in local]
-        perturbed = []
-        for j, _ in columns:
-            h, th = forward_step(theta, j, steps[j], upper[j])
-            perturbed.append((h, th, unpack(th)))
-        tasks = [(c, k) for c, (_, ks) in enumerate(columns)
-                 for k in (range(n_tr) if ks is None else ks)]
-        results = map_batched(pool, lambda task: trial_residual(
-            task[1], perturbed[task[0]][1], *perturbed[task[0]][2]), tasks)
-        rows, vals = {}, {}   # column -> its row ranges (increasing) and values
-        for (j, ks), (h, _, _) in zip(columns, perturbed):
-            if ks is None:
-                out = np.empty(n_data)
-                for k in range(n_tr):
-                    out[starts[k]:starts[k + 1]] = next(results)
-                rows[j], vals[j] = [all_rows], [(out - base_r) / h]
-                continue
-            rows[j] = [trial_rows[k] for k in ks]
-            vals[j] = [(next(results) - base_r[starts[k]:starts[k + 1]]) / h for k in ks]
-        return by_columns(rows, vals, (n_data, theta.size))
-
-    xs = np.ones(theta0.size)
-    for j, (name, kind, start_v, unit) in enumerate(spec):
-        xs[j] = 0.05 if kind == 'offset' else max(abs(theta0[j]), 0.05)
-    xs[o_s:o_e] = 0.03
-    for j, key in eff_cols:
-        xs[j] = x_scale_of(key, theta0[j])
+    pool = ThreadPoolExecutor(threads) if threads > 1 and len(trials) > 1 else None
+    prob = _Problem(trials, staged, effects, spec, eff_keys, bag_keys, sigma, x_end, fit_model,
+                    anchor_scales, pool)
+    dx = _depth_sample(trials)
+    vec = _start_vector(prob, effects, start, limits, dx)
     try:
-        if theta0.size:
-            res = least_squares(residuals, theta0, jac=jacobian, bounds=(lower, upper),
-                                loss='soft_l1', f_scale=10.0, x_scale=xs, max_nfev=max_nfev,
-                                method='trf', tr_solver='lsmr', ftol=ftol, xtol=1e-6)
-            res.x = wrap_columns(res.x, eff_cols)
-        else:
-            z = residuals(theta0)
-            res = SimpleNamespace(x=theta0, success=True, message='nothing to fit', nfev=1,
-                                  cost=soft_l1_cost(z))
-        jac = jacobian(res.x).toarray()
-        resid = residuals(res.x) * sigma
+        res, jac, resid = _solve(prob, vec, max_nfev, ftol)
     finally:
         if pool is not None:
             pool.shutdown()
-    params, s, r, eff = unpack(res.x)
-    nvary = theta0.size
-    stderr, correl = {}, {}
-    units = np.ones(theta0.size)
-    units[:nf] = [sp[3] for sp in spec]
-    labels = list(names) + [None] * (2 * n_sc) + [f'{n}.{k}' for n, k in eff_keys]
-    labels += [f'{n}.{k}[{b}]' for n, k in bag_keys for b in range(n_bag)]
-    unc = uncertainty(jac, resid, nvary, sigma)
-    if unc is not None:
-        stderr = standard_errors(unc.sd * units, labels)
-        for name in stderr:
-            if name.startswith('interface_thickness'):
-                # the next layer's top is a step in the force: resolved to a sample at best
-                stderr[name] = max(stderr[name], dx / math.sqrt(12.0))
-        correl = correlations(unc, labels)
-        for lab, off, sc in (('stiffness_scale', o_s, s), ('fracture_scale', o_r, r)):
-            block = unc.cov[off:off + n_sc, off:off + n_sc]
-            for k in range(n_sc):
-                stderr[f'{lab}[{k}]'] = float(math.sqrt(max(block[k, k], 0.0)) * sc[k])
-            if n_sc and anchor_scales:
-                stderr[f'{lab}[{n_tr - 1}]'] = float(math.sqrt(max(block.sum(), 0.0))
-                                                     * sc[-1])
-    per_bag_values = per_recording_values(res.x, o_b, bag_keys, n_bag)
-    return SimpleNamespace(params=params, free=names, stderr=stderr, correl=correl, s=s, r=r,
-                           res=res, resid=resid, sigma=sigma, bic=bic_of(resid, nvary),
-                           effects=eff, per_bag=per_bag_values, bags=bags,
-                           trial_effects=lambda k: trial_effects(eff, res.x, k))
+    params, s, r, eff = prob.unpack(res.x)
+    stderr, correl = _standard_errors(prob, jac, resid, s, r, dx)
+    return SimpleNamespace(params=params, free=[fp.name for fp in spec], stderr=stderr,
+                           correl=correl, s=s, r=r, res=res, resid=resid, sigma=sigma,
+                           bic=bic_of(resid, vec.value.size), effects=eff,
+                           per_bag=prob.layout.per_recording_values(res.x),
+                           bags=prob.rec.names,
+                           trial_effects=lambda k: prob.trial_effects(eff, res.x, k))
 
 
 def _physical_limits(params, staged, fit_k):

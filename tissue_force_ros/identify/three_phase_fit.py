@@ -32,15 +32,14 @@ import math
 import threading
 
 import numpy as np
-from scipy.optimize import least_squares, minimize_scalar
+from scipy.optimize import minimize_scalar
 from scipy.sparse import csr_matrix
 
 from . import blas
 from .cutting import cut_slopes, floor_level, unloading_distance
-from .fit_core import (bic_of, correlations, per_recording_values, standard_errors,
-                       uncertainty)
+from .fit_core import (bic_of, Column, correlations, forward_jacobian, Layout, ParameterVector,
+                       Recordings, solve, standard_errors, uncertainty)
 from .fracture import before_floor, find_fracture, fracture_at
-from .jacobian import by_columns, forward_step, map_batched
 from .per_recording import (bounds_of, effect_columns, effect_keys, fd_step, fit_bounds,
                             PerRecordingEffects, scales_start, wrap_columns, x_scale_of)
 from ..bag.trials import insertion_speed
@@ -871,83 +870,109 @@ def refine(trials, params, held=None, effects=None, fit_effects=(), per_bag=(), 
                        tick)
 
 
-def _refine(trials, params, held, effects, fit_effects, per_bag, start, fracs, progress,
-            max_nfev, sigma, fit_model, threads, anchor_scales, tether, tick):
-    say = progress or (lambda msg: None)
-    held = dict(held or {})
-    effects = effects.copy() if effects is not None else Effects()
-    fracs = fracs if fracs is not None else [None] * len(trials)
-    say('joint refinement')
-    p = params
-    names = param_names()
-    base = _flat(p)
-    # X_f(v) and the fracture scales set which sample fractures: a step function that
-    # gradients cannot move. They come from the fracture regression and the discrete search
-    # (polish_fracture_scales), and stay fixed inside least_squares.
-    free_idx = [i for i, n in enumerate(names)
-                if n not in held and not n.startswith('xf_coeffs')] if fit_model else []
-    n_tr = len(trials)
-    bags = sorted({str(tr.bag) for tr in trials})
-    bag_of = np.array([bags.index(str(tr.bag)) for tr in trials])
-    n_bag = len(bags)
-    eff_keys, bag_keys = effect_keys(fit_effects, set(per_bag))
-    eff0 = np.array([effects[n][k] for n, k in eff_keys]) if eff_keys else np.zeros(0)
-    bag0 = []
-    for n, k in bag_keys:
-        prev = (start.per_bag or {}).get(f'{n}.{k}') if start is not None else None
-        bag0.extend(prev if prev is not None and len(prev) == n_bag
-                    else [effects[n][k]] * n_bag)
-    bag0 = np.array(bag0)
-    # optimise dimensionless multipliers of the starting values: the SI coefficients span
-    # 1e-2 to 1e15, which would make the step-size tests of least_squares meaningless
-    unit = natural_units(trials)[free_idx]
-    nf, ne = len(free_idx), len(eff_keys)
-    # theta: free model coefficients | per trial: log stiffness scale, log fracture scale,
-    # log fracture-force scale, log cutting scale | effect parameters | per-recording effects
-    o_z, o_w, o_g, o_c = nf, nf + n_tr, nf + 2 * n_tr, nf + 3 * n_tr
-    o_e = nf + 4 * n_tr
-    o_b = o_e + ne
-    # last: the exponent beta of the cutting law's stiffness scaling. Fitting the model, a
-    # trial's cutting law is a(v) s_k^beta (its scale c_k = s_k^(beta - 1)): beta 1 when the
-    # whole force follows the stiffness, 0 when the cutting law is the specimen's whatever
-    # the trial's stiffness (both readings of SPEC section 4 are met in recordings made
-    # elsewhere); one coefficient where a scale per trial would trade with a(v) and with
-    # the effects. Against fixed coefficients (a left-out insertion) c_k is the trial's own.
-    tied = bool(fit_model)
-    o_beta = o_b + len(bag_keys) * n_bag
+#: the model coefficients that act from the fracture on (their Jacobian columns simulate from
+#: the state kept just before each trial's fracture)
+POST_FRACTURE = ('ff_coeffs', 'cut_slope_coeffs', 'f_floor', 'delta_back')
 
-    # each trial's fracture is pinned to the measured drop: while an effect that moves the
-    # drop (offset, motion, compliance, delay: fracture_shift) changes, the fracture scale
-    # follows so the drop stays on its sample; otherwise a finite-difference step in x0 that
-    # crosses a sample boundary gives a derivative of a whole drop and stalls the fit
-    pins = [None] * n_tr   # (t, x, v, f at the drop, shift at the pin) per trial
 
-    def unpack(theta):
-        vec = base.copy()
-        vec[free_idx] = theta[:nf] * unit
-        q = _unflat(vec, p)
+class _JointProblem:
+    """
+    The three-phase joint fit's residual over ``theta`` and its Jacobian.
+
+    theta (blocks of :attr:`layout`): free model coefficients (``model``, multipliers of
+    :func:`natural_units`) | per trial: log stiffness scale, log fracture scale, log
+    fracture-force scale, log cutting scale (``stiffness``, ``fracture``, ``fracture_force``,
+    ``cutting``) | effect parameters (``effects``) | per-recording effects (``per_recording``)
+    | ``beta`` last: the exponent of the cutting law's stiffness scaling. Fitting the model, a
+    trial's cutting law is a(v) s_k^beta (its scale c_k = s_k^(beta - 1)): beta 1 when the
+    whole force follows the stiffness, 0 when the cutting law is the specimen's whatever the
+    trial's stiffness (both readings of SPEC section 4 are met in recordings made elsewhere);
+    one coefficient where a scale per trial would trade with a(v) and with the effects.
+    Against fixed coefficients (a left-out insertion) c_k is the trial's own (not ``tied``).
+
+    The residual: the data over ``sigma``, then the extra rows (:meth:`extra_rows`).
+    """
+
+    def __init__(self, trials, params, held, effects, fit_effects, per_bag, sigma, fit_model,
+                 anchor_scales, tether, pool):
+        self.trials, self.p, self.effects, self.tether = trials, params, effects, tether
+        self.names = param_names()
+        self.base = _flat(params)
+        # X_f(v) and the fracture scales set which sample fractures: a step function that
+        # gradients cannot move. They come from the fracture regression and the discrete
+        # search (polish_fracture_scales), and stay fixed inside least_squares.
+        self.free_idx = [i for i, n in enumerate(self.names)
+                         if n not in held and not n.startswith('xf_coeffs')] if fit_model else []
+        # optimise dimensionless multipliers of the starting values: the SI coefficients span
+        # 1e-2 to 1e15, which would make the step-size tests of least_squares meaningless
+        self.unit = natural_units(trials)[self.free_idx]
+        self.n_tr = n_tr = len(trials)
+        self.rec = Recordings(trials)
+        self.eff_keys, bag_keys = effect_keys(fit_effects, set(per_bag))
+        self.tied = bool(fit_model)
+        self.layout = lay = Layout()
+        for name, size in (('model', len(self.free_idx)), ('stiffness', n_tr),
+                           ('fracture', n_tr), ('fracture_force', n_tr), ('cutting', n_tr),
+                           ('effects', len(self.eff_keys))):
+            lay.add(name, size)
+        lay.add_per_recording('per_recording', bag_keys, len(self.rec))
+        self.o_beta = lay.add('beta', 1).start
+        # each trial's fracture is pinned to the measured drop: while an effect that moves the
+        # drop (offset, motion, compliance, delay: fracture_shift) changes, the fracture scale
+        # follows so the drop stays on its sample; otherwise a finite-difference step in x0
+        # that crosses a sample boundary gives a derivative of a whole drop and stalls the fit
+        self.pins = [None] * n_tr   # (t, x, v, f at the drop, shift at the pin) per trial
+        self.starts = np.concatenate([[0], np.cumsum([tr.t.size for tr in trials])]).astype(int)
+        self.sigma = sigma
+        self.n_data = int(self.starts[-1])
+        # weight pinning the geometric means of the scales
+        self.anchor = 10.0 * math.sqrt(self.n_data) if anchor_scales else 0.0
+        self.pool = pool
+        # a trial's own cutting law: among the trials of one speed their cutting scales have a
+        # geometric mean of 1 (a(v) takes the speed's mean); a trial alone at its speed has the
+        # weak prior of the rupture force instead (a(v) takes what it can, the scale what a
+        # polynomial through the speeds cannot: a cutting law that does not follow the
+        # stiffness)
+        self.groups = speed_groups([insertion_speed(tr) for tr in trials])
+        self.n_grp = int(self.groups.max()) + 1 if self.groups.size else 0
+        self.o_t = 2 + n_tr + self.n_grp                    # first tether row after the data
+        self.n_rows = self.n_data + self.o_t + (len(self.free_idx) if tether > 0 else 0)
+        self.post_fracture = {j for j, i in enumerate(self.free_idx)
+                              if self.names[i].startswith(POST_FRACTURE)}
+        self.post_fracture |= set(lay.columns('fracture_force')) | set(lay.columns('cutting'))
+        self.post_fracture |= {self.o_beta}
+        self.split_at = [None] * n_tr   # fracture sample of each trial at the last Jacobian
+        self.theta0 = None              # the start, which the tether rows pull towards
+        self.evals = 0
+
+    def unpack(self, theta):
+        """Return ``(params, s, r, effects, [fracture-force; cutting] scales)`` at ``theta``."""
+        lay = self.layout
+        vec = self.base.copy()
+        vec[self.free_idx] = theta[lay['model']] * self.unit
+        q = _unflat(vec, self.p)
         q.tau_s = abs(q.tau_s) + 1e-6
-        eff = effects.copy()
-        for (n, k), val in zip(eff_keys, theta[o_e:o_b]):
+        eff = self.effects.copy()
+        for (n, k), val in zip(self.eff_keys, theta[lay['effects']]):
             eff.add(n, **{k: val})
-        r = np.exp(theta[o_w:o_g])
-        for k, pin in enumerate(pins):
+        r = np.exp(theta[lay['fracture']])
+        for k, pin in enumerate(self.pins):
             if pin is not None:
                 t_d, x_d, v_d, f_d, shift0 = pin
-                now = fracture_shift(trial_effects(eff, theta, k), t_d, x_d, v_d, f_d)
+                now = fracture_shift(self.trial_effects(eff, theta, k), t_d, x_d, v_d, f_d)
                 r[k] *= max(x_d - now, 0.1 * (x_d - shift0)) / (x_d - shift0)
         # the fracture-force and cutting scales of each trial: row 0 and row 1
-        sp = theta[o_g:o_e].reshape(2, n_tr)
-        if tied:
-            sp = np.vstack([sp[0], sp[1] + (theta[o_beta] - 1.0) * theta[o_z:o_w]])
-        return q, np.exp(theta[o_z:o_w]), r, eff, np.exp(sp)
+        sp = theta[lay.span('fracture_force', 'cutting')].reshape(2, self.n_tr)
+        if self.tied:
+            sp = np.vstack([sp[0], sp[1] + (theta[self.o_beta] - 1.0) * theta[lay['stiffness']]])
+        return q, np.exp(theta[lay['stiffness']]), r, eff, np.exp(sp)
 
-    def pin_at(theta):
+    def pin_at(self, theta):
         """Pin every trial's fracture to the drop of the model at ``theta``."""
-        pins[:] = [None] * n_tr
-        q, s, r, eff, _ = unpack(theta)
-        for k, tr in enumerate(trials):
-            eff_k = trial_effects(eff, theta, k)
+        self.pins[:] = [None] * self.n_tr
+        q, s, r, eff, _ = self.unpack(theta)
+        for k, tr in enumerate(self.trials):
+            eff_k = self.trial_effects(eff, theta, k)
             if not any(n in eff_k for n in DROP_MOVERS):
                 continue
             sim = _simulate(q.scaled(s[k], r[k]), eff_k, tr)
@@ -958,179 +983,84 @@ def _refine(trials, params, held, effects, fit_effects, per_bag, start, fracs, p
             drop = (tr.t[j], tr.x[j], tr.v[j], float(sim.tissue_force[max(j - 1, 0)]))
             shift0 = fracture_shift(eff_k, *drop)
             if tr.x[j] - shift0 > 0:
-                pins[k] = drop + (shift0,)
+                self.pins[k] = drop + (shift0,)
 
-    def trial_effects(eff, theta, k):
-        if not bag_keys:
-            return eff
-        eff = eff.copy()
-        for j, (n, key) in enumerate(bag_keys):
-            eff.add(n, **{key: theta[o_b + j * n_bag + bag_of[k]]})
-        return eff
+    def trial_effects(self, eff, theta, k):
+        """Return ``eff`` with trial ``k``'s per-recording values at ``theta``."""
+        return self.rec.trial_effects(eff, self.layout, theta, k)
 
-    lens = [tr.t.size for tr in trials]
-    starts = np.concatenate([[0], np.cumsum(lens)]).astype(int)
-    if sigma is None:
-        sigma = noise_level(trials)
-    if not math.isfinite(sigma) or sigma <= 0:
-        sigma = 1e-3 * max(float(np.ptp(np.concatenate([tr.f for tr in trials]))), 1e-9)
-    n_data = int(starts[-1])
-    # weight pinning the geometric means of the scales
-    anchor = 10.0 * math.sqrt(n_data) if anchor_scales else 0.0
-    pool = _pool(threads, n_tr)
+    def trial_residual(self, k, q, s_k, r_k, sp_k, eff):
+        """Return trial ``k``'s residual over ``sigma``."""
+        tr = self.trials[k]
+        return (_simulate(q.scaled(s_k, r_k, *sp_k), eff, tr).force - tr.f) / self.sigma
 
-    def trial_residual(k, q, s_k, r_k, sp_k, eff):
-        tr = trials[k]
-        return (_simulate(q.scaled(s_k, r_k, *sp_k), eff, tr).force - tr.f) / sigma
-
-    def data_residuals(theta, only=None):
-        q, s, r, eff, sp = unpack(theta)
-        ks = range(n_tr) if only is None else only
+    def data_residuals(self, theta):
+        """Return ``{trial: residual over sigma}`` at ``theta``."""
+        q, s, r, eff, sp = self.unpack(theta)
 
         def one(k):
-            return k, trial_residual(k, q, s[k], r[k], sp[:, k], trial_effects(eff, theta, k))
-        results = pool.map(one, ks) if pool is not None else map(one, ks)
-        return dict(results)
+            return k, self.trial_residual(k, q, s[k], r[k], sp[:, k],
+                                          self.trial_effects(eff, theta, k))
+        ks = range(self.n_tr)
+        return dict(self.pool.map(one, ks) if self.pool is not None else map(one, ks))
 
-    # a trial's own cutting law: among the trials of one speed their cutting scales have a
-    # geometric mean of 1 (a(v) takes the speed's mean); a trial alone at its speed has the
-    # weak prior of the rupture force instead (a(v) takes what it can, the scale what a
-    # polynomial through the speeds cannot: a cutting law that does not follow the stiffness)
-    groups = speed_groups([insertion_speed(tr) for tr in trials])
+    def group_weight(self, grp):
+        """Return the weight of the cutting-scale anchor row of speed group ``grp``."""
+        return (self.anchor if np.count_nonzero(self.groups == grp) >= 2
+                else 1.0 / SPECIMEN_SPREAD)
 
-    def group_weight(grp):
-        return anchor if np.count_nonzero(groups == grp) >= 2 else 1.0 / SPECIMEN_SPREAD
-    n_grp = int(groups.max()) + 1 if groups.size else 0
-    o_t = 2 + n_tr + n_grp                    # first tether row after the data
-    n_rows = n_data + o_t + (nf if tether > 0 else 0)
-
-    def extra_rows(theta, out):
+    def extra_rows(self, theta, out):
         """
         Fill the rows after the data.
 
         Scale anchor, fixed zero, fracture-force prior, cutting scale anchors per speed, tether.
         """
-        out[0] = anchor * theta[o_z:o_w].mean()
+        lay, n_tr = self.layout, self.n_tr
+        out[0] = self.anchor * theta[lay['stiffness']].mean()
         out[1] = 0.0   # fracture scales are placed by the discrete search
-        out[2:2 + n_tr] = theta[o_g:o_c] / SPECIMEN_SPREAD
-        for grp in range(n_grp):
-            members = groups == grp           # the rupturing trials of that speed
-            out[2 + n_tr + grp] = (group_weight(grp) * theta[o_c:o_e][members].mean()
+        out[2:2 + n_tr] = theta[lay['fracture_force']] / SPECIMEN_SPREAD
+        for grp in range(self.n_grp):
+            members = self.groups == grp           # the rupturing trials of that speed
+            out[2 + n_tr + grp] = (self.group_weight(grp) * theta[lay['cutting']][members].mean()
                                    if members.any() else 0.0)
-        if tether > 0:
-            out[o_t:] = tether * (theta[:nf] - theta0[:nf])
+        if self.tether > 0:
+            nf = len(self.free_idx)
+            out[self.o_t:] = self.tether * (theta[:nf] - self.theta0[:nf])
         return out
 
-    def residuals(theta):
-        out = np.empty(n_rows)
-        for k, rk in data_residuals(theta).items():
-            out[starts[k]:starts[k + 1]] = rk
-        extra_rows(theta, out[n_data:])
+    def residuals(self, theta):
+        """Return the residual at ``theta``: the data's, then the extra rows."""
+        out = np.empty(self.n_rows)
+        for k, rk in self.data_residuals(theta).items():
+            out[self.starts[k]:self.starts[k + 1]] = rk
+        self.extra_rows(theta, out[self.n_data:])
         return out
 
-    # The fracture depth moves the fracture sample: its effect on the residual is a step
-    # function of sample size, so its finite-difference step must span several samples.
-    z0 = np.zeros(n_tr)
-    w0 = np.zeros(n_tr)
-    g0 = np.zeros(n_tr)
-    c0 = np.zeros(n_tr)
-    # a trial's own force at rupture is free where two or more trials rupture (one alone is
-    # the scale of G itself)
-    g_free = np.zeros(0, dtype=int)
-    for k, fp in enumerate(fracs):   # without a warm start, fracture where it was detected
-        if fp is not None and p.x_fracture(trials[k].v[fp.index]) > 0:
-            w0[k] = math.log(fracture_scale_at(p, trials[k], fp.index))
-    if start is not None and len(start.trials) == n_tr:
-        z0 = np.log([tf.stiffness_scale for tf in start.trials])
-        w0 = np.log([tf.fracture_scale for tf in start.trials])
-        g0 = np.log([getattr(tf, 'fracture_force_scale', 1.0) for tf in start.trials])
-        c0 = np.log([getattr(tf, 'cutting_scale', 1.0) for tf in start.trials])
-    beta0 = _start_beta(start, z0, c0)
-    if tied:
-        c0 = np.zeros(n_tr)      # the cutting scales follow from beta and the stiffness
-    theta0 = np.concatenate([base[free_idx] / unit, z0, w0, g0, c0, eff0, bag0, [beta0]])
-    g_free = _rupturing(trials, fracs, lambda k: _simulate(
-        _unflat(base, p).scaled(math.exp(z0[k]), math.exp(w0[k])), effects, trials[k]),
-        least=2 if fit_model else 1)
-    groups[np.setdiff1d(np.arange(n_tr), g_free)] = -1   # no cut: no cutting scale
-    lower = np.full(theta0.size, -np.inf)
-    upper = np.full(theta0.size, np.inf)
-    for j, i in enumerate(free_idx):
-        if names[i] in ('K1', 'fs_coeffs[0]'):   # F_S rises from the surface: a1 >= 0
-            lower[j] = 0.0
-        if names[i] == 'tau_s':
-            lower[j], upper[j] = 1e-4 / unit[j], 100.0 / unit[j]
-        if names[i] == 'f_floor':
-            lower[j] = 0.0
-        if names[i] == 'delta_back':
-            lower[j], upper[j] = 1e-5 / unit[j], 0.05 / unit[j]
-    lower[o_z:o_w] = -3.0
-    upper[o_z:o_w] = 3.0
-    lower[o_g:o_e] = -1.0
-    upper[o_g:o_e] = 1.0
-    for k in np.setdiff1d(np.arange(n_tr), g_free):   # no rupture, no cut to scale: held
-        for j in (o_g + k, o_c + k):
-            lower[j], upper[j] = theta0[j] - 1e-12, theta0[j] + 1e-12
-    if tied:
-        lower[o_c:o_e], upper[o_c:o_e] = -1e-12, 1e-12
-        lower[o_beta], upper[o_beta] = -1.0, 2.0
-    if not tied or 'cutting_follows_stiffness' in held:
-        lower[o_beta], upper[o_beta] = theta0[o_beta] - 1e-12, theta0[o_beta] + 1e-12
-    eff_cols = effect_columns(eff_keys, bag_keys, o_e, o_b, n_bag)
-    for j, key in eff_cols:
-        lower[j], upper[j] = fit_bounds(key)
-    lower[o_w:o_g] = theta0[o_w:o_g] - 1e-12
-    upper[o_w:o_g] = theta0[o_w:o_g] + 1e-12
-    theta0 = np.clip(wrap_columns(theta0, eff_cols), lower, upper)
-    pin_at(theta0)
-    steps = np.full(theta0.size, 1e-4)
-    for j, i in enumerate(free_idx):
-        if names[i].startswith('xf_coeffs'):
-            steps[j] = 1e-2
-    steps[o_w:o_g] = 1e-2
-    # effect parameters: a step of 0.1 % of the value (or of 1e-4 of the allowed span near 0)
-    for j, key in enumerate(eff_keys):
-        steps[o_e + j] = fd_step(key, theta0[o_e + j])
-    for j, key in enumerate(bag_keys):
-        lo, hi = bounds_of(key)
-        steps[o_b + j * n_bag:o_b + (j + 1) * n_bag] = 1e-3 * (hi - lo)
-    steps[o_beta] = 1e-2
-    beta_free = upper[o_beta] - lower[o_beta] > 1e-9 and g_free.size > 0
-    glob_idx = list(range(nf)) + list(range(o_e, o_b)) + ([o_beta] if beta_free else [])
+    def counted(self, tick, total, stage):
+        """Return :meth:`residuals` that tells ``tick`` how many evaluations it has made."""
+        if tick is None:
+            return self.residuals
+        self.evals = 0
 
-    local = []   # (column, trials touched, (extra row, its derivative) or None)
-    for k in range(n_tr):
-        local.append((o_z + k, [k], (n_data, anchor / n_tr)))
-    for k in g_free:
-        local.append((o_g + k, [k], (n_data + 2 + k, 1.0 / SPECIMEN_SPREAD)))
-        if not tied:
-            local.append((o_c + k, [k], (n_data + 2 + n_tr + groups[k],
-                                         group_weight(groups[k])
-                                         / np.count_nonzero(groups == groups[k]))))
-    for j in range(len(bag_keys)):
-        for b in range(n_bag):
-            local.append((o_b + j * n_bag + b, list(np.flatnonzero(bag_of == b)), None))
+        def fun(theta):
+            out = self.residuals(theta)
+            self.evals += 1
+            tick(stage, min(self.evals, total), total)
+            return out
+        return fun
 
-    # columns of G(v) and a(v): they act from the fracture on, so their differences are
-    # simulated from the state kept just before each trial's fracture (split_simulation)
-    post_fracture = {j for j in range(nf) if names[free_idx[j]].startswith(
-        ('ff_coeffs', 'cut_slope_coeffs', 'f_floor', 'delta_back'))}
-    post_fracture |= set(range(o_g, o_e)) | {o_beta}
-    split_at = [None] * n_tr       # fracture sample of each trial at the last Jacobian
-
-    all_rows = np.arange(n_rows)
-    trial_rows = [np.arange(starts[k], starts[k + 1]) for k in range(n_tr)]
-
-    def base_one(k, q, s, r, sp, eff, theta):
-        model = ThreePhaseModel(q.scaled(s[k], r[k], *sp[:, k]), trial_effects(eff, theta, k),
-                                check=False)
-        sim, keep = split_simulation(model, trials[k], split_at[k])
+    def _base_one(self, k, unpacked, theta):
+        q, s, r, eff, sp = unpacked
+        trials = self.trials
+        model = ThreePhaseModel(q.scaled(s[k], r[k], *sp[:, k]),
+                                self.trial_effects(eff, theta, k), check=False)
+        sim, keep = split_simulation(model, trials[k], self.split_at[k])
         idx = sim.event_indices(ph.EV_FRACTURE)
         # no fracture: G(v) and a(v) act nowhere, the whole trial is the kept head
-        return ((sim.force - trials[k].f) / sigma, keep,
+        return ((sim.force - trials[k].f) / self.sigma, keep,
                 int(idx[0]) if idx.size else trials[k].t.size)
 
-    def jacobian(theta):
+    def jacobian(self, theta, vec, columns):
         """
         Forward differences that re-simulate only the trials a parameter touches.
 
@@ -1140,159 +1070,258 @@ def _refine(trials, params, held, effects, fit_effects, per_bag, start, fracs, p
         each trial's fracture sample of the previous Jacobian; the G(v) and a(v) columns then
         simulate from the kept state only (the same bits as whole runs).
         """
-        q0, s0, r0, eff0, sp0 = unpack(theta)
-        based = _pmap(pool, lambda k: base_one(k, q0, s0, r0, sp0, eff0, theta), range(n_tr))
-        base_r = np.empty(n_rows)
+        unpacked = self.unpack(theta)
+        based = _pmap(self.pool, lambda k: self._base_one(k, unpacked, theta), range(self.n_tr))
+        base_r = np.empty(self.n_rows)
         keeps = []
         for k, (rk, keep, frac) in enumerate(based):
-            base_r[starts[k]:starts[k + 1]] = rk
+            base_r[self.starts[k]:self.starts[k + 1]] = rk
             keeps.append(keep)
-            split_at[k] = frac      # where the next Jacobian splits this trial
-        extra_rows(theta, base_r[n_data:])
-        columns = []   # (column, trials, global column?, (extra row, derivative) or None)
-        for j in glob_idx:
-            columns.append((j, list(range(n_tr)), True, None))
-        for j, ks, arow in local:
-            columns.append((j, ks, False, arow))
-        perturbed = []
-        for j, ks, is_glob, arow in columns:
-            h, th = forward_step(theta, j, steps[j], upper[j])
-            perturbed.append((h, th, unpack(th)))
-        tasks = [(c, k) for c, col in enumerate(columns) for k in col[1]]
+            self.split_at[k] = frac      # where the next Jacobian splits this trial
+        self.extra_rows(theta, base_r[self.n_data:])
 
-        def one(task):
-            c, k = task
-            _, th, (q, s, r, eff, sp) = perturbed[c]
-            if columns[c][0] in post_fracture and keeps[k] is not None:
+        def one(j, k, th, unpacked):
+            q, s, r, eff, sp = unpacked
+            if j in self.post_fracture and keeps[k] is not None:
                 model = ThreePhaseModel(q.scaled(s[k], r[k], *sp[:, k]),
-                                        trial_effects(eff, th, k), check=False)
-                return ((continue_simulation(model, trials[k], keeps[k]).force - trials[k].f)
-                        / sigma)
-            return trial_residual(k, q, s[k], r[k], sp[:, k], trial_effects(eff, th, k))
+                                        self.trial_effects(eff, th, k), check=False)
+                return ((continue_simulation(model, self.trials[k], keeps[k]).force
+                         - self.trials[k].f) / self.sigma)
+            return self.trial_residual(k, q, s[k], r[k], sp[:, k],
+                                       self.trial_effects(eff, th, k))
+        return forward_jacobian(theta, base_r, columns, vec, self.unpack, one, self.pool,
+                                self.starts, self.extra_rows)
 
-        results = map_batched(pool, one, tasks)
-        rows, vals = {}, {}   # column -> its row ranges (increasing) and values
-        for (j, ks, is_glob, arow), (h, th, _) in zip(columns, perturbed):
-            if is_glob:
-                out = np.empty(n_rows)
-                for k in ks:
-                    out[starts[k]:starts[k + 1]] = next(results)
-                extra_rows(th, out[n_data:])
-                rows[j], vals[j] = [all_rows], [(out - base_r) / h]
-                continue
-            rows[j], vals[j] = [], []
-            for k in ks:
-                rows[j].append(trial_rows[k])
-                vals[j].append((next(results) - base_r[starts[k]:starts[k + 1]]) / h)
-            if arow is not None:
-                rows[j].append(np.array([arow[0]]))
-                vals[j].append(np.array([arow[1]]))
-        return by_columns(rows, vals, (n_rows, theta.size))
 
-    evals = [0]
+def _start_scales(prob, start, fracs):
+    """Return the start log scales ``(z0, w0, g0, c0)`` and ``beta0``."""
+    n_tr, p, trials = prob.n_tr, prob.p, prob.trials
+    z0, w0, g0, c0 = np.zeros(n_tr), np.zeros(n_tr), np.zeros(n_tr), np.zeros(n_tr)
+    for k, fp in enumerate(fracs):   # without a warm start, fracture where it was detected
+        if fp is not None and p.x_fracture(trials[k].v[fp.index]) > 0:
+            w0[k] = math.log(fracture_scale_at(p, trials[k], fp.index))
+    if start is not None and len(start.trials) == n_tr:
+        z0 = np.log([tf.stiffness_scale for tf in start.trials])
+        w0 = np.log([tf.fracture_scale for tf in start.trials])
+        g0 = np.log([getattr(tf, 'fracture_force_scale', 1.0) for tf in start.trials])
+        c0 = np.log([getattr(tf, 'cutting_scale', 1.0) for tf in start.trials])
+    beta0 = _start_beta(start, z0, c0)
+    if prob.tied:
+        c0 = np.zeros(n_tr)      # the cutting scales follow from beta and the stiffness
+    return z0, w0, g0, c0, beta0
 
-    def counted(total, stage):
-        """Return ``residuals`` that tells ``tick`` how many evaluations it has made."""
-        if tick is None:
-            return residuals
-        evals[0] = 0
 
-        def fun(theta):
-            out = residuals(theta)
-            evals[0] += 1
-            tick(stage, min(evals[0], total), total)
-            return out
-        return fun
+def _start_vector(prob, start, fracs, held, fit_model):
+    """
+    Return the :class:`.fit_core.ParameterVector` of ``prob`` and the rupturing trials.
 
-    xs = np.ones(theta0.size)
-    xs[o_z:o_e] = 0.05   # typical specimen variability
+    A trial's own force at rupture is free where two or more trials rupture (one alone is the
+    scale of G itself); a trial without rupture has no cut to scale: its scales are held.
+    """
+    lay, trials, n_tr = prob.layout, prob.trials, prob.n_tr
+    z0, w0, g0, c0, beta0 = _start_scales(prob, start, fracs)
+    eff0 = np.array([prob.effects[n][k] for n, k in prob.eff_keys]) if prob.eff_keys \
+        else np.zeros(0)
+    bag0 = np.array(prob.rec.start_values(lay.recording_keys, prob.effects, start))
+    vec = ParameterVector.unbounded(lay, lay.pack(
+        model=prob.base[prob.free_idx] / prob.unit, stiffness=z0, fracture=w0,
+        fracture_force=g0, cutting=c0, effects=eff0, per_recording=bag0, beta=[beta0]))
+    base_q = _unflat(prob.base, prob.p)
+    g_free = _rupturing(trials, fracs, lambda k: _simulate(
+        base_q.scaled(math.exp(z0[k]), math.exp(w0[k])), prob.effects, trials[k]),
+        least=2 if fit_model else 1)
+    prob.groups[np.setdiff1d(np.arange(n_tr), g_free)] = -1   # no cut: no cutting scale
+    _bounds(prob, vec, g_free, held)
+    eff_cols = _effect_columns(lay, prob.eff_keys)
+    vec.value = np.clip(wrap_columns(vec.value, eff_cols), vec.lower, vec.upper)
+    prob.theta0 = vec.value
+    prob.pin_at(vec.value)
+    _steps_and_scales(prob, vec, eff_cols)
+    return vec, g_free
+
+
+def _effect_columns(lay, eff_keys):
+    """Return ``[(column, key)]`` of the global and per-recording effect parameters."""
+    return effect_columns(eff_keys, lay.recording_keys, lay.start('effects'),
+                          lay.start('per_recording'), lay.n_bag)
+
+
+def _bounds(prob, vec, g_free, held):
+    """Set the bounds of ``vec``; hold the columns that do not vary in this fit."""
+    lay, lower, upper, unit = prob.layout, vec.lower, vec.upper, prob.unit
+    for j, i in enumerate(prob.free_idx):
+        name = prob.names[i]
+        if name in ('K1', 'fs_coeffs[0]'):   # F_S rises from the surface: a1 >= 0
+            lower[j] = 0.0
+        if name == 'tau_s':
+            lower[j], upper[j] = 1e-4 / unit[j], 100.0 / unit[j]
+        if name == 'f_floor':
+            lower[j] = 0.0
+        if name == 'delta_back':
+            lower[j], upper[j] = 1e-5 / unit[j], 0.05 / unit[j]
+    lower[lay['stiffness']] = -3.0
+    upper[lay['stiffness']] = 3.0
+    own = lay.span('fracture_force', 'cutting')
+    lower[own] = -1.0
+    upper[own] = 1.0
+    for k in np.setdiff1d(np.arange(prob.n_tr), g_free):   # no rupture, no cut to scale: held
+        for j in (lay.start('fracture_force') + k, lay.start('cutting') + k):
+            vec.hold(j)
+    if prob.tied:
+        vec.hold(lay['cutting'], 0.0)
+        lower[prob.o_beta], upper[prob.o_beta] = -1.0, 2.0
+    if not prob.tied or 'cutting_follows_stiffness' in held:
+        vec.hold(prob.o_beta)
+    for j, key in _effect_columns(lay, prob.eff_keys):
+        lower[j], upper[j] = fit_bounds(key)
+    vec.hold(lay['fracture'])
+
+
+def _steps_and_scales(prob, vec, eff_cols):
+    """Set the forward-difference steps and the ``x_scale`` of ``vec``."""
+    lay, steps = prob.layout, vec.step
+    for j, i in enumerate(prob.free_idx):
+        if prob.names[i].startswith('xf_coeffs'):
+            steps[j] = 1e-2
+    steps[lay['fracture']] = 1e-2
+    # effect parameters: a step of 0.1 % of the value (or of 1e-4 of the allowed span near 0)
+    for j, key in enumerate(prob.eff_keys):
+        steps[lay.start('effects') + j] = fd_step(key, vec.value[lay.start('effects') + j])
+    for j, key in enumerate(lay.recording_keys):
+        lo, hi = bounds_of(key)
+        steps[lay.recording_column(j, 0):lay.recording_column(j, lay.n_bag)] = 1e-3 * (hi - lo)
+    steps[prob.o_beta] = 1e-2
+    vec.scale[lay.span('stiffness', 'cutting')] = 0.05   # typical specimen variability
     for j, key in eff_cols:
-        xs[j] = x_scale_of(key, theta0[j])
-    try:
-        res = least_squares(counted(max_nfev, 'joint refinement'), theta0, jac=jacobian,
-                            bounds=(lower, upper),
-                            loss='soft_l1', f_scale=10.0, x_scale=xs, max_nfev=max_nfev,
-                            method='trf', tr_solver='lsmr')
-        res.x = wrap_columns(res.x, eff_cols)
-        # place each trial's fracture sample by a discrete search, then let the rest follow
-        q, s, r, eff, sp = unpack(res.x)
-        say('fracture search')
-        r_new = polish_fracture_scales(trials, q, s, r, lambda k: trial_effects(eff, res.x, k),
-                                       sigma, fracs=fracs, pool=pool,
-                                       tick=_ticker(tick, 'fracture search'), specimen=sp)
-        if np.any(r_new != r):
-            theta1 = res.x.copy()
-            theta1[o_w:o_g] = np.log(r_new)
-            pins_first = list(pins)
-            pin_at(theta1)
-            # the fracture samples stay where the search put them while the rest follows
-            lo2, hi2 = lower.copy(), upper.copy()
-            lo2[o_w:o_g] = theta1[o_w:o_g] - 1e-12
-            hi2[o_w:o_g] = theta1[o_w:o_g] + 1e-12
-            nfev2 = max(5, max_nfev // 3)
-            say('joint refinement after fracture search')
-            res2 = least_squares(counted(nfev2, 'joint refinement after fracture search'),
-                                 theta1, jac=jacobian, bounds=(lo2, hi2),
-                                 loss='soft_l1', f_scale=10.0, x_scale=xs,
-                                 max_nfev=nfev2, method='trf', tr_solver='lsmr')
-            res2.x = wrap_columns(res2.x, eff_cols)
-            if res2.cost < res.cost:
-                res2.nfev += res.nfev
-                res = res2
-            else:
-                pins[:] = pins_first
-    finally:
-        if pool is not None:
-            pool.shutdown()
-    q, s, r, eff, sp = unpack(res.x)
-    # the parameters at scale 1 are the population's (what the parameter file holds): the
-    # geometric means of the scales go into the coefficients (the same model output; the soft
-    # L1 loss makes the anchor rows pull only weakly)
+        vec.scale[j] = x_scale_of(key, vec.value[j])
+
+
+def _columns(prob, vec, g_free):
+    """
+    Return the Jacobian's :class:`.fit_core.Column` s: global first, then local.
+
+    A local column moves the trials it touches and at most one extra row (a scale's anchor
+    or prior), by a known derivative.
+    """
+    lay, n_tr, n_data = prob.layout, prob.n_tr, prob.n_data
+    beta_free = vec.varies(prob.o_beta) and g_free.size > 0
+    glob_idx = list(lay.columns('model')) + list(lay.columns('effects'))
+    cols = [Column(j, None) for j in glob_idx + ([prob.o_beta] if beta_free else [])]
+    for k in range(n_tr):
+        cols.append(Column(lay.start('stiffness') + k, [k], (n_data, prob.anchor / n_tr)))
+    for k in g_free:
+        cols.append(Column(lay.start('fracture_force') + k, [k],
+                           (n_data + 2 + k, 1.0 / SPECIMEN_SPREAD)))
+        if not prob.tied:
+            grp = prob.groups[k]
+            cols.append(Column(lay.start('cutting') + k, [k],
+                               (n_data + 2 + n_tr + grp, prob.group_weight(grp)
+                                / np.count_nonzero(prob.groups == grp))))
+    for j in range(len(lay.recording_keys)):
+        for b in range(len(prob.rec)):
+            cols.append(Column(lay.recording_column(j, b), prob.rec.trials_of(b)))
+    return cols
+
+
+def _solve(prob, vec, g_free, fracs, max_nfev, say, tick):
+    """
+    Return the ``least_squares`` result of the joint fit, with the fracture search.
+
+    After the first solve, each trial's fracture sample is placed by a discrete search
+    (:func:`polish_fracture_scales`); where it moved, the rest follows in a second, shorter
+    solve with the fracture samples held, kept when it lowers the cost.
+    """
+    lay = prob.layout
+    eff_cols = _effect_columns(lay, prob.eff_keys)
+    columns = _columns(prob, vec, g_free)
+
+    def jac(theta):
+        return prob.jacobian(theta, vec, columns)
+    res = solve(prob.counted(tick, max_nfev, 'joint refinement'), vec.value, jac,
+                (vec.lower, vec.upper), vec.scale, max_nfev)
+    res.x = wrap_columns(res.x, eff_cols)
+    q, s, r, eff, sp = prob.unpack(res.x)
+    say('fracture search')
+    r_new = polish_fracture_scales(prob.trials, q, s, r,
+                                   lambda k: prob.trial_effects(eff, res.x, k), prob.sigma,
+                                   fracs=fracs, pool=prob.pool,
+                                   tick=_ticker(tick, 'fracture search'), specimen=sp)
+    if not np.any(r_new != r):
+        return res
+    theta1 = res.x.copy()
+    theta1[lay['fracture']] = np.log(r_new)
+    pins_first = list(prob.pins)
+    prob.pin_at(theta1)
+    # the fracture samples stay where the search put them while the rest follows
+    bounds = vec.held_at(lay['fracture'], theta1[lay['fracture']])
+    nfev2 = max(5, max_nfev // 3)
+    stage = 'joint refinement after fracture search'
+    say(stage)
+    res2 = solve(prob.counted(tick, nfev2, stage), theta1, jac, bounds, vec.scale, nfev2)
+    res2.x = wrap_columns(res2.x, eff_cols)
+    if res2.cost < res.cost:
+        res2.nfev += res.nfev
+        return res2
+    prob.pins[:] = pins_first
+    return res
+
+
+def _population(prob, theta, g_free):
+    """
+    Return ``(params, s, r, effects, sp, geometric means)`` at ``theta``, at scale 1.
+
+    The parameters at scale 1 are the population's (what the parameter file holds): the
+    geometric means of the scales go into the coefficients (the same model output; the soft
+    L1 loss makes the anchor rows pull only weakly).
+    """
+    q, s, r, eff, sp = prob.unpack(theta)
     gm_s = float(np.exp(np.mean(np.log(s))))
     gm_g, gm_c = (np.exp(np.mean(np.log(sp[:, g_free]), axis=1)) if g_free.size
                   else np.ones(2))
     q = q.scaled(gm_s, 1.0, gm_g, gm_c)
     s = s / gm_s
     sp[:, g_free] /= np.array([[gm_g], [gm_c]])
-    # --- statistics -------------------------------------------------------------------
-    say('uncertainty')
+    return q, s, r, eff, sp, (gm_s, gm_g, gm_c)
+
+
+def _statistics(prob, res, vec, resid, means):
+    """Return ``(nvary, stderr, correl)`` of the model and effect parameters (SI)."""
+    lay, names, free_idx, n_bag = prob.layout, prob.names, prob.free_idx, prob.layout.n_bag
+    gm_s, gm_g, gm_c = means
     # J^T J from the sparse Jacobian: a dense copy would take n_data x (parameters + 2 scales
     # per trial) doubles (2.9 GB for 64 trials of 40 k samples)
-    jac = csr_matrix(res.jac)[:n_data]
-    pool = None
-    resid = residuals(res.x)[:n_data] * sigma
-    ndata = resid.size
-    n_anchored = 0 if tied else sum(np.count_nonzero(groups == grp) >= 2
-                                    for grp in range(n_grp))
+    jac = csr_matrix(res.jac)[:prob.n_data]
+    n_anchored = 0 if prob.tied else sum(np.count_nonzero(prob.groups == grp) >= 2
+                                         for grp in range(prob.n_grp))
     # the stiffness and cutting scale means are fixed; held columns do not vary
-    nvary = int(np.count_nonzero(upper - lower > 1e-9)) - 1 - n_anchored
+    nvary = vec.n_varied() - 1 - n_anchored
     # the per-trial scales are not reported (they are the trials' own)
-    labels = [names[i] for i in free_idx] + [None] * (4 * n_tr)
-    labels += [f'{n}.{k}' for n, k in eff_keys]
-    labels += [f'{n}.{k}[{b}]' for n, k in bag_keys for b in range(n_bag)]
+    labels = [names[i] for i in free_idx] + [None] * (4 * prob.n_tr)
+    labels += [f'{n}.{k}' for n, k in prob.eff_keys]
+    labels += [f'{n}.{k}[{b}]' for n, k in lay.recording_keys for b in range(n_bag)]
     labels += ['cutting_follows_stiffness']
-    stderr, correl = {}, {}
-    unc = uncertainty(jac, resid, nvary, sigma)
-    if unc is not None:
-        sd_si = unc.sd.copy()
-        sd_si[:nf] *= unit
-        for j, i in enumerate(free_idx):   # the force coefficients took the scales' means
-            if names[i].startswith(('fs_coeffs', 'K1')):
-                sd_si[j] *= gm_s
-            elif names[i].startswith(('cut_slope_coeffs', 'f_floor')):
-                sd_si[j] *= gm_s * gm_c
-            elif names[i].startswith('ff_coeffs'):
-                sd_si[j] *= gm_s * gm_g
-        stderr = standard_errors(sd_si, labels)
-        correl = correlations(unc, labels)
-    per_bag_values = per_recording_values(res.x, o_b, bag_keys, n_bag)
-    all_f = np.concatenate([tr.f for tr in trials])
-    model_f = resid + all_f
+    unc = uncertainty(jac, resid, nvary, prob.sigma)
+    if unc is None:
+        return nvary, {}, {}
+    sd_si = unc.sd.copy()
+    sd_si[lay['model']] *= prob.unit
+    for j, i in enumerate(free_idx):   # the force coefficients took the scales' means
+        if names[i].startswith(('fs_coeffs', 'K1')):
+            sd_si[j] *= gm_s
+        elif names[i].startswith(('cut_slope_coeffs', 'f_floor')):
+            sd_si[j] *= gm_s * gm_c
+        elif names[i].startswith('ff_coeffs'):
+            sd_si[j] *= gm_s * gm_g
+    return nvary, standard_errors(sd_si, labels), correlations(unc, labels)
+
+
+def _trial_fits(prob, fracs, model_f, q, s, r, eff, sp, theta):
+    """Return the :class:`TrialFit` of every trial at the solution ``theta``."""
     tfits = []
-    for k, tr in enumerate(trials):
-        fk = model_f[starts[k]:starts[k + 1]]
-        sim_phase = _simulate(q.scaled(s[k], r[k], *sp[:, k]), trial_effects(eff, res.x, k),
-                              tr).phase
+    for k, tr in enumerate(prob.trials):
+        fk = model_f[prob.starts[k]:prob.starts[k + 1]]
+        sim_phase = _simulate(q.scaled(s[k], r[k], *sp[:, k]),
+                              prob.trial_effects(eff, theta, k), tr).phase
         pre = sim_phase == ph.DEFORMATION
         post = np.isin(sim_phase, (ph.CUTTING, ph.BEHIND_FRONT))
         fp = fracs[k] if k < len(fracs) else None
@@ -1306,7 +1335,39 @@ def _refine(trials, params, held, effects, fit_effects, per_bag, start, fracs, p
                               fracture_force_scale=float(sp[0, k]),
                               cutting_scale=float(sp[1, k]),
                               kind=kind))
-    return ThreePhaseFit(q, eff, [names[i] for i in free_idx], held, stderr, correl, tfits,
-                         nrmsd(all_f, model_f), sigma, bool(res.success), str(res.message),
-                         int(res.nfev), float(res.cost), ndata, bic_of(resid, nvary),
-                         per_bag_values, bags, float(res.x[o_beta]))
+    return tfits
+
+
+def _refine(trials, params, held, effects, fit_effects, per_bag, start, fracs, progress,
+            max_nfev, sigma, fit_model, threads, anchor_scales, tether, tick):
+    say = progress or (lambda msg: None)
+    held = dict(held or {})
+    effects = effects.copy() if effects is not None else Effects()
+    fracs = fracs if fracs is not None else [None] * len(trials)
+    say('joint refinement')
+    if sigma is None:
+        sigma = noise_level(trials)
+    if not math.isfinite(sigma) or sigma <= 0:
+        sigma = 1e-3 * max(float(np.ptp(np.concatenate([tr.f for tr in trials]))), 1e-9)
+    pool = _pool(threads, len(trials))
+    prob = _JointProblem(trials, params, held, effects, fit_effects, per_bag, sigma, fit_model,
+                         anchor_scales, tether, pool)
+    vec, g_free = _start_vector(prob, start, fracs, held, fit_model)
+    try:
+        res = _solve(prob, vec, g_free, fracs, max_nfev, say, tick)
+    finally:
+        if pool is not None:
+            pool.shutdown()
+    q, s, r, eff, sp, means = _population(prob, res.x, g_free)
+    say('uncertainty')
+    prob.pool = None
+    resid = prob.residuals(res.x)[:prob.n_data] * sigma
+    nvary, stderr, correl = _statistics(prob, res, vec, resid, means)
+    all_f = np.concatenate([tr.f for tr in trials])
+    model_f = resid + all_f
+    tfits = _trial_fits(prob, fracs, model_f, q, s, r, eff, sp, res.x)
+    return ThreePhaseFit(q, eff, [prob.names[i] for i in prob.free_idx], held, stderr, correl,
+                         tfits, nrmsd(all_f, model_f), sigma, bool(res.success),
+                         str(res.message), int(res.nfev), float(res.cost), resid.size,
+                         bic_of(resid, nvary), prob.layout.per_recording_values(res.x),
+                         prob.rec.names, float(res.x[prob.o_beta]))
