@@ -74,3 +74,106 @@ def test_per_recording_values_read_each_key_block():
     got = fit_core.per_recording_values(theta, 4, keys, 3)
     assert got == {'tissue_motion.phi': [4.0, 5.0, 6.0], 'sensor_bias_drift.b0': [7.0, 8.0, 9.0]}
     assert fit_core.per_recording_values(theta, 4, [], 3) == {}
+
+
+def test_layout_names_consecutive_blocks_and_packs_them():
+    lay = fit_core.Layout()
+    assert lay.add('model', 3) == slice(0, 3)
+    lay.add('scales', 2)
+    lay.add_per_recording('per_recording', [('tissue_motion', 'phi')], 2)
+    lay.add('beta', 1)
+    assert lay.size == 8 and lay.start('beta') == 7
+    assert lay.span('scales', 'per_recording') == slice(3, 7)
+    assert list(lay.columns('per_recording')) == [5, 6] and lay.recording_column(0, 1) == 6
+    theta = lay.pack(model=[1.0, 2.0, 3.0], scales=np.zeros(2), per_recording=[0.1, 0.2],
+                     beta=[1.0])
+    assert theta.tolist() == [1.0, 2.0, 3.0, 0.0, 0.0, 0.1, 0.2, 1.0]
+    assert lay.per_recording_values(theta) == {'tissue_motion.phi': [0.1, 0.2]}
+    with pytest.raises(ValueError):
+        lay.pack(model=[1.0, 2.0, 3.0])
+
+
+def test_parameter_vector_holds_columns_in_a_box_that_does_not_vary():
+    lay = fit_core.Layout()
+    lay.add('a', 2)
+    lay.add('b', 2)
+    vec = fit_core.ParameterVector.unbounded(lay, np.array([1.0, 2.0, 3.0, 4.0]))
+    assert vec.n_varied() == 4 and vec.step.tolist() == [1e-4] * 4
+    vec.hold(lay['b'])
+    assert vec.n_varied() == 2 and not vec.varies(2) and vec.varies(0)
+    assert vec.lower[3] == 4.0 - fit_core.HELD and vec.upper[3] == 4.0 + fit_core.HELD
+    lo, hi = vec.held_at(lay['a'], np.array([0.5, 0.5]))
+    assert lo[0] == 0.5 - fit_core.HELD and vec.lower[0] == -np.inf   # a copy
+
+
+class _Trial:
+
+    def __init__(self, bag):
+        self.bag = bag
+
+
+def test_recordings_give_each_trial_its_recording_and_start_values():
+    from tissue_force_ros.model import Effects
+    rec = fit_core.Recordings([_Trial('b'), _Trial('a'), _Trial('b')])
+    assert rec.names == ['a', 'b'] and rec.of.tolist() == [1, 0, 1] and len(rec) == 2
+    assert rec.trials_of(1) == [0, 2]
+    eff = Effects().add('tissue_motion', A=1e-3, f=0.25, phi=0.0)
+    keys = [('tissue_motion', 'phi')]
+    assert rec.start_values(keys, eff) == [0.0, 0.0]
+    prev = type('Fit', (), {'per_bag': {'tissue_motion.phi': [0.5, 1.5]}})()
+    assert rec.start_values(keys, eff, prev) == [0.5, 1.5]
+    lay = fit_core.Layout()
+    lay.add_per_recording('per_recording', keys, 2)
+    theta = np.array([0.5, 1.5])
+    assert rec.trial_effects(eff, lay, theta, 0)['tissue_motion']['phi'] == 1.5
+    assert rec.trial_effects(eff, lay, theta, 1)['tissue_motion']['phi'] == 0.5
+    assert eff['tissue_motion']['phi'] == 0.0                          # not changed
+
+
+def test_forward_jacobian_of_trial_wise_residuals():
+    """Two trials, r_k = theta_0 t + theta_(1+k) (a shared slope, an own offset), one extra row."""
+    t = [np.linspace(0.0, 1.0, 5), np.linspace(0.0, 2.0, 4)]
+    starts = np.array([0, 5, 9])
+    lay = fit_core.Layout()
+    lay.add('slope', 1)
+    lay.add('offsets', 2)
+    vec = fit_core.ParameterVector.unbounded(lay, np.array([1.0, 0.5, -0.5]))
+
+    def residual(j, k, theta, unpacked):
+        return unpacked[0] * t[k] + unpacked[1 + k]
+
+    def extra(theta, out):
+        out[0] = 3.0 * theta[0]
+    base = np.concatenate([residual(0, k, vec.value, vec.value) for k in range(2)] + [[3.0]])
+    cols = [fit_core.Column(0), fit_core.Column(1, [0], (9, 0.0)), fit_core.Column(2, [1])]
+    jac = fit_core.forward_jacobian(vec.value, base, cols, vec, lambda th: th, residual, None,
+                                    starts, extra).toarray()
+    expect = np.zeros((10, 3))
+    expect[:9, 0] = np.concatenate(t)
+    expect[9, 0] = 3.0
+    expect[:5, 1] = 1.0
+    expect[5:9, 2] = 1.0
+    assert np.allclose(jac, expect, atol=1e-6)
+
+
+def test_effect_columns_get_library_bounds_steps_and_a_wrapped_phase():
+    from tissue_force_ros.model import Effects
+    from tissue_force_ros.identify.per_recording import bounds_of, fit_bounds
+    lay = fit_core.Layout()
+    lay.add('model', 1)
+    lay.add_effects('effects', [('shaft_friction', 'c_f')])
+    lay.add_per_recording('per_recording', [('tissue_motion', 'phi')], 2)
+    assert lay.effect_columns() == [(1, ('shaft_friction', 'c_f')), (2, ('tissue_motion', 'phi')),
+                                    (3, ('tissue_motion', 'phi'))]
+    assert lay.effect_labels() == ['shaft_friction.c_f', 'tissue_motion.phi[0]',
+                                   'tissue_motion.phi[1]']
+    lo, hi = bounds_of(('tissue_motion', 'phi'))
+    vec = fit_core.ParameterVector.unbounded(lay, np.array([1.0, 500.0, hi + 0.5, lo]))
+    vec.set_effect_steps()
+    vec.set_effect_bounds()
+    vec.bring_inside()
+    assert vec.step[0] == 1e-4 and vec.step[2] == pytest.approx(1e-3 * (hi - lo))
+    assert (vec.lower[2], vec.upper[2]) == fit_bounds(('tissue_motion', 'phi'))
+    assert lo <= vec.value[2] < hi and vec.value[2] == pytest.approx(lo + 0.5)
+    eff = lay.with_effects(Effects(), vec.value)
+    assert eff['shaft_friction']['c_f'] == 500.0

@@ -37,6 +37,7 @@ from scipy.optimize import least_squares
 from scipy.sparse import diags, issparse
 
 from .jacobian import by_columns, forward_step, map_batched
+from .per_recording import bounds_of, effect_columns, fd_step, fit_bounds, wrap_columns, x_scale_of
 
 #: ``rcond`` of the pseudo-inverse of the scaled ``J^T J``
 PINV_RCOND = 1e-12
@@ -54,16 +55,18 @@ class Layout:
     """
     Named consecutive blocks of a parameter vector: each block's slice by its name.
 
-    Blocks are added in vector order (:meth:`add`); a per-recording block holds, for each of
+    Blocks are added in vector order (:meth:`add`); the effect block holds one column per
+    ``(effect, parameter)`` key (:meth:`add_effects`), the per-recording block, for each of
     its keys, one column per recording (:meth:`add_per_recording`).
     """
 
     def __init__(self):
         self._slices = {}
         self.size = 0
+        self.effect_keys = []
         self.recording_keys = []
         self.n_bag = 0
-        self._per_recording = None
+        self._effects = self._per_recording = None
 
     def add(self, name: str, size: int) -> slice:
         """Append block ``name`` of ``size`` columns; return its slice."""
@@ -71,6 +74,12 @@ class Layout:
         self._slices[name] = sl
         self.size += int(size)
         return sl
+
+    def add_effects(self, name: str, keys: Sequence[tuple]) -> slice:
+        """Append block ``name``: one column for each ``(effect, parameter)`` key."""
+        self.effect_keys = list(keys)
+        self._effects = name
+        return self.add(name, len(keys))
 
     def add_per_recording(self, name: str, keys: Sequence[tuple], n_bag: int) -> slice:
         """Append block ``name``: ``n_bag`` columns for each ``(effect, parameter)`` key."""
@@ -109,6 +118,27 @@ class Layout:
         """Return ``{'effect.param': [one value per recording]}`` read off ``theta``."""
         return per_recording_values(theta, self.start(self._per_recording),
                                     self.recording_keys, self.n_bag)
+
+    def effect_columns(self) -> list:
+        """Return ``[(column, key)]`` of the global and per-recording effect parameters."""
+        return effect_columns(self.effect_keys, self.recording_keys, self.start(self._effects),
+                              self.start(self._per_recording), self.n_bag)
+
+    def effect_labels(self) -> list:
+        """Return the names of the effect columns: ``effect.param``, ``effect.param[bag]``."""
+        return ([f'{n}.{k}' for n, k in self.effect_keys]
+                + [f'{n}.{k}[{b}]' for n, k in self.recording_keys for b in range(self.n_bag)])
+
+    def with_effects(self, effects, theta: np.ndarray):
+        """Return a copy of ``effects`` with the global effect parameters of ``theta``."""
+        eff = effects.copy()
+        for (n, k), val in zip(self.effect_keys, theta[self._slices[self._effects]]):
+            eff.add(n, **{k: val})
+        return eff
+
+    def wrap(self, theta: np.ndarray) -> np.ndarray:
+        """Return ``theta`` with every periodic effect parameter inside its library bounds."""
+        return wrap_columns(theta, self.effect_columns())
 
 
 @dataclass
@@ -153,6 +183,36 @@ class ParameterVector:
         lo[cols] = at - HELD
         hi[cols] = at + HELD
         return lo, hi
+
+    def set_effect_steps(self):
+        """
+        Set the steps of the effect columns from their values.
+
+        0.1 % of the value (or of 1e-4 of the allowed span near 0); per-recording ones 1e-3 of
+        the allowed span.
+        """
+        lay = self.layout
+        first = lay.start(lay._effects)
+        for j, key in enumerate(lay.effect_keys):
+            self.step[first + j] = fd_step(key, self.value[first + j])
+        for j, key in enumerate(lay.recording_keys):
+            lo, hi = bounds_of(key)
+            self.step[lay.recording_column(j, 0):lay.recording_column(j, lay.n_bag)] = \
+                1e-3 * (hi - lo)
+
+    def set_effect_bounds(self):
+        """Set the bounds of the effect columns (a phase: a period more on each side)."""
+        for j, key in self.layout.effect_columns():
+            self.lower[j], self.upper[j] = fit_bounds(key)
+
+    def set_effect_scales(self):
+        """Set the scales of the effect columns from their values."""
+        for j, key in self.layout.effect_columns():
+            self.scale[j] = x_scale_of(key, self.value[j])
+
+    def bring_inside(self):
+        """Wrap the periodic effect values into their bounds, then clip every value to its box."""
+        self.value = np.clip(self.layout.wrap(self.value), self.lower, self.upper)
 
     def n_varied(self) -> int:
         """Return how many columns have a box wider than :data:`VARIED`."""

@@ -153,9 +153,51 @@ def fit_layered(trials, prior=None, effects=None, fit_k=False, fit_fascia='auto'
     template = prior_p if prior_p is not None else layered_preset(LAYERED_PRESETS[0])
     notes = []
     sigma_n = noise_level(trials)
-    # --- 1. drops
-    say('puncture drops')
     soft = template.tool_major_diameter
+    say('puncture drops')
+    per_trial, groups = _interfaces(trials, sigma_n, soft, exclude, notes)
+    say('geometry')
+    depths, thickness, x_end, names, k_prior = _layer_geometry(trials, groups, template, notes)
+    say('moduli, cutting and friction (linear least squares); cohesive laws from the drops')
+    thickness, laws, fascia_free, steps = _moduli_and_fascia(
+        trials, groups, template, depths, thickness, x_end, names, k_prior, sigma_n, fit_fascia,
+        say)
+    f_cut, mu, mu_f, sigma0, gc0, k_rise = laws
+    n_j = len(groups)
+    if prior_name == 'auto':
+        prior_name = nearest_preset(mu, sigma0, gc0)
+        template = layered_preset(prior_name)
+        k_prior = [template.interface_K[min(j, template.n_interfaces - 1)] for j in range(n_j)]
+        thickness = [thickness[j] if fascia_free[j]
+                     else template.interface_thickness[min(j, template.n_interfaces - 1)]
+                     for j in range(n_j)]
+    k0 = [kr if fit_k and math.isfinite(kr) and kr > 0 else kp
+          for kr, kp in zip(k_rise, k_prior)]
+    staged = _params(template, depths, thickness, mu, k0, sigma0, gc0,
+                     f_cut / template.tool_minor_diameter, mu_f, x_end, names)
+    # --- 5. joint refinement
+    held = _held_reasons(prior_name, fit_k, fascia_free, steps, _noise_or_zero(sigma_n),
+                         k_rise, k0, thickness)
+    say('joint refinement')
+    ref = _refine_physical(trials, staged, effects, fit_k, fascia_free, sigma_n, x_end,
+                           max_nfev, threads, notes)
+    return _result(trials, ref, staged, prior_name, held, per_trial, k_rise, notes)
+
+
+def _noise_or_zero(sigma_n):
+    """Return the noise SD ``sigma_n``, N, or 0 where it is not a positive number."""
+    return sigma_n if math.isfinite(sigma_n) and sigma_n > 0 else 0.0
+
+
+def _interfaces(trials, sigma_n, soft, exclude, notes):
+    """
+    Return stage 1: the drops of each trial and the groups of drops that are interfaces.
+
+    Drops at the depths ``exclude`` (m) are not taken; ``notes`` are told the unconfirmed
+    drops and the trials an interface has no drop in.
+
+    :raises ValueError: when no trial has a puncture drop
+    """
     per_trial = [find_drops(tr, sigma_n, softening_length=soft) for tr in trials]
     groups, other = match_drops(per_trial, len(trials))
     for z in exclude:
@@ -175,15 +217,25 @@ def fit_layered(trials, prior=None, effects=None, fit_k=False, fit_fascia='auto'
         xs = ', '.join(f'{d.x_onset * 1e3:.2f} mm ({trials[k].bag} #{trials[k].index})'
                        for k, d in g.items())
         notes.append(f'unconfirmed drop (found in fewer than half of the trials), not used: {xs}')
-    n_j = len(groups)
-    n_l = n_j + 1
     for j, g in enumerate(groups):
         missing = [k for k in range(len(trials)) if k not in g]
         if missing:
             notes.append(f'interface {j}: no drop found in trial(s) '
                          f'{", ".join(str(k) for k in missing)}')
-    # --- 2. geometry
-    say('geometry')
+    return per_trial, groups
+
+
+def _layer_geometry(trials, groups, template, notes):
+    """
+    Return stage 2: ``(depths, thickness, x_end, names, k_prior)`` of the interfaces.
+
+    The interface depths are the median drop onsets, m; the fascia thickness, the layer names
+    and ``K`` come from ``template``; ``x_end`` is the deepest depth, m.
+
+    :raises ValueError: when the interfaces are out of order or closer than a fascia
+    """
+    n_j = len(groups)
+    n_l = n_j + 1
     depths = [float(np.median([d.x_onset for d in g.values()])) for g in groups]
     for j in range(1, n_j):
         if depths[j] <= depths[j - 1]:
@@ -208,15 +260,29 @@ def fit_layered(trials, prior=None, effects=None, fit_k=False, fit_fascia='auto'
         notes.append('no retraction in the data: the friction coefficient rests on the '
                      'post-puncture slopes alone (wedge and friction of the cavity pressure '
                      'are told apart only by their depth profiles)')
-    # --- 3. and 4.
-    say('moduli, cutting and friction (linear least squares); cohesive laws from the drops')
+    return depths, thickness, x_end, names, k_prior
+
+
+def _moduli_and_fascia(trials, groups, template, depths, thickness, x_end, names, k_prior,
+                       sigma_n, fit_fascia, say):
+    """
+    Return stages 3 and 4 with the fascia: ``(thickness, laws, fascia_free, steps)``.
+
+    ``laws`` is what :func:`.layered_staged._moduli_and_laws` returns; where a fascia is
+    estimated (``fit_fascia``, see :func:`fit_layered`) its thickness is profiled and the
+    laws are estimated again with it. ``steps`` (N) is the step of each interface's fascia.
+    """
+    n_j = len(groups)
+    n_l = n_j + 1
+    soft = template.tool_major_diameter
     geo = _params(template, depths, thickness, [0.0] * n_l, k_prior, [1.0] * n_j,
                   [1.0] * n_j, 0.0, 0.0, x_end, names)
-    f_cut, mu, mu_f, sigma0, gc0, k_rise = _moduli_and_laws(trials, groups, geo, soft)
+    laws = _moduli_and_laws(trials, groups, geo, soft)
+    f_cut, mu, mu_f, sigma0, gc0, k_rise = laws
     first = _params(geo, depths, thickness, mu, k_prior, sigma0, gc0,
                     f_cut / geo.tool_minor_diameter, mu_f, x_end, names)
     steps = [first.stiffness_force(j, first.layer_thicknesses[j]) for j in range(n_j)]
-    noise_ok = sigma_n if math.isfinite(sigma_n) and sigma_n > 0 else 0.0
+    noise_ok = _noise_or_zero(sigma_n)
     if fit_fascia == 'auto':
         fascia_free = [st >= DROP_SD * noise_ok and st > 0 for st in steps]
     else:
@@ -226,25 +292,8 @@ def fit_layered(trials, prior=None, effects=None, fit_k=False, fit_fascia='auto'
         thickness = _profile_fascia(trials, first, x_end, soft, fascia_free)
         geo = _params(template, depths, thickness, [0.0] * n_l, k_prior, [1.0] * n_j,
                       [1.0] * n_j, 0.0, 0.0, x_end, names)
-        f_cut, mu, mu_f, sigma0, gc0, k_rise = _moduli_and_laws(trials, groups, geo, soft)
-    if prior_name == 'auto':
-        prior_name = nearest_preset(mu, sigma0, gc0)
-        template = layered_preset(prior_name)
-        k_prior = [template.interface_K[min(j, template.n_interfaces - 1)] for j in range(n_j)]
-        thickness = [thickness[j] if fascia_free[j]
-                     else template.interface_thickness[min(j, template.n_interfaces - 1)]
-                     for j in range(n_j)]
-    k0 = [kr if fit_k and math.isfinite(kr) and kr > 0 else kp
-          for kr, kp in zip(k_rise, k_prior)]
-    staged = _params(template, depths, thickness, mu, k0, sigma0, gc0,
-                     f_cut / template.tool_minor_diameter, mu_f, x_end, names)
-    # --- 5. joint refinement
-    held = _held_reasons(prior_name, fit_k, fascia_free, steps, noise_ok, k_rise, k0,
-                         thickness)
-    say('joint refinement')
-    ref = _refine_physical(trials, staged, effects, fit_k, fascia_free, sigma_n, x_end,
-                           max_nfev, threads, notes)
-    return _result(trials, ref, staged, prior_name, held, per_trial, k_rise, notes)
+        laws = _moduli_and_laws(trials, groups, geo, soft)
+    return thickness, laws, fascia_free, steps
 
 
 def _trial_fit(tr, fk, params, effects, s_k, r_k):

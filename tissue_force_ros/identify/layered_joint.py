@@ -36,8 +36,7 @@ from .fit_core import (bic_of, Column, correlations, forward_jacobian, Layout, P
                        Recordings, solve, standard_errors, uncertainty)
 from .layered_drops import inserting_stroke
 from .layered_staged import _params, _simulate
-from .per_recording import (bounds_of, effect_columns, effect_keys, fd_step, fit_bounds,
-                            scales_start, wrap_columns, x_scale_of)
+from .per_recording import effect_keys, scales_start
 from .three_phase_fit import soft_l1_cost
 
 #: finite-difference step of a depth parameter, in samples of depth (and at least 5 um)
@@ -114,8 +113,9 @@ class _Problem:
         self.rec = Recordings(trials)
         self.layout = Layout()
         for name, size in (('model', len(spec)), ('stiffness', self.n_sc),
-                           ('fracture', self.n_sc), ('effects', len(eff_keys))):
+                           ('fracture', self.n_sc)):
             self.layout.add(name, size)
+        self.layout.add_effects('effects', eff_keys)
         self.layout.add_per_recording('per_recording', bag_keys, len(self.rec))
         lens = [np.asarray(tr.t).size for tr in trials]
         self.starts = np.concatenate([[0], np.cumsum(lens)]).astype(int)
@@ -144,9 +144,7 @@ class _Problem:
                     arr['layer_mu'], arr['interface_K'], arr['interface_sigma_mn'],
                     arr['interface_G_c'], scal['cutting_G_c'], scal['friction_coefficient'],
                     self.x_end, staged.layer_names) if self.fit_model else staged
-        eff = self.effects.copy()
-        for (n, k), val in zip(self.eff_keys, theta[lay['effects']]):
-            eff.add(n, **{k: float(val)})
+        eff = lay.with_effects(self.effects, theta)
         return (p, np.exp(self.log_scales(theta[lay['stiffness']])),
                 np.exp(self.log_scales(theta[lay['fracture']])), eff)
 
@@ -247,43 +245,22 @@ def _start_vector(prob, effects, start, limits, dx):
     scales = lay.span('stiffness', 'fracture')
     lower[scales], upper[scales] = -1.0, 1.0
     steps[scales] = 1e-3
-    _effect_steps_and_bounds(vec, prob.eff_keys)
+    vec.set_effect_steps()
+    vec.set_effect_bounds()
+    vec.bring_inside()
     for j, fp in enumerate(prob.spec):
         vec.scale[j] = 0.05 if fp.kind == 'offset' else max(abs(vec.value[j]), 0.05)
     vec.scale[scales] = 0.03
-    for j, key in _effect_columns(lay, prob.eff_keys):
-        vec.scale[j] = x_scale_of(key, vec.value[j])
+    vec.set_effect_scales()
     return vec
-
-
-def _effect_columns(lay, eff_keys):
-    """Return ``[(column, key)]`` of the global and per-recording effect parameters."""
-    return effect_columns(eff_keys, lay.recording_keys, lay.start('effects'),
-                          lay.start('per_recording'), lay.n_bag)
-
-
-def _effect_steps_and_bounds(vec, eff_keys):
-    """Set the effect columns' steps and bounds; bring the start inside them (wrapped)."""
-    lay = vec.layout
-    o_e = lay.start('effects')
-    for j, key in enumerate(eff_keys):
-        vec.step[o_e + j] = fd_step(key, vec.value[o_e + j])
-    for j, key in enumerate(lay.recording_keys):
-        lo, hi = bounds_of(key)
-        vec.step[lay.recording_column(j, 0):lay.recording_column(j, lay.n_bag)] = 1e-3 * (hi - lo)
-    eff_cols = _effect_columns(lay, eff_keys)
-    for j, key in eff_cols:
-        vec.lower[j], vec.upper[j] = fit_bounds(key)
-    vec.value = np.clip(wrap_columns(vec.value, eff_cols), vec.lower, vec.upper)
 
 
 def _solve(prob, vec, max_nfev, ftol):
     """Return ``(least_squares result, Jacobian at it (dense), residual at it, N)``."""
-    eff_cols = _effect_columns(prob.layout, prob.eff_keys)
     if vec.value.size:
         res = solve(prob.residuals, vec.value, lambda th: prob.jacobian(th, vec),
                     (vec.lower, vec.upper), vec.scale, max_nfev, ftol=ftol, xtol=1e-6)
-        res.x = wrap_columns(res.x, eff_cols)
+        res.x = prob.layout.wrap(res.x)
     else:
         z = prob.residuals(vec.value)
         res = SimpleNamespace(x=vec.value, success=True, message='nothing to fit', nfev=1,
@@ -297,8 +274,7 @@ def _standard_errors(prob, jac, resid, s, r, dx):
     units = np.ones(lay.size)
     units[lay['model']] = [fp.unit for fp in prob.spec]
     labels = [fp.name for fp in prob.spec] + [None] * (2 * n_sc)
-    labels += [f'{n}.{k}' for n, k in prob.eff_keys]
-    labels += [f'{n}.{k}[{b}]' for n, k in lay.recording_keys for b in range(lay.n_bag)]
+    labels += lay.effect_labels()
     unc = uncertainty(jac, resid, lay.size, prob.sigma)
     if unc is None:
         return {}, {}

@@ -40,8 +40,7 @@ from .cutting import cut_slopes, floor_level, unloading_distance
 from .fit_core import (bic_of, Column, correlations, forward_jacobian, Layout, ParameterVector,
                        Recordings, solve, standard_errors, uncertainty)
 from .fracture import before_floor, find_fracture, fracture_at
-from .per_recording import (bounds_of, effect_columns, effect_keys, fd_step, fit_bounds,
-                            PerRecordingEffects, scales_start, wrap_columns, x_scale_of)
+from .per_recording import effect_keys, PerRecordingEffects, scales_start
 from ..bag.trials import insertion_speed
 from ..model import phases as ph
 from ..model.effects import Effects, seen_kinematics
@@ -912,9 +911,9 @@ class _JointProblem:
         self.tied = bool(fit_model)
         self.layout = lay = Layout()
         for name, size in (('model', len(self.free_idx)), ('stiffness', n_tr),
-                           ('fracture', n_tr), ('fracture_force', n_tr), ('cutting', n_tr),
-                           ('effects', len(self.eff_keys))):
+                           ('fracture', n_tr), ('fracture_force', n_tr), ('cutting', n_tr)):
             lay.add(name, size)
+        lay.add_effects('effects', self.eff_keys)
         lay.add_per_recording('per_recording', bag_keys, len(self.rec))
         self.o_beta = lay.add('beta', 1).start
         # each trial's fracture is pinned to the measured drop: while an effect that moves the
@@ -952,9 +951,7 @@ class _JointProblem:
         vec[self.free_idx] = theta[lay['model']] * self.unit
         q = _unflat(vec, self.p)
         q.tau_s = abs(q.tau_s) + 1e-6
-        eff = self.effects.copy()
-        for (n, k), val in zip(self.eff_keys, theta[lay['effects']]):
-            eff.add(n, **{k: val})
+        eff = lay.with_effects(self.effects, theta)
         r = np.exp(theta[lay['fracture']])
         for k, pin in enumerate(self.pins):
             if pin is not None:
@@ -1132,18 +1129,11 @@ def _start_vector(prob, start, fracs, held, fit_model):
         least=2 if fit_model else 1)
     prob.groups[np.setdiff1d(np.arange(n_tr), g_free)] = -1   # no cut: no cutting scale
     _bounds(prob, vec, g_free, held)
-    eff_cols = _effect_columns(lay, prob.eff_keys)
-    vec.value = np.clip(wrap_columns(vec.value, eff_cols), vec.lower, vec.upper)
+    vec.bring_inside()
     prob.theta0 = vec.value
     prob.pin_at(vec.value)
-    _steps_and_scales(prob, vec, eff_cols)
+    _steps_and_scales(prob, vec)
     return vec, g_free
-
-
-def _effect_columns(lay, eff_keys):
-    """Return ``[(column, key)]`` of the global and per-recording effect parameters."""
-    return effect_columns(eff_keys, lay.recording_keys, lay.start('effects'),
-                          lay.start('per_recording'), lay.n_bag)
 
 
 def _bounds(prob, vec, g_free, held):
@@ -1172,28 +1162,21 @@ def _bounds(prob, vec, g_free, held):
         lower[prob.o_beta], upper[prob.o_beta] = -1.0, 2.0
     if not prob.tied or 'cutting_follows_stiffness' in held:
         vec.hold(prob.o_beta)
-    for j, key in _effect_columns(lay, prob.eff_keys):
-        lower[j], upper[j] = fit_bounds(key)
+    vec.set_effect_bounds()
     vec.hold(lay['fracture'])
 
 
-def _steps_and_scales(prob, vec, eff_cols):
+def _steps_and_scales(prob, vec):
     """Set the forward-difference steps and the ``x_scale`` of ``vec``."""
     lay, steps = prob.layout, vec.step
     for j, i in enumerate(prob.free_idx):
         if prob.names[i].startswith('xf_coeffs'):
             steps[j] = 1e-2
     steps[lay['fracture']] = 1e-2
-    # effect parameters: a step of 0.1 % of the value (or of 1e-4 of the allowed span near 0)
-    for j, key in enumerate(prob.eff_keys):
-        steps[lay.start('effects') + j] = fd_step(key, vec.value[lay.start('effects') + j])
-    for j, key in enumerate(lay.recording_keys):
-        lo, hi = bounds_of(key)
-        steps[lay.recording_column(j, 0):lay.recording_column(j, lay.n_bag)] = 1e-3 * (hi - lo)
+    vec.set_effect_steps()
     steps[prob.o_beta] = 1e-2
     vec.scale[lay.span('stiffness', 'cutting')] = 0.05   # typical specimen variability
-    for j, key in eff_cols:
-        vec.scale[j] = x_scale_of(key, vec.value[j])
+    vec.set_effect_scales()
 
 
 def _columns(prob, vec, g_free):
@@ -1232,14 +1215,13 @@ def _solve(prob, vec, g_free, fracs, max_nfev, say, tick):
     solve with the fracture samples held, kept when it lowers the cost.
     """
     lay = prob.layout
-    eff_cols = _effect_columns(lay, prob.eff_keys)
     columns = _columns(prob, vec, g_free)
 
     def jac(theta):
         return prob.jacobian(theta, vec, columns)
     res = solve(prob.counted(tick, max_nfev, 'joint refinement'), vec.value, jac,
                 (vec.lower, vec.upper), vec.scale, max_nfev)
-    res.x = wrap_columns(res.x, eff_cols)
+    res.x = lay.wrap(res.x)
     q, s, r, eff, sp = prob.unpack(res.x)
     say('fracture search')
     r_new = polish_fracture_scales(prob.trials, q, s, r,
@@ -1258,7 +1240,7 @@ def _solve(prob, vec, g_free, fracs, max_nfev, say, tick):
     stage = 'joint refinement after fracture search'
     say(stage)
     res2 = solve(prob.counted(tick, nfev2, stage), theta1, jac, bounds, vec.scale, nfev2)
-    res2.x = wrap_columns(res2.x, eff_cols)
+    res2.x = lay.wrap(res2.x)
     if res2.cost < res.cost:
         res2.nfev += res.nfev
         return res2
@@ -1286,7 +1268,7 @@ def _population(prob, theta, g_free):
 
 def _statistics(prob, res, vec, resid, means):
     """Return ``(nvary, stderr, correl)`` of the model and effect parameters (SI)."""
-    lay, names, free_idx, n_bag = prob.layout, prob.names, prob.free_idx, prob.layout.n_bag
+    lay, names, free_idx = prob.layout, prob.names, prob.free_idx
     gm_s, gm_g, gm_c = means
     # J^T J from the sparse Jacobian: a dense copy would take n_data x (parameters + 2 scales
     # per trial) doubles (2.9 GB for 64 trials of 40 k samples)
@@ -1297,9 +1279,7 @@ def _statistics(prob, res, vec, resid, means):
     nvary = vec.n_varied() - 1 - n_anchored
     # the per-trial scales are not reported (they are the trials' own)
     labels = [names[i] for i in free_idx] + [None] * (4 * prob.n_tr)
-    labels += [f'{n}.{k}' for n, k in prob.eff_keys]
-    labels += [f'{n}.{k}[{b}]' for n, k in lay.recording_keys for b in range(n_bag)]
-    labels += ['cutting_follows_stiffness']
+    labels += lay.effect_labels() + ['cutting_follows_stiffness']
     unc = uncertainty(jac, resid, nvary, prob.sigma)
     if unc is None:
         return nvary, {}, {}
