@@ -104,6 +104,10 @@ class Layout:
         sl = self._slices[name]
         return range(sl.start, sl.stop)
 
+    def effects_start(self) -> int:
+        """Return the first column of the effect block."""
+        return self.start(self._effects)
+
     def recording_column(self, j: int, b: int) -> int:
         """Return the column of per-recording key ``j`` in recording ``b``."""
         return self.start(self._per_recording) + j * self.n_bag + b
@@ -192,7 +196,7 @@ class ParameterVector:
         the allowed span.
         """
         lay = self.layout
-        first = lay.start(lay._effects)
+        first = lay.effects_start()
         for j, key in enumerate(lay.effect_keys):
             self.step[first + j] = fd_step(key, self.value[first + j])
         for j, key in enumerate(lay.recording_keys):

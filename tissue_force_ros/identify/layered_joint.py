@@ -28,9 +28,9 @@ result leaves the region paper 001 allows. :func:`.layered_fit.fit_layered` and
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 import math
-from types import SimpleNamespace
 
 import numpy as np
+from scipy.optimize import OptimizeResult
 
 from .fit_core import (bic_of, Column, correlations, forward_jacobian, Layout, ParameterVector,
                        Recordings, solve, standard_errors, uncertainty)
@@ -44,6 +44,43 @@ DEPTH_STEP_SAMPLES = 4
 #: the arrays of LayeredParams a model parameter of the fit can be an element of
 _ARRAYS = ('layer_mu', 'interface_depths', 'interface_sigma_mn', 'interface_G_c', 'interface_K',
            'interface_thickness')
+
+
+@dataclass
+class Refinement:
+    """
+    Outcome of :func:`_refine`, from which :func:`.layered_fit._result` builds a LayeredFit.
+
+    Attributes
+    ----------
+    params : refined LayeredParams (SI), at scale 1
+    free : flat names of the refined model parameters
+    stderr, correl : standard errors (SI) and correlations (|C| >= 0.1) by flat name
+    s, r : stiffness and fracture scale of each trial
+    res : the ``least_squares`` result (``x``, ``success``, ``message``, ``nfev``, ``cost``)
+    resid : residual of every sample, N
+    sigma : force noise the residual was weighted by, N
+    bic : Bayesian information criterion of ``resid``
+    effects : Effects with the refined global parameters
+    per_bag, bags : per-recording effect values ('effect.param' -> list) and their order
+    trial_effects : ``k ->`` the effects of trial ``k`` (its recording's values applied)
+
+    """
+
+    params: object
+    free: list
+    stderr: dict
+    correl: dict
+    s: np.ndarray
+    r: np.ndarray
+    res: object
+    resid: np.ndarray
+    sigma: float
+    bic: float
+    effects: object
+    per_bag: dict
+    bags: list
+    trial_effects: object
 
 
 @dataclass
@@ -263,8 +300,8 @@ def _solve(prob, vec, max_nfev, ftol):
         res.x = prob.layout.wrap(res.x)
     else:
         z = prob.residuals(vec.value)
-        res = SimpleNamespace(x=vec.value, success=True, message='nothing to fit', nfev=1,
-                              cost=soft_l1_cost(z))
+        res = OptimizeResult(x=vec.value, success=True, message='nothing to fit', nfev=1,
+                             cost=soft_l1_cost(z))
     return res, prob.jacobian(res.x, vec).toarray(), prob.residuals(res.x) * prob.sigma
 
 
@@ -320,12 +357,11 @@ def _refine(trials, staged, effects, fit_k, fascia_free, sigma, x_end, max_nfev,
             pool.shutdown()
     params, s, r, eff = prob.unpack(res.x)
     stderr, correl = _standard_errors(prob, jac, resid, s, r, dx)
-    return SimpleNamespace(params=params, free=[fp.name for fp in spec], stderr=stderr,
-                           correl=correl, s=s, r=r, res=res, resid=resid, sigma=sigma,
-                           bic=bic_of(resid, vec.value.size), effects=eff,
-                           per_bag=prob.layout.per_recording_values(res.x),
-                           bags=prob.rec.names,
-                           trial_effects=lambda k: prob.trial_effects(eff, res.x, k))
+    return Refinement(params=params, free=[fp.name for fp in spec], stderr=stderr,
+                      correl=correl, s=s, r=r, res=res, resid=resid, sigma=sigma,
+                      bic=bic_of(resid, vec.value.size), effects=eff,
+                      per_bag=prob.layout.per_recording_values(res.x), bags=prob.rec.names,
+                      trial_effects=lambda k: prob.trial_effects(eff, res.x, k))
 
 
 def _physical_limits(params, staged, fit_k):
