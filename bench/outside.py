@@ -279,6 +279,29 @@ def _stderr_of(finding, key):
     return None
 
 
+#: An effect is sized when the reference simulator's sizing ended within this factor of the
+#: chi^2 it aimed at (refsim.size_effect).
+SIZED_FACTOR = 3.0
+
+
+def unsized(truth):
+    """
+    Return the hidden library effects of ``truth`` whose sizing did not reach its chi^2.
+
+    The sizing scales an effect until its chi^2 over the recording meets a target. Where the
+    chi^2 jumps (a depth remap of picometres moves a fracture or a contact across one sample,
+    and one sample at a 700 N drop is chi^2 ~ 1e6 under 1 N noise) it ends far from the target
+    on either side: a 2 pm contact offset at chi^2 1.5e6 for 2000 aimed at, or 0.02 for 2000.
+    Such an effect is one sample's timing, not a size any recording shows.
+    """
+    out = set()
+    for name, c in (truth.get('chi2') or {}).items():
+        target, got = float(c['target']), float(c['achieved'])
+        if name in truth['expect'] and not target / SIZED_FACTOR <= got <= target * SIZED_FACTOR:
+            out.add(name)
+    return out
+
+
 def score_case(truth, params_path, diag_path, ident, dg):
     """Return the result row of one case."""
     row = {'case': truth['case'], 'index': truth['index'], 'split': truth['split'],
@@ -344,10 +367,18 @@ def score_case(truth, params_path, diag_path, ident, dg):
     row['confidence'] = {f.get('effect'): f.get('confidence') for f in findings}
     row['baseline'] = doc.get('baseline')
     row['n_unexplained'] = len(doc.get('unexplained') or [])
-    expect = set(truth['expect'])
-    row['right'] = row['verdict'] == truth['verdict'] and set(named) == expect
+    generated = set(truth['expect'])
+    row['right_as_generated'] = row['verdict'] == truth['verdict'] and set(named) == generated
+    # an effect whose sizing never reached its chi^2 has no size to find (unsized): neither
+    # expected nor a false claim when named
+    row['unsized'] = sorted(unsized(truth))
+    expect = generated - set(row['unsized'])
+    verdict = truth['verdict'] if expect or not generated else None
+    row['right'] = ((row['verdict'] == verdict if verdict else
+                     row['verdict'] in ('no_significant_mismatch', 'missing_physics'))
+                    and set(named) - set(row['unsized']) == expect)
     row['named_expected'] = sorted(expect & set(named))
-    row['false_claims'] = sorted({n for n in named if n not in expect})
+    row['false_claims'] = sorted({n for n in named if n not in generated})
     row['missed'] = sorted(expect - set(named))
     strict = row['right'] and len(named) == len(set(named))
     for f in claims:
@@ -515,6 +546,8 @@ def summarize(rows):
     out = {'cases': len(rows),
            'killed_from_outside': sum(1 for r in rows if r['verdict'] == 'killed'),
            'right': _rate(ran, lambda r: r['right']),
+           'right_as_generated': _rate(ran, lambda r: r.get('right_as_generated', r['right'])),
+           'with_unsized': _rate(ran, lambda r: bool(r.get('unsized'))),
            'strict': _rate(ran, lambda r: r['strict']),
            'crash': _rate(ran, lambda r: r['verdict'] in ('crash', 'timeout')),
            'any_false_claim': _rate(ran, lambda r: bool(r['false_claims'])),
@@ -594,7 +627,8 @@ def print_table(summary, rows):
         c = r.get('curves')
         cur = f'{c["points_ok"]:2d}/{c["points"]:<2d}' if c else '  -  '
         dgt = r['diagnose']['time_s'] if r['diagnose'] else float('nan')
-        print(f'{r["case"][:44]:44s} {",".join(r["expect"]) or "-":30s} '
+        exp = ','.join(e + ('?' if e in r.get('unsized', ()) else '') for e in r['expect'])
+        print(f'{r["case"][:44]:44s} {exp or "-":30s} '
               f'{str(r["verdict"]):24s} {",".join(r["named"]) or "-":30s} '
               f'{"Y" if r["right"] else "n"} {"Y" if r["strict"] else "n"}  '
               f'{"ok" if r["identify"]["rc"] == 0 else "XX"}  {cur:6s} '
@@ -604,7 +638,9 @@ def print_table(summary, rows):
         if not s['cases']:
             continue
         print(f'\n== {split}: {s["cases"]} cases')
-        for k in ('right', 'strict', 'crash', 'any_false_claim', 'identify_crash',
+        print('  (? after an expected effect: unsized, its chi^2 never reached: see unsized())')
+        for k in ('right', 'right_as_generated', 'with_unsized', 'strict', 'crash',
+                  'any_false_claim', 'identify_crash',
                   'curves_all_ok', 'xf_ok', 'g_ok', 'fs_ok', 'coverage_2se',
                   'identify_coverage_2se'):
             print(f'  {k:24s} {_fmt(s[k])}')

@@ -1014,7 +1014,8 @@ def make_case(index, out_dir, n_tuning=50, quick=False, kind=None, chi2_level=No
     Generate case ``index`` (seeded by it) into ``out_dir/<name>/``: bags and truth.json.
 
     Returns the truth dict. Deterministic for a given index. ``quick``, ``kind`` (an effect name,
-    'clean', 'pair', 'single') and ``chi2_level`` make the cheap cases of the tests.
+    names joined by '+', 'clean', 'pair', 'single') and ``chi2_level`` (one for every effect,
+    or ``{name: level}``) make the cheap cases of the tests.
     """
     rng = np.random.default_rng(20260522 + 7919 * index)
     if kind is None:
@@ -1029,7 +1030,7 @@ def make_case(index, out_dir, n_tuning=50, quick=False, kind=None, chi2_level=No
     elif kind == 'clean':
         effect_names = []
     else:
-        effect_names = [kind]
+        effect_names = kind.split('+')
     name = ('q' if quick else 'c') + f'{index:03d}_' + \
         ('clean' if not effect_names else '+'.join(effect_names))
     spec = draw_specimen(rng)
@@ -1061,7 +1062,7 @@ def make_case(index, out_dir, n_tuning=50, quick=False, kind=None, chi2_level=No
     for n in effect_names:
         target = float(rng.choice(CHI2_UNKNOWN if n in UNKNOWN_EFFECTS else CHI2_LEVELS))
         if chi2_level is not None:
-            target = float(chi2_level)
+            target = float(chi2_level[n] if isinstance(chi2_level, dict) else chi2_level)
         p, c2 = size_effect(n, *shapes[n], target, spec, bags, trials, noise, base_sims)
         effects[n] = {k: float(v) for k, v in p.items()}
         chi2[n] = {'target': target, 'achieved': c2}

@@ -83,6 +83,20 @@ def test_a_second_branch_as_fast_as_the_first_is_no_slow_relaxation():
     assert not passes_gates(good)
 
 
+def test_a_branch_within_its_uncertainty_of_the_bound_keeps_to_it():
+    """The SPEC bound is broken by more than TIED_Z of the effect parameter's own SEs."""
+    fit = _fit(0.0303, 0.266)                          # 10 tau_s = 0.303 s
+    fit.stderr = {'tau_s': 0.0006, 'slow_relaxation.tau2': 0.030}
+    assert unphysical('slow_relaxation', fit) == ''    # 1.2 SE under it
+    fit.stderr['slow_relaxation.tau2'] = 0.015         # 2.5 SE under it
+    assert 'by 2.5 SE' in unphysical('slow_relaxation', fit)
+    assert unphysical('slow_relaxation', _fit(0.0303, 0.300)) != ''   # no SE: the estimate
+    # a drag's pair: the tissue's own branch unresolved beside a fast one; its SE excuses nothing
+    drag = _fit(0.0047, 0.0164)
+    drag.stderr = {'tau_s': 0.0021, 'slow_relaxation.tau2': 0.0017}
+    assert 'SE' in unphysical('slow_relaxation', drag)
+
+
 def test_a_term_that_fits_one_region_by_spoiling_another_is_refused():
     """Explaining retraction while making free space 29 times worse is no finding."""
     c = Candidate('sensor_bias_drift', None, -48697.0, [np.ones(3, bool)], 0.58, True, 124.8,
@@ -176,3 +190,23 @@ def test_a_fracture_where_only_one_insertion_turns_back_is_not_named():
     assert crossings_note(_depth_trials(0.0190), c) is not None  # one insertion, short of it
     other = SimpleNamespace(name='shaft_friction', params={'c_f': 1.0})
     assert crossings_note(_depth_trials(0.001), other) is None
+
+
+def test_a_region_in_no_scored_fold_is_held_out_where_the_change_is_faint():
+    """faint_masks: 5 % of the largest change or more; proven then asks the paired gain."""
+    from tissue_force_ros.diagnose.scoring import faint_masks, HELDOUT_Z
+
+    def fit_of(*forces):
+        sims = [SimpleNamespace(force=np.asarray(f, float)) for f in forces]
+        return SimpleNamespace(predict=lambda trials: sims)
+
+    ref = fit_of([0.0, 0.0, 0.0, 0.0], [0.0, 0.0])
+    fit = fit_of([0.0, 0.04, 0.06, 1.0], [0.2, 0.0])
+    masks = faint_masks([None, None], fit, ref)
+    assert [m.tolist() for m in masks] == [[False, False, True, True], [True, False]]
+    c = Candidate('slow_relaxation', None, -500.0, masks, 0.9, True, 9.0,
+                  heldout_before=float('nan'), heldout_after=float('nan'))
+    c.faint, c.heldout_z = True, HELDOUT_Z + 0.1
+    assert proven(c)
+    c.heldout_z = HELDOUT_Z - 0.1
+    assert not proven(c)

@@ -392,6 +392,26 @@ def test_score_clean_and_unknown_cases(tmp_path):
     assert not r['right'] and r['false_claims'] == ['shaft_friction']
 
 
+def test_an_effect_whose_sizing_missed_its_chi2_is_not_expected(tmp_path):
+    """A 2 pm offset at chi^2 1.5e6 for 2000 aimed at is one sample's timing: unsized."""
+    pair = dict(TRUTH, kind='pair', expect=['secondary_fracture', 'contact_offset'],
+                effects={'secondary_fracture': {'dF': 1.0, 'w': 1e-3, 'x2': 0.03},
+                         'contact_offset': {'x0': 2e-12}},
+                chi2={'secondary_fracture': {'target': 1e4, 'achieved': 1e4},
+                      'contact_offset': {'target': 2000.0, 'achieved': 1.5e6}})
+    assert outside.unsized(pair) == {'contact_offset'}
+    one = {'verdict': 'missing_physics', 'findings': [finding('secondary_fracture', dF=1.0)]}
+    r = score(one, pair, tmp_path)
+    assert r['right'] and not r['right_as_generated'] and r['unsized'] == ['contact_offset']
+    one['findings'].append(finding('contact_offset', x0=1e-6))      # named: no false claim
+    r = score(one, pair, tmp_path)
+    assert r['right'] and r['right_as_generated'] and not r['false_claims']
+    alone = dict(pair, expect=['contact_offset'], chi2={'contact_offset': {
+        'target': 2000.0, 'achieved': 0.02}})
+    assert score({'verdict': 'no_significant_mismatch'}, alone, tmp_path)['right']
+    assert not score({'verdict': 'unexplained_mismatch'}, alone, tmp_path)['right']
+
+
 def test_score_crash_timeout_and_summary(tmp_path):
     rows = []
     for dg in ({'rc': 1, 'time_s': 5.0, 'stderr_tail': 'error: boom'},

@@ -49,10 +49,12 @@ from .backend import say
 from .calibration import confidence_of, null_gains
 from .candidates import REMAPS
 from .failures import collected, NUMERICAL, record_failure
-from .regions import label_samples, locate
+from .heldout import predictions
+from .pairs import pair_of
+from .regions import located_of
 from .registry import backend
-from .scoring import alike, criterion, heldout_z, nrmsd_masked, passes_gates, proven, \
-    score_candidate, where_of
+from .scoring import alike, criterion, faint_masks, heldout_z, nrmsd_masked, passes_gates, \
+    proven, score_candidate, where_of
 from .selection import joint_best, joint_candidate, joint_starts, k_effect, screen_candidate, \
     screen_fits
 from ..identify import blas
@@ -60,31 +62,6 @@ from ..model.effects import effect_names, SPECS
 from ..progress import delta_bic, effect_values, evidence, explained, percent, step
 
 SCHEMA = 'tissue_force.diagnosis/1'
-
-
-def _located(trials, fit, sigma):
-    """Return the region labels of every sample and the located regions of ``fit``'s residual."""
-    sims = fit.predict(trials)
-    labels = [label_samples(tr, sim) for tr, sim in zip(trials, sims)]
-    return labels, locate(trials, sims, labels, sigma)
-
-
-def _predictions(be, trials, fit, chosen, sigma, loo):
-    """Return ``fit``'s held-out predictions (leave-one-insertion-out), or in-sample ones."""
-    if not loo:
-        return [s.force for s in fit.predict(trials)]
-    return be.heldout(trials, fit, chosen, sigma, **_fold_mapper())
-
-
-def _fold_mapper():
-    """
-    Return the keyword arguments that map a backend's folds: ``{'mapper': ...}`` with a cluster.
-
-    The folds run as tasks with a cluster; without one nothing is passed, so a backend whose
-    fold methods take no ``mapper`` still diagnoses in one process.
-    """
-    mapper = mapping.current()
-    return {} if mapper is mapping.serial else {'mapper': mapper}
 
 
 def noise_of(trials, fit):
@@ -275,11 +252,13 @@ def _held_out_of(be, trials, c, current, current_preds, chosen, sigma, loo):
     ``current_preds`` are the held-out predictions of the ``current`` fit. A candidate found
     with no region significant (``c.blind``) is tested on the folds the NRMSD leaves out
     too, out of contact (:meth:`.backend.Backend.free_space_folds`): a sensor term there is
-    held out of every insertion, whatever its speed.
+    held out of every insertion, whatever its speed. One whose region (half the noise) lies
+    only in folds the NRMSD does not score (``c.faint``) is held out where it changes the
+    prediction faintly (:func:`.scoring.faint_masks`), by the same paired gain as a blind one.
     """
     before = current_preds
     try:
-        after = preds = _predictions(be, trials, c.fit, chosen + [c.name], sigma, loo)
+        after = preds = predictions(be, trials, c.fit, chosen + [c.name], sigma, loo)
         if c.blind and loo and len(trials) > 1:
             before = _with_free_space(be, trials, current, chosen, sigma, current_preds)
             after = _with_free_space(be, trials, c.fit, chosen + [c.name], sigma, preds)
@@ -288,9 +267,14 @@ def _held_out_of(be, trials, c, current, current_preds, chosen, sigma, loo):
         c.heldout_before = nrmsd_masked(trials, current_preds, c.where)
         c.heldout_after = float('inf')
         return None
-    c.heldout_before = nrmsd_masked(trials, current_preds, c.where)
-    c.heldout_after = nrmsd_masked(trials, preds, c.where)
-    c.heldout_z = heldout_z(trials, before, after, c.where, sigma)
+    where = c.where
+    c.heldout_before = nrmsd_masked(trials, current_preds, where)
+    if not c.blind and not math.isfinite(c.heldout_before):
+        # its region lies only in folds the NRMSD does not score: held out where it is faint
+        c.faint, where = True, faint_masks(trials, c.fit, current)
+        c.heldout_before = nrmsd_masked(trials, current_preds, where)
+    c.heldout_after = nrmsd_masked(trials, preds, where)
+    c.heldout_z = heldout_z(trials, before, after, where, sigma)
     return preds
 
 
@@ -298,7 +282,7 @@ def _with_free_space(be, trials, fit, chosen, sigma, preds):
     """Return ``preds`` with the folds it leaves out filled out of contact (NaN in contact)."""
     if all(p is not None for p in preds):
         return preds
-    free = be.free_space_folds(trials, fit, chosen, sigma, **_fold_mapper())
+    free = be.free_space_folds(trials, fit, chosen, sigma, **mapping.fold_kwargs())
     return [p if p is not None else q for p, q in zip(preds, free)]
 
 
@@ -314,7 +298,8 @@ def _held_out_proof(be, trials, viable, current, current_preds, chosen, sigma, l
         preds = _held_out_of(be, trials, c, current, current_preds, chosen, sigma, loo)
         say(progress, step(c.name, detail=f'{evidence(loo and len(trials) > 1)} NRMSD over its '
                            f'region {percent(c.heldout_before)} -> {percent(c.heldout_after)}'
-                           + (f', gain {c.heldout_z:.1f} noise SDs' if c.blind else ''),
+                           + (f', gain {c.heldout_z:.1f} noise SDs' if c.blind or c.faint
+                              else ''),
                            indent=1))
         if proven(c):
             return c, preds
@@ -548,8 +533,27 @@ def _recheck(be, trials, findings, chosen, current, current_preds, sigma, loo, m
             findings.remove(old)
             chosen.remove(old.name)
             current = fit_wo
-            current_preds = _predictions(be, trials, current, chosen, sigma, loo)
+            current_preds = predictions(be, trials, current, chosen, sigma, loo)
     return current, current_preds
+
+
+def _found_pair(be, trials, pair, findings, chosen, sigma, loo, calibration_sets, seed,
+                max_nfev, progress):
+    """
+    Add the two findings of ``pair`` (:func:`.pairs.pair_of`); return (current, preds).
+
+    Each member's confidence is calibrated against its fit without it (the other member's),
+    then the earlier findings are re-checked given the pair. ``findings`` and ``chosen`` are
+    updated in place.
+    """
+    first, second, preds = pair
+    for c, other in ((first, second), (second, first)):
+        c.confidence = _calibrate(be, trials, c, c.ref, chosen + [other.name], sigma,
+                                  calibration_sets, seed, max_nfev, progress)
+    findings += [first, second]
+    chosen += [first.name, second.name]
+    return _recheck(be, trials, findings, chosen, second.fit, preds, sigma, loo, max_nfev,
+                    progress)
 
 
 def _finding_doc(trials, c, final):
@@ -684,12 +688,12 @@ def _diagnose_steps(trials, model, progress, max_effects, loo, calibration_sets,
         fit = origin_fit(be, trials, base, sigma, max_nfev)
         if fit is not None and criterion(fit) < criterion(base):
             base, nuisance = fit, ['contact_offset']
-    labels, located = _located(trials, base, sigma)
+    labels, located = located_of(trials, base, sigma)
     baseline_located = located
     say(progress, step(f'baseline {evidence(loo and len(trials) > 1)} predictions', detail=(
         f'{len(trials)} folds, leave-one-insertion-out' if loo and len(trials) > 1
         else 'one insertion: nothing to leave out' if loo else '--no-heldout')))
-    base_preds = _predictions(be, trials, base, nuisance, sigma, loo)
+    base_preds = predictions(be, trials, base, nuisance, sigma, loo)
     all_masks = [np.ones(tr.t.size, dtype=bool) for tr in trials]
     baseline = {'nrmsd': float(base.nrmsd),
                 'heldout_nrmsd': float(nrmsd_masked(trials, base_preds, all_masks))}
@@ -703,7 +707,7 @@ def _diagnose_steps(trials, model, progress, max_effects, loo, calibration_sets,
     # (scoring.passes_gates, scoring.proven hold such a candidate to its own tests)
     for round_ in range(max_effects):
         if round_:
-            labels, located = _located(trials, current, sigma)
+            labels, located = located_of(trials, current, sigma)
             if not any(r.significant for r in located):
                 break   # the selected model explains every region: nothing left to name
         say(progress, step('round', round_ + 1, max_effects, f'null refit, then '
@@ -726,7 +730,15 @@ def _diagnose_steps(trials, model, progress, max_effects, loo, calibration_sets,
                                     chosen, sigma, labels, located, current_preds, loo,
                                     max_nfev, progress, tried, period_notes)
         if accepted is None:
-            break
+            pair = pair_of(be, trials, scored, current_preds, chosen, sigma, loo, max_nfev,
+                           progress)
+            if pair is None:
+                break
+            tried.update((c.name, c) for c in pair[:2])
+            current, current_preds = _found_pair(be, trials, pair, findings, chosen, sigma,
+                                                 loo, calibration_sets, seed, max_nfev,
+                                                 progress)
+            continue
         c, preds = accepted
         c.confidence = _calibrate(be, trials, c, current, chosen, sigma, calibration_sets,
                                   seed, max_nfev, progress)
@@ -743,7 +755,7 @@ def _diagnose_steps(trials, model, progress, max_effects, loo, calibration_sets,
     if fits is not None:
         fits.update(baseline=base, final=current, trials=trials)
     # final residual: what is left unexplained
-    left = [r for r in _located(trials, current, sigma)[1] if r.significant]
+    left = [r for r in located_of(trials, current, sigma)[1] if r.significant]
     unexplained = [{'where': {'phases': [r.region], 'depth_m': r.depth_m, 'time_s': r.time_s},
                     'description': f'{r.region}: {r.describe()}'} for r in left]
     out_findings = [_finding_doc(trials, c, current)

@@ -60,6 +60,17 @@ def using(mapper):
         _MAPPER.reset(token)
 
 
+def fold_kwargs():
+    """
+    Return the keyword arguments that map a backend's folds: ``{'mapper': ...}`` with a cluster.
+
+    The folds run as tasks with a cluster; without one nothing is passed, so a backend whose
+    fold methods take no ``mapper`` still diagnoses in one process.
+    """
+    mapper = current()
+    return {} if mapper is serial else {'mapper': mapper}
+
+
 def _run(fn, item):
     """
     Run one task on a worker.

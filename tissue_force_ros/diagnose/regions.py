@@ -408,3 +408,10 @@ def locate(trials, sims, labels, sigma, z_thresh=6.0, rms_thresh=1.5, min_n=20,
                               [float(xs.min()), float(xs.max())],
                               [float(ts.min()), float(ts.max())], desc))
     return out
+
+
+def located_of(trials, fit, sigma):
+    """Return the region labels of every sample and the located regions of ``fit``'s residual."""
+    sims = fit.predict(trials)
+    labels = [label_samples(tr, sim) for tr, sim in zip(trials, sims)]
+    return labels, locate(trials, sims, labels, sigma)

@@ -56,6 +56,7 @@ class Candidate:
     free_worse: float = 0.0                          # free-region SSE added / its excess
     blind: bool = False                              # no located region was significant
     heldout_z: float = float('nan')                  # held-out SSE gain / its noise SD
+    faint: bool = False                              # its region lies in no scored fold
 
 
 def effect_mask(fit, name, trials, sigma):
@@ -220,11 +221,27 @@ def proven(c):
     Its held-out NRMSD over its region lower by 2 % or more; for a candidate found with no region
     significant (``c.blind``, an effect whose change of each sample is well under the noise, so an
     NRMSD moves by less than 1 %), a held-out gain of :data:`HELDOUT_Z` noise SDs or more
-    (:func:`heldout_z`).
+    (:func:`heldout_z`); the same for one whose region lies only in folds the NRMSD does not
+    score (``c.faint``, :func:`faint_masks`).
     """
-    if c.blind:
+    if c.blind or c.faint:
         return c.heldout_z >= HELDOUT_Z
     return c.heldout_after < 0.98 * c.heldout_before
+
+
+def faint_masks(trials, fit, ref):
+    """
+    Return, per trial, where ``fit`` changes ``ref``'s prediction by 5 % of its largest or more.
+
+    A blind candidate's region (:func:`score_candidate`), and the region a candidate is held
+    out on when the samples it changes by half the noise lie only in folds the NRMSD does not
+    score (a slow branch over the noise at the fastest insertion alone, under it at the others).
+    """
+    out = []
+    for a, b in zip(fit.predict(trials), ref.predict(trials)):
+        d = np.abs(a.force - b.force)
+        out.append(d > 0.05 * float(d.max()) if d.size else np.zeros(0, dtype=bool))
+    return out
 
 
 def nrmsd_masked(trials, preds, masks):
@@ -319,6 +336,12 @@ def free_worsening(trials, before, after, labels, sigma, floor=0.1):
     return (sse_a - sse_b) / max(sse_b - n * sigma ** 2, floor * n * sigma ** 2)
 
 
+#: How many standard errors below its SPEC bound an effect parameter must lie to break it
+#: (:func:`unphysical`): a bound is a condition on the physics, the estimate carries its
+#: uncertainty, and an estimate within it of the bound is consistent with the condition.
+TIED_Z = 2.0
+
+
 def unphysical(name, fit):
     """
     Return why the fitted effect breaks a condition SPEC section 4 sets on it, or ''.
@@ -329,14 +352,35 @@ def unphysical(name, fit):
     the speed squared took that pair: K2 8.4e4 N/m, tau2 16 ms), not a slow relaxation. (Held
     as a bound inside the joint fit instead, the same drag ends on it, tau2 at 10 tau_s, and so
     does a true relaxation fitted beside a friction left out: no sign tells them apart.)
+
+    The condition is broken when the estimate lies below the bound (at the base parameter's
+    estimate) by more than :data:`TIED_Z` of its own standard errors: a true branch just above
+    the bound, fitted with noise, lands below it half the time (tau2 0.27 +- 0.03 s for a
+    bound of 0.30 s beside a friction: 0.31 s in truth). The base parameter's uncertainty does
+    not widen it: the drag's pair pushes the tissue's own branch to a time no sample resolves
+    (tau_s 4.7 +- 2.1 ms beside tau2 16.4 +- 1.7 ms), which would excuse any branch.
     """
+    stderr = getattr(fit, 'stderr', {}) or {}
     for (effect, key), (base, factor) in TIED_LOWER.items():
         value = fit.effects[name].get(key) if effect == name else None
         ref = getattr(fit.params, base, None)
-        if value is not None and ref is not None and value < factor * ref:
-            return (f'{key} {value:.3g} is under {factor:g} {base} ({ref:.3g}; SPEC section 4): '
-                    "a branch as fast as the tissue's own")
+        if value is None or ref is None or value >= factor * ref:
+            continue
+        se = _finite(stderr.get(f'{name}.{key}'))
+        if value < factor * ref - TIED_Z * se:
+            return (f'{key} {value:.3g} is under {factor:g} {base} ({ref:.3g}; SPEC section 4)'
+                    + (f' by {(factor * ref - value) / se:.1f} SE' if se > 0 else '')
+                    + ": a branch as fast as the tissue's own")
     return ''
+
+
+def _finite(x):
+    """Return ``x`` as a float, 0 when it is missing or not finite."""
+    try:
+        x = float(x)
+    except (TypeError, ValueError):
+        return 0.0
+    return x if math.isfinite(x) else 0.0
 
 
 #: A sensor-side effect may add to the out-of-contact residual at most this share of that
