@@ -33,7 +33,7 @@ from .backend import say
 from .failures import NUMERICAL, record_failure
 from .heldout import predictions
 from .regions import located_of
-from .scoring import nrmsd_masked, passes_gates, score_candidate
+from .scoring import criterion, nrmsd_masked, passes_gates, score_candidate
 from .selection import fit_candidate
 from ..progress import delta_bic, effect_values, evidence, explained, percent, step
 
@@ -53,36 +53,32 @@ def pair_of(be, trials, scored, current_preds, chosen, sigma, loo, max_nfev, pro
     ``scored`` are the round's candidates (:class:`.scoring.Candidate`) against the fit
     without them, ``current_preds`` its held-out predictions. The first member is one of the
     two strongest candidates that failed a gate; each other strong candidate is fitted on top
-    of it (:func:`.selection.fit_candidate`). The second is scored against the first's fit,
-    the first against the pair refitted without it (from the pair's solution, so that both
-    end in one basin: the second's own fit may place a fracture sample elsewhere). Both must
-    pass the gates of a finding (:func:`_member_passes`), the first with a region left
-    significant by the second to explain (the second may be one the first's fit leaves below
-    the variance test: a friction under a relaxation pulled to take its share), and the pair
-    the held-out proof over the samples where either acts.
+    of it (:func:`.selection.fit_candidate`). Each member is scored given the other
+    (:func:`_scored_pair`) and must pass the gates of a finding (:func:`_member_passes`), the
+    first with a region left significant by the second to explain (the second may be one the
+    first's fit leaves below the variance test: a friction under a relaxation pulled to take
+    its share), and the pair the held-out proof over the samples where either acts.
     """
     strong = sorted((c for c in scored if c.delta_bic < -10 and c.interval_ok),
                     key=lambda c: c.delta_bic)[:PAIR_POOL]
     tried = set()
     for a in [c for c in strong if not passes_gates(c)][:2]:
-        labels_a, located_a = located_of(trials, a.fit, sigma)
         for b in strong:
             if b is a or frozenset((a.name, b.name)) in tried:
                 continue
             tried.add(frozenset((a.name, b.name)))
-            found = _tried_pair(be, trials, a, b, chosen, sigma, labels_a, located_a, loo,
-                                current_preds, max_nfev, progress)
+            found = _tried_pair(be, trials, a, b, chosen, sigma, loo, current_preds,
+                                max_nfev, progress)
             if found is not None:
                 return found
     return None
 
 
-def _tried_pair(be, trials, a, b, chosen, sigma, labels_a, located_a, loo, current_preds,
-                max_nfev, progress):
+def _tried_pair(be, trials, a, b, chosen, sigma, loo, current_preds, max_nfev, progress):
     """Return ``(a given b, b given a, held-out predictions)`` when the pair is found, or None."""
     say(progress, step('pair', detail=f'{a.name} + {b.name}'))
     try:
-        ca, cb = _scored_pair(be, trials, a, b, chosen, sigma, labels_a, located_a, max_nfev)
+        ca, cb = _scored_pair(be, trials, a, b, chosen, sigma, max_nfev)
     except NUMERICAL as exc:
         record_failure('pair fit', f'{a.name}+{b.name}', exc, progress)
         return None
@@ -98,17 +94,31 @@ def _tried_pair(be, trials, a, b, chosen, sigma, labels_a, located_a, loo, curre
     return None if preds is None else (ca, cb, preds)
 
 
-def _scored_pair(be, trials, a, b, chosen, sigma, labels_a, located_a, max_nfev):
-    """Return the candidates ``a`` given ``b`` and ``b`` given ``a`` from their joint fit."""
+def _scored_pair(be, trials, a, b, chosen, sigma, max_nfev):
+    """
+    Return the candidates ``a`` given ``b`` and ``b`` given ``a`` from their joint fit.
+
+    Each is scored against the better (by :func:`.scoring.criterion`) of the other's own fit
+    and the pair refitted without it from the pair's solution: the pair may reach a basin
+    neither reached alone (a compliance moved from 409 to 89 MN/m beside a friction on a
+    stick-slip outside the library), and a member is credited only with what removing it from
+    that basin costs.
+    """
     pair = fit_candidate(be, trials, a.fit, chosen + [a.name], b.name, sigma, max_nfev)
-    cb = score_candidate(trials, pair, a.fit, b.name, sigma, labels_a, located_a)
-    rest = chosen + [b.name]
-    without_a = be.refine(trials, pair.params, pair.held, pair.effects.copy().remove(a.name),
-                          fit_effects=rest, per_bag=cand.per_recording_of(rest), start=pair,
-                          max_nfev=max_nfev, sigma=sigma)
-    labels_b, located_b = located_of(trials, without_a, sigma)
-    ca = score_candidate(trials, pair, without_a, a.name, sigma, labels_b, located_b)
-    return ca, cb
+    return tuple(_given(be, trials, pair, mine, other, chosen, sigma, max_nfev)
+                 for mine, other in ((a, b), (b, a)))
+
+
+def _given(be, trials, pair, mine, other, chosen, sigma, max_nfev):
+    """Return candidate ``mine`` of ``pair`` scored against its best fit without it."""
+    rest = chosen + [other.name]
+    without = be.refine(trials, pair.params, pair.held, pair.effects.copy().remove(mine.name),
+                        fit_effects=rest, per_bag=cand.per_recording_of(rest), start=pair,
+                        max_nfev=max_nfev, sigma=sigma)
+    if criterion(other.fit) < criterion(without):
+        without = other.fit
+    labels, located = located_of(trials, without, sigma)
+    return score_candidate(trials, pair, without, mine.name, sigma, labels, located)
 
 
 def _member_passes(c):
