@@ -314,6 +314,9 @@ def _live_renderer(plain):
 
 def run(args) -> int:
     """Run the monitor; return 0, or 1 with ``--once`` when no wrench arrived."""
+    import signal
+    import threading
+
     import rclpy
     from rclpy.context import Context
     from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
@@ -321,6 +324,15 @@ def run(args) -> int:
     state = MonitorState(args.events, keep_history=bool(args.plot))
     context = Context()
     rclpy.init(context=context)
+    stop = threading.Event()
+    previous = {}
+    if threading.current_thread() is threading.main_thread():
+        # Ctrl-C and SIGTERM stop the loop between two spins, as replay's do: a
+        # KeyboardInterrupt raised wherever the signal lands can surface from inside rclpy's
+        # C++ as a RuntimeError (pybind11: "Unable to convert call argument '0'"), once in a
+        # fresh clone's suite
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            previous[sig] = signal.signal(sig, lambda signum, frame: stop.set())
     cli_args = None
     if args.remap:
         cli_args = ['--ros-args'] + [a for rule in args.remap for a in ('-r', rule)]
@@ -336,8 +348,8 @@ def run(args) -> int:
         from ..foxglove_bridge import monitor_bridge
         bridge = monitor_bridge(node, args)
         if args.once:
-            while context.ok() and time.monotonic() - start < args.timeout and \
-                    not state.complete():
+            while context.ok() and not stop.is_set() and \
+                    time.monotonic() - start < args.timeout and not state.complete():
                 executor.spin_once(timeout_sec=0.05)
             print(state.text())
             rc = 0 if state.force is not None else 1
@@ -347,7 +359,7 @@ def run(args) -> int:
             update, close = _live_renderer(args.plain)
             period = 1.0 / max(args.refresh, 0.1)
             next_draw = time.monotonic()
-            while context.ok():
+            while context.ok() and not stop.is_set():
                 now = time.monotonic()
                 if args.duration > 0 and now - start >= args.duration:
                     break
@@ -366,6 +378,8 @@ def run(args) -> int:
         executor.shutdown()
         node.destroy_node()
         rclpy.try_shutdown(context=context)
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
     if args.plot:
         if save_plot(state, args.plot):
             print(f'monitor: force plot written to {args.plot}')

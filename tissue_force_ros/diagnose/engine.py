@@ -730,8 +730,8 @@ def _diagnose_steps(trials, model, progress, max_effects, loo, calibration_sets,
                                     chosen, sigma, labels, located, current_preds, loo,
                                     max_nfev, progress, tried, period_notes)
         if accepted is None:
-            pair = pair_of(be, trials, scored, current_preds, chosen, sigma, loo, max_nfev,
-                           progress)
+            pair = pair_of(be, trials, scored, located, current_preds, chosen, sigma, loo,
+                           max_nfev, progress)
             if pair is None:
                 break
             tried.update((c.name, c) for c in pair[:2])

@@ -46,12 +46,14 @@ PAIR_POOL = 3
 PAIR_PROOF = 0.98
 
 
-def pair_of(be, trials, scored, current_preds, chosen, sigma, loo, max_nfev, progress=None):
+def pair_of(be, trials, scored, located, current_preds, chosen, sigma, loo, max_nfev,
+            progress=None):
     """
     Return ``(first, second, held-out predictions)`` of two effects found together, or None.
 
     ``scored`` are the round's candidates (:class:`.scoring.Candidate`) against the fit
-    without them, ``current_preds`` its held-out predictions. The first member is one of the
+    without them, ``located`` its located regions (a pair is sought only for a region found
+    significant), ``current_preds`` its held-out predictions. The first member is one of the
     two strongest candidates that failed a gate; each other strong candidate is fitted on top
     of it (:func:`.selection.fit_candidate`). Each member is scored given the other
     (:func:`_scored_pair`) and must pass the gates of a finding (:func:`_member_passes`), the
@@ -59,6 +61,8 @@ def pair_of(be, trials, scored, current_preds, chosen, sigma, loo, max_nfev, pro
     first's fit leaves below the variance test: a friction under a relaxation pulled to take
     its share), and the pair the held-out proof over the samples where either acts.
     """
+    if not any(r.significant for r in located):
+        return None     # (below the variance test each effect answers to its own likelihood)
     strong = sorted((c for c in scored if c.delta_bic < -10 and c.interval_ok),
                     key=lambda c: c.delta_bic)[:PAIR_POOL]
     tried = set()
