@@ -101,7 +101,7 @@ def watched(tmp_path_factory):
             n_diag = len(graph.diags)
             t0 = time.monotonic()
             _replay(truth[name]['bag'], graph.ns)
-            time.sleep(1.0)         # the last screen and one more /diagnostics
+            _advance_clock(graph, 1.5)   # the last screen and one more /diagnostics
             out[name] = {k: v[marks[k]:] for k, v in got.items()}
             out[name]['diags'] = graph.diags[n_diag:]
             out[name]['seconds'] = time.monotonic() - t0
@@ -110,6 +110,24 @@ def watched(tmp_path_factory):
     finally:
         graph.close()
     return out
+
+
+def _advance_clock(graph, seconds, step=0.05):
+    """
+    Publish /clock from the node's time on by ``seconds``, paced by the wall clock.
+
+    The node runs on the replay's /clock, which stops with the bag: its /diagnostics timer
+    (1 s of that clock) fires again only when the clock moves, so a level reached in the last
+    second of a recording is published only then (a fresh clone's run saw an ERROR event and
+    no /diagnostics after it).
+    """
+    clock = graph.clock_type()
+    now = graph.node.get_clock().now().nanoseconds
+    for k in range(1, int(seconds / step) + 1):
+        t = now + int(k * step * 1e9)
+        clock.clock.sec, clock.clock.nanosec = t // 1_000_000_000, t % 1_000_000_000
+        graph.clock_pub.publish(clock)
+        time.sleep(step)
 
 
 def _diagnose_recent(graph):
