@@ -177,3 +177,20 @@ def test_effect_columns_get_library_bounds_steps_and_a_wrapped_phase():
     assert lo <= vec.value[2] < hi and vec.value[2] == pytest.approx(lo + 0.5)
     eff = lay.with_effects(Effects(), vec.value)
     assert eff['shaft_friction']['c_f'] == 500.0
+
+
+def test_one_free_coefficient_is_solved_on_the_dense_jacobian():
+    """Solve one free coefficient on the dense Jacobian (scipy's bounded lsmr step fails)."""
+    x = np.linspace(0.0, 1.0, 50)
+    y = 2.5 * x
+
+    def fun(th):
+        return th[0] * x - y
+
+    res = fit_core.solve(fun, np.array([1.0]), lambda th: csr_matrix(x[:, None]),
+                         (np.array([0.0]), np.array([10.0])), np.array([1.0]), 50)
+    assert res.success and abs(res.x[0] - 2.5) < 1e-8
+    two = fit_core.solve(lambda th: th[0] * x + th[1] - y, np.array([1.0, 0.5]),
+                         lambda th: csr_matrix(np.column_stack([x, np.ones_like(x)])),
+                         (np.array([0.0, -1.0]), np.array([10.0, 1.0])), np.ones(2), 50)
+    assert np.allclose(two.x, [2.5, 0.0], atol=1e-6)

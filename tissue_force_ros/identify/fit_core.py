@@ -341,10 +341,20 @@ def solve(fun: Callable, theta0: np.ndarray, jac: Callable, bounds: tuple,
 
     Both joint fits use these options: ``loss='soft_l1'`` with ``f_scale`` :data:`F_SCALE`
     noise SDs, ``tr_solver='lsmr'`` on the sparse Jacobian ``jac``; ``tolerances`` are
-    ``ftol``, ``xtol``, ... of ``least_squares``.
+    ``ftol``, ``xtol``, ... of ``least_squares``. With one free coefficient the trust region is
+    solved exactly on the dense Jacobian: scipy's bounded ``lsmr`` step takes a 2-D subspace
+    of a 1-D space (``IndexError`` in ``solve_trust_region_2d``; a layered refit of one
+    coefficient on bags/layered_L1-L2-L.mcap).
     """
+    solver = 'lsmr'
+    if np.size(theta0) < 2:
+        solver, sparse_jac = 'exact', jac
+
+        def jac(theta):
+            j = sparse_jac(theta)
+            return j.toarray() if issparse(j) else np.asarray(j)
     return least_squares(fun, theta0, jac=jac, bounds=bounds, loss='soft_l1', f_scale=F_SCALE,
-                         x_scale=x_scale, max_nfev=max_nfev, method='trf', tr_solver='lsmr',
+                         x_scale=x_scale, max_nfev=max_nfev, method='trf', tr_solver=solver,
                          **tolerances)
 
 
