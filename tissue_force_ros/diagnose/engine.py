@@ -55,8 +55,8 @@ from .regions import located_of
 from .registry import backend
 from .scoring import alike, criterion, faint_masks, heldout_z, nrmsd_masked, passes_gates, \
     proven, score_candidate, where_of
-from .selection import joint_best, joint_candidate, joint_starts, k_effect, screen_candidate, \
-    screen_fits
+from .selection import joint_best, joint_candidate, joint_starts, k_effect, refit_without, \
+    screen_candidate, screen_fits
 from ..identify import blas
 from ..model.effects import effect_names, SPECS
 from ..progress import delta_bic, effect_values, evidence, explained, percent, step
@@ -232,9 +232,7 @@ def scored_fairly(be, trials, fit, current, name, chosen, sigma, labels, located
     if not passes_gates(c):
         return c
     rest = cand.per_recording_of(chosen)
-    null_c = be.refine(trials, fit.params, fit.held, fit.effects.copy().remove(name),
-                       fit_effects=chosen, per_bag=rest, start=fit,
-                       max_nfev=max(4, max_nfev // 2), sigma=sigma)
+    null_c = refit_without(be, trials, fit, name, chosen, sigma, max(4, max_nfev // 2))
     null_c = be.settle(trials, null_c, chosen, rest, sigma, max_nfev)
     if restage:
         null_c = be.restage(trials, null_c, chosen, rest, sigma, max_nfev)
@@ -522,10 +520,7 @@ def _recheck(be, trials, findings, chosen, current, current_preds, sigma, loo, m
     for old in list(findings[:-1]):
         say(progress, step('re-check', detail=f'{old.name} given {newest.name}'))
         rest = [n for n in chosen if n != old.name]
-        fit_wo = be.refine(trials, current.params, current.held,
-                           current.effects.copy().remove(old.name), fit_effects=rest,
-                           per_bag=cand.per_recording_of(rest), start=current, max_nfev=max_nfev,
-                           sigma=sigma)
+        fit_wo = refit_without(be, trials, current, old.name, rest, sigma, max_nfev)
         d_removal = criterion(fit_wo) - criterion(current)
         if d_removal < 10.0:
             say(progress, step(old.name, detail=f'redundant ({delta_bic(d_removal)} when '

@@ -28,13 +28,12 @@ held-out proof against the fit without both.
 
 from dataclasses import replace
 
-from . import candidates as cand
 from .backend import say
 from .failures import NUMERICAL, record_failure
 from .heldout import predictions
 from .regions import located_of
 from .scoring import criterion, nrmsd_masked, passes_gates, score_candidate
-from .selection import fit_candidate
+from .selection import fit_candidate, refit_without
 from ..progress import delta_bic, effect_values, evidence, explained, percent, step
 
 #: How many of a round's strongest candidates (by BIC, each lowering it by more than 10 with
@@ -115,10 +114,8 @@ def _scored_pair(be, trials, a, b, chosen, sigma, max_nfev):
 
 def _given(be, trials, pair, mine, other, chosen, sigma, max_nfev):
     """Return candidate ``mine`` of ``pair`` scored against its best fit without it."""
-    rest = chosen + [other.name]
-    without = be.refine(trials, pair.params, pair.held, pair.effects.copy().remove(mine.name),
-                        fit_effects=rest, per_bag=cand.per_recording_of(rest), start=pair,
-                        max_nfev=max_nfev, sigma=sigma)
+    without = refit_without(be, trials, pair, mine.name, chosen + [other.name], sigma,
+                            max_nfev)
     if criterion(other.fit) < criterion(without):
         without = other.fit
     labels, located = located_of(trials, without, sigma)

@@ -237,10 +237,15 @@ def faint_masks(trials, fit, ref):
     out on when the samples it changes by half the noise lie only in folds the NRMSD does not
     score (a slow branch over the noise at the fastest insertion alone, under it at the others).
     """
+    return _changed(fit.predict(trials), ref.predict(trials))
+
+
+def _changed(fit_sims, ref_sims, floor=0.0):
+    """Return, per trial, where the two predictions differ by ``floor`` and 5 % of the most."""
     out = []
-    for a, b in zip(fit.predict(trials), ref.predict(trials)):
+    for a, b in zip(fit_sims, ref_sims):
         d = np.abs(a.force - b.force)
-        out.append(d > 0.05 * float(d.max()) if d.size else np.zeros(0, dtype=bool))
+        out.append(d > max(floor, 0.05 * float(d.max()) if d.size else 0.0))
     return out
 
 
@@ -296,11 +301,8 @@ def score_candidate(trials, fit, ref, name, sigma, labels, located):
     # (a weak effect, found with no region significant, changes each sample by far less than
     # the noise: its region is where its change is 5 % of its largest or more)
     blind = not any(r.significant for r in located)
-    masks = []
-    for m, a, b in zip(effect_mask(fit, name, trials, sigma), fit_sims, ref_sims):
-        d = np.abs(a.force - b.force)
-        floor = 0.0 if blind else 0.5 * sigma
-        masks.append(m | (d > max(floor, 0.05 * float(d.max()) if d.size else 0.0)))
+    masks = [m | c for m, c in zip(effect_mask(fit, name, trials, sigma),
+                                   _changed(fit_sims, ref_sims, 0.0 if blind else 0.5 * sigma))]
     z = _strength(fit, name)
     if z <= 2.0 and len(SPECS[name].params) > 1:
         z = max(z, _size_z(trials, fit, name))

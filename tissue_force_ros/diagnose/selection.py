@@ -82,6 +82,18 @@ def joint_candidate(be, trials, screened, chosen, name, sigma, max_nfev):
     return be.converge(trials, fit, chosen + [name], per_bag, sigma, max_nfev)
 
 
+def refit_without(be, trials, fit, name, rest, sigma, max_nfev):
+    """
+    Return ``fit`` without effect ``name``, refitted from its solution (effects ``rest`` kept).
+
+    The fair null of an effect: the same model in the same basin, credited with nothing the
+    effect did not give.
+    """
+    return be.refine(trials, fit.params, fit.held, fit.effects.copy().remove(name),
+                     fit_effects=rest, per_bag=cand.per_recording_of(rest), start=fit,
+                     max_nfev=max_nfev, sigma=sigma)
+
+
 def joint_starts(fits, name):
     """
     Return the screened fits the joint fit of ``name`` starts from (``fits`` best first).
