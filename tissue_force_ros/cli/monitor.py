@@ -314,25 +314,16 @@ def _live_renderer(plain):
 
 def run(args) -> int:
     """Run the monitor; return 0, or 1 with ``--once`` when no wrench arrived."""
-    import signal
-    import threading
-
     import rclpy
     from rclpy.context import Context
     from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 
+    from .signals import stop_on_signals
+
     state = MonitorState(args.events, keep_history=bool(args.plot))
     context = Context()
     rclpy.init(context=context)
-    stop = threading.Event()
-    previous = {}
-    if threading.current_thread() is threading.main_thread():
-        # Ctrl-C and SIGTERM stop the loop between two spins, as replay's do: a
-        # KeyboardInterrupt raised wherever the signal lands can surface from inside rclpy's
-        # C++ as a RuntimeError (pybind11: "Unable to convert call argument '0'"), once in a
-        # fresh clone's suite
-        for sig in (signal.SIGINT, signal.SIGTERM):
-            previous[sig] = signal.signal(sig, lambda signum, frame: stop.set())
+    stop, restore_signals = stop_on_signals()   # stop between two spins
     cli_args = None
     if args.remap:
         cli_args = ['--ros-args'] + [a for rule in args.remap for a in ('-r', rule)]
@@ -378,8 +369,7 @@ def run(args) -> int:
         executor.shutdown()
         node.destroy_node()
         rclpy.try_shutdown(context=context)
-        for sig, handler in previous.items():
-            signal.signal(sig, handler)
+        restore_signals()
     if args.plot:
         if save_plot(state, args.plot):
             print(f'monitor: force plot written to {args.plot}')

@@ -293,9 +293,6 @@ def _describe(plan, args):
 
 def run(args):
     """Replay the bag; return 0 when it played to the end or was stopped (Ctrl-C, SIGTERM)."""
-    import signal
-    import threading
-
     import rclpy
     from rclpy.executors import ExternalShutdownException
 
@@ -305,6 +302,7 @@ def run(args):
     from ..bag.samples import damaged_bag_error
     from .inputs import number
     from .safe_io import check_input_files, CliError
+    from .signals import stop_on_signals
 
     check_input_files([args.bag], 'bag')
     number(args.rate, '--rate', low=0.0, strict_low=True)
@@ -325,14 +323,7 @@ def run(args):
                        hint='tissue-force info shows the topics and messages of the bag')
     context = rclpy.Context()
     rclpy.init(args=getattr(args, 'ros_argv', None), context=context)
-    stop = threading.Event()
-    previous = {}
-    if threading.current_thread() is threading.main_thread():
-        # Ctrl-C and SIGTERM stop the replay between two stamps (the statistics are printed);
-        # rclpy installs no handler for a context of its own, and a shell that starts the
-        # replay in the background passes SIGINT on as ignored
-        for sig in (signal.SIGINT, signal.SIGTERM):
-            previous[sig] = signal.signal(sig, lambda signum, frame: stop.set())
+    stop, restore_signals = stop_on_signals()   # stop between two stamps, stats printed
     node = None
     stats = None
     try:
@@ -360,8 +351,7 @@ def run(args):
     except (KeyboardInterrupt, ExternalShutdownException):
         say('replay: interrupted')
     finally:
-        for sig, handler in previous.items():
-            signal.signal(sig, handler)
+        restore_signals()
         if node is not None:
             node.destroy_node()
         rclpy.try_shutdown(context=context)
