@@ -250,6 +250,20 @@ def _assumptions(one):
         'started beforehand and costs nothing here']
 
 
+def _load_note(runs):
+    """Return the note on the host's load during ``runs`` (what the speed-up can say)."""
+    lo = min(x for r in runs for x in r['load_avg_1min'])
+    hi = max(x for r in runs for x in r['load_avg_1min'])
+    cpus = os.cpu_count() or 1
+    # the runs' own processes load it up to the workers plus the client and scheduler
+    verdict = ('the workers had the cores to themselves' if hi <= cpus + 1.0 else
+               'other work competed with the workers for the cores; wall times and the '
+               'speed-up follow that load')
+    return (f'1-minute load average {lo:.1f}-{hi:.1f} on {cpus} cores during the runs '
+            f'(the runs themselves included): {verdict}. cores_used = the tasks\' CPU time / '
+            'wall time: what the workers actually got.')
+
+
 def main(argv=None):
     """Run the benchmark; print the table; write bench/results/scale_out.json."""
     parser = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
@@ -297,13 +311,7 @@ def main(argv=None):
         'bench': 'bench/scale_out.py', 'issue': 27,
         'host': {'cpus': os.cpu_count(), 'python': platform.python_version(),
                  'load_avg_before': load0, 'load_avg_after': os.getloadavg()},
-        'notes': ('Shared, loaded 2-core host: three other engineers ran builds and tests on it '
-                  'during the run (1-minute load average '
-                  f'{min(x for r in runs for x in r["load_avg_1min"]):.1f}-'
-                  f'{max(x for r in runs for x in r["load_avg_1min"]):.1f} on 2 cores), so the '
-                  'workers competed with them for the two cores; wall times and the speed-up '
-                  "follow that load. cores_used = the tasks' CPU time / wall time: what the "
-                  'workers actually got.'),
+        'notes': _load_note(runs),
         'archive': {'groups': args.groups, 'bags_per_group': len(SPEEDS), 'rate_hz': RATE_HZ,
                     'candidates': CANDIDATES, 'steps': ['identify', 'diagnose']},
         'measured': runs, 'repeats': args.repeats,
