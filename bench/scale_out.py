@@ -260,8 +260,8 @@ def _load_note(runs):
                'other work competed with the workers for the cores; wall times and the '
                'speed-up follow that load')
     return (f'1-minute load average {lo:.1f}-{hi:.1f} on {cpus} cores during the runs '
-            f'(the runs themselves included): {verdict}. cores_used = the tasks\' CPU time / '
-            'wall time: what the workers actually got.')
+            f'(the runs themselves included): {verdict}. cores_used = the tasks\N{APOSTROPHE} '
+            'CPU time / wall time: what the workers actually got.')
 
 
 def main(argv=None):

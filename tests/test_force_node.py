@@ -412,7 +412,12 @@ def test_wrench_matches_batch_prediction(insertion_run):
 
 
 def test_trace_steps_are_the_batch_core(insertion_run):
-    """The node's own (x, v, dt) per tick through model.simulate give its forces exactly."""
+    """
+    The node's own steps (depth, speed, instant) through model.simulate give its forces exactly.
+
+    A step's instant is the one its depth stands for (the trace's last column): the tick time,
+    the pose's stamp plus the capped hold, or a missed pose's stamp in a late tick's catch-up.
+    """
     from tissue_force_ros.model import Effects, ThreePhaseModel
     from tissue_force_ros.model.presets import sheep_cof_2019
 
@@ -420,7 +425,8 @@ def test_trace_steps_are_the_batch_core(insertion_run):
     rows = [r for r in trace if r[6] != 6]     # stepped ticks with fresh input
     first = trace.index(rows[0])
     rows = trace[first:]
-    tick = np.array([r[0] for r in rows], dtype=np.int64)
+    tick = np.array([r[8] for r in rows], dtype=np.int64)
+    assert np.all(np.diff(tick) >= 0)
     x = np.array([r[1] for r in rows])
     v = np.array([r[2] for r in rows])
     f_model = np.array([r[4] for r in rows])
@@ -766,6 +772,110 @@ def test_time_jump_seen_by_the_timer_and_sim_time_switch_reset_the_site():
     finally:
         node.destroy_node()
         rclpy.try_shutdown(context=ctx)
+
+
+def _decelerating_cut(base_ns):
+    """
+    Return ``(stamps ns, depths m, i_stop)`` of poses at 1 kHz through a cut and a stop.
+
+    1 mm of air, 250 mm/min to 13 mm (fracture near 11.1 mm), then a linear stop over 0.1 s in
+    the cut (from sample ``i_stop``) and a 50 ms hold.
+    """
+    v0, dt = 250e-3 / 60.0, 1e-3
+    t_run = 0.014 / v0
+    t = np.arange(0.0, t_run + 0.15, dt)
+    x = -0.001 + v0 * np.minimum(t, t_run)
+    dec = (t > t_run) & (t < t_run + 0.1)
+    s = t[dec] - t_run
+    x[dec] += v0 * (s - s ** 2 / 0.2)                   # v falls linearly from v0 to 0
+    x[t >= t_run + 0.1] = x[dec][-1] + v0 * (0.1 - 0.1 ** 2 / 0.2 - (s[-1] - s[-1] ** 2 / 0.2))
+    return base_ns + (t * NS).astype(np.int64), x, int(np.flatnonzero(dec)[0])
+
+
+@pytest.mark.parametrize('stall', ['none', 'poses_first', 'tick_first'])
+def test_late_tick_steps_through_the_missed_poses(stall):
+    """
+    A 100 ms host stall in the stop after the cut: the model steps through the poses it missed.
+
+    Ticks at the pose stamps (a zero hold) make the node the batch core on the pose samples
+    (depth, the pose filter's speed, the stamp): with no stall to 1e-9 N. In the stall no tick
+    runs; either the poses of the stall are delivered before the late tick (``poses_first``) or
+    after it (``tick_first``: the late tick holds the last pose 2 ms, ``max_extrapolation``, and
+    the next one catches up). The front force integrates ``a(v) dx`` with each step's speed:
+    one step over the stall at the newest speed leaves an offset (checked here on the
+    stepper alone, > 2 N), the catch-up none (``poses_first``: 1e-9 N; ``tick_first``: within
+    ``|a(v)| v h`` of the 2 ms held step, < 0.1 N).
+    """
+    import rclpy
+    from geometry_msgs.msg import PoseStamped
+    from rclpy.context import Context
+
+    from tissue_force_ros.model import Effects, ThreePhaseModel
+    from tissue_force_ros.model.presets import sheep_cof_2019
+    from tissue_force_ros.nodes import force_node as fn
+    from tissue_force_ros.nodes.safety import VelocityFilter
+
+    def pose(stamp_ns, z):
+        m = PoseStamped()
+        m.header.stamp.sec, m.header.stamp.nanosec = int(stamp_ns // NS), int(stamp_ns % NS)
+        m.header.frame_id = 'tissue'
+        m.pose.position.z, m.pose.orientation.w = float(z), 1.0
+        return m
+
+    ctx = Context()
+    rclpy.init(context=ctx)
+    ns = '/g' + uuid.uuid4().hex[:10]
+    node = fn.ForceNode(context=ctx, cli_args=isolation_args(ns) + [
+        '-p', 'velocity_source:=pose', '-p', 'stale_timeout:=0.5'], trace_length=10000)
+    try:
+        base = node.get_clock().now().nanoseconds - 10 * NS
+        stamps, x, i_stop = _decelerating_cut(base)
+        lo, hi = i_stop + 10, i_stop + 110                 # no tick for stamps[lo:hi]
+        for k in range(stamps.size):
+            if stall == 'tick_first' and k == hi:
+                node._tick(int(stamps[k]))                # late, before the stall's poses
+            if stall != 'none' and lo <= k < hi:
+                if stall == 'poses_first' or k < lo:
+                    node.pose_callback(pose(stamps[k], x[k]))
+                continue
+            if stall == 'tick_first' and k == hi:
+                for j in range(lo, hi + 1):
+                    node.pose_callback(pose(stamps[j], x[j]))
+                node._tick(int(stamps[k]) + 1_000_000)    # the next tick, 1 ms on
+                continue
+            node.pose_callback(pose(stamps[k], x[k]))
+            node._tick(int(stamps[k]))
+        trace = [r for r in node.trace if r[6] != 6]
+        values = dict(node.diagnostics_values()[2])
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown(context=ctx)
+    vf = VelocityFilter(20.0)
+    v = np.array([vf.update(int(s), float(z)) for s, z in zip(stamps, x)])
+    t0 = stamps[0]
+    model = ThreePhaseModel(sheep_cof_2019(), Effects())
+    sim = model.simulate((stamps - t0) / NS, x, v)
+    assert sim.event_indices(0).size == 1 and sim.event_indices(0)[0] < i_stop   # cutting
+    at = np.array([r[8] for r in trace], dtype=np.int64)
+    f_node = np.array([r[4] for r in trace])
+    after = at >= stamps[hi]
+    f_ref = np.interp(at[after], stamps, sim.force)
+    err = np.abs(f_node[after] - f_ref)
+    # the stepper alone with one step over the stall at the newest speed: the offset missed
+    st = model.stepper()
+    for k in range(stamps.size):
+        if lo <= k < hi:
+            continue
+        dt = 0.0 if k == 0 else (stamps[k] - stamps[hi - 1 if k == hi else k - 1]) / NS
+        f_one = st.step(x[k], v[k], dt, (stamps[k] - t0) / NS)[0]
+    assert abs(f_one - sim.force[-1]) > 2.0, (f_one, sim.force[-1])
+    bound = 1e-9 if stall != 'tick_first' else 0.1
+    assert err.max() <= bound, (err.max(), f_one - sim.force[-1])
+    if stall == 'none':
+        assert values['catch_up_ticks_count'] == '0'
+    else:
+        assert int(values['catch_up_ticks_count']) == 1
+        assert int(values['catch_up_steps_count']) >= 97
 
 
 def test_clamp_frame_diagnostics_and_a_late_phase_subscriber():

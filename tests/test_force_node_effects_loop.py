@@ -163,8 +163,10 @@ def test_every_effect_streams_with_the_batch_equations(tmp_path):
         assert t0_ns == stamps[0]
         first = next(i for i, r in enumerate(trace) if r[6] != 6)
         rows = trace[first:]
-        assert not any(r[3] == 0.0 for r in rows[1:]), 'a reset during the run'
-        tick = np.array([r[0] for r in rows], dtype=np.int64)
+        # the steps' instants (the last column: what each step's depth stands for) never go
+        # back; a reset would have set the time origin to a later stamp (checked above)
+        tick = np.array([r[8] for r in rows], dtype=np.int64)
+        assert np.all(np.diff(tick) >= 0)
         x = np.array([r[1] for r in rows])
         v = np.array([r[2] for r in rows])
         f_node = np.array([r[4] for r in rows])

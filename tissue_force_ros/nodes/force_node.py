@@ -47,6 +47,7 @@ Parameters, behaviour, passivity and measured rates: ``docs/force_node.md``. Run
 """
 
 import argparse
+import collections
 import math
 import sys
 
@@ -94,6 +95,9 @@ _MODEL_EVENTS = (ph.EV_FRACTURE, ph.EV_PUNCTURE, ph.EV_EXIT, ph.EV_CONTACT)
 EXECUTORS = ('events', 'single', 'multi')
 #: Executor of main(): see docs/force_node.md (bench/node_rate.py figures).
 DEFAULT_EXECUTOR = 'events'
+
+
+CATCH_UP_MAX = 1000     # poses kept between ticks for a late tick to step through
 
 
 def _rotate(q, vec):
@@ -314,10 +318,14 @@ class ForceNode(ForceNodeParameters, ForceNodeDiagnostics, Node):
         self._time_jumps = 0
         self._time_jumps_window = 0
         self._velocity_used = 'none'
+        # (stamp ns, depth m, filtered speed m/s) of the poses since the last tick
+        self._since_tick = collections.deque(maxlen=CATCH_UP_MAX)
+        self._model_ns = None           # the instant of the model's last step, ns
+        self._catch_up_ticks = 0        # late ticks that stepped through missed poses
+        self._catch_up_steps = 0
         self.trace = None
         if trace_length:
-            from collections import deque
-            self.trace = deque(maxlen=int(trace_length))
+            self.trace = collections.deque(maxlen=int(trace_length))
         self._late_ns = int(1.5e9 / self._rate)     # a tick period above it is late
         msg = WrenchStamped()
         msg.header.frame_id = self._frame_id
@@ -357,6 +365,7 @@ class ForceNode(ForceNodeParameters, ForceNodeDiagnostics, Node):
             self._frame = frame
             self._pose_x = safety.depth_along(pos, entry, self._axis)
             self._vfilter.update(self._pose_ns, self._pose_x)
+            self._since_tick.append((self._pose_ns, self._pose_x, self._vfilter.v))
             self._pose_q = vals[3:]
             if self._watch_seen:
                 self._ring.pose(self._pose_ns, pos, vals[3:])
@@ -486,6 +495,8 @@ class ForceNode(ForceNodeParameters, ForceNodeDiagnostics, Node):
         self._first_pose_ns = None
         self._pose_x = 0.0
         self._x_hold = 0.0
+        self._since_tick.clear()
+        self._model_ns = None
         self._last_tick_ns = None
         self._diag_last_ns = None
         self._fault_event_ns = None
@@ -522,28 +533,44 @@ class ForceNode(ForceNodeParameters, ForceNodeDiagnostics, Node):
         Run one tick at ``now_ns`` (ns): input -> model step -> publish.
 
         The input is the newest pose held to the tick time (or the held depth while stale); no
-        input yet publishes 0 N and the STALE phase only. The rare steps (events, a phase
-        change, the STALE phase) are called only when they have something to do.
+        input yet publishes 0 N and the STALE phase only. The model steps to the instant its
+        depth stands for (the tick time unless the hold is capped), through the poses it missed
+        when that is more than a late period on (:meth:`_tick_catch_up`). The rare steps
+        (events, a phase change, the STALE phase) are called only when they have something to do.
         """
-        dt = self._tick_start(now_ns)
+        restart = self._tick_start(now_ns) == 0.0
         held = self._tick_input(now_ns)
         if held is None:
             self._tick_waiting(now_ns)
             return
         x, v, x_ns, scale, transition, state = held
+        at_ns = now_ns if x_ns is None else x_ns
         if self._t0_ns is None:
             self._start_time_origin(now_ns)
+            restart = True
+        missed = 0
+        if restart or self._model_ns is None:
             dt = 0.0
-        f_model, phase, events = self._tick_step(now_ns, x, v, dt)
+            self._model_ns = at_ns
+        else:
+            if at_ns - self._model_ns > self._late_ns and x_ns is not None \
+                    and len(self._since_tick) > 1:
+                missed = self._tick_catch_up(now_ns, at_ns, v)
+            dt = 0.0
+            if at_ns > self._model_ns:      # never back: a late pose held short of the last
+                dt = (at_ns - self._model_ns) * 1e-9
+                self._model_ns = at_ns
+        self._since_tick.clear()
+        f_model, phase, events = self._tick_step(now_ns, self._model_ns, x, v, dt)
         force = self._tick_force(f_model, scale, x, v)
         self._publish_wrench(now_ns, force)
-        if transition is not None or events:
-            self._tick_events(now_ns, x, v, force, transition, events)
+        if transition is not None or events or missed:
+            self._tick_events(now_ns, x, v, force, transition, events | missed)
         if state is not safety.FRESH or phase != self._reported_phase:
             self._tick_phase(now_ns, x, v, force, phase, state)
         if self.trace is not None:
             self.trace.append((now_ns, x, v, dt, f_model, force,
-                               self._reported_phase, events))
+                               self._reported_phase, events, self._model_ns))
         if self._watch_seen and state is safety.FRESH:
             self._watch_tick(x_ns, x, v, f_model, phase, events)
 
@@ -608,14 +635,15 @@ class ForceNode(ForceNodeParameters, ForceNodeDiagnostics, Node):
                 self._velocity_used = 'pose'
             # first-order hold of the newest pose to the tick time, at most max_extrapolation
             pose_ns = self._pose_ns
-            h = (now_ns - pose_ns) * 1e-9
-            if h > self._max_extrap:
-                h = self._max_extrap
-            x = self._pose_x + v * h if h > 0.0 else self._pose_x
+            h_ns = now_ns - pose_ns
+            cap_ns = int(self._max_extrap * 1e9)
+            if h_ns > cap_ns:
+                h_ns = cap_ns
+            x = self._pose_x + v * (h_ns * 1e-9) if h_ns > 0 else self._pose_x
             self._x_hold = x
-            # the instant the depth stands for (the pose's stamp plus the hold used): the
-            # watch aligns measured stamps with it, not with the tick time
-            x_ns = pose_ns + int(h * 1e9) if h > 0.0 else pose_ns
+            # the instant the depth stands for (the pose's stamp plus the hold used): the model
+            # steps to it and the watch aligns measured stamps with it
+            x_ns = pose_ns + h_ns if h_ns > 0 else pose_ns
             return x, v, x_ns, scale, transition, state
         if state is safety.WAITING:
             return None
@@ -640,15 +668,54 @@ class ForceNode(ForceNodeParameters, ForceNodeDiagnostics, Node):
         self._t0_ns = first
         self._first_pose_ns = None
 
-    def _tick_step(self, now_ns, x, v, dt):
+    def _tick_catch_up(self, now_ns, at_ns, v_tick):
         """
-        Run the model step at depth ``x`` m, speed ``v`` m/s over ``dt`` s.
+        Step the model through the poses it missed; return their event mask.
+
+        Called when the tick would step over more than a late period (1.5 nominal: the host or
+        the executor stalled): the poses received since the last tick and stamped between the
+        model's last step and the tick's depth instant ``at_ns`` are stepped at their own stamps,
+        depths and speeds, as the batch steps every sample, so the crack front advances by
+        ``a(v) dx`` at each instant's speed rather than all at the newest one. The twist's speed
+        ``v_tick`` is used for them when the tick uses the twist. A non-finite force restores the
+        state (:meth:`_model_fault`) and ends the catch-up; the tick's own step comes after.
+        """
+        prev = self._model_ns
+        events = 0
+        use_pose_v = self._velocity_used == 'pose'
+        t0 = self._t0_ns
+        stepper = self._stepper
+        watch = self._watch_seen
+        trace = self.trace
+        for s_ns, x, v in self._since_tick:
+            if s_ns <= prev or s_ns >= at_ns:
+                continue
+            if not use_pose_v:
+                v = v_tick
+            dt = (s_ns - prev) * 1e-9
+            f, phase, ev = stepper.step(x, v, dt, (s_ns - t0) * 1e-9)
+            if f - f != 0.0:                # NaN or inf
+                self._model_fault(now_ns, x, v)
+                break
+            prev = self._model_ns = s_ns
+            events |= ev
+            self._catch_up_steps += 1
+            if trace is not None:
+                trace.append((now_ns, x, v, dt, f, f, phase, ev, s_ns))
+            if watch:
+                self._watch_tick(s_ns, x, v, f, phase, ev)
+        self._catch_up_ticks += 1
+        return events
+
+    def _tick_step(self, now_ns, at_ns, x, v, dt):
+        """
+        Run the model step at depth ``x`` m, speed ``v`` m/s over ``dt`` s to instant ``at_ns``.
 
         A non-finite force is a fault (:meth:`_model_fault`: the state restored, 0 N); every
         64th tick the state is checkpointed. :return: ``(model force N, phase, event mask)``.
         """
         stepper = self._stepper
-        f_model, phase, events = stepper.step(x, v, dt, (now_ns - self._t0_ns) * 1e-9)
+        f_model, phase, events = stepper.step(x, v, dt, (at_ns - self._t0_ns) * 1e-9)
         if f_model - f_model != 0.0:       # NaN or inf (cheaper than math.isfinite)
             self._model_fault(now_ns, x, v)
             return 0.0, stepper.phase, 0

@@ -117,6 +117,8 @@ class ForceNodeDiagnostics:
             ('period_max_s', f'{pmax:.6g}'),
             ('period_jitter_std_s', f'{jitter:.6g}'),
             ('late_ticks_count', str(self._late)),
+            ('catch_up_ticks_count', str(self._catch_up_ticks)),
+            ('catch_up_steps_count', str(self._catch_up_steps)),
             ('ticks_count', str(self._ticks)),
             ('input_age_s', f'{pose_age:.6g}'),
             ('twist_age_s', f'{twist_age:.6g}'),
