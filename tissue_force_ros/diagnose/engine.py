@@ -567,7 +567,7 @@ def _finding_doc(trials, c, final):
         'heldout_nrmsd_after': float(c.heldout_after),
         'delta_bic': float(c.delta_bic),
         'explanation': SPECS[c.name].sentence.format(**final.effects[c.name]),
-        'parameter_stderr': {k: float(v) for k, v in final.stderr.items()
+        'parameter_stderr': {k: float(v) for k, v in final.reported_stderr().items()
                              if k.startswith(c.name + '.')},
         'region_gain': float(c.region_gain),
     }

@@ -486,7 +486,8 @@ def write_params_out(path: str, doc: dict, fits: dict, trials, bags=(), command=
     final = fits['final']
     extra = backend(model_name).fit_extra(final, trials)
     effects = corrected_effects(doc, fits)
-    stderr = {k.replace('[', '_').replace(']', ''): float(v) for k, v in final.stderr.items()
+    stderr = {k.replace('[', '_').replace(']', ''): float(v)
+              for k, v in final.reported_stderr().items()
               if math.isfinite(v) and (('.' not in k) or k.split('.')[0] in effects)}
     extra['stderr'] = stderr
     fit = extra.setdefault('fit', {})

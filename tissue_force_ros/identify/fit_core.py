@@ -414,6 +414,83 @@ def covariance(jac, redchi: float, sigma: float) -> tuple:
     return cov, np.sqrt(np.maximum(np.diag(cov), 0.0))
 
 
+def _bartlett_bandwidth(u: np.ndarray, segments: Sequence[int]) -> np.ndarray:
+    """
+    Return Andrews' (1991) AR(1) plug-in bandwidth of the Bartlett kernel for each column of u.
+
+    ``L = 1.1447 (alpha n)^(1/3)``, ``alpha = 4 rho^2 / ((1 - rho)^2 (1 + rho)^2)`` with ``rho``
+    the column's lag-1 autocorrelation (within segments) and ``n`` the number of samples that
+    carry its influence, ``(sum |u|)^2 / sum u^2``; at most half of that and of the longest
+    segment.
+    """
+    num = np.zeros(u.shape[1])
+    lo = 0
+    for m in segments:
+        seg = u[lo:lo + m]
+        num += np.einsum('ij,ij->j', seg[1:], seg[:-1])
+        lo += m
+    den = np.einsum('ij,ij->j', u, u)
+    ok = den > 0
+    rho = np.clip(np.where(ok, num / np.where(ok, den, 1.0), 0.0), -0.999, 0.999)
+    alpha = 4.0 * rho ** 2 / ((1.0 - rho) ** 2 * (1.0 + rho) ** 2)
+    n_eff = np.where(ok, np.abs(u).sum(axis=0) ** 2 / np.where(ok, den, 1.0), 1.0)
+    band = 1.1447 * (alpha * n_eff) ** (1.0 / 3.0)
+    return np.minimum(np.floor(band), np.floor(np.minimum(n_eff, max(segments)) / 2.0))
+
+
+def robust_sd(jac, resid: np.ndarray, sigma: float, cov: np.ndarray, redchi: float,
+              cols: Sequence[int], segments: Sequence[int]) -> np.ndarray:
+    """
+    Return HAC standard deviations of ``theta[cols]``: residual correlation and misfit counted.
+
+    The white covariance ``cov`` assumes independent residuals of one variance. Where the model
+    leaves structure (a specimen's own shape, an effect fitted beside a base that does not quite
+    fit), neighbouring residuals share it and the estimate moves with it. Each sample's
+    influence on ``theta``, ``u_i = (J^T J)^-1 J_i^T r_i / sigma``, is summed with its
+    neighbours' within a segment (one recording's consecutive samples) under Bartlett weights
+    ``1 - |l| / (L + 1)`` (Newey and West 1987), ``L`` per parameter from Andrews' AR(1) rule
+    (:func:`_bartlett_bandwidth`). White residuals give ``sd`` again (within its sampling
+    error); the result is never below the white ``sd``.
+
+    :param jac: Jacobian of ``resid / sigma`` (data rows, in the order of ``segments``)
+    :param resid: residual, N
+    :param cov: the white covariance of :func:`covariance` (``pinv(J^T J) redchi / sigma^2``)
+    :param redchi: the reduced chi-square ``cov`` was made with, N^2
+    :param cols: columns of ``theta`` to report
+    :param segments: lengths of the consecutive recordings in ``resid``
+    """
+    cols = np.asarray(cols, dtype=int)
+    white = np.sqrt(np.maximum(np.diag(cov)[cols], 0.0))
+    if cols.size == 0 or redchi <= 0:
+        return white
+    a_inv = cov[:, cols] * (sigma ** 2 / redchi)        # (J^T J)^-1, the reported columns
+    u = np.asarray(jac @ a_inv) * (resid / sigma)[:, None]
+    band = _bartlett_bandwidth(u, segments).astype(int)
+    var = np.zeros(cols.size)
+    lo = 0
+    for m in segments:
+        seg = u[lo:lo + m]
+        lo += m
+        for j in range(cols.size):
+            var[j] += _bartlett_sum(seg[:, j], int(min(band[j], m - 1)))
+    return np.maximum(np.sqrt(np.maximum(var, 0.0)), white)
+
+
+def _bartlett_sum(x: np.ndarray, lag: int) -> float:
+    """
+    Return ``sum_l (1 - |l| / (lag + 1)) sum_t x_t x_(t+l)`` over ``|l| <= lag``.
+
+    As ``sum_i S_i^2 / (lag + 1)`` over every window sum ``S_i`` of ``lag + 1`` consecutive
+    values of ``x`` padded with ``lag`` zeros on both sides: each pair ``lag + 1 - |l|`` apart
+    lies in that many windows. O(n) whatever the lag.
+    """
+    if lag < 1:
+        return float(x @ x)
+    c = np.concatenate(([0.0], np.cumsum(np.concatenate((np.zeros(lag), x, np.zeros(lag))))))
+    win = c[lag + 1:] - c[:-lag - 1]
+    return float(win @ win) / (lag + 1)
+
+
 def uncertainty(jac, resid: np.ndarray, nvary: int, sigma: float) -> Optional[Uncertainty]:
     """
     Return the :class:`Uncertainty` at a solution, or None where ``J^T J`` cannot be inverted.

@@ -198,6 +198,16 @@ class PerRecordingEffects:
 
     model_class = None
 
+    def reported_stderr(self) -> dict:
+        """
+        Return ``{name: standard error}`` as reported, N and SI.
+
+        The HAC error (``stderr_robust``: residual correlation and misfit counted) where the
+        fit has one, else the white one. The white ``stderr`` stays the test statistics': under
+        the null of no missing effect the residual is white.
+        """
+        return {**self.stderr, **(getattr(self, 'stderr_robust', None) or {})}
+
     def without(self, name):
         """Return a copy of this fit with effect ``name`` switched off (nothing refitted)."""
         return replace(self, effects=self.effects.copy().remove(name),

@@ -66,7 +66,7 @@ def fit_report(fit, trials=None):
         if name in fit.held:
             lines.append(f'    {name:22s} = {v: .6g} (held at prior)')
             continue
-        se = fit.stderr.get(name)
+        se = fit.reported_stderr().get(name)
         pct = f' ({abs(se / v):.2%})' if se is not None and v else ''
         se_txt = f' +/- {se:.3g}{pct}' if se is not None else ''
         lines.append(f'    {name:22s} = {v: .6g}{se_txt}')
@@ -196,5 +196,5 @@ def fit_extra(fit, trials=None):
         **extra,
         'fit': stats,
         'stderr': {name.replace('[', '_').replace(']', ''): float(v)
-                   for name, v in fit.stderr.items() if np.isfinite(v)},
+                   for name, v in fit.reported_stderr().items() if np.isfinite(v)},
     }

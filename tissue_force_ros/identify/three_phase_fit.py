@@ -38,7 +38,7 @@ from scipy.sparse import csr_matrix
 from . import blas
 from .cutting import cut_slopes, floor_level, unloading_distance
 from .fit_core import (bic_of, Column, correlations, forward_jacobian, Layout, ParameterVector,
-                       Recordings, solve, standard_errors, uncertainty)
+                       Recordings, robust_sd, solve, standard_errors, uncertainty)
 from .fracture import before_floor, find_fracture, fracture_at
 from .per_recording import effect_keys, PerRecordingEffects, scales_start
 from ..bag.trials import insertion_speed
@@ -99,6 +99,9 @@ class ThreePhaseFit(PerRecordingEffects):
     free : names of the parameters estimated from the data
     held : {name: reason} parameters held at their prior, in words
     stderr : {name: standard error} from the Jacobian, ``covar = pinv(J^T J) * redchi``
+        (white residuals: what the diagnosis' tests use)
+    stderr_robust : {name: HAC standard error}, residual correlation counted (what the
+        reports give: :meth:`reported_stderr`)
     correl : {(name_i, name_j): correlation} for |C| >= 0.1
     trials : list of TrialFit
     nrmsd : overall NRMSD over all samples
@@ -126,6 +129,7 @@ class ThreePhaseFit(PerRecordingEffects):
     bags: list = field(default_factory=list)      # recording names, order of per_bag values
     # beta: each trial's cutting law is a(v) s_k^beta (1: it follows the stiffness scale)
     cutting_follows_stiffness: float = 1.0
+    stderr_robust: dict = field(default_factory=dict)   # fit_core.robust_sd
 
     model_class = ThreePhaseModel
 
@@ -1267,7 +1271,7 @@ def _population(prob, theta, g_free):
 
 
 def _statistics(prob, res, vec, resid, means):
-    """Return ``(nvary, stderr, correl)`` of the model and effect parameters (SI)."""
+    """Return ``(nvary, stderr, correl, robust stderr)`` of the model and effect parameters."""
     lay, names, free_idx = prob.layout, prob.names, prob.free_idx
     gm_s, gm_g, gm_c = means
     # J^T J from the sparse Jacobian: a dense copy would take n_data x (parameters + 2 scales
@@ -1282,17 +1286,23 @@ def _statistics(prob, res, vec, resid, means):
     labels += lay.effect_labels() + ['cutting_follows_stiffness']
     unc = uncertainty(jac, resid, nvary, prob.sigma)
     if unc is None:
-        return nvary, {}, {}
-    sd_si = unc.sd.copy()
-    sd_si[lay['model']] *= prob.unit
-    for j, i in enumerate(free_idx):   # the force coefficients took the scales' means
-        if names[i].startswith(('fs_coeffs', 'K1')):
-            sd_si[j] *= gm_s
-        elif names[i].startswith(('cut_slope_coeffs', 'f_floor')):
-            sd_si[j] *= gm_s * gm_c
-        elif names[i].startswith('ff_coeffs'):
-            sd_si[j] *= gm_s * gm_g
-    return nvary, standard_errors(sd_si, labels), correlations(unc, labels)
+        return nvary, {}, {}, {}
+    cols = [j for j, lab in enumerate(labels) if lab is not None]
+    sd_rob = unc.sd.copy()
+    sd_rob[cols] = robust_sd(jac, resid, prob.sigma, unc.cov, unc.redchi, cols,
+                             np.diff(prob.starts))
+    out = []
+    for sd in (unc.sd.copy(), sd_rob):
+        sd[lay['model']] *= prob.unit
+        for j, i in enumerate(free_idx):   # the force coefficients took the scales' means
+            if names[i].startswith(('fs_coeffs', 'K1')):
+                sd[j] *= gm_s
+            elif names[i].startswith(('cut_slope_coeffs', 'f_floor')):
+                sd[j] *= gm_s * gm_c
+            elif names[i].startswith('ff_coeffs'):
+                sd[j] *= gm_s * gm_g
+        out.append(standard_errors(sd, labels))
+    return nvary, out[0], correlations(unc, labels), out[1]
 
 
 def _trial_fits(prob, fracs, model_f, q, s, r, eff, sp, theta):
@@ -1342,7 +1352,7 @@ def _refine(trials, params, held, effects, fit_effects, per_bag, start, fracs, p
     say('uncertainty')
     prob.pool = None
     resid = prob.residuals(res.x)[:prob.n_data] * sigma
-    nvary, stderr, correl = _statistics(prob, res, vec, resid, means)
+    nvary, stderr, correl, robust = _statistics(prob, res, vec, resid, means)
     all_f = np.concatenate([tr.f for tr in trials])
     model_f = resid + all_f
     tfits = _trial_fits(prob, fracs, model_f, q, s, r, eff, sp, res.x)
@@ -1350,4 +1360,4 @@ def _refine(trials, params, held, effects, fit_effects, per_bag, start, fracs, p
                          tfits, nrmsd(all_f, model_f), sigma, bool(res.success),
                          str(res.message), int(res.nfev), float(res.cost), resid.size,
                          bic_of(resid, nvary), prob.layout.per_recording_values(res.x),
-                         prob.rec.names, float(res.x[prob.o_beta]))
+                         prob.rec.names, float(res.x[prob.o_beta]), robust)
