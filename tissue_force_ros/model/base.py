@@ -26,13 +26,22 @@ equals batch for a causal term that looks back no further; it refuses a model th
 user effect registered without a window (ValueError).
 """
 
+from __future__ import annotations
+
+from collections.abc import Mapping
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from . import kernels as k
 from . import phases as ph
 from .effects import backward_rate, Effects, user_effect, user_force
+
+if TYPE_CHECKING:
+    from .layered import LayeredParams
+    from .three_phase import ThreePhaseParams
 
 
 @dataclass
@@ -42,12 +51,21 @@ class Simulation:
 
     Attributes
     ----------
-    t : s, x : m, v : m/s (the inputs)
-    force : N, measured axial force (tissue force through the sensor effects, plus the
-        terms of any user effects)
-    tissue_force : N, axial force of the tissue on the tool before the sensor effects
-    phase : int codes of ``phases.py``
-    events : int bit masks of ``phases.EV_*``
+    t : numpy.ndarray
+        Sample times, s (the input).
+    x : numpy.ndarray
+        Depths, m (the input).
+    v : numpy.ndarray
+        Speeds, m/s (the input).
+    force : numpy.ndarray
+        Measured axial force, N (tissue force through the sensor effects, plus the terms of
+        any user effects).
+    tissue_force : numpy.ndarray
+        Axial force of the tissue on the tool before the sensor effects, N.
+    phase : numpy.ndarray
+        Int codes of ``phases.py``.
+    events : numpy.ndarray
+        Int bit masks of ``phases.EV_*``.
 
     """
 
@@ -59,8 +77,21 @@ class Simulation:
     phase: np.ndarray
     events: np.ndarray
 
-    def event_indices(self, code):
-        """Return the sample indices where event ``code`` happened."""
+    def event_indices(self, code: int) -> np.ndarray:
+        """
+        Return the sample indices where event ``code`` happened.
+
+        Parameters
+        ----------
+        code : int
+            Event bit number, one of ``phases.EV_*``.
+
+        Returns
+        -------
+        numpy.ndarray
+            Indices (int64) of the samples whose event mask has bit ``code`` set.
+
+        """
         return np.flatnonzero(self.events.astype(np.int64) >> code & 1)
 
 
@@ -75,14 +106,22 @@ class UserTermStream:
     at the last sample is the step's. Before ``window`` samples the window is the samples so
     far, as the batch sees the start of a recording.
 
-    :param effects: the model's :class:`.effects.Effects`
-    :raises ValueError: if an enabled user effect was registered without a ``stream_window``
+    Parameters
+    ----------
+    effects : Effects
+        The model's :class:`.effects.Effects`.
+
+    Raises
+    ------
+    ValueError
+        If an enabled user effect was registered without a ``stream_window``.
+
     """
 
     #: rows of the window: t s, x m, v m/s, force N, tissue force N, phase code, event mask
     ROWS = 7
 
-    def __init__(self, effects: Effects):
+    def __init__(self, effects: Effects) -> None:
         names = effects.user_names()
         users = [user_effect(n) for n in names]
         lacking = [u.name for u in users if u.stream_window < 1]
@@ -100,7 +139,32 @@ class UserTermStream:
 
     def step(self, t: float, x: float, v: float, force: float, tissue_force: float,
              phase: int, events: int) -> float:
-        """Append one sample (SI) and return the user terms' summed force at it, N."""
+        """
+        Append one sample (SI) and return the user terms' summed force at it, N.
+
+        Parameters
+        ----------
+        t : float
+            Time, s since the start of the recording.
+        x : float
+            Measured depth, m.
+        v : float
+            Measured speed, m/s.
+        force : float
+            Measured model force before any user term, N.
+        tissue_force : float
+            Tissue force before the sensor effects, N.
+        phase : int
+            Phase code of ``phases.py``.
+        events : int
+            Event bit mask of ``phases.EV_*``.
+
+        Returns
+        -------
+        float
+            The enabled user terms' summed force at this sample, N.
+
+        """
         b = self.buf
         b[:, :-1] = b[:, 1:]
         b[0, -1] = t
@@ -121,12 +185,28 @@ class UserTermStream:
         """Forget the samples (an intact site, a new time line)."""
         self.n = 0
 
-    def snapshot(self):
-        """Return a copy of the window."""
+    def snapshot(self) -> tuple[np.ndarray, int]:
+        """
+        Return a copy of the window.
+
+        Returns
+        -------
+        tuple of (numpy.ndarray, int)
+            The window's buffer (copied) and the number of samples held.
+
+        """
         return self.buf.copy(), self.n
 
-    def restore(self, snap) -> None:
-        """Restore a window returned by :meth:`snapshot`."""
+    def restore(self, snap: tuple[np.ndarray, int]) -> None:
+        """
+        Restore a window returned by :meth:`snapshot`.
+
+        Parameters
+        ----------
+        snap : tuple of (numpy.ndarray, int)
+            A value returned by :meth:`snapshot`.
+
+        """
         self.buf, self.n = snap[0].copy(), snap[1]
 
 
@@ -144,12 +224,21 @@ class Stepper:
     user effects through :class:`UserTermStream` (the batch's :func:`.effects.user_force` on
     the latest samples).
 
-    :raises ValueError: if the model enables a user effect registered without a
-        ``stream_window`` (``effects.register_effect``): its Python term may need the whole
-        trajectory, so only :meth:`Model.simulate` runs it
+    Parameters
+    ----------
+    model : Model
+        The model to stream (its parameters, effects and step kernel).
+
+    Raises
+    ------
+    ValueError
+        If the model enables a user effect registered without a ``stream_window``
+        (``effects.register_effect``): its Python term may need the whole trajectory, so only
+        :meth:`Model.simulate` runs it.
+
     """
 
-    def __init__(self, model):
+    def __init__(self, model: Model) -> None:
         self._user = UserTermStream(model.effects) if model.effects.user_names() else None
         self._kernel = model._step_kernel
         self._p = model.kernel_params()
@@ -157,8 +246,34 @@ class Stepper:
         self.state, self.hist = k.new_state()
         self.t = 0.0
 
-    def step(self, x, v, dt, t=None):
-        """Advance by one sample at depth ``x`` (m) and speed ``v`` (m/s) after ``dt`` (s)."""
+    def step(self, x: float, v: float, dt: float,
+             t: float | None = None) -> tuple[float, int, int]:
+        """
+        Advance by one sample at depth ``x`` (m) and speed ``v`` (m/s) after ``dt`` (s).
+
+        Parameters
+        ----------
+        x : float
+            Measured depth, m.
+        v : float
+            Measured speed, m/s.
+        dt : float
+            Time since the previous sample, s.
+        t : float, optional
+            Time, s since the start of the recording; default: the previous ``t`` plus
+            ``dt`` (0 at the first step).
+
+        Returns
+        -------
+        force : float
+            Axial force, N (measured: with any sensor effects, plus the terms of streamable
+            user effects).
+        phase : int
+            Phase code of this step.
+        events : int
+            Event bit mask of this step.
+
+        """
         if t is None:
             t = self.t + dt if self.state[k.S_INIT] else 0.0
         self.t = t
@@ -169,7 +284,7 @@ class Stepper:
             f += self._user.step(t, x, v, f, st[k.S_FT], st[k.S_PHASE], st[k.S_EVENTS])
         return f, int(st[k.S_PHASE]), int(st[k.S_EVENTS])
 
-    def reset(self):
+    def reset(self) -> None:
         """Return the site to intact and forget the history (the ``~/reset`` service)."""
         self.state, self.hist = k.new_state()
         self.t = 0.0
@@ -177,32 +292,50 @@ class Stepper:
             self._user.reset()
 
     @property
-    def phase(self):
+    def phase(self) -> int:
         """Current phase code."""
         return int(self.state[k.S_PHASE])
 
     @property
-    def phase_name(self):
+    def phase_name(self) -> str:
         """Current phase name."""
         return ph.PHASE_NAMES[self.phase]
 
     @property
-    def tissue_force(self):
+    def tissue_force(self) -> float:
         """Tissue force of the last step before sensor effects, N."""
         return float(self.state[k.S_FT])
 
     @property
-    def fractured(self):
+    def fractured(self) -> bool:
         """True once the three-phase site has fractured or the layered one been entered."""
         return bool(self.state[k.S_FRACT])
 
-    def snapshot(self):
-        """Return a copy of the internal state (for the node's passivity/fault handling)."""
+    def snapshot(self) -> tuple:
+        """
+        Return a copy of the internal state (for the node's passivity/fault handling).
+
+        Returns
+        -------
+        tuple
+            ``(state, hist, t, user)``: copies of the kernel state and history arrays, the
+            time (s) and the user terms' window (:meth:`UserTermStream.snapshot`, or None).
+
+        """
         user = self._user.snapshot() if self._user is not None else None
         return self.state.copy(), self.hist.copy(), self.t, user
 
-    def restore(self, snap):
-        """Restore a state returned by :meth:`snapshot` (of a stepper of the same effects)."""
+    def restore(self, snap: tuple) -> None:
+        """
+        Restore a state returned by :meth:`snapshot` (of a stepper of the same effects).
+
+        Parameters
+        ----------
+        snap : tuple
+            A value returned by :meth:`snapshot`; a user terms' window that is missing or of
+            another shape resets the user terms instead.
+
+        """
         self.state, self.hist, self.t = snap[0].copy(), snap[1].copy(), snap[2]
         if self._user is not None:
             if len(snap) > 3 and snap[3] is not None \
@@ -218,12 +351,30 @@ class Model:
 
     Subclasses set ``name``, ``params_class``, ``_step_kernel``, ``_batch_kernel`` and
     ``kernel_params()``.
+
+    Parameters
+    ----------
+    params : ThreePhaseParams or LayeredParams
+        The model's parameters (SI), an instance of the subclass' ``params_class``.
+    effects : Effects or mapping, optional
+        The enabled effects: an :class:`.effects.Effects`, or a mapping ``{name: {param:
+        value}}`` it is built from; default: none.
+    check : bool, default True
+        Validate the parameters and effects (``params.validate()``, ``Effects.validate``).
+
+    Raises
+    ------
+    ValueError
+        If ``check`` and a parameter or effect value breaks a rule ("unphysical parameters").
+
     """
 
     name = 'model'
     params_class = None
 
-    def __init__(self, params, effects=None, check=True):
+    def __init__(self, params: ThreePhaseParams | LayeredParams,
+                 effects: Effects | Mapping[str, Mapping[str, float]] | None = None,
+                 check: bool = True) -> None:
         self.params = params
         self.effects = effects if isinstance(effects, Effects) else Effects(effects)
         if check:
@@ -232,18 +383,49 @@ class Model:
             if problems:
                 raise ValueError('unphysical parameters: ' + '; '.join(problems))
 
-    def stepper(self):
-        """Return a new streaming :class:`Stepper` for an intact site."""
+    def stepper(self) -> Stepper:
+        """
+        Return a new streaming :class:`Stepper` for an intact site.
+
+        Returns
+        -------
+        Stepper
+            A stepper of this model's parameters and effects.
+
+        Raises
+        ------
+        ValueError
+            If the model enables a user effect registered without a ``stream_window``.
+
+        """
         return Stepper(self)
 
-    def simulate(self, t, x, v=None, dt0=0.0):
+    def simulate(self, t: ArrayLike, x: ArrayLike, v: ArrayLike | None = None,
+                 dt0: float = 0.0) -> Simulation:
         """
         Run the model over a whole trajectory and return a :class:`Simulation`.
 
-        :param t: sample times, s since the start of the recording (non-decreasing)
-        :param x: depths, m
-        :param v: speeds, m/s (default: backward differences of ``x``, 0 at the first sample)
-        :param dt0: time step assumed before the first sample, s
+        Parameters
+        ----------
+        t : array_like
+            Sample times, s since the start of the recording (non-decreasing).
+        x : array_like
+            Depths, m.
+        v : array_like, optional
+            Speeds, m/s (default: backward differences of ``x``, 0 at the first sample).
+        dt0 : float, default 0.0
+            Time step assumed before the first sample, s.
+
+        Returns
+        -------
+        Simulation
+            The batch result, with the enabled user effects' terms added to ``force``.
+
+        Raises
+        ------
+        ValueError
+            If ``t``, ``x`` and ``v`` are not 1-D of one length.
+
         """
         t = np.ascontiguousarray(t, dtype=float)
         x = np.ascontiguousarray(x, dtype=float)
@@ -274,6 +456,21 @@ class Model:
         return sim
 
 
-def derive_velocity(t, x):
-    """Backward-difference speed of ``x(t)``, m/s; 0 at the first sample and where dt = 0."""
+def derive_velocity(t: ArrayLike, x: ArrayLike) -> np.ndarray:
+    """
+    Backward-difference speed of ``x(t)``, m/s; 0 at the first sample and where dt = 0.
+
+    Parameters
+    ----------
+    t : array_like
+        Sample times, s.
+    x : array_like
+        Depths, m.
+
+    Returns
+    -------
+    numpy.ndarray
+        Speeds, m/s.
+
+    """
     return backward_rate(t, x)
