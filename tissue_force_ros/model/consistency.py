@@ -21,31 +21,57 @@ self-consistent) and ``violations`` (unphysical values: each names the rule brok
 value). A set with violations must not be used by the force node.
 """
 
+from __future__ import annotations
+
 from dataclasses import dataclass, field
 import math
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from .presets import TABLE3_PEAK_FORCES, TABLE3_SPEED_RANGE_MM_MIN
 from .units import si_factor
 
+if TYPE_CHECKING:
+    from .effects import Effects
+    from .layered import LayeredParams
+    from .three_phase import ThreePhaseParams
+
 MM_MIN = si_factor('mm/min')
 
 
 @dataclass
 class ConsistencyReport:
-    """Facts (sentences) and violations (broken rules with values) of a parameter set."""
+    """
+    Facts (sentences) and violations (broken rules with values) of a parameter set.
+
+    Attributes
+    ----------
+    facts : list of str
+        Sentences a researcher should know about the set.
+    violations : list of str
+        Unphysical values, each naming the rule broken and the value.
+
+    """
 
     facts: list = field(default_factory=list)
     violations: list = field(default_factory=list)
 
     @property
-    def ok(self):
+    def ok(self) -> bool:
         """True when no rule is broken."""
         return not self.violations
 
-    def text(self):
-        """Return the report as plain text."""
+    def text(self) -> str:
+        """
+        Return the report as plain text.
+
+        Returns
+        -------
+        str
+            The facts, then the violations (or that no rule is broken), one per line.
+
+        """
         lines = ['Consistency facts:'] + [f'  - {f}' for f in self.facts]
         if self.violations:
             lines += ['REJECTED, unphysical parameters:'] + [f'  - {v}' for v in self.violations]
@@ -54,8 +80,16 @@ class ConsistencyReport:
         return '\n'.join(lines)
 
 
-def default_speed_range():
-    """Return the speed range of paper 000's experiments (10-500 mm/min) in m/s."""
+def default_speed_range() -> tuple[float, float]:
+    """
+    Return the speed range of paper 000's experiments (10-500 mm/min) in m/s.
+
+    Returns
+    -------
+    tuple of float
+        ``(lowest, highest)`` speed, m/s.
+
+    """
     lo, hi = TABLE3_SPEED_RANGE_MM_MIN
     return lo * MM_MIN, hi * MM_MIN
 
@@ -94,8 +128,27 @@ def _passive_limit(p, hi, factor=4.0, n=3001):
             'use the set inside its speed range.')
 
 
-def three_phase_facts(p, speed_range=None, compare_table3=True):
-    """Return the :class:`ConsistencyReport` of three-phase parameters ``p``."""
+def three_phase_facts(p: ThreePhaseParams, speed_range: tuple[float, float] | None = None,
+                      compare_table3: bool = True) -> ConsistencyReport:
+    """
+    Return the :class:`ConsistencyReport` of three-phase parameters ``p``.
+
+    Parameters
+    ----------
+    p : ThreePhaseParams
+        The parameters, SI.
+    speed_range : tuple of float, optional
+        ``(lowest, highest)`` insertion speed, m/s, over which the laws are checked; default
+        :func:`default_speed_range`.
+    compare_table3 : bool, default True
+        Add how far ``G(v)`` lies from paper 000's Table 3 mean peak forces.
+
+    Returns
+    -------
+    ConsistencyReport
+        The facts and violations.
+
+    """
     rep = ConsistencyReport(violations=list(p.validate()))
     lo, hi = speed_range or default_speed_range()
     grid = np.linspace(lo, hi, 491)
@@ -168,8 +221,30 @@ def three_phase_facts(p, speed_range=None, compare_table3=True):
     return rep
 
 
-def check(model_name, params, effects=None, speed_range=None):
-    """Return the :class:`ConsistencyReport` of any model's parameters (and effects)."""
+def check(model_name: str, params: ThreePhaseParams | LayeredParams,
+          effects: Effects | None = None,
+          speed_range: tuple[float, float] | None = None) -> ConsistencyReport:
+    """
+    Return the :class:`ConsistencyReport` of any model's parameters (and effects).
+
+    Parameters
+    ----------
+    model_name : str
+        ``'three_phase'`` or ``'layered'``.
+    params : ThreePhaseParams or LayeredParams
+        The model's parameters, SI.
+    effects : Effects, optional
+        Enabled effects, whose values are checked too.
+    speed_range : tuple of float, optional
+        ``(lowest, highest)`` speed, m/s, for the three-phase checks (see
+        :func:`three_phase_facts`).
+
+    Returns
+    -------
+    ConsistencyReport
+        The facts and violations.
+
+    """
     if model_name == 'three_phase':
         rep = three_phase_facts(params, speed_range)
     else:

@@ -46,16 +46,46 @@ each step and takes its last value: the same function, so streaming equals batch
 term that looks back at most ``N - 1`` samples; it refuses a term registered without one.
 """
 
+from __future__ import annotations
+
+from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass, field
 import math
 import re
+from typing import TYPE_CHECKING
 
 import numpy as np
+from numpy.typing import ArrayLike
+
+if TYPE_CHECKING:
+    import os
 
 
 @dataclass(frozen=True)
 class ParamSpec:
-    """One SI parameter of an effect: name, default, bounds, unit and meaning."""
+    """
+    One SI parameter of an effect: name, default, bounds, unit and meaning.
+
+    Parameters
+    ----------
+    name : str
+        Canonical parameter name.
+    default : float
+        Default value, in ``unit``.
+    lower, upper : float
+        Bounds, in ``unit``.
+    unit : str
+        SI unit text (e.g. ``'N/m'``).
+    description : str
+        What the parameter means.
+    aliases : tuple of str, default ()
+        Other names accepted on input.
+    per_recording : bool, default False
+        One value per bag (e.g. the breathing phase).
+    period : float, default 0.0
+        A phase: values this far apart are the same (0: none).
+
+    """
 
     name: str
     default: float
@@ -70,7 +100,25 @@ class ParamSpec:
 
 @dataclass(frozen=True)
 class EffectSpec:
-    """A candidate effect: canonical name, parameters, where it shows and what it means."""
+    """
+    A candidate effect: canonical name, parameters, where it shows and what it means.
+
+    Parameters
+    ----------
+    name : str
+        Canonical effect name.
+    params : tuple of ParamSpec
+        The effect's parameters, in kernel order.
+    phases : tuple of str
+        Phases/motion states where the effect is visible (:data:`EFFECT_PHASES`).
+    measurement : bool
+        True: acts on the sensor signal, not on the tissue.
+    sentence : str
+        Plain explanation, formatted with the parameters.
+    neutral : dict, optional
+        Parameter values meaning "no effect".
+
+    """
 
     name: str
     params: tuple
@@ -80,8 +128,8 @@ class EffectSpec:
     neutral: dict = field(default_factory=dict)  # parameter values meaning "no effect"
 
     @property
-    def param_names(self):
-        """Return the canonical parameter names, in kernel order."""
+    def param_names(self) -> tuple[str, ...]:
+        """The canonical parameter names, in kernel order."""
         return tuple(p.name for p in self.params)
 
 
@@ -181,8 +229,28 @@ del _off, _s
 EFFECT_PHASES = ('free', 'contact', 'deformation', 'fracture', 'cutting', 'hold', 'retract')
 
 
-def canonical_param(effect, key):
-    """Return the canonical name of parameter ``key`` (or an alias) of ``effect``."""
+def canonical_param(effect: str, key: str) -> str:
+    """
+    Return the canonical name of parameter ``key`` (or an alias) of ``effect``.
+
+    Parameters
+    ----------
+    effect : str
+        Effect name (of the nine or registered).
+    key : str
+        Parameter name or alias.
+
+    Returns
+    -------
+    str
+        The canonical parameter name.
+
+    Raises
+    ------
+    ValueError
+        If ``effect`` is unknown or has no parameter ``key``.
+
+    """
     spec = _spec(effect)
     for p in spec.params:
         if key == p.name or key in p.aliases:
@@ -207,16 +275,24 @@ class TermContext:
 
     Attributes
     ----------
-    t : s, sample times as given to ``simulate`` (from the recording's first sample)
-    x : m, measured depth along the insertion axis (before contact_offset/tissue_motion/
-        tool_compliance: those change what the tissue model sees, not the measured pose)
-    v : m/s, measured speed
-    a : m/s^2, backward difference of ``v`` (``(v[i] - v[i-1]) / (t[i] - t[i-1])``; 0 at the
-        first sample and where the time step is 0), as ``tool_inertia`` uses
-    force : N, measured model force before any user term (kernel and its measurement chain)
-    tissue_force : N, tissue force before the sensor effects
-    phase : int codes of ``phases.py`` (``phases.PHASE_NAMES``)
-    events : int bit masks of ``phases.EV_*``
+    t : numpy.ndarray
+        Sample times, s, as given to ``simulate`` (from the recording's first sample).
+    x : numpy.ndarray
+        Measured depth along the insertion axis, m (before contact_offset/tissue_motion/
+        tool_compliance: those change what the tissue model sees, not the measured pose).
+    v : numpy.ndarray
+        Measured speed, m/s.
+    a : numpy.ndarray
+        Backward difference of ``v``, m/s^2 (``(v[i] - v[i-1]) / (t[i] - t[i-1])``; 0 at the
+        first sample and where the time step is 0), as ``tool_inertia`` uses.
+    force : numpy.ndarray
+        Measured model force before any user term (kernel and its measurement chain), N.
+    tissue_force : numpy.ndarray
+        Tissue force before the sensor effects, N.
+    phase : numpy.ndarray
+        Int codes of ``phases.py`` (``phases.PHASE_NAMES``).
+    events : numpy.ndarray
+        Int bit masks of ``phases.EV_*``.
 
     """
 
@@ -230,8 +306,23 @@ class TermContext:
     events: np.ndarray
 
 
-def backward_rate(t, y):
-    """Backward-difference rate of ``y(t)``; 0 at the first sample and where dt = 0."""
+def backward_rate(t: ArrayLike, y: ArrayLike) -> np.ndarray:
+    """
+    Backward-difference rate of ``y(t)``; 0 at the first sample and where dt = 0.
+
+    Parameters
+    ----------
+    t : array_like
+        Sample times, s.
+    y : array_like
+        Values at ``t``.
+
+    Returns
+    -------
+    numpy.ndarray
+        ``dy/dt`` (units of ``y`` per s), the shape of ``y``.
+
+    """
     t = np.asarray(t, dtype=float)
     y = np.asarray(y, dtype=float)
     r = np.zeros_like(y)
@@ -242,12 +333,29 @@ def backward_rate(t, y):
     return r
 
 
-def backward_acceleration(t, v):
-    """Return ``a`` of :class:`TermContext`: backward differences of ``v``, m/s^2."""
+def backward_acceleration(t: ArrayLike, v: ArrayLike) -> np.ndarray:
+    """
+    Return ``a`` of :class:`TermContext`: backward differences of ``v``, m/s^2.
+
+    Parameters
+    ----------
+    t : array_like
+        Sample times, s.
+    v : array_like
+        Speeds, m/s.
+
+    Returns
+    -------
+    numpy.ndarray
+        Accelerations, m/s^2.
+
+    """
     return backward_rate(t, v)
 
 
-def seen_kinematics(effects, t, x, v, force_prev=0.0):
+def seen_kinematics(effects: Effects | Mapping[str, Mapping[str, float]], t: ArrayLike,
+                    x: ArrayLike, v: ArrayLike,
+                    force_prev: ArrayLike = 0.0) -> tuple[np.ndarray, np.ndarray]:
     """
     Return ``(x_m, v_m)``: the depth (m) and speed (m/s) the tissue model sees.
 
@@ -255,6 +363,27 @@ def seen_kinematics(effects, t, x, v, force_prev=0.0):
     ``x - x0`` (contact offset), ``x - A sin(2 pi f t + phi)`` and its rate (tissue motion),
     ``x - F/k_t`` (tool compliance, ``force_prev`` the tissue force of the previous step, N).
     ``t`` in s from the recording's first sample; scalars or arrays.
+
+    Parameters
+    ----------
+    effects : Effects or mapping
+        The enabled effects, ``{name: {param: value}}`` (only the three above act).
+    t : array_like
+        Time, s from the recording's first sample.
+    x : array_like
+        Measured depth, m.
+    v : array_like
+        Measured speed, m/s.
+    force_prev : array_like, default 0.0
+        Tissue force of the previous step, N (tool compliance).
+
+    Returns
+    -------
+    x_m : numpy.ndarray
+        Depth the tissue model sees, m.
+    v_m : numpy.ndarray
+        Speed the tissue model sees, m/s.
+
     """
     xm = np.array(x, dtype=float)
     vm = np.array(v, dtype=float)
@@ -284,15 +413,20 @@ class UserEffect:
 
     Attributes
     ----------
-    spec : EffectSpec (also ``SPECS[name]``)
-    term : callable ``term(ctx, **params) -> array`` of N, ``ctx`` a :class:`TermContext`
-    starts : callable ``starts(trials, sims, sigma) -> [ {param: value}, ... ]``, starting
-        values for the diagnosis' joint fit (the default gives one start at the defaults)
-    separate : str, which experiment separates the effect from the base parameters it
-        resembles ('' when none is known)
-    stream_window : int, samples the term needs to give its value at the last one (1: it
-        depends on the current sample only; ``N``: on the last ``N``, e.g. ``ctx.a`` needs 2);
-        0: not streamable (the streaming stepper and the force node refuse it)
+    spec : EffectSpec
+        The effect's spec (also ``SPECS[name]``).
+    term : callable
+        ``term(ctx, **params) -> array`` of N, ``ctx`` a :class:`TermContext`.
+    starts : callable
+        ``starts(trials, sims, sigma) -> [ {param: value}, ... ]``, starting values for the
+        diagnosis' joint fit (the default gives one start at the defaults).
+    separate : str
+        Which experiment separates the effect from the base parameters it resembles ('' when
+        none is known).
+    stream_window : int
+        Samples the term needs to give its value at the last one (1: it depends on the
+        current sample only; ``N``: on the last ``N``, e.g. ``ctx.a`` needs 2); 0: not
+        streamable (the streaming stepper and the force node refuse it).
 
     """
 
@@ -303,12 +437,32 @@ class UserEffect:
     stream_window: int = 0
 
     @property
-    def name(self):
-        """Return the effect's name."""
+    def name(self) -> str:
+        """The effect's name."""
         return self.spec.name
 
-    def evaluate(self, ctx, values):
-        """Return the term's force (N, float array of ``ctx.t``'s length) at ``values``."""
+    def evaluate(self, ctx: TermContext, values: Mapping[str, float]) -> np.ndarray:
+        """
+        Return the term's force (N, float array of ``ctx.t``'s length) at ``values``.
+
+        Parameters
+        ----------
+        ctx : TermContext
+            The trajectory the term is evaluated on.
+        values : mapping of str to float
+            The effect's parameter values, canonical names, SI.
+
+        Returns
+        -------
+        numpy.ndarray
+            The term's force, N, one per sample of ``ctx``.
+
+        Raises
+        ------
+        ValueError
+            If the term returns an array that does not broadcast to ``ctx.t``'s length.
+
+        """
         n = ctx.t.shape[0]
         out = self.term(ctx, **{p.name: float(values[p.name]) for p in self.spec.params})
         try:
@@ -319,13 +473,31 @@ class UserEffect:
                              'sample)') from None
         return out
 
-    def start_values(self, trials, sims, sigma):
+    def start_values(self, trials: list, sims: list, sigma: float) -> list[dict[str, float]]:
         """
         Call :attr:`starts` and return its starts checked: canonical names, every parameter.
 
         Missing parameters take their defaults; aliases are accepted.
 
-        :raises ValueError: on an unknown parameter, an empty list or a value out of bounds
+        Parameters
+        ----------
+        trials : list
+            The trials (with ``t, x, v, f``), passed on to :attr:`starts`.
+        sims : list
+            The baseline Simulations, passed on to :attr:`starts`.
+        sigma : float
+            The noise level, N, passed on to :attr:`starts`.
+
+        Returns
+        -------
+        list of dict
+            One ``{param: value}`` per start, canonical names, every parameter.
+
+        Raises
+        ------
+        ValueError
+            On an unknown parameter, an empty list or a value out of bounds.
+
         """
         raw = list(self.starts(trials, sims, sigma) or ())
         if not raw:
@@ -426,30 +598,50 @@ def _check_spec(spec):
 MAX_STREAM_WINDOW = 4096
 
 
-def register_effect(spec, term, starts=None, separate='', replace=False, stream_window=0):
+def register_effect(spec: EffectSpec, term: Callable[..., ArrayLike],
+                    starts: Callable[..., Iterable[Mapping[str, float]]] | None = None,
+                    separate: str = '', replace: bool = False,
+                    stream_window: int = 0) -> UserEffect:
     """
     Register a user effect term; return its :class:`UserEffect`.
 
-    :param spec: :class:`EffectSpec` with a new identifier as name, a non-empty tuple of
+    Parameters
+    ----------
+    spec : EffectSpec
+        :class:`EffectSpec` with a new identifier as name, a non-empty tuple of
         :class:`ParamSpec` (SI unit, finite bounds, default inside them), the phases where
         it shows (:data:`EFFECT_PHASES`), ``measurement`` (True for a sensor-side term), a
         sentence formatted with the parameters and ``neutral`` ({param: value} meaning "no
-        effect", at least one)
-    :param term: ``term(ctx, **params) -> array``: the additive measured force, N, one per
-        sample of ``ctx`` (a :class:`TermContext`), vectorised with numpy
-    :param starts: ``starts(trials, sims, sigma) -> list of {param: value}``, starting values
-        for the diagnosis (``trials`` with ``t, x, v, f``; ``sims`` the baseline Simulations;
-        ``sigma`` the noise level, N); default: one start at the spec defaults
-    :param separate: which experiment separates the effect from look-alike base parameters
-    :param replace: allow re-registering a user effect of the same name (a reloaded module)
-    :param stream_window: samples the term looks at to give its value at the last of them
-        (1: pointwise in the current sample; ``N`` for a causal term with ``N - 1`` samples of
-        memory; at most :data:`MAX_STREAM_WINDOW`); the streaming stepper and the force node
-        evaluate the term on that many latest samples per step, so streaming equals batch
-        exactly for such a term. 0 (default): batch only, the stepper refuses the effect
-    :raises ValueError: on a name of the nine, an already registered name (unless
-        ``replace``), a malformed spec, a term/starts that is not callable or a bad
-        ``stream_window``
+        effect", at least one).
+    term : callable
+        ``term(ctx, **params) -> array``: the additive measured force, N, one per sample of
+        ``ctx`` (a :class:`TermContext`), vectorised with numpy.
+    starts : callable, optional
+        ``starts(trials, sims, sigma) -> list of {param: value}``, starting values for the
+        diagnosis (``trials`` with ``t, x, v, f``; ``sims`` the baseline Simulations;
+        ``sigma`` the noise level, N); default: one start at the spec defaults.
+    separate : str, default ''
+        Which experiment separates the effect from look-alike base parameters.
+    replace : bool, default False
+        Allow re-registering a user effect of the same name (a reloaded module).
+    stream_window : int, default 0
+        Samples the term looks at to give its value at the last of them (1: pointwise in the
+        current sample; ``N`` for a causal term with ``N - 1`` samples of memory; at most
+        :data:`MAX_STREAM_WINDOW`); the streaming stepper and the force node evaluate the
+        term on that many latest samples per step, so streaming equals batch exactly for such
+        a term. 0 (default): batch only, the stepper refuses the effect.
+
+    Returns
+    -------
+    UserEffect
+        The registered effect (its spec also joins :data:`SPECS`).
+
+    Raises
+    ------
+    ValueError
+        On a name of the nine, an already registered name (unless ``replace``), a malformed
+        spec, a term/starts that is not callable or a bad ``stream_window``.
+
     """
     problems = _check_spec(spec)
     if not problems:
@@ -482,38 +674,98 @@ def register_effect(spec, term, starts=None, separate='', replace=False, stream_
     return user
 
 
-def unregister_effect(name):
-    """Remove user effect ``name``; return True if it was registered (the nine stay)."""
+def unregister_effect(name: str) -> bool:
+    """
+    Remove user effect ``name``; return True if it was registered (the nine stay).
+
+    Parameters
+    ----------
+    name : str
+        The user effect's name.
+
+    Returns
+    -------
+    bool
+        True if ``name`` was registered.
+
+    Raises
+    ------
+    ValueError
+        If ``name`` is one of the nine built-in effects.
+
+    """
     if name in EFFECT_NAMES:
         raise ValueError(f'{name!r} is a built-in effect and cannot be unregistered')
     SPECS.pop(name, None)
     return _USER.pop(name, None) is not None
 
 
-def user_effect(name):
-    """Return the registered :class:`UserEffect` ``name``, or None (also for the nine)."""
+def user_effect(name: str) -> UserEffect | None:
+    """
+    Return the registered :class:`UserEffect` ``name``, or None (also for the nine).
+
+    Parameters
+    ----------
+    name : str
+        Effect name.
+
+    Returns
+    -------
+    UserEffect or None
+        The registered user effect, None if there is none of that name.
+
+    """
     return _USER.get(name)
 
 
-def user_effects():
-    """Return the registered user effects, in registration order."""
+def user_effects() -> tuple[UserEffect, ...]:
+    """
+    Return the registered user effects, in registration order.
+
+    Returns
+    -------
+    tuple of UserEffect
+        The registered user effects.
+
+    """
     return tuple(_USER.values())
 
 
-def effect_names():
-    """Return the nine built-in effect names, then the registered user effects' names."""
+def effect_names() -> tuple[str, ...]:
+    """
+    Return the nine built-in effect names, then the registered user effects' names.
+
+    Returns
+    -------
+    tuple of str
+        :data:`EFFECT_NAMES`, then the user effects in registration order.
+
+    """
     return EFFECT_NAMES + tuple(_USER)
 
 
-def load_effects_module(module):
+def load_effects_module(module: str | os.PathLike[str]) -> tuple[str, ...]:
     """
     Import ``module`` (dotted name, or a path to a ``.py`` file) so it registers its effects.
 
     The diagnose CLI's ``--effects-module MODULE`` calls this. A module already imported is
     not run again (its effects stay registered).
 
-    :return: the names of the user effects registered by this import, in order
-    :raises ValueError: if the module cannot be found
+    Parameters
+    ----------
+    module : str or os.PathLike
+        Dotted module name, or a path to a ``.py`` file.
+
+    Returns
+    -------
+    tuple of str
+        The names of the user effects registered by this import, in order.
+
+    Raises
+    ------
+    ValueError
+        If the module cannot be found.
+
     """
     import importlib
     import importlib.util
@@ -547,14 +799,44 @@ def load_effects_module(module):
     return tuple(n for n in _USER if n not in before)
 
 
-def user_force(effects, t, x, v, force, tissue_force, phase, events):
+def user_force(effects: Effects, t: ArrayLike, x: ArrayLike, v: ArrayLike, force: ArrayLike,
+               tissue_force: ArrayLike, phase: ArrayLike,
+               events: ArrayLike) -> np.ndarray | None:
     """
     Return the summed force of the enabled user effects (N array), or None when there are none.
 
     Every term sees the same context (``force`` before any user term), so their sum does not
     depend on their order.
 
-    :raises ValueError: if ``effects`` enables a user effect that is no longer registered
+    Parameters
+    ----------
+    effects : Effects
+        The enabled effects (only the user effects among them act here).
+    t : array_like
+        Sample times, s from the recording's first sample.
+    x : array_like
+        Measured depths, m.
+    v : array_like
+        Measured speeds, m/s.
+    force : array_like
+        Measured model force before any user term, N.
+    tissue_force : array_like
+        Tissue force before the sensor effects, N.
+    phase : array_like
+        Phase codes of ``phases.py``.
+    events : array_like
+        Event bit masks of ``phases.EV_*``.
+
+    Returns
+    -------
+    numpy.ndarray or None
+        The summed user terms, N, one per sample; None when no user effect is enabled.
+
+    Raises
+    ------
+    ValueError
+        If ``effects`` enables a user effect that is no longer registered.
+
     """
     names = effects.user_names()
     if not names:
@@ -586,15 +868,48 @@ class Effects:
     ``Effects({'shaft_friction': {'c_f': 1500.0}})`` enables friction with ``c_f`` given and
     the other parameters at their defaults. Iterating yields the enabled effect names: the nine
     in canonical order, then registered user effects in registration order.
+
+    Parameters
+    ----------
+    mapping : mapping, optional
+        ``{name: {param: value}}`` (parameter names or aliases, SI; ``None`` or ``{}`` for
+        all defaults); default: no effect enabled.
+
+    Raises
+    ------
+    ValueError
+        On an unknown effect or parameter (from :meth:`add`).
+
     """
 
-    def __init__(self, mapping=None):
+    def __init__(self, mapping: Mapping[str, Mapping[str, float] | None] | None = None) -> None:
         self._values = {}
         for name, params in (mapping or {}).items():
             self.add(name, **(params or {}))
 
-    def add(self, name, **params):
-        """Enable effect ``name`` with ``params`` (others at their defaults); return self."""
+    def add(self, name: str, **params: float) -> Effects:
+        """
+        Enable effect ``name`` with ``params`` (others at their defaults); return self.
+
+        Parameters
+        ----------
+        name : str
+            Effect name (of the nine or registered).
+        **params : float
+            Parameter values, SI, by canonical name or alias; a parameter already set here
+            and not given keeps its value.
+
+        Returns
+        -------
+        Effects
+            ``self``.
+
+        Raises
+        ------
+        ValueError
+            On an unknown effect or parameter.
+
+        """
         spec = _spec(name)
         values = {p.name: p.default for p in spec.params}
         values.update(self._values.get(name, {}))
@@ -603,13 +918,34 @@ class Effects:
         self._values[name] = values
         return self
 
-    def remove(self, name):
-        """Disable effect ``name`` (no error if it was not enabled); return self."""
+    def remove(self, name: str) -> Effects:
+        """
+        Disable effect ``name`` (no error if it was not enabled); return self.
+
+        Parameters
+        ----------
+        name : str
+            Effect name.
+
+        Returns
+        -------
+        Effects
+            ``self``.
+
+        """
         self._values.pop(name, None)
         return self
 
-    def copy(self):
-        """Return an independent copy."""
+    def copy(self) -> Effects:
+        """
+        Return an independent copy.
+
+        Returns
+        -------
+        Effects
+            A copy whose values are not shared with this set.
+
+        """
         out = Effects()
         out._values = {k: dict(v) for k, v in self._values.items()}
         return out
@@ -619,11 +955,20 @@ class Effects:
         rest = [n for n in self._values if n not in SPECS]   # unregistered since added
         return iter([n for n in EFFECT_NAMES if n in self._values] + user + rest)
 
-    def user_names(self):
+    def user_names(self) -> list[str]:
         """
         Return the enabled user effects (not of the nine), in registration order.
 
-        :raises ValueError: if one was unregistered after it was enabled here
+        Returns
+        -------
+        list of str
+            The names of the enabled user effects.
+
+        Raises
+        ------
+        ValueError
+            If one was unregistered after it was enabled here.
+
         """
         gone = [n for n in self._values if n not in SPECS]
         if gone:
@@ -643,12 +988,34 @@ class Effects:
     def __repr__(self):
         return f'Effects({self.to_dict()!r})'
 
-    def to_dict(self):
-        """Return ``{name: {param: value}}`` of the enabled effects, canonical names."""
+    def to_dict(self) -> dict[str, dict[str, float]]:
+        """
+        Return ``{name: {param: value}}`` of the enabled effects, canonical names.
+
+        Returns
+        -------
+        dict
+            ``{name: {param: value}}``, SI, in iteration order.
+
+        """
         return {n: dict(self._values[n]) for n in self}
 
-    def validate(self, tau_s=None):
-        """Return a list of broken rules (empty when every value is within its bounds)."""
+    def validate(self, tau_s: float | None = None) -> list[str]:
+        """
+        Return a list of broken rules (empty when every value is within its bounds).
+
+        Parameters
+        ----------
+        tau_s : float, optional
+            The base model's relaxation time, s; when given, ``slow_relaxation.tau2`` must be
+            at least 10 ``tau_s``.
+
+        Returns
+        -------
+        list of str
+            One sentence per broken rule.
+
+        """
         problems = []
         for name in self:
             if name not in SPECS:
@@ -668,8 +1035,19 @@ class Effects:
                                 f'= {10.0 * tau_s:.6g} s')
         return problems
 
-    def arrays(self):
-        """Return ``(enabled, values)`` float64 arrays in kernel layout."""
+    def arrays(self) -> tuple[np.ndarray, np.ndarray]:
+        """
+        Return ``(enabled, values)`` float64 arrays in kernel layout.
+
+        Returns
+        -------
+        enabled : numpy.ndarray
+            1.0 for each of the nine enabled, in :data:`EFFECT_NAMES` order.
+        values : numpy.ndarray
+            The nine effects' parameter values (defaults where not enabled), SI, at the
+            offsets of ``PARAM_OFFSET``.
+
+        """
         enabled = np.zeros(len(EFFECT_NAMES))
         values = np.zeros(max(N_EFFECT_PARAMS, 1))
         for name in EFFECT_NAMES:
@@ -682,11 +1060,25 @@ class Effects:
         return enabled, values
 
     @classmethod
-    def parse(cls, texts):
+    def parse(cls, texts: Iterable[str] | None) -> Effects:
         """
         Build from CLI strings ``'NAME=k=v,k=v'`` (or just ``'NAME'`` for defaults).
 
-        :raises ValueError: on an unknown effect or parameter, or a malformed value.
+        Parameters
+        ----------
+        texts : iterable of str or None
+            The ``--effect`` arguments.
+
+        Returns
+        -------
+        Effects
+            The effects enabled by ``texts``.
+
+        Raises
+        ------
+        ValueError
+            On an unknown effect or parameter, or a malformed value.
+
         """
         eff = cls()
         for text in texts or ():

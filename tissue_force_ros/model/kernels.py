@@ -112,8 +112,18 @@ EP_A, EP_FREQ, EP_PHI = 13, 14, 15
 EP_KT = 16
 
 
-def new_state():
-    """Return a fresh (intact, out of contact) state vector and delay buffer."""
+def new_state() -> tuple[np.ndarray, np.ndarray]:
+    """
+    Return a fresh (intact, out of contact) state vector and delay buffer.
+
+    Returns
+    -------
+    state : numpy.ndarray
+        The state vector, ``N_STATE`` floats (``S_*`` slots).
+    hist : numpy.ndarray
+        The delay buffer, shape ``(2, HIST_LEN)``.
+
+    """
     st = np.zeros(N_STATE)
     st[S_LAYER] = -1.0
     return st, np.zeros((2, HIST_LEN))

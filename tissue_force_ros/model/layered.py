@@ -31,10 +31,13 @@ The derivations, assumptions and measured figures are in ``docs/layered_model.md
 ``layered_preset(name)`` returns one of the six puncture cases ``LAYERED_PRESETS``.
 """
 
+from __future__ import annotations
+
 from dataclasses import dataclass, field, fields
 import math
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from . import kernels as k
 from . import layered_kernels as lk
@@ -58,28 +61,55 @@ class LayeredParams:
 
     Attributes
     ----------
-    layer_names : [str], muscle names, top to bottom
-    layer_tops : [m], depth of each layer's top (the first is 0: the tissue surface)
-    layer_thicknesses : [m], the fascia gap below layer i is ``layer_tops[i+1] - bottom_i``;
-        the last layer continues below its bottom
-    layer_mu : [Pa], neo-Hookean shear modulus of each layer (Ogden alpha = 2)
-    interface_depths : [m], top ``z_j`` of each fascia interface (cohesive zone)
-    interface_thickness : [m], fascia thickness ``h_f`` of each interface
-    interface_K : [Pa/m], crack opening stiffness
-    interface_sigma_mn : [Pa], maximum nominal stress (damage initiation)
-    interface_G_c : [J/m^2], fracture toughness (area under the traction-separation law)
-    interface_delta0 : [m], published crack initiation displacement (checked, see below)
-    interface_delta_f : [m], published critical failure displacement (checked, see below)
-    cutting_G_c : J/m^2, toughness of the muscle along the crack path (default: the mean
-        interface G_c, as the paper fits one law per case along the whole path)
-    tool_tip_radius : m, radius R_t of the rounded nose
-    tool_minor_diameter : m, diameter where the taper starts (slit width d_minor)
-    tool_major_diameter : m, shaft diameter
-    tool_taper_length : m, length of the taper from the minor to the major diameter
-    friction_coefficient : Coulomb coefficient mu_f between tool and tissue
-    v_eps : m/s, smoothing speed of the friction sign, ``tanh(v/v_eps)`` (not in the paper)
-    delta_back : m, unloading distance of the front terms behind the front (not in the paper)
+    layer_names : list of str
+        Muscle names, top to bottom.
+    layer_tops : list of float
+        Depth of each layer's top, m (the first is 0: the tissue surface).
+    layer_thicknesses : list of float
+        Thickness of each layer, m; the fascia gap below layer i is
+        ``layer_tops[i+1] - bottom_i``; the last layer continues below its bottom.
+    layer_mu : list of float
+        Neo-Hookean shear modulus of each layer, Pa (Ogden alpha = 2).
+    interface_depths : list of float
+        Top ``z_j`` of each fascia interface (cohesive zone), m.
+    interface_thickness : list of float
+        Fascia thickness ``h_f`` of each interface, m (one number is used for every one).
+    interface_K : list of float
+        Crack opening stiffness, Pa/m.
+    interface_sigma_mn : list of float
+        Maximum nominal stress (damage initiation), Pa.
+    interface_G_c : list of float
+        Fracture toughness (area under the traction-separation law), J/m^2.
+    interface_delta0 : list of float
+        Published crack initiation displacement, m (checked, see below).
+    interface_delta_f : list of float
+        Published critical failure displacement, m (checked, see below).
+    cutting_G_c : float
+        Toughness of the muscle along the crack path, J/m^2 (default: the mean interface
+        G_c, as the paper fits one law per case along the whole path).
+    tool_tip_radius : float
+        Radius R_t of the rounded nose, m.
+    tool_minor_diameter : float
+        Diameter where the taper starts (slit width d_minor), m.
+    tool_major_diameter : float
+        Shaft diameter, m.
+    tool_taper_length : float
+        Length of the taper from the minor to the major diameter, m.
+    friction_coefficient : float
+        Coulomb coefficient mu_f between tool and tissue.
+    v_eps : float
+        Smoothing speed of the friction sign, ``tanh(v/v_eps)``, m/s (not in the paper).
+    delta_back : float
+        Unloading distance of the front terms behind the front, m (not in the paper).
 
+    Raises
+    ------
+    ValueError
+        If the per-layer lists do not match ``layer_tops`` in length, or the per-interface
+        lists ``interface_depths``.
+
+    Notes
+    -----
     The kernel builds the traction-separation law from ``K``, ``sigma_mn`` and ``G_c``, the
     three inputs of an ABAQUS cohesive section: ``delta0 = sigma_mn / K`` and
     ``delta_f = 2 G_c / sigma_mn``. The published ``delta0``/``delta_f`` are kept for the
@@ -139,48 +169,127 @@ class LayeredParams:
 
     # --- sizes and derived geometry --------------------------------------------------------
     @property
-    def n_layers(self):
-        """Return the number of muscle layers."""
+    def n_layers(self) -> int:
+        """The number of muscle layers."""
         return len(self.layer_tops)
 
     @property
-    def n_interfaces(self):
-        """Return the number of fascia interfaces."""
+    def n_interfaces(self) -> int:
+        """The number of fascia interfaces."""
         return len(self.interface_depths)
 
     @property
-    def layer_bottoms(self):
-        """Return the depth of each layer's bottom, m."""
+    def layer_bottoms(self) -> list[float]:
+        """The depth of each layer's bottom, m."""
         return [t + h for t, h in zip(self.layer_tops, self.layer_thicknesses)]
 
-    def crack_area(self, j):
-        """Return ``A_c = pi d_minor h_f`` of interface ``j``, m^2 (the wall the nose cuts)."""
+    def crack_area(self, j: int) -> float:
+        """
+        Return ``A_c = pi d_minor h_f`` of interface ``j``, m^2 (the wall the nose cuts).
+
+        Parameters
+        ----------
+        j : int
+            Interface index.
+
+        Returns
+        -------
+        float
+            The crack area, m^2.
+
+        """
         return math.pi * self.tool_minor_diameter * self.interface_thickness[j]
 
-    def kernel_delta0(self, j):
-        """Return the initiation opening the kernel uses, ``sigma_mn / K``, m."""
+    def kernel_delta0(self, j: int) -> float:
+        """
+        Return the initiation opening the kernel uses, ``sigma_mn / K``, m.
+
+        Parameters
+        ----------
+        j : int
+            Interface index.
+
+        Returns
+        -------
+        float
+            ``delta0`` of interface ``j``, m.
+
+        """
         return self.interface_sigma_mn[j] / self.interface_K[j]
 
-    def kernel_delta_f(self, j):
-        """Return the failure opening the kernel uses, ``2 G_c / sigma_mn``, m."""
+    def kernel_delta_f(self, j: int) -> float:
+        """
+        Return the failure opening the kernel uses, ``2 G_c / sigma_mn``, m.
+
+        Parameters
+        ----------
+        j : int
+            Interface index.
+
+        Returns
+        -------
+        float
+            ``delta_f`` of interface ``j``, m.
+
+        """
         return 2.0 * self.interface_G_c[j] / self.interface_sigma_mn[j]
 
-    def puncture_peak_force(self, j):
-        """Return the cohesive peak force ``A_c sigma_mn`` of interface ``j``, N."""
+    def puncture_peak_force(self, j: int) -> float:
+        """
+        Return the cohesive peak force ``A_c sigma_mn`` of interface ``j``, N.
+
+        Parameters
+        ----------
+        j : int
+            Interface index.
+
+        Returns
+        -------
+        float
+            The peak force, N.
+
+        """
         return self.crack_area(j) * self.interface_sigma_mn[j]
 
-    def puncture_work(self, j):
-        """Return the work released by the puncture of interface ``j``, ``A_c G_c``, J."""
+    def puncture_work(self, j: int) -> float:
+        """
+        Return the work released by the puncture of interface ``j``, ``A_c G_c``, J.
+
+        Parameters
+        ----------
+        j : int
+            Interface index.
+
+        Returns
+        -------
+        float
+            The drop work, J.
+
+        """
         return self.crack_area(j) * self.interface_G_c[j]
 
     @property
-    def cutting_force(self):
-        """Return the steady cutting force ``G_c d_minor``, N."""
+    def cutting_force(self) -> float:
+        """The steady cutting force ``G_c d_minor``, N."""
         return self.cutting_G_c * self.tool_minor_diameter
 
     # --- conversions ---------------------------------------------------------------------
-    def to_array(self):
-        """Return the kernel parameter vector (``layered_kernels.H_*`` header, then arrays)."""
+    def to_array(self) -> np.ndarray:
+        """
+        Return the kernel parameter vector (``layered_kernels.H_*`` header, then arrays).
+
+        Returns
+        -------
+        numpy.ndarray
+            The packed parameters, SI, float64, contiguous.
+
+        Raises
+        ------
+        ValueError
+            If there are more interfaces than the state vector holds
+            (``kernels.MAX_INTERFACES``).
+
+        """
         n_l, n_j = self.n_layers, self.n_interfaces
         if n_j > k.MAX_INTERFACES:
             raise ValueError(f'at most {k.MAX_INTERFACES} interfaces fit the state vector, '
@@ -233,8 +342,16 @@ class LayeredParams:
             off += len(arr)
         return np.ascontiguousarray(np.concatenate(parts))
 
-    def to_dict(self):
-        """Return the ``layered:`` namespace of a parameter file (flat lists and floats)."""
+    def to_dict(self) -> dict[str, float | list]:
+        """
+        Return the ``layered:`` namespace of a parameter file (flat lists and floats).
+
+        Returns
+        -------
+        dict
+            ``{field: value}``, SI.
+
+        """
         out = {}
         for f in fields(self):
             val = getattr(self, f.name)
@@ -242,15 +359,33 @@ class LayeredParams:
         return out
 
     @classmethod
-    def from_dict(cls, d):
-        """Build from a ``layered:`` mapping; unknown keys are an error."""
+    def from_dict(cls, d: dict[str, float | list]) -> LayeredParams:
+        """
+        Build from a ``layered:`` mapping; unknown keys are an error.
+
+        Parameters
+        ----------
+        d : dict
+            ``{field: value}``, SI; fields left out take their defaults.
+
+        Returns
+        -------
+        LayeredParams
+            The parameters.
+
+        Raises
+        ------
+        ValueError
+            On an unknown key (or lists of mismatched lengths).
+
+        """
         names = {f.name for f in fields(cls)}
         unknown = set(d) - names
         if unknown:
             raise ValueError(f'unknown layered parameter(s): {", ".join(sorted(unknown))}')
         return cls(**d)
 
-    def scaled(self, stiffness_scale=1.0, fracture_scale=1.0):
+    def scaled(self, stiffness_scale: float = 1.0, fracture_scale: float = 1.0) -> LayeredParams:
         """
         Return a specimen variant: moduli times ``stiffness_scale``, strengths ``fracture_scale``.
 
@@ -260,6 +395,19 @@ class LayeredParams:
         constraints) and the law's consistency are kept. With both scales equal to ``s`` the
         whole force is ``s`` times the original. Specimen variability is modelled this way,
         not as an effect.
+
+        Parameters
+        ----------
+        stiffness_scale : float, default 1.0
+            Factor on every shear modulus.
+        fracture_scale : float, default 1.0
+            Factor on ``K``, ``sigma_mn``, ``G_c`` of every interface and on ``cutting_G_c``.
+
+        Returns
+        -------
+        LayeredParams
+            The variant.
+
         """
         s = float(stiffness_scale)
         f = float(fracture_scale)
@@ -270,7 +418,7 @@ class LayeredParams:
         d['cutting_G_c'] = self.cutting_G_c * f
         return LayeredParams(**d)
 
-    def shifted(self, dz):
+    def shifted(self, dz: float | ArrayLike) -> LayeredParams:
         """
         Return the same tissue with its interfaces ``dz`` deeper, m (one value or one each).
 
@@ -278,6 +426,22 @@ class LayeredParams:
         interface ``j`` starts ``dz[j]`` deeper too. The diagnosis uses it to re-express a fit
         for an effect that changes the depth the tissue sees (a contact offset: every
         interface ``x0`` shallower in the tissue's own depth).
+
+        Parameters
+        ----------
+        dz : float or array_like
+            Shift, m: one for every interface, or one per interface.
+
+        Returns
+        -------
+        LayeredParams
+            The shifted tissue.
+
+        Raises
+        ------
+        ValueError
+            If ``dz`` is a sequence whose length is not the number of interfaces.
+
         """
         n_j = self.n_interfaces
         dz = [float(d) for d in (dz if np.ndim(dz) else [dz] * n_j)]
@@ -295,13 +459,24 @@ class LayeredParams:
                                   zip(self.layer_thicknesses, move_bottom, move_top)]
         return LayeredParams(**d)
 
-    def without_interface(self, j):
+    def without_interface(self, j: int) -> LayeredParams:
         """
         Return the tissue without interface ``j``: the layers above and below it become one.
 
         The merged layer keeps the upper layer's name and modulus and reaches the lower
         layer's bottom. (The diagnosis asks whether a drop is a fascia or a structure inside
         one layer, a secondary fracture.)
+
+        Parameters
+        ----------
+        j : int
+            Interface index.
+
+        Returns
+        -------
+        LayeredParams
+            The tissue with one interface and one layer fewer.
+
         """
         d = self.to_dict()
         for key in INTERFACE_KEYS:
@@ -320,16 +495,57 @@ class LayeredParams:
         out = np.array([fn(p, *vals) for vals in zip(*[a.ravel() for a in arrs])], dtype=float)
         return out.reshape(arrs[0].shape) if arrs[0].ndim else float(out[0])
 
-    def tool_radius(self, s):
-        """Return the tool radius ``r(s)`` at ``s`` behind the apex, m."""
+    def tool_radius(self, s: ArrayLike) -> float | np.ndarray:
+        """
+        Return the tool radius ``r(s)`` at ``s`` behind the apex, m.
+
+        Parameters
+        ----------
+        s : float or array_like
+            Distance behind the apex, m.
+
+        Returns
+        -------
+        float or numpy.ndarray
+            The radius, m (a float for a scalar ``s``).
+
+        """
         return self._vec(lk.tool_radius, s)
 
-    def indentation_area(self, d):
-        """Return ``I(d) = int_0^d r(s) ds``, m^2 (stiffness = ``8 mu I``)."""
+    def indentation_area(self, d: ArrayLike) -> float | np.ndarray:
+        """
+        Return ``I(d) = int_0^d r(s) ds``, m^2 (stiffness = ``8 mu I``).
+
+        Parameters
+        ----------
+        d : float or array_like
+            Penetration, m.
+
+        Returns
+        -------
+        float or numpy.ndarray
+            ``I(d)``, m^2 (a float for a scalar ``d``).
+
+        """
         return self._vec(lk.tool_area, d)
 
-    def stiffness_force(self, i, d):
-        """Return the indentation force of layer ``i`` at penetration ``d`` into it, N."""
+    def stiffness_force(self, i: int, d: ArrayLike) -> float | np.ndarray:
+        """
+        Return the indentation force of layer ``i`` at penetration ``d`` into it, N.
+
+        Parameters
+        ----------
+        i : int
+            Layer index.
+        d : float or array_like
+            Penetration below the layer's top, m.
+
+        Returns
+        -------
+        float or numpy.ndarray
+            The force, N (a float for a scalar ``d``).
+
+        """
         p = self.to_array()
         top = self.layer_tops[i]
         d = np.asarray(d, dtype=float)
@@ -337,28 +553,95 @@ class LayeredParams:
         return out.reshape(d.shape) if d.ndim else float(out[0])
 
     @staticmethod
-    def cavity_pressure(mu, lam):
-        """Return the pressure of a neo-Hookean cylindrical cavity at stretch ``lam``, Pa."""
+    def cavity_pressure(mu: float, lam: ArrayLike) -> float | np.ndarray:
+        """
+        Return the pressure of a neo-Hookean cylindrical cavity at stretch ``lam``, Pa.
+
+        Parameters
+        ----------
+        mu : float
+            Shear modulus, Pa.
+        lam : float or array_like
+            Hoop stretch of the cavity wall.
+
+        Returns
+        -------
+        float or numpy.ndarray
+            ``mu (ln lam + (1 - lam^-2)/2)``, Pa (a float for a scalar ``lam``).
+
+        """
         lam = np.asarray(lam, dtype=float)
         out = np.array([lk.cavity_pressure(v) for v in lam.ravel()]).reshape(lam.shape)
         return mu * (out if lam.ndim else float(out))
 
-    def cavity_normal_force(self, x):
-        """Return ``N(x)``, the normal force of the cavity pressure on the tool at depth x, N."""
+    def cavity_normal_force(self, x: ArrayLike) -> float | np.ndarray:
+        """
+        Return ``N(x)``, the normal force of the cavity pressure on the tool at depth x, N.
+
+        Parameters
+        ----------
+        x : float or array_like
+            Tip depth, m.
+
+        Returns
+        -------
+        float or numpy.ndarray
+            ``N(x)``, N (a float for a scalar ``x``).
+
+        """
         return self._vec(lambda p, xx: lk.cavity_forces(p, xx)[0], x)
 
-    def cavity_wedge_force(self, x):
-        """Return ``W(x)``, the axial resultant of the cavity pressure on the taper, N."""
+    def cavity_wedge_force(self, x: ArrayLike) -> float | np.ndarray:
+        """
+        Return ``W(x)``, the axial resultant of the cavity pressure on the taper, N.
+
+        Parameters
+        ----------
+        x : float or array_like
+            Tip depth, m.
+
+        Returns
+        -------
+        float or numpy.ndarray
+            ``W(x)``, N (a float for a scalar ``x``).
+
+        """
         return self._vec(lambda p, xx: lk.cavity_forces(p, xx)[1], x)
 
-    def cohesive_traction(self, j, delta, dmax=0.0):
-        """Return the traction ``T_j(delta)`` of interface ``j`` with history ``dmax``, Pa."""
+    def cohesive_traction(self, j: int, delta: ArrayLike,
+                          dmax: ArrayLike = 0.0) -> float | np.ndarray:
+        """
+        Return the traction ``T_j(delta)`` of interface ``j`` with history ``dmax``, Pa.
+
+        Parameters
+        ----------
+        j : int
+            Interface index.
+        delta : float or array_like
+            Crack opening, m.
+        dmax : float or array_like, default 0.0
+            Largest opening so far (damage history), m.
+
+        Returns
+        -------
+        float or numpy.ndarray
+            The traction, Pa.
+
+        """
         area = self.crack_area(j)
         return self._vec(lambda p, d, m: lk.cohesive_force(p, j, d, m), delta, dmax) / area
 
     # --- rules and facts -----------------------------------------------------------------
-    def validate(self):
-        """Return the list of broken physical rules, each naming the rule and the value."""
+    def validate(self) -> list[str]:
+        """
+        Return the list of broken physical rules, each naming the rule and the value.
+
+        Returns
+        -------
+        list of str
+            One sentence per broken rule (empty when the set is usable).
+
+        """
         problems = []
         for f in fields(self):
             if f.name == 'layer_names':
@@ -468,8 +751,16 @@ class LayeredParams:
                             'J/m^2 < 0')
         return problems
 
-    def consistency_facts(self):
-        """Return sentences on the cohesive laws, puncture peaks, drop work and cavity terms."""
+    def consistency_facts(self) -> list[str]:
+        """
+        Return sentences on the cohesive laws, puncture peaks, drop work and cavity terms.
+
+        Returns
+        -------
+        list of str
+            The facts, one sentence each.
+
+        """
         facts = []
         groups = {}
         for j in range(self.n_interfaces):
@@ -522,30 +813,72 @@ class LayeredParams:
 
 
 class LayeredModel(Model):
-    """Layered model with optional effects; see the module docstring for the equations."""
+    """
+    Layered model with optional effects; see the module docstring for the equations.
+
+    Parameters
+    ----------
+    params : LayeredParams
+        The model's parameters, SI.
+    effects : Effects or mapping, optional
+        The enabled effects (see :class:`~tissue_force_ros.model.base.Model`).
+    check : bool, default True
+        Validate the parameters and effects.
+
+    Raises
+    ------
+    ValueError
+        If ``check`` and a parameter or effect value breaks a rule.
+
+    """
 
     name = 'layered'
     params_class = LayeredParams
 
-    def kernel_params(self):
-        """Return the packed kernel parameter vector."""
+    def kernel_params(self) -> np.ndarray:
+        """
+        Return the packed kernel parameter vector.
+
+        Returns
+        -------
+        numpy.ndarray
+            :meth:`LayeredParams.to_array` of the model's parameters.
+
+        """
         return self.params.to_array()
 
     _step_kernel = staticmethod(lk.ly_step)
     _batch_kernel = staticmethod(lk.ly_batch)
 
-    def simulate_terms(self, t, x, v=None, dt0=0.0):
+    def simulate_terms(self, t: ArrayLike, x: ArrayLike, v: ArrayLike | None = None,
+                       dt0: float = 0.0) -> tuple[Simulation, dict[str, np.ndarray]]:
         """
         Run :meth:`simulate` and also return the force terms of every sample.
 
         ``sim.force`` includes the terms of enabled user effects (as :meth:`simulate`); the
         returned ``terms`` are the kernel's tissue terms only.
 
-        :return: ``(Simulation, terms)``; ``terms`` maps ``front`` (stiffness + cutting, N),
-            ``stiffness`` (N), ``cohesive`` (N), ``wedge`` (N), ``friction`` (N), ``normal``
-            (cavity normal force, N), ``fascia`` (interface band at the tip, -1 none),
-            ``layer`` (layer at the tip, -1 outside) and ``puncture_layer`` (interface index of
-            a puncture event, -1 none) to arrays
+        Parameters
+        ----------
+        t : array_like
+            Sample times, s since the start of the recording (non-decreasing).
+        x : array_like
+            Depths, m.
+        v : array_like, optional
+            Speeds, m/s (default: backward differences of ``x``).
+        dt0 : float, default 0.0
+            Time step assumed before the first sample, s.
+
+        Returns
+        -------
+        sim : Simulation
+            As :meth:`simulate` returns it.
+        terms : dict of str to numpy.ndarray
+            Maps ``front`` (stiffness + cutting, N), ``stiffness`` (N), ``cohesive`` (N),
+            ``wedge`` (N), ``friction`` (N), ``normal`` (cavity normal force, N), ``fascia``
+            (interface band at the tip, -1 none), ``layer`` (layer at the tip, -1 outside) and
+            ``puncture_layer`` (interface index of a puncture event, -1 none) to arrays.
+
         """
         t = np.ascontiguousarray(t, dtype=float)
         x = np.ascontiguousarray(x, dtype=float)
@@ -572,11 +905,25 @@ class LayeredModel(Model):
 LAYERED_PRESETS = pl.CASES
 
 
-def layered_preset(name):
+def layered_preset(name: str) -> LayeredParams:
     """
     Return the :class:`LayeredParams` of puncture case ``name`` (Tables 1-2 of paper 001).
 
-    :raises ValueError: if ``name`` is not one of :data:`LAYERED_PRESETS`.
+    Parameters
+    ----------
+    name : str
+        One of :data:`LAYERED_PRESETS`.
+
+    Returns
+    -------
+    LayeredParams
+        The case's parameters, converted to SI.
+
+    Raises
+    ------
+    ValueError
+        If ``name`` is not one of :data:`LAYERED_PRESETS`.
+
     """
     return LayeredParams(**pl.preset_si(name))
 

@@ -35,9 +35,12 @@ be a finite number or a string with a unit of the right kind (``speed: '5 N'`` i
 signs and ranges are checked, and the message names the file, the key and the value.
 """
 
+from __future__ import annotations
+
 from dataclasses import dataclass
 import difflib
 import math
+import os
 import re
 
 import numpy as np
@@ -191,15 +194,30 @@ def _checked(mapping, schema, where, resolved=None):
     return out
 
 
-def validate_motion(spec, source='motion'):
+def validate_motion(spec: dict, source: str = 'motion') -> dict:
     """
     Return the motion ``spec`` checked and in SI.
 
     ``{rate_hz, accel, approach, repeats, insertions: [{speed, depth, hold, retract_speed,
     pause}]}`` (floats, s, m, m/s, m/s^2, Hz).
 
-    :param source: the file name, for the messages
-    :raises ValueError: naming the file, the key and the value of the first problem
+    Parameters
+    ----------
+    spec : dict
+        The motion mapping (values as numbers in SI or strings with units).
+    source : str, default 'motion'
+        The file name, for the messages.
+
+    Returns
+    -------
+    dict
+        The spec with every key, values in SI (floats, s, m, m/s, m/s^2, Hz).
+
+    Raises
+    ------
+    ValueError
+        Naming the file, the key and the value of the first problem.
+
     """
     if not isinstance(spec, dict):
         raise ValueError(f'{source}: a motion file is a mapping with keys '
@@ -245,12 +263,28 @@ def _move_duration(d, vmax, accel):
     return 2.0 * ta + (d - accel * ta * ta) / vmax
 
 
-def load_motion(path):
+def load_motion(path: str | os.PathLike[str]) -> tuple[dict, dict]:
     """
     Read and validate a motion YAML file; return ``(raw mapping, SI spec)``.
 
-    :raises ValueError: unreadable file, YAML syntax error (line and column), or a problem
-        found by :func:`validate_motion`
+    Parameters
+    ----------
+    path : str or os.PathLike
+        The motion YAML file.
+
+    Returns
+    -------
+    raw : dict
+        The mapping as read.
+    spec : dict
+        :func:`validate_motion` of it, SI.
+
+    Raises
+    ------
+    ValueError
+        Unreadable file, YAML syntax error (line and column), or a problem found by
+        :func:`validate_motion`.
+
     """
     import yaml
     try:
@@ -274,7 +308,23 @@ def load_motion(path):
 
 @dataclass
 class Motion:
-    """A sampled motion: times (s), depth (m), speed (m/s), insertion index and label code."""
+    """
+    A sampled motion: times (s), depth (m), speed (m/s), insertion index and label code.
+
+    Attributes
+    ----------
+    t : numpy.ndarray
+        Sample times, s.
+    x : numpy.ndarray
+        Depth, m.
+    v : numpy.ndarray
+        Speed, m/s.
+    insertion : numpy.ndarray
+        Insertion index of each sample (int32).
+    label : numpy.ndarray
+        Label code of each sample (int8, index into ``LABELS``).
+
+    """
 
     t: np.ndarray
     x: np.ndarray
@@ -283,8 +333,8 @@ class Motion:
     label: np.ndarray
 
     @property
-    def n_insertions(self):
-        """Return the number of insertions."""
+    def n_insertions(self) -> int:
+        """The number of insertions."""
         return int(self.insertion.max()) + 1 if self.insertion.size else 0
 
 
@@ -315,11 +365,25 @@ def _move_profile(d, vmax, accel):
     return total, pos, vel
 
 
-def build_motion(spec):
+def build_motion(spec: dict) -> Motion:
     """
     Sample the motion ``spec`` (see module docstring) and return a :class:`Motion`.
 
-    :raises ValueError: when :func:`validate_motion` finds a problem
+    Parameters
+    ----------
+    spec : dict
+        The motion mapping (as for :func:`validate_motion`).
+
+    Returns
+    -------
+    Motion
+        The sampled motion, at ``rate_hz``.
+
+    Raises
+    ------
+    ValueError
+        When :func:`validate_motion` finds a problem.
+
     """
     spec = validate_motion(spec)
     rate = spec['rate_hz']

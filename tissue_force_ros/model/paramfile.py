@@ -34,9 +34,13 @@ Reading is strict (the file and the key are named in every message):
 Writing is atomic: the file is written beside the target and renamed into place when complete.
 """
 
+from __future__ import annotations
+
+from collections.abc import Callable, Iterable, Mapping
 import difflib
 import math
 import os
+from typing import TYPE_CHECKING
 import warnings
 
 import yaml
@@ -44,6 +48,10 @@ import yaml
 from .effects import effect_names, Effects, SPECS
 from .presets import load_preset, preset_names
 from ..atomic import atomic_write
+
+if TYPE_CHECKING:
+    from .layered import LayeredModel, LayeredParams
+    from .three_phase import ThreePhaseModel, ThreePhaseParams
 
 NODE_NAME = 'force_node'
 
@@ -80,8 +88,26 @@ def _did_you_mean(word, choices, cutoff=0.6):
     return f' (did you mean {hit!r}?)' if hit else ''
 
 
-def model_class(model_name):
-    """Return the model class for ``'three_phase'`` or ``'layered'``."""
+def model_class(model_name: str) -> type[ThreePhaseModel] | type[LayeredModel]:
+    """
+    Return the model class for ``'three_phase'`` or ``'layered'``.
+
+    Parameters
+    ----------
+    model_name : str
+        ``'three_phase'`` or ``'layered'``.
+
+    Returns
+    -------
+    type
+        :class:`.three_phase.ThreePhaseModel` or :class:`.layered.LayeredModel`.
+
+    Raises
+    ------
+    ValueError
+        On any other name.
+
+    """
     if model_name == 'three_phase':
         from .three_phase import ThreePhaseModel
         return ThreePhaseModel
@@ -116,7 +142,7 @@ def _check_value(value, default, where):
     return _number(value, where)
 
 
-def missing_keys(model_name, keys):
+def missing_keys(model_name: str, keys: Iterable[str]) -> list[str]:
     """
     Return the parameters of a ``model_name`` namespace that ``keys`` leave out, without default.
 
@@ -125,6 +151,19 @@ def missing_keys(model_name, keys):
     The one rule of a complete namespace: :func:`check_model_namespace` (``check-params``, every
     reader of parameter files) refuses a namespace with any of them missing, and the force node
     warns when its overrides give a namespace in part (the preset supplies these).
+
+    Parameters
+    ----------
+    model_name : str
+        ``'three_phase'`` or ``'layered'``.
+    keys : collection of str
+        The keys the namespace gives.
+
+    Returns
+    -------
+    list of str
+        The parameters left out that have no documented default.
+
     """
     from dataclasses import fields
     optional = OPTIONAL_KEYS[model_name]
@@ -132,12 +171,31 @@ def missing_keys(model_name, keys):
             if not f.name.startswith('_') and f.name not in keys and f.name not in optional]
 
 
-def check_model_namespace(model_name, values, source='<mapping>'):
+def check_model_namespace(model_name: str, values: Mapping,
+                          source: str = '<mapping>') -> dict:
     """
     Return the checked ``values`` of a model namespace (``three_phase:`` or ``layered:``).
 
-    :raises ValueError: on a non-mapping, an unknown key (with the nearest known one), a
-        missing key without a documented default, or a value that is not a finite number
+    Parameters
+    ----------
+    model_name : str
+        ``'three_phase'`` or ``'layered'``.
+    values : mapping
+        The namespace's ``{parameter: value}``, SI.
+    source : str, default '<mapping>'
+        The file name, for the messages.
+
+    Returns
+    -------
+    dict
+        ``{parameter: value}``, numbers as floats (lists of floats).
+
+    Raises
+    ------
+    ValueError
+        On a non-mapping, an unknown key (with the nearest known one), a missing key without
+        a documented default, or a value that is not a finite number.
+
     """
     from dataclasses import fields, MISSING
     where = f'{source}: {model_name}'
@@ -167,12 +225,28 @@ def check_model_namespace(model_name, values, source='<mapping>'):
     return out
 
 
-def check_effects(mapping, source='<mapping>'):
+def check_effects(mapping: Mapping | None, source: str = '<mapping>') -> dict:
     """
     Return ``mapping`` (``effects:`` of a parameter file) with checked values.
 
-    :raises ValueError: unknown effect or parameter (nearest name suggested), a value that is
-        not a finite number
+    Parameters
+    ----------
+    mapping : mapping or None
+        ``{effect: {param: value}}``, SI.
+    source : str, default '<mapping>'
+        The file name, for the messages.
+
+    Returns
+    -------
+    dict
+        ``{effect: {param: value}}``, values as floats.
+
+    Raises
+    ------
+    ValueError
+        Unknown effect or parameter (nearest name suggested), a value that is not a finite
+        number.
+
     """
     if mapping is None:
         return {}
@@ -233,17 +307,42 @@ def _unwrap(mapping, source):
     return mapping
 
 
-def parse_params(mapping, source='<mapping>', warn=None):
+def parse_params(mapping: Mapping, source: str = '<mapping>',
+                 warn: Callable[[str], object] | None = None
+                 ) -> tuple[str, ThreePhaseParams | LayeredParams, Effects, dict]:
     """
     Return ``(model_name, params, effects, extra)`` from a parameter mapping.
 
     ``mapping`` is the ``ros__parameters`` dict (or the whole file dict). ``extra`` holds the
     keys that are not model parameters (fit statistics, uncertainties, node settings).
 
-    :param warn: called with a one-line message for each unknown extra key (default: a Python
-        ``UserWarning``)
-    :raises ValueError: on a missing model namespace, an unknown or missing parameter, a
-        near-miss of a known key, or a value that is not a finite number (see module doc)
+    Parameters
+    ----------
+    mapping : mapping
+        The ``ros__parameters`` dict (or the whole file dict).
+    source : str, default '<mapping>'
+        The file name, for the messages.
+    warn : callable, optional
+        Called with a one-line message for each unknown extra key (default: a Python
+        ``UserWarning``).
+
+    Returns
+    -------
+    model_name : str
+        ``'three_phase'`` or ``'layered'``.
+    params : ThreePhaseParams or LayeredParams
+        The model's parameters, SI.
+    effects : Effects
+        The enabled effects.
+    extra : dict
+        The keys that are not model parameters.
+
+    Raises
+    ------
+    ValueError
+        On a missing model namespace, an unknown or missing parameter, a near-miss of a known
+        key, or a value that is not a finite number (see module doc).
+
     """
     warn = warn or _default_warn
     mapping = _unwrap(mapping, source)
@@ -292,13 +391,31 @@ def parse_params(mapping, source='<mapping>', warn=None):
     return model_name, params, effects, extra
 
 
-def load_params(path_or_preset, warn=None):
+def load_params(path_or_preset: str | os.PathLike[str],
+                warn: Callable[[str], object] | None = None
+                ) -> tuple[str, ThreePhaseParams | LayeredParams, Effects, dict]:
     """
     Return ``(model_name, params, effects, extra)`` from a YAML file or a preset name.
 
-    :param warn: see :func:`parse_params`
-    :raises ValueError: no such file or preset, not YAML, or a parameter problem (the file and
-        the key are named)
+    Parameters
+    ----------
+    path_or_preset : str or os.PathLike
+        A parameter file, or a preset name (:func:`.presets.preset_names`) when no file of
+        that name exists.
+    warn : callable, optional
+        See :func:`parse_params`.
+
+    Returns
+    -------
+    tuple
+        ``(model_name, params, effects, extra)`` as :func:`parse_params` returns them.
+
+    Raises
+    ------
+    ValueError
+        No such file or preset, not YAML, or a parameter problem (the file and the key are
+        named).
+
     """
     path_or_preset = os.fspath(path_or_preset)
     if not os.path.exists(path_or_preset) and path_or_preset in preset_names():
@@ -350,8 +467,34 @@ def _ros_value(v, keep_ints=False):
     return v
 
 
-def params_document(model_name, params, effects=None, extra=None):
-    """Return the parameter-file mapping ``{force_node: {ros__parameters: ...}}``."""
+def params_document(model_name: str, params: ThreePhaseParams | LayeredParams,
+                    effects: Effects | Mapping | None = None,
+                    extra: Mapping | None = None) -> dict:
+    """
+    Return the parameter-file mapping ``{force_node: {ros__parameters: ...}}``.
+
+    Parameters
+    ----------
+    model_name : str
+        ``'three_phase'`` or ``'layered'``.
+    params : ThreePhaseParams or LayeredParams
+        The model's parameters, SI.
+    effects : Effects or mapping, optional
+        The enabled effects.
+    extra : mapping, optional
+        Further keys (fit statistics, uncertainties, node settings).
+
+    Returns
+    -------
+    dict
+        The document, values as ROS 2 parameter values.
+
+    Raises
+    ------
+    ValueError
+        If a value is not finite.
+
+    """
     body = {'model': model_name, model_name: _ros_value(params.to_dict())}
     effects = effects if isinstance(effects, Effects) else Effects(effects)
     if len(effects):
@@ -387,12 +530,36 @@ def _represent_str(dumper, text):
 _ParamDumper.add_representer(str, _represent_str)
 
 
-def write_params(path, model_name, params, effects=None, extra=None, header=None):
+def write_params(path: str | os.PathLike[str], model_name: str,
+                 params: ThreePhaseParams | LayeredParams,
+                 effects: Effects | Mapping | None = None, extra: Mapping | None = None,
+                 header: str | None = None) -> None:
     """
     Write a ROS 2 parameter file the force node loads unchanged.
 
     The document is built (and checked: every value finite) before anything is written, then
     written to a temporary file beside ``path`` and renamed into place.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        The file to write.
+    model_name : str
+        ``'three_phase'`` or ``'layered'``.
+    params : ThreePhaseParams or LayeredParams
+        The model's parameters, SI.
+    effects : Effects or mapping, optional
+        The enabled effects.
+    extra : mapping, optional
+        Further keys (fit statistics, uncertainties, node settings).
+    header : str, optional
+        Text written as ``#`` comment lines above the document.
+
+    Raises
+    ------
+    ValueError
+        If a value is not finite (nothing is written then).
+
     """
     doc = params_document(model_name, params, effects, extra)
     text = ''.join(f'# {line}\n' for line in (header or '').splitlines())

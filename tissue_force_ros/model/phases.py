@@ -47,7 +47,20 @@ EVENT_NAMES = {
 }
 
 
-def event_list(mask):
-    """Return the names of the events set in bit mask ``mask``."""
+def event_list(mask: int) -> list[str]:
+    """
+    Return the names of the events set in bit mask ``mask``.
+
+    Parameters
+    ----------
+    mask : int
+        Event bit mask (bits ``EV_*``).
+
+    Returns
+    -------
+    list of str
+        The names of :data:`EVENT_NAMES` whose bit is set.
+
+    """
     mask = int(mask)
     return [name for code, name in EVENT_NAMES.items() if mask >> code & 1]

@@ -20,8 +20,15 @@ through :func:`units.to_si` / :func:`units.poly_to_si`. ``load_preset(name)`` re
 ``(model_name, params)``; the six puncture cases of paper 001 live in :mod:`.layered`.
 """
 
+from __future__ import annotations
+
+from typing import TYPE_CHECKING
+
 from .three_phase import ThreePhaseParams
 from .units import poly_to_si, to_si
+
+if TYPE_CHECKING:
+    from .layered import LayeredParams
 
 PAPER_000 = ('Sadeghnejad et al., Phenomenological tissue fracture modeling for an ESSS '
              'training system, Med. Eng. Phys. 2019, doi:10.1016/j.medengphy.2019.02.004')
@@ -66,8 +73,16 @@ def _convert(entry):
     return float(to_si(value, unit))
 
 
-def sheep_cof_2019():
-    """Return the published three-phase parameters of paper 000 in SI."""
+def sheep_cof_2019() -> ThreePhaseParams:
+    """
+    Return the published three-phase parameters of paper 000 in SI.
+
+    Returns
+    -------
+    ThreePhaseParams
+        The sheep set, converted from the paper's units.
+
+    """
     return ThreePhaseParams(**{name: _convert(e) for name, e in SHEEP_COF_2019.items()})
 
 
@@ -92,16 +107,40 @@ def _layered():
     return LAYERED_PRESETS, layered_preset
 
 
-def preset_names():
-    """Return every preset name, three-phase first."""
+def preset_names() -> list[str]:
+    """
+    Return every preset name, three-phase first.
+
+    Returns
+    -------
+    list of str
+        The three-phase presets, then the layered ones.
+
+    """
     return list(THREE_PHASE_PRESETS) + list(_layered()[0])
 
 
-def load_preset(name):
+def load_preset(name: str) -> tuple[str, ThreePhaseParams | LayeredParams]:
     """
     Return ``(model_name, params)`` of preset ``name``.
 
-    :raises ValueError: if no preset has that name.
+    Parameters
+    ----------
+    name : str
+        One of :func:`preset_names`.
+
+    Returns
+    -------
+    model_name : str
+        ``'three_phase'`` or ``'layered'``.
+    params : ThreePhaseParams or LayeredParams
+        The preset's parameters, SI.
+
+    Raises
+    ------
+    ValueError
+        If no preset has that name.
+
     """
     if name in THREE_PHASE_PRESETS:
         return 'three_phase', THREE_PHASE_PRESETS[name]()

@@ -125,17 +125,49 @@ def _case(name):
     return name
 
 
-def table2_si(name):
-    """Return Table 2 of case ``name`` in SI: ``{sigma_mn, G_c, K, delta0, delta_f}``."""
+def table2_si(name: str) -> dict[str, float]:
+    """
+    Return Table 2 of case ``name`` in SI: ``{sigma_mn, G_c, K, delta0, delta_f}``.
+
+    Parameters
+    ----------
+    name : str
+        One of :data:`CASES`.
+
+    Returns
+    -------
+    dict of str to float
+        ``sigma_mn`` Pa, ``G_c`` J/m^2, ``K`` Pa/m, ``delta0`` m, ``delta_f`` m.
+
+    Raises
+    ------
+    ValueError
+        If ``name`` is not one of :data:`CASES`.
+
+    """
     row = TABLE2[_case(name)]
     return {col: float(to_si(val, unit)) for (col, unit, _), val in zip(TABLE2_COLUMNS, row)}
 
 
-def preset_si(name):
+def preset_si(name: str) -> dict[str, float | list]:
     """
     Return the SI keyword arguments of ``LayeredParams`` for case ``name``.
 
-    :raises ValueError: if ``name`` is not one of :data:`CASES`.
+    Parameters
+    ----------
+    name : str
+        One of :data:`CASES`.
+
+    Returns
+    -------
+    dict
+        Keyword arguments of ``LayeredParams``, SI.
+
+    Raises
+    ------
+    ValueError
+        If ``name`` is not one of :data:`CASES`.
+
     """
     mus, _ = TABLE1[_case(name)]
     tops = [float(to_si(v, GEOMETRY['layer_tops'][1])) for v in GEOMETRY['layer_tops'][0]]
@@ -164,13 +196,39 @@ def preset_si(name):
     return kw
 
 
-def experiment_si():
-    """Return the experiment's probe speed (m/s), cut-offs (N, m) and model depth (m) in SI."""
+def experiment_si() -> dict[str, float]:
+    """
+    Return the experiment's probe speed (m/s), cut-offs (N, m) and model depth (m) in SI.
+
+    Returns
+    -------
+    dict of str to float
+        The experiment's values by name, SI.
+
+    """
     return {k: float(to_si(v, u)) for k, (v, u, _) in EXPERIMENT.items()}
 
 
-def sources(name):
-    """Return ``[(parameter, value, unit, source)]`` rows of case ``name`` as published."""
+def sources(name: str) -> list[tuple]:
+    """
+    Return ``[(parameter, value, unit, source)]`` rows of case ``name`` as published.
+
+    Parameters
+    ----------
+    name : str
+        One of :data:`CASES`.
+
+    Returns
+    -------
+    list of tuple
+        ``(parameter, value, unit, source)`` rows, values in the published units.
+
+    Raises
+    ------
+    ValueError
+        If ``name`` is not one of :data:`CASES`.
+
+    """
     mus, _ = TABLE1[_case(name)]
     rows = []
     for key, (vals, unit, src) in GEOMETRY.items():

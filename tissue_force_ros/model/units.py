@@ -21,7 +21,11 @@ The papers publish mm, mm/min, kPa, MPa/mm and kJ/m²; every interface of the pa
 polynomial ``y = sum c_k x^k`` given the units of ``y`` and ``x``.
 """
 
+from __future__ import annotations
+
 import re
+
+from numpy.typing import ArrayLike
 
 # SI factor of each base symbol.
 _BASE = {
@@ -39,7 +43,7 @@ _BASE = {
 _TOKEN = re.compile(r'\s*([A-Za-z1]+)(?:\^(-?\d+))?\s*')
 
 
-def to_si(value, unit):
+def to_si(value: ArrayLike, unit: str) -> ArrayLike:
     """
     Return ``value`` given in ``unit`` converted to SI.
 
@@ -47,13 +51,47 @@ def to_si(value, unit):
     ``'N/mm^2'``, ``'N*s/m'``, ``'MPa/mm'``, ``'kJ/m^2'``; ``''`` or ``'1'`` is dimensionless.
     Works on floats and numpy arrays alike.
 
-    :raises ValueError: if a symbol is unknown.
+    Parameters
+    ----------
+    value : float or numpy.ndarray
+        The value(s), in ``unit``.
+    unit : str
+        The unit expression.
+
+    Returns
+    -------
+    float or numpy.ndarray
+        ``value`` times the SI factor of ``unit``.
+
+    Raises
+    ------
+    ValueError
+        If a symbol is unknown.
+
     """
     return value * si_factor(unit)
 
 
-def si_factor(unit):
-    """Return the SI factor of a unit expression (see :func:`to_si`)."""
+def si_factor(unit: str | None) -> float:
+    """
+    Return the SI factor of a unit expression (see :func:`to_si`).
+
+    Parameters
+    ----------
+    unit : str or None
+        The unit expression (``None`` or ``''``: dimensionless).
+
+    Returns
+    -------
+    float
+        The factor that converts a value in ``unit`` to SI.
+
+    Raises
+    ------
+    ValueError
+        If a symbol is unknown.
+
+    """
     unit = (unit or '1').replace('·', '*').replace('²', '^2').replace('³', '^3')
     unit = unit.replace('µ', 'u').replace('N.m', 'N*m').replace('N.mm', 'N*mm')
     factor = 1.0
@@ -73,7 +111,8 @@ def si_factor(unit):
     return factor
 
 
-def poly_to_si(coeffs, y_unit, x_unit, first_power=0):
+def poly_to_si(coeffs: ArrayLike, y_unit: str, x_unit: str,
+               first_power: int = 0) -> list[float]:
     """
     Convert the coefficients of a published polynomial ``y = sum_k c_k x^(k + first_power)``.
 
@@ -81,6 +120,28 @@ def poly_to_si(coeffs, y_unit, x_unit, first_power=0):
     in ``x_unit``; the SI coefficient of ``x^n`` is ``c * f_y / f_x^n``. Example: eq. 27 of
     paper 000, ``X_f`` in mm with ``v`` in mm/min (``first_power=0``), or ``f_s(x)`` in N with
     ``x`` in mm starting at ``x^1`` (``first_power=1``).
+
+    Parameters
+    ----------
+    coeffs : sequence of float
+        The published coefficients, ``coeffs[k]`` of ``x^(k + first_power)``.
+    y_unit : str
+        Unit ``y`` is published in.
+    x_unit : str
+        Unit ``x`` is published in.
+    first_power : int, default 0
+        Power of ``x`` that ``coeffs[0]`` multiplies.
+
+    Returns
+    -------
+    list of float
+        The SI coefficients, in the same order.
+
+    Raises
+    ------
+    ValueError
+        If a unit symbol is unknown.
+
     """
     fy = si_factor(y_unit)
     fx = si_factor(x_unit)
