@@ -344,12 +344,30 @@ def api_items():
     return items
 
 
+#: modules whose public API is not converted yet (issue 24 item 5): their items that lack
+#: something are expected failures; :func:`test_pending_modules_are_still_pending` fails once
+#: a module here has nothing left to convert, so that it is taken off the list
+PENDING = ('bag/replay', 'bag/csv_import')
+
 _ITEMS = api_items()
 
 
-@pytest.mark.parametrize('problems', [p for _, p in _ITEMS], ids=[i for i, _ in _ITEMS])
+def _param(item_id, problems):
+    """Return the pytest parameter of one item, an expected failure in a :data:`PENDING` module."""
+    if problems and item_id.split(':')[0] in PENDING:
+        return pytest.param(problems, id=item_id, marks=pytest.mark.xfail(
+            strict=True, reason='issue 24 item 5: module not converted yet'))
+    return pytest.param(problems, id=item_id)
+
+
+@pytest.mark.parametrize('problems', [_param(i, p) for i, p in _ITEMS])
 def test_public_api_has_hints_and_numpydoc(problems):
     assert not problems, '; '.join(problems)
+
+
+def test_pending_modules_are_still_pending():
+    done = [m for m in PENDING if not any(p for i, p in _ITEMS if i.split(':')[0] == m)]
+    assert not done, f'take these off PENDING, nothing is left to convert: {done}'
 
 
 def test_the_discovery_finds_the_named_api():

@@ -33,9 +33,13 @@ Messages are therefore grouped by (encapsulation, frame_id length) and each grou
 decoded in one go through a numpy structured dtype.
 """
 
+from __future__ import annotations
+
+from collections.abc import Mapping
 from functools import lru_cache
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from .msgdefs import POSE_STAMPED, TWIST_STAMPED, WRENCH_STAMPED
 
@@ -103,8 +107,28 @@ def message_dtype(type_name, frame_len, order='<', alignment=8, record=False):
     return np.dtype({'names': names, 'formats': formats, 'offsets': offsets, 'itemsize': pos})
 
 
-def split_stamp(t_ns):
-    """Split int64 nanoseconds into (sec int32, nanosec uint32) as builtin_interfaces/Time."""
+def split_stamp(t_ns: ArrayLike) -> tuple[np.ndarray, np.ndarray]:
+    """
+    Split int64 nanoseconds into (sec int32, nanosec uint32) as builtin_interfaces/Time.
+
+    Parameters
+    ----------
+    t_ns : array_like
+        Times, int64 ns.
+
+    Returns
+    -------
+    sec : numpy.ndarray
+        Whole seconds, int32.
+    nanosec : numpy.ndarray
+        Nanoseconds within the second, uint32.
+
+    Raises
+    ------
+    ValueError
+        If a stamp is outside the int32 seconds range.
+
+    """
     t_ns = np.asarray(t_ns, dtype=np.int64)
     sec = np.floor_divide(t_ns, 1_000_000_000)
     if sec.size and (sec.min() < -2**31 or sec.max() >= 2**31):
@@ -149,8 +173,28 @@ def encode_records(type_name, frame_id, t_ns, values, channel_id, sequence, log_
     return rec.view(np.uint8).reshape(n, dt.itemsize)
 
 
-def encode_payloads(type_name, frame_id, t_ns, values):
-    """Encode n messages as CDR payloads (with encapsulation header): (n, size) uint8."""
+def encode_payloads(type_name: str, frame_id: str, t_ns: ArrayLike,
+                    values: Mapping[str, ArrayLike]) -> np.ndarray:
+    """
+    Encode n messages as CDR payloads (with encapsulation header): (n, size) uint8.
+
+    Parameters
+    ----------
+    type_name : str
+        A key of :data:`LAYOUTS`.
+    frame_id : str
+        ``header.frame_id`` of every message.
+    t_ns : array_like
+        (n,) ``header.stamp``, int64 ns.
+    values : mapping
+        Dict field -> (n, k) array, fields as in :data:`LAYOUTS`.
+
+    Returns
+    -------
+    numpy.ndarray
+        (n, size) uint8, one payload per row.
+
+    """
     fid = frame_id.encode('utf-8')
     dt = message_dtype(type_name, len(fid), '<', 8)
     n = len(t_ns)

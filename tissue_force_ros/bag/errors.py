@@ -14,6 +14,10 @@
 
 """The one exception the bag layer raises for damaged, empty or inconsistent recordings."""
 
+from __future__ import annotations
+
+import os
+
 
 class BagError(ValueError):
     """
@@ -22,13 +26,32 @@ class BagError(ValueError):
     The message names the file and, where they are known, the topic and the byte offset of the
     damage. The same facts are kept as attributes so that callers need not parse the text.
 
-    :ivar path: path of the bag (file or rosbag2 folder), or ``None``
-    :ivar topic: topic concerned, or ``None``
-    :ivar offset: byte offset in the file where the problem was found, or ``None``
-    :ivar reason: the message without the location prefix
+    Parameters
+    ----------
+    reason : str
+        What is wrong (the message without the location prefix).
+    path : str or os.PathLike, optional
+        Path of the bag (file or rosbag2 folder).
+    topic : str, optional
+        Topic concerned.
+    offset : int, optional
+        Byte offset in the file where the problem was found.
+
+    Attributes
+    ----------
+    path : str or None
+        Path of the bag (file or rosbag2 folder), or ``None``.
+    topic : str or None
+        Topic concerned, or ``None``.
+    offset : int or None
+        Byte offset in the file where the problem was found, or ``None``.
+    reason : str
+        The message without the location prefix.
+
     """
 
-    def __init__(self, reason, path=None, topic=None, offset=None):
+    def __init__(self, reason: object, path: str | os.PathLike[str] | None = None,
+                 topic: str | None = None, offset: int | None = None) -> None:
         self.reason = str(reason)
         self.path = None if path is None else str(path)
         self.topic = topic

@@ -30,7 +30,10 @@ smoothing of the pose); a twist that disagrees with the pose (another frame, a s
 lag) is not used.
 """
 
+from __future__ import annotations
+
 import numpy as np
+from numpy.typing import ArrayLike
 from scipy.signal import lfilter
 
 #: s, the time constant over which the pose sets the fused depth
@@ -40,8 +43,21 @@ FUSION_S = 0.5
 RESOLUTION_M = 1e-7
 
 
-def position_noise(x):
-    """Return the robust noise of a sampled position ``x`` (m) from its second differences."""
+def position_noise(x: ArrayLike) -> float:
+    """
+    Return the robust noise of a sampled position ``x`` (m) from its second differences.
+
+    Parameters
+    ----------
+    x : array_like
+        Sampled position, m.
+
+    Returns
+    -------
+    float
+        The noise's standard deviation, m (0 for fewer than 8 samples).
+
+    """
     x = np.asarray(x, dtype=float)
     if x.size < 8:
         return 0.0
@@ -49,13 +65,33 @@ def position_noise(x):
     return float(1.4826 * np.median(np.abs(d2 - np.median(d2))) / np.sqrt(6.0))
 
 
-def fused_depth(t, x, v, time_constant=FUSION_S):
+def fused_depth(t: ArrayLike, x: ArrayLike, v: ArrayLike,
+                time_constant: float = FUSION_S) -> tuple[np.ndarray, str]:
     """
     Return ``(x_hat, note)``.
 
     The depth fused from the pose ``x`` (m) and the twist ``v`` (m/s) at times ``t`` (s), and a
     sentence on what was done (``x`` returned unchanged when the pose is noise-free, the sampling
     uneven or the twist disagrees with the pose).
+
+    Parameters
+    ----------
+    t : array_like
+        Sample times, s.
+    x : array_like
+        Depth from the pose, m.
+    v : array_like
+        Speed from the twist, m/s.
+    time_constant : float, default FUSION_S
+        Time constant of the fusion, s.
+
+    Returns
+    -------
+    x_hat : numpy.ndarray
+        The fused depth, m.
+    note : str
+        What was done.
+
     """
     t, x, v = (np.asarray(a, dtype=float) for a in (t, x, v))
     sigma = position_noise(x)

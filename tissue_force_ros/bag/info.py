@@ -14,6 +14,9 @@
 
 """What a bag holds, the setup used and the insertions found (``tissue-force info``)."""
 
+from __future__ import annotations
+
+from collections.abc import Mapping
 from datetime import datetime, timezone
 import os
 
@@ -26,7 +29,9 @@ from .trials import analyse_bag
 SCHEMA_ID = 'tissue_force.info/1'
 
 
-def bag_info(path, setup=None, topics=None, recover=False, position_unit=None):
+def bag_info(path: str | os.PathLike[str], setup: Mapping | None = None,
+             topics: Mapping[str, str] | None = None, recover: bool = False,
+             position_unit: str | None = None) -> dict:
     """
     Describe one bag as an ``info-1`` object (SPEC section 6), with extra keys.
 
@@ -36,7 +41,29 @@ def bag_info(path, setup=None, topics=None, recover=False, position_unit=None):
     from the bag's first sample). Extras: files, size, message count, start/end, profile,
     library, compression, and ``setup.note`` when there is no analysis.
 
-    :raises BagError: when the bag itself cannot be read
+    Parameters
+    ----------
+    path : str or os.PathLike
+        ``.mcap`` file or rosbag2 folder.
+    setup : mapping, optional
+        Setup overriding the metadata record, as for :func:`.trials.load_trials`.
+    topics : mapping, optional
+        ``{'pose': ..., 'twist': ..., 'wrench': ...}`` topic names.
+    recover : bool, default False
+        Read a damaged bag in recover mode.
+    position_unit : {None, 'm', 'mm'}, optional
+        As for :func:`.trials.load_trials`.
+
+    Returns
+    -------
+    dict
+        The ``info-1`` object.
+
+    Raises
+    ------
+    BagError
+        When the bag itself cannot be read.
+
     """
     path = os.fspath(path)
     bag = read_bag(path, topics=[], recover=recover)
@@ -99,8 +126,21 @@ def _size(n):
     return f'{n} B'
 
 
-def format_info(info):
-    """Return the human-readable report of one :func:`bag_info` object (like ros2 bag info)."""
+def format_info(info: dict) -> str:
+    """
+    Return the human-readable report of one :func:`bag_info` object (like ros2 bag info).
+
+    Parameters
+    ----------
+    info : dict
+        A :func:`bag_info` object.
+
+    Returns
+    -------
+    str
+        The report, several lines.
+
+    """
     lab = '{:<19s}'.format
     lines = [lab('Files:') + ('\n' + ' ' * 19).join(info['files']),
              lab('Bag size:') + _size(info['size_bytes']),

@@ -62,7 +62,21 @@ def msg_text(name: str) -> str:
     """
     Return the ``.msg`` text of ``pkg/Type`` (or ``pkg/msg/Type``).
 
-    :raises LookupError: when no installed or checked-out ``.msg`` file holds it
+    Parameters
+    ----------
+    name : str
+        ``pkg/Type`` or ``pkg/msg/Type``.
+
+    Returns
+    -------
+    str
+        The ``.msg`` text.
+
+    Raises
+    ------
+    LookupError
+        When no installed or checked-out ``.msg`` file holds it.
+
     """
     pkg, _, typ = name.replace('/msg/', '/').partition('/')
     known = _known_texts().get(f'{pkg}/{typ}')
@@ -79,7 +93,22 @@ def msg_text(name: str) -> str:
 
 
 def field_types(text: str, pkg: str) -> list:
-    """Return the non-primitive field types of a ``.msg`` text as ``pkg/Type``, in order."""
+    """
+    Return the non-primitive field types of a ``.msg`` text as ``pkg/Type``, in order.
+
+    Parameters
+    ----------
+    text : str
+        The ``.msg`` text.
+    pkg : str
+        Its package, for types named without one.
+
+    Returns
+    -------
+    list of str
+        ``pkg/Type`` of each non-primitive field type.
+
+    """
     out = []
     for line in text.splitlines():
         line = line.split('#', 1)[0].strip()
@@ -107,7 +136,21 @@ def definition(type_name: str) -> str:
     Its ``.msg`` text, then each type it depends on (depth first, once each) after the ``MSG:``
     separator.
 
-    :raises LookupError: when a ``.msg`` file of the type or of a dependency is missing
+    Parameters
+    ----------
+    type_name : str
+        ``pkg/msg/Type``.
+
+    Returns
+    -------
+    str
+        The schema text (``ros2msg``, dependencies concatenated).
+
+    Raises
+    ------
+    LookupError
+        When a ``.msg`` file of the type or of a dependency is missing.
+
     """
     if type_name in DEFINITIONS:
         return DEFINITIONS[type_name]

@@ -29,15 +29,19 @@ is left, it stops with a clear message instead. :func:`describe_damage` gives th
 used for a damaged file: every damaged place, by byte offset, as a recover-mode scan finds it.
 """
 
+from __future__ import annotations
+
 from bisect import bisect_right
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 import os
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from . import cdr
 from .errors import BagError
-from .reader import read_bag
+from .reader import BagData, read_bag, TopicData
 
 #: largest plausible magnitude of each field, SI (m, unitless, m/s, rad/s, N, N m)
 LIMITS = {'position': 1.0e3, 'orientation': 10.0, 'linear': 1.0e3, 'angular': 1.0e6,
@@ -49,7 +53,29 @@ MIN_KEEP = 0.5
 
 @dataclass
 class TopicSamples:
-    """What is wrong with the samples of one topic (indices: message order, 0-based)."""
+    """
+    What is wrong with the samples of one topic (indices: message order, 0-based).
+
+    Attributes
+    ----------
+    topic : str
+        Topic name.
+    count : int
+        Messages on the topic.
+    nonfinite : int
+        Messages holding NaN or inf.
+    first_nonfinite : int or None
+        Index of the first of them.
+    implausible : int
+        Messages with a value beyond :data:`LIMITS`.
+    first_implausible : int or None
+        Index of the first of them.
+    out_of_order : int
+        The fewest messages whose removal leaves the stamps non-decreasing.
+    first_out_of_order : int or None
+        Index of the first of them.
+
+    """
 
     topic: str
     count: int
@@ -66,7 +92,15 @@ class TopicSamples:
         return self.nonfinite + self.implausible + self.out_of_order
 
     def text(self) -> str:
-        """Return a one-line description, e.g. ``/tool/wrench: 5 of 2321 messages ...``."""
+        """
+        Return a one-line description, e.g. ``/tool/wrench: 5 of 2321 messages ...``.
+
+        Returns
+        -------
+        str
+            The description.
+
+        """
         parts = []
         if self.nonfinite:
             parts.append(f'{self.nonfinite} with NaN or inf (first: message '
@@ -81,7 +115,15 @@ class TopicSamples:
                                                          if parts else ', all good')
 
     def as_dict(self) -> dict:
-        """Return the counts as a JSON-ready dict (``None`` where there is no such message)."""
+        """
+        Return the counts as a JSON-ready dict (``None`` where there is no such message).
+
+        Returns
+        -------
+        dict
+            The counts and first indices by name.
+
+        """
         return {'count': self.count, 'nonfinite': self.nonfinite,
                 'first_nonfinite': self.first_nonfinite, 'implausible': self.implausible,
                 'first_implausible': self.first_implausible, 'out_of_order': self.out_of_order,
@@ -93,12 +135,23 @@ def _first(mask):
     return int(idx[0]) if len(idx) else None
 
 
-def nondecreasing_keep(stamps) -> np.ndarray:
+def nondecreasing_keep(stamps: ArrayLike) -> np.ndarray:
     """
     Return a bool mask of the longest non-decreasing subsequence of ``stamps``.
 
     Removing the others is the fewest removals that leave the stamps in order (one wild stamp
     costs one message, not every message after it). O(n log n); O(n) when already in order.
+
+    Parameters
+    ----------
+    stamps : array_like
+        (n,) stamps (any unit).
+
+    Returns
+    -------
+    numpy.ndarray
+        (n,) bool, True for the messages kept.
+
     """
     st = np.asarray(stamps)
     n = len(st)
@@ -124,11 +177,22 @@ def nondecreasing_keep(stamps) -> np.ndarray:
     return keep
 
 
-def topic_masks(data):
+def topic_masks(data: TopicData) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """
     Return ``(nonfinite, implausible, out_of_order)`` bool masks of one :class:`TopicData`.
 
     Out of order is judged on the messages that are neither non-finite nor implausible.
+
+    Parameters
+    ----------
+    data : TopicData
+        One topic of a stamped geometry type.
+
+    Returns
+    -------
+    nonfinite, implausible, out_of_order : numpy.ndarray
+        (n,) bool masks (a message is in at most one of them).
+
     """
     n = len(data)
     nonfinite = np.zeros(n, dtype=bool)
@@ -148,8 +212,21 @@ def topic_masks(data):
     return nonfinite, implausible, out_of_order
 
 
-def sample_report(bag) -> dict:
-    """Return ``{topic: TopicSamples}`` for every stamped geometry topic read in ``bag``."""
+def sample_report(bag: BagData) -> dict[str, TopicSamples]:
+    """
+    Return ``{topic: TopicSamples}`` for every stamped geometry topic read in ``bag``.
+
+    Parameters
+    ----------
+    bag : BagData
+        A bag as :func:`.read_bag` returns it.
+
+    Returns
+    -------
+    dict of str to TopicSamples
+        One report per stamped geometry topic, by name.
+
+    """
     out = {}
     for name, d in sorted(bag.data.items()):
         if d.type not in cdr.LAYOUTS:
@@ -160,13 +237,29 @@ def sample_report(bag) -> dict:
     return out
 
 
-def write_clean_copy(bag, out_path) -> dict:
+def write_clean_copy(bag: BagData, out_path: str | os.PathLike[str]) -> dict[str, TopicSamples]:
     """
     Write the stamped geometry topics of ``bag`` without their bad messages to ``out_path``.
 
-    Every metadata record is copied. :return: ``{topic: TopicSamples}`` of what was left out
-    :raises BagError: when less than :data:`MIN_KEEP` of a topic (or fewer than 2 messages)
-        would be left
+    Every metadata record is copied.
+
+    Parameters
+    ----------
+    bag : BagData
+        The bag read.
+    out_path : str or os.PathLike
+        The MCAP file to write.
+
+    Returns
+    -------
+    dict of str to TopicSamples
+        ``{topic: TopicSamples}`` of what was left out.
+
+    Raises
+    ------
+    BagError
+        When less than :data:`MIN_KEEP` of a topic (or fewer than 2 messages) would be left.
+
     """
     from .writer import BagWriter
     report = sample_report(bag)
@@ -188,12 +281,23 @@ def write_clean_copy(bag, out_path) -> dict:
     return report
 
 
-def damage_places(damage):
+def damage_places(damage: Iterable[tuple[str, int, str]]) -> list[tuple[int, str]]:
     """
     Return ``[(offset, what)]`` of a recover read's ``damage`` list, one entry per place.
 
     The reader notes where it resumed after a damaged place as an entry of its own at the
     same offset; it is folded into the place (``..., resumed at byte N``).
+
+    Parameters
+    ----------
+    damage : iterable of tuple
+        ``(file, byte offset, what)`` entries, as :attr:`BagData.damage`.
+
+    Returns
+    -------
+    list of tuple
+        ``(byte offset, what)``, one per damaged place.
+
     """
     places = []
     for _, off, what in damage:
@@ -205,23 +309,52 @@ def damage_places(damage):
     return places
 
 
-def scan_damage(path):
+def scan_damage(path: str | os.PathLike[str]) -> tuple[list[tuple[int, str]], int]:
     """
     Return ``(places, kept)`` of a recover-mode scan of ``path``.
 
     The damaged places (:func:`damage_places`) and the number of intact stamped messages it keeps.
 
-    :raises BagError: when not even a recover read finds anything
+    Parameters
+    ----------
+    path : str or os.PathLike
+        The bag.
+
+    Returns
+    -------
+    places : list of tuple
+        ``(byte offset, what)`` of each damaged place.
+    kept : int
+        Intact stamped messages the scan keeps.
+
+    Raises
+    ------
+    BagError
+        When not even a recover read finds anything.
+
     """
     bag = read_bag(path, topics=None, recover=True)
     return damage_places(bag.damage), sum(len(d) for d in bag.data.values())
 
 
-def describe_damage(path, limit: int = 3) -> str:
+def describe_damage(path: str | os.PathLike[str], limit: int = 3) -> str:
     """
     Return one line naming every damaged place of a bag (byte offsets), from a recover scan.
 
     ``''`` when the scan finds no damage.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        The bag.
+    limit : int, default 3
+        The most places named (the others are counted).
+
+    Returns
+    -------
+    str
+        The line; the scan's own reason when not even it finds anything.
+
     """
     try:
         places, kept = scan_damage(path)
@@ -235,7 +368,7 @@ def describe_damage(path, limit: int = 3) -> str:
             'stamped message(s)')
 
 
-def damaged_bag_error(exc, recover_option='--recover') -> BagError:
+def damaged_bag_error(exc: BagError, recover_option: str = '--recover') -> BagError:
     """
     Return the consistent :class:`BagError` for a strict read that failed on damage ``exc``.
 
@@ -243,6 +376,19 @@ def damaged_bag_error(exc, recover_option='--recover') -> BagError:
     (:func:`describe_damage`), and says that ``recover_option`` keeps the intact messages;
     its ``offset`` is the first damaged place. An error that is not damage (no offset) is
     returned as it is.
+
+    Parameters
+    ----------
+    exc : BagError
+        The strict read's error.
+    recover_option : str, default '--recover'
+        How the caller's user asks for recover mode, for the message.
+
+    Returns
+    -------
+    BagError
+        The error to raise (``exc`` itself when it is not damage).
+
     """
     if exc.offset is None or exc.path is None or not os.path.exists(exc.path):
         return exc
@@ -262,17 +408,37 @@ def damaged_bag_error(exc, recover_option='--recover') -> BagError:
                     exc.path, offset=first)
 
 
-def prepare_bags(paths, workdir, recover=False, note=None):
+def prepare_bags(paths: Iterable[str | os.PathLike[str]], workdir: str | os.PathLike[str],
+                 recover: bool = False, note: Callable[[str], object] | None = None
+                 ) -> tuple[list[str], list[dict[str, TopicSamples]]]:
     """
     Return the paths to analyse: each bag as is, or a copy without its bad samples.
 
-    :param workdir: folder for the copies (temporary; the caller removes it)
-    :param recover: read damaged bags in recover mode (the copies then hold only the intact
-        messages, so that the analysis needs no recover mode of its own)
-    :param note: called with one line per topic with bad samples (and per damaged bag)
-    :return: ``(paths, reports)``; ``reports[k]`` is ``{topic: TopicSamples}`` of bag ``k``
-    :raises BagError: damage in strict mode (the consistent message of
-        :func:`damaged_bag_error`), or too few good samples left
+    Parameters
+    ----------
+    paths : iterable of str or os.PathLike
+        The bags.
+    workdir : str or os.PathLike
+        Folder for the copies (temporary; the caller removes it).
+    recover : bool, default False
+        Read damaged bags in recover mode (the copies then hold only the intact messages, so
+        that the analysis needs no recover mode of its own).
+    note : callable, optional
+        Called with one line per topic with bad samples (and per damaged bag).
+
+    Returns
+    -------
+    paths : list of str
+        The paths to analyse, in order.
+    reports : list of dict
+        ``reports[k]`` is ``{topic: TopicSamples}`` of bag ``k``.
+
+    Raises
+    ------
+    BagError
+        Damage in strict mode (the consistent message of :func:`damaged_bag_error`), or too
+        few good samples left.
+
     """
     note = note or (lambda text: None)
     out, reports = [], []

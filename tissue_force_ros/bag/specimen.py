@@ -23,7 +23,13 @@ specimen-metadata`` puts the bags of one ``id`` in one group. Other keys are kep
 ignored by the package.
 """
 
+from __future__ import annotations
+
 import os
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from .writer import BagWriter
 
 #: name of the MCAP metadata record that names the specimen of a bag
 SPECIMEN_RECORD = 'tissue_force_specimen'
@@ -33,12 +39,26 @@ SPECIMEN_KEY = 'id'
 MAX_ID_LENGTH = 128
 
 
-def check_specimen_id(text) -> str:
+def check_specimen_id(text: object) -> str:
     """
     Return ``text`` stripped when it is a valid specimen identifier.
 
-    :raises ValueError: empty, longer than :data:`MAX_ID_LENGTH`, or holding a control
-        character (a line break, a tab)
+    Parameters
+    ----------
+    text : str
+        The identifier (converted with ``str``).
+
+    Returns
+    -------
+    str
+        The identifier, stripped.
+
+    Raises
+    ------
+    ValueError
+        Empty, longer than :data:`MAX_ID_LENGTH`, or holding a control character (a line
+        break, a tab).
+
     """
     value = str(text).strip()
     if not value:
@@ -51,21 +71,52 @@ def check_specimen_id(text) -> str:
     return value
 
 
-def write_specimen(writer, specimen_id, **extra) -> None:
-    """Write the specimen record with ``id`` (checked) and any ``extra`` str keys to ``writer``."""
+def write_specimen(writer: BagWriter, specimen_id: str, **extra: object) -> None:
+    """
+    Write the specimen record with ``id`` (checked) and any ``extra`` str keys to ``writer``.
+
+    Parameters
+    ----------
+    writer : BagWriter
+        An open writer.
+    specimen_id : str
+        The identifier (:func:`check_specimen_id`).
+    **extra : object
+        Further entries of the record, written as ``str``.
+
+    Raises
+    ------
+    ValueError
+        If ``specimen_id`` is not a valid identifier.
+
+    """
     record = {SPECIMEN_KEY: check_specimen_id(specimen_id)}
     record.update({str(k): str(v) for k, v in extra.items()})
     writer.write_metadata(SPECIMEN_RECORD, record)
 
 
-def read_specimen(path) -> str | None:
+def read_specimen(path: str | os.PathLike[str]) -> str | None:
     """
     Return the specimen ``id`` of the bag at ``path`` (file or rosbag2 folder), or ``None``.
 
     Reads the summary only (no messages). A rosbag2 folder whose parts name different
     specimens is refused.
 
-    :raises BagError: the bag cannot be read, or its parts disagree
+    Parameters
+    ----------
+    path : str or os.PathLike
+        The bag.
+
+    Returns
+    -------
+    str or None
+        The specimen id, None when the bag has no specimen record.
+
+    Raises
+    ------
+    BagError
+        The bag cannot be read, or its parts disagree.
+
     """
     from .errors import BagError
     from .reader import bag_files, read_bag

@@ -26,6 +26,9 @@ Conventions (SPEC section 1): ``x = (p - entry_point) . u``, ``v = dx/dt``, and 
 ``-f u`` when the tissue resists insertion.
 """
 
+from __future__ import annotations
+
+from collections.abc import Iterable, Mapping
 import copy
 from dataclasses import dataclass, field
 import math
@@ -60,17 +63,28 @@ class Trial:
     Free space before contact, insert, hold, retract, free space after (with any re-insertions into
     its cut site, :func:`same_site_insertions`).
 
-    :ivar bag: path of the source bag
-    :ivar index: insertion index within the bag (0-based)
-    :ivar t: s, header stamps, measured from the first sample of the bag (not of the trial)
-    :ivar x: m, depth along the axis (SPEC section 1), at the force stamps
-    :ivar v: m/s, dx/dt (from the twist topic when present, else from the pose)
-    :ivar f: N, measured axial force (+ resisting insertion), at the force stamps
-    :ivar segments: ``[(label, i_start, i_stop)]``, labels ``'approach'``, ``'insert'``,
-        ``'hold'``, ``'retract'``; indices into this trial's arrays, ``i_stop`` exclusive
-    :ivar setup: ``{'source': 'metadata' | 'estimated' | 'options', 'frame', 'entry_point',
-        'axis', ...}`` plus ``estimated`` (fields that were estimated), ``topics``, ``t0_ns``
-        (epoch of ``t = 0``), ``force_threshold_n``, ``warnings``
+    Attributes
+    ----------
+    bag : str
+        Path of the source bag.
+    index : int
+        Insertion index within the bag (0-based).
+    t : numpy.ndarray
+        Header stamps, s, measured from the first sample of the bag (not of the trial).
+    x : numpy.ndarray
+        Depth along the axis (SPEC section 1), m, at the force stamps.
+    v : numpy.ndarray
+        dx/dt, m/s (from the twist topic when present, else from the pose).
+    f : numpy.ndarray
+        Measured axial force (+ resisting insertion), N, at the force stamps.
+    segments : list of tuple
+        ``[(label, i_start, i_stop)]``, labels ``'approach'``, ``'insert'``, ``'hold'``,
+        ``'retract'``; indices into this trial's arrays, ``i_stop`` exclusive.
+    setup : dict
+        ``{'source': 'metadata' | 'estimated' | 'options', 'frame', 'entry_point', 'axis',
+        ...}`` plus ``estimated`` (fields that were estimated), ``topics``, ``t0_ns`` (epoch
+        of ``t = 0``), ``force_threshold_n``, ``warnings``.
+
     """
 
     bag: str
@@ -82,12 +96,18 @@ class Trial:
     segments: list = field(default_factory=list)
     setup: dict = field(default_factory=dict)
 
-    def summary(self):
+    def summary(self) -> dict[str, float]:
         """
         Return the insertion's key figures (the ``insertions`` items of ``info --json``).
 
         ``t_start``/``t_end`` bound the in-tissue part (``x > 0``), in s from the bag's first
         sample; ``max_depth_m`` and ``peak_force_n`` are the maxima of ``x`` and ``f``.
+
+        Returns
+        -------
+        dict of str to float
+            ``t_start`` s, ``t_end`` s, ``max_depth_m`` m, ``peak_force_n`` N.
+
         """
         inside = np.flatnonzero(self.x > 0)
         if len(inside):
@@ -99,7 +119,7 @@ class Trial:
                 'peak_force_n': float(np.max(self.f)) if len(self.f) else 0.0}
 
 
-def insertion_speed(trial):
+def insertion_speed(trial: Trial) -> float:
     """
     Return the insertion speed of ``trial``, m/s.
 
@@ -107,6 +127,17 @@ def insertion_speed(trial):
     does.
 
     Free-space motion (jogs, the approach) and holds do not enter it.
+
+    Parameters
+    ----------
+    trial : Trial
+        The insertion (any object with ``x`` m and ``v`` m/s arrays).
+
+    Returns
+    -------
+    float
+        The insertion speed, m/s.
+
     """
     v = np.asarray(trial.v, dtype=float)
     inwards = (np.asarray(trial.x) > 0) & (v > 0)
@@ -117,16 +148,48 @@ def insertion_speed(trial):
 # geometry helpers
 
 
-def quat_rotate(q, v):
-    """Rotate vectors ``v`` (n, 3) by unit quaternions ``q`` (n, 4, xyzw)."""
+def quat_rotate(q: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """
+    Rotate vectors ``v`` (n, 3) by unit quaternions ``q`` (n, 4, xyzw).
+
+    Parameters
+    ----------
+    q : numpy.ndarray
+        (n, 4) unit quaternions, xyzw.
+    v : numpy.ndarray
+        (n, 3) vectors.
+
+    Returns
+    -------
+    numpy.ndarray
+        (n, 3) rotated vectors.
+
+    """
     qv = q[:, :3]
     w = q[:, 3:4]
     t = 2.0 * np.cross(qv, v)
     return v + w * t + np.cross(qv, t)
 
 
-def interp_quat(t, tq, q):
-    """Interpolate quaternions (normalised linear interpolation, shortest arc)."""
+def interp_quat(t: np.ndarray, tq: np.ndarray, q: np.ndarray) -> np.ndarray:
+    """
+    Interpolate quaternions (normalised linear interpolation, shortest arc).
+
+    Parameters
+    ----------
+    t : numpy.ndarray
+        (m,) times to interpolate at, s.
+    tq : numpy.ndarray
+        (n,) times of the quaternions, s, non-decreasing.
+    q : numpy.ndarray
+        (n, 4) quaternions, xyzw.
+
+    Returns
+    -------
+    numpy.ndarray
+        (m, 4) unit quaternions (held at the ends; identity where the blend has zero norm).
+
+    """
     if len(tq) == 1:
         return np.repeat(q[:1], len(t), axis=0)
     i = np.clip(np.searchsorted(tq, t, side='right') - 1, 0, len(tq) - 2)
@@ -771,21 +834,38 @@ def _load_one(path, setup, topics, recover, position_unit):
     return trials, info
 
 
-def load_trials(paths, setup=None, topics=None, recover=False, position_unit=None):
+def load_trials(paths: str | os.PathLike[str] | Iterable[str | os.PathLike[str]],
+                setup: Mapping | None = None, topics: Mapping[str, str] | None = None,
+                recover: bool = False, position_unit: str | None = None) -> list[Trial]:
     """
     Load the insertions of one or many bags.
 
-    :param paths: a bag (``.mcap`` file or rosbag2 folder) or a list of them
-    :param setup: ``{'entry_point': [x, y, z], 'axis': [ux, uy, uz], 'frame': ...}`` (m, any
-        subset) overriding the metadata record (``source`` becomes ``'options'``)
-    :param topics: ``{'pose': ..., 'twist': ..., 'wrench': ...}`` topic names (see
-        :func:`choose_topics`)
-    :param recover: read damaged bags in recover mode
-    :param position_unit: ``None`` (metres expected; millimetres are detected and refused),
-        ``'m'`` or ``'mm'`` (scale positions and twist by 1e-3)
-    :return: list of :class:`Trial`, in bag order then insertion order (empty when a bag shows
-        no insertion)
-    :raises BagError: unreadable bag, missing topics, bad stamps, mixed time bases, mm poses
+    Parameters
+    ----------
+    paths : str, os.PathLike or list of them
+        A bag (``.mcap`` file or rosbag2 folder) or a list of them.
+    setup : mapping, optional
+        ``{'entry_point': [x, y, z], 'axis': [ux, uy, uz], 'frame': ...}`` (m, any subset)
+        overriding the metadata record (``source`` becomes ``'options'``).
+    topics : mapping, optional
+        ``{'pose': ..., 'twist': ..., 'wrench': ...}`` topic names (see
+        :func:`choose_topics`).
+    recover : bool, default False
+        Read damaged bags in recover mode.
+    position_unit : {None, 'm', 'mm'}, optional
+        ``None`` (metres expected; millimetres are detected and refused), ``'m'`` or ``'mm'``
+        (scale positions and twist by 1e-3).
+
+    Returns
+    -------
+    list of Trial
+        In bag order then insertion order (empty when a bag shows no insertion).
+
+    Raises
+    ------
+    BagError
+        Unreadable bag, missing topics, bad stamps, mixed time bases, mm poses.
+
     """
     if isinstance(paths, (str, bytes, os.PathLike)):
         paths = [paths]

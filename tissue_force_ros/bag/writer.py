@@ -27,10 +27,14 @@ exception inside ``with BagWriter(...)`` leaves no file behind (and an existing 
 Non-finite values (NaN, inf) are refused unless ``allow_nonfinite=True``.
 """
 
+from __future__ import annotations
+
+from collections.abc import Iterable, Mapping, Sequence
 import os
 import zlib
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from . import cdr, mcapfmt
 from .compression import compressor, mcap_name
@@ -78,8 +82,21 @@ def _times(value, n, name):
     return arr.astype(np.int64)
 
 
-def format_vector(values):
-    """Format a 3-vector the way the setup record stores it: ``"x y z"``, full precision."""
+def format_vector(values: Iterable[float]) -> str:
+    """
+    Format a 3-vector the way the setup record stores it: ``"x y z"``, full precision.
+
+    Parameters
+    ----------
+    values : iterable of float
+        The vector.
+
+    Returns
+    -------
+    str
+        The numbers' ``repr``, separated by spaces.
+
+    """
     return ' '.join(repr(float(v)) for v in values)
 
 
@@ -97,16 +114,35 @@ class BagWriter:
     Times are int64 nanoseconds (float arrays are rounded). ``t_ns`` is ``header.stamp``; the
     MCAP log and publish times default to it.
 
-    :param path: output file (``.mcap``)
-    :param compression: ``'zstd'`` (default), ``'lz4'`` or ``'none'``
-    :param chunk_size: uncompressed bytes per chunk (rosbag2's default 768 KiB)
-    :param flush_bytes: encoded bytes kept in memory before an automatic :meth:`flush`
-    :param allow_nonfinite: write NaN and inf values (refused by default: a recording with them
-        is damaged, and a reader would have to leave those samples out)
+    Parameters
+    ----------
+    path : str or os.PathLike
+        Output file (``.mcap``); written to a temporary file beside it until :meth:`close`.
+    compression : str, default 'zstd'
+        ``'zstd'`` (default), ``'lz4'`` or ``'none'``.
+    chunk_size : int, default 768 KiB
+        Uncompressed bytes per chunk (rosbag2's default 768 KiB).
+    flush_bytes : int, default 256 MiB
+        Encoded bytes kept in memory before an automatic :meth:`flush`.
+    library : str, optional
+        The MCAP header's library text (default: this package, its version and "numpy MCAP
+        writer").
+    allow_nonfinite : bool, default False
+        Write NaN and inf values (refused by default: a recording with them is damaged, and a
+        reader would have to leave those samples out).
+
+    Raises
+    ------
+    ValueError
+        If ``chunk_size`` is not positive (or the compression is unknown).
+    IsADirectoryError
+        If ``path`` is a folder.
+
     """
 
-    def __init__(self, path, compression='zstd', chunk_size=DEFAULT_CHUNK_SIZE,
-                 flush_bytes=256 << 20, library=None, allow_nonfinite=False):
+    def __init__(self, path: str | os.PathLike[str], compression: str = 'zstd',
+                 chunk_size: int = DEFAULT_CHUNK_SIZE, flush_bytes: int = 256 << 20,
+                 library: str | None = None, allow_nonfinite: bool = False) -> None:
         self.path = os.fspath(path)
         self.compression = mcap_name(compression)
         self._compress = compressor(self.compression)
@@ -148,7 +184,7 @@ class BagWriter:
             self.abort()
         return False
 
-    def abort(self):
+    def abort(self) -> None:
         """Drop what was written: remove the temporary file, leave ``path`` as it was."""
         if not self._closed:
             self._closed = True
@@ -166,12 +202,37 @@ class BagWriter:
         if self._closed:
             raise ValueError(f'{self.path}: the bag writer is closed')
 
-    def channel(self, topic, type_name, definition=None, schema_encoding='ros2msg',
-                metadata=None):
+    def channel(self, topic: str, type_name: str, definition: str | None = None,
+                schema_encoding: str = 'ros2msg',
+                metadata: Mapping[str, str] | None = None) -> int:
         """
         Register ``topic`` (once) and return its channel id.
 
-        :param definition: schema text; known for the stamped geometry types
+        Parameters
+        ----------
+        topic : str
+            Topic name.
+        type_name : str
+            ``pkg/msg/Type``.
+        definition : str, optional
+            Schema text; known for the stamped geometry types.
+        schema_encoding : str, default 'ros2msg'
+            The schema's encoding.
+        metadata : mapping of str to str, optional
+            Channel metadata added to (or replacing) ``offered_qos_profiles`` and
+            ``topic_type_hash``.
+
+        Returns
+        -------
+        int
+            The channel id (that of the earlier registration for a known topic).
+
+        Raises
+        ------
+        ValueError
+            If ``topic`` is registered with another type, no definition is known for
+            ``type_name``, or the writer is closed.
+
         """
         self._check_open()
         ch = self._channels.get(topic)
@@ -229,13 +290,36 @@ class BagWriter:
 
     # -- messages ------------------------------------------------------------------------------
 
-    def write_stamped(self, type_name, topic, t_ns, values, frame_id, log_time_ns=None,
-                      publish_time_ns=None):
+    def write_stamped(self, type_name: str, topic: str, t_ns: ArrayLike,
+                      values: Mapping[str, ArrayLike], frame_id: str | Sequence[str],
+                      log_time_ns: ArrayLike | None = None,
+                      publish_time_ns: ArrayLike | None = None) -> None:
         """
         Write n stamped geometry messages of ``type_name`` (vectorised).
 
-        :param values: dict field -> (n, k) array, fields as in :data:`cdr.LAYOUTS`
-        :param frame_id: one str for all messages, or a sequence of n str
+        Parameters
+        ----------
+        type_name : str
+            A stamped geometry type (``pkg/msg/Type``, a key of :data:`cdr.LAYOUTS`).
+        topic : str
+            Topic name.
+        t_ns : array_like
+            (n,) ``header.stamp``, int64 ns (floats are rounded).
+        values : mapping
+            Dict field -> (n, k) array, fields as in :data:`cdr.LAYOUTS`.
+        frame_id : str or sequence of str
+            One str for all messages, or a sequence of n str.
+        log_time_ns : array_like, optional
+            (n,) MCAP log times, ns (default ``t_ns``).
+        publish_time_ns : array_like, optional
+            (n,) MCAP publish times, ns (default the log times).
+
+        Raises
+        ------
+        ValueError
+            On NaN or inf in ``values`` (unless ``allow_nonfinite``), a ``frame_id`` sequence
+            not of length n, bad times, or a closed writer.
+
         """
         self._check_open()
         t_ns = np.atleast_1d(_times(t_ns, np.size(t_ns), 't_ns'))
@@ -268,40 +352,115 @@ class BagWriter:
                                       cid, seq[m], log[m], pub[m])
             self._add(cid, log[m], rows=rows)
 
-    def write_pose(self, topic, t_ns, position, orientation=None, frame_id='tissue',
-                   log_time_ns=None, publish_time_ns=None):
-        """Write n ``geometry_msgs/msg/PoseStamped``: position (n, 3) m, orientation (n, 4)."""
+    def write_pose(self, topic: str, t_ns: ArrayLike, position: ArrayLike,
+                   orientation: ArrayLike | None = None, frame_id: str | Sequence[str] = 'tissue',
+                   log_time_ns: ArrayLike | None = None,
+                   publish_time_ns: ArrayLike | None = None) -> None:
+        """
+        Write n ``geometry_msgs/msg/PoseStamped``: position (n, 3) m, orientation (n, 4).
+
+        Parameters
+        ----------
+        topic : str
+            Topic name.
+        t_ns : array_like
+            (n,) ``header.stamp``, ns.
+        position : array_like
+            (n, 3) or (3,) positions, m.
+        orientation : array_like, optional
+            (n, 4) or (4,) quaternions, xyzw (default: identity).
+        frame_id : str or sequence of str, default 'tissue'
+            One str for all messages, or n of them.
+        log_time_ns, publish_time_ns : array_like, optional
+            As for :meth:`write_stamped`.
+
+        """
         n = np.size(t_ns)
         self.write_stamped(POSE_STAMPED, topic, t_ns, {
             'position': _vectors(position, n, 3, 'position'),
             'orientation': _vectors(orientation, n, 4, 'orientation', (0.0, 0.0, 0.0, 1.0))},
             frame_id, log_time_ns, publish_time_ns)
 
-    def write_twist(self, topic, t_ns, linear, angular=None, frame_id='tissue',
-                    log_time_ns=None, publish_time_ns=None):
-        """Write n ``geometry_msgs/msg/TwistStamped``: linear (n, 3) m/s, angular (n, 3) rad/s."""
+    def write_twist(self, topic: str, t_ns: ArrayLike, linear: ArrayLike,
+                    angular: ArrayLike | None = None, frame_id: str | Sequence[str] = 'tissue',
+                    log_time_ns: ArrayLike | None = None,
+                    publish_time_ns: ArrayLike | None = None) -> None:
+        """
+        Write n ``geometry_msgs/msg/TwistStamped``: linear (n, 3) m/s, angular (n, 3) rad/s.
+
+        Parameters
+        ----------
+        topic : str
+            Topic name.
+        t_ns : array_like
+            (n,) ``header.stamp``, ns.
+        linear : array_like
+            (n, 3) or (3,) linear velocities, m/s.
+        angular : array_like, optional
+            (n, 3) or (3,) angular velocities, rad/s (default: zero).
+        frame_id : str or sequence of str, default 'tissue'
+            One str for all messages, or n of them.
+        log_time_ns, publish_time_ns : array_like, optional
+            As for :meth:`write_stamped`.
+
+        """
         n = np.size(t_ns)
         self.write_stamped(TWIST_STAMPED, topic, t_ns, {
             'linear': _vectors(linear, n, 3, 'linear'),
             'angular': _vectors(angular, n, 3, 'angular', (0.0, 0.0, 0.0))},
             frame_id, log_time_ns, publish_time_ns)
 
-    def write_wrench(self, topic, t_ns, force, torque=None, frame_id='tissue',
-                     log_time_ns=None, publish_time_ns=None):
-        """Write n ``geometry_msgs/msg/WrenchStamped``: force (n, 3) N, torque (n, 3) N·m."""
+    def write_wrench(self, topic: str, t_ns: ArrayLike, force: ArrayLike,
+                     torque: ArrayLike | None = None, frame_id: str | Sequence[str] = 'tissue',
+                     log_time_ns: ArrayLike | None = None,
+                     publish_time_ns: ArrayLike | None = None) -> None:
+        """
+        Write n ``geometry_msgs/msg/WrenchStamped``: force (n, 3) N, torque (n, 3) N·m.
+
+        Parameters
+        ----------
+        topic : str
+            Topic name.
+        t_ns : array_like
+            (n,) ``header.stamp``, ns.
+        force : array_like
+            (n, 3) or (3,) forces, N.
+        torque : array_like, optional
+            (n, 3) or (3,) torques, N·m (default: zero).
+        frame_id : str or sequence of str, default 'tissue'
+            One str for all messages, or n of them.
+        log_time_ns, publish_time_ns : array_like, optional
+            As for :meth:`write_stamped`.
+
+        """
         n = np.size(t_ns)
         self.write_stamped(WRENCH_STAMPED, topic, t_ns, {
             'force': _vectors(force, n, 3, 'force'),
             'torque': _vectors(torque, n, 3, 'torque', (0.0, 0.0, 0.0))},
             frame_id, log_time_ns, publish_time_ns)
 
-    def write_serialized(self, topic, type_name, definition, log_time_ns, payloads,
-                         publish_time_ns=None):
+    def write_serialized(self, topic: str, type_name: str, definition: str | None,
+                         log_time_ns: ArrayLike, payloads: Sequence[bytes] | np.ndarray,
+                         publish_time_ns: ArrayLike | None = None) -> None:
         """
         Write already CDR-encoded messages (each with its 4-byte encapsulation header).
 
-        :param definition: ``ros2msg`` schema text (dependencies concatenated)
-        :param payloads: a sequence of n ``bytes``, or an (n, size) uint8 array
+        Parameters
+        ----------
+        topic : str
+            Topic name.
+        type_name : str
+            ``pkg/msg/Type``.
+        definition : str or None
+            ``ros2msg`` schema text (dependencies concatenated); None for a known type or a
+            registered topic.
+        log_time_ns : array_like
+            (n,) MCAP log times, ns.
+        payloads : sequence of bytes or numpy.ndarray
+            A sequence of n ``bytes``, or an (n, size) uint8 array.
+        publish_time_ns : array_like, optional
+            (n,) MCAP publish times, ns (default the log times).
+
         """
         self._check_open()
         cid = self.channel(topic, type_name, definition)
@@ -333,13 +492,29 @@ class BagWriter:
                    + bytes(p) for p, s, lt, pt in zip(payloads, seq, log, pub)]
         self._add(cid, log, records=records)
 
-    def write_dicts(self, topic, type_name, definition, log_time_ns, messages,
-                    publish_time_ns=None):
+    def write_dicts(self, topic: str, type_name: str, definition: str, log_time_ns: ArrayLike,
+                    messages: Iterable[dict], publish_time_ns: ArrayLike | None = None) -> None:
         """
         Encode messages given as dicts with mcap-ros2-support's generic CDR encoder and write them.
 
         Meant for low-rate typed messages (phases, events); use the ``write_*`` methods for the
         high-rate geometry topics.
+
+        Parameters
+        ----------
+        topic : str
+            Topic name.
+        type_name : str
+            ``pkg/msg/Type``.
+        definition : str
+            ``ros2msg`` schema text (dependencies concatenated).
+        log_time_ns : array_like
+            (n,) MCAP log times, ns.
+        messages : iterable of dict
+            The n messages, fields by name.
+        publish_time_ns : array_like, optional
+            (n,) MCAP publish times, ns (default the log times).
+
         """
         from mcap_ros2._dynamic import serialize_dynamic
         encoders = serialize_dynamic(type_name, definition)
@@ -349,20 +524,47 @@ class BagWriter:
 
     # -- metadata ------------------------------------------------------------------------------
 
-    def write_metadata(self, name, mapping):
-        """Write an MCAP metadata record (str -> str)."""
+    def write_metadata(self, name: str, mapping: Mapping[object, object]) -> None:
+        """
+        Write an MCAP metadata record (str -> str).
+
+        Parameters
+        ----------
+        name : str
+            The record's name.
+        mapping : mapping
+            Its entries; keys and values are written as ``str``.
+
+        """
         self._check_open()
         mapping = {str(k): str(v) for k, v in mapping.items()}
         rec = mcapfmt.build_metadata(name, mapping)
         self._metadata_indexes.append((self._pos, len(rec), name))
         self._write(rec)
 
-    def write_setup(self, frame, entry_point=None, axis=None):
+    def write_setup(self, frame: str, entry_point: ArrayLike | None = None,
+                    axis: ArrayLike | None = None) -> None:
         """
         Write the ``tissue_force_setup`` record: frame, entry point (m) and insertion axis.
 
         The axis is stored normalised to unit length. A field given as ``None`` is left out
         (readers then estimate it).
+
+        Parameters
+        ----------
+        frame : str
+            The frame the poses are given in.
+        entry_point : array_like, optional
+            Three numbers, m: where the tool meets the tissue surface.
+        axis : array_like, optional
+            Three numbers: the insertion direction (any non-zero length).
+
+        Raises
+        ------
+        ValueError
+            If ``entry_point`` is not three finite numbers or ``axis`` not a finite non-zero
+            vector of three numbers.
+
         """
         record = {'frame': str(frame)}
         if entry_point is not None:
@@ -380,7 +582,7 @@ class BagWriter:
 
     # -- chunks --------------------------------------------------------------------------------
 
-    def flush(self):
+    def flush(self) -> None:
         """Write every buffered message as chunks (log-time order within this flush)."""
         self._check_open()
         if not self._pending:
@@ -450,7 +652,7 @@ class BagWriter:
 
     # -- finish --------------------------------------------------------------------------------
 
-    def close(self):
+    def close(self) -> None:
         """
         Flush, write data end, summary, footer and closing magic, rename into ``path``.
 

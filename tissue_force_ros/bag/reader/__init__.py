@@ -34,6 +34,10 @@ summary), :mod:`.recover` (the linear scan and recovery), :mod:`.decode` (messag
 :mod:`.mcapfile` (what both reads share) and :mod:`.data` (the result types).
 """
 
+from __future__ import annotations
+
+from collections.abc import Iterable
+import os
 from pathlib import Path
 import re
 
@@ -51,12 +55,29 @@ def _natural_key(p):
     return [int(s) if s.isdigit() else s for s in re.split(r'(\d+)', p.name)]
 
 
-def bag_files(path):
+def bag_files(path: str | os.PathLike[str]) -> list[Path]:
     """
     Return the MCAP files of a bag: the file itself, or the parts of a rosbag2 folder.
 
     A folder's parts come from its ``metadata.yaml`` (``relative_file_paths``) when it has one,
     else from its ``*.mcap`` files in natural order.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        ``.mcap`` file or rosbag2 folder.
+
+    Returns
+    -------
+    list of pathlib.Path
+        The MCAP files, in order.
+
+    Raises
+    ------
+    BagError
+        If ``path`` does not exist, its ``metadata.yaml`` does not parse or lists missing
+        files, or the folder holds no ``.mcap`` file.
+
     """
     p = Path(path)
     if not p.exists():
@@ -87,17 +108,33 @@ class _File(IndexedFile, ScanningFile):
     """One MCAP file: read through its summary, or scanned (recover mode, or no summary)."""
 
 
-def read_bag(path, topics=None, recover=False):
+def read_bag(path: str | os.PathLike[str], topics: str | Iterable[str] | None = None,
+             recover: bool = False) -> BagData:
     """
     Read a bag (an ``.mcap`` file or a rosbag2 folder of split ``.mcap`` parts) into arrays.
 
-    :param path: ``.mcap`` file or rosbag2 folder
-    :param topics: ``None`` reads every topic of a stamped geometry type (PoseStamped,
-        TwistStamped, WrenchStamped); a list reads exactly those topics (other types through the
-        generic decoder); ``[]`` reads only the summary (topics, counts, metadata)
-    :param recover: ignore indexes, scan linearly and keep every intact message (see module doc)
-    :return: :class:`BagData`
-    :raises BagError: on damage (strict mode), on missing topics, or when nothing is readable
+    Parameters
+    ----------
+    path : str or os.PathLike
+        ``.mcap`` file or rosbag2 folder.
+    topics : str or iterable of str, optional
+        ``None`` reads every topic of a stamped geometry type (PoseStamped, TwistStamped,
+        WrenchStamped); a list reads exactly those topics (other types through the generic
+        decoder); ``[]`` reads only the summary (topics, counts, metadata); a str is one
+        topic.
+    recover : bool, default False
+        Ignore indexes, scan linearly and keep every intact message (see module doc).
+
+    Returns
+    -------
+    BagData
+        The bag's topics, metadata and arrays.
+
+    Raises
+    ------
+    BagError
+        On damage (strict mode), on missing topics, or when nothing is readable.
+
     """
     files = bag_files(path)
     if isinstance(topics, str):
