@@ -30,7 +30,7 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -38,10 +38,6 @@ from numpy.typing import ArrayLike
 from . import kernels as k
 from . import phases as ph
 from .effects import backward_rate, Effects, user_effect, user_force
-
-if TYPE_CHECKING:
-    from .layered import LayeredParams
-    from .three_phase import ThreePhaseParams
 
 
 @dataclass
@@ -354,8 +350,9 @@ class Model:
 
     Parameters
     ----------
-    params : ThreePhaseParams or LayeredParams
-        The model's parameters (SI), an instance of the subclass' ``params_class``.
+    params : object
+        The model's parameters (SI), an instance of the subclass' ``params_class``
+        (``ThreePhaseParams``, ``LayeredParams``; the base knows no model).
     effects : Effects or mapping, optional
         The enabled effects: an :class:`.effects.Effects`, or a mapping ``{name: {param:
         value}}`` it is built from; default: none.
@@ -372,7 +369,7 @@ class Model:
     name = 'model'
     params_class = None
 
-    def __init__(self, params: ThreePhaseParams | LayeredParams,
+    def __init__(self, params: Any,
                  effects: Effects | Mapping[str, Mapping[str, float]] | None = None,
                  check: bool = True) -> None:
         self.params = params
