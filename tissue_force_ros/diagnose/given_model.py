@@ -49,6 +49,7 @@ import numpy as np
 from .regions import label_samples, locate
 from .registry import backend
 from .scoring import nrmsd_masked
+from ..identify.population import population_term, SCALE_ATTR, SCALE_OF
 from ..identify.three_phase_fit import SPECIMEN_SPREAD
 from ..model.effects import Effects
 from ..model.paramfile import load_params, model_class
@@ -66,25 +67,10 @@ P_SCALE = 0.01
 
 CAUSES = ('parameters_off', 'physics_missing', 'both', 'none', 'unexplained')
 
-#: the specimen scale each coefficient follows (:meth:`ThreePhaseParams.scaled`,
-#: :meth:`LayeredParams.scaled`): a force coefficient follows the stiffness scale, and the
-#: rupture force and cutting law their own scales on top of it
-SCALE_OF = {
-    'three_phase': {'fs_coeffs': ('stiffness',), 'K1': ('stiffness',),
-                    'xf_coeffs': ('fracture',),
-                    'ff_coeffs': ('stiffness', 'fracture_force'),
-                    'cut_slope_coeffs': ('stiffness', 'cutting'),
-                    'f_floor': ('stiffness', 'cutting')},
-    'layered': {'layer_mu': ('stiffness',), 'interface_K': ('fracture',),
-                'interface_sigma_mn': ('fracture',), 'interface_G_c': ('fracture',),
-                'cutting_G_c': ('fracture',)},
-}
 #: what each set of coefficients of :data:`SCALE_OF` is, in words (by its first key)
 SET_WORDS = {'fs_coeffs': 'intact-tissue force F_S, K1', 'xf_coeffs': 'fracture depth X_f(v)',
              'ff_coeffs': 'rupture force G(v)', 'cut_slope_coeffs': 'cutting law a(v), F_floor',
              'layer_mu': 'layer moduli', 'interface_K': 'interface strengths'}
-_SCALE_ATTR = {'stiffness': 'stiffness_scale', 'fracture': 'fracture_scale',
-               'fracture_force': 'fracture_force_scale', 'cutting': 'cutting_scale'}
 
 
 @dataclass
@@ -187,7 +173,7 @@ def scale_shifts(fit, given: GivenModel, force_rms: float, sigma: float) -> dict
     for groups, keys in sets.items():
         per_trial = np.ones(len(fit.trials))
         for group in groups:
-            vals = np.array([getattr(tf, _SCALE_ATTR[group], None) or 1.0
+            vals = np.array([getattr(tf, SCALE_ATTR[group], None) or 1.0
                              for tf in fit.trials], dtype=float)
             per_trial *= np.where(vals > 0, vals, 1.0)
         logs = np.log(per_trial)
@@ -239,24 +225,6 @@ def _flat(d):
     return out
 
 
-def population_term(fit, model_name: str, key: str, value: float) -> float:
-    """
-    Return the population part of a coefficient's uncertainty, its units.
-
-    ``|value|`` times the spread of the specimen scales it follows (their logs' standard
-    deviations added in quadrature) over ``sqrt(n)``: how well ``n`` specimens tell their
-    population's coefficient.
-    """
-    groups = SCALE_OF.get(model_name, {}).get(key.split('[')[0], ())
-    rel2, n = 0.0, len(fit.trials)
-    for group in groups:
-        vals = [getattr(tf, _SCALE_ATTR[group], None) for tf in fit.trials]
-        logs = np.log([v for v in vals if v is not None and v > 0])
-        if logs.size > 1:
-            rel2 += float(np.var(logs, ddof=1))
-    return abs(value) * math.sqrt(rel2 / max(n, 1))
-
-
 def moved_coefficients(given: GivenModel, corrected, shifts: dict) -> list:
     """
     Return every base coefficient with the file's and the corrected model's values.
@@ -280,7 +248,7 @@ def moved_coefficients(given: GivenModel, corrected, shifts: dict) -> list:
         if se is None or not math.isfinite(se):
             no_se.add(key.split('[')[0])
             continue
-        sigma = math.hypot(se, population_term(corrected, name, key, c[key]))
+        sigma = math.hypot(se, population_term(corrected.trials, name, key, c[key]))
         z = (c[key] - gv) / sigma if sigma > 0 else (0.0 if c[key] == gv else math.inf)
         out.append({'parameter': f'{name}.{key}', 'given': gv, 'fitted': c[key],
                     'sigma': sigma, 'interval': [c[key] - Z_INTERVAL * sigma,

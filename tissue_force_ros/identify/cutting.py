@@ -18,16 +18,22 @@ Starting values of the cutting floor ``F_floor`` and the unloading distance ``de
 Both are SPEC section 2 parameters beyond the paper. Each is read from the part of a trial
 that shows it, or reported as not informed:
 
-- the floor, where the front force stops falling while the front still advances (the tail of
-  the cut is flat and lies above the falling cutting line by many noise levels);
+- the floor, where the front force stops falling while the front still advances at the cutting
+  speed (the cut ends on flat samples above the falling cutting line by many noise levels);
 - the unloading distance, from the retraction after a cut: behind the front the force falls
   linearly, ``F = F_c (1 - (x_c - x) / delta_back)``, and reaches 0 at ``delta_back``.
 """
 
+import math
+
 import numpy as np
 
-#: a tail this many noise levels below the cutting line, and flat, is a floor
+#: a tail this many noise levels above the cutting line, and flat, is a floor
 FLOOR_SIGMAS = 5.0
+#: the fewest samples of such a tail (three at 5 noise levels: not noise)
+FLOOR_RUN = 3
+#: samples at this fraction of the speed at fracture or more are at the cutting speed
+CRUISE = 0.9
 
 
 def advancing_cut(trial, fp):
@@ -40,33 +46,82 @@ def advancing_cut(trial, fp):
     return fp.index + np.arange(n)
 
 
+def front_advances(trial, fp):
+    """Return every sample (indices) after the fracture where the front advances, pauses too."""
+    x, v = trial.x[fp.index:], trial.v[fp.index:]
+    front = np.maximum.accumulate(x)
+    return fp.index + np.flatnonzero((v > 0) & (x >= front - 1e-12))
+
+
 def floor_level(trials, fracs, scales, sigma):
     """
     Return the cutting floor seen in ``trials`` (N, at specimen scale 1), or None.
 
-    A trial shows the floor when its front force falls (a negative cutting slope at the
-    fracture) and the last quarter of its advancing cut is flat (its fitted slope under a
-    fifth of that) and lies more than :data:`FLOOR_SIGMAS` noise levels above the falling
-    straight line from the fracture. The level is the median of those tails, each over its
-    trial's stiffness scale.
+    At a constant speed the front force is a straight line over the front's depth (SPEC eq.
+    29) until it meets the floor, and then stays there while the front advances. A trial shows
+    the floor when its cutting slope ``a`` at the fracture is negative and its front ends
+    above that line by more than :data:`FLOOR_SIGMAS` noise levels on flat samples: the last
+    quarter of a long first cut (:func:`_tail_level`), or, when no trial shows that, at the
+    cutting speed the run past the depth where the line meets the level over all the front's
+    advances (:func:`_run_level`: a fast cut at a low rate reaches the floor a few samples
+    before it stops; a cut paused or retracted in part reaches it after the pause). The level
+    is the median of the trials', each over its trial's stiffness scale.
     """
-    levels = []
-    for tr, fp, s_k in zip(trials, fracs, scales):
-        if fp is None or fp.slope >= 0:
-            continue
-        idx = advancing_cut(tr, fp)
-        if idx.size < 40:
-            continue
-        tail = idx[-max(10, idx.size // 4):]
-        x, f = tr.x[tail], tr.f[tail]
-        if np.ptp(x) <= 0:
-            continue
-        slope = float(np.polyfit(x, f, 1)[0])
-        line = fp.force + fp.slope * (float(np.mean(x)) - fp.x)
-        level = float(np.median(f))
-        if abs(slope) < 0.2 * abs(fp.slope) and level > line + FLOOR_SIGMAS * sigma:
-            levels.append(level / s_k)
-    return float(np.median(levels)) if levels else None
+    falling = [(tr, fp, s_k) for tr, fp, s_k in zip(trials, fracs, scales)
+               if fp is not None and fp.slope < 0]
+    for rule in (_tail_level, _run_level):
+        levels = [level / s_k for tr, fp, s_k in falling
+                  if (level := rule(tr, fp, sigma)) is not None]
+        if levels:
+            return float(np.median(levels))
+    return None
+
+
+def _tail_level(tr, fp, sigma):
+    """Return the level of the first cut's last quarter when it is flat and above the line."""
+    idx = advancing_cut(tr, fp)
+    if idx.size < 40:
+        return None
+    tail = idx[-max(10, idx.size // 4):]
+    x, f = tr.x[tail], tr.f[tail]
+    if np.ptp(x) <= 0:
+        return None
+    slope = float(np.polyfit(x, f, 1)[0])
+    line = fp.force + fp.slope * (float(np.mean(x)) - fp.x)
+    level = float(np.median(f))
+    if abs(slope) < 0.2 * abs(fp.slope) and level > line + FLOOR_SIGMAS * sigma:
+        return level
+    return None
+
+
+def _run_level(tr, fp, sigma):
+    """
+    Return the level of the front's last samples at the cutting speed when they hold a floor.
+
+    The level is the median of the last :data:`FLOOR_RUN` samples at the cutting speed; it
+    must lie :data:`FLOOR_SIGMAS` noise levels above the line at the end, and every sample past
+    the depth where the line meets it (at least :data:`FLOOR_RUN`) holds it: flat where the run
+    is long enough to tell a slope (under a fifth of the cut's, measured to a tenth). Samples
+    of a stop are not used: while the tool brakes ``a(v)`` changes and the front force leaves
+    the line without a floor.
+    """
+    idx = front_advances(tr, fp)
+    cruise = idx[tr.v[idx] >= CRUISE * fp.v]
+    if cruise.size < FLOOR_RUN:
+        return None
+    x, f = tr.x[cruise], tr.f[cruise]
+    level = float(np.median(f[-FLOOR_RUN:]))
+    if level <= fp.force + fp.slope * (float(x[-1]) - fp.x) + FLOOR_SIGMAS * sigma:
+        return None
+    run = x > fp.x + (level - fp.force) / fp.slope     # where the line is below the level
+    if np.count_nonzero(run) < FLOOR_RUN:
+        return None
+    xr, fr = x[run], f[run]
+    spread = float(np.std(xr))
+    if spread > 0 and sigma / (spread * math.sqrt(xr.size)) < 0.1 * abs(fp.slope):
+        if abs(float(np.polyfit(xr, fr, 1)[0])) >= 0.2 * abs(fp.slope):
+            return None
+    return float(np.median(fr))
 
 
 def cut_slopes(trials, fracs, scales, floor, sigma):

@@ -37,10 +37,12 @@ from scipy.sparse import csr_matrix
 
 from . import blas
 from .cutting import cut_slopes, floor_level, unloading_distance
-from .fit_core import (bic_of, Column, correlations, forward_jacobian, Layout, ParameterVector,
-                       Recordings, robust_sd, solve, standard_errors, uncertainty)
+from .fit_core import (bic_of, Column, correlations, covariance, forward_jacobian, Layout,
+                       ParameterVector, Recordings, robust_sd, solve, standard_errors,
+                       uncertainty)
 from .fracture import before_floor, find_fracture, fracture_at
 from .per_recording import effect_keys, PerRecordingEffects, scales_start
+from .population import population_term
 from ..bag.trials import insertion_speed
 from ..model import phases as ph
 from ..model.effects import Effects, seen_kinematics
@@ -1289,8 +1291,7 @@ def _statistics(prob, res, vec, resid, means):
         return nvary, {}, {}, {}
     cols = [j for j, lab in enumerate(labels) if lab is not None]
     sd_rob = unc.sd.copy()
-    sd_rob[cols] = robust_sd(jac, resid, prob.sigma, unc.cov, unc.redchi, cols,
-                             np.diff(prob.starts))
+    sd_rob[cols] = _reported_sd(prob, res, resid, unc.redchi, cols)
     out = []
     for sd in (unc.sd.copy(), sd_rob):
         sd[lay['model']] *= prob.unit
@@ -1303,6 +1304,29 @@ def _statistics(prob, res, vec, resid, means):
                 sd[j] *= gm_s * gm_g
         out.append(standard_errors(sd, labels))
     return nvary, out[0], correlations(unc, labels), out[1]
+
+
+def _reported_sd(prob, res, resid, redchi, cols):
+    """
+    Return the reported (HAC) deviations of ``theta[cols]``, the fit's own priors counted.
+
+    The estimate minimises the data's residual and the rows after it: the geometric means of
+    the specimen scales held at 1, the priors of the fracture-force and cutting scales of a
+    speed seen once (``SPECIMEN_SPREAD``). Its covariance takes them in (a tether, a device
+    of the diagnosis, is left out): without them a direction only a prior fixes, such as a
+    floor seen on one trial against that trial's own cutting scale, reads as a standard error
+    of several times the value. The white ``stderr`` (the data alone) stays the tests'.
+    """
+    n_cov = prob.n_data + prob.o_t
+    jac = csr_matrix(res.jac)[:n_cov]
+    extra = prob.residuals(res.x)[prob.n_data:n_cov] * prob.sigma
+    try:
+        cov, _ = covariance(jac, redchi, prob.sigma)
+    except np.linalg.LinAlgError:  # pragma: no cover
+        return np.full(len(cols), np.nan)
+    segments = list(np.diff(prob.starts)) + [1] * (n_cov - prob.n_data)
+    return robust_sd(jac, np.concatenate([resid, extra]), prob.sigma, cov, redchi, cols,
+                     segments)
 
 
 def _trial_fits(prob, fracs, model_f, q, s, r, eff, sp, theta):
@@ -1356,6 +1380,9 @@ def _refine(trials, params, held, effects, fit_effects, per_bag, start, fracs, p
     all_f = np.concatenate([tr.f for tr in trials])
     model_f = resid + all_f
     tfits = _trial_fits(prob, fracs, model_f, q, s, r, eff, sp, res.x)
+    flat = dict(zip(param_names(), _flat(q)))
+    robust = {k: math.hypot(v, population_term(tfits, 'three_phase', k, flat[k]))
+              if k in flat else v for k, v in robust.items()}
     return ThreePhaseFit(q, eff, [prob.names[i] for i in prob.free_idx], held, stderr, correl,
                          tfits, nrmsd(all_f, model_f), sigma, bool(res.success),
                          str(res.message), int(res.nfev), float(res.cost), resid.size,
