@@ -114,8 +114,18 @@ def _clip(name, key, value):
     return float(min(max(value, q.lower), q.upper))
 
 
+#: moving samples before a hold whose median speed is the loading speed
+LOADING_SAMPLES = 20
+
+
 def _hold_relaxation(trials, sims):
-    """Return (median fall of the residual over the holds in contact, N; speed before, m/s)."""
+    """
+    Return (median fall of the residual over the holds in contact, N; speed before, m/s).
+
+    The speed before a hold is the loading speed: the median over its last
+    :data:`LOADING_SAMPLES` moving samples, not the last sample's (a stop's braking sample,
+    at a low rate a fraction of the speed, made the branch's start many times too stiff).
+    """
     drops, speeds = [], []
     for tr, sim in zip(trials, sims):
         inside = (sim.phase != ph.FREE) & (sim.phase != ph.EXITED)
@@ -132,7 +142,8 @@ def _hold_relaxation(trials, sims):
                 continue
             k = max(2, (b - a) // 10)
             drops.append(float(np.median(r[a:a + k]) - np.median(r[b - k:b])))
-            speeds.append(float(abs(tr.v[a - 1])))
+            moving = np.flatnonzero(np.abs(tr.v[:a]) > 1e-9)[-LOADING_SAMPLES:]
+            speeds.append(float(np.median(np.abs(tr.v[moving]))) if moving.size else 0.0)
     if not drops:
         return 0.0, 0.0
     return float(np.median(drops)), float(np.median(speeds))
@@ -435,8 +446,11 @@ def starts(name, trials, sims, sigma):
         out = []
         for tau in (0.3, 1.5, 6.0):
             # a Maxwell branch loaded at speed v carries about K2 v tau2 when the hold starts
-            # and sheds it during the hold: K2 from the residual's fall over the holds
-            k2 = drop / (speed * tau) if drop > 0 and speed > 0 else 2e3
+            # and sheds it during the hold: K2 from the residual's fall over the holds, or,
+            # where that fall is within the noise, the branch it could hide (three noise SDs
+            # at the hold's start: a fixed 2 kN/m was 30 times a weak branch at 0.2 N)
+            fall = max(drop, 3.0 * sigma)
+            k2 = fall / (speed * tau) if speed > 0 else 2e3
             out.append({'K2': _clip(name, 'K2', k2), 'tau2': tau})
         return out
     if name == 'secondary_fracture':
