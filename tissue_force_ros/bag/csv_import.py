@@ -27,11 +27,15 @@ Column names match exactly, then case-insensitively, then after dropping ROS 1
 ``time,fx,fy,fz,tx,ty,tz,px,py,pz`` also read ``%time,field.Fx,...,field.Tz``.
 """
 
+from __future__ import annotations
+
+from collections.abc import Sequence
 import csv
 from dataclasses import dataclass, fields, replace
 import os
 from pathlib import Path
 import re
+from typing import Any
 
 import numpy as np
 
@@ -47,33 +51,91 @@ FORCE_SIGNS = ('tissue-on-tool', 'tool-on-tissue')
 
 @dataclass
 class CsvOptions:
-    """How to read a rig's CSV (every field has the SPEC section 6 meaning)."""
+    """
+    How to read a rig's CSV (every field has the SPEC section 6 meaning).
+
+    Attributes
+    ----------
+    time_col : str
+        Time column of the force CSV.
+    time_unit : str
+        Unit of the time column, a key of :data:`TIME_UNITS_NS` (``s``, ``ms``, ``us``, ``ns``).
+    force_cols : tuple of str
+        The three force columns (x, y, z).
+    force_unit : str
+        Force unit, a key of :data:`FORCE_UNITS` (``N``, ``mN``); converted to N.
+    torque_cols : tuple of str
+        The three torque columns; zeros when they are absent and were not set explicitly.
+    torque_unit : str
+        Torque unit, a key of :data:`TORQUE_UNITS` (``N.m``, ``N.mm``); converted to N.m.
+    position_cols : tuple of str
+        Three position columns, or one column of a 1-D stage; no pose when they are absent
+        (and neither set explicitly nor in a position CSV).
+    position_unit : str
+        Position unit, a key of :data:`POSITION_UNITS` (``m``, ``mm``); converted to m.
+    position_csv : str or None
+        Positions logged in their own CSV, interpolated to the force stamps; or
+        ``'auto:OLD=NEW'``: the file named like the force CSV with its ending ``OLD`` replaced
+        by ``NEW``, when it exists; None: positions in the force CSV.
+    position_time_col : str or None
+        Time column of the position CSV (None: :attr:`time_col`).
+    position_time_unit : str or None
+        Time unit of the position CSV (None: :attr:`time_unit`).
+    position_axis : tuple of float or str
+        Direction of a 1-D stage position in the pose frame (three numbers, or a string of
+        them); normalized.
+    force_sign : str
+        What the CSV force is, one of :data:`FORCE_SIGNS`: the force of the tissue on the tool
+        (``'tissue-on-tool'``, written as is) or of the tool on the tissue
+        (``'tool-on-tissue'``, force and torque negated).
+    axis : tuple of float or str or None
+        Insertion axis for the ``tissue_force_setup`` record (not the zero vector), or None.
+    entry : tuple of float or str or None
+        Entry point, m, for the ``tissue_force_setup`` record, or None.
+    frame : str
+        ``frame_id`` of pose and wrench, and the frame of the setup record.
+    wrench_frame : str or None
+        ``frame_id`` of the wrench when it is not :attr:`frame` (None: :attr:`frame`).
+    pose_topic : str
+        Topic of the PoseStamped messages.
+    wrench_topic : str
+        Topic of the WrenchStamped messages.
+    compression : str
+        MCAP chunk compression.
+    delimiter : str
+        CSV field separator.
+    specimen : str or None
+        Specimen id for the tissue_force_specimen record (bag/specimen.py), or None.
+    explicit : frozenset of str
+        Which option fields were set explicitly (a preset does not override them).
+
+    """
 
     time_col: str = 'time'
     time_unit: str = 's'
-    force_cols: tuple = ('fx', 'fy', 'fz')
+    force_cols: tuple[str, ...] = ('fx', 'fy', 'fz')
     force_unit: str = 'N'
-    torque_cols: tuple = ('tx', 'ty', 'tz')
+    torque_cols: tuple[str, ...] = ('tx', 'ty', 'tz')
     torque_unit: str = 'N.m'
-    position_cols: tuple = ('px', 'py', 'pz')
+    position_cols: tuple[str, ...] = ('px', 'py', 'pz')
     position_unit: str = 'm'
-    position_csv: str = None
-    position_time_col: str = None
-    position_time_unit: str = None
-    position_axis: tuple = (0.0, 0.0, 1.0)
+    position_csv: str | None = None
+    position_time_col: str | None = None
+    position_time_unit: str | None = None
+    position_axis: tuple[float, ...] | str = (0.0, 0.0, 1.0)
     force_sign: str = 'tissue-on-tool'
-    axis: tuple = None
-    entry: tuple = None
+    axis: tuple[float, ...] | str | None = None
+    entry: tuple[float, ...] | str | None = None
     frame: str = 'tissue'
-    wrench_frame: str = None
+    wrench_frame: str | None = None
     pose_topic: str = '/tool/pose'
     wrench_topic: str = '/tool/wrench'
     compression: str = 'zstd'
     delimiter: str = ','
     #: specimen id for the tissue_force_specimen record (bag/specimen.py), or None
-    specimen: str = None
+    specimen: str | None = None
     #: which option fields were set explicitly (a preset does not override them)
-    explicit: frozenset = frozenset()
+    explicit: frozenset[str] = frozenset()
 
 
 #: presets for the two real datasets of ../shared/realdata (see docs/bags.md)
@@ -95,8 +157,28 @@ PRESETS = {
 }
 
 
-def apply_preset(options, name):
-    """Return ``options`` with the preset's values for every field not set explicitly."""
+def apply_preset(options: CsvOptions, name: str | None) -> CsvOptions:
+    """
+    Return ``options`` with the preset's values for every field not set explicitly.
+
+    Parameters
+    ----------
+    options : CsvOptions
+        The options; the fields named in its ``explicit`` keep their values.
+    name : str or None
+        A key of :data:`PRESETS`, or None for no preset.
+
+    Returns
+    -------
+    CsvOptions
+        A new :class:`CsvOptions`, or ``options`` itself when ``name`` is None.
+
+    Raises
+    ------
+    ValueError
+        When ``name`` is not a preset.
+
+    """
     if name is None:
         return options
     try:
@@ -114,8 +196,30 @@ def _norm(name):
     return n
 
 
-def find_column(header, name, path):
-    """Return the index of column ``name`` in ``header`` (exact, case-blind, ROS 1 names)."""
+def find_column(header: Sequence[str], name: str, path: str) -> int:
+    """
+    Return the index of column ``name`` in ``header`` (exact, case-blind, ROS 1 names).
+
+    Parameters
+    ----------
+    header : sequence of str
+        The column names.
+    name : str
+        The column wanted.
+    path : str
+        The CSV file, for the error messages.
+
+    Returns
+    -------
+    int
+        Index of the only column that matches at the first rule any column matches.
+
+    Raises
+    ------
+    ValueError
+        When no column matches, or more than one at the first rule that matches.
+
+    """
     for match in (lambda h: h == name, lambda h: h.strip().lower() == name.strip().lower(),
                   lambda h: _norm(h) == _norm(name)):
         hits = [i for i, h in enumerate(header) if match(h)]
@@ -127,9 +231,35 @@ def find_column(header, name, path):
 
 
 class Table:
-    """A CSV file: header and the raw text cells of its rows."""
+    """
+    A CSV file: header and the raw text cells of its rows.
 
-    def __init__(self, path, delimiter=','):
+    Blank rows are left out; a ``utf-8-sig`` byte-order mark is read as none.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        The CSV file.
+    delimiter : str, default ','
+        CSV field separator.
+
+    Attributes
+    ----------
+    path : str
+        The CSV file.
+    header : list of str
+        The column names (first row), stripped.
+    rows : list of list of str
+        The raw text cells of each data row.
+
+    Raises
+    ------
+    ValueError
+        When the file is empty, has no data rows, or a row has fewer fields than the header.
+
+    """
+
+    def __init__(self, path: str | os.PathLike[str], delimiter: str = ',') -> None:
         self.path = str(path)
         with open(path, newline='', encoding='utf-8-sig') as f:
             rows = [r for r in csv.reader(f, delimiter=delimiter)
@@ -147,13 +277,51 @@ class Table:
         if not body:
             raise ValueError(f'{path}: no data rows')
 
-    def column(self, name):
-        """Return the raw strings of a column."""
+    def column(self, name: str) -> list[str]:
+        """
+        Return the raw strings of a column.
+
+        Parameters
+        ----------
+        name : str
+            The column, matched as :func:`find_column` does.
+
+        Returns
+        -------
+        list of str
+            The cells of the column, stripped, one per data row.
+
+        Raises
+        ------
+        ValueError
+            From :func:`find_column`, when no column or more than one matches.
+
+        """
         i = find_column(self.header, name, self.path)
         return [r[i].strip() for r in self.rows]
 
-    def floats(self, names, scale=1.0):
-        """Return the named columns as an (n, k) float64 array times ``scale``."""
+    def floats(self, names: Sequence[str], scale: float = 1.0) -> np.ndarray:
+        """
+        Return the named columns as an (n, k) float64 array times ``scale``.
+
+        Parameters
+        ----------
+        names : sequence of str
+            The k columns.
+        scale : float, default 1.0
+            Factor applied to every value.
+
+        Returns
+        -------
+        numpy.ndarray
+            (n, k) float64; empty cells are NaN.
+
+        Raises
+        ------
+        ValueError
+            When a cell is not a number, or a column is not found (:meth:`column`).
+
+        """
         cols = []
         for name in names:
             raw = self.column(name)
@@ -163,8 +331,22 @@ class Table:
                 raise ValueError(f'{self.path}: column {name!r}: {exc}') from None
         return np.column_stack(cols) * scale
 
-    def has(self, name):
-        """Tell whether a column matches ``name``."""
+    def has(self, name: str) -> bool:
+        """
+        Tell whether a column matches ``name``.
+
+        Parameters
+        ----------
+        name : str
+            The column, matched as :func:`find_column` does.
+
+        Returns
+        -------
+        bool
+            True when :func:`find_column` finds it (False when no column or more than one
+            matches).
+
+        """
         try:
             find_column(self.header, name, self.path)
             return True
@@ -175,11 +357,33 @@ class Table:
 _DECIMAL = re.compile(r'^([+-]?)(\d*)(?:\.(\d*))?$')
 
 
-def parse_times(raw, unit, path, col):
+def parse_times(raw: Sequence[str], unit: str, path: str, col: str) -> np.ndarray:
     """
     Convert time strings to int64 ns exactly (no float rounding for integer or decimal text).
 
     Scientific notation falls back to float64.
+
+    Parameters
+    ----------
+    raw : sequence of str
+        The time cells.
+    unit : str
+        Their unit, a key of :data:`TIME_UNITS_NS`.
+    path : str
+        The CSV file, for the error messages.
+    col : str
+        The time column, for the error messages.
+
+    Returns
+    -------
+    numpy.ndarray
+        (n,) int64 ns.
+
+    Raises
+    ------
+    ValueError
+        When ``unit`` is not a time unit, or a cell is not a number.
+
     """
     try:
         scale = TIME_UNITS_NS[unit]
@@ -244,12 +448,30 @@ def _check_units(options):
         raise ValueError(f'force sign must be one of {", ".join(FORCE_SIGNS)}')
 
 
-def import_csv(csv_path, out_path, options=None):
+def import_csv(csv_path: str | os.PathLike[str], out_path: str | os.PathLike[str],
+               options: CsvOptions | None = None) -> dict[str, Any]:
     """
     Convert one CSV (and its optional position CSV) into an MCAP bag.
 
-    :return: dict with what was written (rows, topics, time span, setup)
-    :raises ValueError: on missing columns, bad numbers, bad units or non-monotonic time
+    Parameters
+    ----------
+    csv_path : str or os.PathLike
+        The force CSV.
+    out_path : str or os.PathLike
+        The bag to write.
+    options : CsvOptions, optional
+        How to read the CSV (default: ``CsvOptions()``).
+
+    Returns
+    -------
+    dict
+        What was written (rows, topics, time span, setup).
+
+    Raises
+    ------
+    ValueError
+        On missing columns, bad numbers, bad units or non-monotonic time.
+
     """
     options = options or CsvOptions()
     _check_units(options)
@@ -343,8 +565,32 @@ def import_csv(csv_path, out_path, options=None):
     return written
 
 
-def output_paths(csvs, out):
-    """Return the bag path for each CSV: ``out`` itself, or ``out/<stem>.mcap`` for a folder."""
+def output_paths(csvs: Sequence[str | os.PathLike[str]],
+                 out: str | os.PathLike[str]) -> list[Path]:
+    """
+    Return the bag path for each CSV: ``out`` itself, or ``out/<stem>.mcap`` for a folder.
+
+    ``out`` is a folder when there is more than one CSV, or it is a directory, ends in the path
+    separator or has no suffix.
+
+    Parameters
+    ----------
+    csvs : sequence of str or os.PathLike
+        The CSV files.
+    out : str or os.PathLike
+        The output file or folder.
+
+    Returns
+    -------
+    list of pathlib.Path
+        One bag path per CSV, in order.
+
+    Raises
+    ------
+    ValueError
+        When two CSVs have the same stem (their bags would overwrite each other).
+
+    """
     out = Path(out)
     folder = len(csvs) > 1 or out.is_dir() or str(out).endswith(os.sep) or out.suffix == ''
     if not folder:
@@ -355,6 +601,14 @@ def output_paths(csvs, out):
     return [out / f'{s}.mcap' for s in stems]
 
 
-def options_fields():
-    """Return the names of the :class:`CsvOptions` fields."""
+def options_fields() -> list[str]:
+    """
+    Return the names of the :class:`CsvOptions` fields.
+
+    Returns
+    -------
+    list of str
+        The field names, ``explicit`` left out.
+
+    """
     return [f.name for f in fields(CsvOptions) if f.name != 'explicit']

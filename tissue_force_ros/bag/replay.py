@@ -34,7 +34,11 @@ Time line (SPEC section 5: ``header.stamp`` is the sample time):
   ``now() == header.stamp`` of the newest message.
 """
 
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
+import os
 import statistics
 import time
 
@@ -42,7 +46,7 @@ import numpy as np
 
 from .errors import BagError
 from .msgdefs import normalize_type
-from .reader import bag_files, GEOMETRY_TYPES, read_bag
+from .reader import bag_files, GEOMETRY_TYPES, read_bag, TopicData
 
 #: Topic that replay publishes itself; a recorded one is not replayed.
 CLOCK_TOPIC = '/clock'
@@ -58,18 +62,32 @@ class ReplayTopic:
     """
     One topic that will be published.
 
-    :ivar name: topic name
-    :ivar type_name: ``pkg/msg/Type``
-    :ivar kind: ``'geometry'`` (decoded arrays in :attr:`data`) or ``'serialized'`` (raw CDR in
-        :attr:`payloads`)
-    :ivar count: messages in the plan
-    :ivar durability: recorded offered durability, ``'volatile'`` or ``'transient_local'``
-    :ivar time_source: ``'header.stamp'`` or ``'log time'``
-    :ivar data: :class:`~tissue_force_ros.bag.reader.TopicData` (geometry topics)
-    :ivar payloads: list of CDR payloads, encapsulation header included (serialized topics)
-    :ivar log_time: (n,) int64 MCAP log times (serialized topics)
-    :ivar has_header: the type starts with a ``std_msgs/Header`` (serialized topics)
-    :ivar qos_name: QoS profile of ``topics.yaml`` it is published with (set by the publisher)
+    Attributes
+    ----------
+    name : str
+        Topic name.
+    type_name : str
+        ``pkg/msg/Type``.
+    kind : str
+        ``'geometry'`` (decoded arrays in :attr:`data`) or ``'serialized'`` (raw CDR in
+        :attr:`payloads`).
+    count : int
+        Messages in the plan.
+    durability : str
+        Recorded offered durability, ``'volatile'`` or ``'transient_local'``.
+    time_source : str
+        ``'header.stamp'`` or ``'log time'``.
+    data : TopicData or None
+        :class:`~tissue_force_ros.bag.reader.TopicData` (geometry topics).
+    payloads : list of bytes or None
+        CDR payloads, encapsulation header included (serialized topics).
+    log_time : numpy.ndarray or None
+        (n,) int64 MCAP log times, ns (serialized topics).
+    has_header : bool
+        The type starts with a ``std_msgs/Header`` (serialized topics).
+    qos_name : str
+        QoS profile of ``topics.yaml`` it is published with (set by the publisher).
+
     """
 
     name: str
@@ -78,9 +96,9 @@ class ReplayTopic:
     count: int = 0
     durability: str = 'volatile'
     time_source: str = 'header.stamp'
-    data: object = None
-    payloads: list = None
-    log_time: np.ndarray = None
+    data: TopicData | None = None
+    payloads: list[bytes] | None = None
+    log_time: np.ndarray | None = None
     has_header: bool = False
     qos_name: str = ''
 
@@ -90,21 +108,32 @@ class ReplayPlan:
     """
     The bag's messages on one time line.
 
-    :ivar path: the bag
-    :ivar topics: list of :class:`ReplayTopic`, in bag order
-    :ivar skipped: list of ``(topic, type, reason)`` not replayed
-    :ivar time_ns: (m,) int64, time of each message on the line (header stamp base), sorted
-    :ivar topic_index: (m,) int32, index into :attr:`topics`
-    :ivar message_index: (m,) int64, index of the message within its topic
-    :ivar group_start: (g + 1,) int64, message indices where each group of equal time starts,
-        followed by m
-    :ivar bag_start_ns: earliest time of the whole plan, before ``start_s`` was applied
-    :ivar log_offset_ns: shift applied to log times of unstamped topics
+    Attributes
+    ----------
+    path : str
+        The bag.
+    topics : list of ReplayTopic
+        The :class:`ReplayTopic` of each topic, in bag order.
+    skipped : list of tuple
+        ``(topic, type, reason)`` of each topic not replayed.
+    time_ns : numpy.ndarray
+        (m,) int64 ns, time of each message on the line (header stamp base), sorted.
+    topic_index : numpy.ndarray
+        (m,) int32, index into :attr:`topics`.
+    message_index : numpy.ndarray
+        (m,) int64, index of the message within its topic.
+    group_start : numpy.ndarray
+        (g + 1,) int64, message indices where each group of equal time starts, followed by m.
+    bag_start_ns : int
+        Earliest time of the whole plan, ns, before ``start_s`` was applied.
+    log_offset_ns : int
+        Shift applied to log times of unstamped topics, ns.
+
     """
 
     path: str
-    topics: list
-    skipped: list
+    topics: list[ReplayTopic]
+    skipped: list[tuple[str, str, str]]
     time_ns: np.ndarray
     topic_index: np.ndarray
     message_index: np.ndarray
@@ -113,37 +142,54 @@ class ReplayPlan:
     log_offset_ns: int = 0
 
     @property
-    def n_messages(self):
-        """Return the number of messages in the plan."""
+    def n_messages(self) -> int:
+        """The number of messages in the plan."""
         return int(self.time_ns.size)
 
     @property
-    def n_groups(self):
-        """Return the number of distinct times (``/clock`` ticks of the default clock mode)."""
+    def n_groups(self) -> int:
+        """The number of distinct times (``/clock`` ticks of the default clock mode)."""
         return int(self.group_start.size - 1)
 
     @property
-    def group_time_ns(self):
-        """Return the (g,) int64 time of each group."""
+    def group_time_ns(self) -> np.ndarray:
+        """The (g,) int64 time of each group, ns."""
         return self.time_ns[self.group_start[:-1]]
 
     @property
-    def duration_s(self):
-        """Return the time from the first to the last message of the plan, s."""
+    def duration_s(self) -> float:
+        """The time from the first to the last message of the plan, s."""
         if not self.time_ns.size:
             return 0.0
         return float(self.time_ns[-1] - self.time_ns[0]) * 1e-9
 
-    def counts(self):
-        """Return ``{topic: messages in the plan}``."""
+    def counts(self) -> dict[str, int]:
+        """
+        Return the number of messages of each topic in the plan.
+
+        Returns
+        -------
+        dict
+            ``{topic: messages in the plan}``.
+
+        """
         return {t.name: t.count for t in self.topics}
 
-    def without(self, dropped):
+    def without(self, dropped: Mapping[str, str]) -> ReplayPlan:
         """
         Return the plan without some topics (their messages and their stamps leave the line).
 
-        :param dropped: ``{topic name: reason}``; the reasons go into :attr:`skipped`
-        :return: a new :class:`ReplayPlan` (topics keep their order)
+        Parameters
+        ----------
+        dropped : Mapping[str, str]
+            ``{topic name: reason}``; the reasons go into :attr:`skipped`.
+
+        Returns
+        -------
+        ReplayPlan
+            A new :class:`ReplayPlan` (topics keep their order); the plan itself when
+            ``dropped`` is empty.
+
         """
         if not dropped:
             return self
@@ -176,14 +222,24 @@ def _first_field_is_header(schema_text):
     return False
 
 
-def cdr_header_stamp(payload):
+def cdr_header_stamp(payload: bytes) -> int | None:
     """
     Return ``header.stamp`` in ns from a CDR payload whose message starts with a Header.
 
     Handles the CDR (``00 00`` big-endian, ``00 01`` little-endian) and plain XCDR2
     (``00 06`` / ``00 07``) encapsulations; the stamp is the first 8 bytes of the body in each.
 
-    :return: int ns, or None when the payload is too short or its encapsulation is another one
+    Parameters
+    ----------
+    payload : bytes
+        The serialized message, encapsulation header included.
+
+    Returns
+    -------
+    int or None
+        The stamp, ns, or None when the payload is too short or its encapsulation is another
+        one.
+
     """
     if len(payload) < 12 or payload[0] != 0 or payload[1] not in (0, 1, 6, 7):
         return None
@@ -246,17 +302,34 @@ def _durabilities(path):
     return out
 
 
-def load_plan(path, topics=None, start_s=0.0, recover=False):
+def load_plan(path: str | os.PathLike[str], topics: Sequence[str] | None = None,
+              start_s: float = 0.0, recover: bool = False) -> ReplayPlan:
     """
     Read a bag and lay its messages on one time line.
 
-    :param path: ``.mcap`` file or rosbag2 folder
-    :param topics: names to replay; None replays every topic (except a recorded ``/clock``)
-    :param start_s: skip what lies earlier than this many seconds after the first message
-    :param recover: read a damaged bag as far as it goes (geometry topics; see ``read_bag``)
-    :return: :class:`ReplayPlan`
-    :raises BagError: when the bag cannot be read or a requested topic is not in it
-    :raises ValueError: when ``start_s`` is negative or beyond the last message
+    Parameters
+    ----------
+    path : str or os.PathLike
+        ``.mcap`` file or rosbag2 folder.
+    topics : sequence of str, optional
+        Names to replay; None replays every topic (except a recorded ``/clock``).
+    start_s : float, default 0.0
+        Skip what lies earlier than this many seconds after the first message, s.
+    recover : bool, default False
+        Read a damaged bag as far as it goes (geometry topics; see ``read_bag``).
+
+    Returns
+    -------
+    ReplayPlan
+        The bag's messages on one time line.
+
+    Raises
+    ------
+    BagError
+        When the bag cannot be read or a requested topic is not in it.
+    ValueError
+        When ``start_s`` is negative or beyond the last message.
+
     """
     if start_s < 0:
         raise ValueError(f'--start must be >= 0, not {start_s}')
@@ -375,15 +448,27 @@ class PlayStats:
     """
     What a :meth:`Player.run` did.
 
-    :ivar messages: messages published
-    :ivar clock_messages: ``/clock`` messages published
-    :ivar loops: passes through the plan completed (a pass cut short by a stop is not counted)
-    :ivar wall_s: wall time from the first publication to the last, s
-    :ivar bag_s: bag time covered over the same span, s (passes of a loop add up)
-    :ivar max_lag_s: largest delay of a group behind its scheduled wall time, s
-    :ivar late_groups: groups published more than 1 ms behind schedule
-    :ivar stopped: True when the run ended on request (Ctrl-C, shutdown)
-    :ivar per_topic: ``{topic: messages published}``
+    Attributes
+    ----------
+    messages : int
+        Messages published.
+    clock_messages : int
+        ``/clock`` messages published.
+    loops : int
+        Passes through the plan completed (a pass cut short by a stop is not counted).
+    wall_s : float
+        Wall time from the first publication to the last, s.
+    bag_s : float
+        Bag time covered over the same span, s (passes of a loop add up).
+    max_lag_s : float
+        Largest delay of a group behind its scheduled wall time, s.
+    late_groups : int
+        Groups published more than 1 ms behind schedule.
+    stopped : bool
+        True when the run ended on request (Ctrl-C, shutdown).
+    per_topic : dict
+        ``{topic: messages published}``.
+
     """
 
     messages: int = 0
@@ -394,7 +479,7 @@ class PlayStats:
     max_lag_s: float = 0.0
     late_groups: int = 0
     stopped: bool = False
-    per_topic: dict = field(default_factory=dict)
+    per_topic: dict[str, int] = field(default_factory=dict)
 
 
 class Player:
@@ -414,21 +499,43 @@ class Player:
     With ``loop``, the plan starts again one median sample period after its last group; the
     clock then jumps back to ``T_0``.
 
-    :param plan: :class:`ReplayPlan`
-    :param publish: callable ``(topic_index, message_index)``
-    :param publish_clock: callable ``(time_ns)``, or None
-    :param rate: playback speed factor (> 0)
-    :param clock_rate_hz: see above
-    :param loop: start again after the end until stopped
-    :param now: wall clock, s (default ``time.monotonic``)
-    :param sleep: sleep function, s (default ``time.sleep``)
-    :param should_stop: callable returning True to stop before the next group
-    :param max_loops: stop after this many passes (``loop`` only; None = no limit)
+    Parameters
+    ----------
+    plan : ReplayPlan
+        What to play.
+    publish : callable
+        Called as ``publish(topic_index, message_index)`` for each message.
+    publish_clock : callable or None, optional
+        Called as ``publish_clock(time_ns)``, or None.
+    rate : float, default 1.0
+        Playback speed factor (> 0).
+    clock_rate_hz : float, default 0.0
+        See above, Hz.
+    loop : bool, default False
+        Start again after the end until stopped.
+    now : callable, default time.monotonic
+        Wall clock, s.
+    sleep : callable, default time.sleep
+        Sleep function, s.
+    should_stop : callable or None, optional
+        Callable returning True to stop before the next group.
+    max_loops : int or None, optional
+        Stop after this many passes (``loop`` only; None = no limit).
+
+    Raises
+    ------
+    ValueError
+        When ``rate`` is not > 0 or ``clock_rate_hz`` is negative.
+
     """
 
-    def __init__(self, plan, publish, publish_clock=None, rate=1.0, clock_rate_hz=0.0,
-                 loop=False, now=time.monotonic, sleep=time.sleep, should_stop=None,
-                 max_loops=None):
+    def __init__(self, plan: ReplayPlan, publish: Callable[[int, int], object],
+                 publish_clock: Callable[[int], object] | None = None, rate: float = 1.0,
+                 clock_rate_hz: float = 0.0, loop: bool = False,
+                 now: Callable[[], float] = time.monotonic,
+                 sleep: Callable[[float], object] = time.sleep,
+                 should_stop: Callable[[], bool] | None = None,
+                 max_loops: int | None = None) -> None:
         if not rate > 0:
             raise ValueError(f'--rate must be > 0, not {rate}')
         if clock_rate_hz < 0:
@@ -446,12 +553,18 @@ class Player:
         gt = plan.group_time_ns
         self.period_ns = int(np.median(np.diff(gt))) if gt.size > 1 else 0
 
-    def run(self):
+    def run(self) -> PlayStats:
         """
-        Play until the end (or, with ``loop``, until stopped); return :class:`PlayStats`.
+        Play until the end (or, with ``loop``, until stopped).
 
         A ``KeyboardInterrupt`` (Ctrl-C) ends the run like a stop request: the statistics so
         far are returned with ``stopped`` set.
+
+        Returns
+        -------
+        PlayStats
+            What the run did.
+
         """
         stats = PlayStats(per_topic={t.name: 0 for t in self.plan.topics})
         if not self.plan.n_messages:
