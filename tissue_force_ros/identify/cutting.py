@@ -36,21 +36,18 @@ FLOOR_RUN = 3
 CRUISE = 0.9
 
 
-def advancing_cut(trial, fp):
-    """Return the samples (indices) of the cut from the fracture while the front advances."""
-    x, v = trial.x[fp.index:], trial.v[fp.index:]
-    front = np.maximum.accumulate(x)
-    adv = (v > 0) & (x >= front - 1e-12)
-    stop = np.flatnonzero(~adv)
-    n = int(stop[0]) if stop.size else x.size
-    return fp.index + np.arange(n)
-
-
 def front_advances(trial, fp):
     """Return every sample (indices) after the fracture where the front advances, pauses too."""
     x, v = trial.x[fp.index:], trial.v[fp.index:]
     front = np.maximum.accumulate(x)
     return fp.index + np.flatnonzero((v > 0) & (x >= front - 1e-12))
+
+
+def advancing_cut(trial, fp):
+    """Return the samples (indices) of the cut from the fracture while the front advances."""
+    idx = front_advances(trial, fp)
+    gaps = np.flatnonzero(idx != fp.index + np.arange(idx.size))   # the first stop ends it
+    return idx[:gaps[0]] if gaps.size else idx
 
 
 def floor_level(trials, fracs, scales, sigma):

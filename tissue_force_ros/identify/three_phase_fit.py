@@ -1278,7 +1278,8 @@ def _statistics(prob, res, vec, resid, means):
     gm_s, gm_g, gm_c = means
     # J^T J from the sparse Jacobian: a dense copy would take n_data x (parameters + 2 scales
     # per trial) doubles (2.9 GB for 64 trials of 40 k samples)
-    jac = csr_matrix(res.jac)[:prob.n_data]
+    rows = csr_matrix(res.jac)
+    jac = rows[:prob.n_data]
     n_anchored = 0 if prob.tied else sum(np.count_nonzero(prob.groups == grp) >= 2
                                          for grp in range(prob.n_grp))
     # the stiffness and cutting scale means are fixed; held columns do not vary
@@ -1291,7 +1292,7 @@ def _statistics(prob, res, vec, resid, means):
         return nvary, {}, {}, {}
     cols = [j for j, lab in enumerate(labels) if lab is not None]
     sd_rob = unc.sd.copy()
-    sd_rob[cols] = _reported_sd(prob, res, resid, unc.redchi, cols)
+    sd_rob[cols] = _reported_sd(prob, rows, res.x, resid, unc.redchi, cols)
     out = []
     for sd in (unc.sd.copy(), sd_rob):
         sd[lay['model']] *= prob.unit
@@ -1306,7 +1307,7 @@ def _statistics(prob, res, vec, resid, means):
     return nvary, out[0], correlations(unc, labels), out[1]
 
 
-def _reported_sd(prob, res, resid, redchi, cols):
+def _reported_sd(prob, rows, theta, resid, redchi, cols):
     """
     Return the reported (HAC) deviations of ``theta[cols]``, the fit's own priors counted.
 
@@ -1316,10 +1317,12 @@ def _reported_sd(prob, res, resid, redchi, cols):
     of the diagnosis, is left out): without them a direction only a prior fixes, such as a
     floor seen on one trial against that trial's own cutting scale, reads as a standard error
     of several times the value. The white ``stderr`` (the data alone) stays the tests'.
+
+    :param rows: the solution's Jacobian over every row (sparse), ``theta`` the solution
     """
     n_cov = prob.n_data + prob.o_t
-    jac = csr_matrix(res.jac)[:n_cov]
-    extra = prob.residuals(res.x)[prob.n_data:n_cov] * prob.sigma
+    jac = rows[:n_cov]
+    extra = prob.extra_rows(theta, np.empty(prob.n_rows - prob.n_data))[:prob.o_t] * prob.sigma
     try:
         cov, _ = covariance(jac, redchi, prob.sigma)
     except np.linalg.LinAlgError:  # pragma: no cover
