@@ -723,6 +723,17 @@ def test_backward_time_jump_resets_the_site_and_accepts_the_new_stamps():
     assert int(d['accepted_pose_count']) >= 0.9 * received, d
 
 
+def pose_at(stamp_ns, z):
+    """Return a PoseStamped in frame ``tissue`` at ``stamp_ns`` with the tip at depth ``z``."""
+    from geometry_msgs.msg import PoseStamped
+
+    m = PoseStamped()
+    m.header.stamp.sec, m.header.stamp.nanosec = int(stamp_ns // NS), int(stamp_ns % NS)
+    m.header.frame_id = 'tissue'
+    m.pose.position.z, m.pose.orientation.w = float(z), 1.0
+    return m
+
+
 def test_time_jump_seen_by_the_timer_and_sim_time_switch_reset_the_site():
     """
     The two other routes to a reset: a tick earlier than the last one, and use_sim_time set.
@@ -732,18 +743,10 @@ def test_time_jump_seen_by_the_timer_and_sim_time_switch_reset_the_site():
     ROS_TIME_ACTIVATED. The node is not spun: its callbacks are called with chosen times.
     """
     import rclpy
-    from geometry_msgs.msg import PoseStamped
     from rclpy.context import Context
     from rclpy.parameter import Parameter
 
     from tissue_force_ros.nodes import force_node as fn
-
-    def pose(stamp_ns, z):
-        m = PoseStamped()
-        m.header.stamp.sec, m.header.stamp.nanosec = stamp_ns // NS, stamp_ns % NS
-        m.header.frame_id = 'tissue'
-        m.pose.position.z, m.pose.orientation.w = z, 1.0
-        return m
 
     ctx = Context()
     rclpy.init(context=ctx)
@@ -752,7 +755,7 @@ def test_time_jump_seen_by_the_timer_and_sim_time_switch_reset_the_site():
     try:
         now = node.get_clock().now().nanoseconds - NS
         for k in range(3):
-            node.pose_callback(pose(now + k * 1_000_000, 0.001))
+            node.pose_callback(pose_at(now + k * 1_000_000, 0.001))
             node._tick(now + k * 1_000_000)
         assert node._gate.last_ns['pose'] == now + 2_000_000 and node._time_jumps == 0
         assert node.trace[-1][5] > 0.0
@@ -760,7 +763,7 @@ def test_time_jump_seen_by_the_timer_and_sim_time_switch_reset_the_site():
         node._tick(now - NS)                              # the clock stepped back by 1 s
         assert node._time_jumps == 1 and node._gate.last_ns['pose'] is None
         assert node._reported_phase == 6 and len(node.trace) == steps   # waiting: STALE
-        node.pose_callback(pose(now - NS + 1_000_000, 0.001))
+        node.pose_callback(pose_at(now - NS + 1_000_000, 0.001))
         node._tick(now - NS + 1_000_000)                  # the earlier stamp is accepted
         assert node._gate.counter.nonzero() == {}
         assert node.trace[-1][5] > 0.0 and node.trace[-1][3] == 0.0   # dt 0 after the reset
@@ -807,20 +810,12 @@ def test_late_tick_steps_through_the_missed_poses(stall):
     ``|a(v)| v h`` of the 2 ms held step, < 0.1 N).
     """
     import rclpy
-    from geometry_msgs.msg import PoseStamped
     from rclpy.context import Context
 
     from tissue_force_ros.model import Effects, ThreePhaseModel
     from tissue_force_ros.model.presets import sheep_cof_2019
     from tissue_force_ros.nodes import force_node as fn
     from tissue_force_ros.nodes.safety import VelocityFilter
-
-    def pose(stamp_ns, z):
-        m = PoseStamped()
-        m.header.stamp.sec, m.header.stamp.nanosec = int(stamp_ns // NS), int(stamp_ns % NS)
-        m.header.frame_id = 'tissue'
-        m.pose.position.z, m.pose.orientation.w = float(z), 1.0
-        return m
 
     ctx = Context()
     rclpy.init(context=ctx)
@@ -836,14 +831,14 @@ def test_late_tick_steps_through_the_missed_poses(stall):
                 node._tick(int(stamps[k]))                # late, before the stall's poses
             if stall != 'none' and lo <= k < hi:
                 if stall == 'poses_first' or k < lo:
-                    node.pose_callback(pose(stamps[k], x[k]))
+                    node.pose_callback(pose_at(stamps[k], x[k]))
                 continue
             if stall == 'tick_first' and k == hi:
                 for j in range(lo, hi + 1):
-                    node.pose_callback(pose(stamps[j], x[j]))
+                    node.pose_callback(pose_at(stamps[j], x[j]))
                 node._tick(int(stamps[k]) + 1_000_000)    # the next tick, 1 ms on
                 continue
-            node.pose_callback(pose(stamps[k], x[k]))
+            node.pose_callback(pose_at(stamps[k], x[k]))
             node._tick(int(stamps[k]))
         trace = [r for r in node.trace if r[6] != 6]
         values = dict(node.diagnostics_values()[2])
