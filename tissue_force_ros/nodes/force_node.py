@@ -680,7 +680,7 @@ class ForceNode(ForceNodeParameters, ForceNodeDiagnostics, Node):
         ``v_tick`` is used for them when the tick uses the twist. A non-finite force restores the
         state (:meth:`_model_fault`) and ends the catch-up; the tick's own step comes after.
         """
-        prev = self._model_ns
+        prev = prev_tick = self._model_ns
         events = 0
         use_pose_v = self._velocity_used == 'pose'
         t0 = self._t0_ns
@@ -704,7 +704,8 @@ class ForceNode(ForceNodeParameters, ForceNodeDiagnostics, Node):
                 trace.append((now_ns, x, v, dt, f, f, phase, ev, s_ns))
             if watch:
                 self._watch_tick(s_ns, x, v, f, phase, ev)
-        self._catch_up_ticks += 1
+        if self._model_ns != prev_tick:
+            self._catch_up_ticks += 1       # a late tick that did step through missed poses
         return events
 
     def _tick_step(self, now_ns, at_ns, x, v, dt):
