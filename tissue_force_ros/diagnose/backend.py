@@ -53,7 +53,7 @@ from ..model.effects import seen_kinematics
 
 if TYPE_CHECKING:   # names for the annotations only
     from ..bag.trials import Trial
-    from ..identify.per_recording import PerRecordingEffects as Fit
+    from ..identify.per_recording import FitResult as Fit
     from ..model.effects import Effects
 
 #: a progress callback: told one line of text at a time

@@ -44,6 +44,7 @@ from here as before.
 
 from dataclasses import dataclass, field
 import math
+from typing import Optional
 
 import numpy as np
 
@@ -53,62 +54,43 @@ from .layered_drops import (Drop, DROP_FRACTION, DROP_SD, find_drops, inserting_
 from .layered_joint import _physical_limits, _refine_physical  # noqa: F401
 from .layered_staged import (_held_reasons, _moduli_and_laws, _params, _profile_fascia,
                              nearest_preset, resolve_prior)
-from .per_recording import PerRecordingEffects
+from .per_recording import FitResult
 from .three_phase_fit import noise_level, nrmsd, TrialFit
 from ..model.effects import Effects
 from ..model.layered import layered_preset, LAYERED_PRESETS, LayeredModel, LayeredParams
 
 
-@dataclass
-class LayeredFit(PerRecordingEffects):
+@dataclass(kw_only=True)
+class LayeredFit(FitResult):
     """
-    Result of :func:`fit_layered`.
+    Result of :func:`fit_layered` and :func:`refine_layered`.
+
+    The fields of :class:`FitResult` and the layered fit's own. ``params`` is a LayeredParams
+    (SI): ``interface_delta0 = sigma_mn / K`` and ``interface_delta_f = 2 G_c / sigma_mn``, so
+    the law is consistent by construction; ``trials`` hold :class:`.three_phase_fit.TrialFit` s
+    whose ``nrmsd`` keys are ``overall``, ``retraction`` and one per layer name (over the
+    inserting stroke in that layer).
 
     Attributes
     ----------
-    params : fitted LayeredParams (SI); ``interface_delta0 = sigma_mn / K`` and
-        ``interface_delta_f = 2 G_c / sigma_mn``, so the law is consistent by construction
-    effects : Effects held in the model
-    staged : LayeredParams of the staged estimates (the starting point of the refinement)
-    prior_name : preset (or file) that gave the held values and the layer names
-    free : flat names of the parameters estimated from the data, e.g. ``layer_mu[2]``
-    held : {name: reason} parameters held at their prior, in words
-    stderr : {flat name: standard error, SI}, ``covar = pinv(J^T J) * redchi``
-    correl : {(name_i, name_j): correlation} for |C| >= 0.1
-    trials : list of :class:`.three_phase_fit.TrialFit` (``nrmsd`` keys: ``overall``,
-        ``retraction`` and one per layer name, over the inserting stroke in that layer)
-    drops : per trial, the :class:`Drop` list of stage 1
-    k_from_rise : per interface, ``K`` implied by the rise slopes, Pa/m (reported, not used)
-    nrmsd : overall NRMSD over all samples of all trials
-    noise_n : force noise, N (free space)
-    notes : further facts in words (unconfirmed drops, missing retraction, ...)
-    success, message, nfev, cost, ndata, bic
-    per_bag, bags : effect parameters with one value per recording and the recordings' order
+    staged : LayeredParams
+        The staged estimates (the starting point of the refinement).
+    prior_name : str
+        The preset (or file) that gave the held values and the layer names.
+    drops : list
+        Per trial, the :class:`Drop` list of stage 1.
+    k_from_rise : list
+        Per interface, ``K`` implied by the rise slopes, Pa/m (reported, not used).
+    notes : list of str
+        Further facts in words (unconfirmed drops, missing retraction, ...).
 
     """
 
-    params: LayeredParams
-    effects: Effects
-    staged: LayeredParams
-    prior_name: str
-    free: list
-    held: dict
-    stderr: dict
-    correl: dict
-    trials: list
-    drops: list
-    k_from_rise: list
-    nrmsd: float
-    noise_n: float
-    success: bool
-    message: str
-    nfev: int
-    cost: float
-    ndata: int
-    bic: float = float('nan')
+    staged: Optional[LayeredParams] = None
+    prior_name: str = ''
+    drops: list = field(default_factory=list)
+    k_from_rise: list = field(default_factory=list)
     notes: list = field(default_factory=list)
-    per_bag: dict = field(default_factory=dict)   # 'effect.param' -> value per recording
-    bags: list = field(default_factory=list)      # recording names, order of per_bag values
 
     model_class = LayeredModel
 
@@ -330,10 +312,13 @@ def _result(trials, ref, staged, prior_name, held, drops, k_rise, notes):
         tfits.append(_trial_fit(tr, fk, ref.params.scaled(ref.s[k], ref.r[k]),
                                 ref.trial_effects(k), ref.s[k], ref.r[k]))
     res = ref.res
-    return LayeredFit(ref.params, ref.effects, staged, prior_name, ref.free, held, ref.stderr,
-                      ref.correl, tfits, drops, k_rise, nrmsd(all_f, model_f), ref.sigma,
-                      bool(res.success), str(res.message), int(res.nfev), float(res.cost),
-                      all_f.size, ref.bic, notes, ref.per_bag, ref.bags)
+    return LayeredFit(params=ref.params, effects=ref.effects, staged=staged,
+                      prior_name=prior_name, free=ref.free, held=held, stderr=ref.stderr,
+                      correl=ref.correl, trials=tfits, drops=drops, k_from_rise=k_rise,
+                      nrmsd=nrmsd(all_f, model_f), noise_n=ref.sigma,
+                      success=bool(res.success), message=str(res.message), nfev=int(res.nfev),
+                      cost=float(res.cost), ndata=all_f.size, bic=ref.bic, notes=notes,
+                      per_bag=ref.per_bag, bags=ref.bags)
 
 
 def refine_layered(trials, params, held=None, effects=None, fit_effects=(), per_bag=(),

@@ -18,12 +18,14 @@ Effect parameters in a fit: global ones and those with one value per recording (
 Both fitters (:mod:`.three_phase_fit`, :mod:`.layered_fit`) estimate effect parameters next
 to the model's; a parameter marked ``per_recording`` in the effect library (tissue motion's
 phase: breathing is not synchronised with trials) gets one value per bag. The fit results
-share :class:`PerRecordingEffects` to switch an effect off and to give each trial its effects.
+share :class:`PerRecordingEffects` to switch an effect off and to give each trial its effects,
+and :class:`FitResult`, the fields every fit result has.
 """
 
-from dataclasses import replace
+from dataclasses import dataclass, field, replace
 import math
 from types import SimpleNamespace
+from typing import Any
 
 from ..model.effects import SPECS
 
@@ -206,7 +208,7 @@ class PerRecordingEffects:
         fit has one, else the white one. The white ``stderr`` stays the test statistics': under
         the null of no missing effect the residual is white.
         """
-        return {**self.stderr, **(getattr(self, 'stderr_robust', None) or {})}
+        return {**self.stderr, **self.stderr_robust}
 
     def without(self, name):
         """Return a copy of this fit with effect ``name`` switched off (nothing refitted)."""
@@ -234,3 +236,69 @@ class PerRecordingEffects:
             out.append(self.model_class(self.params.scaled(*specimen), self.trial_effects(tr.bag),
                                         check=False).simulate(tr.t, tr.x, tr.v))
         return out
+
+
+@dataclass(kw_only=True)
+class FitResult(PerRecordingEffects):
+    """
+    The fields every fit result has; keyword-only.
+
+    :class:`.three_phase_fit.ThreePhaseFit` and :class:`.layered_fit.LayeredFit` add their
+    model's own.
+
+    Attributes
+    ----------
+    params : object
+        The fitted model parameters (the model's parameter class, SI).
+    effects : Effects
+        The effects in the model, at their fitted values.
+    free : list of str
+        Flat names of the model parameters estimated from the data.
+    held : dict
+        ``{name: reason}``: the parameters held at their prior, and why, in words.
+    stderr : dict
+        ``{name: standard error}``, SI, from the Jacobian with white residuals
+        (``pinv(J^T J) * redchi``): what the diagnosis' tests use.
+    correl : dict
+        ``{(name_i, name_j): correlation}`` for ``|C| >= 0.1``.
+    trials : list
+        One :class:`.three_phase_fit.TrialFit` per trial (its specimen scales and NRMSDs).
+    nrmsd : float
+        NRMSD over all samples (fraction of the force range).
+    noise_n : float
+        Force noise, N (from free space).
+    success, message, nfev, cost : bool, str, int, float
+        What ``scipy.optimize.least_squares`` returned (``cost``: half the sum of the squared
+        residuals over the noise).
+    ndata : int
+        Samples fitted.
+    bic : float
+        Bayesian information criterion of the fit.
+    per_bag : dict
+        ``'effect.param'`` -> one value per recording, in the order of ``bags``.
+    bags : list of str
+        The recordings' names.
+    stderr_robust : dict
+        ``{name: HAC standard error}`` (residual correlation and misfit counted): what the
+        reports give (:meth:`reported_stderr`); empty where the fit has none.
+
+    """
+
+    params: Any
+    effects: Any
+    free: list
+    held: dict
+    stderr: dict
+    correl: dict
+    trials: list
+    nrmsd: float
+    noise_n: float
+    success: bool
+    message: str
+    nfev: int
+    cost: float
+    ndata: int
+    bic: float = float('nan')
+    per_bag: dict = field(default_factory=dict)
+    bags: list = field(default_factory=list)
+    stderr_robust: dict = field(default_factory=dict)
