@@ -26,9 +26,7 @@ index.html; ``identify_cli(args)`` is ``tissue-force identify --model layered``.
 import math
 import os
 
-import numpy as np
-
-from .report import write_index
+from .report import correlation_lines, held_lines, plot_trials, statistics_lines, write_index
 
 # flat name -> (label, unit label, factor from SI)
 _UNITS = {
@@ -77,15 +75,11 @@ def _row(fit, name, label):
 def fit_report(fit):
     """Return the text report of a :class:`.layered_fit.LayeredFit`."""
     p = fit.params
-    lines = ['[[Fit Statistics]]',
-             '    method     = staged (drops, linear least squares, drop work) + '
-             f'least_squares (trf, soft_l1), nfev = {fit.nfev}',
-             f'    ndata      = {fit.ndata}, nvarys = {len(fit.free)} + '
-             f'{2 * len(fit.trials)} per-trial scales, noise = {fit.noise_n:.4g} N (free space)',
-             f'    NRMSD      = {fit.nrmsd:.4%} over all samples, BIC = {fit.bic:.6g}',
-             f'    success    = {fit.success} ({fit.message})',
-             f'    prior      = {fit.prior_name} (held values and layer names)',
-             '[[Variables]]']
+    lines = statistics_lines(
+        fit, 'staged (drops, linear least squares, drop work)',
+        f'nvarys = {len(fit.free)} + {2 * len(fit.trials)} per-trial scales, ')
+    lines += [f'    prior      = {fit.prior_name} (held values and layer names)',
+              '[[Variables]]']
     for i, name in enumerate(p.layer_names):
         lines.append(f'    layer {i} {name}: top {p.layer_tops[i] * 1e3:.3f} mm, thickness '
                      f'{p.layer_thicknesses[i] * 1e3:.3f} mm'
@@ -105,13 +99,7 @@ def fit_report(fit):
     lines.append(_row(fit, 'cutting_G_c', 'cutting G_c')
                  + f' -> cutting force {p.cutting_force:.4g} N')
     lines.append(_row(fit, 'friction_coefficient', 'friction coefficient mu_f'))
-    lines.append('[[Held at prior]]')
-    for name, why in fit.held.items():
-        lines.append(f'    {name}: {why}')
-    if fit.correl:
-        lines.append('[[Correlations]] (unreported correlations are < 0.100)')
-        for (a, b), c in sorted(fit.correl.items(), key=lambda kv: -abs(kv[1]))[:12]:
-            lines.append(f'    C({a}, {b}) = {c:+.3f}')
+    lines += held_lines(fit) + correlation_lines(fit)
     lines.append('[[Drops]] onset (interface depth) -> peak -> trough, inserting stroke')
     for tf, drops in zip(fit.trials, fit.drops):
         txt = '; '.join(f'{d.x_onset * 1e3:.2f} -> {d.x_peak * 1e3:.2f} mm {d.f_peak:.2f} N -> '
@@ -166,32 +154,13 @@ def fit_extra(fit):
 
 def write_report(folder, fit, trials, title='layered identification'):
     """Write a plot per trial, report.txt and index.html into ``folder``; return the HTML path."""
-    import matplotlib
-    matplotlib.use('Agg')
-    import matplotlib.pyplot as plt
-    os.makedirs(folder, exist_ok=True)
-    sims = fit.predict(trials)
     p = fit.params
-    images = []
-    for k, (tr, sim) in enumerate(zip(trials, sims)):
-        fig, (a1, a2) = plt.subplots(1, 2, figsize=(11, 3.8))
-        a1.plot(np.asarray(tr.x) * 1e3, tr.f, '.', ms=1.5, color='0.5', label='measured')
-        a1.plot(np.asarray(tr.x) * 1e3, sim.force, color='C3', lw=1.0, label='fitted')
+
+    def fascia(a1, a2, tr, sim):
         for j in range(p.n_interfaces):
             z = p.interface_depths[j] * 1e3
             a1.axvspan(z, z + p.interface_thickness[j] * 1e3, color='C0', alpha=0.15)
-        a1.set(xlabel='depth (mm)', ylabel='axial force (N)')
-        a2.plot(tr.t, tr.f, '.', ms=1.5, color='0.5')
-        a2.plot(tr.t, sim.force, color='C3', lw=1.0)
-        a2.set(xlabel='time since bag start (s)', ylabel='axial force (N)')
-        a1.legend(fontsize=8)
-        fig.suptitle(f'{os.path.basename(str(tr.bag))} insertion {tr.index}: NRMSD '
-                     f'{fit.trials[k].nrmsd["overall"]:.2%} (bands: fascia)')
-        fig.tight_layout()
-        name = f'trial_{k:02d}.png'
-        fig.savefig(os.path.join(folder, name), dpi=100)
-        plt.close(fig)
-        images.append(name)
+    images = plot_trials(folder, fit, trials, fascia, ' (bands: fascia)')
     return write_index(folder, title, fit_report(fit), images)
 
 

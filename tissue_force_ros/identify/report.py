@@ -47,6 +47,80 @@ def population_nrmsd(fit, trials):
     return out
 
 
+def statistics_lines(fit, method: str, detail: str = '') -> list:
+    """
+    Return the ``[[Fit Statistics]]`` lines of a fit report (both models).
+
+    ``method`` names the stages before the joint ``least_squares``; ``detail`` goes between
+    the number of samples and the noise (e.g. the number of varied parameters).
+    """
+    return ['[[Fit Statistics]]',
+            f'    method     = {method} + least_squares (trf, soft_l1), nfev = {fit.nfev}',
+            f'    ndata      = {fit.ndata}, {detail}noise = {fit.noise_n:.4g} N (free space)',
+            f'    NRMSD      = {fit.nrmsd:.4%} over all samples, BIC = {fit.bic:.6g}',
+            f'    success    = {fit.success} ({fit.message})']
+
+
+def held_lines(fit) -> list:
+    """Return the ``[[Held at prior]]`` lines: each held parameter and why (none: no lines)."""
+    if not fit.held:
+        return []
+    return ['[[Held at prior]]'] + [f'    {name}: {why}' for name, why in fit.held.items()]
+
+
+def correlation_lines(fit, top: int = 12) -> list:
+    """Return the ``[[Correlations]]`` lines: the ``top`` largest ``|C| >= 0.1``, largest first."""
+    if not fit.correl:
+        return []
+    pairs = sorted(fit.correl.items(), key=lambda kv: -abs(kv[1]))[:top]
+    return (['[[Correlations]] (unreported correlations are < 0.100)']
+            + [f'    C({a}, {b}) = {c:+.3f}' for (a, b), c in pairs])
+
+
+def plot_trials(folder, fit, trials, decorate=None, note='') -> list:
+    """
+    Write one PNG per trial into ``folder`` (measured and fitted force over depth and time).
+
+    ``decorate(depth_axes, time_axes, trial, simulation)`` adds the model's marks (phases,
+    fascia bands); ``note`` ends each title. Returns the file names, in the trials' order.
+    """
+    import matplotlib
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+    os.makedirs(folder, exist_ok=True)
+    images = []
+    for k, (tr, sim) in enumerate(zip(trials, fit.predict(trials))):
+        fig, (a1, a2) = plt.subplots(1, 2, figsize=(11, 3.8))
+        x = np.asarray(tr.x) * 1e3
+        a1.plot(x, tr.f, '.', ms=1.5, color='0.5', label='measured')
+        a1.plot(x, sim.force, color='C3', lw=1.2, label='fitted')
+        a1.set(xlabel='depth (mm)', ylabel='axial force (N)')
+        a2.plot(tr.t, tr.f, '.', ms=1.5, color='0.5')
+        a2.plot(tr.t, sim.force, color='C3', lw=1.2)
+        a2.set(xlabel='time since bag start (s)', ylabel='axial force (N)')
+        if decorate is not None:
+            decorate(a1, a2, tr, sim)
+        a1.legend(fontsize=8)
+        fig.suptitle(f'{os.path.basename(str(tr.bag))} insertion {tr.index}: NRMSD '
+                     f'{fit.trials[k].nrmsd["overall"]:.2%}{note}')
+        fig.tight_layout()
+        name = f'trial_{k:02d}.png'
+        fig.savefig(os.path.join(folder, name), dpi=100)
+        plt.close(fig)
+        images.append(name)
+    return images
+
+
+def _phase_bands(a1, a2, tr, sim):
+    """Shade the phases of a three-phase simulation on the time axes."""
+    for code, color in ((ph.DEFORMATION, 'C0'), (ph.CUTTING, 'C1'), (ph.BEHIND_FRONT, 'C2')):
+        m = sim.phase == code
+        if m.any():
+            a2.axvspan(tr.t[m][0], tr.t[m][-1], color=color, alpha=0.12,
+                       label=ph.PHASE_NAMES[code])
+    a2.legend(fontsize=8)
+
+
 def fit_report(fit, trials=None):
     """
     Return the text report of a :class:`ThreePhaseFit`.
@@ -54,12 +128,7 @@ def fit_report(fit, trials=None):
     With the fitted ``trials`` the table also gives each trial's NRMSD with the parameter file
     alone (specimen scales 1, column ``file``): what the force node reaches.
     """
-    lines = ['[[Fit Statistics]]',
-             f'    method     = staged + least_squares (trf, soft_l1), nfev = {fit.nfev}',
-             f'    ndata      = {fit.ndata}, noise = {fit.noise_n:.4g} N (free space)',
-             f'    NRMSD      = {fit.nrmsd:.4%} over all samples, BIC = {fit.bic:.6g}',
-             f'    success    = {fit.success} ({fit.message})',
-             '[[Variables]] (SI)']
+    lines = statistics_lines(fit, 'staged') + ['[[Variables]] (SI)']
     vals = dict(zip(param_names(), _flat_values(fit.params)))
     for name in param_names():
         v = vals[name]
@@ -70,14 +139,7 @@ def fit_report(fit, trials=None):
         pct = f' ({abs(se / v):.2%})' if se is not None and v else ''
         se_txt = f' +/- {se:.3g}{pct}' if se is not None else ''
         lines.append(f'    {name:22s} = {v: .6g}{se_txt}')
-    if fit.held:
-        lines.append('[[Held at prior]]')
-        for name, why in fit.held.items():
-            lines.append(f'    {name}: {why}')
-    if fit.correl:
-        lines.append('[[Correlations]] (unreported correlations are < 0.100)')
-        for (a, b), c in sorted(fit.correl.items(), key=lambda kv: -abs(kv[1]))[:12]:
-            lines.append(f'    C({a}, {b}) = {c:+.3f}')
+    lines += held_lines(fit) + correlation_lines(fit)
     lines.append('[[Trials]] NRMSD per phase (cf. paper 000 Tables 2 and 4)')
     pop = population_nrmsd(fit, trials) if trials is not None else None
     lines.append(f'    {"bag":30s} {"#":>3s} {"v mm/s":>7s} {"x_f mm":>7s} {"s_k":>6s} '
@@ -113,34 +175,7 @@ def write_report(folder, fit, trials, title='three-phase identification', text=N
 
     ``text`` replaces the page's text (default :func:`fit_report`), e.g. to add the bootstrap.
     """
-    import matplotlib
-    matplotlib.use('Agg')
-    import matplotlib.pyplot as plt
-    os.makedirs(folder, exist_ok=True)
-    sims = fit.predict(trials)
-    images = []
-    for k, (tr, sim) in enumerate(zip(trials, sims)):
-        fig, (a1, a2) = plt.subplots(1, 2, figsize=(11, 3.8))
-        a1.plot(tr.x * 1e3, tr.f, '.', ms=1.5, color='0.5', label='measured')
-        a1.plot(tr.x * 1e3, sim.force, color='C3', lw=1.2, label='fitted')
-        a1.set(xlabel='depth (mm)', ylabel='axial force (N)')
-        a2.plot(tr.t, tr.f, '.', ms=1.5, color='0.5')
-        a2.plot(tr.t, sim.force, color='C3', lw=1.2)
-        for code, color in ((ph.DEFORMATION, 'C0'), (ph.CUTTING, 'C1'), (ph.BEHIND_FRONT, 'C2')):
-            m = sim.phase == code
-            if m.any():
-                a2.axvspan(tr.t[m][0], tr.t[m][-1], color=color, alpha=0.12,
-                           label=ph.PHASE_NAMES[code])
-        a2.set(xlabel='time since bag start (s)', ylabel='axial force (N)')
-        a1.legend(fontsize=8)
-        a2.legend(fontsize=8)
-        fig.suptitle(f'{os.path.basename(str(tr.bag))} insertion {tr.index}: NRMSD '
-                     f'{fit.trials[k].nrmsd["overall"]:.2%}')
-        fig.tight_layout()
-        name = f'trial_{k:02d}.png'
-        fig.savefig(os.path.join(folder, name), dpi=100)
-        plt.close(fig)
-        images.append(name)
+    images = plot_trials(folder, fit, trials, _phase_bands)
     return write_index(folder, title, fit_report(fit, trials) if text is None else text,
                        images)
 
