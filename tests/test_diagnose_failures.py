@@ -73,6 +73,23 @@ def test_a_failed_baseline_says_what_to_check(drifting, monkeypatch):
         diagnose_trials(drifting, loo=False, calibration_sets=0)
 
 
+def test_a_failing_last_resort_scan_is_recorded_and_the_diagnosis_goes_on(drifting, monkeypatch):
+    from tissue_force_ros.diagnose.three_phase import ThreePhaseBackend
+
+    class FailingScan(ThreePhaseBackend):
+
+        def scan(self, trials, fit, chosen, name, sigma, max_nfev, progress=None):
+            raise ValueError('Initial guess is outside of provided bounds (test)')
+    monkeypatch.setattr(engine, 'backend', lambda model: FailingScan())
+    monkeypatch.setattr(engine, 'SCAN_EXCESS', 0.0)     # every round without a finding scans
+    doc = diagnose_trials(drifting, candidates=['tissue_motion'], max_effects=1, loo=False,
+                          calibration_sets=0)
+    assert {'step': 'last-resort scan', 'effect': 'tissue_motion',
+            'reason': 'ValueError: Initial guess is outside of provided bounds (test)'} \
+        in doc['failures']
+    assert doc['verdict'] in ('unexplained_mismatch', 'no_significant_mismatch')
+
+
 def test_unknown_candidates_are_refused_with_the_library():
     with pytest.raises(ValueError, match='unknown effect.*bogus.*shaft_friction'):
         diagnose_trials([], candidates=['bogus'])

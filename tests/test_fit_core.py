@@ -196,6 +196,21 @@ def test_one_free_coefficient_is_solved_on_the_dense_jacobian():
     assert np.allclose(two.x, [2.5, 0.0], atol=1e-6)
 
 
+def test_a_start_past_its_bound_is_projected_onto_it():
+    """A start a rounding put past a bound is solved from the bound, not refused by scipy."""
+    x = np.linspace(0.0, 1.0, 50)
+    y = 2.5 * x + 0.2
+    jac = csr_matrix(np.column_stack([x, np.ones_like(x)]))
+    lower, upper = np.array([0.0, -1.0]), np.array([10.0, 1.0])
+    start = np.array([1.0, 1.0 + 1e-12])          # the offset's start just past its bound
+    res = fit_core.solve(lambda th: th[0] * x + th[1] - y, start, lambda th: jac,
+                         (lower, upper), np.ones(2), 50)
+    assert np.allclose(res.x, [2.5, 0.2], atol=1e-6)
+    with pytest.raises(ValueError, match=r'non-finite start or bound of parameter\(s\) \[1\]'):
+        fit_core.solve(lambda th: th[0] * x + th[1] - y, np.array([1.0, np.nan]),
+                       lambda th: jac, (lower, upper), np.ones(2), 50)
+
+
 def _line_fit(noise, sigma):
     """Fit ``a + b t`` to ``noise`` on t in [0, 1] in two segments; return (theta, J, r)."""
     n = noise.size

@@ -48,6 +48,7 @@ from . import mapping
 from .backend import say
 from .calibration import confidence_of, null_gains
 from .candidates import REMAPS
+from .depth_lines import depth_line, REGIONS as LINE_REGIONS
 from .failures import collected, NUMERICAL, record_failure
 from .heldout import predictions
 from .pairs import pair_of
@@ -476,11 +477,15 @@ def _last_resort(be, trials, names, current, chosen, sigma, labels, located, cur
     for name in names:
         if name in chosen:
             continue
-        fit = be.scan(trials, current, chosen, name, sigma, max_nfev, progress)
-        if fit is None:
+        try:
+            fit = be.scan(trials, current, chosen, name, sigma, max_nfev, progress)
+            if fit is None:
+                continue
+            c = scored_fairly(be, trials, fit, current, name, chosen, sigma, labels, located,
+                              max_nfev, restage=True)
+        except NUMERICAL as exc:
+            record_failure('last-resort scan', name, exc, progress)
             continue
-        c = scored_fairly(be, trials, fit, current, name, chosen, sigma, labels, located,
-                          max_nfev, restage=True)
         tried[name] = c
         say(progress, step(f'{name} (scan)', detail=f'{delta_bic(c.delta_bic)}, region gain '
                            f'{c.region_gain:.2f}; {effect_values(name, c.params)}', indent=1))
@@ -618,6 +623,16 @@ def _unnamed_pairs(notes, chosen):
     return out
 
 
+def _depth_line_left(trials, fit, labels, sigma):
+    """Return the unexplained entry of a line over depth in ``fit``'s residual (or none)."""
+    line = depth_line(trials, fit.predict(trials), labels, sigma)
+    if line is None:
+        return []
+    return [{'where': {'phases': list(LINE_REGIONS), 'depth_m': list(line.depth_m)},
+             'description': f'{" and ".join(LINE_REGIONS)}: {line.describe(sigma)}',
+             'period_depth_m': line.period_m, 'amplitude_n': line.amplitude_n}]
+
+
 def _verdict(findings, unexplained):
     """Return the verdict: low-confidence findings alone do not make ``missing_physics``."""
     if any(f['confidence'] > 0.5 for f in findings):
@@ -750,9 +765,11 @@ def _diagnose_steps(trials, model, progress, max_effects, loo, calibration_sets,
     if fits is not None:
         fits.update(baseline=base, final=current, trials=trials)
     # final residual: what is left unexplained
-    left = [r for r in located_of(trials, current, sigma)[1] if r.significant]
+    labels, located = located_of(trials, current, sigma)
     unexplained = [{'where': {'phases': [r.region], 'depth_m': r.depth_m, 'time_s': r.time_s},
-                    'description': f'{r.region}: {r.describe()}'} for r in left]
+                    'description': f'{r.region}: {r.describe()}'}
+                   for r in located if r.significant]
+    unexplained += _depth_line_left(trials, current, labels, sigma)
     out_findings = [_finding_doc(trials, c, current)
                     for c in sorted(findings, key=lambda c: c.delta_bic)]
     notes = (_identifiability(tried, chosen, current, origin_unknown, nuisance)

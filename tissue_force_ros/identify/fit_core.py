@@ -344,8 +344,16 @@ def solve(fun: Callable, theta0: np.ndarray, jac: Callable, bounds: tuple,
     ``ftol``, ``xtol``, ... of ``least_squares``. With one free coefficient the trust region is
     solved exactly on the dense Jacobian: scipy's bounded ``lsmr`` step takes a 2-D subspace
     of a 1-D space (``IndexError`` in ``solve_trust_region_2d``; a layered refit of one
-    coefficient on bags/layered_L1-L2-L.mcap).
+    coefficient on bags/layered_L1-L2-L.mcap). A start outside the bounds is projected onto
+    them; a non-finite start or bound (NaN) is a ``ValueError`` naming its columns.
     """
+    bad = [j for j, (v, lo, hi) in enumerate(np.broadcast(theta0, *bounds))
+           if not (math.isfinite(v) and lo == lo and hi == hi)]
+    if bad:
+        raise ValueError(f'non-finite start or bound of parameter(s) {bad} of {np.size(theta0)}')
+    # a start a rounding or a wrapped phase put past its bound is projected onto it (scipy
+    # refuses it: "Initial guess is outside of provided bounds"); trf then moves it inside
+    theta0 = np.clip(theta0, *bounds)
     solver = 'lsmr'
     if np.size(theta0) < 2:
         solver, sparse_jac = 'exact', jac
