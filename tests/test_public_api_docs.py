@@ -13,17 +13,19 @@
 # limitations under the License.
 
 """
-The public API of ``model/`` and ``bag/`` has type hints and numpydoc docstrings (issue 24).
+The public API of ``model/``, ``bag/`` and ``identify/`` has type hints and numpydoc docstrings.
 
 What is public is found, not listed: a top-level function or class of a module of
 :data:`SUBPACKAGES` is public when its name is in a subpackage ``__init__``'s ``__all__``, or
 when code outside the subpackage uses it (the rest of the package, ``tests/``, ``bench/``,
 ``tools/``, ``docs/*.py``, ``launch/``: ``from ..model.effects import register_effect``,
 ``from tissue_force_ros.bag import read_bag``, ``effects.register_effect`` on an imported
-module). The classes a public one derives from, and the classes a public signature names, are
-public too; so are the public methods of a public class (and its ``__init__``). Helpers the
-subpackage uses only inside itself (``bag/mcapfmt.py``'s record parsers, the numba kernels)
-are not held to it.
+module), also through a module that re-exports it (``identify/three_phase_fit.py`` imports
+``nrmsd`` from ``three_phase_base``: a use of ``three_phase_fit.nrmsd`` is one of
+``three_phase_base.nrmsd``). The classes a public one derives from, and the classes a public
+signature names, are public too; so are the public methods of a public class (and its
+``__init__``). Helpers the subpackage uses only inside itself (``bag/mcapfmt.py``'s record
+parsers, the numba kernels) are not held to it.
 
 A public function or method must then have:
 
@@ -52,7 +54,7 @@ import pytest
 ROOT = pathlib.Path(__file__).resolve().parent.parent
 PKG = 'tissue_force_ros'
 #: the subpackages whose public API is checked
-SUBPACKAGES = ('model', 'bag')
+SUBPACKAGES = ('model', 'bag', 'identify')
 #: where uses of that API are looked for
 USER_DIRS = ('tissue_force_ros', 'tests', 'bench', 'tools', 'docs', 'launch')
 #: names the brief of issue 24 names as public API: the discovery must find each of them
@@ -73,7 +75,7 @@ def module_name(path):
 
 
 def subpackage_of(module):
-    """Return the checked subpackage ``module`` lies in (``'model'``, ``'bag'``) or None."""
+    """Return the checked subpackage ``module`` lies in (``'model'``, ``'bag'``, ...) or None."""
     parts = module.split('.')
     if len(parts) >= 2 and parts[0] == PKG and parts[1] in SUBPACKAGES:
         return parts[1]
@@ -173,10 +175,21 @@ def public_api(modules=None):
         for path in sorted((ROOT / d).rglob('*.py')):
             wanted |= set(uses(path))
 
-    def resolve(mod, name):
+    reexports = {}   # (module, name) -> (module it imports the name from, name there)
+    for mod, (path, tree) in modules.items():
+        for node in tree.body:
+            if isinstance(node, ast.ImportFrom):
+                src = absolute(path, node)
+                if src in modules:
+                    reexports.update({(mod, a.asname or a.name): (src, a.name)
+                                      for a in node.names})
+
+    def resolve(mod, name, seen=()):
         """Return the definitions ``mod.name`` may be: in ``mod``, or re-exported by it."""
         if (mod, name) in defs:
             return [(mod, name)]
+        if (mod, name) in reexports and (mod, name) not in seen:
+            return resolve(*reexports[mod, name], seen + ((mod, name),))
         return [key for key in defs if key[1] == name and key[0].startswith(mod + '.')]
 
     public = {}
@@ -347,7 +360,12 @@ def api_items():
 #: modules whose public API is not converted yet (issue 24 item 5): their items that lack
 #: something are expected failures; :func:`test_pending_modules_are_still_pending` fails once
 #: a module here has nothing left to convert, so that it is taken off the list
-PENDING = ()
+PENDING = ('identify/blas', 'identify/bootstrap', 'identify/entry', 'identify/fit_core',
+           'identify/fracture', 'identify/jacobian', 'identify/layered_drops',
+           'identify/layered_fit', 'identify/layered_report', 'identify/layered_staged',
+           'identify/per_recording', 'identify/progress', 'identify/report',
+           'identify/three_phase_base', 'identify/three_phase_fit',
+           'identify/three_phase_fractures', 'identify/three_phase_joint')
 
 _ITEMS = api_items()
 
