@@ -30,9 +30,12 @@ libraries mapped into this process (the wheels' ``scipy_openblas`` builds, or a 
 their BLAS calls with the same limit while a fit holds it.
 """
 
+from __future__ import annotations
+
 import contextlib
 import ctypes
 import threading
+from typing import Iterator
 
 _SETTERS = ('scipy_openblas_set_num_threads64_', 'scipy_openblas_set_num_threads',
             'openblas_set_num_threads64_', 'openblas_set_num_threads')
@@ -70,18 +73,39 @@ def _libraries():
     return out
 
 
-def threads():
-    """Return the current thread count of each OpenBLAS library loaded (list of int)."""
+def threads() -> list[int]:
+    """
+    Return the current thread count of each OpenBLAS library loaded.
+
+    Returns
+    -------
+    list of int
+        One thread count per OpenBLAS library mapped into this process (empty when none is,
+        or off Linux).
+
+    """
     return [int(get()) for get, _ in _libraries()]
 
 
 @contextlib.contextmanager
-def limit(n):
+def limit(n: int | None) -> Iterator[None]:
     """
     Run the block with every OpenBLAS pool limited to ``n`` threads (None: leave them alone).
 
     Nested and concurrent uses share one limit (the first one sets it, the last one restores
     the saved counts).
+
+    Parameters
+    ----------
+    n : int or None
+        Threads per OpenBLAS pool while the block runs (at least 1); None leaves the pools as
+        they are.
+
+    Yields
+    ------
+    None
+        Once, while the limit holds (a context manager: ``with limit(1): ...``).
+
     """
     if n is None:
         yield

@@ -24,9 +24,16 @@ that shows it, or reported as not informed:
   linearly, ``F = F_c (1 - (x_c - x) / delta_back)``, and reaches 0 at ``delta_back``.
 """
 
+from __future__ import annotations
+
 import math
+from typing import Sequence, TYPE_CHECKING
 
 import numpy as np
+
+if TYPE_CHECKING:
+    from .fracture import FracturePoint
+    from ..bag.trials import Trial
 
 #: a tail this many noise levels above the cutting line, and flat, is a floor
 FLOOR_SIGMAS = 5.0
@@ -36,21 +43,54 @@ FLOOR_RUN = 3
 CRUISE = 0.9
 
 
-def front_advances(trial, fp):
-    """Return every sample (indices) after the fracture where the front advances, pauses too."""
+def front_advances(trial: Trial, fp: FracturePoint) -> np.ndarray:
+    """
+    Return every sample (indices) after the fracture where the front advances, pauses too.
+
+    Parameters
+    ----------
+    trial : Trial
+        One insertion (``x`` depth, m; ``v`` speed, m/s).
+    fp : FracturePoint
+        Its fracture.
+
+    Returns
+    -------
+    numpy.ndarray
+        Indices into the trial's arrays, from ``fp.index`` on: moving inwards (``v > 0``) at
+        the deepest depth reached so far.
+
+    """
     x, v = trial.x[fp.index:], trial.v[fp.index:]
     front = np.maximum.accumulate(x)
     return fp.index + np.flatnonzero((v > 0) & (x >= front - 1e-12))
 
 
-def advancing_cut(trial, fp):
-    """Return the samples (indices) of the cut from the fracture while the front advances."""
+def advancing_cut(trial: Trial, fp: FracturePoint) -> np.ndarray:
+    """
+    Return the samples (indices) of the cut from the fracture while the front advances.
+
+    Parameters
+    ----------
+    trial : Trial
+        One insertion (``x`` depth, m; ``v`` speed, m/s).
+    fp : FracturePoint
+        Its fracture.
+
+    Returns
+    -------
+    numpy.ndarray
+        The consecutive run of :func:`front_advances` that starts at ``fp.index`` (the first
+        stop ends it).
+
+    """
     idx = front_advances(trial, fp)
     gaps = np.flatnonzero(idx != fp.index + np.arange(idx.size))   # the first stop ends it
     return idx[:gaps[0]] if gaps.size else idx
 
 
-def floor_level(trials, fracs, scales, sigma):
+def floor_level(trials: Sequence[Trial], fracs: Sequence[FracturePoint | None],
+                scales: Sequence[float], sigma: float) -> float | None:
     """
     Return the cutting floor seen in ``trials`` (N, at specimen scale 1), or None.
 
@@ -63,6 +103,23 @@ def floor_level(trials, fracs, scales, sigma):
     advances (:func:`_run_level`: a fast cut at a low rate reaches the floor a few samples
     before it stops; a cut paused or retracted in part reaches it after the pause). The level
     is the median of the trials', each over its trial's stiffness scale.
+
+    Parameters
+    ----------
+    trials : sequence of Trial
+        The insertions (``t, x, v, f`` arrays, SI).
+    fracs : sequence of FracturePoint or None
+        Each trial's fracture (None: not fractured).
+    scales : sequence of float
+        Each trial's stiffness scale, dimensionless.
+    sigma : float
+        The force noise, N.
+
+    Returns
+    -------
+    float or None
+        The floor, N at specimen scale 1; None when no trial shows one.
+
     """
     falling = [(tr, fp, s_k) for tr, fp, s_k in zip(trials, fracs, scales)
                if fp is not None and fp.slope < 0]
@@ -121,13 +178,34 @@ def _run_level(tr, fp, sigma):
     return float(np.median(fr))
 
 
-def cut_slopes(trials, fracs, scales, floor, sigma):
+def cut_slopes(trials: Sequence[Trial], fracs: Sequence[FracturePoint | None],
+               scales: Sequence[float], floor: float | None, sigma: float) -> np.ndarray:
     """
     Return each fractured trial's cutting slope (N/m at specimen scale 1; NaN when not seen).
 
     The straight line of the force over the front's depth while the front advances from the
     fracture, up to the first sample within three noise levels of the floor (``floor`` N at
     scale 1, or None): the slope the speed law ``a(v)`` is chosen from.
+
+    Parameters
+    ----------
+    trials : sequence of Trial
+        The insertions (``t, x, v, f`` arrays, SI).
+    fracs : sequence of FracturePoint or None
+        Each trial's fracture (None: not fractured).
+    scales : sequence of float
+        Each trial's stiffness scale, dimensionless.
+    floor : float or None
+        The cutting floor, N at specimen scale 1 (None: no floor).
+    sigma : float
+        The force noise, N.
+
+    Returns
+    -------
+    numpy.ndarray
+        One slope per fractured trial, N/m at specimen scale 1 (NaN when fewer than 5 samples
+        or no advance).
+
     """
     out = []
     for tr, fp, s_k in zip(trials, fracs, scales):
@@ -147,7 +225,8 @@ def cut_slopes(trials, fracs, scales, floor, sigma):
     return np.asarray(out)
 
 
-def unloading_distance(trials, fracs, sigma):
+def unloading_distance(trials: Sequence[Trial], fracs: Sequence[FracturePoint | None],
+                       sigma: float) -> float | None:
     """
     Return ``delta_back`` (m) read from the retractions after a cut, or None.
 
@@ -155,6 +234,21 @@ def unloading_distance(trials, fracs, sigma):
     at the front ``F_c`` (median over the samples just before it), then a straight line
     through the samples between 15 % and 85 % of ``F_c`` over the distance behind the front;
     ``delta_back`` is where that line reaches 0. The median over trials.
+
+    Parameters
+    ----------
+    trials : sequence of Trial
+        The insertions (``t, x, v, f`` arrays, SI).
+    fracs : sequence of FracturePoint or None
+        Each trial's fracture (None: not fractured).
+    sigma : float
+        The force noise, N (a retraction from under 10 noise levels is not used).
+
+    Returns
+    -------
+    float or None
+        ``delta_back``, m; None when no retraction shows it.
+
     """
     found = []
     for tr, fp in zip(trials, fracs):

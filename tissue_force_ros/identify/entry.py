@@ -33,14 +33,20 @@ would take up the viscous step ``K1 tau_s v`` too, which only the speeds differi
 insertions of a recording (or a recording with a setup record) tell apart from it.
 """
 
+from __future__ import annotations
+
 import copy
 from dataclasses import replace
+from typing import Iterable, TYPE_CHECKING
 
 import numpy as np
 from scipy.optimize import minimize_scalar
 
 from .fracture import find_fracture
 from ..model.three_phase import ThreePhaseParams
+
+if TYPE_CHECKING:
+    from ..bag.trials import Trial
 
 #: m, the farthest an estimated surface is moved (the onset estimate's error is the depth over
 #: which the first loading stays within the noise: tens of micrometres on stiff tissue)
@@ -49,12 +55,26 @@ MAX_SHIFT = 5.0e-4
 ROUNDS = 2
 
 
-def estimated_entry(trial) -> bool:
-    """Return True when ``trial``'s entry point was estimated (no setup record, no option)."""
+def estimated_entry(trial: Trial) -> bool:
+    """
+    Return True when ``trial``'s entry point was estimated (no setup record, no option).
+
+    Parameters
+    ----------
+    trial : Trial
+        One insertion; its ``setup`` mapping (if any) lists what was ``estimated``.
+
+    Returns
+    -------
+    bool
+        Whether ``'entry_point'`` is among the setup's estimated values.
+
+    """
     return 'entry_point' in ((getattr(trial, 'setup', None) or {}).get('estimated') or ())
 
 
-def refine_estimated_entries(trials, max_shift: float = MAX_SHIFT, rounds: int = ROUNDS):
+def refine_estimated_entries(trials: Iterable[Trial], max_shift: float = MAX_SHIFT,
+                             rounds: int = ROUNDS) -> tuple[list[Trial], dict[str, float]]:
     """
     Return ``(trials, shifts)``: the trials with each estimated surface moved, and ``{bag: m}``.
 
@@ -63,6 +83,23 @@ def refine_estimated_entries(trials, max_shift: float = MAX_SHIFT, rounds: int =
     when no recording has an estimated one, come back as they were (the same objects). A
     recording whose best shift lies on the search bound keeps its estimate, and so does every
     recording when the shifts cannot be told from the viscous step (:func:`movable_bags`).
+
+    Parameters
+    ----------
+    trials : iterable of Trial
+        The insertions (``t, x, v, f`` arrays, SI; ``bag``; ``setup``).
+    max_shift : float, default :data:`MAX_SHIFT`
+        The farthest a surface is moved, m.
+    rounds : int, default :data:`ROUNDS`
+        Refinement rounds (shifts, then the specimen's shape with them).
+
+    Returns
+    -------
+    trials : list of Trial
+        The trials, each of a moved recording a copy with ``x + shift`` and a noted setup.
+    shifts : dict of str to float
+        ``{bag: shift}``, m, of the recordings moved (none moved: empty).
+
     """
     from .three_phase_fit import deformation_stage
     trials = list(trials)
@@ -88,7 +125,7 @@ def refine_estimated_entries(trials, max_shift: float = MAX_SHIFT, rounds: int =
     return [_moved(tr, shifts.get(tr.bag, 0.0), note=True) for tr in trials], shifts
 
 
-def movable_bags(trials) -> list:
+def movable_bags(trials: Iterable[Trial]) -> list[str]:
     """
     Return the recordings whose estimated surface the loadings can place, sorted.
 
@@ -97,6 +134,17 @@ def movable_bags(trials) -> list:
     tells the two apart on its own; a recording at one speed only when the viscous step is
     known from elsewhere (a recording with a known entry point, or one at several speeds).
     When nothing pins the viscous step, every estimate is left as it is.
+
+    Parameters
+    ----------
+    trials : iterable of Trial
+        The insertions (``t, x, v, f`` arrays, SI; ``bag``; ``setup``).
+
+    Returns
+    -------
+    list of str
+        The bags whose estimated entry point may be moved, sorted.
+
     """
     from ..bag.trials import insertion_speed
     speeds = {}

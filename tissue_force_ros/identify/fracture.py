@@ -27,15 +27,40 @@ within a millimetre. A deformation curve stopped before the
 rupture (a stress-relaxation test) stiffens smoothly and is split nowhere.
 """
 
+from __future__ import annotations
+
 from dataclasses import dataclass
 import math
+from typing import TYPE_CHECKING
 
 import numpy as np
+from numpy.typing import ArrayLike
+
+if TYPE_CHECKING:
+    from ..bag.trials import Trial
 
 
 @dataclass
 class FracturePoint:
-    """Fracture of one trial: index into the trial arrays, depth (m), speed (m/s), force (N)."""
+    """
+    Fracture of one trial: index into the trial arrays, depth (m), speed (m/s), force (N).
+
+    Attributes
+    ----------
+    index : int
+        The fracture sample, an index into the trial's arrays.
+    x : float
+        Depth at fracture, m.
+    v : float
+        Speed at fracture, m/s.
+    force : float
+        The cutting line at ``x``, N: an estimate of ``G(v)`` (times the trial's scale).
+    slope : float
+        The cutting slope ``a(v)``, N/m (times the trial's scale).
+    n_cut : int
+        Samples in the cutting fit.
+
+    """
 
     index: int
     x: float
@@ -45,7 +70,7 @@ class FracturePoint:
     n_cut: int         # samples in the cutting fit
 
 
-def inserting_samples(trial):
+def inserting_samples(trial: Trial) -> np.ndarray:
     """
     Return the indices of the inserting samples.
 
@@ -55,6 +80,17 @@ def inserting_samples(trial):
     A hold before the rupture, a partial retraction and the re-advance to where the tip had
     been, a re-insertion into the cut site: the samples at a new depth are the loading curve
     and, after the rupture, the cut.
+
+    Parameters
+    ----------
+    trial : Trial
+        One insertion (``x`` depth, m; ``v`` speed, m/s).
+
+    Returns
+    -------
+    numpy.ndarray
+        The indices (int), increasing; empty when the trial never enters the tissue.
+
     """
     x, v = np.asarray(trial.x), np.asarray(trial.v)
     inside = x > 0
@@ -65,7 +101,7 @@ def inserting_samples(trial):
     return np.flatnonzero(inside & (v > 0.05 * vmax) & (x > deepest))
 
 
-def before_floor(f, width=7):
+def before_floor(f: np.ndarray, width: int = 7) -> np.ndarray:
     """
     Mask the samples before a falling front force reaches its floor.
 
@@ -73,6 +109,20 @@ def before_floor(f, width=7):
     stay flat (a cutting floor), which no straight cutting line follows; the floor starts where
     the smoothed force first comes within three of its noise levels of its lowest value after
     the peak.
+
+    Parameters
+    ----------
+    f : numpy.ndarray
+        Force, N, over the cutting samples.
+    width : int, default 7
+        Samples of the moving average that smooths ``f``.
+
+    Returns
+    -------
+    numpy.ndarray
+        Boolean mask of ``f``'s shape, True before the floor (all True when ``f`` has no more
+        than ``2 width + 1`` samples or never falls to a floor).
+
     """
     if f.size <= 2 * width + 1:
         return np.ones(f.size, dtype=bool)
@@ -89,11 +139,22 @@ def before_floor(f, width=7):
     return m
 
 
-def second_difference_noise(f):
+def second_difference_noise(f: ArrayLike) -> float:
     """
     Return the white noise of ``f`` (N) from its second differences.
 
     Their robust spread over ``sqrt(6)`` (a smooth curve's second differences are near 0).
+
+    Parameters
+    ----------
+    f : array_like
+        Force samples, N.
+
+    Returns
+    -------
+    float
+        The noise's standard deviation, N (1.4826 times the median absolute deviation).
+
     """
     d2 = np.diff(np.asarray(f, dtype=float), 2)
     return 1.4826 * float(np.median(np.abs(d2 - np.median(d2)))) / math.sqrt(6.0)
@@ -128,7 +189,7 @@ DEPART_SIGMAS = 8.0
 REACH_M = 1e-3
 
 
-def departure(x, f, v, j):
+def departure(x: np.ndarray, f: np.ndarray, v: np.ndarray, j: int) -> float:
     """
     Return how far (N) the force after split ``j`` departs from the loading curve.
 
@@ -139,6 +200,23 @@ def departure(x, f, v, j):
     lost, times the reach). Near 0 or negative where the force keeps stiffening smoothly;
     0 within half a reach of the first contact, where no loading curve is yet established
     to depart from (the viscous branch rises there within ``v tau_s``: a kink, no rupture).
+
+    Parameters
+    ----------
+    x : numpy.ndarray
+        Depth of the inserting samples, m.
+    f : numpy.ndarray
+        Force, N.
+    v : numpy.ndarray
+        Speed, m/s.
+    j : int
+        The split, an index into ``x``.
+
+    Returns
+    -------
+    float
+        The departure, N.
+
     """
     xj = float(x[j])
     if xj - float(x[0]) < 0.5 * REACH_M:
@@ -161,12 +239,23 @@ def departure(x, f, v, j):
     return float(max(abs(drop), drop + (load_slope - c1) * max(reach, 0.0)))
 
 
-def sensor_noise(trial):
+def sensor_noise(trial: Trial) -> float:
     """
     Return the force noise of ``trial``, N, from its free-space samples (``x < -0.1 mm``).
 
     The robust spread of consecutive differences over the square root of 2 (a slow bias or drift
     cancels). NaN when fewer than 10 such samples.
+
+    Parameters
+    ----------
+    trial : Trial
+        One insertion (``x`` depth, m; ``f`` force, N).
+
+    Returns
+    -------
+    float
+        The noise's standard deviation, N, or NaN.
+
     """
     free = np.asarray(trial.x) < -1e-4
     if free.sum() <= 10:
@@ -175,7 +264,7 @@ def sensor_noise(trial):
     return float(1.4826 * np.median(np.abs(d - np.median(d))))
 
 
-def find_fracture(trial, min_samples=8):
+def find_fracture(trial: Trial, min_samples: int = 8) -> FracturePoint | None:
     """
     Return the :class:`FracturePoint` of ``trial`` or None when no fracture is seen.
 
@@ -186,6 +275,19 @@ def find_fracture(trial, min_samples=8):
     before the rupture) gives None. When the best split shows no departure (a speed that
     swings bends the cutting line), the split of the largest departure is taken if it passes
     both tests.
+
+    Parameters
+    ----------
+    trial : Trial
+        One insertion (``x, v, f`` arrays, SI).
+    min_samples : int, default 8
+        Fewest inserting samples on each side of the split (a trial needs three times as many).
+
+    Returns
+    -------
+    FracturePoint or None
+        The fracture, or None when none is seen.
+
     """
     idx = inserting_samples(trial)
     if idx.size < 3 * min_samples:
@@ -241,13 +343,26 @@ def _two_piece_sse(x, f, v, j, min_samples):
     return _cubic_sse(x[:j], f[:j]) + _line(x[right][keep], f[right][keep])[1]
 
 
-def fracture_at(trial, i):
+def fracture_at(trial: Trial, i: int) -> FracturePoint | None:
     """
     Return the :class:`FracturePoint` of ``trial`` with the fracture on sample ``i``.
 
     Its depth and speed are the trial's at ``i``; the force at fracture and the cutting slope
     come from the straight line through the cutting samples that follow (as in
     :func:`find_fracture`). None when ``i`` is not an inserting sample.
+
+    Parameters
+    ----------
+    trial : Trial
+        One insertion (``x, v, f`` arrays, SI).
+    i : int
+        The fracture sample, an index into the trial's arrays.
+
+    Returns
+    -------
+    FracturePoint or None
+        The fracture on sample ``i``, or None.
+
     """
     idx = inserting_samples(trial)
     j = int(np.searchsorted(idx, i))

@@ -20,15 +20,40 @@ simulations of one Jacobian run on a thread pool as one batch (the kernels relea
 and the sparse matrix is assembled column by column.
 """
 
+from __future__ import annotations
+
+from concurrent.futures import Executor
+from typing import Callable, Iterable, Iterator
+
 import numpy as np
 from scipy.sparse import csc_matrix
 
 
-def forward_step(theta, j, step, upper):
+def forward_step(theta: np.ndarray, j: int, step: float,
+                 upper: float) -> tuple[float, np.ndarray]:
     """
     Return ``(h, theta + h e_j)``: the forward-difference step of column ``j``.
 
     ``h = step * max(1, |theta_j|)``, taken backwards when forwards would pass ``upper``.
+
+    Parameters
+    ----------
+    theta : numpy.ndarray
+        The parameter vector, in the fit's (scaled) units.
+    j : int
+        The column (parameter) to step.
+    step : float
+        Relative step, dimensionless.
+    upper : float
+        Upper bound of ``theta[j]``, the units of ``theta``.
+
+    Returns
+    -------
+    h : float
+        The step taken, the units of ``theta`` (negative when taken backwards).
+    theta_h : numpy.ndarray
+        A copy of ``theta`` with ``h`` added to element ``j``.
+
     """
     h = step * max(1.0, abs(theta[j]))
     if theta[j] + h > upper:
@@ -38,12 +63,30 @@ def forward_step(theta, j, step, upper):
     return h, th
 
 
-def map_batched(pool, fn, items, batches=16):
+def map_batched(pool: Executor | None, fn: Callable, items: Iterable,
+                batches: int = 16) -> Iterator:
     """
     Return ``map(fn, items)`` (an iterator, in order), run on ``pool`` in ~``batches`` runs.
 
     A Jacobian is thousands of short simulations: one future each costs more in the executor
     than a loop over a run of them does. Without a pool, a plain ``map``.
+
+    Parameters
+    ----------
+    pool : concurrent.futures.Executor or None
+        Where the runs go (None: in this thread).
+    fn : callable
+        Applied to each item.
+    items : iterable
+        The arguments of ``fn``.
+    batches : int, default 16
+        About how many runs the items are split into.
+
+    Returns
+    -------
+    iterator
+        ``fn(item)`` for each item, in the order of ``items``.
+
     """
     if pool is None:
         return map(fn, items)
@@ -54,13 +97,30 @@ def map_batched(pool, fn, items, batches=16):
     return (out for run in runs for out in run)
 
 
-def by_columns(rows, vals, shape):
+def by_columns(rows: dict[int, list[np.ndarray]], vals: dict[int, list[np.ndarray]],
+               shape: tuple[int, int]) -> csc_matrix:
     """
     Return the sparse matrix of ``shape`` whose column j holds ``vals[j]`` at ``rows[j]``.
 
     ``rows`` and ``vals`` map a column to lists of arrays, the rows increasing within it;
     the matrix is built in CSC form as a forward-difference Jacobian is computed, column by
     column, with nothing to sort or sum (least_squares converts it to CSR).
+
+    Parameters
+    ----------
+    rows : dict of int to list of numpy.ndarray
+        ``{column: [row indices, ...]}``, increasing within a column.
+    vals : dict of int to list of numpy.ndarray
+        ``{column: [values, ...]}``, matching ``rows`` (a Jacobian's entries: residual units
+        per parameter unit).
+    shape : tuple of int
+        ``(rows, columns)`` of the matrix.
+
+    Returns
+    -------
+    scipy.sparse.csc_matrix
+        The matrix; columns not in ``rows`` are empty.
+
     """
     indptr = np.zeros(shape[1] + 1, dtype=np.int64)
     order = sorted(rows)

@@ -26,16 +26,38 @@ ten a second and may come from worker threads. No dependency: tqdm, the field's 
 is not among the package's dependencies, and a line this small does not justify adding it.
 """
 
+from __future__ import annotations
+
 import sys
 import threading
 import time
+from typing import Callable, TextIO
 
 
 class Progress:
-    """Stage names and ``done/total`` counts on one rewritten line of ``stream``."""
+    """
+    Stage names and ``done/total`` counts on one rewritten line of ``stream``.
 
-    def __init__(self, label='identify', stream=None, quiet=False, enabled=None, width=20,
-                 interval=0.1):
+    Parameters
+    ----------
+    label : str, default 'identify'
+        What the line starts with (``identify: ...``).
+    stream : file-like, optional
+        Where the line is written (default ``sys.stderr``).
+    quiet : bool, default False
+        Show nothing.
+    enabled : bool, optional
+        Show the line (default: when ``stream`` is a terminal); ``quiet`` wins.
+    width : int, default 20
+        Characters of the bar.
+    interval : float, default 0.1
+        Least time between two updates, s (the last count of a stage is always shown).
+
+    """
+
+    def __init__(self, label: str = 'identify', stream: TextIO | None = None,
+                 quiet: bool = False, enabled: bool | None = None, width: int = 20,
+                 interval: float = 0.1) -> None:
         self.stream = stream if stream is not None else sys.stderr
         if enabled is None:
             isatty = getattr(self.stream, 'isatty', None)
@@ -50,14 +72,34 @@ class Progress:
         self._shown = False
         self._lock = threading.Lock()
 
-    def stage(self, name):
-        """Start stage ``name`` (the ``progress=`` callable of the fits)."""
+    def stage(self, name: str) -> None:
+        """
+        Start stage ``name`` (the ``progress=`` callable of the fits).
+
+        Parameters
+        ----------
+        name : str
+            The stage, as the fits name it.
+
+        """
         with self._lock:
             self._stage = str(name)
             self._draw(self._stage, force=True)
 
-    def tick(self, stage, done, total):
-        """Show ``done`` of ``total`` in ``stage`` (the ``tick=`` callable of the fits)."""
+    def tick(self, stage: str, done: int, total: int) -> None:
+        """
+        Show ``done`` of ``total`` in ``stage`` (the ``tick=`` callable of the fits).
+
+        Parameters
+        ----------
+        stage : str
+            The stage, as the fits name it.
+        done : int
+            Items done (trials, model evaluations, resamples), clipped to ``0..total``.
+        total : int
+            Items in the stage (at least 1 is shown).
+
+        """
         with self._lock:
             self._stage = str(stage)
             total = max(int(total), 1)
@@ -66,8 +108,21 @@ class Progress:
             bar = '#' * filled + '.' * (self.width - filled)
             self._draw(f'{self._stage} {done}/{total} [{bar}]', force=done == total)
 
-    def count(self, stage):
-        """Return a callable(done, total) that ticks ``stage`` (e.g. bootstrap resamples)."""
+    def count(self, stage: str) -> Callable[[int, int], None]:
+        """
+        Return a callable(done, total) that ticks ``stage`` (e.g. bootstrap resamples).
+
+        Parameters
+        ----------
+        stage : str
+            The stage its counts are shown under.
+
+        Returns
+        -------
+        callable
+            ``f(done, total)``, calling :meth:`tick` with ``stage``.
+
+        """
         return lambda done, total: self.tick(stage, done, total)
 
     def _draw(self, text, force=False):
@@ -81,7 +136,7 @@ class Progress:
         self.stream.flush()
         self._shown = True
 
-    def close(self):
+    def close(self) -> None:
         """End the line (call once the fit is done, before printing anything else)."""
         with self._lock:
             if self.enabled and self._shown:
