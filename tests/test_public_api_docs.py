@@ -360,11 +360,10 @@ def api_items():
 #: modules whose public API is not converted yet (issue 24 item 5): their items that lack
 #: something are expected failures; :func:`test_pending_modules_are_still_pending` fails once
 #: a module here has nothing left to convert, so that it is taken off the list
-PENDING = ('identify/bootstrap', 'identify/fit_core', 'identify/layered_drops',
-           'identify/layered_fit', 'identify/layered_report', 'identify/layered_staged',
-           'identify/per_recording', 'identify/report', 'identify/three_phase_base',
-           'identify/three_phase_fit', 'identify/three_phase_fractures',
-           'identify/three_phase_joint')
+PENDING = ('identify/bootstrap', 'identify/layered_drops', 'identify/layered_fit',
+           'identify/layered_report', 'identify/layered_staged', 'identify/report',
+           'identify/three_phase_base', 'identify/three_phase_fit',
+           'identify/three_phase_fractures', 'identify/three_phase_joint')
 
 _ITEMS = api_items()
 

@@ -22,21 +22,54 @@ share :class:`PerRecordingEffects` to switch an effect off and to give each tria
 and :class:`FitResult`, the fields every fit result has.
 """
 
+from __future__ import annotations
+
 from dataclasses import dataclass, field, replace
 import math
 from types import SimpleNamespace
-from typing import Any
+from typing import Any, Iterable, Sequence, TYPE_CHECKING
 
 from ..model.effects import SPECS
 
+if TYPE_CHECKING:
+    import numpy as np
 
-def scales_start(stiffness, fracture, per_bag=None, fracture_force=None, cutting=None):
+    from ..bag.trials import Trial
+    from ..model.base import Simulation
+    from ..model.effects import Effects
+
+
+def scales_start(stiffness: Sequence[float], fracture: Sequence[float],
+                 per_bag: dict[str, list[float]] | None = None,
+                 fracture_force: Sequence[float] | None = None,
+                 cutting: Sequence[float] | None = None) -> SimpleNamespace:
     """
     Return the ``start`` of a refinement.
 
     One stiffness and fracture scale per trial (and, for the three-phase model, one fracture-force
     and one cutting scale), in the trials' order, and the per-recording effect values
     (``'effect.param'`` -> list).
+
+    Parameters
+    ----------
+    stiffness : sequence of float
+        Each trial's stiffness scale, dimensionless.
+    fracture : sequence of float
+        Each trial's fracture-depth scale, dimensionless.
+    per_bag : dict of str to list of float, optional
+        ``'effect.param'`` -> one value per recording (default: none).
+    fracture_force : sequence of float, optional
+        Each trial's fracture-force scale (three-phase model), dimensionless.
+    cutting : sequence of float, optional
+        Each trial's cutting scale (three-phase model), dimensionless.
+
+    Returns
+    -------
+    types.SimpleNamespace
+        ``trials`` (one namespace of scales per trial: ``stiffness_scale``,
+        ``fracture_scale`` and, when given, ``fracture_force_scale``, ``cutting_scale``) and
+        ``per_bag``.
+
     """
     trials = [SimpleNamespace(stiffness_scale=a, fracture_scale=b)
               for a, b in zip(stiffness, fracture)]
@@ -54,20 +87,47 @@ def scales_start(stiffness, fracture, per_bag=None, fracture_force=None, cutting
 SPECIMEN_NAMES = ('stiffness_scale', 'fracture_scale', 'fracture_force_scale', 'cutting_scale')
 
 
-def specimen_of(tf):
+def specimen_of(tf: Any) -> tuple[float, ...]:
     """
     Return the specimen scales of a fitted trial as the arguments of ``params.scaled``.
 
     ``(stiffness, fracture)``, plus the fracture-force and cutting scales where the model
     has them.
+
+    Parameters
+    ----------
+    tf : TrialFit or namespace
+        A fitted trial (``stiffness_scale``, ``fracture_scale``, maybe
+        ``fracture_force_scale`` and ``cutting_scale``).
+
+    Returns
+    -------
+    tuple of float
+        Two or four scales, dimensionless (a missing cutting scale is 1).
+
     """
     g = getattr(tf, 'fracture_force_scale', None)
     base = (tf.stiffness_scale, tf.fracture_scale)
     return base if g is None else base + (g, getattr(tf, 'cutting_scale', 1.0))
 
 
-def start_of(fit, per_bag=None):
-    """Return the warm start (:func:`scales_start`) holding every specimen scale of ``fit``."""
+def start_of(fit: Any, per_bag: dict[str, list[float]] | None = None) -> SimpleNamespace:
+    """
+    Return the warm start (:func:`scales_start`) holding every specimen scale of ``fit``.
+
+    Parameters
+    ----------
+    fit : FitResult
+        A fit (its ``trials`` and ``per_bag``).
+    per_bag : dict of str to list of float, optional
+        Per-recording values to start from instead of ``fit.per_bag``.
+
+    Returns
+    -------
+    types.SimpleNamespace
+        The start, as :func:`scales_start` makes it.
+
+    """
     g = [getattr(tf, 'fracture_force_scale', None) for tf in fit.trials]
     c = [getattr(tf, 'cutting_scale', None) for tf in fit.trials]
     return scales_start([tf.stiffness_scale for tf in fit.trials],
@@ -77,12 +137,29 @@ def start_of(fit, per_bag=None):
                         None if any(v is None for v in c) else c)
 
 
-def per_bag_of(per_bag, bags, trials):
+def per_bag_of(per_bag: dict[str, list[float]], bags: Sequence[str],
+               trials: Iterable[Trial]) -> dict[str, list[float]]:
     """
     Return ``per_bag`` for the recordings of ``trials`` only: the warm start of a fit of a subset.
 
     ``per_bag`` is {key: one value per name of ``bags``}; the result is in the order a fit of
     them keeps (sorted names).
+
+    Parameters
+    ----------
+    per_bag : dict of str to list of float
+        ``'effect.param'`` -> one value per recording of ``bags``.
+    bags : sequence of str
+        The recordings ``per_bag`` is in the order of.
+    trials : iterable of Trial
+        The subset's trials (each with its ``bag``).
+
+    Returns
+    -------
+    dict of str to list of float
+        The values of the subset's recordings; ``per_bag`` itself when empty, ``{}`` when a
+        recording of ``trials`` is not in ``bags`` (keys of another length are left out).
+
     """
     if not per_bag:
         return per_bag
@@ -94,8 +171,26 @@ def per_bag_of(per_bag, bags, trials):
             if len(vals) == len(bags)}
 
 
-def effect_keys(fit_effects, per_bag):
-    """Return the (effect, parameter) pairs of ``fit_effects`` fitted globally and per bag."""
+def effect_keys(fit_effects: Iterable[str],
+                per_bag: Any) -> tuple[list[tuple[str, str]], list[tuple[str, str]]]:
+    """
+    Return the (effect, parameter) pairs of ``fit_effects`` fitted globally and per bag.
+
+    Parameters
+    ----------
+    fit_effects : iterable of str
+        Names of the effects fitted.
+    per_bag : container of tuple
+        The ``(effect, parameter)`` keys fitted per recording.
+
+    Returns
+    -------
+    glob : list of tuple
+        The keys fitted globally, in library order.
+    bag : list of tuple
+        The keys fitted per recording.
+
+    """
     glob, bag = [], []
     for name in fit_effects:
         for q in SPECS[name].params:
@@ -104,31 +199,69 @@ def effect_keys(fit_effects, per_bag):
     return glob, bag
 
 
-def bounds_of(key):
-    """Return the (lower, upper) bounds of effect parameter ``key = (effect, parameter)``."""
+def bounds_of(key: tuple[str, str]) -> tuple[float, float]:
+    """
+    Return the (lower, upper) bounds of effect parameter ``key = (effect, parameter)``.
+
+    Parameters
+    ----------
+    key : tuple of str
+        ``(effect, parameter)``, a parameter of the effect library.
+
+    Returns
+    -------
+    lower, upper : float
+        Its library bounds, the parameter's units.
+
+    """
     q = _spec(key)
     return q.lower, q.upper
 
 
-def fit_bounds(key):
+def fit_bounds(key: tuple[str, str]) -> tuple[float, float]:
     """
     Return the bounds of ``key`` inside a fit.
 
     A periodic parameter (a phase) gets a period more on each side, so a value near a bound can
     move across it (:func:`wrap_columns` brings it back after); other parameters their library
     bounds.
+
+    Parameters
+    ----------
+    key : tuple of str
+        ``(effect, parameter)``, a parameter of the effect library.
+
+    Returns
+    -------
+    lower, upper : float
+        The bounds in the fit, the parameter's units.
+
     """
     lo, hi = bounds_of(key)
     period = _spec(key).period
     return (lo - period, hi + period) if period else (lo, hi)
 
 
-def wrap_columns(theta, columns):
+def wrap_columns(theta: np.ndarray,
+                 columns: Iterable[tuple[int, tuple[str, str]]]) -> np.ndarray:
     """
     Return ``theta`` with every periodic parameter brought into its library bounds.
 
     The periodic parameters among ``columns`` (``[(column, key)]``), brought into
     ``[lower, lower + period)``: the same model.
+
+    Parameters
+    ----------
+    theta : numpy.ndarray
+        A fit's parameter vector (left unchanged).
+    columns : iterable of tuple
+        ``(column, (effect, parameter))`` of the effect parameters in ``theta``.
+
+    Returns
+    -------
+    numpy.ndarray
+        A copy of ``theta``, the periodic parameters wrapped.
+
     """
     theta = theta.copy()
     for j, key in columns:
@@ -136,8 +269,23 @@ def wrap_columns(theta, columns):
     return theta
 
 
-def wrapped(key, value):
-    """Return ``value`` of ``key`` brought into ``[lower, lower + period)`` if it is periodic."""
+def wrapped(key: tuple[str, str], value: float) -> float:
+    """
+    Return ``value`` of ``key`` brought into ``[lower, lower + period)`` if it is periodic.
+
+    Parameters
+    ----------
+    key : tuple of str
+        ``(effect, parameter)``, a parameter of the effect library.
+    value : float
+        Its value, the parameter's units (a phase: rad).
+
+    Returns
+    -------
+    float
+        The value, wrapped when the parameter is periodic, else as given.
+
+    """
     period = _spec(key).period
     if not period:
         return value
@@ -145,8 +293,22 @@ def wrapped(key, value):
     return lo + (value - lo) % period
 
 
-def recording_spans(trials):
-    """Return ``{bag: (first, last sample time)}`` over each recording's trials, s."""
+def recording_spans(trials: Iterable[Trial]) -> dict[str, tuple[float, float]]:
+    """
+    Return ``{bag: (first, last sample time)}`` over each recording's trials, s.
+
+    Parameters
+    ----------
+    trials : iterable of Trial
+        The trials (``t``, s; ``bag``).
+
+    Returns
+    -------
+    dict of str to tuple of float
+        The first and last sample time of each recording's trials, s (trials without
+        samples left out).
+
+    """
     span = {}
     for tr in trials:
         if len(tr.t):
@@ -155,8 +317,30 @@ def recording_spans(trials):
     return span
 
 
-def effect_columns(eff_keys, bag_keys, o_e, o_b, n_bag):
-    """Return ``[(column, key)]`` of the effect parameters in a fit's parameter vector."""
+def effect_columns(eff_keys: Sequence[tuple[str, str]], bag_keys: Sequence[tuple[str, str]],
+                   o_e: int, o_b: int, n_bag: int) -> list[tuple[int, tuple[str, str]]]:
+    """
+    Return ``[(column, key)]`` of the effect parameters in a fit's parameter vector.
+
+    Parameters
+    ----------
+    eff_keys : sequence of tuple
+        ``(effect, parameter)`` of the global effect columns.
+    bag_keys : sequence of tuple
+        ``(effect, parameter)`` of the per-recording keys.
+    o_e : int
+        First column of the global effect block.
+    o_b : int
+        First column of the per-recording block (``n_bag`` columns per key).
+    n_bag : int
+        Recordings.
+
+    Returns
+    -------
+    list of tuple
+        ``(column, key)``: the global ones, then each per-recording key's columns.
+
+    """
     out = [(o_e + j, key) for j, key in enumerate(eff_keys)]
     for j, key in enumerate(bag_keys):
         out += [(o_b + j * n_bag + b, key) for b in range(n_bag)]
@@ -167,12 +351,25 @@ def _spec(key):
     return next(q for q in SPECS[key[0]].params if q.name == key[1])
 
 
-def x_scale_of(key, value):
+def x_scale_of(key: tuple[str, str], value: float) -> float:
     """
     Return the characteristic size of effect parameter ``key`` at ``value``.
 
     It is the ``x_scale`` of least_squares: the value itself, or 1e-3 of the allowed span near 0; a
     phase's is one radian wherever it is (a phase near 0 is not a small number).
+
+    Parameters
+    ----------
+    key : tuple of str
+        ``(effect, parameter)``, a parameter of the effect library.
+    value : float
+        Its value, the parameter's units.
+
+    Returns
+    -------
+    float
+        The size, the parameter's units (a period's part of one radian: rad).
+
     """
     period = _spec(key).period
     if period:
@@ -181,8 +378,25 @@ def x_scale_of(key, value):
     return max(abs(value), 1e-3 * (hi - lo))
 
 
-def fd_step(key, value):
-    """Return the relative finite-difference step of an effect parameter at ``value``."""
+def fd_step(key: tuple[str, str], value: float) -> float:
+    """
+    Return the relative finite-difference step of an effect parameter at ``value``.
+
+    ``1e-3 max(|value|, 1e-4 (upper - lower)) / max(1, |value|)``.
+
+    Parameters
+    ----------
+    key : tuple of str
+        ``(effect, parameter)``, a parameter of the effect library.
+    value : float
+        Its value, the parameter's units.
+
+    Returns
+    -------
+    float
+        The relative step (:func:`.jacobian.forward_step`), dimensionless.
+
+    """
     lo, hi = bounds_of(key)
     val = abs(value)
     return 1e-3 * max(val, 1e-4 * (hi - lo)) / max(1.0, val)
@@ -200,24 +414,58 @@ class PerRecordingEffects:
 
     model_class = None
 
-    def reported_stderr(self) -> dict:
+    def reported_stderr(self) -> dict[str, float]:
         """
         Return ``{name: standard error}`` as reported, N and SI.
 
         The HAC error (``stderr_robust``: residual correlation and misfit counted) where the
         fit has one, else the white one. The white ``stderr`` stays the test statistics': under
         the null of no missing effect the residual is white.
+
+        Returns
+        -------
+        dict of str to float
+            The standard errors by flat name, each parameter's SI unit.
+
         """
         return {**self.stderr, **self.stderr_robust}
 
-    def without(self, name):
-        """Return a copy of this fit with effect ``name`` switched off (nothing refitted)."""
+    def without(self, name: str) -> PerRecordingEffects:
+        """
+        Return a copy of this fit with effect ``name`` switched off (nothing refitted).
+
+        Parameters
+        ----------
+        name : str
+            The effect.
+
+        Returns
+        -------
+        PerRecordingEffects
+            A copy of the fit (its own class), without the effect and its per-recording
+            values.
+
+        """
         return replace(self, effects=self.effects.copy().remove(name),
                        per_bag={k: v for k, v in self.per_bag.items()
                                 if not k.startswith(name + '.')})
 
-    def trial_effects(self, bag):
-        """Return the effects of recording ``bag`` (per-recording values applied)."""
+    def trial_effects(self, bag: str) -> Effects:
+        """
+        Return the effects of recording ``bag`` (per-recording values applied).
+
+        Parameters
+        ----------
+        bag : str
+            The recording's name.
+
+        Returns
+        -------
+        Effects
+            The fit's effects, a copy with the recording's values when it has any
+            (the fit's own ``effects`` otherwise).
+
+        """
         if not self.per_bag or str(bag) not in self.bags:
             return self.effects
         eff = self.effects.copy()
@@ -227,8 +475,21 @@ class PerRecordingEffects:
             eff.add(name, **{param: vals[b]})
         return eff
 
-    def predict(self, trials):
-        """Return the Simulation of each trial (per-trial scales applied when known)."""
+    def predict(self, trials: Iterable[Trial]) -> list[Simulation]:
+        """
+        Return the Simulation of each trial (per-trial scales applied when known).
+
+        Parameters
+        ----------
+        trials : iterable of Trial
+            The trials (``t, x, v`` arrays, SI; ``bag``, ``index``).
+
+        Returns
+        -------
+        list of Simulation
+            One simulation of :attr:`model_class` per trial, in order.
+
+        """
         scales = {(tf.bag, tf.index): specimen_of(tf) for tf in self.trials}
         out = []
         for tr in trials:
