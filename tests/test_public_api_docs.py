@@ -361,9 +361,7 @@ def api_items():
 #: something are expected failures; :func:`test_pending_modules_are_still_pending` fails once
 #: a module here has nothing left to convert, so that it is taken off the list
 PENDING = ('identify/bootstrap', 'identify/layered_drops', 'identify/layered_fit',
-           'identify/layered_report', 'identify/layered_staged', 'identify/report',
-           'identify/three_phase_base', 'identify/three_phase_fit',
-           'identify/three_phase_fractures', 'identify/three_phase_joint')
+           'identify/layered_report', 'identify/layered_staged', 'identify/report')
 
 _ITEMS = api_items()
 

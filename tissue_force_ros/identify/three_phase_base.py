@@ -22,15 +22,27 @@ thread pool every stage maps its trials on. The stages build on this module:
 :mod:`.three_phase_staged`, :mod:`.three_phase_fractures`, :mod:`.three_phase_joint`.
 """
 
+from __future__ import annotations
+
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 import math
 import threading
+from typing import Iterable, TYPE_CHECKING
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from .per_recording import FitResult
 from ..model.three_phase import ThreePhaseModel, ThreePhaseParams
+
+if TYPE_CHECKING:
+    from .fracture import FracturePoint
+    from ..bag.trials import Trial
+    from ..model.base import Simulation
+
+#: ``(split, head outputs, state, history)`` of :func:`split_simulation`
+Checkpoint = tuple
 
 
 # free-parameter names in vector order: name, kernel-params accessor
@@ -38,8 +50,16 @@ COEFF_GROUPS = (('fs_coeffs', 3), ('K1', 1), ('tau_s', 1), ('xf_coeffs', 3), ('f
                 ('cut_slope_coeffs', 5), ('f_floor', 1), ('delta_back', 1))
 
 
-def param_names():
-    """Return the flat parameter names, e.g. ``fs_coeffs[0]``, ``K1``."""
+def param_names() -> list[str]:
+    """
+    Return the flat parameter names, e.g. ``fs_coeffs[0]``, ``K1``.
+
+    Returns
+    -------
+    list of str
+        The 18 names of the three-phase coefficients, in vector order (:data:`COEFF_GROUPS`).
+
+    """
     out = []
     for name, n in COEFF_GROUPS:
         out.extend([name] if n == 1 else [f'{name}[{i}]' for i in range(n)])
@@ -58,12 +78,41 @@ def _unflat(vec, template):
 
 @dataclass
 class TrialFit:
-    """Per-trial outcome: fracture found, specimen scales, NRMSD by phase (SPEC section 6)."""
+    """
+    Per-trial outcome: fracture found, specimen scales, NRMSD by phase (SPEC section 6).
+
+    Attributes
+    ----------
+    bag : str
+        The trial's recording.
+    index : int
+        The trial's insertion number in its recording.
+    speed : float
+        Insertion speed at fracture (or the maximum), m/s.
+    fracture : FracturePoint or None
+        The fracture found (None: none).
+    stiffness_scale : float, default 1.0
+        The trial's specimen stiffness scale, dimensionless.
+    fracture_scale : float, default 1.0
+        Its fracture-depth scale, dimensionless.
+    nrmsd : dict
+        ``{'deformation', 'cutting', 'overall': NRMSD}``, fractions of the force range.
+    n_samples : int, default 0
+        Samples of the trial.
+    fracture_force_scale : float or None, default 1.0
+        The trial's own force at rupture (times ``G(v)``), dimensionless; None for a model
+        without it (layered: its fracture scale holds the strengths).
+    cutting_scale : float or None, default 1.0
+        Its cutting law (times ``a(v)``), dimensionless; None for a model without it.
+    kind : str, default ''
+        What the trial is (``bag.trials.classify``).
+
+    """
 
     bag: str
     index: int
     speed: float                # m/s, insertion speed at fracture (or max)
-    fracture: object            # FracturePoint or None
+    fracture: FracturePoint | None
     stiffness_scale: float = 1.0
     fracture_scale: float = 1.0
     nrmsd: dict = field(default_factory=dict)   # 'deformation', 'cutting', 'overall'
@@ -119,7 +168,8 @@ def _assemble(model, t, x, v, head, tail):
                                              ev.astype(np.int16)))
 
 
-def split_simulation(model, trial, split):
+def split_simulation(model: ThreePhaseModel, trial: Trial,
+                     split: int | None) -> tuple[Simulation, Checkpoint | None]:
     """
     Simulate ``trial`` in two kernel runs split before sample ``split``; keep the state there.
 
@@ -129,9 +179,23 @@ def split_simulation(model, trial, split):
     :func:`continue_simulation` from the kept state gives, for parameters that differ only in
     ``G`` or ``a(v)`` (or ``f_floor``, ``delta_back``), what a whole run would give.
 
-    :return: ``(sim, checkpoint)``: the Simulation (user effect terms added, as
-        ``simulate``) and ``(split, head outputs, state, history)``, or None when ``split``
-        is not inside the trial or a fracture happened before it
+    Parameters
+    ----------
+    model : ThreePhaseModel
+        The model simulated.
+    trial : Trial
+        The trial (``t`` s, ``x`` m, ``v`` m/s).
+    split : int or None
+        The first sample of the second run (None, or outside the trial: one run).
+
+    Returns
+    -------
+    sim : Simulation
+        The Simulation (user effect terms added, as ``simulate``).
+    checkpoint : tuple or None
+        ``(split, head outputs, state, history)``, or None when ``split`` is not inside the
+        trial or a fracture happened before it.
+
     """
     from ..model import kernels as kern
     t = np.ascontiguousarray(trial.t, dtype=float)
@@ -149,8 +213,27 @@ def split_simulation(model, trial, split):
     return _assemble(model, t, x, v, head, tail), keep
 
 
-def continue_simulation(model, trial, checkpoint):
-    """Return the Simulation of ``model`` over ``trial`` from a kept pre-fracture state."""
+def continue_simulation(model: ThreePhaseModel, trial: Trial,
+                        checkpoint: Checkpoint) -> Simulation:
+    """
+    Return the Simulation of ``model`` over ``trial`` from a kept pre-fracture state.
+
+    Parameters
+    ----------
+    model : ThreePhaseModel
+        The model simulated (its parameters may differ from the checkpoint's only after the
+        fracture: ``G``, ``a(v)``, ``f_floor``, ``delta_back``).
+    trial : Trial
+        The trial of the checkpoint.
+    checkpoint : tuple
+        ``(split, head outputs, state, history)`` of :func:`split_simulation`.
+
+    Returns
+    -------
+    Simulation
+        The whole trial's simulation (the head's outputs, then the continued run).
+
+    """
     split, head, st, hist = checkpoint
     t = np.ascontiguousarray(trial.t, dtype=float)
     x = np.ascontiguousarray(trial.x, dtype=float)
@@ -161,8 +244,24 @@ def continue_simulation(model, trial, checkpoint):
     return _assemble(model, t, x, v, head, tail)
 
 
-def noise_level(trials):
-    """Estimate the force noise (N) from the free-space samples (x < 0) of all trials."""
+def noise_level(trials: Iterable[Trial]) -> float:
+    """
+    Estimate the force noise (N) from the free-space samples (x < 0) of all trials.
+
+    Consecutive differences over ``sqrt(2)`` of the samples at ``x < -0.1 mm`` (a trial with
+    more than 10 of them), their robust spread (1.4826 times the median absolute deviation).
+
+    Parameters
+    ----------
+    trials : iterable of Trial
+        The trials (``x`` m, ``f`` N).
+
+    Returns
+    -------
+    float
+        The noise's standard deviation, N; NaN without free-space samples.
+
+    """
     parts = []
     for tr in trials:
         m = tr.x < -1e-4
@@ -175,8 +274,24 @@ def noise_level(trials):
     return float(1.4826 * np.median(np.abs(d - np.median(d))))
 
 
-def nrmsd(measured, model):
-    """RMSD / (max - min of the measured force) over the samples given (SPEC section 6)."""
+def nrmsd(measured: ArrayLike, model: ArrayLike) -> float:
+    """
+    Return RMSD / (max - min of the measured force) over the samples given (SPEC section 6).
+
+    Parameters
+    ----------
+    measured : array_like
+        The measured force, N.
+    model : array_like
+        The model's force at the same samples, N.
+
+    Returns
+    -------
+    float
+        The NRMSD, a fraction of the measured range; NaN without samples, inf when the
+        measured force is constant.
+
+    """
     measured = np.asarray(measured)
     if measured.size == 0:
         return float('nan')
@@ -185,8 +300,25 @@ def nrmsd(measured, model):
     return rmsd / span if span > 0 else float('inf')
 
 
-def soft_l1_cost(z, f_scale=10.0):
-    """Return the cost least_squares minimises with ``loss='soft_l1'`` for residuals ``z``."""
+def soft_l1_cost(z: np.ndarray, f_scale: float = 10.0) -> float:
+    """
+    Return the cost least_squares minimises with ``loss='soft_l1'`` for residuals ``z``.
+
+    ``sum f_scale^2 (sqrt(1 + (z / f_scale)^2) - 1)``, the ``cost`` ``least_squares`` reports.
+
+    Parameters
+    ----------
+    z : numpy.ndarray
+        The residuals, in noise SDs (dimensionless).
+    f_scale : float, default 10.0
+        The loss's soft margin, noise SDs.
+
+    Returns
+    -------
+    float
+        The cost, dimensionless.
+
+    """
     return float(np.sum(f_scale ** 2 * (np.sqrt(1.0 + (z / f_scale) ** 2) - 1.0)))
 
 

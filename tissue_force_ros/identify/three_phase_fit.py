@@ -31,6 +31,10 @@ The stages live in :mod:`.three_phase_staged` (1-4), :mod:`.three_phase_joint` (
 before.
 """
 
+from __future__ import annotations
+
+from typing import Callable, Iterable, Sequence, TYPE_CHECKING
+
 import numpy as np
 
 from . import blas
@@ -44,33 +48,63 @@ from .three_phase_staged import _fit_staged, deformation_stage, unit_viscous_for
 from ..model.effects import Effects
 from ..model.three_phase import ThreePhaseParams
 
+if TYPE_CHECKING:
+    from ..bag.trials import Trial
+
 
 #: Model evaluations of :func:`fit_three_phase`'s joint refinement after the staged estimates.
 STAGED_NFEV = 30
 
 
-def fit_three_phase(trials, prior=None, effects=None, fit_effects=(), progress=None,
-                    max_nfev=STAGED_NFEV, threads=2, tick=None, blas_threads=None,
-                    fracture_indices=None):
+def fit_three_phase(trials: Iterable[Trial], prior: ThreePhaseParams | None = None,
+                    effects: Effects | None = None, fit_effects: Sequence[str] = (),
+                    progress: Callable[[str], None] | None = None,
+                    max_nfev: int = STAGED_NFEV, threads: int = 2,
+                    tick: Callable[[str, int, int], None] | None = None,
+                    blas_threads: int | None = None,
+                    fracture_indices: Sequence[int | None] | None = None) -> ThreePhaseFit:
     """
     Fit the three-phase model (and optionally effect parameters) to ``trials``.
 
-    :param trials: objects with ``t, x, v, f`` arrays (SI) and ``bag``, ``index``
-    :param prior: ThreePhaseParams used for starting values and for coefficients the data
-        cannot identify (default: speed-independent X_f, G and a(v))
-    :param effects: Effects held in the model (their parameters fitted if in ``fit_effects``)
-    :param fit_effects: names of effects whose parameters are fitted jointly
-    :param progress: callable(stage: str) for progress reporting
-    :param tick: callable(stage, done, total) told the trials (or, in the joint
-        refinement, the model evaluations) done within a stage; may be called from worker
-        threads
-    :param threads: trials processed in parallel in every stage (results do not depend on it)
-    :param blas_threads: limit numpy's and scipy's OpenBLAS pools to this many threads during
-        the fit (None: leave them as they are). Faster on a loaded machine, but the fitted
-        values depend on the BLAS thread count (see :mod:`.blas` and docs/identify.md)
-    :param fracture_indices: each trial's fracture sample, when known (an entry None: found
-        from the data, as without the option); the staged estimates start from these
-    :raises ValueError: with the reason when the data cannot be fitted
+    Parameters
+    ----------
+    trials : iterable of Trial
+        Objects with ``t, x, v, f`` arrays (SI: s, m, m/s, N) and ``bag``, ``index``.
+    prior : ThreePhaseParams, optional
+        Used for starting values and for coefficients the data cannot identify (default:
+        speed-independent X_f, G and a(v)).
+    effects : Effects, optional
+        Effects held in the model (their parameters fitted if in ``fit_effects``).
+    fit_effects : sequence of str, default ()
+        Names of effects whose parameters are fitted jointly.
+    progress : callable, optional
+        ``progress(stage: str)`` for progress reporting.
+    max_nfev : int, default :data:`STAGED_NFEV`
+        Model evaluations of the joint refinement after the staged estimates.
+    threads : int, default 2
+        Trials processed in parallel in every stage (results do not depend on it).
+    tick : callable, optional
+        ``tick(stage, done, total)`` told the trials (or, in the joint refinement, the model
+        evaluations) done within a stage; may be called from worker threads.
+    blas_threads : int, optional
+        Limit numpy's and scipy's OpenBLAS pools to this many threads during the fit (None:
+        leave them as they are). Faster on a loaded machine, but the fitted values depend on
+        the BLAS thread count (see :mod:`.blas` and docs/identify.md).
+    fracture_indices : sequence of int or None, optional
+        Each trial's fracture sample, when known (an entry None: found from the data, as
+        without the option); the staged estimates start from these.
+
+    Returns
+    -------
+    ThreePhaseFit
+        The fit: parameters (SI), specimen scales, effects, standard errors, statistics.
+
+    Raises
+    ------
+    ValueError
+        With the reason when the data cannot be fitted (no trials; a trial without contact,
+        its depth never > 0).
+
     """
     say = progress or (lambda msg: None)
     trials = list(trials)

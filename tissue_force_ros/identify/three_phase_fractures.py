@@ -22,12 +22,23 @@ break for the least cost, under a weak prior on the trial's rupture force
 (:data:`SPECIMEN_SPREAD`).
 """
 
+from __future__ import annotations
+
+from concurrent.futures import Executor
+from typing import Callable, Sequence, TYPE_CHECKING
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from .three_phase_base import _pmap, _simulate
 from ..model import phases as ph
 from ..model.effects import seen_kinematics
+
+if TYPE_CHECKING:
+    from .fracture import FracturePoint
+    from ..bag.trials import Trial
+    from ..model.effects import Effects
+    from ..model.three_phase import ThreePhaseParams
 
 
 def _rupturing(trials, fracs, simulate, least=2):
@@ -47,7 +58,9 @@ def _rupturing(trials, fracs, simulate, least=2):
     return np.array(ks if len(ks) >= least else [], dtype=int)
 
 
-def fracture_scale_at(params, trial, j, effects=None, tissue_force=None):
+def fracture_scale_at(params: ThreePhaseParams, trial: Trial, j: int,
+                      effects: Effects | None = None,
+                      tissue_force: ArrayLike | None = None) -> float:
     """
     Return the fracture scale that makes the model fracture exactly at sample ``j``.
 
@@ -59,6 +72,25 @@ def fracture_scale_at(params, trial, j, effects=None, tissue_force=None):
     depth and speed are those the tissue sees (:func:`..model.effects.seen_kinematics`;
     ``tissue_force``, N per sample, the model's force while loading, for a compliance:
     :func:`loading_force`): a 0.5 mm offset is a hundred samples of a slow insertion.
+
+    Parameters
+    ----------
+    params : ThreePhaseParams
+        The specimen's model (its ``X_f(v)``).
+    trial : Trial
+        The trial (``t`` s, ``x`` m, ``v`` m/s).
+    j : int
+        The sample to fracture on.
+    effects : Effects, optional
+        The effects, when the tissue sees other kinematics than the tool's.
+    tissue_force : array_like, optional
+        The model's force while loading, N per sample (for a tool compliance).
+
+    Returns
+    -------
+    float
+        The fracture scale ``r_k``, dimensionless.
+
     """
     lo_j = max(j - FRACTURE_LOOKBACK, 0)
     t, x, v = trial.t[lo_j:j + 1], trial.x[lo_j:j + 1], trial.v[lo_j:j + 1]
@@ -82,21 +114,54 @@ def fracture_scale_at(params, trial, j, effects=None, tissue_force=None):
 FRACTURE_LOOKBACK = 20
 
 
-def loading_force(params, s_k, r_k, effects, trial):
+def loading_force(params: ThreePhaseParams, s_k: float, r_k: float, effects: Effects,
+                  trial: Trial) -> np.ndarray | None:
     """
     Return the tissue force, N per sample, of the loading continued past the fracture.
 
     What :func:`fracture_scale_at` needs for a tool compliance (``x - F/k_t``) at samples past
     the model's fracture at scale ``r_k``: the same trial with the fracture postponed. None
     when ``effects`` hold no compliance (the force is then not needed).
+
+    Parameters
+    ----------
+    params : ThreePhaseParams
+        The specimen's model.
+    s_k : float
+        The trial's stiffness scale, dimensionless.
+    r_k : float
+        Its fracture scale, dimensionless (the simulation runs at twice it).
+    effects : Effects
+        The effects in the model.
+    trial : Trial
+        The trial (``t`` s, ``x`` m, ``v`` m/s).
+
+    Returns
+    -------
+    numpy.ndarray or None
+        The tissue force, N per sample, or None without a ``tool_compliance``.
+
     """
     if 'tool_compliance' not in effects:
         return None
     return _simulate(params.scaled(s_k, 2.0 * r_k), effects, trial).tissue_force
 
 
-def l1_cost(z):
-    """Return the sum of absolute residuals ``z`` (the fracture search's default score)."""
+def l1_cost(z: np.ndarray) -> float:
+    """
+    Return the sum of absolute residuals ``z`` (the fracture search's default score).
+
+    Parameters
+    ----------
+    z : numpy.ndarray
+        The residuals, in noise SDs (dimensionless).
+
+    Returns
+    -------
+    float
+        ``sum |z|``, dimensionless.
+
+    """
     return float(np.sum(np.abs(z)))
 
 
@@ -110,11 +175,24 @@ FRACTURE_REACH = 8
 SPECIMEN_SPREAD = 0.02
 
 
-def speed_groups(speeds, rel=0.01):
+def speed_groups(speeds: ArrayLike, rel: float = 0.01) -> np.ndarray:
     """
     Return the index of each trial's distinct speed, numbered from 0 in order of speed.
 
     Speeds within ``rel`` of the fastest are one.
+
+    Parameters
+    ----------
+    speeds : array_like
+        Each trial's speed, m/s.
+    rel : float, default 0.01
+        Width of a group, a fraction of the fastest speed.
+
+    Returns
+    -------
+    numpy.ndarray
+        Each trial's group (int), 0 the slowest.
+
     """
     v = np.asarray(speeds, dtype=float)
     if v.size == 0:
@@ -123,8 +201,14 @@ def speed_groups(speeds, rel=0.01):
     return np.unique(key, return_inverse=True)[1].astype(int)
 
 
-def polish_fracture_scales(trials, params, s, r, effects_of, sigma, reach=FRACTURE_REACH,
-                           fracs=None, pool=None, tick=None, cost=l1_cost, specimen=None):
+def polish_fracture_scales(trials: Sequence[Trial], params: ThreePhaseParams, s: ArrayLike,
+                           r: ArrayLike, effects_of: Callable[[int], Effects], sigma: float,
+                           reach: int = FRACTURE_REACH,
+                           fracs: Sequence[FracturePoint | None] | None = None,
+                           pool: Executor | None = None,
+                           tick: Callable[[int, int], None] | None = None,
+                           cost: Callable[[np.ndarray], float] = l1_cost,
+                           specimen: ArrayLike | None = None) -> np.ndarray:
     """
     Move each trial's fracture to the neighbouring sample that fits best.
 
@@ -136,6 +220,40 @@ def polish_fracture_scales(trials, params, s, r, effects_of, sigma, reach=FRACTU
     whole cut). Trials are searched in parallel on ``pool`` when given; ``tick(done, total)``
     is told as each finishes. ``specimen``: the trials' fracture-force and cutting scales
     (rows 0 and 1; default 1).
+
+    Parameters
+    ----------
+    trials : sequence of Trial
+        The trials (``t`` s, ``x`` m, ``v`` m/s, ``f`` N).
+    params : ThreePhaseParams
+        The specimen's model.
+    s : array_like
+        Each trial's stiffness scale, dimensionless.
+    r : array_like
+        Each trial's fracture scale, dimensionless (the search's start).
+    effects_of : callable
+        ``k ->`` the effects of trial ``k``.
+    sigma : float
+        The force noise the residuals are divided by, N.
+    reach : int, default :data:`FRACTURE_REACH`
+        Samples either way of the model's fracture (and of the data's break) tried.
+    fracs : sequence of FracturePoint or None, optional
+        The data's fracture of each trial (None in it: the data show no rupture, and a
+        fracture past the deepest sample is tried too).
+    pool : concurrent.futures.Executor, optional
+        Where the trials are searched (None: in this thread).
+    tick : callable, optional
+        ``tick(done, total)``, told as each trial finishes (from the worker threads).
+    cost : callable, default :func:`l1_cost`
+        Scores the residuals over ``sigma`` (lower is better).
+    specimen : array_like, optional
+        The trials' fracture-force and cutting scales, shape ``(2, n)`` (default 1).
+
+    Returns
+    -------
+    numpy.ndarray
+        Each trial's new fracture scale, dimensionless.
+
     """
     r = np.array(r, dtype=float)
     sp = (np.ones((2, len(trials))) if specimen is None

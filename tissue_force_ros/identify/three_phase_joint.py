@@ -23,7 +23,10 @@ fracture search (:mod:`.three_phase_fractures`), a second shorter solve where it
 rupture, and the statistics (white and HAC standard errors, correlations, BIC).
 """
 
+from __future__ import annotations
+
 import math
+from typing import Callable, Mapping, Sequence, TYPE_CHECKING
 
 import numpy as np
 from scipy.sparse import csr_matrix
@@ -43,6 +46,11 @@ from ..model import phases as ph
 from ..model.effects import Effects, seen_kinematics
 from ..model.three_phase import ThreePhaseModel
 
+if TYPE_CHECKING:
+    from .fracture import FracturePoint
+    from ..bag.trials import Trial
+    from ..model.three_phase import ThreePhaseParams
+
 
 def _start_beta(start, log_s, log_c):
     """
@@ -59,12 +67,25 @@ def _start_beta(start, log_s, log_c):
     return 1.0
 
 
-def natural_units(trials):
+def natural_units(trials: Sequence[Trial]) -> np.ndarray:
     """
     Return the natural scale of every flat coefficient, from the data's force, depth and speed.
 
     The joint fit optimises coefficients divided by these scales, so each is O(1) whether its
     starting value is 8.8e3 N/m or 0 (an a(v) term the staged fit could not see).
+
+    Parameters
+    ----------
+    trials : sequence of Trial
+        The trials (``x`` m, ``v`` m/s, ``f`` N); their largest ``|f|``, ``x`` and ``|v|``
+        set the scales.
+
+    Returns
+    -------
+    numpy.ndarray
+        One scale per flat coefficient (:func:`param_names` order), each in its
+        coefficient's SI unit (``tau_s``: 0.1 s, ``delta_back``: 1 mm).
+
     """
     f_ref = max(max(float(np.max(np.abs(tr.f))) for tr in trials), 1e-9)
     x_ref = max(max(float(np.max(tr.x)) for tr in trials), 1e-6)
@@ -78,7 +99,7 @@ def natural_units(trials):
     return np.array(units)
 
 
-def fracture_shift(effects, t, x, v, f):
+def fracture_shift(effects: Effects, t: float, x: float, v: float, f: float) -> float:
     """
     Return how far, m, the depth the tissue sees at a measured drop lies short of ``x``.
 
@@ -86,6 +107,25 @@ def fracture_shift(effects, t, x, v, f):
     before it: a contact offset, tissue motion and a tool compliance remap the depth the tissue
     sees (``x0``, ``A sin(2 pi f t + phi)``, ``f / k_t``); a sensor delay shows a fracture that
     happened ``delay`` earlier, ``v delay`` shallower.
+
+    Parameters
+    ----------
+    effects : Effects
+        The effects in the model.
+    t : float
+        Time of the drop, s.
+    x : float
+        Measured depth, m.
+    v : float
+        Speed, m/s.
+    f : float
+        Tissue force just before the drop, N.
+
+    Returns
+    -------
+    float
+        The shift, m (positive: the tissue sees a shallower depth).
+
     """
     shift = x - float(seen_kinematics(effects, t, x, v, f)[0])
     if 'sensor_delay' in effects:
@@ -97,31 +137,69 @@ def fracture_shift(effects, t, x, v, f):
 DROP_MOVERS = ('contact_offset', 'tissue_motion', 'tool_compliance', 'sensor_delay')
 
 
-def refine(trials, params, held=None, effects=None, fit_effects=(), per_bag=(), start=None,
-           fracs=None, progress=None, max_nfev=60, sigma=None, fit_model=True, threads=2,
-           anchor_scales=True, tether=0.0, tick=None, blas_threads=None):
+def refine(trials: Sequence[Trial], params: ThreePhaseParams,
+           held: Mapping[str, str] | None = None, effects: Effects | None = None,
+           fit_effects: Sequence[str] = (), per_bag: Sequence[tuple[str, str]] = (),
+           start: ThreePhaseFit | None = None,
+           fracs: Sequence[FracturePoint | None] | None = None,
+           progress: Callable[[str], None] | None = None, max_nfev: int = 60,
+           sigma: float | None = None, fit_model: bool = True, threads: int = 2,
+           anchor_scales: bool = True, tether: float = 0.0,
+           tick: Callable[[str, int, int], None] | None = None,
+           blas_threads: int | None = None) -> ThreePhaseFit:
     """
     Jointly refine three-phase parameters, per-trial specimen scales and effect parameters.
 
-    :param params: starting ThreePhaseParams
-    :param held: {flat name: reason} of model coefficients kept fixed
-    :param effects: Effects in the model (values used as starting values)
-    :param fit_effects: names of effects whose parameters are estimated
-    :param per_bag: (effect, parameter) pairs with one value per recording (bag), e.g.
-        ``('tissue_motion', 'phi')``; starting values from ``effects``
-    :param start: a previous ThreePhaseFit to warm-start the scales (and per-bag values)
-    :param fit_model: False keeps the model coefficients at ``params`` (fit only the rest)
-    :param threads: trials simulated in parallel (numba kernels release the GIL)
-    :param anchor_scales: pin the geometric means of the specimen scales to 1 (False to fit
-        the scales of held-out trials against fixed model coefficients)
-    :param tether: weight of residual rows pulling the model coefficients (in natural units)
-        towards their starting values; a leave-one-out fold uses it so that directions the
-        remaining insertions cannot see keep the full-data values instead of drifting
-    :param tick: callable(stage, done, total) told the model evaluations of the joint
-        refinement and the trials of the fracture search as they finish
-    :param blas_threads: limit the OpenBLAS pools during the refinement (None: as they are;
-        see :func:`fit_three_phase`)
-    :return: ThreePhaseFit
+    Parameters
+    ----------
+    trials : sequence of Trial
+        The trials (``t, x, v, f`` arrays, SI; ``bag``, ``index``).
+    params : ThreePhaseParams
+        Starting ThreePhaseParams.
+    held : dict of str to str, optional
+        ``{flat name: reason}`` of model coefficients kept fixed.
+    effects : Effects, optional
+        Effects in the model (values used as starting values; default none).
+    fit_effects : sequence of str, default ()
+        Names of effects whose parameters are estimated.
+    per_bag : sequence of tuple, default ()
+        ``(effect, parameter)`` pairs with one value per recording (bag), e.g.
+        ``('tissue_motion', 'phi')``; starting values from ``effects``.
+    start : ThreePhaseFit, optional
+        A previous ThreePhaseFit to warm-start the scales (and per-bag values).
+    fracs : sequence of FracturePoint or None, optional
+        Each trial's fracture found in the data (None: not seen; default none for every
+        trial).
+    progress : callable, optional
+        ``progress(stage: str)`` for progress reporting.
+    max_nfev : int, default 60
+        Most residual evaluations of the solve.
+    sigma : float, optional
+        Force noise the residual is divided by, N (default: :func:`noise_level` of the
+        trials, or 1e-3 of the force range where that is not positive).
+    fit_model : bool, default True
+        False keeps the model coefficients at ``params`` (fit only the rest).
+    threads : int, default 2
+        Trials simulated in parallel (numba kernels release the GIL).
+    anchor_scales : bool, default True
+        Pin the geometric means of the specimen scales to 1 (False to fit the scales of
+        held-out trials against fixed model coefficients).
+    tether : float, default 0.0
+        Weight of residual rows pulling the model coefficients (in natural units) towards
+        their starting values; a leave-one-out fold uses it so that directions the remaining
+        insertions cannot see keep the full-data values instead of drifting.
+    tick : callable, optional
+        ``tick(stage, done, total)`` told the model evaluations of the joint refinement and
+        the trials of the fracture search as they finish.
+    blas_threads : int, optional
+        Limit the OpenBLAS pools during the refinement (None: as they are; see
+        :func:`fit_three_phase`).
+
+    Returns
+    -------
+    ThreePhaseFit
+        The refined fit.
+
     """
     with blas.limit(blas_threads):
         return _refine(trials, params, held, effects, fit_effects, per_bag, start, fracs,

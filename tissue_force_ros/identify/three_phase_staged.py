@@ -24,7 +24,11 @@ the cutting floor and the unloading distance (:mod:`.cutting`); then the joint r
 (:func:`.three_phase_joint.refine`) from these estimates.
 """
 
+from __future__ import annotations
+
+from concurrent.futures import Executor
 import math
+from typing import Sequence, TYPE_CHECKING
 
 import numpy as np
 from scipy.optimize import minimize_scalar
@@ -39,13 +43,35 @@ from ..bag.trials import insertion_speed
 from ..model.effects import Effects
 from ..model.three_phase import ThreePhaseModel, ThreePhaseParams
 
+if TYPE_CHECKING:
+    from .fracture import FracturePoint
+    from ..bag.trials import Trial
 
-def unit_viscous_force(t, x, v, tau):
+
+def unit_viscous_force(t: np.ndarray, x: np.ndarray, v: np.ndarray,
+                       tau: float) -> np.ndarray:
     """
     Return the viscous branch's force for K1 = 1 N/m and relaxation time ``tau`` (s), N per N/m.
 
     Negative while retracting: the kernel clips the tissue force at 0, so it runs on a stiff
     spring that keeps the sum positive, taken off again (meaningful where ``x > 0``).
+
+    Parameters
+    ----------
+    t : numpy.ndarray
+        Sample times, s.
+    x : numpy.ndarray
+        Depth, m.
+    v : numpy.ndarray
+        Speed, m/s.
+    tau : float
+        Relaxation time, s.
+
+    Returns
+    -------
+    numpy.ndarray
+        ``F_D`` per unit ``K1`` at each sample, N per N/m (that is, m).
+
     """
     spring = 1e9
     unit = ThreePhaseParams([spring, 0.0, 0.0], 1.0, tau, [1e9, 0, 0], [0, 0, 0], [0] * 5,
@@ -53,8 +79,36 @@ def unit_viscous_force(t, x, v, tau):
     return ThreePhaseModel(unit, check=False).simulate(t, x, v).tissue_force - spring * x
 
 
-def deformation_stage(trials, fracs, prior, pool=None):
-    """Fit a1..a3, K1, tau_s on pre-fracture samples; return (params, sample masks)."""
+def deformation_stage(trials: Sequence[Trial], fracs: Sequence[FracturePoint | None],
+                      prior: ThreePhaseParams,
+                      pool: Executor | None = None) -> tuple[ThreePhaseParams, list[np.ndarray]]:
+    """
+    Fit a1..a3, K1, tau_s on pre-fracture samples; return (params, sample masks).
+
+    Each trial gets its own cubic in a linear least-squares fit for each ``tau_s`` (a 1-D
+    search over 1 ms to 5 s), with one viscous branch; the specimen's cubic is then the
+    trials' elastic forces as one shape times each trial's scale (geometric mean 1).
+
+    Parameters
+    ----------
+    trials : sequence of Trial
+        The trials (``t, x, v, f`` arrays, SI).
+    fracs : sequence of FracturePoint or None
+        Each trial's fracture (None: the whole trial in contact is loading).
+    prior : ThreePhaseParams
+        Gives the coefficients this stage does not fit (``X_f``, ``G``, ``a(v)``,
+        ``f_floor``, ``delta_back``).
+    pool : concurrent.futures.Executor, optional
+        Where the trials' viscous forces are simulated (None: in this thread).
+
+    Returns
+    -------
+    params : ThreePhaseParams
+        ``prior`` with ``a1..a3`` (N/m, N/m^2, N/m^3), ``K1`` (N/m) and ``tau_s`` (s) fitted.
+    masks : list of numpy.ndarray
+        Each trial's samples used (boolean): in contact, before (and clear of) the fracture.
+
+    """
     rows = []
     for tr, fp in zip(trials, fracs):
         stop = fp.index if fp else tr.x.size
