@@ -43,21 +43,63 @@ speeds) are optimistic; the curves ``X_f(v)``, ``G(v)`` and ``a(v)`` at the reco
 also reported, are the better summary.
 """
 
+from __future__ import annotations
+
 from dataclasses import dataclass, field
 from time import monotonic
 from types import SimpleNamespace
+from typing import Any, Callable, Iterable, Sequence, TYPE_CHECKING
 
 import numpy as np
 
 from .three_phase_fit import _flat, _polyfit, fracture_scale_at, param_names, refine
 from ..model import phases as ph
 
+if TYPE_CHECKING:
+    from .three_phase_fit import ThreePhaseFit
+    from ..bag.trials import Trial
+    from ..model.three_phase import ThreePhaseParams
+
 MM_MIN = 1e-3 / 60.0
 
 
 @dataclass
 class BootstrapResult:
-    """Outcome of :func:`bootstrap_three_phase`: the refitted parameter vectors and intervals."""
+    """
+    Outcome of :func:`bootstrap_three_phase`: the refitted parameter vectors and intervals.
+
+    Attributes
+    ----------
+    names : list of str
+        Flat parameter names (``param_names()``).
+    fit_params : ThreePhaseParams
+        The parameters of the full fit, SI.
+    estimate : numpy.ndarray
+        Full-fit values (flat), SI.
+    samples : numpy.ndarray
+        ``(resamples that succeeded, parameters)``, SI.
+    params : list of ThreePhaseParams
+        The parameters of each successful resample.
+    level : float
+        Two-sided coverage of the percentile intervals (0.95: 95 %).
+    held : dict
+        ``{name: reason}`` held at the prior in the full fit.
+    n_requested : int
+        Resamples asked for.
+    n_failed : int, default 0
+        Resamples whose refit failed.
+    few_speeds : int, default 0
+        Draws with too few distinct speeds for the full ``X_f`` degree.
+    speeds : list of float
+        Distinct recorded speeds, m/s.
+    seed : int, default 0
+        Seed of the resampling.
+    elapsed_s : float, default 0.0
+        Wall time of the bootstrap, s.
+    failures : list of str
+        Messages of failed refits.
+
+    """
 
     names: list                 # flat parameter names (param_names())
     fit_params: object          # ThreePhaseParams of the full fit
@@ -75,8 +117,8 @@ class BootstrapResult:
     failures: list = field(default_factory=list)  # messages of failed refits
 
     @property
-    def n_ok(self):
-        """Return the number of resamples that were refitted."""
+    def n_ok(self) -> int:
+        """The number of resamples that were refitted."""
         return int(self.samples.shape[0])
 
     def _bounds(self, values):
@@ -84,31 +126,71 @@ class BootstrapResult:
         return np.percentile(values, q, axis=0)
 
     @property
-    def lower(self):
-        """Return {name: lower bound} of the free parameters."""
+    def lower(self) -> dict[str, float]:
+        """``{name: lower bound}`` of the free parameters, SI."""
         lo, _ = self._bounds(self.samples)
         return {n: float(v) for n, v in zip(self.names, lo) if n not in self.held}
 
     @property
-    def upper(self):
-        """Return {name: upper bound} of the free parameters."""
+    def upper(self) -> dict[str, float]:
+        """``{name: upper bound}`` of the free parameters, SI."""
         _, hi = self._bounds(self.samples)
         return {n: float(v) for n, v in zip(self.names, hi) if n not in self.held}
 
-    def interval(self, name):
-        """Return ``(lower, upper)`` of flat parameter ``name``."""
+    def interval(self, name: str) -> tuple[float, float]:
+        """
+        Return ``(lower, upper)`` of flat parameter ``name``.
+
+        Parameters
+        ----------
+        name : str
+            A flat parameter name (``'fs_coeffs[0]'``, ``'K1'``).
+
+        Returns
+        -------
+        lower, upper : float
+            The percentile interval, the parameter's SI unit.
+
+        Raises
+        ------
+        ValueError
+            If ``name`` is not a flat parameter name (``list.index``).
+
+        """
         j = self.names.index(name)
         lo, hi = self._bounds(self.samples[:, j])
         return float(lo), float(hi)
 
-    def interval_of(self, func):
-        """Return ``(lower, upper)`` arrays of ``func(ThreePhaseParams)`` over the resamples."""
+    def interval_of(self, func: Callable[[ThreePhaseParams], Any]) -> tuple[Any, Any]:
+        """
+        Return ``(lower, upper)`` arrays of ``func(ThreePhaseParams)`` over the resamples.
+
+        Parameters
+        ----------
+        func : callable
+            ``params ->`` a quantity (a float or an array), its own units.
+
+        Returns
+        -------
+        lower, upper : numpy.ndarray
+            The percentile interval of the quantity, its shape and units.
+
+        """
         vals = np.array([np.asarray(func(p), dtype=float) for p in self.params])
         lo, hi = self._bounds(vals)
         return lo, hi
 
-    def curves(self):
-        """Return rows ``(speed m/s, quantity, value of the full fit, lower, upper)``."""
+    def curves(self) -> list[tuple[float, str, float, float, float]]:
+        """
+        Return rows ``(speed m/s, quantity, value of the full fit, lower, upper)``.
+
+        Returns
+        -------
+        list of tuple
+            For ``X_f`` (m), ``G`` (N) and ``a`` (N/m) at each recorded speed; empty without
+            resamples or speeds.
+
+        """
         est = self.fit_params
         rows = []
         v = np.asarray(self.speeds, dtype=float)
@@ -131,8 +213,12 @@ def _distinct_speeds(speeds):
     return np.unique(np.round(speeds / max(float(speeds.max()), 1e-12), 2)) * speeds.max()
 
 
-def bootstrap_three_phase(trials, fit, n=50, level=0.95, seed=0, max_nfev=8, fit_effects=(),
-                          per_bag=(), threads=2, progress=None, blas_threads=1):
+def bootstrap_three_phase(trials: Iterable[Trial], fit: ThreePhaseFit, n: int = 50,
+                          level: float = 0.95, seed: int = 0, max_nfev: int = 8,
+                          fit_effects: Sequence[str] = (),
+                          per_bag: Sequence[tuple[str, str]] = (), threads: int = 2,
+                          progress: Callable[[int, int], None] | None = None,
+                          blas_threads: int | None = 1) -> BootstrapResult:
     """
     Refit ``fit`` (a :class:`.three_phase_fit.ThreePhaseFit`) on ``n`` resamples of ``trials``.
 
@@ -224,8 +310,23 @@ def bootstrap_three_phase(trials, fit, n=50, level=0.95, seed=0, max_nfev=8, fit
     return out
 
 
-def bootstrap_report(boot):
-    """Return the text block of a :class:`BootstrapResult` for the fit report."""
+def bootstrap_report(boot: BootstrapResult) -> str:
+    """
+    Return the text block of a :class:`BootstrapResult` for the fit report.
+
+    Parameters
+    ----------
+    boot : BootstrapResult
+        The bootstrap.
+
+    Returns
+    -------
+    str
+        The ``[[Bootstrap over trials]]`` block: each parameter's value and interval (SI),
+        ``K1*tau_s`` (N s/m) and the curves at the recorded speeds (mm/min), no trailing
+        newline.
+
+    """
     pct = f'{boot.level:.0%}'
     lines = [f'[[Bootstrap over trials]] {boot.n_ok} resamples refitted '
              f'({boot.n_failed} failed, {boot.few_speeds} with too few speeds for the full '
@@ -261,8 +362,22 @@ def bootstrap_report(boot):
     return '\n'.join(lines)
 
 
-def bootstrap_extra(boot):
-    """Return the extra keys of the parameter file (``bootstrap:`` namespace)."""
+def bootstrap_extra(boot: BootstrapResult) -> dict[str, dict[str, Any]]:
+    """
+    Return the extra keys of the parameter file (``bootstrap:`` namespace).
+
+    Parameters
+    ----------
+    boot : BootstrapResult
+        The bootstrap.
+
+    Returns
+    -------
+    dict
+        ``{'bootstrap': {resamples, failed, level, seed, lower, upper}}``; ``lower`` and
+        ``upper`` map a key-safe parameter name (``fs_coeffs_0``) to a finite bound, SI.
+
+    """
     def key(name):
         return name.replace('[', '_').replace(']', '')
     lo, hi = boot.lower, boot.upper

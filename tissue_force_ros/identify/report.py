@@ -20,22 +20,43 @@ held parameters in words, correlations, per-trial NRMSD); ``write_report(dir, fi
 writes PNG plots of measured vs fitted force over depth and time per trial and an index.html.
 """
 
+from __future__ import annotations
+
 import html
 import math
 import os
+from typing import Any, Callable, Sequence, TYPE_CHECKING
 
 import numpy as np
 
 from .three_phase_fit import param_names
 from ..model import phases as ph
 
+if TYPE_CHECKING:
+    from .per_recording import FitResult
+    from .three_phase_base import ThreePhaseFit
+    from ..bag.trials import Trial
 
-def population_nrmsd(fit, trials):
+
+def population_nrmsd(fit: ThreePhaseFit, trials: Sequence[Trial]) -> list[float]:
     """
     Return the NRMSD of each trial with the fitted parameters alone (specimen scales 1).
 
     This is what the force node, which runs one parameter set, reaches on these recordings;
     the per-trial NRMSD of the fit uses each trial's own stiffness and fracture scales.
+
+    Parameters
+    ----------
+    fit : ThreePhaseFit
+        The fit.
+    trials : sequence of Trial
+        The trials (``t, x, v, f`` arrays, SI; ``bag``).
+
+    Returns
+    -------
+    list of float
+        Each trial's NRMSD, a fraction of its force range.
+
     """
     from ..model.three_phase import ThreePhaseModel
     from .three_phase_fit import nrmsd
@@ -47,12 +68,27 @@ def population_nrmsd(fit, trials):
     return out
 
 
-def statistics_lines(fit, method: str, detail: str = '') -> list:
+def statistics_lines(fit: FitResult, method: str, detail: str = '') -> list[str]:
     """
     Return the ``[[Fit Statistics]]`` lines of a fit report (both models).
 
     ``method`` names the stages before the joint ``least_squares``; ``detail`` goes between
     the number of samples and the noise (e.g. the number of varied parameters).
+
+    Parameters
+    ----------
+    fit : FitResult
+        The fit (either model).
+    method : str
+        The stages before the joint ``least_squares``.
+    detail : str, default ''
+        Text between the number of samples and the noise (ending in ``', '``).
+
+    Returns
+    -------
+    list of str
+        The lines (noise in N, NRMSD in %).
+
     """
     return ['[[Fit Statistics]]',
             f'    method     = {method} + least_squares (trf, soft_l1), nfev = {fit.nfev}',
@@ -61,15 +97,43 @@ def statistics_lines(fit, method: str, detail: str = '') -> list:
             f'    success    = {fit.success} ({fit.message})']
 
 
-def held_lines(fit) -> list:
-    """Return the ``[[Held at prior]]`` lines: each held parameter and why (none: no lines)."""
+def held_lines(fit: FitResult) -> list[str]:
+    """
+    Return the ``[[Held at prior]]`` lines: each held parameter and why (none: no lines).
+
+    Parameters
+    ----------
+    fit : FitResult
+        The fit (either model).
+
+    Returns
+    -------
+    list of str
+        The lines; empty when nothing is held.
+
+    """
     if not fit.held:
         return []
     return ['[[Held at prior]]'] + [f'    {name}: {why}' for name, why in fit.held.items()]
 
 
-def correlation_lines(fit, top: int = 12) -> list:
-    """Return the ``[[Correlations]]`` lines: the ``top`` largest ``|C| >= 0.1``, largest first."""
+def correlation_lines(fit: FitResult, top: int = 12) -> list[str]:
+    """
+    Return the ``[[Correlations]]`` lines: the ``top`` largest ``|C| >= 0.1``, largest first.
+
+    Parameters
+    ----------
+    fit : FitResult
+        The fit (either model).
+    top : int, default 12
+        Most correlations listed.
+
+    Returns
+    -------
+    list of str
+        The lines; empty without correlations.
+
+    """
     if not fit.correl:
         return []
     pairs = sorted(fit.correl.items(), key=lambda kv: -abs(kv[1]))[:top]
@@ -77,12 +141,32 @@ def correlation_lines(fit, top: int = 12) -> list:
             + [f'    C({a}, {b}) = {c:+.3f}' for (a, b), c in pairs])
 
 
-def plot_trials(folder, fit, trials, decorate=None, note='') -> list:
+def plot_trials(folder: str | os.PathLike, fit: FitResult, trials: Sequence[Trial],
+                decorate: Callable[..., None] | None = None, note: str = '') -> list[str]:
     """
     Write one PNG per trial into ``folder`` (measured and fitted force over depth and time).
 
     ``decorate(depth_axes, time_axes, trial, simulation)`` adds the model's marks (phases,
     fascia bands); ``note`` ends each title. Returns the file names, in the trials' order.
+
+    Parameters
+    ----------
+    folder : str or os.PathLike
+        Where the images go (made if missing).
+    fit : FitResult
+        The fit (either model).
+    trials : sequence of Trial
+        The fitted trials, in the fit's order.
+    decorate : callable, optional
+        ``decorate(depth_axes, time_axes, trial, simulation)``, the model's marks.
+    note : str, default ''
+        Text ending each title.
+
+    Returns
+    -------
+    list of str
+        The file names (``trial_00.png`` ...), in the trials' order.
+
     """
     import matplotlib
     matplotlib.use('Agg')
@@ -121,12 +205,26 @@ def _phase_bands(a1, a2, tr, sim):
     a2.legend(fontsize=8)
 
 
-def fit_report(fit, trials=None):
+def fit_report(fit: ThreePhaseFit, trials: Sequence[Trial] | None = None) -> str:
     """
     Return the text report of a :class:`ThreePhaseFit`.
 
     With the fitted ``trials`` the table also gives each trial's NRMSD with the parameter file
     alone (specimen scales 1, column ``file``): what the force node reaches.
+
+    Parameters
+    ----------
+    fit : ThreePhaseFit
+        The fit.
+    trials : sequence of Trial, optional
+        The fitted trials, in the fit's order.
+
+    Returns
+    -------
+    str
+        The report (statistics, variables in SI with standard errors, held parameters,
+        correlations, trials), no trailing newline.
+
     """
     lines = statistics_lines(fit, 'staged') + ['[[Variables]] (SI)']
     vals = dict(zip(param_names(), _flat_values(fit.params)))
@@ -169,19 +267,59 @@ def _flat_values(p):
             + [p.f_floor, p.delta_back])
 
 
-def write_report(folder, fit, trials, title='three-phase identification', text=None):
+def write_report(folder: str | os.PathLike, fit: ThreePhaseFit, trials: Sequence[Trial],
+                 title: str = 'three-phase identification', text: str | None = None) -> str:
     """
     Write plots per trial and index.html into ``folder``; return the HTML path.
 
     ``text`` replaces the page's text (default :func:`fit_report`), e.g. to add the bootstrap.
+
+    Parameters
+    ----------
+    folder : str or os.PathLike
+        Where the report goes (made if missing).
+    fit : ThreePhaseFit
+        The fit.
+    trials : sequence of Trial
+        The fitted trials, in the fit's order.
+    title : str, default 'three-phase identification'
+        The page's title.
+    text : str, optional
+        The page's text (default :func:`fit_report`), also written to ``report.txt``.
+
+    Returns
+    -------
+    str
+        The path of ``index.html``.
+
     """
     images = plot_trials(folder, fit, trials, _phase_bands)
     return write_index(folder, title, fit_report(fit, trials) if text is None else text,
                        images)
 
 
-def write_index(folder, title, text, images):
-    """Write ``report.txt`` and an ``index.html`` joining ``text`` and the PNG ``images``."""
+def write_index(folder: str | os.PathLike, title: str, text: str,
+                images: Sequence[str]) -> str:
+    """
+    Write ``report.txt`` and an ``index.html`` joining ``text`` and the PNG ``images``.
+
+    Parameters
+    ----------
+    folder : str or os.PathLike
+        Where the files go (it must exist).
+    title : str
+        The page's title.
+    text : str
+        The report's text.
+    images : sequence of str
+        The PNG file names in ``folder``, in page order.
+
+    Returns
+    -------
+    str
+        The path of ``index.html``.
+
+    """
     page = ['<!doctype html><meta charset="utf-8"><title>' + html.escape(title) + '</title>',
             f'<h1>{html.escape(title)}</h1><pre>{html.escape(text)}</pre>']
     page += [f'<p><img src="{im}" style="max-width:100%"></p>' for im in images]
@@ -193,13 +331,24 @@ def write_index(folder, title, text, images):
     return path
 
 
-def insertion_speed_max(trials):
+def insertion_speed_max(trials: Sequence[Trial]) -> float:
     """
     Return the fastest insertion of ``trials``, m/s.
 
     The largest of each trial's median speed while it moves inwards in contact (0 when none does).
 
     The fitted speed polynomials hold up to about this speed; the force node warns past it.
+
+    Parameters
+    ----------
+    trials : sequence of Trial
+        The trials (``x`` m, ``v`` m/s).
+
+    Returns
+    -------
+    float
+        The speed, m/s.
+
     """
     speeds = []
     for tr in trials:
@@ -210,12 +359,27 @@ def insertion_speed_max(trials):
     return max(speeds, default=0.0)
 
 
-def fit_extra(fit, trials=None):
+def fit_extra(fit: ThreePhaseFit, trials: Sequence[Trial] | None = None) -> dict[str, Any]:
     """
     Return the extra keys of the parameter file: fit statistics and uncertainties.
 
     With the fitted ``trials``, ``fit.trial_nrmsd_file`` holds each trial's NRMSD with the file's
     parameters alone (specimen scales 1: what the force node reaches, see :func:`fit_report`).
+
+    Parameters
+    ----------
+    fit : ThreePhaseFit
+        The fit.
+    trials : sequence of Trial, optional
+        The fitted trials, in the fit's order.
+
+    Returns
+    -------
+    dict
+        ``fit`` (statistics: NRMSD, noise N, ndata, BIC, per-trial NRMSD, held), ``stderr``
+        (``{key-safe name: reported standard error}``, SI) and, with ``trials`` that move
+        inwards, ``model_speed_max_mps`` (m/s).
+
     """
     stats = {'nrmsd': float(fit.nrmsd), 'noise_n': float(fit.noise_n),
              'ndata': int(fit.ndata), 'bic': float(fit.bic),
