@@ -363,8 +363,7 @@ def api_items():
 #: (``identify/bootstrap``: ``bootstrap_three_phase`` keeps its ``:param:`` docstring, as a
 #: numpydoc one would take it past the 100 lines of tests/test_function_length.py until its
 #: resampling loop is split out)
-PENDING = ('identify/bootstrap', 'identify/layered_drops', 'identify/layered_fit',
-           'identify/layered_report', 'identify/layered_staged')
+PENDING = ('identify/bootstrap',)
 
 _ITEMS = api_items()
 

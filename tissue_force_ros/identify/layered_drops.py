@@ -24,11 +24,17 @@ stages (:mod:`.layered_staged`, :mod:`.layered_joint`) take the inserting stroke
 :mod:`.layered_fit` runs them all.
 """
 
+from __future__ import annotations
+
 from dataclasses import dataclass
 import math
+from typing import Sequence, TYPE_CHECKING
 
 import numpy as np
 from scipy.signal import find_peaks
+
+if TYPE_CHECKING:
+    from ..bag.trials import Trial
 
 #: a puncture drop falls by at least this many noise standard deviations
 DROP_SD = 10.0
@@ -49,12 +55,18 @@ class Drop:
 
     Attributes
     ----------
-    x_onset : m, onset of the steep cohesive rise (the interface depth ``z_j``)
-    x_peak, f_peak : m, N, the peak
-    x_trough, f_trough : m, N, the lowest force after the peak within the softening length
-    rise : N, force gained from the onset to the peak (about ``A_c sigma_mn``)
-    rise_slope : N/m, slope of the rise above the baseline (about ``K A_c``)
-    index : sample of the peak in the trial's arrays
+    x_onset : float
+        Onset of the steep cohesive rise (the interface depth ``z_j``), m.
+    x_peak, f_peak : float
+        The peak: depth, m, and force, N.
+    x_trough, f_trough : float
+        The lowest force after the peak within the softening length: depth, m, and force, N.
+    rise : float
+        Force gained from the onset to the peak (about ``A_c sigma_mn``), N.
+    rise_slope : float
+        Slope of the rise above the baseline (about ``K A_c``), N/m.
+    index : int
+        Sample of the peak in the trial's arrays.
 
     """
 
@@ -68,19 +80,30 @@ class Drop:
     index: int
 
     @property
-    def fall(self):
-        """Return the size of the drop, peak minus trough, N."""
+    def fall(self) -> float:
+        """The size of the drop, peak minus trough, N."""
         return self.f_peak - self.f_trough
 
 
 # --- stage 1: drops ------------------------------------------------------------------------
-def inserting_stroke(trial):
+def inserting_stroke(trial: Trial) -> np.ndarray:
     """
     Return the sample indices of the steady inserting stroke of ``trial``, at the front.
 
     Samples in the tissue (``x > 0``), before the deepest point, at the deepest depth reached so
     far, moving inwards at more than half the median insertion speed (the stage's acceleration
     and deceleration, where the friction sign changes, are left out).
+
+    Parameters
+    ----------
+    trial : Trial
+        One insertion (``x`` depth, m; ``v`` speed, m/s).
+
+    Returns
+    -------
+    numpy.ndarray
+        The indices (int), increasing; empty when the trial never moves inwards in the tissue.
+
     """
     x = np.asarray(trial.x, dtype=float)
     v = np.asarray(trial.v, dtype=float)
@@ -131,7 +154,8 @@ def _hinge(x, f, x_peak):
     return float(z), float(coef[2]), float(coef[2] * (x_peak - z))
 
 
-def find_drops(trial, noise_n, softening_length=4.0e-3, drop_sd=DROP_SD):
+def find_drops(trial: Trial, noise_n: float, softening_length: float = 4.0e-3,
+               drop_sd: float = DROP_SD) -> list[Drop]:
     """
     Return the puncture drops (:class:`Drop`) on the inserting stroke of ``trial``.
 
@@ -139,6 +163,23 @@ def find_drops(trial, noise_n, softening_length=4.0e-3, drop_sd=DROP_SD):
     ``max(drop_sd * noise_n, DROP_FRACTION * range)`` within ``softening_length`` after it,
     and rises by as much before it. ``softening_length`` defaults to the paper's geometric
     bound on the failure opening, ``delta' <= d_major`` (4 mm).
+
+    Parameters
+    ----------
+    trial : Trial
+        One insertion (``x`` m, ``v`` m/s, ``f`` N).
+    noise_n : float
+        The force noise, N (not finite or not positive: 0).
+    softening_length : float, default 4.0e-3
+        Depth after a peak within which the drop falls, m.
+    drop_sd : float, default :data:`DROP_SD`
+        Least fall, in noise SDs.
+
+    Returns
+    -------
+    list of Drop
+        The drops in depth order; empty on a stroke of fewer than 20 samples.
+
     """
     idx = inserting_stroke(trial)
     if idx.size < 20:
@@ -168,12 +209,28 @@ def find_drops(trial, noise_n, softening_length=4.0e-3, drop_sd=DROP_SD):
     return drops
 
 
-def match_drops(per_trial, n_trials):
+def match_drops(per_trial: Sequence[Sequence[Drop]],
+                n_trials: int) -> tuple[list[dict[int, Drop]], list[dict[int, Drop]]]:
     """
     Group the drops of all trials by depth into interfaces.
 
-    :return: ``(groups, unconfirmed)``: ``groups`` is a list (by depth) of ``{trial: Drop}``
-        found in at least half of the trials; ``unconfirmed`` lists the other groups
+    Drops whose onsets lie within :data:`MATCH_TOL` of the previous one join its group; a
+    trial with several drops in a group keeps its largest.
+
+    Parameters
+    ----------
+    per_trial : sequence of sequence of Drop
+        Each trial's drops (:func:`find_drops`).
+    n_trials : int
+        The number of trials (a group needs drops in at least half of them).
+
+    Returns
+    -------
+    groups : list of dict
+        A list (by depth) of ``{trial: Drop}`` found in at least half of the trials.
+    unconfirmed : list of dict
+        The other groups, alike.
+
     """
     flat = sorted(((d.x_onset, k, d) for k, ds in enumerate(per_trial) for d in ds),
                   key=lambda item: item[0])

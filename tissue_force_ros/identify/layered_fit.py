@@ -42,9 +42,12 @@ writes the parameter file. The stages live in :mod:`.layered_drops` (1),
 from here as before.
 """
 
+from __future__ import annotations
+
 from dataclasses import dataclass, field
 import math
-from typing import Optional
+import os
+from typing import Any, Callable, Iterable, Mapping, Optional, Sequence, TYPE_CHECKING
 
 import numpy as np
 
@@ -58,6 +61,9 @@ from .per_recording import FitResult
 from .three_phase_fit import noise_level, nrmsd, TrialFit
 from ..model.effects import Effects
 from ..model.layered import layered_preset, LAYERED_PRESETS, LayeredModel, LayeredParams
+
+if TYPE_CHECKING:
+    from ..bag.trials import Trial
 
 
 @dataclass(kw_only=True)
@@ -96,32 +102,56 @@ class LayeredFit(FitResult):
 
 
 # --- the fit ------------------------------------------------------------------------------
-def fit_layered(trials, prior=None, effects=None, fit_k=False, fit_fascia='auto', progress=None,
-                max_nfev=40, threads=2, exclude=()):
+def fit_layered(trials: Iterable[Trial],
+                prior: str | os.PathLike | LayeredParams | None = None,
+                effects: Effects | None = None, fit_k: bool = False,
+                fit_fascia: bool | str = 'auto',
+                progress: Callable[[str], None] | None = None, max_nfev: int = 40,
+                threads: int = 2, exclude: Iterable[float] = ()) -> LayeredFit:
     """
     Fit the layered model to ``trials`` (staged, then jointly; see the module docstring).
 
-    :param trials: objects with ``t, x, v, f`` arrays (SI) and ``bag``, ``index``
-    :param prior: ``None``/``'auto'`` (the published case nearest to the staged estimates), a
-        preset name of paper 001, a parameter file or a LayeredParams: gives ``K``, the fascia
-        thickness, the tool, ``v_eps``, ``delta_back`` and the layer names
-    :param effects: Effects held in the model during the refinement (not fitted)
-    :param fit_k: also estimate ``K`` per interface from the rise of the drops (off by default:
-        paper 001 could not identify ``K`` either and fixed it)
-    :param fit_fascia: estimate the fascia thickness ``h_f`` of an interface (``True``), hold it
-        at the prior (``False``), or ``'auto'``: estimate it where it is identifiable, i.e.
-        where the step at which the next layer's indentation restarts, ``h_f`` below the
-        interface and inside the cohesive softening, is at least ``DROP_SD`` noise SDs (the
-        held indentation of the layer above, ``8 mu_i I(h_i)``). ``h_f`` sets the crack area
-        ``A_c = pi d_minor h_f``, so ``sigma_mn`` and ``G_c`` move with it
-    :param progress: callable(stage: str) for progress reporting
-    :param max_nfev: evaluation budget of the joint refinement
-    :param threads: trials simulated in parallel (the numba kernels release the GIL)
-    :param exclude: depths (m) of drops not to take for interfaces (the diagnosis asks whether
-        a drop is a structure inside a layer instead)
-    :return: LayeredFit
-    :raises ValueError: with the reason when the data cannot be fitted (no contact, no
-        puncture drop found)
+    Parameters
+    ----------
+    trials : iterable of Trial
+        Objects with ``t, x, v, f`` arrays (SI: s, m, m/s, N) and ``bag``, ``index``.
+    prior : str, os.PathLike or LayeredParams, optional
+        ``None``/``'auto'`` (the published case nearest to the staged estimates), a preset name
+        of paper 001, a parameter file or a LayeredParams: gives ``K``, the fascia thickness,
+        the tool, ``v_eps``, ``delta_back`` and the layer names.
+    effects : Effects, optional
+        Effects held in the model during the refinement (not fitted).
+    fit_k : bool, default False
+        Also estimate ``K`` per interface from the rise of the drops (off by default: paper
+        001 could not identify ``K`` either and fixed it).
+    fit_fascia : bool or 'auto', default 'auto'
+        Estimate the fascia thickness ``h_f`` of an interface (``True``), hold it at the prior
+        (``False``), or ``'auto'``: estimate it where it is identifiable, i.e. where the step
+        at which the next layer's indentation restarts, ``h_f`` below the interface and inside
+        the cohesive softening, is at least ``DROP_SD`` noise SDs (the held indentation of the
+        layer above, ``8 mu_i I(h_i)``). ``h_f`` sets the crack area ``A_c = pi d_minor h_f``,
+        so ``sigma_mn`` and ``G_c`` move with it.
+    progress : callable, optional
+        ``progress(stage: str)`` for progress reporting.
+    max_nfev : int, default 40
+        Evaluation budget of the joint refinement.
+    threads : int, default 2
+        Trials simulated in parallel (the numba kernels release the GIL).
+    exclude : iterable of float, default ()
+        Depths (m) of drops not to take for interfaces (the diagnosis asks whether a drop is a
+        structure inside a layer instead).
+
+    Returns
+    -------
+    LayeredFit
+        The fit: parameters (SI), specimen scales, standard errors, statistics, drops, notes.
+
+    Raises
+    ------
+    ValueError
+        With the reason when the data cannot be fitted (no trials, no contact, no puncture
+        drop found, drops out of order).
+
     """
     say = progress or (lambda msg: None)
     trials = list(trials)
@@ -321,9 +351,13 @@ def _result(trials, ref, staged, prior_name, held, drops, k_rise, notes):
                       per_bag=ref.per_bag, bags=ref.bags)
 
 
-def refine_layered(trials, params, held=None, effects=None, fit_effects=(), per_bag=(),
-                   start=None, max_nfev=20, sigma=None, fit_model=True, anchor_scales=True,
-                   threads=2, **_ignored):
+def refine_layered(trials: Sequence[Trial], params: LayeredParams,
+                   held: Mapping[str, str] | None = None, effects: Effects | None = None,
+                   fit_effects: Sequence[str] = (), per_bag: Sequence[tuple[str, str]] = (),
+                   start: LayeredFit | None = None, max_nfev: int = 20,
+                   sigma: float | None = None, fit_model: bool = True,
+                   anchor_scales: bool = True, threads: int = 2,
+                   **_ignored: Any) -> LayeredFit:
     """
     Jointly refine a layered model, per-trial specimen scales and effect parameters.
 
@@ -334,7 +368,42 @@ def refine_layered(trials, params, held=None, effects=None, fit_effects=(), per_
     fascia thickness are estimated. Options of the three-phase refinement that have no layered
     counterpart (``tether``, ``tick``, ...) are accepted and ignored.
 
-    :return: LayeredFit
+    Parameters
+    ----------
+    trials : sequence of Trial
+        The trials (``t, x, v, f`` arrays, SI; ``bag``, ``index``).
+    params : LayeredParams
+        The starting model, SI.
+    held : dict of str to str, optional
+        A fit's ``held`` (``{flat name: reason}``): whether ``K`` and each fascia thickness
+        are estimated.
+    effects : Effects, optional
+        Effects in the model (values used as starting values).
+    fit_effects : sequence of str, default ()
+        Names of effects whose parameters are estimated.
+    per_bag : sequence of tuple, default ()
+        ``(effect, parameter)`` pairs with one value per recording (bag).
+    start : LayeredFit, optional
+        A previous fit to warm-start the scales (and per-bag values, notes, drops).
+    max_nfev : int, default 20
+        Evaluation budget of the refinement.
+    sigma : float, optional
+        Force noise the residual is divided by, N (default: from free space,
+        :func:`.three_phase_fit.noise_level`).
+    fit_model : bool, default True
+        False keeps the model coefficients at ``params`` (fit only the rest).
+    anchor_scales : bool, default True
+        Pin the geometric means of the specimen scales to 1.
+    threads : int, default 2
+        Trials simulated in parallel (the numba kernels release the GIL).
+    **_ignored : Any
+        Options of the three-phase refinement without a layered counterpart.
+
+    Returns
+    -------
+    LayeredFit
+        The refined fit.
+
     """
     held = dict(held or {})
     effects = effects.copy() if effects is not None else Effects()

@@ -53,17 +53,30 @@ class Refinement:
 
     Attributes
     ----------
-    params : refined LayeredParams (SI), at scale 1
-    free : flat names of the refined model parameters
-    stderr, correl : standard errors (SI) and correlations (|C| >= 0.1) by flat name
-    s, r : stiffness and fracture scale of each trial
-    res : the ``least_squares`` result (``x``, ``success``, ``message``, ``nfev``, ``cost``)
-    resid : residual of every sample, N
-    sigma : force noise the residual was weighted by, N
-    bic : Bayesian information criterion of ``resid``
-    effects : Effects with the refined global parameters
-    per_bag, bags : per-recording effect values ('effect.param' -> list) and their order
-    trial_effects : ``k ->`` the effects of trial ``k`` (its recording's values applied)
+    params : LayeredParams
+        Refined LayeredParams (SI), at scale 1.
+    free : list of str
+        Flat names of the refined model parameters.
+    stderr, correl : dict
+        Standard errors (SI) and correlations (``|C| >= 0.1``) by flat name.
+    s, r : numpy.ndarray
+        Stiffness and fracture scale of each trial, dimensionless.
+    res : scipy.optimize.OptimizeResult
+        The ``least_squares`` result (``x``, ``success``, ``message``, ``nfev``, ``cost``).
+    resid : numpy.ndarray
+        Residual of every sample, N.
+    sigma : float
+        Force noise the residual was weighted by, N.
+    bic : float
+        Bayesian information criterion of ``resid``.
+    effects : Effects
+        Effects with the refined global parameters.
+    per_bag : dict
+        Per-recording effect values (``'effect.param'`` -> list), in the order of ``bags``.
+    bags : list of str
+        The recordings' names.
+    trial_effects : callable
+        ``k ->`` the effects of trial ``k`` (its recording's values applied).
 
     """
 

@@ -23,10 +23,19 @@ statistics and standard errors for ``write_params``; ``write_report`` writes plo
 index.html; ``identify_cli(args)`` is ``tissue-force identify --model layered``.
 """
 
+from __future__ import annotations
+
 import math
 import os
+from typing import Any, Sequence, TYPE_CHECKING
 
 from .report import correlation_lines, held_lines, plot_trials, statistics_lines, write_index
+
+if TYPE_CHECKING:
+    import argparse
+
+    from .layered_fit import LayeredFit
+    from ..bag.trials import Trial
 
 # flat name -> (label, unit label, factor from SI)
 _UNITS = {
@@ -72,8 +81,22 @@ def _row(fit, name, label):
     return f'    {label:34s} = {v:{fmt}} {unit:7s}{se_txt} (init = {init})'
 
 
-def fit_report(fit):
-    """Return the text report of a :class:`.layered_fit.LayeredFit`."""
+def fit_report(fit: LayeredFit) -> str:
+    """
+    Return the text report of a :class:`.layered_fit.LayeredFit`.
+
+    Parameters
+    ----------
+    fit : LayeredFit
+        The fit.
+
+    Returns
+    -------
+    str
+        The report (see the module docstring), values in the paper's units (kPa, mm, MPa,
+        kJ/m^2, MPa/mm), no trailing newline.
+
+    """
     p = fit.params
     lines = statistics_lines(
         fit, 'staged (drops, linear least squares, drop work)',
@@ -131,8 +154,23 @@ def fit_report(fit):
     return '\n'.join(lines)
 
 
-def fit_extra(fit):
-    """Return the extra keys of the parameter file: fit statistics and standard errors."""
+def fit_extra(fit: LayeredFit) -> dict[str, dict[str, Any]]:
+    """
+    Return the extra keys of the parameter file: fit statistics and standard errors.
+
+    Parameters
+    ----------
+    fit : LayeredFit
+        The fit.
+
+    Returns
+    -------
+    dict
+        ``fit`` (method, prior, NRMSD, noise N, ndata, nfev, BIC, success, per-trial NRMSD
+        and scales, free and held names) and ``stderr`` (``{key-safe name: white standard
+        error}``, SI; the specimen scales left out).
+
+    """
     def key(name):
         return name.replace('[', '_').replace(']', '')
     return {
@@ -152,8 +190,28 @@ def fit_extra(fit):
     }
 
 
-def write_report(folder, fit, trials, title='layered identification'):
-    """Write a plot per trial, report.txt and index.html into ``folder``; return the HTML path."""
+def write_report(folder: str | os.PathLike, fit: LayeredFit, trials: Sequence[Trial],
+                 title: str = 'layered identification') -> str:
+    """
+    Write a plot per trial, report.txt and index.html into ``folder``; return the HTML path.
+
+    Parameters
+    ----------
+    folder : str or os.PathLike
+        Where the report goes (made if missing).
+    fit : LayeredFit
+        The fit.
+    trials : sequence of Trial
+        The fitted trials, in the fit's order.
+    title : str, default 'layered identification'
+        The page's title.
+
+    Returns
+    -------
+    str
+        The path of ``index.html``.
+
+    """
     p = fit.params
 
     def fascia(a1, a2, tr, sim):
@@ -164,8 +222,22 @@ def write_report(folder, fit, trials, title='layered identification'):
     return write_index(folder, title, fit_report(fit), images)
 
 
-def identify_cli(args):
-    """Run ``tissue-force identify --model layered`` with parsed ``args``; return 0."""
+def identify_cli(args: argparse.Namespace) -> int:
+    """
+    Run ``tissue-force identify --model layered`` with parsed ``args``; return 0.
+
+    Parameters
+    ----------
+    args : argparse.Namespace
+        The parsed options: ``bags``, ``pose_topic``, ``twist_topic``, ``wrench_topic``,
+        ``prior``, ``out``, ``report`` and optionally ``quiet``.
+
+    Returns
+    -------
+    int
+        0 (the exit code).
+
+    """
     import sys
 
     from .layered_fit import fit_layered

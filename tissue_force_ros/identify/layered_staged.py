@@ -25,8 +25,12 @@ the non-cohesive model leaves over each drop, the fascia thickness by a profile,
 their result.
 """
 
+from __future__ import annotations
+
 import math
+import os
 from types import SimpleNamespace
+from typing import Sequence
 
 import numpy as np
 from scipy.optimize import lsq_linear, minimize_scalar
@@ -248,8 +252,29 @@ def _profile_fascia(trials, staged, x_end, soft, free, h_min=0.2e-3, h_max=2.5e-
 
 
 # --- prior ------------------------------------------------------------------------------------
-def resolve_prior(prior):
-    """Return ``(name, LayeredParams)`` of ``prior``: None/'auto', a preset name or params."""
+def resolve_prior(
+        prior: str | os.PathLike | LayeredParams | None) -> tuple[str, LayeredParams | None]:
+    """
+    Return ``(name, LayeredParams)`` of ``prior``: None/'auto', a preset name or params.
+
+    Parameters
+    ----------
+    prior : str, os.PathLike, LayeredParams or None
+        None or ``'auto'``, a LayeredParams, a preset name of paper 001 or a parameter file.
+
+    Returns
+    -------
+    name : str
+        ``'auto'``, ``'given'`` (a LayeredParams), the preset name or the file's path.
+    params : LayeredParams or None
+        The prior's parameters, SI (None for ``'auto'``).
+
+    Raises
+    ------
+    ValueError
+        If the parameter file holds another model's parameters.
+
+    """
     if prior is None or prior == 'auto':
         return 'auto', None
     if isinstance(prior, LayeredParams):
@@ -263,8 +288,31 @@ def resolve_prior(prior):
     return str(prior), params
 
 
-def nearest_preset(mu, sigma, gc, floor=500.0):
-    """Return the name of the published case closest (log distance) to the estimates."""
+def nearest_preset(mu: Sequence[float], sigma: Sequence[float], gc: Sequence[float],
+                   floor: float = 500.0) -> str:
+    """
+    Return the name of the published case closest (log distance) to the estimates.
+
+    The sum of squared log ratios of the moduli (each plus ``floor``), the strengths and the
+    toughnesses to each preset's.
+
+    Parameters
+    ----------
+    mu : sequence of float
+        Each layer's shear modulus, Pa.
+    sigma : sequence of float
+        Each interface's maximum nominal stress ``sigma_mn``, Pa.
+    gc : sequence of float
+        Each interface's fracture toughness ``G_c``, J/m^2.
+    floor : float, default 500.0
+        Added to the moduli before their ratio, Pa (a modulus near 0 does not dominate).
+
+    Returns
+    -------
+    str
+        The preset name (``LAYERED_PRESETS``).
+
+    """
     best = None
     for name in LAYERED_PRESETS:
         p = layered_preset(name)
