@@ -33,7 +33,7 @@ from __future__ import annotations
 from concurrent.futures import Executor
 from dataclasses import dataclass
 import math
-from typing import Any, Callable, Optional, Sequence, TYPE_CHECKING, Union
+from typing import Any, Callable, Optional, Sequence, TYPE_CHECKING
 
 import numpy as np
 from scipy.optimize import least_squares, OptimizeResult
@@ -44,9 +44,6 @@ from .per_recording import bounds_of, effect_columns, fd_step, fit_bounds, wrap_
 
 if TYPE_CHECKING:
     from ..model.effects import Effects
-
-#: a Jacobian: a dense array or a scipy sparse matrix
-Jacobian = Union[np.ndarray, spmatrix]
 
 #: ``rcond`` of the pseudo-inverse of the scaled ``J^T J``
 PINV_RCOND = 1e-12
@@ -823,7 +820,8 @@ def bic_of(resid: np.ndarray, nvary: int) -> float:
     return ndata * math.log(max(sum_of_squares(resid) / ndata, 1e-300)) + nvary * math.log(ndata)
 
 
-def covariance(jac: Jacobian, redchi: float, sigma: float) -> tuple[np.ndarray, np.ndarray]:
+def covariance(jac: np.ndarray | spmatrix, redchi: float,
+               sigma: float) -> tuple[np.ndarray, np.ndarray]:
     """
     Return ``(cov, sd)`` of ``theta`` from the Jacobian ``jac`` of the residual over ``sigma``.
 
@@ -890,8 +888,8 @@ def _bartlett_bandwidth(u: np.ndarray, segments: Sequence[int]) -> np.ndarray:
     return np.minimum(np.floor(band), np.floor(np.minimum(n_eff, max(segments)) / 2.0))
 
 
-def robust_sd(jac: Jacobian, resid: np.ndarray, sigma: float, cov: np.ndarray, redchi: float,
-              cols: Sequence[int], segments: Sequence[int]) -> np.ndarray:
+def robust_sd(jac: np.ndarray | spmatrix, resid: np.ndarray, sigma: float, cov: np.ndarray,
+              redchi: float, cols: Sequence[int], segments: Sequence[int]) -> np.ndarray:
     """
     Return HAC standard deviations of ``theta[cols]``: residual correlation and misfit counted.
 
@@ -959,7 +957,7 @@ def _bartlett_sum(x: np.ndarray, lag: int) -> float:
     return float(win @ win) / (lag + 1)
 
 
-def uncertainty(jac: Jacobian, resid: np.ndarray, nvary: int,
+def uncertainty(jac: np.ndarray | spmatrix, resid: np.ndarray, nvary: int,
                 sigma: float) -> Optional[Uncertainty]:
     """
     Return the :class:`Uncertainty` at a solution, or None where ``J^T J`` cannot be inverted.

@@ -41,9 +41,6 @@ if TYPE_CHECKING:
     from ..bag.trials import Trial
     from ..model.base import Simulation
 
-#: ``(split, head outputs, state, history)`` of :func:`split_simulation`
-Checkpoint = tuple
-
 
 # free-parameter names in vector order: name, kernel-params accessor
 COEFF_GROUPS = (('fs_coeffs', 3), ('K1', 1), ('tau_s', 1), ('xf_coeffs', 3), ('ff_coeffs', 3),
@@ -169,7 +166,7 @@ def _assemble(model, t, x, v, head, tail):
 
 
 def split_simulation(model: ThreePhaseModel, trial: Trial,
-                     split: int | None) -> tuple[Simulation, Checkpoint | None]:
+                     split: int | None) -> tuple[Simulation, tuple | None]:
     """
     Simulate ``trial`` in two kernel runs split before sample ``split``; keep the state there.
 
@@ -214,7 +211,7 @@ def split_simulation(model: ThreePhaseModel, trial: Trial,
 
 
 def continue_simulation(model: ThreePhaseModel, trial: Trial,
-                        checkpoint: Checkpoint) -> Simulation:
+                        checkpoint: tuple) -> Simulation:
     """
     Return the Simulation of ``model`` over ``trial`` from a kept pre-fracture state.
 
