@@ -186,7 +186,8 @@ def effect_keys(fit_effects: Iterable[str],
     Returns
     -------
     glob : list of tuple
-        The keys fitted globally, in library order.
+        The keys fitted globally, in the order of ``fit_effects`` and each effect's
+        parameters.
     bag : list of tuple
         The keys fitted per recording.
 
@@ -368,7 +369,7 @@ def x_scale_of(key: tuple[str, str], value: float) -> float:
     Returns
     -------
     float
-        The size, the parameter's units (a period's part of one radian: rad).
+        The size, the parameter's units (a periodic one: one radian, ``period / (2 pi)``).
 
     """
     period = _spec(key).period

@@ -82,7 +82,8 @@ def statistics_lines(fit: FitResult, method: str, detail: str = '') -> list[str]
     method : str
         The stages before the joint ``least_squares``.
     detail : str, default ''
-        Text between the number of samples and the noise (ending in ``', '``).
+        Text between the number of samples and the noise (its own separator included,
+        e.g. ``'nvarys = 12, '``).
 
     Returns
     -------

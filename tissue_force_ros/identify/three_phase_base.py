@@ -81,9 +81,9 @@ class TrialFit:
     Attributes
     ----------
     bag : str
-        The trial's recording.
+        Path of the trial's source bag.
     index : int
-        The trial's insertion number in its recording.
+        Insertion index within the bag (0-based).
     speed : float
         Insertion speed at fracture (or the maximum), m/s.
     fracture : FracturePoint or None
