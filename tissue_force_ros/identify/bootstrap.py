@@ -234,7 +234,9 @@ def bootstrap_three_phase(trials: Iterable[Trial], fit: ThreePhaseFit, n: int = 
     :param blas_threads: OpenBLAS threads during the refits (default 1, the fastest on a
         loaded machine; see :mod:`.blas`)
     :return: :class:`BootstrapResult`
-    :raises ValueError: with fewer than two trials (nothing to resample)
+    :raises ValueError: with fewer than two trials (nothing to resample), when ``fit`` has
+        another number of trials than ``trials``, or when fewer than two resamples could be
+        refitted
     """
     t0 = monotonic()
     trials = list(trials)
