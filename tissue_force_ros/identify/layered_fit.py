@@ -418,7 +418,7 @@ def refine_layered(trials: Sequence[Trial], params: LayeredParams,
                            fit_effects=tuple(fit_effects), per_bag=tuple(per_bag), start=start,
                            anchor_scales=anchor_scales)
     return _result(trials, ref, params, getattr(start, 'prior_name', ''), held,
-                   getattr(start, 'drops', []), getattr(start, 'k_rise', []), notes)
+                   getattr(start, 'drops', []), getattr(start, 'k_from_rise', []), notes)
 
 
 __all__ = ['Drop', 'find_drops', 'fit_layered', 'inserting_stroke', 'LayeredFit',
