@@ -122,6 +122,7 @@ def test_refine_layered_fits_an_effect_jointly_with_the_model():
                           fit_effects=['sensor_bias_drift'], start=base, fit_model=False,
                           max_nfev=10, sigma=base.noise_n)
     assert held.params == base.params          # fit_model=False moves only the rest
+    assert held.k_from_rise == base.k_from_rise and held.drops == base.drops   # carried over
     joint = refine_layered(trials, held.params, held.held, held.effects,
                            fit_effects=['sensor_bias_drift'], start=held, max_nfev=30,
                            sigma=base.noise_n)
