@@ -360,10 +360,7 @@ def api_items():
 #: modules whose public API is not converted yet (issue 24 item 5): their items that lack
 #: something are expected failures; :func:`test_pending_modules_are_still_pending` fails once
 #: a module here has nothing left to convert, so that it is taken off the list
-#: (``identify/bootstrap``: ``bootstrap_three_phase`` keeps its ``:param:`` docstring, as a
-#: numpydoc one would take it past the 100 lines of tests/test_function_length.py until its
-#: resampling loop is split out)
-PENDING = ('identify/bootstrap',)
+PENDING = ()
 
 _ITEMS = api_items()
 

@@ -623,14 +623,22 @@ def _unnamed_pairs(notes, chosen):
     return out
 
 
-def _depth_line_left(trials, fit, labels, sigma):
-    """Return the unexplained entry of a line over depth in ``fit``'s residual (or none)."""
+def _unexplained(trials, fit, sigma):
+    """
+    Return the unexplained entries of ``fit``'s residual (SPEC section 6).
+
+    Each region still significant, described in words, and a line over depth
+    (:mod:`.depth_lines`) when one is left.
+    """
+    labels, located = located_of(trials, fit, sigma)
+    out = [{'where': {'phases': [r.region], 'depth_m': r.depth_m, 'time_s': r.time_s},
+            'description': f'{r.region}: {r.describe()}'} for r in located if r.significant]
     line = depth_line(trials, fit.predict(trials), labels, sigma)
-    if line is None:
-        return []
-    return [{'where': {'phases': list(LINE_REGIONS), 'depth_m': list(line.depth_m)},
-             'description': f'{" and ".join(LINE_REGIONS)}: {line.describe(sigma)}',
-             'period_depth_m': line.period_m, 'amplitude_n': line.amplitude_n}]
+    if line is not None:
+        out.append({'where': {'phases': list(LINE_REGIONS), 'depth_m': list(line.depth_m)},
+                    'description': f'{" and ".join(LINE_REGIONS)}: {line.describe(sigma)}',
+                    'period_depth_m': line.period_m, 'amplitude_n': line.amplitude_n})
+    return out
 
 
 def _verdict(findings, unexplained):
@@ -765,11 +773,7 @@ def _diagnose_steps(trials, model, progress, max_effects, loo, calibration_sets,
     if fits is not None:
         fits.update(baseline=base, final=current, trials=trials)
     # final residual: what is left unexplained
-    labels, located = located_of(trials, current, sigma)
-    unexplained = [{'where': {'phases': [r.region], 'depth_m': r.depth_m, 'time_s': r.time_s},
-                    'description': f'{r.region}: {r.describe()}'}
-                   for r in located if r.significant]
-    unexplained += _depth_line_left(trials, current, labels, sigma)
+    unexplained = _unexplained(trials, current, sigma)
     out_findings = [_finding_doc(trials, c, current)
                     for c in sorted(findings, key=lambda c: c.delta_bic)]
     notes = (_identifiability(tried, chosen, current, origin_unknown, nuisance)

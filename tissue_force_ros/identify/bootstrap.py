@@ -213,6 +213,40 @@ def _distinct_speeds(speeds):
     return np.unique(np.round(speeds / max(float(speeds.max()), 1e-12), 2)) * speeds.max()
 
 
+def _resample_start(trials, fit, draw, fracs, frac_index, deg):
+    """
+    Return ``(params, start)`` of one resample's refinement, warm from ``fit``.
+
+    The same model forces as the full fit, with the drawn scales' geometric mean moved into
+    the coefficients (the refinement pins that mean to 1); ``X_f(v)`` of degree ``deg`` through
+    the drawn ruptures (none when ``deg < 0``); each drawn trial's fracture scale placing its
+    rupture on the full fit's sample (``frac_index``), its other scales and the recordings'
+    per-recording values as in ``fit``.
+    """
+    drawn_found = [k for k in draw if fracs[k] is not None]
+    g = float(np.exp(np.mean(np.log([fit.trials[k].stiffness_scale for k in draw]))))
+    p_b = fit.params.scaled(g, 1.0)
+    if deg >= 0:
+        p_b.xf_coeffs = _polyfit([fracs[k].v for k in drawn_found],
+                                 [fracs[k].x for k in drawn_found], deg,
+                                 list(fit.params.xf_coeffs))
+    start_trials = []
+    for k in draw:
+        tf = fit.trials[k]
+        r = tf.fracture_scale
+        j = frac_index[k]
+        if j is not None and p_b.x_fracture(trials[k].v[j]) > 0:
+            r = fracture_scale_at(p_b, trials[k], j)
+        start_trials.append(SimpleNamespace(
+            stiffness_scale=tf.stiffness_scale / g, fracture_scale=r,
+            fracture_force_scale=getattr(tf, 'fracture_force_scale', 1.0),
+            cutting_scale=getattr(tf, 'cutting_scale', 1.0)))
+    bags = sorted({str(trials[k].bag) for k in draw})
+    start_bag = {key: [vals[fit.bags.index(bg)] for bg in bags]
+                 for key, vals in (fit.per_bag or {}).items()}
+    return p_b, SimpleNamespace(trials=start_trials, per_bag=start_bag)
+
+
 def bootstrap_three_phase(trials: Iterable[Trial], fit: ThreePhaseFit, n: int = 50,
                           level: float = 0.95, seed: int = 0, max_nfev: int = 8,
                           fit_effects: Sequence[str] = (),
@@ -222,21 +256,43 @@ def bootstrap_three_phase(trials: Iterable[Trial], fit: ThreePhaseFit, n: int = 
     """
     Refit ``fit`` (a :class:`.three_phase_fit.ThreePhaseFit`) on ``n`` resamples of ``trials``.
 
-    :param trials: the trials ``fit`` was fitted to, in the same order
-    :param n: number of resamples
-    :param level: two-sided coverage of the percentile intervals
-    :param seed: seed of the resampling (the result is reproducible)
-    :param max_nfev: evaluations of each warm-started joint refinement
-    :param fit_effects: effects whose parameters are refitted in each resample (as in the fit)
-    :param per_bag: (effect, parameter) pairs with one value per recording (as in the fit)
-    :param threads: trials simulated in parallel inside each refinement
-    :param progress: callable(done, total) after each resample, or None
-    :param blas_threads: OpenBLAS threads during the refits (default 1, the fastest on a
-        loaded machine; see :mod:`.blas`)
-    :return: :class:`BootstrapResult`
-    :raises ValueError: with fewer than two trials (nothing to resample), when ``fit`` has
-        another number of trials than ``trials``, or when fewer than two resamples could be
-        refitted
+    Parameters
+    ----------
+    trials : iterable of Trial
+        The trials ``fit`` was fitted to, in the same order.
+    fit : ThreePhaseFit
+        The fit to resample.
+    n : int, default 50
+        Number of resamples (of the trials, with replacement).
+    level : float, default 0.95
+        Two-sided coverage of the percentile intervals.
+    seed : int, default 0
+        Seed of the resampling (the result is reproducible).
+    max_nfev : int, default 8
+        Evaluations of each warm-started joint refinement.
+    fit_effects : sequence of str, default ()
+        Effects whose parameters are refitted in each resample (as in the fit).
+    per_bag : sequence of (str, str), default ()
+        ``(effect, parameter)`` pairs with one value per recording (as in the fit).
+    threads : int, default 2
+        Trials simulated in parallel inside each refinement.
+    progress : callable or None
+        ``progress(done, total)`` after each resample.
+    blas_threads : int or None, default 1
+        OpenBLAS threads during the refits (1, the fastest on a loaded machine; see
+        :mod:`.blas`).
+
+    Returns
+    -------
+    BootstrapResult
+        The resampled parameters (SI), their intervals and the failures.
+
+    Raises
+    ------
+    ValueError
+        With fewer than two trials (nothing to resample), when ``fit`` has another number of
+        trials than ``trials``, or when fewer than two resamples could be refitted.
+
     """
     t0 = monotonic()
     trials = list(trials)
@@ -270,29 +326,7 @@ def bootstrap_three_phase(trials: Iterable[Trial], fit: ThreePhaseFit, n: int = 
             out.few_speeds += 1
         sub = [trials[k] for k in draw]
         try:
-            # the same model forces as the full fit, with the drawn scales' geometric mean
-            # moved into the coefficients (the refinement pins that mean to 1)
-            g = float(np.exp(np.mean(np.log([fit.trials[k].stiffness_scale for k in draw]))))
-            p_b = fit.params.scaled(g, 1.0)
-            if deg >= 0:
-                p_b.xf_coeffs = _polyfit([fracs[k].v for k in drawn_found],
-                                         [fracs[k].x for k in drawn_found], deg,
-                                         list(fit.params.xf_coeffs))
-            start_trials = []
-            for k in draw:
-                tf = fit.trials[k]
-                r = tf.fracture_scale
-                j = frac_index[k]
-                if j is not None and p_b.x_fracture(trials[k].v[j]) > 0:
-                    r = fracture_scale_at(p_b, trials[k], j)
-                start_trials.append(SimpleNamespace(
-                    stiffness_scale=tf.stiffness_scale / g, fracture_scale=r,
-                    fracture_force_scale=getattr(tf, 'fracture_force_scale', 1.0),
-                    cutting_scale=getattr(tf, 'cutting_scale', 1.0)))
-            bags = sorted({str(tr.bag) for tr in sub})
-            start_bag = {key: [vals[fit.bags.index(bg)] for bg in bags]
-                         for key, vals in (fit.per_bag or {}).items()}
-            start = SimpleNamespace(trials=start_trials, per_bag=start_bag)
+            p_b, start = _resample_start(trials, fit, draw, fracs, frac_index, deg)
             res = refine(sub, p_b, fit.held, fit.effects, fit_effects=fit_effects,
                          per_bag=per_bag, start=start, fracs=[fracs[k] for k in draw],
                          max_nfev=max_nfev, sigma=fit.noise_n, threads=threads,
