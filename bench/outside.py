@@ -32,6 +32,12 @@ Each case's result goes to ``WORK/results/<case>.json``; a case whose result exi
 Run:  .venv/bin/python bench/outside.py [--split tuning|unseen|all] [--limit N] [--jobs N]
                                         [--work DIR] [--n-cases 200] [--cases 0,3,17]
 Writes bench/results/outside.json (``--out``) and prints the table.
+
+``--family layered`` runs the layered family instead: cases ``l000``, ``l001``, ... from
+``bench/refsim_layered.py`` (the layered model of docs/layered_model.md in plain numpy,
+specimens around the six presets of paper 001, probe protocols at 0.2-2 mm/s), 40 cases by
+default, the first 20 the tuning split, through ``--model layered``; written to
+bench/results/outside_layered.json. The three-phase cases, their indices and seeds are unchanged.
 """
 
 import argparse
@@ -48,8 +54,24 @@ HERE = os.path.dirname(os.path.abspath(__file__))
 sys.path.insert(0, HERE)
 
 import refsim  # noqa: E402  (the reference simulator beside this file)
+import refsim_layered  # noqa: E402  (the layered model's reference simulator)
 
 N_TUNING = 50
+#: Case families: name prefix, split, CLI model, generator, default output.
+FAMILIES = {
+    'three_phase': {'prefix': 'c', 'n_tuning': N_TUNING, 'n_cases': 200,
+                    'model': 'three_phase', 'generator': 'bench/refsim.py',
+                    'out': 'outside.json'},
+    'layered': {'prefix': 'l', 'n_tuning': 20, 'n_cases': 40, 'model': 'layered',
+                'generator': 'bench/refsim_layered.py', 'out': 'outside_layered.json'},
+}
+
+
+def family_of(truth_or_row):
+    """Family of a truth or result row (rows written before families: three_phase)."""
+    return truth_or_row.get('family') or 'three_phase'
+
+
 DEFAULT_WORK = '/tmp/tissue_force_outside'
 TOL_XF = 0.5e-3      # m
 TOL_REL = 0.08       # G and F_S
@@ -93,28 +115,36 @@ def _plain(o):
     raise TypeError(f'{type(o).__name__} is not JSON serializable')
 
 
-def ensure_case(index, work, quick=False, kind=None, chi2_level=None):
+def ensure_case(index, work, quick=False, kind=None, chi2_level=None, family='three_phase'):
     """Generate case ``index`` under WORK/cases unless its truth.json is there; return truth."""
     cases = os.path.join(work, 'cases')
     os.makedirs(cases, exist_ok=True)
-    tag = ('q' if quick else 'c') + f'{index:03d}_'
+    if family == 'layered':
+        tag = f'l{index:03d}_'
+    else:
+        tag = ('q' if quick else 'c') + f'{index:03d}_'
     for d in sorted(os.listdir(cases)):
         if d.startswith(tag) and os.path.exists(os.path.join(cases, d, 'truth.json')) and \
                 os.path.exists(os.path.join(cases, d, 'noise_free.npz')):
             with open(os.path.join(cases, d, 'truth.json')) as fh:
                 return json.load(fh), os.path.join(cases, d)
-    truth = refsim.make_case(index, cases, n_tuning=N_TUNING, quick=quick, kind=kind,
-                             chi2_level=chi2_level)
+    if family == 'layered':
+        truth = refsim_layered.make_case(index, cases, n_tuning=FAMILIES['layered']['n_tuning'],
+                                         kind=kind, chi2_level=chi2_level)
+    else:
+        truth = refsim.make_case(index, cases, n_tuning=N_TUNING, quick=quick, kind=kind,
+                                 chi2_level=chi2_level)
     folder = os.path.join(cases, truth['case'])
     with open(os.path.join(folder, 'truth.json')) as fh:   # plain JSON types, as on a resume
         return json.load(fh), folder
 
 
 def run_case(index, work, timeout=3600.0, diagnose=True, quick=False, kind=None,
-             chi2_level=None):
+             chi2_level=None, family='three_phase', left=True):
     """Generate, identify, diagnose and score one case; write and return its result row."""
     t0 = time.time()
-    truth, folder = ensure_case(index, work, quick, kind, chi2_level)
+    truth, folder = ensure_case(index, work, quick, kind, chi2_level, family)
+    model = FAMILIES[family]['model']
     t_gen = time.time() - t0
     bags = [os.path.join(folder, b['bag']) for b in truth['bags']]
     out_dir = os.path.join(work, 'runs', truth['case'])
@@ -124,17 +154,19 @@ def run_case(index, work, timeout=3600.0, diagnose=True, quick=False, kind=None,
     for p in (params, diag):
         if os.path.exists(p):
             os.remove(p)
-    ident = _run(_cli() + ['identify'] + bags + ['--model', 'three_phase', '--out', params],
+    ident = _run(_cli() + ['identify'] + bags + ['--model', model, '--out', params],
                  os.path.join(out_dir, 'identify.log'), timeout)
     dg = None
     if diagnose:
-        dg = _run(_cli() + ['diagnose'] + bags + ['--model', 'three_phase', '--json', diag],
+        dg = _run(_cli() + ['diagnose'] + bags + ['--model', model, '--json', diag],
                   os.path.join(out_dir, 'diagnose.log'), timeout)
     row = score_case(truth, params if os.path.exists(params) else None,
                      diag if (diagnose and os.path.exists(diag)) else None, ident, dg)
     row['time_generate_s'] = t_gen
     row['package'] = package_state()
-    row['left'] = chi2_left(truth, folder)
+    t1 = time.time()
+    row['left'] = chi2_left(truth, folder) if left else None
+    row['time_chi2_left_s'] = time.time() - t1
     res_dir = os.path.join(work, 'results')
     os.makedirs(res_dir, exist_ok=True)
     with open(os.path.join(res_dir, truth['case'] + '.json.part'), 'w') as fh:
@@ -169,8 +201,8 @@ def chi2_left(truth, folder):
     bags = [os.path.join(folder, b['bag']) for b in truth['bags']]
     ref = np.load(os.path.join(folder, 'noise_free.npz'))
     fits = {}
-    doc = run_diagnosis(bags, candidates=[], max_effects=0, loo=False, calibration_sets=0,
-                        fits=fits)
+    doc = run_diagnosis(bags, model=FAMILIES[family_of(truth)]['model'], candidates=[],
+                        max_effects=0, loo=False, calibration_sets=0, fits=fits)
     trials, base = fits['trials'], fits['baseline']
     noise = truth['noise_n']
     left = vs_base = 0.0
@@ -242,6 +274,88 @@ def curve_errors(truth, rp):
     }
 
 
+def layered_errors(truth, rp):
+    """
+    Identification errors of a layered parameter file against the specimen.
+
+    ``xf_ok``: every interface found, each depth within TOL_XF; ``g_ok``: each puncture peak
+    A_c sigma_mn (A_c = pi d_minor h_f, the identifiable product) within TOL_REL; ``fs_ok``:
+    the cutting force f_cut and the indentation each muscle layer reaches at its bottom,
+    8 mu_i I(h_i) (the last layer at the deepest insertion), each within TOL_REL or the noise
+    level, whichever is larger. Coverage: cutting_G_c, friction_coefficient, the moduli and
+    the interface depths within two reported standard errors.
+    """
+    import numpy as np
+    ly = rp.get('layered', rp)
+    sp = truth['specimen']
+    noise = truth['noise_n']
+    tool = refsim_layered.Tool(sp['tool_tip_radius'], sp['tool_minor_diameter'],
+                               sp['tool_major_diameter'], sp['tool_taper_length'])
+    zt = np.asarray(sp['interface_depths'])
+    zf = np.asarray(ly.get('interface_depths') or [])
+    e_z, e_peak = [], []
+    for j, z in enumerate(zt):
+        if len(zf) == 0:
+            e_z.append(float('inf'))
+            e_peak.append(float('inf'))
+            continue
+        k = int(np.argmin(np.abs(zf - z)))
+        e_z.append(float(abs(zf[k] - z)))
+        hf_f = np.broadcast_to(ly['interface_thickness'], zf.shape)[k]
+        pk_f = math.pi * ly['tool_minor_diameter'] * hf_f * \
+            np.broadcast_to(ly['interface_sigma_mn'], zf.shape)[k]
+        pk_t = math.pi * sp['tool_minor_diameter'] * sp['interface_thickness'][j] * \
+            sp['interface_sigma_mn'][j]
+        e_peak.append(float(abs(pk_f / pk_t - 1.0)))
+    n_extra = max(0, len(zf) - len(zt))
+    deepest = max(t['depth_m'] for t in truth['trials'])
+    e_front = []
+    fc_t = sp['cutting_G_c'] * sp['tool_minor_diameter']
+    fc_f = ly['cutting_G_c'] * ly['tool_minor_diameter']
+    e_front.append(('f_cut', fc_f, fc_t))
+    nl = len(sp['layer_tops'])
+    for i in range(nl):
+        top, h = sp['layer_tops'][i], sp['layer_thicknesses'][i]
+        d = h if i < nl - 1 else deepest - top
+        if d <= 0:
+            continue
+        ft = 8.0 * sp['layer_mu'][i] * tool.I(d)
+        # the fit's layer holding the same tissue: the one whose span contains the middle
+        mid = top + 0.5 * min(d, h)
+        tops_f = np.asarray(ly['layer_tops'])
+        kf = int(np.clip(np.searchsorted(tops_f, mid, side='right') - 1, 0, len(tops_f) - 1))
+        df = ly['layer_thicknesses'][kf] if kf < len(tops_f) - 1 else deepest - tops_f[kf]
+        ff = 8.0 * ly['layer_mu'][kf] * tool.I(max(df, 0.0))
+        e_front.append((f'indentation_{i}', ff, ft))
+    e_front = [(k, float(f), float(t)) for k, f, t in e_front]
+    ok_front = [bool(abs(f - t) <= max(TOL_REL * abs(t), noise)) for _, f, t in e_front]
+    ok = [e <= TOL_XF for e in e_z] + [e <= TOL_REL for e in e_peak] + ok_front
+    curves = {
+        'interface_depth_err_mm': [e * 1e3 for e in e_z], 'puncture_peak_rel_err': e_peak,
+        'extra_interfaces': n_extra,
+        'front_n': {k: [f, t] for k, f, t in e_front},
+        'friction_coefficient': [ly.get('friction_coefficient'), sp['friction_coefficient']],
+        'xf_max_err_mm': max(e_z) * 1e3, 'g_max_rel_err': max(e_peak),
+        'fs_max_rel_err': max(abs(f / t - 1.0) if t else 0.0 for _, f, t in e_front),
+        'xf_ok': bool(all(e <= TOL_XF for e in e_z) and n_extra == 0),
+        'g_ok': bool(all(e <= TOL_REL for e in e_peak)), 'fs_ok': bool(all(ok_front)),
+        'points_ok': int(sum(ok)), 'points': len(ok), 'all_ok': bool(all(ok) and n_extra == 0)}
+    flat = _flat(rp)
+    cov = {}
+    pairs = [('cutting_G_c', ly.get('cutting_G_c'), sp['cutting_G_c']),
+             ('friction_coefficient', ly.get('friction_coefficient'),
+              sp['friction_coefficient'])]
+    if len(zf) == len(zt):
+        pairs += [(f'interface_depths_{j}', float(zf[j]), float(zt[j])) for j in range(len(zt))]
+    if len(ly.get('layer_mu', [])) == nl:
+        pairs += [(f'layer_mu_{i}', ly['layer_mu'][i], sp['layer_mu'][i]) for i in range(nl)]
+    for name, fv, tv in pairs:
+        se = flat.get(f'stderr.{name}')
+        if isinstance(se, (int, float)) and se > 0 and isinstance(fv, (int, float)):
+            cov[name] = bool(abs(fv - tv) <= 2.0 * se)
+    return curves, cov
+
+
 def _informed(effect, key, truth):
     """Return False for a parameter the recording cannot inform (v_s far below every speed)."""
     if effect == 'shaft_friction' and key == 'v_s':
@@ -305,6 +419,7 @@ def unsized(truth):
 def score_case(truth, params_path, diag_path, ident, dg):
     """Return the result row of one case."""
     row = {'case': truth['case'], 'index': truth['index'], 'split': truth['split'],
+           'family': family_of(truth),
            'kind': truth['kind'], 'expect': truth['expect'], 'expect_verdict': truth['verdict'],
            'hidden': sorted(truth['effects']), 'chi2': truth['chi2'],
            'protocol': truth['protocol'], 'noise_n': truth['noise_n'],
@@ -313,7 +428,15 @@ def score_case(truth, params_path, diag_path, ident, dg):
            'identify': ident, 'diagnose': dg}
     # identification
     row['ident_ok'] = False
-    if params_path and ident['rc'] == 0:
+    if params_path and ident['rc'] == 0 and family_of(truth) == 'layered':
+        try:
+            rp = read_params(params_path)
+            row['curves'], row['ident_coverage'] = layered_errors(truth, rp)
+            row['ident_ok'] = True
+        except Exception as e:
+            row['curves'] = None
+            row['ident_error'] = f'{type(e).__name__}: {e}'
+    elif params_path and ident['rc'] == 0:
         try:
             rp = read_params(params_path)
             row['curves'] = curve_errors(truth, rp)
@@ -688,6 +811,9 @@ def rescore(row, work):
                      diag if os.path.exists(diag) and row['diagnose'] else None,
                      row['identify'], row['diagnose'])
     new['time_generate_s'] = row.get('time_generate_s')
+    for key in ('left', 'package', 'time_chi2_left_s'):   # what scoring does not recompute
+        if key in row:
+            new[key] = row[key]
     path = os.path.join(work, 'results', row['case'] + '.json')
     with open(path + '.part', 'w') as fh:
         json.dump(new, fh, indent=1, default=_plain)
@@ -709,9 +835,9 @@ def package_state():
 
 
 def _job(args):
-    index, work, timeout, diagnose = args
+    index, work, timeout, diagnose, family, left = args
     try:
-        row = run_case(index, work, timeout, diagnose)
+        row = run_case(index, work, timeout, diagnose, family=family, left=left)
         print(f'[{time.strftime("%H:%M:%S")}] {row["case"]}: {row["verdict"]} right='
               f'{row["right"]} named={row["named"]}', flush=True)
         return row
@@ -721,24 +847,25 @@ def _job(args):
         return None
 
 
-def selected(split, n_cases, limit, cases):
+def selected(split, n_cases, limit, cases, n_tuning=N_TUNING):
     if cases:
         idx = [int(c) for c in cases.split(',')]
     elif split == 'tuning':
-        idx = list(range(0, min(N_TUNING, n_cases)))
+        idx = list(range(0, min(n_tuning, n_cases)))
     elif split == 'unseen':
-        idx = list(range(N_TUNING, n_cases))
+        idx = list(range(n_tuning, n_cases))
     else:
         idx = list(range(n_cases))
     return idx[:limit] if limit else idx
 
 
-def load_results(work, idx):
+def load_results(work, idx, family='three_phase'):
     res_dir = os.path.join(work, 'results')
     rows = []
     if not os.path.isdir(res_dir):
         return rows
-    want = {f'c{i:03d}_' for i in idx}
+    pre = FAMILIES[family]['prefix']
+    want = {f'{pre}{i:03d}_' for i in idx}
     for f in sorted(os.listdir(res_dir)):
         if f.endswith('.json') and f[:5] in want:
             with open(os.path.join(res_dir, f)) as fh:
@@ -753,7 +880,13 @@ def main(argv=None):
     ap.add_argument('--split', choices=('tuning', 'unseen', 'all'), default='all')
     ap.add_argument('--limit', type=int, default=0, help='first N cases of the split')
     ap.add_argument('--cases', default='', help='comma-separated case indices')
-    ap.add_argument('--n-cases', type=int, default=200)
+    ap.add_argument('--family', choices=sorted(FAMILIES), default='three_phase',
+                    help='three_phase (cases c000..., bench/refsim.py) or layered (cases '
+                    'l000..., bench/refsim_layered.py, --model layered)')
+    ap.add_argument('--n-cases', type=int, default=None,
+                    help='cases in the family (default 200 three-phase, 40 layered)')
+    ap.add_argument('--no-chi2-left', action='store_true',
+                    help="skip the base refit that measures the chi^2 an effect leaves")
     ap.add_argument('--jobs', type=int, default=1)
     ap.add_argument('--timeout', type=float, default=3600.0, help='per CLI call, s')
     ap.add_argument('--no-diagnose', action='store_true', help='identify only')
@@ -763,7 +896,9 @@ def main(argv=None):
                     help='score the existing runs again (after a change of the scorer)')
     ap.add_argument('--chi2-left', action='store_true',
                     help='measure the chi^2 the base refit leaves for the existing runs')
-    ap.add_argument('--out', default=os.path.join(HERE, 'results', 'outside.json'))
+    ap.add_argument('--out', default=None,
+                    help='default bench/results/outside.json (outside_layered.json for the '
+                    'layered family)')
     ap.add_argument('--check-refsim', action='store_true',
                     help='replay ../shared/outside through refsim, write '
                     'bench/results/outside_refsim_check.json and stop')
@@ -777,34 +912,38 @@ def main(argv=None):
             json.dump(doc, fh, indent=1)
         print(f'wrote {path}')
         return 0
-    idx = selected(args.split, args.n_cases, args.limit, args.cases)
+    fam = FAMILIES[args.family]
+    n_cases = args.n_cases or fam['n_cases']
+    out_path = args.out or os.path.join(HERE, 'results', fam['out'])
+    idx = selected(args.split, n_cases, args.limit, args.cases, fam['n_tuning'])
     work = os.path.abspath(args.work)
     os.makedirs(work, exist_ok=True)
     if args.generate_only:
         for i in idx:
             t0 = time.time()
-            truth, _ = ensure_case(i, work)
+            truth, _ = ensure_case(i, work, family=args.family)
             print(f'{truth["case"]}: {time.time() - t0:.1f} s', flush=True)
         return 0
     if args.rescore:
-        for r in load_results(work, idx):
+        for r in load_results(work, idx, args.family):
             rescore(r, work)
     if args.chi2_left:
-        for r in load_results(work, idx):
-            truth, folder = ensure_case(r['index'], work)
+        for r in load_results(work, idx, args.family):
+            truth, folder = ensure_case(r['index'], work, family=args.family)
             r['left'] = chi2_left(truth, folder)
             path = os.path.join(work, 'results', r['case'] + '.json')
             with open(path + '.part', 'w') as fh:
                 json.dump(r, fh, indent=1, default=_plain)
             os.replace(path + '.part', path)
             print(f'{r["case"]}: chi2 left {r["left"]["chi2_left"]:.0f}', flush=True)
-    done = {r['index'] for r in load_results(work, idx)
+    done = {r['index'] for r in load_results(work, idx, args.family)
             if r['verdict'] != 'killed' and (args.no_diagnose or r['verdict'] != 'not_run')
             } if not args.rerun else set()
     todo = [i for i in idx if i not in done]
     print(f'{len(idx)} cases selected, {len(done & set(idx))} done, {len(todo)} to run '
           f'(work {work})', flush=True)
-    jobs = [(i, work, args.timeout, not args.no_diagnose) for i in todo]
+    jobs = [(i, work, args.timeout, not args.no_diagnose, args.family, not args.no_chi2_left)
+            for i in todo]
     t0 = time.time()
     if args.jobs > 1 and len(jobs) > 1:
         import multiprocessing as mp
@@ -815,24 +954,24 @@ def main(argv=None):
         for j in jobs:
             _job(j)
     wall = time.time() - t0
-    rows = load_results(work, idx)
+    rows = load_results(work, idx, args.family)
     summary = {'tuning': summarize([r for r in rows if r['split'] == 'tuning']),
                'unseen': summarize([r for r in rows if r['split'] == 'unseen'])}
     print_table(summary, rows)
     state = package_state()
     engine, dirty = state['commit'], state['dirty']
-    doc = {'bench': 'bench/outside.py', 'generator': 'bench/refsim.py',
+    doc = {'bench': 'bench/outside.py', 'family': args.family, 'generator': fam['generator'],
            'package_commit': engine, 'package_worktree_dirty': dirty,
            'selection': {'split': args.split, 'limit': args.limit, 'cases': idx,
-                         'n_cases': args.n_cases},
+                         'n_cases': n_cases, 'n_tuning': fam['n_tuning']},
            'tolerances': {'xf_m': TOL_XF, 'g_rel': TOL_REL, 'fs_rel': TOL_REL,
                           'param_rel': TOL_PARAM},
            'wall_s_this_run': wall, 'summary': summary,
            'cases': sorted(rows, key=lambda r: r['index'])}
-    os.makedirs(os.path.dirname(os.path.abspath(args.out)), exist_ok=True)
-    with open(args.out, 'w') as fh:
+    os.makedirs(os.path.dirname(os.path.abspath(out_path)), exist_ok=True)
+    with open(out_path, 'w') as fh:
         json.dump(doc, fh, indent=1, default=str)
-    print(f'\nwrote {args.out}')
+    print(f'\nwrote {out_path}')
     return 0
 
 

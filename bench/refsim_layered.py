@@ -13,7 +13,7 @@
 # limitations under the License.
 
 """
-Reference simulator of the layered cohesive model (paper 001), for bench/outside.py (issue 22 item 5).
+Reference simulator of the layered cohesive model (paper 001) for bench/outside.py (issue 22).
 
 Written from the documented equations of ``docs/layered_model.md`` (sections 1-5, 7, 8) and
 SPEC section 4 in plain numpy/python, without reading the package's ``model/layered.py`` or
@@ -89,7 +89,7 @@ UNKNOWN_EFFECTS = ('velocity_squared', 'depth_ripple')
 
 
 def preset(name):
-    """The ``layered:`` namespace of preset ``name`` (values from the package, SI)."""
+    """Return the ``layered:`` namespace of preset ``name`` (values from the package, SI)."""
     from tissue_force_ros.model.layered import layered_preset
     return layered_preset(name).to_dict()
 
