@@ -886,7 +886,7 @@ def main(argv=None):
     ap.add_argument('--n-cases', type=int, default=None,
                     help='cases in the family (default 200 three-phase, 40 layered)')
     ap.add_argument('--no-chi2-left', action='store_true',
-                    help="skip the base refit that measures the chi^2 an effect leaves")
+                    help='skip the base refit that measures the chi^2 an effect leaves')
     ap.add_argument('--jobs', type=int, default=1)
     ap.add_argument('--timeout', type=float, default=3600.0, help='per CLI call, s')
     ap.add_argument('--no-diagnose', action='store_true', help='identify only')

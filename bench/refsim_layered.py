@@ -164,7 +164,7 @@ class Tool:
 
 
 class Spec:
-    """The ``layered:`` namespace (a dict, SI) prepared for simulation; ``scaled`` as documented."""
+    """The ``layered:`` namespace (a dict, SI) prepared for simulation, scaled as documented."""
 
     def __init__(self, d, stiffness_scale=1.0, fracture_scale=1.0, tool=None):
         self.d = d
@@ -467,7 +467,8 @@ def simulate(spec, t, x, v=None, effects=None, trial=None, a=None):
 def simulate_bag(bag, spec_d, trials, effects, tool=None):
     """Noise-free simulation of one bag (as refsim.simulate_bag, with layered sites)."""
     t, x, v, a, lat, dlat, slot = bag['motion'].sample(bag['rate_hz'])
-    sites = {k: LayeredSite(spec_d, trials[ti], effects, tool) for k, ti in enumerate(bag['sites'])}
+    sites = {k: LayeredSite(spec_d, trials[ti], effects, tool)
+             for k, ti in enumerate(bag['sites'])}
     F = physical_force(t, x, slot, sites, effects, bag.get('phi', 0.0), v)
     y = refsim.sensor(t, F, a, effects)
     return {'t': t, 'x': x, 'v': v, 'a': a, 'lat': lat, 'dlat': dlat, 'slot': slot,
@@ -480,8 +481,10 @@ def _u(rng, rel):
 
 def draw_specimen(rng, base_name, rel=0.35):
     """
-    A specimen around preset ``base_name``: each modulus, each interface's K, sigma_mn, G_c,
-    the cutting toughness, mu_f, delta_back and v_eps scaled by its own U(1 - rel, 1 + rel);
+    Return a specimen around preset ``base_name``.
+
+    Each modulus, each interface's K, sigma_mn, G_c, the cutting toughness, mu_f and
+    delta_back scaled by its own U(1 - rel, 1 + rel) (v_eps kept);
     muscle thicknesses of the first layers by U(0.8, 1.2) and the fascia by U(0.7, 1.3) (the
     geometry stays inside 50 mm); the tool kept (it is the lab's). Redrawn until the law has a
     softening branch, delta0 < d_minor, delta' < d_major and every drop is below 70 N.
@@ -528,6 +531,8 @@ MAX_SAMPLES = 60000
 
 def draw_protocol(rng, spec, spread):
     """
+    Return a random probe protocol (bags, trials, features).
+
     Probe protocols of paper 001 and lab variants: 2-4 insertions at stratified speeds over
     0.2-2 mm/s past the last interface (to 50 mm at most), at random a hold at a mid depth, a
     hold at the deepest point, a partial retraction and re-insertion, a re-entry into the cut
@@ -597,7 +602,7 @@ def draw_protocol(rng, spec, spread):
 
 
 def build_motion(bag, trials, rng):
-    """The Motion of one bag (refsim.Motion segments)."""
+    """Return the Motion of one bag (refsim.Motion segments)."""
     m = refsim.Motion(x0=-rng.uniform(3e-3, 6e-3))
     acc = rng.uniform(0.02, 0.2)
     m.hold(rng.uniform(0.3, 1.0), 'start')
@@ -878,7 +883,7 @@ def quadrature_checks(spec_d):
 
 
 def check(out_path=None, rate=1000.0):
-    """The six presets through refsim_layered and the package: force differences per term."""
+    """Run the six presets through refsim_layered and the package; force differences per term."""
     from tissue_force_ros.model.layered import LayeredModel, layered_preset
     t, x, v = check_motion(rate)
     rows = {}
