@@ -857,6 +857,29 @@ def check_motion(rate=1000.0, v=0.5e-3, depth=0.050):
     return t, x, vv
 
 
+def check_motion_reentry(rate=1000.0):
+    """
+    Return (t, x, v) of an insertion with partial retractions and re-entries.
+
+    1 mm/s to 25 mm, back 3 mm at 2 mm/s, a 1 s hold, on to 40 mm, out to -2 mm at 2 mm/s,
+    in again at 1 mm/s to 45 mm (following the cavity to 40 mm, then cutting), out to -2 mm.
+    """
+    pts = [(0.0, 0.0), (25e-3, 1e-3), (22e-3, 2e-3), (22e-3, 1.0), (40e-3, 1e-3), (-2e-3, 2e-3),
+           (45e-3, 1e-3), (-2e-3, 2e-3)]
+    knots_t, knots_x = [0.0], [pts[0][0]]
+    for xe, sp in pts[1:]:
+        if xe == knots_x[-1]:
+            knots_t.append(knots_t[-1] + sp)      # a hold of sp seconds
+        else:
+            knots_t.append(knots_t[-1] + abs(xe - knots_x[-1]) / sp)
+        knots_x.append(xe)
+    t = np.arange(0.0, knots_t[-1], 1.0 / rate)
+    x = np.interp(t, knots_t, knots_x)
+    seg = np.clip(np.searchsorted(knots_t, t, side='right') - 1, 0, len(knots_t) - 2)
+    v = (np.diff(knots_x) / np.diff(knots_t))[seg]
+    return t, x, v
+
+
 def quadrature_checks(spec_d):
     """I(d) and N, W against direct quadrature (over s, and over z)."""
     sp = Spec(spec_d)
@@ -885,10 +908,16 @@ def quadrature_checks(spec_d):
 def check(out_path=None, rate=1000.0):
     """Run the six presets through refsim_layered and the package; force differences per term."""
     from tissue_force_ros.model.layered import LayeredModel, layered_preset
-    t, x, v = check_motion(rate)
     rows = {}
     for name in PRESETS:
         d = preset(name)
+        t, x, v = check_motion_reentry(rate)
+        y, _, _ = simulate(d, t, x, v)
+        dd = y - LayeredModel(layered_preset(name)).simulate(t, x, v).force
+        re_row = {'max_abs_diff_n': float(np.max(np.abs(dd))),
+                  'rms_diff_n': float(np.sqrt(np.mean(dd ** 2))),
+                  'at_t_s': float(t[np.argmax(np.abs(dd))])}
+        t, x, v = check_motion(rate)
         y, terms, site = simulate(d, t, x, v)
         m = LayeredModel(layered_preset(name))
         sim, pk = m.simulate_terms(t, x, v)
@@ -906,15 +935,19 @@ def check(out_path=None, rate=1000.0):
                                       'rms': float(np.sqrt(np.mean(dd ** 2))),
                                       'at_x_mm': float(x[np.argmax(np.abs(dd))] * 1e3)}
         row['package_terms'] = sorted(pk)
+        row['reentry_motion'] = re_row
         rows[name] = row
         print(f'{name}: peak {peak:6.2f} N, max |diff| {row["max_abs_diff_n"]:.3g} N at '
               f'{row["argmax_x_mm"]:.3f} mm (t {row["argmax_t_s"]:.2f} s), rms '
               f'{row["rms_diff_n"]:.3g} N; ' +
-              ', '.join(f'{k} {r["max_abs"]:.2g}/{r["rms"]:.2g}' for k, r in row['terms'].items()),
-              flush=True)
+              ', '.join(f'{k} {r["max_abs"]:.2g}/{r["rms"]:.2g}' for k, r in row['terms'].items())
+              + f'; re-entry motion max |diff| {re_row["max_abs_diff_n"]:.3g} N, rms '
+              f'{re_row["rms_diff_n"]:.3g} N', flush=True)
+    t, x, v = check_motion(rate)
     eff_rows = check_effects(t, x, v)
     doc = {'what': 'refsim_layered vs LayeredModel.simulate_terms, 0.5 mm/s to 50 mm, 2 s hold, '
-           'retraction at 1 mm/s to -2 mm, %g Hz' % rate, 'presets': rows,
+           'retraction at 1 mm/s to -2 mm, %g Hz; reentry_motion: check_motion_reentry' % rate,
+           'presets': rows,
            'effects_L1-L2-L': eff_rows, 'quadrature': quadrature_checks(preset('L1-L2-L'))}
     print('quadrature:', json.dumps(doc['quadrature']))
     if out_path:
