@@ -737,11 +737,38 @@ CHI2_UNKNOWN = (3000.0, 2.0e4, 1.0e5)
 SEED0 = 20261225
 
 
-def make_case(index, out_dir, n_tuning=20, kind=None, chi2_level=None):
+def paper_fascia(spec, base_name):
+    """
+    Return ``spec`` with the fascia at paper 001's 1 mm and K at preset ``base_name``'s.
+
+    For experiments: the package's fit holds both at its prior. The cohesive products
+    A_c sigma_mn and A_c G_c are kept (sigma_mn and G_c scaled by h_f / 1 mm) and each
+    interface stays where it was, the next layer starting 1 mm below it.
+    """
+    d = json.loads(json.dumps(spec))
+    K0 = preset(base_name)['interface_K']
+    r = [h / 1e-3 for h in spec['interface_thickness']]
+    d['interface_thickness'] = [1e-3] * len(r)
+    d['interface_sigma_mn'] = [s * k for s, k in zip(spec['interface_sigma_mn'], r)]
+    d['interface_G_c'] = [g * k for g, k in zip(spec['interface_G_c'], r)]
+    d['interface_K'] = list(K0)
+    tops = [0.0] + [z + 1e-3 for z in spec['interface_depths']]
+    d['layer_tops'] = tops
+    d['layer_thicknesses'] = [z - a for z, a in zip(spec['interface_depths'], tops[:-1])] + \
+        [max(0.005, 0.050 - tops[-1])]
+    d['interface_delta0'] = [s / k for s, k in zip(d['interface_sigma_mn'], d['interface_K'])]
+    sig = d['interface_sigma_mn']
+    d['interface_delta_f'] = [2 * g / s for g, s in zip(d['interface_G_c'], sig)]
+    return d
+
+
+def make_case(index, out_dir, n_tuning=20, kind=None, chi2_level=None, fascia='drawn'):
     """
     Generate layered case ``index`` (seeded by it) into ``out_dir/l<index>_<effects>/``.
 
     Returns the truth dict (``specimen`` in the parameter file's ``layered:`` names).
+    ``fascia='paper'`` (experiments, not the bench's cases): the same draws, then the fascia
+    thickness at 1 mm and K at the preset's (:func:`paper_fascia`).
     """
     rng = np.random.default_rng(SEED0 + 7919 * index)
     if kind is None:
@@ -750,6 +777,8 @@ def make_case(index, out_dir, n_tuning=20, kind=None, chi2_level=None):
     name = f'l{index:03d}_' + ('clean' if not effect_names else '+'.join(effect_names))
     base_name = PRESETS[index % len(PRESETS)]
     spec = draw_specimen(rng, base_name)
+    if fascia == 'paper':
+        spec = paper_fascia(spec, base_name)
     tool = Tool(spec['tool_tip_radius'], spec['tool_minor_diameter'],
                 spec['tool_major_diameter'], spec['tool_taper_length'])
     spread = float(rng.uniform(0.01, 0.04))
