@@ -558,7 +558,10 @@ def draw_protocol(rng, spec, spread):
         if rng.random() < 0.3:
             j = int(rng.integers(0, len(z)))
             lo_d = (z[j - 1] + 4e-3) if j else 5e-3
-            tr['hold_before'] = (float(rng.uniform(lo_d, z[j] - 2e-3)), float(rng.uniform(2, 6)))
+            hi_d = z[j] - 2e-3
+            if hi_d <= lo_d:        # a thin layer: hold half-way through it
+                lo_d = hi_d = 0.5 * ((z[j - 1] + 1e-3 if j else 0.0) + z[j])
+            tr['hold_before'] = (float(rng.uniform(lo_d, hi_d)), float(rng.uniform(2, 6)))
             features['hold_mid'] = True
         if rng.random() < 0.5:
             tr['hold_after'] = float(rng.uniform(2.0, 8.0))
