@@ -41,7 +41,8 @@ import pytest
 
 from tissue_force_ros.cases.concealed import HELD_OUT_SEEDS, LAYERED_CASES, score, write_case
 from tissue_force_ros.cli.main import main
-from tissue_force_ros.diagnose.layered import converge, motion_starts
+from tissue_force_ros.diagnose.candidates import motion_starts
+from tissue_force_ros.diagnose.layered import converge
 from tissue_force_ros.identify.layered_fit import fit_layered, refine_layered
 from tissue_force_ros.model import Effects
 from tissue_force_ros.model.layered import layered_preset, LayeredModel

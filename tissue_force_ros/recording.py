@@ -25,6 +25,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from .model.effects import effect_object
 from .model.motion import build_motion
 
 
@@ -87,7 +88,8 @@ def synthesize(model, motion_spec, noise_n=0.0, stiffness_cv=0.0, fracture_cv=0.
     :param fracture_cv: coefficient of variation of the per-insertion fracture-depth scale
     :param axis: insertion direction in the pose frame (normalised here)
     :param spacing: lateral distance between insertion sites, m
-    :param phi_random: draw the tissue-motion phase of this recording at random
+    :param phi_random: draw the per-recording phases (the tissue motion's) of this recording at
+        random
     :return: a :class:`Recording`
     """
     rng = np.random.default_rng(seed)
@@ -96,8 +98,10 @@ def synthesize(model, motion_spec, noise_n=0.0, stiffness_cv=0.0, fracture_cv=0.
     u = u / np.linalg.norm(u)
     entry = np.asarray(entry_point, dtype=float)
     effects = model.effects.copy()
-    if 'tissue_motion' in effects and phi_random:
-        effects.add('tissue_motion', phi=float(rng.uniform(-np.pi, np.pi)))
+    for name in list(effects) if phi_random else ():   # each phase drawn for this recording
+        for q in effect_object(name).params:
+            if q.per_recording and q.period:
+                effects.add(name, **{q.name: float(rng.uniform(q.lower, q.upper))})
     n_ins = motion.n_insertions
     s_scale = np.exp(rng.normal(0.0, stiffness_cv, n_ins)) if stiffness_cv else np.ones(n_ins)
     x_scale = np.exp(rng.normal(0.0, fracture_cv, n_ins)) if fracture_cv else np.ones(n_ins)

@@ -49,7 +49,7 @@ from typing import Any, Callable, ClassVar, Optional, Sequence, TYPE_CHECKING
 
 import numpy as np
 
-from ..model.effects import seen_kinematics
+from ..model.effects import effect_object, FORCE_SIDE, seen_kinematics, TIME_SIDE
 
 if TYPE_CHECKING:   # names for the annotations only
     from ..bag.trials import Trial
@@ -195,7 +195,7 @@ class Backend(ABC):
         """
         Return ``(params, held)`` of ``fit`` re-expressed for a candidate's ``start``.
 
-        For an effect that changes the depth the tissue sees (:data:`.candidates.REMAPS`), or
+        For an effect that remaps the depth (:attr:`..model.effects.Effect.static_remap`), or
         a start that changes the model (keys starting with ``_``). Default: ``fit``'s model as
         it is, ``(fit.params, fit.held)``.
         """
@@ -205,7 +205,7 @@ class Backend(ABC):
         """
         Return the backend's own starts of candidate ``name`` (dicts of effect values).
 
-        These come beyond those of :func:`.candidates.starts`. Default: none.
+        These come beyond those of :meth:`.candidates.Candidate.starts`. Default: none.
         """
         return []
 
@@ -304,11 +304,6 @@ def own_effects(fit, fold, trial, per_bag):
     return eff
 
 
-# effects that change the depth the tissue sees, and the one that shifts the measured time
-DEPTH_SIDE = ('contact_offset', 'tissue_motion', 'tool_compliance')
-TIME_SIDE = ('sensor_delay',)
-
-
 def without_effects(trials, fit):
     """
     Return ``trials`` as the tissue alone would have given them, by ``fit``'s effects.
@@ -320,7 +315,7 @@ def without_effects(trials, fit):
     tissue sees (``x - x0``, ``x - A sin(2 pi f t + phi)``, ``x - F/k_t`` with the fit's
     tissue force) with its speed.
     """
-    force_side = [n for n in fit.effects if n not in DEPTH_SIDE + TIME_SIDE]
+    force_side = [n for n in fit.effects if effect_object(n).side == FORCE_SIDE]
     kept = fit.effects.copy()
     for n in force_side:
         kept.remove(n)
@@ -330,8 +325,10 @@ def without_effects(trials, fit):
     for tr, with_e, without in zip(trials, fit.predict(trials), bare.predict(trials)):
         eff = fit.trial_effects(tr.bag)
         f = tr.f - (with_e.force - without.force)
-        if 'sensor_delay' in eff:
-            f = np.interp(tr.t + eff['sensor_delay']['delay'], tr.t, f)
+        for n in eff:   # the time-side effects (a delay) taken back
+            e = effect_object(n)
+            if e.side == TIME_SIDE:
+                f = np.interp(tr.t + e.time_shift(eff[n]), tr.t, f)
         # (a compliance with the fit's tissue force at the sample itself)
         x, v = seen_kinematics(eff, tr.t, tr.x, tr.v, with_e.tissue_force)
         out.append(SimpleNamespace(**dict(vars(tr), t=tr.t, x=x, v=v, f=f)))

@@ -26,14 +26,15 @@ import math
 
 import numpy as np
 
+from .layered_costs import interface_forces, robust_cost
 from .regions import fracture_depth, loading
-from ..identify.per_recording import wrapped
+from ..identify.layered_fit import inserting_stroke
+from ..identify.per_recording import bounds_of, wrapped
 from ..model import phases as ph
-from ..model.effects import EFFECT_NAMES, effect_names, SPECS, user_effect
-
-
-# effects that change the depth the tissue sees, which the baseline cubic F_S has absorbed
-REMAPS = ('contact_offset', 'tool_compliance')
+from ..model.effects import (BUILTIN_EFFECTS, ContactOffset, Effect, EFFECT_NAMES,
+                             effect_names, effect_object, SecondaryFracture, SensorBiasDrift,
+                             SensorDelay, ShaftFriction, SlowRelaxation, SPECS, TissueMotion,
+                             ToolCompliance, ToolInertia)
 
 
 def per_recording():
@@ -49,43 +50,13 @@ def per_recording_of(names):
 
 def strength_params(name):
     """Return the parameters that carry the size of effect ``name`` (neutral = no effect)."""
-    if name == 'tool_compliance':
-        return ('k_t',)        # no effect is k_t -> infinity, not a neutral value
-    spec = SPECS[name]
-    return tuple(spec.neutral) or (spec.params[0].name,)
+    return effect_object(name).strength_params
 
 
 def separate_text(name):
     """Return what experiment separates effect ``name`` from the base parameters."""
-    if name in SEPARATE:
-        return SEPARATE[name]
-    user = user_effect(name)
-    return (user.separate if user is not None and user.separate else
+    return (effect_object(name).separate or
             'an experiment that excites the effect apart from the base model would')
-
-
-# what experiment separates an effect from the base parameters it resembles (issue 6 item 7)
-SEPARATE = {
-    'shaft_friction': 'holds and retractions after fracture separate shaft friction from the '
-                      'cutting slope a(v); insert-only recordings cannot',
-    'slow_relaxation': 'holds of several seconds (longer than tau2) at more than one depth '
-                       'separate a slow branch from K1, tau_s and the specimen scales',
-    'secondary_fracture': 'insertions deeper than the suspected structure at several speeds '
-                          'show whether the extra peak stays at one depth',
-    'sensor_bias_drift': 'a few seconds out of contact before and after each insertion pin '
-                         'the offset and its drift',
-    'sensor_delay': 'fast steps (contact, fracture, speed changes) recorded at a high sample '
-                    'rate separate a delay from the viscous time constant tau_s',
-    'tool_inertia': 'strong accelerations out of contact (a back-and-forth move in free '
-                    'space) measure the tool mass alone',
-    'contact_offset': 'a known entry point (setup record) or a slow approach through the '
-                      'surface separates a surface offset from the stiffness polynomial',
-    'tissue_motion': 'recordings longer than several periods of the motion, and holds, '
-                     'separate tissue motion from specimen variability',
-    'tool_compliance': 'holds at high force (the tip creeps forward as the force relaxes) and '
-                       'an independent tip measurement separate tool compliance from tissue '
-                       'stiffness',
-}
 
 
 def _ls(y, x):
@@ -173,7 +144,7 @@ def _onset_shift(trials, sims, sigma, level=3.0, run=3):
     return float(np.median(shifts)) if shifts else 0.0
 
 
-def _secondary_starts(trials, sims, sigma, bin_m=2.5e-4, window_s=0.15):
+def _secondary_starts(name, trials, sims, sigma, bin_m=2.5e-4, window_s=0.15):
     """
     Return starts for a second fracture: where the cutting residual, binned over depth, peaks.
 
@@ -206,17 +177,17 @@ def _secondary_starts(trials, sims, sigma, bin_m=2.5e-4, window_s=0.15):
                 hi += 1
             x2 = edges[min(hi + 1, edges.size - 1)]
             w = max((hi + 1 - lo) * bin_m, 5e-4)
-            out.append({'dF': _clip('secondary_fracture', 'dF', max(med[k], sigma)),
-                        'w': _clip('secondary_fracture', 'w', w),
-                        'x2': _clip('secondary_fracture', 'x2', x2)})
+            out.append({'dF': _clip(name, 'dF', max(med[k], sigma)),
+                        'w': _clip(name, 'w', w),
+                        'x2': _clip(name, 'x2', x2)})
     for tr, sim in zip(trials, sims):   # and the largest single bump
         m = (sim.phase == ph.CUTTING) & (tr.v > 0)
         if m.sum() < 5:
             continue
         rr = (tr.f - sim.force)[m]
         i = int(np.argmax(rr))
-        out.append({'dF': _clip('secondary_fracture', 'dF', max(rr[i], sigma)), 'w': 1e-3,
-                    'x2': _clip('secondary_fracture', 'x2', tr.x[m][i])})
+        out.append({'dF': _clip(name, 'dF', max(rr[i], sigma)), 'w': 1e-3,
+                    'x2': _clip(name, 'x2', tr.x[m][i])})
         break
     return out[:2] or [{'dF': 10 * sigma, 'w': 1e-3, 'x2': 0.02}]
 
@@ -267,20 +238,17 @@ def _periodogram(y, t, g, b, bags, grid, chunk=64):
     return gain, coefs
 
 
-def _motion_start(k, grid, coefs, bags):
+def _motion_start(name, k, grid, coefs, bags):
     amps = np.hypot(coefs[k, :, 0], coefs[k, :, 1])
     phis = {bag: float(math.atan2(coefs[k, j, 1], coefs[k, j, 0])) for j, bag in enumerate(bags)}
-    return {'A': _clip('tissue_motion', 'A', float(np.median(amps))),
-            'f': _clip('tissue_motion', 'f', float(grid[k])), 'phi': 0.0,
+    return {'A': _clip(name, 'A', float(np.median(amps))),
+            'f': _clip(name, 'f', float(grid[k])), 'phi': 0.0,
             '_per_bag': {'phi': phis}}
 
 
-PHASE = ('tissue_motion', 'phi')
-
-
-def _turned(start, q):
+def _turned(name, start, q):
     """Return ``start`` with every recording's phase turned by ``q`` pi."""
-    phis = {bag: float(wrapped(PHASE, p + q * math.pi))
+    phis = {bag: float(wrapped((name, 'phi'), p + q * math.pi))
             for bag, p in start['_per_bag']['phi'].items()}
     return {**start, '_per_bag': {'phi': phis}}
 
@@ -298,7 +266,7 @@ def loading_residual(trials, sims):
     return tuple(np.concatenate(parts[key]) for key in 'ytgb')
 
 
-def motion_grid(trials, sims, grid, min_amp=1e-4):
+def motion_grid(trials, sims, grid, min_amp=1e-4, name=TissueMotion.spec.name):
     """
     Tissue-motion starts at every frequency of the evenly spaced ``grid`` (Hz).
 
@@ -312,12 +280,12 @@ def motion_grid(trials, sims, grid, min_amp=1e-4):
     coefs = _periodogram(y, t, g, b, bags, np.asarray(grid, dtype=float))[1]
     out = []
     for k in range(len(grid)):
-        start = _motion_start(k, grid, coefs, bags)
-        out.append({**start, 'A': _clip('tissue_motion', 'A', max(start['A'], min_amp))})
+        start = _motion_start(name, k, grid, coefs, bags)
+        out.append({**start, 'A': _clip(name, 'A', max(start['A'], min_amp))})
     return out
 
 
-def _motion_starts(trials, sims, sigma, n_freq=2, f_lo=0.02, f_hi=5.0):
+def _motion_starts(name, trials, sims, sigma, n_freq=2, f_lo=0.02, f_hi=5.0):
     """
     Return starts for tissue motion: scans of frequencies with amplitude and phase linear.
 
@@ -354,14 +322,14 @@ def _motion_starts(trials, sims, sigma, n_freq=2, f_lo=0.02, f_hi=5.0):
         f = float(grid[k])
         if any(abs(f - o['f']) < 0.1 * f for o in out):
             continue
-        out.append(_motion_start(k, grid, coefs, bags))
+        out.append(_motion_start(name, k, grid, coefs, bags))
         if len(out) == n_freq:
             break
     if not out:
         return default
     # the linear phase is only a guess once the baseline has absorbed part of the motion:
     # the best line gets three more phases, a quarter turn apart
-    found = out[:1] + [_turned(out[0], q) for q in (0.5, 1.0, -0.5)] + out[1:]
+    found = out[:1] + [_turned(name, out[0], q) for q in (0.5, 1.0, -0.5)] + out[1:]
     if yc.size >= 64:
         bags_c = sorted(set(bc))
         gain_c, coefs_c = _periodogram(yc, tc, np.ones_like(yc), bc, bags_c, grid)
@@ -372,57 +340,332 @@ def _motion_starts(trials, sims, sigma, n_freq=2, f_lo=0.02, f_hi=5.0):
             # its phases from the stiffness-weighted fit at that frequency; the amplitude lies
             # between that fit's (which the speed-driven part does not follow) and the force
             # amplitude over the median stiffness (which takes all of it for stiffness)
-            plain = _motion_start(k, grid, coefs, bags)
+            plain = _motion_start(name, k, grid, coefs, bags)
             force_amp = float(np.median(np.hypot(coefs_c[k, :, 0], coefs_c[k, :, 1])))
-            hi = _clip('tissue_motion', 'A', force_amp / max(float(np.median(np.abs(g))), 1e-9))
+            hi = _clip(name, 'A', force_amp / max(float(np.median(np.abs(g))), 1e-9))
             lo = plain['A']
             mid = {**plain, 'A': math.sqrt(lo * hi) if lo > 0 and hi > lo else lo}
-            found += [mid, _turned(mid, 1.0), plain, {**plain, 'A': hi}]
+            found += [mid, _turned(name, mid, 1.0), plain, {**plain, 'A': hi}]
     return found
 
 
-def starts(name, trials, sims, sigma):
-    """Return a list of starting parameter dicts for effect ``name``."""
-    def resid(tr, sim):
-        return tr.f - sim.force
+def _resid(tr, sim):
+    return tr.f - sim.force
 
-    def dfdt(sim):
-        return np.gradient(sim.force, sim.t)
 
-    if name == 'sensor_bias_drift':
+def _dfdt(sim):
+    return np.gradient(sim.force, sim.t)
+
+
+def motion_starts(trials, fit, sigma, freqs, amp_step=2.0, n_phase=12,
+                  name=TissueMotion.spec.name):
+    """
+    Return tissue-motion starts at each of ``freqs``, amplitude and phases from a grid, best first.
+
+    The layered model's tissue-motion starts. The linear starts (:meth:`Candidate.starts`)
+    read the response to the motion as the stiffness's (or the force's). With the layered
+    model the motion acts mostly through the speed (the cavity friction turns with it), so
+    their amplitude and phases can be far off (a probe recording, A = 0.15 mm at 0.2 Hz: a
+    start of 0.03 mm with the phase a third of a turn off, which the screening left for 0.36
+    Hz). At each frequency the amplitude (steps of ``amp_step`` from 5 um to 1 mm) and each
+    recording's phase (``n_phase`` values) are chosen by the robust cost with the model held,
+    by simulation (about 15 ms a pass of 3e4 samples).
+    """
+    lo, hi = bounds_of((name, 'A'))
+    amps = np.exp(np.arange(math.log(max(lo, 5e-6)), math.log(min(hi, 1e-3)) + 1e-9,
+                            math.log(amp_step)))
+    phases = np.linspace(-math.pi, math.pi, n_phase, endpoint=False)
+    groups = {}
+    for k, tr in enumerate(trials):
+        groups.setdefault(str(tr.bag), set()).add(k)
+    found = []
+    for f in freqs:
+        best = None
+        for amp in amps:
+            total, phis = 0.0, {}
+            for bag, idx in groups.items():   # each recording's phase on its own
+                costs = [robust_cost(fit, fit.params, trials, sigma,
+                                     {name: {'A': amp, 'f': f, 'phi': q}}, only=idx)
+                         for q in phases]
+                j = int(np.argmin(costs))
+                total += costs[j]
+                phis[bag] = float(phases[j])
+            if best is None or total < best[0]:
+                best = (total, amp, phis)
+        found.append((best[0], {'A': float(best[1]), 'f': float(f), 'phi': 0.0,
+                                '_per_bag': {'phi': best[2]}}))
+    return [start for _, start in sorted(found, key=lambda item: item[0])]
+
+
+class Candidate:
+    """
+    The diagnosis' side of one effect: its starting values and the backends' hooks.
+
+    The model-level :class:`..model.effects.Effect` says what the effect is (its spec, what
+    it moves, its strength); this object says how the diagnosis starts it. The base class is
+    "nothing special": one start from the effect's own :meth:`~..model.effects.Effect.
+    start_values` (a user effect's ``starts``, else the defaults) and no model-specific hook;
+    each built-in effect has a subclass here (registered once, :func:`candidate`), and a user
+    effect gets this base class around its :class:`..model.effects.UserEffect`.
+
+    Parameters
+    ----------
+    effect : Effect
+        The model-level effect object.
+
+    Attributes
+    ----------
+    placed : tuple or None
+        ``(stage, order, param)``: the layered backend places ``param`` by a search like an
+        interface depth, ``stage`` ``'surface'`` (before the interfaces: it moves them all) or
+        ``'peak'`` (after them), ``order`` within the stage.
+    profiled : str or None
+        The parameter the layered backend's reported fit profiles.
+    needs_interface_forces : bool
+        The layered hooks of :meth:`shifted` need the force at each interface, N.
+    scanned : bool
+        The three-phase backend's last-resort frequency scan applies (:meth:`scan_starts`).
+
+    """
+
+    placed: tuple | None = None
+    profiled: str | None = None
+    needs_interface_forces: bool = False
+    scanned: bool = False
+
+    def __init__(self, effect: Effect) -> None:
+        self.effect = effect
+
+    @property
+    def name(self) -> str:
+        """The effect's name."""
+        return self.effect.name
+
+    def starts(self, trials: list, sims: list, sigma: float) -> list[dict]:
+        """
+        Return starting values read off the baseline residual, one dict per start.
+
+        Parameters
+        ----------
+        trials : list
+            The trials (with ``t, x, v, f``, SI).
+        sims : list
+            The baseline's Simulation of each trial.
+        sigma : float
+            The noise level, N.
+
+        Returns
+        -------
+        list of dict
+            ``{param: value}`` per start (``'_per_bag'``: per-recording values).
+
+        """
+        return self.effect.start_values(trials, sims, sigma)
+
+    def layered_starts(self, trials: list, fit) -> list[dict]:
+        """
+        Return the layered backend's starts beyond :meth:`starts` (default: none).
+
+        Parameters
+        ----------
+        trials : list
+            The trials.
+        fit : LayeredFit
+            The current fit.
+
+        Returns
+        -------
+        list of dict
+            Extra starts (keys ``_free_model``, ``_nfev``, ``_remove_interface`` steer them).
+
+        """
+        return []
+
+    def layered_remap(self, trials: list, fit, start: dict):
+        """
+        Return the layered model's parameters re-expressed for ``start`` (default: unchanged).
+
+        Parameters
+        ----------
+        trials : list
+            The trials.
+        fit : LayeredFit
+            The fit the start departs from.
+        start : dict
+            The candidate's start.
+
+        Returns
+        -------
+        LayeredParams
+            ``fit.params``, or moved where the tissue sees them.
+
+        """
+        return fit.params
+
+    def placed_value(self, old: float, k: int, scale: float, delta: float) -> float:
+        """
+        Return the value of :attr:`placed` tried at step ``k`` of the search.
+
+        Parameters
+        ----------
+        old : float
+            The current value.
+        k : int
+            The step, ``-reach`` to ``reach``.
+        scale : float
+            The step's scale (a multiple of the depth spacing).
+        delta : float
+            The depth step, m (``k scale`` times half the finest spacing).
+
+        Returns
+        -------
+        float
+            ``old + delta`` (default: a depth).
+
+        """
+        return old + delta
+
+    def shifted(self, params, old: float, new: float, delta: float, forces: list):
+        """
+        Return layered ``params`` with the interfaces kept where they are measured.
+
+        Parameters
+        ----------
+        params : LayeredParams
+            The model parameters.
+        old, new : float
+            The parameter of :attr:`placed` before and after the step.
+        delta : float
+            The depth step, m.
+        forces : list of float
+            The force at each interface, N (when :attr:`needs_interface_forces`).
+
+        Returns
+        -------
+        LayeredParams
+            ``params`` (default: the interfaces do not move).
+
+        """
+        return params
+
+    def scan_starts(self, trials: list, sims: list, grid) -> list[dict]:
+        """
+        Return starts at every frequency of ``grid`` (Hz) for the scan (default: none).
+
+        Parameters
+        ----------
+        trials : list
+            The trials.
+        sims : list
+            A fit's Simulation of each trial.
+        grid : array_like
+            Evenly spaced frequencies, Hz.
+
+        Returns
+        -------
+        list of dict
+            One start per frequency (empty when :attr:`scanned` is False).
+
+        """
+        return []
+
+
+class SensorBiasDriftCandidate(Candidate):
+    """Offset and drift from a line through the residual out of contact."""
+
+    effect_class = SensorBiasDrift
+
+    def starts(self, trials, sims, sigma):
+        """Return one start: the line fitted to the residual out of contact (N, N/s)."""
+        name = self.name
+
         def fn(tr, sim):
             m = (tr.x < 0) | (sim.phase == ph.EXITED)
-            return resid(tr, sim)[m], tr.t[m]
+            return _resid(tr, sim)[m], tr.t[m]
         y, t = _stack(trials, sims, fn)
         if y.size > 3:
             b1, b0 = np.polyfit(t, y, 1)
         else:
             b0, b1 = 0.0, 0.0
         return [{'b0': _clip(name, 'b0', b0), 'b1': _clip(name, 'b1', b1)}]
-    if name == 'sensor_delay':
-        y, d = _stack(trials, sims, lambda tr, sim: (resid(tr, sim), dfdt(sim)))
+
+
+class SensorDelayCandidate(Candidate):
+    """A delay from ``r ~ -delay dF/dt``, and a ladder of delays."""
+
+    effect_class = SensorDelay
+
+    def starts(self, trials, sims, sigma):
+        """Return the linear estimate and 5, 10, 20, 40 and 100 ms, sorted (s)."""
+        name = self.name
+        y, d = _stack(trials, sims, lambda tr, sim: (_resid(tr, sim), _dfdt(sim)))
         lin = max(-_ls(y, d), 1e-4)
         return [{'delay': _clip(name, 'delay', v)}
                 for v in sorted({lin, 0.005, 0.01, 0.02, 0.04, 0.1})]
-    if name == 'tool_inertia':
-        y, a = _stack(trials, sims, lambda tr, sim: (resid(tr, sim), np.gradient(tr.v, tr.t)))
+
+
+class ToolInertiaCandidate(Candidate):
+    """A mass from ``r ~ m a``."""
+
+    effect_class = ToolInertia
+
+    def starts(self, trials, sims, sigma):
+        """Return one start: the least-squares mass (kg, at least 1 g)."""
+        name = self.name
+        y, a = _stack(trials, sims,
+                      lambda tr, sim: (_resid(tr, sim), np.gradient(tr.v, tr.t)))
         return [{'m': _clip(name, 'm', max(_ls(y, a), 1e-3))}]
-    if name == 'contact_offset':
+
+
+class ContactOffsetCandidate(Candidate):
+    """A surface offset from the onset shift and ``r ~ -x0 dF/dx``; it moves the interfaces."""
+
+    effect_class = ContactOffset
+    placed = ('surface', 1, 'x0')
+
+    def starts(self, trials, sims, sigma):
+        """Return the onset shift (when found) and the linear estimate with both signs (m)."""
+        name = self.name
+
         def fn(tr, sim):
             m = loading(sim)
             g = _dfdx(tr, sim)
-            return resid(tr, sim)[m], -g[m]
+            return _resid(tr, sim)[m], -g[m]
         y, g = _stack(trials, sims, fn)
         x0 = _ls(y, g)
         onset = _onset_shift(trials, sims, sigma)
         out = [{'x0': _clip(name, 'x0', onset)}] if onset else []
         out += [{'x0': _clip(name, 'x0', x0)}, {'x0': _clip(name, 'x0', -x0)}][:2 - len(out)]
         return out
-    if name == 'tool_compliance':
+
+    def layered_remap(self, trials, fit, start):
+        """Return ``fit.params`` with each interface at ``z - x0`` (the tissue sees ``x - x0``)."""
+        return fit.params.shifted(-start['x0'])
+
+    def shifted(self, params, old, new, delta, forces):
+        """Return ``params`` moved by ``-delta``: the interfaces stay where they are measured."""
+        return params.shifted(-delta)
+
+
+class ToolComplianceCandidate(Candidate):
+    """A tool stiffness from ``r ~ -(F/k_t) dF/dx``, and tip lags at the high forces."""
+
+    effect_class = ToolCompliance
+    placed = ('surface', 0, 'k_t')
+    # a tool compliance moves every interface in measured depth and the moduli with it; the
+    # joint fit stalls in that valley (k_t 28 and 48 % stiff on the bench's two seeds, with a
+    # standard error of 0.02 %)
+    profiled = 'k_t'
+    needs_interface_forces = True
+
+    def starts(self, trials, sims, sigma):
+        """Return the linear estimate (when positive) and tip lags of 10 um to 1 mm (N/m)."""
+        name = self.name
+
         def fn(tr, sim):
             m = loading(sim)
             g = _dfdx(tr, sim)
-            return resid(tr, sim)[m], -(sim.force * g)[m]
+            return _resid(tr, sim)[m], -(sim.force * g)[m]
         y, g = _stack(trials, sims, fn)
         inv = _ls(y, g)
         out = [_clip(name, 'k_t', 1.0 / inv)] if inv > 0 else []
@@ -432,16 +675,68 @@ def starts(name, trials, sims, sigma):
         f_hi = float(np.percentile(f_hi, 95)) if f_hi.size else 10.0
         out += [_clip(name, 'k_t', f_hi / lag) for lag in (1e-5, 3e-5, 1e-4, 3e-4, 1e-3)]
         return [{'k_t': k} for k in out]
-    if name == 'shaft_friction':
+
+    def layered_remap(self, trials, fit, start):
+        """Return ``fit.params`` with each interface ``F_j / k_t`` shallower (the tip lags)."""
+        k_t = max(start['k_t'], 1e-9)
+        return fit.params.shifted([-f / k_t for f in interface_forces(trials, fit)])
+
+    def placed_value(self, old, k, scale, delta):
+        """Return ``old exp(0.08 k scale)``: ``k_t`` in steps of its logarithm (~8 %)."""
+        return old * math.exp(k * scale * 0.08)
+
+    def shifted(self, params, old, new, delta, forces):
+        """Return ``params`` with each interface kept where it is reached (``F_j / k_t``)."""
+        return params.shifted([f * (1.0 / old - 1.0 / new) for f in forces])
+
+
+class ShaftFrictionCandidate(Candidate):
+    """Coulomb friction from the retraction after fracture, ``r ~ -c_f l``."""
+
+    effect_class = ShaftFriction
+
+    def starts(self, trials, sims, sigma):
+        """Return two starts of the linear ``c_f`` (N/m), at ``v_s`` 0.5 and 0.05 mm/s."""
+        name = self.name
+
         def fn(tr, sim):
             ell = np.maximum(tr.x - fracture_depth(tr, sim), 0.0)
             m = (tr.v < 0) & (ell > 0)
-            return resid(tr, sim)[m], -ell[m]
+            return _resid(tr, sim)[m], -ell[m]
         y, ell = _stack(trials, sims, fn)
         cf = max(_ls(y, ell), 10.0)
         return [{'c_f': _clip(name, 'c_f', cf), 'b_f': 0.0, 'v_s': 5e-4},
                 {'c_f': _clip(name, 'c_f', cf), 'b_f': 0.0, 'v_s': 5e-5}]
-    if name == 'slow_relaxation':
+
+    def layered_starts(self, trials, fit):
+        """
+        Return starts over ``v_s`` with the layered model refitted (``_free_model``).
+
+        The baseline's cavity friction mu_f N(x) has taken what it could of the shaft
+        friction: held there, a friction start only finds the rest (fitted as a damper, v_s
+        above every speed); with the model free, mu_f can give it back. v_s, the knee of
+        tanh(v / v_s), is a shape the gradient hardly moves: starts half a decade apart where
+        the recorded speeds resolve the knee, a third of the typical speed to three times it
+        (a knee far below every speed is Coulomb friction, the generic starts').
+        """
+        name = self.name
+        generic = self.starts(trials, fit.predict(trials), fit.noise_n)[0]
+        speed = float(np.median(np.concatenate(
+            [np.abs(np.asarray(tr.v)[inserting_stroke(tr)]) for tr in trials])))
+        lo, hi = bounds_of((name, 'v_s'))
+        # (the ~30 model coefficients move too: 15 evaluations, where 6 left v_s wandering)
+        return [{**generic, 'v_s': float(np.clip(speed * m, lo, hi)), '_free_model': 1,
+                 '_nfev': 15} for m in (0.3, 1.0, 3.0)]
+
+
+class SlowRelaxationCandidate(Candidate):
+    """A slow branch from the residual's fall over the holds, at three time constants."""
+
+    effect_class = SlowRelaxation
+
+    def starts(self, trials, sims, sigma):
+        """Return starts at ``tau2`` 0.3, 1.5 and 6 s with ``K2`` from the holds (N/m)."""
+        name = self.name
         drop, speed = _hold_relaxation(trials, sims)
         out = []
         for tau in (0.3, 1.5, 6.0):
@@ -453,14 +748,114 @@ def starts(name, trials, sims, sigma):
             k2 = fall / (speed * tau) if speed > 0 else 2e3
             out.append({'K2': _clip(name, 'K2', k2), 'tau2': tau})
         return out
-    if name == 'secondary_fracture':
-        return _secondary_starts(trials, sims, sigma)
-    if name == 'tissue_motion':
-        return _motion_starts(trials, sims, sigma)
-    user = user_effect(name)
-    if user is not None:
-        return user.start_values(trials, sims, sigma)
-    raise ValueError(f'no starting values for effect {name!r}')
 
 
-assert set(SEPARATE) == set(EFFECT_NAMES)
+class SecondaryFractureCandidate(Candidate):
+    """A second structure where the cutting residual peaks over depth; a drop read as one."""
+
+    effect_class = SecondaryFracture
+    placed = ('peak', 0, 'x2')
+
+    def starts(self, trials, sims, sigma):
+        """Return :func:`_secondary_starts` (the pooled bump and the largest single one)."""
+        return _secondary_starts(self.name, trials, sims, sigma)
+
+    def layered_starts(self, trials, fit):
+        """
+        Return, for each interface, a start without it and a secondary fracture at its peak.
+
+        The baseline takes every force drop for a fascia, so a structure inside a layer (a
+        force rising to a peak and gone once the front passes it) became an interface of its
+        own, with a layer below it. Its drop, width and depth come from the drops found, so
+        the two readings of that drop compete (by the same gates as every candidate).
+        """
+        if fit.params.n_interfaces < 1:
+            return []
+        out = []
+        for j, z in enumerate(fit.params.interface_depths):
+            near = [d for per in (getattr(fit, 'drops', None) or []) for d in per
+                    if abs(d.x_onset - z) < 1.5e-3]
+            if near:
+                x2 = float(np.median([d.x_peak for d in near]))
+                dF = float(np.median([d.fall for d in near]))
+                w = float(np.median([max(d.x_peak - d.x_onset, 5e-4) for d in near]))
+            else:
+                x2, dF, w = z + 5e-4, fit.params.puncture_peak_force(j), 1e-3
+            out.append({'dF': dF, 'w': w, 'x2': x2, '_remove_interface': j})
+        return out
+
+
+class TissueMotionCandidate(Candidate):
+    """Amplitude, frequency and each recording's phase from periodograms of the residual."""
+
+    effect_class = TissueMotion
+    scanned = True
+
+    def starts(self, trials, sims, sigma):
+        """Return :func:`_motion_starts` (per-recording phases in ``'_per_bag'``)."""
+        return _motion_starts(self.name, trials, sims, sigma)
+
+    def layered_starts(self, trials, fit):
+        """Return :func:`motion_starts` at the frequencies of :meth:`starts`, the best two."""
+        generic = self.starts(trials, fit.predict(trials), fit.noise_n)
+        freqs = sorted({round(float(g['f']), 9) for g in generic})
+        return motion_starts(trials, fit, fit.noise_n, freqs, name=self.name)[:2]
+
+    def scan_starts(self, trials, sims, grid):
+        """Return :func:`motion_grid` over ``grid`` (Hz)."""
+        return motion_grid(trials, sims, grid, name=self.name)
+
+
+#: the diagnosis side of the nine built-in effects, registered once, by effect name
+_CANDIDATES = {}
+for _cls in (SensorBiasDriftCandidate, SensorDelayCandidate, ToolInertiaCandidate,
+             ContactOffsetCandidate, ToolComplianceCandidate, ShaftFrictionCandidate,
+             SlowRelaxationCandidate, SecondaryFractureCandidate, TissueMotionCandidate):
+    _effect = next(e for e in BUILTIN_EFFECTS if type(e) is _cls.effect_class)
+    _CANDIDATES[_effect.name] = _cls(_effect)
+del _cls, _effect
+
+
+def candidate(name: str) -> Candidate:
+    """
+    Return the diagnosis' :class:`Candidate` of effect ``name`` (built-in or registered).
+
+    Parameters
+    ----------
+    name : str
+        Effect name.
+
+    Returns
+    -------
+    Candidate
+        The built-in effect's own subclass, or the base class around a user effect.
+
+    Raises
+    ------
+    ValueError
+        If no effect of that name is known.
+
+    """
+    found = _CANDIDATES.get(name)
+    return found if found is not None else Candidate(effect_object(name))
+
+
+def builtin_candidates() -> tuple[Candidate, ...]:
+    """
+    Return the candidates of the nine built-in effects, in the library's order.
+
+    Returns
+    -------
+    tuple of Candidate
+        One per built-in effect, in :data:`..model.effects.EFFECT_NAMES` order.
+
+    """
+    return tuple(_CANDIDATES[e.name] for e in BUILTIN_EFFECTS)
+
+
+def starts(name, trials, sims, sigma):
+    """Return a list of starting parameter dicts for effect ``name`` (:meth:`Candidate.starts`)."""
+    return candidate(name).starts(trials, sims, sigma)
+
+
+assert set(_CANDIDATES) == set(EFFECT_NAMES)

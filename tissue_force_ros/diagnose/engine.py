@@ -47,7 +47,6 @@ from . import candidates as cand
 from . import mapping
 from .backend import say
 from .calibration import confidence_of, null_gains
-from .candidates import REMAPS
 from .depth_lines import depth_line, REGIONS as LINE_REGIONS
 from .failures import collected, NUMERICAL, record_failure
 from .heldout import predictions
@@ -59,10 +58,13 @@ from .scoring import alike, criterion, faint_masks, heldout_z, nrmsd_masked, pas
 from .selection import joint_best, joint_candidate, joint_starts, k_effect, refit_without, \
     screen_candidate, screen_fits
 from ..identify import blas
-from ..model.effects import effect_names, SPECS
+from ..model.effects import BUILTIN_EFFECTS, effect_names, effect_object, SPECS
 from ..progress import delta_bic, effect_values, evidence, explained, percent, step
 
 SCHEMA = 'tissue_force.diagnosis/1'
+#: the effect that is the depth origin (a contact offset, :attr:`..model.effects.Effect.
+#: origin_param`): fitted with the baseline when the entry point was estimated
+ORIGIN = next(e for e in BUILTIN_EFFECTS if e.origin_param)
 
 
 def noise_of(trials, fit):
@@ -93,11 +95,12 @@ def origin_fit(be, trials, base, sigma, max_nfev):
     (Tried for tissue motion too: the in-sample fit gained, A 0.155 mm for 0.2 instead of
     0.086, but the held-out NRMSD doubled.)
     """
-    p = screen_candidate(be, trials, base, [], 'contact_offset', sigma)
+    name = ORIGIN.name
+    p = screen_candidate(be, trials, base, [], name, sigma)
     if p is None:
         return None
-    fit = joint_candidate(be, trials, p, [], 'contact_offset', sigma, max_nfev)
-    x0 = fit.effects['contact_offset']['x0']
+    fit = joint_candidate(be, trials, p, [], name, sigma, max_nfev)
+    x0 = fit.effects[name][ORIGIN.origin_param]
     moved = []
     for tr in trials:
         moved.append(SimpleNamespace(**vars(tr)))
@@ -107,9 +110,9 @@ def origin_fit(be, trials, base, sigma, max_nfev):
     except ValueError:
         return fit
     again = be.refine(trials, staged.params, staged.held, fit.effects,
-                      fit_effects=['contact_offset'], start=staged, max_nfev=max_nfev,
+                      fit_effects=[name], start=staged, max_nfev=max_nfev,
                       sigma=sigma)
-    again = be.settle(trials, again, ['contact_offset'], [], sigma, max_nfev)
+    again = be.settle(trials, again, [name], [], sigma, max_nfev)
     return again if again.cost < fit.cost else fit
 
 
@@ -165,7 +168,8 @@ def _candidates_round(be, trials, names, current, chosen, sigma, labels, located
     joint = [item for item in screened if item[0] < -10][:5]
     if any(r.significant for r in located):
         joint += [item for item in screened if item not in joint][:max(0, 3 - len(joint))]
-        joint += [item for item in screened if item not in joint and item[1] in REMAPS]
+        joint += [item for item in screened if item not in joint
+                  and effect_object(item[1]).static_remap]
     # (with no region significant, only what the screening favours: an effect below the
     # variance test shows in its own likelihood or not at all)
     scored = []
@@ -348,8 +352,6 @@ def _alike_note(trials, c, o, r):
 #: periods in contact: one period near an insertion's length is that insertion's own
 #: structure (its loading, rupture and hold), which any smooth periodic term can follow
 MIN_PERIODS = 3.0
-#: effect -> its frequency parameter (Hz)
-FREQUENCY = {'tissue_motion': 'f'}
 
 
 def periods_note(trials, c):
@@ -359,7 +361,7 @@ def periods_note(trials, c):
     Too few: fewer than :data:`MIN_PERIODS` periods in contact in some recording; None: named as
     usual.
     """
-    key = FREQUENCY.get(c.name)
+    key = effect_object(c.name).frequency_param
     if key is None or key not in c.params:
         return None
     f = abs(float(c.params[key]))
@@ -389,8 +391,6 @@ def periods_note(trials, c):
 #: insertion, when fewer): a secondary fracture's drop where one insertion turns back is that
 #: insertion's own stop (the viscous force vanishing with the speed), and no held-out fold sees it
 MIN_CROSSINGS = 2
-#: effect -> its depth parameter (m): the depth its signature needs the front to pass
-DEPTH_FEATURE = {'secondary_fracture': 'x2'}
 
 
 def crossings_note(trials, c):
@@ -399,7 +399,7 @@ def crossings_note(trials, c):
 
     Too few: fewer than :data:`MIN_CROSSINGS` (every insertion, when fewer); None otherwise.
     """
-    key = DEPTH_FEATURE.get(c.name)
+    key = effect_object(c.name).depth_param
     if key is None or key not in c.params:
         return None
     depth = float(c.params[key])
@@ -587,16 +587,17 @@ def _identifiability(tried, chosen, final, origin_unknown, nuisance):
     """
     notes = []
     if origin_unknown:
-        fitted = (f'the origin is fitted with the baseline (x0 = '
-                  f'{final.effects["contact_offset"]["x0"] * 1e3:+.3f} mm)' if nuisance else
+        name, key = ORIGIN.name, ORIGIN.origin_param
+        fitted = (f'the origin is fitted with the baseline ({key} = '
+                  f'{final.effects[name][key] * 1e3:+.3f} mm)' if nuisance else
                   'an origin fitted with the baseline did not improve on the estimate')
         notes.append({
-            'effect': 'contact_offset', 'parameter': 'contact_offset.x0',
+            'effect': name, 'parameter': f'{name}.{key}',
             'correlated_with': 'entry_point', 'correlation': 1.0,
             'note': f'the entry point was estimated from the force onset (no setup record), '
                     f'so a contact offset cannot be told apart from the depth origin; '
                     f'{fitted}; '
-                    f'{cand.separate_text("contact_offset")}.'})
+                    f'{cand.separate_text(name)}.'})
     for name, c in tried.items():
         if name in chosen or not c.collinear or abs(c.collinear[2]) < 0.9:
             continue
@@ -690,14 +691,14 @@ def _diagnose_steps(trials, model, progress, max_effects, loo, calibration_sets,
     # without a setup record the depth origin is the force onset, which lags the surface: a
     # contact offset cannot be told from that estimate, so it joins the baseline
     nuisance = []
-    origin_unknown = origin_estimated(trials) and 'contact_offset' in names
+    origin_unknown = origin_estimated(trials) and ORIGIN.name in names
     if origin_unknown:
-        names.remove('contact_offset')
+        names.remove(ORIGIN.name)
         say(progress, 'entry point estimated from the force onset: the depth origin is '
                       'fitted with the baseline')
         fit = origin_fit(be, trials, base, sigma, max_nfev)
         if fit is not None and criterion(fit) < criterion(base):
-            base, nuisance = fit, ['contact_offset']
+            base, nuisance = fit, [ORIGIN.name]
     labels, located = located_of(trials, base, sigma)
     baseline_located = located
     say(progress, step(f'baseline {evidence(loo and len(trials) > 1)} predictions', detail=(

@@ -43,11 +43,11 @@ import numpy as np
 
 from . import candidates as cand
 from .backend import alternate, Backend, own_effects, step_budget, without_effects
+from .layered_costs import interface_forces, robust_cost
 from .scoring import criterion
 from ..identify.layered_fit import fit_layered, inserting_stroke, refine_layered
 from ..identify.layered_report import fit_extra
 from ..identify.per_recording import bounds_of
-from ..identify.three_phase_fit import soft_l1_cost
 from ..model.layered import LayeredModel, LayeredParams
 
 
@@ -59,21 +59,6 @@ def warm_start(trials, fit, effects, sigma, extra_per_bag=None, params=None):
                            prior_name=getattr(fit, 'prior_name', ''),
                            drops=getattr(fit, 'drops', []), k_rise=getattr(fit, 'k_rise', []),
                            notes=getattr(fit, 'notes', []))
-
-
-def interface_forces(trials, fit):
-    """Return the median model force where the tip reaches each interface, N."""
-    sims = fit.predict(trials)
-    out = []
-    for z in fit.params.interface_depths:
-        vals = []
-        for tr, sim in zip(trials, sims):
-            idx = inserting_stroke(tr)
-            hit = idx[tr.x[idx] >= z]
-            if hit.size:
-                vals.append(float(sim.tissue_force[hit[0]]))
-        out.append(float(np.median(vals)) if vals else 0.0)
-    return out
 
 
 def _held_without(held, j):
@@ -107,122 +92,12 @@ def remap(trials, fit, name, start):
             return staged.params, staged.held
         except ValueError:
             return fit.params.without_interface(j), _held_without(fit.held, j)
-    if name == 'contact_offset':
-        return fit.params.shifted(-start['x0']), fit.held
-    if name == 'tool_compliance':
-        k_t = max(start['k_t'], 1e-9)
-        return fit.params.shifted([-f / k_t for f in interface_forces(trials, fit)]), fit.held
-    return fit.params, fit.held
+    return cand.candidate(name).layered_remap(trials, fit, start), fit.held
 
 
 def starts(name, trials, fit):
-    """
-    Return the layered starts of candidate ``name`` beyond the generic ones.
-
-    Shaft friction: starts over ``v_s`` with the model refitted (``_free_model``).
-
-    Tissue motion: at each frequency of the generic starts, the amplitude and phases of
-    least cost on a grid (:func:`motion_starts`), the best two.
-
-    A secondary fracture: the baseline takes every force drop for a fascia, so a structure
-    inside a layer (a force rising to a peak and gone once the front passes it) became an
-    interface of its own, with a layer below it. For each interface, a start without it and
-    with a secondary fracture at its peak (its drop, width and depth from the drops found),
-    so the two readings of that drop compete (by the same gates as every candidate).
-    """
-    if name == 'shaft_friction':
-        # the baseline's cavity friction mu_f N(x) has taken what it could of the shaft
-        # friction: held there, a friction start only finds the rest (fitted as a damper,
-        # v_s above every speed); with the model free, mu_f can give it back. v_s, the knee
-        # of tanh(v / v_s), is a shape the gradient hardly moves: starts half a decade apart
-        # where the recorded speeds resolve the knee, a third of the typical speed to three
-        # times it (a knee far below every speed is Coulomb friction, the generic starts')
-        generic = cand.starts(name, trials, fit.predict(trials), fit.noise_n)[0]
-        speed = float(np.median(np.concatenate(
-            [np.abs(np.asarray(tr.v)[inserting_stroke(tr)]) for tr in trials])))
-        lo, hi = bounds_of((name, 'v_s'))
-        # (the ~30 model coefficients move too: 15 evaluations, where 6 left v_s wandering)
-        return [{**generic, 'v_s': float(np.clip(speed * m, lo, hi)), '_free_model': 1,
-                 '_nfev': 15} for m in (0.3, 1.0, 3.0)]
-    if name == 'tissue_motion':
-        generic = cand.starts(name, trials, fit.predict(trials), fit.noise_n)
-        freqs = sorted({round(float(g['f']), 9) for g in generic})
-        return motion_starts(trials, fit, fit.noise_n, freqs)[:2]
-    if name != 'secondary_fracture' or fit.params.n_interfaces < 1:
-        return []
-    out = []
-    for j, z in enumerate(fit.params.interface_depths):
-        near = [d for per in (getattr(fit, 'drops', None) or []) for d in per
-                if abs(d.x_onset - z) < 1.5e-3]
-        if near:
-            x2 = float(np.median([d.x_peak for d in near]))
-            dF = float(np.median([d.fall for d in near]))
-            w = float(np.median([max(d.x_peak - d.x_onset, 5e-4) for d in near]))
-        else:
-            x2, dF, w = z + 5e-4, fit.params.puncture_peak_force(j), 1e-3
-        out.append({'dF': dF, 'w': w, 'x2': x2, '_remove_interface': j})
-    return out
-
-
-def motion_starts(trials, fit, sigma, freqs, amp_step=2.0, n_phase=12):
-    """
-    Return tissue-motion starts at each of ``freqs``, amplitude and phases from a grid, best first.
-
-    The linear starts (:func:`.candidates.starts`) read the response to the motion as the
-    stiffness's (or the force's). With the layered model the motion acts mostly through the
-    speed (the cavity friction turns with it), so their amplitude and phases can be far off
-    (a probe recording, A = 0.15 mm at 0.2 Hz: a start of 0.03 mm with the phase a third of a
-    turn off, which the screening left for 0.36 Hz). At each frequency the amplitude (steps of
-    ``amp_step`` from 5 um to 1 mm) and each recording's phase (``n_phase`` values) are chosen
-    by the robust cost with the model held, by simulation (about 15 ms a pass of 3e4 samples).
-    """
-    lo, hi = bounds_of(('tissue_motion', 'A'))
-    amps = np.exp(np.arange(math.log(max(lo, 5e-6)), math.log(min(hi, 1e-3)) + 1e-9,
-                            math.log(amp_step)))
-    phases = np.linspace(-math.pi, math.pi, n_phase, endpoint=False)
-    groups = {}
-    for k, tr in enumerate(trials):
-        groups.setdefault(str(tr.bag), set()).add(k)
-    found = []
-    for f in freqs:
-        best = None
-        for amp in amps:
-            total, phis = 0.0, {}
-            for bag, idx in groups.items():   # each recording's phase on its own
-                costs = [_robust_cost(fit, fit.params, trials, sigma,
-                                      {'tissue_motion': {'A': amp, 'f': f, 'phi': q}}, only=idx)
-                         for q in phases]
-                j = int(np.argmin(costs))
-                total += costs[j]
-                phis[bag] = float(phases[j])
-            if best is None or total < best[0]:
-                best = (total, amp, phis)
-        found.append((best[0], {'A': float(best[1]), 'f': float(f), 'phi': 0.0,
-                                '_per_bag': {'phi': best[2]}}))
-    return [start for _, start in sorted(found, key=lambda item: item[0])]
-
-
-def _robust_cost(fit, params, trials, sigma, override=None, f_scale=10.0, only=None):
-    """
-    Return the soft-L1 cost of ``params`` with ``fit``'s scales and effects (as refined).
-
-    :param override: {effect: {param: value}} replacing some of the fit's effect values
-    :param only: indices of the trials to sum over (default: all)
-    """
-    cost = 0.0
-    for k, (tr, tf) in enumerate(zip(trials, fit.trials)):
-        if only is not None and k not in only:
-            continue
-        eff = fit.trial_effects(tr.bag)
-        if override:
-            eff = eff.copy()
-            for name, vals in override.items():
-                eff.add(name, **vals)
-        sim = LayeredModel(params.scaled(tf.stiffness_scale, tf.fracture_scale), eff,
-                           check=False).simulate(tr.t, tr.x, tr.v)
-        z = (sim.force - tr.f) / sigma
-        cost += soft_l1_cost(z, f_scale)
-    return cost
+    """Return the layered starts of candidate ``name`` beyond the generic ones."""
+    return cand.candidate(name).layered_starts(trials, fit)
 
 
 def _moved(p, j, key, delta):
@@ -273,9 +148,10 @@ def place_interfaces(trials, fit, sigma, free=None, reach=4, scales=(16, 4, 1)):
     free = list(fit.effects) if free is None else free
     over = {n: dict(fit.effects[n]) for n, _ in SURFACE_STEPS + PEAK_STEPS
             if n in fit.effects and n in free}
-    best = _robust_cost(fit, p, trials, sigma, over)
+    best = robust_cost(fit, p, trials, sigma, over)
     free_h = [f'interface_thickness[{j}]' not in fit.held for j in range(p.n_interfaces)]
-    forces = interface_forces(trials, fit) if 'tool_compliance' in over else []
+    forces = (interface_forces(trials, fit)
+              if any(cand.candidate(n).needs_interface_forces for n in over) else [])
     moves = [(n, k) for n, k in SURFACE_STEPS if n in over]
     moves += [(j, key) for j in range(p.n_interfaces)
               for key in ('interface_depths', 'interface_thickness')
@@ -288,24 +164,19 @@ def place_interfaces(trials, fit, sigma, free=None, reach=4, scales=(16, 4, 1)):
                 delta = k * scale * dx
                 if k == 0:
                     continue
-                if isinstance(j, str):       # an effect parameter
+                if isinstance(j, str):       # an effect parameter (its own step and shift)
                     lo, hi = bounds_of((j, key))
                     old_v = base_over[j][key]
-                    # k_t in steps of its logarithm, by about 8 % at the finest scale
-                    val = old_v * math.exp(k * scale * 0.08) if key == 'k_t' else old_v + delta
+                    val = cand.candidate(j).placed_value(old_v, k, scale, delta)
                     if not lo <= val <= hi:
                         continue
                     trial = {**base_over, j: dict(base_over[j], **{key: val})}
-                    q = base_p
-                    if j == 'contact_offset':
-                        q = base_p.shifted(-delta)
-                    elif j == 'tool_compliance':   # each interface where it was reached
-                        q = base_p.shifted([f * (1.0 / old_v - 1.0 / val) for f in forces])
+                    q = cand.candidate(j).shifted(base_p, old_v, val, delta, forces)
                 else:
                     trial, q = base_over, _moved(base_p, j, key, delta)
                 if q.validate():
                     continue
-                c = _robust_cost(fit, q, trials, sigma, trial)
+                c = robust_cost(fit, q, trials, sigma, trial)
                 if c < best:
                     best, p, over = c, q, trial
     effects = fit.effects.copy()
@@ -314,10 +185,18 @@ def place_interfaces(trials, fit, sigma, free=None, reach=4, scales=(16, 4, 1)):
     return p, effects
 
 
+def _placed(stage):
+    """Return the ``(effect, param)`` placed at ``stage`` (``Candidate.placed``)."""
+    found = [(c.placed[1], c.name, c.placed[2]) for c in cand.builtin_candidates()
+             if c.placed is not None and c.placed[0] == stage]
+    return tuple((name, key) for _, name, key in sorted(found))
+
+
 #: effect parameters that place a step in depth (searched by :func:`place_interfaces`): those
-#: that move every interface, searched before them, and a secondary peak, after them
-SURFACE_STEPS = (('tool_compliance', 'k_t'), ('contact_offset', 'x0'))
-PEAK_STEPS = (('secondary_fracture', 'x2'),)
+#: that move every interface, searched before them (a tool compliance, a contact offset), and
+#: a secondary peak, after them
+SURFACE_STEPS = _placed('surface')
+PEAK_STEPS = _placed('peak')
 
 
 def settle(trials, fit, fit_effects, per_bag, sigma, max_nfev, rounds=3):
@@ -360,10 +239,10 @@ def converge(trials, fit, chosen, per_bag, sigma, max_nfev):
     return again if criterion(again) < criterion(fit) else fit
 
 
-#: effect parameters the reported fit profiles (:func:`profile`): a tool compliance moves
-#: every interface in measured depth and the moduli with it; the joint fit stalls in that
-#: valley (k_t 28 and 48 % stiff on the bench's two seeds, with a standard error of 0.02 %)
-PROFILED = (('tool_compliance', 'k_t'),)
+#: effect parameters the reported fit profiles (:func:`profile`,
+#: :attr:`.candidates.Candidate.profiled`): a tool compliance moves every interface in
+#: measured depth and the moduli with it; the joint fit stalls in that valley
+PROFILED = tuple((c.name, c.profiled) for c in cand.builtin_candidates() if c.profiled)
 
 
 def _held_at(trials, fit, chosen, per_bag, sigma, max_nfev, name, key, value, forces):
@@ -371,8 +250,8 @@ def _held_at(trials, fit, chosen, per_bag, sigma, max_nfev, name, key, value, fo
     old = fit.effects[name][key]
     effects = fit.effects.copy().add(name, **{**fit.effects[name], key: value})
     params = fit.params
-    if key == 'k_t':   # each interface kept where it is reached (as in place_interfaces)
-        params = params.shifted([f * (1.0 / old - 1.0 / value) for f in forces])
+    # each interface kept where it is measured (as in place_interfaces)
+    params = cand.candidate(name).shifted(params, old, value, value - old, forces)
     rest = [c for c in chosen if c != name]
     per_bag = [k for k in per_bag if k[0] != name]
     held = refine_layered(trials, params, fit.held, effects, fit_effects=rest, per_bag=per_bag,

@@ -22,9 +22,8 @@ follows for the promising ones. Everything model-specific goes through the backe
 """
 
 from . import candidates as cand
-from .candidates import REMAPS
 from .scoring import criterion
-from ..model.effects import SPECS
+from ..model.effects import effect_object, SPECS
 
 
 def screen_candidate(be, trials, current, chosen, name, sigma, screen_nfev=6):
@@ -51,7 +50,8 @@ def screen_fits(be, trials, current, chosen, name, sigma, screen_nfev=6):
     per_bag = cand.per_recording_of(chosen + [name])
     fits = []
     bags = sorted({str(tr.bag) for tr in trials})
-    for start in cand.starts(name, trials, sims, sigma) + be.starts(name, trials, current):
+    for start in (cand.candidate(name).starts(trials, sims, sigma)
+                  + be.starts(name, trials, current)):
         start = dict(start)
         own = {f'{name}.{key}': [float(vals.get(b, start[key])) for b in bags]
                for key, vals in start.pop('_per_bag', {}).items()}
@@ -98,10 +98,11 @@ def joint_starts(fits, name):
     """
     Return the screened fits the joint fit of ``name`` starts from (``fits`` best first).
 
-    The best; for a depth remap (:data:`REMAPS`) also the best at a different value, since
+    The best; for a depth remap (:attr:`..model.effects.Effect.static_remap`) also the best
+    at a different value, since
     with the base held its screening cost says little (the cubic has absorbed the remap).
     """
-    if name not in REMAPS:
+    if not effect_object(name).static_remap:
         return fits[:1]
     return fits[:1] + [f for f in fits[1:] if _distinct(f, fits[0], name)][:1]
 
@@ -121,7 +122,7 @@ def fit_candidate(be, trials, current, chosen, name, sigma, max_nfev, screen_nfe
     fits = screen_fits(be, trials, current, chosen, name, sigma, screen_nfev)
     if not fits:
         return None
-    if name not in REMAPS and fits[0].cost > current.cost * (1.0 - 1e-4):
+    if not effect_object(name).static_remap and fits[0].cost > current.cost * (1.0 - 1e-4):
         return fits[0]
     return joint_best(be, trials, joint_starts(fits, name), chosen, name, sigma, max_nfev)
 

@@ -37,7 +37,6 @@ import numpy as np
 
 from . import candidates as cand
 from .backend import alternate, Backend, own_effects, say, step_budget, without_effects
-from .candidates import REMAPS
 from .scoring import criterion
 from ..identify.entry import refine_estimated_entries
 from ..identify.fracture import find_fracture
@@ -47,6 +46,7 @@ from ..identify.report import fit_extra, insertion_speed_max
 from ..identify.three_phase_fit import (fit_three_phase, FRACTURE_REACH, polish_fracture_scales,
                                         refine, soft_l1_cost, STAGED_NFEV)
 from ..model import phases as ph
+from ..model.effects import effect_object, TIME_SIDE
 from ..model.three_phase import ThreePhaseModel
 from ..progress import step as progress_step
 
@@ -81,10 +81,12 @@ def _subset_fit(fit, keep, trials):
 
 def _drop_lag(effects, trial):
     """Return the samples by which the measured drop trails the tissue fracture (a delay)."""
-    if 'sensor_delay' not in effects or trial.t.size < 2:
+    delays = [effect_object(n).time_shift(effects[n]) for n in effects
+              if effect_object(n).side == TIME_SIDE]
+    if not delays or trial.t.size < 2:
         return 0
     dt = float(np.median(np.diff(trial.t)))
-    return int(round(effects['sensor_delay']['delay'] / dt)) if dt > 0 else 0
+    return int(round(sum(delays) / dt)) if dt > 0 else 0
 
 
 def _fracture_index(params, effects, trial):
@@ -154,15 +156,13 @@ def remapped_stiffness(trials, fit, name, start):
     ``F_S'(x_seen) = F_S(x)``: the start then differs from the baseline only where the two
     are truly different (the contact onset, the high forces).
     """
-    if name not in REMAPS:
+    effect = effect_object(name)
+    if not effect.static_remap:
         return fit.params
     xs, xsn = [], []
     for tr, sim in zip(trials, fit.predict(trials)):
         m = (sim.phase == ph.DEFORMATION) & (tr.v > 0)
-        if name == 'contact_offset':
-            seen = tr.x - start['x0']
-        else:
-            seen = tr.x - sim.tissue_force / max(start['k_t'], 1e-9)
+        seen = effect.seen(start, tr.t, tr.x, tr.v, sim.tissue_force)[0]
         m &= seen > 0
         xs.append(tr.x[m])
         xsn.append(seen[m])
@@ -405,20 +405,27 @@ def _restage_once(trials, fit, chosen, per_bag, sigma, max_nfev, undone=None, dr
                   per_bag=per_bag, start=start, max_nfev=step_budget(max_nfev), sigma=sigma)
 
 
-def _phases_kept_at_middle(fit, span, df):
+def _phases_kept_at_middle(fit, span, df, name):
     """
-    Return ``fit.per_bag`` with each recording's motion phase turned by ``-2 pi df t_mid``.
+    Return ``fit.per_bag`` with each recording's phase of ``name`` turned by ``-2 pi df t_mid``.
 
     After the frequency moves by ``df`` (Hz) the motion keeps its phase at the middle ``t_mid`` of
     the recording's span (s).
     """
-    key = '.'.join(cand.PHASE)
+    phase = (name, effect_object(name).phase_param)
+    key = '.'.join(phase)
     per_bag = dict(fit.per_bag or {})
     if key in per_bag:
         mids = [0.5 * sum(span.get(str(b), (0.0, 0.0))) for b in fit.bags]
-        per_bag[key] = [float(wrapped(cand.PHASE, phi - 2.0 * math.pi * df * mid))
+        per_bag[key] = [float(wrapped(phase, phi - 2.0 * math.pi * df * mid))
                         for phi, mid in zip(per_bag[key], mids)]
     return per_bag
+
+
+def _periodic(effects):
+    """Return the first of ``effects`` with a frequency and a phase (a tissue motion), or None."""
+    return next((n for n in effects if effect_object(n).frequency_param
+                 and effect_object(n).phase_param), None)
 
 
 def motion_restarts(trials, fit, chosen, per_bag, sigma, max_nfev, steps=(0.15, 0.05, 0.025),
@@ -444,10 +451,12 @@ def motion_restarts(trials, fit, chosen, per_bag, sigma, max_nfev, steps=(0.15, 
     """
     span = recording_spans(trials)
     length = max(hi - lo for lo, hi in span.values())
+    name = _periodic(fit.effects)
+    key = effect_object(name).frequency_param if name is not None else None
     for step in steps:
-        if 'tissue_motion' not in fit.effects or not _above_noise(fit):
+        if name is None or not _above_noise(fit):
             break
-        motion = fit.effects['tissue_motion']
+        motion = fit.effects[name]
         best = fit
         for k in [k for k in range(-reach, reach + 1) if k]:
             # ``moved`` keeps ``fit``'s cost: restaged keeps a round only when it beats that,
@@ -455,8 +464,8 @@ def motion_restarts(trials, fit, chosen, per_bag, sigma, max_nfev, steps=(0.15, 
             # recording's phase is kept at the middle of its span, where the fit matched it
             df = k * step / length
             moved = replace(fit, effects=fit.effects.copy().add(
-                'tissue_motion', **{**motion, 'f': motion['f'] + df}),
-                per_bag=_phases_kept_at_middle(fit, span, df))
+                name, **{**motion, key: motion[key] + df}),
+                per_bag=_phases_kept_at_middle(fit, span, df, name))
             again = restaged(trials, moved, chosen, per_bag, sigma, max_nfev, forced=True)
             if again is not moved and criterion(again) < criterion(best):
                 best = again
@@ -538,9 +547,11 @@ def motion_scan(trials, fit, chosen, name, sigma, max_nfev, progress=None):
     :data:`SCAN_KEEP` lowest local minima of that coarse pass are restaged in full, and the
     best is carried to every recording: the base held at it, each recording's phase from
     the periodogram of what the motion-free model leaves, then the joint fit restaged.
-    ``name`` must be ``'tissue_motion'`` (other effects: None).
+    ``name`` must be a scanned effect (:attr:`.candidates.Candidate.scanned`, the tissue
+    motion; other effects: None).
     """
-    if name != 'tissue_motion':
+    scanned = cand.candidate(name)
+    if not scanned.scanned:
         return None
     keep = sorted(_scan_trials(trials))     # the fits keep the trials' order
     if not keep:
@@ -565,7 +576,7 @@ def motion_scan(trials, fit, chosen, name, sigma, max_nfev, progress=None):
     # term) leaves them where they are, so one search serves every frequency
     drops = _drops(sub, without_effects(sub, sub_fit))
     coarse = []
-    for k, start in enumerate(cand.motion_grid(sub, sub_fit.predict(sub), grid)):
+    for k, start in enumerate(scanned.scan_starts(sub, sub_fit.predict(sub), grid)):
         coarse.append(_restage_once(sub, with_motion(sub_fit, name, start, [bag]), with_it,
                                     per_bag, sigma, max_nfev, drops=drops, staged_nfev=nfev))
         if (k + 1) % 10 == 0 or k + 1 == grid.size:
@@ -586,7 +597,7 @@ def motion_scan(trials, fit, chosen, name, sigma, max_nfev, progress=None):
     held_base = refine(trials, best.params, best.held, others, fit_effects=(),
                        fit_model=False, max_nfev=8, sigma=sigma, start=None)
     motion = dict(best.effects[name])
-    start = cand.motion_grid(trials, held_base.predict(trials), [motion['f']])
+    start = scanned.scan_starts(trials, held_base.predict(trials), [motion['f']])
     if not start:
         return None
     start = {**start[0], 'A': motion['A'], 'f': motion['f']}

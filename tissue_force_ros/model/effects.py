@@ -137,23 +137,222 @@ def _p(*args, **kw):
     return ParamSpec(*args, **kw)
 
 
-EFFECT_SPECS = (
-    EffectSpec('shaft_friction', (
+#: what an effect acts on: the force (a term added to the tissue's or the sensor's), the depth
+#: the tissue sees (a remap of ``x``) or the time of the measured force (a delay)
+FORCE_SIDE, DEPTH_SIDE, TIME_SIDE = 'force', 'depth', 'time'
+
+
+class Effect:
+    """
+    One effect of the library: what is special about it, in one object.
+
+    The base class holds the defaults ("nothing special"); each built-in effect is a subclass
+    (one instance each, :data:`BUILTIN_EFFECTS`) and a registered user effect is a
+    :class:`UserEffect`, so every caller asks the object (:func:`effect_object`) instead of
+    testing the name. In the manner of pysindy's ``BaseFeatureLibrary`` / ``CustomLibrary``:
+    the base defines the interface, a subclass (or a user's functions) fills it in. The
+    diagnosis' side of an effect (starting values read off a residual, the backends' hooks)
+    is :mod:`..diagnose.candidates`, keyed by these objects.
+
+    Attributes
+    ----------
+    spec : EffectSpec
+        Name, parameters (SI), phases, sentence and neutral values.
+    side : str
+        :data:`FORCE_SIDE` (default), :data:`DEPTH_SIDE` (the tissue sees another depth) or
+        :data:`TIME_SIDE` (the force is read later).
+    moves_fracture : bool
+        The effect moves where the model's fracture drop lands in the measured signal (a
+        depth remap or a delay; ``identify.three_phase_fit.fracture_shift`` knows it).
+    static_remap : bool
+        A fixed remap of the depth that the baseline's stiffness has absorbed (a surface
+        offset, a compliance): the backends re-express the baseline for its starts.
+    origin_param : str or None
+        The parameter that is the depth origin (m), when the effect is the surface's place.
+    frequency_param : str or None
+        The frequency parameter (Hz) of a periodic effect.
+    depth_param : str or None
+        The depth parameter (m) the effect's signature needs the front to pass.
+    inverse_strength : bool
+        No effect is the strength parameter at infinity (screened as its inverse).
+    tied_lower : dict
+        ``{param: (base-model parameter, factor)}``: the value at least ``factor`` times the
+        base model's (SPEC section 4).
+    separate : str
+        Which experiment separates the effect from the base parameters it resembles.
+    stream_window : int
+        Samples a user term needs per streaming step (0: batch only); built-in effects are
+        streamed by the model kernels and keep 0 here.
+
+    """
+
+    spec: EffectSpec
+    side: str = FORCE_SIDE
+    moves_fracture: bool = False
+    static_remap: bool = False
+    origin_param: str | None = None
+    frequency_param: str | None = None
+    depth_param: str | None = None
+    inverse_strength: bool = False
+    tied_lower: Mapping[str, tuple[str, float]] = {}
+    separate: str = ''
+    stream_window: int = 0
+
+    @property
+    def name(self) -> str:
+        """The effect's canonical name."""
+        return self.spec.name
+
+    @property
+    def params(self) -> tuple[ParamSpec, ...]:
+        """The effect's parameter specs, in kernel order."""
+        return self.spec.params
+
+    @property
+    def param_names(self) -> tuple[str, ...]:
+        """The canonical parameter names, in kernel order."""
+        return self.spec.param_names
+
+    @property
+    def strength_params(self) -> tuple[str, ...]:
+        """The parameters that carry the effect's size (their neutral values: no effect)."""
+        return tuple(self.spec.neutral) or (self.spec.params[0].name,)
+
+    @property
+    def phase_param(self) -> str | None:
+        """The name of the effect's phase parameter (one with a period), or None."""
+        return next((q.name for q in self.spec.params if q.period), None)
+
+    def seen(self, values: Mapping[str, float], t: ArrayLike, x: np.ndarray, v: np.ndarray,
+             force_prev: ArrayLike = 0.0) -> tuple[np.ndarray, np.ndarray]:
+        """
+        Return ``(x, v)`` as the tissue sees them with this effect (default: unchanged).
+
+        Parameters
+        ----------
+        values : mapping of str to float
+            The effect's parameter values, SI.
+        t : array_like
+            Time, s from the recording's first sample.
+        x : numpy.ndarray
+            Depth so far remapped, m.
+        v : numpy.ndarray
+            Speed so far remapped, m/s.
+        force_prev : array_like, default 0.0
+            Tissue force of the previous step, N.
+
+        Returns
+        -------
+        x : numpy.ndarray
+            Depth the tissue sees, m.
+        v : numpy.ndarray
+            Speed the tissue sees, m/s.
+
+        """
+        return x, v
+
+    def time_shift(self, values: Mapping[str, float]) -> float:
+        """
+        Return how much later the measured force shows the tissue's, s (default 0).
+
+        Parameters
+        ----------
+        values : mapping of str to float
+            The effect's parameter values, SI.
+
+        Returns
+        -------
+        float
+            The delay, s.
+
+        """
+        return 0.0
+
+    def check(self, values: Mapping[str, float], base: Mapping[str, float]) -> list[str]:
+        """
+        Return the broken :attr:`tied_lower` conditions against base-model values ``base``.
+
+        Parameters
+        ----------
+        values : mapping of str to float
+            The effect's parameter values, SI.
+        base : mapping of str to float
+            Base-model parameter values (e.g. ``{'tau_s': 0.05}``); missing ones are not checked.
+
+        Returns
+        -------
+        list of str
+            One sentence per broken condition.
+
+        """
+        problems = []
+        for key, (ref, factor) in self.tied_lower.items():
+            if ref in base and values[key] < factor * base[ref]:
+                q = next(q for q in self.spec.params if q.name == key)
+                problems.append(f'{self.name}.{key} = {values[key]:.6g} {q.unit} must be >= '
+                                f'{factor:g} {ref} = {factor * base[ref]:.6g} {q.unit}')
+        return problems
+
+    def start_values(self, trials: list, sims: list, sigma: float) -> list[dict[str, float]]:
+        """
+        Return starting values for the diagnosis' joint fit: one start at the defaults.
+
+        Parameters
+        ----------
+        trials : list
+            The trials (with ``t, x, v, f``).
+        sims : list
+            The baseline Simulations.
+        sigma : float
+            The noise level, N.
+
+        Returns
+        -------
+        list of dict
+            One ``{param: value}`` per start, canonical names, every parameter.
+
+        """
+        return [{p.name: p.default for p in self.spec.params}]
+
+    def __repr__(self):
+        return f'{type(self).__name__}({self.name!r})'
+
+
+class ShaftFriction(Effect):
+    """Friction along the shaft inside the cut (SPEC section 4, ``shaft_friction``)."""
+
+    spec = EffectSpec('shaft_friction', (
         _p('c_f', 2.0e3, 0.0, 1.0e6, 'N/m', 'Coulomb friction per metre of shaft past x_f*'),
         _p('b_f', 0.0, 0.0, 1.0e8, 'N*s/m^2', 'viscous friction per metre of shaft and m/s'),
         _p('v_s', 5.0e-4, 1.0e-6, 0.1, 'm/s', 'speed scale of the tanh stick-slip smoothing'),
     ), ('cutting', 'hold', 'retract'), False,
         'Friction along the shaft inside the cut adds {c_f:.3g} N per metre of shaft past '
         'where the cut began, resisting the motion in both directions.',
-        {'c_f': 0.0, 'b_f': 0.0}),
-    EffectSpec('slow_relaxation', (
+        {'c_f': 0.0, 'b_f': 0.0})
+    separate = ('holds and retractions after fracture separate shaft friction from the '
+                'cutting slope a(v); insert-only recordings cannot')
+
+
+class SlowRelaxation(Effect):
+    """A second, slow Maxwell branch (``slow_relaxation``); ``tau2 >= 10 tau_s``."""
+
+    spec = EffectSpec('slow_relaxation', (
         _p('K2', 1.0e4, 0.0, 1.0e8, 'N/m', 'stiffness of the second Maxwell branch'),
         _p('tau2', 1.0, 1.0e-3, 1.0e3, 's', 'relaxation time of the second branch (>= 10 tau_s)',
            aliases=('tau_2', 'tau')),
     ), ('deformation', 'hold', 'cutting', 'retract'), False,
         'A slow viscoelastic branch (K2 = {K2:.3g} N/m, tau2 = {tau2:.3g} s) makes the force '
-        'relax during holds and depend on the speed history.', {'K2': 0.0}),
-    EffectSpec('secondary_fracture', (
+        'relax during holds and depend on the speed history.', {'K2': 0.0})
+    # a slow relaxation is slow against the tissue's own branch
+    tied_lower = {'tau2': ('tau_s', 10.0)}
+    separate = ('holds of several seconds (longer than tau2) at more than one depth '
+                'separate a slow branch from K1, tau_s and the specimen scales')
+
+
+class SecondaryFracture(Effect):
+    """A second, deeper structure that fractures at ``x2`` (``secondary_fracture``)."""
+
+    spec = EffectSpec('secondary_fracture', (
         _p('dF', 50.0, 0.0, 1.0e4, 'N', 'height of the extra peak before x2',
            aliases=('delta_F', 'DeltaF', 'dF_2')),
         _p('w', 1.0e-3, 1.0e-5, 5.0e-3, 'm', 'width over which the extra force rises',
@@ -162,33 +361,120 @@ EFFECT_SPECS = (
            aliases=('x_2',)),
     ), ('cutting',), False,
         'A second, deeper structure fractures at {x2:.4g} m: the force rises by {dF:.3g} N over '
-        'the last {w:.3g} m before it and drops when the front passes.', {'dF': 0.0}),
-    EffectSpec('sensor_bias_drift', (
+        'the last {w:.3g} m before it and drops when the front passes.', {'dF': 0.0})
+    depth_param = 'x2'
+    separate = ('insertions deeper than the suspected structure at several speeds '
+                'show whether the extra peak stays at one depth')
+
+
+class SensorBiasDrift(Effect):
+    """An offset of the force sensor and its drift (``sensor_bias_drift``)."""
+
+    spec = EffectSpec('sensor_bias_drift', (
         _p('b0', 0.0, -1.0e3, 1.0e3, 'N', 'sensor offset at the first sample'),
         _p('b1', 0.0, -1.0e2, 1.0e2, 'N/s', 'sensor drift rate'),
     ), ('free', 'deformation', 'cutting', 'hold', 'retract'), True,
         'The force sensor reads {b0:.3g} N off zero, drifting by {b1:.3g} N/s; it is plainest '
-        'out of contact.', {'b0': 0.0, 'b1': 0.0}),
-    EffectSpec('sensor_delay', (
+        'out of contact.', {'b0': 0.0, 'b1': 0.0})
+    separate = ('a few seconds out of contact before and after each insertion pin '
+                'the offset and its drift')
+
+
+class SensorDelay(Effect):
+    """The force signal read ``delay`` late (``sensor_delay``): a time-side effect."""
+
+    spec = EffectSpec('sensor_delay', (
         _p('delay', 0.01, 0.0, 0.5, 's', 'measurement delay of the force signal',
            aliases=('Delta', 'delta', 'lag')),
     ), ('deformation', 'fracture'), True,
         'The force signal lags the motion by {delay:.3g} s, visible where the force changes '
         'fast.',
-        {'delay': 0.0}),
-    EffectSpec('tool_inertia', (
+        {'delay': 0.0})
+    side = TIME_SIDE
+    moves_fracture = True
+    separate = ('fast steps (contact, fracture, speed changes) recorded at a high sample '
+                'rate separate a delay from the viscous time constant tau_s')
+
+    def time_shift(self, values: Mapping[str, float]) -> float:
+        """
+        Return the delay ``values['delay']``, s.
+
+        Parameters
+        ----------
+        values : mapping of str to float
+            The effect's parameter values, SI.
+
+        Returns
+        -------
+        float
+            The delay, s.
+
+        """
+        return values['delay']
+
+
+class ToolInertia(Effect):
+    """The mass the sensor carries, ``m a`` (``tool_inertia``)."""
+
+    spec = EffectSpec('tool_inertia', (
         _p('m', 0.2, 0.0, 100.0, 'kg', 'mass between the sensor and the tip (a hand-held or '
            'robot-held tool: < 5 kg; a stage, motor or arm link carried by the sensor: more)',
            aliases=('mass',)),
     ), ('free', 'deformation', 'cutting', 'hold', 'retract'), True,
         'The sensor also carries a tool mass of {m:.3g} kg, adding m*a during accelerations.',
-        {'m': 0.0}),
-    EffectSpec('contact_offset', (
+        {'m': 0.0})
+    separate = ('strong accelerations out of contact (a back-and-forth move in free '
+                'space) measure the tool mass alone')
+
+
+class ContactOffset(Effect):
+    """The real surface at ``x0`` (``contact_offset``): the tissue sees ``x - x0``."""
+
+    spec = EffectSpec('contact_offset', (
         _p('x0', 0.0, -0.02, 0.02, 'm', 'depth where the real surface sits', aliases=('x_0',)),
     ), ('deformation',), False,
         'The tissue surface sits at {x0:.3g} m along the axis, not at the assumed entry point.',
-        {'x0': 0.0}),
-    EffectSpec('tissue_motion', (
+        {'x0': 0.0})
+    side = DEPTH_SIDE
+    moves_fracture = True
+    static_remap = True
+    origin_param = 'x0'
+    separate = ('a known entry point (setup record) or a slow approach through the '
+                'surface separates a surface offset from the stiffness polynomial')
+
+    def seen(self, values: Mapping[str, float], t: ArrayLike, x: np.ndarray, v: np.ndarray,
+             force_prev: ArrayLike = 0.0) -> tuple[np.ndarray, np.ndarray]:
+        """
+        Return ``(x - x0, v)``.
+
+        Parameters
+        ----------
+        values : mapping of str to float
+            The effect's parameter values, SI.
+        t : array_like
+            Time, s from the recording's first sample.
+        x : numpy.ndarray
+            Depth so far remapped, m.
+        v : numpy.ndarray
+            Speed so far remapped, m/s.
+        force_prev : array_like, default 0.0
+            Tissue force of the previous step, N.
+
+        Returns
+        -------
+        x : numpy.ndarray
+            Depth the tissue sees, m.
+        v : numpy.ndarray
+            Speed the tissue sees, m/s.
+
+        """
+        return x - values['x0'], v
+
+
+class TissueMotion(Effect):
+    """The surface moves, ``A sin(2 pi f t + phi)`` (``tissue_motion``); ``phi`` per recording."""
+
+    spec = EffectSpec('tissue_motion', (
         _p('A', 5.0e-4, 0.0, 0.02, 'm', 'amplitude of the surface motion',
            aliases=('amplitude',)),
         _p('f', 0.25, 0.01, 50.0, 'Hz', 'frequency of the surface motion',
@@ -197,21 +483,110 @@ EFFECT_SPECS = (
            aliases=('phase',), per_recording=True, period=2.0 * math.pi),
     ), ('deformation', 'cutting', 'hold', 'retract'), False,
         'The tissue moves periodically ({A:.3g} m at {f:.3g} Hz, e.g. breathing), modulating '
-        'the force wherever the tool is in contact.', {'A': 0.0}),
-    EffectSpec('tool_compliance', (
+        'the force wherever the tool is in contact.', {'A': 0.0})
+    side = DEPTH_SIDE
+    moves_fracture = True
+    frequency_param = 'f'
+    separate = ('recordings longer than several periods of the motion, and holds, '
+                'separate tissue motion from specimen variability')
+
+    def seen(self, values: Mapping[str, float], t: ArrayLike, x: np.ndarray, v: np.ndarray,
+             force_prev: ArrayLike = 0.0) -> tuple[np.ndarray, np.ndarray]:
+        """
+        Return ``(x - A sin(2 pi f t + phi), v - A 2 pi f cos(2 pi f t + phi))``.
+
+        Parameters
+        ----------
+        values : mapping of str to float
+            The effect's parameter values, SI.
+        t : array_like
+            Time, s from the recording's first sample.
+        x : numpy.ndarray
+            Depth so far remapped, m.
+        v : numpy.ndarray
+            Speed so far remapped, m/s.
+        force_prev : array_like, default 0.0
+            Tissue force of the previous step, N.
+
+        Returns
+        -------
+        x : numpy.ndarray
+            Depth the tissue sees, m.
+        v : numpy.ndarray
+            Speed the tissue sees, m/s.
+
+        """
+        w = 2.0 * math.pi * values['f']
+        arg = w * np.asarray(t, dtype=float) + values['phi']
+        return x - values['A'] * np.sin(arg), v - values['A'] * w * np.cos(arg)
+
+
+class ToolCompliance(Effect):
+    """The tool and its mount yield (``tool_compliance``): the tissue sees ``x - F/k_t``."""
+
+    spec = EffectSpec('tool_compliance', (
         _p('k_t', 1.0e5, 1.0e2, 1.0e10, 'N/m', 'axial stiffness of the tool and its mount',
            aliases=('kt', 'k')),
     ), ('deformation', 'cutting'), False,
         'The tool and its mount yield ({k_t:.3g} N/m): the tip lags the measured pose by F/k_t '
-        'at high forces.', {}),
-)
+        'at high forces.', {})
+    side = DEPTH_SIDE
+    moves_fracture = True
+    static_remap = True
+    inverse_strength = True
+    separate = ('holds at high force (the tip creeps forward as the force relaxes) and '
+                'an independent tip measurement separate tool compliance from tissue '
+                'stiffness')
+
+    @property
+    def strength_params(self) -> tuple[str, ...]:
+        """Return ``('k_t',)``: no effect is ``k_t`` -> infinity, not a neutral value."""
+        return ('k_t',)
+
+    def seen(self, values: Mapping[str, float], t: ArrayLike, x: np.ndarray, v: np.ndarray,
+             force_prev: ArrayLike = 0.0) -> tuple[np.ndarray, np.ndarray]:
+        """
+        Return ``(x - F/k_t, v)``, ``F`` the tissue force of the previous step.
+
+        Parameters
+        ----------
+        values : mapping of str to float
+            The effect's parameter values, SI.
+        t : array_like
+            Time, s from the recording's first sample.
+        x : numpy.ndarray
+            Depth so far remapped, m.
+        v : numpy.ndarray
+            Speed so far remapped, m/s.
+        force_prev : array_like, default 0.0
+            Tissue force of the previous step, N.
+
+        Returns
+        -------
+        x : numpy.ndarray
+            Depth the tissue sees, m.
+        v : numpy.ndarray
+            Speed the tissue sees, m/s.
+
+        """
+        return x - np.asarray(force_prev, dtype=float) / values['k_t'], v
+
+
+#: the nine built-in effects of SPEC section 4, in kernel slot order (one object each)
+BUILTIN_EFFECTS = (ShaftFriction(), SlowRelaxation(), SecondaryFracture(), SensorBiasDrift(),
+                   SensorDelay(), ToolInertia(), ContactOffset(), TissueMotion(),
+                   ToolCompliance())
+EFFECT_SPECS = tuple(e.spec for e in BUILTIN_EFFECTS)
+_BUILTIN = {e.name: e for e in BUILTIN_EFFECTS}
+# the depth remaps in the kernels' order (model_kinematics)
+_DEPTH_REMAPS = tuple(e for e in BUILTIN_EFFECTS if e.side == DEPTH_SIDE)
 
 SPECS = {s.name: s for s in EFFECT_SPECS}
 
 #: SPEC section 4's conditions that tie an effect parameter to a base-model one:
 #: ``(effect, parameter) -> (base parameter, factor)``, the effect's value at least ``factor``
-#: times the base's (a slow relaxation is slow against the tissue's own branch: tau2 >= 10 tau_s)
-TIED_LOWER = {('slow_relaxation', 'tau2'): ('tau_s', 10.0)}
+#: times the base's (each effect's :attr:`Effect.tied_lower`)
+TIED_LOWER = {(e.name, key): tie for e in BUILTIN_EFFECTS for key, tie in e.tied_lower.items()}
 EFFECT_NAMES = tuple(SPECS)
 EFFECT_INDEX = {name: i for i, name in enumerate(EFFECT_NAMES)}
 
@@ -387,16 +762,9 @@ def seen_kinematics(effects: Effects | Mapping[str, Mapping[str, float]], t: Arr
     """
     xm = np.array(x, dtype=float)
     vm = np.array(v, dtype=float)
-    if 'contact_offset' in effects:
-        xm = xm - effects['contact_offset']['x0']
-    if 'tissue_motion' in effects:
-        e = effects['tissue_motion']
-        w = 2.0 * math.pi * e['f']
-        arg = w * np.asarray(t, dtype=float) + e['phi']
-        xm = xm - e['A'] * np.sin(arg)
-        vm = vm - e['A'] * w * np.cos(arg)
-    if 'tool_compliance' in effects:
-        xm = xm - np.asarray(force_prev, dtype=float) / effects['tool_compliance']['k_t']
+    for e in _DEPTH_REMAPS:          # the kernels' order: offset, motion, compliance
+        if e.name in effects:
+            xm, vm = e.seen(effects[e.name], t, xm, vm, force_prev)
     return xm, vm
 
 
@@ -406,10 +774,26 @@ def _default_starts(spec):
     return starts
 
 
-@dataclass(frozen=True)
-class UserEffect:
+class UserEffect(Effect):
     """
     A registered user effect: its spec, its term and what the diagnosis needs.
+
+    An :class:`Effect` like the nine (the same questions have the same answers for it: a
+    force-side term, strength parameters from its neutral values...), with the additive term
+    and the starting values the user gave.
+
+    Parameters
+    ----------
+    spec : EffectSpec
+        The effect's spec.
+    term : callable
+        ``term(ctx, **params) -> array`` of N.
+    starts : callable
+        ``starts(trials, sims, sigma) -> [{param: value}, ...]``.
+    separate : str, default ''
+        Which experiment separates the effect from look-alike base parameters.
+    stream_window : int, default 0
+        Samples the term needs per streaming step (0: batch only).
 
     Attributes
     ----------
@@ -430,16 +814,22 @@ class UserEffect:
 
     """
 
-    spec: EffectSpec
-    term: object
-    starts: object
-    separate: str = ''
-    stream_window: int = 0
+    def __init__(self, spec: EffectSpec, term: Callable[..., ArrayLike],
+                 starts: Callable[..., Iterable[Mapping[str, float]]], separate: str = '',
+                 stream_window: int = 0) -> None:
+        self.spec = spec
+        self.term = term
+        self.starts = starts
+        self.separate = separate
+        self.stream_window = stream_window
 
-    @property
-    def name(self) -> str:
-        """The effect's name."""
-        return self.spec.name
+    def __eq__(self, other):
+        return (type(other) is type(self) and
+                (self.spec, self.term, self.starts, self.separate, self.stream_window)
+                == (other.spec, other.term, other.starts, other.separate, other.stream_window))
+
+    def __hash__(self):
+        return hash((self.spec.name, self.term, self.starts, self.separate, self.stream_window))
 
     def evaluate(self, ctx: TermContext, values: Mapping[str, float]) -> np.ndarray:
         """
@@ -698,6 +1088,32 @@ def unregister_effect(name: str) -> bool:
         raise ValueError(f'{name!r} is a built-in effect and cannot be unregistered')
     SPECS.pop(name, None)
     return _USER.pop(name, None) is not None
+
+
+def effect_object(name: str) -> Effect:
+    """
+    Return the :class:`Effect` ``name``: one of the nine or a registered user effect.
+
+    Parameters
+    ----------
+    name : str
+        Effect name.
+
+    Returns
+    -------
+    Effect
+        The effect's object (a :class:`UserEffect` for a registered one).
+
+    Raises
+    ------
+    ValueError
+        If no effect of that name is known.
+
+    """
+    found = _BUILTIN.get(name) or _USER.get(name)
+    if found is None:
+        raise ValueError(f'unknown effect {name!r}; known: {", ".join(effect_names())}')
+    return found
 
 
 def user_effect(name: str) -> UserEffect | None:
@@ -1028,11 +1444,10 @@ class Effects:
                 elif not (p.lower <= val <= p.upper):
                     problems.append(f'{name}.{p.name} = {val:.6g} {p.unit} is outside '
                                     f'[{p.lower:.6g}, {p.upper:.6g}]')
-        if 'slow_relaxation' in self and tau_s is not None:
-            tau2 = self._values['slow_relaxation']['tau2']
-            if tau2 < 10.0 * tau_s:
-                problems.append(f'slow_relaxation.tau2 = {tau2:.6g} s must be >= 10 tau_s '
-                                f'= {10.0 * tau_s:.6g} s')
+        if tau_s is not None:
+            for name in self:
+                if name in _BUILTIN:
+                    problems += _BUILTIN[name].check(self._values[name], {'tau_s': tau_s})
         return problems
 
     def arrays(self) -> tuple[np.ndarray, np.ndarray]:

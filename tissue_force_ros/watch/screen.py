@@ -17,7 +17,7 @@ The fast effect screen: a region's residual projected onto each library effect's
 
 For every effect of the library (:func:`..model.effects.effect_names`, user effects included)
 the sensitivity of the measured force to the effect's strength parameters
-(:func:`..diagnose.candidates.strength_params`) is the difference of two batch runs of the
+(:attr:`..model.effects.Effect.strength_params`) is the difference of two batch runs of the
 model over the samples (:meth:`..model.base.Model.simulate`, the kernel the node steps): the
 effect at its current strength (neutral when the model lacks it) and one step ``h`` stronger,
 ``S = (F(theta + h) - F(theta)) / h``; the other parameters of the effect keep their defaults
@@ -35,7 +35,7 @@ import math
 import numpy as np
 from scipy.optimize import lsq_linear
 
-from ..model.effects import effect_names, SPECS
+from ..model.effects import effect_names, effect_object, SPECS
 
 #: relative size of the strength step (of the default or of the upper bound)
 STEP = 0.05
@@ -60,8 +60,7 @@ class Match:
 
 
 def _strength_params(name: str) -> tuple:
-    from ..diagnose.candidates import strength_params
-    return strength_params(name)
+    return effect_object(name).strength_params
 
 
 def _step(p, current: float) -> float:
@@ -82,22 +81,24 @@ def _columns(model, name: str, t, x, v, base, period_s=None):
     ``column`` is ``(F(theta + h) - F(theta)) / h`` in N per unit of the parameter.
     """
     spec = SPECS[name]
+    effect = effect_object(name)
     current = dict(model.effects[name]) if name in model.effects else {}
     params = {p.name: p for p in spec.params}
-    if name == 'tool_compliance':
+    if effect.inverse_strength:
         # no compliance is k_t -> infinity: screen 1/k_t from a stiff tool
-        k0 = float(current.get('k_t', 0.0)) or 1e7
+        (key,) = effect.strength_params
+        k0 = float(current.get(key, 0.0)) or 1e7
         eff = model.effects.copy()
-        eff.add(name, **{**current, 'k_t': k0})
+        eff.add(name, **{**current, key: k0})
         col = (type(model)(model.params, eff, check=False).simulate(t, x, v).force - base)
         # F(1/k) - F(0) ~ (1/k) S: the column per unit of 1/k_t, the value the compliance 1/k_t
-        yield 'k_t', k0, 1.0 / k0, col * k0
+        yield key, k0, 1.0 / k0, col * k0
         return
     phases = [None]
     extra = {}
-    if name == 'tissue_motion':
+    if effect.frequency_param and effect.phase_param:   # a periodic effect: two phases
         if period_s:
-            extra['f'] = 1.0 / period_s
+            extra[effect.frequency_param] = 1.0 / period_s
         phases = [0.0, 0.5 * math.pi]
     for key in _strength_params(name):
         p = params.get(key)
@@ -110,7 +111,7 @@ def _columns(model, name: str, t, x, v, base, period_s=None):
             settings = {q.name: float(current.get(q.name, q.default)) for q in spec.params}
             settings.update(extra)
             if phi is not None:
-                settings['phi'] = phi
+                settings[effect.phase_param] = phi
             settings[key] = value
             ref = base
             if name not in model.effects or any(settings[k] != current.get(k) for k in
@@ -135,7 +136,7 @@ def _bounded_fit(X, y, found, name):
     spec = {p.name: p for p in SPECS[name].params}
     keys = [key for key, *_ in found]
     lo, hi = np.full(len(found), -np.inf), np.full(len(found), np.inf)
-    if name != 'tool_compliance':
+    if not effect_object(name).inverse_strength:
         for j, (key, value, _h, _c) in enumerate(found):
             if keys.count(key) == 1 and key in spec:
                 lo[j], hi[j] = spec[key].lower - value, spec[key].upper - value
@@ -226,7 +227,7 @@ def screen(model, t, x, v, r, mask, terms=(), model_force=None, model_slope=None
         strengths = {}
         spec = {p.name: p for p in SPECS[name].params}
         for key, rows in fitted.items():
-            if name == 'tool_compliance':       # the fitted 1/k_t, 1/(N/m)
+            if effect_object(name).inverse_strength:   # the fitted 1/k_t, 1/(N/m)
                 inv = rows[0][1]
                 strengths[key] = 1.0 / inv if inv > 0 else math.inf
                 score = score if inv > 0 else 0.0
