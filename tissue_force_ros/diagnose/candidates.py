@@ -20,6 +20,17 @@ values (``r ~ -delay * dF/dt``, ``r ~ m a``, ``r ~ -x0 dF/dx``...), but they are
 values: each candidate is then simulated inside the model and fitted jointly with the base
 parameters, because linearisations fail for delays, relaxation time constants and tissue
 motion. Nonconvex parameters get several starts.
+
+One :class:`Candidate` subclass per built-in effect holds the diagnosis' side of it: its
+starts from the residual and its hooks in the backends (the layered model's own starts, remap
+and interface placement; the three-phase model's frequency scan), each with the base class's
+default of nothing special; :func:`candidate` returns it (the base class around a registered
+user effect, whose starts are its own). The model side of the effect (what it is and moves)
+is its :class:`..model.effects.Effect`. These classes live here rather than in ``model/``
+because the starts read the residual through the diagnosis' region masks
+(:func:`.regions.loading`, :func:`.regions.fracture_depth`) and the hooks work on the fits
+of ``identify/``, which the physics core must not import; the layered cost they share with
+the backend is :mod:`.layered_costs`, below both.
 """
 
 import math

@@ -44,6 +44,16 @@ the kernel's measurement chain. :data:`EFFECT_NAMES` stays the nine (the kernel 
 force node) runs a user term registered with ``stream_window=N`` on the last ``N`` samples at
 each step and takes its last value: the same function, so streaming equals batch for a causal
 term that looks back at most ``N - 1`` samples; it refuses a term registered without one.
+
+Effects as objects: each built-in effect is a subclass of :class:`Effect`, one instance each
+(:data:`BUILTIN_EFFECTS`), carrying what is special about it (its spec, the side it acts on,
+whether it moves the fracture drop or the depth origin, its strength parameters, its
+"separate" text, its depth remap :meth:`Effect.seen`, its delay :meth:`Effect.time_shift`); a
+registered :class:`UserEffect` is an :class:`Effect` with the base class's answers. Code
+outside this module asks :func:`effect_object` instead of testing an effect's name
+(``tests/test_effect_objects.py``). The diagnosis' side of each effect (starting values read
+off a residual, the backends' hooks) is :mod:`..diagnose.candidates`, keyed by these objects:
+it needs the diagnosis' region masks and the fits, which the physics core does not import.
 """
 
 from __future__ import annotations
