@@ -49,16 +49,7 @@ DEFINING = ('model/effects.py', 'diagnose/candidates.py')
 #: modules whose effect-name dict keys and tuples are data (cases, presets), not tests
 DATA = ('cases/concealed.py', 'model/presets.py')
 #: name tests left in files others change: module -> (count, why)
-KNOWN = {
-    'identify/three_phase_joint.py': (
-        5, "files under speed work during issue 24: fracture_shift's 'sensor_delay' in "
-           'effects (to go: time_shift() of the time-side effects) and DROP_MOVERS, the four '
-           'names of the effects whose moves_fracture is set (to go: '
-           'tuple(e.name for e in BUILTIN_EFFECTS if e.moves_fracture); checked equal below)'),
-    'identify/three_phase_fractures.py': (
-        1, "loading_force's 'tool_compliance' not in effects (to go: a flag of the effects "
-           'whose depth remap needs the tissue force)'),
-}
+KNOWN = {}
 
 
 def _parents(tree):

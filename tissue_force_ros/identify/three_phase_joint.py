@@ -43,7 +43,7 @@ from .three_phase_fractures import (_rupturing, fracture_scale_at, polish_fractu
                                     SPECIMEN_SPREAD, speed_groups)
 from ..bag.trials import insertion_speed
 from ..model import phases as ph
-from ..model.effects import Effects, seen_kinematics
+from ..model.effects import BUILTIN_EFFECTS, effect_object, Effects, seen_kinematics
 from ..model.three_phase import ThreePhaseModel
 
 if TYPE_CHECKING:
@@ -128,13 +128,11 @@ def fracture_shift(effects: Effects, t: float, x: float, v: float, f: float) -> 
 
     """
     shift = x - float(seen_kinematics(effects, t, x, v, f)[0])
-    if 'sensor_delay' in effects:
-        shift += v * effects['sensor_delay']['delay']
-    return shift
+    return shift + v * sum(effect_object(n).time_shift(effects[n]) for n in effects)
 
 
 # the effects fracture_shift knows
-DROP_MOVERS = ('contact_offset', 'tissue_motion', 'tool_compliance', 'sensor_delay')
+DROP_MOVERS = tuple(e.name for e in BUILTIN_EFFECTS if e.moves_fracture)
 
 
 def refine(trials: Sequence[Trial], params: ThreePhaseParams,

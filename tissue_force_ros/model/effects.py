@@ -177,6 +177,9 @@ class Effect:
     static_remap : bool
         A fixed remap of the depth that the baseline's stiffness has absorbed (a surface
         offset, a compliance): the backends re-express the baseline for its starts.
+    remap_needs_force : bool
+        Its depth remap reads the tissue force (a compliance: ``f / k_t``), so a fit that
+        places a fracture through it needs the loading force.
     origin_param : str or None
         The parameter that is the depth origin (m), when the effect is the surface's place.
     frequency_param : str or None
@@ -200,6 +203,7 @@ class Effect:
     side: str = FORCE_SIDE
     moves_fracture: bool = False
     static_remap: bool = False
+    remap_needs_force: bool = False
     origin_param: str | None = None
     frequency_param: str | None = None
     depth_param: str | None = None
@@ -542,6 +546,7 @@ class ToolCompliance(Effect):
         'at high forces.', {})
     side = DEPTH_SIDE
     moves_fracture = True
+    remap_needs_force = True
     static_remap = True
     inverse_strength = True
     separate = ('holds at high force (the tip creeps forward as the force relaxes) and '
