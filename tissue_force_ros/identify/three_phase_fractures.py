@@ -25,6 +25,7 @@ break for the least cost, under a weak prior on the trial's rupture force
 from __future__ import annotations
 
 from concurrent.futures import Executor
+import math
 from typing import Callable, Sequence, TYPE_CHECKING
 
 import numpy as np
@@ -32,7 +33,7 @@ from numpy.typing import ArrayLike
 
 from .three_phase_base import _pmap, _simulate
 from ..model import phases as ph
-from ..model.effects import seen_kinematics
+from ..model.effects import effect_object, seen_kinematics
 
 if TYPE_CHECKING:
     from .fracture import FracturePoint
@@ -139,10 +140,11 @@ def loading_force(params: ThreePhaseParams, s_k: float, r_k: float, effects: Eff
     Returns
     -------
     numpy.ndarray or None
-        The tissue force, N per sample, or None without a ``tool_compliance``.
+        The tissue force, N per sample, or None when no effect's depth remap reads it (a
+        tool compliance's does).
 
     """
-    if 'tool_compliance' not in effects:
+    if not any(effect_object(n).remap_needs_force for n in effects):
         return None
     return _simulate(params.scaled(s_k, 2.0 * r_k), effects, trial).tissue_force
 
@@ -280,7 +282,10 @@ def polish_fracture_scales(trials: Sequence[Trial], params: ThreePhaseParams, s:
         if fracs is not None and k < len(fracs) and fracs[k] is None and tr.x[j0] > 0:
             # the data show no rupture: also a fracture point past the deepest sample
             scales.append(r[k] * NO_RUPTURE_MARGIN * float(np.max(tr.x)) / float(tr.x[j0]))
-        for rk in scales:
+        # a fracture scale is a positive factor on X_f(v): where the depth or speed the tissue
+        # sees (an offset, a motion, a compliance remaps them) puts no rupture ahead, the
+        # sample is no candidate (a negative scale's log stopped the joint fit)
+        for rk in (rk for rk in scales if math.isfinite(rk) and rk > 0):
             c = cost((_simulate(params.scaled(s[k], rk, *sp[:, k]), eff, tr).force - tr.f)
                      / sigma)
             if c < best[0]:
