@@ -454,7 +454,7 @@ def score_case(truth, params_path, diag_path, ident, dg):
             row['ident_error'] = f'{type(e).__name__}: {e}'
     # diagnosis
     row['verdict'] = None
-    row['named'] = []
+    row['named'], row['named_expected'] = [], []
     row['right'] = row['strict'] = False
     row['false_claims'] = []
     row['params'] = {}
