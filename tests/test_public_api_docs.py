@@ -13,7 +13,7 @@
 # limitations under the License.
 
 """
-The public API of ``model/``, ``bag/`` and ``identify/`` has type hints and numpydoc docstrings.
+The public API of ``model/``, ``bag/``, ``identify/``, ``diagnose/`` has hints and numpydoc.
 
 What is public is found, not listed: a top-level function or class of a module of
 :data:`SUBPACKAGES` is public when its name is in a subpackage ``__init__``'s ``__all__``, or
@@ -54,7 +54,7 @@ import pytest
 ROOT = pathlib.Path(__file__).resolve().parent.parent
 PKG = 'tissue_force_ros'
 #: the subpackages whose public API is checked
-SUBPACKAGES = ('model', 'bag', 'identify')
+SUBPACKAGES = ('model', 'bag', 'identify', 'diagnose')
 #: where uses of that API are looked for
 USER_DIRS = ('tissue_force_ros', 'tests', 'bench', 'tools', 'docs', 'launch')
 #: names the brief of issue 24 names as public API: the discovery must find each of them
@@ -360,7 +360,23 @@ def api_items():
 #: modules whose public API is not converted yet (issue 24 item 5): their items that lack
 #: something are expected failures; :func:`test_pending_modules_are_still_pending` fails once
 #: a module here has nothing left to convert, so that it is taken off the list
-PENDING = ()
+PENDING = (
+    'diagnose/backend',
+    'diagnose/candidates',
+    'diagnose/depth_lines',
+    'diagnose/engine',
+    'diagnose/failures',
+    'diagnose/given_model',
+    'diagnose/layered',
+    'diagnose/mapping',
+    'diagnose/regions',
+    'diagnose/registry',
+    'diagnose/report',
+    'diagnose/scoring',
+    'diagnose/selection',
+    'diagnose/summary',
+    'diagnose/three_phase',
+)
 
 _ITEMS = api_items()
 
