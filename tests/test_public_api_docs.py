@@ -363,18 +363,12 @@ def api_items():
 PENDING = (
     'diagnose/backend',
     'diagnose/candidates',
-    'diagnose/depth_lines',
     'diagnose/engine',
-    'diagnose/failures',
     'diagnose/given_model',
     'diagnose/layered',
-    'diagnose/mapping',
     'diagnose/regions',
-    'diagnose/registry',
-    'diagnose/report',
     'diagnose/scoring',
     'diagnose/selection',
-    'diagnose/summary',
     'diagnose/three_phase',
 )
 

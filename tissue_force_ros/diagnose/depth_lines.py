@@ -96,7 +96,21 @@ class DepthLine:
     depth_m: tuple
 
     def describe(self, sigma: float) -> str:
-        """Return one sentence: period, amplitude against the noise ``sigma`` (N), extent."""
+        """
+        Return one sentence: period, amplitude against the noise ``sigma`` (N), extent.
+
+        Parameters
+        ----------
+        sigma : float
+            The noise SD the amplitude is set against, N.
+
+        Returns
+        -------
+        str
+            The period (mm), amplitude (N and noise SDs), power against the noise's spectral
+            level and its threshold, and the insertions and speeds it is in phase in.
+
+        """
         return (f"periodic in depth in every speed's loading and cutting: a line at period "
                 f'{self.period_m * 1e3:.3g} mm, amplitude {self.amplitude_n:.3g} N '
                 f'({self.amplitude_n / sigma:.2f} noise SDs), {self.power:.0f} times the '

@@ -22,8 +22,11 @@ one diagnosis are collected by :func:`collected` (a context variable: concurrent
 threads or tasks keep their own lists).
 """
 
+from __future__ import annotations
+
 import contextlib
 import contextvars
+from typing import Callable, Iterator, Optional
 
 import numpy as np
 
@@ -35,8 +38,23 @@ NUMERICAL = (ValueError, ArithmeticError, np.linalg.LinAlgError)
 _FAILURES = contextvars.ContextVar('diagnosis_failures', default=None)
 
 
-def record_failure(step, effect, exc, progress=None):
-    """Note that ``step`` of ``effect`` failed with ``exc`` (the JSON's ``failures``)."""
+def record_failure(step: str, effect: str, exc: BaseException,
+                   progress: Optional[Callable[[str], None]] = None) -> None:
+    """
+    Note that ``step`` of ``effect`` failed with ``exc`` (the JSON's ``failures``).
+
+    Parameters
+    ----------
+    step : str
+        What failed (a candidate's fit, a calibration set, a held-out fold).
+    effect : str
+        The effect (candidate) whose step it was.
+    exc : BaseException
+        What it raised; its type and message are the entry's ``reason``.
+    progress : callable, optional
+        Told that the step failed and the diagnosis goes on without it.
+
+    """
     entry = {'step': step, 'effect': effect, 'reason': f'{type(exc).__name__}: {exc}'}
     failures = _FAILURES.get()
     if failures is not None:
@@ -52,8 +70,16 @@ def replay(entries):
 
 
 @contextlib.contextmanager
-def collected():
-    """Collect the failures recorded inside the ``with`` block into the list it yields."""
+def collected() -> Iterator[list]:
+    """
+    Collect the failures recorded inside the ``with`` block into the list it yields.
+
+    Yields
+    ------
+    list of dict
+        The failures recorded inside the block (``step``, ``effect``, ``reason`` each).
+
+    """
     failures = []
     token = _FAILURES.set(failures)
     try:

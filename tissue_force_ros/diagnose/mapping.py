@@ -35,24 +35,49 @@ list is (:mod:`.failures`): the engine's loops take it from there, and a task on
 the default, so nothing is mapped twice.
 """
 
+from __future__ import annotations
+
 import builtins
 import contextlib
 import contextvars
 import time
+from typing import Any, Callable, Iterable, Iterator, Optional
 
 #: the one-process mapper: the builtin ``map``
 serial = builtins.map
 _MAPPER = contextvars.ContextVar('diagnosis_mapper', default=serial)
 
 
-def current():
-    """Return the mapper of the diagnosis running (:data:`serial` outside one, on a worker)."""
+def current() -> Callable:
+    """
+    Return the mapper of the diagnosis running (:data:`serial` outside one, on a worker).
+
+    Returns
+    -------
+    callable
+        ``mapper(fn, items)``: an iterable of ``fn(item)`` in the order of ``items``.
+
+    """
     return _MAPPER.get()
 
 
 @contextlib.contextmanager
-def using(mapper):
-    """Map the pieces of a diagnosis run in the ``with`` block with ``mapper`` (None: serial)."""
+def using(mapper: Optional[Callable]) -> Iterator[None]:
+    """
+    Map the pieces of a diagnosis run in the ``with`` block with ``mapper`` (None: serial).
+
+    Parameters
+    ----------
+    mapper : callable or None
+        ``mapper(fn, items)``, an iterable of ``fn(item)`` in the order of ``items``; None
+        (or anything false) is :data:`serial`.
+
+    Yields
+    ------
+    None
+        Nothing: the block runs with the mapper set, the one before is restored after it.
+
+    """
     token = _MAPPER.set(mapper or serial)
     try:
         yield
@@ -103,9 +128,25 @@ class DaskMapper:
     A task's exception is raised when the loop reaches its item, as the builtin ``map`` would;
     the failures a task recorded (:func:`.failures.record_failure`) are added to the
     diagnosis's list at that point too.
+
+    Parameters
+    ----------
+    client : distributed.Client
+        The cluster's client the tasks are submitted to.
+
+    Attributes
+    ----------
+    client : distributed.Client
+        As given.
+    tasks : int
+        Tasks submitted.
+    task_s, task_cpu_s : list of float
+        The seconds and CPU seconds (its worker process's) each task took, s, in the order
+        read (for the benchmark and the tests).
+
     """
 
-    def __init__(self, client):
+    def __init__(self, client: Any) -> None:
         self.client = client
         #: tasks submitted; the seconds and CPU seconds (its worker process's) each took, in
         #: the order read (for the benchmark and the tests)
@@ -113,7 +154,27 @@ class DaskMapper:
         self.task_s = []
         self.task_cpu_s = []
 
-    def __call__(self, fn, items):
+    def __call__(self, fn: Callable[[Any], Any], items: Iterable) -> Iterator:
+        """
+        Map ``fn`` over ``items`` on the cluster; yield the results in the items' order.
+
+        Fewer than two items run here, with the builtin ``map``; otherwise ``fn`` is scattered
+        once and each item is one task.
+
+        Parameters
+        ----------
+        fn : callable
+            A function of one item; it and the items must pickle.
+        items : iterable
+            The items.
+
+        Returns
+        -------
+        iterator
+            ``fn(item)`` of each item, in their order; a task's exception is raised when its
+            item is reached.
+
+        """
         items = list(items)
         if len(items) < 2:
             return map(fn, items)

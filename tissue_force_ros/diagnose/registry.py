@@ -31,14 +31,32 @@ from .three_phase import THREE_PHASE
 BACKENDS = {b.name: b for b in (THREE_PHASE, LAYERED)}
 
 
-def backend_names():
-    """Return the names of the registered backends (the models the diagnosis knows)."""
+def backend_names() -> tuple:
+    """
+    Return the names of the registered backends (the models the diagnosis knows).
+
+    Returns
+    -------
+    tuple of str
+        The names, in the order of :data:`BACKENDS`.
+
+    """
     return tuple(BACKENDS)
 
 
 def backend(name: str) -> Backend:
     """
     Return the :class:`.backend.Backend` of the model ``name``.
+
+    Parameters
+    ----------
+    name : str
+        The model's name (``--model``, a parameter file's ``model``).
+
+    Returns
+    -------
+    Backend
+        Its backend.
 
     Raises
     ------
@@ -63,6 +81,11 @@ def register_backend(be: Backend, replace: bool = False) -> Backend:
     replace : bool
         Allow a backend of that name to be replaced (off by default: a second model of one
         name is an error).
+
+    Returns
+    -------
+    Backend
+        ``be`` itself.
 
     Raises
     ------

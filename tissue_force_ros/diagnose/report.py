@@ -22,6 +22,8 @@ With a given model (``diagnose --params``: ``fits['given']``) its force and resi
 too, and the samples of its significant regions are marked on the time axis.
 """
 
+from __future__ import annotations
+
 import html
 import os
 
@@ -30,8 +32,28 @@ import numpy as np
 from .summary import evidence_label, summary_text
 
 
-def write_report(folder, doc, fits):
-    """Write the plots and index.html into ``folder``; return the HTML path."""
+def write_report(folder: str, doc: dict, fits: dict) -> str:
+    """
+    Write the plots and index.html into ``folder``; return the HTML path.
+
+    Parameters
+    ----------
+    folder : str
+        The folder to write into; made if missing.
+    doc : dict
+        The diagnosis document (its ``findings``, each with ``where``'s ``depth_m`` in m shaded
+        on the residual over depth, and ``given_model`` when a model was given).
+    fits : dict
+        ``trials``, the ``baseline`` and ``final`` fits (their ``predict``); with a given model
+        also ``given`` (its simulation of each trial), ``given_labels`` and
+        ``given_regions``.
+
+    Returns
+    -------
+    str
+        The path of index.html.
+
+    """
     import matplotlib
     matplotlib.use('Agg')
     import matplotlib.pyplot as plt

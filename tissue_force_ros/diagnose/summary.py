@@ -27,8 +27,22 @@ def evidence_label(doc) -> str:
     return 'held-out' if str(doc.get('heldout', 'leave')).startswith('leave') else 'in-sample'
 
 
-def summary_text(doc) -> str:
-    """Return a few lines: verdict, baseline fit, each finding, what is left unexplained."""
+def summary_text(doc: dict) -> str:
+    """
+    Return a few lines: verdict, baseline fit, each finding, what is left unexplained.
+
+    Parameters
+    ----------
+    doc : dict
+        The diagnosis document (its ``verdict``, ``baseline``, ``findings``, ``unexplained``,
+        and, when present, ``identifiability`` and ``failures``).
+
+    Returns
+    -------
+    str
+        The lines, joined by newlines; noise in N, NRMSD figures in percent.
+
+    """
     b = doc['baseline']
     label = evidence_label(doc)
     lines = [f'verdict: {doc["verdict"]}  (model {doc["model"]}, {doc.get("n_trials", "?")} '
