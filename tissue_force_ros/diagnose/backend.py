@@ -89,6 +89,16 @@ class Backend(ABC):
         """
         Return the identification fit of the model alone (no effect) to ``trials``.
 
+        Parameters
+        ----------
+        trials : sequence of Trial
+            The insertions fitted.
+
+        Returns
+        -------
+        Fit
+            The fit of the model without effects.
+
         Raises
         ------
         ValueError
@@ -119,6 +129,11 @@ class Backend(ABC):
             ``anchor_scales``, ``threads``, ``tether``; an option without meaning for the
             model is ignored.
 
+        Returns
+        -------
+        Fit
+            The refined fit.
+
         """
 
     @abstractmethod
@@ -142,6 +157,11 @@ class Backend(ABC):
         params : model parameters, optional
             The model coefficients the candidate starts from (default: ``fit.params``).
 
+        Returns
+        -------
+        object
+            The ``start`` option of :meth:`refine` (model-specific: a fit or warm start).
+
         """
 
     @abstractmethod
@@ -152,6 +172,29 @@ class Backend(ABC):
 
         The placements (fracture samples, interfaces) are moved by a search between the
         gradient runs, at most ``rounds`` rounds.
+
+        Parameters
+        ----------
+        trials : sequence of Trial
+            The insertions.
+        fit : Fit
+            The fit to settle.
+        fit_effects : sequence of str
+            The names of the effects whose parameters are fitted.
+        per_bag : sequence of tuple
+            The ``(effect, parameter)`` pairs with one value per recording.
+        sigma : float
+            The force noise, N.
+        max_nfev : int
+            Model evaluations per parameter of a gradient run.
+        rounds : int, default 3
+            Most rounds of placement search and gradient run.
+
+        Returns
+        -------
+        Fit
+            The settled fit.
+
         """
 
     @abstractmethod
@@ -164,6 +207,21 @@ class Backend(ABC):
         task each on a cluster. The engine passes ``mapper`` only when it has a cluster, so a
         backend without the parameter still diagnoses in one process.
 
+        Parameters
+        ----------
+        trials : sequence of Trial
+            The insertions.
+        fit : Fit
+            The fit whose model the folds refit on the others' insertions.
+        chosen : sequence of str
+            The names of the effects whose parameters are fitted.
+        sigma : float
+            The force noise, N.
+        max_nfev : int, default 5
+            Model evaluations per parameter of a gradient run.
+        mapper : callable, default map
+            ``mapper(fn, folds)``, runs the folds (:mod:`.mapping`).
+
         Returns
         -------
         list
@@ -175,7 +233,22 @@ class Backend(ABC):
 
     @abstractmethod
     def fit_extra(self, fit: Fit, trials: Sequence[Trial]) -> dict:
-        """Return the extra keys of a parameter file written from ``fit`` (fit statistics)."""
+        """
+        Return the extra keys of a parameter file written from ``fit`` (fit statistics).
+
+        Parameters
+        ----------
+        fit : Fit
+            The fit written.
+        trials : sequence of Trial
+            The insertions it was fitted to.
+
+        Returns
+        -------
+        dict
+            The keys and their values (JSON-ready).
+
+        """
 
     # -- steps with a default ---------------------------------------------------------------
 
@@ -188,6 +261,28 @@ class Backend(ABC):
 
         Used by the paired held-out test of an effect below the variance test
         (:func:`.scoring.heldout_z`). Default: every fold scored, nothing more.
+
+        Parameters
+        ----------
+        trials : sequence of Trial
+            The insertions.
+        fit : Fit
+            The fit whose model the folds refit on the others' insertions.
+        chosen : sequence of str
+            The names of the effects whose parameters are fitted.
+        sigma : float
+            The force noise, N.
+        max_nfev : int, default 5
+            Model evaluations per parameter of a gradient run.
+        mapper : callable, default map
+            ``mapper(fn, folds)``, runs the folds (:mod:`.mapping`).
+
+        Returns
+        -------
+        list
+            Per insertion, the force predicted for it, N (an array of its samples, NaN in
+            contact), or None.
+
         """
         return [None] * len(trials)
 
@@ -198,6 +293,23 @@ class Backend(ABC):
         For an effect that remaps the depth (:attr:`..model.effects.Effect.static_remap`), or
         a start that changes the model (keys starting with ``_``). Default: ``fit``'s model as
         it is, ``(fit.params, fit.held)``.
+
+        Parameters
+        ----------
+        trials : sequence of Trial
+            The insertions.
+        fit : Fit
+            The fit the candidate starts from.
+        name : str
+            The candidate effect.
+        start : dict
+            The start: effect values (SI), keys starting with ``_`` for the backend.
+
+        Returns
+        -------
+        tuple
+            ``(params, held)``: model parameters and ``{flat name: reason}`` of those held.
+
         """
         return fit.params, fit.held
 
@@ -206,6 +318,21 @@ class Backend(ABC):
         Return the backend's own starts of candidate ``name`` (dicts of effect values).
 
         These come beyond those of :meth:`.candidates.Candidate.starts`. Default: none.
+
+        Parameters
+        ----------
+        name : str
+            The candidate effect.
+        trials : sequence of Trial
+            The insertions.
+        fit : Fit
+            The fit the candidate starts from.
+
+        Returns
+        -------
+        list of dict
+            The starts: effect values (SI), keys starting with ``_`` for the backend.
+
         """
         return []
 
@@ -215,6 +342,27 @@ class Backend(ABC):
         Return a candidate's joint fit converged as far as the backend can.
 
         Default: :meth:`settle`.
+
+        Parameters
+        ----------
+        trials : sequence of Trial
+            The insertions.
+        fit : Fit
+            The candidate's joint fit.
+        chosen : sequence of str
+            The names of the effects whose parameters are fitted.
+        per_bag : sequence of tuple
+            The ``(effect, parameter)`` pairs with one value per recording.
+        sigma : float
+            The force noise, N.
+        max_nfev : int
+            Model evaluations per parameter of a gradient run.
+
+        Returns
+        -------
+        Fit
+            The converged fit.
+
         """
         return self.settle(trials, fit, chosen, per_bag, sigma, max_nfev)
 
@@ -224,6 +372,27 @@ class Backend(ABC):
         Return the reported fit of the selected model (run once: it may take longer).
 
         Default: :meth:`converge`.
+
+        Parameters
+        ----------
+        trials : sequence of Trial
+            The insertions.
+        fit : Fit
+            The fit of the selected model.
+        chosen : sequence of str
+            The names of the effects whose parameters are fitted.
+        per_bag : sequence of tuple
+            The ``(effect, parameter)`` pairs with one value per recording.
+        sigma : float
+            The force noise, N.
+        max_nfev : int
+            Model evaluations per parameter of a gradient run.
+
+        Returns
+        -------
+        Fit
+            The reported fit.
+
         """
         return self.converge(trials, fit, chosen, per_bag, sigma, max_nfev)
 
@@ -234,6 +403,27 @@ class Backend(ABC):
 
         The base estimates are staged without the candidate's effects. Default: ``fit`` as
         it is.
+
+        Parameters
+        ----------
+        trials : sequence of Trial
+            The insertions.
+        fit : Fit
+            The candidate's joint fit.
+        chosen : sequence of str
+            The names of the effects whose parameters are fitted.
+        per_bag : sequence of tuple
+            The ``(effect, parameter)`` pairs with one value per recording.
+        sigma : float
+            The force noise, N.
+        max_nfev : int
+            Model evaluations per parameter of a gradient run.
+
+        Returns
+        -------
+        Fit
+            The restaged fit.
+
         """
         return fit
 
@@ -244,6 +434,29 @@ class Backend(ABC):
 
         Tried when no candidate of a round was accepted and the residual stays far above the
         noise (:data:`.engine.SCAN_EXCESS`). Default: None for every effect.
+
+        Parameters
+        ----------
+        trials : sequence of Trial
+            The insertions.
+        fit : Fit
+            The fit of the round.
+        chosen : sequence of str
+            The names of the effects whose parameters are fitted.
+        name : str
+            The effect scanned.
+        sigma : float
+            The force noise, N.
+        max_nfev : int
+            Model evaluations per parameter of a gradient run.
+        progress : callable, optional
+            Told what the scan does.
+
+        Returns
+        -------
+        Fit or None
+            The fit with the effect, or None.
+
         """
         return None
 
@@ -253,6 +466,17 @@ class Backend(ABC):
 
         ``shifts`` is ``{bag: m}``, the shift of each recording's depth origin. Default: the
         trials as they are, no shift.
+
+        Parameters
+        ----------
+        trials : sequence of Trial
+            The insertions.
+
+        Returns
+        -------
+        tuple
+            ``(trials, shifts)``; ``shifts`` in m.
+
         """
         return trials, {}
 
@@ -262,6 +486,17 @@ class Backend(ABC):
 
         These are used with every model coefficient held (a given model's specimens).
         Default: none.
+
+        Parameters
+        ----------
+        trials : sequence of Trial
+            The insertions.
+
+        Returns
+        -------
+        dict
+            The options.
+
         """
         return {}
 
@@ -304,7 +539,7 @@ def own_effects(fit, fold, trial, per_bag):
     return eff
 
 
-def without_effects(trials, fit):
+def without_effects(trials: Sequence[Trial], fit: Fit) -> list:
     """
     Return ``trials`` as the tissue alone would have given them, by ``fit``'s effects.
 
@@ -314,6 +549,20 @@ def without_effects(trials, fit):
     subtracted, the delay is taken back (``f(t + delay)``), and the depth becomes the one the
     tissue sees (``x - x0``, ``x - A sin(2 pi f t + phi)``, ``x - F/k_t`` with the fit's
     tissue force) with its speed.
+
+    Parameters
+    ----------
+    trials : sequence of Trial
+        The insertions as measured (``t`` s, ``x`` m, ``v`` m/s, ``f`` N).
+    fit : Fit
+        The fit whose effects are undone.
+
+    Returns
+    -------
+    list
+        Per insertion, a ``SimpleNamespace`` of the trial's attributes with the tissue's
+        force ``f`` (N), depth ``x`` (m) and speed ``v`` (m/s).
+
     """
     force_side = [n for n in fit.effects if effect_object(n).side == FORCE_SIDE]
     kept = fit.effects.copy()

@@ -21,9 +21,18 @@ follows for the promising ones. Everything model-specific goes through the backe
 (:class:`.backend.Backend`).
 """
 
+from __future__ import annotations
+
+from typing import Sequence, TYPE_CHECKING
+
 from . import candidates as cand
 from .scoring import criterion
 from ..model.effects import effect_object, SPECS
+
+if TYPE_CHECKING:   # names for the annotations only
+    from .backend import Backend
+    from ..bag.trials import Trial
+    from ..identify.per_recording import FitResult as Fit
 
 
 def screen_candidate(be, trials, current, chosen, name, sigma, screen_nfev=6):
@@ -107,8 +116,34 @@ def joint_starts(fits, name):
     return fits[:1] + [f for f in fits[1:] if _distinct(f, fits[0], name)][:1]
 
 
-def joint_best(be, trials, starts, chosen, name, sigma, max_nfev):
-    """Return the best (by :func:`criterion`) of the joint fits from ``starts``."""
+def joint_best(be: Backend, trials: Sequence[Trial], starts: Sequence[Fit],
+               chosen: list, name: str, sigma: float, max_nfev: int) -> Fit:
+    """
+    Return the best (by :func:`criterion`) of the joint fits from ``starts``.
+
+    Parameters
+    ----------
+    be : Backend
+        The model's backend.
+    trials : sequence of Trial
+        The insertions.
+    starts : sequence of Fit
+        The screened fits of effect ``name`` the joint fits start from.
+    chosen : list of str
+        The effects already selected (``name`` is fitted with them).
+    name : str
+        The candidate effect.
+    sigma : float
+        The force noise, N.
+    max_nfev : int
+        Model evaluations per parameter of a joint fit.
+
+    Returns
+    -------
+    Fit
+        The joint fit of least :func:`criterion`.
+
+    """
     return min((joint_candidate(be, trials, p, chosen, name, sigma, max_nfev)
                 for p in starts), key=criterion)
 
