@@ -365,8 +365,6 @@ PENDING = (
     'diagnose/engine',
     'diagnose/given_model',
     'diagnose/layered',
-    'diagnose/regions',
-    'diagnose/scoring',
     'diagnose/three_phase',
 )
 

@@ -25,13 +25,20 @@ structure (correlation with speed, acceleration, depth past fracture, time, forc
 periodicity in time and in depth).
 """
 
+from __future__ import annotations
+
 from dataclasses import dataclass, field
 import math
+from typing import Sequence, TYPE_CHECKING
 
 import numpy as np
 from scipy.stats import norm
 
 from ..model import phases as ph
+
+if TYPE_CHECKING:   # names for the annotations only
+    from ..bag.trials import Trial
+    from ..model.base import Simulation
 
 REGIONS = ('free', 'contact', 'deformation', 'fracture', 'puncture', 'cutting', 'hold',
            'retract')
@@ -63,8 +70,28 @@ def loading(sim):
     return m
 
 
-def label_samples(trial, sim, fracture_window_s=0.15, contact_depth=1e-3):
-    """Return an array of region names for every sample of ``trial`` (model ``sim``)."""
+def label_samples(trial: Trial, sim: Simulation, fracture_window_s: float = 0.15,
+                  contact_depth: float = 1e-3) -> np.ndarray:
+    """
+    Return an array of region names for every sample of ``trial`` (model ``sim``).
+
+    Parameters
+    ----------
+    trial : Trial
+        The insertion (``t`` s, ``x`` m, ``v`` m/s).
+    sim : Simulation
+        The model's simulation of it (its ``phase`` and events).
+    fracture_window_s : float, default 0.15
+        Half width of the ``fracture`` region around each fracture event, s.
+    contact_depth : float, default 1e-3
+        Depth past the first sample in contact that is ``contact``, m.
+
+    Returns
+    -------
+    numpy.ndarray
+        One of :data:`REGIONS` per sample (object dtype).
+
+    """
     lab = np.full(trial.t.size, 'free', dtype=object)
     x, v = trial.x, trial.v
     vmax = max(float(np.max(np.abs(v))), 1e-12)
@@ -177,13 +204,29 @@ def _trimmed_noise_moments(n, kept):
 MIN_PART = 100
 
 
-def excess_variance(parts, masks, sigma):
+def excess_variance(parts: Sequence[np.ndarray], masks: Sequence[np.ndarray],
+                    sigma: float) -> tuple:
     """
     Return ``(excess, se)``.
 
     The trimmed residual's variance beyond white noise of level ``sigma`` trimmed alike
     (:func:`_trim`), in units of that noise's variance, and its standard error (parts shorter than
     :data:`MIN_PART` left out).
+
+    Parameters
+    ----------
+    parts : sequence of numpy.ndarray
+        The residual of each part (an insertion's samples of a region), N.
+    masks : sequence of numpy.ndarray
+        Boolean mask per part: the samples kept by the trimming.
+    sigma : float
+        The noise level, N.
+
+    Returns
+    -------
+    tuple of float
+        ``(excess, se)``, dimensionless; ``(0, inf)`` when no part counts.
+
     """
     ss = expect = var = 0.0
     for p, m in zip(parts, masks):
@@ -199,13 +242,25 @@ def excess_variance(parts, masks, sigma):
     return ss / expect - 1.0, math.sqrt(var) / expect
 
 
-def excess_over_free(region, free):
+def excess_over_free(region: tuple, free: tuple) -> tuple:
     """
     Return ``(excess, z)`` of a region's variance over the free region's.
 
     Both are from :func:`excess_variance`: out of contact the model force is zero and the residual
     is the sensor's own noise, so the comparison does not hang on the noise estimate (a few per
     cent low on a short recording) the way a test against ``sigma`` alone does.
+
+    Parameters
+    ----------
+    region, free : tuple of float
+        ``(excess, se)`` of the region and of the free region (:func:`excess_variance`).
+
+    Returns
+    -------
+    tuple of float
+        ``(excess, z)``: the region's variance relative to the free region's, less 1, and
+        that over its standard error (0 when the error is 0).
+
     """
     (e, se), (e_f, se_f) = region, free
     rel = (1.0 + e) / (1.0 + e_f) - 1.0
@@ -324,8 +379,9 @@ def _structure(r, cat, parts, sigma):
     return out
 
 
-def locate(trials, sims, labels, sigma, z_thresh=6.0, rms_thresh=1.5, min_n=20,
-           struct_z=8.0, struct_var=0.1):
+def locate(trials: Sequence[Trial], sims: Sequence[Simulation], labels: Sequence[np.ndarray],
+           sigma: float, z_thresh: float = 6.0, rms_thresh: float = 1.5, min_n: int = 20,
+           struct_z: float = 8.0, struct_var: float = 0.1) -> list:
     """
     Return the list of :class:`RegionStat`, one per region present.
 
@@ -334,6 +390,21 @@ def locate(trials, sims, labels, sigma, z_thresh=6.0, rms_thresh=1.5, min_n=20,
     ``struct_var`` of it with ``z > struct_z``, :func:`excess_over_free`) or structured: one of
     :data:`SIGNALS` explains more than ``struct_var`` sigma^2 of it where it acts, with
     ``|z| > struct_z``.
+
+    Parameters
+    ----------
+    trials, sims, labels : sequence
+        The insertions, the model's simulation of each and its labels (:func:`label_samples`).
+    sigma : float
+        The force noise, N.
+    z_thresh, rms_thresh, min_n, struct_z, struct_var : float or int
+        The thresholds above (z-scores, sigma, sigma^2; ``min_n``: samples a region needs).
+
+    Returns
+    -------
+    list of RegionStat
+        One per region present with ``min_n`` samples or more, in :data:`REGIONS`' order.
+
     """
     out = []
     free_ref = None

@@ -22,8 +22,11 @@ excludes "no effect" (a size parameter's interval, :func:`_strength`, or the for
 :func:`passes_gates` says all of it at once.
 """
 
+from __future__ import annotations
+
 from dataclasses import dataclass, field, replace
 import math
+from typing import Optional, Sequence, TYPE_CHECKING
 
 import numpy as np
 
@@ -33,10 +36,57 @@ from ..identify.per_recording import bounds_of
 from ..identify.three_phase_fit import nrmsd
 from ..model.effects import SPECS, TIED_LOWER
 
+if TYPE_CHECKING:   # names for the annotations only
+    from ..bag.trials import Trial
+    from ..identify.per_recording import FitResult as Fit
+    from ..model.base import Simulation
+
 
 @dataclass
 class Candidate:
-    """One candidate effect fitted jointly with the base model."""
+    """
+    One candidate effect fitted jointly with the base model.
+
+    Attributes
+    ----------
+    name : str
+        The effect.
+    fit : object
+        Its joint fit with the base model.
+    delta_bic : float
+        Its :func:`criterion` less that of the fit without it (``ref``).
+    where : list of numpy.ndarray
+        Boolean mask per trial: the samples where it acts.
+    region_gain : float
+        Share of the excess residual removed where it acts (:func:`region_gain`).
+    interval_ok : bool
+        Its size excludes "no effect".
+    z_strength : float
+        The z-score of its size against "no effect".
+    params : dict
+        Its fitted parameters.
+    explained : dict
+        Located region -> fraction of its excess removed.
+    collinear : tuple
+        ``(effect param, model param, correlation)`` of the strongest such pair, or empty.
+    ref : object
+        The fit without it, scored against.
+    heldout_before, heldout_after : float
+        The held-out NRMSD over its region without and with it (NaN until held out).
+    confidence : float
+        Its confidence, 0 to 1.
+    unphysical : str
+        Why it breaks its SPEC condition (:func:`unphysical`), or ''.
+    free_worse : float
+        Free-region SSE added / its excess (:func:`free_worsening`).
+    blind : bool
+        No located region was significant.
+    heldout_z : float
+        Held-out SSE gain / its noise SD (:func:`heldout_z`; NaN until held out).
+    faint : bool
+        Its region lies in no scored fold.
+
+    """
 
     name: str
     fit: object
@@ -138,7 +188,7 @@ def _n_free(fit):
     return len(fit.free) + sum(1 for k in fit.stderr if k.split('.')[0] in SPECS)
 
 
-def criterion(fit):
+def criterion(fit: Fit) -> float:
     """
     Return the BIC of ``fit`` under the likelihood the fit maximises.
 
@@ -146,6 +196,17 @@ def criterion(fit):
     (robust to a fracture sample placed one sample off); with the noise fixed, twice that
     cost is the -2 log-likelihood, so ``2 cost + k ln n`` is the matching BIC. Comparing a
     robust fit by the Gaussian SSE instead ranks fits by a criterion they did not minimise.
+
+    Parameters
+    ----------
+    fit : Fit
+        The fit (its ``cost``, ``ndata`` and free parameters).
+
+    Returns
+    -------
+    float
+        ``2 cost + k ln n``.
+
     """
     return 2.0 * float(fit.cost) + _n_free(fit) * math.log(max(int(fit.ndata), 2))
 
@@ -167,7 +228,8 @@ def sse(trials, sims, masks):
                zip(trials, sims, masks))
 
 
-def region_gain(trials, before, after, masks, sigma):
+def region_gain(trials: Sequence[Trial], before: Sequence[Simulation],
+                after: Sequence[Simulation], masks: Sequence[np.ndarray], sigma: float) -> float:
     """
     Return the share of the excess residual that ``after`` removes from ``before`` in ``masks``.
 
@@ -176,6 +238,23 @@ def region_gain(trials, before, after, masks, sigma):
     gives no share to claim. Measured against the whole SSE instead, an effect at the size
     of the noise could never pass a gate: a 1 N bias drift under 1 N noise removes 68 % of
     its excess but only 16 % of the SSE. Never above 1.
+
+    Parameters
+    ----------
+    trials : sequence of Trial
+        The insertions (``f`` N).
+    before, after : sequence of Simulation
+        The predictions per trial (``force``, N) without and with the change.
+    masks : sequence of numpy.ndarray
+        Boolean mask per trial: the samples summed.
+    sigma : float
+        The force noise, N.
+
+    Returns
+    -------
+    float
+        The share; 0 when the masks are empty.
+
     """
     b, a = sse(trials, before, masks), sse(trials, after, masks)
     n = sum(int(np.count_nonzero(m)) for m in masks)
@@ -189,7 +268,9 @@ def region_gain(trials, before, after, masks, sigma):
 HELDOUT_Z = 3.0
 
 
-def heldout_z(trials, before, after, masks, sigma):
+def heldout_z(trials: Sequence[Trial], before: Sequence[Optional[np.ndarray]],
+              after: Sequence[Optional[np.ndarray]], masks: Sequence[np.ndarray],
+              sigma: float) -> float:
     """
     Return the held-out prediction error's gain of ``after`` over ``before`` in noise SDs.
 
@@ -201,6 +282,23 @@ def heldout_z(trials, before, after, masks, sigma):
     noise elsewhere, a mean of ``-||d||^2`` (a paired test of prediction errors). Return
     ``G / (2 sigma ||d||)``; 0 when nothing changes. Samples where a prediction is NaN (a
     fold held out of contact only) are left out.
+
+    Parameters
+    ----------
+    trials : sequence of Trial
+        The insertions (``f`` N).
+    before, after : sequence of numpy.ndarray or None
+        The held-out predicted force per trial, N, without and with the change.
+    masks : sequence of numpy.ndarray
+        Boolean mask per trial: the samples summed.
+    sigma : float
+        The force noise, N.
+
+    Returns
+    -------
+    float
+        ``G / (2 sigma ||d||)``, dimensionless.
+
     """
     gain = spread = 0.0
     for tr, pb, pa, m in zip(trials, before, after, masks):
@@ -214,7 +312,7 @@ def heldout_z(trials, before, after, masks, sigma):
     return gain / (2.0 * sigma * math.sqrt(spread)) if spread > 0 else 0.0
 
 
-def proven(c):
+def proven(c: Candidate) -> bool:
     """
     Return True when candidate ``c``'s held-out proof holds.
 
@@ -223,19 +321,45 @@ def proven(c):
     NRMSD moves by less than 1 %), a held-out gain of :data:`HELDOUT_Z` noise SDs or more
     (:func:`heldout_z`); the same for one whose region lies only in folds the NRMSD does not
     score (``c.faint``, :func:`faint_masks`).
+
+    Parameters
+    ----------
+    c : Candidate
+        The candidate, held out.
+
+    Returns
+    -------
+    bool
+        Whether the proof holds.
+
     """
     if c.blind or c.faint:
         return c.heldout_z >= HELDOUT_Z
     return c.heldout_after < 0.98 * c.heldout_before
 
 
-def faint_masks(trials, fit, ref):
+def faint_masks(trials: Sequence[Trial], fit: Fit, ref: Fit) -> list:
     """
     Return, per trial, where ``fit`` changes ``ref``'s prediction by 5 % of its largest or more.
 
     A blind candidate's region (:func:`score_candidate`), and the region a candidate is held
     out on when the samples it changes by half the noise lie only in folds the NRMSD does not
     score (a slow branch over the noise at the fastest insertion alone, under it at the others).
+
+    Parameters
+    ----------
+    trials : sequence of Trial
+        The insertions predicted.
+    fit : Fit
+        The fit with the candidate.
+    ref : Fit
+        The fit it is compared with.
+
+    Returns
+    -------
+    list of numpy.ndarray
+        Boolean mask per trial.
+
     """
     return _changed(fit.predict(trials), ref.predict(trials))
 
@@ -249,7 +373,27 @@ def _changed(fit_sims, ref_sims, floor=0.0):
     return out
 
 
-def nrmsd_masked(trials, preds, masks):
+def nrmsd_masked(trials: Sequence[Trial], preds: Sequence[Optional[np.ndarray]],
+                 masks: Sequence[np.ndarray]) -> float:
+    """
+    Return the NRMSD of predictions ``preds`` over the samples of ``masks``.
+
+    Parameters
+    ----------
+    trials : sequence of Trial
+        The insertions (``f`` N).
+    preds : sequence of numpy.ndarray or None
+        The predicted force per trial, N; a trial whose prediction is None is left out.
+    masks : sequence of numpy.ndarray
+        Boolean mask per trial: the samples compared.
+
+    Returns
+    -------
+    float
+        The NRMSD (:func:`..identify.three_phase_fit.nrmsd`) of the samples pooled; NaN when
+        every prediction is None.
+
+    """
     use = [k for k, pr in enumerate(preds) if pr is not None]
     if not use:
         return float('nan')
@@ -319,12 +463,35 @@ def score_candidate(trials, fit, ref, name, sigma, labels, located):
     return c
 
 
-def free_worsening(trials, before, after, labels, sigma, floor=0.1):
+def free_worsening(trials: Sequence[Trial], before: Sequence[Simulation],
+                   after: Sequence[Simulation], labels: Sequence[np.ndarray], sigma: float,
+                   floor: float = 0.1) -> float:
     """
     Return how much a fit adds to the free region's residual, in units of that region's excess.
 
     The excess is its SSE above ``n sigma^2``, at least ``floor n sigma^2``: 0 when it adds
     nothing.
+
+    Parameters
+    ----------
+    trials : sequence of Trial
+        The insertions (``f`` N).
+    before, after : sequence of Simulation
+        The predictions per trial (``force``, N) without and with the fit's change.
+    labels : sequence of numpy.ndarray
+        The region label of each sample per trial (:func:`.regions.label_samples`); the free
+        region is ``'free'``.
+    sigma : float
+        The force noise, N.
+    floor : float, default 0.1
+        The least excess, in units of ``n sigma^2``.
+
+    Returns
+    -------
+    float
+        The SSE added over the free region (negative when removed) / its excess; 0 when no
+        sample is free.
+
     """
     n = 0
     sse_b = sse_a = 0.0
@@ -344,7 +511,7 @@ def free_worsening(trials, before, after, labels, sigma, floor=0.1):
 TIED_Z = 2.0
 
 
-def unphysical(name, fit):
+def unphysical(name: str, fit: Fit) -> str:
     """
     Return why the fitted effect breaks a condition SPEC section 4 sets on it, or ''.
 
@@ -361,6 +528,19 @@ def unphysical(name, fit):
     bound of 0.30 s beside a friction: 0.31 s in truth). The base parameter's uncertainty does
     not widen it: the drag's pair pushes the tissue's own branch to a time no sample resolves
     (tau_s 4.7 +- 2.1 ms beside tau2 16.4 +- 1.7 ms), which would excuse any branch.
+
+    Parameters
+    ----------
+    name : str
+        The effect.
+    fit : Fit
+        The fit holding it (its ``effects``, ``params`` and ``stderr``).
+
+    Returns
+    -------
+    str
+        The broken condition in words, or '' when none is.
+
     """
     stderr = getattr(fit, 'stderr', {}) or {}
     for (effect, key), (base, factor) in TIED_LOWER.items():
@@ -395,7 +575,7 @@ def _finite(x):
 WORSE_LIMIT = 1.0
 
 
-def passes_gates(c):
+def passes_gates(c: Candidate) -> bool:
     """
     Return True when candidate ``c`` passes the in-sample gates of a finding.
 
@@ -408,6 +588,17 @@ def passes_gates(c):
     effect is weaker than the variance test sees, which its own likelihood can still show)
     has no region to explain: the BIC, interval, SPEC and free-region gates hold, and its
     held-out proof is the paired test of :func:`proven`.
+
+    Parameters
+    ----------
+    c : Candidate
+        The scored candidate.
+
+    Returns
+    -------
+    bool
+        Whether it passes them all.
+
     """
     if c.blind:
         return (not c.unphysical and c.delta_bic < -10 and c.interval_ok
