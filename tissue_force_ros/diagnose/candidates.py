@@ -33,7 +33,10 @@ of ``identify/``, which the physics core must not import; the layered cost they 
 the backend is :mod:`.layered_costs`, below both.
 """
 
+from __future__ import annotations
+
 import math
+from typing import Sequence, TYPE_CHECKING
 
 import numpy as np
 
@@ -47,6 +50,12 @@ from ..model.effects import (BUILTIN_EFFECTS, ContactOffset, Effect, EFFECT_NAME
                              SensorDelay, ShaftFriction, SlowRelaxation, SPECS, TissueMotion,
                              ToolCompliance, ToolInertia)
 
+if TYPE_CHECKING:   # names for the annotations only
+    from ..bag.trials import Trial
+    from ..identify.layered_fit import LayeredFit
+    from ..model.base import Simulation
+    from ..model.layered import LayeredParams
+
 
 def per_recording():
     """Return the (effect, parameter) pairs with one value per recording (user effects too)."""
@@ -54,8 +63,21 @@ def per_recording():
                  if q.per_recording)
 
 
-def per_recording_of(names):
-    """Return the (effect, parameter) pairs of :func:`per_recording` of the effects ``names``."""
+def per_recording_of(names: Sequence[str]) -> list:
+    """
+    Return the (effect, parameter) pairs of :func:`per_recording` of the effects ``names``.
+
+    Parameters
+    ----------
+    names : sequence of str
+        The effects.
+
+    Returns
+    -------
+    list of tuple
+        ``(effect, parameter)`` of each of their parameters with one value per recording.
+
+    """
     return [k for k in per_recording() if k[0] in names]
 
 
@@ -277,12 +299,33 @@ def loading_residual(trials, sims):
     return tuple(np.concatenate(parts[key]) for key in 'ytgb')
 
 
-def motion_grid(trials, sims, grid, min_amp=1e-4, name=TissueMotion.spec.name):
+def motion_grid(trials: Sequence[Trial], sims: Sequence[Simulation], grid: Sequence[float],
+                min_amp: float = 1e-4, name: str = TissueMotion.spec.name) -> list:
     """
     Tissue-motion starts at every frequency of the evenly spaced ``grid`` (Hz).
 
     Each recording's phase and the amplitude (at least ``min_amp``, m: the baseline has taken part
     of the motion) from the stiffness-weighted periodogram of the residual while loading.
+
+    Parameters
+    ----------
+    trials : sequence of Trial
+        The insertions.
+    sims : sequence of Simulation
+        A fit's simulation of each.
+    grid : array_like
+        Evenly spaced frequencies, Hz.
+    min_amp : float, default 1e-4
+        The least amplitude of a start, m.
+    name : str, default ``'tissue_motion'``
+        The effect the starts are of (its bounds clip them).
+
+    Returns
+    -------
+    list of dict
+        One start per frequency (``A`` m, ``f`` Hz, ``phi`` 0 and each recording's phase,
+        rad, in ``_per_bag``); empty with fewer than 64 loading samples.
+
     """
     y, t, g, b = loading_residual(trials, sims)
     if y.size < 64:
@@ -368,8 +411,9 @@ def _dfdt(sim):
     return np.gradient(sim.force, sim.t)
 
 
-def motion_starts(trials, fit, sigma, freqs, amp_step=2.0, n_phase=12,
-                  name=TissueMotion.spec.name):
+def motion_starts(trials: Sequence[Trial], fit: LayeredFit, sigma: float,
+                  freqs: Sequence[float], amp_step: float = 2.0, n_phase: int = 12,
+                  name: str = TissueMotion.spec.name) -> list:
     """
     Return tissue-motion starts at each of ``freqs``, amplitude and phases from a grid, best first.
 
@@ -381,6 +425,29 @@ def motion_starts(trials, fit, sigma, freqs, amp_step=2.0, n_phase=12,
     Hz). At each frequency the amplitude (steps of ``amp_step`` from 5 um to 1 mm) and each
     recording's phase (``n_phase`` values) are chosen by the robust cost with the model held,
     by simulation (about 15 ms a pass of 3e4 samples).
+
+    Parameters
+    ----------
+    trials : sequence of Trial
+        The insertions.
+    fit : LayeredFit
+        The fit the starts depart from (its model held).
+    sigma : float
+        The force noise, N.
+    freqs : sequence of float
+        The frequencies, Hz.
+    amp_step : float, default 2.0
+        The ratio between amplitudes of the grid.
+    n_phase : int, default 12
+        The phases tried per recording.
+    name : str, default ``'tissue_motion'``
+        The effect the starts are of.
+
+    Returns
+    -------
+    list of dict
+        One start per frequency, lowest robust cost first.
+
     """
     lo, hi = bounds_of((name, 'A'))
     amps = np.exp(np.arange(math.log(max(lo, 5e-6)), math.log(min(hi, 1e-3)) + 1e-9,
@@ -473,7 +540,7 @@ class Candidate:
         """
         return self.effect.start_values(trials, sims, sigma)
 
-    def layered_starts(self, trials: list, fit) -> list[dict]:
+    def layered_starts(self, trials: list, fit: LayeredFit) -> list[dict]:
         """
         Return the layered backend's starts beyond :meth:`starts` (default: none).
 
@@ -492,7 +559,7 @@ class Candidate:
         """
         return []
 
-    def layered_remap(self, trials: list, fit, start: dict):
+    def layered_remap(self, trials: list, fit: LayeredFit, start: dict) -> LayeredParams:
         """
         Return the layered model's parameters re-expressed for ``start`` (default: unchanged).
 
@@ -536,7 +603,8 @@ class Candidate:
         """
         return old + delta
 
-    def shifted(self, params, old: float, new: float, delta: float, forces: list):
+    def shifted(self, params: LayeredParams, old: float, new: float, delta: float,
+                forces: list) -> LayeredParams:
         """
         Return layered ``params`` with the interfaces kept where they are measured.
 
@@ -559,7 +627,7 @@ class Candidate:
         """
         return params
 
-    def scan_starts(self, trials: list, sims: list, grid) -> list[dict]:
+    def scan_starts(self, trials: list, sims: list, grid: Sequence[float]) -> list[dict]:
         """
         Return starts at every frequency of ``grid`` (Hz) for the scan (default: none).
 

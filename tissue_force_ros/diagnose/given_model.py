@@ -41,8 +41,11 @@ that much).
 (:func:`..model.paramfile.write_params`, the form ``identify`` writes).
 """
 
+from __future__ import annotations
+
 from dataclasses import dataclass
 import math
+from typing import Optional, Sequence, TYPE_CHECKING
 
 import numpy as np
 
@@ -53,6 +56,10 @@ from ..identify.population import population_term, SCALE_ATTR, SCALE_OF
 from ..identify.three_phase_fit import SPECIMEN_SPREAD
 from ..model.effects import Effects
 from ..model.paramfile import load_params, model_class
+
+if TYPE_CHECKING:   # names for the annotations only
+    from ..bag.trials import Trial
+    from ..model.base import Model
 
 #: a coefficient is named as moved when it lies this many of its standard deviations (standard
 #: error and population term combined) from the file's value: two-sided p = 0.0027, so among
@@ -92,8 +99,17 @@ class GivenModel:
     effects: Effects
     source: str
 
-    def model(self):
-        """Return the model object (checked as the force node checks it)."""
+    def model(self) -> Model:
+        """
+        Return the model object (checked as the force node checks it).
+
+        Returns
+        -------
+        Model
+            The file's model with its parameters and effects (:func:`load_given` checked
+            them; the object itself is made with ``check=False``).
+
+        """
         return model_class(self.model_name)(self.params, self.effects, check=False)
 
 
@@ -101,9 +117,24 @@ def load_given(path: str) -> GivenModel:
     """
     Read a force-node parameter file (``identify``'s form) and check it as the node does.
 
-    :raises ValueError: one line naming the file: unreadable, a parameter problem
-        (:func:`..model.paramfile.load_params`) or a rule the force node refuses the model by
-        (``params.validate()``, ``Effects.validate()``: the node's ``build_model``)
+    Parameters
+    ----------
+    path : str
+        The parameter file.
+
+    Returns
+    -------
+    GivenModel
+        Its model name, parameters (SI), effects and path.
+
+    Raises
+    ------
+    ValueError
+        One line naming the file: unreadable, a parameter problem
+        (:func:`..model.paramfile.load_params`), a rule the force node refuses the model by
+        (``params.validate()``, ``Effects.validate()``: the node's ``build_model``), or a user
+        effect registered without a ``stream_window`` (batch only).
+
     """
     model_name, params, effects, _ = load_params(path, warn=lambda msg: None)
     problems = list(params.validate()) + effects.validate(getattr(params, 'tau_s', None))
@@ -118,7 +149,7 @@ def load_given(path: str) -> GivenModel:
     return GivenModel(model_name, params, effects, str(path))
 
 
-def given_predictions(given: GivenModel, trials) -> list:
+def given_predictions(given: GivenModel, trials: Sequence[Trial]) -> list:
     """
     Return the given model's :class:`..model.base.Simulation` of each trial.
 
@@ -126,6 +157,19 @@ def given_predictions(given: GivenModel, trials) -> list:
     insertion, specimen scales 1, the time of each recording from its first sample). The
     sensor effects of the file (bias, delay, inertia) are applied, since the comparison is with
     a measured force; the node publishes them only with ``apply_sensor_effects: true``.
+
+    Parameters
+    ----------
+    given : GivenModel
+        The file's model (:func:`load_given`).
+    trials : sequence of Trial
+        The insertions (``t`` s, ``x`` m, ``v`` m/s).
+
+    Returns
+    -------
+    list of Simulation
+        One per trial, its force in N.
+
     """
     model = given.model()
     return [model.simulate(tr.t, tr.x, tr.v) for tr in trials]
@@ -327,18 +371,31 @@ def cause_of(moved: bool, missing: list, unexplained: list) -> str:
     return 'unexplained' if unexplained else 'none'
 
 
-def hold_given(given: GivenModel, trials, doc: dict, fits: dict) -> dict:
+def hold_given(given: GivenModel, trials: Sequence[Trial], doc: dict, fits: dict) -> dict:
     """
     Return the ``given_model`` object: the file held to ``trials`` against the diagnosis.
 
-    :param doc: the diagnosis of ``trials`` (:func:`.engine.diagnose_trials`, model
-        ``given.model_name``)
-    :param fits: its ``fits`` (``'final'``: the corrected model); receives ``'given'`` (the
-        given model's simulations), ``'given_labels'`` and ``'given_regions'`` for the report
-    :return: ``source``, ``cause``, ``sentence``, ``nrmsd`` (given, given with the recordings'
+    Parameters
+    ----------
+    given : GivenModel
+        The file's model (:func:`load_given`).
+    trials : sequence of Trial
+        The insertions.
+    doc : dict
+        The diagnosis of ``trials`` (:func:`.engine.diagnose_trials`, model
+        ``given.model_name``).
+    fits : dict
+        Its ``fits`` (``'final'``: the corrected model); receives ``'given'`` (the given
+        model's simulations), ``'given_labels'`` and ``'given_regions'`` for the report.
+
+    Returns
+    -------
+    dict
+        ``source``, ``cause``, ``sentence``, ``nrmsd`` (given, given with the recordings'
         specimen scales, refit base, corrected), ``located`` (the given model's regions),
         ``moved`` (the moved parameters with their intervals), ``parameters`` (every compared
-        coefficient), ``specimen_scales``, ``unsupported_effects``, ``missing_effects``
+        coefficient), ``specimen_scales``, ``unsupported_effects``, ``missing_effects``.
+
     """
     sigma = float(doc['noise_n'])
     sims = given_predictions(given, trials)
@@ -435,8 +492,9 @@ def corrected_effects(doc: dict, fits: dict) -> Effects:
     return out
 
 
-def write_params_out(path: str, doc: dict, fits: dict, trials, bags=(), command=None,
-                     effects_modules=()) -> None:
+def write_params_out(path: str, doc: dict, fits: dict, trials: Sequence[Trial],
+                     bags: Sequence[str] = (), command: Optional[Sequence[str]] = None,
+                     effects_modules: Sequence[str] = ()) -> None:
     """
     Write the corrected model (refit + found effects) as a force-node parameter file.
 
@@ -447,6 +505,24 @@ def write_params_out(path: str, doc: dict, fits: dict, trials, bags=(), command=
     When a user effect is among the effects, ``effects_modules`` (the ``--effects-module``
     arguments; a ``.py`` path made absolute) is written as the node's setting of that name, so
     the node imports them and streams the effect (registered with a ``stream_window``).
+
+    Parameters
+    ----------
+    path : str
+        The file written.
+    doc : dict
+        The diagnosis (:func:`.engine.diagnose_trials`).
+    fits : dict
+        Its ``fits`` (``'final'``: the corrected model).
+    trials : sequence of Trial
+        The insertions diagnosed.
+    bags : sequence of str, default ()
+        The bags' paths (hashed into ``fit.provenance``).
+    command : sequence of str, optional
+        The command line (argv), into ``fit.provenance``.
+    effects_modules : sequence of str, default ()
+        The ``--effects-module`` arguments (a ``.py`` path made absolute).
+
     """
     from ..provenance import provenance
     from ..model.paramfile import write_params
