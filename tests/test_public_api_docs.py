@@ -361,7 +361,6 @@ def api_items():
 #: something are expected failures; :func:`test_pending_modules_are_still_pending` fails once
 #: a module here has nothing left to convert, so that it is taken off the list
 PENDING = (
-    'diagnose/engine',
     'diagnose/layered',
     'diagnose/three_phase',
 )

@@ -36,10 +36,13 @@ backend's (:class:`.backend.Backend`; :mod:`.three_phase`, :mod:`.layered`), fou
 model's name in :mod:`.registry`.
 """
 
+from __future__ import annotations
+
 from functools import partial
 import math
 import os
 from types import SimpleNamespace
+from typing import Any, Callable, Iterable, Optional, Sequence, TYPE_CHECKING
 
 import numpy as np
 
@@ -61,19 +64,39 @@ from ..identify import blas
 from ..model.effects import BUILTIN_EFFECTS, effect_names, effect_object, SPECS
 from ..progress import delta_bic, effect_values, evidence, explained, percent, step
 
+if TYPE_CHECKING:   # names for the annotations only
+    from .scoring import Candidate
+    from ..bag.trials import Trial
+    from ..identify.per_recording import FitResult as Fit
+
 SCHEMA = 'tissue_force.diagnosis/1'
 #: the effect that is the depth origin (a contact offset, :attr:`..model.effects.Effect.
 #: origin_param`): fitted with the baseline when the entry point was estimated
 ORIGIN = next(e for e in BUILTIN_EFFECTS if e.origin_param)
 
 
-def noise_of(trials, fit):
+def noise_of(trials: Sequence[Trial], fit: Fit) -> float:
     """
     Return the force noise, N: the fit's free-space estimate, else from the residual itself.
 
     Without samples out of contact (a recording that starts on the surface) the noise is the
     robust spread of the residual's first differences over 2 (a model misfit changes slowly
     from sample to sample, the noise does not).
+
+    Parameters
+    ----------
+    trials : sequence of Trial
+        The insertions (``x`` m, ``f`` N).
+    fit : Fit
+        The fit (its ``noise_n``, N, and its predictions).
+
+    Returns
+    -------
+    float
+        The noise SD, N: ``fit.noise_n`` when some insertion has more than 10 samples over
+        0.1 mm short of the surface (``x < -1e-4`` m) and it is finite and positive, else the
+        residual's estimate (``fit.noise_n`` when that is not finite and positive).
+
     """
     if any(int(np.sum(tr.x < -1e-4)) > 10 for tr in trials) and math.isfinite(fit.noise_n) \
             and fit.noise_n > 0:
@@ -354,12 +377,26 @@ def _alike_note(trials, c, o, r):
 MIN_PERIODS = 3.0
 
 
-def periods_note(trials, c):
+def periods_note(trials: Sequence[Trial], c: Candidate) -> Optional[dict]:
     """
     Return the identifiability note of a periodic candidate ``c`` with too few periods, or None.
 
     Too few: fewer than :data:`MIN_PERIODS` periods in contact in some recording; None: named as
     usual.
+
+    Parameters
+    ----------
+    trials : sequence of Trial
+        The insertions (``t`` s, ``x`` m).
+    c : Candidate
+        The candidate (its effect's frequency parameter, Hz, among its ``params``).
+
+    Returns
+    -------
+    dict or None
+        The note (``effect``, ``parameter``, ``correlated_with``, ``periods``, ``note``), or
+        None when the effect has no frequency or enough periods.
+
     """
     key = effect_object(c.name).frequency_param
     if key is None or key not in c.params:
@@ -393,11 +430,25 @@ def periods_note(trials, c):
 MIN_CROSSINGS = 2
 
 
-def crossings_note(trials, c):
+def crossings_note(trials: Sequence[Trial], c: Candidate) -> Optional[dict]:
     """
     Return the identifiability note of a candidate ``c`` at a depth too few insertions pass.
 
     Too few: fewer than :data:`MIN_CROSSINGS` (every insertion, when fewer); None otherwise.
+
+    Parameters
+    ----------
+    trials : sequence of Trial
+        The insertions (``x`` m).
+    c : Candidate
+        The candidate (its effect's depth parameter, m, among its ``params``).
+
+    Returns
+    -------
+    dict or None
+        The note (``effect``, ``parameter``, ``correlated_with``, ``crossings``, ``note``), or
+        None.
+
     """
     key = effect_object(c.name).depth_param
     if key is None or key not in c.params:
@@ -651,9 +702,11 @@ def _verdict(findings, unexplained):
     return 'no_significant_mismatch'
 
 
-def diagnose_trials(trials, model='three_phase', progress=None, max_effects=3, loo=True,
-                    calibration_sets=3, seed=0, max_nfev=20, candidates=None, fits=None,
-                    mapper=None):
+def diagnose_trials(trials: Sequence[Trial], model: str = 'three_phase',
+                    progress: Optional[Callable[[str], None]] = None, max_effects: int = 3,
+                    loo: bool = True, calibration_sets: int = 3, seed: int = 0,
+                    max_nfev: int = 20, candidates: Optional[Iterable[str]] = None,
+                    fits: Optional[dict] = None, mapper: Optional[Callable] = None) -> dict:
     """
     Diagnose ``trials`` against ``model``; return the SPEC section 6 document (a dict).
 
@@ -664,11 +717,37 @@ def diagnose_trials(trials, model='three_phase', progress=None, max_effects=3, l
     thread, 0.8e-4 m at 0.183 Hz with two). One thread is what the tests and the concealed
     benches prove (and on a loaded 2-core machine the second thread mostly waits: identify.blas).
 
-    :param candidates: effect names to try (default: the whole library)
-    :param calibration_sets: resampled clean sets per finding for the confidence
-    :param fits: a dict that receives the 'baseline' and 'final' fits (for the report)
-    :param mapper: how the independent pieces run (:mod:`.mapping`): None, one process;
-        ``DaskMapper(client)``, as tasks on a Dask cluster (same conclusions, docs/batch.md)
+    Parameters
+    ----------
+    trials : sequence of Trial
+        The insertions (``t`` s, ``x`` m, ``v`` m/s, ``f`` N).
+    model : str, default ``'three_phase'``
+        The model's name (its backend, :func:`.registry.backend`).
+    progress : callable, optional
+        Told what the diagnosis does, one line at a time.
+    max_effects : int, default 3
+        The most rounds of candidate selection (effects taken up).
+    loo : bool, default True
+        Score by leave-one-insertion-out predictions (False: in-sample, ``--no-heldout``).
+    calibration_sets : int, default 3
+        Resampled clean sets per finding for the confidence.
+    seed : int, default 0
+        The seed of the resampling of the calibration sets.
+    max_nfev : int, default 20
+        Model evaluations per parameter of a joint fit.
+    candidates : iterable of str, optional
+        Effect names to try (default: the whole library).
+    fits : dict, optional
+        A dict that receives the 'baseline' and 'final' fits (for the report).
+    mapper : callable, optional
+        How the independent pieces run (:mod:`.mapping`): None, one process;
+        ``DaskMapper(client)``, as tasks on a Dask cluster (same conclusions, docs/batch.md).
+
+    Returns
+    -------
+    dict
+        The SPEC section 6 document, with the ``failures`` recorded on the way.
+
     """
     with blas.limit(1), mapping.using(mapper):
         return _diagnose(trials, model, progress, max_effects, loo, calibration_sets, seed,
@@ -828,8 +907,33 @@ def _document(model, trials, findings, unexplained, notes, baseline, located, si
     }
 
 
-def run_diagnosis(paths, model='three_phase', progress=None, **kw):
-    """Load the bags at ``paths`` and return :func:`diagnose_trials` of their insertions."""
+def run_diagnosis(paths: Iterable[str], model: str = 'three_phase',
+                  progress: Optional[Callable[[str], None]] = None, **kw: Any) -> dict:
+    """
+    Load the bags at ``paths`` and return :func:`diagnose_trials` of their insertions.
+
+    Parameters
+    ----------
+    paths : iterable of str
+        The bags.
+    model : str, default ``'three_phase'``
+        The model's name.
+    progress : callable, optional
+        Told what the diagnosis does.
+    **kw
+        The other options of :func:`diagnose_trials`.
+
+    Returns
+    -------
+    dict
+        The diagnosis document.
+
+    Raises
+    ------
+    ValueError
+        When the bags hold no insertion.
+
+    """
     from ..bag.trials import load_trials
     trials = load_trials(list(paths))
     if not trials:
