@@ -360,10 +360,7 @@ def api_items():
 #: modules whose public API is not converted yet (issue 24 item 5): their items that lack
 #: something are expected failures; :func:`test_pending_modules_are_still_pending` fails once
 #: a module here has nothing left to convert, so that it is taken off the list
-PENDING = (
-    'diagnose/layered',
-    'diagnose/three_phase',
-)
+PENDING = ()
 
 _ITEMS = api_items()
 

@@ -34,10 +34,13 @@ The engine's steps are the same for both models; what differs is how the model i
   with every model and effect coefficient fixed.
 """
 
+from __future__ import annotations
+
 from dataclasses import replace
 from functools import partial
 import math
 from types import SimpleNamespace
+from typing import Any, Callable, Optional, Sequence, TYPE_CHECKING
 
 import numpy as np
 
@@ -49,6 +52,11 @@ from ..identify.layered_fit import fit_layered, inserting_stroke, refine_layered
 from ..identify.layered_report import fit_extra
 from ..identify.per_recording import bounds_of
 from ..model.layered import LayeredModel, LayeredParams
+
+if TYPE_CHECKING:   # names for the annotations only
+    from ..bag.trials import Trial
+    from ..identify.per_recording import FitResult as Fit
+    from ..model.effects import Effects
 
 
 def warm_start(trials, fit, effects, sigma, extra_per_bag=None, params=None):
@@ -214,7 +222,8 @@ def settle(trials, fit, fit_effects, per_bag, sigma, max_nfev, rounds=3):
     return alternate(fit, step, rounds)
 
 
-def converge(trials, fit, chosen, per_bag, sigma, max_nfev):
+def converge(trials: Sequence[Trial], fit: Fit, chosen: Sequence[str], per_bag: Sequence[tuple],
+             sigma: float, max_nfev: int) -> Fit:
     """
     Return ``fit`` converged: settled, and restaged on the recordings without its effects.
 
@@ -226,6 +235,28 @@ def converge(trials, fit, chosen, per_bag, sigma, max_nfev):
     (:func:`.backend.without_effects`), and the joint fit with the effects is run from there;
     the better of the two (by the
     criterion) is kept.
+
+    Parameters
+    ----------
+    trials : sequence of Trial
+        The insertions (``t`` s, ``x`` m, ``v`` m/s, ``f`` N).
+    fit : Fit
+        The candidate's joint fit.
+    chosen : sequence of str
+        The names of the effects whose parameters are fitted.
+    per_bag : sequence of tuple
+        The ``(effect, parameter)`` pairs with one value per recording.
+    sigma : float
+        The force noise, N.
+    max_nfev : int
+        Model evaluations per parameter of a gradient run.
+
+    Returns
+    -------
+    Fit
+        The better of the settled fit and the one from the restaged estimates (the settled
+        fit when the staged fit raises ValueError).
+
     """
     fit = settle(trials, fit, chosen, per_bag, sigma, max_nfev)
     try:
@@ -375,44 +406,253 @@ class LayeredBackend(Backend):
     name = 'layered'
     model = LayeredModel
 
-    def baseline(self, trials):
-        """Return :func:`..identify.layered_fit.fit_layered` of ``trials``."""
+    def baseline(self, trials: Sequence[Trial]) -> Fit:
+        """
+        Return :func:`..identify.layered_fit.fit_layered` of ``trials``.
+
+        Parameters
+        ----------
+        trials : sequence of Trial
+            The insertions (``t`` s, ``x`` m, ``v`` m/s, ``f`` N).
+
+        Returns
+        -------
+        Fit
+            The fit of the model without effects.
+
+        """
         return fit_layered(trials)
 
-    def refine(self, trials, params, held=None, effects=None, **options):
-        """Return :func:`..identify.layered_fit.refine_layered` (the same arguments)."""
+    def refine(self, trials: Sequence[Trial], params: Any, held: Optional[dict] = None,
+               effects: Optional[Effects] = None, **options: Any) -> Fit:
+        """
+        Return :func:`..identify.layered_fit.refine_layered` (the same arguments).
+
+        Parameters
+        ----------
+        trials : sequence of Trial
+            The insertions (``t`` s, ``x`` m, ``v`` m/s, ``f`` N).
+        params : model parameters
+            The starting model coefficients (SI).
+        held : dict, optional
+            ``{flat name: reason}`` of the model coefficients kept fixed.
+        effects : Effects, optional
+            The effects in the model.
+        **options
+            As :meth:`.backend.Backend.refine`.
+
+        Returns
+        -------
+        Fit
+            The refined fit.
+
+        """
         return refine_layered(trials, params, held, effects, **options)
 
-    def warm_start(self, trials, fit, effects, sigma, extra_per_bag=None, params=None):
-        """Return :func:`warm_start` (``fit``'s scales and per-recording values)."""
+    def warm_start(self, trials: Sequence[Trial], fit: Fit, effects: Effects, sigma: float,
+                   extra_per_bag: Optional[dict] = None, params: Any = None) -> Any:
+        """
+        Return :func:`warm_start` (``fit``'s scales and per-recording values).
+
+        Parameters
+        ----------
+        trials : sequence of Trial
+            The insertions (``t`` s, ``x`` m, ``v`` m/s, ``f`` N).
+        fit : Fit
+            The fit the candidate starts from.
+        effects : Effects
+            The effects of the candidate's fit.
+        sigma : float
+            The force noise, N.
+        extra_per_bag : dict, optional
+            ``{'effect.param': [one value per recording]}`` of the candidate's start.
+        params : model parameters, optional
+            The model coefficients the candidate starts from (default: ``fit.params``).
+
+        Returns
+        -------
+        object
+            The ``start`` option of :meth:`refine`.
+
+        """
         return warm_start(trials, fit, effects, sigma, extra_per_bag, params)
 
-    def remap(self, trials, fit, name, start):
-        """Return :func:`remap` (the interfaces where the tissue sees them)."""
+    def remap(self, trials: Sequence[Trial], fit: Fit, name: str, start: dict) -> tuple:
+        """
+        Return :func:`remap` (the interfaces where the tissue sees them).
+
+        Parameters
+        ----------
+        trials : sequence of Trial
+            The insertions (``t`` s, ``x`` m, ``v`` m/s, ``f`` N).
+        fit : Fit
+            The fit the candidate starts from.
+        name : str
+            The candidate effect.
+        start : dict
+            The start: effect values (SI), keys starting with ``_`` for the backend.
+
+        Returns
+        -------
+        tuple
+            ``(params, held)``: model parameters and ``{flat name: reason}`` of those held.
+
+        """
         return remap(trials, fit, name, start)
 
-    def starts(self, name, trials, fit):
-        """Return :func:`starts` (the layered starts beyond the generic ones)."""
+    def starts(self, name: str, trials: Sequence[Trial], fit: Fit) -> list:
+        """
+        Return :func:`starts` (the layered starts beyond the generic ones).
+
+        Parameters
+        ----------
+        name : str
+            The candidate effect.
+        trials : sequence of Trial
+            The insertions (``t`` s, ``x`` m, ``v`` m/s, ``f`` N).
+        fit : Fit
+            The fit the candidate starts from.
+
+        Returns
+        -------
+        list of dict
+            The starts: effect values (SI), keys starting with ``_`` for the backend.
+
+        """
         return starts(name, trials, fit)
 
-    def settle(self, trials, fit, fit_effects, per_bag, sigma, max_nfev, rounds=3):
-        """Return :func:`settle` (interface placement and gradient steps alternated)."""
+    def settle(self, trials: Sequence[Trial], fit: Fit, fit_effects: Sequence[str],
+               per_bag: Sequence[tuple], sigma: float, max_nfev: int, rounds: int = 3) -> Fit:
+        """
+        Return :func:`settle` (interface placement and gradient steps alternated).
+
+        Parameters
+        ----------
+        trials : sequence of Trial
+            The insertions (``t`` s, ``x`` m, ``v`` m/s, ``f`` N).
+        fit : Fit
+            The fit to settle.
+        fit_effects : sequence of str
+            The names of the effects whose parameters are fitted.
+        per_bag : sequence of tuple
+            The ``(effect, parameter)`` pairs with one value per recording.
+        sigma : float
+            The force noise, N.
+        max_nfev : int
+            Model evaluations per parameter of a gradient run.
+        rounds : int, default 3
+            Most rounds of placement search and gradient run.
+
+        Returns
+        -------
+        Fit
+            The settled fit.
+
+        """
         return settle(trials, fit, fit_effects, per_bag, sigma, max_nfev, rounds)
 
-    def converge(self, trials, fit, chosen, per_bag, sigma, max_nfev):
-        """Return :func:`converge` (settled, and restaged without the effects)."""
+    def converge(self, trials: Sequence[Trial], fit: Fit, chosen: Sequence[str],
+                 per_bag: Sequence[tuple], sigma: float, max_nfev: int) -> Fit:
+        """
+        Return :func:`converge` (settled, and restaged without the effects).
+
+        Parameters
+        ----------
+        trials : sequence of Trial
+            The insertions (``t`` s, ``x`` m, ``v`` m/s, ``f`` N).
+        fit : Fit
+            The candidate's joint fit.
+        chosen : sequence of str
+            The names of the effects whose parameters are fitted.
+        per_bag : sequence of tuple
+            The ``(effect, parameter)`` pairs with one value per recording.
+        sigma : float
+            The force noise, N.
+        max_nfev : int
+            Model evaluations per parameter of a gradient run.
+
+        Returns
+        -------
+        Fit
+            The converged fit.
+
+        """
         return converge(trials, fit, chosen, per_bag, sigma, max_nfev)
 
-    def final(self, trials, fit, chosen, per_bag, sigma, max_nfev):
-        """Return :func:`final` (converged, then the :data:`PROFILED` parameters)."""
+    def final(self, trials: Sequence[Trial], fit: Fit, chosen: Sequence[str],
+              per_bag: Sequence[tuple], sigma: float, max_nfev: int) -> Fit:
+        """
+        Return :func:`final` (converged, then the :data:`PROFILED` parameters).
+
+        Parameters
+        ----------
+        trials : sequence of Trial
+            The insertions (``t`` s, ``x`` m, ``v`` m/s, ``f`` N).
+        fit : Fit
+            The fit of the selected model.
+        chosen : sequence of str
+            The names of the effects whose parameters are fitted.
+        per_bag : sequence of tuple
+            The ``(effect, parameter)`` pairs with one value per recording.
+        sigma : float
+            The force noise, N.
+        max_nfev : int
+            Model evaluations per parameter of a gradient run.
+
+        Returns
+        -------
+        Fit
+            The reported fit.
+
+        """
         return final(trials, fit, chosen, per_bag, sigma, max_nfev)
 
-    def heldout(self, trials, fit, chosen, sigma, max_nfev=5, mapper=map):
-        """Return :func:`heldout` (the left-out insertion's own specimen scales fitted)."""
+    def heldout(self, trials: Sequence[Trial], fit: Fit, chosen: Sequence[str], sigma: float,
+                max_nfev: int = 5, mapper: Callable = map) -> list:
+        """
+        Return :func:`heldout` (the left-out insertion's own specimen scales fitted).
+
+        Parameters
+        ----------
+        trials : sequence of Trial
+            The insertions (``t`` s, ``x`` m, ``v`` m/s, ``f`` N).
+        fit : Fit
+            The fit whose model the folds refit on the others' insertions.
+        chosen : sequence of str
+            The names of the effects whose parameters are fitted.
+        sigma : float
+            The force noise, N.
+        max_nfev : int, default 5
+            Model evaluations per parameter of a gradient run.
+        mapper : callable, default map
+            ``mapper(fn, folds)``, runs the folds (:mod:`.mapping`).
+
+        Returns
+        -------
+        list
+            Per insertion, the force predicted for it by a fit on the others, N, or None for a
+            fold not scored.
+
+        """
         return heldout(trials, fit, chosen, sigma, max_nfev, mapper)
 
-    def fit_extra(self, fit, trials):
-        """Return :func:`..identify.layered_report.fit_extra` (``trials`` is not used)."""
+    def fit_extra(self, fit: Fit, trials: Sequence[Trial]) -> dict:
+        """
+        Return :func:`..identify.layered_report.fit_extra` (``trials`` is not used).
+
+        Parameters
+        ----------
+        fit : Fit
+            The fit written.
+        trials : sequence of Trial
+            The insertions it was fitted to.
+
+        Returns
+        -------
+        dict
+            The keys and their values.
+
+        """
         return fit_extra(fit)
 
 

@@ -28,10 +28,13 @@ The three-phase model's side of the diagnosis (paper 000; :class:`ThreePhaseBack
 - the reported fit is restaged on the recordings with its effects undone (:func:`restaged`).
 """
 
+from __future__ import annotations
+
 from dataclasses import replace
 from functools import partial
 import math
 from types import SimpleNamespace
+from typing import Any, Callable, Optional, Sequence, TYPE_CHECKING
 
 import numpy as np
 
@@ -49,6 +52,12 @@ from ..model import phases as ph
 from ..model.effects import effect_object, TIME_SIDE
 from ..model.three_phase import ThreePhaseModel
 from ..progress import step as progress_step
+
+if TYPE_CHECKING:   # names for the annotations only
+    from .backend import Progress
+    from ..bag.trials import Trial
+    from ..identify.per_recording import FitResult as Fit
+    from ..model.effects import Effects
 
 
 def _effects_of(trials, fit, effects, per_bag):
@@ -214,13 +223,25 @@ def settle(trials, fit, fit_effects, per_bag, sigma, max_nfev, rounds=3):
     return alternate(fit, step, rounds)
 
 
-def scored_folds(speeds):
+def scored_folds(speeds: Sequence[float]) -> list:
     """
     Return, per insertion, whether its leave-one-out fold is scored.
 
     From each insertion's speed, m/s (0: none inwards in contact). With more than two insertions a
     fold whose speed lies outside the others' would extrapolate the speed laws X_f(v), G(v), a(v):
     it tests the polynomial, not the physics, and is not scored; one without a speed is.
+
+    Parameters
+    ----------
+    speeds : sequence of float
+        Each insertion's speed, m/s.
+
+    Returns
+    -------
+    list of bool
+        Per insertion, True when its fold is scored (outside: beyond 2 % of the others'
+        range).
+
     """
     speeds = np.asarray(speeds, dtype=float)
     out = []
@@ -232,11 +253,34 @@ def scored_folds(speeds):
     return out
 
 
-def heldout(trials, fit, chosen, sigma, max_nfev=5, mapper=map):
+def heldout(trials: Sequence[Trial], fit: Fit, chosen: Sequence[str], sigma: float,
+            max_nfev: int = 5, mapper: Callable = map) -> list:
     """
     Leave-one-insertion-out predictions: fit on the others, predict the one left out.
 
     The folds are mapped with ``mapper`` (:mod:`.mapping`: one task per fold with a cluster).
+
+    Parameters
+    ----------
+    trials : sequence of Trial
+        The insertions (``t`` s, ``x`` m, ``v`` m/s, ``f`` N).
+    fit : Fit
+        The fit whose model the folds refit on the others' insertions.
+    chosen : sequence of str
+        The names of the effects whose parameters are fitted.
+    sigma : float
+        The force noise, N.
+    max_nfev : int, default 5
+        Model evaluations per parameter of a fold's fit.
+    mapper : callable, default map
+        ``mapper(fn, folds)``, runs the folds (:mod:`.mapping`).
+
+    Returns
+    -------
+    list
+        Per insertion, the force predicted for it, N (an array), or None for a fold not
+        scored (:func:`scored_folds`); with one insertion the in-sample predictions.
+
     """
     n = len(trials)
     if n < 2:   # one insertion: nothing to leave out, the figures are in-sample
@@ -253,7 +297,8 @@ def heldout(trials, fit, chosen, sigma, max_nfev=5, mapper=map):
 FREE_DEPTH = -1e-4
 
 
-def free_space_folds(trials, fit, chosen, sigma, max_nfev=5, mapper=map):
+def free_space_folds(trials: Sequence[Trial], fit: Fit, chosen: Sequence[str], sigma: float,
+                     max_nfev: int = 5, mapper: Callable = map) -> list:
     """
     Return, per insertion, the force held out of the folds :func:`heldout` does not score.
 
@@ -262,6 +307,28 @@ def free_space_folds(trials, fit, chosen, sigma, max_nfev=5, mapper=map):
     Out of contact the model's force is the sensor's terms alone (a bias, the tool's inertia):
     none of the speed laws that a fold at a speed outside the others' would extrapolate. So
     there every fold is a fair held-out test of an effect that acts out of contact.
+
+    Parameters
+    ----------
+    trials : sequence of Trial
+        The insertions (``t`` s, ``x`` m, ``v`` m/s, ``f`` N).
+    fit : Fit
+        The fit whose model the folds refit on the others' insertions.
+    chosen : sequence of str
+        The names of the effects whose parameters are fitted.
+    sigma : float
+        The force noise, N.
+    max_nfev : int, default 5
+        Model evaluations per parameter of a fold's fit.
+    mapper : callable, default map
+        ``mapper(fn, folds)``, runs the folds (:mod:`.mapping`).
+
+    Returns
+    -------
+    list
+        Per insertion, an array of force, N, at the samples below :data:`FREE_DEPTH` (m) and
+        NaN elsewhere, or None.
+
     """
     n = len(trials)
     scored = scored_folds([insertion_speed_max([tr]) for tr in trials]) if n > 1 else [True]
@@ -485,8 +552,28 @@ SCAN_MAX = 80
 SCAN_KEEP = 4
 
 
-def with_motion(fit, name, start, bags=None):
-    """Return ``fit`` with the motion ``start`` (a :func:`.candidates.motion_grid` row)."""
+def with_motion(fit: Fit, name: str, start: dict, bags: Optional[Sequence[str]] = None) -> Fit:
+    """
+    Return ``fit`` with the motion ``start`` (a :func:`.candidates.motion_grid` row).
+
+    Parameters
+    ----------
+    fit : Fit
+        The fit the motion is added to.
+    name : str
+        The motion effect.
+    start : dict
+        ``A`` (m), ``f`` (Hz) and each recording's phase (rad) in ``_per_bag``.
+    bags : sequence of str, optional
+        The recordings of the per-recording phases (default: ``fit.bags``); 0 for a bag
+        ``start`` has no phase of.
+
+    Returns
+    -------
+    Fit
+        A copy with the effect and its per-recording phases.
+
+    """
     phis = start['_per_bag']['phi']
     effects = fit.effects.copy().add(name, A=start['A'], f=start['f'], phi=0.0)
     own = {f'{name}.phi': [phis.get(str(b), 0.0) for b in (bags or fit.bags)]}
@@ -529,7 +616,8 @@ def _scan_trials(trials):
     return keep
 
 
-def motion_scan(trials, fit, chosen, name, sigma, max_nfev, progress=None):
+def motion_scan(trials: Sequence[Trial], fit: Fit, chosen: list, name: str,
+                sigma: float, max_nfev: int, progress: Progress = None) -> Optional[Fit]:
     """
     Return a fit with tissue motion found by a scan of its frequency, or None.
 
@@ -549,6 +637,25 @@ def motion_scan(trials, fit, chosen, name, sigma, max_nfev, progress=None):
     the periodogram of what the motion-free model leaves, then the joint fit restaged.
     ``name`` must be a scanned effect (:attr:`.candidates.Candidate.scanned`, the tissue
     motion; other effects: None).
+
+    Parameters
+    ----------
+    trials, fit, chosen : sequence of Trial, Fit, list of str
+        The insertions, the fit of the round and the effects fitted in it.
+    name : str
+        The effect scanned.
+    sigma : float
+        The force noise, N.
+    max_nfev : int
+        Model evaluations per parameter of a joint step.
+    progress : callable, optional
+        Told what the scan does.
+
+    Returns
+    -------
+    Fit or None
+        The best restaged fit with the motion (carried to every recording), or None.
+
     """
     scanned = cand.candidate(name)
     if not scanned.scanned:
@@ -638,56 +745,324 @@ class ThreePhaseBackend(Backend):
     name = 'three_phase'
     model = ThreePhaseModel
 
-    def baseline(self, trials):
-        """Return :func:`..identify.three_phase_fit.fit_three_phase` of ``trials``."""
+    def baseline(self, trials: Sequence[Trial]) -> Fit:
+        """
+        Return :func:`..identify.three_phase_fit.fit_three_phase` of ``trials``.
+
+        Parameters
+        ----------
+        trials : sequence of Trial
+            The insertions (``t`` s, ``x`` m, ``v`` m/s, ``f`` N).
+
+        Returns
+        -------
+        Fit
+            The fit of the model without effects.
+
+        """
         return fit_three_phase(trials)
 
-    def refine(self, trials, params, held=None, effects=None, **options):
-        """Return :func:`..identify.three_phase_fit.refine` (the same arguments)."""
+    def refine(self, trials: Sequence[Trial], params: Any, held: Optional[dict] = None,
+               effects: Optional[Effects] = None, **options: Any) -> Fit:
+        """
+        Return :func:`..identify.three_phase_fit.refine` (the same arguments).
+
+        Parameters
+        ----------
+        trials : sequence of Trial
+            The insertions (``t`` s, ``x`` m, ``v`` m/s, ``f`` N).
+        params : model parameters
+            The starting model coefficients (SI).
+        held : dict, optional
+            ``{flat name: reason}`` of the model coefficients kept fixed.
+        effects : Effects, optional
+            The effects in the model.
+        **options
+            As :meth:`.backend.Backend.refine`.
+
+        Returns
+        -------
+        Fit
+            The refined fit.
+
+        """
         return refine(trials, params, held, effects, **options)
 
-    def warm_start(self, trials, fit, effects, sigma, extra_per_bag=None, params=None):
-        """Return :func:`warm_start` (each fracture re-placed for ``effects``)."""
+    def warm_start(self, trials: Sequence[Trial], fit: Fit, effects: Effects, sigma: float,
+                   extra_per_bag: Optional[dict] = None, params: Any = None) -> Any:
+        """
+        Return :func:`warm_start` (each fracture re-placed for ``effects``).
+
+        Parameters
+        ----------
+        trials : sequence of Trial
+            The insertions (``t`` s, ``x`` m, ``v`` m/s, ``f`` N).
+        fit : Fit
+            The fit the candidate starts from.
+        effects : Effects
+            The effects of the candidate's fit.
+        sigma : float
+            The force noise, N.
+        extra_per_bag : dict, optional
+            ``{'effect.param': [one value per recording]}`` of the candidate's start.
+        params : model parameters, optional
+            The model coefficients the candidate starts from (default: ``fit.params``).
+
+        Returns
+        -------
+        object
+            The ``start`` option of :meth:`refine`.
+
+        """
         return warm_start(trials, fit, effects, sigma, extra_per_bag, params)
 
-    def remap(self, trials, fit, name, start):
-        """Return ``(params, held)`` with the stiffness cubic re-expanded (:func:`remap`)."""
+    def remap(self, trials: Sequence[Trial], fit: Fit, name: str, start: dict) -> tuple:
+        """
+        Return ``(params, held)`` with the stiffness cubic re-expanded (:func:`remap`).
+
+        Parameters
+        ----------
+        trials : sequence of Trial
+            The insertions (``t`` s, ``x`` m, ``v`` m/s, ``f`` N).
+        fit : Fit
+            The fit the candidate starts from.
+        name : str
+            The candidate effect.
+        start : dict
+            The start: effect values (SI), keys starting with ``_`` for the backend.
+
+        Returns
+        -------
+        tuple
+            ``(params, held)``: model parameters and ``{flat name: reason}`` of those held.
+
+        """
         return remap(trials, fit, name, start)
 
-    def settle(self, trials, fit, fit_effects, per_bag, sigma, max_nfev, rounds=3):
-        """Return :func:`settle` (fracture placement and gradient steps alternated)."""
+    def settle(self, trials: Sequence[Trial], fit: Fit, fit_effects: Sequence[str],
+               per_bag: Sequence[tuple], sigma: float, max_nfev: int, rounds: int = 3) -> Fit:
+        """
+        Return :func:`settle` (fracture placement and gradient steps alternated).
+
+        Parameters
+        ----------
+        trials : sequence of Trial
+            The insertions (``t`` s, ``x`` m, ``v`` m/s, ``f`` N).
+        fit : Fit
+            The fit to settle.
+        fit_effects : sequence of str
+            The names of the effects whose parameters are fitted.
+        per_bag : sequence of tuple
+            The ``(effect, parameter)`` pairs with one value per recording.
+        sigma : float
+            The force noise, N.
+        max_nfev : int
+            Model evaluations per parameter of a gradient run.
+        rounds : int, default 3
+            Most rounds of placement search and gradient run.
+
+        Returns
+        -------
+        Fit
+            The settled fit.
+
+        """
         return settle(trials, fit, fit_effects, per_bag, sigma, max_nfev, rounds)
 
-    def heldout(self, trials, fit, chosen, sigma, max_nfev=5, mapper=map):
-        """Return :func:`heldout` (the left-out insertion's own specimen scales fitted)."""
+    def heldout(self, trials: Sequence[Trial], fit: Fit, chosen: Sequence[str], sigma: float,
+                max_nfev: int = 5, mapper: Callable = map) -> list:
+        """
+        Return :func:`heldout` (the left-out insertion's own specimen scales fitted).
+
+        Parameters
+        ----------
+        trials : sequence of Trial
+            The insertions (``t`` s, ``x`` m, ``v`` m/s, ``f`` N).
+        fit : Fit
+            The fit whose model the folds refit on the others' insertions.
+        chosen : sequence of str
+            The names of the effects whose parameters are fitted.
+        sigma : float
+            The force noise, N.
+        max_nfev : int, default 5
+            Model evaluations per parameter of a gradient run.
+        mapper : callable, default map
+            ``mapper(fn, folds)``, runs the folds (:mod:`.mapping`).
+
+        Returns
+        -------
+        list
+            Per insertion, the force predicted for it by a fit on the others, N, or None for a
+            fold not scored.
+
+        """
         return heldout(trials, fit, chosen, sigma, max_nfev, mapper)
 
-    def free_space_folds(self, trials, fit, chosen, sigma, max_nfev=5, mapper=map):
-        """Return :func:`free_space_folds` (the folds at an outside speed, out of contact)."""
+    def free_space_folds(self, trials: Sequence[Trial], fit: Fit, chosen: Sequence[str],
+                         sigma: float, max_nfev: int = 5, mapper: Callable = map) -> list:
+        """
+        Return :func:`free_space_folds` (the folds at an outside speed, out of contact).
+
+        Parameters
+        ----------
+        trials : sequence of Trial
+            The insertions (``t`` s, ``x`` m, ``v`` m/s, ``f`` N).
+        fit : Fit
+            The fit whose model the folds refit on the others' insertions.
+        chosen : sequence of str
+            The names of the effects whose parameters are fitted.
+        sigma : float
+            The force noise, N.
+        max_nfev : int, default 5
+            Model evaluations per parameter of a gradient run.
+        mapper : callable, default map
+            ``mapper(fn, folds)``, runs the folds (:mod:`.mapping`).
+
+        Returns
+        -------
+        list
+            Per insertion, the force predicted for it, N (NaN in contact), or None.
+
+        """
         return free_space_folds(trials, fit, chosen, sigma, max_nfev, mapper)
 
-    def final(self, trials, fit, chosen, per_bag, sigma, max_nfev):
-        """Return :func:`final` (settled, restaged, motion restarts)."""
+    def final(self, trials: Sequence[Trial], fit: Fit, chosen: Sequence[str],
+              per_bag: Sequence[tuple], sigma: float, max_nfev: int) -> Fit:
+        """
+        Return :func:`final` (settled, restaged, motion restarts).
+
+        Parameters
+        ----------
+        trials : sequence of Trial
+            The insertions (``t`` s, ``x`` m, ``v`` m/s, ``f`` N).
+        fit : Fit
+            The fit of the selected model.
+        chosen : sequence of str
+            The names of the effects whose parameters are fitted.
+        per_bag : sequence of tuple
+            The ``(effect, parameter)`` pairs with one value per recording.
+        sigma : float
+            The force noise, N.
+        max_nfev : int
+            Model evaluations per parameter of a gradient run.
+
+        Returns
+        -------
+        Fit
+            The reported fit.
+
+        """
         return final(trials, fit, chosen, per_bag, sigma, max_nfev)
 
-    def restage(self, trials, fit, chosen, per_bag, sigma, max_nfev):
-        """Return :func:`restaged`."""
+    def restage(self, trials: Sequence[Trial], fit: Fit, chosen: Sequence[str],
+                per_bag: Sequence[tuple], sigma: float, max_nfev: int) -> Fit:
+        """
+        Return :func:`restaged`.
+
+        Parameters
+        ----------
+        trials : sequence of Trial
+            The insertions (``t`` s, ``x`` m, ``v`` m/s, ``f`` N).
+        fit : Fit
+            The round's strongest candidate's joint fit.
+        chosen : sequence of str
+            The names of the effects whose parameters are fitted.
+        per_bag : sequence of tuple
+            The ``(effect, parameter)`` pairs with one value per recording.
+        sigma : float
+            The force noise, N.
+        max_nfev : int
+            Model evaluations per parameter of a gradient run.
+
+        Returns
+        -------
+        Fit
+            The restaged fit.
+
+        """
         return restaged(trials, fit, chosen, per_bag, sigma, max_nfev)
 
-    def scan(self, trials, fit, chosen, name, sigma, max_nfev, progress=None):
-        """Return :func:`motion_scan` (tissue motion only; None for every other effect)."""
+    def scan(self, trials: Sequence[Trial], fit: Fit, chosen: Sequence[str], name: str,
+             sigma: float, max_nfev: int, progress: Progress = None) -> Optional[Fit]:
+        """
+        Return :func:`motion_scan` (tissue motion only; None for every other effect).
+
+        Parameters
+        ----------
+        trials : sequence of Trial
+            The insertions (``t`` s, ``x`` m, ``v`` m/s, ``f`` N).
+        fit : Fit
+            The fit of the round.
+        chosen : sequence of str
+            The names of the effects whose parameters are fitted.
+        name : str
+            The candidate effect.
+        sigma : float
+            The force noise, N.
+        max_nfev : int
+            Model evaluations per parameter of a gradient run.
+        progress : callable, optional
+            Told what the step does, one line at a time.
+
+        Returns
+        -------
+        Fit or None
+            The fit with the effect, or None.
+
+        """
         return motion_scan(trials, fit, chosen, name, sigma, max_nfev, progress)
 
-    def refine_entries(self, trials):
-        """Return :func:`..identify.entry.refine_estimated_entries` of ``trials``."""
+    def refine_entries(self, trials: Sequence[Trial]) -> tuple:
+        """
+        Return :func:`..identify.entry.refine_estimated_entries` of ``trials``.
+
+        Parameters
+        ----------
+        trials : sequence of Trial
+            The insertions (``t`` s, ``x`` m, ``v`` m/s, ``f`` N).
+
+        Returns
+        -------
+        tuple
+            ``(trials, shifts)``; ``shifts`` is ``{bag: m}``.
+
+        """
         return refine_estimated_entries(trials)
 
-    def specimen_options(self, trials):
-        """Return ``{'fracs': [the measured drop of each trial]}``: the fractures' start."""
+    def specimen_options(self, trials: Sequence[Trial]) -> dict:
+        """
+        Return ``{'fracs': [the measured drop of each trial]}``: the fractures' start.
+
+        Parameters
+        ----------
+        trials : sequence of Trial
+            The insertions (``t`` s, ``x`` m, ``v`` m/s, ``f`` N).
+
+        Returns
+        -------
+        dict
+            The options.
+
+        """
         return {'fracs': [find_fracture(tr) for tr in trials]}
 
-    def fit_extra(self, fit, trials):
-        """Return :func:`..identify.report.fit_extra` (each trial's NRMSD with the file)."""
+    def fit_extra(self, fit: Fit, trials: Sequence[Trial]) -> dict:
+        """
+        Return :func:`..identify.report.fit_extra` (each trial's NRMSD with the file).
+
+        Parameters
+        ----------
+        fit : Fit
+            The fit written.
+        trials : sequence of Trial
+            The insertions it was fitted to.
+
+        Returns
+        -------
+        dict
+            The keys and their values.
+
+        """
         return fit_extra(fit, trials)
 
 
