@@ -13,7 +13,7 @@
 # limitations under the License.
 
 """
-The public API of ``model/``, ``bag/`` and ``identify/`` has type hints and numpydoc docstrings.
+The public API of ``model/``, ``bag/``, ``identify/``, ``diagnose/`` has hints and numpydoc.
 
 What is public is found, not listed: a top-level function or class of a module of
 :data:`SUBPACKAGES` is public when its name is in a subpackage ``__init__``'s ``__all__``, or
@@ -54,7 +54,7 @@ import pytest
 ROOT = pathlib.Path(__file__).resolve().parent.parent
 PKG = 'tissue_force_ros'
 #: the subpackages whose public API is checked
-SUBPACKAGES = ('model', 'bag', 'identify')
+SUBPACKAGES = ('model', 'bag', 'identify', 'diagnose')
 #: where uses of that API are looked for
 USER_DIRS = ('tissue_force_ros', 'tests', 'bench', 'tools', 'docs', 'launch')
 #: names the brief of issue 24 names as public API: the discovery must find each of them
