@@ -971,14 +971,16 @@ def chi2_of(base_sims, sims, noise):
     return float(sum(np.sum(((s['y'] - b['y']) / noise) ** 2) for b, s in zip(base_sims, sims)))
 
 
-def size_effect(name, shape, keys, target, spec, bags, trials, noise, base_sims):
-    """Amplitude of ``name`` whose chi^2 over the recording is ``target`` (secant in log-log)."""
-    amp = AMP_START[name]
-    hi = AMP_MAX.get(name, float('inf'))
+def secant_amplitude(chi2_at, amp, hi, target):
+    """
+    Return ``(amp, chi2)``: the amplitude whose ``chi2_at(amp)`` is ``target`` within 15 %.
+
+    A secant in log-log from ``amp``, at most six evaluations, capped at ``hi`` (an amplitude
+    of no change is raised tenfold); ``chi2`` is the last one evaluated.
+    """
     hist = []
     for _ in range(6):
-        p = _apply_amp(name, shape, keys, amp)
-        c2 = chi2_of(base_sims, simulate_case(spec, bags, trials, {name: p}), noise)
+        c2 = chi2_at(amp)
         hist.append((amp, c2))
         if c2 <= 0:
             amp *= 10
@@ -995,7 +997,17 @@ def size_effect(name, shape, keys, target, spec, bags, trials, noise, base_sims)
         if new >= hi and amp >= hi:
             break
         amp = min(new, hi)
-    return _apply_amp(name, shape, keys, amp), hist[-1][1]
+    return amp, hist[-1][1]
+
+
+def size_effect(name, shape, keys, target, spec, bags, trials, noise, base_sims):
+    """Amplitude of ``name`` whose chi^2 over the recording is ``target`` (secant in log-log)."""
+    def chi2_at(amp):
+        p = _apply_amp(name, shape, keys, amp)
+        return chi2_of(base_sims, simulate_case(spec, bags, trials, {name: p}), noise)
+    amp, c2 = secant_amplitude(chi2_at, AMP_START[name], AMP_MAX.get(name, float('inf')),
+                               target)
+    return _apply_amp(name, shape, keys, amp), c2
 
 
 def case_kind(index):

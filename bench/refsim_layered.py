@@ -701,29 +701,13 @@ def simulate_case(spec, bags, trials, effects, tool=None):
 
 def size_effect(name, shape, keys, target, spec, bags, trials, noise, base_sims, tool=None):
     """Amplitude of ``name`` whose chi^2 over the recording is ``target`` (refsim's secant)."""
-    amp = AMP_START[name]
-    hi = AMP_MAX.get(name, float('inf'))
-    hist = []
-    for _ in range(6):
+    def chi2_at(amp):
         p = refsim._apply_amp(name, shape, keys, amp)
-        c2 = refsim.chi2_of(base_sims, simulate_case(spec, bags, trials, {name: p}, tool), noise)
-        hist.append((amp, c2))
-        if c2 <= 0:
-            amp *= 10
-            continue
-        if abs(math.log(c2 / target)) < math.log(1.15):
-            break
-        if len(hist) >= 2 and hist[-1][1] > 0 and hist[-2][1] > 0 and hist[-1][0] != hist[-2][0]:
-            (a0, c0), (a1, c1) = hist[-2], hist[-1]
-            slope = math.log(c1 / c0) / math.log(a1 / a0) if c1 != c0 else 2.0
-            slope = min(max(slope, 0.5), 4.0)
-        else:
-            slope = 2.0
-        new = amp * (target / c2) ** (1.0 / slope)
-        if new >= hi and amp >= hi:
-            break
-        amp = min(new, hi)
-    return refsim._apply_amp(name, shape, keys, amp), hist[-1][1]
+        return refsim.chi2_of(base_sims, simulate_case(spec, bags, trials, {name: p}, tool),
+                              noise)
+    amp, c2 = refsim.secant_amplitude(chi2_at, AMP_START[name], AMP_MAX.get(name, float('inf')),
+                                      target)
+    return refsim._apply_amp(name, shape, keys, amp), c2
 
 
 def case_kind(index):
