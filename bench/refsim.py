@@ -754,6 +754,38 @@ def _loguniform(rng, lo, hi):
     return float(math.exp(rng.uniform(math.log(lo), math.log(hi))))
 
 
+def draw_bags(rng, groups, features, free_p, free_f_max, free_n_max):
+    """
+    Return one bag per group of sites, the protocol's random parts drawn in a fixed order.
+
+    A tilted axis shared by all, each bag's setup record (80 %), entry point, fast approach
+    (35 %) and, with probability ``free_p``, free-space jogs (1-3 mm at 1.5 Hz to
+    ``free_f_max``, 2 to ``free_n_max - 1`` of them, half with a pause); ``features`` records
+    the protocol features drawn.
+    """
+    tilt = math.radians(rng.uniform(0.0, 12.0))
+    az = rng.uniform(-math.pi, math.pi)
+    axis = [math.sin(tilt) * math.cos(az), math.sin(tilt) * math.sin(az), -math.cos(tilt)]
+    features['tilted_axis'] = tilt > math.radians(3.0)
+    bags = []
+    for g in groups:
+        setup = bool(rng.random() > 0.2)
+        features['no_setup'] |= not setup
+        entry = [float(rng.uniform(-0.02, 0.02)), float(rng.uniform(-0.02, 0.02)),
+                 float(rng.uniform(0.0, 0.06))]
+        b = {'sites': g, 'setup': setup, 'axis': axis, 'entry': entry,
+             'free': None, 'fast': bool(rng.random() < 0.35)}
+        features['fast_approach'] |= b['fast']
+        if rng.random() < free_p:
+            b['free'] = {'A': rng.uniform(1.0e-3, 3.0e-3), 'f': rng.uniform(1.5, free_f_max),
+                         'n': int(rng.integers(2, free_n_max)),
+                         'pause': rng.uniform(0.3, 1.5) if rng.random() < 0.5 else 0.0}
+            features['free_motion'] = True
+            features['pause'] |= b['free']['pause'] > 0
+        bags.append(b)
+    return bags
+
+
 def draw_protocol(rng, spec, spread, need_depth=None, quick=False):
     """
     Random protocol: sites (trials) grouped into bags, each site a plan of segments.
@@ -827,26 +859,7 @@ def draw_protocol(rng, spec, spread, need_depth=None, quick=False):
             groups = [order[:2]] + [[j] for j in order[2:]]
     else:
         groups = [[j] for j in order]
-    tilt = math.radians(rng.uniform(0.0, 12.0))
-    az = rng.uniform(-math.pi, math.pi)
-    axis = [math.sin(tilt) * math.cos(az), math.sin(tilt) * math.sin(az), -math.cos(tilt)]
-    features['tilted_axis'] = tilt > math.radians(3.0)
-    bags = []
-    for g in groups:
-        setup = bool(rng.random() > 0.2)
-        features['no_setup'] |= not setup
-        entry = [float(rng.uniform(-0.02, 0.02)), float(rng.uniform(-0.02, 0.02)),
-                 float(rng.uniform(0.0, 0.06))]
-        b = {'sites': g, 'setup': setup, 'axis': axis, 'entry': entry,
-             'free': None, 'fast': bool(rng.random() < 0.35)}
-        features['fast_approach'] |= b['fast']
-        if rng.random() < 0.6:
-            b['free'] = {'A': rng.uniform(1.0e-3, 3.0e-3), 'f': rng.uniform(1.5, 5.0),
-                         'n': int(rng.integers(2, 8)),
-                         'pause': rng.uniform(0.3, 1.5) if rng.random() < 0.5 else 0.0}
-            features['free_motion'] = True
-            features['pause'] |= b['free']['pause'] > 0
-        bags.append(b)
+    bags = draw_bags(rng, groups, features, free_p=0.6, free_f_max=5.0, free_n_max=8)
     return bags, trials, features
 
 

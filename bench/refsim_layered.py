@@ -581,26 +581,7 @@ def draw_protocol(rng, spec, spread):
         groups = [order[:2]] + [[j] for j in order[2:]]
     else:
         groups = [[j] for j in order]
-    tilt = math.radians(rng.uniform(0.0, 12.0))
-    az = rng.uniform(-math.pi, math.pi)
-    axis = [math.sin(tilt) * math.cos(az), math.sin(tilt) * math.sin(az), -math.cos(tilt)]
-    features['tilted_axis'] = tilt > math.radians(3.0)
-    bags = []
-    for g in groups:
-        setup = bool(rng.random() > 0.2)
-        features['no_setup'] |= not setup
-        entry = [float(rng.uniform(-0.02, 0.02)), float(rng.uniform(-0.02, 0.02)),
-                 float(rng.uniform(0.0, 0.06))]
-        b = {'sites': g, 'setup': setup, 'axis': axis, 'entry': entry, 'free': None,
-             'fast': bool(rng.random() < 0.35)}
-        features['fast_approach'] |= b['fast']
-        if rng.random() < 0.5:
-            b['free'] = {'A': rng.uniform(1.0e-3, 3.0e-3), 'f': rng.uniform(1.5, 4.0),
-                         'n': int(rng.integers(2, 6)),
-                         'pause': rng.uniform(0.3, 1.5) if rng.random() < 0.5 else 0.0}
-            features['free_motion'] = True
-            features['pause'] |= b['free']['pause'] > 0
-        bags.append(b)
+    bags = refsim.draw_bags(rng, groups, features, free_p=0.5, free_f_max=4.0, free_n_max=6)
     return bags, trials, features
 
 
