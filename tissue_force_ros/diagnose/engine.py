@@ -682,10 +682,11 @@ def _unexplained(trials, fit, sigma):
     Each region still significant, described in words, and a line over depth
     (:mod:`.depth_lines`) when one is left.
     """
-    labels, located = located_of(trials, fit, sigma)
+    sims = fit.predict(trials)
+    labels, located = located_of(trials, fit, sigma, sims)
     out = [{'where': {'phases': [r.region], 'depth_m': r.depth_m, 'time_s': r.time_s},
             'description': f'{r.region}: {r.describe()}'} for r in located if r.significant]
-    line = depth_line(trials, fit.predict(trials), labels, sigma)
+    line = depth_line(trials, sims, labels, sigma)
     if line is not None:
         out.append({'where': {'phases': list(LINE_REGIONS), 'depth_m': list(line.depth_m)},
                     'description': f'{" and ".join(LINE_REGIONS)}: {line.describe(sigma)}',

@@ -481,8 +481,12 @@ def locate(trials: Sequence[Trial], sims: Sequence[Simulation], labels: Sequence
     return out
 
 
-def located_of(trials, fit, sigma):
-    """Return the region labels of every sample and the located regions of ``fit``'s residual."""
-    sims = fit.predict(trials)
+def located_of(trials, fit, sigma, sims=None):
+    """
+    Return the region labels of every sample and the located regions of ``fit``'s residual.
+
+    ``sims``: ``fit.predict(trials)`` when the caller has it already.
+    """
+    sims = fit.predict(trials) if sims is None else sims
     labels = [label_samples(tr, sim) for tr, sim in zip(trials, sims)]
     return labels, locate(trials, sims, labels, sigma)
