@@ -873,6 +873,69 @@ def test_late_tick_steps_through_the_missed_poses(stall):
         assert int(values['catch_up_steps_count']) >= 97
 
 
+def test_a_puncture_in_a_stall_keeps_its_layer_and_depth():
+    """
+    Layered model, 20 mm/s at 1 kHz: a 100 ms host stall over the second puncture (22.2 mm).
+
+    The late tick steps through the missed poses (:meth:`_tick_catch_up`); the puncture raised
+    in one of them is sent with its own layer (1) and at its own depth, the batch model's on the
+    same samples, not with the layer of the tick's step (-1: none) at the tick's depth, 0.8 mm
+    on. The events are read from a real subscription.
+    """
+    import rclpy
+    from rclpy.context import Context
+    from rclpy.executors import SingleThreadedExecutor
+
+    from tissue_force_ros import interfaces
+    from tissue_force_ros.model import Effects, phases as ph
+    from tissue_force_ros.model.layered import LayeredModel, layered_preset
+    from tissue_force_ros.nodes import force_node as fn
+
+    ctx = Context()
+    rclpy.init(context=ctx)
+    ns = '/g' + uuid.uuid4().hex[:10]
+    node = fn.ForceNode(context=ctx, cli_args=isolation_args(ns) + [
+        '-p', 'model:=layered', '-p', 'velocity_source:=pose', '-p', 'stale_timeout:=0.5'])
+    listener = rclpy.create_node('listener', namespace=ns, context=ctx)
+    events = []
+    e = interfaces.topic('force_node', 'events')
+    listener.create_subscription(interfaces.msg_type(e), under(ns, e), events.append,
+                                 interfaces.qos_profile(e))
+    executor = SingleThreadedExecutor(context=ctx)
+    executor.add_node(listener)
+    try:
+        assert wait_for(lambda: node._event_pub.get_subscription_count() > 0, 5.0)
+        base = node.get_clock().now().nanoseconds - 10 * NS
+        speed, dt = 0.02, 1e-3
+        t = np.arange(0.0, 1.4, dt)
+        x = -0.001 + speed * t
+        stamps = base + (t * NS).astype(np.int64)
+        stall = (x > 0.021) & (x < 0.023)                 # no tick for these poses
+        assert stall.sum() == 99
+        for k in range(stamps.size):
+            node.pose_callback(pose_at(stamps[k], x[k]))
+            if not stall[k]:
+                node._tick(int(stamps[k]))
+        end = time.monotonic() + 5.0
+        while time.monotonic() < end and sum(m.kind_name == 'PUNCTURE' for m in events) < 2:
+            executor.spin_once(timeout_sec=0.05)
+        values = dict(node.diagnostics_values()[2])
+    finally:
+        executor.shutdown()
+        listener.destroy_node()
+        node.destroy_node()
+        rclpy.try_shutdown(context=ctx)
+    assert int(values['catch_up_ticks_count']) == 1
+    punctures = [m for m in events if m.kind_name == 'PUNCTURE']
+    assert [m.layer for m in punctures] == [0, 1]
+    # at the poses' own depths, as the batch model on the same samples punctures
+    batch = LayeredModel(layered_preset('L1-L2-L'), Effects()).simulate(
+        t, x, np.full_like(t, speed))
+    at = batch.event_indices(ph.EV_PUNCTURE)
+    assert stall[at[1]] and not stall[at[0]]
+    assert [m.depth for m in punctures] == pytest.approx(x[at], abs=1e-9)
+
+
 def test_clamp_frame_diagnostics_and_a_late_phase_subscriber():
     """
     A static depth whose model force (97 N at 5 mm) exceeds max_force_n = 50 N.

@@ -548,7 +548,7 @@ class ForceNode(ForceNodeParameters, ForceNodeDiagnostics, Node):
         if self._t0_ns is None:
             self._start_time_origin(now_ns)
             restart = True
-        missed = 0
+        missed = ()
         if restart or self._model_ns is None:
             dt = 0.0
             self._model_ns = at_ns
@@ -565,7 +565,7 @@ class ForceNode(ForceNodeParameters, ForceNodeDiagnostics, Node):
         force = self._tick_force(f_model, scale, x, v)
         self._publish_wrench(now_ns, force)
         if transition is not None or events or missed:
-            self._tick_events(now_ns, x, v, force, transition, events | missed)
+            self._tick_events(now_ns, x, v, force, transition, events, missed)
         if state is not safety.FRESH or phase != self._reported_phase:
             self._tick_phase(now_ns, x, v, force, phase, state)
         if self.trace is not None:
@@ -670,7 +670,7 @@ class ForceNode(ForceNodeParameters, ForceNodeDiagnostics, Node):
 
     def _tick_catch_up(self, now_ns, at_ns, v_tick):
         """
-        Step the model through the poses it missed; return their event mask.
+        Step the model through the poses it missed; return the events they raised.
 
         Called when the tick would step over more than a late period (1.5 nominal: the host or
         the executor stalled): the poses received since the last tick and stamped between the
@@ -679,9 +679,11 @@ class ForceNode(ForceNodeParameters, ForceNodeDiagnostics, Node):
         ``a(v) dx`` at each instant's speed rather than all at the newest one. The twist's speed
         ``v_tick`` is used for them when the tick uses the twist. A non-finite force restores the
         state (:meth:`_model_fault`) and ends the catch-up; the tick's own step comes after.
+        :return: ``[(event mask, depth m, speed m/s, force N, puncture layer)]``, one per step
+        that raised an event, each with its own depth and layer.
         """
         prev = prev_tick = self._model_ns
-        events = 0
+        events = []
         use_pose_v = self._velocity_used == 'pose'
         t0 = self._t0_ns
         stepper = self._stepper
@@ -698,7 +700,8 @@ class ForceNode(ForceNodeParameters, ForceNodeDiagnostics, Node):
                 self._model_fault(now_ns, x, v)
                 break
             prev = self._model_ns = s_ns
-            events |= ev
+            if ev:
+                events.append((ev, x, v, f, int(stepper.state[kernels.S_EV_LAYER])))
             self._catch_up_steps += 1
             if trace is not None:
                 trace.append((now_ns, x, v, dt, f, f, phase, ev, s_ns))
@@ -746,8 +749,14 @@ class ForceNode(ForceNodeParameters, ForceNodeDiagnostics, Node):
         self._last_x, self._last_v, self._last_force, self._last_scale = x, v, force, scale
         return force
 
-    def _tick_events(self, now_ns, x, v, force, transition, events):
-        """Send the STALE / RECOVERED event of a stale ``transition`` and the model's events."""
+    def _tick_events(self, now_ns, x, v, force, transition, events, missed=()):
+        """
+        Send the STALE / RECOVERED event of a stale ``transition`` and the model's events.
+
+        The events of the poses a late tick stepped through (``missed``, from
+        :meth:`_tick_catch_up`) go first, each at its own depth and with its own layer; then
+        the tick's own.
+        """
         if transition == 'stale':
             self._publish_event(ph.EV_STALE, now_ns, x, v, force,
                                 f'no input for {self._stale_timeout * 1e3:g} ms: output ramps '
@@ -756,13 +765,18 @@ class ForceNode(ForceNodeParameters, ForceNodeDiagnostics, Node):
         elif transition == 'recovered':
             self._publish_event(ph.EV_RECOVERED, now_ns, x, v, force, 'input fresh again')
             self._log.info('input recovered')
+        for ev, x_ev, v_ev, f_ev, layer in missed:
+            self._publish_model_events(now_ns, ev, x_ev, v_ev, f_ev, layer)
         if events:
-            stepper = self._stepper
-            for code in _MODEL_EVENTS:
-                if events >> code & 1:
-                    layer = int(stepper.state[kernels.S_EV_LAYER]) if code == ph.EV_PUNCTURE \
-                        else -1
-                    self._publish_event(code, now_ns, x, v, force, '', layer)
+            layer = int(self._stepper.state[kernels.S_EV_LAYER])
+            self._publish_model_events(now_ns, events, x, v, force, layer)
+
+    def _publish_model_events(self, now_ns, events, x, v, force, layer):
+        """Publish each model event of the mask ``events``; a puncture names ``layer``."""
+        for code in _MODEL_EVENTS:
+            if events >> code & 1:
+                self._publish_event(code, now_ns, x, v, force, '',
+                                    layer if code == ph.EV_PUNCTURE else -1)
 
     def _tick_phase(self, now_ns, x, v, force, phase, state):
         """
