@@ -21,7 +21,9 @@ The three-phase fit's speed-ups change no bit of the result (docs/identify.md, S
 - the fit with one thread equals the fit with two (three-phase and layered: the Jacobian's
   simulations run on the pool in batches);
 - the Jacobian assembled column by column is the matrix a COO build gives;
-- ``blas.limit`` sets the OpenBLAS pools and restores them.
+- ``blas.limit`` sets the OpenBLAS pools and restores them;
+- the split search's running-sum cubics equal a least squares on each prefix, and the
+  deformation stage's two-step K1 the whole block design's.
 """
 
 
@@ -29,6 +31,7 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
+from hypothesis import given, settings, strategies as st
 from scipy.sparse import csr_matrix
 from tissue_force_ros.bag.trials import load_trials
 from tissue_force_ros.cases.concealed import LAYERED_CASES, write_case
@@ -137,3 +140,58 @@ def test_blas_limit_sets_and_restores_the_pools():
     assert blas.threads() == before
     with blas.limit(None):
         assert blas.threads() == before
+
+
+@settings(max_examples=60, deadline=None)
+@given(n=st.integers(12, 400), seed=st.integers(0, 2 ** 32 - 1),
+       depth=st.floats(1e-3, 5e-2), noise=st.floats(0.0, 5.0))
+def test_running_sum_cubics_equal_each_prefix_least_squares(n, seed, depth, noise):
+    """
+    The split search's cubic errors from running sums equal lstsq on every prefix.
+
+    Rounding in the sums is ~1e-16 of sum(f^2) per sample; the bound is 1e-9 of it.
+    """
+    from tissue_force_ros.identify.fracture import _PrefixCubic
+
+    rng = np.random.default_rng(seed)
+    x = np.sort(rng.uniform(0.0, depth, n))
+    f = 4e4 * x + 2e6 * x * x + 3e7 * x ** 3 + noise * rng.standard_normal(n)
+    ends = np.unique(rng.integers(4, n + 1, 10))
+    got = _PrefixCubic(x, f).sse(ends)
+    for j, sse in zip(ends, got):
+        a = np.column_stack([x[:j], x[:j] ** 2, x[:j] ** 3])
+        r = f[:j] - a @ np.linalg.lstsq(a, f[:j], rcond=None)[0]
+        assert abs(sse - r @ r) <= 1e-9 * float(f[:j] @ f[:j]) + 1e-12
+
+
+def test_two_step_deformation_fit_equals_one_design():
+    """
+    The deformation stage's two-step K1 is the whole block design's least squares.
+
+    Each trial's cubic projected out, then the branch fitted on what is left
+    (Frisch-Waugh-Lovell): the same coefficient and squared error.
+    """
+    from tissue_force_ros.identify.three_phase_staged import _column_basis, _project_out
+
+    rng = np.random.default_rng(7)
+    xs = [np.sort(rng.uniform(0.0, 0.01, n)) for n in (300, 450, 200)]
+    ds = [np.tanh(x / 3e-3) + 0.1 * rng.standard_normal(x.size) for x in xs]
+    fs = [s * (5e3 * x + 2e6 * x * x) + 60.0 * d + 0.5 * rng.standard_normal(x.size)
+          for s, x, d in zip((0.9, 1.0, 1.2), xs, ds)]
+    blocks = []
+    for k, (x, d) in enumerate(zip(xs, ds)):
+        b = np.zeros((x.size, 3 * len(xs) + 1))
+        b[:, 3 * k:3 * k + 3] = np.column_stack([x, x * x, x ** 3])
+        b[:, -1] = d
+        blocks.append(b)
+    a, y = np.vstack(blocks), np.concatenate(fs)
+    coef = np.linalg.lstsq(a, y, rcond=None)[0]
+    sse = float((y - a @ coef) @ (y - a @ coef))
+    qs = [_column_basis(np.column_stack([x, x * x, x ** 3])) for x in xs]
+    lf = [_project_out(q, f) for q, f in zip(qs, fs)]
+    ld = [_project_out(q, d) for q, d in zip(qs, ds)]
+    sdf = sum(d @ r for d, r in zip(ld, lf))
+    sdd = sum(d @ d for d in ld)
+    k1 = sdf / sdd
+    assert k1 == pytest.approx(coef[-1], rel=1e-9)
+    assert sum(r @ r for r in lf) - k1 * sdf == pytest.approx(sse, rel=1e-9)
