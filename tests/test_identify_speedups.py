@@ -29,9 +29,9 @@ The three-phase fit's speed-ups change no bit of the result (docs/identify.md, S
 
 from dataclasses import replace
 
+from hypothesis import given, settings, strategies as st
 import numpy as np
 import pytest
-from hypothesis import given, settings, strategies as st
 from scipy.sparse import csr_matrix
 from tissue_force_ros.bag.trials import load_trials
 from tissue_force_ros.cases.concealed import LAYERED_CASES, write_case
