@@ -20,7 +20,8 @@ The three-phase fit's speed-ups change no bit of the result (docs/identify.md, S
   effects on (the Jacobian's ``G``/``a`` columns rely on it);
 - the fit with one thread equals the fit with two (three-phase and layered: the Jacobian's
   simulations run on the pool in batches);
-- the Jacobian assembled column by column is the matrix a COO build gives;
+- the Jacobian assembled column by column is the matrix a COO build gives, and without its
+  exact zeros gives the same products;
 - ``blas.limit`` sets the OpenBLAS pools and restores them;
 - the split search's running-sum cubics equal a least squares on each prefix, and the
   deformation stage's two-step K1 the whole block design's.
@@ -125,6 +126,29 @@ def test_jacobian_by_columns_is_the_coo_matrix():
     np.testing.assert_array_equal(got @ x, want @ x)
     np.testing.assert_array_equal(got.T @ u, want.T @ u)
     assert by_columns({}, {}, (4, 3)).nnz == 0
+
+
+def test_jacobian_without_its_zeros_gives_the_same_products():
+    """
+    Exact zeros are not stored, and the products with and without them agree bit for bit.
+
+    A column's values are 0 where its parameter does not act (here 60 % of them).
+    """
+    rng = np.random.default_rng(5)
+    n_rows, n_cols = 400, 7
+    rows = {j: [np.arange(n_rows)] for j in range(n_cols)}
+    vals = {j: [np.where(rng.uniform(size=n_rows) < 0.6, 0.0, rng.normal(size=n_rows))]
+            for j in range(n_cols)}
+    got = by_columns(rows, vals, (n_rows, n_cols))
+    dense = np.column_stack([vals[j][0] for j in range(n_cols)])
+    full = csr_matrix((dense.ravel(), np.tile(np.arange(n_cols), n_rows),
+                       np.arange(0, dense.size + 1, n_cols)), shape=dense.shape)
+    assert full.nnz == dense.size and got.nnz == np.count_nonzero(dense)
+    np.testing.assert_array_equal(got.toarray(), dense)
+    for _ in range(5):
+        x, u = rng.normal(size=n_cols), rng.normal(size=n_rows)
+        np.testing.assert_array_equal(csr_matrix(got) @ x, full @ x)
+        np.testing.assert_array_equal(got.T @ u, full.T @ u)
 
 
 def test_blas_limit_sets_and_restores_the_pools():

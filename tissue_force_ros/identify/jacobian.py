@@ -104,7 +104,9 @@ def by_columns(rows: dict[int, list[np.ndarray]], vals: dict[int, list[np.ndarra
 
     ``rows`` and ``vals`` map a column to lists of arrays, the rows increasing within it;
     the matrix is built in CSC form as a forward-difference Jacobian is computed, column by
-    column, with nothing to sort or sum (least_squares converts it to CSR).
+    column, with nothing to sort or sum (least_squares converts it to CSR). Exact zeros are
+    not stored: three quarters of a three-phase Jacobian's entries are (a parameter acts in
+    some phases only), and a product skips them to the same bits.
 
     Parameters
     ----------
@@ -124,10 +126,15 @@ def by_columns(rows: dict[int, list[np.ndarray]], vals: dict[int, list[np.ndarra
     """
     indptr = np.zeros(shape[1] + 1, dtype=np.int64)
     order = sorted(rows)
-    for j in order:
-        indptr[j + 1] = sum(r.size for r in rows[j])
     if not order:
         return csc_matrix(shape)
-    return csc_matrix((np.concatenate([v for j in order for v in vals[j]]),
-                       np.concatenate([r for j in order for r in rows[j]]),
-                       np.cumsum(indptr)), shape=shape)
+    data, index = [], []
+    for j in order:
+        for r, v in zip(rows[j], vals[j]):
+            v = np.asarray(v)
+            kept = v != 0.0      # most of a column is exactly 0 (a phase the parameter
+            data.append(v[kept])  # does not act in): the products are the same without them
+            index.append(np.asarray(r)[kept])
+            indptr[j + 1] += index[-1].size
+    return csc_matrix((np.concatenate(data), np.concatenate(index), np.cumsum(indptr)),
+                      shape=shape)
