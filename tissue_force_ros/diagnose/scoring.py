@@ -316,7 +316,7 @@ def proven(c: Candidate) -> bool:
     """
     Return True when candidate ``c``'s held-out proof holds.
 
-    Its held-out NRMSD over its region lower by 2 % or more; for a candidate found with no region
+    Its held-out NRMSD over its region lower by more than 2 %; for a candidate found with no region
     significant (``c.blind``, an effect whose change of each sample is well under the noise, so an
     NRMSD moves by less than 1 %), a held-out gain of :data:`HELDOUT_Z` noise SDs or more
     (:func:`heldout_z`); the same for one whose region lies only in folds the NRMSD does not

@@ -302,7 +302,8 @@ def free_space_folds(trials: Sequence[Trial], fit: Fit, chosen: Sequence[str], s
     """
     Return, per insertion, the force held out of the folds :func:`heldout` does not score.
 
-    Out of contact only (NaN in contact); None for the scored folds.
+    Out of contact only (depth below :data:`FREE_DEPTH`, clear of the surface; NaN elsewhere);
+    None for the scored folds.
 
     Out of contact the model's force is the sensor's terms alone (a bias, the tool's inertia):
     none of the speed laws that a fold at a speed outside the others' would extrapolate. So
