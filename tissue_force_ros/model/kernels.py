@@ -34,7 +34,11 @@ bit-identical. The kernels allocate nothing, so they need no runtime; a kernel t
 
 Layout: ``state`` is a float64 vector (indices ``S_*``), ``hist`` a (2, HIST_LEN) ring buffer of
 (time, force) for the sensor delay, ``params`` the model vector (``P_*`` for three-phase),
-``on``/``ep`` the effect flags and parameters (``effects.Effects.arrays``). Units are SI.
+``on``/``ep`` the effect flags and parameters (``effects.Effects.arrays``). Units are SI. A model
+core (``tp_core``, ``layered_kernels.ly_core``) advances the first ``N_CORE`` slots only and
+depends on nothing else, so ``compliant_core`` can save them at ``S_SAVE`` and evaluate the core
+at trial tip depths from the same state: tool compliance is the SPEC's implicit ``x_tip = x -
+F(x_tip)/k_t``, solved at every sample (``tip_solve``: a bracketed Illinois regula falsi).
 """
 
 import math
@@ -69,7 +73,7 @@ S_XPREV = 8      # model depth at the previous step, m
 S_INIT = 9       # 1 after the first step
 S_EVENTS = 10    # event bit mask of the last step
 S_F2 = 11        # slow-relaxation branch force, N
-S_FT_PREV = 12   # tissue force of the previous step, N (tool compliance)
+S_FT_PREV = 12   # tissue force of the previous step, N (tool compliance: its lag F/k_t)
 S_V_PREV = 13    # measured speed of the previous step, m/s (tool inertia)
 S_FT = 14        # tissue force of the last step, N
 S_FM = 15        # measured force of the last step, N
@@ -81,9 +85,13 @@ S_XM = 20        # model depth of the last step, m
 S_VM = 21        # model speed of the last step, m/s
 S_EV_LAYER = 22  # layered model: interface index of a puncture event this step (-1 none)
 # 23..29 reserved for the layered model's force terms (S_L_* in layered_kernels.py)
+S_REST = 30      # tool compliance: 1 while the tip rests on an upward step of the fracture
+S_REST_VF = 31   # tool compliance: the tip's speed when that rest began (fracture laws), m/s
 S_DMG = 32       # layered model: max cohesive opening of interface j at S_DMG + j, m
 MAX_INTERFACES = 16
-N_STATE = S_DMG + MAX_INTERFACES
+N_CORE = S_DMG + MAX_INTERFACES   # the slots above; a model core reads and writes no others
+S_SAVE = N_CORE  # copy of slots 0 .. N_CORE - 1 while tool compliance is solved (S_SAVE + i)
+N_STATE = S_SAVE + N_CORE
 HIST_LEN = 8192
 
 # --- three-phase parameter vector -----------------------------------------------------------
@@ -157,8 +165,12 @@ def contact_dt(x_prev, x, v, dt):
 
 
 @kernel
-def model_kinematics(st, on, ep, t, x, v):
-    """Return the depth and speed the tissue model sees (contact offset, motion, compliance)."""
+def model_kinematics(on, ep, t, x, v):
+    """
+    Return the depth and speed the tissue sees before the tool's lag (offset, motion).
+
+    Tool compliance, the last remap, depends on the sample's own force: ``compliant_core``.
+    """
     xm = x
     vm = v
     if on[E_OFFSET] != 0.0:
@@ -168,8 +180,6 @@ def model_kinematics(st, on, ep, t, x, v):
         arg = w * t + ep[EP_PHI]
         xm -= ep[EP_A] * math.sin(arg)
         vm -= ep[EP_A] * w * math.cos(arg)
-    if on[E_COMPLIANCE] != 0.0:
-        xm -= st[S_FT_PREV] / ep[EP_KT]
     return xm, vm
 
 
@@ -259,6 +269,160 @@ def measure(st, hist, on, ep, t, v, dt, ft):
     return fs
 
 
+# --- tool compliance: the SPEC's implicit x_tip = x - F(x_tip)/k_t -----------------------------
+#: stop of the tip-depth solve: |g| or the bracket's width, m
+COMPLIANCE_TOL = 1e-12
+#: most core evaluations in one solve of the tip depth
+COMPLIANCE_MAX_EVALS = 100
+
+
+@kernel
+def tip_solve(core, st, p, on, ep, x, v, vf, dt):
+    """
+    Solve ``g(y) = y - x + F(y)/k_t = 0`` from the state at ``S_SAVE``.
+
+    Return ``(F, y, v_tip, rested)``. ``F(y)`` is one step of ``core`` from the saved state
+    at the tip depth ``y`` and the tip speed ``v - (lag - lag_prev)/dt`` (``lag = x - y``,
+    ``lag_prev = F_prev/k_t``; ``v`` at ``dt = 0``), ``vf`` its fracture speed. The bracket
+    is sought from ``y0 = x - lag_prev`` (the tip carried along at an unchanged lag),
+    stepping out by ``|g(y0)|`` (the explicit step), then doubling, on the side where ``g``
+    falls towards 0, so it holds ``g(a) < 0 < g(b)``: the crossing of a stable equilibrium
+    (``g`` rising), the one the tip reaches from where it was. In it, regula falsi with the
+    Illinois rule, bisecting after two steps that do not halve it, until ``|g|`` or the width
+    is ``COMPLIANCE_TOL`` (``COMPLIANCE_MAX_EVALS`` evaluations at most). ``rested``: the
+    bracket closed on an upward step of the force with no root (below). The state of the
+    solution is left in ``st``.
+    """
+    kt = ep[EP_KT]
+    lag_prev = st[S_SAVE + S_FT_PREV] / kt
+    y0 = x - lag_prev
+    y = y0
+    g0 = 0.0
+    d = 1.0             # side of the search: +1 above y0, -1 below
+    s = 0.0             # its distance from y0
+    y_out = y0          # the last point of the search, g of g0's sign
+    g_out = 0.0
+    bracketed = False
+    commit = False
+    a = b = y0          # the bracket, g(a) < 0 < g(b)
+    ga = gb = 0.0       # g at its ends (Illinois: the end kept twice in a row is halved)
+    last = 0            # the end the last step replaced: -1 a, +1 b
+    slow = 0            # steps in a row that did not halve the bracket
+    f = 0.0
+    vt = v
+    for it in range(COMPLIANCE_MAX_EVALS):
+        for i in range(N_CORE):
+            st[i] = st[S_SAVE + i]
+        vt = v - ((x - y) - lag_prev) / dt if dt > 0.0 else v
+        f = core(st, p, on, ep, y, vt, vf, dt)
+        if commit:
+            return kt * (x - y), y, vt, True
+        g = y - x + f / kt
+        if abs(g) <= COMPLIANCE_TOL:
+            return f, y, vt, False
+        if not bracketed:
+            if it == 0:
+                g0 = g
+                d = 1.0 if g < 0.0 else -1.0
+                s = abs(g)
+            elif (g < 0.0) != (g0 < 0.0):
+                bracketed = True
+                if d > 0.0:
+                    a, ga, b, gb = y_out, g_out, y, g
+                else:
+                    a, ga, b, gb = y, g, y_out, g_out
+                last = 1 if d > 0.0 else -1
+            else:
+                s *= 2.0
+            if not bracketed:
+                y_out, g_out = y, g
+                y = y0 + d * s
+                continue
+        else:
+            width = b - a
+            if g < 0.0:
+                a, ga = y, g
+                if last < 0:
+                    gb *= 0.5
+                last = -1
+            else:
+                b, gb = y, g
+                if last > 0:
+                    ga *= 0.5
+                last = 1
+            slow = slow + 1 if b - a > 0.5 * width else 0
+        if b - a <= COMPLIANCE_TOL or it >= COMPLIANCE_MAX_EVALS - 2:
+            # g rises across the bracket without reaching 0: an upward step of the force (or
+            # one steeper than the tolerance resolves). The tip rests on it, the spring
+            # carrying k_t (x - y). Commit the state of the lower side, a: the tissue as it
+            # is before the step (not yet entered, cut or fractured), because the spring's
+            # force has not yet reached the force past the step. The upper side's state
+            # would say the surface is cut or the tissue fractured (the event, the crack
+            # front moved for good) at a force below the one the model gives that event,
+            # and the next sample would find the tip behind a front it has only just made.
+            # Kept on the lower side, the event happens at the sample where the spring
+            # first reaches the step's upper force, where a root exists again.
+            if last < 0:
+                return kt * (x - a), a, vt, True
+            y = a
+            commit = True
+            continue
+        if slow >= 2:
+            y = 0.5 * (a + b)
+            slow = 0
+        else:
+            y = b - gb * (b - a) / (gb - ga)
+            if not a < y < b:
+                y = 0.5 * (a + b)
+    return f, y, vt, False  # the cap while searching for a bracket (not met in practice)
+
+
+@kernel
+def compliant_core(core, fracture_laws, st, p, on, ep, x, v, dt):
+    """
+    Solve tool compliance at the sample; return the tissue force, tip depth and tip speed.
+
+    SPEC section 4: the tip lags the measured pose, ``y = x - F(y)/k_t`` with ``F`` the
+    tissue force at this sample (``x``, ``v`` the depth and speed after the offset and motion
+    remaps), solved by :func:`tip_solve` with ``core`` (``tp_core``/``ly_core``, which read
+    and write only ``st[:N_CORE]``, saved at ``S_SAVE`` and restored before each evaluation).
+    The tissue sees the tip's speed, the tool's minus the rate of the lag over the step, so
+    that a stiff tool gives the rigid model. (The previous step's force in place of this
+    one's, an explicit lag, is a fixed-point iteration that diverges wherever the tissue is
+    stiffer than the tool: the force alternates between two values sample by sample.)
+
+    ``fracture_laws``: the core has the three-phase fracture laws ``X_f(v)``, ``G(v)``, at
+    the tip's speed too, but not at the speed of the tip depth being solved: that speed moves
+    by ``1/dt`` per metre of depth, and a fracture depth that moves with it makes the equation
+    many-rooted (the tip could slow down to stay short of the fracture depth and never
+    fracture, or fracture at a speed many times the tool's). The intact site's root is solved
+    first with no fracture (``vf = 0``); where that tip reaches ``X_f`` at its own speed, the
+    site fractures this sample: solved again with the fracture laws at that speed, held. If
+    the fracture force is then above what the spring carries, the tip rests on the fracture
+    depth (:func:`tip_solve`) with the speed of its arrival kept for the laws (``S_REST_VF``),
+    as the tip stands still, until the spring reaches ``G``.
+    """
+    for i in range(N_CORE):
+        st[S_SAVE + i] = st[i]
+    if not fracture_laws or st[S_FRACT] != 0.0:
+        f, y, vt, rested = tip_solve(core, st, p, on, ep, x, v, v, dt)
+        return f, y, vt
+    if st[S_REST] != 0.0:               # resting on the fracture depth: the arrival's speed
+        vf = st[S_REST_VF]
+        f, y, vt, rested = tip_solve(core, st, p, on, ep, x, v, vf, dt)
+    else:
+        f, y, vt, rested = tip_solve(core, st, p, on, ep, x, v, 0.0, dt)
+        vf = vt
+        for i in range(N_CORE):         # does the tip reach X_f at its own speed?
+            st[i] = st[S_SAVE + i]
+        core(st, p, on, ep, y, vt, vf, dt)
+        if st[S_FRACT] != 0.0:
+            f, y, vt, rested = tip_solve(core, st, p, on, ep, x, v, vf, dt)
+    st[S_REST] = 1.0 if rested else 0.0
+    st[S_REST_VF] = vf
+    return f, y, vt
+
+
 # --- three-phase model (SPEC section 2) -------------------------------------------------------
 @kernel
 def fs_static(p, x):
@@ -267,8 +431,8 @@ def fs_static(p, x):
 
 
 @kernel
-def tp_core(st, p, on, ep, xm, vm, dt):
-    """Advance the three-phase site by one step; return the tissue force, N."""
+def tp_core(st, p, on, ep, xm, vm, vf, dt):
+    """Advance the three-phase site by one step (fracture laws at ``vf``); return its force, N."""
     events = 0
     x_prev = st[S_XPREV]
     st[S_XPREV] = xm
@@ -282,11 +446,11 @@ def tp_core(st, p, on, ep, xm, vm, dt):
         if st[S_PHASE] == ph.FREE:
             events |= 1 << ph.EV_CONTACT
         st[S_FD] = maxwell_update(st[S_FD], p[P_K1], p[P_TAU], vm, dt_c)
-        if vm > 0.0 and xm >= poly(p, P_XF, 3, vm):
+        if vf > 0.0 and xm >= poly(p, P_XF, 3, vf):
             st[S_FRACT] = 1.0
             st[S_XF] = xm
-            st[S_VF] = vm
-            st[S_FF] = poly(p, P_FF, 3, vm)
+            st[S_VF] = vf
+            st[S_FF] = poly(p, P_FF, 3, vf)
             st[S_XC] = xm
             st[S_FC] = st[S_FF]
             st[S_PHASE] = ph.CUTTING
@@ -336,8 +500,11 @@ def finish_step(st, hist, on, ep, t, v, dt, ft, xm, vm):
 def tp_step(st, hist, p, on, ep, t, x, v, dt):
     """One sample of the three-phase model with effects; return the measured force, N."""
     st[S_EVENTS] = 0.0
-    xm, vm = model_kinematics(st, on, ep, t, x, v)
-    ft = tp_core(st, p, on, ep, xm, vm, dt)
+    xm, vm = model_kinematics(on, ep, t, x, v)
+    if on[E_COMPLIANCE] != 0.0:
+        ft, xm, vm = compliant_core(tp_core, True, st, p, on, ep, xm, vm, dt)
+    else:
+        ft = tp_core(st, p, on, ep, xm, vm, vm, dt)
     return finish_step(st, hist, on, ep, t, v, dt, ft, xm, vm)
 
 

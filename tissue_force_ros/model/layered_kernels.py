@@ -17,9 +17,10 @@ Step kernels of the layered cohesive-derived insertion model (paper 001; SPEC se
 
 Same contract as the three-phase kernels of :mod:`.kernels`: ``ly_step(state, hist, params, on,
 ep, t, x, v, dt) -> measured force`` advances one site by one sample; ``ly_batch`` runs it in a
-compiled loop. The shared helpers (``model_kinematics``, ``contact_dt``, ``slow_branch``,
-``shaft_friction``, ``secondary_peak``, ``unload``, ``measure``) are called exactly as
-``tp_core``/``tp_step`` call them, so every effect acts on this model in streaming and batch.
+compiled loop. The shared helpers (``model_kinematics``, ``compliant_core``, ``contact_dt``,
+``slow_branch``, ``shaft_friction``, ``secondary_peak``, ``unload``, ``measure``) are called
+exactly as ``tp_core``/``tp_step`` call them, so every effect acts on this model in streaming and
+batch.
 All are compiled with ``kernels.KERNEL_OPTIONS`` (inlined, without reference counting).
 
 The parameter vector ``params`` is one float64 array: a header of ``H_LEN`` scalars (tool
@@ -44,9 +45,9 @@ import math
 
 from . import phases as ph
 from .kernels import (
-    contact_dt, finish_step, kernel, KERNEL_OPTIONS, model_kinematics, njit, S_DMG, S_EV_LAYER,
-    S_EVENTS, S_FC, S_FRACT, S_FT, S_LAYER, S_PHASE, S_XC, S_XF, S_XPREV, secondary_peak,
-    shaft_friction, slow_branch, unload)
+    compliant_core, contact_dt, E_COMPLIANCE, finish_step, kernel, KERNEL_OPTIONS,
+    model_kinematics, njit, S_DMG, S_EV_LAYER, S_EVENTS, S_FC, S_FRACT, S_FT, S_LAYER, S_PHASE,
+    S_XC, S_XF, S_XPREV, secondary_peak, shaft_friction, slow_branch, unload)
 
 # --- state slots the shared layout leaves free (23..31), used by the layered model only ------
 S_L_FASCIA = 23   # interface band at the tip (z_j <= x < z_j + h_j), -1 none
@@ -246,8 +247,13 @@ def cohesive_force(p, j, delta, dmax):
 
 # --- the model ------------------------------------------------------------------------------
 @kernel
-def ly_core(st, p, on, ep, xm, vm, dt):
-    """Advance the layered site by one step; return the tissue force, N."""
+def ly_core(st, p, on, ep, xm, vm, vf, dt):
+    """
+    Advance the layered site by one step; return the tissue force, N.
+
+    ``vf`` is unused (no fracture law of this model depends on the speed); it keeps the core
+    signature of ``kernels.tp_core`` for ``kernels.compliant_core``.
+    """
     events = 0
     x_prev = st[S_XPREV]
     st[S_XPREV] = xm
@@ -354,8 +360,11 @@ def ly_core(st, p, on, ep, xm, vm, dt):
 def ly_step(st, hist, p, on, ep, t, x, v, dt):
     """One sample of the layered model with effects; return the measured force, N."""
     st[S_EVENTS] = 0.0
-    xm, vm = model_kinematics(st, on, ep, t, x, v)
-    ft = ly_core(st, p, on, ep, xm, vm, dt)
+    xm, vm = model_kinematics(on, ep, t, x, v)
+    if on[E_COMPLIANCE] != 0.0:
+        ft, xm, vm = compliant_core(ly_core, False, st, p, on, ep, xm, vm, dt)
+    else:
+        ft = ly_core(st, p, on, ep, xm, vm, vm, dt)
     return finish_step(st, hist, on, ep, t, v, dt, ft, xm, vm)
 
 
