@@ -548,7 +548,7 @@ def without_effects(trials: Sequence[Trial], fit: Fit) -> list:
     the sensor's delay. Undone in reverse: the force-side terms the fit predicts are
     subtracted, the delay is taken back (``f(t + delay)``), and the depth becomes the one the
     tissue sees (``x - x0``, ``x - A sin(2 pi f t + phi)``, ``x - F/k_t`` with the fit's
-    tissue force) with its speed.
+    tissue force at the same sample, the tip's lag the kernels solve) with its speed.
 
     Parameters
     ----------
@@ -578,7 +578,8 @@ def without_effects(trials: Sequence[Trial], fit: Fit) -> list:
             e = effect_object(n)
             if e.side == TIME_SIDE:
                 f = np.interp(tr.t + e.time_shift(eff[n]), tr.t, f)
-        # (a compliance with the fit's tissue force at the sample itself)
+        # (a compliance: the tip lags by the fit's tissue force at the sample itself, the
+        # implicit x - F/k_t of the kernels, and its speed by the rate of that lag)
         x, v = seen_kinematics(eff, tr.t, tr.x, tr.v, with_e.tissue_force)
         out.append(SimpleNamespace(**dict(vars(tr), t=tr.t, x=x, v=v, f=f)))
     return out

@@ -72,7 +72,11 @@ def fracture_scale_at(params: ThreePhaseParams, trial: Trial, j: int,
     simulated force is the same for any threshold in that interval. With ``effects`` the
     depth and speed are those the tissue sees (:func:`..model.effects.seen_kinematics`;
     ``tissue_force``, N per sample, the model's force while loading, for a compliance:
-    :func:`loading_force`): a 0.5 mm offset is a hundred samples of a slow insertion.
+    :func:`loading_force`): a 0.5 mm offset is a hundred samples of a slow insertion. A
+    compliance's lag is each sample's own loading force over ``k_t``, as the kernels decide a
+    fracture on the intact tip's depth and speed; where ``G`` is above the force the tool's
+    spring then carries, the tip rests on the fracture depth from sample ``j`` on and the
+    fracture event follows once the spring reaches ``G``.
 
     Parameters
     ----------
@@ -94,12 +98,16 @@ def fracture_scale_at(params: ThreePhaseParams, trial: Trial, j: int,
 
     """
     lo_j = max(j - FRACTURE_LOOKBACK, 0)
-    t, x, v = trial.t[lo_j:j + 1], trial.x[lo_j:j + 1], trial.v[lo_j:j + 1]
+    x, v = trial.x[lo_j:j + 1], trial.v[lo_j:j + 1]
     if effects is not None:
-        f_prev = 0.0
-        if tissue_force is not None:
-            f_prev = np.asarray(tissue_force)[[max(i - 1, 0) for i in range(lo_j, j + 1)]]
-        x, v = seen_kinematics(effects, t, x, v, f_prev)
+        # the remap from one sample earlier, for the tip's speed (the rate of its lag) at lo_j
+        w0 = max(lo_j - 1, 0)
+        force = 0.0
+        if tissue_force is not None:     # each sample's own force: x_tip = x - F/k_t
+            force = np.asarray(tissue_force, dtype=float)[w0:j + 1]
+        x, v = seen_kinematics(effects, trial.t[w0:j + 1], trial.x[w0:j + 1],
+                               trial.v[w0:j + 1], force)
+        x, v = x[lo_j - w0:], v[lo_j - w0:]
     hi = x[-1] / params.x_fracture(v[-1])
     if j > 0:
         xf_prev = params.x_fracture(np.asarray(v[:-1], dtype=float))

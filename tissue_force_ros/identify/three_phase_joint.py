@@ -39,8 +39,8 @@ from .population import population_term
 from .three_phase_base import (_flat, _pmap, _pool, _simulate, _ticker, _unflat,
                                continue_simulation, noise_level, nrmsd, param_names,
                                split_simulation, ThreePhaseFit, TrialFit)
-from .three_phase_fractures import (_rupturing, fracture_scale_at, polish_fracture_scales,
-                                    SPECIMEN_SPREAD, speed_groups)
+from .three_phase_fractures import (_rupturing, fracture_scale_at, loading_force,
+                                    polish_fracture_scales, SPECIMEN_SPREAD, speed_groups)
 from ..bag.trials import insertion_speed
 from ..model import phases as ph
 from ..model.effects import BUILTIN_EFFECTS, effect_object, Effects, seen_kinematics
@@ -103,10 +103,12 @@ def fracture_shift(effects: Effects, t: float, x: float, v: float, f: float) -> 
     """
     Return how far, m, the depth the tissue sees at a measured drop lies short of ``x``.
 
-    At a drop measured at time ``t``, depth ``x``, speed ``v`` and tissue force ``f`` just
-    before it: a contact offset, tissue motion and a tool compliance remap the depth the tissue
-    sees (``x0``, ``A sin(2 pi f t + phi)``, ``f / k_t``); a sensor delay shows a fracture that
-    happened ``delay`` earlier, ``v delay`` shallower.
+    At a drop measured at time ``t``, depth ``x`` and speed ``v``, with ``f`` the tissue force
+    the tissue was loaded with at that sample: a contact offset, tissue motion and a tool
+    compliance remap the depth the tissue sees (``x0``, ``A sin(2 pi f t + phi)``, ``f / k_t``:
+    the implicit lag of the sample's own force, which for a fracture is the intact tip's, as
+    the kernels decide it); a sensor delay shows a fracture that happened ``delay`` earlier,
+    ``v delay`` shallower.
 
     Parameters
     ----------
@@ -119,7 +121,7 @@ def fracture_shift(effects: Effects, t: float, x: float, v: float, f: float) -> 
     v : float
         Speed, m/s.
     f : float
-        Tissue force just before the drop, N.
+        Loading tissue force at the drop's sample (the fracture postponed), N.
 
     Returns
     -------
@@ -313,7 +315,10 @@ class _JointProblem:
             if idx.size == 0:
                 continue
             j = int(idx[0])
-            drop = (tr.t[j], tr.x[j], tr.v[j], float(sim.tissue_force[max(j - 1, 0)]))
+            # a compliance's lag at the drop: the loading force of that sample itself
+            load = loading_force(q, s[k], r[k], eff_k, tr)
+            f_j = sim.tissue_force[max(j - 1, 0)] if load is None else load[j]
+            drop = (tr.t[j], tr.x[j], tr.v[j], float(f_j))
             shift0 = fracture_shift(eff_k, *drop)
             if tr.x[j] - shift0 > 0:
                 self.pins[k] = drop + (shift0,)

@@ -31,7 +31,8 @@ Terms (``x``, ``v`` measured depth and speed; ``t`` s since the first sample of 
 - ``tool_inertia``: measured ``F + m a``, ``a`` the backward difference of ``v``.
 - ``contact_offset``: the model sees ``x - x0``.
 - ``tissue_motion``: the model sees ``x - A sin(2 pi f t + phi)`` (and ``v`` minus its rate).
-- ``tool_compliance``: the model sees ``x - F/k_t`` (``F`` of the previous step).
+- ``tool_compliance``: the model sees ``x - F/k_t``, ``F`` the tissue force at the same sample
+  (implicit: solved at each sample), and the tip's speed.
 
 Order of the measurement chain: tissue force -> ``+ m a`` -> delay -> ``+ b0 + b1 t``.
 
@@ -238,7 +239,7 @@ class Effect:
         return next((q.name for q in self.spec.params if q.period), None)
 
     def seen(self, values: Mapping[str, float], t: ArrayLike, x: np.ndarray, v: np.ndarray,
-             force_prev: ArrayLike = 0.0) -> tuple[np.ndarray, np.ndarray]:
+             tissue_force: ArrayLike = 0.0) -> tuple[np.ndarray, np.ndarray]:
         """
         Return ``(x, v)`` as the tissue sees them with this effect (default: unchanged).
 
@@ -252,8 +253,8 @@ class Effect:
             Depth so far remapped, m.
         v : numpy.ndarray
             Speed so far remapped, m/s.
-        force_prev : array_like, default 0.0
-            Tissue force of the previous step, N.
+        tissue_force : array_like, default 0.0
+            Tissue force at each sample (of ``x``), N: the force the tip lags by.
 
         Returns
         -------
@@ -457,7 +458,7 @@ class ContactOffset(Effect):
                 'surface separates a surface offset from the stiffness polynomial')
 
     def seen(self, values: Mapping[str, float], t: ArrayLike, x: np.ndarray, v: np.ndarray,
-             force_prev: ArrayLike = 0.0) -> tuple[np.ndarray, np.ndarray]:
+             tissue_force: ArrayLike = 0.0) -> tuple[np.ndarray, np.ndarray]:
         """
         Return ``(x - x0, v)``.
 
@@ -471,8 +472,8 @@ class ContactOffset(Effect):
             Depth so far remapped, m.
         v : numpy.ndarray
             Speed so far remapped, m/s.
-        force_prev : array_like, default 0.0
-            Tissue force of the previous step, N.
+        tissue_force : array_like, default 0.0
+            Tissue force at each sample (of ``x``), N: the force the tip lags by.
 
         Returns
         -------
@@ -505,7 +506,7 @@ class TissueMotion(Effect):
                 'separate tissue motion from specimen variability')
 
     def seen(self, values: Mapping[str, float], t: ArrayLike, x: np.ndarray, v: np.ndarray,
-             force_prev: ArrayLike = 0.0) -> tuple[np.ndarray, np.ndarray]:
+             tissue_force: ArrayLike = 0.0) -> tuple[np.ndarray, np.ndarray]:
         """
         Return ``(x - A sin(2 pi f t + phi), v - A 2 pi f cos(2 pi f t + phi))``.
 
@@ -519,8 +520,8 @@ class TissueMotion(Effect):
             Depth so far remapped, m.
         v : numpy.ndarray
             Speed so far remapped, m/s.
-        force_prev : array_like, default 0.0
-            Tissue force of the previous step, N.
+        tissue_force : array_like, default 0.0
+            Tissue force at each sample (of ``x``), N: the force the tip lags by.
 
         Returns
         -------
@@ -559,9 +560,16 @@ class ToolCompliance(Effect):
         return ('k_t',)
 
     def seen(self, values: Mapping[str, float], t: ArrayLike, x: np.ndarray, v: np.ndarray,
-             force_prev: ArrayLike = 0.0) -> tuple[np.ndarray, np.ndarray]:
+             tissue_force: ArrayLike = 0.0) -> tuple[np.ndarray, np.ndarray]:
         """
-        Return ``(x - F/k_t, v)``, ``F`` the tissue force of the previous step.
+        Return the tip's ``(x - F/k_t, v - d(F/k_t)/dt)``, ``F`` the sample's own tissue force.
+
+        The kernels' remap (``kernels.compliant_core``): the SPEC's ``x_tip = x - F/k_t`` with
+        ``F`` the tissue force at the same sample (the implicit equation the kernels solve),
+        and the tip's speed the tool's minus the backward rate of the lag ``F/k_t``
+        (:func:`backward_rate`: none at the first sample, nor for scalars). With the force a
+        simulation gives at each sample (``Simulation.tissue_force``), these are the tip
+        depth and speed the simulation's tissue saw.
 
         Parameters
         ----------
@@ -573,8 +581,8 @@ class ToolCompliance(Effect):
             Depth so far remapped, m.
         v : numpy.ndarray
             Speed so far remapped, m/s.
-        force_prev : array_like, default 0.0
-            Tissue force of the previous step, N.
+        tissue_force : array_like, default 0.0
+            Tissue force at each sample (of ``x``), N: the force the tip lags by.
 
         Returns
         -------
@@ -584,7 +592,11 @@ class ToolCompliance(Effect):
             Speed the tissue sees, m/s.
 
         """
-        return x - np.asarray(force_prev, dtype=float) / values['k_t'], v
+        lag = np.asarray(tissue_force, dtype=float) / values['k_t']
+        if lag.ndim == 0 or lag.size < 2:
+            return x - lag, v
+        return x - lag, v - backward_rate(np.broadcast_to(np.asarray(t, dtype=float), lag.shape),
+                                          lag)
 
 
 #: the nine built-in effects of SPEC section 4, in kernel slot order (one object each)
@@ -745,13 +757,15 @@ def backward_acceleration(t: ArrayLike, v: ArrayLike) -> np.ndarray:
 
 def seen_kinematics(effects: Effects | Mapping[str, Mapping[str, float]], t: ArrayLike,
                     x: ArrayLike, v: ArrayLike,
-                    force_prev: ArrayLike = 0.0) -> tuple[np.ndarray, np.ndarray]:
+                    tissue_force: ArrayLike = 0.0) -> tuple[np.ndarray, np.ndarray]:
     """
     Return ``(x_m, v_m)``: the depth (m) and speed (m/s) the tissue model sees.
 
-    The same remap as the kernels' (``kernels.model_kinematics``), vectorised for analysis:
-    ``x - x0`` (contact offset), ``x - A sin(2 pi f t + phi)`` and its rate (tissue motion),
-    ``x - F/k_t`` (tool compliance, ``force_prev`` the tissue force of the previous step, N).
+    The same remap as the kernels' (``kernels.model_kinematics``, then
+    ``kernels.compliant_core``), vectorised for analysis: ``x - x0`` (contact offset),
+    ``x - A sin(2 pi f t + phi)`` and its rate (tissue motion), ``x - F/k_t`` and its rate
+    (tool compliance, ``tissue_force`` the tissue force ``F`` at each sample, N: the SPEC's
+    implicit equation, the force of the sample itself, as a simulation's ``tissue_force``).
     ``t`` in s from the recording's first sample; scalars or arrays.
 
     Parameters
@@ -764,8 +778,8 @@ def seen_kinematics(effects: Effects | Mapping[str, Mapping[str, float]], t: Arr
         Measured depth, m.
     v : array_like
         Measured speed, m/s.
-    force_prev : array_like, default 0.0
-        Tissue force of the previous step, N (tool compliance).
+    tissue_force : array_like, default 0.0
+        Tissue force at each sample, N (tool compliance).
 
     Returns
     -------
@@ -779,7 +793,7 @@ def seen_kinematics(effects: Effects | Mapping[str, Mapping[str, float]], t: Arr
     vm = np.array(v, dtype=float)
     for e in _DEPTH_REMAPS:          # the kernels' order: offset, motion, compliance
         if e.name in effects:
-            xm, vm = e.seen(effects[e.name], t, xm, vm, force_prev)
+            xm, vm = e.seen(effects[e.name], t, xm, vm, tissue_force)
     return xm, vm
 
 
