@@ -270,10 +270,16 @@ def measure(st, hist, on, ep, t, v, dt, ft):
 
 
 # --- tool compliance: the SPEC's implicit x_tip = x - F(x_tip)/k_t -----------------------------
-#: stop of the tip-depth solve: |g| or the bracket's width, m
-COMPLIANCE_TOL = 1e-12
+#: stops of the tip-depth solve, m: ``|g|``, and the bracket's width. Depths are resolved far
+#: below 1e-12 m, as the force's error is up to ``min(k_t, dF/dx)`` times the depth's (with a
+#: 1e6 N/m tool 1e-10 N; double precision resolves depths of 1e-2 m to 2e-18 m)
+COMPLIANCE_GTOL = 1e-16
+COMPLIANCE_TOL = 1e-15
+#: a bracket that closes with more force across it than this (N, relative above 1 N) holds an
+#: upward step of the force; less: a root too steep for ``|g|`` to reach the tolerance
+COMPLIANCE_STEP = 1e-6
 #: most core evaluations in one solve of the tip depth
-COMPLIANCE_MAX_EVALS = 100
+COMPLIANCE_MAX_EVALS = 120
 
 
 @kernel
@@ -285,11 +291,13 @@ def tip_solve(core, st, p, on, ep, x, v, vf, dt):
     at the tip depth ``y`` and the tip speed ``v - (lag - lag_prev)/dt`` (``lag = x - y``,
     ``lag_prev = F_prev/k_t``; ``v`` at ``dt = 0``), ``vf`` its fracture speed. The bracket
     is sought from ``y0 = x - lag_prev`` (the tip carried along at an unchanged lag),
-    stepping out by ``|g(y0)|`` (the explicit step), then doubling, on the side where ``g``
-    falls towards 0, so it holds ``g(a) < 0 < g(b)``: the crossing of a stable equilibrium
-    (``g`` rising), the one the tip reaches from where it was. In it, regula falsi with the
-    Illinois rule, bisecting after two steps that do not halve it, until ``|g|`` or the width
-    is ``COMPLIANCE_TOL`` (``COMPLIANCE_MAX_EVALS`` evaluations at most). ``rested``: the
+    stepping out by ``|g(y0)|`` (the explicit step), then by the secant's prediction (or
+    doubling), on the side where ``g`` falls towards 0, so it holds ``g(a) < 0 < g(b)``: the
+    crossing of a stable equilibrium (``g`` rising), the one the tip reaches from where it
+    was, before a downward step of the force just past it. In it, regula falsi with the
+    Illinois rule, bisecting after two steps that do not halve it, until ``|g|`` is
+    ``COMPLIANCE_GTOL`` or the width ``COMPLIANCE_TOL`` (``COMPLIANCE_MAX_EVALS`` evaluations
+    at most). ``rested``: the
     bracket closed on an upward step of the force with no root (below). The state of the
     solution is left in ``st``.
     """
@@ -300,12 +308,13 @@ def tip_solve(core, st, p, on, ep, x, v, vf, dt):
     g0 = 0.0
     d = 1.0             # side of the search: +1 above y0, -1 below
     s = 0.0             # its distance from y0
-    y_out = y0          # the last point of the search, g of g0's sign
-    g_out = 0.0
+    y_out = y0          # the last point of the search, g of g0's sign, and its force
+    g_out = f_out = 0.0
     bracketed = False
-    commit = False
+    commit = 0          # the evaluation commits: 1 a root, 2 a rest on a step
     a = b = y0          # the bracket, g(a) < 0 < g(b)
     ga = gb = 0.0       # g at its ends (Illinois: the end kept twice in a row is halved)
+    fa = fb = 0.0       # the force at its ends
     last = 0            # the end the last step replaced: -1 a, +1 b
     slow = 0            # steps in a row that did not halve the bracket
     f = 0.0
@@ -315,10 +324,12 @@ def tip_solve(core, st, p, on, ep, x, v, vf, dt):
             st[i] = st[S_SAVE + i]
         vt = v - ((x - y) - lag_prev) / dt if dt > 0.0 else v
         f = core(st, p, on, ep, y, vt, vf, dt)
-        if commit:
-            return kt * (x - y), y, vt, True
+        if commit == 1:
+            return f, y, vt, False
+        if commit == 2:
+            return min(max(kt * (x - y), fa), fb), y, vt, True
         g = y - x + f / kt
-        if abs(g) <= COMPLIANCE_TOL:
+        if abs(g) <= COMPLIANCE_GTOL:
             return f, y, vt, False
         if not bracketed:
             if it == 0:
@@ -328,44 +339,58 @@ def tip_solve(core, st, p, on, ep, x, v, vf, dt):
             elif (g < 0.0) != (g0 < 0.0):
                 bracketed = True
                 if d > 0.0:
-                    a, ga, b, gb = y_out, g_out, y, g
+                    a, ga, fa, b, gb, fb = y_out, g_out, f_out, y, g, f
                 else:
-                    a, ga, b, gb = y, g, y_out, g_out
+                    a, ga, fa, b, gb, fb = y, g, f, y_out, g_out, f_out
                 last = 1 if d > 0.0 else -1
             else:
-                s *= 2.0
+                # on towards the root the secant through the last two points predicts, a
+                # tenth past it (a step of the force just past the root is not stepped over
+                # where g is smooth); where g does not rise towards 0 there, doubling
+                slope = (g - g_out) / (y - y_out)
+                step = -1.1 * g / slope * d if slope > 0.0 else 0.0
+                s = abs(y - y0)
+                s += min(step, 2.0 * s) if step > 0.0 else s
             if not bracketed:
-                y_out, g_out = y, g
+                y_out, g_out, f_out = y, g, f
                 y = y0 + d * s
                 continue
         else:
             width = b - a
             if g < 0.0:
-                a, ga = y, g
+                a, ga, fa = y, g, f
                 if last < 0:
                     gb *= 0.5
                 last = -1
             else:
-                b, gb = y, g
+                b, gb, fb = y, g, f
                 if last > 0:
                     ga *= 0.5
                 last = 1
             slow = slow + 1 if b - a > 0.5 * width else 0
         if b - a <= COMPLIANCE_TOL or it >= COMPLIANCE_MAX_EVALS - 2:
-            # g rises across the bracket without reaching 0: an upward step of the force (or
-            # one steeper than the tolerance resolves). The tip rests on it, the spring
-            # carrying k_t (x - y). Commit the state of the lower side, a: the tissue as it
-            # is before the step (not yet entered, cut or fractured), because the spring's
-            # force has not yet reached the force past the step. The upper side's state
-            # would say the surface is cut or the tissue fractured (the event, the crack
-            # front moved for good) at a force below the one the model gives that event,
-            # and the next sample would find the tip behind a front it has only just made.
-            # Kept on the lower side, the event happens at the sample where the spring
-            # first reaches the step's upper force, where a root exists again.
-            if last < 0:
-                return kt * (x - a), a, vt, True
-            y = a
-            commit = True
+            if fb - fa > COMPLIANCE_STEP * max(1.0, abs(fa), abs(fb)):
+                # g rises across the bracket without a root: an upward step of the force.
+                # The tip rests on it, the spring carrying k_t (x - y) (within the step).
+                # Commit the state of the lower side, a: the tissue as it is before the step
+                # (not yet entered, cut or fractured), because the spring's force has not yet
+                # reached the force past the step. The upper side's state would say the
+                # surface is cut or the tissue fractured (the event, the crack front moved
+                # for good) at a force below the one the model gives that event, and the next
+                # sample would find the tip behind a front it has only just made. Kept on the
+                # lower side, the event happens at the sample where the spring first reaches
+                # the step's upper force, where a root exists again.
+                if last < 0:
+                    return min(max(kt * (x - a), fa), fb), a, vt, True
+                y = a
+                commit = 2
+                continue
+            # a root steeper than |g| resolves: the end nearer to balance
+            lower = abs(a - x + fa / kt) <= abs(b - x + fb / kt)
+            if lower == (last < 0):
+                return f, y, vt, False
+            y = a if lower else b
+            commit = 1
             continue
         if slow >= 2:
             y = 0.5 * (a + b)
