@@ -993,22 +993,6 @@ def check_effects(t, x, v, name='L1-L2-L'):
         print(f'  {name} + {e}: max |diff| {rows[e]["max_abs_diff_n"]:.3g} N, rms '
               f'{rows[e]["rms_diff_n"]:.3g} N (effect up to {rows[e]["effect_size_max_n"]:.3g} N)'
               f' at t {rows[e]["at_t_s"]:.2f} s', flush=True)
-    # the package's documented reading (docs/force_node.md: explicit, the previous step's
-    # force; the measured speed): refsim_layered's site driven that way
-    kt = CHECK_EFFECTS['tool_compliance']['k_t']
-    site = LayeredSite(d, {}, {})
-    F = np.empty(len(t))
-    Fp = 0.0
-    for k in range(len(t)):
-        F[k] = Fp = site.step(x[k] - Fp / kt, t[k] - t[k - 1] if k else 0.0, t[k], v[k])
-    sim = LayeredModel(layered_preset(name),
-                       Effects({'tool_compliance': {'k_t': kt}})).simulate(t, x, v)
-    dd = F - sim.force
-    rows['tool_compliance_explicit'] = {'max_abs_diff_n': float(np.max(np.abs(dd))),
-                                        'rms_diff_n': float(np.sqrt(np.mean(dd ** 2))),
-                                        'what': 'x_tip = x - F_prev/k_t, measured speed'}
-    print(f'  {name} + tool_compliance, explicit (x - F_prev/k_t, measured v): max |diff| '
-          f'{np.max(np.abs(dd)):.3g} N', flush=True)
     return rows
 
 

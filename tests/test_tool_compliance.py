@@ -320,7 +320,7 @@ def test_refsim_layered_agrees_through_a_puncture_and_a_retraction(kt):
     are quadratures (to 5e-10 N) and its solve stops at a bracket of 1e-13 m, returning the
     force at the bracket's upper end: at the hold the tip creeps against a friction law as
     steep as ``mu_f N / v_eps``, where those differences grow to ~1e-5 N (refsim_layered
-    against itself at 1e-15 m: 1e-3 N apart over a 2 s hold at 1 kHz).
+    against itself at 1e-15 m: 1.5e-3 N apart over a 2 s hold at 1 kHz).
     """
     t, x, v = insert_hold_retract(1e-3, 0.02, 1.0, 2e-3, 250.0)
     eff = {'tool_compliance': {'k_t': kt}}

@@ -297,9 +297,8 @@ def tip_solve(core, st, p, on, ep, x, v, vf, dt):
     was, before a downward step of the force just past it. In it, regula falsi with the
     Illinois rule, bisecting after two steps that do not halve it, until ``|g|`` is
     ``COMPLIANCE_GTOL`` or the width ``COMPLIANCE_TOL`` (``COMPLIANCE_MAX_EVALS`` evaluations
-    at most). ``rested``: the
-    bracket closed on an upward step of the force with no root (below). The state of the
-    solution is left in ``st``.
+    at most). ``rested``: the bracket closed on an upward step of the force with no root
+    (below). The state of the solution is left in ``st``.
     """
     kt = ep[EP_KT]
     lag_prev = st[S_SAVE + S_FT_PREV] / kt
@@ -456,8 +455,41 @@ def fs_static(p, x):
 
 
 @kernel
-def tp_core(st, p, on, ep, xm, vm, vf, dt):
-    """Advance the three-phase site by one step (fracture laws at ``vf``); return its force, N."""
+def tp_core(st: np.ndarray, p: np.ndarray, on: np.ndarray, ep: np.ndarray, xm: float,
+            vm: float, vf: float, dt: float) -> float:
+    """
+    Advance the three-phase site by one step; return its tissue force.
+
+    The model's core (SPEC section 2 with the tissue-side effects): it reads and writes only
+    ``st[:N_CORE]`` and nothing else, so a copy of those slots restores it
+    (``compliant_core`` evaluates it at trial tip depths).
+
+    Parameters
+    ----------
+    st : numpy.ndarray
+        The state vector (``S_*`` slots), advanced in place.
+    p : numpy.ndarray
+        The three-phase parameter vector (``P_*``).
+    on : numpy.ndarray
+        The effect flags (``effects.Effects.arrays``).
+    ep : numpy.ndarray
+        The effect parameters (``EP_*``).
+    xm : float
+        Depth the tissue sees, m.
+    vm : float
+        Speed the tissue sees, m/s.
+    vf : float
+        Speed of the fracture laws ``X_f(v)``, ``G(v)``, m/s (``vm`` without tool compliance;
+        0 or less: no fracture).
+    dt : float
+        Time since the previous step, s.
+
+    Returns
+    -------
+    float
+        The tissue force, N.
+
+    """
     events = 0
     x_prev = st[S_XPREV]
     st[S_XPREV] = xm

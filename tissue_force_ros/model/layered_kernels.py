@@ -43,6 +43,8 @@ Equations (derived in ``docs/layered_model.md``), ``x`` the tip depth, ``x_c`` t
 
 import math
 
+import numpy as np
+
 from . import phases as ph
 from .kernels import (
     compliant_core, contact_dt, E_COMPLIANCE, finish_step, kernel, KERNEL_OPTIONS,
@@ -247,12 +249,39 @@ def cohesive_force(p, j, delta, dmax):
 
 # --- the model ------------------------------------------------------------------------------
 @kernel
-def ly_core(st, p, on, ep, xm, vm, vf, dt):
+def ly_core(st: np.ndarray, p: np.ndarray, on: np.ndarray, ep: np.ndarray, xm: float,
+            vm: float, vf: float, dt: float) -> float:
     """
-    Advance the layered site by one step; return the tissue force, N.
+    Advance the layered site by one step; return its tissue force.
 
-    ``vf`` is unused (no fracture law of this model depends on the speed); it keeps the core
-    signature of ``kernels.tp_core`` for ``kernels.compliant_core``.
+    The model's core, as ``kernels.tp_core`` is the three-phase one: it reads and writes only
+    ``st[:kernels.N_CORE]``.
+
+    Parameters
+    ----------
+    st : numpy.ndarray
+        The state vector (``kernels.S_*`` and ``S_L_*`` slots), advanced in place.
+    p : numpy.ndarray
+        The layered parameter vector (``H_*`` header, then the arrays).
+    on : numpy.ndarray
+        The effect flags (``effects.Effects.arrays``).
+    ep : numpy.ndarray
+        The effect parameters (``kernels.EP_*``).
+    xm : float
+        Depth the tissue sees, m.
+    vm : float
+        Speed the tissue sees, m/s.
+    vf : float
+        Unused (no fracture law of this model depends on the speed): the core signature of
+        ``kernels.tp_core``, for ``kernels.compliant_core``.
+    dt : float
+        Time since the previous step, s.
+
+    Returns
+    -------
+    float
+        The tissue force, N.
+
     """
     events = 0
     x_prev = st[S_XPREV]
