@@ -182,7 +182,11 @@ def test_every_effect_streams_with_the_batch_equations(tmp_path):
         unregister_effect('loop_test_drag')
         sys.modules.pop('tissue_force_user_effects_loop_test_effects', None)
     assert sim.event_indices(0).size == 1          # it reached the fracture (and cutting)
-    np.testing.assert_allclose(f_node, sim.force, rtol=0, atol=1e-9)
+    # to 1e-9 N or 1e-11 of the force: the node's time steps and the batch's differ by
+    # rounding, and tool compliance solves the tip at each tick; the fracture laws read the
+    # tip's speed, resolved from its depth over dt, so X_f(v) and the force of a tip resting
+    # on it, k_t (x - X_f), are resolved to k_t X_f' (depth's spacing)/dt, ~2e-9 N here
+    np.testing.assert_allclose(f_node, sim.force, rtol=1e-11, atol=1e-9)
     assert np.all(np.isfinite([r[5] for r in rows]))
     assert np.max(np.abs(sim.force - base)[x > 0]) > 1.0      # the user term acted, N
     assert np.max(np.abs(base)) > 200.0

@@ -187,15 +187,17 @@ def test_the_layered_surface_is_loaded_through_the_spring_up_to_the_cutting_forc
     t = np.arange(0.0, 10.0, 1e-3)
     x = -0.001 + 0.5e-3 * t
     sim = model.simulate(t, x, np.full_like(t, 0.5e-3))
-    resting = (x > 0) & (kt * x < f_cut)
+    # (a sample where the spring's force and f_cut are equal to rounding may go either way:
+    # left out)
+    resting = (x > 0) & (kt * x < f_cut * (1 - 1e-9))
     # the tip rests on the surface: the spring's force, nothing cut, no contact event yet
     np.testing.assert_allclose(sim.force[resting], kt * x[resting], rtol=1e-9)
     assert np.all(sim.phase[resting] == ph.FREE) and not np.any(sim.events[resting])
     assert np.all(sim.force[x <= 0] == 0.0)
     # then the cut: at the first sample the spring reaches f_cut, and on from it
-    enter = int(np.argmax(x * kt >= f_cut))
+    enter = int(np.argmax(x * kt >= f_cut * (1 - 1e-9)))
     assert sim.event_indices(ph.EV_CONTACT).tolist() == [enter]
-    assert sim.force[enter] >= f_cut * (1 - 1e-12)
+    assert sim.force[enter] >= f_cut * (1 - 1e-9)
     assert np.all(np.diff(sim.force[enter - 5:enter + 200]) >= 0.0)
     assert np.all(sim.phase[enter:enter + 200] != ph.FREE)
 

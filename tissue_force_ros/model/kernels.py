@@ -270,13 +270,14 @@ def measure(st, hist, on, ep, t, v, dt, ft):
 
 
 # --- tool compliance: the SPEC's implicit x_tip = x - F(x_tip)/k_t -----------------------------
-#: stops of the tip-depth solve, m: ``|g|``, and the bracket's width. Depths are resolved far
-#: below 1e-12 m, as the force's error is up to ``min(k_t, dF/dx)`` times the depth's (with a
-#: 1e6 N/m tool 1e-10 N; double precision resolves depths of 1e-2 m to 2e-18 m)
+#: stop of the tip-depth solve on ``|g|``, m, and the width below which its bracket is bisected
+#: to adjacent doubles (a step of the force or a steep root). Depths are resolved far below
+#: 1e-12 m, as the force's error is up to ``min(k_t, dF/dx)`` times the depth's, and a rest's
+#: force ``k_t`` times it (a 1e6 N/m tool: 1e-10 N; doubles resolve 1e-2 m to 2e-18 m)
 COMPLIANCE_GTOL = 1e-16
 COMPLIANCE_TOL = 1e-15
-#: a bracket that closes with more force across it than this (N, relative above 1 N) holds an
-#: upward step of the force; less: a root too steep for ``|g|`` to reach the tolerance
+#: a bracket closed to adjacent doubles with more force across it than this (N, relative above
+#: 1 N) holds an upward step of the force; less: a root too steep for ``|g|``
 COMPLIANCE_STEP = 1e-6
 #: most core evaluations in one solve of the tip depth
 COMPLIANCE_MAX_EVALS = 120
@@ -296,9 +297,10 @@ def tip_solve(core, st, p, on, ep, x, v, vf, dt):
     crossing of a stable equilibrium (``g`` rising), the one the tip reaches from where it
     was, before a downward step of the force just past it. In it, regula falsi with the
     Illinois rule, bisecting after two steps that do not halve it, until ``|g|`` is
-    ``COMPLIANCE_GTOL`` or the width ``COMPLIANCE_TOL`` (``COMPLIANCE_MAX_EVALS`` evaluations
-    at most). ``rested``: the bracket closed on an upward step of the force with no root
-    (below). The state of the solution is left in ``st``.
+    ``COMPLIANCE_GTOL``; a bracket ``COMPLIANCE_TOL`` wide is bisected on until no double is
+    left between its ends, where it holds an upward step of the force (``rested``: no root,
+    below) or a root too steep for ``|g|`` (the end nearer to balance is taken). At most
+    ``COMPLIANCE_MAX_EVALS`` evaluations. The state of the solution is left in ``st``.
     """
     kt = ep[EP_KT]
     lag_prev = st[S_SAVE + S_FT_PREV] / kt
@@ -311,6 +313,7 @@ def tip_solve(core, st, p, on, ep, x, v, vf, dt):
     g_out = f_out = 0.0
     bracketed = False
     commit = 0          # the evaluation commits: 1 a root, 2 a rest on a step
+    narrow = False      # the bracket is COMPLIANCE_TOL wide: bisected to adjacent doubles
     a = b = y0          # the bracket, g(a) < 0 < g(b)
     ga = gb = 0.0       # g at its ends (Illinois: the end kept twice in a row is halved)
     fa = fb = 0.0       # the force at its ends
@@ -346,7 +349,7 @@ def tip_solve(core, st, p, on, ep, x, v, vf, dt):
                 # on towards the root the secant through the last two points predicts, a
                 # tenth past it (a step of the force just past the root is not stepped over
                 # where g is smooth); where g does not rise towards 0 there, doubling
-                slope = (g - g_out) / (y - y_out)
+                slope = (g - g_out) / (y - y_out) if y != y_out else 0.0
                 step = -1.1 * g / slope * d if slope > 0.0 else 0.0
                 s = abs(y - y0)
                 s += min(step, 2.0 * s) if step > 0.0 else s
@@ -367,37 +370,41 @@ def tip_solve(core, st, p, on, ep, x, v, vf, dt):
                     ga *= 0.5
                 last = 1
             slow = slow + 1 if b - a > 0.5 * width else 0
-        if b - a <= COMPLIANCE_TOL or it >= COMPLIANCE_MAX_EVALS - 2:
-            if fb - fa > COMPLIANCE_STEP * max(1.0, abs(fa), abs(fb)):
-                # g rises across the bracket without a root: an upward step of the force.
-                # The tip rests on it, the spring carrying k_t (x - y) (within the step).
-                # Commit the state of the lower side, a: the tissue as it is before the step
-                # (not yet entered, cut or fractured), because the spring's force has not yet
-                # reached the force past the step. The upper side's state would say the
-                # surface is cut or the tissue fractured (the event, the crack front moved
-                # for good) at a force below the one the model gives that event, and the next
-                # sample would find the tip behind a front it has only just made. Kept on the
-                # lower side, the event happens at the sample where the spring first reaches
-                # the step's upper force, where a root exists again.
-                if last < 0:
-                    return min(max(kt * (x - a), fa), fb), a, vt, True
-                y = a
-                commit = 2
-                continue
-            # a root steeper than |g| resolves: the end nearer to balance
-            lower = abs(a - x + fa / kt) <= abs(b - x + fb / kt)
-            if lower == (last < 0):
-                return f, y, vt, False
-            y = a if lower else b
-            commit = 1
-            continue
-        if slow >= 2:
+        cap = it >= COMPLIANCE_MAX_EVALS - 2
+        narrow = narrow or b - a <= COMPLIANCE_TOL
+        if narrow:          # a step of the force or a root too steep for |g|: bisect on
+            y = 0.5 * (a + b)
+        elif slow >= 2:
             y = 0.5 * (a + b)
             slow = 0
         else:
             y = b - gb * (b - a) / (gb - ga)
             if not a < y < b:
                 y = 0.5 * (a + b)
+        if a < y < b and not cap:
+            continue
+        # no double left between a and b (or the cap)
+        if fb - fa > COMPLIANCE_STEP * max(1.0, abs(fa), abs(fb)):
+            # g rises across the bracket without a root: an upward step of the force. The tip
+            # rests on it, the spring carrying k_t (x - y) (within the step). Commit the state
+            # of the lower side, a: the tissue as it is before the step (not yet entered, cut
+            # or fractured), because the spring's force has not yet reached the force past
+            # the step. The upper side's state would say the surface is cut or the tissue
+            # fractured (the event, the crack front moved for good) at a force below the one
+            # the model gives that event, and the next sample would find the tip behind a
+            # front it has only just made. Kept on the lower side, the event happens at the
+            # sample where the spring first reaches the step's upper force, where a root
+            # exists again.
+            if last < 0:
+                return min(max(kt * (x - a), fa), fb), a, vt, True
+            y = a
+            commit = 2
+            continue
+        lower = abs(a - x + fa / kt) <= abs(b - x + fb / kt)     # a steep root: the end
+        if lower == (last < 0):                                  # nearer to balance
+            return f, a if lower else b, vt, False
+        y = a if lower else b
+        commit = 1
     return f, y, vt, False  # the cap while searching for a bracket (not met in practice)
 
 
