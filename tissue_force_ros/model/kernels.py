@@ -56,6 +56,57 @@ except ImportError:  # pragma: no cover
 
 from . import phases as ph
 
+def clear_stale_cache(module_file: str, *dependencies: str) -> bool:
+    """
+    Remove the numba cache of ``module_file`` when a file whose kernels it inlines changed.
+
+    numba's cache is invalidated by its own source file only: a change in an imported kernel
+    leaves the callers compiled with the old code (numba issue #1833). A digest of the
+    ``dependencies``' sources is kept beside the in-tree cache (``__pycache__``); when it differs,
+    that module's ``.nbi``/``.nbc`` files are removed before anything is compiled or loaded.
+
+    Parameters
+    ----------
+    module_file : str
+        The ``__file__`` of the module whose kernels call the others.
+    *dependencies : str
+        The source files whose kernels it calls.
+
+    Returns
+    -------
+    bool
+        True when a stale cache was removed (False also when the cache is not writable).
+
+    """
+    import glob
+    import hashlib
+    import os
+    digest = hashlib.sha256()
+    for path in dependencies:
+        with open(path, 'rb') as fh:
+            digest.update(fh.read())
+    folder = os.path.join(os.path.dirname(os.path.abspath(module_file)), '__pycache__')
+    stem = os.path.splitext(os.path.basename(module_file))[0]
+    stamp = os.path.join(folder, f'{stem}.dependencies.sha256')
+    try:
+        with open(stamp) as fh:
+            if fh.read().strip() == digest.hexdigest():
+                return False
+    except OSError:
+        pass
+    stale = glob.glob(os.path.join(folder, f'{stem}.*.nbi')) + glob.glob(
+        os.path.join(folder, f'{stem}.*.nbc'))
+    try:
+        for path in stale:
+            os.remove(path)
+        os.makedirs(folder, exist_ok=True)
+        with open(stamp, 'w') as fh:
+            fh.write(digest.hexdigest() + '\n')
+    except OSError:      # a read-only install: its files do not change under it
+        return False
+    return bool(stale)
+
+
 #: numba options of every kernel (see "Speed" above); the batch loops add ``nogil``
 KERNEL_OPTIONS = {'cache': True, 'forceinline': True, '_nrt': False}
 kernel = njit(**KERNEL_OPTIONS)

@@ -45,11 +45,14 @@ import math
 
 import numpy as np
 
-from . import phases as ph
+from . import kernels as _kernels, phases as ph
 from .kernels import (
     compliant_core, contact_dt, E_COMPLIANCE, finish_step, kernel, KERNEL_OPTIONS,
     model_kinematics, njit, S_DMG, S_EV_LAYER, S_EVENTS, S_FC, S_FRACT, S_FT, S_LAYER, S_PHASE,
     S_XC, S_XF, S_XPREV, secondary_peak, shaft_friction, slow_branch, unload)
+
+# these kernels inline the three-phase module's helpers: a change there recompiles them
+_kernels.clear_stale_cache(__file__, _kernels.__file__)
 
 # --- state slots the shared layout leaves free (23..31), used by the layered model only ------
 S_L_FASCIA = 23   # interface band at the tip (z_j <= x < z_j + h_j), -1 none
