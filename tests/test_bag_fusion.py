@@ -68,3 +68,14 @@ def test_a_twist_that_disagrees_with_the_pose_is_not_used():
     x = truth + np.random.default_rng(3).normal(0.0, 2e-6, t.size)
     fused, note = fused_depth(t, x, 1.1 * v)
     assert np.array_equal(fused, x) and 'disagrees' in note
+
+
+@settings(max_examples=50, deadline=None)
+@given(n=st.integers(1, 3000), a=st.floats(0.0, 0.999999), seed=st.integers(0, 2 ** 32 - 1))
+def test_the_fusion_filter_is_lfilter_to_the_bit(n, a, seed):
+    """The fused depth's first-order recursion equals scipy.signal.lfilter bit for bit."""
+    from scipy.signal import lfilter
+    from tissue_force_ros.bag.fusion import _first_order
+
+    drive = np.random.default_rng(seed).normal(0.01, 1e-3, n)
+    np.testing.assert_array_equal(_first_order(drive, a), lfilter([1.0], [1.0, -a], drive))

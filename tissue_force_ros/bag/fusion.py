@@ -32,9 +32,26 @@ lag) is not used.
 
 from __future__ import annotations
 
+from numba import njit
 import numpy as np
 from numpy.typing import ArrayLike
-from scipy.signal import lfilter
+
+
+@njit(cache=True, nogil=True)
+def _first_order(drive: np.ndarray, a: float) -> np.ndarray:
+    """
+    Return ``y[i] = drive[i] + a y[i-1]`` (``y[0] = drive[0]``).
+
+    ``scipy.signal.lfilter([1], [1, -a], drive)`` to the bit (the same sum in the same order),
+    without importing ``scipy.signal`` (0.6 s of every command that reads a bag).
+    """
+    y = np.empty_like(drive)
+    acc = 0.0
+    for i in range(drive.size):
+        acc = drive[i] + a * acc
+        y[i] = acc
+    return y
+
 
 #: s, the time constant over which the pose sets the fused depth
 FUSION_S = 0.5
@@ -116,7 +133,7 @@ def fused_depth(t: ArrayLike, x: ArrayLike, v: ArrayLike,
     a = time_constant / (time_constant + step)
     drive = a * dx_twist + (1.0 - a) * x
     drive[0] = x[0]
-    x_hat = lfilter([1.0], [1.0, -a], drive)
+    x_hat = _first_order(np.ascontiguousarray(drive, dtype=float), float(a))
     return x_hat, (f'depth fused from pose and twist (pose noise {sigma * 1e6:.3g} um, '
                    f'time constant {time_constant} s)')
 
