@@ -126,11 +126,12 @@ def fit_layered(trials: Iterable[Trial],
         001 could not identify ``K`` either and fixed it).
     fit_fascia : bool or 'auto', default 'auto'
         Estimate the fascia thickness ``h_f`` of an interface (``True``), hold it at the prior
-        (``False``), or ``'auto'``: estimate it where it is identifiable, i.e. where the step
-        at which the next layer's indentation restarts, ``h_f`` below the interface and inside
-        the cohesive softening, is at least ``DROP_SD`` noise SDs (the held indentation of the
-        layer above, ``8 mu_i I(h_i)``). ``h_f`` sets the crack area ``A_c = pi d_minor h_f``,
-        so ``sigma_mn`` and ``G_c`` move with it.
+        (``False``), or ``'auto'``: estimate it where the recordings inform it, i.e. where
+        moving the step at which the next layer's indentation restarts (``h_f`` below the
+        interface, inside the cohesive softening) to its best place lowers the squared
+        residual of the samples the interface touches by more than the BIC price of a
+        parameter (:class:`FasciaEvidence`). ``h_f`` sets the crack area
+        ``A_c = pi d_minor h_f``, so ``sigma_mn`` and ``G_c`` move with it.
     progress : callable, optional
         ``progress(stage: str)`` for progress reporting.
     max_nfev : int, default 40
@@ -171,7 +172,7 @@ def fit_layered(trials: Iterable[Trial],
     say('geometry')
     depths, thickness, x_end, names, k_prior = _layer_geometry(trials, groups, template, notes)
     say('moduli, cutting and friction (linear least squares); cohesive laws from the drops')
-    thickness, laws, fascia_free, steps = _moduli_and_fascia(
+    thickness, laws, fascia_free, evidence = _moduli_and_fascia(
         trials, groups, template, depths, thickness, x_end, names, k_prior, sigma_n, fit_fascia,
         say)
     f_cut, mu, mu_f, sigma0, gc0, k_rise = laws
@@ -188,8 +189,7 @@ def fit_layered(trials: Iterable[Trial],
     staged = _params(template, depths, thickness, mu, k0, sigma0, gc0,
                      f_cut / template.tool_minor_diameter, mu_f, x_end, names)
     # --- 5. joint refinement
-    held = _held_reasons(prior_name, fit_k, fascia_free, steps, _noise_or_zero(sigma_n),
-                         k_rise, k0, thickness)
+    held = _held_reasons(prior_name, fit_k, fascia_free, evidence, k_rise, k0, thickness)
     say('joint refinement')
     ref = _refine_physical(trials, staged, effects, fit_k, fascia_free, sigma_n, x_end,
                            max_nfev, threads, notes)
@@ -278,11 +278,12 @@ def _layer_geometry(trials, groups, template, notes):
 def _moduli_and_fascia(trials, groups, template, depths, thickness, x_end, names, k_prior,
                        sigma_n, fit_fascia, say):
     """
-    Return stages 3 and 4 with the fascia: ``(thickness, laws, fascia_free, steps)``.
+    Return stages 3 and 4 with the fascia: ``(thickness, laws, fascia_free, evidence)``.
 
     ``laws`` is what :func:`.layered_staged._moduli_and_laws` returns; where a fascia is
     estimated (``fit_fascia``, see :func:`fit_layered`) its thickness is profiled and the
-    laws are estimated again with it. ``steps`` (N) is the step of each interface's fascia.
+    laws are estimated again with it. ``evidence[j]`` is :class:`FasciaEvidence` of interface
+    ``j``: the step where the next layer restarts, and what the profile gains.
     """
     n_j = len(groups)
     n_l = n_j + 1
@@ -294,18 +295,74 @@ def _moduli_and_fascia(trials, groups, template, depths, thickness, x_end, names
     first = _params(geo, depths, thickness, mu, k_prior, sigma0, gc0,
                     f_cut / geo.tool_minor_diameter, mu_f, x_end, names)
     steps = [first.stiffness_force(j, first.layer_thicknesses[j]) for j in range(n_j)]
-    noise_ok = _noise_or_zero(sigma_n)
+    noise = _noise_or_zero(sigma_n)
+    evidence = [FasciaEvidence(st, thickness[j]) for j, st in enumerate(steps)]
+    if fit_fascia is False or not any(st > 0 for st in steps):
+        return thickness, laws, [False] * n_j, evidence
+    say('fascia thickness (profile over the step where the next layer restarts)')
+    best, gain, touched = _profile_fascia(trials, first, x_end, soft,
+                                          [st > 0 for st in steps])
+    for j, ev in enumerate(evidence):
+        ev.best, ev.touched = best[j], touched[j]
+        ev.dchi2, ev.dchi2_res = (g / noise ** 2 if noise > 0 else math.inf for g in gain[j])
     if fit_fascia == 'auto':
-        fascia_free = [st >= DROP_SD * noise_ok and st > 0 for st in steps]
+        fascia_free = [ev.informed for ev in evidence]
     else:
-        fascia_free = [bool(fit_fascia)] * n_j
-    if any(fascia_free):
-        say('fascia thickness (profile over the step where the next layer restarts)')
-        thickness = _profile_fascia(trials, first, x_end, soft, fascia_free)
-        geo = _params(template, depths, thickness, [0.0] * n_l, k_prior, [1.0] * n_j,
-                      [1.0] * n_j, 0.0, 0.0, x_end, names)
-        laws = _moduli_and_laws(trials, groups, geo, soft)
-    return thickness, laws, fascia_free, steps
+        fascia_free = [True] * n_j
+    if not any(fascia_free):
+        return thickness, laws, fascia_free, evidence
+    thickness = [best[j] if fascia_free[j] else thickness[j] for j in range(n_j)]
+    geo = _params(template, depths, thickness, [0.0] * n_l, k_prior, [1.0] * n_j,
+                  [1.0] * n_j, 0.0, 0.0, x_end, names)
+    return thickness, _moduli_and_laws(trials, groups, geo, soft), fascia_free, evidence
+
+
+@dataclass
+class FasciaEvidence:
+    """
+    What the recordings say about one fascia thickness ``h_f`` (stage 4 of the fit).
+
+    The model shows ``h_f`` as one feature: the step ``step`` (N, the held indentation of
+    the layer above, ``8 mu_i I(h_i)``) at which the next layer's indentation restarts, ``h_f``
+    below the interface. Moving a step of height ``S`` by ``d`` changes the force by ``S`` on
+    the ``d / dx`` samples in between, so the data place it to about ``dx (sigma / S)^2``
+    however small ``S`` is against the noise ``sigma``, if enough samples see it. The test is
+    therefore a likelihood ratio over the ``touched`` samples of the interface's window, not
+    a step height: the thickness is estimated when the profile's best place ``best`` beats
+    the BIC price of one more parameter, ``ln(touched)`` noise variances of chi^2, either
+    against the held value (``dchi2``: the data reject the prior) or against the best moved
+    by the profile's 0.1 mm grid step either way (``dchi2_res``: the data place the fascia
+    bottom to better than 0.1 mm, a tenth of paper 001's 1 mm, even where the prior is right).
+
+    Attributes
+    ----------
+    step : float
+        The step where the next layer restarts, N.
+    start : float
+        The thickness the profile started from (the prior's), m.
+    best : float
+        The profile's best thickness, m (``start`` when not profiled).
+    dchi2 : float
+        Squared residual at ``start`` less that at ``best``, in noise variances.
+    dchi2_res : float
+        Squared residual 0.1 mm either way of ``best`` (the less) less that at ``best``,
+        in noise variances.
+    touched : int
+        Samples of the inserting strokes within the softening length below the interface.
+
+    """
+
+    step: float
+    start: float
+    best: float = float('nan')
+    dchi2: float = 0.0
+    dchi2_res: float = 0.0
+    touched: int = 0
+
+    @property
+    def informed(self) -> bool:
+        """Whether a profile gain beats the BIC price of a parameter, ``ln(touched)``."""
+        return self.touched > 1 and max(self.dchi2, self.dchi2_res) > math.log(self.touched)
 
 
 def _trial_fit(tr, fk, params, effects, s_k, r_k):

@@ -35,7 +35,7 @@ from typing import Sequence
 import numpy as np
 from scipy.optimize import lsq_linear, minimize_scalar
 
-from .layered_drops import _smooth, DROP_SD, inserting_stroke, SMOOTH_LEN
+from .layered_drops import _smooth, inserting_stroke, SMOOTH_LEN
 from ..model.effects import Effects
 from ..model.layered import layered_preset, LAYERED_PRESETS, LayeredModel, LayeredParams
 
@@ -195,17 +195,21 @@ def _moduli_and_laws(trials, groups, geo, soft):
 
 def _profile_fascia(trials, staged, x_end, soft, free, h_min=0.2e-3, h_max=2.5e-3):
     """
-    Return the fascia thickness of each interface by a profile over the next layer's top.
+    Return ``(thickness, gain, touched)``: each interface's fascia thickness by a profile.
 
     For each interface with ``free[j]`` alone, ``h_f`` runs over a grid (0.1 mm, then 0.01 mm
     around the best) with the cohesive force kept (``K``, ``sigma_mn``, ``G_c`` times
     ``h_f0 / h_f``), and the one with the least squared residual of the inserting strokes
     from the interface to the softening length below it is kept. Only the samples up to the
-    end of that window are simulated.
+    end of that window are simulated. ``gain[j]`` is ``(prior, resolution)``: the squared
+    residual (N^2) at the starting thickness, and the least at the coarse grid's neighbours of
+    the best (0.1 mm either way), less that at the best; ``touched[j]`` the number of samples
+    in the window (``(0, 0)`` and 0 where ``free[j]`` is False).
     """
     depths = list(staged.interface_depths)
     out = list(staged.interface_thickness)
     n_j = len(depths)
+    gain, touched = [(0.0, 0.0)] * n_j, [0] * n_j
     strokes = [inserting_stroke(tr) for tr in trials]
     for j in range(n_j):
         if not free[j]:
@@ -213,42 +217,75 @@ def _profile_fascia(trials, staged, x_end, soft, free, h_min=0.2e-3, h_max=2.5e-
         z = depths[j]
         gap = (depths[j + 1] - z - 0.2e-3) if j + 1 < n_j else h_max
         top = min(h_max, gap)
-        parts = []
-        for tr, idx in zip(trials, strokes):
-            w = idx[(np.asarray(tr.x)[idx] >= z) & (np.asarray(tr.x)[idx] <= z + soft)]
-            if w.size:
-                end = int(w[-1]) + 1
-                head = SimpleNamespace(t=np.asarray(tr.t)[:end], x=np.asarray(tr.x)[:end],
-                                       v=np.asarray(tr.v)[:end])
-                parts.append((head, w, np.asarray(tr.f)[w]))
-
-        def sse(h):
-            th = list(out)
-            th[j] = h
-            scale = out[j] / h
-            sig = list(staged.interface_sigma_mn)
-            gc = list(staged.interface_G_c)
-            kk = list(staged.interface_K)
-            sig[j] *= scale
-            gc[j] *= scale
-            kk[j] *= scale
-            p = _params(staged, depths, th, staged.layer_mu, kk, sig, gc, staged.cutting_G_c,
-                        staged.friction_coefficient, x_end, staged.layer_names)
-            total = 0.0
-            for head, w, f in parts:
-                r = _simulate(p, Effects(), head).tissue_force[w] - f
-                total += float(r @ r)
-            return total
-
+        parts = _fascia_window(trials, strokes, z, soft)
         coarse = np.arange(h_min, top + 1e-12, 0.1e-3)
         if coarse.size == 0 or not parts:
             continue
+
+        def sse(h, j=j, parts=parts):
+            return _fascia_sse(staged, out, j, h, depths, x_end, parts)
+
         vals = [sse(h) for h in coarse]
-        best = float(coarse[int(np.argmin(vals))])
+        c = int(np.argmin(vals))
+        best = float(coarse[c])
+        near = [vals[c + d] for d in (-1, 1) if 0 <= c + d < coarse.size]
         fine = np.arange(max(h_min, best - 0.1e-3), min(top, best + 0.1e-3) + 1e-12, 0.01e-3)
-        vals = [sse(h) for h in fine]
-        out[j] = float(fine[int(np.argmin(vals))])
-    return out
+        fvals = [sse(h) for h in fine]
+        i = int(np.argmin(fvals))
+        least = float(fvals[i])
+        gain[j] = (max(sse(out[j]) - least, 0.0), max(min(near) - least, 0.0) if near else 0.0)
+        touched[j] = int(sum(w.size for _, w, _ in parts))
+        out[j] = float(fine[i])
+    return out, gain, touched
+
+
+def _fascia_window(trials, strokes, z, soft):
+    """Return ``(head, window, force)`` per trial: the stroke from ``z`` to ``z + soft``."""
+    parts = []
+    for tr, idx in zip(trials, strokes):
+        w = idx[(np.asarray(tr.x)[idx] >= z) & (np.asarray(tr.x)[idx] <= z + soft)]
+        if w.size:
+            end = int(w[-1]) + 1
+            head = SimpleNamespace(t=np.asarray(tr.t)[:end], x=np.asarray(tr.x)[:end],
+                                   v=np.asarray(tr.v)[:end])
+            parts.append((head, w, np.asarray(tr.f)[w]))
+    return parts
+
+
+def _fascia_sse(staged, thickness, j, h, depths, x_end, parts):
+    """Return the squared residual (N^2) over ``parts`` with fascia ``j`` ``h`` thick."""
+    th = list(thickness)
+    th[j] = h
+    scale = thickness[j] / h
+    sig = list(staged.interface_sigma_mn)
+    gc = list(staged.interface_G_c)
+    kk = list(staged.interface_K)
+    sig[j] *= scale
+    gc[j] *= scale
+    kk[j] *= scale
+    p = _params(staged, depths, th, staged.layer_mu, kk, sig, gc, staged.cutting_G_c,
+                staged.friction_coefficient, x_end, staged.layer_names)
+    total = 0.0
+    for head, w, f in parts:
+        r = _simulate(p, Effects(), head).tissue_force[w] - f
+        total += float(r @ r)
+    return total
+
+
+def _fascia_why(ev):
+    """Return why the fascia of :class:`.layered_fit.FasciaEvidence` ``ev`` is held, in words."""
+    if not ev.step > 0:
+        return (f'the layer above leaves no step where the next one restarts ({ev.step:.3g} '
+                'N), so nothing in the force places the fascia bottom')
+    if math.isnan(ev.best):
+        return 'held on request (fit_fascia=False)'
+    if ev.touched < 2:
+        return 'no inserting stroke passes the softening length below the interface'
+    return (f'the step where the next layer restarts is {ev.step:.3g} N; over the '
+            f'{ev.touched} samples the interface touches, its best place ({ev.best * 1e3:.3g} '
+            f'mm of fascia) lowers the chi^2 by {ev.dchi2:.3g} against the held value and by '
+            f'{ev.dchi2_res:.3g} against 0.1 mm either way, neither more than the BIC price of '
+            f'a parameter, ln {ev.touched} = {math.log(ev.touched):.3g}')
 
 
 # --- prior ------------------------------------------------------------------------------------
@@ -327,7 +364,7 @@ def nearest_preset(mu: Sequence[float], sigma: Sequence[float], gc: Sequence[flo
     return best[1]
 
 
-def _held_reasons(prior_name, fit_k, fascia_free, steps, noise, k_rise, k_held, thickness):
+def _held_reasons(prior_name, fit_k, fascia_free, evidence, k_rise, k_held, thickness):
     held = {}
     n_j = len(thickness)
     if not fit_k:
@@ -346,13 +383,10 @@ def _held_reasons(prior_name, fit_k, fascia_free, steps, noise, k_rise, k_held, 
     for j in range(n_j):
         if fascia_free[j]:
             continue
-        why = (f'the step where the next layer restarts is {steps[j]:.3g} N, below '
-               f'{DROP_SD:g} noise SDs ({DROP_SD * noise:.3g} N)'
-               if steps[j] < DROP_SD * noise else 'held on request (fit_fascia=False)')
         held[f'interface_thickness[{j}]'] = (
-            f'held at {thickness[j] * 1e3:.3g} mm (paper 001: 1 mm fascia): {why}. It sets the '
-            'crack area A_c = pi d_minor h_f: the drops give A_c sigma_mn and A_c G_c, so '
-            'sigma_mn and G_c scale as 1/h_f')
+            f'held at {thickness[j] * 1e3:.3g} mm (paper 001: 1 mm fascia): '
+            f'{_fascia_why(evidence[j])}. It sets the crack area A_c = pi d_minor h_f: the '
+            'drops give A_c sigma_mn and A_c G_c, so sigma_mn and G_c scale as 1/h_f')
     for key in TOOL_KEYS:
         held[key] = 'tool geometry, known from the tool drawing (paper 001 Methodology)'
     held['v_eps'] = 'model choice (friction sign smoothing), not identifiable at one speed'

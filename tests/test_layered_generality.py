@@ -1,0 +1,87 @@
+# Copyright 2026 tissue_force_ros maintainers
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
+"""
+Layered identification on specimens away from paper 001's round numbers.
+
+Recordings of the package's own :class:`LayeredModel` with drawn values the published cases
+do not have (fascias of 0.75 and 1.12 mm, a noise at which the steps where the next layer
+restarts are below 10 noise SDs), fitted with the default options.
+"""
+
+import numpy as np
+import pytest
+from tissue_force_ros.identify.layered_fit import fit_layered
+from tissue_force_ros.model.layered import layered_preset, LayeredModel, LayeredParams
+from tissue_force_ros.recording import synthesize
+
+NOISE = 0.25       # N: 10 noise SDs (2.5 N) exceed every restart step of L1-L2-R (1.0-1.9 N)
+RATE = 100.0       # Hz: 5 um of depth per sample at 0.5 mm/s
+
+
+def specimen(fascia, mu=None, case='L1-L2-R', bottom=50e-3):
+    """Return ``case`` with the fascias ``fascia`` (m) and the layers moved to match."""
+    d = layered_preset(case).to_dict()
+    tops = [0.0] + [z + h for z, h in zip(d['interface_depths'], fascia)]
+    d.update(interface_thickness=list(fascia), layer_tops=tops,
+             layer_thicknesses=[z - a for z, a in zip(d['interface_depths'], tops[:-1])]
+             + [bottom - tops[-1]])
+    if mu is not None:
+        d['layer_mu'] = list(mu)
+    return LayeredParams(**d)
+
+
+def record(truth, n=2, seed=5, noise=NOISE):
+    """Return the trials of ``n`` insertions at 0.5 mm/s to 40 mm and back, noise ``noise``."""
+    motion = {'rate_hz': RATE, 'accel': 0.05, 'approach': 0.002, 'insertions': [
+        {'speed': '0.5 mm/s', 'depth': '40 mm', 'retract_speed': '1 mm/s', 'pause': 0.5}] * n}
+    rec = synthesize(LayeredModel(truth), motion, noise_n=noise, stiffness_cv=0.02,
+                     fracture_cv=0.02, seed=seed)
+    return rec.trials()
+
+
+def test_a_thin_fascia_is_estimated_where_its_step_is_below_ten_noise_sds():
+    # Moving the restart step S by d changes the force by S on d/dx samples: at S = 1-1.9 N
+    # against 0.25 N of noise, 0.1 mm (20 samples per insertion) is a chi^2 of 300-1100,
+    # far above the BIC price ln(n) ~ 7 of the ~1600 samples an interface's window holds.
+    truth = specimen([0.75e-3, 1.12e-3, 0.75e-3])
+    assert all(truth.stiffness_force(j, truth.layer_thicknesses[j]) < 10 * NOISE
+               for j in range(3))
+    fit = fit_layered(record(truth))
+    for j, h in enumerate(truth.interface_thickness):
+        key = f'interface_thickness[{j}]'
+        assert key in fit.free and key not in fit.held
+        se = fit.stderr[key]
+        assert se < 0.01e-3       # a few micrometres: the sample spacing / sqrt(12) and more
+        # within two of its reported standard errors (the 95 % interval)
+        assert fit.params.interface_thickness[j] == pytest.approx(h, abs=2.0 * se)
+    # the crack area follows the fascia: the puncture peaks A_c sigma_mn of the truth
+    peak = np.pi * truth.tool_minor_diameter * np.asarray(truth.interface_thickness) * \
+        np.asarray(truth.interface_sigma_mn)
+    got = np.pi * fit.params.tool_minor_diameter * \
+        np.asarray(fit.params.interface_thickness) * np.asarray(fit.params.interface_sigma_mn)
+    assert got == pytest.approx(peak, rel=0.05)
+
+
+def test_a_fascia_below_a_layer_without_stiffness_is_held_and_the_report_says_why():
+    # a 0.1 kPa iliocostalis leaves a restart step of 4 mN, 0.016 noise SDs: nothing places
+    # the bottom of the fascia below it
+    truth = specimen([0.75e-3, 1.12e-3, 0.75e-3], mu=[9.3e3, 100.0, 26.5e3, 7.6e3])
+    fit = fit_layered(record(truth))
+    assert 'interface_thickness[1]' in fit.held
+    assert 'interface_thickness[1]' not in fit.free
+    assert fit.params.interface_thickness[1] == pytest.approx(1e-3)
+    assert 'restarts' in fit.held['interface_thickness[1]']
+    for j in (0, 2):
+        assert f'interface_thickness[{j}]' in fit.free
