@@ -85,3 +85,67 @@ def test_a_fascia_below_a_layer_without_stiffness_is_held_and_the_report_says_wh
     assert 'restarts' in fit.held['interface_thickness[1]']
     for j in (0, 2):
         assert f'interface_thickness[{j}]' in fit.free
+
+
+# --- an entry point without a setup record -------------------------------------------------
+ENTRY_RATE = 100.0    # Hz
+ENTRY_SPEED = 1e-3    # m/s: 10 um of depth per sample
+ENTRY_NOISE = 0.22    # N: the onset threshold, 6 noise SDs = 1.3 N, is 3x L2-L3-R's f_cut
+
+
+@pytest.fixture(scope='module')
+def no_setup_bag(tmp_path_factory):
+    """Return a bag of L2-L3-R, two insertions at 1 mm/s to 40 mm, without a setup record."""
+    import yaml
+    from tissue_force_ros.cli.main import main
+    folder = tmp_path_factory.mktemp('layered_entry')
+    motion = folder / 'motion.yaml'
+    motion.write_text(yaml.safe_dump({
+        'rate_hz': ENTRY_RATE, 'accel': 0.05, 'approach': 0.003,
+        'insertions': [{'speed': '1 mm/s', 'depth': '40 mm', 'retract_speed': '2 mm/s',
+                        'pause': 0.5}] * 2}))
+    bag = folder / 'no_setup.mcap'
+    assert main(['simulate', '--params', 'L2-L3-R', '--motion', str(motion), '--out',
+                 str(bag), '--noise', str(ENTRY_NOISE), '--seed', '11', '--no-setup']) == 0
+    return str(bag)
+
+
+def test_an_estimated_entry_point_moves_to_the_layered_contact_step(no_setup_bag, tmp_path):
+    import yaml
+    from tissue_force_ros.bag.trials import load_trials
+    from tissue_force_ros.cli.main import main
+    from tissue_force_ros.identify.layered_entry import refine_layered_entries
+    truth = layered_preset('L2-L3-R')
+    trials = load_trials([no_setup_bag])
+    axis = np.asarray(trials[0].setup['axis'], float)
+    past = float(np.asarray(trials[0].setup['entry_point'], float) @ axis)   # true entry: 0
+    # the force onset lies where the first layer's indentation has made up 6 noise SDs less
+    # the 0.42 N contact step: millimetres past the surface
+    assert past > 1e-3
+    moved, shifts = refine_layered_entries(trials)
+    got = float(np.asarray(moved[0].setup['entry_point'], float) @ axis)
+    # How well a step S in noise sigma is placed (no pose noise here): moving it k samples
+    # off changes the log-likelihood by a random walk of drift -S^2/(2 sigma^2) and variance
+    # S^2/sigma^2 per sample, which ends above 0 with probability Phi(-(S / 2 sigma) sqrt(k)).
+    # Below 0.1 % (3.1 SDs): k >= (6.2 sigma / S)^2, 11 samples for S = 0.42 N, i.e. 0.11 mm
+    # (the loader's estimate was 9 mm off).
+    f_cut = truth.cutting_G_c * truth.tool_minor_diameter
+    tol = (6.2 * ENTRY_NOISE / f_cut) ** 2 * ENTRY_SPEED / ENTRY_RATE
+    assert 0.05e-3 < tol < 0.15e-3
+    assert abs(got) <= tol, got
+    assert shifts[no_setup_bag] == pytest.approx(past, abs=tol)
+    assert any('contact step' in w for w in moved[0].setup['warnings'])
+    # identify stands on the moved surface: every interface where the truth has it
+    out = tmp_path / 'fit.yaml'
+    assert main(['identify', no_setup_bag, '--model', 'layered', '--out', str(out)]) == 0
+    rp = next(iter(yaml.safe_load(out.read_text()).values()))['ros__parameters']
+    assert rp['layered']['interface_depths'] == pytest.approx(truth.interface_depths,
+                                                              abs=0.05e-3)
+    assert rp['fit']['entry_refined_m'][0] == pytest.approx(past, abs=tol)
+
+
+def test_a_known_entry_point_is_left_as_recorded():
+    from tissue_force_ros.identify.layered_entry import refine_layered_entries
+    trials = record(layered_preset('L2-L3-R'), n=1)
+    moved, shifts = refine_layered_entries(trials)
+    assert shifts == {} and moved[0] is trials[0]

@@ -258,13 +258,19 @@ def run(args):
 def _run_layered(args, trials, problem):
     """``identify --model layered``: fit, gate and write like the three-phase path."""
     import os
+    import sys
     from ..atomic import atomic_folder
     from ..identify.layered_fit import fit_layered
     from ..identify.layered_report import fit_extra, fit_report, write_report
     from ..model.paramfile import write_params
     from ..progress import progress_display
     from .quality import fit_problems
+    from ..identify.layered_entry import refine_layered_entries
     with progress_display('identify', quiet=getattr(args, 'quiet', False)) as bar:
+        trials, shifts = refine_layered_entries(trials)
+        for bag, d in shifts.items():
+            print(f'note: {bag}: estimated entry point moved {d * 1e3:+.3g} mm along the axis '
+                  "to the layered model's contact step", file=sys.stderr)
         fit = fit_layered(trials, prior=args.prior, progress=bar.stage)
     print(_budget_line(fit_report(fit), fit))
     note = _budget_note(fit, trials)
@@ -274,6 +280,9 @@ def _run_layered(args, trials, problem):
         'layered', fit.params, fit.effects, trials, getattr(fit, 'nrmsd', None))
     mark = _gate(problems, args.force, args.out)
     extra = fit_extra(fit)
+    if shifts:   # the surfaces the fit stands on, as the three-phase path writes them
+        extra.setdefault('fit', {})['entry_refined_bags'] = [str(b) for b in shifts]
+        extra['fit']['entry_refined_m'] = [float(d) for d in shifts.values()]
     if mark:
         extra.setdefault('fit', {}).update(mark)
     _add_provenance(extra, args)

@@ -48,6 +48,7 @@ from . import candidates as cand
 from .backend import alternate, Backend, own_effects, step_budget, without_effects
 from .layered_costs import interface_forces, robust_cost
 from .scoring import criterion
+from ..identify.layered_entry import refine_layered_entries
 from ..identify.layered_fit import fit_layered, inserting_stroke, refine_layered
 from ..identify.layered_report import fit_extra
 from ..identify.per_recording import bounds_of
@@ -400,7 +401,8 @@ class LayeredBackend(Backend):
     motion and a secondary fracture (:func:`starts`), a candidate converged by settling and
     restaging (:func:`converge`), the reported fit profiled along a tool compliance
     (:func:`final`). No restaging of the round's strongest candidate (:func:`converge`
-    restages every candidate already), no last-resort scan, the entry points as recorded.
+    restages every candidate already), no last-resort scan, estimated entry points placed at
+    the layered model's contact step (:func:`refine_entries`).
     """
 
     name = 'layered'
@@ -422,6 +424,23 @@ class LayeredBackend(Backend):
 
         """
         return fit_layered(trials)
+
+    def refine_entries(self, trials: Sequence[Trial]) -> tuple:
+        """
+        Return :func:`..identify.layered_entry.refine_layered_entries` of ``trials``.
+
+        Parameters
+        ----------
+        trials : sequence of Trial
+            The insertions (``t`` s, ``x`` m, ``v`` m/s, ``f`` N).
+
+        Returns
+        -------
+        tuple
+            ``(trials, shifts)``; ``shifts`` is ``{bag: m}``.
+
+        """
+        return refine_layered_entries(trials)
 
     def refine(self, trials: Sequence[Trial], params: Any, held: Optional[dict] = None,
                effects: Optional[Effects] = None, **options: Any) -> Fit:

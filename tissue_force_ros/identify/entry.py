@@ -200,8 +200,12 @@ def _best_shift(own, p, max_shift):
     return float(res.x) if res.fun <= vals[i] else float(grid[i])
 
 
-def _moved(tr, d, note=False):
-    """``tr`` (a copy) with its depth moved by ``d`` (m) and its setup's entry point with it."""
+def _moved(tr, d, note=False, why=None):
+    """
+    Return ``tr`` (a copy) with its depth moved by ``d`` (m) and its setup's entry point too.
+
+    ``why`` (words after "moved ... mm along the axis") replaces the three-phase reason.
+    """
     if d == 0.0:
         return tr
     setup = dict(tr.setup)
@@ -212,9 +216,9 @@ def _moved(tr, d, note=False):
     if note:
         setup['entry_refined_m'] = float(d)
         setup['warnings'] = list(setup.get('warnings', [])) + [
-            f'estimated entry point moved {d * 1e3:+.3g} mm along the axis to where the '
-            'deformation law fits the whole loading (the force onset alone places it within '
-            'the noise)']
+            f'estimated entry point moved {d * 1e3:+.3g} mm along the axis ' + (
+                why or 'to where the deformation law fits the whole loading (the force onset '
+                'alone places it within the noise)')]
     out = copy.copy(tr)      # a Trial or a namespace of arrays alike
     out.x, out.setup = tr.x + d, setup
     return out
