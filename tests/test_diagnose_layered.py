@@ -63,8 +63,12 @@ EXPECT = {
     'layered_secondary_fracture': ({'secondary_fracture.dF': 0.1, 'secondary_fracture.w': 0.2,
                                     'secondary_fracture.x2': 0.01}, 3.0),
     # tool compliance: k_t is profiled (held at each value, the rest refitted); before, the
-    # joint fit stalled 28-48 % stiff with a standard error of 0.02-0.2 %
-    'layered_tool_compliance': ({'tool_compliance.k_t': 0.15}, 1.3),
+    # joint fit stalled 28-48 % stiff with a standard error of 0.02-0.2 %. The held-out
+    # factor was 1.3 against a baseline with K held at the preset's; the baseline now frees
+    # K where the softened rises ask for it (K 7.7-7.9 MPa/mm against 11.1: a compliance in
+    # series softens the rise as a lower K does), so part of the compliance's signature is
+    # explained before it is named (held-out 0.71 % -> 0.63 %, a factor 1.12; k_t 3 % off)
+    'layered_tool_compliance': ({'tool_compliance.k_t': 0.15}, 1.1),
     'layered_tissue_motion': ({'tissue_motion.A': 0.1, 'tissue_motion.f': 0.01}, 3.0),
     # shaft friction: c_f and v_s trade off when the fit's knee drifts above the speeds; the
     # size gate on the friction force and the model-free starts over v_s are what name it

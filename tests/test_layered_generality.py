@@ -20,6 +20,8 @@ do not have (fascias of 0.75 and 1.12 mm, a noise at which the steps where the n
 restarts are below 10 noise SDs), fitted with the default options.
 """
 
+import math
+
 import numpy as np
 import pytest
 from tissue_force_ros.identify.layered_fit import fit_layered
@@ -149,3 +151,69 @@ def test_a_known_entry_point_is_left_as_recorded():
     trials = record(layered_preset('L2-L3-R'), n=1)
     moved, shifts = refine_layered_entries(trials)
     assert shifts == {} and moved[0] is trials[0]
+
+
+# --- the cohesive stiffness K off the preset's ---------------------------------------------
+K_NOISE = 0.1    # N
+
+
+def with_k(truth, factors):
+    """Return ``truth`` with each interface's K times ``factors`` (delta0 = sigma_mn/K)."""
+    d = truth.to_dict()
+    d['interface_K'] = [k * f for k, f in zip(d['interface_K'], factors)]
+    d['interface_delta0'] = [s / k for s, k in zip(d['interface_sigma_mn'], d['interface_K'])]
+    return LayeredParams(**d)
+
+
+@pytest.fixture(scope='module')
+def k_off():
+    """
+    Return ``(truth, fit, g_r)``: L1-L2-R with K 10 % below and above the preset's.
+
+    ``g_r`` is the geometric mean of the drawn fracture scales (which multiply K as they do
+    sigma_mn and G_c): what the fit's K, the specimens' mean, is to be compared with.
+    """
+    truth = with_k(layered_preset('L1-L2-R'), [0.9, 1.1, 0.9])
+    motion = {'rate_hz': RATE, 'accel': 0.05, 'approach': 0.002, 'insertions': [
+        {'speed': '0.5 mm/s', 'depth': '40 mm', 'retract_speed': '1 mm/s', 'pause': 0.5}] * 3}
+    rec = synthesize(LayeredModel(truth), motion, noise_n=K_NOISE, stiffness_cv=0.02,
+                     fracture_cv=0.02, seed=5)
+    g_r = float(np.exp(np.mean(np.log(np.atleast_1d(rec.truth['fracture_scale'])))))
+    return truth, fit_layered(rec.trials(), prior='L1-L2-R'), g_r
+
+
+def test_a_cohesive_stiffness_off_the_prior_is_estimated_within_its_standard_error(k_off):
+    # A K 10 % off steepens or softens the rise over delta0 = sigma_mn/K (0.13-0.16 mm,
+    # 26-32 samples per insertion) by 2-3 N/mm of K A_c: far above the BIC price ln(n) ~ 8
+    # of the samples each interface's window touches, so every K is freed, with its SE.
+    truth, fit, g_r = k_off
+    prior = layered_preset('L1-L2-R')
+    for j in range(truth.n_interfaces):
+        key = f'interface_K[{j}]'
+        assert key in fit.free and key not in fit.held
+        ev = fit.k_evidence[j]
+        assert ev.informed and ev.dchi2 > math.log(ev.touched)
+        assert ev.prior == pytest.approx(prior.interface_K[j])
+        se = fit.stderr[key]
+        assert 0 < se < 0.05 * truth.interface_K[j]
+        # the specimens' mean within two of its reported standard errors (the 95 % interval)
+        assert fit.params.interface_K[j] == pytest.approx(g_r * truth.interface_K[j],
+                                                          abs=2.0 * se)
+
+
+def test_a_cohesive_stiffness_at_the_prior_is_held_with_the_figures():
+    # the preset's own K: freeing it takes off a chi^2 of 1 on average, below ln(n)
+    fit = fit_layered(record(layered_preset('L1-L2-R'), n=2, noise=K_NOISE), prior='L1-L2-R')
+    held = [j for j in range(3) if f'interface_K[{j}]' in fit.held]
+    assert held, fit.free
+    for j in held:
+        why = fit.held[f'interface_K[{j}]']
+        assert 'BIC price' in why and 'MPa/mm' in why
+        assert fit.params.interface_K[j] == layered_preset('L1-L2-R').interface_K[j]
+
+
+def test_fit_k_false_still_holds_every_cohesive_stiffness(k_off):
+    truth = k_off[0]
+    fit = fit_layered(record(truth, n=2, noise=K_NOISE), prior='L1-L2-R', fit_k=False)
+    assert all(f'interface_K[{j}]' in fit.held for j in range(3))
+    assert 'on request' in fit.held['interface_K[0]']

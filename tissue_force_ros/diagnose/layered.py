@@ -67,7 +67,8 @@ def warm_start(trials, fit, effects, sigma, extra_per_bag=None, params=None):
     return SimpleNamespace(trials=fit.trials, per_bag=per_bag,
                            prior_name=getattr(fit, 'prior_name', ''),
                            drops=getattr(fit, 'drops', []), k_rise=getattr(fit, 'k_rise', []),
-                           notes=getattr(fit, 'notes', []))
+                           notes=getattr(fit, 'notes', []),
+                           k_evidence=getattr(fit, 'k_evidence', []))
 
 
 def _held_without(held, j):
@@ -292,6 +293,45 @@ def _held_at(trials, fit, chosen, per_bag, sigma, max_nfev, name, key, value, fo
     return settle(trials, held, rest, per_bag, sigma, max_nfev)
 
 
+def _k_retested(trials, fit, chosen, per_bag, sigma, max_nfev, then):
+    """
+    Return ``then(fit)`` or ``then`` of ``fit`` with its free ``K`` held, the better one.
+
+    The baseline frees ``K_j`` where freeing it beats the BIC price of a parameter
+    (:class:`..identify.layered_k.KEvidence`), tested without the effects. An effect in series
+    with the cohesive rise (a tool compliance above all) softens the rise as a lower ``K``
+    does, so the baseline's ``K`` may stand in for part of it. With ``chosen`` in the model
+    the test is made again, as a likelihood ratio between two fits finished alike by
+    ``then`` (the profiles of :func:`final`): ``fit`` refitted with every free ``K`` at its
+    prior value against ``fit``; the ``K`` stay free only where they lower the chi^2 by more
+    than the price of the parameters, the sum of ``ln n_j`` (the samples each interface's
+    window touches). ``then(fit)`` alone where no ``K`` is free or nothing is chosen.
+    """
+    evidence = list(getattr(fit, 'k_evidence', []) or [])
+    p = fit.params
+    free = [j for j in range(p.n_interfaces) if f'interface_K[{j}]' not in fit.held]
+    if not chosen or not free or len(evidence) != p.n_interfaces:
+        return then(fit)
+    kk = list(p.interface_K)
+    for j in free:
+        kk[j] = evidence[j].prior
+    d = p.to_dict()
+    d.update(interface_K=kk,
+             interface_delta0=[s / k for s, k in zip(d['interface_sigma_mn'], kk)])
+    why = ('held at the prior: with the effects in the model, freeing it does not lower the '
+           'chi^2 by the BIC price')
+    held = refine_layered(trials, LayeredParams(**d),
+                          {**fit.held, **{f'interface_K[{j}]': why for j in free}},
+                          fit.effects, fit_effects=chosen, per_bag=per_bag,
+                          start=warm_start(trials, fit, fit.effects, sigma),
+                          max_nfev=max_nfev, sigma=sigma)
+    held = then(settle(trials, held, chosen, per_bag, sigma, max_nfev))
+    fit = then(fit)
+    price = sum(math.log(max(evidence[j].touched, 2)) for j in free)
+    gain = 2.0 * (held.cost - fit.cost)     # the soft-L1 cost is chi^2 / 2 near the noise
+    return fit if gain > price else held
+
+
 def profile(trials, fit, chosen, per_bag, sigma, max_nfev, name, key, step=0.2, walk=4):
     """
     Return the fit of least cost along ``name.key``, everything else refitted.
@@ -353,10 +393,14 @@ def profile(trials, fit, chosen, per_bag, sigma, max_nfev, name, key, step=0.2, 
 def final(trials, fit, chosen, per_bag, sigma, max_nfev):
     """Return the reported fit: :func:`converge`, then the :data:`PROFILED` parameters."""
     fit = converge(trials, fit, chosen, per_bag, sigma, max_nfev)
-    for name, key in PROFILED:
-        if name in chosen and name in fit.effects:
-            fit = profile(trials, fit, chosen, per_bag, sigma, max_nfev // 3, name, key)
-    return fit
+
+    def profiled(fit):
+        for name, key in PROFILED:
+            if name in chosen and name in fit.effects:
+                fit = profile(trials, fit, chosen, per_bag, sigma, max_nfev // 3, name, key)
+        return fit
+
+    return _k_retested(trials, fit, chosen, per_bag, sigma, max_nfev, profiled)
 
 
 def heldout(trials, fit, chosen, sigma, max_nfev=5, mapper=map):

@@ -55,6 +55,7 @@ from .layered_drops import (Drop, DROP_FRACTION, DROP_SD, find_drops, inserting_
                             match_drops, MATCH_TOL)
 # _physical_limits is not used here: it is importable from here, as before the split
 from .layered_joint import _physical_limits, _refine_physical  # noqa: F401
+from .layered_k import free_k_where_informed, KEvidence
 from .layered_staged import (_held_reasons, _moduli_and_laws, _params, _profile_fascia,
                              nearest_preset, resolve_prior)
 from .per_recording import FitResult
@@ -87,6 +88,8 @@ class LayeredFit(FitResult):
         Per trial, the :class:`Drop` list of stage 1.
     k_from_rise : list
         Per interface, ``K`` implied by the rise slopes, Pa/m (reported, not used).
+    k_evidence : list
+        Per interface, the :class:`.layered_k.KEvidence` that freed or held its ``K``.
     notes : list of str
         Further facts in words (unconfirmed drops, missing retraction, ...).
 
@@ -96,6 +99,7 @@ class LayeredFit(FitResult):
     prior_name: str = ''
     drops: list = field(default_factory=list)
     k_from_rise: list = field(default_factory=list)
+    k_evidence: list = field(default_factory=list)
     notes: list = field(default_factory=list)
 
     model_class = LayeredModel
@@ -104,7 +108,7 @@ class LayeredFit(FitResult):
 # --- the fit ------------------------------------------------------------------------------
 def fit_layered(trials: Iterable[Trial],
                 prior: str | os.PathLike | LayeredParams | None = None,
-                effects: Effects | None = None, fit_k: bool = False,
+                effects: Effects | None = None, fit_k: bool | str = 'auto',
                 fit_fascia: bool | str = 'auto',
                 progress: Callable[[str], None] | None = None, max_nfev: int = 40,
                 threads: int = 2, exclude: Iterable[float] = ()) -> LayeredFit:
@@ -121,9 +125,12 @@ def fit_layered(trials: Iterable[Trial],
         the tool, ``v_eps``, ``delta_back`` and the layer names.
     effects : Effects, optional
         Effects held in the model during the refinement (not fitted).
-    fit_k : bool, default False
-        Also estimate ``K`` per interface from the rise of the drops (off by default: paper
-        001 could not identify ``K`` either and fixed it).
+    fit_k : bool or 'auto', default 'auto'
+        Estimate the cohesive stiffness ``K`` of every interface (``True``, starting from the
+        rise of the drops), hold it at the prior (``False``; paper 001 fixed it), or
+        ``'auto'``: estimate ``K_j`` where the recordings inform it, i.e. where freeing it in
+        the joint refinement lowers the chi^2 by more than the BIC price of a parameter over
+        the samples its interface touches (:class:`.layered_k.KEvidence`).
     fit_fascia : bool or 'auto', default 'auto'
         Estimate the fascia thickness ``h_f`` of an interface (``True``), hold it at the prior
         (``False``), or ``'auto'``: estimate it where the recordings inform it, i.e. where
@@ -184,16 +191,40 @@ def fit_layered(trials: Iterable[Trial],
         thickness = [thickness[j] if fascia_free[j]
                      else template.interface_thickness[min(j, template.n_interfaces - 1)]
                      for j in range(n_j)]
-    k0 = [kr if fit_k and math.isfinite(kr) and kr > 0 else kp
+    k0 = [kr if fit_k is True and math.isfinite(kr) and kr > 0 else kp
           for kr, kp in zip(k_rise, k_prior)]
     staged = _params(template, depths, thickness, mu, k0, sigma0, gc0,
                      f_cut / template.tool_minor_diameter, mu_f, x_end, names)
     # --- 5. joint refinement
-    held = _held_reasons(prior_name, fit_k, fascia_free, evidence, k_rise, k0, thickness)
+    ref, k_free, k_evidence = _joint(trials, staged, effects, fit_k, fascia_free, sigma_n,
+                                     x_end, max_nfev, threads, notes, say)
+    held = _held_reasons(prior_name, k_free, fascia_free, evidence, k_rise, k0, thickness,
+                         k_evidence)
+    out = _result(trials, ref, staged, prior_name, held, per_trial, k_rise, notes)
+    out.k_evidence = k_evidence
+    return out
+
+
+def _joint(trials, staged, effects, fit_k, fascia_free, sigma_n, x_end, max_nfev, threads,
+           notes, say):
+    """
+    Return stage 5, ``(refinement, k_free, k_evidence)``: the joint refinement from ``staged``.
+
+    ``K`` held or free as ``fit_k`` of :func:`fit_layered` says; with ``'auto'``, freed where
+    the recordings inform it (:func:`.layered_k.free_k_where_informed`).
+    """
     say('joint refinement')
-    ref = _refine_physical(trials, staged, effects, fit_k, fascia_free, sigma_n, x_end,
+    k_all = fit_k is True
+    ref = _refine_physical(trials, staged, effects, k_all, fascia_free, sigma_n, x_end,
                            max_nfev, threads, notes)
-    return _result(trials, ref, staged, prior_name, held, per_trial, k_rise, notes)
+    k_free = [k_all] * staged.n_interfaces
+    k_evidence = [KEvidence(kk) for kk in staged.interface_K]
+    if fit_k == 'auto':
+        say('cohesive stiffness K (freed where it beats the BIC price)')
+        ref, k_free, k_evidence = free_k_where_informed(
+            trials, ref, effects, fascia_free, sigma_n, x_end, max_nfev, threads, notes,
+            staged.tool_major_diameter)
+    return ref, k_free, k_evidence
 
 
 def _noise_or_zero(sigma_n):
@@ -464,7 +495,7 @@ def refine_layered(trials: Sequence[Trial], params: LayeredParams,
     """
     held = dict(held or {})
     effects = effects.copy() if effects is not None else Effects()
-    fit_k = 'interface_K[0]' not in held
+    fit_k = [f'interface_K[{j}]' not in held for j in range(params.n_interfaces)]
     fascia_free = [f'interface_thickness[{j}]' not in held
                    for j in range(params.n_interfaces)]
     if sigma is None:
@@ -474,8 +505,10 @@ def refine_layered(trials: Sequence[Trial], params: LayeredParams,
                            max_nfev, threads, notes, fit_model=fit_model,
                            fit_effects=tuple(fit_effects), per_bag=tuple(per_bag), start=start,
                            anchor_scales=anchor_scales)
-    return _result(trials, ref, params, getattr(start, 'prior_name', ''), held,
-                   getattr(start, 'drops', []), getattr(start, 'k_from_rise', []), notes)
+    out = _result(trials, ref, params, getattr(start, 'prior_name', ''), held,
+                  getattr(start, 'drops', []), getattr(start, 'k_from_rise', []), notes)
+    out.k_evidence = list(getattr(start, 'k_evidence', []) or [])
+    return out
 
 
 __all__ = ['Drop', 'find_drops', 'fit_layered', 'inserting_stroke', 'LayeredFit',

@@ -115,9 +115,21 @@ class _Free:
         return self.start + th * self.unit if self.kind == 'offset' else th * self.unit
 
 
+def _k_flags(fit_k, n_j):
+    """Return per interface whether ``K`` is estimated: ``fit_k`` a bool or one per interface."""
+    if isinstance(fit_k, (bool, np.bool_)) or fit_k is None:
+        return [bool(fit_k)] * n_j
+    return [bool(f) for f in fit_k]
+
+
 def _free_parameters(staged, fit_k, fascia_free):
-    """Return the :class:`_Free` model parameters of a refinement from ``staged``."""
+    """
+    Return the :class:`_Free` model parameters of a refinement from ``staged``.
+
+    ``fit_k`` is a bool (every interface's ``K``) or one bool per interface.
+    """
     spec = []
+    k_free = _k_flags(fit_k, staged.n_interfaces)
     mu_ref = max(max(staged.layer_mu), 1.0)
     for i in range(staged.n_layers):
         spec.append(_Free(f'layer_mu[{i}]', 'mult', staged.layer_mu[i],
@@ -132,7 +144,7 @@ def _free_parameters(staged, fit_k, fascia_free):
                           staged.interface_sigma_mn[j]))
         spec.append(_Free(f'interface_G_c[{j}]', 'mult', staged.interface_G_c[j],
                           staged.interface_G_c[j]))
-        if fit_k:
+        if k_free[j]:
             spec.append(_Free(f'interface_K[{j}]', 'mult', staged.interface_K[j],
                               staged.interface_K[j]))
     spec.append(_Free('cutting_G_c', 'mult', staged.cutting_G_c, max(staged.cutting_G_c, 1.0)))
@@ -388,6 +400,7 @@ def _physical_limits(params, staged, fit_k):
     are built around ``staged``, whose geometry is valid (checked by :func:`fit_layered`).
     """
     lim = {}
+    k_free = _k_flags(fit_k, params.n_interfaces)
     d_min, d_maj = params.tool_minor_diameter, params.tool_major_diameter
     for j in range(params.n_interfaces):
         sig, gc, kk = (params.interface_sigma_mn[j], params.interface_G_c[j],
@@ -399,7 +412,7 @@ def _physical_limits(params, staged, fit_k):
         if d0_bad:
             sig_hi = 0.999 * kk * d_min
             sig_lo = min(sig_lo, 0.5 * sig_hi)
-            if fit_k:
+            if k_free[j]:
                 lim[f'interface_K[{j}]'] = (kk, 5.0 * kk)
         if df_bad:
             sig_lo = min(0.8 * sig, 0.5 * sig_hi)

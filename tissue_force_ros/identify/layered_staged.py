@@ -364,22 +364,29 @@ def nearest_preset(mu: Sequence[float], sigma: Sequence[float], gc: Sequence[flo
     return best[1]
 
 
-def _held_reasons(prior_name, fit_k, fascia_free, evidence, k_rise, k_held, thickness):
+def _held_reasons(prior_name, k_free, fascia_free, evidence, k_rise, k_held, thickness,
+                  k_evidence=None):
+    """
+    Return ``{flat name: reason}`` of the parameters the layered fit holds.
+
+    ``k_free`` and ``fascia_free`` say per interface whether ``K`` and ``h_f`` are estimated;
+    ``evidence`` and ``k_evidence`` (:class:`.layered_fit.FasciaEvidence`,
+    :class:`.layered_k.KEvidence`) give the figures of the tests that held them.
+    """
     held = {}
     n_j = len(thickness)
-    if not fit_k:
-        ks = ', '.join(f'{kr / 1e9:.3g}' for kr in k_rise)
-        vals = ', '.join(f'{kk / 1e9:.4g}' for kk in k_held)
-        held['interface_K[0]'] = (
-            f'held at the prior ({prior_name}: {vals} MPa/mm). Paper 001 could not identify K '
-            'either: it fixed K = 11.2 MPa/mm from the maximum derivative of the experimental '
-            'curves (10 % allowance) and warns that slight changes of K render different '
-            'cohesive parameters. K only sets how steeply the traction rises over delta0 = '
-            'sigma_mn/K; the peak A_c sigma_mn and the drop work A_c G_c do not depend on it. '
-            f'A hinge fit of the rises gives K ~ {ks} MPa/mm (rough, not used; fit_k=True '
-            'estimates K in the joint fit)')
-        for j in range(1, n_j):
-            held[f'interface_K[{j}]'] = 'held at the prior, as interface_K[0]'
+    ks = ', '.join(f'{kr / 1e9:.3g}' for kr in k_rise)
+    for j in range(n_j):
+        if k_free[j]:
+            continue
+        why = k_evidence[j].why_held() if k_evidence else 'held on request (fit_k=False)'
+        held[f'interface_K[{j}]'] = (
+            f'held at the prior ({prior_name}: {k_held[j] / 1e9:.4g} MPa/mm): {why}. Paper '
+            '001 could not identify K either: it fixed K = 11.2 MPa/mm from the maximum '
+            'derivative of the experimental curves (10 % allowance). K only sets how steeply '
+            'the traction rises over delta0 = sigma_mn/K; the peak A_c sigma_mn and the drop '
+            f'work A_c G_c do not depend on it. A hinge fit of the rises gives K ~ {ks} '
+            'MPa/mm (rough, not used)')
     for j in range(n_j):
         if fascia_free[j]:
             continue
