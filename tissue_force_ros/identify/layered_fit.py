@@ -55,6 +55,7 @@ from .layered_drops import (Drop, DROP_FRACTION, DROP_SD, find_drops, inserting_
                             match_drops, MATCH_TOL)
 # _physical_limits is not used here: it is importable from here, as before the split
 from .layered_joint import _physical_limits, _refine_physical  # noqa: F401
+from .layered_k import free_k_where_informed, KEvidence
 from .layered_staged import (_held_reasons, _moduli_and_laws, _params, _profile_fascia,
                              nearest_preset, resolve_prior)
 from .per_recording import FitResult
@@ -87,6 +88,8 @@ class LayeredFit(FitResult):
         Per trial, the :class:`Drop` list of stage 1.
     k_from_rise : list
         Per interface, ``K`` implied by the rise slopes, Pa/m (reported, not used).
+    k_evidence : list
+        Per interface, the :class:`.layered_k.KEvidence` that freed or held its ``K``.
     notes : list of str
         Further facts in words (unconfirmed drops, missing retraction, ...).
 
@@ -96,6 +99,7 @@ class LayeredFit(FitResult):
     prior_name: str = ''
     drops: list = field(default_factory=list)
     k_from_rise: list = field(default_factory=list)
+    k_evidence: list = field(default_factory=list)
     notes: list = field(default_factory=list)
 
     model_class = LayeredModel
@@ -104,7 +108,7 @@ class LayeredFit(FitResult):
 # --- the fit ------------------------------------------------------------------------------
 def fit_layered(trials: Iterable[Trial],
                 prior: str | os.PathLike | LayeredParams | None = None,
-                effects: Effects | None = None, fit_k: bool = False,
+                effects: Effects | None = None, fit_k: bool | str = 'auto',
                 fit_fascia: bool | str = 'auto',
                 progress: Callable[[str], None] | None = None, max_nfev: int = 40,
                 threads: int = 2, exclude: Iterable[float] = ()) -> LayeredFit:
@@ -121,16 +125,20 @@ def fit_layered(trials: Iterable[Trial],
         the tool, ``v_eps``, ``delta_back`` and the layer names.
     effects : Effects, optional
         Effects held in the model during the refinement (not fitted).
-    fit_k : bool, default False
-        Also estimate ``K`` per interface from the rise of the drops (off by default: paper
-        001 could not identify ``K`` either and fixed it).
+    fit_k : bool or 'auto', default 'auto'
+        Estimate the cohesive stiffness ``K`` of every interface (``True``, starting from the
+        rise of the drops), hold it at the prior (``False``; paper 001 fixed it), or
+        ``'auto'``: estimate ``K_j`` where the recordings inform it, i.e. where freeing it in
+        the joint refinement lowers the chi^2 by more than the BIC price of a parameter over
+        the samples its interface touches (:class:`.layered_k.KEvidence`).
     fit_fascia : bool or 'auto', default 'auto'
         Estimate the fascia thickness ``h_f`` of an interface (``True``), hold it at the prior
-        (``False``), or ``'auto'``: estimate it where it is identifiable, i.e. where the step
-        at which the next layer's indentation restarts, ``h_f`` below the interface and inside
-        the cohesive softening, is at least ``DROP_SD`` noise SDs (the held indentation of the
-        layer above, ``8 mu_i I(h_i)``). ``h_f`` sets the crack area ``A_c = pi d_minor h_f``,
-        so ``sigma_mn`` and ``G_c`` move with it.
+        (``False``), or ``'auto'``: estimate it where the recordings inform it, i.e. where
+        moving the step at which the next layer's indentation restarts (``h_f`` below the
+        interface, inside the cohesive softening) to its best place lowers the squared
+        residual of the samples the interface touches by more than the BIC price of a
+        parameter (:class:`FasciaEvidence`). ``h_f`` sets the crack area
+        ``A_c = pi d_minor h_f``, so ``sigma_mn`` and ``G_c`` move with it.
     progress : callable, optional
         ``progress(stage: str)`` for progress reporting.
     max_nfev : int, default 40
@@ -171,7 +179,7 @@ def fit_layered(trials: Iterable[Trial],
     say('geometry')
     depths, thickness, x_end, names, k_prior = _layer_geometry(trials, groups, template, notes)
     say('moduli, cutting and friction (linear least squares); cohesive laws from the drops')
-    thickness, laws, fascia_free, steps = _moduli_and_fascia(
+    thickness, laws, fascia_free, evidence = _moduli_and_fascia(
         trials, groups, template, depths, thickness, x_end, names, k_prior, sigma_n, fit_fascia,
         say)
     f_cut, mu, mu_f, sigma0, gc0, k_rise = laws
@@ -183,17 +191,40 @@ def fit_layered(trials: Iterable[Trial],
         thickness = [thickness[j] if fascia_free[j]
                      else template.interface_thickness[min(j, template.n_interfaces - 1)]
                      for j in range(n_j)]
-    k0 = [kr if fit_k and math.isfinite(kr) and kr > 0 else kp
+    k0 = [kr if fit_k is True and math.isfinite(kr) and kr > 0 else kp
           for kr, kp in zip(k_rise, k_prior)]
     staged = _params(template, depths, thickness, mu, k0, sigma0, gc0,
                      f_cut / template.tool_minor_diameter, mu_f, x_end, names)
     # --- 5. joint refinement
-    held = _held_reasons(prior_name, fit_k, fascia_free, steps, _noise_or_zero(sigma_n),
-                         k_rise, k0, thickness)
+    ref, k_free, k_evidence = _joint(trials, staged, effects, fit_k, fascia_free, sigma_n,
+                                     x_end, max_nfev, threads, notes, say)
+    held = _held_reasons(prior_name, k_free, fascia_free, evidence, k_rise, k0, thickness,
+                         k_evidence)
+    out = _result(trials, ref, staged, prior_name, held, per_trial, k_rise, notes)
+    out.k_evidence = k_evidence
+    return out
+
+
+def _joint(trials, staged, effects, fit_k, fascia_free, sigma_n, x_end, max_nfev, threads,
+           notes, say):
+    """
+    Return stage 5, ``(refinement, k_free, k_evidence)``: the joint refinement from ``staged``.
+
+    ``K`` held or free as ``fit_k`` of :func:`fit_layered` says; with ``'auto'``, freed where
+    the recordings inform it (:func:`.layered_k.free_k_where_informed`).
+    """
     say('joint refinement')
-    ref = _refine_physical(trials, staged, effects, fit_k, fascia_free, sigma_n, x_end,
+    k_all = fit_k is True
+    ref = _refine_physical(trials, staged, effects, k_all, fascia_free, sigma_n, x_end,
                            max_nfev, threads, notes)
-    return _result(trials, ref, staged, prior_name, held, per_trial, k_rise, notes)
+    k_free = [k_all] * staged.n_interfaces
+    k_evidence = [KEvidence(kk) for kk in staged.interface_K]
+    if fit_k == 'auto':
+        say('cohesive stiffness K (freed where it beats the BIC price)')
+        ref, k_free, k_evidence = free_k_where_informed(
+            trials, ref, effects, fascia_free, sigma_n, x_end, max_nfev, threads, notes,
+            staged.tool_major_diameter)
+    return ref, k_free, k_evidence
 
 
 def _noise_or_zero(sigma_n):
@@ -278,11 +309,12 @@ def _layer_geometry(trials, groups, template, notes):
 def _moduli_and_fascia(trials, groups, template, depths, thickness, x_end, names, k_prior,
                        sigma_n, fit_fascia, say):
     """
-    Return stages 3 and 4 with the fascia: ``(thickness, laws, fascia_free, steps)``.
+    Return stages 3 and 4 with the fascia: ``(thickness, laws, fascia_free, evidence)``.
 
     ``laws`` is what :func:`.layered_staged._moduli_and_laws` returns; where a fascia is
     estimated (``fit_fascia``, see :func:`fit_layered`) its thickness is profiled and the
-    laws are estimated again with it. ``steps`` (N) is the step of each interface's fascia.
+    laws are estimated again with it. ``evidence[j]`` is :class:`FasciaEvidence` of interface
+    ``j``: the step where the next layer restarts, and what the profile gains.
     """
     n_j = len(groups)
     n_l = n_j + 1
@@ -294,18 +326,74 @@ def _moduli_and_fascia(trials, groups, template, depths, thickness, x_end, names
     first = _params(geo, depths, thickness, mu, k_prior, sigma0, gc0,
                     f_cut / geo.tool_minor_diameter, mu_f, x_end, names)
     steps = [first.stiffness_force(j, first.layer_thicknesses[j]) for j in range(n_j)]
-    noise_ok = _noise_or_zero(sigma_n)
+    noise = _noise_or_zero(sigma_n)
+    evidence = [FasciaEvidence(st, thickness[j]) for j, st in enumerate(steps)]
+    if fit_fascia is False or not any(st > 0 for st in steps):
+        return thickness, laws, [False] * n_j, evidence
+    say('fascia thickness (profile over the step where the next layer restarts)')
+    best, gain, touched = _profile_fascia(trials, first, x_end, soft,
+                                          [st > 0 for st in steps])
+    for j, ev in enumerate(evidence):
+        ev.best, ev.touched = best[j], touched[j]
+        ev.dchi2, ev.dchi2_res = (g / noise ** 2 if noise > 0 else math.inf for g in gain[j])
     if fit_fascia == 'auto':
-        fascia_free = [st >= DROP_SD * noise_ok and st > 0 for st in steps]
+        fascia_free = [ev.informed for ev in evidence]
     else:
-        fascia_free = [bool(fit_fascia)] * n_j
-    if any(fascia_free):
-        say('fascia thickness (profile over the step where the next layer restarts)')
-        thickness = _profile_fascia(trials, first, x_end, soft, fascia_free)
-        geo = _params(template, depths, thickness, [0.0] * n_l, k_prior, [1.0] * n_j,
-                      [1.0] * n_j, 0.0, 0.0, x_end, names)
-        laws = _moduli_and_laws(trials, groups, geo, soft)
-    return thickness, laws, fascia_free, steps
+        fascia_free = [True] * n_j
+    if not any(fascia_free):
+        return thickness, laws, fascia_free, evidence
+    thickness = [best[j] if fascia_free[j] else thickness[j] for j in range(n_j)]
+    geo = _params(template, depths, thickness, [0.0] * n_l, k_prior, [1.0] * n_j,
+                  [1.0] * n_j, 0.0, 0.0, x_end, names)
+    return thickness, _moduli_and_laws(trials, groups, geo, soft), fascia_free, evidence
+
+
+@dataclass
+class FasciaEvidence:
+    """
+    What the recordings say about one fascia thickness ``h_f`` (stage 4 of the fit).
+
+    The model shows ``h_f`` as one feature: the step ``step`` (N, the held indentation of
+    the layer above, ``8 mu_i I(h_i)``) at which the next layer's indentation restarts, ``h_f``
+    below the interface. Moving a step of height ``S`` by ``d`` changes the force by ``S`` on
+    the ``d / dx`` samples in between, so the data place it to about ``dx (sigma / S)^2``
+    however small ``S`` is against the noise ``sigma``, if enough samples see it. The test is
+    therefore a likelihood ratio over the ``touched`` samples of the interface's window, not
+    a step height: the thickness is estimated when the profile's best place ``best`` beats
+    the BIC price of one more parameter, ``ln(touched)`` noise variances of chi^2, either
+    against the held value (``dchi2``: the data reject the prior) or against the best moved
+    by the profile's 0.1 mm grid step either way (``dchi2_res``: the data place the fascia
+    bottom to better than 0.1 mm, a tenth of paper 001's 1 mm, even where the prior is right).
+
+    Attributes
+    ----------
+    step : float
+        The step where the next layer restarts, N.
+    start : float
+        The thickness the profile started from (the prior's), m.
+    best : float
+        The profile's best thickness, m (``start`` when not profiled).
+    dchi2 : float
+        Squared residual at ``start`` less that at ``best``, in noise variances.
+    dchi2_res : float
+        Squared residual 0.1 mm either way of ``best`` (the less) less that at ``best``,
+        in noise variances.
+    touched : int
+        Samples of the inserting strokes within the softening length below the interface.
+
+    """
+
+    step: float
+    start: float
+    best: float = float('nan')
+    dchi2: float = 0.0
+    dchi2_res: float = 0.0
+    touched: int = 0
+
+    @property
+    def informed(self) -> bool:
+        """Whether a profile gain beats the BIC price of a parameter, ``ln(touched)``."""
+        return self.touched > 1 and max(self.dchi2, self.dchi2_res) > math.log(self.touched)
 
 
 def _trial_fit(tr, fk, params, effects, s_k, r_k):
@@ -407,7 +495,7 @@ def refine_layered(trials: Sequence[Trial], params: LayeredParams,
     """
     held = dict(held or {})
     effects = effects.copy() if effects is not None else Effects()
-    fit_k = 'interface_K[0]' not in held
+    fit_k = [f'interface_K[{j}]' not in held for j in range(params.n_interfaces)]
     fascia_free = [f'interface_thickness[{j}]' not in held
                    for j in range(params.n_interfaces)]
     if sigma is None:
@@ -417,8 +505,10 @@ def refine_layered(trials: Sequence[Trial], params: LayeredParams,
                            max_nfev, threads, notes, fit_model=fit_model,
                            fit_effects=tuple(fit_effects), per_bag=tuple(per_bag), start=start,
                            anchor_scales=anchor_scales)
-    return _result(trials, ref, params, getattr(start, 'prior_name', ''), held,
-                   getattr(start, 'drops', []), getattr(start, 'k_from_rise', []), notes)
+    out = _result(trials, ref, params, getattr(start, 'prior_name', ''), held,
+                  getattr(start, 'drops', []), getattr(start, 'k_from_rise', []), notes)
+    out.k_evidence = list(getattr(start, 'k_evidence', []) or [])
+    return out
 
 
 __all__ = ['Drop', 'find_drops', 'fit_layered', 'inserting_stroke', 'LayeredFit',
