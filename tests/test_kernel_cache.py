@@ -26,16 +26,16 @@ import subprocess
 import sys
 import textwrap
 
-HELPER = '''
+HELPER = """
 from tissue_force_ros.model.kernels import kernel
 
 
 @kernel
 def gain():
     return {value}
-'''
+"""
 
-CALLER = '''
+CALLER = """
 from tissue_force_ros.model.kernels import clear_stale_cache, kernel
 import helper
 {guard}
@@ -43,7 +43,7 @@ import helper
 @kernel
 def scaled(x):
     return helper.gain() * x
-'''
+"""
 
 
 def _run(folder):

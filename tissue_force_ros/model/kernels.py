@@ -56,6 +56,7 @@ except ImportError:  # pragma: no cover
 
 from . import phases as ph
 
+
 def clear_stale_cache(module_file: str, *dependencies: str) -> bool:
     """
     Remove the numba cache of ``module_file`` when a file whose kernels it inlines changed.
