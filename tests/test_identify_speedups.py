@@ -23,8 +23,7 @@ The three-phase fit's speed-ups change no bit of the result (docs/identify.md, S
 - the Jacobian assembled column by column is the matrix a COO build gives, and without its
   exact zeros gives the same products;
 - ``blas.limit`` sets the OpenBLAS pools and restores them;
-- the split search's running-sum cubics equal a least squares on each prefix, and the
-  deformation stage's two-step K1 the whole block design's.
+- the split search's running-sum cubics equal a least squares on each prefix.
 """
 
 
@@ -186,36 +185,3 @@ def test_running_sum_cubics_equal_each_prefix_least_squares(n, seed, depth, nois
         a = np.column_stack([x[:j], x[:j] ** 2, x[:j] ** 3])
         r = f[:j] - a @ np.linalg.lstsq(a, f[:j], rcond=None)[0]
         assert abs(sse - r @ r) <= 1e-9 * float(f[:j] @ f[:j]) + 1e-12
-
-
-def test_two_step_deformation_fit_equals_one_design():
-    """
-    The deformation stage's two-step K1 is the whole block design's least squares.
-
-    Each trial's cubic projected out, then the branch fitted on what is left
-    (Frisch-Waugh-Lovell): the same coefficient and squared error.
-    """
-    from tissue_force_ros.identify.three_phase_staged import _column_basis, _project_out
-
-    rng = np.random.default_rng(7)
-    xs = [np.sort(rng.uniform(0.0, 0.01, n)) for n in (300, 450, 200)]
-    ds = [np.tanh(x / 3e-3) + 0.1 * rng.standard_normal(x.size) for x in xs]
-    fs = [s * (5e3 * x + 2e6 * x * x) + 60.0 * d + 0.5 * rng.standard_normal(x.size)
-          for s, x, d in zip((0.9, 1.0, 1.2), xs, ds)]
-    blocks = []
-    for k, (x, d) in enumerate(zip(xs, ds)):
-        b = np.zeros((x.size, 3 * len(xs) + 1))
-        b[:, 3 * k:3 * k + 3] = np.column_stack([x, x * x, x ** 3])
-        b[:, -1] = d
-        blocks.append(b)
-    a, y = np.vstack(blocks), np.concatenate(fs)
-    coef = np.linalg.lstsq(a, y, rcond=None)[0]
-    sse = float((y - a @ coef) @ (y - a @ coef))
-    qs = [_column_basis(np.column_stack([x, x * x, x ** 3])) for x in xs]
-    lf = [_project_out(q, f) for q, f in zip(qs, fs)]
-    ld = [_project_out(q, d) for q, d in zip(qs, ds)]
-    sdf = sum(d @ r for d, r in zip(ld, lf))
-    sdd = sum(d @ d for d in ld)
-    k1 = sdf / sdd
-    assert k1 == pytest.approx(coef[-1], rel=1e-9)
-    assert sum(r @ r for r in lf) - k1 * sdf == pytest.approx(sse, rel=1e-9)

@@ -79,18 +79,6 @@ def unit_viscous_force(t: np.ndarray, x: np.ndarray, v: np.ndarray,
     return ThreePhaseModel(unit, check=False).simulate(t, x, v).tissue_force - spring * x
 
 
-def _column_basis(a: np.ndarray) -> np.ndarray:
-    """Return an orthonormal basis of the column space of ``a`` (its rank's columns)."""
-    norm = np.linalg.norm(a, axis=0)
-    u, sv, _ = np.linalg.svd(a / np.where(norm > 0, norm, 1.0), full_matrices=False)
-    return u[:, sv > sv[0] * 1e-12] if sv.size and sv[0] > 0 else u[:, :0]
-
-
-def _project_out(q: np.ndarray, y: np.ndarray) -> np.ndarray:
-    """Return what is left of ``y`` off the span of the orthonormal columns ``q``."""
-    return y - q @ (q.T @ y)
-
-
 def deformation_stage(trials: Sequence[Trial], fracs: Sequence[FracturePoint | None],
                       prior: ThreePhaseParams,
                       pool: Executor | None = None) -> tuple[ThreePhaseParams, list[np.ndarray]]:
@@ -137,25 +125,24 @@ def deformation_stage(trials: Sequence[Trial], fracs: Sequence[FracturePoint | N
         fds = _pmap(pool, lambda tm: unit_viscous_force(tm[0].t, tm[0].x, tm[0].v, tau), used)
         return [fd[m] for (_, m), fd in zip(used, fds)]
 
-    # each trial its own cubic (its specimen's stiffness: a spread of 3 % in F_S is 15 N at
-    # 500 N, which a common cubic would leave to K1 and tau_s), one viscous branch: the least
-    # squares of that design in two steps (Frisch-Waugh-Lovell), each trial's cubic projected
-    # out once (it does not depend on tau_s), then K1 on what the cubics leave of the branch
-    bases = [_column_basis(np.column_stack([x, x * x, x ** 3]))
-             for x in (tr.x[m] for tr, m in used)]
-    left_f = [_project_out(q, tr.f[m]) for q, (tr, m) in zip(bases, used)]
-    sff = sum(float(r @ r) for r in left_f)
-
-    def branch_fit(tau):
-        """Return ``(K1, squared error N^2)`` of the design at ``tau``."""
-        left_d = [_project_out(q, fd) for q, fd in zip(bases, viscous(tau))]
-        sdd = sum(float(d @ d) for d in left_d)
-        sdf = sum(float(d @ r) for d, r in zip(left_d, left_f))
-        k1 = sdf / sdd if sdd > 0 else 0.0
-        return k1, max(sff - k1 * sdf, 0.0)
+    def design(tau):
+        # each trial its own cubic (its specimen's stiffness: a spread of 3 % in F_S is 15 N
+        # at 500 N, which a common cubic would leave to K1 and tau_s), one viscous branch
+        blocks, ys = [], []
+        for k, ((tr, m), fd) in enumerate(zip(used, viscous(tau))):
+            x = tr.x[m]
+            block = np.zeros((x.size, 3 * n_used + 1))
+            block[:, 3 * k:3 * k + 3] = np.column_stack([x, x * x, x ** 3])
+            block[:, -1] = fd
+            blocks.append(block)
+            ys.append(tr.f[m])
+        return np.vstack(blocks), np.concatenate(ys)
 
     def sse(log_tau):
-        return branch_fit(math.exp(log_tau))[1]
+        a, y = design(math.exp(log_tau))
+        coef, *_ = np.linalg.lstsq(a, y, rcond=None)
+        r = y - a @ coef
+        return float(r @ r)
 
     grid = np.linspace(math.log(1e-3), math.log(5.0), 15)
     vals = [sse(g) for g in grid]
@@ -163,7 +150,9 @@ def deformation_stage(trials: Sequence[Trial], fracs: Sequence[FracturePoint | N
     lo, hi = grid[max(0, i - 1)], grid[min(len(grid) - 1, i + 1)]
     res = minimize_scalar(sse, bounds=(lo, hi), method='bounded', options={'xatol': 1e-3})
     tau = math.exp(res.x)
-    k1 = max(branch_fit(tau)[0], 0.0)
+    a, y = design(tau)
+    coef, *_ = np.linalg.lstsq(a, y, rcond=None)
+    k1 = max(float(coef[-1]), 0.0)
     # the specimen's cubic: the trials' elastic forces as one shape times each trial's scale
     # (alternating least squares, geometric mean of the scales 1)
     fds = viscous(tau)
