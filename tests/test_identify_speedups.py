@@ -29,7 +29,6 @@ The three-phase fit's speed-ups change no bit of the result (docs/identify.md, S
 
 from dataclasses import replace
 
-from hypothesis import given, settings, strategies as st
 import numpy as np
 import pytest
 from scipy.sparse import csr_matrix
@@ -163,25 +162,3 @@ def test_blas_limit_sets_and_restores_the_pools():
     assert blas.threads() == before
     with blas.limit(None):
         assert blas.threads() == before
-
-
-@settings(max_examples=60, deadline=None)
-@given(n=st.integers(12, 400), seed=st.integers(0, 2 ** 32 - 1),
-       depth=st.floats(1e-3, 5e-2), noise=st.floats(0.0, 5.0))
-def test_running_sum_cubics_equal_each_prefix_least_squares(n, seed, depth, noise):
-    """
-    The split search's cubic errors from running sums equal lstsq on every prefix.
-
-    Rounding in the sums is ~1e-16 of sum(f^2) per sample; the bound is 1e-9 of it.
-    """
-    from tissue_force_ros.identify.fracture import _PrefixCubic
-
-    rng = np.random.default_rng(seed)
-    x = np.sort(rng.uniform(0.0, depth, n))
-    f = 4e4 * x + 2e6 * x * x + 3e7 * x ** 3 + noise * rng.standard_normal(n)
-    ends = np.unique(rng.integers(4, n + 1, 10))
-    got = _PrefixCubic(x, f).sse(ends)
-    for j, sse in zip(ends, got):
-        a = np.column_stack([x[:j], x[:j] ** 2, x[:j] ** 3])
-        r = f[:j] - a @ np.linalg.lstsq(a, f[:j], rcond=None)[0]
-        assert abs(sse - r @ r) <= 1e-9 * float(f[:j] @ f[:j]) + 1e-12

@@ -165,48 +165,22 @@ def _cutting_samples(f, v, f0, v0):
     return (f > 0.05 * max(f0, 1e-12)) & (v >= 0.95 * v0) & before_floor(f)
 
 
+def _cubic(x, f):
+    a = np.column_stack([x, x * x, x ** 3])
+    coef, *_ = np.linalg.lstsq(a, f, rcond=None)
+    r = f - a @ coef
+    return coef, float(r @ r)
+
+
 def _cubic_sse(x, f):
-    """Return the squared error (N^2) of the cubic through the origin fitted to ``f(x)``."""
-    return float(_PrefixCubic(x, f).sse(np.array([x.size]))[0])
-
-
-class _PrefixCubic:
-    """
-    The squared errors of the cubics ``a1 x + a2 x^2 + a3 x^3`` fitted to each prefix.
-
-    One pass of running sums (the normal equations of every prefix, the depth scaled by its
-    largest value), so the split search costs O(n) and not O(n) per candidate split.
-    """
-
-    def __init__(self, x, f):
-        u = x / max(float(np.max(np.abs(x))), 1e-300)
-        u2 = u * u
-        cols = np.column_stack([u2, u2 * u, u2 * u2, u2 * u2 * u, u2 * u2 * u2,
-                                u * f, u2 * f, u2 * u * f, f * f])
-        self.sums = np.cumsum(cols, axis=0)
-
-    def sse(self, ends):
-        """Return the squared error of the cubic on ``[:j]`` for each ``j`` of ``ends``."""
-        c = self.sums[np.asarray(ends) - 1]
-        gram = c[:, [0, 1, 2, 1, 2, 3, 2, 3, 4]].reshape(-1, 3, 3)
-        b = c[:, 5:8]
-        try:
-            coef = np.linalg.solve(gram, b[..., None])[..., 0]
-        except np.linalg.LinAlgError:    # fewer than three distinct depths in a prefix
-            coef = np.stack([np.linalg.lstsq(g, bb, rcond=None)[0] for g, bb in zip(gram, b)])
-        return np.maximum(c[:, 8] - np.einsum('ij,ij->i', b, coef), 0.0)
+    return _cubic(x, f)[1]
 
 
 def _line(x, f):
-    """Return ``((c0, c1), squared error N^2)`` of the straight line ``c0 + c1 x`` through f."""
-    n = x.size
-    if n < 2:
-        return (float(f[0]) if n else 0.0, 0.0), 0.0
-    xm, fm = float(np.mean(x)), float(np.mean(f))
-    dx, df = x - xm, f - fm
-    sxx, sxf, sff = float(dx @ dx), float(dx @ df), float(df @ df)
-    c1 = sxf / sxx if sxx > 0 else 0.0
-    return (fm - c1 * xm, c1), max(sff - c1 * sxf, 0.0)
+    a = np.column_stack([np.ones_like(x), x])
+    coef, *_ = np.linalg.lstsq(a, f, rcond=None)
+    r = f - a @ coef
+    return coef, float(r @ r)
 
 
 #: a rupture departs from the loading curve by this many noise levels within REACH_M
@@ -325,16 +299,15 @@ def find_fracture(trial: Trial, min_samples: int = 8) -> FracturePoint | None:
     best = (np.inf, None)
     cand = np.unique(np.linspace(min_samples, n - min_samples, min(n - 2 * min_samples, 120))
                      .astype(int))
-    prefix = _PrefixCubic(x, f)
     for rounds in range(2):
-        for j, left in zip(cand, prefix.sse(cand)):
-            sse = left + _cutting_line_sse(x, f, v, j, min_samples)
+        for j in cand:
+            sse = _two_piece_sse(x, f, v, j, min_samples)
             if sse < best[0]:
                 best = (sse, j)
         j0 = best[1]
         step = max(1, int(np.ceil((n - 2 * min_samples) / 120)))
         cand = np.arange(max(min_samples, j0 - step), min(n - min_samples, j0 + step + 1))
-    smooth = 0.8 * float(prefix.sse([n])[0])
+    smooth = 0.8 * _cubic_sse(x, f)
     if best[0] > smooth:
         return None
     noise = sensor_noise(trial)
@@ -363,16 +336,11 @@ def _largest_departure(x, f, v, min_samples, grid=200):
 
 def _two_piece_sse(x, f, v, j, min_samples):
     """Return the squared error of the cubic before ``j`` plus the cutting line after it."""
-    return _cubic_sse(x[:j], f[:j]) + _cutting_line_sse(x, f, v, j, min_samples)
-
-
-def _cutting_line_sse(x, f, v, j, min_samples):
-    """Return the squared error of the cutting line after split ``j`` (its cutting samples)."""
     right = slice(j, x.size)
     keep = _cutting_samples(f[right], v[right], f[j], v[j])
     if keep.sum() < min_samples // 2:
-        return _line(x[right], f[right])[1]
-    return _line(x[right][keep], f[right][keep])[1]
+        keep = np.ones(x.size - j, dtype=bool)
+    return _cubic_sse(x[:j], f[:j]) + _line(x[right][keep], f[right][keep])[1]
 
 
 def fracture_at(trial: Trial, i: int) -> FracturePoint | None:
