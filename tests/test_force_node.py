@@ -451,7 +451,10 @@ def test_phase_and_event_sequence_insert_hold_retract(insertion_run):
     assert fracture.velocity == pytest.approx(250e-3 / 60, rel=0.01)
     assert 400.0 < fracture.force < 700.0               # G(250 mm/min) = 465.6 N
     cutting = run['phases'][3]
-    assert cutting.depth == pytest.approx(fracture.depth) and cutting.model == 'three_phase'
+    # the phase is the tick's, at its depth; the event is the step's that raised it, which is
+    # a missed pose's when a late tick catches up (a host stall): then up to the stall earlier
+    assert cutting.model == 'three_phase'
+    assert 0.0 <= cutting.depth - fracture.depth <= 0.1e-3    # a 25 ms stall at 250 mm/min
     for m in run['phases'] + run['events']:
         assert all(math.isfinite(val) for val in (m.depth, m.velocity, m.force))
         assert m.header.frame_id == 'tissue'
